@@ -1,0 +1,103 @@
+"""The UAV's motion: it flies the receiver queue's head command at constant velocity, else hovers.
+
+:class:`Uav` advances to a given time, draining the head's budget and letting the queue re-rank when a budget is
+spent on the way. Its :class:`Track` is piecewise linear, so the MSE of Eq. 9 and VA-QOM's p(t_gen) of Eq. 19 are
+read from it exactly. The simulator and the vehicle stub both drive this object with their own clocks.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+
+import numpy as np
+
+from .queues import TIME_EPS, Command, QueuedCommand, ReceiverQueue
+
+
+class Track:
+    """Breakpoints (t, p) of a piecewise-linear path; ``position_at`` interpolates."""
+
+    def __init__(self, t0: float, p0: np.ndarray):
+        self.times: list[float] = [t0]
+        self.points: list[np.ndarray] = [np.array(p0, dtype=float)]
+
+    def append(self, t: float, p: np.ndarray) -> None:
+        if t <= self.times[-1]:
+            self.points[-1] = p.copy()
+            return
+        self.times.append(t)
+        self.points.append(p.copy())
+
+    def position_at(self, t: float) -> np.ndarray:
+        times = self.times
+        if t <= times[0]:
+            return self.points[0]
+        if t >= times[-1]:
+            return self.points[-1]
+        k = bisect.bisect_right(times, t)
+        t0, t1 = times[k - 1], times[k]
+        w = (t - t0) / (t1 - t0)
+        return self.points[k - 1] + w * (self.points[k] - self.points[k - 1])
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.asarray(self.times), np.vstack(self.points)
+
+
+class Uav:
+    """Position, the receiver queue, and the AoI each command had when it started executing."""
+
+    def __init__(self, p0, queue: ReceiverQueue, t0: float = 0.0):
+        self.t = t0
+        self.p = np.array(p0, dtype=float)
+        self.queue = queue
+        self.track = Track(t0, self.p)
+        self.aoi_at_start: list[float] = []
+        self._head: QueuedCommand | None = None
+
+    @property
+    def velocity(self) -> np.ndarray:
+        head = self.queue.head
+        return head.command.velocity if head is not None else np.zeros(3)
+
+    def advance(self, t: float) -> None:
+        """Fly until ``t``; a head whose budget runs out on the way leaves the queue there and the queue re-ranks."""
+        while self.t < t - TIME_EPS:
+            head = self.queue.head
+            if head is None:
+                self._move_to(t, None)
+                break
+            t_stop = min(t, self.t + head.remaining)
+            self._move_to(t_stop, head)
+            if head.remaining <= TIME_EPS:
+                self.queue.on_head_spent(self.t, self.p, self.track.position_at)
+                self._note_head()
+        if t > self.t:
+            self.t = t
+
+    def _move_to(self, t: float, head: QueuedCommand | None) -> None:
+        dt = t - self.t
+        if head is not None and dt > 0:
+            self.p = self.p + head.command.velocity * dt
+            if math.isfinite(head.remaining):
+                head.remaining -= dt
+        self.t = t
+        self.track.append(t, self.p)
+
+    def _note_head(self) -> None:
+        head = self.queue.head
+        if head is not None and head is not self._head and head.t_start is None:
+            head.t_start = self.t
+            self.aoi_at_start.append(self.t - head.command.t_gen)
+        self._head = head
+
+    def receive(self, command: Command, t: float) -> None:
+        """A decoded command arrives at ``t`` (the vehicle has been advanced to ``t``)."""
+        self.advance(t)
+        self.queue.receive(command, t, self.p, self.track.position_at)
+        self._note_head()
+
+    def tti_start(self, t: float) -> None:
+        self.advance(t)
+        self.queue.on_tti_start(t, self.p, self.track.position_at)
+        self._note_head()

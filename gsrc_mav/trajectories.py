@@ -1,0 +1,100 @@
+"""Target trajectories g_0 .. g_{N_TTI}: ``line``, seeded ``random`` kept inside the disk R, or a CSV of waypoints."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scenario import Scenario, ScenarioError
+
+
+@dataclass(frozen=True)
+class TargetTrajectory:
+    """Waypoints g_i at t_i = i T; g(t) interpolates linearly between them (as Eq. 9 needs)."""
+
+    waypoints: np.ndarray   # shape (N_TTI + 1, 3)
+    tti: float
+
+    @property
+    def n_tti(self) -> int:
+        return len(self.waypoints) - 1
+
+    def g(self, i: int) -> np.ndarray:
+        return self.waypoints[i]
+
+    def at(self, t: np.ndarray | float) -> np.ndarray:
+        """g(t) for scalar or array t (clamped to the episode)."""
+        s = np.clip(np.asarray(t, dtype=float) / self.tti, 0.0, self.n_tti)
+        k = np.minimum(np.floor(s).astype(int), self.n_tti - 1)
+        w = (s - k)[..., None]
+        return self.waypoints[k] * (1 - w) + self.waypoints[k + 1] * w
+
+
+def line(p0, velocity, tti: float, n_tti: int) -> np.ndarray:
+    """g_i = p_0 + i T v."""
+    i = np.arange(n_tti + 1)[:, None]
+    return np.asarray(p0, float) + i * tti * np.asarray(velocity, float)
+
+
+def random_walk(p0, vx, vy, tti: float, n_tti: int, radius: float, centre, seed: int) -> np.ndarray:
+    """Each step's velocity uniform over V^X x V^Y (z fixed); a step that would leave the disk is reflected."""
+    rng = np.random.default_rng(seed)
+    c = np.asarray(centre, float)[:2]
+    pts = [np.asarray(p0, float)]
+    if np.linalg.norm(pts[0][:2] - c) > radius:
+        raise ScenarioError("trajectory.p0", f"lies outside the disk of radius {radius:g} m around the BS")
+    for _ in range(n_tti):
+        v = np.array([rng.choice(vx), rng.choice(vy), 0.0])
+        p = pts[-1]
+        nxt = p + v * tti
+        if np.linalg.norm(nxt[:2] - c) > radius:
+            # Mirror the horizontal velocity about the disk's tangent at p; fall back to reversing it.
+            n = (p[:2] - c) / max(np.linalg.norm(p[:2] - c), 1e-12)
+            v[:2] = v[:2] - 2 * np.dot(v[:2], n) * n
+            nxt = p + v * tti
+            if np.linalg.norm(nxt[:2] - c) > radius:
+                nxt = p - np.array([v[0], v[1], 0.0]) * tti
+            if np.linalg.norm(nxt[:2] - c) > radius:
+                nxt = p.copy()
+        pts.append(nxt)
+    return np.vstack(pts)
+
+
+def from_csv(path, n_tti: int) -> np.ndarray:
+    """Rows of x,y,z in metres (paper frame), an optional header; the first N_TTI + 1 rows are g_0 .. g_N."""
+    try:
+        with open(path, newline="") as f:
+            rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
+    except OSError as e:
+        raise ScenarioError("trajectory.file", f"cannot read {path}: {e.strerror}") from None
+    values = []
+    for n, row in enumerate(rows, 1):
+        try:
+            values.append([float(x) for x in row[:3]])
+            if len(row) < 3:
+                raise ValueError
+        except ValueError:
+            if n == 1 and not values:
+                continue  # a header
+            raise ScenarioError("trajectory.file", f"{path} line {n}: expected three numbers x,y,z") from None
+    if len(values) < n_tti + 1:
+        raise ScenarioError("trajectory.file", f"{path} holds {len(values)} waypoints; N_TTI = {n_tti} needs "
+                                               f"{n_tti + 1}")
+    arr = np.asarray(values[: n_tti + 1], float)
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError("trajectory.file", f"{path} holds a non-finite coordinate")
+    return arr
+
+
+def build_trajectory(sc: Scenario) -> TargetTrajectory:
+    tr, tm = sc.trajectory, sc.timing
+    if tr.kind == "line":
+        wp = line(tr.p0, tr.velocity, tm.tti, tm.n_tti)
+    elif tr.kind == "random":
+        wp = random_walk(tr.p0, sc.actions.vx, sc.actions.vy, tm.tti, tm.n_tti, tr.radius,
+                         sc.channel.bs_position, tr.seed)
+    else:
+        wp = from_csv(sc.resolve_path(tr.file), tm.n_tti)
+    return TargetTrajectory(wp, tm.tti)
