@@ -57,12 +57,14 @@ def voi(p_hat: np.ndarray, g_hat: np.ndarray) -> float:
 
 
 def semantic_information(aoi_value: float, voi_value: float, tti: float) -> float:
-    """SI = u(T - AoI) + u(AoI - T) exp(VoI) (Eqs. 22-23): 1 for a command of this TTI, else exp(VoI)."""
+    """SI = u(T - AoI) + u(AoI - T) exp(VoI) (Eqs. 22-23): 1 for a command of this TTI, else exp(VoI).
+
+    At AoI = T exactly both unit steps are 0 in the paper's notation; that instant is every TTI start for the
+    previous command, so we follow DESIGN.md: SI = 1 iff AoI < T, else exp(VoI).
+    """
     if aoi_value < tti - TIME_EPS:
         return 1.0
-    if aoi_value > tti + TIME_EPS:
-        return math.exp(voi_value)
-    return 0.0  # u(0) = 0 on both terms: exactly one TTI old
+    return math.exp(voi_value)
 
 
 class ReceiverQueue:

@@ -68,7 +68,7 @@ class Channel:
     gamma_th_db: float = spec(5.5, help="gamma_th, decoding SNR threshold in dB, Eq. 5 (paper: 5.5)",
                               lo=-50.0, hi=100.0)
     bandwidth_hz: float = spec(1e6, help="B, bandwidth in Hz for t_CC of Eq. 4 (ours: 1 MHz)",
-                               lo=0.0, lo_open=True, hi=1e12)
+                               lo=0.0, lo_open=True, hi=1e18)
     n_cc_bytes: int = spec(104, help="N_CC, size of one C&C datum in bytes (paper: 104)", lo=1, hi=1_000_000)
     bs_position: tuple[float, float, float] = spec((0.0, 0.0, 0.0), help="BS position (x, y, z) in metres, paper "
                                                    "frame z up (ours: origin)")

@@ -39,7 +39,7 @@ def line(p0, velocity, tti: float, n_tti: int) -> np.ndarray:
 
 
 def random_walk(p0, vx, vy, tti: float, n_tti: int, radius: float, centre, seed: int) -> np.ndarray:
-    """Each step's velocity uniform over V^X x V^Y (z fixed); a step that would leave the disk is reflected."""
+    """Each step's velocity uniform over V^X x V^Y (z fixed); a step that would leave the disk R is reflected."""
     rng = np.random.default_rng(seed)
     c = np.asarray(centre, float)[:2]
     pts = [np.asarray(p0, float)]
@@ -50,14 +50,14 @@ def random_walk(p0, vx, vy, tti: float, n_tti: int, radius: float, centre, seed:
         p = pts[-1]
         nxt = p + v * tti
         if np.linalg.norm(nxt[:2] - c) > radius:
-            # Mirror the horizontal velocity about the disk's tangent at p; fall back to reversing it.
-            n = (p[:2] - c) / max(np.linalg.norm(p[:2] - c), 1e-12)
-            v[:2] = v[:2] - 2 * np.dot(v[:2], n) * n
-            nxt = p + v * tti
-            if np.linalg.norm(nxt[:2] - c) > radius:
-                nxt = p - np.array([v[0], v[1], 0.0]) * tti
-            if np.linalg.norm(nxt[:2] - c) > radius:
-                nxt = p.copy()
+            # Reflect off the rim by flipping the outward-pointing components, so every step stays in V^X x V^Y
+            # (and the planned commands stay in the DQN's action set); reverse, or hover, if that is not enough.
+            outward = v[:2] * (p[:2] - c) > 0
+            flipped = np.where(np.append(outward, False), -v, v)
+            for cand in (flipped, -v, np.zeros(3)):
+                nxt = p + cand * tti
+                if np.linalg.norm(nxt[:2] - c) <= radius:
+                    break
         pts.append(nxt)
     return np.vstack(pts)
 

@@ -1,0 +1,21 @@
+import numpy as np
+import pytest
+
+from gsrc_mav.scenario import load_scenario
+
+
+@pytest.fixture
+def paper():
+    return load_scenario("paper")
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
+
+
+# A channel that always decodes with a negligible delay: mean SNR ~ 1e29 and B = 1e15 Hz give
+# P(fail) ~ 1e-28 and t_CC ~ 1e-15 s.
+PERFECT = ["channel.power_dbm=100", "channel.noise_dbm=-200", "channel.bandwidth_hz=1e15"]
+# A channel that never decodes: mean SNR ~ 1e-19 against gamma_th = 3.55.
+DEAD = ["channel.power_dbm=-100", "channel.noise_dbm=50"]
