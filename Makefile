@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/gsrc-mav demo
+	$(VENV)/bin/gsrc-mav simulate --scenario paper --scheme tucf,vaqom,feedback --runs 1000
 
 test: $(STAMP)
 	$(PY) -m pytest -q

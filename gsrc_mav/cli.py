@@ -14,6 +14,7 @@ from .scenario import ScenarioError
 COMMAND_MODULES = [
     "gsrc_mav.commands.simulate",
     "gsrc_mav.commands.channel",
+    "gsrc_mav.commands.scenario",
     "gsrc_mav.commands.bench",
 ]
 

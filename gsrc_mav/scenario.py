@@ -124,7 +124,7 @@ class Trajectory:
 
 @dataclass(frozen=True)
 class Emulation:
-    time_scale: float = spec(100.0, help="wall seconds per emulated second for the socket system (paper: 100)",
+    time_scale: float = spec(100.0, help="wall seconds per emulated second in the socket system (ours: 100; 1 for real autopilots)",
                              lo=0.0, lo_open=True, hi=1e6)
 
 

@@ -6,11 +6,8 @@ timing:
   n_tti: 99           # N_TTI
   n_m: 9              # N_M, Eq. 9
 channel:
-  environment: urban  # ours: Al-Hourani urban preset
-  a: 9.61             # ours
-  b: 0.16             # ours
-  eta_los_db: 1.0     # ours
-  eta_nlos_db: 20.0   # ours
+  environment: urban  # ours: the Al-Hourani urban preset sets a = 9.61, b = 0.16, eta_LoS = 1 dB, eta_NLoS = 20 dB
+                      # (set a, b, eta_los_db, eta_nlos_db here to override the preset one by one)
   carrier_hz: 5.0e9   # f_c = 5 GHz
   alpha: 2.0          # ours: free space
   power_dbm: 18.0     # P
