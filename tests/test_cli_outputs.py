@@ -65,3 +65,12 @@ def test_bench_sim_prints_rates_for_each_scheme():
     out = json.loads(cli("bench", "sim", "--episodes", "5", "--json"))
     assert set(out["episodes_per_s"]) == {"tucf", "vaqom", "feedback"}
     assert out["ratio_to_tucf"]["tucf"] == 1.0
+
+
+def test_readme_field_table_is_the_generated_one():
+    from pathlib import Path
+
+    from gsrc_mav.commands.scenario import fields_markdown
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    assert fields_markdown() in readme, "README's scenario table is stale: paste `gsrc-mav scenario --fields`"

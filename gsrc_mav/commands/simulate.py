@@ -72,17 +72,18 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"scenario {sc.name}: {args.runs} runs per scheme, seed {args.seed}")
-    for col in ("scheme", "generator x link x queue", "MSE (m^2)", "95% CI", "vs tucf", "tx/command", "loss",
-                "AoI at start (us)"):
-        table.add_column(col, justify="left" if col.startswith(("scheme", "gen")) else "right")
+    from rich import box
+
+    table = Table(title=f"{sc.name}: {args.runs} runs/scheme, seed {args.seed}", box=box.SIMPLE_HEAD, pad_edge=False)
+    for col in ("scheme", "gen·K·queue", "MSE m²", "±95%", "vs tucf", "tx/cmd", "loss", "AoI µs"):
+        table.add_column(col, justify="left" if col.startswith(("scheme", "gen")) else "right",
+                         min_width=16 if col.startswith("gen") else None)
     base = results.get("tucf", {}).get("mse_mean")
     for name, r in results.items():
         s = sc.schemes[name]
         k = sc.k_max_of(s)
-        link = f"{s.link}(K={k})" if k > 1 else "single"
         rel = f"{100 * (r['mse_mean'] / base - 1):+.1f}%" if base else "-"
-        table.add_row(name, f"{s.generator} x {link} x {s.queue}", f"{r['mse_mean']:.2f}", f"±{r['mse_ci95']:.2f}",
-                      rel, f"{r['avg_transmissions']:.3f}", f"{r['loss_rate']:.3f}", f"{1e6 * r['aoi_mean']:.1f}")
+        table.add_row(name, f"{s.generator}·{k}·{s.queue}", f"{r['mse_mean']:.2f}", f"{r['mse_ci95']:.2f}", rel,
+                      f"{r['avg_transmissions']:.2f}", f"{r['loss_rate']:.3f}", f"{1e6 * r['aoi_mean']:.0f}")
     Console().print(table)
     return 0
