@@ -75,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
     from rich import box
 
     table = Table(title=f"{sc.name}: {args.runs} runs/scheme, seed {args.seed}", box=box.SIMPLE_HEAD, pad_edge=False)
-    for col in ("scheme", "gen·K·queue", "MSE m²", "±95%", "vs tucf", "tx/cmd", "loss", "AoI µs"):
+    # AoI statistics are in --json; the table keeps to 80 columns.
+    for col in ("scheme", "gen·K·queue", "MSE m²", "±95%", "vs tucf", "tx/cmd", "loss"):
         table.add_column(col, justify="left" if col.startswith(("scheme", "gen")) else "right",
                          min_width=16 if col.startswith("gen") else None)
     base = results.get("tucf", {}).get("mse_mean")
@@ -84,6 +85,6 @@ def run(args: argparse.Namespace) -> int:
         k = sc.k_max_of(s)
         rel = f"{100 * (r['mse_mean'] / base - 1):+.1f}%" if base else "-"
         table.add_row(name, f"{s.generator}·{k}·{s.queue}", f"{r['mse_mean']:.2f}", f"{r['mse_ci95']:.2f}", rel,
-                      f"{r['avg_transmissions']:.2f}", f"{r['loss_rate']:.3f}", f"{1e6 * r['aoi_mean']:.0f}")
+                      f"{r['avg_transmissions']:.2f}", f"{r['loss_rate']:.3f}")
     Console().print(table)
     return 0
