@@ -111,7 +111,8 @@ class Actions:
 
 @dataclass(frozen=True)
 class Trajectory:
-    kind: str = spec("line", help="target trajectory: line, random, or csv", choices=("line", "random", "csv"))
+    kind: str = spec("line", help="target trajectory: line, random, csv (one waypoint per TTI) or plan (a "
+                     "QGroundControl .plan flown at `speed`)", choices=("line", "random", "csv", "plan"))
     p0: tuple[float, float, float] = spec((80.0, 80.0, 20.0), help="p_0 = g_0, start position in metres "
                                           "(paper: (80, 80, 20))")
     velocity: tuple[float, float, float] = spec((3000.0, 2000.0, 0.0), help="line: target velocity in m/s "
@@ -119,7 +120,9 @@ class Trajectory:
     seed: int = spec(7, help="random: seed of the target trajectory (fixed across Monte Carlo runs)", lo=0)
     radius: float = spec(500.0, help="R, horizontal disk radius around the BS in metres (ours: 500)",
                          lo=0.0, lo_open=True, hi=1e7)
-    file: str | None = spec(None, help="csv: path of a waypoint CSV (x,y,z per row, paper frame)")
+    file: str | None = spec(None, help="csv/plan: path of the waypoint file (relative to the scenario file)")
+    speed: float | None = spec(None, help="plan: ground speed along the mission in m/s (default: |velocity|)",
+                               lo=0.0, lo_open=True, hi=1e7)
 
 
 @dataclass(frozen=True)
@@ -168,8 +171,8 @@ class Scenario:
         if (self.link.k_max - 1) * self.link.t_rep > self.timing.tti * (1 + 1e-9):
             raise ScenarioError("link.k_max", f"(k_max - 1) * t_rep = {(self.link.k_max - 1) * self.link.t_rep:g} s "
                                         f"exceeds T = {self.timing.tti:g} s (Alg. 3)")
-        if self.trajectory.kind == "csv" and not self.trajectory.file:
-            raise ScenarioError("trajectory.file", "required when trajectory.kind is csv")
+        if self.trajectory.kind in ("csv", "plan") and not self.trajectory.file:
+            raise ScenarioError("trajectory.file", f"required when trajectory.kind is {self.trajectory.kind}")
         for axis in ("vx", "vy", "vz"):
             values = getattr(self.actions, axis)
             if not values:

@@ -1,8 +1,11 @@
-"""Target trajectories g_0 .. g_{N_TTI}: ``line``, seeded ``random`` kept inside the disk R, or a CSV of waypoints."""
+"""Target trajectories g_0 .. g_{N_TTI}: ``line``, seeded ``random`` kept inside the disk R, a CSV of waypoints, or a
+QGroundControl ``.plan`` mission flown at a constant speed."""
 
 from __future__ import annotations
 
 import csv
+import json
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,6 +91,48 @@ def from_csv(path, n_tti: int) -> np.ndarray:
     return arr
 
 
+EARTH_RADIUS = 6_371_000.0
+NAV_WAYPOINT, NAV_TAKEOFF = 16, 22
+
+
+def plan_waypoints(path) -> np.ndarray:
+    """A QGroundControl .plan's waypoints in metres, paper frame (x north, y east, z up) about its home position.
+
+    Home is ``mission.plannedHomePosition`` (else the first waypoint); altitudes are taken as relative to home.
+    Flat-earth (equirectangular) projection: good to centimetres over the few kilometres a mission spans.
+    """
+    try:
+        with open(path) as f:
+            plan = json.load(f)
+        mission = plan["mission"]
+        items = mission["items"]
+    except OSError as e:
+        raise ScenarioError("trajectory.file", f"cannot read {path}: {e.strerror}") from None
+    except (ValueError, KeyError, TypeError):
+        raise ScenarioError("trajectory.file", f"{path} is not a QGroundControl .plan (mission.items)") from None
+    coords = []
+    for item in items if isinstance(items, list) else []:
+        if isinstance(item, dict) and item.get("command") in (NAV_WAYPOINT, NAV_TAKEOFF):
+            params = item.get("params") or []
+            if len(params) >= 7 and all(isinstance(v, (int, float)) for v in params[4:7]):
+                coords.append([float(v) for v in params[4:7]])
+    if len(coords) < 2:
+        raise ScenarioError("trajectory.file", f"{path} holds fewer than two waypoints")
+    home = mission.get("plannedHomePosition") or coords[0]
+    lat0, lon0 = math.radians(float(home[0])), math.radians(float(home[1]))
+    pts = [[EARTH_RADIUS * (math.radians(lat) - lat0),
+            EARTH_RADIUS * math.cos(lat0) * (math.radians(lon) - lon0), alt] for lat, lon, alt in coords]
+    return np.asarray(pts, float)
+
+
+def along_polyline(vertices: np.ndarray, speed: float, tti: float, n_tti: int) -> np.ndarray:
+    """g_i = the point reached after flying i T at ``speed`` along the polyline (then holding at its end)."""
+    seg = np.linalg.norm(np.diff(vertices, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.minimum(np.arange(n_tti + 1) * tti * speed, cum[-1])
+    return np.column_stack([np.interp(s, cum, vertices[:, k]) for k in range(3)])
+
+
 def build_trajectory(sc: Scenario) -> TargetTrajectory:
     tr, tm = sc.trajectory, sc.timing
     if tr.kind == "line":
@@ -95,6 +140,9 @@ def build_trajectory(sc: Scenario) -> TargetTrajectory:
     elif tr.kind == "random":
         wp = random_walk(tr.p0, sc.actions.vx, sc.actions.vy, tm.tti, tm.n_tti, tr.radius,
                          sc.channel.bs_position, tr.seed)
-    else:
+    elif tr.kind == "csv":
         wp = from_csv(sc.resolve_path(tr.file), tm.n_tti)
+    else:
+        speed = tr.speed if tr.speed is not None else float(np.linalg.norm(tr.velocity))
+        wp = along_polyline(plan_waypoints(sc.resolve_path(tr.file)), speed, tm.tti, tm.n_tti)
     return TargetTrajectory(wp, tm.tti)
