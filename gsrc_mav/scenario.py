@@ -203,12 +203,21 @@ class Scenario:
         return _to_plain(self)
 
     def digest(self) -> str:
-        """A hash of the model-relevant scenario (the socket clock excluded), for checkpoints."""
-        d = self.to_dict()
+        """A hash of the model-relevant scenario (the socket clock excluded), for checkpoints.
+
+        Unset optional fields (None) are left out, so adding an optional field later keeps old digests valid.
+        """
+        d = _drop_none(self.to_dict())
         d.pop("name", None)
         d.pop("emulation", None)
         blob = json.dumps(d, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _drop_none(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _drop_none(v) for k, v in obj.items() if v is not None}
+    return obj
 
 
 def _to_plain(obj: Any) -> Any:
