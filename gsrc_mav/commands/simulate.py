@@ -18,6 +18,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=seed_int, default=0, help="master seed; run r uses SeedSequence(seed).spawn()[r]")
     p.add_argument("--checkpoint", action="append", default=[], metavar="[SCHEME=]FILE",
                    help="DQN weights for dqn-generator schemes (default: the shipped checkpoint)")
+    p.add_argument("--allow-scenario-mismatch", action="store_true",
+                   help="use a DQN checkpoint trained on another scenario (same action space) anyway")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of a table")
     p.set_defaults(run=run)
 
@@ -61,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
         for name in names:
             task = progress.add_task(name, total=args.runs)
             kwargs = {"checkpoint": checkpoints[name]} if name in checkpoints else {}
+            if args.allow_scenario_mismatch and sc.schemes[name].generator == "dqn":
+                kwargs["allow_scenario_mismatch"] = True
             eps = run_scheme(sc, name, args.runs, args.seed, generator_kwargs=kwargs,
                              progress=lambda n, task=task: progress.update(task, completed=n))
             from ..metrics import summarise
