@@ -16,6 +16,8 @@ COMMAND_MODULES = [
     "gsrc_mav.commands.channel",
     "gsrc_mav.commands.scenario",
     "gsrc_mav.commands.bench",
+    "gsrc_mav.commands.train",
+    "gsrc_mav.commands.reproduce",
 ]
 
 
