@@ -15,6 +15,8 @@ COMMAND_MODULES = [
     "gsrc_mav.commands.simulate",
     "gsrc_mav.commands.channel",
     "gsrc_mav.commands.bench",
+    "gsrc_mav.commands.vehicle",
+    "gsrc_mav.commands.bs",
 ]
 
 

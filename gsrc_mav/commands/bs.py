@@ -1,0 +1,70 @@
+"""``gsrc-mav bs``: the ground station streaming the scheme's C&C to a vehicle (through the link proxy)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+
+from .common import add_scenario_args, scenario_from_args
+from .vehicle import epoch_float, nonneg_float
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bs", help="the ground station: arm, GUIDED, then one C&C per TTI",
+                       description="Wait for the vehicle's HEARTBEAT, set GUIDED and arm (COMMAND_LONG, waiting for "
+                                   "COMMAND_ACK), then send m_i as SET_POSITION_TARGET_LOCAL_NED at every TTI start "
+                                   "on the shared clock; stop after N_TTI.")
+    add_scenario_args(p)
+    p.add_argument("--scheme", default="tucf", help="scheme whose generator runs here (default: tucf)")
+    p.add_argument("--connect", default="udpout:127.0.0.1:14550", metavar="udpout:HOST:PORT",
+                   help="the link proxy's GCS side (or the vehicle itself for an ideal link)")
+    p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
+                   help="shared clock epoch, t = 0 (default: one second after the handshake)")
+    p.add_argument("--seed", type=int, default=0, help="accepted for symmetry with the other processes; "
+                   "the built-in generators are deterministic")
+    p.add_argument("--out", default=None, metavar="DIR", help="write bs.jsonl (one line per command) and bs.json")
+    p.add_argument("--checkpoint", default=None, metavar="FILE", help="DQN weights for a dqn-generator scheme")
+    p.add_argument("--handshake-timeout", type=nonneg_float, default=15.0, metavar="S",
+                   help="wall seconds to wait for HEARTBEAT and the ACKs (default 15)")
+    p.add_argument("--uplink-wait", type=nonneg_float, default=0.002, metavar="S",
+                   help="wall seconds past t_{i-1} to wait for the report of p_{i-1} (default 0.002)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..bs import BsConfig, GroundStation
+    from ..cli import CliError
+    from ..mav_endpoint import EndpointError
+
+    sc = scenario_from_args(args)
+    scheme = sc.scheme(args.scheme)
+    if args.out:
+        try:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise CliError(f"--out: cannot create {args.out}: {e.strerror}") from None
+    cfg = BsConfig(connect=args.connect, epoch=args.epoch, out=args.out, handshake_timeout=args.handshake_timeout,
+                   uplink_wait=args.uplink_wait)
+    kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+    try:
+        bs = GroundStation(sc, scheme, cfg, kwargs)
+    except EndpointError as e:
+        raise CliError(f"--connect: {e}") from None
+    except ValueError as e:
+        raise CliError(str(e)) from None
+
+    def stop(signum, frame):
+        bs.stop_requested = True
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    summary = bs.run()
+    if summary["error"]:
+        print(f"gsrc-mav bs: error: {summary['error']}", file=sys.stderr)
+        return 1
+    print(f"gsrc-mav bs: sent {summary['commands_sent']} commands, handshake {summary['handshake_s']:.2f} s, "
+          f"send late p50 {summary['send_late_us_p50']:.0f} us p99 {summary['send_late_us_p99']:.0f} us wall",
+          file=sys.stderr)
+    return 0 if summary["complete"] else 130

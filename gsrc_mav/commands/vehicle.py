@@ -1,0 +1,85 @@
+"""``gsrc-mav vehicle``: the MAVLink vehicle stub (sysid 1, compid 1) running the scheme's receiver queue."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+
+from .common import add_scenario_args, scenario_from_args
+
+
+def nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return v
+
+
+def epoch_float(text: str) -> float:
+    v = nonneg_float(text)
+    if v < 1e8:  # 1973: a Unix time in seconds, not milliseconds or an emulated time
+        raise argparse.ArgumentTypeError(f"expected a Unix time in seconds, got {text!r}")
+    return v
+
+
+def register(sub) -> None:
+    p = sub.add_parser("vehicle", help="the MAVLink vehicle stub (receiver queue + kinematics)",
+                       description="A MAVLink vehicle (sysid 1, compid 1): HEARTBEAT, SYS_STATUS, LOCAL_POSITION_NED, "
+                                   "COMMAND_ACK; executes velocity setpoints through the scheme's receiver queue on "
+                                   "the shared clock.")
+    add_scenario_args(p)
+    p.add_argument("--scheme", default="tucf", help="scheme whose receiver queue runs here (default: tucf)")
+    p.add_argument("--listen", default="udpin:127.0.0.1:14560", metavar="udpin:HOST:PORT",
+                   help="where the vehicle listens; it replies to whichever peer sent to it last")
+    p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
+                   help="shared clock epoch (default: from the first C&C, assuming it arrived without delay)")
+    p.add_argument("--out", default=None, metavar="DIR", help="write track.jsonl and vehicle.json here")
+    p.add_argument("--track", default=None, metavar="FILE", help="the track file (default: DIR/track.jsonl)")
+    p.add_argument("--failsafe-timeout", type=nonneg_float, default=3.0, metavar="S",
+                   help="hold position after S wall seconds without a setpoint (ArduPilot GUID_TIMEOUT; 0 = off)")
+    p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
+                   help="mode numbering and HEARTBEAT.autopilot to pose as")
+    p.add_argument("--position-hz", type=nonneg_float, default=4.0,
+                   help="steady LOCAL_POSITION_NED rate in wall Hz, besides every TTI end (default 4)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..cli import CliError
+    from ..mav_endpoint import EndpointError
+    from vehicle_sim.runtime import Vehicle, VehicleConfig
+
+    sc = scenario_from_args(args)
+    scheme = sc.scheme(args.scheme)
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise CliError(f"--out: cannot create {out}: {e.strerror}") from None
+    track = args.track or (str(out / "track.jsonl") if out else None)
+    cfg = VehicleConfig(listen=args.listen, epoch=args.epoch, track=track,
+                        summary=str(out / "vehicle.json") if out else None,
+                        failsafe_timeout=args.failsafe_timeout or None, autopilot=args.autopilot,
+                        position_hz=args.position_hz)
+    try:
+        vehicle = Vehicle(sc, scheme, cfg)
+    except EndpointError as e:
+        raise CliError(f"--listen: {e}") from None
+    except OSError as e:
+        raise CliError(f"--track: cannot write {track}: {e.strerror}") from None
+
+    def stop(signum, frame):
+        vehicle.stop_requested = True
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    print(f"gsrc-mav vehicle: {args.autopilot} stub sysid 1 on {args.listen}, scheme {args.scheme} "
+          f"({scheme.queue} queue)", file=sys.stderr, flush=True)
+    vehicle.run()
+    return 0

@@ -1,0 +1,135 @@
+"""A small MAVLink-over-UDP endpoint for the BS and the vehicle stub, named with pymavlink connection strings.
+
+``udpin:HOST:PORT`` binds and replies to whichever peer sent to it last (the way an autopilot answers its GCS);
+``udpout:HOST:PORT`` sends to a fixed peer. Frames are parsed and packed with pymavlink's MAVLink 2 dialect, which
+also reads MAVLink 1; bytes that do not parse are counted and dropped, never raised. Every datagram is stamped with
+the wall time it was read, so a receiver can place it on the shared clock without the parse time.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import struct
+import sys
+import time
+from dataclasses import dataclass
+
+from . import mavlink_frames  # noqa: F401  (selects the MAVLink 2 dialect before pymavlink loads)
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+UDP_MAX = 65535
+# Linux SO_TIMESTAMPNS (not exported by Python's socket module): the kernel stamps each datagram on arrival, so the
+# reception time does not include however long our loop took to get round to reading it.
+_SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@qq")
+
+
+class EndpointError(ValueError):
+    """A connection string this endpoint cannot open."""
+
+
+@dataclass(frozen=True)
+class Address:
+    mode: str   # "udpin" or "udpout"
+    host: str
+    port: int
+
+
+def parse_address(text: str) -> Address:
+    """``udpin:127.0.0.1:14560`` -> Address; anything else is a one-line error."""
+    parts = text.split(":")
+    if len(parts) != 3 or parts[0] not in ("udpin", "udpout", "udp"):
+        raise EndpointError(f"expected udpin:HOST:PORT or udpout:HOST:PORT, got {text!r}")
+    mode = "udpin" if parts[0] == "udp" else parts[0]
+    try:
+        port = int(parts[2])
+    except ValueError:
+        raise EndpointError(f"bad port in {text!r}") from None
+    if not 0 < port < 65536:
+        raise EndpointError(f"port out of range in {text!r}")
+    return Address(mode, parts[1] or "127.0.0.1", port)
+
+
+class MavEndpoint:
+    """One UDP socket speaking MAVLink as (source_system, source_component)."""
+
+    def __init__(self, address: str, source_system: int, source_component: int):
+        self.address = parse_address(address)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.peer: tuple[str, int] | None = None
+        try:
+            if self.address.mode == "udpin":
+                self.sock.bind((self.address.host, self.address.port))
+            else:
+                self.peer = (socket.gethostbyname(self.address.host), self.address.port)
+        except OSError as e:
+            self.sock.close()
+            raise EndpointError(f"cannot open {address}: {e.strerror}") from None
+        self.kernel_stamps = False
+        if sys.platform.startswith("linux"):
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self.kernel_stamps = True
+            except OSError:
+                pass
+        self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self.mav.robust_parsing = True  # garbage becomes MAVLink_bad_data, which we count and drop
+        self.bad_frames = 0
+        self.frames_in = 0
+        self.frames_out = 0
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def send(self, msg) -> bytes | None:
+        """Pack and send ``msg``; returns the bytes, or None while a udpin endpoint has heard from no one."""
+        if self.peer is None:
+            return None
+        buf = msg.pack(self.mav)
+        try:
+            self.sock.sendto(buf, self.peer)
+            self.frames_out += 1
+        except OSError:
+            return None  # a peer that went away (ECONNREFUSED) is not our failure
+        return buf
+
+    def wait(self, wall_deadline: float) -> bool:
+        """Block until a datagram is readable or the wall clock reaches ``wall_deadline``; True if readable."""
+        timeout = max(0.0, wall_deadline - time.time())
+        r, _, _ = select.select([self.sock], [], [], timeout)
+        return bool(r)
+
+    def receive(self) -> list[tuple[float, object]]:
+        """All frames of the datagrams waiting now, each with the wall time its datagram was read."""
+        out = []
+        while True:
+            try:
+                data, anc, _, addr = self.sock.recvmsg(UDP_MAX, 64)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break  # e.g. ECONNREFUSED from an earlier send on loopback
+            stamp = time.time()
+            for level, kind, payload in anc:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
+                    sec, nsec = _TIMESPEC.unpack_from(payload)
+                    stamp = sec + nsec * 1e-9
+            if self.address.mode == "udpin":
+                self.peer = addr  # reply to whoever spoke last
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception:  # pymavlink raises on some malformed frames even when robust; count, drop
+                self.bad_frames += 1
+                continue
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.bad_frames += 1
+                    continue
+                self.frames_in += 1
+                out.append((stamp, m))
+        return out
+
+    def close(self) -> None:
+        self.sock.close()

@@ -1,0 +1,121 @@
+"""The action capability: arm/disarm, flight modes, takeoff and message requests, each answered with COMMAND_ACK
+the way ArduPilot (or PX4) answers its GCS."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from gsrc_mav.mavlink_frames import mavlink2 as m
+
+from .modes import Flavour
+
+ACCEPTED = m.MAV_RESULT_ACCEPTED
+DENIED = m.MAV_RESULT_DENIED
+UNSUPPORTED = m.MAV_RESULT_UNSUPPORTED
+FAILED = m.MAV_RESULT_FAILED
+
+# MAV_CMD_SET_MESSAGE_INTERVAL may change these streams' wall rates (Hz); others are refused.
+STREAMS = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_HEARTBEAT)
+# MAV_CMD_REQUEST_MESSAGE answers these once.
+REQUESTABLE = (m.MAVLINK_MSG_ID_AUTOPILOT_VERSION, m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_SYS_STATUS,
+               m.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+
+
+@dataclass
+class Outcome:
+    """What one command did: the ACK's result, and what the runtime must do next."""
+
+    command: int
+    result: int
+    send: list[int] = field(default_factory=list)       # message ids to send once now
+    interval: tuple[int, float] | None = None            # (message id, Hz; 0 stops it)
+    hold_reason: str | None = None                       # stop executing setpoints (disarm, mode change)
+
+
+class Action:
+    """Armed state and flight mode; validates every command before it changes anything."""
+
+    def __init__(self, flavour: Flavour):
+        self.flavour = flavour
+        self.armed = False
+        self.custom_mode = flavour.modes[flavour.initial_mode]
+        self.takeoff_altitude: float | None = None
+        self.acks = 0
+
+    @property
+    def mode_name(self) -> str:
+        return self.flavour.mode_name(self.custom_mode) or str(self.custom_mode)
+
+    @property
+    def offboard(self) -> bool:
+        """Velocity setpoints are obeyed only armed and in GUIDED (ArduPilot) / OFFBOARD (PX4)."""
+        return self.armed and self.mode_name == self.flavour.offboard_mode
+
+    def command_long(self, msg) -> Outcome:
+        cmd = msg.command
+        handler = {
+            m.MAV_CMD_COMPONENT_ARM_DISARM: self._arm,
+            m.MAV_CMD_DO_SET_MODE: self._set_mode_cmd,
+            m.MAV_CMD_NAV_TAKEOFF: self._takeoff,
+            m.MAV_CMD_REQUEST_MESSAGE: self._request_message,
+            m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._capabilities,
+            m.MAV_CMD_SET_MESSAGE_INTERVAL: self._interval,
+        }.get(cmd)
+        out = handler(msg) if handler else Outcome(cmd, UNSUPPORTED)
+        self.acks += 1
+        return out
+
+    def set_mode_message(self, msg) -> Outcome:
+        """The legacy SET_MODE message (pymavlink's set_mode); ArduPilot acks it with command = its message id."""
+        out = self._change_mode(m.MAVLINK_MSG_ID_SET_MODE, msg.base_mode, msg.custom_mode)
+        self.acks += 1
+        return out
+
+    # ---- handlers --------------------------------------------------------------------------------------
+    def _arm(self, msg) -> Outcome:
+        cmd = m.MAV_CMD_COMPONENT_ARM_DISARM
+        if msg.param1 == 1.0:
+            self.armed = True
+            return Outcome(cmd, ACCEPTED)
+        if msg.param1 == 0.0:
+            was = self.armed
+            self.armed = False
+            return Outcome(cmd, ACCEPTED, hold_reason="disarm" if was else None)
+        return Outcome(cmd, DENIED)
+
+    def _set_mode_cmd(self, msg) -> Outcome:
+        return self._change_mode(m.MAV_CMD_DO_SET_MODE, int(msg.param1), int(msg.param2))
+
+    def _change_mode(self, command: int, base_mode: int, custom_mode: int) -> Outcome:
+        if not base_mode & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return Outcome(command, UNSUPPORTED)   # only custom (autopilot) modes are modelled
+        if self.flavour.mode_name(custom_mode) is None:
+            return Outcome(command, DENIED)
+        leaving = self.offboard and self.flavour.mode_name(custom_mode) != self.flavour.offboard_mode
+        self.custom_mode = custom_mode
+        return Outcome(command, ACCEPTED, hold_reason="mode_change" if leaving else None)
+
+    def _takeoff(self, msg) -> Outcome:
+        # ArduPilot refuses a takeoff unless armed in GUIDED. The stub starts airborne at p_0 (the paper's start),
+        # so an accepted takeoff records the altitude and does not climb (issue 5 deepens this).
+        if not self.offboard:
+            return Outcome(m.MAV_CMD_NAV_TAKEOFF, FAILED)
+        self.takeoff_altitude = float(msg.param7)
+        return Outcome(m.MAV_CMD_NAV_TAKEOFF, ACCEPTED)
+
+    def _request_message(self, msg) -> Outcome:
+        mid = int(msg.param1)
+        if mid not in REQUESTABLE:
+            return Outcome(m.MAV_CMD_REQUEST_MESSAGE, UNSUPPORTED)
+        return Outcome(m.MAV_CMD_REQUEST_MESSAGE, ACCEPTED, send=[mid])
+
+    def _capabilities(self, msg) -> Outcome:
+        return Outcome(m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, ACCEPTED,
+                       send=[m.MAVLINK_MSG_ID_AUTOPILOT_VERSION])
+
+    def _interval(self, msg) -> Outcome:
+        mid, us = int(msg.param1), float(msg.param2)
+        if mid not in STREAMS or us < -1:
+            return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, UNSUPPORTED)
+        hz = 0.0 if us < 0 else (1e6 / us if us > 0 else -1.0)   # 0 us = the default rate, -1 = stop
+        return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, ACCEPTED, interval=(mid, hz))

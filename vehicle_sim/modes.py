@@ -1,0 +1,43 @@
+"""Flight-mode numbering of the two autopilots the stub can pose as (HEARTBEAT.custom_mode, MAV_CMD_DO_SET_MODE)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from gsrc_mav.mavlink_frames import mavlink2
+
+
+def _px4(main: int, sub: int = 0) -> int:
+    # PX4 packs custom_mode as {uint16 reserved, uint8 main_mode, uint8 sub_mode}, little-endian.
+    return (main << 16) | (sub << 24)
+
+
+@dataclass(frozen=True)
+class Flavour:
+    name: str
+    autopilot: int                  # MAV_AUTOPILOT_*
+    modes: dict[str, int]           # mode name -> custom_mode
+    offboard_mode: str              # the mode in which velocity setpoints are obeyed
+    initial_mode: str
+
+    def mode_name(self, custom_mode: int) -> str | None:
+        for name, number in self.modes.items():
+            if number == custom_mode:
+                return name
+        return None
+
+
+ARDUPILOT = Flavour(
+    "ardupilot", mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+    # ArduCopter's mode numbers (a subset): GUIDED = 4 is the one that takes SET_POSITION_TARGET_*.
+    {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9,
+     "BRAKE": 17},
+    offboard_mode="GUIDED", initial_mode="STABILIZE")
+
+PX4 = Flavour(
+    "px4", mavlink2.MAV_AUTOPILOT_PX4,
+    {"MANUAL": _px4(1), "ALTCTL": _px4(2), "POSCTL": _px4(3), "AUTO.LOITER": _px4(4, 3), "AUTO.RTL": _px4(4, 5),
+     "AUTO.LAND": _px4(4, 6), "AUTO.TAKEOFF": _px4(4, 2), "OFFBOARD": _px4(6), "STABILIZED": _px4(7)},
+    offboard_mode="OFFBOARD", initial_mode="POSCTL")
+
+FLAVOURS = {f.name: f for f in (ARDUPILOT, PX4)}

@@ -1,0 +1,130 @@
+"""Offboard control: velocity setpoints become commands in the scheme's receiver queue, which the model's
+:class:`~gsrc_mav.kinematics.Uav` executes on the shared clock; a failsafe holds position after a silence.
+
+Nothing here knows of sockets or wall time: the runtime passes emulated times, as the simulator does, so the
+queue (Alg. 4) and the kinematics are the very objects the simulator drives.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gsrc_mav.kinematics import Uav
+from gsrc_mav.queues import TIME_EPS, Command, make_queue
+from gsrc_mav.scenario import Scenario, SchemeSpec
+
+from .track import TrackWriter, _num
+
+
+class Offboard:
+    """The receiver side of one scheme: queue (latest or vaqom) x kinematics, with a logged track."""
+
+    def __init__(self, sc: Scenario, scheme: SchemeSpec, p0, track: TrackWriter | None = None,
+                 failsafe_after: float | None = None):
+        self.tti = sc.timing.tti
+        self.n_tti = sc.timing.n_tti
+        self.uav = Uav(p0, make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget))
+        self.track = track or TrackWriter(None)
+        self.failsafe_after = failsafe_after   # emulated seconds of silence, or None for no failsafe
+        self.failsafe_active = False
+        self.last_setpoint_t: float | None = None
+        self._seen_t_gen: set[float] = set()
+        self.accepted = 0
+        self.duplicates = 0
+        self.failsafes = 0
+        self._logged = 0
+        self._record("start")
+
+    # ---- what the runtime calls ------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return self.uav.t
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.uav.p
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.uav.velocity
+
+    def advance(self, t: float) -> None:
+        """Fly to ``t``; each spent budget on the way is its own breakpoint in the track."""
+        uav = self.uav
+        while True:
+            head = uav.queue.head
+            if head is None or uav.t + head.remaining >= t - TIME_EPS:
+                break
+            before = (head, head.remaining)
+            uav.advance(uav.t + head.remaining)   # the head spends here; the queue re-ranks
+            self._record("spent")
+            if uav.queue.head is before[0] and head.remaining == before[1]:
+                break  # no progress (cannot happen with a positive budget); never spin
+        if t > uav.t:
+            uav.advance(t)
+
+    def tti_start(self, t: float) -> None:
+        """t_{i-1}: VA-QOM re-ranks (Alg. 4); the latest queue ignores it."""
+        t = max(t, self.uav.t)
+        self.advance(t)
+        self.uav.tti_start(t)
+        self._record("tti_start", tti=int(round(t / self.tti)) + 1)
+
+    def setpoint(self, velocity, t_gen: float, t: float, **info) -> bool:
+        """A decoded C&C (paper-frame velocity, generated at ``t_gen``) arrives at ``t``. Returns False for a
+        later copy of a command already received: the UAV keeps only the earliest copy (Alg. 3)."""
+        if t_gen in self._seen_t_gen:
+            self.duplicates += 1
+            return False
+        self._seen_t_gen.add(t_gen)
+        t = max(t, self.uav.t)
+        self.advance(t)
+        self.failsafe_active = False
+        self.last_setpoint_t = t
+        cmd = Command(int(round(t_gen / self.tti)) + 1, t_gen, np.asarray(velocity, dtype=float))
+        self.uav.receive(cmd, t)
+        self.accepted += 1
+        self._record("arrival", i=cmd.i, t_gen=t_gen, **info)
+        return True
+
+    def failsafe_due(self) -> float | None:
+        """The emulated time at which silence triggers the failsafe, or None."""
+        if self.failsafe_after is None or self.failsafe_active or self.last_setpoint_t is None:
+            return None
+        return self.last_setpoint_t + self.failsafe_after
+
+    def failsafe(self, t: float) -> None:
+        """Hold position: the queue is emptied, so the UAV hovers until the next setpoint (ArduPilot GUID_TIMEOUT)."""
+        self.advance(max(t, self.uav.t))
+        self.uav.queue.entries.clear()
+        self.failsafe_active = True
+        self.failsafes += 1
+        self._record("failsafe")
+
+    def hold(self, t: float, reason: str) -> None:
+        """Disarm or a mode change away from offboard: stop executing, keep the queue empty."""
+        self.advance(max(t, self.uav.t))
+        self.uav.queue.entries.clear()
+        self._record(reason)
+
+    def mark(self, t: float, event: str, **info) -> None:
+        """A breakpoint for a report (a TTI end, telemetry)."""
+        self.advance(max(t, self.uav.t))
+        self._record(event, **info)
+
+    # ---- the track ------------------------------------------------------------------------------------
+    def _record(self, event: str, **info) -> None:
+        uav = self.uav
+        times, points = uav.track.times, uav.track.points
+        # Breakpoints the Uav made inside one call (none expected after advance()'s stepping) are written too.
+        for k in range(self._logged + 1, len(times) - 1):
+            self.track.write({"t": times[k], "event": "move", "p": [float(x) for x in points[k]]})
+        self._logged = len(times) - 1
+        head = uav.queue.head
+        rec = {"t": uav.t, "event": event, "p": [float(x) for x in uav.p], "v": [float(x) for x in uav.velocity],
+               "cmd": head.command.i if head else None}
+        if head is not None:
+            rec.update(aoi=head.aoi, voi=head.voi, si=head.si)
+        rec["queue"] = [[e.command.i, e.aoi, e.voi, e.si, _num(e.remaining)] for e in uav.queue.entries]
+        rec.update(info)
+        self.track.write(rec)
