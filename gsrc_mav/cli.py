@@ -15,6 +15,7 @@ COMMAND_MODULES = [
     "gsrc_mav.commands.simulate",
     "gsrc_mav.commands.channel",
     "gsrc_mav.commands.bench",
+    "gsrc_mav.commands.proxy",
 ]
 
 

@@ -1,0 +1,126 @@
+"""MAVLink framing at wire speed: find frames in a datagram or stream, classify and validate them.
+
+pymavlink's full parser decodes every payload into a message object, which costs far more than forwarding the
+frame. The proxy only needs each frame's extent, message id and validity, so it reads the header itself and checks
+the CRC with pymavlink's own CRC-16/MCRF4XX and the dialect's CRC_EXTRA table. What it accepts and rejects is the
+same as pymavlink's robust parser (``tests/test_proxy_frames.py`` checks that on a mix of good and bad frames):
+
+- a frame starts with 0xFE (MAVLink 1) or 0xFD (MAVLink 2); other bytes up to the next magic are one bad run;
+- a MAVLink 2 frame with an incompatibility flag other than SIGNED is rejected, and its bytes are skipped;
+- a frame of a message id the dialect knows is accepted only if its CRC (with CRC_EXTRA) matches;
+- a frame of an unknown message id is accepted without a CRC check (pymavlink returns it as ``MAVLink_unknown``),
+  so messages of other dialects pass through the link;
+- a signature is not checked (the proxy holds no key; the receiver checks it on the unchanged bytes).
+
+Only C&C frames and LOCAL_POSITION_NED are decoded, with pymavlink (:func:`decode`).
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import ardupilotmega as dialect  # noqa: E402  (mavutil's default dialect)
+from pymavlink.generator.mavcrc import x25crc  # noqa: E402
+
+MAGIC_V1 = 0xFE
+MAGIC_V2 = 0xFD
+HEADER_V1 = 6
+HEADER_V2 = 10
+SIGNATURE_LEN = 13
+IFLAG_SIGNED = 0x01
+
+CRC_EXTRA: dict[int, int] = {msgid: cls.crc_extra for msgid, cls in dialect.mavlink_map.items()}
+MSG_ID = {cls.msgname: msgid for msgid, cls in dialect.mavlink_map.items()}
+
+_UINT16 = struct.Struct("<H")
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One valid frame: its bytes in the buffer are ``buf[start:end]``."""
+
+    start: int
+    end: int
+    msgid: int
+    v2: bool
+    signed: bool
+
+
+def msgid_of(name: str) -> int:
+    """The message id of a MAVLink message name (e.g. SET_POSITION_TARGET_LOCAL_NED); ValueError if unknown."""
+    try:
+        return MSG_ID[name.strip().upper()]
+    except KeyError:
+        raise ValueError(f"unknown MAVLink message {name!r}") from None
+
+
+def _crc_ok(buf, start: int, crc_end: int, extra: int) -> bool:
+    crc = x25crc(bytes(buf[start + 1:crc_end]))
+    crc.accumulate(bytes((extra,)))
+    return crc.crc == _UINT16.unpack_from(buf, crc_end)[0]
+
+
+def scan(buf, stream: bool = False) -> tuple[list[Frame], int, int]:
+    """Split ``buf`` into valid frames.
+
+    Returns (frames, bad, consumed): ``bad`` counts rejected frames and runs of stray bytes; ``consumed`` is how far
+    the buffer was used. With ``stream`` (TCP), a frame cut off at the end is left unconsumed for the next read;
+    without it (a UDP datagram), a cut-off frame is one more bad run.
+    """
+    frames: list[Frame] = []
+    bad = 0
+    n = len(buf)
+    i = 0
+    while i < n:
+        magic = buf[i]
+        if magic != MAGIC_V2 and magic != MAGIC_V1:
+            j = i + 1
+            while j < n and buf[j] != MAGIC_V2 and buf[j] != MAGIC_V1:
+                j += 1
+            bad += 1
+            i = j
+            continue
+        if n - i < 3:
+            break
+        length = buf[i + 1]
+        if magic == MAGIC_V2:
+            flags = buf[i + 2]
+            header = HEADER_V2
+            total = HEADER_V2 + length + 2 + (SIGNATURE_LEN if flags & IFLAG_SIGNED else 0)
+        else:
+            flags = 0
+            header = HEADER_V1
+            total = HEADER_V1 + length + 2
+        end = i + total
+        if end > n:
+            break
+        if flags & ~IFLAG_SIGNED:
+            bad += 1
+            i = end
+            continue
+        if magic == MAGIC_V2:
+            msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+        else:
+            msgid = buf[i + 5]
+        extra = CRC_EXTRA.get(msgid)
+        if extra is not None and not _crc_ok(buf, i, i + header + length, extra):
+            bad += 1
+        else:
+            frames.append(Frame(i, end, msgid, magic == MAGIC_V2, bool(flags & IFLAG_SIGNED)))
+        i = end
+    if i < n and not stream:
+        bad += 1          # a frame cut off at the end of a datagram
+        i = n
+    return frames, bad, i
+
+
+_decoder = dialect.MAVLink(None)
+
+
+def decode(frame_bytes: bytes):
+    """Decode one valid frame with pymavlink (C&C and LOCAL_POSITION_NED only; the rest is never decoded)."""
+    return _decoder.decode(bytearray(frame_bytes))

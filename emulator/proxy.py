@@ -1,0 +1,432 @@
+"""The link-emulating proxy: a GCS side, a vehicle side, and the emulated C&C downlink between them.
+
+One thread runs everything: it waits on both sockets with ``select`` (microsecond timeouts, unlike epoll's whole
+milliseconds), wakes ``spin`` seconds before the next repetition draw or release, and polls the sockets without
+blocking until that moment, so a release goes out within a few microseconds of its time while traffic keeps flowing.
+A single thread also keeps the GIL out of the timing (a spinning release thread would hold it against the
+forwarder for a whole switch interval).
+
+- GCS -> vehicle: C&C frames (by message id) enter :class:`~emulator.link.CcLink`; all else is forwarded at once.
+- vehicle -> GCS: forwarded at once (the ideal uplink); LOCAL_POSITION_NED also updates the UAV position the
+  channel is evaluated at.
+- Malformed frames are counted per side and dropped; the valid frames of the same datagram still go through.
+- RADIO_STATUS goes to the GCS side ``radio_status_hz`` times a second.
+- A JSONL trace line per C&C (written when its fate is known, flushed), ``.tlog`` files per side, a summary JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import select
+import signal
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gsrc_mav.channel import A2GChannel
+from gsrc_mav.clock import SharedClock
+from gsrc_mav.mavlink_frames import ned_to_paper
+from gsrc_mav.scenario import Scenario
+
+from . import frames as fr
+from .endpoints import Endpoint
+from .link import CcCommand, CcLink, PositionTracker, percentiles_us
+
+DEFAULT_CC_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")
+LOCAL_POSITION_NED = fr.MSG_ID["LOCAL_POSITION_NED"]
+RADIO_SYSID = 51      # SiK radios report RADIO_STATUS as system '3' (51), component 'D' (68)
+RADIO_COMPID = 68     # MAV_COMP_ID_TELEMETRY_RADIO
+UINT8_MAX = 255
+UINT16_MAX = 65535
+_TLOG_STAMP = struct.Struct(">Q")
+
+
+def rssi_from_snr_db(snr_db: float | None, noise_dbm: float) -> int:
+    """RADIO_STATUS rssi on the SiK scale (dBm ~ rssi / 1.9 - 127) from an SNR: received power = SNR + noise.
+
+    0..254; 255 (UINT8_MAX) means unknown, as the message definition says.
+    """
+    if snr_db is None or not math.isfinite(snr_db):
+        return UINT8_MAX
+    return int(min(254, max(0, round((snr_db + noise_dbm + 127.0) * 1.9))))
+
+
+class Tlog:
+    """A pymavlink telemetry log: each frame preceded by its wall time in µs, 8 bytes big-endian."""
+
+    def __init__(self, path: Path):
+        self.f = open(path, "wb")
+
+    def write(self, wall: float, data, frames_in: list[fr.Frame] | None = None) -> None:
+        stamp = _TLOG_STAMP.pack(int(wall * 1e6))
+        if frames_in is None:
+            self.f.write(stamp + bytes(data))
+            return
+        for f in frames_in:
+            self.f.write(stamp + bytes(data[f.start:f.end]))
+
+    def close(self) -> None:
+        self.f.close()
+
+
+@dataclass
+class ProxyConfig:
+    scenario: Scenario
+    scheme: str
+    gcs: str = "udpin:127.0.0.1:14550"
+    vehicle: str = "udpout:127.0.0.1:14560"
+    seed: int = 0
+    epoch: float | None = None
+    trace: str | None = None
+    summary: str | None = None
+    tlog_dir: str | None = None
+    cc_types: tuple[str, ...] = DEFAULT_CC_TYPES
+    radio_status_hz: float = 1.0
+    max_inflight: int = 1024
+    spin: float = 300e-6          # wall seconds before a deadline at which the loop stops sleeping and polls
+    duration: float | None = None     # stop cleanly after this many wall seconds
+    stop_after: int | None = None     # stop cleanly once this many C&C frames are final (delivered or lost) ...
+    linger: float = 0.5               # ... and this many wall seconds more of forwarding have passed
+
+
+@dataclass
+class Counters:
+    frames_gcs_to_vehicle: int = 0
+    frames_vehicle_to_gcs: int = 0
+    bytes_gcs_to_vehicle: int = 0
+    bytes_vehicle_to_gcs: int = 0
+    malformed_gcs: int = 0
+    malformed_vehicle: int = 0
+    radio_status_sent: int = 0
+    position_reports: int = 0
+    position_decode_errors: int = 0
+    cc_decode_errors: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+class Proxy:
+    def __init__(self, cfg: ProxyConfig, clock_fn=time.time):
+        sc = cfg.scenario
+        self.cfg = cfg
+        self.now = clock_fn
+        scheme = sc.scheme(cfg.scheme)
+        self.k_max = sc.k_max_of(scheme)
+        self.t_rep = sc.link.t_rep
+        self.cc_ids = frozenset(fr.msgid_of(name) for name in cfg.cc_types)
+        self.positions = PositionTracker(sc.trajectory.p0)
+        clock = SharedClock(cfg.epoch, sc.emulation.time_scale) if cfg.epoch is not None else None
+        self.link = CcLink(A2GChannel(sc.channel), self.k_max, self.t_rep, sc.timing.tti, cfg.seed,
+                           self.positions, clock, cfg.max_inflight, on_final=self._on_final)
+        self.counters = Counters()
+        self.stop_reason: str | None = None
+        self.partial = False
+        self.gcs: Endpoint | None = None
+        self.vehicle: Endpoint | None = None
+        self._trace = None
+        self._tlogs: dict[str, Tlog] = {}
+        self._radio_mav = fr.dialect.MAVLink(None, srcSystem=RADIO_SYSID, srcComponent=RADIO_COMPID)
+        self._final_count = 0
+        self._wall_start = None
+
+    @property
+    def clock(self) -> SharedClock | None:
+        return self.link.clock
+
+    # ---- set-up and tear-down ---------------------------------------------------------------------
+    def open(self) -> None:
+        """Open both sides and the output files (separate from ``run`` so a caller can report readiness)."""
+        self.gcs = Endpoint(self.cfg.gcs)
+        self.vehicle = Endpoint(self.cfg.vehicle)
+        if self.cfg.trace:
+            Path(self.cfg.trace).parent.mkdir(parents=True, exist_ok=True)
+            self._trace = open(self.cfg.trace, "w")
+        if self.cfg.tlog_dir:
+            d = Path(self.cfg.tlog_dir)
+            d.mkdir(parents=True, exist_ok=True)
+            self._tlogs = {"gcs": Tlog(d / "proxy-gcs.tlog"), "vehicle": Tlog(d / "proxy-vehicle.tlog")}
+
+    def close(self) -> dict:
+        """Write the trace lines of commands still in flight, the summary; close everything. Returns the summary."""
+        for cmd in self.link.pending():
+            self._write_trace(cmd)
+        summary = self.summary()
+        if self._trace is not None:
+            self._trace.close()
+            self._trace = None
+        for t in self._tlogs.values():
+            t.close()
+        self._tlogs = {}
+        for ep in (self.gcs, self.vehicle):
+            if ep is not None:
+                ep.close()
+        if self.cfg.summary:
+            Path(self.cfg.summary).parent.mkdir(parents=True, exist_ok=True)
+            from gsrc_mav.commands.common import dump_json
+
+            tmp = Path(self.cfg.summary + ".tmp")
+            tmp.write_text(dump_json(summary) + "\n")
+            os.replace(tmp, self.cfg.summary)
+        return summary
+
+    def request_stop(self, reason: str, partial: bool = True) -> None:
+        self.partial = self.partial or partial
+        self.stop_reason = self.stop_reason or reason
+
+    def install_signal_handlers(self) -> None:
+        def handler(signum, _frame):
+            self.request_stop(signal.Signals(signum).name, partial=True)
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+    # ---- the loop ---------------------------------------------------------------------------------
+    def run(self) -> None:
+        now = self.now
+        gcs, veh, link = self.gcs, self.vehicle, self.link
+        cfg = self.cfg
+        spin = cfg.spin
+        period = 1.0 / cfg.radio_status_hz if cfg.radio_status_hz > 0 else math.inf
+        self._wall_start = start = now()
+        next_radio = start + period
+        next_flush = start + 1.0
+        end = start + cfg.duration if cfg.duration else math.inf
+        linger_until = math.inf
+        while self.stop_reason is None:
+            fds = [gcs.fileno(), veh.fileno()]
+            t = now()
+            wake = min(next_radio, next_flush, end, linger_until)
+            deadline = link.next_deadline()
+            if deadline is not None and deadline < wake:
+                wake = deadline
+            timeout = min(wake - t - spin, 0.1)
+            # Sleep in select until ``spin`` before the next deadline, then poll (timeout 0) until it comes.
+            readable, _, _ = select.select(fds, [], [], timeout if timeout > 0 else 0)
+            if readable:
+                if fds[0] in readable:
+                    self._from_gcs()
+                if fds[1] in readable:
+                    self._from_vehicle()
+            if deadline is not None:
+                self._release_due()
+            t = now()
+            if t >= next_radio:
+                self._radio_status(t)
+                next_radio += period * max(1, math.floor((t - next_radio) / period) + 1)
+            if t >= next_flush:
+                for tl in self._tlogs.values():
+                    tl.f.flush()
+                next_flush = t + 1.0
+            if t >= end:
+                self.request_stop("duration", partial=False)
+            if cfg.stop_after is not None and linger_until == math.inf and self._final_count >= cfg.stop_after:
+                linger_until = t + cfg.linger
+            if t >= linger_until:
+                self.request_stop("stop_after", partial=False)
+
+    def _release_due(self) -> None:
+        link = self.link
+        deadline = link.next_deadline()
+        if deadline is None or deadline > self.now():
+            return
+        veh = self.vehicle
+        tlog = self._tlogs.get("vehicle")
+        for cmd in link.due(self.now()):
+            ok = veh.send(cmd.data)
+            t = self.now()
+            if ok:
+                link.released(cmd, t)
+                self.counters.frames_gcs_to_vehicle += 1
+                self.counters.bytes_gcs_to_vehicle += len(cmd.data)
+                if tlog is not None:
+                    tlog.write(t, cmd.data)
+            else:
+                # The vehicle side could not take it (no peer yet, or a send error): the command is lost there.
+                link.lost += 1
+                link._finish(cmd)
+
+    def _from_gcs(self) -> None:
+        c = self.counters
+        veh = self.vehicle
+        cc_ids = self.cc_ids
+        tlog_in = self._tlogs.get("gcs")
+        tlog_out = self._tlogs.get("vehicle")
+        release_check = self.link.next_deadline
+        for data in self.gcs.recv():
+            found, bad, _ = fr.scan(data)
+            if bad:
+                c.malformed_gcs += bad
+            t = self.now()
+            if tlog_in is not None:
+                tlog_in.write(t, data, found)
+            if not bad and not any(f.msgid in cc_ids for f in found):
+                if found and veh.send(data):      # the fast path: the datagram, unchanged
+                    c.frames_gcs_to_vehicle += len(found)
+                    c.bytes_gcs_to_vehicle += len(data)
+                    if tlog_out is not None:
+                        tlog_out.write(t, data, found)
+            else:
+                passing = []
+                for f in found:
+                    if f.msgid in cc_ids:
+                        self._submit_cc(data[f.start:f.end], f.msgid, t)
+                    else:
+                        passing.append(f)
+                if passing:
+                    out = b"".join(data[f.start:f.end] for f in passing)
+                    if veh.send(out):
+                        c.frames_gcs_to_vehicle += len(passing)
+                        c.bytes_gcs_to_vehicle += len(out)
+                        if tlog_out is not None:
+                            tlog_out.write(t, data, passing)
+            # A burst must not hold back a release that has come due.
+            dl = release_check()
+            if dl is not None and dl <= self.now():
+                self._release_due()
+
+    def _submit_cc(self, frame: bytes, msgid: int, wall: float) -> None:
+        try:
+            msg = fr.decode(frame)
+            time_boot_ms = int(msg.time_boot_ms)
+        except Exception:
+            self.counters.cc_decode_errors += 1
+            return
+        link = self.link
+        if link.clock is None:
+            # No --epoch: the first C&C fixes it, epoch = wall_now - time_boot_ms / 1000 (DESIGN.md §2).
+            link.clock = SharedClock(wall - time_boot_ms / 1000.0, self.cfg.scenario.emulation.time_scale)
+        link.submit(frame, msgid, time_boot_ms, wall)
+        dl = link.next_deadline()
+        if dl is not None and dl <= self.now():
+            self._release_due()     # repetition 1 is due at t_gen, which has passed: draw it now
+
+    def _from_vehicle(self) -> None:
+        c = self.counters
+        gcs = self.gcs
+        tlog_in = self._tlogs.get("vehicle")
+        tlog_out = self._tlogs.get("gcs")
+        for data in self.vehicle.recv():
+            found, bad, _ = fr.scan(data)
+            if bad:
+                c.malformed_vehicle += bad
+            t = self.now()
+            if tlog_in is not None:
+                tlog_in.write(t, data, found)
+            for f in found:
+                if f.msgid == LOCAL_POSITION_NED:
+                    self._position(data[f.start:f.end], t)
+            if not found:
+                continue
+            out = data if not bad else b"".join(data[f.start:f.end] for f in found)
+            if gcs.send(out):
+                c.frames_vehicle_to_gcs += len(found)
+                c.bytes_vehicle_to_gcs += len(out)
+                if tlog_out is not None:
+                    tlog_out.write(t, data, found)
+            dl = self.link.next_deadline()
+            if dl is not None and dl <= self.now():
+                self._release_due()
+
+    def _position(self, frame: bytes, wall: float) -> None:
+        try:
+            m = fr.decode(frame)
+            p = ned_to_paper((m.x, m.y, m.z))
+            v = ned_to_paper((m.vx, m.vy, m.vz))
+        except Exception:
+            self.counters.position_decode_errors += 1
+            return
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            self.counters.position_decode_errors += 1
+            return
+        self.positions.update(p, v, wall)
+        self.counters.position_reports += 1
+
+    def _radio_status(self, wall: float) -> None:
+        link = self.link
+        rssi = rssi_from_snr_db(link.mean_recent_snr_db(wall), self.cfg.scenario.channel.noise_dbm)
+        noise = rssi_from_snr_db(0.0, self.cfg.scenario.channel.noise_dbm)
+        txbuf = int(round(100 * (1 - len(link.inflight) / link.max_inflight)))
+        # The A2G channel is taken as reciprocal, so the local and remote radio see the same signal.
+        msg = self._radio_mav.radio_status_encode(rssi, rssi, txbuf, noise, noise,
+                                                  min(link.lost, UINT16_MAX),
+                                                  min(link.repetitions_beyond_first, UINT16_MAX))
+        data = msg.pack(self._radio_mav)
+        self._radio_mav.seq = (self._radio_mav.seq + 1) % 256
+        if self.gcs.send(data):
+            self.counters.radio_status_sent += 1
+            tl = self._tlogs.get("gcs")
+            if tl is not None:
+                tl.write(wall, data)
+
+    # ---- output -----------------------------------------------------------------------------------
+    def _on_final(self, cmd: CcCommand) -> None:
+        self._final_count += 1
+        self._write_trace(cmd)
+
+    def _write_trace(self, cmd: CcCommand) -> None:
+        if self._trace is None:
+            return
+        from gsrc_mav.commands.common import dump_json
+
+        self._trace.write(dump_json(cmd.record(self.clock)) + "\n")
+        self._trace.flush()
+
+    def summary(self) -> dict:
+        link, c = self.link, self.counters
+        scale = self.cfg.scenario.emulation.time_scale
+        final = link.delivered + link.lost
+        return {
+            "partial": bool(self.partial),
+            "stopped_by": self.stop_reason,
+            "scheme": self.cfg.scheme,
+            "k_max": self.k_max,
+            "t_rep": self.t_rep,
+            "time_scale": scale,
+            "epoch": self.clock.epoch if self.clock is not None else None,
+            "seed": self.cfg.seed,
+            "gcs": self.cfg.gcs,
+            "vehicle": self.cfg.vehicle,
+            "cc_types": list(self.cfg.cc_types),
+            "wall_duration_s": (self.now() - self._wall_start) if self._wall_start else 0.0,
+            "frames_gcs_to_vehicle": c.frames_gcs_to_vehicle,
+            "frames_vehicle_to_gcs": c.frames_vehicle_to_gcs,
+            "bytes_gcs_to_vehicle": c.bytes_gcs_to_vehicle,
+            "bytes_vehicle_to_gcs": c.bytes_vehicle_to_gcs,
+            "cc_received": link.received,
+            "cc_delivered": link.delivered,
+            "cc_lost": link.lost,
+            "cc_pending": len(link.inflight),
+            "repetitions": link.transmissions,
+            "repetitions_beyond_first": link.repetitions_beyond_first,
+            "avg_transmissions": link.transmissions / link.received if link.received else None,
+            "loss_rate": link.lost / final if final else None,
+            "malformed_dropped_gcs": c.malformed_gcs,
+            "malformed_dropped_vehicle": c.malformed_vehicle,
+            "cc_decode_errors": c.cc_decode_errors,
+            "queue_drops": link.queue_drops,
+            "send_errors": (self.gcs.send_errors if self.gcs else 0) + (self.vehicle.send_errors if self.vehicle else 0),
+            "position_reports": c.position_reports,
+            "radio_status_sent": c.radio_status_sent,
+            "release_error_wall_us": percentiles_us(link.release_errors_wall),
+            "release_error_us": percentiles_us(link.release_errors_wall, scale),
+        }
+
+
+def run_proxy(cfg: ProxyConfig, ready=None, signals: bool = True) -> dict:
+    """Open, run until stopped, close; returns the summary. ``ready(proxy)`` is called once both sides are open."""
+    proxy = Proxy(cfg)
+    proxy.open()
+    try:
+        if signals:
+            proxy.install_signal_handlers()
+        if ready is not None:
+            ready(proxy)
+        proxy.run()
+    except KeyboardInterrupt:
+        proxy.request_stop("SIGINT", partial=True)
+    finally:
+        summary = proxy.close()
+    return summary
