@@ -1,0 +1,126 @@
+"""The proxy's own frame scanner accepts and rejects exactly what pymavlink's robust parser does."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+from emulator import frames as fr
+from gsrc_mav.mavlink_frames import cc_message
+
+dialect = fr.dialect
+
+
+def _mav(sysid=1, compid=1, signed=False):
+    mav = dialect.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    if signed:
+        mav.signing.secret_key = bytes(range(32))
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = 1234567
+    return mav
+
+
+def good_frames() -> list[bytes]:
+    """Valid frames of every shape: v1, v2, signed v2, C&C, zero-trimmed payloads, an unknown message id."""
+    m2, m1, ms = _mav(), _mav(2, 1), _mav(3, 1, signed=True)
+    hb = dialect.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3)
+    lpn = dialect.MAVLink_local_position_ned_message(1000, 1.5, -2.0, -20.0, 3000.0, 2000.0, 0.0)
+    out = [hb.pack(m2), hb.pack(m1, force_mavlink1=True), hb.pack(ms), lpn.pack(m2),
+           lpn.pack(m1, force_mavlink1=True), cc_message((3000.0, 2000.0, 0.0), 42).pack(m2),
+           cc_message((0.0, 0.0, 0.0), 0).pack(ms),   # zeros trimmed from the payload, then signed
+           dialect.MAVLink_command_ack_message(400, 0).pack(m2)]
+    # A MAVLink 2 frame of a message id the dialect does not know: pymavlink accepts it without a CRC check.
+    payload = b"\x01\x02\x03"
+    unknown = bytes([0xFD, len(payload), 0, 0, 7, 1, 1]) + (60001).to_bytes(3, "little") + payload + b"\xaa\xbb"
+    out.append(unknown)
+    return out
+
+
+def bad_frames(good: list[bytes]) -> list[bytes]:
+    hb = good[0]
+    crc = bytearray(hb)
+    crc[-1] ^= 0xFF                               # wrong CRC
+    payload = bytearray(hb)
+    payload[12] ^= 0x01                           # a payload bit flipped: CRC no longer matches
+    flags = bytearray(hb)
+    flags[2] = 0x02                               # an incompatibility flag this MAVLink does not know
+    v1crc = bytearray(good[1])
+    v1crc[-2] ^= 0x10
+    return [bytes(crc), bytes(payload), bytes(flags), bytes(v1crc), b"\x00\x11garbage\x22"]
+
+
+def pymavlink_accepts(datagram: bytes) -> list[bytes]:
+    """What a fresh pymavlink parser (robust parsing, as mavutil sets it) returns as messages for one datagram."""
+    mav = dialect.MAVLink(None)
+    mav.robust_parsing = True
+    msgs = mav.parse_buffer(datagram) or []
+    return [bytes(m.get_msgbuf()) for m in msgs if not isinstance(m, dialect.MAVLink_bad_data)]
+
+
+def ours_accepts(datagram: bytes) -> list[bytes]:
+    found, _, _ = fr.scan(datagram)
+    return [datagram[f.start:f.end] for f in found]
+
+
+def test_scanner_finds_each_good_frame_with_its_id_and_version():
+    good = good_frames()
+    found, bad, consumed = fr.scan(b"".join(good))
+    assert bad == 0 and consumed == sum(map(len, good))
+    assert [f.msgid for f in found] == [0, 0, 0, 32, 32, 84, 84, 77, 60001]
+    assert [f.v2 for f in found] == [True, False, True, True, False, True, True, True, True]
+    assert [f.signed for f in found] == [False, False, True, False, False, False, True, False, False]
+
+
+@pytest.mark.parametrize("i", range(5))
+def test_each_bad_frame_is_rejected_like_pymavlink(i):
+    good = good_frames()
+    bad = bad_frames(good)[i]
+    datagram = good[0] + bad + good[3]
+    found, n_bad, _ = fr.scan(datagram)
+    assert n_bad == 1
+    assert ours_accepts(datagram) == pymavlink_accepts(datagram) == [good[0], good[3]]
+
+
+def test_cut_off_frame_is_bad_in_a_datagram_and_waits_in_a_stream():
+    hb = good_frames()[0]
+    data = hb + hb[:7]
+    assert fr.scan(data) [1:] == (1, len(data))
+    found, bad, consumed = fr.scan(data, stream=True)
+    assert len(found) == 1 and bad == 0 and consumed == len(hb)
+
+
+def test_accepts_the_same_frames_as_pymavlink_on_a_fuzzed_mix():
+    """500 datagrams of good and bad frames, with random byte flips, truncations and garbage."""
+    rng = np.random.default_rng(20240601)
+    good = good_frames()
+    pool = good + bad_frames(good)
+    mismatches = 0
+    accepted_total = 0
+    for _ in range(500):
+        parts = [pool[j] for j in rng.integers(0, len(pool), size=rng.integers(1, 5))]
+        data = bytearray(b"".join(parts))
+        for _ in range(rng.integers(0, 3)):
+            data[rng.integers(0, len(data))] = int(rng.integers(0, 256))
+        if rng.random() < 0.2:
+            data = data[: rng.integers(1, len(data) + 1)]
+        data = bytes(data)
+        ours, theirs = ours_accepts(data), pymavlink_accepts(data)
+        accepted_total += len(theirs)
+        mismatches += ours != theirs
+    assert mismatches == 0
+    assert accepted_total > 300      # the mix keeps plenty of valid frames, so the comparison means something
+
+
+def test_decode_reads_time_boot_ms_of_a_cc_frame():
+    data = cc_message((1000.0, -2000.0, 0.0), 123456).pack(_mav())
+    m = fr.decode(data)
+    assert m.time_boot_ms == 123456 and m.vx == 1000.0 and m.vy == -2000.0
+    assert struct.unpack_from("<I", data, 10)[0] == 123456   # the first payload field on the wire
+
+
+def test_msgid_of_names():
+    assert fr.msgid_of("set_position_target_local_ned") == 84
+    with pytest.raises(ValueError):
+        fr.msgid_of("NO_SUCH_MESSAGE")

@@ -1,0 +1,168 @@
+"""The proxy's C&C link (Alg. 3 over the A2G channel) driven by an injected clock: no sockets, no wall time."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from emulator.link import CcLink, PositionTracker, percentiles_us
+from emulator.proxy import rssi_from_snr_db
+from gsrc_mav.channel import A2GChannel
+from gsrc_mav.clock import SharedClock
+from gsrc_mav.scenario import load_scenario
+
+EPOCH = 1_000_000.0
+
+
+def make_link(overrides=(), k_max=None, seed=0, max_inflight=1024):
+    sc = load_scenario("paper", list(overrides))
+    clock = SharedClock(EPOCH, sc.emulation.time_scale)
+    tracker = PositionTracker(sc.trajectory.p0)
+    finals = []
+    link = CcLink(A2GChannel(sc.channel), k_max or sc.link.k_max, sc.link.t_rep, sc.timing.tti, seed, tracker,
+                  clock, max_inflight, on_final=finals.append)
+    return sc, clock, link, finals
+
+
+def run_until_idle(link, clock, start_wall):
+    """Step the link through its deadlines, as the proxy loop does, releasing each due command at its time."""
+    released = []
+    while link.next_deadline() is not None:
+        now = max(start_wall, link.next_deadline())
+        for cmd in link.due(now):
+            link.released(cmd, now)
+            released.append(cmd)
+    return released
+
+
+def submit_at(link, clock, t_gen, data=b"cc"):
+    """A C&C stamped at t_gen, received at wall(t_gen) (no network delay)."""
+    return link.submit(data, 84, clock.boot_ms(t_gen), clock.wall(t_gen))
+
+
+def test_single_transmission_released_at_generation_plus_t_cc():
+    sc, clock, link, finals = make_link(k_max=1)
+    t_gen = 5 * sc.timing.tti
+    cmd = submit_at(link, clock, t_gen, b"frame-bytes")
+    assert cmd.i == 6                                   # round(t_gen / T) + 1
+    assert link.due(clock.wall(t_gen)) == []            # repetition 1 is drawn, nothing arrives yet
+    rep = cmd.state.sent[0]
+    assert rep.t_send == pytest.approx(t_gen)
+    if not rep.transmission.decoded:
+        pytest.skip("seed 0 loses command 0")           # the seed is fixed, so this does not happen
+    t_arr = t_gen + rep.transmission.t_cc               # Alg. 3: arrival = t_{i,1} + t_CC,1
+    assert link.next_deadline() == pytest.approx(clock.wall(t_arr), abs=1e-9)
+    assert link.due(clock.wall(t_arr) - 1e-6) == []
+    out = link.due(clock.wall(t_arr))
+    assert out == [cmd] and out[0].data == b"frame-bytes"
+    link.released(cmd, clock.wall(t_arr) + 20e-6)
+    rec = finals[0].record(clock)
+    assert rec["delivered"] and rec["transmissions"] == 1
+    assert rec["t_arrival"] == pytest.approx(t_arr)
+    # wall times near 1e6 s carry ~0.1 µs of float rounding
+    assert rec["release_error_wall_us"] == pytest.approx(20.0, abs=1e-3)
+    assert rec["release_error_us"] == pytest.approx(20.0 / sc.emulation.time_scale, abs=1e-5)
+
+
+def test_lost_command_is_never_released_and_sends_all_repetitions():
+    sc, clock, link, finals = make_link(["channel.power_dbm=-100"], k_max=3)
+    cmd = submit_at(link, clock, 0.0)
+    released = run_until_idle(link, clock, clock.wall(0.0))
+    assert released == [] and link.lost == 1 and link.delivered == 0
+    sends = [r.t_send for r in cmd.state.sent]
+    assert sends == pytest.approx([0.0, sc.link.t_rep, 2 * sc.link.t_rep])    # t_gen + (k-1) T_rep
+    rec = finals[0].record(clock)
+    assert rec["delivered"] is False and rec["t_arrival"] is None and rec["wall_release"] is None
+
+
+def test_repeated_command_is_released_once_at_its_earliest_arrival():
+    # B = 100 kHz makes t_CC ~ 10x T_rep, so repetitions 2 and 3 go out before the first arrives, all decoded.
+    sc, clock, link, finals = make_link(["channel.bandwidth_hz=1.0e5", "channel.power_dbm=40"], k_max=3)
+    cmds = [submit_at(link, clock, j * sc.timing.tti, bytes([j])) for j in range(50)]
+    released = run_until_idle(link, clock, EPOCH)
+    assert sorted(c.n for c in released) == list(range(50))          # each exactly once
+    for c in cmds:
+        reps = c.state.sent
+        assert len(reps) == 3
+        earliest = min(r.t_send + r.transmission.t_cc for r in reps)
+        assert c.state.t_arrival == pytest.approx(earliest)
+        assert c.wall_released == pytest.approx(clock.wall(earliest), abs=1e-9)
+
+
+def test_repetitions_stop_once_an_ack_is_back():
+    """Alg. 3: repetition k goes out only while t_{i,k} < t_i^A."""
+    sc, clock, link, _ = make_link(["channel.power_dbm=12"], k_max=5, seed=3)
+    cmds = [submit_at(link, clock, j * sc.timing.tti) for j in range(300)]
+    run_until_idle(link, clock, EPOCH)
+    counts = set()
+    for c in cmds:
+        reps = c.state.sent
+        counts.add(len(reps))
+        for k, r in enumerate(reps[1:], start=1):
+            earlier = [q.t_send + q.transmission.t_cc for q in reps[:k] if q.transmission.decoded]
+            assert r.t_send < min(earlier, default=math.inf)
+        if len(reps) < 5:
+            assert reps[-1].t_send + sc.link.t_rep >= c.state.t_arrival   # the next would have been too late
+    assert len(counts) > 1
+
+
+def test_single_transmission_loss_rate_matches_the_closed_form_at_p0():
+    """With the UAV held at p_0, k_max = 1 loses a fraction P(SNR <= gamma_th) ~ 0.1097 (DESIGN.md §3)."""
+    n = 3000
+    sc, clock, link, _ = make_link(k_max=1, seed=11, max_inflight=n)
+    for j in range(n):
+        submit_at(link, clock, j * sc.timing.tti)
+    run_until_idle(link, clock, EPOCH)
+    p = A2GChannel(sc.channel).failure_probability(sc.trajectory.p0)
+    assert p == pytest.approx(0.1097, abs=5e-4)
+    assert abs(link.lost / n - p) < 4 * math.sqrt(p * (1 - p) / n)
+
+
+def test_channel_is_drawn_at_the_extrapolated_position():
+    sc, clock, link, _ = make_link(k_max=1)
+    link.positions.update(np.array([100.0, 50.0, 20.0]), np.array([1000.0, -2000.0, 0.0]), clock.wall(0.0))
+    cmd = submit_at(link, clock, 0.002)
+    link.due(clock.wall(0.002))
+    assert cmd.positions[0] == pytest.approx((102.0, 46.0, 20.0))   # p + v (t - t_report)
+
+
+def test_same_seed_same_outcomes():
+    def outcomes(seed):
+        sc, clock, link, finals = make_link(["channel.power_dbm=10"], k_max=3, seed=seed)
+        for j in range(40):
+            submit_at(link, clock, j * sc.timing.tti)
+        run_until_idle(link, clock, EPOCH)
+        return [(f.n, f.state.transmissions, f.state.t_arrival) for f in sorted(finals, key=lambda f: f.n)]
+
+    assert outcomes(5) == outcomes(5)
+    assert outcomes(5) != outcomes(6)
+
+
+def test_full_link_drops_new_commands_and_counts_them():
+    sc, clock, link, _ = make_link(k_max=1, max_inflight=2)
+    assert submit_at(link, clock, 0.0) is not None
+    assert submit_at(link, clock, 0.0) is not None
+    assert submit_at(link, clock, 0.0) is None
+    assert link.queue_drops == 1 and link.received == 2
+
+
+def test_generation_time_is_never_after_reception():
+    sc, clock, link, _ = make_link(k_max=1)
+    cmd = link.submit(b"x", 84, clock.boot_ms(0.010), clock.wall(0.004))
+    assert cmd.t_gen == pytest.approx(0.004)
+
+
+def test_rssi_scale_and_saturation():
+    assert rssi_from_snr_db(33.0, -104.0) == 106       # (33 - 104 + 127) * 1.9 = 106.4
+    assert rssi_from_snr_db(None, -104.0) == 255       # unknown
+    assert rssi_from_snr_db(500.0, -104.0) == 254
+    assert rssi_from_snr_db(-80.0, -104.0) == 0
+
+
+def test_percentiles_in_microseconds():
+    errs = [i * 1e-6 for i in range(101)]
+    assert percentiles_us(errs) == {"n": 101, "p50": pytest.approx(50.0), "p99": pytest.approx(99.0),
+                                    "max": pytest.approx(100.0)}
+    assert percentiles_us(errs, 100.0)["p50"] == pytest.approx(0.5)
