@@ -18,6 +18,9 @@ COMMAND_MODULES = [
     "gsrc_mav.commands.bench",
     "gsrc_mav.commands.train",
     "gsrc_mav.commands.reproduce",
+    "gsrc_mav.commands.proxy",
+    "gsrc_mav.commands.vehicle",
+    "gsrc_mav.commands.bs",
 ]
 
 
