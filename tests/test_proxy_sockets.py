@@ -1,0 +1,272 @@
+"""The proxy over real loopback sockets: a fake GCS and a fake vehicle on free ports around it.
+
+Tolerances on timing are generous (these machines are shared and loaded); the timing targets live in
+``gsrc-mav bench link``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+from emulator import frames as fr
+from emulator.proxy import Proxy, ProxyConfig
+from gsrc_mav.clock import SharedClock
+from gsrc_mav.mavlink_frames import cc_message
+from gsrc_mav.scenario import load_scenario
+
+dialect = fr.dialect
+RELEASE_TOLERANCE_S = 0.020
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)      # Linux's value; Python does not export it     # wall: a loaded 2-core machine can hold a thread off for several ms
+
+
+def udp_socket(timeout=2.0) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(timeout)
+    # The kernel stamps each datagram on arrival, so the test reads the true arrival time even when this thread
+    # wakes late (the proxy thread shares the GIL with it).
+    s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    return s
+
+
+def recv_stamped(s: socket.socket):
+    data, anc, _, addr = s.recvmsg(65535, 1024)
+    for level, kind, blob in anc:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+            sec, nsec = struct.unpack("qq", blob[:16])
+            return data, sec + nsec * 1e-9, addr
+    return data, time.time(), addr
+
+
+class Harness:
+    def __init__(self, proxy: Proxy, gcs: socket.socket, vehicle: socket.socket, trace: Path):
+        self.proxy, self.gcs, self.vehicle, self.trace = proxy, gcs, vehicle, trace
+        self.gcs_mav = dialect.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.veh_mav = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.vehicle_peer = None
+
+    @property
+    def clock(self) -> SharedClock:
+        return self.proxy.clock
+
+    def to_proxy(self, data: bytes) -> None:
+        self.gcs.sendto(data, self.proxy.gcs.local_address)
+
+    def cc_now(self, velocity=(3000.0, 2000.0, 0.0)) -> bytes:
+        """A C&C frame stamped with the emulated time now, sent from the GCS side."""
+        data = cc_message(velocity, self.clock.boot_ms(self.clock.now())).pack(self.gcs_mav)
+        self.to_proxy(data)
+        return data
+
+    def vehicle_recv(self, timeout=2.0):
+        """(bytes, wall time) of the next datagram the vehicle gets, or None."""
+        self.vehicle.settimeout(timeout)
+        try:
+            data, wall, addr = recv_stamped(self.vehicle)
+        except socket.timeout:
+            return None
+        self.vehicle_peer = addr
+        return data, wall
+
+    def gcs_recv(self, timeout=2.0):
+        self.gcs.settimeout(timeout)
+        try:
+            return self.gcs.recvfrom(65535)[0]
+        except socket.timeout:
+            return None
+
+    def trace_lines(self) -> list[dict]:
+        return [json.loads(line) for line in self.trace.read_text().splitlines()] if self.trace.exists() else []
+
+
+@contextmanager
+def running_proxy(tmp_path, overrides=(), scheme="tucf", **kw):
+    vehicle = udp_socket()
+    gcs = udp_socket()
+    sc = load_scenario("paper", list(overrides))
+    cfg = ProxyConfig(scenario=sc, scheme=scheme, gcs="udpin:127.0.0.1:0",
+                      vehicle=f"udpout:127.0.0.1:{vehicle.getsockname()[1]}", seed=1, epoch=time.time(),
+                      trace=str(tmp_path / "trace.jsonl"), **kw)
+    proxy = Proxy(cfg)
+    proxy.open()
+    thread = threading.Thread(target=proxy.run, name="proxy", daemon=True)
+    thread.start()
+    try:
+        yield Harness(proxy, gcs, vehicle, tmp_path / "trace.jsonl")
+    finally:
+        proxy.request_stop("test", partial=False)
+        thread.join(5.0)
+        proxy.close()
+        gcs.close()
+        vehicle.close()
+        assert not thread.is_alive()
+
+
+def test_cc_frame_reaches_vehicle_byte_identical_at_its_scheduled_time(tmp_path):
+    with running_proxy(tmp_path, ["channel.power_dbm=40"], radio_status_hz=0) as h:
+        sent, got = [], []
+        for j in range(3):
+            sent.append(h.cc_now((1000.0 * j, 0.0, 0.0)))
+            got.append(h.vehicle_recv())        # waiting in recv, so the receive time is the arrival time
+        time.sleep(0.05)
+        lines = h.trace_lines()
+    assert all(g is not None for g in got)
+    assert [g[0] for g in got] == sent                      # unchanged bytes, in order, once each
+    assert len(lines) == 3 and all(line["delivered"] for line in lines)
+    for (data, wall_rx), line in zip(got, lines):
+        # Alg. 3 with K_max = 1: arrival = t_gen + t_CC of the single repetition, on the shared clock.
+        rep = line["repetitions"][0]
+        assert line["t_arrival"] == pytest.approx(line["t_gen"] + rep["t_cc"])
+        scheduled = h.clock.wall(line["t_arrival"])
+        assert line["wall_scheduled"] == pytest.approx(scheduled, abs=1e-6)
+        assert scheduled - 1e-4 <= wall_rx <= scheduled + RELEASE_TOLERANCE_S, line
+        assert 0 <= line["release_error_wall_us"] <= RELEASE_TOLERANCE_S * 1e6
+
+
+def test_lost_commands_never_arrive_and_radio_status_counts_them(tmp_path):
+    with running_proxy(tmp_path, ["channel.power_dbm=-100"], scheme="gsrc", radio_status_hz=20) as h:
+        for _ in range(5):
+            h.cc_now()
+        time.sleep(0.1)          # all 3 repetitions of each are drawn within 2 T_rep = 10 ms wall
+        hb = dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(h.gcs_mav)
+        h.to_proxy(hb)
+        first = h.vehicle_recv()
+        nothing = h.vehicle_recv(timeout=0.3)
+        radio = None
+        deadline = time.time() + 2.0
+        while time.time() < deadline:
+            data = h.gcs_recv(timeout=0.5)
+            if data is None:
+                continue
+            msgs = dialect.MAVLink(None).parse_buffer(data) or []
+            rs = [m for m in msgs if m.get_type() == "RADIO_STATUS"]
+            if rs and rs[-1].rxerrors == 5:
+                radio = rs[-1]
+                break
+        lines = h.trace_lines()
+    assert first is not None and first[0] == hb          # only the heartbeat got through
+    assert nothing is None
+    assert len(lines) == 5 and not any(line["delivered"] for line in lines)
+    assert all(line["transmissions"] == 3 and line["t_arrival"] is None for line in lines)
+    assert radio is not None
+    assert radio.get_srcSystem() == 51 and radio.get_srcComponent() == 68
+    assert radio.fixed == 10                              # repetitions beyond the first: 5 x (3 - 1)
+    assert radio.rssi == 0                                # SNR ~ -85 dB: below the SiK scale
+
+
+def test_repeated_command_is_delivered_once(tmp_path):
+    # B = 100 kHz: t_CC ~ 450 µs > 2 T_rep, so all K_max = 3 repetitions go out and are decoded.
+    with running_proxy(tmp_path, ["channel.bandwidth_hz=1.0e5", "channel.power_dbm=40"], scheme="gsrc",
+                       radio_status_hz=0) as h:
+        sent = []
+        for _ in range(3):
+            sent.append(h.cc_now())
+            time.sleep(0.1)
+        got = []
+        while (g := h.vehicle_recv(timeout=0.4)) is not None:
+            got.append(g[0])
+        lines = h.trace_lines()
+        summary = h.proxy.summary()
+    assert got == sent
+    assert [line["transmissions"] for line in lines] == [3, 3, 3]
+    assert all(sum(r["decoded"] for r in line["repetitions"]) == 3 for line in lines)
+    assert summary["cc_delivered"] == 3 and summary["repetitions"] == 9
+
+
+def test_other_traffic_passes_both_ways_unchanged(tmp_path):
+    with running_proxy(tmp_path, radio_status_hz=0) as h:
+        hb = dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(h.gcs_mav)
+        prl = dialect.MAVLink_param_request_list_message(1, 1).pack(h.gcs_mav, force_mavlink1=True)
+        h.to_proxy(hb + prl)
+        down = h.vehicle_recv()
+        lpn = dialect.MAVLink_local_position_ned_message(500, 81.0, 79.0, -20.0, 3000.0, 2000.0, 0.0)
+        up = lpn.pack(h.veh_mav) + dialect.MAVLink_heartbeat_message(2, 3, 0x81, 4, 4, 3).pack(h.veh_mav)
+        h.vehicle.sendto(up, h.vehicle_peer)
+        back = h.gcs_recv()
+        time.sleep(0.05)
+        summary = h.proxy.summary()
+        tracked = h.proxy.positions.p.copy()
+    assert down is not None and down[0] == hb + prl
+    assert back == up
+    assert summary["frames_gcs_to_vehicle"] == 2 and summary["frames_vehicle_to_gcs"] == 2
+    assert summary["position_reports"] == 1
+    assert tracked.tolist() == [81.0, 79.0, 20.0]            # NED z = -20 is paper z = +20
+
+
+def test_malformed_datagrams_are_counted_and_dropped_while_traffic_continues(tmp_path):
+    with running_proxy(tmp_path, radio_status_hz=0) as h:
+        hb = dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(h.gcs_mav)
+        broken = bytearray(hb)
+        broken[-1] ^= 0xFF
+        h.to_proxy(b"\x00\x01not mavlink at all")
+        h.to_proxy(bytes(broken))
+        h.to_proxy(b"")
+        h.to_proxy(hb)
+        got = h.vehicle_recv()
+        h.vehicle.sendto(b"\xfd\x09garbage", h.vehicle_peer)
+        h.vehicle.sendto(hb, h.vehicle_peer)
+        back = h.gcs_recv()
+        time.sleep(0.05)
+        summary = h.proxy.summary()
+    assert got is not None and got[0] == hb
+    assert back == hb
+    assert summary["malformed_dropped_gcs"] == 2
+    assert summary["malformed_dropped_vehicle"] == 1
+    assert summary["frames_gcs_to_vehicle"] == 1
+
+
+def _mavlogdump(path: Path) -> str:
+    exe = Path(sys.executable).with_name("mavlogdump.py")
+    out = subprocess.run([sys.executable, str(exe), str(path)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+def test_cli_proxy_takes_epoch_from_first_cc_writes_files_and_marks_sigterm_partial(tmp_path):
+    vehicle = udp_socket()
+    gcs = udp_socket()
+    cmd = [sys.executable, "-m", "gsrc_mav", "proxy", "--scheme", "tucf", "--set", "channel.power_dbm=40",
+           "--gcs", "udpin:127.0.0.1:0", "--vehicle", f"udpout:127.0.0.1:{vehicle.getsockname()[1]}",
+           "--seed", "3", "--trace", str(tmp_path / "trace.jsonl"), "--summary", str(tmp_path / "summary.json"),
+           "--tlog-dir", str(tmp_path), "--radio-status-hz", "5"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        line = proc.stderr.readline()
+        assert "ready" in line, line
+        port = int(line.split("(bound 127.0.0.1:")[1].split(")")[0])
+        mav = dialect.MAVLink(None, srcSystem=255, srcComponent=190)
+        cc = cc_message((3000.0, 2000.0, 0.0), 400).pack(mav)    # generated 400 wall ms after the epoch
+        gcs.sendto(cc, ("127.0.0.1", port))
+        got = vehicle.recvfrom(65535)[0]
+        time.sleep(0.3)                                           # at least one RADIO_STATUS
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        gcs.close()
+        vehicle.close()
+    assert got == cc
+    assert proc.returncode == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["partial"] is True and summary["stopped_by"] == "SIGTERM"
+    assert summary["cc_received"] == summary["cc_delivered"] == 1
+    trace = [json.loads(x) for x in (tmp_path / "trace.jsonl").read_text().splitlines()]
+    assert len(trace) == 1 and trace[0]["delivered"] and trace[0]["i"] == 5      # t_gen = 4 ms -> i = 5
+    assert trace[0]["t_gen"] == pytest.approx(0.004)
+    assert "SET_POSITION_TARGET_LOCAL_NED" in _mavlogdump(tmp_path / "proxy-vehicle.tlog")
+    gcs_dump = _mavlogdump(tmp_path / "proxy-gcs.tlog")
+    assert "SET_POSITION_TARGET_LOCAL_NED" in gcs_dump and "RADIO_STATUS" in gcs_dump
