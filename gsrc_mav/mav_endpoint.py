@@ -77,6 +77,7 @@ class MavEndpoint:
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True  # garbage becomes MAVLink_bad_data, which we count and drop
         self.bad_frames = 0
+        self.signature_rejects = 0
         self.frames_in = 0
         self.frames_out = 0
 
@@ -125,7 +126,10 @@ class MavEndpoint:
                 continue
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
-                    self.bad_frames += 1
+                    if getattr(m, "reason", "") == "Invalid signature":
+                        self.signature_rejects += 1   # counted by kind in gsrc_mav.signing, not as garbage
+                    else:
+                        self.bad_frames += 1
                     continue
                 self.frames_in += 1
                 out.append((stamp, m))

@@ -151,6 +151,9 @@ QUEUES: dict[str, Callable[..., ReceiverQueue]] = {
     # TUCF's command runs for T from its arrival, then the UAV hovers (Section III): its budget is not optional.
     "latest": lambda tti, q_max, budget: LatestQueue(tti, True),
     "vaqom": lambda tti, q_max, budget: VaqomQueue(tti, q_max, budget),
+    # Not the paper's: a plain autopilot's receiver (ArduPilot GUIDED, PX4 OFFBOARD) holds the newest setpoint
+    # until the next one replaces it (or its own timeout); used behind the proxy's egress queue.
+    "hold": lambda tti, q_max, budget: LatestQueue(tti, False),
 }
 
 

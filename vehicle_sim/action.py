@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from gsrc_mav.mavlink_frames import mavlink2 as m
 
 from .modes import Flavour
+from .telemetry import DEFAULT_RATES, REQUESTABLE
 
 ACCEPTED = m.MAV_RESULT_ACCEPTED
 DENIED = m.MAV_RESULT_DENIED
@@ -15,10 +16,7 @@ UNSUPPORTED = m.MAV_RESULT_UNSUPPORTED
 FAILED = m.MAV_RESULT_FAILED
 
 # MAV_CMD_SET_MESSAGE_INTERVAL may change these streams' wall rates (Hz); others are refused.
-STREAMS = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_HEARTBEAT)
-# MAV_CMD_REQUEST_MESSAGE answers these once.
-REQUESTABLE = (m.MAVLINK_MSG_ID_AUTOPILOT_VERSION, m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_SYS_STATUS,
-               m.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+STREAMS = tuple(DEFAULT_RATES)
 
 
 @dataclass
@@ -35,8 +33,9 @@ class Outcome:
 class Action:
     """Armed state and flight mode; validates every command before it changes anything."""
 
-    def __init__(self, flavour: Flavour):
+    def __init__(self, flavour: Flavour, setpoints_streaming=lambda: True):
         self.flavour = flavour
+        self.setpoints_streaming = setpoints_streaming   # () -> bool: PX4's OFFBOARD entry condition
         self.armed = False
         self.custom_mode = flavour.modes[flavour.initial_mode]
         self.takeoff_altitude: float | None = None
@@ -60,6 +59,7 @@ class Action:
             m.MAV_CMD_REQUEST_MESSAGE: self._request_message,
             m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._capabilities,
             m.MAV_CMD_SET_MESSAGE_INTERVAL: self._interval,
+            m.MAV_CMD_GET_HOME_POSITION: self._home,
         }.get(cmd)
         out = handler(msg) if handler else Outcome(cmd, UNSUPPORTED)
         self.acks += 1
@@ -84,13 +84,18 @@ class Action:
         return Outcome(cmd, DENIED)
 
     def _set_mode_cmd(self, msg) -> Outcome:
-        return self._change_mode(m.MAV_CMD_DO_SET_MODE, int(msg.param1), int(msg.param2))
+        custom = self.flavour.custom_mode_of_command(msg.param2, msg.param3)
+        return self._change_mode(m.MAV_CMD_DO_SET_MODE, int(msg.param1), custom)
 
     def _change_mode(self, command: int, base_mode: int, custom_mode: int) -> Outcome:
         if not base_mode & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return Outcome(command, UNSUPPORTED)   # only custom (autopilot) modes are modelled
-        if self.flavour.mode_name(custom_mode) is None:
+        name = self.flavour.mode_name(custom_mode)
+        if name is None:
             return Outcome(command, DENIED)
+        if name == self.flavour.offboard_mode and self.flavour.offboard_needs_stream \
+                and not self.setpoints_streaming() and self.mode_name != name:
+            return Outcome(command, DENIED)   # PX4: "offboard control signal lost", no setpoints streaming
         leaving = self.offboard and self.flavour.mode_name(custom_mode) != self.flavour.offboard_mode
         self.custom_mode = custom_mode
         return Outcome(command, ACCEPTED, hold_reason="mode_change" if leaving else None)
@@ -112,6 +117,9 @@ class Action:
     def _capabilities(self, msg) -> Outcome:
         return Outcome(m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, ACCEPTED,
                        send=[m.MAVLINK_MSG_ID_AUTOPILOT_VERSION])
+
+    def _home(self, msg) -> Outcome:
+        return Outcome(m.MAV_CMD_GET_HOME_POSITION, ACCEPTED, send=[m.MAVLINK_MSG_ID_HOME_POSITION])
 
     def _interval(self, msg) -> Outcome:
         mid, us = int(msg.param1), float(msg.param2)

@@ -1,4 +1,5 @@
-"""Flight-mode numbering of the two autopilots the stub can pose as (HEARTBEAT.custom_mode, MAV_CMD_DO_SET_MODE)."""
+"""Flight-mode numbering of the two autopilots the stub can pose as (HEARTBEAT.custom_mode, MAV_CMD_DO_SET_MODE),
+and the few rules in which they differ."""
 
 from __future__ import annotations
 
@@ -19,12 +20,22 @@ class Flavour:
     modes: dict[str, int]           # mode name -> custom_mode
     offboard_mode: str              # the mode in which velocity setpoints are obeyed
     initial_mode: str
+    # PX4 enters OFFBOARD only while setpoints stream (at >= 2 Hz); ArduPilot enters GUIDED at any time.
+    offboard_needs_stream: bool = False
+    # MAV_CMD_DO_SET_MODE: ArduPilot reads param2 as the whole custom_mode, PX4 as main mode with param3 sub mode.
+    split_mode_params: bool = False
 
     def mode_name(self, custom_mode: int) -> str | None:
         for name, number in self.modes.items():
             if number == custom_mode:
                 return name
         return None
+
+    def custom_mode_of_command(self, param2: float, param3: float) -> int:
+        """custom_mode named by MAV_CMD_DO_SET_MODE's param2 (and param3 for PX4)."""
+        if self.split_mode_params:
+            return _px4(int(param2) & 0xFF, int(param3) & 0xFF)
+        return int(param2)
 
 
 ARDUPILOT = Flavour(
@@ -38,6 +49,6 @@ PX4 = Flavour(
     "px4", mavlink2.MAV_AUTOPILOT_PX4,
     {"MANUAL": _px4(1), "ALTCTL": _px4(2), "POSCTL": _px4(3), "AUTO.LOITER": _px4(4, 3), "AUTO.RTL": _px4(4, 5),
      "AUTO.LAND": _px4(4, 6), "AUTO.TAKEOFF": _px4(4, 2), "OFFBOARD": _px4(6), "STABILIZED": _px4(7)},
-    offboard_mode="OFFBOARD", initial_mode="POSCTL")
+    offboard_mode="OFFBOARD", initial_mode="POSCTL", offboard_needs_stream=True, split_mode_params=True)
 
 FLAVOURS = {f.name: f for f in (ARDUPILOT, PX4)}

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from gsrc_mav.clock import SharedClock
@@ -19,17 +19,17 @@ from gsrc_mav.mavlink_frames import mavlink2 as m, ned_to_paper
 from gsrc_mav.scenario import Scenario, SchemeSpec
 from gsrc_mav.trajectories import build_trajectory
 
-from . import telemetry
+from . import mission, setpoints, telemetry
 from .action import Action, Outcome
 from .modes import FLAVOURS
 from .offboard import Offboard
+from .params import Params, default_params
+from .telemetry import Heading, Home
 from .track import TrackWriter
 
 SYSID, COMPID = 1, 1
-_POS_IGNORED = 0b000000111    # type_mask bits: x, y, z ignored
-_VEL_IGNORED = 0b000111000    # vx, vy, vz ignored
-_GLOBAL_FRAMES = (m.MAV_FRAME_GLOBAL_INT, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
 MAX_WAIT = 0.05               # wall seconds between checks of the stop flag
+STREAM_WINDOW = 0.5           # PX4 enters OFFBOARD only with a setpoint in the last 0.5 wall s (>= 2 Hz)
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,8 @@ class VehicleConfig:
     position_hz: float = 4.0              # steady LOCAL_POSITION_NED rate, wall Hz, besides every TTI end
     heartbeat_hz: float = 1.0
     status_hz: float = 1.0
+    home: Home = Home()
+    signing_key: bytes | None = field(default=None, repr=False)   # never printed, logged or written
 
 
 class Vehicle:
@@ -52,7 +54,17 @@ class Vehicle:
         self.tti = sc.timing.tti
         self.n_tti = sc.timing.n_tti
         self.endpoint = MavEndpoint(cfg.listen, SYSID, COMPID)
-        self.action = Action(FLAVOURS[cfg.autopilot])
+        self.action = Action(FLAVOURS[cfg.autopilot], self._setpoints_streaming)
+        self.heading = Heading()
+        self.last_setpoint_wall: float | None = None
+        speed = max(abs(v) for v in (*sc.actions.vx, *sc.actions.vy))
+        self.params = Params(default_params(cfg.autopilot, SYSID, cfg.failsafe_timeout, speed))
+        self.signing = None
+        if cfg.signing_key is not None:
+            from gsrc_mav.signing import Signing
+
+            self.signing = Signing(cfg.signing_key)
+            self.signing.attach(self.endpoint)
         self.track = TrackWriter(cfg.track)
         failsafe = None if cfg.failsafe_timeout is None else cfg.failsafe_timeout / sc.emulation.time_scale
         self.offboard = Offboard(sc, scheme, build_trajectory(sc).g(0), self.track, failsafe)
@@ -61,11 +73,14 @@ class Vehicle:
         if cfg.epoch is not None:
             self._set_epoch(cfg.epoch, "command line")
         self.step = 0                         # next model step j: at t = j T, TTI j+1 starts and TTI j ends
-        self.rates = {m.MAVLINK_MSG_ID_HEARTBEAT: cfg.heartbeat_hz, m.MAVLINK_MSG_ID_SYS_STATUS: cfg.status_hz,
-                      m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: cfg.position_hz}
+        self.default_rates = {**telemetry.DEFAULT_RATES, m.MAVLINK_MSG_ID_HEARTBEAT: cfg.heartbeat_hz,
+                              m.MAVLINK_MSG_ID_SYS_STATUS: cfg.status_hz,
+                              m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: cfg.position_hz}
+        self.rates = dict(self.default_rates)
         self.next_wall = {mid: time.time() for mid in self.rates}
         self.counts = {"setpoints_received": 0, "setpoints_ignored_not_offboard": 0, "setpoints_rejected": 0,
-                       "commands": 0, "position_reports": 0}
+                       **{f"setpoints_rejected_{r}": 0 for r in setpoints.REASONS},
+                       "commands": 0, "position_reports": 0, "params_sent": 0, "streams_requested": 0}
         self.stop_requested = False
 
     # ---- the clock -------------------------------------------------------------------------------------
@@ -119,6 +134,30 @@ class Vehicle:
             self._send_position(self.offboard.t)
         elif mid == m.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self.endpoint.send(telemetry.autopilot_version())
+        elif mid == m.MAVLINK_MSG_ID_HOME_POSITION:
+            self.endpoint.send(telemetry.home_position(self.cfg.home, int(now * 1e6)))
+        elif mid == m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            self.endpoint.send(telemetry.extended_sys_state(self.action.armed))
+        else:   # the position-derived streams, at the time of sending
+            t, p, v = self._state_now(now)
+            boot = self.clock.boot_ms(t) if self.clock is not None else 0
+            if mid == m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+                self.endpoint.send(telemetry.global_position(boot, self.cfg.home, p, v, self.heading.at(now)))
+            elif mid == m.MAVLINK_MSG_ID_GPS_RAW_INT:
+                self.endpoint.send(telemetry.gps_raw(int(now * 1e6), self.cfg.home, p, v))
+            elif mid == m.MAVLINK_MSG_ID_ATTITUDE:
+                self.endpoint.send(telemetry.attitude(boot, self.heading.at(now), self.heading.rate))
+
+    def _state_now(self, now: float):
+        """(t, p, v) at wall ``now`` without running the model (its events keep their own order): the head flies
+        on until its budget is spent, then the UAV hovers, unless an event comes first."""
+        o = self.offboard
+        if self.clock is None or self.clock.emulated(now) <= o.t:
+            return o.t, o.position, o.velocity
+        t = self.clock.emulated(now)
+        head = o.uav.queue.head
+        flown = min(t - o.t, head.remaining) if head is not None else 0.0
+        return t, o.position + o.velocity * flown, o.velocity if flown == t - o.t else o.velocity * 0.0
 
     def _timers(self, now: float) -> None:
         for mid, hz in self.rates.items():
@@ -141,6 +180,22 @@ class Vehicle:
         elif kind == "SET_MODE":
             if self._for_us(msg):
                 self._ack(msg, self.action.set_mode_message(msg))
+        elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            if self._for_us(msg):
+                handler = {"PARAM_REQUEST_LIST": self.params.request_list,
+                           "PARAM_REQUEST_READ": self.params.request_read, "PARAM_SET": self.params.set}[kind]
+                for reply in handler(msg):
+                    self.endpoint.send(reply)
+                    self.counts["params_sent"] += 1
+        elif kind == "MISSION_REQUEST_LIST":
+            if self._for_us(msg):
+                for reply in mission.request_list(msg):
+                    self.endpoint.send(reply)
+        elif kind == "REQUEST_DATA_STREAM":
+            if self._for_us(msg):
+                self.counts["streams_requested"] += 1
+                self.rates.update(telemetry.data_stream_rates(msg.req_stream_id, msg.req_message_rate,
+                                                              bool(msg.start_stop)))
 
     def _ack(self, msg, out: Outcome) -> None:
         self.counts["commands"] += 1
@@ -150,33 +205,34 @@ class Vehicle:
             self._send_stream(mid, time.time())
         if out.interval is not None:
             mid, hz = out.interval
-            default = {m.MAVLINK_MSG_ID_HEARTBEAT: self.cfg.heartbeat_hz, m.MAVLINK_MSG_ID_SYS_STATUS:
-                       self.cfg.status_hz, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.cfg.position_hz}[mid]
-            self.rates[mid] = default if hz < 0 else hz
+            self.rates[mid] = self.default_rates[mid] if hz < 0 else hz
         if out.hold_reason is not None:
             t = self.clock.emulated(time.time()) if self.clock is not None else self.offboard.t
             self._run_model_until(t)
             self.offboard.hold(t, out.hold_reason)
+            self.heading.stop(time.time())
+
+    def _setpoints_streaming(self) -> bool:
+        return self.last_setpoint_wall is not None and time.time() - self.last_setpoint_wall <= STREAM_WINDOW
 
     def _setpoint(self, stamp: float, msg) -> None:
         self.counts["setpoints_received"] += 1
-        mask = msg.type_mask
-        frame_ok = (msg.coordinate_frame == m.MAV_FRAME_LOCAL_NED if msg.get_type().endswith("LOCAL_NED")
-                    else msg.coordinate_frame in _GLOBAL_FRAMES)
-        v = (msg.vx, msg.vy, msg.vz)
-        # Only velocity setpoints are modelled: position ignored, velocity used, finite numbers, a known frame.
-        if (mask & _POS_IGNORED) != _POS_IGNORED or mask & _VEL_IGNORED or not frame_ok \
-                or not all(math.isfinite(x) for x in v):
+        sp = setpoints.read(msg, self.heading.at(stamp))
+        if isinstance(sp, str):
             self.counts["setpoints_rejected"] += 1
+            self.counts[f"setpoints_rejected_{sp}"] += 1
             return
         if self.clock is None:
             self._set_epoch(stamp - msg.time_boot_ms / 1000.0, "first C&C")
+        self.last_setpoint_wall = stamp     # the stream PX4 needs before OFFBOARD counts setpoints in any mode
         if not self.action.offboard:
             self.counts["setpoints_ignored_not_offboard"] += 1
             return
         t = self.clock.emulated(stamp)
         self._run_model_until(t)
-        self.offboard.setpoint(ned_to_paper(v), self.clock.from_boot_ms(msg.time_boot_ms), t, rx_wall=stamp)
+        self.heading.set(stamp, sp.yaw, sp.yaw_rate)
+        self.offboard.setpoint(ned_to_paper(sp.velocity_ned), self.clock.from_boot_ms(msg.time_boot_ms), t,
+                               rx_wall=stamp)
 
     # ---- the loop --------------------------------------------------------------------------------------
     def run(self) -> dict:
@@ -206,6 +262,7 @@ class Vehicle:
         o = self.offboard
         return {**self.counts, "setpoints_accepted": o.accepted, "duplicates_dropped": o.duplicates,
                 "failsafes": o.failsafes, "queue_dropped": o.uav.queue.dropped, "bad_frames": self.endpoint.bad_frames,
+                **(self.signing.counts() if self.signing is not None else {}),
                 "frames_in": self.endpoint.frames_in, "frames_out": self.endpoint.frames_out,
                 "armed": self.action.armed, "mode": self.action.mode_name, "epoch": self.clock.epoch if self.clock
                 else None, "epoch_source": self.epoch_source, "t_end": o.t, "ttis_run": min(self.step, self.n_tti),

@@ -1,0 +1,58 @@
+"""The parameter capability: a small parameter set in the autopilot's own names, served the MAVLink way
+(PARAM_REQUEST_LIST -> every PARAM_VALUE, PARAM_REQUEST_READ by name or index, PARAM_SET -> the new PARAM_VALUE).
+
+The values are the stub's real settings where it has one (its system id, the failsafe silence, the speed limit of
+the scenario's action set) and the autopilot's documented default otherwise. All are sent as REAL32, which reads the
+same under ArduPilot's C-cast and PX4's bytewise encodings.
+"""
+
+from __future__ import annotations
+
+from gsrc_mav.mavlink_frames import mavlink2 as m
+
+REAL32 = m.MAV_PARAM_TYPE_REAL32
+
+
+def default_params(flavour: str, sysid: int, failsafe_s: float | None, speed_max: float) -> dict[str, float]:
+    if flavour == "px4":
+        return {"MAV_SYS_ID": sysid, "MAV_TYPE": m.MAV_TYPE_QUADROTOR, "SYS_AUTOSTART": 4001,
+                "COM_OF_LOSS_T": failsafe_s or 0.0, "COM_OBL_RC_ACT": 0, "MPC_XY_VEL_MAX": speed_max,
+                "MPC_Z_VEL_MAX_UP": 3.0, "MIS_TAKEOFF_ALT": 2.5, "NAV_ACC_RAD": 2.0}
+    return {"SYSID_THISMAV": sysid, "SYSID_MYGCS": 255, "FRAME_CLASS": 1, "FRAME_TYPE": 1,
+            "GUID_TIMEOUT": failsafe_s or 0.0, "WPNAV_SPEED": speed_max * 100.0, "PILOT_SPEED_UP": 250,
+            "ARMING_CHECK": 1, "FS_GCS_ENABLE": 0, "RTL_ALT": 1500}
+
+
+class Params:
+    def __init__(self, values: dict[str, float]):
+        self.values = dict(values)
+        self.names = list(values)          # the index order
+        self.sets = 0
+
+    def _value(self, name: str):
+        return m.MAVLink_param_value_message(name.encode(), float(self.values[name]), REAL32, len(self.names),
+                                             self.names.index(name))
+
+    def request_list(self, msg) -> list:
+        return [self._value(name) for name in self.names]
+
+    def request_read(self, msg) -> list:
+        if msg.param_index >= 0:
+            return [self._value(self.names[msg.param_index])] if msg.param_index < len(self.names) else []
+        name = _name(msg.param_id)
+        return [self._value(name)] if name in self.values else []
+
+    def set(self, msg) -> list:
+        """An unknown name is ignored, as the autopilots do (the GCS times out); a known one is set and echoed."""
+        name = _name(msg.param_id)
+        if name not in self.values or msg.param_value != msg.param_value:
+            return []
+        self.values[name] = float(msg.param_value)
+        self.sets += 1
+        return [self._value(name)]
+
+
+def _name(param_id) -> str:
+    if isinstance(param_id, bytes):
+        param_id = param_id.decode("ascii", "replace")
+    return param_id.rstrip("\x00")
