@@ -70,13 +70,16 @@ class Offboard:
         self.uav.tti_start(t)
         self._record("tti_start", tti=int(round(t / self.tti)) + 1)
 
-    def setpoint(self, velocity, t_gen: float, t: float, **info) -> bool:
+    def setpoint(self, velocity, t_gen: float, t: float, key=None, **info) -> bool:
         """A decoded C&C (paper-frame velocity, generated at ``t_gen``) arrives at ``t``. Returns False for a
-        later copy of a command already received: the UAV keeps only the earliest copy (Alg. 3)."""
-        if t_gen in self._seen_t_gen:
+        later copy of a command already received: the UAV keeps only the earliest copy (Alg. 3). Copies are
+        recognised by ``key`` (default: t_gen; the runtime passes the frame's identity, since a GCS such as
+        MAVProxy stamps every setpoint time_boot_ms = 0)."""
+        key = t_gen if key is None else key
+        if key in self._seen_t_gen:
             self.duplicates += 1
             return False
-        self._seen_t_gen.add(t_gen)
+        self._seen_t_gen.add(key)
         t = max(t, self.uav.t)
         self.advance(t)
         self.failsafe_active = False

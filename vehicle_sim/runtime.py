@@ -231,8 +231,10 @@ class Vehicle:
         t = self.clock.emulated(stamp)
         self._run_model_until(t)
         self.heading.set(stamp, sp.yaw, sp.yaw_rate)
+        # A copy of the same frame (a repetition) has the same source, sequence number, stamp and content.
+        key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(), msg.time_boot_ms, sp.velocity_ned)
         self.offboard.setpoint(ned_to_paper(sp.velocity_ned), self.clock.from_boot_ms(msg.time_boot_ms), t,
-                               rx_wall=stamp)
+                               key=key, rx_wall=stamp)
 
     # ---- the loop --------------------------------------------------------------------------------------
     def run(self) -> dict:

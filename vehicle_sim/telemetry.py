@@ -17,6 +17,7 @@ CAPABILITIES = (m.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | m.MAV_PROTOCOL_CAPABILITY_S
                 | m.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT | m.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | m.MAV_PROTOCOL_CAPABILITY_MISSION_INT | m.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
 UID = 0x67737263_00000001   # "gsrc", vehicle 1
+GEOFENCE = 1 << 20          # MAV_SYS_STATUS_GEOFENCE (ardupilotmega dialect)
 EARTH_RADIUS = 6378137.0    # WGS-84 equatorial radius, m
 
 # Every stream with its default wall rate (Hz). LOCAL_POSITION_NED also goes out at every TTI end.
@@ -111,7 +112,9 @@ def heartbeat(action):
 
 def sys_status(drop_rate_comm: int = 0, errors_comm: int = 0):
     """Every sensor present, enabled and healthy; a full 3S battery (12.6 V, 100 %)."""
-    return m.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 100, 12600, 0, 100, drop_rate_comm,
+    # GEOFENCE (ardupilotmega bit 20) healthy though absent, as ArduPilot reports a fence that has not failed;
+    # MAVProxy says "fence breach" otherwise.
+    return m.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS | GEOFENCE, 100, 12600, 0, 100, drop_rate_comm,
                                         min(errors_comm, 65535), 0, 0, 0, 0)
 
 

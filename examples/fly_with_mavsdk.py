@@ -1,0 +1,158 @@
+"""Fly the vehicle stub with MAVSDK through the link emulator, as one would fly PX4 SITL.
+
+    .venv/bin/python examples/fly_with_mavsdk.py [--autopilot px4|ardupilot] [--seconds 3] [--out DIR] [--json]
+
+starts ``gsrc-mav vehicle`` (the stub) and ``gsrc-mav proxy`` (the A2G channel) on free loopback ports, connects
+MAVSDK (``pip install mavsdk``, the native 4.x binding) to the proxy's GCS side, arms, starts offboard with a
+velocity setpoint of 2 m/s north and 1 m/s east, reads the position back from MAVSDK's telemetry, stops
+offboard and prints what it saw. Every process it started is stopped on the way out, whatever happens. The proxy's
+trace (DIR/trace.jsonl) holds one line per setpoint MAVSDK sent (MAVSDK streams them at 20 Hz).
+
+``stack()`` is reused by the peer tests (tests/test_peers.py) to put MAVProxy and mavutil in MAVSDK's place.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def stop(proc: subprocess.Popen, timeout: float = 5.0) -> int:
+    """SIGINT (a clean stop that writes the summary), then SIGKILL if it does not exit in time."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def _wait_for_line(proc: subprocess.Popen, needle: str, timeout: float) -> str:
+    """Read the process's stderr until a line holds ``needle`` (the 'ready' line); raise if it dies first."""
+    end = time.time() + timeout
+    os.set_blocking(proc.stderr.fileno(), False)
+    buf = ""
+    while time.time() < end:
+        chunk = proc.stderr.read()
+        if chunk:
+            buf += chunk.decode("utf-8", "replace")
+            if needle in buf:
+                return buf
+        elif proc.poll() is not None:
+            raise RuntimeError(f"{proc.args[3]} exited with {proc.returncode}: {buf.strip()}")
+        time.sleep(0.02)
+    raise RuntimeError(f"{proc.args[3]} not ready after {timeout} s: {buf.strip()}")
+
+
+@contextlib.contextmanager
+def stack(out: Path, autopilot: str = "px4", scheme: str = "tucf", scenario: str = "realistic",
+          vehicle_args: tuple = (), proxy_args: tuple = (), seed: int = 1):
+    """Vehicle stub + proxy on free ports; yields the URL a GCS connects to (``udpout:127.0.0.1:PORT``) and the
+    two processes. On exit both are stopped and their summaries are in ``out`` (vehicle.json, proxy.json)."""
+    out.mkdir(parents=True, exist_ok=True)
+    gcs_port, veh_port = free_udp_port(), free_udp_port()
+    py = [sys.executable, "-m", "gsrc_mav"]
+    procs = []
+    try:
+        veh = subprocess.Popen(py + ["vehicle", "--scenario", scenario, "--scheme", scheme, "--autopilot", autopilot,
+                                     "--listen", f"udpin:127.0.0.1:{veh_port}", "--out", str(out), *vehicle_args],
+                               cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
+        procs.append(veh)
+        _wait_for_line(veh, "stub sysid", 30)
+        proxy = subprocess.Popen(py + ["proxy", "--scenario", scenario, "--scheme", scheme, "--seed", str(seed),
+                                       "--gcs", f"udpin:127.0.0.1:{gcs_port}",
+                                       "--vehicle", f"udpout:127.0.0.1:{veh_port}",
+                                       "--trace", str(out / "trace.jsonl"), "--summary", str(out / "proxy.json"),
+                                       *proxy_args],
+                                 cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
+        procs.append(proxy)
+        _wait_for_line(proxy, "ready", 30)
+        yield f"127.0.0.1:{gcs_port}", veh, proxy
+    finally:
+        for p in reversed(procs):     # the proxy first, so the vehicle's summary sees the end of the traffic
+            stop(p)
+
+
+def fly(gcs: str, seconds: float = 3.0, velocity=(2.0, 1.0, 0.0)) -> dict:
+    """Connect MAVSDK, arm, fly ``velocity`` (m/s NED) in offboard for ``seconds``; what MAVSDK saw."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.offboard import Offboard, VelocityNedYaw
+    from mavsdk.plugins.telemetry import Telemetry
+
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        sdk.add_any_connection(f"udpout://{gcs}")
+        system = sdk.first_autopilot(10.0)
+        if system is None:
+            raise RuntimeError("MAVSDK found no autopilot through the proxy")
+        telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
+
+        def position():
+            for _ in range(50):     # NaN until the first LOCAL_POSITION_NED
+                pv = telemetry.position_velocity_ned().position
+                if pv.north_m == pv.north_m:
+                    return [pv.north_m, pv.east_m, pv.down_m]
+                time.sleep(0.1)
+            raise RuntimeError("no position telemetry")
+
+        start = position()
+        action.arm()
+        offboard.set_velocity_ned(VelocityNedYaw(*velocity, 0.0))   # streamed at 20 Hz from here on
+        time.sleep(0.3)                   # PX4 enters OFFBOARD only once setpoints are streaming
+        offboard.start()
+        t0 = time.time()
+        time.sleep(seconds)
+        end = position()
+        flown = time.time() - t0
+        offboard.stop()
+        return {"autopilot_type": int(system.autopilot_type()), "start_ned": start, "end_ned": end,
+                "seconds": flown, "armed": bool(telemetry.armed()), "velocity_ned": list(velocity)}
+    finally:
+        sdk.destroy()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--out", default=None, help="run directory (default: a temporary one)")
+    ap.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    args = ap.parse_args(argv)
+    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="gsrc-mavsdk-"))
+    with stack(out, args.autopilot) as (gcs, _veh, _proxy):
+        seen = fly(gcs, args.seconds)
+    seen["proxy"] = json.loads((out / "proxy.json").read_text())
+    seen["vehicle"] = json.loads((out / "vehicle.json").read_text())
+    seen["run_dir"] = str(out)
+    if args.json:
+        print(json.dumps(seen))
+    else:
+        d = [e - s for s, e in zip(seen["start_ned"], seen["end_ned"])]
+        print(f"MAVSDK flew {seen['seconds']:.1f} s at {seen['velocity_ned']} m/s NED: moved "
+              f"{d[0]:+.2f} N {d[1]:+.2f} E {d[2]:+.2f} D m; proxy: {seen['proxy']['cc_received']} setpoints, "
+              f"{seen['proxy']['cc_delivered']} delivered, {seen['proxy']['cc_lost']} lost; run dir {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
