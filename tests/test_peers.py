@@ -1,0 +1,193 @@
+"""Real MAVLink peers fly the vehicle stub through the proxy on loopback: MAVSDK (the native 4.x binding), MAVProxy
+and pymavlink's mavutil, each in place of the BS. Each test starts ``gsrc-mav vehicle`` and ``gsrc-mav proxy`` on
+free ports (examples/fly_with_mavsdk.py's ``stack``), stops both however it ends, and checks that the peer's
+setpoints crossed the proxy's channel (one trace line each, and the vehicle received exactly the delivered ones).
+
+The peers are in the ``test`` extra (CI has them); a test skips only where its package is not installed.
+Timing is loose: a few wall seconds per test, asserts on what happened, not on how fast.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import queue
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+_spec = importlib.util.spec_from_file_location("fly_with_mavsdk", ROOT / "examples" / "fly_with_mavsdk.py")
+fly_with_mavsdk = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(fly_with_mavsdk)
+stack = fly_with_mavsdk.stack
+
+SET_POSITION_TARGET_LOCAL_NED = 84
+
+
+def _read_jsonl(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _assert_crossed_the_channel(out: Path, at_least: int) -> tuple[dict, dict, list[dict]]:
+    """Every setpoint the peer sent has one trace line; the vehicle got exactly the delivered ones."""
+    proxy = json.loads((out / "proxy.json").read_text())
+    vehicle = json.loads((out / "vehicle.json").read_text())
+    trace = _read_jsonl(out / "trace.jsonl")
+    assert len(trace) == proxy["cc_received"] >= at_least
+    assert all(r["msgid"] == SET_POSITION_TARGET_LOCAL_NED and r["transmissions"] >= 1 for r in trace)
+    assert sum(r["delivered"] for r in trace) == proxy["cc_delivered"] >= 1
+    assert vehicle["setpoints_received"] == proxy["cc_delivered"]
+    return proxy, vehicle, trace
+
+
+@pytest.mark.timeout(90)
+def test_mavsdk_arms_starts_offboard_and_sees_the_position_move_along_its_velocity(tmp_path):
+    pytest.importorskip("mavsdk", reason="mavsdk (pip install mavsdk) is not installed")
+    out = tmp_path / "run"
+    # The example in a process of its own: MAVSDK's C++ threads stay out of pytest's.
+    res = subprocess.run([sys.executable, str(ROOT / "examples" / "fly_with_mavsdk.py"), "--autopilot", "px4",
+                          "--seconds", "2", "--out", str(out), "--json"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=80)
+    assert res.returncode == 0, res.stderr[-2000:]
+    seen = json.loads(res.stdout.strip().splitlines()[-1])
+    assert seen["autopilot_type"] == 1             # mavsdk.Autopilot.PX4, from our HEARTBEAT
+    assert seen["armed"] is True
+    d = [e - s for s, e in zip(seen["start_ned"], seen["end_ned"])]
+    # 2 m/s north, 1 m/s east for ~2 s: the direction is exact (every command has it; float32 telemetry), the
+    # distance is loose (lost setpoints and the loaded machine's scheduling shorten it, never lengthen it much).
+    assert 1.0 < d[0] < 2.0 * (seen["seconds"] + 0.5)
+    assert d[1] == pytest.approx(d[0] / 2, abs=0.02)
+    assert d[2] == pytest.approx(0.0, abs=1e-3)
+    proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=20)   # MAVSDK streams at 20 Hz
+    assert vehicle["mode"] in ("OFFBOARD", "AUTO.LOITER")    # offboard.stop() switches PX4 to Hold
+    assert vehicle["setpoints_accepted"] >= 10
+
+
+class _Lines:
+    """A child's stdout read on a thread, so the test can wait for a line with a timeout."""
+
+    def __init__(self, proc: subprocess.Popen):
+        self.q: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=lambda: [self.q.put(line) for line in proc.stdout], daemon=True).start()
+
+    def wait(self, needle: str, timeout: float = 15.0) -> bool:
+        end = time.time() + timeout
+        while time.time() < end:
+            try:
+                line = self.q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.seen.append(line)
+            if needle in line:
+                return True
+        return False
+
+
+@pytest.mark.timeout(90)
+def test_mavproxy_sets_guided_arms_throttle_and_its_velocity_setpoints_cross_the_channel(tmp_path):
+    mavproxy = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
+    if mavproxy is None:
+        pytest.skip("MAVProxy (pip install MAVProxy) is not installed")
+    out = tmp_path / "run"
+    state = tmp_path / "mavproxy"
+    state.mkdir()
+    with stack(out, autopilot="ardupilot", proxy_args=("--tlog-dir", str(out))) as (gcs, _veh, _proxy):
+        mp = subprocess.Popen([sys.executable, mavproxy, f"--master=udpout:{gcs}", f"--state-basedir={state}",
+                               "--default-modules=mode,arm,param,cmdlong", "--streamrate=4"],
+                              cwd=state, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True)
+        try:
+            lines = _Lines(mp)
+            assert lines.wait("online system"), "".join(lines.seen)
+            mp.stdin.write("mode GUIDED\n")
+            mp.stdin.flush()
+            assert lines.wait("DO_SET_MODE: ACCEPTED"), "".join(lines.seen)
+            mp.stdin.write("arm throttle\n")
+            mp.stdin.flush()
+            assert lines.wait("ARMED"), "".join(lines.seen)
+            for _ in range(3):
+                mp.stdin.write("velocity 2 0 0\n")    # SET_POSITION_TARGET_LOCAL_NED, mask 3527
+                mp.stdin.flush()
+                time.sleep(0.2)
+            assert lines.wait("parameters", timeout=5), "".join(lines.seen)   # "Received 10 parameters"
+            time.sleep(0.5)
+        finally:
+            fly_with_mavsdk.stop(mp)
+    assert any("Received 10 parameters" in line for line in lines.seen)
+    proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=3)
+    assert vehicle["armed"] is True and vehicle["mode"] == "GUIDED"
+    assert vehicle["setpoints_accepted"] == proxy["cc_delivered"]
+    # Independently of the stub's own summary: the HEARTBEATs MAVProxy received through the proxy say armed GUIDED.
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(out / "proxy-gcs.tlog"))
+    beats = []
+    while (msg := log.recv_match(type="HEARTBEAT")) is not None:
+        beats.append(msg)
+    armed = [b for b in beats if b.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED]
+    assert armed and armed[-1].custom_mode == 4 and armed[-1].autopilot == mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert armed[-1].type == mavutil.mavlink.MAV_TYPE_QUADROTOR
+
+
+@pytest.mark.timeout(60)
+def test_mavutil_px4_offboard_is_denied_until_setpoints_stream_then_flies_north(tmp_path):
+    from pymavlink import mavutil
+
+    out = tmp_path / "run"
+    with stack(out, autopilot="px4") as (gcs, _veh, _proxy):
+        master = mavutil.mavlink_connection(f"udpout:{gcs}", source_system=255, source_component=190)
+        try:
+            master.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            assert master.wait_heartbeat(timeout=10) is not None
+            assert master.field("HEARTBEAT", "autopilot") == mavutil.mavlink.MAV_AUTOPILOT_PX4
+
+            def ack(command, timeout=5.0):
+                end = time.time() + timeout
+                while time.time() < end:
+                    msg = master.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+                    if msg is not None and msg.command == command:
+                        return msg.result
+                return None
+
+            master.arducopter_arm()       # MAV_CMD_COMPONENT_ARM_DISARM, whatever the autopilot
+            assert ack(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+            master.set_mode("OFFBOARD")   # PX4: DO_SET_MODE param2 = main mode 6
+            assert ack(mavutil.mavlink.MAV_CMD_DO_SET_MODE) == mavutil.mavlink.MAV_RESULT_DENIED
+
+            boot = time.time()
+
+            def setpoint():
+                master.mav.set_position_target_local_ned_send(
+                    int((time.time() - boot) * 1000), 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 2503,  # vel + yaw
+                    0, 0, 0, 3.0, 0.0, 0.0, 0, 0, 0, math.radians(90), 0)
+
+            for _ in range(5):
+                setpoint()
+                time.sleep(0.05)
+            master.set_mode("OFFBOARD")
+            assert ack(mavutil.mavlink.MAV_CMD_DO_SET_MODE) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+            first = master.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=5)
+            assert first is not None
+            last = None
+            for _ in range(20):       # keep streaming while reading: each setpoint runs for T = 0.1 s
+                setpoint()
+                time.sleep(0.05)
+                while (msg := master.recv_match(type="GLOBAL_POSITION_INT", blocking=False)) is not None:
+                    last = msg
+            attitude = master.messages.get("ATTITUDE")
+        finally:
+            master.close()
+    assert last is not None
+    assert last.lat > first.lat and last.lon == pytest.approx(first.lon, abs=2)    # north at 3 m/s; 1e-7 deg
+    assert last.vx == 300 and last.hdg == 9000                                      # cm/s north; yaw 90 deg
+    assert attitude is not None and attitude.yaw == pytest.approx(math.pi / 2, abs=1e-6)
+    proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=25)
+    assert vehicle["mode"] == "OFFBOARD" and vehicle["armed"] is True
