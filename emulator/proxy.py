@@ -92,6 +92,9 @@ class ProxyConfig:
     duration: float | None = None     # stop cleanly after this many wall seconds
     stop_after: int | None = None     # stop cleanly once this many C&C frames are final (delivered or lost) ...
     linger: float = 0.5               # ... and this many wall seconds more of forwarding have passed
+    egress_queue: str | None = None   # latest / vaqom: run that receiver queue here, in front of the autopilot
+    egress_refresh_hz: float = 4.0
+    signing_key: bytes | None = field(default=None, repr=False)   # signs the egress queue's frames only
 
 
 @dataclass
@@ -132,6 +135,16 @@ class Proxy:
         self._radio_mav = fr.dialect.MAVLink(None, srcSystem=RADIO_SYSID, srcComponent=RADIO_COMPID)
         self._final_count = 0
         self._wall_start = None
+        self.egress = None
+        if cfg.egress_queue is not None:
+            from .egress import EGRESS_LINK_ID, EgressQueue
+
+            signing = None
+            if cfg.signing_key is not None:
+                from gsrc_mav.signing import Signing
+
+                signing = Signing(cfg.signing_key, link_id=EGRESS_LINK_ID)
+            self.egress = EgressQueue(sc, cfg.egress_queue, self._egress_send, cfg.egress_refresh_hz, signing)
 
     @property
     def clock(self) -> SharedClock | None:
@@ -202,6 +215,13 @@ class Proxy:
             deadline = link.next_deadline()
             if deadline is not None and deadline < wake:
                 wake = deadline
+            egress = self.egress
+            if egress is not None:
+                if egress.clock is None and link.clock is not None:
+                    egress.start(link.clock, t)
+                e_dl = egress.next_deadline()
+                if e_dl is not None and e_dl < wake:
+                    wake = e_dl
             timeout = min(wake - t - spin, 0.1)
             # Sleep in select until ``spin`` before the next deadline, then poll (timeout 0) until it comes.
             readable, _, _ = select.select(fds, [], [], timeout if timeout > 0 else 0)
@@ -213,6 +233,8 @@ class Proxy:
             if deadline is not None:
                 self._release_due()
             t = now()
+            if egress is not None and egress.clock is not None:
+                egress.run_until(t)
             if t >= next_radio:
                 self._radio_status(t)
                 next_radio += period * max(1, math.floor((t - next_radio) / period) + 1)
@@ -235,6 +257,9 @@ class Proxy:
         veh = self.vehicle
         tlog = self._tlogs.get("vehicle")
         for cmd in link.due(self.now()):
+            if self.egress is not None:
+                self._egress_arrival(cmd)
+                continue
             ok = veh.send(cmd.data)
             t = self.now()
             if ok:
@@ -247,6 +272,26 @@ class Proxy:
                 # The vehicle side could not take it (no peer yet, or a send error): the command is lost there.
                 link.lost += 1
                 link._finish(cmd)
+
+    def _egress_arrival(self, cmd: CcCommand) -> None:
+        """Delivered C&C goes into the egress queue, which sends its own setpoints (emulator/egress.py)."""
+        t = self.now()
+        egress = self.egress
+        if egress.clock is None:
+            egress.start(self.link.clock, t)
+        self.link.released(cmd, t)
+        egress.arrival(cmd.data, cmd.state.t_arrival, t)
+
+    def _egress_send(self, data: bytes) -> bool:
+        if not self.vehicle.send(data):
+            return False
+        c = self.counters
+        c.frames_gcs_to_vehicle += 1
+        c.bytes_gcs_to_vehicle += len(data)
+        tlog = self._tlogs.get("vehicle")
+        if tlog is not None:
+            tlog.write(self.now(), data)
+        return True
 
     def _from_gcs(self) -> None:
         c = self.counters
@@ -343,6 +388,8 @@ class Proxy:
             return
         self.positions.update(p, v, wall)
         self.counters.position_reports += 1
+        if self.egress is not None:
+            self.egress.anchor(p, wall)
 
     def _radio_status(self, wall: float) -> None:
         link = self.link
@@ -412,6 +459,7 @@ class Proxy:
             "radio_status_sent": c.radio_status_sent,
             "release_error_wall_us": percentiles_us(link.release_errors_wall),
             "release_error_us": percentiles_us(link.release_errors_wall, scale),
+            "egress": self.egress.summary() if self.egress is not None else None,
         }
 
 

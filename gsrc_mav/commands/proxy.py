@@ -56,6 +56,14 @@ def register(sub) -> None:
     p.add_argument("--stop-after", type=int, default=None, metavar="N",
                    help="stop cleanly once N C&C frames are delivered or lost, after --linger s more")
     p.add_argument("--linger", type=_nonneg_float, default=0.5, help="see --stop-after (default 0.5 s)")
+    p.add_argument("--egress-queue", choices=("vaqom", "latest"), default=None,
+                   help="run this receiver queue at the vehicle-side egress, for an autopilot without one: it gets "
+                        "the head command's velocity as fresh setpoints at every re-rank and --egress-refresh-hz")
+    p.add_argument("--egress-refresh-hz", type=_positive_float, default=4.0,
+                   help="with --egress-queue: resend the head's velocity this often, wall Hz (default 4)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="with --egress-queue: sign the egress queue's own setpoints with this MAVLink 2 key (frames "
+                        "from the GCS are forwarded unchanged, signed or not). Never logged or written.")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout at exit")
     p.set_defaults(run=run)
 
@@ -86,11 +94,23 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--stop-after: expected a positive integer")
     if args.epoch is not None and not (args.epoch > 0 and args.epoch < 1e11):
         raise CliError("--epoch: expected Unix seconds")
+    key = None
+    if args.signing_key is not None:
+        if args.egress_queue is None:
+            raise CliError("--signing-key: the proxy signs only its egress queue's setpoints; give --egress-queue "
+                           "(signed GCS frames cross the proxy unchanged without a key)")
+        from ..signing import SigningKeyError, load_key
+
+        try:
+            key = load_key(args.signing_key)
+        except SigningKeyError as e:
+            raise CliError(f"--signing-key: {e}") from None
     cfg = ProxyConfig(scenario=sc, scheme=args.scheme, gcs=args.gcs, vehicle=args.vehicle, seed=args.seed,
                       epoch=args.epoch, trace=args.trace, summary=args.summary, tlog_dir=args.tlog_dir,
                       cc_types=cc_types, radio_status_hz=args.radio_status_hz, max_inflight=args.max_inflight,
                       spin=args.spin_us * 1e-6, duration=args.duration, stop_after=args.stop_after,
-                      linger=args.linger)
+                      linger=args.linger, egress_queue=args.egress_queue,
+                      egress_refresh_hz=args.egress_refresh_hz, signing_key=key)
 
     def ready(proxy):
         def where(ep):
