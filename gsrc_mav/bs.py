@@ -22,7 +22,7 @@ from .trajectories import build_trajectory
 GCS_SYSID, GCS_COMPID = 255, m.MAV_COMP_ID_MISSIONPLANNER
 VEHICLE_SYSID = 1
 ARDUCOPTER_GUIDED = 4
-PX4_OFFBOARD = 6 << 16   # PX4 main mode 6 in custom_mode's third byte
+PX4_OFFBOARD = 6         # PX4 main mode 6: MAV_CMD_DO_SET_MODE takes it in param2 (custom_mode bits 16-23)
 RETRY = 0.5              # wall seconds between repeats of an unanswered COMMAND_LONG
 
 
@@ -57,6 +57,7 @@ class GroundStation:
         self.sent: list[dict] = []
         self.stale_positions = 0
         self.handshake_s = None
+        self.px4 = False
 
     # ---- receiving -------------------------------------------------------------------------------------
     def _poll(self, wall_deadline: float, done=None) -> None:
@@ -103,17 +104,19 @@ class GroundStation:
         raise HandshakeError(f"no COMMAND_ACK for command {command} within the handshake timeout")
 
     def handshake(self) -> None:
-        """Wait for HEARTBEAT, set GUIDED (PX4: OFFBOARD), arm; each answered by COMMAND_ACK, as with ArduPilot."""
+        """Wait for HEARTBEAT, set GUIDED, arm; each answered by COMMAND_ACK, as with ArduPilot. PX4 enters OFFBOARD
+        only while setpoints stream, so for PX4 the handshake only arms and ``stream`` asks for OFFBOARD once m_1
+        is out (PX4 then flies the newest setpoint it holds)."""
         t0 = time.time()
         deadline = t0 + self.cfg.handshake_timeout
         while self.vehicle_heartbeat is None:
             if time.time() >= deadline or self.stop_requested:
                 raise HandshakeError(f"no HEARTBEAT from system {VEHICLE_SYSID} on {self.cfg.connect}")
             self._poll(deadline, done=lambda: self.vehicle_heartbeat is not None)
-        mode = PX4_OFFBOARD if self.vehicle_heartbeat.autopilot == m.MAV_AUTOPILOT_PX4 else ARDUCOPTER_GUIDED
-        for command, params, what in (
-                (m.MAV_CMD_DO_SET_MODE, [m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode], "set mode"),
-                (m.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "arm")):
+        self.px4 = self.vehicle_heartbeat.autopilot == m.MAV_AUTOPILOT_PX4
+        steps = [] if self.px4 else [(m.MAV_CMD_DO_SET_MODE, [m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                              ARDUCOPTER_GUIDED], "set mode")]
+        for command, params, what in steps + [(m.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "arm")]:
             result = self._command(command, params, deadline)
             if result != m.MAV_RESULT_ACCEPTED:
                 raise HandshakeError(f"the vehicle refused to {what} (MAV_RESULT {result})")
@@ -139,6 +142,12 @@ class GroundStation:
             velocity = np.asarray(self.generator.command(i, t_gen, self.position.copy()), float)
             wall = time.time()
             self.endpoint.send(cc_message(velocity, boot))
+            if self.px4 and self.acks.get(m.MAV_CMD_DO_SET_MODE) != m.MAV_RESULT_ACCEPTED:
+                # Until PX4 accepts OFFBOARD (a DENIED can come when the mode command overtakes m_1 in the link).
+                self.acks.pop(m.MAV_CMD_DO_SET_MODE, None)
+                self.endpoint.send(m.MAVLink_command_long_message(
+                    VEHICLE_SYSID, 1, m.MAV_CMD_DO_SET_MODE, 0, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_OFFBOARD,
+                    0, 0, 0, 0, 0))
             rec = {"i": i, "t_gen": t_gen, "time_boot_ms": boot, "v": [float(x) for x in velocity],
                    "p_prev": [float(x) for x in self.position], "p_prev_stale": bool(stale), "wall_send": wall,
                    "send_late_us": 1e6 * (wall - clock.wall(t_gen))}

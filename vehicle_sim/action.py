@@ -28,6 +28,7 @@ class Outcome:
     send: list[int] = field(default_factory=list)       # message ids to send once now
     interval: tuple[int, float] | None = None            # (message id, Hz; 0 stops it)
     hold_reason: str | None = None                       # stop executing setpoints (disarm, mode change)
+    entered_offboard: bool = False                       # the mode became GUIDED/OFFBOARD (armed or not)
 
 
 class Action:
@@ -97,8 +98,10 @@ class Action:
                 and not self.setpoints_streaming() and self.mode_name != name:
             return Outcome(command, DENIED)   # PX4: "offboard control signal lost", no setpoints streaming
         leaving = self.offboard and self.flavour.mode_name(custom_mode) != self.flavour.offboard_mode
+        entering = name == self.flavour.offboard_mode and self.mode_name != name
         self.custom_mode = custom_mode
-        return Outcome(command, ACCEPTED, hold_reason="mode_change" if leaving else None)
+        return Outcome(command, ACCEPTED, hold_reason="mode_change" if leaving else None,
+                       entered_offboard=entering)
 
     def _takeoff(self, msg) -> Outcome:
         # ArduPilot refuses a takeoff unless armed in GUIDED. The stub starts airborne at p_0 (the paper's start),

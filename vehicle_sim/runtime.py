@@ -80,7 +80,9 @@ class Vehicle:
         self.next_wall = {mid: time.time() for mid in self.rates}
         self.counts = {"setpoints_received": 0, "setpoints_ignored_not_offboard": 0, "setpoints_rejected": 0,
                        **{f"setpoints_rejected_{r}": 0 for r in setpoints.REASONS},
-                       "commands": 0, "position_reports": 0, "params_sent": 0, "streams_requested": 0}
+                       "setpoints_flown_on_entry": 0, "commands": 0, "position_reports": 0, "params_sent": 0,
+                       "streams_requested": 0}
+        self._held = None
         self.stop_requested = False
 
     # ---- the clock -------------------------------------------------------------------------------------
@@ -206,6 +208,13 @@ class Vehicle:
         if out.interval is not None:
             mid, hz = out.interval
             self.rates[mid] = self.default_rates[mid] if hz < 0 else hz
+        if out.entered_offboard and self.action.offboard and self.action.flavour.offboard_needs_stream \
+                and self._held is not None:
+            stamp, held, sp = self._held
+            self._held = None
+            if time.time() - stamp <= STREAM_WINDOW:
+                self.counts["setpoints_flown_on_entry"] += 1
+                self._fly(max(stamp, time.time()), held, sp)
         if out.hold_reason is not None:
             t = self.clock.emulated(time.time()) if self.clock is not None else self.offboard.t
             self._run_model_until(t)
@@ -227,7 +236,11 @@ class Vehicle:
         self.last_setpoint_wall = stamp     # the stream PX4 needs before OFFBOARD counts setpoints in any mode
         if not self.action.offboard:
             self.counts["setpoints_ignored_not_offboard"] += 1
+            self._held = (stamp, msg, sp)     # PX4 flies the newest streamed setpoint on entering OFFBOARD
             return
+        self._fly(stamp, msg, sp)
+
+    def _fly(self, stamp: float, msg, sp: setpoints.Setpoint) -> None:
         t = self.clock.emulated(stamp)
         self._run_model_until(t)
         self.heading.set(stamp, sp.yaw, sp.yaw_rate)

@@ -30,6 +30,9 @@ def register(sub) -> None:
                    help="wall seconds to wait for HEARTBEAT and the ACKs (default 15)")
     p.add_argument("--uplink-wait", type=nonneg_float, default=0.002, metavar="S",
                    help="wall seconds past t_{i-1} to wait for the report of p_{i-1} (default 0.002)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="sign every frame with this MAVLink 2 key (32 raw bytes, 64 hex digits or a passphrase), "
+                        "for a vehicle run with --signing-key; never logged or written")
     p.set_defaults(run=run)
 
 
@@ -45,6 +48,12 @@ def run(args: argparse.Namespace) -> int:
             Path(args.out).mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise CliError(f"--out: cannot create {args.out}: {e.strerror}") from None
+    from ..signing import Signing, SigningKeyError, load_key
+
+    try:
+        signing = Signing(load_key(args.signing_key), require=False) if args.signing_key else None
+    except SigningKeyError as e:
+        raise CliError(f"--signing-key: {e}") from None
     cfg = BsConfig(connect=args.connect, epoch=args.epoch, out=args.out, handshake_timeout=args.handshake_timeout,
                    uplink_wait=args.uplink_wait)
     kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
@@ -54,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--connect: {e}") from None
     except ValueError as e:
         raise CliError(str(e)) from None
+    if signing is not None:
+        signing.attach(bs.endpoint)     # the GCS signs what it sends and reads telemetry signed or not
 
     def stop(signum, frame):
         bs.stop_requested = True
