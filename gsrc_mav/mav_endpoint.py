@@ -117,13 +117,15 @@ class MavEndpoint:
                 if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
                     sec, nsec = _TIMESPEC.unpack_from(payload)
                     stamp = sec + nsec * 1e-9
-            if self.address.mode == "udpin":
-                self.peer = addr  # reply to whoever spoke last
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises on some malformed frames even when robust; count, drop
                 self.bad_frames += 1
                 continue
+            if self.address.mode == "udpin" and any(m.get_type() != "BAD_DATA" for m in msgs):
+                # Reply to whoever last sent a valid frame (with signing on: a validly signed one), so garbage
+                # or an unsigned intruder on the port cannot turn our telemetry away from the GCS.
+                self.peer = addr
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
                     if getattr(m, "reason", "") == "Invalid signature":
