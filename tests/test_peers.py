@@ -191,3 +191,20 @@ def test_mavutil_px4_offboard_is_denied_until_setpoints_stream_then_flies_north(
     assert attitude is not None and attitude.yaw == pytest.approx(math.pi / 2, abs=1e-6)
     proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=25)
     assert vehicle["mode"] == "OFFBOARD" and vehicle["armed"] is True
+
+
+@pytest.mark.timeout(90)
+def test_autopilot_front_example_feeds_a_plain_autopilot_from_the_egress_queue(tmp_path):
+    out = tmp_path / "front"
+    gcs, veh = fly_with_mavsdk.free_udp_port(), fly_with_mavsdk.free_udp_port()
+    res = subprocess.run([sys.executable, str(ROOT / "examples" / "autopilot_front.py"), "--set", "timing.n_tti=10",
+                          "--gcs-port", str(gcs), "--vehicle", f"udpout:127.0.0.1:{veh}", "--out", str(out)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=80)
+    assert res.returncode == 0, res.stderr[-2000:]
+    proxy = json.loads((out / "proxy.json").read_text())
+    vehicle = json.loads((out / "vehicle" / "vehicle.json").read_text())
+    eg = proxy["egress"]
+    assert proxy["cc_received"] == 10 and eg["arrivals"] == proxy["cc_delivered"] >= 1
+    # The stub (queue 'hold', like a real autopilot) got the egress queue's setpoints and nothing else.
+    assert vehicle["setpoints_received"] == vehicle["setpoints_accepted"] == eg["sent"]
+    assert eg["sent"] >= eg["sent_tti_start"] + eg["arrivals"] and eg["sent_spent"] >= 1
