@@ -22,6 +22,8 @@ from pathlib import Path
 
 import pytest
 
+from .conftest import PERFECT
+
 ROOT = Path(__file__).resolve().parent.parent
 _spec = importlib.util.spec_from_file_location("fly_with_mavsdk", ROOT / "examples" / "fly_with_mavsdk.py")
 fly_with_mavsdk = importlib.util.module_from_spec(_spec)
@@ -142,7 +144,8 @@ def test_mavutil_px4_offboard_is_denied_until_setpoints_stream_then_flies_north(
     from pymavlink import mavutil
 
     out = tmp_path / "run"
-    with stack(out, autopilot="px4") as (gcs, _veh, _proxy):
+    # A channel that never loses (the realistic one loses ~11 % at p_0): the asserts below read single reports.
+    with stack(out, autopilot="px4", proxy_args=tuple(f"--set={o}" for o in PERFECT)) as (gcs, _veh, _proxy):
         master = mavutil.mavlink_connection(f"udpout:{gcs}", source_system=255, source_component=190)
         try:
             master.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)

@@ -119,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
 
         print(f"gsrc-mav proxy: ready gcs={where(proxy.gcs)} vehicle={where(proxy.vehicle)} "
               f"scheme={args.scheme} k_max={proxy.k_max} t_rep={proxy.t_rep:g} "
-              f"time_scale={sc.emulation.time_scale:g}", file=sys.stderr, flush=True)
+              f"time_scale={sc.emulation.time_scale:g}"
+              + (f" egress_queue={args.egress_queue}" if args.egress_queue else ""), file=sys.stderr, flush=True)
 
     try:
         summary = run_proxy(cfg, ready=ready)
