@@ -157,7 +157,7 @@ def test_stub_over_a_socket_answers_requests_and_honours_stream_rates():
         send(m.MAVLink_param_request_read_message(1, 1, b"FRAME_CLASS", -1))
         send(_command(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_ATTITUDE, 50_000))     # 20 Hz
         send(m.MAVLink_request_data_stream_message(1, 1, m.MAV_DATA_STREAM_POSITION, 0, 0))    # stop
-        got = collect(1.0)
+        got = collect(1.6)     # > 1 s: the 1 Hz streams' first sends went out before we were a peer
     finally:
         veh.stop_requested = True
         thread.join(5)
@@ -169,9 +169,9 @@ def test_stub_over_a_socket_answers_requests_and_honours_stream_rates():
     assert [(g.param_id, g.param_value) for g in got if g.get_type() == "PARAM_VALUE"] == [("FRAME_CLASS", 1.0)]
     acks = {g.command: g.result for g in got if g.get_type() == "COMMAND_ACK"}
     assert acks[m.MAV_CMD_SET_MESSAGE_INTERVAL] == m.MAV_RESULT_ACCEPTED
-    # 20 Hz for ~1 s against the default 4 Hz (loose: a loaded machine); the stopped POSITION group is silent
+    # 20 Hz for ~1.6 s against the default 4 Hz (loose: a loaded machine); the stopped POSITION group is silent
     # after the first report (sent to greet the new peer before the request was read).
-    assert kinds.count("ATTITUDE") >= 12
+    assert kinds.count("ATTITUDE") >= 16
     assert kinds.count("GLOBAL_POSITION_INT") <= 1
     status = next(g for g in got if g.get_type() == "SYS_STATUS")
     gps = m.MAV_SYS_STATUS_SENSOR_GPS
