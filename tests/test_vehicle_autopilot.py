@@ -152,7 +152,7 @@ def test_stub_over_a_socket_answers_requests_and_honours_stream_rates():
     try:
         send(_command(m.MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
         send(_command(m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1))
-        send(_command(m.MAV_CMD_GET_HOME_POSITION))
+        send(m.MAVLink_command_int_message(1, 1, 0, m.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0, 0))
         send(m.MAVLink_mission_request_list_message(1, 1, m.MAV_MISSION_TYPE_MISSION))
         send(m.MAVLink_param_request_read_message(1, 1, b"FRAME_CLASS", -1))
         send(_command(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_ATTITUDE, 50_000))     # 20 Hz
@@ -169,6 +169,7 @@ def test_stub_over_a_socket_answers_requests_and_honours_stream_rates():
     assert [(g.param_id, g.param_value) for g in got if g.get_type() == "PARAM_VALUE"] == [("FRAME_CLASS", 1.0)]
     acks = {g.command: g.result for g in got if g.get_type() == "COMMAND_ACK"}
     assert acks[m.MAV_CMD_SET_MESSAGE_INTERVAL] == m.MAV_RESULT_ACCEPTED
+    assert acks[m.MAV_CMD_GET_HOME_POSITION] == m.MAV_RESULT_ACCEPTED     # asked by COMMAND_INT
     # 20 Hz for ~1.6 s against the default 4 Hz (loose: a loaded machine); the stopped POSITION group is silent
     # after the first report (sent to greet the new peer before the request was read).
     assert kinds.count("ATTITUDE") >= 16

@@ -12,6 +12,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 from gsrc_mav.clock import SharedClock
 from gsrc_mav.mav_endpoint import MavEndpoint
@@ -45,6 +46,13 @@ class VehicleConfig:
     status_hz: float = 1.0
     home: Home = Home()
     signing_key: bytes | None = field(default=None, repr=False)   # never printed, logged or written
+
+
+def _as_command_long(msg) -> SimpleNamespace:
+    """COMMAND_INT's params 1-4 are COMMAND_LONG's; x, y, z stand in params 5-7 (none of our commands reads them
+    as coordinates), so one set of handlers serves both."""
+    return SimpleNamespace(command=msg.command, param1=msg.param1, param2=msg.param2, param3=msg.param3,
+                           param4=msg.param4, param5=float(msg.x), param6=float(msg.y), param7=float(msg.z))
 
 
 class Vehicle:
@@ -179,6 +187,9 @@ class Vehicle:
         elif kind == "COMMAND_LONG":
             if self._for_us(msg):
                 self._ack(msg, self.action.command_long(msg))
+        elif kind == "COMMAND_INT":
+            if self._for_us(msg):
+                self._ack(msg, self.action.command_long(_as_command_long(msg)))
         elif kind == "SET_MODE":
             if self._for_us(msg):
                 self._ack(msg, self.action.set_mode_message(msg))
