@@ -99,6 +99,11 @@ def test_request_data_stream_groups_and_stop():
     assert set(off) >= {m.MAVLINK_MSG_ID_ATTITUDE, m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_GPS_RAW_INT}
     assert set(off.values()) == {0.0}
     assert telemetry.data_stream_rates(m.MAV_DATA_STREAM_RC_CHANNELS, 5, True) == {}
+    # Capped: a GCS asking for 65535 Hz gets 50 Hz.
+    assert set(telemetry.data_stream_rates(m.MAV_DATA_STREAM_EXTRA1, 65535, True).values()) == {50.0}
+    a = Action(ARDUPILOT)
+    out = a.command_long(_command(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_ATTITUDE, 1))   # 1 µs
+    assert out.result == m.MAV_RESULT_ACCEPTED and out.interval == (m.MAVLINK_MSG_ID_ATTITUDE, 50.0)
 
 
 def test_params_list_read_set_and_mission_count_zero():
@@ -111,6 +116,7 @@ def test_params_list_read_set_and_mission_count_zero():
     assert len(read) == 1 and read[0].param_value == 3.0
     assert p.request_read(SimpleNamespace(param_index=len(values), param_id=b"")) == []
     assert p.set(SimpleNamespace(param_id="NO_SUCH", param_value=1.0)) == []
+    assert p.set(SimpleNamespace(param_id="RTL_ALT", param_value=math.inf)) == []
     assert p.set(SimpleNamespace(param_id="RTL_ALT", param_value=2000.0))[0].param_value == 2000.0
     px4 = default_params("px4", 1, None, 10.0)
     assert px4["MAV_SYS_ID"] == 1 and px4["MPC_XY_VEL_MAX"] == 10.0

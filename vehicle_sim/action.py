@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from gsrc_mav.mavlink_frames import mavlink2 as m
 
 from .modes import Flavour
-from .telemetry import DEFAULT_RATES, REQUESTABLE
+from .telemetry import DEFAULT_RATES, MAX_STREAM_HZ, REQUESTABLE
 
 ACCEPTED = m.MAV_RESULT_ACCEPTED
 DENIED = m.MAV_RESULT_DENIED
@@ -128,5 +128,5 @@ class Action:
         mid, us = int(msg.param1), float(msg.param2)
         if mid not in STREAMS or us < -1:
             return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, UNSUPPORTED)
-        hz = 0.0 if us < 0 else (1e6 / us if us > 0 else -1.0)   # 0 us = the default rate, -1 = stop
+        hz = 0.0 if us < 0 else (min(1e6 / us, MAX_STREAM_HZ) if us > 0 else -1.0)   # 0: default rate; -1: stop
         return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, ACCEPTED, interval=(mid, hz))

@@ -8,6 +8,8 @@ same under ArduPilot's C-cast and PX4's bytewise encodings.
 
 from __future__ import annotations
 
+import math
+
 from gsrc_mav.mavlink_frames import mavlink2 as m
 
 REAL32 = m.MAV_PARAM_TYPE_REAL32
@@ -45,7 +47,7 @@ class Params:
     def set(self, msg) -> list:
         """An unknown name is ignored, as the autopilots do (the GCS times out); a known one is set and echoed."""
         name = _name(msg.param_id)
-        if name not in self.values or msg.param_value != msg.param_value:
+        if name not in self.values or not math.isfinite(msg.param_value):
             return []
         self.values[name] = float(msg.param_value)
         self.sets += 1

@@ -31,6 +31,9 @@ DEFAULT_RATES = {
     m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
     m.MAVLINK_MSG_ID_HOME_POSITION: 0.2,
 }
+# No stream goes faster, whatever is asked (PX4's GCS link streams at up to 50 Hz): a request for 1 µs intervals
+# must not turn the stub into a flood.
+MAX_STREAM_HZ = 50.0
 # REQUEST_DATA_STREAM's groups, after ArduCopter's (GCS_Mavlink.cpp): the messages of ours each group holds.
 DATA_STREAMS = {
     m.MAV_DATA_STREAM_EXTENDED_STATUS: (m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_GPS_RAW_INT,
@@ -94,7 +97,7 @@ def _wrap(a: float) -> float:
 def data_stream_rates(stream_id: int, hz: float, start: bool) -> dict[int, float]:
     """REQUEST_DATA_STREAM -> {message id: Hz}; stop (or 0 Hz) sets 0. Unknown groups name no message."""
     groups = DATA_STREAMS.values() if stream_id == m.MAV_DATA_STREAM_ALL else [DATA_STREAMS.get(stream_id, ())]
-    rate = float(hz) if start else 0.0
+    rate = min(float(hz), MAX_STREAM_HZ) if start else 0.0
     return {mid: rate for group in groups for mid in group}
 
 
