@@ -98,9 +98,14 @@ class EgressQueue:
         self.next_refresh_wall = wall_now + self.refresh
 
     def next_deadline(self) -> float | None:
+        """The wall time of the next event: a TTI start, the head's budget running out, or the refresh."""
         if self.clock is None:
             return None
-        return min(self.clock.wall(self.next_step * self.tti), self.next_refresh_wall)
+        due = [self.clock.wall(self.next_step * self.tti), self.next_refresh_wall]
+        head = self.offboard.uav.queue.head
+        if head is not None and math.isfinite(head.remaining):
+            due.append(self.clock.wall(self.offboard.t + head.remaining))
+        return min(due)
 
     def run_until(self, wall_now: float) -> None:
         """Every TTI start due by ``wall_now`` (spent heads on the way come out of Offboard.advance), then the

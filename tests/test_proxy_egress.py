@@ -123,3 +123,64 @@ def test_proxy_with_vaqom_egress_sends_the_autopilot_the_hand_computed_velocity_
     assert order == [HOVER, V1, V2, V1, HOVER], got        # hover at the TTI starts before F1
     assert summary["cc_delivered"] == 2 and summary["egress"]["arrivals"] == 2
     assert summary["egress"]["sent"] >= len(got) and summary["egress"]["sent_refresh"] > 0
+
+
+def test_stub_without_a_queue_of_its_own_flies_the_vaqom_order_behind_the_egress(tmp_path):
+    """The stub with queue 'hold' (a plain autopilot: the newest setpoint holds) behind a vaqom egress: its track
+    shows the hand-computed order F1, F2, F1, hover, and it ends near p_0 + 0.04 V1 + 0.1 V2 + 0.06 V1."""
+    import dataclasses
+    import socket
+    import threading
+
+    from emulator.proxy import Proxy, ProxyConfig
+    from vehicle_sim.runtime import Vehicle, VehicleConfig
+    from vehicle_sim.track import read_track
+
+    sc = load_scenario("realistic", PERFECT)
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    veh_port = probe.getsockname()[1]
+    probe.close()
+    track = tmp_path / "track.jsonl"
+    veh = Vehicle(sc, dataclasses.replace(sc.scheme("tucf"), queue="hold"),
+                  VehicleConfig(listen=f"udpin:127.0.0.1:{veh_port}", track=str(track), failsafe_timeout=None))
+    epoch = time.time()
+    proxy = Proxy(ProxyConfig(scenario=sc, scheme="tucf", gcs="udpin:127.0.0.1:0",
+                              vehicle=f"udpout:127.0.0.1:{veh_port}", epoch=epoch, radio_status_hz=0,
+                              egress_queue="vaqom", egress_refresh_hz=20.0))
+    proxy.open()
+    threads = [threading.Thread(target=veh.run, daemon=True), threading.Thread(target=proxy.run, daemon=True)]
+    for t in threads:
+        t.start()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mav = fr.dialect.MAVLink(None, srcSystem=255, srcComponent=190)
+    clock = SharedClock(epoch, 1.0)
+    d = fr.dialect
+    try:
+        to_proxy = proxy.gcs.local_address
+        for cmd in (d.MAVLink_command_long_message(1, 1, d.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0),
+                    d.MAVLink_command_long_message(1, 1, d.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)):
+            gcs.sendto(cmd.pack(mav), to_proxy)
+            time.sleep(0.05)
+        start = (int(clock.now() / 0.1) + 1) * 0.1 + 0.01
+        time.sleep(max(0.0, clock.wall(start) - time.time()))
+        gcs.sendto(cc_message(V1, clock.boot_ms(clock.now())).pack(mav), to_proxy)
+        time.sleep(0.04)
+        gcs.sendto(cc_message(V2, clock.boot_ms(clock.now())).pack(mav), to_proxy)
+        time.sleep(0.4)
+        p_end = veh.offboard.position.copy()
+    finally:
+        proxy.request_stop("test", partial=False)
+        veh.stop_requested = True
+        for t in threads:
+            t.join(5)
+        proxy.close()
+        gcs.close()
+    assert not any(t.is_alive() for t in threads)
+    flown = [tuple(r["v"]) for r in read_track(track) if r.get("event") == "arrival"]
+    order = [v for k, v in enumerate(flown) if k == 0 or v != flown[k - 1]]
+    assert order[-4:] == [V1, V2, V1, HOVER], flown
+    # The egress's own dead reckoning is exactly p_0 + (0.2, 0.3, 0) (the test above); the stub flies each fresh
+    # frame from when it reads it, and in one process the three threads share the GIL, which delays a frame by up
+    # to a switch interval or two: 6 cm is 20-30 ms at 2-3 m/s.
+    assert list(p_end) == pytest.approx([80.2, 80.3, 20.0], abs=0.06)
