@@ -45,6 +45,18 @@ def test_px4_do_set_mode_reads_main_mode_from_param2_and_heartbeat_packs_it_in_b
     assert a.mode_name == "AUTO.LOITER" and a.custom_mode == (4 << 16) | (3 << 24)
 
 
+def test_commands_with_nan_or_infinite_params_are_denied_not_raised():
+    a = Action(PX4)
+    attitude = m.MAVLINK_MSG_ID_ATTITUDE
+    for cmd, params in ((m.MAV_CMD_DO_SET_MODE, (1, math.nan)), (m.MAV_CMD_DO_SET_MODE, (math.inf, 6)),
+                        (m.MAV_CMD_SET_MESSAGE_INTERVAL, (math.nan, 1000)),
+                        (m.MAV_CMD_SET_MESSAGE_INTERVAL, (attitude, math.nan)),
+                        (m.MAV_CMD_SET_MESSAGE_INTERVAL, (attitude, math.inf)),
+                        (m.MAV_CMD_REQUEST_MESSAGE, (math.inf,))):
+        assert a.command_long(_command(cmd, *params)).result == m.MAV_RESULT_DENIED, (cmd, params)
+    assert a.mode_name == "POSCTL"
+
+
 def test_ardupilot_guided_is_custom_mode_4_and_needs_no_stream():
     a = Action(ARDUPILOT, lambda: False)
     out = a.command_long(_command(m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4))

@@ -3,6 +3,7 @@ the way ArduPilot (or PX4) answers its GCS."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from gsrc_mav.mavlink_frames import mavlink2 as m
@@ -62,7 +63,10 @@ class Action:
             m.MAV_CMD_SET_MESSAGE_INTERVAL: self._interval,
             m.MAV_CMD_GET_HOME_POSITION: self._home,
         }.get(cmd)
-        out = handler(msg) if handler else Outcome(cmd, UNSUPPORTED)
+        try:
+            out = handler(msg) if handler else Outcome(cmd, UNSUPPORTED)
+        except (ValueError, OverflowError):     # int() of a NaN or infinite param: refused, never raised
+            out = Outcome(cmd, DENIED)
         self.acks += 1
         return out
 
@@ -126,6 +130,8 @@ class Action:
 
     def _interval(self, msg) -> Outcome:
         mid, us = int(msg.param1), float(msg.param2)
+        if not math.isfinite(us):
+            return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, DENIED)
         if mid not in STREAMS or us < -1:
             return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, UNSUPPORTED)
         hz = 0.0 if us < 0 else (min(1e6 / us, MAX_STREAM_HZ) if us > 0 else -1.0)   # 0: default rate; -1: stop

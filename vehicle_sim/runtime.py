@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
+
 from gsrc_mav.clock import SharedClock
 from gsrc_mav.mav_endpoint import MavEndpoint
 from gsrc_mav.mavlink_frames import mavlink2 as m, ned_to_paper
@@ -167,7 +169,7 @@ class Vehicle:
         t = self.clock.emulated(now)
         head = o.uav.queue.head
         flown = min(t - o.t, head.remaining) if head is not None else 0.0
-        return t, o.position + o.velocity * flown, o.velocity if flown == t - o.t else o.velocity * 0.0
+        return t, o.position + o.velocity * flown, o.velocity if flown == t - o.t else np.zeros(3)
 
     def _timers(self, now: float) -> None:
         for mid, hz in self.rates.items():
