@@ -78,6 +78,7 @@ class MavEndpoint:
         self.mav.robust_parsing = True  # garbage becomes MAVLink_bad_data, which we count and drop
         self.bad_frames = 0
         self.signature_rejects = 0
+        self.peer_verified = False
         self.frames_in = 0
         self.frames_out = 0
 
@@ -122,10 +123,15 @@ class MavEndpoint:
             except Exception:  # pymavlink raises on some malformed frames even when robust; count, drop
                 self.bad_frames += 1
                 continue
-            if self.address.mode == "udpin" and any(m.get_type() != "BAD_DATA" for m in msgs):
+            if self.address.mode == "udpin":
                 # Reply to whoever last sent a valid frame (with signing on: a validly signed one), so garbage
-                # or an unsigned intruder on the port cannot turn our telemetry away from the GCS.
-                self.peer = addr
+                # or an unsigned intruder on the port cannot turn our telemetry away from the GCS. Until a valid
+                # frame has come, a frame refused only for its signature names a provisional peer: a GCS must
+                # hear our (signed) heartbeat before it can sign anything, as with a real autopilot.
+                if any(m.get_type() != "BAD_DATA" for m in msgs):
+                    self.peer, self.peer_verified = addr, True
+                elif not self.peer_verified and any(getattr(m, "reason", "") == "Invalid signature" for m in msgs):
+                    self.peer = addr
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
                     if getattr(m, "reason", "") == "Invalid signature":

@@ -19,6 +19,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -93,36 +94,45 @@ class _Lines:
         return False
 
 
-@pytest.mark.timeout(90)
-def test_mavproxy_sets_guided_arms_throttle_and_its_velocity_setpoints_cross_the_channel(tmp_path):
+def _mavproxy_session(tmp_path, out: Path, script, **stack_kwargs) -> list[str]:
+    """MAVProxy on the proxy's GCS side, fed ``script`` on stdin: (command, text to wait for in its output, or
+    None to wait 0.2 s). Returns every line it printed."""
     mavproxy = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
     if mavproxy is None:
         pytest.skip("MAVProxy (pip install MAVProxy) is not installed")
-    out = tmp_path / "run"
     state = tmp_path / "mavproxy"
     state.mkdir()
-    with stack(out, autopilot="ardupilot", proxy_args=("--tlog-dir", str(out))) as (gcs, _veh, _proxy):
+    with stack(out, autopilot="ardupilot", **stack_kwargs) as (gcs, _veh, _proxy):
         mp = subprocess.Popen([sys.executable, mavproxy, f"--master=udpout:{gcs}", f"--state-basedir={state}",
-                               "--default-modules=mode,arm,param,cmdlong", "--streamrate=4"],
+                               "--default-modules=mode,arm,param,cmdlong,signing", "--streamrate=4"],
                               cwd=state, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                               text=True)
+        lines = _Lines(mp)
         try:
-            lines = _Lines(mp)
             assert lines.wait("online system"), "".join(lines.seen)
-            mp.stdin.write("mode GUIDED\n")
-            mp.stdin.flush()
-            assert lines.wait("DO_SET_MODE: ACCEPTED"), "".join(lines.seen)
-            mp.stdin.write("arm throttle\n")
-            mp.stdin.flush()
-            assert lines.wait("ARMED"), "".join(lines.seen)
-            for _ in range(3):
-                mp.stdin.write("velocity 2 0 0\n")    # SET_POSITION_TARGET_LOCAL_NED, mask 3527
+            for command, expect in script:
+                mp.stdin.write(command + "\n")
                 mp.stdin.flush()
-                time.sleep(0.2)
-            assert lines.wait("parameters", timeout=5), "".join(lines.seen)   # "Received 10 parameters"
+                if expect is None:
+                    time.sleep(0.2)
+                else:
+                    assert lines.wait(expect), f"{command!r}: no {expect!r} in " + "".join(lines.seen)
             time.sleep(0.5)
         finally:
             fly_with_mavsdk.stop(mp)
+    return lines.seen
+
+
+GUIDED_ARM_VELOCITY = [("mode GUIDED", "DO_SET_MODE: ACCEPTED"), ("arm throttle", "ARMED"),
+                       *[("velocity 2 0 0", None)] * 3,          # SET_POSITION_TARGET_LOCAL_NED, mask 3527
+                       ("param fetch", "parameters")]             # "Received 10 parameters"
+
+
+@pytest.mark.timeout(90)
+def test_mavproxy_sets_guided_arms_throttle_and_its_velocity_setpoints_cross_the_channel(tmp_path):
+    out = tmp_path / "run"
+    seen = _mavproxy_session(tmp_path, out, GUIDED_ARM_VELOCITY, proxy_args=("--tlog-dir", str(out)))
+    lines = SimpleNamespace(seen=seen)
     assert any("Received 10 parameters" in line for line in lines.seen)
     proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=3)
     assert vehicle["armed"] is True and vehicle["mode"] == "GUIDED"
@@ -211,3 +221,20 @@ def test_autopilot_front_example_feeds_a_plain_autopilot_from_the_egress_queue(t
     # The stub (queue 'hold', like a real autopilot) got the egress queue's setpoints and nothing else.
     assert vehicle["setpoints_received"] == vehicle["setpoints_accepted"] == eg["sent"]
     assert eg["sent"] >= eg["sent_tti_start"] + eg["arrivals"] and eg["sent_spent"] >= 1
+
+
+@pytest.mark.timeout(90)
+def test_mavproxy_signing_with_a_passphrase_flies_a_vehicle_that_requires_signatures(tmp_path):
+    out = tmp_path / "run"
+    key_file = tmp_path / "key.txt"
+    key_file.write_text("gsrc-mav-mavproxy-passphrase\n")   # one word: MAVProxy reads its first argument
+    seen = _mavproxy_session(tmp_path, out, [("signing key gsrc-mav-mavproxy-passphrase", None),
+                                             *GUIDED_ARM_VELOCITY],
+                             vehicle_args=("--signing-key", str(key_file)))
+    assert any("Received 10 parameters" in line for line in seen)
+    proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=3)
+    assert vehicle["armed"] is True and vehicle["mode"] == "GUIDED"
+    assert vehicle["setpoints_accepted"] == proxy["cc_delivered"]
+    assert vehicle["signed_accepted"] >= 5 and vehicle["cc_rejected_bad_signature"] == 0
+    assert vehicle["cc_rejected_unsigned"] == 0
+    assert vehicle["rejected_unsigned"] >= 1      # what MAVProxy sent before it had the key (heartbeats, requests)
