@@ -65,7 +65,7 @@ def register(sub) -> None:
                         "holds until replaced (use it behind 'gsrc-mav proxy --egress-queue')")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="require MAVLink 2 signed commands with this key (32 raw bytes, 64 hex digits or a "
-                        "passphrase as for MAVProxy's 'signing setup'); unsigned or wrongly signed ones are "
+                        "passphrase as for MAVProxy's 'signing key'); unsigned or wrongly signed ones are "
                         "rejected and counted. The key is never logged or written.")
     p.set_defaults(run=run)
 
