@@ -2,8 +2,8 @@
 policy that counts what it rejects.
 
 A key file holds the 32-byte secret key as 32 raw bytes or 64 hex digits, or else a passphrase (one line), hashed
-with SHA-256 as MAVProxy's ``signing key PASSPHRASE`` and ``signing setup PASSPHRASE`` do, so one passphrase serves MAVProxy and us. The key is never
-printed, logged or written anywhere; errors name the file, not its content.
+with SHA-256 as MAVProxy's ``signing key PASSPHRASE`` (and ``signing setup``) does, so one passphrase serves
+MAVProxy and us. The key is never printed, logged or written anywhere; errors name the file, not its content.
 
 Signatures are checked by pymavlink (SHA-256 over key + frame, 48-bit timestamps that must increase per
 (link id, system, component) stream): a replayed frame fails like a forged one. With signing on, unsigned frames
