@@ -78,6 +78,7 @@ class Vehicle:
         self.track = TrackWriter(cfg.track)
         failsafe = None if cfg.failsafe_timeout is None else cfg.failsafe_timeout / sc.emulation.time_scale
         self.offboard = Offboard(sc, scheme, build_trajectory(sc).g(0), self.track, failsafe)
+        self.queue_kind = scheme.queue
         self.clock: SharedClock | None = None
         self.epoch_source = None
         if cfg.epoch is not None:
@@ -288,7 +289,8 @@ class Vehicle:
 
     def summary(self) -> dict:
         o = self.offboard
-        return {**self.counts, "setpoints_accepted": o.accepted, "duplicates_dropped": o.duplicates,
+        return {"autopilot": self.cfg.autopilot, "queue": self.queue_kind, **self.counts,
+                "setpoints_accepted": o.accepted, "duplicates_dropped": o.duplicates,
                 "failsafes": o.failsafes, "queue_dropped": o.uav.queue.dropped, "bad_frames": self.endpoint.bad_frames,
                 **(self.signing.counts() if self.signing is not None else {}),
                 "frames_in": self.endpoint.frames_in, "frames_out": self.endpoint.frames_out,
