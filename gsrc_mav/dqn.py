@@ -393,15 +393,26 @@ def scheme_name_of(sc: Scenario, scheme: SchemeSpec) -> str | None:
     return None
 
 
-def shipped_checkpoint(sc: Scenario, scheme: SchemeSpec) -> Path:
+def shipped_checkpoint(sc: Scenario, scheme: SchemeSpec, allow_scenario_mismatch: bool = False) -> Path:
+    """The shipped policy for ``scheme`` on ``sc``: ``{scheme}-{trajectory.kind}.pt`` (paper state, trained on this
+    very trajectory) where it matches ``sc``, else ``{scheme}-relative.pt`` (relative state, trained on random
+    trajectories, so it serves any trajectory of an otherwise identical scenario). The first mismatch is raised."""
     name = scheme_name_of(sc, scheme)
-    kind = sc.trajectory.kind
-    path = CHECKPOINT_DIR / f"{name}-{kind}.pt"
-    if name is None or not path.is_file():
-        what = name or f"{scheme.generator} x {scheme.link} x {scheme.queue}"
-        raise CheckpointError(f"no shipped checkpoint for {what} on trajectory {kind!r} (shipped: deeppro, gsrc on "
-                              f"line, random); train one with gsrc-mav train and pass --checkpoint FILE")
-    return path
+    what = name or f"{scheme.generator} x {scheme.link} x {scheme.queue}"
+    candidates = [CHECKPOINT_DIR / f"{name}-{k}.pt" for k in (sc.trajectory.kind, "relative")] if name else []
+    first_error: CheckpointError | None = None
+    for path in candidates:
+        if path.is_file():
+            try:
+                load_checkpoint(path, sc, allow_scenario_mismatch)
+                return path
+            except CheckpointError as e:
+                first_error = first_error or e
+    if first_error is not None:
+        raise first_error
+    shipped = sorted(p.stem for p in CHECKPOINT_DIR.glob("*.pt"))
+    raise CheckpointError(f"no shipped checkpoint for {what} on trajectory {sc.trajectory.kind!r} (shipped: "
+                          f"{', '.join(shipped)}); train one with gsrc-mav train and pass --checkpoint FILE")
 
 
 def factory(sc: Scenario, target: TargetTrajectory, scheme: SchemeSpec | None = None, checkpoint: str | None = None,
@@ -411,7 +422,7 @@ def factory(sc: Scenario, target: TargetTrajectory, scheme: SchemeSpec | None = 
     if checkpoint is None:
         if scheme is None:
             raise CheckpointError("a dqn generator needs a scheme or a checkpoint")
-        checkpoint = str(shipped_checkpoint(sc, scheme))
+        checkpoint = str(shipped_checkpoint(sc, scheme, allow_scenario_mismatch))
     policy = load_checkpoint(checkpoint, sc, allow_scenario_mismatch)
     return DqnGenerator(policy.q_network, policy.obs_spec, action_table(sc), target)
 

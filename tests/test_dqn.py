@@ -1,0 +1,176 @@
+"""DeepPro's DQN (Alg. 2): it learns a trivially learnable case, checkpoints round-trip exactly, a mismatched or
+damaged checkpoint fails on one line (exit 2), training is reproducible, and the shipped policies are picked by
+trajectory."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from gsrc_mav.cli import main
+from gsrc_mav.dqn import (CHECKPOINT_DIR, CheckpointError, DqnConfig, generator_from_result, load_checkpoint,
+                          save_checkpoint, shipped_checkpoint, train)
+from gsrc_mav.scenario import load_scenario
+from gsrc_mav.simulator import run_episode
+from gsrc_mav.trajectories import build_trajectory
+
+from .conftest import PERFECT
+
+# Small sizes so each training takes a second or two; these are test sizes, not the defaults.
+FAST = dict(hidden=(32,), learning_starts=200, exploration_fraction=0.3, learning_rate=1e-3, target_every=1,
+            batch_size=32)
+
+
+def greedy_mse(result, sc, seed=0):
+    target = build_trajectory(sc)
+    return run_episode(sc, sc.scheme("deeppro"), np.random.default_rng(seed), generator_from_result(result, sc, target),
+                       target).mse
+
+
+def test_paper_state_learns_a_constant_velocity_target_on_a_perfect_channel_to_zero_error():
+    # With V^X = {0, 3000}, V^Y = {0, 2000} the UAV can never get ahead of the line g_i = p_0 + i T (3000, 2000, 0),
+    # so A = (3000, 2000, 0) is optimal in every state and its greedy episode has MSE 0 exactly (perfect channel:
+    # every command arrives after ~1e-15 s). Any other action at one TTI leaves an error of >= 2 m for good.
+    sc = load_scenario("paper", PERFECT + ["actions.vx=[0,3000]", "actions.vy=[0,2000]"])
+    result = train(sc, "deeppro", DqnConfig(episodes=20, **FAST), seed=0)
+    assert result.history[0].mse > 100            # the first episodes explore (epsilon ~ 1)
+    assert greedy_mse(result, sc) < 1e-6
+
+
+def test_relative_state_learns_the_full_121_action_line_on_a_perfect_channel():
+    # The relative state carries g_i - p_{i-1}; the best action is the velocity nearest (g_i - p_{i-1}) / T. An
+    # untrained uniform policy scores thousands of m^2 here; "near zero" is below 2 m^2 (one wrong action of the
+    # 1000 m/s grid costs >= 1 m of error for the rest of the episode).
+    sc = load_scenario("paper", PERFECT)
+    result = train(sc, "deeppro", DqnConfig(episodes=40, observation="relative", **dict(FAST, hidden=(64,))),
+                   seed=1)
+    assert result.history[0].mse > 1000
+    assert greedy_mse(result, sc) < 2.0
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A 3-episode training of the paper scenario, saved; enough for format tests."""
+    sc = load_scenario("paper")
+    result = train(sc, "deeppro", DqnConfig(episodes=3, **FAST), seed=5)
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_checkpoint(path, result, sc, "deeppro", 5, "test")
+    return sc, result, path
+
+
+def test_checkpoint_round_trip_gives_identical_q_values_and_actions(tiny):
+    sc, result, path = tiny
+    loaded = load_checkpoint(path, sc)
+    obs = torch.from_numpy(np.random.default_rng(0).normal(size=(500, 4)).astype(np.float32))
+    with torch.no_grad():
+        a, b = result.q_network(obs), loaded.q_network(obs)
+    assert torch.equal(a, b)
+    assert torch.equal(a.argmax(1), b.argmax(1))
+    assert loaded.obs_spec == result.obs_spec
+    assert loaded.meta["hyperparameters"]["episodes"] == 3 and loaded.meta["n_actions"] == 121
+
+
+def test_same_seed_trains_the_same_weights_and_history_and_another_seed_does_not():
+    sc = load_scenario("paper")
+    cfg = DqnConfig(episodes=3, **FAST)
+    a, b, c = train(sc, "gsrc", cfg, seed=3), train(sc, "gsrc", cfg, seed=3), train(sc, "gsrc", cfg, seed=4)
+    sa, sb, sc_ = a.q_network.state_dict(), b.q_network.state_dict(), c.q_network.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert [(h.mse, h.epsilon, h.loss) for h in a.history] == [(h.mse, h.epsilon, h.loss) for h in b.history]
+    assert not all(torch.equal(sa[k], sc_[k]) for k in sa)
+    assert [h.mse for h in a.history] != [h.mse for h in c.history]
+
+
+def one_line_error(capsys, *argv):
+    assert main(list(argv)) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    return err
+
+
+def test_mismatched_action_space_is_a_one_line_error(tiny, capsys):
+    _, _, path = tiny
+    err = one_line_error(capsys, "simulate", "--scheme", "deeppro", "--runs", "1", "--checkpoint", str(path),
+                         "--set", "actions.vx=[-1000,0,1000]")
+    assert "different action space (121 actions" in err and "33 actions" in err
+
+
+def test_mismatched_scenario_names_the_field_and_the_override_flag(tiny, capsys):
+    _, _, path = tiny
+    err = one_line_error(capsys, "simulate", "--scheme", "deeppro", "--runs", "1", "--checkpoint", str(path),
+                         "--set", "channel.power_dbm=20")
+    assert "another scenario" in err and "channel.power_dbm: 18.0 -> 20.0" in err
+    assert "--allow-scenario-mismatch" in err
+    # ... which, given, runs it anyway (same action space).
+    assert main(["simulate", "--scheme", "deeppro", "--runs", "1", "--checkpoint", str(path), "--set",
+                 "channel.power_dbm=20", "--allow-scenario-mismatch", "--json"]) == 0
+
+
+def test_damaged_checkpoints_are_one_line_errors(tiny, tmp_path, capsys):
+    _, _, good = tiny
+    cases = {}
+    # Truncated weights.
+    (tmp_path / "cut.pt").write_bytes(good.read_bytes()[:1000])
+    (tmp_path / "cut.json").write_text(good.with_suffix(".json").read_text())
+    cases["cut.pt"] = "no usable weights"
+    # Garbage description.
+    (tmp_path / "junk.pt").write_bytes(good.read_bytes())
+    (tmp_path / "junk.json").write_text("{not json")
+    cases["junk.pt"] = "not a gsrc-mav-dqn/1 checkpoint description"
+    # Weights without their JSON.
+    (tmp_path / "lone.pt").write_bytes(good.read_bytes())
+    cases["lone.pt"] = "is missing"
+    # Weights of another network shape under a valid description.
+    meta = json.loads(good.with_suffix(".json").read_text())
+    meta["hyperparameters"]["hidden"] = [16, 16]
+    (tmp_path / "shape.pt").write_bytes(good.read_bytes())
+    (tmp_path / "shape.json").write_text(json.dumps(meta))
+    cases["shape.pt"] = "no usable weights for a 4-input network of hidden sizes [16, 16]"
+    cases["absent.pt"] = "no such file"
+    for name, message in cases.items():
+        err = one_line_error(capsys, "simulate", "--scheme", "deeppro", "--runs", "1", "--checkpoint",
+                             str(tmp_path / name))
+        assert message in err, (name, err)
+
+
+def test_damaged_checkpoint_from_a_real_process_exits_2_without_traceback(tmp_path):
+    (tmp_path / "x.pt").write_bytes(b"\x00" * 64)
+    (tmp_path / "x.json").write_text("[]")
+    p = subprocess.run([sys.executable, "-m", "gsrc_mav", "simulate", "--scheme", "gsrc", "--runs", "1",
+                        "--checkpoint", str(tmp_path / "x.pt")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and p.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize("scheme", ["deeppro", "gsrc"])
+def test_shipped_checkpoint_follows_the_trajectory(scheme):
+    line = load_scenario("paper")
+    rand = load_scenario("paper", ["trajectory.kind=random"])
+    plan = load_scenario("paper", ["trajectory.kind=plan", "trajectory.file=examples/square.plan"])
+    other_seed = load_scenario("paper", ["trajectory.kind=random", "trajectory.seed=123"])
+    assert shipped_checkpoint(line, line.scheme(scheme)).name == f"{scheme}-line.pt"
+    assert shipped_checkpoint(rand, rand.scheme(scheme)).name == f"{scheme}-random.pt"
+    # A trajectory no paper-state policy was trained on falls to the relative-state policy, if one is shipped.
+    for sc in (plan, other_seed):
+        if (CHECKPOINT_DIR / f"{scheme}-relative.pt").is_file():
+            assert shipped_checkpoint(sc, sc.scheme(scheme)).name == f"{scheme}-relative.pt"
+        else:
+            with pytest.raises(CheckpointError, match="another scenario|no shipped checkpoint"):
+                shipped_checkpoint(sc, sc.scheme(scheme))
+    # A changed channel matches no shipped policy: the clear error, not a silent use.
+    ch = load_scenario("paper", ["channel.power_dbm=20"])
+    with pytest.raises(CheckpointError, match="another scenario"):
+        shipped_checkpoint(ch, ch.scheme(scheme))
+
+
+def test_every_shipped_checkpoint_records_the_command_that_made_it_and_is_small():
+    shipped = sorted(CHECKPOINT_DIR.glob("*.pt"))
+    assert shipped
+    for pt in shipped:
+        meta = json.loads(pt.with_suffix(".json").read_text())
+        assert meta["command"].startswith("gsrc-mav train ") and f"--out gsrc_mav/checkpoints/{pt.name}" in \
+            meta["command"], pt.name
+        assert f"--scheme {meta['scheme']}" in meta["command"]
+        assert pt.stat().st_size < 300_000
