@@ -183,8 +183,9 @@ def _init_network(net: QNetwork, gen: torch.Generator) -> None:
 
 def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
           on_episode: Callable[[EpisodeLog], None] | None = None,
-          stop: Callable[[EpisodeLog], bool] | None = None) -> TrainResult:
-    """Alg. 2 on the scenario's link and queue of ``scheme``; ``stop`` may end training early (benchmarks)."""
+          stop: Callable[[EpisodeLog, QNetwork], bool] | None = None) -> TrainResult:
+    """Alg. 2 on the scenario's link and queue of ``scheme``; ``stop(log, q_network)`` may end training early
+    (benchmarks)."""
     torch.set_num_threads(1)
     rng = np.random.default_rng(seed)
     env = WaypointEnv(sc, scheme, cfg.observation, cfg.trajectories)
@@ -241,7 +242,7 @@ def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
             target_network.load_state_dict(q_network.state_dict())
         if on_episode is not None:
             on_episode(log)
-        if stop is not None and stop(log):
+        if stop is not None and stop(log, q_network):
             break
         obs, _ = env.reset()
     return TrainResult(q_network, cfg, env.obs_spec, history, time.perf_counter() - t0, step)

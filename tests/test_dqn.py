@@ -174,3 +174,13 @@ def test_every_shipped_checkpoint_records_the_command_that_made_it_and_is_small(
             meta["command"], pt.name
         assert f"--scheme {meta['scheme']}" in meta["command"]
         assert pt.stat().st_size < 300_000
+
+
+def test_bench_train_reports_rates_and_time_to_target(capsys):
+    assert main(["bench", "train", "--episodes", "4", "--seeds", "1", "--throughput-episodes", "3",
+                 "--env-episodes", "2", "--eval-every", "2", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["env_steps_per_s"]["scalar"] > 0 and out["gsrc_mav"]["steps_per_s"] > 0
+    assert out["gsrc_mav"]["reached"] in ("0/1", "1/1")
+    # SB3 is the optional `bench` extra: measured beside ours when installed, said to be missing otherwise.
+    assert isinstance(out["sb3"], dict) or out["sb3"].startswith("not installed")
