@@ -23,7 +23,7 @@ from torch import nn
 
 from .env import ObservationSpec, WaypointEnv, action_table
 from .generators import register_generator
-from .scenario import PAPER_SCHEMES, Scenario, ScenarioError, SchemeSpec, Trajectory
+from .scenario import BUILTIN_SCHEMES, PAPER_SCHEMES, Scenario, ScenarioError, SchemeSpec, Trajectory
 from .trajectories import TargetTrajectory
 
 CHECKPOINT_DIR = Path(__file__).with_name("checkpoints")
@@ -282,9 +282,12 @@ class CheckpointError(ScenarioError):
 
 
 def policy_digest(sc: Scenario, cfg_or_observation: DqnConfig | str) -> str:
-    """sc.digest(), without the trajectory for a relative-state policy trained on random ones (it serves any)."""
+    """sc.digest() of what a policy depends on: not the table of other schemes (the policy's own scheme is checked
+    on its own, :func:`load_checkpoint`), and not the trajectory for a relative-state policy trained on random ones
+    (it serves any)."""
     cfg = cfg_or_observation
     trajectory_free = isinstance(cfg, DqnConfig) and cfg.trajectories == "random"
+    sc = dataclasses.replace(sc, schemes=dict(BUILTIN_SCHEMES))
     return (dataclasses.replace(sc, trajectory=Trajectory()) if trajectory_free else sc).digest()
 
 
@@ -345,9 +348,10 @@ class LoadedPolicy:
     meta: dict[str, Any]
 
 
-def load_checkpoint(path: str | Path, sc: Scenario, allow_scenario_mismatch: bool = False) -> LoadedPolicy:
-    """Load weights + JSON; any mismatch with ``sc`` (action space always, scenario digest unless allowed) or any
-    damage raises :class:`CheckpointError` with one clear line."""
+def load_checkpoint(path: str | Path, sc: Scenario, allow_scenario_mismatch: bool = False,
+                    scheme: SchemeSpec | None = None) -> LoadedPolicy:
+    """Load weights + JSON; any mismatch with ``sc`` (action space always; scenario digest and, given, the link and
+    queue of ``scheme`` unless allowed) or any damage raises :class:`CheckpointError` with one clear line."""
     path = Path(path)
     jpath = json_path(path)
     if not path.is_file():
@@ -376,6 +380,10 @@ def load_checkpoint(path: str | Path, sc: Scenario, allow_scenario_mismatch: boo
         raise CheckpointError(f"{path} was trained on another scenario (digest {meta.get('scenario_digest')} != "
                               f"{digest}; {diff or 'differs'}): train one for it with gsrc-mav train and pass "
                               f"--checkpoint FILE, or pass --allow-scenario-mismatch to use it anyway")
+    trained_on = meta.get("scheme_spec")
+    if scheme is not None and trained_on != dataclasses.asdict(scheme) and not allow_scenario_mismatch:
+        raise CheckpointError(f"{path} was trained for {trained_on} but runs on {dataclasses.asdict(scheme)}: train "
+                              f"one for it, or pass --allow-scenario-mismatch to use it anyway")
     net = QNetwork(obs_spec.dim, len(action_table(sc)), cfg.hidden)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
@@ -405,7 +413,7 @@ def shipped_checkpoint(sc: Scenario, scheme: SchemeSpec, allow_scenario_mismatch
     for path in candidates:
         if path.is_file():
             try:
-                load_checkpoint(path, sc, allow_scenario_mismatch)
+                load_checkpoint(path, sc, allow_scenario_mismatch, scheme)
                 return path
             except CheckpointError as e:
                 first_error = first_error or e
@@ -424,7 +432,7 @@ def factory(sc: Scenario, target: TargetTrajectory, scheme: SchemeSpec | None = 
         if scheme is None:
             raise CheckpointError("a dqn generator needs a scheme or a checkpoint")
         checkpoint = str(shipped_checkpoint(sc, scheme, allow_scenario_mismatch))
-    policy = load_checkpoint(checkpoint, sc, allow_scenario_mismatch)
+    policy = load_checkpoint(checkpoint, sc, allow_scenario_mismatch, scheme)
     return DqnGenerator(policy.q_network, policy.obs_spec, action_table(sc), target)
 
 

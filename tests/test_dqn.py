@@ -109,6 +109,12 @@ def test_mismatched_scenario_names_the_field_and_the_override_flag(tiny, capsys)
                  "channel.power_dbm=20", "--allow-scenario-mismatch", "--json"]) == 0
 
 
+def test_checkpoint_of_another_queue_is_a_one_line_error(capsys):
+    err = one_line_error(capsys, "simulate", "--scheme", "deeppro", "--runs", "1", "--checkpoint",
+                         str(CHECKPOINT_DIR / "gsrc-line.pt"))
+    assert "'queue': 'vaqom'} but runs on" in err and "'queue': 'latest'}" in err
+
+
 def test_damaged_checkpoints_are_one_line_errors(tiny, tmp_path, capsys):
     _, _, good = tiny
     cases = {}
@@ -159,7 +165,10 @@ def test_shipped_checkpoint_follows_the_trajectory(scheme):
         else:
             with pytest.raises(CheckpointError, match="another scenario|no shipped checkpoint"):
                 shipped_checkpoint(sc, sc.scheme(scheme))
-    # A changed channel matches no shipped policy: the clear error, not a silent use.
+    # Another scheme's composition is no part of a policy's scenario ...
+    other = load_scenario("paper", ["schemes.feedback.link=proactive"])
+    assert shipped_checkpoint(other, other.scheme(scheme)).name == f"{scheme}-line.pt"
+    # ... but a changed channel matches no shipped policy: the clear error, not a silent use.
     ch = load_scenario("paper", ["channel.power_dbm=20"])
     with pytest.raises(CheckpointError, match="another scenario"):
         shipped_checkpoint(ch, ch.scheme(scheme))
