@@ -375,6 +375,7 @@ def write_report(data: dict[str, Any], outcome: Outcome, plan: Plan, out_dir: Pa
         verdict = "matches" if order == paper_order else "differs from"
         lines += ["", f"Our order (lowest MSE first): {' < '.join(LABELS[s] for s in order)} — {verdict} the paper's "
                       f"GSRC < DeepPro < VA-QOM < TUCF.", ""]
+    lines += why_we_differ(res, exps)
     lines += ["## Fig. MSE_K_T (a): MSE against K_max, T_rep = " + f"{plan.t_rep_for_k:g} s", "",
               "| K_max | " + " | ".join(LABELS[s] for s in SCHEMES) + " |", "|---|" + "---|" * len(SCHEMES)]
     for k, p in zip(plan.k_values, exps["k_sweep"]):
@@ -397,6 +398,47 @@ def write_report(data: dict[str, Any], outcome: Outcome, plan: Plan, out_dir: Pa
     path = out_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _overlap(a: dict, b: dict) -> bool:
+    return abs(a["mse_mean"] - b["mse_mean"]) <= a["mse_ci95"] + b["mse_ci95"]
+
+
+def why_we_differ(res, exps) -> list[str]:
+    """Our reading of the gaps to the paper, each tied to a number of this run (DESIGN.md §3)."""
+    out = ["## Where and why our numbers differ from the paper's", ""]
+    for p in exps["comparison"]:
+        d, nb = res[p.key], res.get(f"{p.key}-nobudget", {})
+        va, _ = reduction(d["vaqom"], d["tucf"])
+        line = (f"- {p.key}: VA-QOM {va:+.1f} % vs TUCF (paper −40.61 %). Our reading gives every command an "
+                f"execution budget of T (DESIGN.md §3: a command left in the queue is dropped after T), so the queue "
+                f"rarely holds more than one command and VA-QOM's ranking has little to choose from; this is our "
+                f"reading of the paper, not a tuning.")
+        if "vaqom" in nb:
+            line += (f" Under the other reading (`queue.budget: false`: commands stay queued, the head runs until the "
+                     f"next re-rank) VA-QOM gets {_fmt(nb['vaqom'])} m² here, {reduction(nb['vaqom'], d['tucf'])[0]:+.1f} "
+                     f"% vs TUCF.")
+        out.append(line)
+        tie = _overlap(d["gsrc"], d["deeppro"])
+        out.append(f"- {p.key}: GSRC {_fmt(d['gsrc'])} vs DeepPro {_fmt(d['deeppro'])} m²"
+                   + (" — equal within the CIs: " if tie else " — ")
+                   + "GSRC is DeepPro's DQN over VA-QOM's queue. A command younger than T has SI = 1 (Eq. 22) and "
+                     "outranks every older one, and with budget T a lost command leaves both queues to hover after "
+                     "the previous command's T, so VA-QOM mostly acts as TUCF's latest-wins queue.")
+        fb = d["feedback"]
+        out.append(f"- {p.key}: the feedback baseline (single transmission, beyond the paper) gets {_fmt(fb)} m² "
+                   f"against DeepPro's {_fmt(d['deeppro'])}: " +
+                   ("the closed loop beats the paper-state DQN even without repetitions." if
+                    fb["mse_mean"] < d["deeppro"]["mse_mean"] else
+                    "the DQN's K_max repetitions (loss rate "
+                    f"{d['deeppro']['loss_rate']:.3f} vs {fb['loss_rate']:.3f}) outweigh feedback's closed loop; "
+                    "over the same proactive link feedback beats the DQN (see the README)."))
+    out += ["- The DQN's state is the paper's (x, y, z, t): it never sees the target, so it must learn the trajectory "
+            "as a function of time; on a 1 000 m/s action grid (1 m per TTI) that costs metres of error the "
+            "closed-loop feedback generator does not have. The paper's absolute MSEs are not published as numbers, "
+            "and its channel constants, trajectories and DQN sizes are not given (see the assumptions below), so "
+            "only the ordering and the rough size of the reductions are comparable.", ""]
+    return out
 
 
 def trend_checks(res, plan: Plan, exps) -> list[str]:
