@@ -4,8 +4,9 @@ The case: a perfect channel (every command arrives after ~1e-15 s) and the const
 V^X = {0, 3000}, V^Y = {0, 2000}, so A = (3000, 2000, 0) is optimal in every state and a learned policy reaches
 MSE 0. Our DQN (gsrc_mav.dqn) and, where it is installed (``pip install -e .[bench]``), Stable-Baselines3's DQN
 train on the same :class:`~gsrc_mav.env.WaypointEnv` with the same hyper-parameters and seeds, one after the other
-in this process; the greedy policy is scored every ``--eval-every`` episodes and that scoring is not counted in
-the training time. SB3 differs where its DQN is fixed: Huber loss instead of the squared TD error of Eq. 12, and
+in this process; the greedy policy is scored every ``--eval-every`` episodes once learning has started (an
+untrained network picks some constant action, right by chance one time in four here), and that scoring is not
+counted in the training time. SB3 differs where its DQN is fixed: Huber loss instead of the squared TD error of Eq. 12, and
 gradient-norm clipping at 10.
 
 There is no vectorised twin of the environment: the episode is event-driven (a repetition stops at the first
@@ -27,11 +28,11 @@ CASE = PERFECT_CHANNEL + ["actions.vx=[0,3000]", "actions.vy=[0,2000]"]
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--episodes", type=positive_int, default=40, help="training budget per run (the epsilon "
+    p.add_argument("--episodes", type=positive_int, default=80, help="training budget per run (the epsilon "
                    "schedule spans it)")
     p.add_argument("--target-mse", type=float, default=1.0, help="greedy MSE (m^2) that counts as learned")
     p.add_argument("--eval-every", type=positive_int, default=2, help="episodes between greedy scorings")
-    p.add_argument("--seeds", type=positive_int, default=3, help="training runs per trainer (seeds 0..N-1)")
+    p.add_argument("--seeds", type=positive_int, default=5, help="training runs per trainer (seeds 0..N-1)")
     p.add_argument("--throughput-episodes", type=positive_int, default=10,
                    help="episodes of a fixed-length training (no early stop) for the training steps/s")
     p.add_argument("--env-episodes", type=positive_int, default=100,
@@ -97,7 +98,7 @@ def run_ours(sc, cfg, seed: int, target: float, every: int) -> dict:
     reached: dict = {}
 
     def stop(log, q_network) -> bool:
-        if log.episode % every:
+        if log.episode % every or log.episode * sc.timing.n_tti <= cfg.learning_starts:
             return False
         t = time.perf_counter()
         with torch.no_grad():
@@ -149,7 +150,7 @@ def run_sb3(sc, cfg, seed: int, target: float, every: int) -> dict:
             if not self.locals["dones"][0]:
                 return True
             self.episodes += 1
-            if self.episodes % every:
+            if self.episodes % every or self.episodes * n_tti <= cfg.learning_starts:
                 return True
             t = time.perf_counter()
             mse = greedy_mse(sc, lambda o: int(model.predict(o, deterministic=True)[0]))
