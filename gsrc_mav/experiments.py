@@ -13,6 +13,7 @@ Outputs in DIR: PNG figures, CSV and JSON numbers, and ``report.md``.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -26,6 +27,8 @@ import numpy as np
 
 SCHEMES = ("tucf", "vaqom", "deeppro", "gsrc", "feedback")
 DQN_SCHEMES = ("deeppro", "gsrc")
+SWAPS = ("deeppro@gsrc", "gsrc@deeppro")  # a DQN scheme's link and queue flown by the other scheme's policy
+FEEDBACK_PROACTIVE = "feedback@proactive"  # the closed-loop baseline over the DQNs' proactive link
 PAPER_REDUCTIONS = {"deeppro": -86.92, "vaqom": -40.61, "gsrc": -91.51}  # Fig. Comparison (c), vs TUCF, in %
 
 
@@ -98,7 +101,20 @@ def _job(kind: str, point: Point, scheme: str, plan: Plan, base: str, base_overr
     t0 = time.perf_counter()
     info: dict[str, Any] = {"point": point.key, "scheme": scheme}
     kwargs: dict[str, Any] = {}
-    if scheme in DQN_SCHEMES:
+    if kind == "proactive":
+        scheme = scheme.split("@")[0]
+        sc = dataclasses.replace(sc, schemes={**sc.schemes, scheme: dataclasses.replace(sc.scheme(scheme),
+                                                                                        link="proactive")})
+    elif kind == "swap":
+        # Same policy on the other queue: tells the queue's share of the GSRC - DeepPro gap from the policy's.
+        scheme, policy_of = scheme.split("@")
+        try:
+            ckpt = shipped_checkpoint(sc, sc.scheme(policy_of))
+        except CheckpointError:
+            return None  # only where both shipped policies match the point
+        info["checkpoint"] = f"shipped: {ckpt.name}"
+        kwargs = {"checkpoint": str(ckpt), "allow_scenario_mismatch": True}
+    elif scheme in DQN_SCHEMES:
         ckpt = None
         if kind == "shipped":
             try:
@@ -156,6 +172,9 @@ def run_all(plan: Plan, out_dir: Path, base: str = "paper", base_overrides: tupl
     for p in exps["comparison"]:
         for s in SCHEMES:
             jobs[(p.key, s)] = ("shipped", p)
+        for s in SWAPS:
+            jobs[(p.key, s)] = ("swap", p)
+        jobs[(p.key, FEEDBACK_PROACTIVE)] = ("proactive", p)
     for p in exps["nobudget"]:
         for s in ("vaqom", "gsrc"):
             jobs[(p.key, s)] = ("shipped", p)
@@ -171,7 +190,9 @@ def run_all(plan: Plan, out_dir: Path, base: str = "paper", base_overrides: tupl
                    for k in order}
         for fut in as_completed(futures):
             key = futures[fut]
-            out.results.setdefault(key[0], {})[key[1]] = fut.result()
+            result = fut.result()
+            if result is not None:
+                out.results.setdefault(key[0], {})[key[1]] = result
             done += 1
             if progress is not None:
                 progress(done, len(futures), f"{key[0]} {key[1]}")
@@ -225,6 +246,9 @@ def write_numbers(outcome: Outcome, plan: Plan, out_dir: Path) -> dict[str, Any]
 # ---- figures (matplotlib, Agg) -------------------------------------------------------------------------
 
 LABELS = {"tucf": "TUCF", "vaqom": "VA-QOM", "deeppro": "DeepPro", "gsrc": "GSRC", "feedback": "feedback (ours)"}
+EXTRA_LABELS = {"deeppro@gsrc": "DeepPro's link and queue, GSRC's policy",
+                "gsrc@deeppro": "GSRC's link and queue, DeepPro's policy",
+                FEEDBACK_PROACTIVE: "feedback (ours), proactive link"}
 STYLES = {"tucf": "C3", "vaqom": "C1", "deeppro": "C2", "gsrc": "C0", "feedback": "C7"}
 
 
@@ -346,7 +370,7 @@ def write_report(data: dict[str, Any], outcome: Outcome, plan: Plan, out_dir: Pa
         full = Plan()
         fe = experiment_points(full)
         sweep_keys = {p.key for p in [*fe["k_sweep"], *fe["t_sweep"]]}
-        n_train = len(DQN_SCHEMES) * len(sweep_keys)
+        n_train = len(DQN_SCHEMES) * len(sweep_keys) + len(fe["nobudget"])  # + GSRC on each budget: false queue
         n_eval = len(SCHEMES) * (len(sweep_keys) + len(fe["comparison"])) + 2 * len(fe["nobudget"])
         est = (n_train * full.episodes * per_ep + n_eval * full.runs * np.mean(eval_s) / plan.runs) / full.workers
         lines += [f"Measured cost: {per_ep * 1e3:.1f} ms per training episode ({len(train_s)} trainings), "
@@ -370,6 +394,11 @@ def write_report(data: dict[str, Any], outcome: Outcome, plan: Plan, out_dir: Pa
             red, ci = reduction(r, d["tucf"])
             lines.append(f"| {LABELS[s]}, budget: false | {_fmt(r)} | {red:+.2f} ± {ci:.2f} % | — | "
                          f"{r['avg_transmissions']:.3f} | {r['loss_rate']:.3f} | {r.get('checkpoint', '')} |")
+        for s in (*SWAPS, FEEDBACK_PROACTIVE):
+            if s in d:
+                red, ci = reduction(d[s], d["tucf"])
+                lines.append(f"| {EXTRA_LABELS[s]} | {_fmt(d[s])} | {red:+.2f} ± {ci:.2f} % | — | "
+                             f"{d[s]['avg_transmissions']:.3f} | {d[s]['loss_rate']:.3f} | {d[s].get('checkpoint', '')} |")
         order = sorted(("tucf", "vaqom", "deeppro", "gsrc"), key=lambda s: d[s]["mse_mean"])
         paper_order = ["gsrc", "deeppro", "vaqom", "tucf"]
         verdict = "matches" if order == paper_order else "differs from"
@@ -420,19 +449,29 @@ def why_we_differ(res, exps) -> list[str]:
                      f"% vs TUCF.")
         out.append(line)
         tie = _overlap(d["gsrc"], d["deeppro"])
-        out.append(f"- {p.key}: GSRC {_fmt(d['gsrc'])} vs DeepPro {_fmt(d['deeppro'])} m²"
-                   + (" — equal within the CIs: " if tie else " — ")
-                   + "GSRC is DeepPro's DQN over VA-QOM's queue. A command younger than T has SI = 1 (Eq. 22) and "
-                     "outranks every older one, and with budget T a lost command leaves both queues to hover after "
-                     "the previous command's T, so VA-QOM mostly acts as TUCF's latest-wins queue.")
+        line = (f"- {p.key}: GSRC {_fmt(d['gsrc'])} vs DeepPro {_fmt(d['deeppro'])} m²"
+                + (" (equal within the CIs)" if tie else "") + ". GSRC is a DQN over VA-QOM's queue, DeepPro one "
+                "over TUCF's; each is trained on its own queue. A command younger than T has SI = 1 (Eq. 22) and "
+                "outranks every older one, and with budget T a lost command leaves both queues to hover after the "
+                "previous command's T, so VA-QOM mostly acts as the latest-wins queue.")
+        if all(k in d for k in SWAPS):
+            # GSRC vs GSRC's policy on the latest queue: the queue's part; vs DeepPro's policy on VA-QOM: the policy's.
+            queue_part = abs(d["gsrc"]["mse_mean"] - d["deeppro@gsrc"]["mse_mean"])
+            policy_part = abs(d["gsrc"]["mse_mean"] - d["gsrc@deeppro"]["mse_mean"])
+            big, small = ("the policies", "the queues") if policy_part > queue_part else ("the queues", "the policies")
+            line += (f" Swapping policies measures it: GSRC's policy on the latest queue gets "
+                     f"{_fmt(d['deeppro@gsrc'])} m², DeepPro's on VA-QOM's queue {_fmt(d['gsrc@deeppro'])} m², so the "
+                     f"gap is mostly {big}, not {small}.")
+        out.append(line)
         fb = d["feedback"]
         out.append(f"- {p.key}: the feedback baseline (single transmission, beyond the paper) gets {_fmt(fb)} m² "
                    f"against DeepPro's {_fmt(d['deeppro'])}: " +
                    ("the closed loop beats the paper-state DQN even without repetitions." if
                     fb["mse_mean"] < d["deeppro"]["mse_mean"] else
                     "the DQN's K_max repetitions (loss rate "
-                    f"{d['deeppro']['loss_rate']:.3f} vs {fb['loss_rate']:.3f}) outweigh feedback's closed loop; "
-                    "over the same proactive link feedback beats the DQN (see the README)."))
+                    f"{d['deeppro']['loss_rate']:.3f} vs {fb['loss_rate']:.3f}) outweigh feedback's closed loop.")
+                   + (f" Over the same proactive link (K_max repetitions) feedback gets {_fmt(d[FEEDBACK_PROACTIVE])} "
+                      f"m²." if FEEDBACK_PROACTIVE in d else ""))
     out += ["- The DQN's state is the paper's (x, y, z, t): it never sees the target, so it must learn the trajectory "
             "as a function of time; on a 1 000 m/s action grid (1 m per TTI) that costs metres of error the "
             "closed-loop feedback generator does not have. The paper's absolute MSEs are not published as numbers, "

@@ -21,8 +21,12 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tmp_path):
     assert {"plan", "wall_seconds", "rows", "points"} <= set(data)
     keys = {"line", "random", "line-nobudget", "random-nobudget", "k1-t5e-05", "k3-t5e-05", "k3-t0.0005"}
     assert set(data["points"]) == keys
-    for point in ("line", "random", "k1-t5e-05", "k3-t5e-05", "k3-t0.0005"):
+    for point in ("k1-t5e-05", "k3-t5e-05", "k3-t0.0005"):
         assert set(data["points"][point]) == set(SCHEMES)        # feedback included everywhere
+    for point in ("line", "random"):  # plus the policy swaps and feedback over the proactive link
+        assert set(data["points"][point]) == {*SCHEMES, "deeppro@gsrc", "gsrc@deeppro", "feedback@proactive"}
+        assert data["points"][point]["feedback@proactive"]["avg_transmissions"] > 2.0
+        assert data["points"][point]["deeppro@gsrc"]["checkpoint"] == f"shipped: gsrc-{point}.pt"
     for row in data["rows"]:
         for k in ("mse_mean", "mse_ci95", "reduction_vs_tucf_pct", "avg_transmissions", "loss_rate"):
             assert math.isfinite(row[k]), (row["point"], row["scheme"], k)
@@ -36,6 +40,7 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tmp_path):
     with open(tmp_path / "results.csv") as f:
         assert len(list(csv.DictReader(f))) == len(data["rows"])
     report = (tmp_path / "report.md").read_text()
-    for text in ("-86.92 %", "-40.61 %", "-91.51 %", "Every assumption", "feedback", "budget: false"):
+    for text in ("-86.92 %", "-40.61 %", "-91.51 %", "Every assumption", "feedback", "budget: false",
+                 "Swapping policies measures it", "Over the same proactive link"):
         assert text in report, text
     assert out["report"].endswith("report.md") and len(out["figures"]) == 4
