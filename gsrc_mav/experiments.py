@@ -460,8 +460,10 @@ def why_we_differ(res, exps) -> list[str]:
             policy_part = abs(d["gsrc"]["mse_mean"] - d["gsrc@deeppro"]["mse_mean"])
             big, small = ("the policies", "the queues") if policy_part > queue_part else ("the queues", "the policies")
             line += (f" Swapping policies measures it: GSRC's policy on the latest queue gets "
-                     f"{_fmt(d['deeppro@gsrc'])} m², DeepPro's on VA-QOM's queue {_fmt(d['gsrc@deeppro'])} m², so the "
-                     f"gap is mostly {big}, not {small}.")
+                     f"{_fmt(d['deeppro@gsrc'])} m², DeepPro's on VA-QOM's queue {_fmt(d['gsrc@deeppro'])} m²"
+                     + (", all within the CIs of each other: no part can be told apart at these runs." if tie and
+                        _overlap(d["gsrc"], d["deeppro@gsrc"]) and _overlap(d["gsrc"], d["gsrc@deeppro"]) else
+                        f", so the gap is mostly {big}, not {small}."))
         out.append(line)
         fb = d["feedback"]
         out.append(f"- {p.key}: the feedback baseline (single transmission, beyond the paper) gets {_fmt(fb)} m² "
@@ -474,8 +476,8 @@ def why_we_differ(res, exps) -> list[str]:
                       f"m²." if FEEDBACK_PROACTIVE in d else ""))
     out += ["- The DQN's state is the paper's (x, y, z, t): it never sees the target, so it must learn the trajectory "
             "as a function of time; on a 1 000 m/s action grid (1 m per TTI) that costs metres of error the "
-            "closed-loop feedback generator does not have. The paper's absolute MSEs are not published as numbers, "
-            "and its channel constants, trajectories and DQN sizes are not given (see the assumptions below), so "
+            "closed-loop feedback generator does not have. The paper gives its MSEs only as plots (its text states the "
+            "reductions), and its channel constants, trajectories and DQN sizes are not given (see the assumptions below), so "
             "only the ordering and the rough size of the reductions are comparable.", ""]
     return out
 
