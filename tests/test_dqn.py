@@ -193,3 +193,20 @@ def test_bench_train_reports_rates_and_time_to_target(capsys):
     assert out["gsrc_mav"]["reached"] in ("0/1", "1/1")
     # SB3 is the optional `bench` extra: measured beside ours when installed, said to be missing otherwise.
     assert isinstance(out["sb3"], dict) or out["sb3"].startswith("not installed")
+
+
+def test_train_cli_writes_a_checkpoint_that_simulate_runs(tmp_path, capsys):
+    out = tmp_path / "mine.pt"
+    assert main(["train", "--scheme", "gsrc", "--episodes", "2", "--seed", "9", "--hidden", "8", "--eval-runs", "2",
+                 "--set", "link.k_max=2", "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert summary["checkpoint"] == str(out) and meta["eval"]["runs"] == 2
+    assert meta["hyperparameters"]["hidden"] == [8] and meta["scheme_spec"]["queue"] == "vaqom"
+    assert meta["command"] == (f"gsrc-mav train --scenario paper --scheme gsrc --episodes 2 --seed 9 --set "
+                               f"link.k_max=2 --hidden 8 --out {out}")
+    assert main(["simulate", "--scheme", "gsrc", "--runs", "2", "--set", "link.k_max=2", "--checkpoint", str(out),
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["results"]["gsrc"]["avg_transmissions"] <= 2.0
+    err = one_line_error(capsys, "train", "--scheme", "tucf", "--episodes", "1", "--out", str(tmp_path / "t.pt"))
+    assert "train needs a dqn scheme" in err
