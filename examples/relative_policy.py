@@ -3,7 +3,7 @@
 The shipped ``deeppro-relative`` and ``gsrc-relative`` policies see S_i plus g_i - p_{i-1} and were trained on a
 fresh random trajectory every episode (seeds drawn by the trainer). Here they fly the line (never a training
 trajectory), random trajectories of fixed seeds, a figure-eight CSV and a QGroundControl .plan, against TUCF, the
-closed-loop feedback baseline, and, where one exists, the paper-state policy trained on that very trajectory.
+closed-loop feedback baseline (over a single transmission and over the DQNs' proactive link), and, where one exists, the paper-state policy trained on that very trajectory.
 
     .venv/bin/python examples/relative_policy.py [--runs 300] [--seed 0]
 """
@@ -11,6 +11,7 @@ closed-loop feedback baseline, and, where one exists, the paper-state policy tra
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from gsrc_mav.dqn import CHECKPOINT_DIR, CheckpointError, shipped_checkpoint
@@ -35,6 +36,10 @@ def rows(runs: int, seed: int):
         out = {}
         for scheme in ("tucf", "feedback"):
             out[scheme] = summarise(run_scheme(sc, scheme, runs, seed))
+        # The closed loop over the DQNs' own proactive link (K_max repetitions): the like-for-like baseline.
+        fp = dataclasses.replace(sc, schemes={**sc.schemes, "feedback": dataclasses.replace(sc.scheme("feedback"),
+                                                                                           link="proactive")})
+        out["feedback proactive"] = summarise(run_scheme(fp, "feedback", runs, seed))
         for scheme in ("deeppro", "gsrc"):
             rel = CHECKPOINT_DIR / f"{scheme}-relative.pt"
             if rel.is_file():
@@ -55,7 +60,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     print(f"MSE (m^2) mean ± 95 % CI over {args.runs} runs, seed {args.seed}; paper scenario otherwise")
-    cols = ["tucf", "feedback", "deeppro relative", "gsrc relative", "deeppro paper-state", "gsrc paper-state"]
+    cols = ["tucf", "feedback", "feedback proactive", "deeppro relative", "gsrc relative", "deeppro paper-state", "gsrc paper-state"]
     print("| trajectory | " + " | ".join(cols) + " |")
     print("|---|" + "---|" * len(cols))
     for name, out in rows(args.runs, args.seed):
