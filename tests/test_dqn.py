@@ -11,8 +11,9 @@ import pytest
 import torch
 
 from gsrc_mav.cli import main
-from gsrc_mav.dqn import (CHECKPOINT_DIR, CheckpointError, DqnConfig, generator_from_result, load_checkpoint,
-                          save_checkpoint, shipped_checkpoint, train)
+from gsrc_mav.dqn import (CHECKPOINT_DIR, CheckpointError, DqnConfig, DqnGenerator, generator_from_result,
+                          load_checkpoint, save_checkpoint, shipped_checkpoint, train)
+from gsrc_mav.env import ObservationSpec, action_table
 from gsrc_mav.scenario import load_scenario
 from gsrc_mav.simulator import run_episode
 from gsrc_mav.trajectories import build_trajectory
@@ -24,29 +25,46 @@ FAST = dict(hidden=(32,), learning_starts=200, exploration_fraction=0.3, learnin
             batch_size=32)
 
 
-def greedy_mse(result, sc, seed=0):
+def greedy_mse(result, sc, seed=0, q_network=None):
+    """One greedy episode of a trained result (or of ``q_network`` with the scenario's paper-state encoding)."""
     target = build_trajectory(sc)
-    return run_episode(sc, sc.scheme("deeppro"), np.random.default_rng(seed), generator_from_result(result, sc, target),
-                       target).mse
+    if q_network is None:
+        generator = generator_from_result(result, sc, target)
+    else:
+        generator = DqnGenerator(q_network, ObservationSpec.from_scenario(sc, "paper"), action_table(sc), target)
+    return run_episode(sc, sc.scheme("deeppro"), np.random.default_rng(seed), generator, target).mse
 
 
 def test_paper_state_learns_a_constant_velocity_target_on_a_perfect_channel_to_zero_error():
     # With V^X = {0, 3000}, V^Y = {0, 2000} the UAV can never get ahead of the line g_i = p_0 + i T (3000, 2000, 0),
     # so A = (3000, 2000, 0) is optimal in every state and its greedy episode has MSE 0 exactly (perfect channel:
     # every command arrives after ~1e-15 s). Any other action at one TTI leaves an error of >= 2 m for good.
+    # Training stops at the first greedy episode with MSE 0 (scored every 2 episodes once learning has started);
+    # over seeds 0..15 this took 4-34 of the 40 episodes allowed (seed 0: 6), about a second.
     sc = load_scenario("paper", PERFECT + ["actions.vx=[0,3000]", "actions.vy=[0,2000]"])
-    result = train(sc, "deeppro", DqnConfig(episodes=20, **FAST), seed=0)
+    cfg = DqnConfig(episodes=40, **dict(FAST, exploration_fraction=0.1))
+    scores = []
+
+    def learned(log, q_network):
+        if log.episode % 2 or log.episode * sc.timing.n_tti <= cfg.learning_starts:
+            return False
+        scores.append(greedy_mse(None, sc, q_network=q_network))
+        return scores[-1] < 1e-6
+
+    result = train(sc, "deeppro", cfg, seed=0, stop=learned)
     assert result.history[0].mse > 100            # the first episodes explore (epsilon ~ 1)
-    assert greedy_mse(result, sc) < 1e-6
+    assert scores and scores[-1] < 1e-6 and len(result.history) < 40   # learned within the budget, after learning
+    assert greedy_mse(result, sc) < 1e-6                                 # started; the returned network flies it
 
 
 def test_relative_state_learns_the_full_121_action_line_on_a_perfect_channel():
     # The relative state carries g_i - p_{i-1}; the best action is the velocity nearest (g_i - p_{i-1}) / T. An
     # untrained uniform policy scores thousands of m^2 here; "near zero" is below 2 m^2 (one wrong action of the
-    # 1000 m/s grid costs >= 1 m of error for the rest of the episode).
+    # 1000 m/s grid costs >= 1 m of error for the rest of the episode). Over seeds 0..7 the final greedy MSE was
+    # 0-0.72 m^2 after these 60 episodes (about 6 s).
     sc = load_scenario("paper", PERFECT)
-    result = train(sc, "deeppro", DqnConfig(episodes=40, observation="relative", **dict(FAST, hidden=(64,))),
-                   seed=1)
+    result = train(sc, "deeppro", DqnConfig(episodes=60, observation="relative",
+                                            **dict(FAST, hidden=(64,), exploration_fraction=0.2)), seed=1)
     assert result.history[0].mse > 1000
     assert greedy_mse(result, sc) < 2.0
 

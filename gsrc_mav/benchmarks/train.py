@@ -76,11 +76,11 @@ def env_steps_per_s(sc, episodes: int) -> float:
     return steps / (time.perf_counter() - t0)
 
 
-def greedy_mse(sc, act) -> float:
+def greedy_mse(sc, act, observation: str = "paper") -> float:
     """One greedy episode (the perfect channel makes it deterministic) with ``act(obs) -> action``."""
     from ..env import WaypointEnv
 
-    env = WaypointEnv(sc, "deeppro")
+    env = WaypointEnv(sc, "deeppro", observation)
     obs, _ = env.reset(seed=0)
     while True:
         obs, _, done, _, info = env.step(act(obs))
@@ -112,7 +112,7 @@ def run_ours(sc, cfg, seed: int, target: float, every: int) -> dict:
             return False
         t = time.perf_counter()
         with torch.no_grad():
-            mse = greedy_mse(sc, lambda o: int(q_network(torch.from_numpy(o)).argmax()))
+            mse = greedy_mse(sc, lambda o: int(q_network(torch.from_numpy(o)).argmax()), cfg.observation)
         clock.excluded += time.perf_counter() - t
         if mse <= target:
             reached.update(episode=log.episode, seconds=clock.elapsed(), mse=mse)
@@ -163,7 +163,7 @@ def run_sb3(sc, cfg, seed: int, target: float, every: int) -> dict:
             if self.episodes % every or self.episodes * n_tti <= cfg.learning_starts:
                 return True
             t = time.perf_counter()
-            mse = greedy_mse(sc, lambda o: int(model.predict(o, deterministic=True)[0]))
+            mse = greedy_mse(sc, lambda o: int(model.predict(o, deterministic=True)[0]), cfg.observation)
             clock.excluded += time.perf_counter() - t
             if mse <= target:
                 reached.update(episode=self.episodes, seconds=clock.elapsed(), mse=mse)
