@@ -228,3 +228,10 @@ def test_train_cli_writes_a_checkpoint_that_simulate_runs(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["results"]["gsrc"]["avg_transmissions"] <= 2.0
     err = one_line_error(capsys, "train", "--scheme", "tucf", "--episodes", "1", "--out", str(tmp_path / "t.pt"))
     assert "train needs a dqn scheme" in err
+
+
+def test_bench_train_says_sb3_is_not_installed_when_it_is_not(monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import fails as if absent
+    assert main(["bench", "train", "--episodes", "3", "--seeds", "1", "--throughput-episodes", "3",
+                 "--env-episodes", "1"]) == 0
+    assert "sb3: not installed (pip install -e .[bench])" in capsys.readouterr().out

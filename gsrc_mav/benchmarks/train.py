@@ -238,5 +238,5 @@ def run(args: argparse.Namespace) -> int:
         tt = f"{r['time_to_target']:.2f}x" if r["time_to_target"] else "- (a trainer missed the target)"
         c.print(f"  ratio gsrc_mav / sb3: steps/s {r['steps_per_s']:.2f}x; time to target (sb3 / ours) {tt}")
     else:
-        c.print(f"  sb3: {out['sb3']}")
+        c.print(f"  sb3: {out['sb3']}", markup=False)  # keep ".[bench]" from being read as markup
     return 0
