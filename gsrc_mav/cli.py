@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "gsrc_mav.commands.proxy",
     "gsrc_mav.commands.vehicle",
     "gsrc_mav.commands.bs",
+    "gsrc_mav.commands.up",
 ]
 
 
@@ -35,18 +36,23 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """All subcommands, or with ``only`` (a subcommand name) just that one: a child process of ``gsrc-mav up``
+    then skips importing the others (``train`` pulls in torch at registration, seconds on a loaded machine)."""
     parser = Parser(prog="gsrc-mav", description="Goal-oriented semantic UAV control (GSRC): simulator, DQN, "
                                                  "and a MAVLink link emulator.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+        if only is None or name.rsplit(".", 1)[1] == only:
+            importlib.import_module(name).register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    known = {name.rsplit(".", 1)[1] for name in COMMAND_MODULES}
+    parser = build_parser(argv[0] if argv and argv[0] in known else None)
     args = parser.parse_args(argv)
     try:
         return int(args.run(args) or 0)
