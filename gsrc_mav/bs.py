@@ -131,8 +131,9 @@ class GroundStation:
             self._poll(clock.wall(t_gen))
             if self.stop_requested:
                 return
-            # The ideal uplink: p_{i-1} is the report stamped t_{i-1}; give it a moment to come in.
-            if self.position_boot_ms < boot:
+            # The ideal uplink: p_{i-1} is the report stamped t_{i-1}; give it a moment to come in (an open-loop
+            # generator does not read it, and waiting would only make its command late).
+            if self.position_boot_ms < boot and getattr(self.generator, "uses_position", True):
                 self._poll(time.time() + self.cfg.uplink_wait, done=lambda: self.position_boot_ms >= boot)
             stale = self.position_boot_ms < boot
             self.stale_positions += stale

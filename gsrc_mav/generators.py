@@ -26,6 +26,8 @@ class CommandGenerator(Protocol):
 class PlannedGenerator:
     """TUCF's generator: the fixed sequence m_i = (g_i - g_{i-1}) / T, whatever the UAV does."""
 
+    uses_position = False   # open loop: a BS need not wait for the report of p_{i-1}
+
     def __init__(self, target: TargetTrajectory):
         self.target = target
 

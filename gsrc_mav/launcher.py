@@ -273,6 +273,10 @@ class Launcher:
         transmissions = sum(r.get("transmissions", 0) for r in trace)
         released = [r["release_error_us"] for r in trace if r.get("release_error_us") is not None]
         released_wall = [r["release_error_wall_us"] for r in trace if r.get("release_error_wall_us") is not None]
+        # The proxy's own share: a frame that reached it after its arrival time was due cannot go out on time.
+        own_wall = [1e6 * (r["wall_release"] - max(r["wall_scheduled"], r["wall_received"])) for r in trace
+                    if r.get("wall_release") is not None]
+        late_in = sum(1 for r in trace if r.get("wall_release") is not None and r["wall_received"] > r["wall_scheduled"])
         partial = (self.stop_signal is not None or self.error is not None or not bs.get("complete", False)
                    or score["t_covered"] + 1e-12 < sc.timing.n_tti * sc.timing.tti)
         return {
@@ -290,6 +294,8 @@ class Launcher:
             "commands_accepted_by_vehicle": vehicle.get("setpoints_accepted"),
             "release_error_us": _percentiles(released),
             "release_error_wall_us": _percentiles(released_wall),
+            "release_error_proxy_wall_us": _percentiles(own_wall),
+            "commands_reaching_proxy_after_arrival_time": late_in,
             "bs_send_late_wall_us": {"p50": bs.get("send_late_us_p50"), "p99": bs.get("send_late_us_p99")},
             "link": {k: proxy.get(k) for k in ("cc_received", "cc_delivered", "cc_lost", "cc_pending", "repetitions",
                                                "repetitions_beyond_first", "queue_drops", "malformed_dropped_gcs",

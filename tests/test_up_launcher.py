@@ -1,0 +1,258 @@
+"""``gsrc-mav up`` end to end over loopback (three real processes), and the vehicle's COMMAND_ACKs.
+
+Runs are short (``timing.n_tti`` 10-30 TTIs at time_scale 100: 1-3 wall seconds after a 1.5 s lead). Timing
+tolerances are wall-clock and generous, because these machines are shared by several jobs at once; they are stated
+where they are used.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gsrc_mav.mavlink_frames import mavlink2 as m
+from gsrc_mav.metrics import sample_times
+from gsrc_mav.scenario import load_scenario
+from tests.conftest import DEAD, PERFECT
+
+ROOT = Path(__file__).resolve().parents[1]
+LEAD = "1.5"
+
+
+def up(tmp_path: Path, *extra: str, timeout: float = 60.0) -> tuple[int, dict, str]:
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "gsrc_mav", "up", "--headless", "--json", "--lead", LEAD, "--out", str(out),
+           *extra]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    summary = json.loads(p.stdout) if p.stdout.strip() else {}
+    return p.returncode, summary, p.stderr
+
+
+def jsonl(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def test_up_summary_agrees_with_trace_track_and_tlog(tmp_path):
+    n = 30
+    rc, s, err = up(tmp_path, "--scheme", "tucf", "--seed", "4", "--set", f"timing.n_tti={n}")
+    assert rc == 0, err
+    d = Path(s["run_dir"])
+    for name in ("scenario.yaml", "trace.jsonl", "track.jsonl", "summary.json", "proxy-gcs.tlog",
+                 "proxy-vehicle.tlog", "bs.log", "proxy.log", "vehicle.log"):
+        assert (d / name).is_file(), name
+    assert json.loads((d / "summary.json").read_text()) == s
+    assert not s["partial"] and s["error"] is None
+    trace = jsonl(d / "trace.jsonl")
+    delivered = sorted(r["i"] for r in trace if r["delivered"])
+    arrivals = sorted(r["i"] for r in jsonl(d / "track.jsonl") if r.get("event") == "arrival")
+    assert s["commands_sent"] == n and len(trace) == n
+    # Commands delivered = arrivals in the trace = arrivals in the vehicle's track, the very same commands.
+    assert s["commands_delivered"] == len(delivered) == len(arrivals) == s["commands_accepted_by_vehicle"]
+    assert delivered == arrivals
+    assert s["commands_lost"] == n - len(delivered)
+    assert s["loss_rate"] == pytest.approx((n - len(delivered)) / n)
+    assert s["avg_transmissions"] == 1.0        # TUCF: K_max = 1
+    assert s["release_error_us"]["n"] == len(delivered)
+    # The vehicle placed each arrival at the kernel's receive stamp: not before the proxy's scheduled release
+    # (1 µs emulated of float slack), and within 30 ms wall (300 µs emulated, a loaded machine's scheduling delay)
+    # after the proxy's own stamp taken once sendto returned.
+    release = {r["i"]: r for r in trace if r["delivered"]}
+    epoch = s["epoch"]
+    for r in jsonl(d / "track.jsonl"):
+        if r.get("event") == "arrival":
+            rel = release[r["i"]]
+            assert r["t"] >= (rel["wall_scheduled"] - epoch) / 100.0 - 1e-6
+            assert r["t"] <= (rel["wall_release"] - epoch) / 100.0 + 300e-6
+    # The vehicle-side tlog holds exactly the delivered C&C frames (pymavlink reads it as mavlogdump.py does).
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(d / "proxy-vehicle.tlog"))
+    cc = 0
+    while (msg := log.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
+        cc += 1
+        assert msg.type_mask == 3527
+    assert cc == len(delivered)
+
+
+def test_up_dead_channel_hovers_at_p0_and_scores_eq9_by_hand(tmp_path):
+    # Nothing is decoded: the UAV hovers at p_0 while g(t) = p_0 + t (3000, 2000, 0), so by hand
+    # MSE = (3000^2 + 2000^2) * mean(t^2) over Eq. 9's sample points.
+    n = 10
+    args = ["--scheme", "vaqom", "--seed", "1", "--set", f"timing.n_tti={n}"]
+    for o in DEAD:
+        args += ["--set", o]
+    rc, s, err = up(tmp_path, *args)
+    assert rc == 0, err
+    t = sample_times(1e-3, n, 9)
+    assert s["mse"] == pytest.approx(13e6 * float(np.mean(t ** 2)), rel=1e-9)
+    assert s["commands_delivered"] == 0 and s["commands_lost"] == n and s["loss_rate"] == 1.0
+
+
+def test_up_perfect_channel_tracks_the_line_within_the_release_error(tmp_path):
+    # Every command arrives after ~0 s: the simulator's MSE is 0. Over sockets each command starts late by its
+    # release error delta_i (emulated), so the UAV lags by at most |v| * sum(delta) -- a bound from the trace.
+    n = 20
+    args = ["--scheme", "tucf", "--seed", "2", "--set", f"timing.n_tti={n}"]
+    for o in PERFECT:
+        args += ["--set", o]
+    rc, s, err = up(tmp_path, *args)
+    assert rc == 0, err
+    assert s["commands_delivered"] == n
+    trace = jsonl(Path(s["run_dir"]) / "trace.jsonl")
+    lag = float(np.hypot(3000, 2000)) * sum(max(0.0, r["release_error_us"]) * 1e-6 for r in trace)
+    assert s["mse"] <= (lag + 1e-3) ** 2
+    assert s["mse"] < 0.02 * 13e6 * float(np.mean(sample_times(1e-3, n, 9) ** 2))   # far below hovering's
+
+
+def test_up_sigint_stops_all_three_and_writes_a_partial_summary(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "gsrc_mav", "up", "--headless", "--json", "--lead", LEAD, "--out", str(out),
+           "--scheme", "tucf"]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 30
+        trace = out / "trace.jsonl"
+        while time.time() < deadline and not (trace.exists() and trace.read_text().count("\n") >= 5):
+            time.sleep(0.05)
+        assert trace.exists(), "no trace after 30 s"
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 130, stderr
+    s = json.loads(stdout)
+    assert s["partial"] is True and s["stopped_by"] == "SIGINT"
+    assert json.loads((out / "summary.json").read_text())["partial"] is True
+    assert all(code is not None for code in s["exit_codes"].values())     # every child was waited for
+    assert 5 <= s["commands_sent"] < 99
+    # What was recorded is kept: every command the BS logged is in the trace (in flight ones marked not final).
+    assert len(jsonl(out / "trace.jsonl")) >= s["commands_delivered"] + s["commands_lost"]
+    assert len(jsonl(out / "bs.jsonl")) == s["commands_sent"]
+
+
+def _pid_of(run_dir: Path, child: str) -> int | None:
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            argv = (proc / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if child.encode() in argv and any(str(run_dir).encode() in a for a in argv):
+            return int(proc.name)
+    return None
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds the child through /proc")
+def test_up_names_a_child_that_dies_and_stops_the_others(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "gsrc_mav", "up", "--headless", "--json", "--lead", LEAD, "--out", str(out),
+           "--scheme", "tucf"]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 30
+        pid = None
+        while time.time() < deadline and pid is None:
+            pid = _pid_of(out, "proxy")
+            time.sleep(0.05)
+        assert pid is not None
+        time.sleep(0.5)
+        os.kill(pid, signal.SIGKILL)
+        stdout, stderr = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 1
+    assert "proxy exited with code -9" in stderr and stderr.count("\n") == 1
+    s = json.loads(stdout)
+    assert s["partial"] is True and s["exit_codes"]["proxy"] == -9
+    assert s["exit_codes"]["vehicle"] is not None and s["exit_codes"]["bs"] is not None
+
+
+def test_up_rejects_an_unknown_scheme_on_one_line(tmp_path):
+    rc, s, err = up(tmp_path, "--scheme", "nope")
+    assert rc == 2 and err.count("\n") == 1 and "nope" in err
+    assert not (tmp_path / "run").exists()
+
+
+# ---- the vehicle answers the handshake with COMMAND_ACK ---------------------------------------------------------
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_vehicle_answers_mode_and_arm_with_command_ack():
+    from vehicle_sim.runtime import Vehicle, VehicleConfig
+
+    sc = load_scenario("paper")
+    port = _free_port()
+    vehicle = Vehicle(sc, sc.scheme("tucf"), VehicleConfig(listen=f"udpin:127.0.0.1:{port}"))
+    th = threading.Thread(target=vehicle.run, daemon=True)
+    th.start()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.2)
+    mav = m.MAVLink(None, srcSystem=255, srcComponent=190)
+    parser = m.MAVLink(None)
+
+    def command(cmd, *params):
+        """Send a COMMAND_LONG until its COMMAND_ACK comes (5 s wall at most)."""
+        msg = m.MAVLink_command_long_message(1, 1, cmd, 0, *(list(params) + [0.0] * (7 - len(params))))
+        deadline = time.time() + 5
+        while time.time() < deadline:
+            gcs.sendto(msg.pack(mav), ("127.0.0.1", port))
+            end = time.time() + 0.2
+            while time.time() < end:
+                try:
+                    data = gcs.recv(65535)
+                except socket.timeout:
+                    break
+                for x in parser.parse_buffer(data) or []:
+                    if x.get_type() == "COMMAND_ACK" and x.command == cmd:
+                        return x
+        raise AssertionError(f"no COMMAND_ACK for {cmd}")
+
+    def heartbeat():
+        deadline = time.time() + 5
+        while time.time() < deadline:
+            try:
+                data = gcs.recv(65535)
+            except socket.timeout:
+                continue
+            for x in parser.parse_buffer(data) or []:
+                if x.get_type() == "HEARTBEAT":
+                    return x
+        raise AssertionError("no HEARTBEAT")
+
+    try:
+        guided = command(m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4)
+        assert guided.result == m.MAV_RESULT_ACCEPTED and guided.target_system == 255
+        unknown = command(m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 99)
+        assert unknown.result == m.MAV_RESULT_DENIED
+        arm = command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert arm.result == m.MAV_RESULT_ACCEPTED
+        hb = heartbeat()
+        while not hb.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED:   # one sent before the arm may still be queued
+            hb = heartbeat()
+        assert hb.custom_mode == 4 and hb.autopilot == m.MAV_AUTOPILOT_ARDUPILOTMEGA
+        assert vehicle.action.offboard
+    finally:
+        vehicle.stop_requested = True
+        th.join(5)
+        gcs.close()
+    assert not th.is_alive()
