@@ -160,12 +160,13 @@ def run_episode(sc: Scenario, scheme: SchemeSpec, rng: np.random.Generator, gene
 
 
 def run_scheme(sc: Scenario, scheme_name: str, runs: int, seed: int, *, generator_kwargs: dict | None = None,
-               progress: Callable[[int], None] | None = None) -> list[EpisodeResult]:
+               progress: Callable[[int], None] | None = None, channel=None) -> list[EpisodeResult]:
     """Monte Carlo: ``runs`` episodes of one named scheme. Run r draws from SeedSequence(seed).spawn(runs)[r], so
-    every scheme sees the same per-run seeds and results do not depend on which schemes run beside it."""
+    every scheme sees the same per-run seeds and results do not depend on which schemes run beside it. ``channel``
+    replaces the scenario's A2G channel (e.g. one wrapped to add delays)."""
     scheme = sc.scheme(scheme_name)
     target = build_trajectory(sc)
-    channel = A2GChannel(sc.channel)
+    channel = channel if channel is not None else A2GChannel(sc.channel)
     generator = make_generator(scheme.generator, sc, target, scheme=scheme, **(generator_kwargs or {}))
     results = []
     for r, child in enumerate(np.random.SeedSequence(seed).spawn(runs)):

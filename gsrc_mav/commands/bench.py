@@ -8,6 +8,8 @@ import importlib
 # benchmark name -> module with add_args(parser) and run(args) -> int
 BENCHMARKS = {
     "sim": "gsrc_mav.benchmarks.sim",
+    "link": "gsrc_mav.benchmarks.link",
+    "fidelity": "gsrc_mav.benchmarks.fidelity",
 }
 
 

@@ -53,7 +53,10 @@ def _finite(obj: Any) -> Any:
 
 
 def dump_json(obj: Any) -> str:
-    return json.dumps(_finite(obj), sort_keys=False, indent=None, separators=(", ", ": "))
+    try:   # the common case at C speed (the proxy writes a trace line per command); same text as below
+        return json.dumps(obj, sort_keys=False, indent=None, separators=(", ", ": "), allow_nan=False)
+    except ValueError:
+        return json.dumps(_finite(obj), sort_keys=False, indent=None, separators=(", ", ": "))
 
 
 def print_json(obj: Any) -> None:

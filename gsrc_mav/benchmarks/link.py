@@ -1,0 +1,259 @@
+"""The link proxy's timing and throughput: release error and the highest sustained forwarding rate, side by side
+with a plain asyncio UDP forwarder measured in the same run (DESIGN.md §4 targets: release error p99 <= 300 µs wall,
+and >= half the plain forwarder's rate with the channel applied).
+
+Every forwarder runs as its own process (``gsrc-mav proxy``, or the plain forwarder below), fed by this process and
+drained by a counting sink process, so none of them shares a GIL with another.
+
+- Release error: C&C frames at a steady pace, each stamped with the emulated time now, through the paper channel;
+  the errors (actual release - scheduled arrival time) come from the proxy's own trace.
+- Rate: C&C frames offered at rising rates for ``--seconds`` each. A rate is sustained when the frames that reach
+  the sink plus the frames the channel lost (the proxy's count) make up >= 99 % of those sent; the highest sustained
+  rate of each forwarder is reported, and their ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from ..commands.common import add_scenario_args, positive_int, print_json, scenario_from_args
+
+SUSTAINED = 0.99
+RATES = tuple(int(round(1000 * 1.5 ** k)) for k in range(13))    # 1000 .. ~130k frames/s
+
+# A counting sink: binds, says its port, counts datagrams until one reads b"END", prints the count.
+_SINK = r"""
+import socket, sys
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+s.bind(("127.0.0.1", 0))
+print(s.getsockname()[1], flush=True)
+n = 0
+while True:
+    d = s.recv(65535)
+    if d == b"END":
+        break
+    n += 1
+print(n, flush=True)
+"""
+
+# The baseline: a plain asyncio UDP forwarder, GCS side udpin -> vehicle side udpout, nothing else.
+_PLAIN = r"""
+import asyncio, socket, sys
+listen, dest = int(sys.argv[1]), ("127.0.0.1", int(sys.argv[2]))
+class Fwd(asyncio.DatagramProtocol):
+    def connection_made(self, transport):
+        self.t = transport
+    def datagram_received(self, data, addr):
+        self.t.sendto(data, dest)
+async def main():
+    loop = asyncio.get_running_loop()
+    t, _ = await loop.create_datagram_endpoint(Fwd, local_addr=("127.0.0.1", listen))
+    t.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+    print("ready", file=sys.stderr, flush=True)
+    await asyncio.Event().wait()
+asyncio.run(main())
+"""
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    add_scenario_args(p)
+    p.add_argument("--scheme", default="gsrc", help="scheme whose link applies (default gsrc: K_max repetitions)")
+    p.add_argument("--commands", type=positive_int, default=300, help="C&C frames for the release error")
+    p.add_argument("--gap-ms", type=float, default=10.0, help="wall ms between those frames (default 10)")
+    p.add_argument("--seconds", type=float, default=1.0, help="wall seconds per offered rate (default 1)")
+    p.add_argument("--json", action="store_true")
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_line(proc: subprocess.Popen, stream, what: str) -> str:
+    line = stream.readline()
+    if not line:
+        proc.kill()
+        raise RuntimeError(f"{what} did not start")
+    return line.strip()
+
+
+class _Sink:
+    def __init__(self):
+        self.proc = subprocess.Popen([sys.executable, "-c", _SINK], stdout=subprocess.PIPE, text=True)
+        self.port = int(_wait_line(self.proc, self.proc.stdout, "the sink"))
+
+    def count(self) -> int:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(b"END", ("127.0.0.1", self.port))
+        out, _ = self.proc.communicate(timeout=10)
+        return int(out.strip())
+
+
+class _Forwarder:
+    """The proxy (``channel=True``) or the plain forwarder, as a process between our sender and a sink."""
+
+    def __init__(self, args, sc, sink_port: int, channel: bool, epoch: float, out: Path, stop_after=None):
+        self.port = _free_port()
+        self.summary_path = out / "proxy.json"
+        self.trace_path = out / "trace.jsonl"
+        if channel:
+            argv = [sys.executable, "-m", "gsrc_mav", "proxy", "--scenario", args.scenario]
+            for o in args.overrides:
+                argv += ["--set", o]
+            argv += ["--scheme", args.scheme, "--gcs", f"udpin:127.0.0.1:{self.port}",
+                     "--vehicle", f"udpout:127.0.0.1:{sink_port}", "--epoch", repr(epoch),
+                     "--summary", str(self.summary_path), "--trace", str(self.trace_path), "--radio-status-hz", "0"]
+            if stop_after:
+                argv += ["--stop-after", str(stop_after), "--linger", "0.2"]
+        else:
+            argv = [sys.executable, "-c", _PLAIN, str(self.port), str(sink_port)]
+        self.proc = subprocess.Popen(argv, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+        _wait_line(self.proc, self.proc.stderr, "the forwarder")
+
+    def stop(self) -> dict | None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        try:
+            return json.loads(self.summary_path.read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+
+
+class _Sender:
+    """C&C frames stamped with the emulated time now; one packed frame per wall millisecond (the stamp's unit)."""
+
+    def __init__(self, epoch: float, time_scale: float):
+        from ..mavlink_frames import cc_message, mavlink2
+
+        self.cc_message = cc_message
+        self.mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.epoch, self.scale = epoch, time_scale
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 21)
+        self._ms = None
+        self._frame = b""
+
+    def frame(self, wall: float) -> bytes:
+        ms = max(0, int((wall - self.epoch) * 1000.0))
+        if ms != self._ms:
+            self._ms = ms
+            self._frame = self.cc_message((3000.0, 2000.0, 0.0), ms).pack(self.mav)
+        return self._frame
+
+    def send(self, port: int) -> None:
+        try:
+            self.sock.sendto(self.frame(time.time()), ("127.0.0.1", port))
+        except OSError:
+            pass
+
+
+def release_errors(args, sc, tmp: Path) -> dict:
+    epoch = time.time()
+    sink = _Sink()
+    fwd = _Forwarder(args, sc, sink.port, True, epoch, tmp, stop_after=args.commands)
+    sender = _Sender(epoch, sc.emulation.time_scale)
+    gap = args.gap_ms / 1000.0
+    t = time.time()
+    for _ in range(args.commands):
+        t += gap
+        while time.time() < t:
+            time.sleep(min(0.002, max(0.0, t - time.time())))
+        sender.send(fwd.port)
+    try:
+        fwd.proc.wait(10 + 2 * gap)
+    except subprocess.TimeoutExpired:
+        pass
+    summary = fwd.stop() or {}
+    sink.count()
+    return {"commands": args.commands, "delivered": summary.get("cc_delivered"), "lost": summary.get("cc_lost"),
+            "release_error_wall_us": summary.get("release_error_wall_us"),
+            "release_error_us": summary.get("release_error_us"), "time_scale": sc.emulation.time_scale}
+
+
+def offered(args, sc, tmp: Path, channel: bool, rate: int) -> dict:
+    epoch = time.time()
+    sink = _Sink()
+    fwd = _Forwarder(args, sc, sink.port, channel, epoch, tmp)
+    sender = _Sender(epoch, sc.emulation.time_scale)
+    n = int(rate * args.seconds)
+    period = 1.0 / rate
+    start = time.perf_counter()
+    for k in range(n):
+        due = start + k * period
+        while time.perf_counter() < due:   # a busy pace: sleep() cannot do tens of µs
+            pass
+        sender.send(fwd.port)
+    elapsed = time.perf_counter() - start
+    time.sleep(0.3)    # the last releases (arrival delays are µs to ms of wall time)
+    summary = fwd.stop() if channel else None
+    got = sink.count()
+    lost = (summary or {}).get("cc_lost", 0) or 0
+    return {"rate_offered": rate, "rate_achieved_by_sender": n / elapsed, "sent": n, "at_sink": got,
+            "channel_lost": lost, "handled": (got + lost) / n if n else 0.0}
+
+
+def highest_sustained(args, sc, tmp: Path, channel: bool) -> tuple[float, list[dict]]:
+    best, steps = 0.0, []
+    for rate in RATES:
+        step = offered(args, sc, tmp, channel, rate)
+        steps.append(step)
+        if step["handled"] < SUSTAINED or step["rate_achieved_by_sender"] < 0.95 * rate:
+            break
+        best = step["rate_achieved_by_sender"]
+    return best, steps
+
+
+def run(args: argparse.Namespace) -> int:
+    sc = scenario_from_args(args)
+    sc.scheme(args.scheme)
+    with tempfile.TemporaryDirectory(prefix="gsrc-bench-link-") as d:
+        tmp = Path(d)
+        rel = release_errors(args, sc, tmp)
+        plain, plain_steps = highest_sustained(args, sc, tmp, channel=False)
+        proxy, proxy_steps = highest_sustained(args, sc, tmp, channel=True)
+    try:
+        import os
+        load = os.getloadavg()
+    except OSError:
+        load = None
+    result = {"scheme": args.scheme, "release": rel, "plain_forwarder_fps": plain, "proxy_with_channel_fps": proxy,
+              "ratio": proxy / plain if plain else None, "load_average": load,
+              "steps": {"plain": plain_steps, "proxy": proxy_steps}}
+    if args.json:
+        print_json(result)
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    w, e = rel["release_error_wall_us"] or {}, rel["release_error_us"] or {}
+    t = Table(title=f"bench link: scheme {args.scheme}, load average {load[0]:.2f}" if load else "bench link")
+    t.add_column("measure")
+    t.add_column("value", justify="right")
+    t.add_row(f"release error p50 / p99 / max, wall µs ({w.get('n')} releases)",
+              f"{_f(w.get('p50'))} / {_f(w.get('p99'))} / {_f(w.get('max'))}")
+    t.add_row(f"release error p50 / p99, emulated µs (time_scale {rel['time_scale']:g})",
+              f"{_f(e.get('p50'), '.2f')} / {_f(e.get('p99'), '.2f')}")
+    t.add_row("plain asyncio forwarder, highest sustained frames/s", f"{plain:.0f}")
+    t.add_row("proxy with the channel, highest sustained frames/s", f"{proxy:.0f}")
+    t.add_row("ratio proxy / plain", _f(result["ratio"], ".2f"))
+    Console().print(t)
+    return 0
+
+
+def _f(x, spec=".0f") -> str:
+    return "—" if x is None else format(x, spec)
