@@ -88,6 +88,17 @@ class RunState:
         return (time.time() - self.epoch) / self.sc.emulation.time_scale
 
 
+def _die_with_parent() -> None:
+    """Linux: SIGTERM the child if the launcher dies without stopping it (killed -9), so no vehicle runs on."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+
 def free_udp_port() -> int:
     """A loopback UDP port that was free a moment ago (the OS picks it; the child binds it next)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -125,18 +136,10 @@ def child_argv(cfg: UpConfig, sc: Scenario, run_dir: Path, epoch: float, gcs_por
 
 
 def read_jsonl(path: Path) -> list[dict]:
-    """Every whole line of a JSONL file (a torn last line, written as the process was killed, is skipped)."""
-    out = []
-    try:
-        with open(path) as f:
-            for line in f:
-                try:
-                    out.append(json.loads(line))
-                except json.JSONDecodeError:
-                    continue
-    except OSError:
-        pass
-    return out
+    """Every whole line of a JSONL file, none if it is not there (a torn last line is skipped)."""
+    from vehicle_sim.track import read_track
+
+    return read_track(path) if Path(path).exists() else []
 
 
 def read_json(path: Path) -> dict | None:
@@ -179,8 +182,9 @@ class Launcher:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         for child in state.children.values():   # vehicle first: it must be bound before the proxy sends to it
             with open(child.log, "w") as log:
+                # Own session: a terminal's Ctrl-C reaches the launcher only, which stops the children in order.
                 child.proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL, stdout=log, stderr=log,
-                                              env=env, start_new_session=True)
+                                              env=env, start_new_session=True, preexec_fn=_die_with_parent)
 
     # ---- stop ------------------------------------------------------------------------------------------
     def _poll(self, state: RunState) -> None:

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,10 @@ def up(tmp_path: Path, *extra: str, timeout: float = 60.0) -> tuple[int, dict, s
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     summary = json.loads(p.stdout) if p.stdout.strip() else {}
     return p.returncode, summary, p.stderr
+
+
+def sets(*overrides: str) -> list[str]:
+    return [x for o in overrides for x in ("--set", o)]
 
 
 def jsonl(path: Path) -> list[dict]:
@@ -88,10 +93,7 @@ def test_up_dead_channel_hovers_at_p0_and_scores_eq9_by_hand(tmp_path):
     # Nothing is decoded: the UAV hovers at p_0 while g(t) = p_0 + t (3000, 2000, 0), so by hand
     # MSE = (3000^2 + 2000^2) * mean(t^2) over Eq. 9's sample points.
     n = 10
-    args = ["--scheme", "vaqom", "--seed", "1", "--set", f"timing.n_tti={n}"]
-    for o in DEAD:
-        args += ["--set", o]
-    rc, s, err = up(tmp_path, *args)
+    rc, s, err = up(tmp_path, "--scheme", "vaqom", "--seed", "1", *sets(f"timing.n_tti={n}", *DEAD))
     assert rc == 0, err
     t = sample_times(1e-3, n, 9)
     assert s["mse"] == pytest.approx(13e6 * float(np.mean(t ** 2)), rel=1e-9)
@@ -102,10 +104,7 @@ def test_up_perfect_channel_tracks_the_line_within_the_release_error(tmp_path):
     # Every command arrives after ~0 s: the simulator's MSE is 0. Over sockets each command starts late by its
     # release error delta_i (emulated), so the UAV lags by at most |v| * sum(delta) -- a bound from the trace.
     n = 20
-    args = ["--scheme", "tucf", "--seed", "2", "--set", f"timing.n_tti={n}"]
-    for o in PERFECT:
-        args += ["--set", o]
-    rc, s, err = up(tmp_path, *args)
+    rc, s, err = up(tmp_path, "--scheme", "tucf", "--seed", "2", *sets(f"timing.n_tti={n}", *PERFECT))
     assert rc == 0, err
     assert s["commands_delivered"] == n
     trace = jsonl(Path(s["run_dir"]) / "trace.jsonl")
@@ -114,23 +113,36 @@ def test_up_perfect_channel_tracks_the_line_within_the_release_error(tmp_path):
     assert s["mse"] < 0.02 * 13e6 * float(np.mean(sample_times(1e-3, n, 9) ** 2))   # far below hovering's
 
 
-def test_up_sigint_stops_all_three_and_writes_a_partial_summary(tmp_path):
-    out = tmp_path / "run"
+@contextmanager
+def up_running(out: Path, *extra: str):
+    """``gsrc-mav up`` in the background; killed on the way out if a test left it running."""
     cmd = [sys.executable, "-m", "gsrc_mav", "up", "--headless", "--json", "--lead", LEAD, "--out", str(out),
-           "--scheme", "tucf"]
+           "--scheme", "tucf", *extra]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.time() + 30
-        trace = out / "trace.jsonl"
-        while time.time() < deadline and not (trace.exists() and trace.read_text().count("\n") >= 5):
-            time.sleep(0.05)
-        assert trace.exists(), "no trace after 30 s"
-        p.send_signal(signal.SIGINT)
-        stdout, stderr = p.communicate(timeout=30)
+        yield p
     finally:
         if p.poll() is None:
             p.kill()
             p.communicate()
+
+
+def wait_for(predicate, timeout: float = 30.0) -> bool:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_up_sigint_stops_all_three_and_writes_a_partial_summary(tmp_path):
+    out = tmp_path / "run"
+    trace = out / "trace.jsonl"
+    with up_running(out) as p:
+        assert wait_for(lambda: trace.exists() and trace.read_text().count("\n") >= 5), "no trace after 30 s"
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=30)
     assert p.returncode == 130, stderr
     s = json.loads(stdout)
     assert s["partial"] is True and s["stopped_by"] == "SIGINT"
@@ -158,23 +170,12 @@ def _pid_of(run_dir: Path, child: str) -> int | None:
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds the child through /proc")
 def test_up_names_a_child_that_dies_and_stops_the_others(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "gsrc_mav", "up", "--headless", "--json", "--lead", LEAD, "--out", str(out),
-           "--scheme", "tucf"]
-    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.time() + 30
-        pid = None
-        while time.time() < deadline and pid is None:
-            pid = _pid_of(out, "proxy")
-            time.sleep(0.05)
-        assert pid is not None
+    with up_running(out) as p:
+        pid = []
+        assert wait_for(lambda: pid.append(_pid_of(out, "proxy")) or pid[-1] is not None)
         time.sleep(0.5)
-        os.kill(pid, signal.SIGKILL)
+        os.kill(pid[-1], signal.SIGKILL)
         stdout, stderr = p.communicate(timeout=30)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.communicate()
     assert p.returncode == 1
     assert "proxy exited with code -9" in stderr and stderr.count("\n") == 1
     s = json.loads(stdout)

@@ -1,0 +1,68 @@
+"""Fidelity of the socket system to the simulator (short versions of ``gsrc-mav bench fidelity``)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gsrc_mav.benchmarks.fidelity import LateReleaseChannel, ProxySeededChannel, fidelity, simulate, twin
+from gsrc_mav.channel import A2GChannel
+from gsrc_mav.launcher import read_jsonl
+from gsrc_mav.scenario import load_scenario
+from tests.conftest import PERFECT
+
+
+def test_late_release_channel_lags_the_line_by_the_delay():
+    # A perfect channel (t_CC ~ 1e-15 s) with every arrival 50 µs late: each command runs T from (i-1)T + d, so
+    # p(t) = g(t - d) and at every sample point (the first is T/9 = 111 µs > d) the error is |v| d. By hand:
+    # MSE = (3000^2 + 2000^2) d^2 = 13e6 * 2.5e-9.
+    sc = load_scenario("paper", PERFECT + ["timing.n_tti=20"])
+    d = 50e-6
+    late = simulate(sc, "tucf", 3, 0, delays_s=[d])
+    assert late == pytest.approx([13e6 * d * d] * 3, rel=1e-6)
+    assert simulate(sc, "tucf", 3, 0) == pytest.approx([0.0] * 3, abs=1e-12)
+
+
+def test_proxy_seeded_channel_draws_what_the_proxy_draws():
+    from emulator.link import CcLink, PositionTracker
+    from gsrc_mav.clock import SharedClock
+
+    sc = load_scenario("paper")
+    ch = A2GChannel(sc.channel)
+    link = CcLink(ch, 1, 5e-5, 1e-3, 11, PositionTracker(sc.trajectory.p0), SharedClock(1e9, 100.0))
+    cmds = [link.submit(b"x", 84, i * 100, 1e9 + i * 0.1) for i in range(30)]
+    link.due(1e9 + 10.0)                 # draws every command's one transmission
+    proxy = [(c.state.sent[0].transmission.los, c.state.sent[0].transmission.snr) for c in cmds]
+    twin_ch = ProxySeededChannel(ch, 11)
+    rng = np.random.default_rng(0)      # ignored: the twin draws from the proxy's per-command streams
+    ours = [(t.los, t.snr) for t in (twin_ch.transmit(sc.trajectory.p0, rng) for _ in range(30))]
+    assert ours == proxy
+    assert len({snr for _, snr in ours}) == 30
+
+
+def test_socket_runs_match_their_twin_episodes_within_the_release_error(tmp_path):
+    # Two short TUCF socket runs against the simulator episodes with the same channel draws. Same losses; and
+    # since the UAV of a run lags its twin by at most v_max * sum(delta_i) (delta_i: how much later than its
+    # arrival time the vehicle got command i), |RMSE_socket - RMSE_twin| <= v_max * sum(delta_i) (triangle
+    # inequality for the RMS over Eq. 9's sample points).
+    n = 20
+    overrides = [f"timing.n_tti={n}"]
+    sc = load_scenario("paper", overrides)
+    result = fidelity(sc, "paper", overrides, ["tucf"], runs=2, sim_runs=100, seed=5, lead=1.5, out=tmp_path)
+    r = result["tucf"]
+    assert r["paired"]["runs"] == 2 and r["paired"]["same_channel_outcomes"] == 2
+    v_max = float(np.hypot(3000.0, 2000.0))
+    for seed in (5, 6):
+        d = tmp_path / f"tucf-s{seed}"
+        s = json.loads((d / "summary.json").read_text())
+        trace = {x["i"]: x for x in read_jsonl(d / "trace.jsonl")}
+        lag = sum(max(0.0, rec["t"] - trace[rec["i"]]["t_arrival"])
+                  for rec in read_jsonl(d / "track.jsonl") if rec.get("event") == "arrival")
+        tw = twin(sc, "tucf", seed)
+        assert abs(np.sqrt(s["mse"]) - np.sqrt(tw.mse)) <= v_max * lag + 1e-6
+    # The unpaired comparison the bench reports is computed from the same numbers.
+    assert r["sim_mse_ci95"] > 0 and r["band"][0] < r["sim_mse_mean"] < r["band"][1]
+    assert r["timing_effect"] >= 0
