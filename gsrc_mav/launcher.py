@@ -33,7 +33,8 @@ from .metrics import mse
 from .scenario import Scenario
 from .trajectories import build_trajectory
 
-CHILDREN = ("vehicle", "proxy", "bs")
+RUN_FILES = ("scenario.yaml", "trace.jsonl", "track.jsonl", "summary.json", "proxy-gcs.tlog", "proxy-vehicle.tlog",
+             "bs.jsonl", "bs.json", "proxy.json", "vehicle.json", "bs.log", "proxy.log", "vehicle.log")
 POLL = 0.05                 # wall seconds between looks at the children
 STOP_GRACE = 5.0            # wall seconds a child gets to exit after SIGTERM before it is killed
 END_MARGIN = 0.3            # wall seconds past t = N_TTI T before the vehicle is stopped (its last report goes out)
@@ -165,6 +166,8 @@ class Launcher:
 
         try:
             self.run_dir.mkdir(parents=True, exist_ok=True)
+            for name in RUN_FILES:   # a reused directory: no file of an earlier run may pass for this one's
+                (self.run_dir / name).unlink(missing_ok=True)
             (self.run_dir / "scenario.yaml").write_text(yaml.safe_dump(self.sc.to_dict(), sort_keys=False))
         except OSError as e:
             raise LaunchError(f"--out: cannot write {self.run_dir}: {e.strerror}") from None
