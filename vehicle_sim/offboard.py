@@ -87,6 +87,13 @@ class Offboard:
         self._record("arrival", i=cmd.i, t_gen=t_gen, **info)
         return True
 
+    def next_spend(self) -> float | None:
+        """When the executing command's budget runs out (its velocity then changes), or None."""
+        head = self.uav.queue.head
+        if head is None or not np.isfinite(head.remaining):
+            return None
+        return self.uav.t + max(head.remaining, 0.0)
+
     def failsafe_due(self) -> float | None:
         """The emulated time at which silence triggers the failsafe, or None."""
         if self.failsafe_after is None or self.failsafe_active or self.last_setpoint_t is None:

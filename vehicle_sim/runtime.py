@@ -16,6 +16,7 @@ from pathlib import Path
 from gsrc_mav.clock import SharedClock
 from gsrc_mav.mav_endpoint import MavEndpoint
 from gsrc_mav.mavlink_frames import mavlink2 as m, ned_to_paper
+from gsrc_mav.queues import TIME_EPS
 from gsrc_mav.scenario import Scenario, SchemeSpec
 from gsrc_mav.trajectories import build_trajectory
 
@@ -79,9 +80,9 @@ class Vehicle:
         if self.clock is None or self.step > self.n_tti:
             return math.inf
         due = [self.step * self.tti]
-        fs = self.offboard.failsafe_due()
-        if fs is not None:
-            due.append(fs)
+        for extra in (self.offboard.failsafe_due(), self.offboard.next_spend()):
+            if extra is not None:
+                due.append(extra)
         return self.clock.wall(min(due))
 
     def _run_model_until(self, t: float) -> None:
@@ -90,8 +91,16 @@ class Vehicle:
             t_step = self.step * self.tti if self.step <= self.n_tti else math.inf
             fs = self.offboard.failsafe_due()
             fs = math.inf if fs is None else fs
-            if min(t_step, fs) > t:
+            spend = self.offboard.next_spend()
+            spend = math.inf if spend is None or spend <= self.offboard.t + TIME_EPS else spend   # never spin in place
+            if min(t_step, fs, spend) > t:
                 return
+            if spend < min(t_step, fs):
+                # The velocity changes here: report it, so the link proxy evaluates the channel where the UAV
+                # really is (it extrapolates the last report with its velocity).
+                self.offboard.advance(spend)
+                self._send_position(spend)
+                continue
             if fs < t_step:
                 self.offboard.failsafe(fs)
                 continue
@@ -176,7 +185,8 @@ class Vehicle:
             return
         t = self.clock.emulated(stamp)
         self._run_model_until(t)
-        self.offboard.setpoint(ned_to_paper(v), self.clock.from_boot_ms(msg.time_boot_ms), t, rx_wall=stamp)
+        if self.offboard.setpoint(ned_to_paper(v), self.clock.from_boot_ms(msg.time_boot_ms), t, rx_wall=stamp):
+            self._send_position(t)   # a new velocity from here on (see _run_model_until)
 
     # ---- the loop --------------------------------------------------------------------------------------
     def run(self) -> dict:
