@@ -7,6 +7,7 @@ where they are used.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -257,3 +258,75 @@ def test_vehicle_answers_mode_and_arm_with_command_ack():
         th.join(5)
         gcs.close()
     assert not th.is_alive()
+
+
+def test_vehicle_reports_its_position_at_every_velocity_change():
+    # TUCF at time_scale 100 (T = 100 ms wall), the steady position stream off: besides the TTI ends, the vehicle
+    # reports LOCAL_POSITION_NED when a command arrives (its velocity from then on) and when its budget T is spent
+    # (hover: velocity 0), so the link proxy's extrapolation of the last report stays exact.
+    from gsrc_mav.clock import SharedClock
+    from gsrc_mav.mavlink_frames import cc_message
+    from vehicle_sim.runtime import Vehicle, VehicleConfig
+
+    sc = load_scenario("paper", ["timing.n_tti=5"])
+    port = _free_port()
+    epoch = time.time() + 0.5
+    vehicle = Vehicle(sc, sc.scheme("tucf"), VehicleConfig(listen=f"udpin:127.0.0.1:{port}", epoch=epoch,
+                                                           position_hz=0.0, failsafe_timeout=None))
+    vehicle.action.armed = True
+    vehicle.action.custom_mode = 4      # GUIDED: the handshake itself is the test above
+    th = threading.Thread(target=vehicle.run, daemon=True)
+    th.start()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.05)
+    mav = m.MAVLink(None, srcSystem=255, srcComponent=190)
+    parser = m.MAVLink(None)
+    clock = SharedClock(epoch, 100.0)
+    reports = []
+    try:
+        gcs.sendto(m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mav), ("127.0.0.1", port))
+        while time.time() < clock.wall(1.3e-3):
+            time.sleep(0.001)
+        gcs.sendto(cc_message((3000.0, 2000.0, 0.0), clock.boot_ms(1e-3)).pack(mav), ("127.0.0.1", port))
+        end = clock.wall(3.2e-3)
+        while time.time() < end:
+            try:
+                data = gcs.recv(65535)
+            except socket.timeout:
+                continue
+            reports += [x for x in parser.parse_buffer(data) or [] if x.get_type() == "LOCAL_POSITION_NED"]
+    finally:
+        vehicle.stop_requested = True
+        th.join(5)
+        gcs.close()
+    off_grid = [r for r in reports if r.time_boot_ms % 100 != 0]        # not a TTI end (wall ms 0, 100, 200 ...)
+    assert [(r.vx, r.vy) for r in off_grid] == [(3000.0, 2000.0), (0.0, 0.0)]
+    arrival, spent = off_grid
+    # Spent exactly T (100 wall ms) after the arrival (1 ms rounding of time_boot_ms), 3 m/ms * 1 ms further north.
+    assert abs(spent.time_boot_ms - arrival.time_boot_ms - 100) <= 1
+    assert spent.x - arrival.x == pytest.approx(3.0, abs=1e-3) and spent.y - arrival.y == pytest.approx(2.0, abs=1e-3)
+
+
+def test_dashboard_feed_reads_the_run_and_its_running_mse_ends_at_the_summary(tmp_path):
+    from rich.console import Console
+
+    from gsrc_mav.dashboard import RunFeed, dashboard
+    from gsrc_mav.launcher import RunState
+
+    n = 15
+    rc, s, err = up(tmp_path, "--scheme", "vaqom", "--seed", "3", *sets(f"timing.n_tti={n}"))
+    assert rc == 0, err
+    sc = load_scenario("paper", [f"timing.n_tti={n}"])
+    feed = RunFeed(RunState(Path(s["run_dir"]), sc, "vaqom", 3, s["epoch"]))
+    try:
+        feed.update()
+        assert feed.delivered == s["commands_delivered"] and feed.lost == s["commands_lost"]
+        assert len(feed.errors) == n + 1                    # ||p - g|| at t = 0 and at every TTI end
+        assert feed.running_mse() == pytest.approx(s["mse"], rel=1e-9)
+        console = Console(record=True, width=100, file=io.StringIO())
+        console.print(dashboard(feed))
+        text = console.export_text()
+    finally:
+        feed.close()
+    assert f"{s['mse']:.1f} m²" in text and f"TTI {n}/{n}" in text
