@@ -38,6 +38,9 @@ RUN_FILES = ("scenario.yaml", "trace.jsonl", "track.jsonl", "summary.json", "pro
 POLL = 0.05                 # wall seconds between looks at the children
 STOP_GRACE = 5.0            # wall seconds a child gets to exit after SIGTERM before it is killed
 END_MARGIN = 0.3            # wall seconds past t = N_TTI T before the vehicle is stopped (its last report goes out)
+# The proxy stops itself once N_TTI commands are delivered or lost; if one never reached it (a datagram dropped on
+# the way in), it is stopped this long after the end instead: by then every command in it has long been settled.
+PROXY_GRACE = 2.0
 
 
 class LaunchError(RuntimeError):
@@ -245,7 +248,8 @@ class Launcher:
                     self.error = "vehicle exited before the end of the run"
                     break
                 now = time.time()
-                if kids["bs"].returncode == 0 and kids["proxy"].returncode is not None and now >= t_end_wall + END_MARGIN:
+                settled = kids["proxy"].returncode is not None or now >= t_end_wall + END_MARGIN + PROXY_GRACE
+                if kids["bs"].returncode == 0 and settled and now >= t_end_wall + END_MARGIN:
                     break   # the BS sent every command, the proxy settled each, the vehicle flew past t_N
                 if now > give_up:
                     self.error = f"the run did not finish within {self.cfg.extra_timeout:g} s of its expected end"

@@ -137,16 +137,17 @@ def wait_for(predicate, timeout: float = 30.0) -> bool:
     return False
 
 
-def test_up_sigint_stops_all_three_and_writes_a_partial_summary(tmp_path):
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_up_signal_stops_all_three_and_writes_a_partial_summary(tmp_path, sig, code):
     out = tmp_path / "run"
     trace = out / "trace.jsonl"
     with up_running(out) as p:
         assert wait_for(lambda: trace.exists() and trace.read_text().count("\n") >= 5), "no trace after 30 s"
-        p.send_signal(signal.SIGINT)
+        p.send_signal(sig)
         stdout, stderr = p.communicate(timeout=30)
-    assert p.returncode == 130, stderr
+    assert p.returncode == code, stderr
     s = json.loads(stdout)
-    assert s["partial"] is True and s["stopped_by"] == "SIGINT"
+    assert s["partial"] is True and s["stopped_by"] == sig.name
     assert json.loads((out / "summary.json").read_text())["partial"] is True
     assert all(code is not None for code in s["exit_codes"].values())     # every child was waited for
     assert 5 <= s["commands_sent"] < 99
