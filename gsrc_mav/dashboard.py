@@ -18,8 +18,7 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
-from .launcher import RunState
-from .metrics import sample_times, squared_errors
+from .launcher import RunState, covered_mse
 from .trajectories import build_trajectory
 
 SPARK = "▁▂▃▄▅▆▇█"
@@ -97,13 +96,7 @@ class RunFeed:
 
     def running_mse(self) -> float | None:
         """Eq. 9 over the sample points the track already covers (the whole episode's MSE once it ends)."""
-        if not self.times:
-            return None
-        covered = sample_times(self.target.tti, self.target.n_tti, self.n_m) <= self.times[-1] + 1e-12
-        if not covered.any():
-            return None
-        se = squared_errors(np.asarray(self.times), np.asarray(self.points, float), self.target, self.n_m)
-        return float(se[covered].mean())
+        return covered_mse(self.times, self.points, self.target, self.n_m)[0]
 
     def close(self) -> None:
         self.trace.close()

@@ -9,8 +9,8 @@ signal, or when one dies), and leaves the run directory of DESIGN.md §5:
     proxy-gcs.tlog, proxy-vehicle.tlog             pymavlink telemetry logs (mavlogdump.py reads them)
     bs.jsonl, bs.json, proxy.json, vehicle.json    each child's own record; bs.log, proxy.log, vehicle.log its stderr
 
-The MSE is Eq. 9 on the vehicle's track against the scenario's target (:func:`gsrc_mav.metrics.mse`), the same
-function the simulator scores with. Nothing here prints: a caller passes ``on_tick`` to watch (the dashboard).
+The MSE is Eq. 9 on the vehicle's track against the scenario's target, from :func:`gsrc_mav.metrics.squared_errors`,
+which the simulator's score averages too (a partial run is scored over the sample points its track reaches). Nothing here prints: a caller passes ``on_tick`` to watch (the dashboard).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from typing import Callable
 
 import numpy as np
 
-from .metrics import mse
+from .metrics import sample_times, squared_errors
 from .scenario import Scenario
 from .trajectories import build_trajectory
 
@@ -92,15 +92,25 @@ class RunState:
         return (time.time() - self.epoch) / self.sc.emulation.time_scale
 
 
-def _die_with_parent() -> None:
-    """Linux: SIGTERM the child if the launcher dies without stopping it (killed -9), so no vehicle runs on."""
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
+def _pdeathsig():
+    """Linux's prctl, looked up once here in the parent: the child between fork and exec only calls it."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
 
-            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _pdeathsig()
+
+
+def _die_with_parent() -> None:
+    """SIGTERM the child if the launcher dies without stopping it (killed -9), so no vehicle runs on."""
+    if _PRCTL is not None:
+        _PRCTL(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
 
 
 def free_udp_port() -> int:
@@ -297,6 +307,7 @@ class Launcher:
             "error": self.error,
             "stopped_by": signal.Signals(self.stop_signal).name if self.stop_signal else None,
             "mse": score["mse"],
+            "mse_samples": score["mse_samples"],     # N_TTI * N_M for a whole run
             "avg_transmissions": transmissions / len(trace) if trace else None,
             "loss_rate": lost / (delivered + lost) if delivered + lost else None,
             "commands_sent": sent,
@@ -332,11 +343,23 @@ def _percentiles(values: list[float]) -> dict:
             "max": float(a.max())}
 
 
+def covered_mse(times, points, target, n_m: int) -> tuple[float | None, int]:
+    """Eq. 9 over the sample points a track already reaches, and how many those are. Once the track covers the
+    episode this is Eq. 9 itself; a partial run is scored on what it flew, not on a held last position."""
+    times = np.asarray(times, float)
+    if times.size == 0:
+        return None, 0
+    covered = sample_times(target.tti, target.n_tti, n_m) <= times[-1] + 1e-12
+    if not covered.any():
+        return None, 0
+    se = squared_errors(times, np.asarray(points, float), target, n_m)
+    return float(se[covered].mean()), int(covered.sum())
+
+
 def score_track(sc: Scenario, path: Path) -> dict:
     """Eq. 9 on the vehicle's track file; ``t_covered`` is how far (emulated s) the track reaches."""
     from vehicle_sim.track import read_track, track_arrays
 
     times, points = track_arrays(read_track(path)) if path.exists() else (np.zeros(0), np.zeros((0, 3)))
-    if times.size == 0:
-        return {"mse": None, "t_covered": 0.0}
-    return {"mse": mse(times, points, build_trajectory(sc), sc.timing.n_m), "t_covered": float(times[-1])}
+    value, n = covered_mse(times, points, build_trajectory(sc), sc.timing.n_m)
+    return {"mse": value, "mse_samples": n, "t_covered": float(times[-1]) if times.size else 0.0}

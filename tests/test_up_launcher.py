@@ -151,6 +151,7 @@ def test_up_signal_stops_all_three_and_writes_a_partial_summary(tmp_path, sig, c
     assert json.loads((out / "summary.json").read_text())["partial"] is True
     assert all(code is not None for code in s["exit_codes"].values())     # every child was waited for
     assert 5 <= s["commands_sent"] < 99
+    assert 0 < s["mse_samples"] < 99 * 9 and s["mse"] > 0     # scored over what it flew
     # What was recorded is kept: every command the BS logged is in the trace (in flight ones marked not final).
     assert len(jsonl(out / "trace.jsonl")) >= s["commands_delivered"] + s["commands_lost"]
     assert len(jsonl(out / "bs.jsonl")) == s["commands_sent"]

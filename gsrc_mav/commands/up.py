@@ -79,13 +79,14 @@ def _run_live(launcher) -> dict:
     from ..dashboard import RunFeed, dashboard
 
     feed = None
-    with Live(console=Console(), refresh_per_second=8, transient=False) as live:
+    # Refreshed from the launcher's own loop (every 50 ms), not from rich's thread: the launcher forks children.
+    with Live(console=Console(), auto_refresh=False, transient=False) as live:
         def tick(state):
             nonlocal feed
             if feed is None:
                 feed = RunFeed(state)
             feed.update()
-            live.update(dashboard(feed))
+            live.update(dashboard(feed), refresh=True)
 
         try:
             return launcher.run(on_tick=tick)
