@@ -200,66 +200,65 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_vehicle_answers_mode_and_arm_with_command_ack():
+@contextmanager
+def vehicle_in_thread(sc, timeout: float, **cfg):
+    """A Vehicle stub on a free loopback port in a thread, and a GCS socket; both closed on the way out."""
     from vehicle_sim.runtime import Vehicle, VehicleConfig
 
-    sc = load_scenario("paper")
     port = _free_port()
-    vehicle = Vehicle(sc, sc.scheme("tucf"), VehicleConfig(listen=f"udpin:127.0.0.1:{port}"))
+    vehicle = Vehicle(sc, sc.scheme("tucf"), VehicleConfig(listen=f"udpin:127.0.0.1:{port}", **cfg))
     th = threading.Thread(target=vehicle.run, daemon=True)
     th.start()
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
-    gcs.settimeout(0.2)
+    gcs.settimeout(timeout)
+    try:
+        yield vehicle, gcs, ("127.0.0.1", port)
+    finally:
+        vehicle.stop_requested = True
+        th.join(5)
+        gcs.close()
+    assert not th.is_alive()
+
+
+def first(gcs, parser, kind: str, seconds: float, match=lambda x: True):
+    """The first message of type ``kind`` (that ``match`` accepts) the GCS socket reads within ``seconds``."""
+    deadline = time.time() + seconds
+    while time.time() < deadline:
+        try:
+            data = gcs.recv(65535)
+        except socket.timeout:
+            continue
+        for x in parser.parse_buffer(data) or []:
+            if x.get_type() == kind and match(x):
+                return x
+    return None
+
+
+def test_vehicle_answers_mode_and_arm_with_command_ack():
     mav = m.MAVLink(None, srcSystem=255, srcComponent=190)
     parser = m.MAVLink(None)
+    with vehicle_in_thread(load_scenario("paper"), 0.05) as (vehicle, gcs, addr):
+        def command(cmd, *params):
+            """Send a COMMAND_LONG every 0.2 s until its COMMAND_ACK comes (5 s wall at most)."""
+            msg = m.MAVLink_command_long_message(1, 1, cmd, 0, *(list(params) + [0.0] * (7 - len(params))))
+            for _ in range(25):
+                gcs.sendto(msg.pack(mav), addr)
+                ack = first(gcs, parser, "COMMAND_ACK", 0.2, lambda x: x.command == cmd)
+                if ack is not None:
+                    return ack
+            raise AssertionError(f"no COMMAND_ACK for {cmd}")
 
-    def command(cmd, *params):
-        """Send a COMMAND_LONG until its COMMAND_ACK comes (5 s wall at most)."""
-        msg = m.MAVLink_command_long_message(1, 1, cmd, 0, *(list(params) + [0.0] * (7 - len(params))))
-        deadline = time.time() + 5
-        while time.time() < deadline:
-            gcs.sendto(msg.pack(mav), ("127.0.0.1", port))
-            end = time.time() + 0.2
-            while time.time() < end:
-                try:
-                    data = gcs.recv(65535)
-                except socket.timeout:
-                    break
-                for x in parser.parse_buffer(data) or []:
-                    if x.get_type() == "COMMAND_ACK" and x.command == cmd:
-                        return x
-        raise AssertionError(f"no COMMAND_ACK for {cmd}")
-
-    def heartbeat():
-        deadline = time.time() + 5
-        while time.time() < deadline:
-            try:
-                data = gcs.recv(65535)
-            except socket.timeout:
-                continue
-            for x in parser.parse_buffer(data) or []:
-                if x.get_type() == "HEARTBEAT":
-                    return x
-        raise AssertionError("no HEARTBEAT")
-
-    try:
         guided = command(m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4)
         assert guided.result == m.MAV_RESULT_ACCEPTED and guided.target_system == 255
         unknown = command(m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 99)
         assert unknown.result == m.MAV_RESULT_DENIED
         arm = command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert arm.result == m.MAV_RESULT_ACCEPTED
-        hb = heartbeat()
-        while not hb.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED:   # one sent before the arm may still be queued
-            hb = heartbeat()
-        assert hb.custom_mode == 4 and hb.autopilot == m.MAV_AUTOPILOT_ARDUPILOTMEGA
+        # A heartbeat sent before the arm may still be queued: wait for one that says armed.
+        hb = first(gcs, parser, "HEARTBEAT", 5.0, lambda x: x.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert hb is not None and hb.custom_mode == 4 and hb.autopilot == m.MAV_AUTOPILOT_ARDUPILOTMEGA
         assert vehicle.action.offboard
-    finally:
-        vehicle.stop_requested = True
-        th.join(5)
-        gcs.close()
-    assert not th.is_alive()
 
 
 def test_vehicle_reports_its_position_at_every_velocity_change():
@@ -268,29 +267,20 @@ def test_vehicle_reports_its_position_at_every_velocity_change():
     # (hover: velocity 0), so the link proxy's extrapolation of the last report stays exact.
     from gsrc_mav.clock import SharedClock
     from gsrc_mav.mavlink_frames import cc_message
-    from vehicle_sim.runtime import Vehicle, VehicleConfig
 
-    sc = load_scenario("paper", ["timing.n_tti=5"])
-    port = _free_port()
     epoch = time.time() + 0.5
-    vehicle = Vehicle(sc, sc.scheme("tucf"), VehicleConfig(listen=f"udpin:127.0.0.1:{port}", epoch=epoch,
-                                                           position_hz=0.0, failsafe_timeout=None))
-    vehicle.action.armed = True
-    vehicle.action.custom_mode = 4      # GUIDED: the handshake itself is the test above
-    th = threading.Thread(target=vehicle.run, daemon=True)
-    th.start()
-    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    gcs.bind(("127.0.0.1", 0))
-    gcs.settimeout(0.05)
     mav = m.MAVLink(None, srcSystem=255, srcComponent=190)
     parser = m.MAVLink(None)
     clock = SharedClock(epoch, 100.0)
     reports = []
-    try:
-        gcs.sendto(m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mav), ("127.0.0.1", port))
+    with vehicle_in_thread(load_scenario("paper", ["timing.n_tti=5"]), 0.05, epoch=epoch, position_hz=0.0,
+                           failsafe_timeout=None) as (vehicle, gcs, addr):
+        vehicle.action.armed = True
+        vehicle.action.custom_mode = 4      # GUIDED: the handshake itself is the test above
+        gcs.sendto(m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mav), addr)
         while time.time() < clock.wall(1.3e-3):
             time.sleep(0.001)
-        gcs.sendto(cc_message((3000.0, 2000.0, 0.0), clock.boot_ms(1e-3)).pack(mav), ("127.0.0.1", port))
+        gcs.sendto(cc_message((3000.0, 2000.0, 0.0), clock.boot_ms(1e-3)).pack(mav), addr)
         end = clock.wall(3.2e-3)
         while time.time() < end:
             try:
@@ -298,10 +288,6 @@ def test_vehicle_reports_its_position_at_every_velocity_change():
             except socket.timeout:
                 continue
             reports += [x for x in parser.parse_buffer(data) or [] if x.get_type() == "LOCAL_POSITION_NED"]
-    finally:
-        vehicle.stop_requested = True
-        th.join(5)
-        gcs.close()
     off_grid = [r for r in reports if r.time_boot_ms % 100 != 0]        # not a TTI end (wall ms 0, 100, 200 ...)
     assert [(r.vx, r.vy) for r in off_grid] == [(3000.0, 2000.0), (0.0, 0.0)]
     arrival, spent = off_grid
