@@ -105,7 +105,7 @@ def summary_table(s: dict):
     t = Table(title=f"gsrc-mav up: {s['scheme']} seed {s['seed']}" + (" (partial)" if s["partial"] else ""),
               show_header=False)
     t.add_column("field")
-    t.add_column("value", justify="right")
+    t.add_column("value", justify="right", overflow="fold")
     t.add_row("MSE (Eq. 9)", num(s["mse"], ".2f") + " m²")
     t.add_row("commands sent / delivered / lost", f"{s['commands_sent']} / {s['commands_delivered']} / "
                                                   f"{s['commands_lost']}")
