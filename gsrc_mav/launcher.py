@@ -252,6 +252,8 @@ class Launcher:
                 if dead:
                     c = dead[0]
                     why = c.last_line()
+                    if "after the epoch" in why:   # the BS's own hint names its --epoch, which up sets from --lead
+                        why += " (gsrc-mav up: give a larger --lead)"
                     self.error = f"{c.name} exited with code {c.returncode}" + (f": {why}" if why else "")
                     break
                 if kids["vehicle"].returncode is not None and not kids["vehicle"].stopped:
