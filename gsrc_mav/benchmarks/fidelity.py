@@ -1,5 +1,7 @@
-"""Fidelity of the socket system against the simulator: the mean MSE of socket runs (``gsrc-mav up``) beside the
-simulator's 95 % CI on the same scenario, widened by the effect of the release-timing error the runs measured.
+"""Socket runs (gsrc-mav up) against the simulator: mean MSE vs its 95 % CI, widened by the release error.
+
+The mean MSE of socket runs beside the simulator's 95 % CI on the same scenario, widened by the effect of the
+release-timing error the runs measured; and each run against its twin episode with the same channel draws.
 
 How the comparison is made, per scheme:
 

@@ -1,6 +1,7 @@
-"""The link proxy's timing and throughput: release error and the highest sustained forwarding rate, side by side
-with a plain asyncio UDP forwarder measured in the same run (DESIGN.md §4 targets: release error p99 <= 300 µs wall,
-and >= half the plain forwarder's rate with the channel applied).
+"""The proxy's release error and highest sustained rate with the channel, beside a plain forwarder's.
+
+Both are measured in the same run, against a plain asyncio UDP forwarder (DESIGN.md §4 targets: release error p99
+<= 300 µs wall, and >= half the plain forwarder's rate with the channel applied).
 
 Every forwarder runs as its own process (``gsrc-mav proxy``, or the plain forwarder below), fed by this process and
 drained by a counting sink process, so none of them shares a GIL with another.
