@@ -1,4 +1,4 @@
-"""Socket runs (gsrc-mav up) against the simulator: mean MSE vs its 95 % CI, widened by the release error.
+"""Socket runs (gsrc-mav up) against the simulator: mean MSE vs its confidence interval, widened by release errors.
 
 The mean MSE of socket runs beside the simulator's 95 % CI on the same scenario, widened by the effect of the
 release-timing error the runs measured; and each run against its twin episode with the same channel draws.
