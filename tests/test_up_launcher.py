@@ -318,3 +318,13 @@ def test_dashboard_feed_reads_the_run_and_its_running_mse_ends_at_the_summary(tm
     finally:
         feed.close()
     assert f"{s['mse']:.1f} m²" in text and f"TTI {n}/{n}" in text
+
+
+@pytest.mark.parametrize("argv", [["up", "--help"], ["bench", "--help"], ["bench", "link", "--help"],
+                                  ["bench", "fidelity", "--help"]])
+def test_help_of_up_and_the_socket_benches_prints(argv, capsys):
+    from gsrc_mav.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 0 and "usage: gsrc-mav" in capsys.readouterr().out
