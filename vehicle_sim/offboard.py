@@ -90,9 +90,9 @@ class Offboard:
     def next_spend(self) -> float | None:
         """When the executing command's budget runs out (its velocity then changes), or None."""
         head = self.uav.queue.head
-        if head is None or not np.isfinite(head.remaining):
-            return None
-        return self.uav.t + max(head.remaining, 0.0)
+        if head is None or not np.isfinite(head.remaining) or head.remaining <= TIME_EPS:
+            return None   # none, a budget-free command, or one the next advance drops anyway
+        return self.uav.t + head.remaining
 
     def failsafe_due(self) -> float | None:
         """The emulated time at which silence triggers the failsafe, or None."""

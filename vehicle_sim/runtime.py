@@ -16,7 +16,6 @@ from pathlib import Path
 from gsrc_mav.clock import SharedClock
 from gsrc_mav.mav_endpoint import MavEndpoint
 from gsrc_mav.mavlink_frames import mavlink2 as m, ned_to_paper
-from gsrc_mav.queues import TIME_EPS
 from gsrc_mav.scenario import Scenario, SchemeSpec
 from gsrc_mav.trajectories import build_trajectory
 
@@ -92,7 +91,7 @@ class Vehicle:
             fs = self.offboard.failsafe_due()
             fs = math.inf if fs is None else fs
             spend = self.offboard.next_spend()
-            spend = math.inf if spend is None or spend <= self.offboard.t + TIME_EPS else spend   # never spin in place
+            spend = math.inf if spend is None else spend
             if min(t_step, fs, spend) > t:
                 return
             if spend < min(t_step, fs):
