@@ -107,6 +107,7 @@ class _Forwarder:
         self.port = _free_port()
         self.summary_path = out / "proxy.json"
         self.trace_path = out / "trace.jsonl"
+        self.summary_path.unlink(missing_ok=True)   # an earlier step's summary must not pass for this one's
         if channel:
             argv = [sys.executable, "-m", "gsrc_mav", "proxy", "--scenario", args.scenario]
             for o in args.overrides:
@@ -163,24 +164,36 @@ class _Sender:
             pass
 
 
+def _kill(*procs) -> None:
+    """Whatever a measurement left running (it raised, or a process hung) goes."""
+    for p in procs:
+        if p is not None and p.poll() is None:
+            p.kill()
+            p.wait()
+
+
 def release_errors(args, sc, tmp: Path) -> dict:
     epoch = time.time()
     sink = _Sink()
-    fwd = _Forwarder(args, sc, sink.port, True, epoch, tmp, stop_after=args.commands)
-    sender = _Sender(epoch, sc.emulation.time_scale)
-    gap = args.gap_ms / 1000.0
-    t = time.time()
-    for _ in range(args.commands):
-        t += gap
-        while time.time() < t:
-            time.sleep(min(0.002, max(0.0, t - time.time())))
-        sender.send(fwd.port)
+    fwd = None
     try:
-        fwd.proc.wait(10 + 2 * gap)
-    except subprocess.TimeoutExpired:
-        pass
-    summary = fwd.stop() or {}
-    sink.count()
+        fwd = _Forwarder(args, sc, sink.port, True, epoch, tmp, stop_after=args.commands)
+        sender = _Sender(epoch, sc.emulation.time_scale)
+        gap = args.gap_ms / 1000.0
+        t = time.time()
+        for _ in range(args.commands):
+            t += gap
+            while time.time() < t:
+                time.sleep(min(0.002, max(0.0, t - time.time())))
+            sender.send(fwd.port)
+        try:
+            fwd.proc.wait(10 + 2 * gap)
+        except subprocess.TimeoutExpired:
+            pass
+        summary = fwd.stop() or {}
+        sink.count()
+    finally:
+        _kill(sink.proc, fwd.proc if fwd else None)
     return {"commands": args.commands, "delivered": summary.get("cc_delivered"), "lost": summary.get("cc_lost"),
             "release_error_wall_us": summary.get("release_error_wall_us"),
             "release_error_us": summary.get("release_error_us"), "time_scale": sc.emulation.time_scale}
@@ -189,21 +202,25 @@ def release_errors(args, sc, tmp: Path) -> dict:
 def offered(args, sc, tmp: Path, channel: bool, rate: int) -> dict:
     epoch = time.time()
     sink = _Sink()
-    fwd = _Forwarder(args, sc, sink.port, channel, epoch, tmp)
-    sender = _Sender(epoch, sc.emulation.time_scale)
-    n = int(rate * args.seconds)
-    period = 1.0 / rate
-    start = time.perf_counter()
-    for k in range(n):
-        due = start + k * period
-        while time.perf_counter() < due:   # a busy pace: sleep() cannot do tens of µs
-            pass
-        sender.send(fwd.port)
-    elapsed = time.perf_counter() - start
-    time.sleep(0.3)    # the last releases (arrival delays are µs to ms of wall time)
-    summary = fwd.stop() if channel else None
-    got = sink.count()
-    lost = (summary or {}).get("cc_lost", 0) or 0
+    fwd = None
+    try:
+        fwd = _Forwarder(args, sc, sink.port, channel, epoch, tmp)
+        sender = _Sender(epoch, sc.emulation.time_scale)
+        n = int(rate * args.seconds)
+        period = 1.0 / rate
+        start = time.perf_counter()
+        for k in range(n):
+            due = start + k * period
+            while time.perf_counter() < due:   # a busy pace: sleep() cannot do tens of µs
+                pass
+            sender.send(fwd.port)
+        elapsed = time.perf_counter() - start
+        time.sleep(0.3)    # the last releases (arrival delays are µs to ms of wall time)
+        summary = fwd.stop()          # the plain forwarder writes none
+        got = sink.count()
+    finally:
+        _kill(sink.proc, fwd.proc if fwd else None)
+    lost = ((summary or {}).get("cc_lost", 0) or 0) if channel else 0
     return {"rate_offered": rate, "rate_achieved_by_sender": n / elapsed, "sent": n, "at_sink": got,
             "channel_lost": lost, "handled": (got + lost) / n if n else 0.0}
 
