@@ -107,9 +107,9 @@ class Vehicle:
         if self.clock is None or self.step > self.n_tti:
             return math.inf
         due = [self.step * self.tti]
-        fs = self.offboard.failsafe_due()
-        if fs is not None:
-            due.append(fs)
+        for extra in (self.offboard.failsafe_due(), self.offboard.next_spend()):
+            if extra is not None:
+                due.append(extra)
         return self.clock.wall(min(due))
 
     def _run_model_until(self, t: float) -> None:
@@ -118,8 +118,16 @@ class Vehicle:
             t_step = self.step * self.tti if self.step <= self.n_tti else math.inf
             fs = self.offboard.failsafe_due()
             fs = math.inf if fs is None else fs
-            if min(t_step, fs) > t:
+            spend = self.offboard.next_spend()
+            spend = math.inf if spend is None else spend
+            if min(t_step, fs, spend) > t:
                 return
+            if spend < min(t_step, fs):
+                # The velocity changes here: report it, so the link proxy evaluates the channel where the UAV
+                # really is (it extrapolates the last report with its velocity).
+                self.offboard.advance(spend)
+                self._send_position(spend)
+                continue
             if fs < t_step:
                 self.offboard.failsafe(fs)
                 continue
@@ -260,8 +268,9 @@ class Vehicle:
         self.heading.set(stamp, sp.yaw, sp.yaw_rate)
         # A copy of the same frame (a repetition) has the same source, sequence number, stamp and content.
         key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(), msg.time_boot_ms, sp.velocity_ned)
-        self.offboard.setpoint(ned_to_paper(sp.velocity_ned), self.clock.from_boot_ms(msg.time_boot_ms), t,
-                               key=key, rx_wall=stamp)
+        if self.offboard.setpoint(ned_to_paper(sp.velocity_ned), self.clock.from_boot_ms(msg.time_boot_ms), t,
+                                  key=key, rx_wall=stamp):
+            self._send_position(t)   # a new velocity from here on (see _run_model_until)
 
     # ---- the loop --------------------------------------------------------------------------------------
     def run(self) -> dict:

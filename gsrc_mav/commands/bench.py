@@ -9,6 +9,8 @@ import importlib
 BENCHMARKS = {
     "sim": "gsrc_mav.benchmarks.sim",
     "train": "gsrc_mav.benchmarks.train",
+    "link": "gsrc_mav.benchmarks.link",
+    "fidelity": "gsrc_mav.benchmarks.fidelity",
 }
 
 
