@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/gsrc-mav up --scenario paper --scheme deeppro --seed 0 && $(VENV)/bin/gsrc-mav simulate --scenario paper --scheme tucf,vaqom,deeppro --runs 1000
+	$(VENV)/bin/gsrc-mav up --scenario paper --scheme gsrc --seed 0 && $(VENV)/bin/gsrc-mav simulate --scenario paper --scheme all --runs 1000
 
 test: $(STAMP)
 	$(PY) -m pytest -q
