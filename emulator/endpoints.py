@@ -14,6 +14,8 @@ import socket
 
 SCHEMES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:")
 MAX_DATAGRAM = 65535
+MAX_CLIENTS = 8      # a udpin side answers at most this many peers, the most recently heard: a flood from many
+                     # source ports must not grow the list (and the fan-out of every send) without bound
 
 
 class EndpointError(ValueError):
@@ -59,6 +61,9 @@ class Endpoint:
                 except OSError:
                     pass
         self.send_errors = 0
+        self.refused = 0                 # ICMP port-unreachable reports (ECONNREFUSED) on send or receive
+        self.last_error: str | None = None
+        self.clients_evicted = 0
 
     def fileno(self) -> int:
         if self.sock is not None:
@@ -85,11 +90,17 @@ class Endpoint:
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as e:
-                if e.errno == errno.ECONNREFUSED:   # ICMP from a peer not yet listening
+                if e.errno == errno.ECONNREFUSED:   # ICMP from a peer not (or no longer) listening
+                    self.refused += 1
                     continue
                 break
-            if self.server and addr not in self.clients:
+            if self.server and (not self.clients or addr != self.clients[-1]):
+                if addr in self.clients:
+                    self.clients.remove(addr)          # most recently heard last
                 self.clients.append(addr)
+                if len(self.clients) > MAX_CLIENTS:
+                    del self.clients[0]
+                    self.clients_evicted += 1
             out.append(data)
         return out
 
@@ -104,10 +115,14 @@ class Endpoint:
                 for addr in self.clients:
                     self.sock.sendto(data, addr)
             else:
+                self.last_error = "no peer yet"
                 return False       # a udpin side has heard from no one yet: nowhere to send
             return True
-        except OSError:
+        except OSError as e:
             self.send_errors += 1
+            self.last_error = errno.errorcode.get(e.errno, str(e)) if e.errno else str(e)
+            if e.errno == errno.ECONNREFUSED:
+                self.refused += 1
             return False
 
     def close(self) -> None:

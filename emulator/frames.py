@@ -64,12 +64,21 @@ def _crc_ok(buf, start: int, crc_end: int, extra: int) -> bool:
     return crc.crc == _UINT16.unpack_from(buf, crc_end)[0]
 
 
-def scan(buf, stream: bool = False) -> tuple[list[Frame], int, int]:
+# Why a frame (or run of bytes) was rejected; the keys of ``scan``'s ``reasons`` tally.
+STRAY_BYTES = "stray_bytes"      # bytes before the next magic: noise, or the tail of a frame whose start was lost
+BAD_FLAGS = "bad_flags"          # a MAVLink 2 incompatibility flag other than SIGNED
+BAD_CRC = "bad_crc"              # a known message id whose CRC (with CRC_EXTRA) does not match: also a wrong length
+TRUNCATED = "truncated"          # a frame cut off by the end of its datagram
+REASONS = (STRAY_BYTES, BAD_FLAGS, BAD_CRC, TRUNCATED)
+
+
+def scan(buf, stream: bool = False, reasons: dict[str, int] | None = None) -> tuple[list[Frame], int, int]:
     """Split ``buf`` into valid frames.
 
     Returns (frames, bad, consumed): ``bad`` counts rejected frames and runs of stray bytes; ``consumed`` is how far
     the buffer was used. With ``stream`` (TCP), a frame cut off at the end is left unconsumed for the next read;
-    without it (a UDP datagram), a cut-off frame is one more bad run.
+    without it (a UDP datagram), a cut-off frame is one more bad run. ``reasons``, if given, is a tally that each
+    rejection adds one to, under its reason (``REASONS``).
     """
     frames: list[Frame] = []
     bad = 0
@@ -82,6 +91,8 @@ def scan(buf, stream: bool = False) -> tuple[list[Frame], int, int]:
             while j < n and buf[j] != MAGIC_V2 and buf[j] != MAGIC_V1:
                 j += 1
             bad += 1
+            if reasons is not None:
+                reasons[STRAY_BYTES] = reasons.get(STRAY_BYTES, 0) + 1
             i = j
             continue
         if n - i < 3:
@@ -100,6 +111,8 @@ def scan(buf, stream: bool = False) -> tuple[list[Frame], int, int]:
             break
         if flags & ~IFLAG_SIGNED:
             bad += 1
+            if reasons is not None:
+                reasons[BAD_FLAGS] = reasons.get(BAD_FLAGS, 0) + 1
             i = end
             continue
         if magic == MAGIC_V2:
@@ -109,11 +122,15 @@ def scan(buf, stream: bool = False) -> tuple[list[Frame], int, int]:
         extra = CRC_EXTRA.get(msgid)
         if extra is not None and not _crc_ok(buf, i, i + header + length, extra):
             bad += 1
+            if reasons is not None:
+                reasons[BAD_CRC] = reasons.get(BAD_CRC, 0) + 1
         else:
             frames.append(Frame(i, end, msgid, magic == MAGIC_V2, bool(flags & IFLAG_SIGNED)))
         i = end
     if i < n and not stream:
         bad += 1          # a frame cut off at the end of a datagram
+        if reasons is not None:
+            reasons[TRUNCATED] = reasons.get(TRUNCATED, 0) + 1
         i = n
     return frames, bad, i
 

@@ -28,6 +28,7 @@ from gsrc_mav.repetition import RepetitionState
 # Event kinds on the heap; at equal wall times a send is drawn before a release (Alg. 3 compares t_{i,k} < t^A).
 _SEND = 0
 _RELEASE = 1
+RELEASE_SAMPLES = 1 << 17     # release errors kept for the percentiles (1 MiB of floats)
 
 
 class PositionTracker:
@@ -70,6 +71,8 @@ class CcCommand:
     wall_scheduled: float | None = None   # wall(t_i^A) once a repetition is decoded
     wall_released: float | None = None
     final: bool = False
+    send_error: str | None = None          # the vehicle side refused the release (the command never left)
+    vehicle_unreachable: bool = False      # released while the vehicle side reported port-unreachable (a gap)
 
     @property
     def t_gen(self) -> float:
@@ -97,6 +100,8 @@ class CcCommand:
             "wall_release": self.wall_released,
             "release_error_wall_us": err_wall * 1e6 if err_wall is not None else None,
             "release_error_us": err_wall / clock.time_scale * 1e6 if err_wall is not None else None,
+            "send_error": self.send_error,
+            "vehicle_unreachable": self.vehicle_unreachable,
         }
 
 
@@ -130,7 +135,9 @@ class CcLink:
         self.queue_drops = 0
         self.transmissions = 0
         self.repetitions_beyond_first = 0     # RADIO_STATUS.fixed
-        self.release_errors_wall: list[float] = []   # seconds, actual - scheduled
+        # seconds, actual - scheduled: the latest RELEASE_SAMPLES, so a long run's memory stays bounded
+        self.release_errors_wall: deque[float] = deque(maxlen=RELEASE_SAMPLES)
+        self.send_failed = 0                  # releases the vehicle side could not take: not channel losses
         self.recent_snr: deque[tuple[float, float]] = deque(maxlen=4096)  # (wall, snr_db) for RADIO_STATUS
 
     # ---- input ------------------------------------------------------------------------------------
@@ -203,6 +210,12 @@ class CcLink:
         cmd.wall_released = wall_actual
         self.delivered += 1
         self.release_errors_wall.append(wall_actual - cmd.wall_scheduled)
+        self._finish(cmd)
+
+    def send_failed_at(self, cmd: CcCommand, error: str) -> None:
+        """The release of ``cmd`` could not be sent (no peer yet, the vehicle's port closed): final, not lost."""
+        cmd.send_error = error
+        self.send_failed += 1
         self._finish(cmd)
 
     def _finish(self, cmd: CcCommand) -> None:

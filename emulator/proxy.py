@@ -23,6 +23,7 @@ import select
 import signal
 import struct
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -44,6 +45,7 @@ RADIO_COMPID = 68     # MAV_COMP_ID_TELEMETRY_RADIO
 UINT8_MAX = 255
 UINT16_MAX = 65535
 _TLOG_STAMP = struct.Struct(">Q")
+MAX_GAPS = 100        # vehicle-side gaps listed in the summary (the latest; gaps_total counts all)
 
 
 def rssi_from_snr_db(snr_db: float | None, noise_dbm: float) -> int:
@@ -106,6 +108,8 @@ class Counters:
     position_reports: int = 0
     position_decode_errors: int = 0
     cc_decode_errors: int = 0
+    malformed_reasons_gcs: dict = field(default_factory=dict)       # frames.REASONS -> count
+    malformed_reasons_vehicle: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
 
 
@@ -132,6 +136,11 @@ class Proxy:
         self._radio_mav = fr.dialect.MAVLink(None, srcSystem=RADIO_SYSID, srcComponent=RADIO_COMPID)
         self._final_count = 0
         self._wall_start = None
+        # Gaps of the vehicle side: from its first port-unreachable report to the next frame heard from it.
+        self._gap: dict | None = None
+        self.gaps: deque[dict] = deque(maxlen=MAX_GAPS)
+        self.gaps_total = 0
+        self._refused_seen = 0
 
     @property
     def clock(self) -> SharedClock | None:
@@ -210,6 +219,8 @@ class Proxy:
                     self._from_gcs()
                 if fds[1] in readable:
                     self._from_vehicle()
+                if veh.refused != self._refused_seen:
+                    self._vehicle_refused(now())
             if deadline is not None:
                 self._release_due()
             t = now()
@@ -227,6 +238,19 @@ class Proxy:
             if t >= linger_until:
                 self.request_stop("stop_after", partial=False)
 
+    def _vehicle_refused(self, wall: float) -> None:
+        """The vehicle side's port answered port-unreachable: a gap opens (the vehicle is down or restarting)."""
+        self._refused_seen = self.vehicle.refused
+        if self._gap is None:
+            self._gap = {"wall_from": wall, "wall_to": None, "cc_released_into_gap": 0, "cc_send_failed": 0}
+            self.gaps_total += 1
+            self.gaps.append(self._gap)
+
+    def _vehicle_heard(self, wall: float) -> None:
+        self._gap["wall_to"] = wall
+        self._gap["duration_s"] = wall - self._gap["wall_from"]
+        self._gap = None
+
     def _release_due(self) -> None:
         link = self.link
         deadline = link.next_deadline()
@@ -238,15 +262,21 @@ class Proxy:
             ok = veh.send(cmd.data)
             t = self.now()
             if ok:
+                if self._gap is not None:
+                    cmd.vehicle_unreachable = True       # sent, but most likely into a closed port
+                    self._gap["cc_released_into_gap"] += 1
                 link.released(cmd, t)
                 self.counters.frames_gcs_to_vehicle += 1
                 self.counters.bytes_gcs_to_vehicle += len(cmd.data)
                 if tlog is not None:
                     tlog.write(t, cmd.data)
             else:
-                # The vehicle side could not take it (no peer yet, or a send error): the command is lost there.
-                link.lost += 1
-                link._finish(cmd)
+                # The vehicle side could not take it (no peer yet, its port closed): final, and not a channel loss.
+                if veh.refused != self._refused_seen:
+                    self._vehicle_refused(t)
+                if self._gap is not None:
+                    self._gap["cc_send_failed"] += 1
+                link.send_failed_at(cmd, veh.last_error or "send failed")
 
     def _from_gcs(self) -> None:
         c = self.counters
@@ -255,8 +285,9 @@ class Proxy:
         tlog_in = self._tlogs.get("gcs")
         tlog_out = self._tlogs.get("vehicle")
         release_check = self.link.next_deadline
+        reasons = c.malformed_reasons_gcs
         for data in self.gcs.recv():
-            found, bad, _ = fr.scan(data)
+            found, bad, _ = fr.scan(data, reasons=reasons)
             if bad:
                 c.malformed_gcs += bad
             t = self.now()
@@ -308,8 +339,11 @@ class Proxy:
         gcs = self.gcs
         tlog_in = self._tlogs.get("vehicle")
         tlog_out = self._tlogs.get("gcs")
+        reasons = c.malformed_reasons_vehicle
         for data in self.vehicle.recv():
-            found, bad, _ = fr.scan(data)
+            if self._gap is not None:
+                self._vehicle_heard(self.now())
+            found, bad, _ = fr.scan(data, reasons=reasons)
             if bad:
                 c.malformed_vehicle += bad
             t = self.now()
@@ -405,8 +439,15 @@ class Proxy:
             "loss_rate": link.lost / final if final else None,
             "malformed_dropped_gcs": c.malformed_gcs,
             "malformed_dropped_vehicle": c.malformed_vehicle,
+            "frames_dropped_malformed": {side: {r: reasons.get(r, 0) for r in fr.REASONS} for side, reasons in
+                                         (("gcs", c.malformed_reasons_gcs), ("vehicle", c.malformed_reasons_vehicle))},
             "cc_decode_errors": c.cc_decode_errors,
             "queue_drops": link.queue_drops,
+            "cc_send_failed": link.send_failed,
+            "vehicle_gaps": list(self.gaps),
+            "vehicle_gaps_total": self.gaps_total,
+            "vehicle_refused": self.vehicle.refused if self.vehicle else 0,
+            "gcs_clients_evicted": self.gcs.clients_evicted if self.gcs else 0,
             "send_errors": (self.gcs.send_errors if self.gcs else 0) + (self.vehicle.send_errors if self.vehicle else 0),
             "position_reports": c.position_reports,
             "radio_status_sent": c.radio_status_sent,

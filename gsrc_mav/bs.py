@@ -53,6 +53,7 @@ class GroundStation:
         self.acks: dict[int, int] = {}
         self.next_heartbeat = 0.0
         self.stop_requested = False
+        self.stopped_by: str | None = None    # the signal's name when one stopped the BS: the run is partial
         self.log = None
         self.sent: list[dict] = []
         self.stale_positions = 0
@@ -161,19 +162,21 @@ class GroundStation:
                                      "give a later --epoch")
             self.stream()
         except HandshakeError as e:
-            error = str(e)
+            error = None if self.stopped_by else str(e)     # a signal ended the wait: partial, not a failure
         finally:
             summary = self.summary(error)
             if self.log is not None:
                 self.log.close()
             if out is not None:
-                (out / "bs.json").write_text(json.dumps(summary, indent=1) + "\n")
+                (out / "bs.json.tmp").write_text(json.dumps(summary, indent=1) + "\n")
+                (out / "bs.json.tmp").replace(out / "bs.json")    # a reader never sees half a summary
             self.endpoint.close()
         return summary
 
     def summary(self, error: str | None) -> dict:
         late = np.array([r["send_late_us"] for r in self.sent]) if self.sent else np.zeros(0)
-        return {"commands_sent": len(self.sent), "n_tti": self.sc.timing.n_tti,
+        return {"partial": self.stopped_by is not None, "stopped_by": self.stopped_by,
+                "commands_sent": len(self.sent), "n_tti": self.sc.timing.n_tti,
                 "complete": error is None and len(self.sent) == self.sc.timing.n_tti and not self.stop_requested,
                 "error": error, "handshake_s": self.handshake_s, "stale_positions": self.stale_positions,
                 "epoch": self.clock.epoch if self.clock else None,

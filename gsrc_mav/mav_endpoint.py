@@ -2,8 +2,10 @@
 
 ``udpin:HOST:PORT`` binds and replies to whichever peer sent to it last (the way an autopilot answers its GCS);
 ``udpout:HOST:PORT`` sends to a fixed peer. Frames are parsed and packed with pymavlink's MAVLink 2 dialect, which
-also reads MAVLink 1; bytes that do not parse are counted and dropped, never raised. Every datagram is stamped with
-the wall time it was read, so a receiver can place it on the shared clock without the parse time.
+also reads MAVLink 1; bytes that do not parse are counted by reason and dropped, never raised. Each datagram is
+parsed on its own: a frame cut off at a datagram's end is dropped there, not joined to the next datagram (which
+would cost the next, valid, frame too). Every datagram is stamped with the wall time it was read, so a receiver can
+place it on the shared clock without the parse time.
 """
 
 from __future__ import annotations
@@ -19,6 +21,19 @@ from . import mavlink_frames  # noqa: F401  (selects the MAVLink 2 dialect befor
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 UDP_MAX = 65535
+# pymavlink's MAVLink_bad_data reasons (their leading words) -> our reasons (the names of emulator.frames.REASONS).
+_BAD_DATA_REASONS = (("Bad prefix", "stray_bytes"), ("invalid MAVLink CRC", "bad_crc"),
+                     ("invalid incompat_flags", "bad_flags"), ("invalid MAVLink message length", "bad_length"),
+                     ("Invalid signature", "bad_signature"))
+TRUNCATED = "truncated"
+UNDECODABLE = "undecodable"   # any other pymavlink refusal (a payload it cannot unpack, ...)
+
+
+def bad_data_reason(text: str) -> str:
+    for prefix, reason in _BAD_DATA_REASONS:
+        if text.startswith(prefix):
+            return reason
+    return UNDECODABLE
 # Linux SO_TIMESTAMPNS (not exported by Python's socket module): the kernel stamps each datagram on arrival, so the
 # reception time does not include however long our loop took to get round to reading it.
 _SO_TIMESTAMPNS = 35
@@ -67,6 +82,11 @@ class MavEndpoint:
         except OSError as e:
             self.sock.close()
             raise EndpointError(f"cannot open {address}: {e.strerror}") from None
+        # Room for bursts (a flood, a 64 KiB datagram), as the proxy's sides have; the kernel may grant less.
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        except OSError:
+            pass
         self.kernel_stamps = False
         if sys.platform.startswith("linux"):
             try:
@@ -77,6 +97,8 @@ class MavEndpoint:
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True  # garbage becomes MAVLink_bad_data, which we count and drop
         self.bad_frames = 0
+        self.bad_reasons: dict[str, int] = {}
+        self.unknown_frames = 0      # valid frames of a message id this dialect does not know: ignored
         self.frames_in = 0
         self.frames_out = 0
 
@@ -121,15 +143,33 @@ class MavEndpoint:
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises on some malformed frames even when robust; count, drop
-                self.bad_frames += 1
-                continue
+                msgs = []
+                self._bad(UNDECODABLE)
+            if self.mav.buf_len() > 0:
+                self._bad(TRUNCATED)
+            self._reset_parser()
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
-                    self.bad_frames += 1
+                    self._bad(bad_data_reason(str(m.reason)))
+                    continue
+                if isinstance(m, mavlink2.MAVLink_unknown):
+                    self.unknown_frames += 1
                     continue
                 self.frames_in += 1
                 out.append((stamp, m))
         return out
+
+    def _bad(self, reason: str) -> None:
+        self.bad_frames += 1
+        self.bad_reasons[reason] = self.bad_reasons.get(reason, 0) + 1
+
+    def _reset_parser(self) -> None:
+        """Forget any partial frame: a datagram is a whole unit (pymavlink's parser is written for streams)."""
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
 
     def close(self) -> None:
         self.sock.close()

@@ -260,7 +260,7 @@ def test_cli_proxy_takes_epoch_from_first_cc_writes_files_and_marks_sigterm_part
         gcs.close()
         vehicle.close()
     assert got == cc
-    assert proc.returncode == 0
+    assert proc.returncode == 143                   # 128 + SIGTERM, as a shell reports it
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["partial"] is True and summary["stopped_by"] == "SIGTERM"
     assert summary["cc_received"] == summary["cc_delivered"] == 1

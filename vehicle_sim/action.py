@@ -3,6 +3,7 @@ the way ArduPilot (or PX4) answers its GCS."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from gsrc_mav.mavlink_frames import mavlink2 as m
@@ -16,9 +17,16 @@ FAILED = m.MAV_RESULT_FAILED
 
 # MAV_CMD_SET_MESSAGE_INTERVAL may change these streams' wall rates (Hz); others are refused.
 STREAMS = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_HEARTBEAT)
+MAX_STREAM_HZ = 1000.0   # a requested interval shorter than 1 ms is clamped: a 1 µs request must not become a flood
 # MAV_CMD_REQUEST_MESSAGE answers these once.
 REQUESTABLE = (m.MAVLINK_MSG_ID_AUTOPILOT_VERSION, m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_SYS_STATUS,
                m.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+
+
+def int_param(x: float) -> int | None:
+    """A COMMAND_LONG float parameter that carries an integer (a mode, a message id); None if NaN or infinite,
+    which int() would raise on (found by the fuzz test: a hostile DO_SET_MODE killed the vehicle)."""
+    return int(x) if math.isfinite(x) else None
 
 
 @dataclass
@@ -84,7 +92,10 @@ class Action:
         return Outcome(cmd, DENIED)
 
     def _set_mode_cmd(self, msg) -> Outcome:
-        return self._change_mode(m.MAV_CMD_DO_SET_MODE, int(msg.param1), int(msg.param2))
+        base_mode, custom_mode = int_param(msg.param1), int_param(msg.param2)
+        if base_mode is None or custom_mode is None:
+            return Outcome(m.MAV_CMD_DO_SET_MODE, DENIED)
+        return self._change_mode(m.MAV_CMD_DO_SET_MODE, base_mode, custom_mode)
 
     def _change_mode(self, command: int, base_mode: int, custom_mode: int) -> Outcome:
         if not base_mode & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -104,7 +115,7 @@ class Action:
         return Outcome(m.MAV_CMD_NAV_TAKEOFF, ACCEPTED)
 
     def _request_message(self, msg) -> Outcome:
-        mid = int(msg.param1)
+        mid = int_param(msg.param1)
         if mid not in REQUESTABLE:
             return Outcome(m.MAV_CMD_REQUEST_MESSAGE, UNSUPPORTED)
         return Outcome(m.MAV_CMD_REQUEST_MESSAGE, ACCEPTED, send=[mid])
@@ -114,8 +125,8 @@ class Action:
                        send=[m.MAVLINK_MSG_ID_AUTOPILOT_VERSION])
 
     def _interval(self, msg) -> Outcome:
-        mid, us = int(msg.param1), float(msg.param2)
-        if mid not in STREAMS or us < -1:
+        mid, us = int_param(msg.param1), float(msg.param2)
+        if mid not in STREAMS or not us >= -1 or math.isinf(us):
             return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, UNSUPPORTED)
-        hz = 0.0 if us < 0 else (1e6 / us if us > 0 else -1.0)   # 0 us = the default rate, -1 = stop
+        hz = 0.0 if us < 0 else (min(1e6 / us, MAX_STREAM_HZ) if us > 0 else -1.0)   # 0 us = default, -1 = stop
         return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, ACCEPTED, interval=(mid, hz))

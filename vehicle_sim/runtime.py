@@ -67,6 +67,9 @@ class Vehicle:
         self.counts = {"setpoints_received": 0, "setpoints_ignored_not_offboard": 0, "setpoints_rejected": 0,
                        "commands": 0, "position_reports": 0}
         self.stop_requested = False
+        self.stopped_by: str | None = None    # the signal's name when one stopped the vehicle: the run is partial
+        self.handler_errors = 0               # frames whose handling raised: counted, the vehicle carries on
+        self.first_handler_error: str | None = None
 
     # ---- the clock -------------------------------------------------------------------------------------
     def _set_epoch(self, epoch: float, source: str) -> None:
@@ -187,7 +190,11 @@ class Vehicle:
                 self.endpoint.wait(deadline)
                 had_peer = self.endpoint.peer is not None
                 for stamp, msg in self.endpoint.receive():
-                    self._handle(stamp, msg)
+                    try:
+                        self._handle(stamp, msg)
+                    except Exception as e:   # one bad frame must not take the vehicle down; the count shows it
+                        self.handler_errors += 1
+                        self.first_handler_error = self.first_handler_error or f"{msg.get_type()}: {e!r}"
                 if not had_peer and self.endpoint.peer is not None:
                     self._send_stream(m.MAVLINK_MSG_ID_HEARTBEAT, time.time())  # greet a new GCS at once
                 now = time.time()
@@ -198,15 +205,21 @@ class Vehicle:
             summary = self.summary()
             self.track.close()
             if self.cfg.summary:
-                Path(self.cfg.summary).write_text(json.dumps(summary, indent=1) + "\n")
+                tmp = Path(self.cfg.summary + ".tmp")
+                tmp.write_text(json.dumps(summary, indent=1) + "\n")
+                tmp.replace(self.cfg.summary)      # a reader never sees half a summary
             self.endpoint.close()
         return summary
 
     def summary(self) -> dict:
         o = self.offboard
-        return {**self.counts, "setpoints_accepted": o.accepted, "duplicates_dropped": o.duplicates,
+        e = self.endpoint
+        return {"partial": self.stopped_by is not None, "stopped_by": self.stopped_by,
+                **self.counts, "setpoints_accepted": o.accepted, "duplicates_dropped": o.duplicates,
                 "failsafes": o.failsafes, "queue_dropped": o.uav.queue.dropped, "bad_frames": self.endpoint.bad_frames,
                 "frames_in": self.endpoint.frames_in, "frames_out": self.endpoint.frames_out,
                 "armed": self.action.armed, "mode": self.action.mode_name, "epoch": self.clock.epoch if self.clock
                 else None, "epoch_source": self.epoch_source, "t_end": o.t, "ttis_run": min(self.step, self.n_tti),
-                "position": [float(x) for x in o.position], "track_records": self.track.records}
+                "position": [float(x) for x in o.position], "track_records": self.track.records,
+                "frames_dropped_malformed": dict(sorted(e.bad_reasons.items())), "frames_unknown_msgid":
+                e.unknown_frames, "handler_errors": self.handler_errors, "first_handler_error": self.first_handler_error}

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
 
-from .common import add_scenario_args, scenario_from_args
+from .common import add_scenario_args, on_stop_signals, scenario_from_args, signal_exit_code
 from .vehicle import epoch_float, nonneg_float
 
 
@@ -55,16 +54,20 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise CliError(str(e)) from None
 
-    def stop(signum, frame):
+    def stop(name):
+        bs.stopped_by = bs.stopped_by or name
         bs.stop_requested = True
 
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    on_stop_signals(stop)
     summary = bs.run()
+    if summary["partial"]:
+        print(f"gsrc-mav bs: stopped by {summary['stopped_by']} after {summary['commands_sent']} commands",
+              file=sys.stderr)
+        return signal_exit_code(summary["stopped_by"])
     if summary["error"]:
         print(f"gsrc-mav bs: error: {summary['error']}", file=sys.stderr)
         return 1
     print(f"gsrc-mav bs: sent {summary['commands_sent']} commands, handshake {summary['handshake_s']:.2f} s, "
           f"send late p50 {summary['send_late_us_p50']:.0f} us p99 {summary['send_late_us_p99']:.0f} us wall",
           file=sys.stderr)
-    return 0 if summary["complete"] else 130
+    return 0 if summary["complete"] else 1

@@ -63,3 +63,24 @@ def print_json(obj: Any) -> None:
 
 def stderr_console() -> Console:
     return Console(stderr=True)
+
+
+def on_stop_signals(stop) -> None:
+    """SIGINT and SIGTERM call ``stop(name)`` ("SIGINT" / "SIGTERM") instead of killing the process, so its loop
+    ends, flushes its files and writes a summary marked partial."""
+    import signal
+
+    def handler(signum, _frame):
+        stop(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def signal_exit_code(stopped_by: str | None, default: int = 0) -> int:
+    """128 + the signal's number (130 for SIGINT, 143 for SIGTERM), as a shell reports a process it killed."""
+    import signal
+
+    if stopped_by in ("SIGINT", "SIGTERM"):
+        return 128 + int(getattr(signal, stopped_by))
+    return default

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import add_scenario_args, scenario_from_args, seed_int
+from .common import add_scenario_args, scenario_from_args, seed_int, signal_exit_code
 
 
 def _positive_float(text: str) -> float:
@@ -107,4 +107,4 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(e)) from None
     if args.json:
         print_json(summary)
-    return 130 if summary["partial"] and summary["stopped_by"] == "SIGINT" else 0
+    return signal_exit_code(summary["stopped_by"]) if summary["partial"] else 0

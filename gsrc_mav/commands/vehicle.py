@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
 
-from .common import add_scenario_args, scenario_from_args
+from .common import add_scenario_args, on_stop_signals, scenario_from_args, signal_exit_code
 
 
 def nonneg_float(text: str) -> float:
@@ -74,12 +73,12 @@ def run(args: argparse.Namespace) -> int:
     except OSError as e:
         raise CliError(f"--track: cannot write {track}: {e.strerror}") from None
 
-    def stop(signum, frame):
+    def stop(name):
+        vehicle.stopped_by = vehicle.stopped_by or name
         vehicle.stop_requested = True
 
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    on_stop_signals(stop)
     print(f"gsrc-mav vehicle: {args.autopilot} stub sysid 1 on {args.listen}, scheme {args.scheme} "
           f"({scheme.queue} queue)", file=sys.stderr, flush=True)
     vehicle.run()
-    return 0
+    return signal_exit_code(vehicle.stopped_by)
