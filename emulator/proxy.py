@@ -450,6 +450,7 @@ class Proxy:
             "gcs_clients_evicted": self.gcs.clients_evicted if self.gcs else 0,
             "send_errors": (self.gcs.send_errors if self.gcs else 0) + (self.vehicle.send_errors if self.vehicle else 0),
             "position_reports": c.position_reports,
+            "position_decode_errors": c.position_decode_errors,
             "radio_status_sent": c.radio_status_sent,
             "release_error_wall_us": percentiles_us(link.release_errors_wall),
             "release_error_us": percentiles_us(link.release_errors_wall, scale),

@@ -165,7 +165,10 @@ class Corpus:
         r = self.rng
 
         def num():
-            return NASTY[int(r.integers(len(NASTY)))] if r.random() < 0.7 else float(r.normal(0, 1e4))
+            # NASTY, or a plain number too large to be a mode, an arm flag or a message id either.
+            if r.random() < 0.7:
+                return NASTY[int(r.integers(len(NASTY)))]
+            return float(r.choice([-1.0, 1.0]) * r.uniform(1e3, 1e6))
 
         if self.side == "vehicle":
             msg = m.MAVLink_local_position_ned_message(int(r.integers(0, 2**32)), *(num() for _ in range(6)))

@@ -19,3 +19,17 @@ def rng():
 PERFECT = ["channel.power_dbm=100", "channel.noise_dbm=-200", "channel.bandwidth_hz=1e15"]
 # A channel that never decodes: mean SNR ~ 1e-19 against gamma_th = 3.55.
 DEAD = ["channel.power_dbm=-100", "channel.noise_dbm=50"]
+
+
+def pytest_addoption(parser):
+    parser.addoption("--fuzz-long", action="store_true", default=False,
+                     help="fuzz each target with 20000 datagrams instead of the suite's 400 (or set GSRC_FUZZ_N)")
+
+
+@pytest.fixture
+def fuzz_n(request) -> int:
+    import os
+
+    if request.config.getoption("--fuzz-long"):
+        return 20000
+    return int(os.environ.get("GSRC_FUZZ_N", "400"))

@@ -8,6 +8,7 @@ import importlib
 # benchmark name -> module with add_args(parser) and run(args) -> int
 BENCHMARKS = {
     "sim": "gsrc_mav.benchmarks.sim",
+    "fuzz": "gsrc_mav.benchmarks.fuzz",
 }
 
 

@@ -1,5 +1,6 @@
 """Start the socket system's processes (``python -m gsrc_mav vehicle|proxy|bs``) on free loopback ports, talk to
-them as a GCS or a vehicle would, and stop every one of them (SIGTERM, then SIGKILL on timeout)."""
+them as a GCS or a vehicle would, and stop every one of them (SIGTERM, then SIGKILL on timeout). Shared by the
+robustness benchmarks (``gsrc-mav bench fuzz|load``) and the tests."""
 
 from __future__ import annotations
 
