@@ -53,6 +53,13 @@ class Endpoint:
         self.dest = None if self.server or self.stream else self.conn.destination_addr
         if self.dest is not None:
             self.dest = (socket.gethostbyname(self.dest[0]), self.dest[1])
+            if self.sock is not None:
+                # Connected, the socket hears ICMP port-unreachable (ECONNREFUSED on the next send or receive):
+                # how the proxy learns that the vehicle is gone. It also hears only that peer.
+                try:
+                    self.sock.connect(self.dest)
+                except OSError:
+                    pass
         if self.sock is not None:
             # Room for bursts: the proxy drains the socket in batches between releases.
             for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):

@@ -35,18 +35,24 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """All subcommands; or, when ``argv`` names one whose module is ``gsrc_mav.commands.<name>``, only that one:
+    registering ``train`` imports torch (its flags come from DqnConfig), 1.5 s and more that a restarted vehicle
+    or proxy must not spend before it is back on the link."""
     parser = Parser(prog="gsrc-mav", description="Goal-oriented semantic UAV control (GSRC): simulator, DQN, "
                                                  "and a MAVLink link emulator.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
-    for name in COMMAND_MODULES:
+    first = next((a for a in argv if not a.startswith("-")), None) if argv else None
+    only = f"gsrc_mav.commands.{first}"
+    for name in ([only] if only in COMMAND_MODULES else COMMAND_MODULES):
         importlib.import_module(name).register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
         return int(args.run(args) or 0)

@@ -44,7 +44,14 @@ class Proc:
         self._err = open(self.stderr_path, "w+")
         self.popen = subprocess.Popen([sys.executable, "-m", "gsrc_mav", *args], stdout=subprocess.PIPE,
                                       stderr=self._err, text=True, env=ENV)
-        self.ready_line = self._wait_ready(ready) if ready else None
+        self._ready = ready
+        self.ready_line = None
+
+    def wait_ready(self, timeout: float = 30.0) -> "Proc":
+        """Wait for the ready line on stderr (processes start in parallel; wait for each when it matters)."""
+        if self._ready and self.ready_line is None:
+            self.ready_line = self._wait_ready(self._ready, timeout)
+        return self
 
     def _wait_ready(self, needle: str, timeout: float = 30.0) -> str:
         deadline = time.time() + timeout
@@ -104,17 +111,19 @@ def processes():
             p.close()
 
 
-def start_vehicle(out: Path, port: int, *extra: str, name: str = "vehicle") -> Proc:
+def start_vehicle(out: Path, port: int, *extra: str, name: str = "vehicle", wait: bool = True) -> Proc:
     d = out / name
     d.mkdir(parents=True, exist_ok=True)
-    return Proc(name, ["vehicle", "--listen", f"udpin:127.0.0.1:{port}", "--out", str(d), *extra], out,
-                ready="stub sysid 1")
+    p = Proc(name, ["vehicle", "--listen", f"udpin:127.0.0.1:{port}", "--out", str(d), *extra], out,
+             ready="stub sysid 1")
+    return p.wait_ready() if wait else p
 
 
-def start_proxy(out: Path, gcs: str, vehicle: str, *extra: str, name: str = "proxy") -> Proc:
-    return Proc(name, ["proxy", "--scheme", "tucf", "--gcs", gcs, "--vehicle", vehicle, "--trace",
-                       str(out / f"{name}-trace.jsonl"), "--summary", str(out / f"{name}.json"), *extra], out,
-                ready="ready")
+def start_proxy(out: Path, gcs: str, vehicle: str, *extra: str, name: str = "proxy", wait: bool = True) -> Proc:
+    p = Proc(name, ["proxy", "--scheme", "tucf", "--gcs", gcs, "--vehicle", vehicle, "--trace",
+                    str(out / f"{name}-trace.jsonl"), "--summary", str(out / f"{name}.json"), *extra], out,
+             ready="ready")
+    return p.wait_ready() if wait else p
 
 
 def bound_port(proxy: Proc) -> int:
@@ -188,3 +197,26 @@ class Gcs:
 
     def close(self) -> None:
         self.sock.close()
+
+
+def start_bs(out: Path, connect: str, *extra: str, name: str = "bs") -> Proc:
+    d = out / name
+    d.mkdir(parents=True, exist_ok=True)
+    return Proc(name, ["bs", "--connect", connect, "--out", str(d), *extra], out, ready=None)
+
+
+def wait_for(predicate, timeout: float = 10.0, what: str = "condition") -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if predicate():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def lines(path: Path) -> int:
+    """Complete lines in a file being written (0 if it does not exist yet)."""
+    try:
+        return Path(path).read_text().count("\n")
+    except FileNotFoundError:
+        return 0
