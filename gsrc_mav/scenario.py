@@ -355,6 +355,8 @@ def _read_yaml(path: Path) -> dict[str, Any]:
         raise ScenarioError("scenario", f"no such file: {path}") from None
     except OSError as e:
         raise ScenarioError("scenario", f"cannot read {path}: {e.strerror}") from None
+    except UnicodeDecodeError as e:     # a binary file given by mistake
+        raise ScenarioError("scenario", f"{path} is not UTF-8 text (byte {e.start})") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:

@@ -72,6 +72,8 @@ def from_csv(path, n_tti: int) -> np.ndarray:
             rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
     except OSError as e:
         raise ScenarioError("trajectory.file", f"cannot read {path}: {e.strerror}") from None
+    except (UnicodeDecodeError, csv.Error) as e:     # a binary file, a NUL byte
+        raise ScenarioError("trajectory.file", f"{path} is not a CSV text file ({e})") from None
     values = []
     for n, row in enumerate(rows, 1):
         try:

@@ -15,8 +15,8 @@ from gsrc_mav.benchmarks.harness import free_port, lines, processes, read_json, 
     start_proxy, start_vehicle, wait_for
 
 N_TTI = ["--set", "timing.n_tti=30"]
-# A restart takes a new Python process (1-3 s on a loaded machine): 6 s of streaming leave room after it.
-N_TTI_RESTART = ["--set", "timing.n_tti=60"]
+# A restart is a new Python process (about 1 s on a loaded machine): 4 s of streaming leave room after it.
+N_TTI_RESTART = ["--set", "timing.n_tti=40"]
 SCALE = 100.0                     # the paper scenario's time_scale: wall seconds per emulated second
 
 
@@ -95,9 +95,9 @@ def test_vehicle_killed_and_restarted_proxy_and_bs_keep_going_and_the_trace_mark
         assert proxy.alive()
         assert proxy.stop() == 143 and veh2.stop() == 143
     bs_sum = read_json(tmp_path / "bs" / "bs.json")
-    assert bs_sum["complete"] and bs_sum["commands_sent"] == 60
+    assert bs_sum["complete"] and bs_sum["commands_sent"] == 40
     px = read_json(tmp_path / "proxy.json")
-    assert px["cc_received"] == 60
+    assert px["cc_received"] == 40
     assert px["vehicle_refused"] >= 1 and px["vehicle_gaps_total"] >= 1
     gap = px["vehicle_gaps"][0]
     assert gap["wall_to"] is not None and gap["duration_s"] > 0.3          # closed once vehicle2 spoke
@@ -106,7 +106,7 @@ def test_vehicle_killed_and_restarted_proxy_and_bs_keep_going_and_the_trace_mark
     assert marked and all(gap["wall_from"] <= (t["wall_release"] or t["wall_scheduled"]) <= gap["wall_to"]
                           for t in marked)
     assert px["cc_send_failed"] == sum(1 for t in trace if t["send_error"])
-    assert sum(t["delivered"] for t in trace) + px["cc_send_failed"] + px["cc_lost"] == 60
+    assert sum(t["delivered"] for t in trace) + px["cc_send_failed"] + px["cc_lost"] == 40
     v2 = read_json(tmp_path / "vehicle2" / "vehicle.json")
     # vehicle2 came up disarmed (a rebooted autopilot): it hears the C&C and ignores them, as ArduPilot would.
     assert v2["setpoints_received"] >= 1 and v2["handler_errors"] == 0
@@ -129,7 +129,7 @@ def test_proxy_restarted_bs_and_vehicle_carry_on_without_restart(tmp_path):
         assert proxy2.stop() == 143 and veh.stop() == 143
     assert epoch is None                                   # the BS was still running: no summary yet
     bs_sum = read_json(tmp_path / "bs" / "bs.json")
-    assert bs_sum["complete"] and bs_sum["commands_sent"] == 60
+    assert bs_sum["complete"] and bs_sum["commands_sent"] == 40
     p2 = read_json(tmp_path / "proxy2.json")
     assert p2["cc_delivered"] >= 5                         # the BS's later commands went through the new proxy
     track = read_jsonl(tmp_path / "vehicle" / "track.jsonl")

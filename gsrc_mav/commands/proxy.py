@@ -66,6 +66,9 @@ def run(args: argparse.Namespace) -> int:
 
     sc = scenario_from_args(args)
     sc.scheme(args.scheme)          # a ScenarioError naming the scheme if unknown
+    from ..trajectories import build_trajectory
+
+    build_trajectory(sc)            # the waypoint file too: a scenario is valid for every process or for none
     from emulator import frames
     from emulator.endpoints import EndpointError
     from emulator.proxy import ProxyConfig, run_proxy
