@@ -31,6 +31,7 @@ import numpy as np
 
 from gsrc_mav.channel import A2GChannel
 from gsrc_mav.clock import SharedClock
+from gsrc_mav.mav_endpoint import udp_kernel_drops
 from gsrc_mav.mavlink_frames import ned_to_paper
 from gsrc_mav.scenario import Scenario
 
@@ -448,6 +449,9 @@ class Proxy:
             "vehicle_gaps_total": self.gaps_total,
             "vehicle_refused": self.vehicle.refused if self.vehicle else 0,
             "gcs_clients_evicted": self.gcs.clients_evicted if self.gcs else 0,
+            # Datagrams the kernel dropped before the proxy read them (a receive buffer full under a flood).
+            "kernel_drops": {side: udp_kernel_drops(ep.sock) if ep is not None and ep.sock is not None else None
+                             for side, ep in (("gcs", self.gcs), ("vehicle", self.vehicle))},
             "send_errors": (self.gcs.send_errors if self.gcs else 0) + (self.vehicle.send_errors if self.vehicle else 0),
             "position_reports": c.position_reports,
             "position_decode_errors": c.position_decode_errors,

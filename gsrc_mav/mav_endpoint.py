@@ -29,6 +29,24 @@ TRUNCATED = "truncated"
 UNDECODABLE = "undecodable"   # any other pymavlink refusal (a payload it cannot unpack, ...)
 
 
+def udp_kernel_drops(sock: socket.socket) -> int | None:
+    """Datagrams the kernel dropped at this socket because its receive buffer was full (Linux /proc/net/udp,
+    the row whose inode is the socket's); None where that cannot be read."""
+    import os
+
+    try:
+        inode = str(os.fstat(sock.fileno()).st_ino)
+        with open("/proc/net/udp") as f:
+            next(f)
+            for line in f:
+                cols = line.split()
+                if len(cols) > 9 and cols[9] == inode:
+                    return int(cols[-1])
+    except (OSError, ValueError, StopIteration):
+        pass
+    return None
+
+
 def bad_data_reason(text: str) -> str:
     for prefix, reason in _BAD_DATA_REASONS:
         if text.startswith(prefix):
@@ -123,10 +141,12 @@ class MavEndpoint:
         r, _, _ = select.select([self.sock], [], [], timeout)
         return bool(r)
 
-    def receive(self) -> list[tuple[float, object]]:
-        """All frames of the datagrams waiting now, each with the wall time its datagram was read."""
+    def receive(self, limit: int = 256) -> list[tuple[float, object]]:
+        """The frames of up to ``limit`` datagrams waiting now, each with the wall time its datagram was read.
+
+        Bounded, so that under a flood the caller's loop still gets round to its timers and model events."""
         out = []
-        while True:
+        for _ in range(limit):
             try:
                 data, anc, _, addr = self.sock.recvmsg(UDP_MAX, 64)
             except (BlockingIOError, InterruptedError):

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gsrc_mav.clock import SharedClock
-from gsrc_mav.mav_endpoint import MavEndpoint
+from gsrc_mav.mav_endpoint import MavEndpoint, udp_kernel_drops
 from gsrc_mav.mavlink_frames import mavlink2 as m, ned_to_paper
 from gsrc_mav.scenario import Scenario, SchemeSpec
 from gsrc_mav.trajectories import build_trajectory
@@ -221,5 +221,6 @@ class Vehicle:
                 "armed": self.action.armed, "mode": self.action.mode_name, "epoch": self.clock.epoch if self.clock
                 else None, "epoch_source": self.epoch_source, "t_end": o.t, "ttis_run": min(self.step, self.n_tti),
                 "position": [float(x) for x in o.position], "track_records": self.track.records,
+                "kernel_drops": udp_kernel_drops(e.sock),
                 "frames_dropped_malformed": dict(sorted(e.bad_reasons.items())), "frames_unknown_msgid":
                 e.unknown_frames, "handler_errors": self.handler_errors, "first_handler_error": self.first_handler_error}

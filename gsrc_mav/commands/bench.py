@@ -9,6 +9,7 @@ import importlib
 BENCHMARKS = {
     "sim": "gsrc_mav.benchmarks.sim",
     "fuzz": "gsrc_mav.benchmarks.fuzz",
+    "load": "gsrc_mav.benchmarks.load",
 }
 
 
