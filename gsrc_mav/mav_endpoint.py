@@ -22,9 +22,9 @@ from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 UDP_MAX = 65535
 # pymavlink's MAVLink_bad_data reasons (their leading words) -> our reasons (the names of emulator.frames.REASONS).
+# A bad signature is not garbage: it is counted apart (signature_rejects, gsrc_mav.signing).
 _BAD_DATA_REASONS = (("Bad prefix", "stray_bytes"), ("invalid MAVLink CRC", "bad_crc"),
-                     ("invalid incompat_flags", "bad_flags"), ("invalid MAVLink message length", "bad_length"),
-                     ("Invalid signature", "bad_signature"))
+                     ("invalid incompat_flags", "bad_flags"), ("invalid MAVLink message length", "bad_length"))
 TRUNCATED = "truncated"
 UNDECODABLE = "undecodable"   # any other pymavlink refusal (a payload it cannot unpack, ...)
 
@@ -117,6 +117,8 @@ class MavEndpoint:
         self.bad_frames = 0
         self.bad_reasons: dict[str, int] = {}
         self.unknown_frames = 0      # valid frames of a message id this dialect does not know: ignored
+        self.signature_rejects = 0
+        self.peer_verified = False
         self.frames_in = 0
         self.frames_out = 0
 
@@ -158,8 +160,6 @@ class MavEndpoint:
                 if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
                     sec, nsec = _TIMESPEC.unpack_from(payload)
                     stamp = sec + nsec * 1e-9
-            if self.address.mode == "udpin":
-                self.peer = addr  # reply to whoever spoke last
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises on some malformed frames even when robust; count, drop
@@ -168,9 +168,21 @@ class MavEndpoint:
             if self.mav.buf_len() > 0:
                 self._bad(TRUNCATED)
             self._reset_parser()
+            if self.address.mode == "udpin":
+                # Reply to whoever last sent a valid frame (with signing on: a validly signed one), so garbage
+                # or an unsigned intruder on the port cannot turn our telemetry away from the GCS. Until a valid
+                # frame has come, a frame refused only for its signature names a provisional peer: a GCS must
+                # hear our (signed) heartbeat before it can sign anything, as with a real autopilot.
+                if any(m.get_type() != "BAD_DATA" for m in msgs):
+                    self.peer, self.peer_verified = addr, True
+                elif not self.peer_verified and any(getattr(m, "reason", "") == "Invalid signature" for m in msgs):
+                    self.peer = addr
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
-                    self._bad(bad_data_reason(str(m.reason)))
+                    if getattr(m, "reason", "") == "Invalid signature":
+                        self.signature_rejects += 1   # counted by kind in gsrc_mav.signing, not as garbage
+                    else:
+                        self._bad(bad_data_reason(str(m.reason)))
                     continue
                 if isinstance(m, mavlink2.MAVLink_unknown):
                     self.unknown_frames += 1

@@ -19,6 +19,7 @@ from gsrc_mav.fuzz import KINDS, Corpus, expected
 from gsrc_mav.mavlink_frames import mavlink2 as m
 from vehicle_sim.action import Action
 from vehicle_sim.modes import ARDUPILOT
+from vehicle_sim.telemetry import MAX_STREAM_HZ
 
 
 def test_corpus_is_seeded_and_covers_every_kind():
@@ -48,7 +49,7 @@ def test_mixed_and_unknown_kinds_are_all_valid_frames():
 
 @pytest.mark.parametrize("param1, param2", [(math.nan, 4.0), (1.0, math.inf), (-math.inf, 4.0)])
 def test_set_mode_with_non_finite_parameters_is_denied_not_a_crash(param1, param2):
-    # Found by the fuzz test: int(inf) raised OverflowError and took the vehicle down.
+    # Found by the fuzz test (and by issue 5's helper): int(inf) raised OverflowError and took the vehicle down.
     act = Action(ARDUPILOT)
     msg = m.MAVLink_command_long_message(1, 1, m.MAV_CMD_DO_SET_MODE, 0, param1, param2, 0, 0, 0, 0, 0)
     assert act.command_long(msg).result == m.MAV_RESULT_DENIED
@@ -56,10 +57,12 @@ def test_set_mode_with_non_finite_parameters_is_denied_not_a_crash(param1, param
 
 
 def test_message_interval_of_one_microsecond_is_clamped():
+    # 1 µs asks for 1 MHz: the fuzz's hostile SET_MESSAGE_INTERVAL must not turn the vehicle into a flood.
     msg = m.MAVLink_command_long_message(1, 1, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                          m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1.0, 0, 0, 0, 0, 0)
     out = Action(ARDUPILOT).command_long(msg)
-    assert out.result == m.MAV_RESULT_ACCEPTED and out.interval == (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1000.0)
+    assert out.result == m.MAV_RESULT_ACCEPTED
+    assert out.interval == (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, MAX_STREAM_HZ) and MAX_STREAM_HZ <= 1000
 
 
 @pytest.mark.parametrize("target", ["vehicle", "proxy-gcs", "proxy-vehicle"])

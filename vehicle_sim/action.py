@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from gsrc_mav.mavlink_frames import mavlink2 as m
 
 from .modes import Flavour
+from .telemetry import DEFAULT_RATES, MAX_STREAM_HZ, REQUESTABLE
 
 ACCEPTED = m.MAV_RESULT_ACCEPTED
 DENIED = m.MAV_RESULT_DENIED
@@ -16,17 +17,7 @@ UNSUPPORTED = m.MAV_RESULT_UNSUPPORTED
 FAILED = m.MAV_RESULT_FAILED
 
 # MAV_CMD_SET_MESSAGE_INTERVAL may change these streams' wall rates (Hz); others are refused.
-STREAMS = (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_HEARTBEAT)
-MAX_STREAM_HZ = 1000.0   # a requested interval shorter than 1 ms is clamped: a 1 µs request must not become a flood
-# MAV_CMD_REQUEST_MESSAGE answers these once.
-REQUESTABLE = (m.MAVLINK_MSG_ID_AUTOPILOT_VERSION, m.MAVLINK_MSG_ID_HEARTBEAT, m.MAVLINK_MSG_ID_SYS_STATUS,
-               m.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
-
-
-def int_param(x: float) -> int | None:
-    """A COMMAND_LONG float parameter that carries an integer (a mode, a message id); None if NaN or infinite,
-    which int() would raise on (found by the fuzz test: a hostile DO_SET_MODE killed the vehicle)."""
-    return int(x) if math.isfinite(x) else None
+STREAMS = tuple(DEFAULT_RATES)
 
 
 @dataclass
@@ -38,13 +29,15 @@ class Outcome:
     send: list[int] = field(default_factory=list)       # message ids to send once now
     interval: tuple[int, float] | None = None            # (message id, Hz; 0 stops it)
     hold_reason: str | None = None                       # stop executing setpoints (disarm, mode change)
+    entered_offboard: bool = False                       # the mode became GUIDED/OFFBOARD (armed or not)
 
 
 class Action:
     """Armed state and flight mode; validates every command before it changes anything."""
 
-    def __init__(self, flavour: Flavour):
+    def __init__(self, flavour: Flavour, setpoints_streaming=lambda: True):
         self.flavour = flavour
+        self.setpoints_streaming = setpoints_streaming   # () -> bool: PX4's OFFBOARD entry condition
         self.armed = False
         self.custom_mode = flavour.modes[flavour.initial_mode]
         self.takeoff_altitude: float | None = None
@@ -68,8 +61,12 @@ class Action:
             m.MAV_CMD_REQUEST_MESSAGE: self._request_message,
             m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._capabilities,
             m.MAV_CMD_SET_MESSAGE_INTERVAL: self._interval,
+            m.MAV_CMD_GET_HOME_POSITION: self._home,
         }.get(cmd)
-        out = handler(msg) if handler else Outcome(cmd, UNSUPPORTED)
+        try:
+            out = handler(msg) if handler else Outcome(cmd, UNSUPPORTED)
+        except (ValueError, OverflowError):     # int() of a NaN or infinite param: refused, never raised
+            out = Outcome(cmd, DENIED)
         self.acks += 1
         return out
 
@@ -92,19 +89,23 @@ class Action:
         return Outcome(cmd, DENIED)
 
     def _set_mode_cmd(self, msg) -> Outcome:
-        base_mode, custom_mode = int_param(msg.param1), int_param(msg.param2)
-        if base_mode is None or custom_mode is None:
-            return Outcome(m.MAV_CMD_DO_SET_MODE, DENIED)
-        return self._change_mode(m.MAV_CMD_DO_SET_MODE, base_mode, custom_mode)
+        custom = self.flavour.custom_mode_of_command(msg.param2, msg.param3)
+        return self._change_mode(m.MAV_CMD_DO_SET_MODE, int(msg.param1), custom)
 
     def _change_mode(self, command: int, base_mode: int, custom_mode: int) -> Outcome:
         if not base_mode & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return Outcome(command, UNSUPPORTED)   # only custom (autopilot) modes are modelled
-        if self.flavour.mode_name(custom_mode) is None:
+        name = self.flavour.mode_name(custom_mode)
+        if name is None:
             return Outcome(command, DENIED)
+        if name == self.flavour.offboard_mode and self.flavour.offboard_needs_stream \
+                and not self.setpoints_streaming() and self.mode_name != name:
+            return Outcome(command, DENIED)   # PX4: "offboard control signal lost", no setpoints streaming
         leaving = self.offboard and self.flavour.mode_name(custom_mode) != self.flavour.offboard_mode
+        entering = name == self.flavour.offboard_mode and self.mode_name != name
         self.custom_mode = custom_mode
-        return Outcome(command, ACCEPTED, hold_reason="mode_change" if leaving else None)
+        return Outcome(command, ACCEPTED, hold_reason="mode_change" if leaving else None,
+                       entered_offboard=entering)
 
     def _takeoff(self, msg) -> Outcome:
         # ArduPilot refuses a takeoff unless armed in GUIDED. The stub starts airborne at p_0 (the paper's start),
@@ -115,7 +116,7 @@ class Action:
         return Outcome(m.MAV_CMD_NAV_TAKEOFF, ACCEPTED)
 
     def _request_message(self, msg) -> Outcome:
-        mid = int_param(msg.param1)
+        mid = int(msg.param1)
         if mid not in REQUESTABLE:
             return Outcome(m.MAV_CMD_REQUEST_MESSAGE, UNSUPPORTED)
         return Outcome(m.MAV_CMD_REQUEST_MESSAGE, ACCEPTED, send=[mid])
@@ -124,9 +125,14 @@ class Action:
         return Outcome(m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, ACCEPTED,
                        send=[m.MAVLINK_MSG_ID_AUTOPILOT_VERSION])
 
+    def _home(self, msg) -> Outcome:
+        return Outcome(m.MAV_CMD_GET_HOME_POSITION, ACCEPTED, send=[m.MAVLINK_MSG_ID_HOME_POSITION])
+
     def _interval(self, msg) -> Outcome:
-        mid, us = int_param(msg.param1), float(msg.param2)
-        if mid not in STREAMS or not us >= -1 or math.isinf(us):
+        mid, us = int(msg.param1), float(msg.param2)
+        if not math.isfinite(us):
+            return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, DENIED)
+        if mid not in STREAMS or us < -1:
             return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, UNSUPPORTED)
-        hz = 0.0 if us < 0 else (min(1e6 / us, MAX_STREAM_HZ) if us > 0 else -1.0)   # 0 us = default, -1 = stop
+        hz = 0.0 if us < 0 else (min(1e6 / us, MAX_STREAM_HZ) if us > 0 else -1.0)   # 0: default rate; -1: stop
         return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, ACCEPTED, interval=(mid, hz))
