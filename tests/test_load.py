@@ -26,7 +26,7 @@ def test_flood_and_10x_cc_memory_flat_vehicle_answers_trace_adds_up(tmp_path):
     assert px["malformed_dropped_gcs"] > 0                     # the garbage half of the flood was counted
     # The vehicle got every delivered C&C once (the kernel dropped nothing at its port either).
     assert r["kernel_drops"]["vehicle"] == 0
-    assert r["vehicle"]["setpoints_received"] == px["cc_delivered"] == r["vehicle"]["setpoints_accepted"]
+    assert r["vehicle"]["setpoints_received"] == px["cc_delivered"] == r["vehicle"]["setpoints_accepted"], r
     assert r["vehicle"]["handler_errors"] == 0
 
 

@@ -120,7 +120,10 @@ def run_load(out: Path, duration: float = 5.0, cc_factor: float = 10.0, flood_ra
             while time.time() < t0 + duration:
                 now = time.time()
                 if now >= next_cc:
-                    gcs.send(gcs.pack(cc_message((1000.0, 500.0, 0.0), clock.boot_ms(clock.emulated(now)))))
+                    # Stamped with its scheduled generation time, as the BS stamps t_{i-1}: a probe that held the
+                    # loop up makes the next C&C late, never two of one millisecond (which the vehicle would keep
+                    # once, as copies of one command).
+                    gcs.send(gcs.pack(cc_message((1000.0, 500.0, 0.0), clock.boot_ms(clock.emulated(next_cc)))))
                     cc_sent += 1
                     next_cc += cc_period
                 elif now >= next_probe:
