@@ -40,3 +40,27 @@ def test_bounded_cc_queue_tail_drops_and_counts_when_full(tmp_path):
     assert px["cc_pending"] <= 8 and px["queue_drops"] >= r["cc_sent"] - 8 - px["cc_lost"] > 0
     assert r["trace_lines"] == px["cc_received"]                 # a refused frame never entered: no line
     assert r["alive"] == {"proxy": True, "vehicle": True}
+
+
+def test_a_burst_of_param_list_requests_is_answered_once_not_amplified(tmp_path):
+    # Each PARAM_REQUEST_LIST is answered with every parameter (10): a flood of them was a 10x amplifier.
+    from gsrc_mav.benchmarks.harness import Gcs, free_port, processes, read_json, start_vehicle
+    from gsrc_mav.mavlink_frames import mavlink2 as m
+
+    port = free_port()
+    with processes() as procs:
+        veh = start_vehicle(tmp_path, port)
+        procs.append(veh)
+        gcs = Gcs(("127.0.0.1", port))
+        try:
+            for _ in range(20):
+                gcs.send(gcs.pack(m.MAVLink_param_request_list_message(1, 1)))
+            values = []
+            gcs.recv(lambda msg: values.append(msg) if msg.get_type() == "PARAM_VALUE" else None, timeout=0.15)
+        finally:
+            gcs.close()
+        assert veh.stop() == 143
+    s = read_json(tmp_path / "vehicle" / "vehicle.json")
+    n_params = values[0].param_count
+    assert len(values) == n_params == s["params_sent"] == 10       # one list, within the 0.2 s coalescing window
+    assert s["param_lists_coalesced"] == 19

@@ -31,6 +31,7 @@ from .telemetry import Heading, Home
 from .track import TrackWriter
 
 SYSID, COMPID = 1, 1
+PARAM_LIST_GAP = 0.2          # wall seconds: PARAM_REQUEST_LIST answered at most this often (coalesced)
 MAX_WAIT = 0.05               # wall seconds between checks of the stop flag
 STREAM_WINDOW = 0.5           # PX4 enters OFFBOARD only with a setpoint in the last 0.5 wall s (>= 2 Hz)
 
@@ -95,6 +96,8 @@ class Vehicle:
                        "streams_requested": 0}
         self._held = None
         self.stop_requested = False
+        self._param_list_wall = -math.inf     # wall time of the last PARAM_REQUEST_LIST answered
+        self.counts["param_lists_coalesced"] = 0
         self.stopped_by: str | None = None    # the signal's name when one stopped the vehicle: the run is partial
         self.handler_errors = 0               # frames whose handling raised: counted, the vehicle carries on
         self.first_handler_error: str | None = None
@@ -200,6 +203,14 @@ class Vehicle:
             if self._for_us(msg):
                 self._ack(msg, self.action.set_mode_message(msg))
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            if kind == "PARAM_REQUEST_LIST" and self._for_us(msg):
+                # One request is answered with every parameter: a flood of requests would be amplified that many
+                # times (found by bench load). A request within PARAM_LIST_GAP of the last answered one is
+                # covered by that answer and coalesced, as an autopilot restarts its one param stream.
+                if stamp < self._param_list_wall + PARAM_LIST_GAP:
+                    self.counts["param_lists_coalesced"] += 1
+                    return
+                self._param_list_wall = stamp
             if self._for_us(msg):
                 handler = {"PARAM_REQUEST_LIST": self.params.request_list,
                            "PARAM_REQUEST_READ": self.params.request_read, "PARAM_SET": self.params.set}[kind]
