@@ -37,6 +37,7 @@ class BsConfig:
     out: str | None = None                # writes bs.jsonl (one line per command) and bs.json
     handshake_timeout: float = 15.0       # wall seconds
     uplink_wait: float = 0.002            # wall seconds to wait past t_{i-1} for the report of p_{i-1}
+    rearm: bool = False                   # a vehicle seen disarmed or out of GUIDED mid-stream is set up again
 
 
 class GroundStation:
@@ -59,6 +60,12 @@ class GroundStation:
         self.stale_positions = 0
         self.handshake_s = None
         self.px4 = False
+        self.rearms = 0
+        self._rearm_wall = -np.inf
+        self._rearm_hb = None
+        self._offboard_accepted_once = False
+        self.vehicle_heartbeat_wall = -np.inf
+        self._handshake_wall = np.inf
 
     # ---- receiving -------------------------------------------------------------------------------------
     def _poll(self, wall_deadline: float, done=None) -> None:
@@ -76,6 +83,7 @@ class GroundStation:
                         self.position_boot_ms = msg.time_boot_ms
                 elif kind == "HEARTBEAT":
                     self.vehicle_heartbeat = msg
+                    self.vehicle_heartbeat_wall = time.time()
                 elif kind == "COMMAND_ACK":
                     self.acks[msg.command] = msg.result
             if time.time() >= wall_deadline or self.stop_requested or (done is not None and done()):
@@ -122,6 +130,7 @@ class GroundStation:
             if result != m.MAV_RESULT_ACCEPTED:
                 raise HandshakeError(f"the vehicle refused to {what} (MAV_RESULT {result})")
         self.handshake_s = time.time() - t0
+        self._handshake_wall = time.time()
 
     # ---- streaming -------------------------------------------------------------------------------------
     def stream(self) -> None:
@@ -149,6 +158,10 @@ class GroundStation:
                 self.endpoint.send(m.MAVLink_command_long_message(
                     VEHICLE_SYSID, 1, m.MAV_CMD_DO_SET_MODE, 0, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_OFFBOARD,
                     0, 0, 0, 0, 0))
+            if self.cfg.rearm:
+                self._offboard_accepted_once = self._offboard_accepted_once or \
+                    self.acks.get(m.MAV_CMD_DO_SET_MODE) == m.MAV_RESULT_ACCEPTED
+                self._rearm_if_needed()
             rec = {"i": i, "t_gen": t_gen, "time_boot_ms": boot, "v": [float(x) for x in velocity],
                    "p_prev": [float(x) for x in self.position], "p_prev_stale": bool(stale), "wall_send": wall,
                    "send_late_us": 1e6 * (wall - clock.wall(t_gen))}
@@ -156,6 +169,28 @@ class GroundStation:
             if self.log is not None:
                 self.log.write(json.dumps(rec, separators=(",", ":")) + "\n")
         self._poll(clock.wall(self.sc.timing.n_tti * T) + self.cfg.uplink_wait)
+
+    def _rearm_if_needed(self) -> None:
+        """A vehicle that rebooted mid-run comes back disarmed in its initial mode: send the set-mode and arm
+        commands again, without waiting for their ACKs (the stream must not stall), at most every RETRY s."""
+        hb = self.vehicle_heartbeat
+        if hb is None or hb is self._rearm_hb or time.time() < self._rearm_wall + RETRY \
+                or self.vehicle_heartbeat_wall <= self._handshake_wall:
+            return      # one try per HEARTBEAT that shows the need, heard after the handshake armed it
+        if self.px4 and self._offboard_accepted_once is False:
+            return      # PX4's first OFFBOARD is the stream's own business (see stream)
+        guided = (hb.custom_mode >> 16) & 0xFF == PX4_OFFBOARD if self.px4 else hb.custom_mode == ARDUCOPTER_GUIDED
+        if hb.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED and guided:
+            return
+        self._rearm_wall = time.time()
+        self._rearm_hb = hb
+        self.rearms += 1
+        if not guided:
+            self.endpoint.send(m.MAVLink_command_long_message(
+                VEHICLE_SYSID, 1, m.MAV_CMD_DO_SET_MODE, 0, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                PX4_OFFBOARD if self.px4 else ARDUCOPTER_GUIDED, 0, 0, 0, 0, 0))
+        self.endpoint.send(m.MAVLink_command_long_message(VEHICLE_SYSID, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                          1.0, 0, 0, 0, 0, 0, 0))
 
     def run(self) -> dict:
         out = Path(self.cfg.out) if self.cfg.out else None
@@ -191,4 +226,4 @@ class GroundStation:
                 "epoch": self.clock.epoch if self.clock else None,
                 "send_late_us_p50": float(np.percentile(late, 50)) if late.size else None,
                 "send_late_us_p99": float(np.percentile(late, 99)) if late.size else None,
-                "bad_frames": self.endpoint.bad_frames}
+                "bad_frames": self.endpoint.bad_frames, "rearms": self.rearms}

@@ -20,14 +20,14 @@ N_TTI_RESTART = ["--set", "timing.n_tti=40"]
 SCALE = 100.0                     # the paper scenario's time_scale: wall seconds per emulated second
 
 
-def _chain(out, procs, proxy_port: int, vehicle_port: int, n_tti=N_TTI):
+def _chain(out, procs, proxy_port: int, vehicle_port: int, n_tti=N_TTI, bs_extra=()):
     """vehicle <- proxy <- bs, all started at once; returns (vehicle, proxy, bs)."""
     veh = start_vehicle(out, vehicle_port, *n_tti, wait=False)
     procs.append(veh)
     proxy = start_proxy(out, f"udpin:127.0.0.1:{proxy_port}", f"udpout:127.0.0.1:{vehicle_port}", *n_tti,
                         "--radio-status-hz", "0", wait=False)
     procs.append(proxy)
-    bs = start_bs(out, f"udpout:127.0.0.1:{proxy_port}", *n_tti)     # it retries until both answer
+    bs = start_bs(out, f"udpout:127.0.0.1:{proxy_port}", *n_tti, *bs_extra)     # it retries until both answer
     procs.append(bs)
     return veh.wait_ready(), proxy.wait_ready(), bs
 
@@ -84,7 +84,7 @@ def test_bs_killed_vehicle_failsafe_holds_position_after_the_silence(tmp_path):
 def test_vehicle_killed_and_restarted_proxy_and_bs_keep_going_and_the_trace_marks_the_gap(tmp_path):
     vport = free_port()
     with processes() as procs:
-        veh, proxy, bs = _chain(tmp_path, procs, free_port(), vport, N_TTI_RESTART)
+        veh, proxy, bs = _chain(tmp_path, procs, free_port(), vport, N_TTI_RESTART, bs_extra=["--rearm"])
         wait_for(lambda: lines(tmp_path / "bs" / "bs.jsonl") >= 5, 20, "5 commands sent")
         epoch = next(r["epoch"] for r in read_jsonl(tmp_path / "vehicle" / "track.jsonl") if r["event"] == "epoch")
         veh.kill()
@@ -108,8 +108,9 @@ def test_vehicle_killed_and_restarted_proxy_and_bs_keep_going_and_the_trace_mark
     assert px["cc_send_failed"] == sum(1 for t in trace if t["send_error"])
     assert sum(t["delivered"] for t in trace) + px["cc_send_failed"] + px["cc_lost"] == 40
     v2 = read_json(tmp_path / "vehicle2" / "vehicle.json")
-    # vehicle2 came up disarmed (a rebooted autopilot): it hears the C&C and ignores them, as ArduPilot would.
+    # vehicle2 came up disarmed (a rebooted autopilot) and ignored C&C until the BS (--rearm) set it up again.
     assert v2["setpoints_received"] >= 1 and v2["handler_errors"] == 0
+    assert bs_sum["rearms"] >= 1 and v2["armed"] and v2["mode"] == "GUIDED" and v2["setpoints_accepted"] >= 1
 
 
 def test_proxy_restarted_bs_and_vehicle_carry_on_without_restart(tmp_path):

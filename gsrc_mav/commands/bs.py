@@ -29,6 +29,9 @@ def register(sub) -> None:
                    help="wall seconds to wait for HEARTBEAT and the ACKs (default 15)")
     p.add_argument("--uplink-wait", type=nonneg_float, default=0.002, metavar="S",
                    help="wall seconds past t_{i-1} to wait for the report of p_{i-1} (default 0.002)")
+    p.add_argument("--rearm", action="store_true",
+                   help="if the vehicle is seen disarmed or out of GUIDED/OFFBOARD mid-stream (a reboot), send the "
+                        "set-mode and arm commands again (at most every 0.5 s; counted in bs.json as rearms)")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="sign every frame with this MAVLink 2 key (32 raw bytes, 64 hex digits or a passphrase), "
                         "for a vehicle run with --signing-key; never logged or written")
@@ -54,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     except SigningKeyError as e:
         raise CliError(f"--signing-key: {e}") from None
     cfg = BsConfig(connect=args.connect, epoch=args.epoch, out=args.out, handshake_timeout=args.handshake_timeout,
-                   uplink_wait=args.uplink_wait)
+                   uplink_wait=args.uplink_wait, rearm=args.rearm)
     kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
     try:
         bs = GroundStation(sc, scheme, cfg, kwargs)
