@@ -23,7 +23,7 @@ from torch import nn
 
 from .env import ObservationSpec, WaypointEnv, action_table
 from .generators import register_generator
-from .scenario import PAPER_SCHEMES, Scenario, ScenarioError, SchemeSpec, Trajectory
+from .scenario import BUILTIN_SCHEMES, PAPER_SCHEMES, Scenario, ScenarioError, SchemeSpec, Trajectory
 from .trajectories import TargetTrajectory
 
 CHECKPOINT_DIR = Path(__file__).with_name("checkpoints")
@@ -183,8 +183,9 @@ def _init_network(net: QNetwork, gen: torch.Generator) -> None:
 
 def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
           on_episode: Callable[[EpisodeLog], None] | None = None,
-          stop: Callable[[EpisodeLog], bool] | None = None) -> TrainResult:
-    """Alg. 2 on the scenario's link and queue of ``scheme``; ``stop`` may end training early (benchmarks)."""
+          stop: Callable[[EpisodeLog, QNetwork], bool] | None = None) -> TrainResult:
+    """Alg. 2 on the scenario's link and queue of ``scheme``; ``stop(log, q_network)`` may end training early
+    (benchmarks)."""
     torch.set_num_threads(1)
     rng = np.random.default_rng(seed)
     env = WaypointEnv(sc, scheme, cfg.observation, cfg.trajectories)
@@ -241,7 +242,7 @@ def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
             target_network.load_state_dict(q_network.state_dict())
         if on_episode is not None:
             on_episode(log)
-        if stop is not None and stop(log):
+        if stop is not None and stop(log, q_network):
             break
         obs, _ = env.reset()
     return TrainResult(q_network, cfg, env.obs_spec, history, time.perf_counter() - t0, step)
@@ -281,9 +282,12 @@ class CheckpointError(ScenarioError):
 
 
 def policy_digest(sc: Scenario, cfg_or_observation: DqnConfig | str) -> str:
-    """sc.digest(), without the trajectory for a relative-state policy trained on random ones (it serves any)."""
+    """sc.digest() of what a policy depends on: not the table of other schemes (the policy's own scheme is checked
+    on its own, :func:`load_checkpoint`), and not the trajectory for a relative-state policy trained on random ones
+    (it serves any)."""
     cfg = cfg_or_observation
     trajectory_free = isinstance(cfg, DqnConfig) and cfg.trajectories == "random"
+    sc = dataclasses.replace(sc, schemes=dict(BUILTIN_SCHEMES))
     return (dataclasses.replace(sc, trajectory=Trajectory()) if trajectory_free else sc).digest()
 
 
@@ -344,9 +348,10 @@ class LoadedPolicy:
     meta: dict[str, Any]
 
 
-def load_checkpoint(path: str | Path, sc: Scenario, allow_scenario_mismatch: bool = False) -> LoadedPolicy:
-    """Load weights + JSON; any mismatch with ``sc`` (action space always, scenario digest unless allowed) or any
-    damage raises :class:`CheckpointError` with one clear line."""
+def load_checkpoint(path: str | Path, sc: Scenario, allow_scenario_mismatch: bool = False,
+                    scheme: SchemeSpec | None = None) -> LoadedPolicy:
+    """Load weights + JSON; any mismatch with ``sc`` (action space always; scenario digest and, given, the link and
+    queue of ``scheme`` unless allowed) or any damage raises :class:`CheckpointError` with one clear line."""
     path = Path(path)
     jpath = json_path(path)
     if not path.is_file():
@@ -375,6 +380,10 @@ def load_checkpoint(path: str | Path, sc: Scenario, allow_scenario_mismatch: boo
         raise CheckpointError(f"{path} was trained on another scenario (digest {meta.get('scenario_digest')} != "
                               f"{digest}; {diff or 'differs'}): train one for it with gsrc-mav train and pass "
                               f"--checkpoint FILE, or pass --allow-scenario-mismatch to use it anyway")
+    trained_on = meta.get("scheme_spec")
+    if scheme is not None and trained_on != dataclasses.asdict(scheme) and not allow_scenario_mismatch:
+        raise CheckpointError(f"{path} was trained for {trained_on} but runs on {dataclasses.asdict(scheme)}: train "
+                              f"one for it, or pass --allow-scenario-mismatch to use it anyway")
     net = QNetwork(obs_spec.dim, len(action_table(sc)), cfg.hidden)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
@@ -393,15 +402,26 @@ def scheme_name_of(sc: Scenario, scheme: SchemeSpec) -> str | None:
     return None
 
 
-def shipped_checkpoint(sc: Scenario, scheme: SchemeSpec) -> Path:
+def shipped_checkpoint(sc: Scenario, scheme: SchemeSpec, allow_scenario_mismatch: bool = False) -> Path:
+    """The shipped policy for ``scheme`` on ``sc``: ``{scheme}-{trajectory.kind}.pt`` (paper state, trained on this
+    very trajectory) where it matches ``sc``, else ``{scheme}-relative.pt`` (relative state, trained on random
+    trajectories, so it serves any trajectory of an otherwise identical scenario). The first mismatch is raised."""
     name = scheme_name_of(sc, scheme)
-    kind = sc.trajectory.kind
-    path = CHECKPOINT_DIR / f"{name}-{kind}.pt"
-    if name is None or not path.is_file():
-        what = name or f"{scheme.generator} x {scheme.link} x {scheme.queue}"
-        raise CheckpointError(f"no shipped checkpoint for {what} on trajectory {kind!r} (shipped: deeppro, gsrc on "
-                              f"line, random); train one with gsrc-mav train and pass --checkpoint FILE")
-    return path
+    what = name or f"{scheme.generator} x {scheme.link} x {scheme.queue}"
+    candidates = [CHECKPOINT_DIR / f"{name}-{k}.pt" for k in (sc.trajectory.kind, "relative")] if name else []
+    first_error: CheckpointError | None = None
+    for path in candidates:
+        if path.is_file():
+            try:
+                load_checkpoint(path, sc, allow_scenario_mismatch, scheme)
+                return path
+            except CheckpointError as e:
+                first_error = first_error or e
+    if first_error is not None:
+        raise first_error
+    shipped = sorted(p.stem for p in CHECKPOINT_DIR.glob("*.pt"))
+    raise CheckpointError(f"no shipped checkpoint for {what} on trajectory {sc.trajectory.kind!r} (shipped: "
+                          f"{', '.join(shipped)}); train one with gsrc-mav train and pass --checkpoint FILE")
 
 
 def factory(sc: Scenario, target: TargetTrajectory, scheme: SchemeSpec | None = None, checkpoint: str | None = None,
@@ -411,8 +431,8 @@ def factory(sc: Scenario, target: TargetTrajectory, scheme: SchemeSpec | None = 
     if checkpoint is None:
         if scheme is None:
             raise CheckpointError("a dqn generator needs a scheme or a checkpoint")
-        checkpoint = str(shipped_checkpoint(sc, scheme))
-    policy = load_checkpoint(checkpoint, sc, allow_scenario_mismatch)
+        checkpoint = str(shipped_checkpoint(sc, scheme, allow_scenario_mismatch))
+    policy = load_checkpoint(checkpoint, sc, allow_scenario_mismatch, scheme)
     return DqnGenerator(policy.q_network, policy.obs_spec, action_table(sc), target)
 
 

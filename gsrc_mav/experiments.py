@@ -13,6 +13,7 @@ Outputs in DIR: PNG figures, CSV and JSON numbers, and ``report.md``.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -26,6 +27,8 @@ import numpy as np
 
 SCHEMES = ("tucf", "vaqom", "deeppro", "gsrc", "feedback")
 DQN_SCHEMES = ("deeppro", "gsrc")
+SWAPS = ("deeppro@gsrc", "gsrc@deeppro")  # a DQN scheme's link and queue flown by the other scheme's policy
+FEEDBACK_PROACTIVE = "feedback@proactive"  # the closed-loop baseline over the DQNs' proactive link
 PAPER_REDUCTIONS = {"deeppro": -86.92, "vaqom": -40.61, "gsrc": -91.51}  # Fig. Comparison (c), vs TUCF, in %
 
 
@@ -92,18 +95,30 @@ def _job(kind: str, point: Point, scheme: str, plan: Plan, base: str, base_overr
     import torch
 
     torch.set_num_threads(1)
-    from .dqn import DqnConfig, save_checkpoint, shipped_checkpoint, train, load_checkpoint, CheckpointError
+    from .dqn import CheckpointError, DqnConfig, save_checkpoint, shipped_checkpoint, train
 
     sc = point.scenario(base, base_overrides)
     t0 = time.perf_counter()
     info: dict[str, Any] = {"point": point.key, "scheme": scheme}
     kwargs: dict[str, Any] = {}
-    if scheme in DQN_SCHEMES:
+    if kind == "proactive":
+        scheme = scheme.split("@")[0]
+        sc = dataclasses.replace(sc, schemes={**sc.schemes, scheme: dataclasses.replace(sc.scheme(scheme),
+                                                                                        link="proactive")})
+    elif kind == "swap":
+        # Same policy on the other queue: tells the queue's share of the GSRC - DeepPro gap from the policy's.
+        scheme, policy_of = scheme.split("@")
+        try:
+            ckpt = shipped_checkpoint(sc, sc.scheme(policy_of))
+        except CheckpointError:
+            return None  # only where both shipped policies match the point
+        info["checkpoint"] = f"shipped: {ckpt.name}"
+        kwargs = {"checkpoint": str(ckpt), "allow_scenario_mismatch": True}
+    elif scheme in DQN_SCHEMES:
         ckpt = None
         if kind == "shipped":
             try:
-                ckpt = shipped_checkpoint(sc, sc.scheme(scheme))
-                load_checkpoint(ckpt, sc)
+                ckpt = shipped_checkpoint(sc, sc.scheme(scheme))  # only one trained on this very scenario
                 info["checkpoint"] = f"shipped: {ckpt.name}"
             except CheckpointError:
                 ckpt = None
@@ -157,6 +172,9 @@ def run_all(plan: Plan, out_dir: Path, base: str = "paper", base_overrides: tupl
     for p in exps["comparison"]:
         for s in SCHEMES:
             jobs[(p.key, s)] = ("shipped", p)
+        for s in SWAPS:
+            jobs[(p.key, s)] = ("swap", p)
+        jobs[(p.key, FEEDBACK_PROACTIVE)] = ("proactive", p)
     for p in exps["nobudget"]:
         for s in ("vaqom", "gsrc"):
             jobs[(p.key, s)] = ("shipped", p)
@@ -172,7 +190,9 @@ def run_all(plan: Plan, out_dir: Path, base: str = "paper", base_overrides: tupl
                    for k in order}
         for fut in as_completed(futures):
             key = futures[fut]
-            out.results.setdefault(key[0], {})[key[1]] = fut.result()
+            result = fut.result()
+            if result is not None:
+                out.results.setdefault(key[0], {})[key[1]] = result
             done += 1
             if progress is not None:
                 progress(done, len(futures), f"{key[0]} {key[1]}")
@@ -226,6 +246,9 @@ def write_numbers(outcome: Outcome, plan: Plan, out_dir: Path) -> dict[str, Any]
 # ---- figures (matplotlib, Agg) -------------------------------------------------------------------------
 
 LABELS = {"tucf": "TUCF", "vaqom": "VA-QOM", "deeppro": "DeepPro", "gsrc": "GSRC", "feedback": "feedback (ours)"}
+EXTRA_LABELS = {"deeppro@gsrc": "DeepPro's link and queue, GSRC's policy",
+                "gsrc@deeppro": "GSRC's link and queue, DeepPro's policy",
+                FEEDBACK_PROACTIVE: "feedback (ours), proactive link"}
 STYLES = {"tucf": "C3", "vaqom": "C1", "deeppro": "C2", "gsrc": "C0", "feedback": "C7"}
 
 
@@ -347,7 +370,7 @@ def write_report(data: dict[str, Any], outcome: Outcome, plan: Plan, out_dir: Pa
         full = Plan()
         fe = experiment_points(full)
         sweep_keys = {p.key for p in [*fe["k_sweep"], *fe["t_sweep"]]}
-        n_train = len(DQN_SCHEMES) * len(sweep_keys)
+        n_train = len(DQN_SCHEMES) * len(sweep_keys) + len(fe["nobudget"])  # + GSRC on each budget: false queue
         n_eval = len(SCHEMES) * (len(sweep_keys) + len(fe["comparison"])) + 2 * len(fe["nobudget"])
         est = (n_train * full.episodes * per_ep + n_eval * full.runs * np.mean(eval_s) / plan.runs) / full.workers
         lines += [f"Measured cost: {per_ep * 1e3:.1f} ms per training episode ({len(train_s)} trainings), "
@@ -369,14 +392,19 @@ def write_report(data: dict[str, Any], outcome: Outcome, plan: Plan, out_dir: Pa
                          f"{d[s]['avg_transmissions']:.3f} | {d[s]['loss_rate']:.3f} | {d[s].get('checkpoint', '')} |")
         for s, r in nb.items():
             red, ci = reduction(r, d["tucf"])
-            note = " (shipped budget:true policy on a budget:false queue)" if s == "gsrc" else ""
-            lines.append(f"| {LABELS[s]}, budget: false{note} | {_fmt(r)} | {red:+.2f} ± {ci:.2f} % | — | "
+            lines.append(f"| {LABELS[s]}, budget: false | {_fmt(r)} | {red:+.2f} ± {ci:.2f} % | — | "
                          f"{r['avg_transmissions']:.3f} | {r['loss_rate']:.3f} | {r.get('checkpoint', '')} |")
+        for s in (*SWAPS, FEEDBACK_PROACTIVE):
+            if s in d:
+                red, ci = reduction(d[s], d["tucf"])
+                lines.append(f"| {EXTRA_LABELS[s]} | {_fmt(d[s])} | {red:+.2f} ± {ci:.2f} % | — | "
+                             f"{d[s]['avg_transmissions']:.3f} | {d[s]['loss_rate']:.3f} | {d[s].get('checkpoint', '')} |")
         order = sorted(("tucf", "vaqom", "deeppro", "gsrc"), key=lambda s: d[s]["mse_mean"])
         paper_order = ["gsrc", "deeppro", "vaqom", "tucf"]
         verdict = "matches" if order == paper_order else "differs from"
         lines += ["", f"Our order (lowest MSE first): {' < '.join(LABELS[s] for s in order)} — {verdict} the paper's "
                       f"GSRC < DeepPro < VA-QOM < TUCF.", ""]
+    lines += why_we_differ(res, exps)
     lines += ["## Fig. MSE_K_T (a): MSE against K_max, T_rep = " + f"{plan.t_rep_for_k:g} s", "",
               "| K_max | " + " | ".join(LABELS[s] for s in SCHEMES) + " |", "|---|" + "---|" * len(SCHEMES)]
     for k, p in zip(plan.k_values, exps["k_sweep"]):
@@ -399,6 +427,59 @@ def write_report(data: dict[str, Any], outcome: Outcome, plan: Plan, out_dir: Pa
     path = out_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _overlap(a: dict, b: dict) -> bool:
+    return abs(a["mse_mean"] - b["mse_mean"]) <= a["mse_ci95"] + b["mse_ci95"]
+
+
+def why_we_differ(res, exps) -> list[str]:
+    """Our reading of the gaps to the paper, each tied to a number of this run (DESIGN.md §3)."""
+    out = ["## Where and why our numbers differ from the paper's", ""]
+    for p in exps["comparison"]:
+        d, nb = res[p.key], res.get(f"{p.key}-nobudget", {})
+        va, _ = reduction(d["vaqom"], d["tucf"])
+        line = (f"- {p.key}: VA-QOM {va:+.1f} % vs TUCF (paper −40.61 %). Our reading gives every command an "
+                f"execution budget of T (DESIGN.md §3: a command left in the queue is dropped after T), so the queue "
+                f"rarely holds more than one command and VA-QOM's ranking has little to choose from; this is our "
+                f"reading of the paper, not a tuning.")
+        if "vaqom" in nb:
+            line += (f" Under the other reading (`queue.budget: false`: commands stay queued, the head runs until the "
+                     f"next re-rank) VA-QOM gets {_fmt(nb['vaqom'])} m² here, {reduction(nb['vaqom'], d['tucf'])[0]:+.1f} "
+                     f"% vs TUCF.")
+        out.append(line)
+        tie = _overlap(d["gsrc"], d["deeppro"])
+        line = (f"- {p.key}: GSRC {_fmt(d['gsrc'])} vs DeepPro {_fmt(d['deeppro'])} m²"
+                + (" (equal within the CIs)" if tie else "") + ". GSRC is a DQN over VA-QOM's queue, DeepPro one "
+                "over TUCF's; each is trained on its own queue. A command younger than T has SI = 1 (Eq. 22) and "
+                "outranks every older one, and with budget T a lost command leaves both queues to hover after the "
+                "previous command's T, so VA-QOM mostly acts as the latest-wins queue.")
+        if all(k in d for k in SWAPS):
+            # GSRC vs GSRC's policy on the latest queue: the queue's part; vs DeepPro's policy on VA-QOM: the policy's.
+            queue_part = abs(d["gsrc"]["mse_mean"] - d["deeppro@gsrc"]["mse_mean"])
+            policy_part = abs(d["gsrc"]["mse_mean"] - d["gsrc@deeppro"]["mse_mean"])
+            big, small = ("the policies", "the queues") if policy_part > queue_part else ("the queues", "the policies")
+            line += (f" Swapping policies measures it: GSRC's policy on the latest queue gets "
+                     f"{_fmt(d['deeppro@gsrc'])} m², DeepPro's on VA-QOM's queue {_fmt(d['gsrc@deeppro'])} m²"
+                     + (", all within the CIs of each other: no part can be told apart at these runs." if tie and
+                        _overlap(d["gsrc"], d["deeppro@gsrc"]) and _overlap(d["gsrc"], d["gsrc@deeppro"]) else
+                        f", so the gap is mostly {big}, not {small}."))
+        out.append(line)
+        fb = d["feedback"]
+        out.append(f"- {p.key}: the feedback baseline (single transmission, beyond the paper) gets {_fmt(fb)} m² "
+                   f"against DeepPro's {_fmt(d['deeppro'])}: " +
+                   ("the closed loop beats the paper-state DQN even without repetitions." if
+                    fb["mse_mean"] < d["deeppro"]["mse_mean"] else
+                    "the DQN's K_max repetitions (loss rate "
+                    f"{d['deeppro']['loss_rate']:.3f} vs {fb['loss_rate']:.3f}) outweigh feedback's closed loop.")
+                   + (f" Over the same proactive link (K_max repetitions) feedback gets {_fmt(d[FEEDBACK_PROACTIVE])} "
+                      f"m²." if FEEDBACK_PROACTIVE in d else ""))
+    out += ["- The DQN's state is the paper's (x, y, z, t): it never sees the target, so it must learn the trajectory "
+            "as a function of time; on a 1 000 m/s action grid (1 m per TTI) that costs metres of error the "
+            "closed-loop feedback generator does not have. The paper gives its MSEs only as plots (its text states the "
+            "reductions), and its channel constants, trajectories and DQN sizes are not given (see the assumptions below), so "
+            "only the ordering and the rough size of the reductions are comparable.", ""]
+    return out
 
 
 def trend_checks(res, plan: Plan, exps) -> list[str]:
