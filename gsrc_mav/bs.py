@@ -226,4 +226,5 @@ class GroundStation:
                 "epoch": self.clock.epoch if self.clock else None,
                 "send_late_us_p50": float(np.percentile(late, 50)) if late.size else None,
                 "send_late_us_p99": float(np.percentile(late, 99)) if late.size else None,
-                "bad_frames": self.endpoint.bad_frames, "rearms": self.rearms}
+                "bad_frames": self.endpoint.bad_frames,
+                "frames_dropped_malformed": dict(sorted(self.endpoint.bad_reasons.items())), "rearms": self.rearms}
