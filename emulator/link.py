@@ -28,7 +28,7 @@ from gsrc_mav.repetition import RepetitionState
 # Event kinds on the heap; at equal wall times a send is drawn before a release (Alg. 3 compares t_{i,k} < t^A).
 _SEND = 0
 _RELEASE = 1
-RELEASE_SAMPLES = 1 << 17     # release errors kept for the percentiles (1 MiB of floats)
+RELEASE_SAMPLES = 1 << 17     # release errors kept for the percentiles (~4 MiB as Python floats)
 
 
 class PositionTracker:
