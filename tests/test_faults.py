@@ -119,7 +119,7 @@ def test_proxy_restarted_bs_and_vehicle_carry_on_without_restart(tmp_path):
         veh, proxy, bs = _chain(tmp_path, procs, pport, vport, N_TTI_RESTART)
         wait_for(lambda: lines(tmp_path / "bs" / "bs.jsonl") >= 5, 20, "5 commands sent")
         proxy.kill()
-        epoch = read_json(tmp_path / "bs" / "bs.json")["epoch"] if (tmp_path / "bs" / "bs.json").exists() else None
+        bs_done_early = (tmp_path / "bs" / "bs.json").exists()    # the BS writes its summary only at its end
         t_down = time.time()
         proxy2 = start_proxy(tmp_path, f"udpin:127.0.0.1:{pport}", f"udpout:127.0.0.1:{vport}", *N_TTI_RESTART,
                              "--radio-status-hz", "0", name="proxy2")
@@ -128,7 +128,7 @@ def test_proxy_restarted_bs_and_vehicle_carry_on_without_restart(tmp_path):
         assert bs.wait(20) == 0
         assert veh.alive()
         assert proxy2.stop() == 143 and veh.stop() == 143
-    assert epoch is None                                   # the BS was still running: no summary yet
+    assert not bs_done_early                               # the proxy died mid-stream
     bs_sum = read_json(tmp_path / "bs" / "bs.json")
     assert bs_sum["complete"] and bs_sum["commands_sent"] == 40
     p2 = read_json(tmp_path / "proxy2.json")
