@@ -1,5 +1,6 @@
-"""Fuzz the socket system: malformed and hostile datagrams at the proxy's GCS side, its vehicle side and the
-vehicle's port, interleaved with valid traffic; checks each process's counters against an independent parser.
+"""Fuzz the vehicle's port and the proxy's two sides; each process's counters checked against an independent parser.
+
+Malformed and hostile datagrams (gsrc_mav/fuzz.py's kinds), interleaved with valid traffic.
 
 Every target runs as its own process (``python -m gsrc_mav ...``) on free loopback ports. Every ``sync`` datagrams
 the fuzzer sends a marker a live process must answer (a COMMAND_ACK, or a forwarded HEARTBEAT) and waits for it:
