@@ -2,8 +2,10 @@
 
 ``udpin:HOST:PORT`` binds and replies to whichever peer sent to it last (the way an autopilot answers its GCS);
 ``udpout:HOST:PORT`` sends to a fixed peer. Frames are parsed and packed with pymavlink's MAVLink 2 dialect, which
-also reads MAVLink 1; bytes that do not parse are counted and dropped, never raised. Every datagram is stamped with
-the wall time it was read, so a receiver can place it on the shared clock without the parse time.
+also reads MAVLink 1; bytes that do not parse are counted by reason and dropped, never raised. Each datagram is
+parsed on its own: a frame cut off at a datagram's end is dropped there, not joined to the next datagram (which
+would cost the next, valid, frame too). Every datagram is stamped with the wall time it was read, so a receiver can
+place it on the shared clock without the parse time.
 """
 
 from __future__ import annotations
@@ -19,6 +21,37 @@ from . import mavlink_frames  # noqa: F401  (selects the MAVLink 2 dialect befor
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 UDP_MAX = 65535
+# pymavlink's MAVLink_bad_data reasons (their leading words) -> our reasons (the names of emulator.frames.REASONS).
+# A bad signature is not garbage: it is counted apart (signature_rejects, gsrc_mav.signing).
+_BAD_DATA_REASONS = (("Bad prefix", "stray_bytes"), ("invalid MAVLink CRC", "bad_crc"),
+                     ("invalid incompat_flags", "bad_flags"), ("invalid MAVLink message length", "bad_length"))
+TRUNCATED = "truncated"
+UNDECODABLE = "undecodable"   # any other pymavlink refusal (a payload it cannot unpack, ...)
+
+
+def udp_kernel_drops(sock: socket.socket) -> int | None:
+    """Datagrams the kernel dropped at this socket because its receive buffer was full (Linux /proc/net/udp,
+    the row whose inode is the socket's); None where that cannot be read."""
+    import os
+
+    try:
+        inode = str(os.fstat(sock.fileno()).st_ino)
+        with open("/proc/net/udp") as f:
+            next(f)
+            for line in f:
+                cols = line.split()
+                if len(cols) > 9 and cols[9] == inode:
+                    return int(cols[-1])
+    except (OSError, ValueError, StopIteration):
+        pass
+    return None
+
+
+def bad_data_reason(text: str) -> str:
+    for prefix, reason in _BAD_DATA_REASONS:
+        if text.startswith(prefix):
+            return reason
+    return UNDECODABLE
 # Linux SO_TIMESTAMPNS (not exported by Python's socket module): the kernel stamps each datagram on arrival, so the
 # reception time does not include however long our loop took to get round to reading it.
 _SO_TIMESTAMPNS = 35
@@ -67,6 +100,11 @@ class MavEndpoint:
         except OSError as e:
             self.sock.close()
             raise EndpointError(f"cannot open {address}: {e.strerror}") from None
+        # Room for bursts (a flood, a 64 KiB datagram), as the proxy's sides have; the kernel may grant less.
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        except OSError:
+            pass
         self.kernel_stamps = False
         if sys.platform.startswith("linux"):
             try:
@@ -77,6 +115,8 @@ class MavEndpoint:
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True  # garbage becomes MAVLink_bad_data, which we count and drop
         self.bad_frames = 0
+        self.bad_reasons: dict[str, int] = {}
+        self.unknown_frames = 0      # valid frames of a message id this dialect does not know: ignored
         self.signature_rejects = 0
         self.peer_verified = False
         self.frames_in = 0
@@ -103,10 +143,12 @@ class MavEndpoint:
         r, _, _ = select.select([self.sock], [], [], timeout)
         return bool(r)
 
-    def receive(self) -> list[tuple[float, object]]:
-        """All frames of the datagrams waiting now, each with the wall time its datagram was read."""
+    def receive(self, limit: int = 256) -> list[tuple[float, object]]:
+        """The frames of up to ``limit`` datagrams waiting now, each with the wall time its datagram was read.
+
+        Bounded, so that under a flood the caller's loop still gets round to its timers and model events."""
         out = []
-        while True:
+        for _ in range(limit):
             try:
                 data, anc, _, addr = self.sock.recvmsg(UDP_MAX, 64)
             except (BlockingIOError, InterruptedError):
@@ -121,8 +163,11 @@ class MavEndpoint:
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises on some malformed frames even when robust; count, drop
-                self.bad_frames += 1
-                continue
+                msgs = []
+                self._bad(UNDECODABLE)
+            if self.mav.buf_len() > 0:
+                self._bad(TRUNCATED)
+            self._reset_parser()
             if self.address.mode == "udpin":
                 # Reply to whoever last sent a valid frame (with signing on: a validly signed one), so garbage
                 # or an unsigned intruder on the port cannot turn our telemetry away from the GCS. Until a valid
@@ -137,11 +182,26 @@ class MavEndpoint:
                     if getattr(m, "reason", "") == "Invalid signature":
                         self.signature_rejects += 1   # counted by kind in gsrc_mav.signing, not as garbage
                     else:
-                        self.bad_frames += 1
+                        self._bad(bad_data_reason(str(m.reason)))
+                    continue
+                if isinstance(m, mavlink2.MAVLink_unknown):
+                    self.unknown_frames += 1
                     continue
                 self.frames_in += 1
                 out.append((stamp, m))
         return out
+
+    def _bad(self, reason: str) -> None:
+        self.bad_frames += 1
+        self.bad_reasons[reason] = self.bad_reasons.get(reason, 0) + 1
+
+    def _reset_parser(self) -> None:
+        """Forget any partial frame: a datagram is a whole unit (pymavlink's parser is written for streams)."""
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
 
     def close(self) -> None:
         self.sock.close()

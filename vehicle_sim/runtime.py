@@ -17,7 +17,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from gsrc_mav.clock import SharedClock
-from gsrc_mav.mav_endpoint import MavEndpoint
+from gsrc_mav.mav_endpoint import MavEndpoint, udp_kernel_drops
 from gsrc_mav.mavlink_frames import mavlink2 as m, ned_to_paper
 from gsrc_mav.scenario import Scenario, SchemeSpec
 from gsrc_mav.trajectories import build_trajectory
@@ -31,6 +31,7 @@ from .telemetry import Heading, Home
 from .track import TrackWriter
 
 SYSID, COMPID = 1, 1
+PARAM_LIST_GAP = 0.2          # wall seconds: PARAM_REQUEST_LIST answered at most this often (coalesced)
 MAX_WAIT = 0.05               # wall seconds between checks of the stop flag
 STREAM_WINDOW = 0.5           # PX4 enters OFFBOARD only with a setpoint in the last 0.5 wall s (>= 2 Hz)
 
@@ -95,6 +96,11 @@ class Vehicle:
                        "streams_requested": 0}
         self._held = None
         self.stop_requested = False
+        self._param_list_wall = -math.inf     # wall time of the last PARAM_REQUEST_LIST answered
+        self.counts["param_lists_coalesced"] = 0
+        self.stopped_by: str | None = None    # the signal's name when one stopped the vehicle: the run is partial
+        self.handler_errors = 0               # frames whose handling raised: counted, the vehicle carries on
+        self.first_handler_error: str | None = None
 
     # ---- the clock -------------------------------------------------------------------------------------
     def _set_epoch(self, epoch: float, source: str) -> None:
@@ -205,6 +211,14 @@ class Vehicle:
             if self._for_us(msg):
                 self._ack(msg, self.action.set_mode_message(msg))
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            if kind == "PARAM_REQUEST_LIST" and self._for_us(msg):
+                # One request is answered with every parameter: a flood of requests would be amplified that many
+                # times (found by bench load). A request within PARAM_LIST_GAP of the last answered one is
+                # covered by that answer and coalesced, as an autopilot restarts its one param stream.
+                if stamp < self._param_list_wall + PARAM_LIST_GAP:
+                    self.counts["param_lists_coalesced"] += 1
+                    return
+                self._param_list_wall = stamp
             if self._for_us(msg):
                 handler = {"PARAM_REQUEST_LIST": self.params.request_list,
                            "PARAM_REQUEST_READ": self.params.request_read, "PARAM_SET": self.params.set}[kind]
@@ -281,7 +295,11 @@ class Vehicle:
                 self.endpoint.wait(deadline)
                 had_peer = self.endpoint.peer is not None
                 for stamp, msg in self.endpoint.receive():
-                    self._handle(stamp, msg)
+                    try:
+                        self._handle(stamp, msg)
+                    except Exception as e:   # one bad frame must not take the vehicle down; the count shows it
+                        self.handler_errors += 1
+                        self.first_handler_error = self.first_handler_error or f"{msg.get_type()}: {e!r}"
                 if not had_peer and self.endpoint.peer is not None:
                     self._send_stream(m.MAVLINK_MSG_ID_HEARTBEAT, time.time())  # greet a new GCS at once
                 now = time.time()
@@ -292,17 +310,24 @@ class Vehicle:
             summary = self.summary()
             self.track.close()
             if self.cfg.summary:
-                Path(self.cfg.summary).write_text(json.dumps(summary, indent=1) + "\n")
+                tmp = Path(self.cfg.summary + ".tmp")
+                tmp.write_text(json.dumps(summary, indent=1) + "\n")
+                tmp.replace(self.cfg.summary)      # a reader never sees half a summary
             self.endpoint.close()
         return summary
 
     def summary(self) -> dict:
         o = self.offboard
-        return {"autopilot": self.cfg.autopilot, "queue": self.queue_kind, **self.counts,
+        e = self.endpoint
+        return {"partial": self.stopped_by is not None, "stopped_by": self.stopped_by,
+                "autopilot": self.cfg.autopilot, "queue": self.queue_kind, **self.counts,
                 "setpoints_accepted": o.accepted, "duplicates_dropped": o.duplicates,
                 "failsafes": o.failsafes, "queue_dropped": o.uav.queue.dropped, "bad_frames": self.endpoint.bad_frames,
                 **(self.signing.counts() if self.signing is not None else {}),
                 "frames_in": self.endpoint.frames_in, "frames_out": self.endpoint.frames_out,
                 "armed": self.action.armed, "mode": self.action.mode_name, "epoch": self.clock.epoch if self.clock
                 else None, "epoch_source": self.epoch_source, "t_end": o.t, "ttis_run": min(self.step, self.n_tti),
-                "position": [float(x) for x in o.position], "track_records": self.track.records}
+                "position": [float(x) for x in o.position], "track_records": self.track.records,
+                "kernel_drops": udp_kernel_drops(e.sock),
+                "frames_dropped_malformed": dict(sorted(e.bad_reasons.items())), "frames_unknown_msgid":
+                e.unknown_frames, "handler_errors": self.handler_errors, "first_handler_error": self.first_handler_error}

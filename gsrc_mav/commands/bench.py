@@ -11,6 +11,8 @@ BENCHMARKS = {
     "train": "gsrc_mav.benchmarks.train",
     "link": "gsrc_mav.benchmarks.link",
     "fidelity": "gsrc_mav.benchmarks.fidelity",
+    "fuzz": "gsrc_mav.benchmarks.fuzz",
+    "load": "gsrc_mav.benchmarks.load",
 }
 
 

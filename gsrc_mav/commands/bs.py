@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
 
-from .common import add_scenario_args, scenario_from_args
+from .common import add_scenario_args, on_stop_signals, scenario_from_args, signal_exit_code
 from .vehicle import epoch_float, nonneg_float
 
 
@@ -30,6 +29,9 @@ def register(sub) -> None:
                    help="wall seconds to wait for HEARTBEAT and the ACKs (default 15)")
     p.add_argument("--uplink-wait", type=nonneg_float, default=0.002, metavar="S",
                    help="wall seconds past t_{i-1} to wait for the report of p_{i-1} (default 0.002)")
+    p.add_argument("--rearm", action="store_true",
+                   help="if the vehicle is seen disarmed or out of GUIDED/OFFBOARD mid-stream (a reboot), send the "
+                        "set-mode and arm commands again (at most every 0.5 s; counted in bs.json as rearms)")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="sign every frame with this MAVLink 2 key (32 raw bytes, 64 hex digits or a passphrase), "
                         "for a vehicle run with --signing-key; never logged or written")
@@ -55,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     except SigningKeyError as e:
         raise CliError(f"--signing-key: {e}") from None
     cfg = BsConfig(connect=args.connect, epoch=args.epoch, out=args.out, handshake_timeout=args.handshake_timeout,
-                   uplink_wait=args.uplink_wait)
+                   uplink_wait=args.uplink_wait, rearm=args.rearm)
     kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
     try:
         bs = GroundStation(sc, scheme, cfg, kwargs)
@@ -66,16 +68,20 @@ def run(args: argparse.Namespace) -> int:
     if signing is not None:
         signing.attach(bs.endpoint)     # the GCS signs what it sends and reads telemetry signed or not
 
-    def stop(signum, frame):
+    def stop(name):
+        bs.stopped_by = bs.stopped_by or name
         bs.stop_requested = True
 
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    on_stop_signals(stop)
     summary = bs.run()
+    if summary["partial"]:
+        print(f"gsrc-mav bs: stopped by {summary['stopped_by']} after {summary['commands_sent']} commands",
+              file=sys.stderr)
+        return signal_exit_code(summary["stopped_by"])
     if summary["error"]:
         print(f"gsrc-mav bs: error: {summary['error']}", file=sys.stderr)
         return 1
     print(f"gsrc-mav bs: sent {summary['commands_sent']} commands, handshake {summary['handshake_s']:.2f} s, "
           f"send late p50 {summary['send_late_us_p50']:.0f} us p99 {summary['send_late_us_p99']:.0f} us wall",
           file=sys.stderr)
-    return 0 if summary["complete"] else 130
+    return 0 if summary["complete"] else 1

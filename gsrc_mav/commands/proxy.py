@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import add_scenario_args, scenario_from_args, seed_int
+from .common import add_scenario_args, scenario_from_args, seed_int, signal_exit_code
 
 
 def _positive_float(text: str) -> float:
@@ -74,6 +74,9 @@ def run(args: argparse.Namespace) -> int:
 
     sc = scenario_from_args(args)
     sc.scheme(args.scheme)          # a ScenarioError naming the scheme if unknown
+    from ..trajectories import build_trajectory
+
+    build_trajectory(sc)            # the waypoint file too: a scenario is valid for every process or for none
     from emulator import frames
     from emulator.endpoints import EndpointError
     from emulator.proxy import ProxyConfig, run_proxy
@@ -128,4 +131,4 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(e)) from None
     if args.json:
         print_json(summary)
-    return 130 if summary["partial"] and summary["stopped_by"] == "SIGINT" else 0
+    return signal_exit_code(summary["stopped_by"]) if summary["partial"] else 0
