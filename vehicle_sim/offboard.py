@@ -7,6 +7,8 @@ queue (Alg. 4) and the kinematics are the very objects the simulator drives.
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import numpy as np
 
 from gsrc_mav.kinematics import Uav
@@ -14,6 +16,12 @@ from gsrc_mav.queues import TIME_EPS, Command, make_queue
 from gsrc_mav.scenario import Scenario, SchemeSpec
 
 from .track import TrackWriter, _num
+
+
+# Copies of one frame (Alg. 3's repetitions) arrive within K_max * T_rep + t_CC of each other, long before 64 other
+# setpoints have come; a bounded window keeps memory flat on long runs and lets a frame identity recur after the
+# 8-bit MAVLink sequence number wraps (MAVProxy repeats the same velocity with time_boot_ms = 0).
+SEEN_WINDOW = 64
 
 
 class Offboard:
@@ -28,7 +36,7 @@ class Offboard:
         self.failsafe_after = failsafe_after   # emulated seconds of silence, or None for no failsafe
         self.failsafe_active = False
         self.last_setpoint_t: float | None = None
-        self._seen_t_gen: set[float] = set()
+        self._seen: OrderedDict = OrderedDict()   # the last SEEN_WINDOW frame identities
         self.accepted = 0
         self.duplicates = 0
         self.failsafes = 0
@@ -76,10 +84,12 @@ class Offboard:
         recognised by ``key`` (default: t_gen; the runtime passes the frame's identity, since a GCS such as
         MAVProxy stamps every setpoint time_boot_ms = 0)."""
         key = t_gen if key is None else key
-        if key in self._seen_t_gen:
+        if key in self._seen:
             self.duplicates += 1
             return False
-        self._seen_t_gen.add(key)
+        self._seen[key] = None
+        if len(self._seen) > SEEN_WINDOW:
+            self._seen.popitem(last=False)
         t = max(t, self.uav.t)
         self.advance(t)
         self.failsafe_active = False
