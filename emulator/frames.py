@@ -12,7 +12,8 @@ same as pymavlink's robust parser (``tests/test_proxy_frames.py`` checks that on
   so messages of other dialects pass through the link;
 - a signature is not checked (the proxy holds no key; the receiver checks it on the unchanged bytes).
 
-Only C&C frames and LOCAL_POSITION_NED are decoded, with pymavlink (:func:`decode`).
+Only C&C frames and LOCAL_POSITION_NED are read, and only the fields the proxy uses (:class:`FieldReader`, checked
+against pymavlink's :func:`decode` in ``tests/test_proxy_frames.py``).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as dialect  # noqa: E402  (mavutil's default dialect)
+from pymavlink.generator import mavcrc  # noqa: E402
 from pymavlink.generator.mavcrc import x25crc  # noqa: E402
 
 MAGIC_V1 = 0xFE
@@ -58,10 +60,18 @@ def msgid_of(name: str) -> int:
         raise ValueError(f"unknown MAVLink message {name!r}") from None
 
 
+_MCRF4XX = mavcrc.mcrf4xx      # fastcrc's C CRC-16/MCRF4XX when installed (pymavlink uses it too), else None
+_EXTRA_BYTE = [bytes((e,)) for e in range(256)]
+
+
 def _crc_ok(buf, start: int, crc_end: int, extra: int) -> bool:
-    crc = x25crc(bytes(buf[start + 1:crc_end]))
-    crc.accumulate(bytes((extra,)))
-    return crc.crc == _UINT16.unpack_from(buf, crc_end)[0]
+    if _MCRF4XX is not None:     # the same CRC without x25crc's object per call
+        crc = _MCRF4XX(_EXTRA_BYTE[extra], _MCRF4XX(bytes(buf[start + 1:crc_end]), 0xFFFF))
+    else:
+        c = x25crc(bytes(buf[start + 1:crc_end]))
+        c.accumulate(_EXTRA_BYTE[extra])
+        crc = c.crc
+    return crc == _UINT16.unpack_from(buf, crc_end)[0]
 
 
 # Why a frame (or run of bytes) was rejected; the keys of ``scan``'s ``reasons`` tally.
@@ -133,6 +143,68 @@ def scan(buf, stream: bool = False, reasons: dict[str, int] | None = None) -> tu
             reasons[TRUNCATED] = reasons.get(TRUNCATED, 0) + 1
         i = n
     return frames, bad, i
+
+
+def single(buf) -> int | None:
+    """The message id when ``buf`` is exactly one valid frame (the common datagram), else None.
+
+    The forwarder's fast path: no Frame object, no list. None means "ask :func:`scan`", which finds the frames (or
+    counts why not) with the same rules, so the two cannot disagree on what is valid.
+    """
+    n = len(buf)
+    if n < 8:
+        return None
+    magic = buf[0]
+    length = buf[1]
+    if magic == MAGIC_V2:
+        flags = buf[2]
+        if flags & ~IFLAG_SIGNED:
+            return None
+        if n != HEADER_V2 + length + 2 + (SIGNATURE_LEN if flags & IFLAG_SIGNED else 0):
+            return None
+        msgid = buf[7] | (buf[8] << 8) | (buf[9] << 16)
+        crc_end = HEADER_V2 + length
+    elif magic == MAGIC_V1:
+        if n != HEADER_V1 + length + 2:
+            return None
+        msgid = buf[5]
+        crc_end = HEADER_V1 + length
+    else:
+        return None
+    extra = CRC_EXTRA.get(msgid)
+    if extra is not None and not _crc_ok(buf, 0, crc_end, extra):
+        return None
+    return msgid
+
+
+class FieldReader:
+    """Named fields of one message type read straight from a valid frame's bytes, as pymavlink decodes them.
+
+    pymavlink's ``decode`` builds a message object with every field (~10 µs); the proxy needs two to seven numbers.
+    This does what it does for those: the payload zero-padded to the message's size (MAVLink 2 drops trailing
+    zeros), cut to it, unpacked with the dialect's own struct, fields picked by the dialect's wire order. Messages
+    with arrays are not handled (``ValueError`` at construction), nor are fields the message lacks.
+    """
+
+    def __init__(self, msgid: int, names: tuple[str, ...]):
+        cls = dialect.mavlink_map[msgid]
+        if sum(cls.lengths) != len(cls.lengths):
+            raise ValueError(f"{cls.msgname} has array fields")
+        missing = [n for n in names if n not in cls.fieldnames]
+        if missing:
+            raise ValueError(f"{cls.msgname} has no field {missing[0]!r}")
+        self.unpacker = cls.unpacker
+        self.size = cls.unpacker.size
+        self.index = tuple(cls.orders[cls.fieldnames.index(n)] for n in names)
+
+    def read(self, frame) -> tuple:
+        """The fields of one valid frame (as :func:`scan` or :func:`single` accepted it), in the order named."""
+        header = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
+        payload = bytes(frame[header:header + frame[1]])
+        if len(payload) < self.size:
+            payload += bytes(self.size - len(payload))
+        t = self.unpacker.unpack_from(payload)
+        return tuple(t[i] for i in self.index)
 
 
 _decoder = dialect.MAVLink(None)

@@ -31,29 +31,51 @@ _RELEASE = 1
 RELEASE_SAMPLES = 1 << 17     # release errors kept for the percentiles (~4 MiB as Python floats)
 
 
+def command_rng(seed: int, n: int) -> np.random.Generator:
+    """Command n's own random stream: SeedSequence(seed, spawn_key=(n,)), the one the simulator twin replays
+    (gsrc_mav/benchmarks/fidelity.py). Built as default_rng builds it, minus its argument dispatch (~4 µs)."""
+    return _Generator(_PCG64(_SeedSequence(seed, spawn_key=(n,))))
+
+
+_Generator, _PCG64, _SeedSequence = np.random.Generator, np.random.PCG64, np.random.SeedSequence
+
+
 class PositionTracker:
     """The UAV's latest reported position, extrapolated with its reported velocity: p + v (t - t_report).
 
-    Positions are in the paper frame. Before any telemetry the UAV is at the scenario's p_0 and still.
+    Positions are in the paper frame. Before any telemetry the UAV is at the scenario's p_0 and still. ``at`` works
+    on Python floats: per component the same IEEE operations as numpy's on 3-vectors, without an array per draw.
     """
 
     def __init__(self, p0):
         self.p = np.asarray(p0, dtype=float)
         self.v = np.zeros(3)
+        self._p = tuple(float(c) for c in self.p)
+        self._v = (0.0, 0.0, 0.0)
+        self._t_report = 0.0      # emulated time of the report (needs the clock; set on the first ``at``)
+        self._clock: SharedClock | None = None
         self.wall_report: float | None = None
         self.reports = 0
 
     def update(self, position, velocity, wall: float) -> None:
         self.p = np.asarray(position, dtype=float)
         self.v = np.asarray(velocity, dtype=float)
+        self._p = tuple(float(c) for c in self.p)
+        self._v = tuple(float(c) for c in self.v)
+        self._clock = None
         self.wall_report = wall
         self.reports += 1
 
-    def at(self, t: float, clock: SharedClock) -> np.ndarray:
+    def at(self, t: float, clock: SharedClock) -> tuple[float, float, float]:
         """Position at emulated time t (extrapolated from the last report; p_0 before any)."""
         if self.wall_report is None:
-            return self.p
-        return self.p + self.v * (t - clock.emulated(self.wall_report))
+            return self._p
+        if self._clock is not clock:
+            self._clock = clock
+            self._t_report = clock.emulated(self.wall_report)
+        dt = t - self._t_report
+        p, v = self._p, self._v
+        return (p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt)
 
 
 @dataclass
@@ -154,7 +176,7 @@ class CcLink:
         self.received += 1
         cmd = CcCommand(n=n, i=int(round(t_gen / self.tti)) + 1, msgid=msgid, data=bytes(data),
                         wall_received=wall_now, state=RepetitionState(t_gen, self.k_max, self.t_rep),
-                        rng=np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(n,))))
+                        rng=command_rng(self.seed, n))
         self.inflight[n] = cmd
         self._push(self.clock.wall(t_gen), _SEND, cmd)
         return cmd
@@ -187,7 +209,7 @@ class CcLink:
         if t is not None:
             pos = self.positions.at(t, self.clock)
             rep = st.transmit(t, pos, self.channel, cmd.rng)
-            cmd.positions.append(tuple(float(c) for c in pos))
+            cmd.positions.append(pos)
             self.transmissions += 1
             if rep.k > 1:
                 self.repetitions_beyond_first += 1

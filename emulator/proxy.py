@@ -11,7 +11,14 @@ forwarder for a whole switch interval).
   channel is evaluated at.
 - Malformed frames are counted per side and dropped; the valid frames of the same datagram still go through.
 - RADIO_STATUS goes to the GCS side ``radio_status_hz`` times a second.
-- A JSONL trace line per C&C (written when its fate is known, flushed), ``.tlog`` files per side, a summary JSON.
+- A JSONL trace line per C&C, written once its fate is known, in the loop's slack (releases first): serialised
+  while no release is near, flushed when the backlog is empty and at least every ``TRACE_FLUSH_S``, and all of it
+  on close (the signal handlers stop the loop, so a SIGINT/SIGTERM loses nothing). ``.tlog`` files per side, a
+  summary JSON.
+
+The hot path reads no more than it needs: a datagram that is one valid frame is recognised from its header and CRC
+(:func:`~emulator.frames.single`) and, unless it is C&C, sent on unchanged; C&C frames and LOCAL_POSITION_NED give
+only the fields used (:class:`~emulator.frames.FieldReader`), not a pymavlink message object.
 """
 
 from __future__ import annotations
@@ -27,17 +34,16 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from gsrc_mav.channel import A2GChannel
 from gsrc_mav.clock import SharedClock
+from gsrc_mav.commands.common import dump_json
 from gsrc_mav.mav_endpoint import udp_kernel_drops
 from gsrc_mav.mavlink_frames import ned_to_paper
 from gsrc_mav.scenario import Scenario
 
 from . import frames as fr
 from .endpoints import Endpoint
-from .link import CcCommand, CcLink, PositionTracker, percentiles_us
+from .link import _RELEASE, CcCommand, CcLink, PositionTracker, percentiles_us
 
 DEFAULT_CC_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")
 LOCAL_POSITION_NED = fr.MSG_ID["LOCAL_POSITION_NED"]
@@ -47,6 +53,9 @@ UINT8_MAX = 255
 UINT16_MAX = 65535
 _TLOG_STAMP = struct.Struct(">Q")
 MAX_GAPS = 100        # vehicle-side gaps listed in the summary (the latest; gaps_total counts all)
+TRACE_FLUSH_S = 0.25  # the trace reaches the file at least this often, however busy the loop
+TRACE_BACKLOG = 4096  # past this many unwritten trace lines, they are written even with a release near
+TRACE_SLICE_S = 1e-3  # at most this much wall time of trace writing per loop turn (a release may come next)
 
 
 def rssi_from_snr_db(snr_db: float | None, noise_dbm: float) -> int:
@@ -92,6 +101,7 @@ class ProxyConfig:
     radio_status_hz: float = 1.0
     max_inflight: int = 1024
     spin: float = 300e-6          # wall seconds before a deadline at which the loop stops sleeping and polls
+    guard: float = 30e-6          # a release this close is waited for before the next datagram is handled
     duration: float | None = None     # stop cleanly after this many wall seconds
     stop_after: int | None = None     # stop cleanly once this many C&C frames are final (delivered or lost) ...
     linger: float = 0.5               # ... and this many wall seconds more of forwarding have passed
@@ -136,8 +146,19 @@ class Proxy:
         self.gcs: Endpoint | None = None
         self.vehicle: Endpoint | None = None
         self._trace = None
+        self._trace_backlog: deque[CcCommand] = deque()     # final commands whose trace line is not written yet
+        self._trace_flushed = 0.0
         self._tlogs: dict[str, Tlog] = {}
         self._radio_mav = fr.dialect.MAVLink(None, srcSystem=RADIO_SYSID, srcComponent=RADIO_COMPID)
+        # The fields the proxy reads. A C&C type without time_boot_ms (or with arrays) is decoded by pymavlink and
+        # fails there the same way: counted in cc_decode_errors.
+        self._cc_readers: dict[int, fr.FieldReader | None] = {}
+        for msgid in self.cc_ids:
+            try:
+                self._cc_readers[msgid] = fr.FieldReader(msgid, ("time_boot_ms",))
+            except ValueError:
+                self._cc_readers[msgid] = None
+        self._position_reader = fr.FieldReader(LOCAL_POSITION_NED, ("x", "y", "z", "vx", "vy", "vz"))
         self._final_count = 0
         self._wall_start = None
         self.egress = None
@@ -175,6 +196,7 @@ class Proxy:
 
     def close(self) -> dict:
         """Write the trace lines of commands still in flight, the summary; close everything. Returns the summary."""
+        self._drain_trace(math.inf)
         for cmd in self.link.pending():
             self._write_trace(cmd)
         summary = self.summary()
@@ -232,7 +254,7 @@ class Proxy:
                 e_dl = egress.next_deadline()
                 if e_dl is not None and e_dl < wake:
                     wake = e_dl
-            timeout = min(wake - t - spin, 0.1)
+            timeout = min(wake - t - spin, 0.1) if not self._trace_backlog else 0.0   # trace lines wait: poll
             # Sleep in select until ``spin`` before the next deadline, then poll (timeout 0) until it comes.
             readable, _, _ = select.select(fds, [], [], timeout if timeout > 0 else 0)
             if readable:
@@ -247,7 +269,8 @@ class Proxy:
             t = now()
             if egress is not None and egress.clock is not None:
                 egress.run_until(t)
-            if t >= next_radio:
+            if t >= next_radio and not (deadline is not None and link.next_deadline() is not None
+                                        and link.next_deadline() - t < spin):   # releases first; it can wait
                 self._radio_status(t)
                 next_radio += period * max(1, math.floor((t - next_radio) / period) + 1)
             if t >= next_flush:
@@ -260,6 +283,44 @@ class Proxy:
                 linger_until = t + cfg.linger
             if t >= linger_until:
                 self.request_stop("stop_after", partial=False)
+            if self._trace_backlog:
+                self._trace_slack(t)
+
+    def _trace_slack(self, t: float) -> None:
+        """Trace lines in the loop's slack: until ``spin`` before the next deadline, at most TRACE_SLICE_S."""
+        until = t + TRACE_SLICE_S
+        dl = self.link.next_deadline()
+        if dl is not None and dl - self.cfg.spin < until:
+            until = dl - self.cfg.spin
+        if len(self._trace_backlog) > TRACE_BACKLOG or t - self._trace_flushed >= TRACE_FLUSH_S:
+            until = max(until, t + TRACE_SLICE_S)        # busy without a break: the file must still advance
+        self._drain_trace(until)
+
+    def _drain_trace(self, until: float) -> None:
+        """Write backlog lines while the wall clock is before ``until``; flush once the backlog is empty."""
+        backlog = self._trace_backlog
+        now = self.now
+        while backlog and now() < until:
+            self._write_trace(backlog.popleft())
+        if self._trace is not None and (not backlog or now() - self._trace_flushed >= TRACE_FLUSH_S):
+            self._trace.flush()
+            self._trace_flushed = now()
+
+    def _release_first(self) -> None:
+        """Releases before other work: a release due within ``guard`` is waited for and sent before the caller
+        handles its next datagram (a C&C frame's handling, tens of µs, would otherwise make it late)."""
+        link = self.link
+        heap = link._heap
+        if not heap or heap[0][1] != _RELEASE:
+            return
+        dl = heap[0][0]
+        now = self.now
+        t = now()
+        if dl - t > self.cfg.guard:
+            return
+        while t < dl:
+            t = now()
+        self._release_due()
 
     def _vehicle_refused(self, wall: float) -> None:
         """The vehicle side's port answered port-unreachable: a gap opens (the vehicle is down or restarting)."""
@@ -332,7 +393,27 @@ class Proxy:
         tlog_out = self._tlogs.get("vehicle")
         release_check = self.link.next_deadline
         reasons = c.malformed_reasons_gcs
+        now = self.now
+        single = fr.single
         for data in self.gcs.recv():
+            self._release_first()
+            msgid = single(data)
+            if msgid is not None:
+                # One valid frame, the common datagram: no Frame objects, no copies.
+                t = now()
+                if tlog_in is not None:
+                    tlog_in.write(t, data)
+                if msgid in cc_ids:
+                    self._submit_cc(data, msgid, t)
+                elif veh.send(data):
+                    c.frames_gcs_to_vehicle += 1
+                    c.bytes_gcs_to_vehicle += len(data)
+                    if tlog_out is not None:
+                        tlog_out.write(t, data)
+                dl = release_check()
+                if dl is not None and dl <= now():
+                    self._release_due()
+                continue
             found, bad, _ = fr.scan(data, reasons=reasons)
             if bad:
                 c.malformed_gcs += bad
@@ -366,8 +447,8 @@ class Proxy:
 
     def _submit_cc(self, frame: bytes, msgid: int, wall: float) -> None:
         try:
-            msg = fr.decode(frame)
-            time_boot_ms = int(msg.time_boot_ms)
+            reader = self._cc_readers[msgid]
+            time_boot_ms = int(reader.read(frame)[0] if reader is not None else fr.decode(frame).time_boot_ms)
         except Exception:
             self.counters.cc_decode_errors += 1
             return
@@ -386,9 +467,29 @@ class Proxy:
         tlog_in = self._tlogs.get("vehicle")
         tlog_out = self._tlogs.get("gcs")
         reasons = c.malformed_reasons_vehicle
+        now = self.now
+        single = fr.single
         for data in self.vehicle.recv():
             if self._gap is not None:
-                self._vehicle_heard(self.now())
+                self._vehicle_heard(now())
+            self._release_first()
+            msgid = single(data)
+            if msgid is not None:
+                # One valid frame (most telemetry): forwarded unchanged without Frame objects.
+                t = now()
+                if tlog_in is not None:
+                    tlog_in.write(t, data)
+                if msgid == LOCAL_POSITION_NED:
+                    self._position(data, t)
+                if gcs.send(data):
+                    c.frames_vehicle_to_gcs += 1
+                    c.bytes_vehicle_to_gcs += len(data)
+                    if tlog_out is not None:
+                        tlog_out.write(t, data)
+                dl = self.link.next_deadline()
+                if dl is not None and dl <= now():
+                    self._release_due()
+                continue
             found, bad, _ = fr.scan(data, reasons=reasons)
             if bad:
                 c.malformed_vehicle += bad
@@ -412,15 +513,14 @@ class Proxy:
 
     def _position(self, frame: bytes, wall: float) -> None:
         try:
-            m = fr.decode(frame)
-            p = ned_to_paper((m.x, m.y, m.z))
-            v = ned_to_paper((m.vx, m.vy, m.vz))
+            f = self._position_reader.read(frame)
         except Exception:
             self.counters.position_decode_errors += 1
             return
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+        if not all(map(math.isfinite, f)):
             self.counters.position_decode_errors += 1
             return
+        p, v = ned_to_paper(f[:3]), ned_to_paper(f[3:])
         self.positions.update(p, v, wall)
         self.counters.position_reports += 1
         if self.egress is not None:
@@ -446,15 +546,13 @@ class Proxy:
     # ---- output -----------------------------------------------------------------------------------
     def _on_final(self, cmd: CcCommand) -> None:
         self._final_count += 1
-        self._write_trace(cmd)
+        if self._trace is not None:
+            self._trace_backlog.append(cmd)      # written in the loop's slack, after the releases
 
     def _write_trace(self, cmd: CcCommand) -> None:
         if self._trace is None:
             return
-        from gsrc_mav.commands.common import dump_json
-
         self._trace.write(dump_json(cmd.record(self.clock)) + "\n")
-        self._trace.flush()
 
     def summary(self) -> dict:
         link, c = self.link, self.counters

@@ -128,13 +128,15 @@ class A2GChannel:
         self.decoder = ThresholdDecoder(cfg.gamma_th_db)
         self.transmission_time = TransmissionTime(cfg.n_cc_bytes, cfg.bandwidth_hz)
         self.bs = np.asarray(cfg.bs_position, dtype=float)
+        self._bs = tuple(float(c) for c in self.bs)    # Python floats: the same arithmetic, cheaper per draw
         self._p_over_n = db_to_linear(cfg.power_dbm - cfg.noise_dbm)
 
     def geometry(self, position) -> tuple[float, float]:
         """(d, theta): 3-D distance BS -> UAV and elevation angle in degrees."""
-        dx = float(position[0]) - self.bs[0]
-        dy = float(position[1]) - self.bs[1]
-        dz = float(position[2]) - self.bs[2]
+        bx, by, bz = self._bs
+        dx = float(position[0]) - bx
+        dy = float(position[1]) - by
+        dz = float(position[2]) - bz
         d = math.sqrt(dx * dx + dy * dy + dz * dz)
         return d, LosProbability.elevation_deg(dz, d)
 
