@@ -55,7 +55,9 @@ _TLOG_STAMP = struct.Struct(">Q")
 MAX_GAPS = 100        # vehicle-side gaps listed in the summary (the latest; gaps_total counts all)
 TRACE_FLUSH_S = 0.25  # the trace reaches the file at least this often, however busy the loop
 TRACE_BACKLOG = 4096  # past this many unwritten trace lines, they are written even with a release near
-TRACE_SLICE_S = 1e-3  # at most this much wall time of trace writing per loop turn (a release may come next)
+TRACE_SLICE_S = 1e-3  # at most this much wall time of trace writing per loop turn (a release may come next) ...
+TRACE_MARGIN_S = 100e-6   # ... and none closer than this to the next deadline (a line takes ~20-40 µs)
+TRACE_FORCED = 32     # lines written per turn regardless when the backlog is long or the flush overdue
 
 
 def rssi_from_snr_db(snr_db: float | None, noise_dbm: float) -> int:
@@ -287,20 +289,22 @@ class Proxy:
                 self._trace_slack(t)
 
     def _trace_slack(self, t: float) -> None:
-        """Trace lines in the loop's slack: until ``spin`` before the next deadline, at most TRACE_SLICE_S."""
+        """Trace lines in the loop's slack: until TRACE_MARGIN_S before the next deadline, at most TRACE_SLICE_S."""
         until = t + TRACE_SLICE_S
         dl = self.link.next_deadline()
-        if dl is not None and dl - self.cfg.spin < until:
-            until = dl - self.cfg.spin
-        if len(self._trace_backlog) > TRACE_BACKLOG or t - self._trace_flushed >= TRACE_FLUSH_S:
-            until = max(until, t + TRACE_SLICE_S)        # busy without a break: the file must still advance
-        self._drain_trace(until)
+        if dl is not None and dl - TRACE_MARGIN_S < until:
+            until = dl - TRACE_MARGIN_S
+        # Busy without a break: the file must still advance, a few lines at a time.
+        forced = len(self._trace_backlog) > TRACE_BACKLOG or t - self._trace_flushed >= TRACE_FLUSH_S
+        self._drain_trace(until, TRACE_FORCED if forced else 0)
 
-    def _drain_trace(self, until: float) -> None:
-        """Write backlog lines while the wall clock is before ``until``; flush once the backlog is empty."""
+    def _drain_trace(self, until: float, at_least: int = 0) -> None:
+        """Write backlog lines while the wall clock is before ``until`` (and ``at_least`` lines); flush once the
+        backlog is empty or the flush is due."""
         backlog = self._trace_backlog
         now = self.now
-        while backlog and now() < until:
+        while backlog and (at_least > 0 or now() < until):
+            at_least -= 1
             self._write_trace(backlog.popleft())
         if self._trace is not None and (not backlog or now() - self._trace_flushed >= TRACE_FLUSH_S):
             self._trace.flush()
