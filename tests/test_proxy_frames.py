@@ -124,3 +124,62 @@ def test_msgid_of_names():
     assert fr.msgid_of("set_position_target_local_ned") == 84
     with pytest.raises(ValueError):
         fr.msgid_of("NO_SUCH_MESSAGE")
+
+
+def test_single_agrees_with_scan_on_every_datagram_of_a_corrupted_mix():
+    # single() is the forwarder's fast path: it must name a msgid exactly when scan() finds one frame spanning the
+    # whole datagram and nothing bad, and must never accept what scan() rejects.
+    good = good_frames()
+    pool = good + bad_frames(good)
+    rng = np.random.default_rng(7)
+    singles = 0
+    for _ in range(600):
+        parts = [pool[j] for j in rng.integers(0, len(pool), size=rng.integers(1, 3))]
+        data = bytearray(b"".join(parts))
+        if rng.random() < 0.3:
+            data[rng.integers(0, len(data))] = int(rng.integers(0, 256))
+        if rng.random() < 0.1:
+            data = data[: rng.integers(1, len(data) + 1)]
+        data = bytes(data)
+        found, bad, _ = fr.scan(data)
+        one = len(found) == 1 and bad == 0 and found[0].start == 0 and found[0].end == len(data)
+        assert fr.single(data) == (found[0].msgid if one else None), data.hex()
+        singles += one
+    assert singles > 100       # plenty of one-frame datagrams, so the agreement is tested both ways
+
+
+def test_crc_with_fastcrc_equals_pymavlinks_python_crc():
+    from pymavlink.generator.mavcrc import x25crc_slow
+
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 9, 60, 280):
+        data = rng.integers(0, 256, size=n, dtype=np.uint8).tobytes()
+        extra = int(rng.integers(0, 256))
+        c = x25crc_slow(data)
+        c.accumulate(bytes((extra,)))
+        buf = b"\xfd" + data + struct.pack("<H", c.crc)
+        assert fr._crc_ok(buf, 0, 1 + n, extra)
+        assert not fr._crc_ok(buf, 0, 1 + n, (extra + 1) % 256)
+
+
+@pytest.mark.parametrize("v1", [False, True])
+def test_field_reader_reads_what_pymavlink_decodes(v1):
+    # The proxy's C&C and position fields, read from the bytes, against pymavlink's full decode of the same frame;
+    # an all-zero C&C has its MAVLink 2 payload cut to 1 byte (trailing zeros dropped), the reader must pad it.
+    m = _mav()
+    zeros = dialect.MAVLink_set_position_target_local_ned_message(0, 0, 0, 0, 0, *([0.0] * 11))
+    gi = dialect.MAVLink_set_position_target_global_int_message(987654, 1, 1, 6, 3527, 473977420, 85455940, 20.0,
+                                                                 1.5, -2.5, 0.0, 0, 0, 0, 0, 0)
+    frames = [cc_message((1000.0, -2000.0, 3.0), 123456).pack(m, force_mavlink1=v1),
+              zeros.pack(m, force_mavlink1=v1), gi.pack(m, force_mavlink1=v1),
+              dialect.MAVLink_local_position_ned_message(77, 81.0, 79.0, -20.0, 3000.0, -2000.0, 0.5).pack(
+                  m, force_mavlink1=v1)]
+    if not v1:
+        assert frames[1][1] == 1       # the payload really was trimmed
+    for data in frames:
+        msgid = fr.single(data)
+        ref = fr.decode(data)
+        names = ("time_boot_ms",) if msgid != 32 else ("x", "y", "z", "vx", "vy", "vz")
+        assert fr.FieldReader(msgid, names).read(data) == tuple(getattr(ref, n) for n in names)
+    with pytest.raises(ValueError):
+        fr.FieldReader(fr.msgid_of("COMMAND_LONG"), ("time_boot_ms",))    # no such field

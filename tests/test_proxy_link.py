@@ -166,3 +166,23 @@ def test_percentiles_in_microseconds():
     assert percentiles_us(errs) == {"n": 101, "p50": pytest.approx(50.0), "p99": pytest.approx(99.0),
                                     "max": pytest.approx(100.0)}
     assert percentiles_us(errs, 100.0)["p50"] == pytest.approx(0.5)
+
+
+def test_position_tracker_extrapolates_exactly_as_the_vector_formula():
+    # at() works on Python floats; per component that is the same IEEE arithmetic as numpy's p + v (t - t_report).
+    clock = SharedClock(EPOCH, 100.0)
+    tr = PositionTracker((0.0, 0.0, 100.0))
+    assert tr.at(0.5, clock) == (0.0, 0.0, 100.0)            # no report yet: p_0
+    p, v, wall = np.array([81.3, -79.1, 20.7]), np.array([3000.1, 2000.3, -0.7]), EPOCH + 1.234567
+    tr.update(p, v, wall)
+    for t in (0.0123457, 0.0124, 0.5, 3.0):
+        assert tr.at(t, clock) == tuple((p + v * (t - clock.emulated(wall))).tolist())
+
+
+def test_command_streams_are_the_seed_sequence_ones_the_twin_replays():
+    from emulator.link import command_rng
+
+    for seed, n in ((0, 0), (11, 5), (3, 12345)):
+        ours = command_rng(seed, n).random(4)
+        ref = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(n,))).random(4)
+        assert ours.tolist() == ref.tolist()

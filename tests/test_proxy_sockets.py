@@ -27,8 +27,13 @@ from gsrc_mav.mavlink_frames import cc_message
 from gsrc_mav.scenario import load_scenario
 
 dialect = fr.dialect
+# Wall: a loaded 2-core machine can hold a thread off for several ms. This test used to fail ~3 in 10 runs with the
+# second command 21-35 ms late: the proxy (not the receiver, which reads kernel receive stamps) imported
+# gsrc_mav.commands.common, and with it rich, on its first trace line, in its own thread, right after the first
+# release, holding the GIL while the second command came due. The import is now at module load and trace lines are
+# written after releases, clear of deadlines (emulator/proxy.py); the tolerance stays as it was.
 RELEASE_TOLERANCE_S = 0.020
-SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)      # Linux's value; Python does not export it     # wall: a loaded 2-core machine can hold a thread off for several ms
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)      # Linux's value; Python does not export it
 
 
 def udp_socket(timeout=2.0) -> socket.socket:
@@ -270,3 +275,30 @@ def test_cli_proxy_takes_epoch_from_first_cc_writes_files_and_marks_sigterm_part
     assert "SET_POSITION_TARGET_LOCAL_NED" in _mavlogdump(tmp_path / "proxy-vehicle.tlog")
     gcs_dump = _mavlogdump(tmp_path / "proxy-gcs.tlog")
     assert "SET_POSITION_TARGET_LOCAL_NED" in gcs_dump and "RADIO_STATUS" in gcs_dump
+
+
+def test_trace_lines_wait_for_a_clear_moment_but_never_longer_than_the_flush_interval(tmp_path):
+    # Releases first: with a deadline nearer than TRACE_MARGIN_S no trace line is written, unless the flush is
+    # overdue, and then TRACE_FORCED lines; on close every line is written. Driven by an injected clock.
+    import io
+
+    from emulator import proxy as px
+
+    sc = load_scenario("paper")
+    wall = [1e9]
+    p = Proxy(ProxyConfig(scenario=sc, scheme="gsrc", epoch=1e9, trace=str(tmp_path / "t.jsonl")),
+              clock_fn=lambda: wall[0])
+    p._trace = io.StringIO()
+    p._trace_flushed = wall[0]
+    for k in range(40):
+        p.link.submit(b"cc", 84, 0, wall[0])
+        p.link._finish(p.link.inflight[k])               # final at once: into the backlog
+    p.link.submit(b"cc", 84, 0, wall[0])                 # one in flight: its draw is the next deadline, now
+    p._trace_slack(wall[0])
+    assert p._trace.getvalue() == "" and len(p._trace_backlog) == 40
+    wall[0] += px.TRACE_FLUSH_S
+    p._trace_slack(wall[0])
+    assert p._trace.getvalue().count("\n") == px.TRACE_FORCED
+    p.link._heap.clear()                                 # nothing due: the rest goes out
+    p._trace_slack(wall[0])
+    assert p._trace.getvalue().count("\n") == 40 and not p._trace_backlog
