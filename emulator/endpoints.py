@@ -51,6 +51,7 @@ class Endpoint:
         self.sock: socket.socket | None = self.conn.port if not self.stream else None
         self.clients: list[tuple[str, int]] = []     # udpin: every peer heard from, in order
         self.dest = None if self.server or self.stream else self.conn.destination_addr
+        self.connected = False
         if self.dest is not None:
             self.dest = (socket.gethostbyname(self.dest[0]), self.dest[1])
             if self.sock is not None:
@@ -58,6 +59,7 @@ class Endpoint:
                 # how the proxy learns that the vehicle is gone. It also hears only that peer.
                 try:
                     self.sock.connect(self.dest)
+                    self.connected = True      # send() then skips sendto's address parsing and route lookup
                 except OSError:
                     pass
         if self.sock is not None:
@@ -114,7 +116,9 @@ class Endpoint:
     def send(self, data: bytes) -> bool:
         """Send one datagram (or stream write); False when it could not go (counted in ``send_errors``)."""
         try:
-            if self.sock is None:
+            if self.connected:
+                self.sock.send(data)
+            elif self.sock is None:
                 self.conn.write(data)
             elif self.dest is not None:
                 self.sock.sendto(data, self.dest)

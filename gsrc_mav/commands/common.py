@@ -52,9 +52,14 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
+# One encoder, built once: json.dumps with non-default arguments builds a new one per call (the proxy writes a
+# trace line per command). Same settings, same text.
+_ENCODER = json.JSONEncoder(sort_keys=False, indent=None, separators=(", ", ": "), allow_nan=False)
+
+
 def dump_json(obj: Any) -> str:
-    try:   # the common case at C speed (the proxy writes a trace line per command); same text as below
-        return json.dumps(obj, sort_keys=False, indent=None, separators=(", ", ": "), allow_nan=False)
+    try:   # the common case at C speed; same text as below
+        return _ENCODER.encode(obj)
     except ValueError:
         return json.dumps(_finite(obj), sort_keys=False, indent=None, separators=(", ", ": "))
 
