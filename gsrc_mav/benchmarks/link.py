@@ -8,9 +8,9 @@ drained by a counting sink process, so none of them shares a GIL with another.
 
 - Release error: C&C frames at a steady pace, each stamped with the emulated time now, through the paper channel;
   the errors (actual release - scheduled arrival time) come from the proxy's own trace.
-- Rate: C&C frames offered at rising rates for ``--seconds`` each. A rate is sustained when the frames that reach
-  the sink plus the frames the channel lost (the proxy's count) make up >= 99 % of those sent; the highest sustained
-  rate of each forwarder is reported, and their ratio.
+- Rate: C&C frames offered at rising rates (x1.5, then three bisections) for ``--seconds`` each. A rate is
+  sustained when the frames that reach the sink plus the frames the channel lost (the proxy's count) make up >= 99 %
+  of those sent; the highest sustained rate of each forwarder is reported, and their ratio.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from ..commands.common import add_scenario_args, positive_int, print_json, scena
 
 SUSTAINED = 0.99
 RATES = tuple(int(round(1000 * 1.5 ** k)) for k in range(13))    # 1000 .. ~130k frames/s
+REFINE = 3          # bisections after the ladder: the rate is then known to within 1.5 ** (1/8), about 5 %
 
 # A counting sink: binds, says its port, counts datagrams until one reads b"END", prints the count.
 _SINK = r"""
@@ -226,13 +227,28 @@ def offered(args, sc, tmp: Path, channel: bool, rate: int) -> dict:
 
 
 def highest_sustained(args, sc, tmp: Path, channel: bool) -> tuple[float, list[dict]]:
+    """Rates rise by 1.5x until one is not sustained; then REFINE geometric bisections between the last sustained
+    rate and that one, so the figure (and a ratio of two of them) is not stuck on the ladder's 1.5x steps."""
     best, steps = 0.0, []
-    for rate in RATES:
+
+    def sustained(rate: int) -> bool:
         step = offered(args, sc, tmp, channel, rate)
         steps.append(step)
-        if step["handled"] < SUSTAINED or step["rate_achieved_by_sender"] < 0.95 * rate:
+        return step["handled"] >= SUSTAINED and step["rate_achieved_by_sender"] >= 0.95 * rate
+
+    lo, hi = None, None
+    for rate in RATES:
+        if not sustained(rate):
+            hi = rate
             break
-        best = step["rate_achieved_by_sender"]
+        lo, best = rate, steps[-1]["rate_achieved_by_sender"]
+    if lo is not None and hi is not None:
+        for _ in range(REFINE):
+            mid = int(round((lo * hi) ** 0.5))
+            if sustained(mid):
+                lo, best = mid, max(best, steps[-1]["rate_achieved_by_sender"])
+            else:
+                hi = mid
     return best, steps
 
 
