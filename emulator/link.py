@@ -149,6 +149,9 @@ class CcLink:
         self.max_inflight = max_inflight
         self.on_final = on_final
         self._heap: list[tuple[float, int, int, int, CcCommand]] = []
+        # The releases alone (wall, tie, cmd), stale ones dropped when seen: only a release needs the proxy to be
+        # awake and polling at its time; a repetition drawn some µs late changes nothing that is measured.
+        self._releases: list[tuple[float, int, CcCommand]] = []
         self._tie = itertools.count()
         self.inflight: dict[int, CcCommand] = {}
         self.received = 0
@@ -188,6 +191,13 @@ class CcLink:
     def next_deadline(self) -> float | None:
         return self._heap[0][0] if self._heap else None
 
+    def next_release(self) -> float | None:
+        """Wall time of the next release still to come (not of a draw)."""
+        r = self._releases
+        while r and (r[0][2].final or r[0][0] != r[0][2].wall_scheduled):
+            heapq.heappop(r)
+        return r[0][0] if r else None
+
     def due(self, wall_now: float) -> list[CcCommand]:
         """Draw every repetition due by ``wall_now``; return the commands due for release, earliest first."""
         out: list[CcCommand] = []
@@ -219,6 +229,7 @@ class CcLink:
                 if cmd.wall_scheduled is None or w < cmd.wall_scheduled:
                     cmd.wall_scheduled = w
                     self._push(w, _RELEASE, cmd)
+                    heapq.heappush(self._releases, (w, next(self._tie), cmd))
             t = st.next_send_time()
             if t is not None:
                 self._push(self.clock.wall(t), _SEND, cmd)

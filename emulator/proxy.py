@@ -43,7 +43,7 @@ from gsrc_mav.scenario import Scenario
 
 from . import frames as fr
 from .endpoints import Endpoint
-from .link import _RELEASE, CcCommand, CcLink, PositionTracker, percentiles_us
+from .link import CcCommand, CcLink, PositionTracker, percentiles_us
 
 DEFAULT_CC_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")
 LOCAL_POSITION_NED = fr.MSG_ID["LOCAL_POSITION_NED"]
@@ -254,10 +254,17 @@ class Proxy:
                 if egress.clock is None and link.clock is not None:
                     egress.start(link.clock, t)
                 e_dl = egress.next_deadline()
-                if e_dl is not None and e_dl < wake:
-                    wake = e_dl
-            timeout = min(wake - t - spin, 0.1) if not self._trace_backlog else 0.0   # trace lines wait: poll
-            # Sleep in select until ``spin`` before the next deadline, then poll (timeout 0) until it comes.
+                if e_dl is not None and e_dl - spin < wake:
+                    wake = e_dl - spin       # the egress queue's sends are timed like releases
+            # Sleep in select until ``spin`` before the next release (or egress send), then poll (timeout 0) until it
+            # comes; other deadlines (draws, RADIO_STATUS, flushes) are slept to, not spun for, which keeps the CPU
+            # time, and with it the scheduler's view of this process, low. Trace lines waiting: poll.
+            precise = link.next_release()
+            timeout = min(wake - t, 0.1)
+            if precise is not None and precise - t - spin < timeout:
+                timeout = precise - t - spin
+            if self._trace_backlog:
+                timeout = 0.0
             readable, _, _ = select.select(fds, [], [], timeout if timeout > 0 else 0)
             if readable:
                 if fds[0] in readable:
@@ -313,11 +320,9 @@ class Proxy:
     def _release_first(self) -> None:
         """Releases before other work: a release due within ``guard`` is waited for and sent before the caller
         handles its next datagram (a C&C frame's handling, tens of µs, would otherwise make it late)."""
-        link = self.link
-        heap = link._heap
-        if not heap or heap[0][1] != _RELEASE:
+        dl = self.link.next_release()
+        if dl is None:
             return
-        dl = heap[0][0]
         now = self.now
         t = now()
         if dl - t > self.cfg.guard:

@@ -186,3 +186,16 @@ def test_command_streams_are_the_seed_sequence_ones_the_twin_replays():
         ours = command_rng(seed, n).random(4)
         ref = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(n,))).random(4)
         assert ours.tolist() == ref.tolist()
+
+
+def test_next_release_names_the_live_release_not_a_draw():
+    # The proxy spins only for releases: next_release must name the next live release, neither a draw nor the
+    # release of a command already final.
+    sc, clock, link, finals = make_link(["channel.power_dbm=40"], k_max=1)
+    assert link.next_release() is None
+    cmd = submit_at(link, clock, 0.001)
+    assert link.next_release() is None and link.next_deadline() == pytest.approx(clock.wall(0.001))
+    link.due(clock.wall(0.001))                          # the one draw: decoded (40 dBm), its release scheduled
+    assert link.next_release() == cmd.wall_scheduled == link.next_deadline()
+    link.released(cmd, cmd.wall_scheduled)
+    assert link.next_release() is None
