@@ -344,6 +344,12 @@ class Proxy:
         self._gap["duration_s"] = wall - self._gap["wall_from"]
         self._gap = None
 
+    def _release_if_due(self) -> None:
+        """A release (or draw) that came due while a datagram was handled goes now, before the next one."""
+        dl = self.link.next_deadline()
+        if dl is not None and dl <= self.now():
+            self._release_due()
+
     def _release_due(self) -> None:
         link = self.link
         deadline = link.next_deadline()
@@ -400,7 +406,6 @@ class Proxy:
         cc_ids = self.cc_ids
         tlog_in = self._tlogs.get("gcs")
         tlog_out = self._tlogs.get("vehicle")
-        release_check = self.link.next_deadline
         reasons = c.malformed_reasons_gcs
         now = self.now
         single = fr.single
@@ -419,9 +424,7 @@ class Proxy:
                     c.bytes_gcs_to_vehicle += len(data)
                     if tlog_out is not None:
                         tlog_out.write(t, data)
-                dl = release_check()
-                if dl is not None and dl <= now():
-                    self._release_due()
+                self._release_if_due()
                 continue
             found, bad, _ = fr.scan(data, reasons=reasons)
             if bad:
@@ -450,9 +453,7 @@ class Proxy:
                         if tlog_out is not None:
                             tlog_out.write(t, data, passing)
             # A burst must not hold back a release that has come due.
-            dl = release_check()
-            if dl is not None and dl <= self.now():
-                self._release_due()
+            self._release_if_due()
 
     def _submit_cc(self, frame: bytes, msgid: int, wall: float) -> None:
         try:
@@ -466,23 +467,17 @@ class Proxy:
             # No --epoch: the first C&C fixes it, epoch = wall_now - time_boot_ms / 1000 (DESIGN.md §2).
             link.clock = SharedClock(wall - time_boot_ms / 1000.0, self.cfg.scenario.emulation.time_scale)
         link.submit(frame, msgid, time_boot_ms, wall)
-        dl = link.next_deadline()
-        if dl is not None and dl <= self.now():
-            self._release_due()     # repetition 1 is due at t_gen, which has passed: draw it now
+        self._release_if_due()     # repetition 1 is due at t_gen, which has passed: draw it now
 
     def _from_vehicle(self) -> None:
-        c = self.counters
-        gcs = self.gcs
-        tlog_in = self._tlogs.get("vehicle")
-        tlog_out = self._tlogs.get("gcs")
+        c, gcs, now = self.counters, self.gcs, self.now
+        tlog_in, tlog_out = self._tlogs.get("vehicle"), self._tlogs.get("gcs")
         reasons = c.malformed_reasons_vehicle
-        now = self.now
-        single = fr.single
         for data in self.vehicle.recv():
             if self._gap is not None:
                 self._vehicle_heard(now())
             self._release_first()
-            msgid = single(data)
+            msgid = fr.single(data)
             if msgid is not None:
                 # One valid frame (most telemetry): forwarded unchanged without Frame objects.
                 t = now()
@@ -495,9 +490,7 @@ class Proxy:
                     c.bytes_vehicle_to_gcs += len(data)
                     if tlog_out is not None:
                         tlog_out.write(t, data)
-                dl = self.link.next_deadline()
-                if dl is not None and dl <= now():
-                    self._release_due()
+                self._release_if_due()
                 continue
             found, bad, _ = fr.scan(data, reasons=reasons)
             if bad:
@@ -516,9 +509,7 @@ class Proxy:
                 c.bytes_vehicle_to_gcs += len(out)
                 if tlog_out is not None:
                     tlog_out.write(t, data, found)
-            dl = self.link.next_deadline()
-            if dl is not None and dl <= self.now():
-                self._release_due()
+            self._release_if_due()
 
     def _position(self, frame: bytes, wall: float) -> None:
         try:
