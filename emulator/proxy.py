@@ -53,6 +53,7 @@ UINT8_MAX = 255
 UINT16_MAX = 65535
 _TLOG_STAMP = struct.Struct(">Q")
 MAX_GAPS = 100        # vehicle-side gaps listed in the summary (the latest; gaps_total counts all)
+RADIO_DEFER_S = 0.1   # how long RADIO_STATUS may wait for a moment clear of releases
 TRACE_FLUSH_S = 0.25  # the trace reaches the file at least this often, however busy the loop
 TRACE_BACKLOG = 4096  # past this many unwritten trace lines, they are written even with a release near
 TRACE_SLICE_S = 1e-3  # at most this much wall time of trace writing per loop turn (a release may come next) ...
@@ -278,8 +279,9 @@ class Proxy:
             t = now()
             if egress is not None and egress.clock is not None:
                 egress.run_until(t)
-            if t >= next_radio and not (deadline is not None and link.next_deadline() is not None
-                                        and link.next_deadline() - t < spin):   # releases first; it can wait
+            # Releases first: RADIO_STATUS waits while one is near, but not past RADIO_DEFER_S (a busy link).
+            nr = link.next_release() if t >= next_radio else None
+            if t >= next_radio and (nr is None or nr - t >= spin or t - next_radio >= RADIO_DEFER_S):
                 self._radio_status(t)
                 next_radio += period * max(1, math.floor((t - next_radio) / period) + 1)
             if t >= next_flush:
