@@ -1,8 +1,9 @@
 """The link-emulating proxy: a GCS side, a vehicle side, and the emulated C&C downlink between them.
 
 One thread runs everything: it waits on both sockets with ``select`` (microsecond timeouts, unlike epoll's whole
-milliseconds), wakes ``spin`` seconds before the next repetition draw or release, and polls the sockets without
-blocking until that moment, so a release goes out within a few microseconds of its time while traffic keeps flowing.
+milliseconds), wakes ``spin`` seconds before the next release (a repetition draw needs no such precision: it is
+slept to), and polls the sockets without blocking until that moment, so a release goes out within a few
+microseconds of its time while traffic keeps flowing; a release within ``guard`` goes before the next datagram.
 A single thread also keeps the GIL out of the timing (a spinning release thread would hold it against the
 forwarder for a whole switch interval).
 
@@ -103,7 +104,7 @@ class ProxyConfig:
     cc_types: tuple[str, ...] = DEFAULT_CC_TYPES
     radio_status_hz: float = 1.0
     max_inflight: int = 1024
-    spin: float = 300e-6          # wall seconds before a deadline at which the loop stops sleeping and polls
+    spin: float = 300e-6          # wall seconds before a release at which the loop stops sleeping and polls
     guard: float = 30e-6          # a release this close is waited for before the next datagram is handled
     duration: float | None = None     # stop cleanly after this many wall seconds
     stop_after: int | None = None     # stop cleanly once this many C&C frames are final (delivered or lost) ...
