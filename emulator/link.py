@@ -31,29 +31,51 @@ _RELEASE = 1
 RELEASE_SAMPLES = 1 << 17     # release errors kept for the percentiles (~4 MiB as Python floats)
 
 
+def command_rng(seed: int, n: int) -> np.random.Generator:
+    """Command n's own random stream: SeedSequence(seed, spawn_key=(n,)), the one the simulator twin replays
+    (gsrc_mav/benchmarks/fidelity.py). Built as default_rng builds it, minus its argument dispatch (~4 µs)."""
+    return _Generator(_PCG64(_SeedSequence(seed, spawn_key=(n,))))
+
+
+_Generator, _PCG64, _SeedSequence = np.random.Generator, np.random.PCG64, np.random.SeedSequence
+
+
 class PositionTracker:
     """The UAV's latest reported position, extrapolated with its reported velocity: p + v (t - t_report).
 
-    Positions are in the paper frame. Before any telemetry the UAV is at the scenario's p_0 and still.
+    Positions are in the paper frame. Before any telemetry the UAV is at the scenario's p_0 and still. ``at`` works
+    on Python floats: per component the same IEEE operations as numpy's on 3-vectors, without an array per draw.
     """
 
     def __init__(self, p0):
         self.p = np.asarray(p0, dtype=float)
         self.v = np.zeros(3)
+        self._p = tuple(float(c) for c in self.p)
+        self._v = (0.0, 0.0, 0.0)
+        self._t_report = 0.0      # emulated time of the report (needs the clock; set on the first ``at``)
+        self._clock: SharedClock | None = None
         self.wall_report: float | None = None
         self.reports = 0
 
     def update(self, position, velocity, wall: float) -> None:
         self.p = np.asarray(position, dtype=float)
         self.v = np.asarray(velocity, dtype=float)
+        self._p = tuple(float(c) for c in self.p)
+        self._v = tuple(float(c) for c in self.v)
+        self._clock = None
         self.wall_report = wall
         self.reports += 1
 
-    def at(self, t: float, clock: SharedClock) -> np.ndarray:
+    def at(self, t: float, clock: SharedClock) -> tuple[float, float, float]:
         """Position at emulated time t (extrapolated from the last report; p_0 before any)."""
         if self.wall_report is None:
-            return self.p
-        return self.p + self.v * (t - clock.emulated(self.wall_report))
+            return self._p
+        if self._clock is not clock:
+            self._clock = clock
+            self._t_report = clock.emulated(self.wall_report)
+        dt = t - self._t_report
+        p, v = self._p, self._v
+        return (p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt)
 
 
 @dataclass
@@ -127,6 +149,9 @@ class CcLink:
         self.max_inflight = max_inflight
         self.on_final = on_final
         self._heap: list[tuple[float, int, int, int, CcCommand]] = []
+        # The releases alone (wall, tie, cmd), stale ones dropped when seen: only a release needs the proxy to be
+        # awake and polling at its time; a repetition drawn some µs late changes nothing that is measured.
+        self._releases: list[tuple[float, int, CcCommand]] = []
         self._tie = itertools.count()
         self.inflight: dict[int, CcCommand] = {}
         self.received = 0
@@ -154,7 +179,7 @@ class CcLink:
         self.received += 1
         cmd = CcCommand(n=n, i=int(round(t_gen / self.tti)) + 1, msgid=msgid, data=bytes(data),
                         wall_received=wall_now, state=RepetitionState(t_gen, self.k_max, self.t_rep),
-                        rng=np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(n,))))
+                        rng=command_rng(self.seed, n))
         self.inflight[n] = cmd
         self._push(self.clock.wall(t_gen), _SEND, cmd)
         return cmd
@@ -165,6 +190,13 @@ class CcLink:
     # ---- time -------------------------------------------------------------------------------------
     def next_deadline(self) -> float | None:
         return self._heap[0][0] if self._heap else None
+
+    def next_release(self) -> float | None:
+        """Wall time of the next release still to come (not of a draw)."""
+        r = self._releases
+        while r and (r[0][2].final or r[0][0] != r[0][2].wall_scheduled):
+            heapq.heappop(r)
+        return r[0][0] if r else None
 
     def due(self, wall_now: float) -> list[CcCommand]:
         """Draw every repetition due by ``wall_now``; return the commands due for release, earliest first."""
@@ -187,7 +219,7 @@ class CcLink:
         if t is not None:
             pos = self.positions.at(t, self.clock)
             rep = st.transmit(t, pos, self.channel, cmd.rng)
-            cmd.positions.append(tuple(float(c) for c in pos))
+            cmd.positions.append(pos)
             self.transmissions += 1
             if rep.k > 1:
                 self.repetitions_beyond_first += 1
@@ -197,6 +229,7 @@ class CcLink:
                 if cmd.wall_scheduled is None or w < cmd.wall_scheduled:
                     cmd.wall_scheduled = w
                     self._push(w, _RELEASE, cmd)
+                    heapq.heappush(self._releases, (w, next(self._tie), cmd))
             t = st.next_send_time()
             if t is not None:
                 self._push(self.clock.wall(t), _SEND, cmd)

@@ -1,8 +1,9 @@
 """The link-emulating proxy: a GCS side, a vehicle side, and the emulated C&C downlink between them.
 
 One thread runs everything: it waits on both sockets with ``select`` (microsecond timeouts, unlike epoll's whole
-milliseconds), wakes ``spin`` seconds before the next repetition draw or release, and polls the sockets without
-blocking until that moment, so a release goes out within a few microseconds of its time while traffic keeps flowing.
+milliseconds), wakes ``spin`` seconds before the next release (a repetition draw needs no such precision: it is
+slept to), and polls the sockets without blocking until that moment, so a release goes out within a few
+microseconds of its time while traffic keeps flowing; a release within ``guard`` goes before the next datagram.
 A single thread also keeps the GIL out of the timing (a spinning release thread would hold it against the
 forwarder for a whole switch interval).
 
@@ -11,7 +12,14 @@ forwarder for a whole switch interval).
   channel is evaluated at.
 - Malformed frames are counted per side and dropped; the valid frames of the same datagram still go through.
 - RADIO_STATUS goes to the GCS side ``radio_status_hz`` times a second.
-- A JSONL trace line per C&C (written when its fate is known, flushed), ``.tlog`` files per side, a summary JSON.
+- A JSONL trace line per C&C, written once its fate is known, in the loop's slack (releases first): serialised
+  while no release is near, flushed when the backlog is empty and at least every ``TRACE_FLUSH_S``, and all of it
+  on close (the signal handlers stop the loop, so a SIGINT/SIGTERM loses nothing). ``.tlog`` files per side, a
+  summary JSON.
+
+The hot path reads no more than it needs: a datagram that is one valid frame is recognised from its header and CRC
+(:func:`~emulator.frames.single`) and, unless it is C&C, sent on unchanged; C&C frames and LOCAL_POSITION_NED give
+only the fields used (:class:`~emulator.frames.FieldReader`), not a pymavlink message object.
 """
 
 from __future__ import annotations
@@ -27,10 +35,9 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from gsrc_mav.channel import A2GChannel
 from gsrc_mav.clock import SharedClock
+from gsrc_mav.commands.common import dump_json
 from gsrc_mav.mav_endpoint import udp_kernel_drops
 from gsrc_mav.mavlink_frames import ned_to_paper
 from gsrc_mav.scenario import Scenario
@@ -47,6 +54,12 @@ UINT8_MAX = 255
 UINT16_MAX = 65535
 _TLOG_STAMP = struct.Struct(">Q")
 MAX_GAPS = 100        # vehicle-side gaps listed in the summary (the latest; gaps_total counts all)
+RADIO_DEFER_S = 0.1   # how long RADIO_STATUS may wait for a moment clear of releases
+TRACE_FLUSH_S = 0.25  # the trace reaches the file at least this often, however busy the loop
+TRACE_BACKLOG = 4096  # past this many unwritten trace lines, they are written even with a release near
+TRACE_SLICE_S = 1e-3  # at most this much wall time of trace writing per loop turn (a release may come next) ...
+TRACE_MARGIN_S = 100e-6   # ... and none closer than this to the next deadline (a line takes ~20-40 µs)
+TRACE_FORCED = 32     # lines written per turn regardless when the backlog is long or the flush overdue
 
 
 def rssi_from_snr_db(snr_db: float | None, noise_dbm: float) -> int:
@@ -91,7 +104,8 @@ class ProxyConfig:
     cc_types: tuple[str, ...] = DEFAULT_CC_TYPES
     radio_status_hz: float = 1.0
     max_inflight: int = 1024
-    spin: float = 300e-6          # wall seconds before a deadline at which the loop stops sleeping and polls
+    spin: float = 300e-6          # wall seconds before a release at which the loop stops sleeping and polls
+    guard: float = 30e-6          # a release this close is waited for before the next datagram is handled
     duration: float | None = None     # stop cleanly after this many wall seconds
     stop_after: int | None = None     # stop cleanly once this many C&C frames are final (delivered or lost) ...
     linger: float = 0.5               # ... and this many wall seconds more of forwarding have passed
@@ -136,8 +150,19 @@ class Proxy:
         self.gcs: Endpoint | None = None
         self.vehicle: Endpoint | None = None
         self._trace = None
+        self._trace_backlog: deque[CcCommand] = deque()     # final commands whose trace line is not written yet
+        self._trace_flushed = 0.0
         self._tlogs: dict[str, Tlog] = {}
         self._radio_mav = fr.dialect.MAVLink(None, srcSystem=RADIO_SYSID, srcComponent=RADIO_COMPID)
+        # The fields the proxy reads. A C&C type without time_boot_ms (or with arrays) is decoded by pymavlink and
+        # fails there the same way: counted in cc_decode_errors.
+        self._cc_readers: dict[int, fr.FieldReader | None] = {}
+        for msgid in self.cc_ids:
+            try:
+                self._cc_readers[msgid] = fr.FieldReader(msgid, ("time_boot_ms",))
+            except ValueError:
+                self._cc_readers[msgid] = None
+        self._position_reader = fr.FieldReader(LOCAL_POSITION_NED, ("x", "y", "z", "vx", "vy", "vz"))
         self._final_count = 0
         self._wall_start = None
         self.egress = None
@@ -175,6 +200,7 @@ class Proxy:
 
     def close(self) -> dict:
         """Write the trace lines of commands still in flight, the summary; close everything. Returns the summary."""
+        self._drain_trace(math.inf)
         for cmd in self.link.pending():
             self._write_trace(cmd)
         summary = self.summary()
@@ -230,10 +256,17 @@ class Proxy:
                 if egress.clock is None and link.clock is not None:
                     egress.start(link.clock, t)
                 e_dl = egress.next_deadline()
-                if e_dl is not None and e_dl < wake:
-                    wake = e_dl
-            timeout = min(wake - t - spin, 0.1)
-            # Sleep in select until ``spin`` before the next deadline, then poll (timeout 0) until it comes.
+                if e_dl is not None and e_dl - spin < wake:
+                    wake = e_dl - spin       # the egress queue's sends are timed like releases
+            # Sleep in select until ``spin`` before the next release (or egress send), then poll (timeout 0) until it
+            # comes; other deadlines (draws, RADIO_STATUS, flushes) are slept to, not spun for, which keeps the CPU
+            # time, and with it the scheduler's view of this process, low. Trace lines waiting: poll.
+            precise = link.next_release()
+            timeout = min(wake - t, 0.1)
+            if precise is not None and precise - t - spin < timeout:
+                timeout = precise - t - spin
+            if self._trace_backlog:
+                timeout = 0.0
             readable, _, _ = select.select(fds, [], [], timeout if timeout > 0 else 0)
             if readable:
                 if fds[0] in readable:
@@ -247,7 +280,9 @@ class Proxy:
             t = now()
             if egress is not None and egress.clock is not None:
                 egress.run_until(t)
-            if t >= next_radio:
+            # Releases first: RADIO_STATUS waits while one is near, but not past RADIO_DEFER_S (a busy link).
+            nr = link.next_release() if t >= next_radio else None
+            if t >= next_radio and (nr is None or nr - t >= spin or t - next_radio >= RADIO_DEFER_S):
                 self._radio_status(t)
                 next_radio += period * max(1, math.floor((t - next_radio) / period) + 1)
             if t >= next_flush:
@@ -260,6 +295,44 @@ class Proxy:
                 linger_until = t + cfg.linger
             if t >= linger_until:
                 self.request_stop("stop_after", partial=False)
+            if self._trace_backlog:
+                self._trace_slack(t)
+
+    def _trace_slack(self, t: float) -> None:
+        """Trace lines in the loop's slack: until TRACE_MARGIN_S before the next deadline, at most TRACE_SLICE_S."""
+        until = t + TRACE_SLICE_S
+        dl = self.link.next_deadline()
+        if dl is not None and dl - TRACE_MARGIN_S < until:
+            until = dl - TRACE_MARGIN_S
+        # Busy without a break: the file must still advance, a few lines at a time.
+        forced = len(self._trace_backlog) > TRACE_BACKLOG or t - self._trace_flushed >= TRACE_FLUSH_S
+        self._drain_trace(until, TRACE_FORCED if forced else 0)
+
+    def _drain_trace(self, until: float, at_least: int = 0) -> None:
+        """Write backlog lines while the wall clock is before ``until`` (and ``at_least`` lines); flush once the
+        backlog is empty or the flush is due."""
+        backlog = self._trace_backlog
+        now = self.now
+        while backlog and (at_least > 0 or now() < until):
+            at_least -= 1
+            self._write_trace(backlog.popleft())
+        if self._trace is not None and (not backlog or now() - self._trace_flushed >= TRACE_FLUSH_S):
+            self._trace.flush()
+            self._trace_flushed = now()
+
+    def _release_first(self) -> None:
+        """Releases before other work: a release due within ``guard`` is waited for and sent before the caller
+        handles its next datagram (a C&C frame's handling, tens of µs, would otherwise make it late)."""
+        dl = self.link.next_release()
+        if dl is None:
+            return
+        now = self.now
+        t = now()
+        if dl - t > self.cfg.guard:
+            return
+        while t < dl:
+            t = now()
+        self._release_due()
 
     def _vehicle_refused(self, wall: float) -> None:
         """The vehicle side's port answered port-unreachable: a gap opens (the vehicle is down or restarting)."""
@@ -273,6 +346,12 @@ class Proxy:
         self._gap["wall_to"] = wall
         self._gap["duration_s"] = wall - self._gap["wall_from"]
         self._gap = None
+
+    def _release_if_due(self) -> None:
+        """A release (or draw) that came due while a datagram was handled goes now, before the next one."""
+        dl = self.link.next_deadline()
+        if dl is not None and dl <= self.now():
+            self._release_due()
 
     def _release_due(self) -> None:
         link = self.link
@@ -330,9 +409,26 @@ class Proxy:
         cc_ids = self.cc_ids
         tlog_in = self._tlogs.get("gcs")
         tlog_out = self._tlogs.get("vehicle")
-        release_check = self.link.next_deadline
         reasons = c.malformed_reasons_gcs
+        now = self.now
+        single = fr.single
         for data in self.gcs.recv():
+            self._release_first()
+            msgid = single(data)
+            if msgid is not None:
+                # One valid frame, the common datagram: no Frame objects, no copies.
+                t = now()
+                if tlog_in is not None:
+                    tlog_in.write(t, data)
+                if msgid in cc_ids:
+                    self._submit_cc(data, msgid, t)
+                elif veh.send(data):
+                    c.frames_gcs_to_vehicle += 1
+                    c.bytes_gcs_to_vehicle += len(data)
+                    if tlog_out is not None:
+                        tlog_out.write(t, data)
+                self._release_if_due()
+                continue
             found, bad, _ = fr.scan(data, reasons=reasons)
             if bad:
                 c.malformed_gcs += bad
@@ -360,14 +456,12 @@ class Proxy:
                         if tlog_out is not None:
                             tlog_out.write(t, data, passing)
             # A burst must not hold back a release that has come due.
-            dl = release_check()
-            if dl is not None and dl <= self.now():
-                self._release_due()
+            self._release_if_due()
 
     def _submit_cc(self, frame: bytes, msgid: int, wall: float) -> None:
         try:
-            msg = fr.decode(frame)
-            time_boot_ms = int(msg.time_boot_ms)
+            reader = self._cc_readers[msgid]
+            time_boot_ms = int(reader.read(frame)[0] if reader is not None else fr.decode(frame).time_boot_ms)
         except Exception:
             self.counters.cc_decode_errors += 1
             return
@@ -376,19 +470,31 @@ class Proxy:
             # No --epoch: the first C&C fixes it, epoch = wall_now - time_boot_ms / 1000 (DESIGN.md §2).
             link.clock = SharedClock(wall - time_boot_ms / 1000.0, self.cfg.scenario.emulation.time_scale)
         link.submit(frame, msgid, time_boot_ms, wall)
-        dl = link.next_deadline()
-        if dl is not None and dl <= self.now():
-            self._release_due()     # repetition 1 is due at t_gen, which has passed: draw it now
+        self._release_if_due()     # repetition 1 is due at t_gen, which has passed: draw it now
 
     def _from_vehicle(self) -> None:
-        c = self.counters
-        gcs = self.gcs
-        tlog_in = self._tlogs.get("vehicle")
-        tlog_out = self._tlogs.get("gcs")
+        c, gcs, now = self.counters, self.gcs, self.now
+        tlog_in, tlog_out = self._tlogs.get("vehicle"), self._tlogs.get("gcs")
         reasons = c.malformed_reasons_vehicle
         for data in self.vehicle.recv():
             if self._gap is not None:
-                self._vehicle_heard(self.now())
+                self._vehicle_heard(now())
+            self._release_first()
+            msgid = fr.single(data)
+            if msgid is not None:
+                # One valid frame (most telemetry): forwarded unchanged without Frame objects.
+                t = now()
+                if tlog_in is not None:
+                    tlog_in.write(t, data)
+                if msgid == LOCAL_POSITION_NED:
+                    self._position(data, t)
+                if gcs.send(data):
+                    c.frames_vehicle_to_gcs += 1
+                    c.bytes_vehicle_to_gcs += len(data)
+                    if tlog_out is not None:
+                        tlog_out.write(t, data)
+                self._release_if_due()
+                continue
             found, bad, _ = fr.scan(data, reasons=reasons)
             if bad:
                 c.malformed_vehicle += bad
@@ -406,21 +512,18 @@ class Proxy:
                 c.bytes_vehicle_to_gcs += len(out)
                 if tlog_out is not None:
                     tlog_out.write(t, data, found)
-            dl = self.link.next_deadline()
-            if dl is not None and dl <= self.now():
-                self._release_due()
+            self._release_if_due()
 
     def _position(self, frame: bytes, wall: float) -> None:
         try:
-            m = fr.decode(frame)
-            p = ned_to_paper((m.x, m.y, m.z))
-            v = ned_to_paper((m.vx, m.vy, m.vz))
+            f = self._position_reader.read(frame)
         except Exception:
             self.counters.position_decode_errors += 1
             return
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+        if not all(map(math.isfinite, f)):
             self.counters.position_decode_errors += 1
             return
+        p, v = ned_to_paper(f[:3]), ned_to_paper(f[3:])
         self.positions.update(p, v, wall)
         self.counters.position_reports += 1
         if self.egress is not None:
@@ -446,15 +549,13 @@ class Proxy:
     # ---- output -----------------------------------------------------------------------------------
     def _on_final(self, cmd: CcCommand) -> None:
         self._final_count += 1
-        self._write_trace(cmd)
+        if self._trace is not None:
+            self._trace_backlog.append(cmd)      # written in the loop's slack, after the releases
 
     def _write_trace(self, cmd: CcCommand) -> None:
         if self._trace is None:
             return
-        from gsrc_mav.commands.common import dump_json
-
         self._trace.write(dump_json(cmd.record(self.clock)) + "\n")
-        self._trace.flush()
 
     def summary(self) -> dict:
         link, c = self.link, self.counters
