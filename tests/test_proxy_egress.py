@@ -118,7 +118,9 @@ def test_proxy_with_vaqom_egress_sends_the_autopilot_the_hand_computed_velocity_
             if r is not None:
                 m = fr.decode(r[0])
                 got.append((m.vx, m.vy, m.vz))
-        summary = h.proxy.summary()
+    # Read once the proxy's thread has stopped: it counts a setpoint just after sending it, so a summary taken
+    # while it runs may trail the frames already received by one.
+    summary = h.proxy.summary()
     order = [v for k, v in enumerate(got) if k == 0 or v != got[k - 1]]   # consecutive repeats (refresh) folded
     assert order == [HOVER, V1, V2, V1, HOVER], got        # hover at the TTI starts before F1
     assert summary["cc_delivered"] == 2 and summary["egress"]["arrivals"] == 2
