@@ -20,27 +20,17 @@ import time
 
 import numpy as np
 
-from ..commands.common import positive_int, print_json
+from ..commands.common import nonneg_float, positive_int, print_json
 
 # Always decodes after ~1e-15 s: mean SNR ~ 1e29 against gamma_th, B = 1e15 Hz (as tests/conftest.py's PERFECT).
 PERFECT_CHANNEL = ["channel.power_dbm=100", "channel.noise_dbm=-200", "channel.bandwidth_hz=1e15"]
 CASE = PERFECT_CHANNEL + ["actions.vx=[0,3000]", "actions.vy=[0,2000]"]
 
 
-def non_negative_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = -1.0
-    if not v >= 0:  # also rejects nan
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return v
-
-
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=positive_int, default=80, help="training budget per run (the epsilon "
                    "schedule spans it)")
-    p.add_argument("--target-mse", type=non_negative_float, default=1.0, help="greedy MSE (m^2) that counts as learned")
+    p.add_argument("--target-mse", type=nonneg_float, default=1.0, help="greedy MSE (m^2) that counts as learned")
     p.add_argument("--eval-every", type=positive_int, default=2, help="episodes between greedy scorings")
     p.add_argument("--seeds", type=positive_int, default=5, help="training runs per trainer (seeds 0..N-1)")
     p.add_argument("--throughput-episodes", type=positive_int, default=10,

@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from .common import add_scenario_args, on_stop_signals, scenario_from_args, signal_exit_code
-from .vehicle import epoch_float, nonneg_float
+from .common import (add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args,
+                     signal_exit_code)
 
 
 def register(sub) -> None:

@@ -41,6 +41,30 @@ positive_int = _int_at_least(1, "a positive integer")
 seed_int = _int_at_least(0, "a non-negative integer seed")
 
 
+def _finite_float(positive: bool, what: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if not (v > 0 if positive else v >= 0) or v == math.inf:   # nan fails both comparisons
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return v
+
+    return parse
+
+
+positive_float = _finite_float(True, "a finite number > 0")
+nonneg_float = _finite_float(False, "a finite number >= 0")
+
+
+def epoch_float(text: str) -> float:
+    v = nonneg_float(text)
+    if v < 1e8:  # 1973: a Unix time in seconds, not milliseconds or an emulated time
+        raise argparse.ArgumentTypeError(f"expected a Unix time in seconds, got {text!r}")
+    return v
+
+
 def _finite(obj: Any) -> Any:
     """JSON has no NaN or infinity: write them as null."""
     if isinstance(obj, float):

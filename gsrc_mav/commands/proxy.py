@@ -5,27 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import add_scenario_args, scenario_from_args, seed_int, signal_exit_code
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
-
-
-def _nonneg_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
-    if not v >= 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return v
+from .common import (add_scenario_args, epoch_float, nonneg_float, positive_float, scenario_from_args, seed_int,
+                     signal_exit_code)
 
 
 def register(sub) -> None:
@@ -40,26 +21,26 @@ def register(sub) -> None:
     p.add_argument("--vehicle", default="udpout:127.0.0.1:14560", metavar="CONN",
                    help="vehicle side, a pymavlink connection string (default udpout:127.0.0.1:14560)")
     p.add_argument("--seed", type=seed_int, default=0, help="seed of the channel draws")
-    p.add_argument("--epoch", type=float, default=None, metavar="UNIX_SECONDS",
+    p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
                    help="shared clock epoch (default: from the first C&C, wall_now - time_boot_ms/1000)")
     p.add_argument("--trace", metavar="FILE.jsonl", help="per-command link trace")
     p.add_argument("--summary", metavar="FILE.json", help="summary written at exit")
     p.add_argument("--tlog-dir", metavar="DIR", help="write proxy-gcs.tlog and proxy-vehicle.tlog here")
     p.add_argument("--cc-types", default="SET_POSITION_TARGET_LOCAL_NED,SET_POSITION_TARGET_GLOBAL_INT",
                    help="comma list of message names that go through the emulated link")
-    p.add_argument("--radio-status-hz", type=_nonneg_float, default=1.0, help="RADIO_STATUS rate (0: off)")
+    p.add_argument("--radio-status-hz", type=nonneg_float, default=1.0, help="RADIO_STATUS rate (0: off)")
     p.add_argument("--max-inflight", type=int, default=1024,
                    help="C&C frames in the link at once; more are dropped and counted (default 1024)")
-    p.add_argument("--spin-us", type=_nonneg_float, default=300.0,
+    p.add_argument("--spin-us", type=nonneg_float, default=300.0,
                    help="stop sleeping this many wall µs before a release and poll (default 300)")
-    p.add_argument("--duration", type=_positive_float, default=None, help="stop cleanly after this many wall s")
+    p.add_argument("--duration", type=positive_float, default=None, help="stop cleanly after this many wall s")
     p.add_argument("--stop-after", type=int, default=None, metavar="N",
                    help="stop cleanly once N C&C frames are delivered or lost, after --linger s more")
-    p.add_argument("--linger", type=_nonneg_float, default=0.5, help="see --stop-after (default 0.5 s)")
+    p.add_argument("--linger", type=nonneg_float, default=0.5, help="see --stop-after (default 0.5 s)")
     p.add_argument("--egress-queue", choices=("vaqom", "latest"), default=None,
                    help="run this receiver queue at the vehicle-side egress, for an autopilot without one: it gets "
                         "the head command's velocity as fresh setpoints at every re-rank and --egress-refresh-hz")
-    p.add_argument("--egress-refresh-hz", type=_positive_float, default=4.0,
+    p.add_argument("--egress-refresh-hz", type=positive_float, default=4.0,
                    help="with --egress-queue: resend the head's velocity this often, wall Hz (default 4)")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="with --egress-queue: sign the egress queue's own setpoints with this MAVLink 2 key (frames "

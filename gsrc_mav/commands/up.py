@@ -6,8 +6,7 @@ import argparse
 import signal
 import sys
 
-from .common import add_scenario_args, print_json, scenario_from_args, seed_int
-from .vehicle import nonneg_float
+from .common import add_scenario_args, nonneg_float, print_json, scenario_from_args, seed_int
 
 EXIT_ON_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 

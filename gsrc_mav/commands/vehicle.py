@@ -6,24 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from .common import add_scenario_args, on_stop_signals, scenario_from_args, signal_exit_code
-
-
-def nonneg_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not v >= 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return v
-
-
-def epoch_float(text: str) -> float:
-    v = nonneg_float(text)
-    if v < 1e8:  # 1973: a Unix time in seconds, not milliseconds or an emulated time
-        raise argparse.ArgumentTypeError(f"expected a Unix time in seconds, got {text!r}")
-    return v
+from .common import (add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args,
+                     signal_exit_code)
 
 
 def home_triple(text: str) -> tuple[float, float, float]:
