@@ -1,7 +1,7 @@
 """A receiver queue at the proxy's vehicle-side egress, for an autopilot that has none (ArduPilot, PX4).
 
 The C&C frames the link delivers do not go to the autopilot as they are: they enter the scheme's receiver queue
-(``latest`` or ``vaqom``; :mod:`gsrc_mav.queues`), run by the very object the vehicle stub runs
+(``latest`` or ``vaqom``; :mod:`gsrc_mav.model.queues`), run by the very object the vehicle stub runs
 (:class:`vehicle_sim.offboard.Offboard`: the queue x the kinematics, on the shared clock). Whenever the queue
 re-ranks (a TTI start, an arrival, a spent head) and at a refresh rate, the autopilot gets the head command's
 velocity as a fresh velocity-only SET_POSITION_TARGET_LOCAL_NED (zero velocity, i.e. hover, when the queue is
@@ -24,9 +24,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gsrc_mav.clock import SharedClock
-from gsrc_mav.mavlink_frames import VELOCITY_TYPE_MASK, paper_to_ned
-from gsrc_mav.scenario import Scenario
+from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.mavlink.frames import VELOCITY_TYPE_MASK, paper_to_ned
+from gsrc_mav.model.scenario import Scenario
 
 from . import frames as fr
 

@@ -1,11 +1,11 @@
 """The emulated downlink for C&C frames: Alg. 3's proactive repetition over the A2G channel, on the shared clock.
 
 This is the proxy's model-facing core and knows nothing of sockets: time comes in as an argument (wall seconds), so
-tests drive it with a fake clock. It reuses the simulator's parts unchanged: :class:`~gsrc_mav.repetition.
-RepetitionState` decides which repetitions go out and when, :class:`~gsrc_mav.channel.A2GChannel` draws each one's
+tests drive it with a fake clock. It reuses the simulator's parts unchanged: :class:`~gsrc_mav.model.repetition.
+RepetitionState` decides which repetitions go out and when, :class:`~gsrc_mav.model.channel.A2GChannel` draws each one's
 outcome at the UAV's position at its send time, and the frame is released once, at the earliest decoded arrival.
 
-Per C&C frame (DESIGN.md §2, §4): t_gen = time_boot_ms on the shared clock; repetition k is drawn at
+Per C&C frame (docs/design.md §2, §4): t_gen = time_boot_ms on the shared clock; repetition k is drawn at
 t_{i,k} = t_gen + (k-1) T_rep while t_{i,k} < t_i^A; the original bytes are released at wall(t_i^A) if any
 repetition was decoded, never otherwise. Exactly one copy reaches the vehicle (signed frames would reject a replay).
 """
@@ -21,9 +21,9 @@ from typing import Callable
 
 import numpy as np
 
-from gsrc_mav.channel import A2GChannel
-from gsrc_mav.clock import SharedClock
-from gsrc_mav.repetition import RepetitionState
+from gsrc_mav.model.channel import A2GChannel
+from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.model.repetition import RepetitionState
 
 # Event kinds on the heap; at equal wall times a send is drawn before a release (Alg. 3 compares t_{i,k} < t^A).
 _SEND = 0

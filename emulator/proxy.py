@@ -35,12 +35,12 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gsrc_mav.channel import A2GChannel
-from gsrc_mav.clock import SharedClock
-from gsrc_mav.commands.common import dump_json
-from gsrc_mav.mav_endpoint import udp_kernel_drops
-from gsrc_mav.mavlink_frames import ned_to_paper
-from gsrc_mav.scenario import Scenario
+from gsrc_mav.model.channel import A2GChannel
+from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.records import dump_json, write_json_atomic
+from gsrc_mav.mavlink.endpoint import udp_kernel_drops
+from gsrc_mav.mavlink.frames import ned_to_paper
+from gsrc_mav.model.scenario import Scenario
 
 from . import frames as fr
 from .endpoints import Endpoint
@@ -171,7 +171,7 @@ class Proxy:
 
             signing = None
             if cfg.signing_key is not None:
-                from gsrc_mav.signing import Signing
+                from gsrc_mav.mavlink.signing import Signing
 
                 signing = Signing(cfg.signing_key, link_id=EGRESS_LINK_ID)
             self.egress = EgressQueue(sc, cfg.egress_queue, self._egress_send, cfg.egress_refresh_hz, signing)
@@ -214,12 +214,7 @@ class Proxy:
             if ep is not None:
                 ep.close()
         if self.cfg.summary:
-            Path(self.cfg.summary).parent.mkdir(parents=True, exist_ok=True)
-            from gsrc_mav.commands.common import dump_json
-
-            tmp = Path(self.cfg.summary + ".tmp")
-            tmp.write_text(dump_json(summary) + "\n")
-            os.replace(tmp, self.cfg.summary)
+            write_json_atomic(self.cfg.summary, summary)
         return summary
 
     def request_stop(self, reason: str, partial: bool = True) -> None:
@@ -467,7 +462,7 @@ class Proxy:
             return
         link = self.link
         if link.clock is None:
-            # No --epoch: the first C&C fixes it, epoch = wall_now - time_boot_ms / 1000 (DESIGN.md §2).
+            # No --epoch: the first C&C fixes it, epoch = wall_now - time_boot_ms / 1000 (docs/design.md §2).
             link.clock = SharedClock(wall - time_boot_ms / 1000.0, self.cfg.scenario.emulation.time_scale)
         link.submit(frame, msgid, time_boot_ms, wall)
         self._release_if_due()     # repetition 1 is due at t_gen, which has passed: draw it now

@@ -14,11 +14,11 @@ import dataclasses
 
 import numpy as np
 
-from gsrc_mav.generators import FeedbackGenerator, velocity_bounds
-from gsrc_mav.metrics import summarise
-from gsrc_mav.scenario import SchemeSpec, load_scenario
-from gsrc_mav.simulator import run_episode, run_scheme
-from gsrc_mav.trajectories import build_trajectory
+from gsrc_mav.model.generators import FeedbackGenerator, velocity_bounds
+from gsrc_mav.model.metrics import summarise
+from gsrc_mav.model.scenario import SchemeSpec, load_scenario
+from gsrc_mav.sim.simulator import run_episode, run_scheme
+from gsrc_mav.model.trajectories import build_trajectory
 
 
 class LookAheadGenerator(FeedbackGenerator):

@@ -12,8 +12,8 @@ import hashlib
 import io
 import time
 from emulator.proxy import Proxy, ProxyConfig
-from gsrc_mav.scenario import load_scenario
-from gsrc_mav.mavlink_frames import cc_message, mavlink2
+from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.mavlink.frames import cc_message, mavlink2
 sc = load_scenario("paper")
 wall = [1e9]
 kw = {"guard": 0.0} if "guard" in {f.name for f in dataclasses.fields(ProxyConfig)} else {}

@@ -14,10 +14,10 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from gsrc_mav.dqn import CHECKPOINT_DIR, CheckpointError, shipped_checkpoint
-from gsrc_mav.metrics import summarise
-from gsrc_mav.scenario import load_scenario
-from gsrc_mav.simulator import run_scheme
+from gsrc_mav.rl.dqn import CHECKPOINT_DIR, CheckpointError, shipped_checkpoint
+from gsrc_mav.model.metrics import summarise
+from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.sim.simulator import run_scheme
 
 HERE = Path(__file__).parent
 TRAJECTORIES = {

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from gsrc_mav.scenario import load_scenario
+from gsrc_mav.model.scenario import load_scenario
 
 
 @pytest.fixture

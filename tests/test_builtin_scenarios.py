@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from gsrc_mav.channel import A2GChannel
-from gsrc_mav.scenario import builtin_names, load_scenario
+from gsrc_mav.model.channel import A2GChannel
+from gsrc_mav.model.scenario import builtin_names, load_scenario
 
 
 def test_builtins_are_listed():

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from gsrc_mav.channel import (A2GChannel, FreeSpacePathLoss, LosProbability, ThresholdDecoder, TransmissionTime,
+from gsrc_mav.model.channel import (A2GChannel, FreeSpacePathLoss, LosProbability, ThresholdDecoder, TransmissionTime,
                               db_to_linear)
-from gsrc_mav.scenario import Channel
+from gsrc_mav.model.scenario import Channel
 
 
 def test_los_probability_at_elevation_a_is_one_over_one_plus_a():

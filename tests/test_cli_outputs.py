@@ -1,4 +1,4 @@
-"""The JSON interfaces of DESIGN.md §5 and their determinism."""
+"""The JSON interfaces of docs/design.md §5 and their determinism."""
 
 import json
 import subprocess
@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from gsrc_mav.scenario import load_scenario
-from gsrc_mav.trajectories import build_trajectory
+from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.model.trajectories import build_trajectory
 
 
 def cli(*args):
@@ -70,7 +70,7 @@ def test_bench_sim_prints_rates_for_each_scheme():
 def test_readme_field_table_is_the_generated_one():
     from pathlib import Path
 
-    from gsrc_mav.commands.scenario import fields_markdown
+    from gsrc_mav.cli.commands.scenario import fields_markdown
 
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     assert fields_markdown() in readme, "README's scenario table is stale: paste `gsrc-mav scenario --fields`"

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from gsrc_mav.cli import main
+from gsrc_mav.cli.main import main
 
 COMMANDS = {"simulate": ["simulate", "--runs", "1"], "proxy": ["proxy", "--scheme", "tucf"],
             "vehicle": ["vehicle"], "bs": ["bs"]}

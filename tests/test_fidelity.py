@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from gsrc_mav.benchmarks.fidelity import LateReleaseChannel, ProxySeededChannel, fidelity, simulate, twin
-from gsrc_mav.channel import A2GChannel
-from gsrc_mav.launcher import read_jsonl
-from gsrc_mav.scenario import load_scenario
+from gsrc_mav.model.channel import A2GChannel
+from gsrc_mav.records import read_jsonl
+from gsrc_mav.model.scenario import load_scenario
 from tests.conftest import PERFECT
 
 
@@ -28,7 +28,7 @@ def test_late_release_channel_lags_the_line_by_the_delay():
 
 def test_proxy_seeded_channel_draws_what_the_proxy_draws():
     from emulator.link import CcLink, PositionTracker
-    from gsrc_mav.clock import SharedClock
+    from gsrc_mav.mavlink.clock import SharedClock
 
     sc = load_scenario("paper")
     ch = A2GChannel(sc.channel)

@@ -45,7 +45,7 @@ def test_bounded_cc_queue_tail_drops_and_counts_when_full(tmp_path):
 def test_a_burst_of_param_list_requests_is_answered_once_not_amplified(tmp_path):
     # Each PARAM_REQUEST_LIST is answered with every parameter (10): a flood of them was a 10x amplifier.
     from gsrc_mav.benchmarks.harness import Gcs, free_port, processes, read_json, start_vehicle
-    from gsrc_mav.mavlink_frames import mavlink2 as m
+    from gsrc_mav.mavlink.frames import mavlink2 as m
 
     port = free_port()
     with processes() as procs:

@@ -17,10 +17,10 @@ import pytest
 
 from emulator import frames as fr
 from emulator.egress import EgressQueue
-from gsrc_mav.clock import SharedClock
-from gsrc_mav.mavlink_frames import cc_message
-from gsrc_mav.scenario import load_scenario
-from gsrc_mav.signing import Signing
+from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.mavlink.frames import cc_message
+from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.mavlink.signing import Signing
 
 from .conftest import PERFECT
 from .test_proxy_sockets import running_proxy

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from emulator import frames as fr
-from gsrc_mav.mavlink_frames import cc_message
+from gsrc_mav.mavlink.frames import cc_message
 
 dialect = fr.dialect
 

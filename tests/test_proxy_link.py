@@ -9,9 +9,9 @@ import pytest
 
 from emulator.link import CcLink, PositionTracker, percentiles_us
 from emulator.proxy import rssi_from_snr_db
-from gsrc_mav.channel import A2GChannel
-from gsrc_mav.clock import SharedClock
-from gsrc_mav.scenario import load_scenario
+from gsrc_mav.model.channel import A2GChannel
+from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.model.scenario import load_scenario
 
 EPOCH = 1_000_000.0
 
@@ -109,7 +109,7 @@ def test_repetitions_stop_once_an_ack_is_back():
 
 
 def test_single_transmission_loss_rate_matches_the_closed_form_at_p0():
-    """With the UAV held at p_0, k_max = 1 loses a fraction P(SNR <= gamma_th) ~ 0.1097 (DESIGN.md §3)."""
+    """With the UAV held at p_0, k_max = 1 loses a fraction P(SNR <= gamma_th) ~ 0.1097 (docs/design.md §3)."""
     n = 3000
     sc, clock, link, _ = make_link(k_max=1, seed=11, max_inflight=n)
     for j in range(n):

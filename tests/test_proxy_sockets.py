@@ -22,14 +22,14 @@ import pytest
 
 from emulator import frames as fr
 from emulator.proxy import Proxy, ProxyConfig
-from gsrc_mav.clock import SharedClock
-from gsrc_mav.mavlink_frames import cc_message
-from gsrc_mav.scenario import load_scenario
+from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.mavlink.frames import cc_message
+from gsrc_mav.model.scenario import load_scenario
 
 dialect = fr.dialect
 # Wall: a loaded 2-core machine can hold a thread off for several ms. This test used to fail ~3 in 10 runs with the
 # second command 21-35 ms late: the proxy (not the receiver, which reads kernel receive stamps) imported
-# gsrc_mav.commands.common, and with it rich, on its first trace line, in its own thread, right after the first
+# gsrc_mav.cli.commands.common, and with it rich, on its first trace line, in its own thread, right after the first
 # release, holding the GIL while the second command came due. The import is now at module load and trace lines are
 # written after releases, clear of deadlines (emulator/proxy.py); the tolerance stays as it was.
 RELEASE_TOLERANCE_S = 0.020

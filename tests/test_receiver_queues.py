@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from gsrc_mav.kinematics import Uav
-from gsrc_mav.queues import Command, LatestQueue, VaqomQueue, semantic_information, tti_index
+from gsrc_mav.model.kinematics import Uav
+from gsrc_mav.model.queues import Command, LatestQueue, VaqomQueue, semantic_information, tti_index
 
 T = 1e-3
 ORIGIN = np.zeros(3)

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from gsrc_mav.channel import A2GChannel
-from gsrc_mav.repetition import RepetitionState
-from gsrc_mav.scenario import load_scenario
+from gsrc_mav.model.channel import A2GChannel
+from gsrc_mav.model.repetition import RepetitionState
+from gsrc_mav.model.scenario import load_scenario
 
 from .conftest import DEAD, PERFECT
 

@@ -5,7 +5,7 @@ import csv
 import json
 import math
 
-from gsrc_mav.experiments import SCHEMES, Plan, reproduce
+from gsrc_mav.sim.experiments import SCHEMES, Plan, reproduce
 
 
 def test_tiny_reproduce_writes_figures_numbers_and_report(tmp_path):

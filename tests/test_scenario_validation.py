@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from gsrc_mav.cli import main
-from gsrc_mav.scenario import ScenarioError, load_scenario
+from gsrc_mav.cli.main import main
+from gsrc_mav.model.scenario import ScenarioError, load_scenario
 
 
 def run_cli(*args):

@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 from emulator import frames as fr
-from gsrc_mav.mavlink_frames import cc_message
-from gsrc_mav.signing import Signing, SigningKeyError, load_key
+from gsrc_mav.mavlink.frames import cc_message
+from gsrc_mav.mavlink.signing import Signing, SigningKeyError, load_key
 
 from .conftest import PERFECT
 from .test_proxy_sockets import running_proxy

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from gsrc_mav.metrics import mse, sample_times
-from gsrc_mav.scenario import load_scenario
-from gsrc_mav.simulator import run_scheme
-from gsrc_mav.trajectories import TargetTrajectory, build_trajectory
+from gsrc_mav.model.metrics import mse, sample_times
+from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.sim.simulator import run_scheme
+from gsrc_mav.model.trajectories import TargetTrajectory, build_trajectory
 
 from .conftest import DEAD, PERFECT
 

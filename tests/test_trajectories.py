@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gsrc_mav.scenario import ScenarioError, load_scenario
-from gsrc_mav.trajectories import along_polyline, build_trajectory, plan_waypoints
+from gsrc_mav.model.scenario import ScenarioError, load_scenario
+from gsrc_mav.model.trajectories import along_polyline, build_trajectory, plan_waypoints
 
 EXAMPLES = Path(__file__).parents[1] / "examples"
 

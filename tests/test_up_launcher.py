@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gsrc_mav.mavlink_frames import mavlink2 as m
-from gsrc_mav.metrics import sample_times
-from gsrc_mav.scenario import load_scenario
+from gsrc_mav.mavlink.frames import mavlink2 as m
+from gsrc_mav.model.metrics import sample_times
+from gsrc_mav.model.scenario import load_scenario
 from tests.conftest import DEAD, PERFECT
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -265,8 +265,8 @@ def test_vehicle_reports_its_position_at_every_velocity_change():
     # TUCF at time_scale 100 (T = 100 ms wall), the steady position stream off: besides the TTI ends, the vehicle
     # reports LOCAL_POSITION_NED when a command arrives (its velocity from then on) and when its budget T is spent
     # (hover: velocity 0), so the link proxy's extrapolation of the last report stays exact.
-    from gsrc_mav.clock import SharedClock
-    from gsrc_mav.mavlink_frames import cc_message
+    from gsrc_mav.mavlink.clock import SharedClock
+    from gsrc_mav.mavlink.frames import cc_message
 
     epoch = time.time() + 0.5
     mav = m.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -299,8 +299,8 @@ def test_vehicle_reports_its_position_at_every_velocity_change():
 def test_dashboard_feed_reads_the_run_and_its_running_mse_ends_at_the_summary(tmp_path):
     from rich.console import Console
 
-    from gsrc_mav.dashboard import RunFeed, dashboard
-    from gsrc_mav.launcher import RunState
+    from gsrc_mav.cli.dashboard import RunFeed, dashboard
+    from gsrc_mav.cli.launcher import RunState
 
     n = 15
     rc, s, err = up(tmp_path, "--scheme", "vaqom", "--seed", "3", *sets(f"timing.n_tti={n}"))
@@ -323,7 +323,7 @@ def test_dashboard_feed_reads_the_run_and_its_running_mse_ends_at_the_summary(tm
 @pytest.mark.parametrize("argv", [["up", "--help"], ["bench", "--help"], ["bench", "link", "--help"],
                                   ["bench", "fidelity", "--help"]])
 def test_help_of_up_and_the_socket_benches_prints(argv, capsys):
-    from gsrc_mav.cli import main
+    from gsrc_mav.cli.main import main
 
     with pytest.raises(SystemExit) as e:
         main(argv)

@@ -11,8 +11,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from gsrc_mav.mavlink_frames import mavlink2 as m
-from gsrc_mav.scenario import load_scenario
+from gsrc_mav.mavlink.frames import mavlink2 as m
+from gsrc_mav.model.scenario import load_scenario
 from vehicle_sim import mission, setpoints, telemetry
 from vehicle_sim.action import Action
 from vehicle_sim.modes import ARDUPILOT, PX4

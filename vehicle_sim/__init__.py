@@ -1,5 +1,5 @@
 """The vehicle stub: a MAVLink vehicle (sysid 1, compid 1) that is a thin runtime over the model's receiver queue
-(:mod:`gsrc_mav.queues`) and kinematics (:class:`gsrc_mav.kinematics.Uav`), run on the shared clock.
+(:mod:`gsrc_mav.model.queues`) and kinematics (:class:`gsrc_mav.model.kinematics.Uav`), run on the shared clock.
 
 The MAVLink side is split by capability, as MAVSDK splits its plugins: :mod:`.telemetry` (heartbeat, status,
 position), :mod:`.action` (arm, modes, takeoff, message requests -> COMMAND_ACK), :mod:`.offboard` (velocity

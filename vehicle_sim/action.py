@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from gsrc_mav.mavlink_frames import mavlink2 as m
+from gsrc_mav.mavlink.frames import mavlink2 as m
 
 from .modes import Flavour
 from .telemetry import DEFAULT_RATES, MAX_STREAM_HZ, REQUESTABLE

@@ -3,7 +3,7 @@ so MISSION_REQUEST_LIST is answered with MISSION_COUNT 0 of the type asked for (
 
 from __future__ import annotations
 
-from gsrc_mav.mavlink_frames import mavlink2 as m
+from gsrc_mav.mavlink.frames import mavlink2 as m
 
 
 def request_list(msg) -> list:

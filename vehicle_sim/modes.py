@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from gsrc_mav.mavlink_frames import mavlink2
+from gsrc_mav.mavlink.frames import mavlink2
 
 
 def _px4(main: int, sub: int = 0) -> int:

@@ -1,5 +1,5 @@
 """Offboard control: velocity setpoints become commands in the scheme's receiver queue, which the model's
-:class:`~gsrc_mav.kinematics.Uav` executes on the shared clock; a failsafe holds position after a silence.
+:class:`~gsrc_mav.model.kinematics.Uav` executes on the shared clock; a failsafe holds position after a silence.
 
 Nothing here knows of sockets or wall time: the runtime passes emulated times, as the simulator does, so the
 queue (Alg. 4) and the kinematics are the very objects the simulator drives.
@@ -11,9 +11,9 @@ from collections import OrderedDict
 
 import numpy as np
 
-from gsrc_mav.kinematics import Uav
-from gsrc_mav.queues import TIME_EPS, Command, make_queue
-from gsrc_mav.scenario import Scenario, SchemeSpec
+from gsrc_mav.model.kinematics import Uav
+from gsrc_mav.model.queues import TIME_EPS, Command, make_queue
+from gsrc_mav.model.scenario import Scenario, SchemeSpec
 
 from .track import TrackWriter, _num
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from gsrc_mav.mavlink_frames import mavlink2 as m
+from gsrc_mav.mavlink.frames import mavlink2 as m
 
 REAL32 = m.MAV_PARAM_TYPE_REAL32
 

@@ -16,11 +16,12 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from gsrc_mav.clock import SharedClock
-from gsrc_mav.mav_endpoint import MavEndpoint, udp_kernel_drops
-from gsrc_mav.mavlink_frames import mavlink2 as m, ned_to_paper
-from gsrc_mav.scenario import Scenario, SchemeSpec
-from gsrc_mav.trajectories import build_trajectory
+from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.records import write_json_atomic
+from gsrc_mav.mavlink.endpoint import MavEndpoint, udp_kernel_drops
+from gsrc_mav.mavlink.frames import mavlink2 as m, ned_to_paper
+from gsrc_mav.model.scenario import Scenario, SchemeSpec
+from gsrc_mav.model.trajectories import build_trajectory
 
 from . import mission, setpoints, telemetry
 from .action import Action, Outcome
@@ -72,7 +73,7 @@ class Vehicle:
         self.params = Params(default_params(cfg.autopilot, SYSID, cfg.failsafe_timeout, speed))
         self.signing = None
         if cfg.signing_key is not None:
-            from gsrc_mav.signing import Signing
+            from gsrc_mav.mavlink.signing import Signing
 
             self.signing = Signing(cfg.signing_key)
             self.signing.attach(self.endpoint)
@@ -310,9 +311,7 @@ class Vehicle:
             summary = self.summary()
             self.track.close()
             if self.cfg.summary:
-                tmp = Path(self.cfg.summary + ".tmp")
-                tmp.write_text(json.dumps(summary, indent=1) + "\n")
-                tmp.replace(self.cfg.summary)      # a reader never sees half a summary
+                write_json_atomic(self.cfg.summary, summary)
             self.endpoint.close()
         return summary
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from gsrc_mav.mavlink_frames import mavlink2 as m
+from gsrc_mav.mavlink.frames import mavlink2 as m
 
 POS_IGNORED = 0b000000111
 VEL_IGNORED = 0b000111000

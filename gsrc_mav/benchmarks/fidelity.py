@@ -6,7 +6,7 @@ release-timing error the runs measured; and each run against its twin episode wi
 How the comparison is made, per scheme:
 
 1. ``--runs`` socket runs (seeds seed .. seed+runs-1), one after another, each a full ``gsrc-mav up``; their MSEs
-   give the socket mean and its own 95 % CI half-width ``ci_socket`` (Student's t, :func:`gsrc_mav.metrics.ci95`).
+   give the socket mean and its own 95 % CI half-width ``ci_socket`` (Student's t, :func:`gsrc_mav.model.metrics.ci95`).
 2. ``--sim-runs`` simulator episodes: the simulator's mean and 95 % CI half-width ``ci_sim``.
 3. The timing effect: the same simulator episodes again (same seeds, so the channel draws pair up), with every
    decoded transmission's delay t_CC lengthened by a release error drawn from all the socket runs' measured
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..commands.common import add_scenario_args, positive_int, print_json, scenario_from_args, seed_int
+from ..cli.commands.common import add_scenario_args, positive_int, print_json, scenario_from_args, seed_int
 
 
 class LateReleaseChannel:
@@ -75,8 +75,8 @@ class ProxySeededChannel:
 
 def twin(sc, scheme_name: str, seed: int):
     """The simulator episode with the channel draws of the socket run with proxy seed ``seed`` (K_max = 1)."""
-    from ..channel import A2GChannel
-    from ..simulator import run_scheme
+    from ..model.channel import A2GChannel
+    from ..sim.simulator import run_scheme
 
     if sc.k_max_of(sc.scheme(scheme_name)) != 1:
         raise ValueError("a twin episode needs K_max = 1 (one transmission per command)")
@@ -96,7 +96,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 def socket_runs(sc, scenario_arg: str, overrides, scheme: str, runs: int, seed: int, lead: float, out: Path,
                 progress=None) -> list[dict]:
-    from ..launcher import Launcher, UpConfig
+    from ..cli.launcher import Launcher, UpConfig
 
     summaries = []
     for r in range(runs):
@@ -112,7 +112,7 @@ def socket_runs(sc, scenario_arg: str, overrides, scheme: str, runs: int, seed: 
 
 
 def release_errors_s(run_dir: Path) -> list[float]:
-    from ..launcher import read_jsonl
+    from ..records import read_jsonl
 
     return [r["release_error_us"] * 1e-6 for r in read_jsonl(run_dir / "trace.jsonl")
             if r.get("release_error_us") is not None]
@@ -120,8 +120,8 @@ def release_errors_s(run_dir: Path) -> list[float]:
 
 def simulate(sc, scheme_name: str, runs: int, seed: int, delays_s=None) -> np.ndarray:
     """MSEs of ``runs`` simulator episodes; with ``delays_s``, every decoded arrival later by one of them."""
-    from ..channel import A2GChannel
-    from ..simulator import run_scheme
+    from ..model.channel import A2GChannel
+    from ..sim.simulator import run_scheme
 
     channel = None
     if delays_s is not None:
@@ -131,7 +131,7 @@ def simulate(sc, scheme_name: str, runs: int, seed: int, delays_s=None) -> np.nd
 
 
 def compare(sc, scheme: str, socket_mse, delays_s, sim_runs: int, seed: int) -> dict:
-    from ..metrics import ci95
+    from ..model.metrics import ci95
 
     sim = simulate(sc, scheme, sim_runs, seed)
     late = simulate(sc, scheme, sim_runs, seed, delays_s)
@@ -154,7 +154,7 @@ def compare(sc, scheme: str, socket_mse, delays_s, sim_runs: int, seed: int) -> 
 
 def paired(sc, scheme: str, summaries: list[dict]) -> dict:
     """Each socket run against its twin episode (same channel draws): how far the sockets move the MSE."""
-    from ..launcher import read_jsonl
+    from ..records import read_jsonl
 
     diffs, same = [], 0
     for s in summaries:
@@ -184,7 +184,7 @@ def fidelity(sc, scenario_arg: str, overrides, schemes, runs: int, sim_runs: int
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..commands.simulate import parse_schemes
+    from ..cli.commands.simulate import parse_schemes
 
     sc = scenario_from_args(args)
     schemes = parse_schemes(args.scheme, sc.schemes)

@@ -6,7 +6,7 @@ Every target runs as its own process (``python -m gsrc_mav ...``) on free loopba
 the fuzzer sends a marker a live process must answer (a COMMAND_ACK, or a forwarded HEARTBEAT) and waits for it:
 that shows the process alive and answering throughout, bounds what is in flight (so the kernel drops nothing),
 and times the answer. At the end the process is sent SIGTERM and its summary is compared with what
-:func:`gsrc_mav.fuzz.expected` (a fresh pymavlink parser per datagram) says it should have counted.
+:func:`gsrc_mav.mavlink.fuzz.expected` (a fresh pymavlink parser per datagram) says it should have counted.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fuzz import Corpus, expected
-from ..mavlink_frames import cc_message, mavlink2 as m
+from ..mavlink.fuzz import Corpus, expected
+from ..mavlink.frames import cc_message, mavlink2 as m
 from .harness import Gcs, bound_port, free_port, processes, read_json, read_jsonl, start_proxy, start_vehicle, \
     udp_socket
 
@@ -277,8 +277,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..cli import CliError
-    from ..commands.common import print_json
+    from ..cli.main import CliError
+    from ..cli.commands.common import print_json
 
     targets = [t.strip() for t in args.target.split(",") if t.strip()]
     for t in targets:

@@ -14,7 +14,8 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from gsrc_mav.mavlink_frames import mavlink2 as m
+from gsrc_mav.mavlink.frames import mavlink2 as m
+from gsrc_mav.records import read_json, read_jsonl  # noqa: F401  (re-exported for the benchmarks)
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
@@ -129,20 +130,6 @@ def start_proxy(out: Path, gcs: str, vehicle: str, *extra: str, name: str = "pro
 def bound_port(proxy: Proc) -> int:
     """The GCS-side port a proxy started with ``--gcs udpin:127.0.0.1:0`` bound."""
     return int(proxy.ready_line.split("(bound 127.0.0.1:")[1].split(")")[0])
-
-
-def read_json(path: Path) -> dict:
-    return json.loads(Path(path).read_text())
-
-
-def read_jsonl(path: Path) -> list[dict]:
-    out = []
-    for line in Path(path).read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            pass   # a torn last line of a killed process
-    return out
 
 
 class Gcs:

@@ -1,6 +1,6 @@
 """The proxy's release error and highest sustained rate with the channel, beside a plain forwarder's.
 
-Both are measured in the same run, against a plain asyncio UDP forwarder (DESIGN.md §4 targets: release error p99
+Both are measured in the same run, against a plain asyncio UDP forwarder (docs/design.md §4 targets: release error p99
 <= 300 µs wall, and >= half the plain forwarder's rate with the channel applied).
 
 Every forwarder runs as its own process (``gsrc-mav proxy``, or the plain forwarder below), fed by this process and
@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..commands.common import add_scenario_args, positive_int, print_json, scenario_from_args
+from ..cli.commands.common import add_scenario_args, positive_int, print_json, scenario_from_args
 
 SUSTAINED = 0.99
 RATES = tuple(int(round(1000 * 1.5 ** k)) for k in range(13))    # 1000 .. ~130k frames/s
@@ -141,7 +141,7 @@ class _Sender:
     """C&C frames stamped with the emulated time now; one packed frame per wall millisecond (the stamp's unit)."""
 
     def __init__(self, epoch: float, time_scale: float):
-        from ..mavlink_frames import cc_message, mavlink2
+        from ..mavlink.frames import cc_message, mavlink2
 
         self.cc_message = cc_message
         self.mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)

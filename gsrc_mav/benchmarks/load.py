@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..clock import SharedClock
-from ..fuzz import Corpus
-from ..mavlink_frames import cc_message, mavlink2 as m
+from ..mavlink.clock import SharedClock
+from ..mavlink.fuzz import Corpus
+from ..mavlink.frames import cc_message, mavlink2 as m
 from .harness import Gcs, free_port, processes, read_json, read_jsonl, start_proxy, start_vehicle
 
 SYNC_COMMAND = m.MAV_CMD_DO_SET_SERVO
@@ -85,7 +85,7 @@ def peak_rss_mib(pid: int) -> float | None:
 
 def run_load(out: Path, duration: float = 5.0, cc_factor: float = 10.0, flood_rate: float = 0.0, seed: int = 0,
              overrides: tuple[str, ...] = (), max_inflight: int = 1024) -> dict:
-    from ..scenario import load_scenario
+    from ..model.scenario import load_scenario
 
     sc = load_scenario("paper", list(overrides))
     sets = [x for o in overrides for x in ("--set", o)]
@@ -186,9 +186,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..cli import CliError
-    from ..commands.common import print_json
-    from ..scenario import load_scenario
+    from ..cli.main import CliError
+    from ..cli.commands.common import print_json
+    from ..model.scenario import load_scenario
 
     if not 0 < args.duration <= 600 or not args.cc_factor > 0 or args.flood_rate < 0 or args.max_inflight < 1:
         raise CliError("--duration in (0, 600], --cc-factor > 0, --flood-rate >= 0, --max-inflight >= 1")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from ..commands.common import add_scenario_args, positive_int, print_json, scenario_from_args
+from ..cli.commands.common import add_scenario_args, positive_int, print_json, scenario_from_args
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -20,8 +20,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..commands.simulate import parse_schemes
-    from ..simulator import run_scheme
+    from ..cli.commands.simulate import parse_schemes
+    from ..sim.simulator import run_scheme
 
     sc = scenario_from_args(args)
     rates = {}

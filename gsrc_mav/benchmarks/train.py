@@ -2,8 +2,8 @@
 
 The case: a perfect channel (every command arrives after ~1e-15 s) and the constant-velocity ``line`` target with
 V^X = {0, 3000}, V^Y = {0, 2000}, so A = (3000, 2000, 0) is optimal in every state and a learned policy reaches
-MSE 0. Our DQN (gsrc_mav.dqn) and, where it is installed (``pip install -e .[bench]``), Stable-Baselines3's DQN
-train on the same :class:`~gsrc_mav.env.WaypointEnv` with the same hyper-parameters and seeds, one after the other
+MSE 0. Our DQN (gsrc_mav.rl.dqn) and, where it is installed (``pip install -e .[bench]``), Stable-Baselines3's DQN
+train on the same :class:`~gsrc_mav.rl.env.WaypointEnv` with the same hyper-parameters and seeds, one after the other
 in this process; the greedy policy is scored every ``--eval-every`` episodes once learning has started (an
 untrained network picks some constant action, right by chance one time in four here), and that scoring is not
 counted in the training time. SB3 differs where its DQN is fixed: Huber loss instead of the squared TD error of Eq. 12, and
@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from ..commands.common import nonneg_float, positive_int, print_json
+from ..cli.commands.common import nonneg_float, positive_int, print_json
 
 # Always decodes after ~1e-15 s: mean SNR ~ 1e29 against gamma_th, B = 1e15 Hz (as tests/conftest.py's PERFECT).
 PERFECT_CHANNEL = ["channel.power_dbm=100", "channel.noise_dbm=-200", "channel.bandwidth_hz=1e15"]
@@ -41,7 +41,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 def config(episodes: int):
-    from ..dqn import DqnConfig
+    from ..rl.dqn import DqnConfig
 
     # Sizes for a case learned in seconds (ours): one small layer, a short exploration phase.
     return DqnConfig(episodes=episodes, hidden=(32,), learning_starts=200, exploration_fraction=0.2,
@@ -50,7 +50,7 @@ def config(episodes: int):
 
 def env_steps_per_s(sc, episodes: int) -> float:
     """Scalar env, uniformly random actions: the simulator's cost per TTI as the DQN sees it."""
-    from ..env import WaypointEnv
+    from ..rl.env import WaypointEnv
 
     env = WaypointEnv(sc, "deeppro")
     rng = np.random.default_rng(0)
@@ -68,7 +68,7 @@ def env_steps_per_s(sc, episodes: int) -> float:
 
 def greedy_mse(sc, act, observation: str = "paper") -> float:
     """One greedy episode (the perfect channel makes it deterministic) with ``act(obs) -> action``."""
-    from ..env import WaypointEnv
+    from ..rl.env import WaypointEnv
 
     env = WaypointEnv(sc, "deeppro", observation)
     obs, _ = env.reset(seed=0)
@@ -92,7 +92,7 @@ class Clock:
 def run_ours(sc, cfg, seed: int, target: float, every: int) -> dict:
     import torch
 
-    from ..dqn import train
+    from ..rl.dqn import train
 
     clock = Clock()
     reached: dict = {}
@@ -128,7 +128,7 @@ def run_sb3(sc, cfg, seed: int, target: float, every: int) -> dict:
     from stable_baselines3 import DQN
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from ..env import WaypointEnv
+    from ..rl.env import WaypointEnv
 
     torch.set_num_threads(1)
     env = gym.wrappers.TransformReward(WaypointEnv(sc, "deeppro", cfg.observation, cfg.trajectories),
@@ -177,7 +177,7 @@ def summarise(runs: list[dict], throughput: dict) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..scenario import load_scenario
+    from ..model.scenario import load_scenario
 
     paper, case = load_scenario("paper"), load_scenario("paper", CASE)
     cfg = config(args.episodes)

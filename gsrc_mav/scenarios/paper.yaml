@@ -1,5 +1,5 @@
 # The built-in scenario of Wu et al., IEEE TWC 2024, Section V. Values the paper omits are marked "ours"
-# (DESIGN.md §3); every one is a field you can change with --set or in a copy of this file.
+# (docs/design.md §3); every one is a field you can change with --set or in a copy of this file.
 name: paper
 timing:
   tti: 0.001          # T = 1 ms
@@ -21,7 +21,7 @@ link:
   t_rep: 5.0e-5       # T_rep = 50 us
 queue:
   q_max: 10           # Q_max
-  budget: true        # ours: each command runs for at most T (DESIGN.md §3)
+  budget: true        # ours: each command runs for at most T (docs/design.md §3)
 actions:
   vx: [-5000, -4000, -3000, -2000, -1000, 0, 1000, 2000, 3000, 4000, 5000]
   vy: [-5000, -4000, -3000, -2000, -1000, 0, 1000, 2000, 3000, 4000, 5000]

@@ -1,0 +1,87 @@
+"""``gsrc-mav bs``: the ground station streaming the scheme's C&C to a vehicle (through the link proxy)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .common import (add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args,
+                     signal_exit_code)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bs", help="the ground station: arm, GUIDED, then one C&C per TTI",
+                       description="Wait for the vehicle's HEARTBEAT, set GUIDED and arm (COMMAND_LONG, waiting for "
+                                   "COMMAND_ACK), then send m_i as SET_POSITION_TARGET_LOCAL_NED at every TTI start "
+                                   "on the shared clock; stop after N_TTI.")
+    add_scenario_args(p)
+    p.add_argument("--scheme", default="tucf", help="scheme whose generator runs here (default: tucf)")
+    p.add_argument("--connect", default="udpout:127.0.0.1:14550", metavar="udpout:HOST:PORT",
+                   help="the link proxy's GCS side (or the vehicle itself for an ideal link)")
+    p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
+                   help="shared clock epoch, t = 0 (default: one second after the handshake)")
+    p.add_argument("--seed", type=int, default=0, help="accepted for symmetry with the other processes; "
+                   "the built-in generators are deterministic")
+    p.add_argument("--out", default=None, metavar="DIR", help="write bs.jsonl (one line per command) and bs.json")
+    p.add_argument("--checkpoint", default=None, metavar="FILE", help="DQN weights for a dqn-generator scheme")
+    p.add_argument("--handshake-timeout", type=nonneg_float, default=15.0, metavar="S",
+                   help="wall seconds to wait for HEARTBEAT and the ACKs (default 15)")
+    p.add_argument("--uplink-wait", type=nonneg_float, default=0.002, metavar="S",
+                   help="wall seconds past t_{i-1} to wait for the report of p_{i-1} (default 0.002)")
+    p.add_argument("--rearm", action="store_true",
+                   help="if the vehicle is seen disarmed or out of GUIDED/OFFBOARD mid-stream (a reboot), send the "
+                        "set-mode and arm commands again (at most every 0.5 s; counted in bs.json as rearms)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="sign every frame with this MAVLink 2 key (32 raw bytes, 64 hex digits or a passphrase), "
+                        "for a vehicle run with --signing-key; never logged or written")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ...station import BsConfig, GroundStation
+    from ..main import CliError
+    from ...mavlink.endpoint import EndpointError
+
+    sc = scenario_from_args(args)
+    scheme = sc.scheme(args.scheme)
+    if args.out:
+        try:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise CliError(f"--out: cannot create {args.out}: {e.strerror}") from None
+    from ...mavlink.signing import Signing, SigningKeyError, load_key
+
+    try:
+        signing = Signing(load_key(args.signing_key), require=False) if args.signing_key else None
+    except SigningKeyError as e:
+        raise CliError(f"--signing-key: {e}") from None
+    cfg = BsConfig(connect=args.connect, epoch=args.epoch, out=args.out, handshake_timeout=args.handshake_timeout,
+                   uplink_wait=args.uplink_wait, rearm=args.rearm)
+    kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+    try:
+        bs = GroundStation(sc, scheme, cfg, kwargs)
+    except EndpointError as e:
+        raise CliError(f"--connect: {e}") from None
+    except ValueError as e:
+        raise CliError(str(e)) from None
+    if signing is not None:
+        signing.attach(bs.endpoint)     # the GCS signs what it sends and reads telemetry signed or not
+
+    def stop(name):
+        bs.stopped_by = bs.stopped_by or name
+        bs.stop_requested = True
+
+    on_stop_signals(stop)
+    summary = bs.run()
+    if summary["partial"]:
+        print(f"gsrc-mav bs: stopped by {summary['stopped_by']} after {summary['commands_sent']} commands",
+              file=sys.stderr)
+        return signal_exit_code(summary["stopped_by"])
+    if summary["error"]:
+        print(f"gsrc-mav bs: error: {summary['error']}", file=sys.stderr)
+        return 1
+    print(f"gsrc-mav bs: sent {summary['commands_sent']} commands, handshake {summary['handshake_s']:.2f} s, "
+          f"send late p50 {summary['send_late_us_p50']:.0f} us p99 {summary['send_late_us_p99']:.0f} us wall",
+          file=sys.stderr)
+    return 0 if summary["complete"] else 1

@@ -1,0 +1,115 @@
+"""``gsrc-mav proxy``: the link emulator between a GCS side and a vehicle side (docs/design.md §4)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .common import (add_scenario_args, epoch_float, nonneg_float, positive_float, scenario_from_args, seed_int,
+                     signal_exit_code)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("proxy", help="the link emulator: C&C frames through the A2G channel and Alg. 3",
+                       description="Forward MAVLink between a GCS side and a vehicle side; C&C frames go through "
+                                   "the proactive repetition scheme and the A2G channel and are released at their "
+                                   "emulated arrival time, unchanged. Everything else passes at once.")
+    add_scenario_args(p)
+    p.add_argument("--scheme", required=True, help="scheme whose link (k_max) applies, e.g. tucf, gsrc")
+    p.add_argument("--gcs", default="udpin:127.0.0.1:14550", metavar="CONN",
+                   help="GCS side, a pymavlink connection string (default udpin:127.0.0.1:14550)")
+    p.add_argument("--vehicle", default="udpout:127.0.0.1:14560", metavar="CONN",
+                   help="vehicle side, a pymavlink connection string (default udpout:127.0.0.1:14560)")
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of the channel draws")
+    p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
+                   help="shared clock epoch (default: from the first C&C, wall_now - time_boot_ms/1000)")
+    p.add_argument("--trace", metavar="FILE.jsonl", help="per-command link trace")
+    p.add_argument("--summary", metavar="FILE.json", help="summary written at exit")
+    p.add_argument("--tlog-dir", metavar="DIR", help="write proxy-gcs.tlog and proxy-vehicle.tlog here")
+    p.add_argument("--cc-types", default="SET_POSITION_TARGET_LOCAL_NED,SET_POSITION_TARGET_GLOBAL_INT",
+                   help="comma list of message names that go through the emulated link")
+    p.add_argument("--radio-status-hz", type=nonneg_float, default=1.0, help="RADIO_STATUS rate (0: off)")
+    p.add_argument("--max-inflight", type=int, default=1024,
+                   help="C&C frames in the link at once; more are dropped and counted (default 1024)")
+    p.add_argument("--spin-us", type=nonneg_float, default=300.0,
+                   help="stop sleeping this many wall µs before a release and poll (default 300)")
+    p.add_argument("--duration", type=positive_float, default=None, help="stop cleanly after this many wall s")
+    p.add_argument("--stop-after", type=int, default=None, metavar="N",
+                   help="stop cleanly once N C&C frames are delivered or lost, after --linger s more")
+    p.add_argument("--linger", type=nonneg_float, default=0.5, help="see --stop-after (default 0.5 s)")
+    p.add_argument("--egress-queue", choices=("vaqom", "latest"), default=None,
+                   help="run this receiver queue at the vehicle-side egress, for an autopilot without one: it gets "
+                        "the head command's velocity as fresh setpoints at every re-rank and --egress-refresh-hz")
+    p.add_argument("--egress-refresh-hz", type=positive_float, default=4.0,
+                   help="with --egress-queue: resend the head's velocity this often, wall Hz (default 4)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="with --egress-queue: sign the egress queue's own setpoints with this MAVLink 2 key (frames "
+                        "from the GCS are forwarded unchanged, signed or not). Never logged or written.")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout at exit")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..main import CliError
+    from .common import print_json
+
+    sc = scenario_from_args(args)
+    sc.scheme(args.scheme)          # a ScenarioError naming the scheme if unknown
+    from ...model.trajectories import build_trajectory
+
+    build_trajectory(sc)            # the waypoint file too: a scenario is valid for every process or for none
+    from emulator import frames
+    from emulator.endpoints import EndpointError
+    from emulator.proxy import ProxyConfig, run_proxy
+
+    cc_types = tuple(t.strip().upper() for t in args.cc_types.split(",") if t.strip())
+    if not cc_types:
+        raise CliError("--cc-types: give at least one message name")
+    for name in cc_types:
+        try:
+            msgid = frames.msgid_of(name)
+        except ValueError as e:
+            raise CliError(f"--cc-types: {e}") from None
+        if not any(f == "time_boot_ms" for f in frames.dialect.mavlink_map[msgid].fieldnames):
+            raise CliError(f"--cc-types: {name} has no time_boot_ms field to carry the generation time")
+    if args.max_inflight < 1:
+        raise CliError("--max-inflight: expected a positive integer")
+    if args.stop_after is not None and args.stop_after < 1:
+        raise CliError("--stop-after: expected a positive integer")
+    if args.epoch is not None and not (args.epoch > 0 and args.epoch < 1e11):
+        raise CliError("--epoch: expected Unix seconds")
+    key = None
+    if args.signing_key is not None:
+        if args.egress_queue is None:
+            raise CliError("--signing-key: the proxy signs only its egress queue's setpoints; give --egress-queue "
+                           "(signed GCS frames cross the proxy unchanged without a key)")
+        from ...mavlink.signing import SigningKeyError, load_key
+
+        try:
+            key = load_key(args.signing_key)
+        except SigningKeyError as e:
+            raise CliError(f"--signing-key: {e}") from None
+    cfg = ProxyConfig(scenario=sc, scheme=args.scheme, gcs=args.gcs, vehicle=args.vehicle, seed=args.seed,
+                      epoch=args.epoch, trace=args.trace, summary=args.summary, tlog_dir=args.tlog_dir,
+                      cc_types=cc_types, radio_status_hz=args.radio_status_hz, max_inflight=args.max_inflight,
+                      spin=args.spin_us * 1e-6, duration=args.duration, stop_after=args.stop_after,
+                      linger=args.linger, egress_queue=args.egress_queue,
+                      egress_refresh_hz=args.egress_refresh_hz, signing_key=key)
+
+    def ready(proxy):
+        def where(ep):
+            addr = ep.local_address
+            return f"{ep.device}" + (f" (bound {addr[0]}:{addr[1]})" if addr and ep.server else "")
+
+        print(f"gsrc-mav proxy: ready gcs={where(proxy.gcs)} vehicle={where(proxy.vehicle)} "
+              f"scheme={args.scheme} k_max={proxy.k_max} t_rep={proxy.t_rep:g} "
+              f"time_scale={sc.emulation.time_scale:g}"
+              + (f" egress_queue={args.egress_queue}" if args.egress_queue else ""), file=sys.stderr, flush=True)
+
+    try:
+        summary = run_proxy(cfg, ready=ready)
+    except EndpointError as e:
+        raise CliError(str(e)) from None
+    if args.json:
+        print_json(summary)
+    return signal_exit_code(summary["stopped_by"]) if summary["partial"] else 0

@@ -1,0 +1,94 @@
+"""``gsrc-mav simulate``: Monte Carlo of named schemes in the discrete-event simulator (docs/design.md §5)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .common import add_scenario_args, positive_int, print_json, scenario_from_args, seed_int, stderr_console
+
+
+def register(sub) -> None:
+    p = sub.add_parser("simulate", help="Monte Carlo of schemes in the simulator",
+                       description="Run N episodes of each scheme and report MSE (Eq. 9) mean +- 95% CI.")
+    add_scenario_args(p)
+    p.add_argument("--scheme", default="tucf,vaqom", help="comma list of scheme names, or 'all' "
+                   "(built in: tucf, vaqom, deeppro, gsrc, feedback; more in the scenario's schemes:)")
+    p.add_argument("--runs", type=positive_int, default=1000, help="episodes per scheme (paper: 1000)")
+    p.add_argument("--seed", type=seed_int, default=0, help="master seed; run r uses SeedSequence(seed).spawn()[r]")
+    p.add_argument("--checkpoint", action="append", default=[], metavar="[SCHEME=]FILE",
+                   help="DQN weights for dqn-generator schemes (default: the shipped checkpoint)")
+    p.add_argument("--allow-scenario-mismatch", action="store_true",
+                   help="use a DQN checkpoint trained on another scenario (same action space) anyway")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of a table")
+    p.set_defaults(run=run)
+
+
+def parse_schemes(text: str, known) -> list[str]:
+    from ..main import CliError
+
+    names = list(known) if text.strip() == "all" else [s.strip() for s in text.split(",") if s.strip()]
+    if not names:
+        raise CliError("--scheme: give at least one scheme")
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise CliError(f"--scheme: unknown scheme {unknown[0]!r}; known: {', '.join(known)}")
+    return list(dict.fromkeys(names))
+
+
+def parse_checkpoints(items: list[str], schemes: list[str]) -> dict[str, str]:
+    """``FILE`` applies to every dqn scheme, ``SCHEME=FILE`` to one."""
+    out: dict[str, str] = {}
+    for item in items:
+        if "=" in item and item.split("=", 1)[0] in schemes:
+            name, path = item.split("=", 1)
+            out[name] = path
+        else:
+            out.update({s: item for s in schemes if s not in out})
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from ...sim.simulator import run_scheme
+
+    sc = scenario_from_args(args)
+    names = parse_schemes(args.scheme, sc.schemes)
+    checkpoints = parse_checkpoints(args.checkpoint, names)
+    results = {}
+    show_progress = not args.json and sys.stderr.isatty()
+    console = stderr_console()
+    from rich.progress import Progress
+
+    with Progress(console=console, transient=True, disable=not show_progress) as progress:
+        for name in names:
+            task = progress.add_task(name, total=args.runs)
+            kwargs = {"checkpoint": checkpoints[name]} if name in checkpoints else {}
+            if args.allow_scenario_mismatch and sc.schemes[name].generator == "dqn":
+                kwargs["allow_scenario_mismatch"] = True
+            eps = run_scheme(sc, name, args.runs, args.seed, generator_kwargs=kwargs,
+                             progress=lambda n, task=task: progress.update(task, completed=n))
+            from ...model.metrics import summarise
+
+            results[name] = summarise(eps).as_dict()
+    if args.json:
+        print_json({"scenario": sc.to_dict(), "results": results})
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    from rich import box
+
+    table = Table(title=f"{sc.name}: {args.runs} runs/scheme, seed {args.seed}", box=box.SIMPLE_HEAD, pad_edge=False)
+    # AoI statistics are in --json; the table keeps to 80 columns.
+    for col in ("scheme", "gen·K·queue", "MSE m²", "±95%", "vs tucf", "tx/cmd", "loss"):
+        table.add_column(col, justify="left" if col.startswith(("scheme", "gen")) else "right",
+                         min_width=16 if col.startswith("gen") else None)
+    base = results.get("tucf", {}).get("mse_mean")
+    for name, r in results.items():
+        s = sc.schemes[name]
+        k = sc.k_max_of(s)
+        rel = f"{100 * (r['mse_mean'] / base - 1):+.1f}%" if base else "-"
+        table.add_row(name, f"{s.generator}·{k}·{s.queue}", f"{r['mse_mean']:.2f}", f"{r['mse_ci95']:.2f}", rel,
+                      f"{r['avg_transmissions']:.2f}", f"{r['loss_rate']:.3f}")
+    Console().print(table)
+    return 0

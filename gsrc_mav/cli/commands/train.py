@@ -1,0 +1,130 @@
+"""``gsrc-mav train``: train DeepPro's DQN (Alg. 2) for a dqn scheme and write a checkpoint."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shlex
+import sys
+import typing
+
+from .common import add_scenario_args, positive_int, print_json, scenario_from_args, seed_int, stderr_console
+
+
+def _hp_fields():
+    from ...rl.dqn import DqnConfig
+
+    hints = typing.get_type_hints(DqnConfig)
+    return [(f, hints[f.name]) for f in dataclasses.fields(DqnConfig) if f.name != "episodes"]
+
+
+def _widths(text: str) -> tuple[int, ...]:
+    try:
+        widths = tuple(int(w) for w in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated layer widths, got {text!r}") from None
+    if not widths or min(widths) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive layer widths, got {text!r}")
+    return widths
+
+
+def register(sub) -> None:
+    from ...rl.dqn import DqnConfig
+
+    p = sub.add_parser("train", help="train the DQN of a dqn scheme (deeppro, gsrc)",
+                       description="Alg. 2: train DeepPro's DQN on the link and queue of a scheme and write a "
+                                   "checkpoint FILE (weights-only state dict) with FILE.json beside it "
+                                   "(hyper-parameters, scenario digest, the command, training time, MSE).")
+    add_scenario_args(p)
+    p.add_argument("--scheme", default="deeppro", help="a scheme whose generator is dqn (deeppro, gsrc, or one "
+                                                       "from the scenario's schemes:)")
+    p.add_argument("--episodes", type=positive_int, default=DqnConfig().episodes,
+                   help=f"N^I, training episodes (default {DqnConfig().episodes})")
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of training (network, exploration, channel)")
+    p.add_argument("--out", required=True, metavar="FILE", help="checkpoint path, e.g. runs/deeppro-line.pt")
+    p.add_argument("--eval-runs", type=int, default=200, metavar="N",
+                   help="greedy evaluation episodes after training, recorded in the JSON (0: none)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    g = p.add_argument_group("DQN hyper-parameters (DqnConfig)")
+    for f, tp in _hp_fields():
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default
+        if f.name == "hidden":
+            g.add_argument(flag, type=_widths, default=None, metavar="W1,W2",
+                           help=f"{f.metadata['help']} (default {','.join(map(str, default))})")
+        else:
+            g.add_argument(flag, type=tp if tp in (int, float) else str, default=None,
+                           help=f"{f.metadata['help']} (default {default})")
+    p.set_defaults(run=run)
+
+
+def config_from_args(args: argparse.Namespace):
+    from ...rl.dqn import DqnConfig
+
+    kw = {f.name: getattr(args, f.name) for f, _ in _hp_fields() if getattr(args, f.name) is not None}
+    return DqnConfig(episodes=args.episodes, **kw)
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The canonical command that reproduces this training (recorded in the checkpoint's JSON)."""
+    parts = ["gsrc-mav", "train", "--scenario", args.scenario, "--scheme", args.scheme,
+             "--episodes", str(args.episodes), "--seed", str(args.seed)]
+    for o in args.overrides:
+        parts += ["--set", o]
+    for f, _ in _hp_fields():
+        v = getattr(args, f.name)
+        if v is not None:
+            parts += ["--" + f.name.replace("_", "-"), ",".join(map(str, v)) if isinstance(v, tuple) else str(v)]
+    parts += ["--out", args.out]
+    return shlex.join(parts)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..main import CliError
+    from ...rl.dqn import save_checkpoint, train
+    from ...model.metrics import summarise
+    from ...sim.simulator import run_scheme
+
+    sc = scenario_from_args(args)
+    scheme = sc.scheme(args.scheme)
+    if scheme.generator != "dqn":
+        raise CliError(f"--scheme {args.scheme} uses the {scheme.generator!r} generator; train needs a dqn scheme "
+                       f"(deeppro, gsrc)")
+    if args.eval_runs < 0:
+        raise CliError("--eval-runs must be >= 0")
+    cfg = config_from_args(args)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    console = stderr_console()
+    columns = [TextColumn(f"train {args.scheme}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("MSE {task.fields[mse]:>10.1f} m^2  eps {task.fields[eps]:.3f}"), TimeRemainingColumn()]
+    with Progress(*columns, console=console, disable=args.json or not sys.stderr.isatty()) as progress:
+        task = progress.add_task("train", total=cfg.episodes, mse=float("nan"), eps=cfg.epsilon_start)
+        result = train(sc, scheme, cfg, args.seed,
+                       on_episode=lambda log: progress.update(task, completed=log.episode, mse=log.mse,
+                                                              eps=log.epsilon))
+    path, jpath = save_checkpoint(args.out, result, sc, args.scheme, args.seed, command_line(args))
+    summary = {"checkpoint": str(path), "json": str(jpath), "training_seconds": round(result.seconds, 2),
+               "final_training_mse": None}
+    import json
+
+    meta = json.loads(jpath.read_text())
+    summary["final_training_mse"] = meta["final_training_mse"]
+    if args.eval_runs:
+        # Greedy policy, fresh channel seeds (not those of training), exactly as simulate runs it.
+        eps = run_scheme(sc, args.scheme, args.eval_runs, 10_000 + args.seed,
+                         generator_kwargs={"checkpoint": str(path)})
+        s = summarise(eps)
+        meta["eval"] = {"runs": s.runs, "seed": 10_000 + args.seed, "mse_mean": s.mse_mean, "mse_ci95": s.mse_ci95}
+        jpath.write_text(json.dumps(meta, indent=1) + "\n")
+        summary["eval_mse_mean"], summary["eval_mse_ci95"] = s.mse_mean, s.mse_ci95
+    if args.json:
+        print_json(summary)
+    else:
+        ev = (f", greedy MSE {summary['eval_mse_mean']:.2f} ± {summary['eval_mse_ci95']:.2f} m^2 over "
+              f"{args.eval_runs} runs" if args.eval_runs else "")
+        from rich.console import Console
+
+        Console().print(f"wrote {path} and {jpath}: {cfg.episodes} episodes in {result.seconds:.1f} s, "
+                      f"last-20 training MSE {summary['final_training_mse']:.2f} m^2{ev}")
+    return 0

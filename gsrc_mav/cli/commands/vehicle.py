@@ -1,0 +1,101 @@
+"""``gsrc-mav vehicle``: the MAVLink vehicle stub (sysid 1, compid 1) running the scheme's receiver queue."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .common import (add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args,
+                     signal_exit_code)
+
+
+def home_triple(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        lat, lon, alt = (float(x) for x in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON,ALT (degrees, degrees, m AMSL), got {text!r}") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and -1000 <= alt <= 10000):
+        raise argparse.ArgumentTypeError(f"expected -90<=LAT<=90, -180<=LON<=180, -1000<=ALT<=10000, got {text!r}")
+    return lat, lon, alt
+
+
+def register(sub) -> None:
+    p = sub.add_parser("vehicle", help="the MAVLink vehicle stub (receiver queue + kinematics)",
+                       description="A MAVLink vehicle (sysid 1, compid 1): HEARTBEAT, SYS_STATUS, LOCAL_POSITION_NED, "
+                                   "COMMAND_ACK; executes velocity setpoints through the scheme's receiver queue on "
+                                   "the shared clock.")
+    add_scenario_args(p)
+    p.add_argument("--scheme", default="tucf", help="scheme whose receiver queue runs here (default: tucf)")
+    p.add_argument("--listen", default="udpin:127.0.0.1:14560", metavar="udpin:HOST:PORT",
+                   help="where the vehicle listens; it replies to whichever peer sent to it last")
+    p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
+                   help="shared clock epoch (default: from the first C&C, assuming it arrived without delay)")
+    p.add_argument("--out", default=None, metavar="DIR", help="write track.jsonl and vehicle.json here")
+    p.add_argument("--track", default=None, metavar="FILE", help="the track file (default: DIR/track.jsonl)")
+    p.add_argument("--failsafe-timeout", type=nonneg_float, default=3.0, metavar="S",
+                   help="hold position after S wall seconds without a setpoint (ArduPilot GUID_TIMEOUT; 0 = off)")
+    p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
+                   help="mode numbering and HEARTBEAT.autopilot to pose as")
+    p.add_argument("--position-hz", type=nonneg_float, default=4.0,
+                   help="steady LOCAL_POSITION_NED rate in wall Hz, besides every TTI end (default 4)")
+    p.add_argument("--home", type=home_triple, default=None, metavar="LAT,LON,ALT",
+                   help="geodetic position of the paper frame's origin (the BS) for GLOBAL_POSITION_INT and "
+                        "HOME_POSITION (default: PX4 SITL's 47.397742,8.545594,488)")
+    p.add_argument("--queue", choices=("latest", "vaqom", "hold"), default=None,
+                   help="override the scheme's receiver queue; 'hold' is a plain autopilot's: the newest setpoint "
+                        "holds until replaced (use it behind 'gsrc-mav proxy --egress-queue')")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="require MAVLink 2 signed commands with this key (32 raw bytes, 64 hex digits or a "
+                        "passphrase as for MAVProxy's 'signing key'); unsigned or wrongly signed ones are "
+                        "rejected and counted. The key is never logged or written.")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..main import CliError
+    from ...mavlink.endpoint import EndpointError
+    from vehicle_sim.runtime import Vehicle, VehicleConfig
+
+    import dataclasses
+
+    from ...mavlink.signing import SigningKeyError, load_key
+    from vehicle_sim.telemetry import Home
+
+    sc = scenario_from_args(args)
+    scheme = sc.scheme(args.scheme)
+    if args.queue is not None:
+        scheme = dataclasses.replace(scheme, queue=args.queue)
+    try:
+        key = load_key(args.signing_key) if args.signing_key else None
+    except SigningKeyError as e:
+        raise CliError(f"--signing-key: {e}") from None
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise CliError(f"--out: cannot create {out}: {e.strerror}") from None
+    track = args.track or (str(out / "track.jsonl") if out else None)
+    cfg = VehicleConfig(listen=args.listen, epoch=args.epoch, track=track,
+                        summary=str(out / "vehicle.json") if out else None,
+                        failsafe_timeout=args.failsafe_timeout or None, autopilot=args.autopilot,
+                        position_hz=args.position_hz, home=Home(*args.home) if args.home else Home(),
+                        signing_key=key)
+    try:
+        vehicle = Vehicle(sc, scheme, cfg)
+    except EndpointError as e:
+        raise CliError(f"--listen: {e}") from None
+    except OSError as e:
+        raise CliError(f"--track: cannot write {track}: {e.strerror}") from None
+
+    def stop(name):
+        vehicle.stopped_by = vehicle.stopped_by or name
+        vehicle.stop_requested = True
+
+    on_stop_signals(stop)
+    print(f"gsrc-mav vehicle: {args.autopilot} stub sysid 1 on {args.listen}, scheme {args.scheme} "
+          f"({scheme.queue} queue){', signed commands only' if key else ''}", file=sys.stderr, flush=True)
+    vehicle.run()
+    return signal_exit_code(vehicle.stopped_by)

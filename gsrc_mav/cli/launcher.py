@@ -1,0 +1,350 @@
+"""``gsrc-mav up``: one emulated run over real sockets -- vehicle, proxy and BS as three processes on loopback.
+
+The launcher picks free loopback ports and one shared epoch (``lead`` wall seconds ahead, so all three are up by
+t = 0), starts the children with ``sys.executable -m gsrc_mav ...``, watches them, stops them at the end (or on a
+signal, or when one dies), and leaves the run directory of docs/design.md §5:
+
+    scenario.yaml     the resolved scenario        trace.jsonl    the proxy's per-command link trace
+    track.jsonl       the vehicle's track          summary.json   what ``--json`` prints
+    proxy-gcs.tlog, proxy-vehicle.tlog             pymavlink telemetry logs (mavlogdump.py reads them)
+    bs.jsonl, bs.json, proxy.json, vehicle.json    each child's own record; bs.log, proxy.log, vehicle.log its stderr
+
+The MSE is Eq. 9 on the vehicle's track against the scenario's target, from :func:`gsrc_mav.model.metrics.squared_errors`,
+which the simulator's score averages too (a partial run is scored over the sample points its track reaches). Nothing here prints: a caller passes ``on_tick`` to watch (the dashboard).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..records import read_json, read_jsonl, write_json_atomic
+from ..model.metrics import sample_times, squared_errors
+from ..model.scenario import Scenario
+from ..model.trajectories import build_trajectory
+
+RUN_FILES = ("scenario.yaml", "trace.jsonl", "track.jsonl", "summary.json", "proxy-gcs.tlog", "proxy-vehicle.tlog",
+             "bs.jsonl", "bs.json", "proxy.json", "vehicle.json", "bs.log", "proxy.log", "vehicle.log")
+POLL = 0.05                 # wall seconds between looks at the children
+STOP_GRACE = 5.0            # wall seconds a child gets to exit after SIGTERM before it is killed
+END_MARGIN = 0.3            # wall seconds past t = N_TTI T before the vehicle is stopped (its last report goes out)
+# The proxy stops itself once N_TTI commands are delivered or lost; if one never reached it (a datagram dropped on
+# the way in), it is stopped this long after the end instead: by then every command in it has long been settled.
+PROXY_GRACE = 2.0
+
+
+class LaunchError(RuntimeError):
+    """The run could not be started (a run directory that cannot be written, no free port)."""
+
+
+@dataclass(frozen=True)
+class UpConfig:
+    scenario_arg: str = "paper"                # passed on to every child, so all three load the same scenario
+    overrides: tuple[str, ...] = ()
+    scheme: str = "tucf"
+    seed: int = 0
+    out: str | None = None                     # the run directory; None: runs/<UTC time>-<scheme>-s<seed>
+    checkpoint: str | None = None
+    lead: float = 3.0                          # wall seconds from launch to t = 0
+    failsafe_timeout: float = 3.0              # the vehicle's, wall seconds (0: off)
+    extra_timeout: float = 30.0                # wall seconds past the expected end before the run is abandoned
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log: Path
+    proc: subprocess.Popen | None = None
+    returncode: int | None = None
+    stopped: bool = False                      # we asked it to stop (its exit code then does not count as a death)
+
+    def last_line(self) -> str:
+        try:
+            lines = [ln for ln in self.log.read_text(errors="replace").splitlines() if ln.strip()]
+        except OSError:
+            return ""
+        return lines[-1].strip() if lines else ""
+
+
+@dataclass
+class RunState:
+    """What the launcher knows while a run is going; ``on_tick`` gets it every POLL."""
+
+    run_dir: Path
+    sc: Scenario
+    scheme: str
+    seed: int
+    epoch: float
+    children: dict[str, Child] = field(default_factory=dict)
+
+    def emulated_now(self) -> float:
+        return (time.time() - self.epoch) / self.sc.emulation.time_scale
+
+
+def _pdeathsig():
+    """Linux's prctl, looked up once here in the parent: the child between fork and exec only calls it."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _pdeathsig()
+
+
+def _die_with_parent() -> None:
+    """SIGTERM the child if the launcher dies without stopping it (killed -9), so no vehicle runs on."""
+    if _PRCTL is not None:
+        _PRCTL(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+
+
+def free_udp_port() -> int:
+    """A loopback UDP port that was free a moment ago (the OS picks it; the child binds it next)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def default_run_dir(scheme: str, seed: int) -> Path:
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
+    return Path("runs") / f"{stamp}-{scheme}-s{seed}"
+
+
+def child_argv(cfg: UpConfig, sc: Scenario, run_dir: Path, epoch: float, gcs_port: int,
+               vehicle_port: int) -> dict[str, list[str]]:
+    """The three command lines; every one carries the same scenario, scheme, seed and epoch."""
+    common = ["--scenario", cfg.scenario_arg]
+    for o in cfg.overrides:
+        common += ["--set", o]
+    common += ["--scheme", cfg.scheme, "--epoch", repr(epoch)]
+    py = [sys.executable, "-m", "gsrc_mav"]
+    d = str(run_dir)
+    bs = py + ["bs", *common, "--seed", str(cfg.seed), "--connect", f"udpout:127.0.0.1:{gcs_port}", "--out", d,
+               "--handshake-timeout", str(max(5.0, cfg.lead + 5.0))]
+    if cfg.checkpoint:
+        bs += ["--checkpoint", cfg.checkpoint]
+    return {
+        "vehicle": py + ["vehicle", *common, "--listen", f"udpin:127.0.0.1:{vehicle_port}", "--out", d,
+                         "--failsafe-timeout", str(cfg.failsafe_timeout)],
+        "proxy": py + ["proxy", *common, "--seed", str(cfg.seed), "--gcs", f"udpin:127.0.0.1:{gcs_port}",
+                       "--vehicle", f"udpout:127.0.0.1:{vehicle_port}", "--trace", f"{d}/trace.jsonl",
+                       "--summary", f"{d}/proxy.json", "--tlog-dir", d,
+                       "--stop-after", str(sc.timing.n_tti), "--linger", "0.2"],
+        "bs": bs,
+    }
+
+
+class Launcher:
+    def __init__(self, sc: Scenario, cfg: UpConfig):
+        self.sc = sc
+        self.cfg = cfg
+        sc.scheme(cfg.scheme)                    # a ScenarioError naming the scheme, before anything starts
+        self.run_dir = Path(cfg.out) if cfg.out else default_run_dir(cfg.scheme, cfg.seed)
+        self.stop_signal: int | None = None
+        self.error: str | None = None
+        self.state: RunState | None = None
+
+    # ---- start -----------------------------------------------------------------------------------------
+    def _prepare(self) -> RunState:
+        import yaml
+
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            for name in RUN_FILES:   # a reused directory: no file of an earlier run may pass for this one's
+                (self.run_dir / name).unlink(missing_ok=True)
+            (self.run_dir / "scenario.yaml").write_text(yaml.safe_dump(self.sc.to_dict(), sort_keys=False))
+        except OSError as e:
+            raise LaunchError(f"--out: cannot write {self.run_dir}: {e.strerror}") from None
+        gcs_port = free_udp_port()
+        vehicle_port = free_udp_port()
+        while vehicle_port == gcs_port:
+            vehicle_port = free_udp_port()
+        epoch = time.time() + self.cfg.lead
+        state = RunState(self.run_dir, self.sc, self.cfg.scheme, self.cfg.seed, epoch)
+        for name, argv in child_argv(self.cfg, self.sc, self.run_dir, epoch, gcs_port, vehicle_port).items():
+            state.children[name] = Child(name, argv, self.run_dir / f"{name}.log")
+        return state
+
+    def _start(self, state: RunState) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        for child in state.children.values():   # vehicle first: it must be bound before the proxy sends to it
+            with open(child.log, "w") as log:
+                # Own session: a terminal's Ctrl-C reaches the launcher only, which stops the children in order.
+                child.proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL, stdout=log, stderr=log,
+                                              env=env, start_new_session=True, preexec_fn=_die_with_parent)
+
+    # ---- stop ------------------------------------------------------------------------------------------
+    def _poll(self, state: RunState) -> None:
+        for c in state.children.values():
+            if c.proc is not None and c.returncode is None:
+                c.returncode = c.proc.poll()
+
+    def _stop(self, child: Child, sig: int = signal.SIGTERM) -> None:
+        if child.proc is None or child.returncode is not None:
+            return
+        child.stopped = True
+        try:
+            child.proc.send_signal(sig)
+        except ProcessLookupError:
+            pass
+
+    def _reap(self, state: RunState) -> None:
+        """Wait for every child we stopped; kill one that outlives the grace period."""
+        deadline = time.time() + STOP_GRACE
+        for c in state.children.values():
+            if c.proc is None:
+                continue
+            try:
+                c.returncode = c.proc.wait(max(0.0, deadline - time.time()))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.returncode = c.proc.wait()
+
+    def request_stop(self, signum: int) -> None:
+        self.stop_signal = self.stop_signal or signum
+
+    # ---- the run ---------------------------------------------------------------------------------------
+    def run(self, on_tick: Callable[[RunState], None] | None = None) -> dict:
+        """Start, watch, stop; returns the summary (also written to summary.json)."""
+        state = self.state = self._prepare()
+        sc = self.sc
+        t_end_wall = state.epoch + sc.timing.n_tti * sc.timing.tti * sc.emulation.time_scale
+        give_up = t_end_wall + self.cfg.extra_timeout
+        kids = state.children
+        try:
+            self._start(state)
+            while True:
+                self._poll(state)
+                if on_tick is not None:
+                    on_tick(state)
+                if self.stop_signal is not None:
+                    break
+                dead = [c for c in kids.values() if c.returncode not in (None, 0) and not c.stopped]
+                if dead:
+                    c = dead[0]
+                    why = c.last_line()
+                    if "after the epoch" in why:   # the BS's own hint names its --epoch, which up sets from --lead
+                        why += " (gsrc-mav up: give a larger --lead)"
+                    self.error = f"{c.name} exited with code {c.returncode}" + (f": {why}" if why else "")
+                    break
+                if kids["vehicle"].returncode is not None and not kids["vehicle"].stopped:
+                    self.error = "vehicle exited before the end of the run"
+                    break
+                now = time.time()
+                settled = kids["proxy"].returncode is not None or now >= t_end_wall + END_MARGIN + PROXY_GRACE
+                if kids["bs"].returncode == 0 and settled and now >= t_end_wall + END_MARGIN:
+                    break   # the BS sent every command, the proxy settled each, the vehicle flew past t_N
+                if now > give_up:
+                    self.error = f"the run did not finish within {self.cfg.extra_timeout:g} s of its expected end"
+                    break
+                time.sleep(POLL)
+        finally:
+            for name in ("bs", "proxy", "vehicle"):   # upstream first, so nothing sends into a closed socket
+                self._stop(kids[name])
+            self._reap(state)
+        if on_tick is not None:
+            on_tick(state)
+        summary = self.summary(state)
+        write_json_atomic(self.run_dir / "summary.json", summary)
+        return summary
+
+    # ---- the summary -----------------------------------------------------------------------------------
+    def summary(self, state: RunState) -> dict:
+        d = state.run_dir
+        sc = self.sc
+        bs = read_json(d / "bs.json") or {}
+        proxy = read_json(d / "proxy.json") or {}
+        vehicle = read_json(d / "vehicle.json") or {}
+        trace = read_jsonl(d / "trace.jsonl")
+        score = score_track(sc, d / "track.jsonl")
+        sent = bs.get("commands_sent", 0)
+        delivered = sum(1 for r in trace if r.get("delivered"))
+        lost = sum(1 for r in trace if r.get("final") and not r.get("delivered"))
+        transmissions = sum(r.get("transmissions", 0) for r in trace)
+        released = [r["release_error_us"] for r in trace if r.get("release_error_us") is not None]
+        released_wall = [r["release_error_wall_us"] for r in trace if r.get("release_error_wall_us") is not None]
+        # The proxy's own share: a frame that reached it after its arrival time was due cannot go out on time.
+        own_wall = [1e6 * (r["wall_release"] - max(r["wall_scheduled"], r["wall_received"])) for r in trace
+                    if r.get("wall_release") is not None]
+        late_in = sum(1 for r in trace if r.get("wall_release") is not None and r["wall_received"] > r["wall_scheduled"])
+        partial = (self.stop_signal is not None or self.error is not None or not bs.get("complete", False)
+                   or score["t_covered"] + 1e-12 < sc.timing.n_tti * sc.timing.tti)
+        return {
+            "scheme": self.cfg.scheme,
+            "seed": self.cfg.seed,
+            "partial": bool(partial),
+            "error": self.error,
+            "stopped_by": signal.Signals(self.stop_signal).name if self.stop_signal else None,
+            "mse": score["mse"],
+            "mse_samples": score["mse_samples"],     # N_TTI * N_M for a whole run
+            "avg_transmissions": transmissions / len(trace) if trace else None,
+            "loss_rate": lost / (delivered + lost) if delivered + lost else None,
+            "commands_sent": sent,
+            "commands_delivered": delivered,
+            "commands_lost": lost,
+            "commands_accepted_by_vehicle": vehicle.get("setpoints_accepted"),
+            "release_error_us": _percentiles(released),
+            "release_error_wall_us": _percentiles(released_wall),
+            "release_error_proxy_wall_us": _percentiles(own_wall),
+            "commands_reaching_proxy_after_arrival_time": late_in,
+            "bs_send_late_wall_us": {"p50": bs.get("send_late_us_p50"), "p99": bs.get("send_late_us_p99")},
+            "link": {k: proxy.get(k) for k in ("cc_received", "cc_delivered", "cc_lost", "cc_pending", "repetitions",
+                                               "repetitions_beyond_first", "queue_drops", "malformed_dropped_gcs",
+                                               "malformed_dropped_vehicle", "frames_gcs_to_vehicle",
+                                               "frames_vehicle_to_gcs", "radio_status_sent", "send_errors")},
+            "vehicle": {k: vehicle.get(k) for k in ("ttis_run", "duplicates_dropped", "queue_dropped", "failsafes",
+                                                    "setpoints_rejected", "setpoints_ignored_not_offboard",
+                                                    "bad_frames", "armed", "mode")},
+            "t_covered": score["t_covered"],
+            "n_tti": sc.timing.n_tti,
+            "time_scale": sc.emulation.time_scale,
+            "epoch": state.epoch,
+            "exit_codes": {n: c.returncode for n, c in state.children.items()},
+            "run_dir": str(d),
+        }
+
+
+def _percentiles(values: list[float]) -> dict:
+    if not values:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    a = np.asarray(values, float)
+    return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max())}
+
+
+def covered_mse(times, points, target, n_m: int) -> tuple[float | None, int]:
+    """Eq. 9 over the sample points a track already reaches, and how many those are. Once the track covers the
+    episode this is Eq. 9 itself; a partial run is scored on what it flew, not on a held last position."""
+    times = np.asarray(times, float)
+    if times.size == 0:
+        return None, 0
+    covered = sample_times(target.tti, target.n_tti, n_m) <= times[-1] + 1e-12
+    if not covered.any():
+        return None, 0
+    se = squared_errors(times, np.asarray(points, float), target, n_m)
+    return float(se[covered].mean()), int(covered.sum())
+
+
+def score_track(sc: Scenario, path: Path) -> dict:
+    """Eq. 9 on the vehicle's track file; ``t_covered`` is how far (emulated s) the track reaches."""
+    from vehicle_sim.track import read_track, track_arrays
+
+    times, points = track_arrays(read_track(path)) if path.exists() else (np.zeros(0), np.zeros((0, 3)))
+    value, n = covered_mse(times, points, build_trajectory(sc), sc.timing.n_m)
+    return {"mse": value, "mse_samples": n, "t_covered": float(times[-1]) if times.size else 0.0}

@@ -1,0 +1,440 @@
+"""DeepPro's C&C generator: the DQN of Alg. 2, in one module to read beside the paper (CleanRL's layout).
+
+Top to bottom: the hyper-parameters (the paper gives epsilon_start = 1, gamma = 0.1 and RMSprop's lambda = 1e-4;
+every other size is ours and says so), the Q-network, the epsilon schedule, the replay memory, the training loop
+of Alg. 2, and the checkpoint format with the greedy :class:`DqnGenerator` that ``make_generator("dqn", ...)``
+returns. Randomness comes from one ``numpy.random.Generator`` built from the seed; torch's initialisation draws
+from a torch generator seeded from it, so the same seed trains the same weights.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from .env import ObservationSpec, WaypointEnv, action_table
+from ..model.scenario import BUILTIN_SCHEMES, PAPER_SCHEMES, Scenario, ScenarioError, SchemeSpec, Trajectory
+from ..model.trajectories import TargetTrajectory
+
+CHECKPOINT_DIR = Path(__file__).parents[1] / "checkpoints"
+FORMAT = "gsrc-mav-dqn/1"
+
+
+def hp(default: Any, help: str):
+    """A hyper-parameter: a default and a help line (printed by ``gsrc-mav train --help``)."""
+    return field(default=default, metadata={"help": help})
+
+
+@dataclass(frozen=True)
+class DqnConfig:
+    """Alg. 2's inputs. ``paper`` in a help line means the paper gives the value; ``ours`` means it does not."""
+
+    episodes: int = hp(400, "N^I, training episodes of N_TTI TTIs each (ours)")
+    hidden: tuple[int, ...] = hp((128, 128), "Q-network hidden layer widths, ReLU (ours)")
+    memory_size: int = hp(50_000, "replay memory M, transitions kept (ours)")
+    batch_size: int = hp(64, "transitions sampled from M per gradient step (ours)")
+    learning_starts: int = hp(1_000, "transitions stored before the first gradient step (ours)")
+    train_frequency: int = hp(1, "TTIs between gradient steps; Alg. 2 trains every TTI (paper: 1)")
+    target_every: int = hp(5, "N^theta, episodes between copies theta^- = theta (ours)")
+    gamma: float = hp(0.1, "gamma, discount factor of P2 (paper: 0.1)")
+    learning_rate: float = hp(1e-4, "lambda_RMS, RMSprop learning rate, Eq. 13 (paper: 1e-4)")
+    epsilon_start: float = hp(1.0, "epsilon at the first TTI (paper: 1)")
+    epsilon_end: float = hp(0.02, "epsilon after the decay (ours)")
+    exploration_fraction: float = hp(0.5, "fraction of the episodes over which epsilon decays linearly (ours)")
+    reward_scale: float = hp(0.2, "Q is learned on R_i times this (per metre; ours: 1 / (v_max T)); the greedy "
+                                  "policy does not depend on it")
+    observation: str = hp("paper", "state S_i: paper (x, y, z, t) or relative (adds g_i - p_{i-1}, beyond the paper)")
+    trajectories: str = hp("fixed", "fixed: the scenario's trajectory every episode; random: a fresh random one "
+                                    "every episode (for the relative state)")
+
+    def __post_init__(self):
+        positive = ("episodes", "memory_size", "batch_size", "train_frequency", "target_every")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ScenarioError(f"dqn.{name}", f"must be >= 1, got {getattr(self, name)!r}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ScenarioError("dqn.hidden", f"widths must be >= 1, got {self.hidden!r}")
+        for name in ("gamma", "epsilon_start", "epsilon_end", "exploration_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ScenarioError(f"dqn.{name}", f"must lie in [0, 1], got {getattr(self, name)!r}")
+        if self.learning_rate <= 0 or self.reward_scale <= 0:
+            raise ScenarioError("dqn.learning_rate", "learning_rate and reward_scale must be > 0")
+        if self.learning_starts < 0:
+            raise ScenarioError("dqn.learning_starts", "must be >= 0")
+        if self.observation not in ("paper", "relative"):
+            raise ScenarioError("dqn.observation", f"{self.observation!r} is not one of paper, relative")
+        if self.trajectories not in ("fixed", "random"):
+            raise ScenarioError("dqn.trajectories", f"{self.trajectories!r} is not one of fixed, random")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "DqnConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ScenarioError("dqn", f"unknown hyper-parameter(s): {', '.join(sorted(unknown))}")
+        d = dict(d)
+        if "hidden" in d:
+            d["hidden"] = tuple(int(h) for h in d["hidden"])
+        return cls(**d)
+
+
+# ---- the Q-network ---------------------------------------------------------------------------------------
+
+class QNetwork(nn.Module):
+    """Q(S, .; theta): one value per action of V^X x V^Y x V^Z."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: tuple[int, ...]):
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = obs_dim
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        layers.append(nn.Linear(width, n_actions))
+        self.network = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.network(x)
+
+
+def linear_schedule(start: float, end: float, duration: int, t: int) -> float:
+    """epsilon at step t: linear from ``start`` to ``end`` over ``duration`` steps, then ``end``."""
+    slope = (end - start) / max(duration, 1)
+    return max(slope * t + start, end) if end <= start else min(slope * t + start, end)
+
+
+# ---- the replay memory -----------------------------------------------------------------------------------
+
+class ReplayMemory:
+    """M: a ring buffer of (S_i, A_i, R_i, S_{i+1}, done), sampled uniformly."""
+
+    def __init__(self, capacity: int, obs_dim: int):
+        self.capacity = capacity
+        self.obs = np.zeros((capacity, obs_dim), np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), np.float32)
+        self.actions = np.zeros(capacity, np.int64)
+        self.rewards = np.zeros(capacity, np.float32)
+        self.dones = np.zeros(capacity, np.float32)
+        self.size = 0
+        self._pos = 0
+
+    def add(self, obs, action: int, reward: float, next_obs, done: bool) -> None:
+        k = self._pos
+        self.obs[k], self.actions[k], self.rewards[k], self.next_obs[k], self.dones[k] = (
+            obs, action, reward, next_obs, float(done))
+        self._pos = (k + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, n: int, rng: np.random.Generator):
+        idx = rng.integers(0, self.size, size=n)
+        return (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
+                torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
+                torch.from_numpy(self.dones[idx]))
+
+
+# ---- training: Alg. 2 ------------------------------------------------------------------------------------
+
+@dataclass
+class EpisodeLog:
+    episode: int
+    mse: float          # Eq. 9 over the episode just played (with exploration)
+    epsilon: float      # at its last TTI
+    loss: float         # mean TD loss over its gradient steps (nan before learning starts)
+
+
+@dataclass
+class TrainResult:
+    q_network: QNetwork
+    config: DqnConfig
+    obs_spec: ObservationSpec
+    history: list[EpisodeLog]
+    seconds: float
+    steps: int
+
+
+def _seed_torch(rng: np.random.Generator) -> torch.Generator:
+    return torch.Generator().manual_seed(int(rng.integers(2**63)))
+
+
+def _init_network(net: QNetwork, gen: torch.Generator) -> None:
+    """PyTorch's default Linear initialisation, drawn from ``gen`` instead of torch's global generator."""
+    for m in net.modules():
+        if isinstance(m, nn.Linear):
+            bound = 1.0 / math.sqrt(m.in_features)
+            with torch.no_grad():
+                m.weight.uniform_(-bound, bound, generator=gen)
+                m.bias.uniform_(-bound, bound, generator=gen)
+
+
+def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
+          on_episode: Callable[[EpisodeLog], None] | None = None,
+          stop: Callable[[EpisodeLog, QNetwork], bool] | None = None) -> TrainResult:
+    """Alg. 2 on the scenario's link and queue of ``scheme``; ``stop(log, q_network)`` may end training early
+    (benchmarks)."""
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(seed)
+    env = WaypointEnv(sc, scheme, cfg.observation, cfg.trajectories)
+    n_actions = env.action_space.n
+    obs_dim = env.obs_spec.dim
+
+    # Initialisation of replay memory M, theta and theta^-.
+    q_network = QNetwork(obs_dim, n_actions, cfg.hidden)
+    _init_network(q_network, _seed_torch(rng))
+    target_network = QNetwork(obs_dim, n_actions, cfg.hidden)
+    target_network.load_state_dict(q_network.state_dict())
+    optimizer = torch.optim.RMSprop(q_network.parameters(), lr=cfg.learning_rate)
+    memory = ReplayMemory(cfg.memory_size, obs_dim)
+    decay_steps = int(cfg.exploration_fraction * cfg.episodes * env.sc.timing.n_tti)
+
+    history: list[EpisodeLog] = []
+    step = 0
+    t0 = time.perf_counter()
+    obs, _ = env.reset(seed=int(rng.integers(2**31)))
+    for episode in range(1, cfg.episodes + 1):
+        losses = []
+        done = False
+        epsilon = cfg.epsilon_start
+        while not done:
+            # epsilon-greedy action selection.
+            epsilon = linear_schedule(cfg.epsilon_start, cfg.epsilon_end, decay_steps, step)
+            if rng.random() < epsilon:
+                action = int(rng.integers(n_actions))
+            else:
+                with torch.no_grad():
+                    action = int(q_network(torch.from_numpy(obs)).argmax())
+            # The BS observes S_{i+1} and R_i (the channel stays hidden inside the env); store the transition.
+            next_obs, reward, done, _, info = env.step(action)
+            memory.add(obs, action, reward * cfg.reward_scale, next_obs, done)
+            obs = next_obs
+            step += 1
+
+            # Sample a batch from M; gradient of Eq. 12; RMSprop update of theta, Eq. 13.
+            if step > cfg.learning_starts and step % cfg.train_frequency == 0:
+                b_obs, b_act, b_rew, b_next, b_done = memory.sample(cfg.batch_size, rng)
+                with torch.no_grad():
+                    target = b_rew + cfg.gamma * target_network(b_next).max(dim=1).values * (1.0 - b_done)
+                q = q_network(b_obs).gather(1, b_act[:, None]).squeeze(1)
+                loss = torch.mean((target - q) ** 2)
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                losses.append(loss.item())
+
+        # Bookkeeping, then theta^- = theta every N^theta episodes.
+        log = EpisodeLog(episode, float(info["mse"]), float(epsilon), float(np.mean(losses)) if losses else math.nan)
+        history.append(log)
+        if episode % cfg.target_every == 0:
+            target_network.load_state_dict(q_network.state_dict())
+        if on_episode is not None:
+            on_episode(log)
+        if stop is not None and stop(log, q_network):
+            break
+        obs, _ = env.reset()
+    return TrainResult(q_network, cfg, env.obs_spec, history, time.perf_counter() - t0, step)
+
+
+# ---- the greedy generator ----------------------------------------------------------------------------------
+
+class DqnGenerator:
+    """A_i = argmax_A Q(S_i, A; theta): the trained policy as a :class:`~gsrc_mav.model.generators.CommandGenerator`."""
+
+    def __init__(self, q_network: QNetwork, obs_spec: ObservationSpec, actions: np.ndarray,
+                 target: TargetTrajectory):
+        self.q_network = q_network.eval()
+        self.obs_spec = obs_spec
+        self.actions = actions
+        self.target = target
+
+    def reset(self) -> None:
+        pass
+
+    def action(self, i: int, t_gen: float, p_prev: np.ndarray) -> int:
+        obs = self.obs_spec.encode(p_prev, t_gen, self.target.g(i))
+        with torch.no_grad():
+            return int(self.q_network(torch.from_numpy(obs)).argmax())
+
+    def command(self, i, t_gen, p_prev):
+        return self.actions[self.action(i, t_gen, p_prev)]
+
+
+# ---- checkpoints: weights-only state dict + a JSON of everything needed to trust it ----------------------
+
+class CheckpointError(ScenarioError):
+    """A checkpoint that cannot be used here; the CLI reports it on one line (exit 2)."""
+
+    def __init__(self, message: str):
+        super().__init__("checkpoint", message)
+
+
+def policy_digest(sc: Scenario, cfg_or_observation: DqnConfig | str) -> str:
+    """sc.digest() of what a policy depends on: not the table of other schemes (the policy's own scheme is checked
+    on its own, :func:`load_checkpoint`), and not the trajectory for a relative-state policy trained on random ones
+    (it serves any)."""
+    cfg = cfg_or_observation
+    trajectory_free = isinstance(cfg, DqnConfig) and cfg.trajectories == "random"
+    sc = dataclasses.replace(sc, schemes=dict(BUILTIN_SCHEMES))
+    return (dataclasses.replace(sc, trajectory=Trajectory()) if trajectory_free else sc).digest()
+
+
+def json_path(weights: str | Path) -> Path:
+    p = Path(weights)
+    return p.with_suffix(".json") if p.suffix == ".pt" else p.with_name(p.name + ".json")
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: d}
+
+
+def scenario_differences(a: dict[str, Any], b: dict[str, Any], limit: int = 3) -> str:
+    fa, fb = _flatten(a), _flatten(b)
+    keys = [k for k in sorted(set(fa) | set(fb)) if fa.get(k) != fb.get(k) and not k.startswith(("name", "emulation"))]
+    shown = ", ".join(f"{k}: {fa.get(k)!r} -> {fb.get(k)!r}" for k in keys[:limit])
+    return shown + (f" and {len(keys) - limit} more" if len(keys) > limit else "")
+
+
+def save_checkpoint(path: str | Path, result: TrainResult, sc: Scenario, scheme_name: str, seed: int,
+                    command: str = "") -> tuple[Path, Path]:
+    """Write ``path`` (weights-only state dict) and its JSON (hyper-parameters, scenario digest, provenance)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(result.q_network.state_dict(), path)
+    tail = result.history[-min(20, len(result.history)):]
+    meta = {
+        "format": FORMAT,
+        "scheme": scheme_name,
+        "scheme_spec": dataclasses.asdict(sc.scheme(scheme_name)),
+        "seed": seed,
+        "hyperparameters": result.config.to_dict(),
+        "observation": result.obs_spec.to_dict(),
+        "actions": {"vx": list(sc.actions.vx), "vy": list(sc.actions.vy), "vz": list(sc.actions.vz)},
+        "n_actions": int(len(action_table(sc))),
+        "scenario_digest": policy_digest(sc, result.config),
+        "scenario": sc.to_dict(),
+        "command": command,
+        "training_seconds": round(result.seconds, 2),
+        "training_steps": result.steps,
+        "final_training_mse": float(np.mean([h.mse for h in tail])) if tail else math.nan,
+        "history_mse": [round(h.mse, 4) for h in result.history],
+    }
+    jpath = json_path(path)
+    jpath.write_text(json.dumps(meta, indent=1) + "\n")
+    return path, jpath
+
+
+@dataclass
+class LoadedPolicy:
+    q_network: QNetwork
+    obs_spec: ObservationSpec
+    meta: dict[str, Any]
+
+
+def load_checkpoint(path: str | Path, sc: Scenario, allow_scenario_mismatch: bool = False,
+                    scheme: SchemeSpec | None = None) -> LoadedPolicy:
+    """Load weights + JSON; any mismatch with ``sc`` (action space always; scenario digest and, given, the link and
+    queue of ``scheme`` unless allowed) or any damage raises :class:`CheckpointError` with one clear line."""
+    path = Path(path)
+    jpath = json_path(path)
+    if not path.is_file():
+        raise CheckpointError(f"no such file: {path}")
+    try:
+        meta = json.loads(jpath.read_text())
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise ValueError
+        cfg = DqnConfig.from_dict(meta["hyperparameters"])
+        obs_spec = ObservationSpec.from_dict(meta["observation"])
+        actions = meta["actions"]
+    except FileNotFoundError:
+        raise CheckpointError(f"{jpath} is missing: a checkpoint is the weights file plus its JSON") from None
+    except (ValueError, KeyError, TypeError, ScenarioError, OSError):
+        raise CheckpointError(f"{jpath} is not a {FORMAT} checkpoint description (damaged or another format)") \
+            from None
+    here = {"vx": list(sc.actions.vx), "vy": list(sc.actions.vy), "vz": list(sc.actions.vz)}
+    if [list(map(float, actions[k])) for k in ("vx", "vy", "vz")] != [here[k] for k in ("vx", "vy", "vz")]:
+        n_ckpt = math.prod(len(actions[k]) for k in ("vx", "vy", "vz"))
+        raise CheckpointError(f"{path} was trained on a different action space ({n_ckpt} actions, V^X = "
+                              f"{actions['vx']}) than this scenario's ({len(action_table(sc))} actions, V^X = "
+                              f"{here['vx']}); retrain with gsrc-mav train")
+    digest = policy_digest(sc, cfg)
+    if meta.get("scenario_digest") != digest and not allow_scenario_mismatch:
+        diff = scenario_differences(meta.get("scenario", {}), sc.to_dict())
+        raise CheckpointError(f"{path} was trained on another scenario (digest {meta.get('scenario_digest')} != "
+                              f"{digest}; {diff or 'differs'}): train one for it with gsrc-mav train and pass "
+                              f"--checkpoint FILE, or pass --allow-scenario-mismatch to use it anyway")
+    trained_on = meta.get("scheme_spec")
+    if scheme is not None and trained_on != dataclasses.asdict(scheme) and not allow_scenario_mismatch:
+        raise CheckpointError(f"{path} was trained for {trained_on} but runs on {dataclasses.asdict(scheme)}: train "
+                              f"one for it, or pass --allow-scenario-mismatch to use it anyway")
+    net = QNetwork(obs_spec.dim, len(action_table(sc)), cfg.hidden)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        net.load_state_dict(state)
+    except Exception as e:  # torch raises many types for a damaged file; all mean the same to the user
+        raise CheckpointError(f"{path} holds no usable weights for a {obs_spec.dim}-input network of hidden sizes "
+                              f"{list(cfg.hidden)} ({type(e).__name__})") from None
+    return LoadedPolicy(net, obs_spec, meta)
+
+
+def scheme_name_of(sc: Scenario, scheme: SchemeSpec) -> str | None:
+    """The paper's name of a dqn scheme (deeppro or gsrc), for the shipped checkpoints."""
+    for name, s in PAPER_SCHEMES.items():
+        if s == scheme:
+            return name
+    return None
+
+
+def shipped_checkpoint(sc: Scenario, scheme: SchemeSpec, allow_scenario_mismatch: bool = False) -> Path:
+    """The shipped policy for ``scheme`` on ``sc``: ``{scheme}-{trajectory.kind}.pt`` (paper state, trained on this
+    very trajectory) where it matches ``sc``, else ``{scheme}-relative.pt`` (relative state, trained on random
+    trajectories, so it serves any trajectory of an otherwise identical scenario). The first mismatch is raised."""
+    name = scheme_name_of(sc, scheme)
+    what = name or f"{scheme.generator} x {scheme.link} x {scheme.queue}"
+    candidates = [CHECKPOINT_DIR / f"{name}-{k}.pt" for k in (sc.trajectory.kind, "relative")] if name else []
+    first_error: CheckpointError | None = None
+    for path in candidates:
+        if path.is_file():
+            try:
+                load_checkpoint(path, sc, allow_scenario_mismatch, scheme)
+                return path
+            except CheckpointError as e:
+                first_error = first_error or e
+    if first_error is not None:
+        raise first_error
+    shipped = sorted(p.stem for p in CHECKPOINT_DIR.glob("*.pt"))
+    raise CheckpointError(f"no shipped checkpoint for {what} on trajectory {sc.trajectory.kind!r} (shipped: "
+                          f"{', '.join(shipped)}); train one with gsrc-mav train and pass --checkpoint FILE")
+
+
+def factory(sc: Scenario, target: TargetTrajectory, scheme: SchemeSpec | None = None, checkpoint: str | None = None,
+            allow_scenario_mismatch: bool = False, **_: Any) -> DqnGenerator:
+    """``make_generator("dqn", sc, target, scheme=..., checkpoint=...)``: the greedy policy of a checkpoint."""
+    torch.set_num_threads(1)
+    if checkpoint is None:
+        if scheme is None:
+            raise CheckpointError("a dqn generator needs a scheme or a checkpoint")
+        checkpoint = str(shipped_checkpoint(sc, scheme, allow_scenario_mismatch))
+    policy = load_checkpoint(checkpoint, sc, allow_scenario_mismatch, scheme)
+    return DqnGenerator(policy.q_network, policy.obs_spec, action_table(sc), target)
+
+
+def generator_from_result(result: TrainResult, sc: Scenario, target: TargetTrajectory) -> DqnGenerator:
+    return DqnGenerator(result.q_network, result.obs_spec, action_table(sc), target)
+

@@ -1,0 +1,135 @@
+"""DeepPro's environment (Section IV-A) with Gymnasium's API, over one :class:`~gsrc_mav.sim.simulator.Episode`.
+
+One episode is N_TTI TTIs. At TTI i the agent sees S_i, picks A_i from V^X x V^Y x V^Z (121 actions in the
+paper), the scheme's link and queue carry m_i = A_i to the UAV, and the reward is R_i = -||p_i - g_i|| (Eq. 11).
+The BS sees only what the paper lets it see: its own clock, the UAV's reported position (ideal uplink) and the
+target waypoints, never the channel state (the POMDP of Section IV-A).
+
+Observations (:class:`ObservationSpec`):
+
+- ``paper``: S_i = (x_{i-1}, y_{i-1}, z_{i-1}, t_{i-1}), normalised: positions relative to p_0 over the farthest
+  the UAV can fly in an episode (v_max N_TTI T), time over the episode length.
+- ``relative`` (beyond the paper): S_i plus the next target waypoint relative to the UAV, (g_i - p_{i-1}) over
+  v_max T. The BS knows g_i (paper §II-A), so this is no extra information, but it lets one policy serve any
+  trajectory; trained on a fresh random trajectory every episode (``trajectories="random"``).
+
+Randomness comes only from the env's own ``np_random`` (seeded by ``reset(seed=...)``), as in Gymnasium.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ..model.channel import A2GChannel
+from ..model.scenario import Scenario, SchemeSpec
+from ..sim.simulator import Episode
+from ..model.trajectories import TargetTrajectory, build_trajectory
+
+OBSERVATIONS = ("paper", "relative")
+TRAJECTORY_MODES = ("fixed", "random")
+
+
+def action_table(sc: Scenario) -> np.ndarray:
+    """All of V^X x V^Y x V^Z as rows (v_x, v_y, v_z); action a is row a (121 rows in the paper)."""
+    a = sc.actions
+    return np.array(list(itertools.product(a.vx, a.vy, a.vz)), dtype=float)
+
+
+@dataclass(frozen=True)
+class ObservationSpec:
+    """How S_i is encoded; stored in every checkpoint so a policy sees the same numbers it was trained on."""
+
+    kind: str                       # "paper" or "relative"
+    center: tuple[float, float, float]
+    pos_scale: float                # metres per unit of x, y, z
+    t_scale: float                  # seconds per unit of t
+    rel_scale: float                # metres per unit of g_i - p_{i-1} (relative only)
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario, kind: str = "paper") -> "ObservationSpec":
+        if kind not in OBSERVATIONS:
+            raise ValueError(f"unknown observation {kind!r}; known: {', '.join(OBSERVATIONS)}")
+        step = sc.timing.tti * max(abs(v) for v in (*sc.actions.vx, *sc.actions.vy, *sc.actions.vz, 1e-9))
+        return cls(kind, tuple(float(c) for c in sc.trajectory.p0), step * sc.timing.n_tti,
+                   sc.timing.tti * sc.timing.n_tti, step)
+
+    @property
+    def dim(self) -> int:
+        return 4 if self.kind == "paper" else 7
+
+    def encode(self, p_prev: np.ndarray, t_prev: float, g_next: np.ndarray) -> np.ndarray:
+        """S_i from p_{i-1}, t_{i-1} and (relative only) g_i."""
+        pos = (np.asarray(p_prev, float) - self.center) / self.pos_scale
+        parts = [pos, [t_prev / self.t_scale]]
+        if self.kind == "relative":
+            parts.append((np.asarray(g_next, float) - p_prev) / self.rel_scale)
+        return np.concatenate(parts).astype(np.float32)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "ObservationSpec":
+        return cls(str(d["kind"]), tuple(float(c) for c in d["center"]), float(d["pos_scale"]),
+                   float(d["t_scale"]), float(d["rel_scale"]))
+
+
+def random_target(sc: Scenario, rng: np.random.Generator) -> TargetTrajectory:
+    """A fresh ``random`` trajectory of the scenario (same p_0, disk and velocity sets), seed drawn from ``rng``."""
+    tr = dataclasses.replace(sc.trajectory, kind="random", seed=int(rng.integers(2**31)))
+    return build_trajectory(dataclasses.replace(sc, trajectory=tr))
+
+
+class WaypointEnv(gym.Env):
+    """The waypoint-transmission task of one scheme (its link and queue) as a Gymnasium environment."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, sc: Scenario, scheme: SchemeSpec | str = "deeppro", observation: str = "paper",
+                 trajectories: str = "fixed"):
+        if trajectories not in TRAJECTORY_MODES:
+            raise ValueError(f"unknown trajectories {trajectories!r}; known: {', '.join(TRAJECTORY_MODES)}")
+        self.sc = sc
+        self.scheme = sc.scheme(scheme) if isinstance(scheme, str) else scheme
+        self.obs_spec = ObservationSpec.from_scenario(sc, observation)
+        self.trajectories = trajectories
+        self.actions = action_table(sc)
+        self.channel = A2GChannel(sc.channel)
+        self.fixed_target = build_trajectory(sc)
+        self.target = self.fixed_target
+        self.action_space = gym.spaces.Discrete(len(self.actions))
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(self.obs_spec.dim,), dtype=np.float32)
+        self.episode: Episode | None = None
+
+    def _obs(self) -> np.ndarray:
+        ep = self.episode
+        i = min(ep.i + 1, ep.n_tti)  # after the last TTI the next waypoint is g_N itself
+        return self.obs_spec.encode(ep.position, ep.i * ep.tti, self.target.g(i))
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.target = random_target(self.sc, self.np_random) if self.trajectories == "random" else self.fixed_target
+        self.episode = Episode(self.sc, self.scheme, self.np_random, self.target, self.channel)
+        return self._obs(), {}
+
+    def step(self, action):
+        ep = self.episode
+        if ep is None or ep.done:
+            raise RuntimeError("step() called before reset() or after the episode ended")
+        p = ep.run_tti(self.actions[int(action)])
+        reward = -float(np.linalg.norm(p - self.target.g(ep.i)))  # Eq. 11
+        terminated = ep.done
+        info: dict[str, Any] = {}
+        if terminated:
+            result = ep.finish()
+            info = {"mse": result.mse, "transmissions": result.transmissions, "lost": result.lost}
+        return self._obs(), reward, terminated, False, info
+
+
+gym.register(id="gsrc_mav/Waypoint-v0", entry_point="gsrc_mav.rl.env:WaypointEnv")

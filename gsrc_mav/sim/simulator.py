@@ -1,0 +1,177 @@
+"""A discrete-event simulator of one episode, driving the model parts with emulated time.
+
+The core (:class:`EventLoop`) is a SimPy-sized scheduler that knows nothing of channels or MAVLink. An
+:class:`Episode` composes one scheme (generator x link x queue) from the scenario and exposes the paper's loop one
+TTI at a time (:meth:`Episode.run_tti`), so the DQN environment can step it and :func:`run_episode` can drive it
+with any :class:`~gsrc_mav.model.generators.CommandGenerator`.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..model.channel import A2GChannel
+from ..model.generators import CommandGenerator, make_generator
+from ..model.kinematics import Uav
+from ..model.metrics import mse
+from ..model.queues import Command, make_queue
+from ..model.repetition import RepetitionState
+from ..model.scenario import Scenario, SchemeSpec
+from ..model.trajectories import TargetTrajectory, build_trajectory
+
+
+class EventLoop:
+    """A time-ordered heap of callbacks; ties run in scheduling order."""
+
+    def __init__(self):
+        self.now = 0.0
+        self._heap: list[tuple[float, int, Callable[[], None]]] = []
+        self._seq = itertools.count()
+
+    def at(self, t: float, fn: Callable[[], None]) -> None:
+        heapq.heappush(self._heap, (t, next(self._seq), fn))
+
+    def run_until(self, t_end: float) -> None:
+        """Run every event strictly before ``t_end``."""
+        heap = self._heap
+        while heap and heap[0][0] < t_end:
+            t, _, fn = heapq.heappop(heap)
+            self.now = t
+            fn()
+        self.now = max(self.now, t_end)
+
+
+@dataclass
+class CommandRecord:
+    """One command's link history, for traces and statistics."""
+
+    command: Command
+    link: RepetitionState
+
+    @property
+    def delivered(self) -> bool:
+        return self.link.delivered
+
+
+@dataclass
+class EpisodeResult:
+    mse: float
+    commands: int
+    transmissions: int
+    lost: int
+    aoi_at_start: list[float]
+    track_times: np.ndarray
+    track_points: np.ndarray
+    records: list[CommandRecord] = field(repr=False, default_factory=list)
+
+
+class Episode:
+    """The paper's process for one scheme: BS -> proactive link -> UAV queue, stepped one TTI at a time."""
+
+    def __init__(self, sc: Scenario, scheme: SchemeSpec, rng: np.random.Generator,
+                 target: TargetTrajectory | None = None, channel: A2GChannel | None = None):
+        self.sc = sc
+        self.scheme = scheme
+        self.rng = rng
+        self.target = target if target is not None else build_trajectory(sc)
+        self.channel = channel if channel is not None else A2GChannel(sc.channel)
+        self.tti = sc.timing.tti
+        self.n_tti = self.target.n_tti
+        self.k_max = sc.k_max_of(scheme)
+        self.t_rep = sc.link.t_rep
+        self.loop = EventLoop()
+        self.uav = Uav(self.target.g(0), make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget))
+        self.records: list[CommandRecord] = []
+        self.i = 0  # TTIs completed
+
+    # ---- the paper's loop, one TTI at a time ---------------------------------------------------------
+    @property
+    def position(self) -> np.ndarray:
+        """p_{i}: the UAV's position at the end of the last completed TTI, as the ideal uplink reports it."""
+        return self.uav.p
+
+    @property
+    def done(self) -> bool:
+        return self.i >= self.n_tti
+
+    def run_tti(self, velocity) -> np.ndarray:
+        """TTI i = self.i + 1: generate m_i with ``velocity`` at t_{i-1}, run to t_i, return p_i."""
+        i = self.i + 1
+        t0 = (i - 1) * self.tti
+        self.loop.run_until(t0)
+        self.uav.tti_start(t0)
+        cmd = Command(i, t0, np.asarray(velocity, dtype=float))
+        rec = CommandRecord(cmd, RepetitionState(t0, self.k_max, self.t_rep))
+        self.records.append(rec)
+        self.loop.at(t0, lambda: self._send(rec))
+        t1 = i * self.tti
+        self.loop.run_until(t1)
+        self.uav.advance(t1)
+        self.i = i
+        return self.uav.p
+
+    def _send(self, rec: CommandRecord) -> None:
+        t = self.loop.now
+        self.uav.advance(t)
+        rep = rec.link.transmit(t, self.uav.p, self.channel, self.rng)
+        if rep.transmission.decoded:
+            self.loop.at(rep.t_arrival, lambda: self._arrive(rec, rep.t_arrival))
+        t_next = rec.link.next_send_time()
+        if t_next is not None:
+            self.loop.at(t_next, lambda: self._send(rec))
+
+    def _arrive(self, rec: CommandRecord, t_arrival: float) -> None:
+        # Only the earliest decoded copy enters the queue; later copies of m_i are dropped.
+        if t_arrival != rec.link.t_arrival:
+            return
+        self.uav.receive(rec.command, t_arrival)
+
+    def finish(self) -> EpisodeResult:
+        """Close the episode at t = N_TTI T and score it."""
+        t_end = self.n_tti * self.tti
+        self.uav.advance(t_end)
+        times, points = self.uav.track.arrays()
+        return EpisodeResult(
+            mse=mse(times, points, self.target, self.sc.timing.n_m),
+            commands=len(self.records),
+            transmissions=sum(r.link.transmissions for r in self.records),
+            lost=sum(1 for r in self.records if not r.delivered),
+            aoi_at_start=list(self.uav.aoi_at_start),
+            track_times=times,
+            track_points=points,
+            records=self.records,
+        )
+
+
+def run_episode(sc: Scenario, scheme: SchemeSpec, rng: np.random.Generator, generator: CommandGenerator,
+                target: TargetTrajectory | None = None, channel: A2GChannel | None = None) -> EpisodeResult:
+    """One episode of ``scheme`` with ``generator`` producing m_i at every TTI start."""
+    ep = Episode(sc, scheme, rng, target, channel)
+    generator.reset()
+    while not ep.done:
+        i = ep.i + 1
+        ep.run_tti(generator.command(i, (i - 1) * ep.tti, ep.position))
+    return ep.finish()
+
+
+def run_scheme(sc: Scenario, scheme_name: str, runs: int, seed: int, *, generator_kwargs: dict | None = None,
+               progress: Callable[[int], None] | None = None, channel=None) -> list[EpisodeResult]:
+    """Monte Carlo: ``runs`` episodes of one named scheme. Run r draws from SeedSequence(seed).spawn(runs)[r], so
+    every scheme sees the same per-run seeds and results do not depend on which schemes run beside it. ``channel``
+    replaces the scenario's A2G channel (e.g. one wrapped to add delays)."""
+    scheme = sc.scheme(scheme_name)
+    target = build_trajectory(sc)
+    channel = channel if channel is not None else A2GChannel(sc.channel)
+    generator = make_generator(scheme.generator, sc, target, scheme=scheme, **(generator_kwargs or {}))
+    results = []
+    for r, child in enumerate(np.random.SeedSequence(seed).spawn(runs)):
+        results.append(run_episode(sc, scheme, np.random.default_rng(child), generator, target, channel))
+        if progress is not None:
+            progress(r + 1)
+    return results
+

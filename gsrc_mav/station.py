@@ -1,0 +1,231 @@
+"""The ground station (BS): arms the vehicle and sets its offboard mode the ArduPilot way, then at every TTI start
+t_{i-1} on the shared clock generates m_i with the scheme's generator from the latest LOCAL_POSITION_NED (p_{i-1},
+the paper's ideal uplink) and sends it as SET_POSITION_TARGET_LOCAL_NED stamped with its generation time.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .mavlink.clock import SharedClock
+from .records import write_json_atomic
+from .model.generators import make_generator
+from .mavlink.endpoint import MavEndpoint
+from .mavlink.frames import cc_message, mavlink2 as m, ned_to_paper
+from .model.scenario import Scenario, SchemeSpec
+from .model.trajectories import build_trajectory
+
+GCS_SYSID, GCS_COMPID = 255, m.MAV_COMP_ID_MISSIONPLANNER
+VEHICLE_SYSID = 1
+ARDUCOPTER_GUIDED = 4
+PX4_OFFBOARD = 6         # PX4 main mode 6: MAV_CMD_DO_SET_MODE takes it in param2 (custom_mode bits 16-23)
+RETRY = 0.5              # wall seconds between repeats of an unanswered COMMAND_LONG
+
+
+class HandshakeError(RuntimeError):
+    """The vehicle did not answer, or refused to arm or change mode."""
+
+
+@dataclass(frozen=True)
+class BsConfig:
+    connect: str = "udpout:127.0.0.1:14550"
+    epoch: float | None = None            # None: one second after the handshake
+    out: str | None = None                # writes bs.jsonl (one line per command) and bs.json
+    handshake_timeout: float = 15.0       # wall seconds
+    uplink_wait: float = 0.002            # wall seconds to wait past t_{i-1} for the report of p_{i-1}
+    rearm: bool = False                   # a vehicle seen disarmed or out of GUIDED mid-stream is set up again
+
+
+class GroundStation:
+    def __init__(self, sc: Scenario, scheme: SchemeSpec, cfg: BsConfig, generator_kwargs: dict | None = None):
+        self.sc = sc
+        self.cfg = cfg
+        self.target = build_trajectory(sc)
+        self.generator = make_generator(scheme.generator, sc, self.target, scheme=scheme, **(generator_kwargs or {}))
+        self.endpoint = MavEndpoint(cfg.connect, GCS_SYSID, GCS_COMPID)
+        self.clock: SharedClock | None = None
+        self.position = np.array(self.target.g(0), float)   # p_0 until the vehicle reports
+        self.position_boot_ms = -1
+        self.vehicle_heartbeat = None
+        self.acks: dict[int, int] = {}
+        self.next_heartbeat = 0.0
+        self.stop_requested = False
+        self.stopped_by: str | None = None    # the signal's name when one stopped the BS: the run is partial
+        self.log = None
+        self.sent: list[dict] = []
+        self.stale_positions = 0
+        self.handshake_s = None
+        self.px4 = False
+        self.rearms = 0
+        self._rearm_wall = -np.inf
+        self._rearm_hb = None
+        self._offboard_accepted_once = False
+        self.vehicle_heartbeat_wall = -np.inf
+        self._handshake_wall = np.inf
+
+    # ---- receiving -------------------------------------------------------------------------------------
+    def _poll(self, wall_deadline: float, done=None) -> None:
+        """Read until ``wall_deadline`` (or until ``done()``), keeping the latest position, heartbeat and ACKs."""
+        while True:
+            self._heartbeat()
+            self.endpoint.wait(min(wall_deadline, self.next_heartbeat))
+            for _, msg in self.endpoint.receive():
+                if msg.get_srcSystem() != VEHICLE_SYSID:
+                    continue
+                kind = msg.get_type()
+                if kind == "LOCAL_POSITION_NED":
+                    if msg.time_boot_ms >= self.position_boot_ms:
+                        self.position = ned_to_paper((msg.x, msg.y, msg.z))
+                        self.position_boot_ms = msg.time_boot_ms
+                elif kind == "HEARTBEAT":
+                    self.vehicle_heartbeat = msg
+                    self.vehicle_heartbeat_wall = time.time()
+                elif kind == "COMMAND_ACK":
+                    self.acks[msg.command] = msg.result
+            if time.time() >= wall_deadline or self.stop_requested or (done is not None and done()):
+                return
+
+    def _heartbeat(self) -> None:
+        """A GCS heartbeat at 1 Hz: it also tells a udpin peer (the proxy, the vehicle) where we are."""
+        now = time.time()
+        if now >= self.next_heartbeat:
+            self.endpoint.send(m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                           m.MAV_STATE_ACTIVE, 3))
+            # 1 Hz once the vehicle is heard; faster before, so a peer that bound late learns of us quickly.
+            self.next_heartbeat = now + (1.0 if self.vehicle_heartbeat is not None else 0.1)
+
+    # ---- the handshake ---------------------------------------------------------------------------------
+    def _command(self, command: int, params: list[float], deadline: float) -> int:
+        """Send a COMMAND_LONG until its COMMAND_ACK comes back; returns MAV_RESULT."""
+        self.acks.pop(command, None)
+        confirmation = 0
+        while time.time() < deadline and not self.stop_requested:
+            self.endpoint.send(m.MAVLink_command_long_message(VEHICLE_SYSID, 1, command, confirmation,
+                                                              *(params + [0.0] * (7 - len(params)))))
+            confirmation = min(confirmation + 1, 255)
+            self._poll(min(deadline, time.time() + RETRY), done=lambda: command in self.acks)
+            if command in self.acks:
+                return self.acks[command]
+        raise HandshakeError(f"no COMMAND_ACK for command {command} within the handshake timeout")
+
+    def handshake(self) -> None:
+        """Wait for HEARTBEAT, set GUIDED, arm; each answered by COMMAND_ACK, as with ArduPilot. PX4 enters OFFBOARD
+        only while setpoints stream, so for PX4 the handshake only arms and ``stream`` asks for OFFBOARD once m_1
+        is out (PX4 then flies the newest setpoint it holds)."""
+        t0 = time.time()
+        deadline = t0 + self.cfg.handshake_timeout
+        while self.vehicle_heartbeat is None:
+            if time.time() >= deadline or self.stop_requested:
+                raise HandshakeError(f"no HEARTBEAT from system {VEHICLE_SYSID} on {self.cfg.connect}")
+            self._poll(deadline, done=lambda: self.vehicle_heartbeat is not None)
+        self.px4 = self.vehicle_heartbeat.autopilot == m.MAV_AUTOPILOT_PX4
+        steps = [] if self.px4 else [(m.MAV_CMD_DO_SET_MODE, [m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                              ARDUCOPTER_GUIDED], "set mode")]
+        for command, params, what in steps + [(m.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "arm")]:
+            result = self._command(command, params, deadline)
+            if result != m.MAV_RESULT_ACCEPTED:
+                raise HandshakeError(f"the vehicle refused to {what} (MAV_RESULT {result})")
+        self.handshake_s = time.time() - t0
+        self._handshake_wall = time.time()
+
+    # ---- streaming -------------------------------------------------------------------------------------
+    def stream(self) -> None:
+        """m_1 .. m_N at t_0 .. t_{N-1}, then listen until t_N for the last report."""
+        T = self.sc.timing.tti
+        clock = self.clock
+        self.generator.reset()
+        for i in range(1, self.sc.timing.n_tti + 1):
+            t_gen = (i - 1) * T
+            boot = clock.boot_ms(t_gen)
+            self._poll(clock.wall(t_gen))
+            if self.stop_requested:
+                return
+            # The ideal uplink: p_{i-1} is the report stamped t_{i-1}; give it a moment to come in (an open-loop
+            # generator does not read it, and waiting would only make its command late).
+            if self.position_boot_ms < boot and getattr(self.generator, "uses_position", True):
+                self._poll(time.time() + self.cfg.uplink_wait, done=lambda: self.position_boot_ms >= boot)
+            stale = self.position_boot_ms < boot
+            self.stale_positions += stale
+            velocity = np.asarray(self.generator.command(i, t_gen, self.position.copy()), float)
+            wall = time.time()
+            self.endpoint.send(cc_message(velocity, boot))
+            if self.px4 and self.acks.get(m.MAV_CMD_DO_SET_MODE) != m.MAV_RESULT_ACCEPTED:
+                # Until PX4 accepts OFFBOARD (a DENIED can come when the mode command overtakes m_1 in the link).
+                self.acks.pop(m.MAV_CMD_DO_SET_MODE, None)
+                self.endpoint.send(m.MAVLink_command_long_message(
+                    VEHICLE_SYSID, 1, m.MAV_CMD_DO_SET_MODE, 0, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_OFFBOARD,
+                    0, 0, 0, 0, 0))
+            if self.cfg.rearm:
+                self._offboard_accepted_once = self._offboard_accepted_once or \
+                    self.acks.get(m.MAV_CMD_DO_SET_MODE) == m.MAV_RESULT_ACCEPTED
+                self._rearm_if_needed()
+            rec = {"i": i, "t_gen": t_gen, "time_boot_ms": boot, "v": [float(x) for x in velocity],
+                   "p_prev": [float(x) for x in self.position], "p_prev_stale": bool(stale), "wall_send": wall,
+                   "send_late_us": 1e6 * (wall - clock.wall(t_gen))}
+            self.sent.append(rec)
+            if self.log is not None:
+                self.log.write(json.dumps(rec, separators=(",", ":")) + "\n")
+        self._poll(clock.wall(self.sc.timing.n_tti * T) + self.cfg.uplink_wait)
+
+    def _rearm_if_needed(self) -> None:
+        """A vehicle that rebooted mid-run comes back disarmed in its initial mode: send the set-mode and arm
+        commands again, without waiting for their ACKs (the stream must not stall), at most every RETRY s."""
+        hb = self.vehicle_heartbeat
+        if hb is None or hb is self._rearm_hb or time.time() < self._rearm_wall + RETRY \
+                or self.vehicle_heartbeat_wall <= self._handshake_wall:
+            return      # one try per HEARTBEAT that shows the need, heard after the handshake armed it
+        if self.px4 and self._offboard_accepted_once is False:
+            return      # PX4's first OFFBOARD is the stream's own business (see stream)
+        guided = (hb.custom_mode >> 16) & 0xFF == PX4_OFFBOARD if self.px4 else hb.custom_mode == ARDUCOPTER_GUIDED
+        if hb.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED and guided:
+            return
+        self._rearm_wall = time.time()
+        self._rearm_hb = hb
+        self.rearms += 1
+        if not guided:
+            self.endpoint.send(m.MAVLink_command_long_message(
+                VEHICLE_SYSID, 1, m.MAV_CMD_DO_SET_MODE, 0, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                PX4_OFFBOARD if self.px4 else ARDUCOPTER_GUIDED, 0, 0, 0, 0, 0))
+        self.endpoint.send(m.MAVLink_command_long_message(VEHICLE_SYSID, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                          1.0, 0, 0, 0, 0, 0, 0))
+
+    def run(self) -> dict:
+        out = Path(self.cfg.out) if self.cfg.out else None
+        if out is not None:
+            self.log = open(out / "bs.jsonl", "w", buffering=1)
+        error = None
+        try:
+            self.handshake()
+            epoch = self.cfg.epoch if self.cfg.epoch is not None else time.time() + 1.0
+            self.clock = SharedClock(epoch, self.sc.emulation.time_scale)
+            if time.time() > epoch:
+                raise HandshakeError(f"the handshake ended {time.time() - epoch:.2f} s after the epoch; "
+                                     "give a later --epoch")
+            self.stream()
+        except HandshakeError as e:
+            error = None if self.stopped_by else str(e)     # a signal ended the wait: partial, not a failure
+        finally:
+            summary = self.summary(error)
+            if self.log is not None:
+                self.log.close()
+            if out is not None:
+                write_json_atomic(out / "bs.json", summary)
+            self.endpoint.close()
+        return summary
+
+    def summary(self, error: str | None) -> dict:
+        late = np.array([r["send_late_us"] for r in self.sent]) if self.sent else np.zeros(0)
+        return {"partial": self.stopped_by is not None, "stopped_by": self.stopped_by,
+                "commands_sent": len(self.sent), "n_tti": self.sc.timing.n_tti,
+                "complete": error is None and len(self.sent) == self.sc.timing.n_tti and not self.stop_requested,
+                "error": error, "handshake_s": self.handshake_s, "stale_positions": self.stale_positions,
+                "epoch": self.clock.epoch if self.clock else None,
+                "send_late_us_p50": float(np.percentile(late, 50)) if late.size else None,
+                "send_late_us_p99": float(np.percentile(late, 99)) if late.size else None,
+                "bad_frames": self.endpoint.bad_frames,
+                "frames_dropped_malformed": dict(sorted(self.endpoint.bad_reasons.items())), "rearms": self.rearms}
