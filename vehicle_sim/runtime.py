@@ -284,7 +284,7 @@ class Vehicle:
         # A copy of the same frame (a repetition) has the same source, sequence number, stamp and content.
         key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(), msg.time_boot_ms, sp.velocity_ned)
         if self.offboard.setpoint(ned_to_paper(sp.velocity_ned), self.clock.from_boot_ms(msg.time_boot_ms), t,
-                                  key=key, rx_wall=stamp):
+                                  key=key, rx_wall=stamp, src=[msg.get_srcSystem(), msg.get_srcComponent()]):
             self._send_position(t)   # a new velocity from here on (see _run_model_until)
 
     # ---- the loop --------------------------------------------------------------------------------------
