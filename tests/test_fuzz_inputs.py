@@ -3,8 +3,8 @@ traffic (gsrc_mav/fuzz.py's kinds): each rejection counted (the independent pars
 valid frame and command accounted for, SIGTERM still gives a partial summary and exit 143.
 
 400 datagrams per target, seed 0, a few seconds each; ``--fuzz-long`` (20000) or GSRC_FUZZ_N for a longer run,
-and ``gsrc-mav bench fuzz`` for the same as a report. The sync round trip is only asserted below 2 s (a loaded
-2-core machine); ``bench fuzz`` prints the measured times.
+and ``gsrc-mav bench fuzz`` for the same as a report. No duration is asserted: every sync must be answered (the
+wait is 30 s, for a loaded 2-core machine); ``bench fuzz`` prints the measured round trips.
 """
 
 from __future__ import annotations
@@ -67,9 +67,10 @@ def test_message_interval_of_one_microsecond_is_clamped():
 
 @pytest.mark.parametrize("target", ["vehicle", "proxy-gcs", "proxy-vehicle"])
 def test_fuzzed_process_counts_every_rejection_and_handles_every_valid_frame(target, tmp_path, fuzz_n):
-    r = run_target(target, tmp_path, fuzz_n, seed=0)
+    # Every sync must be answered; how fast is the benchmark's to report (gsrc-mav bench fuzz), so the wait is long
+    # enough for a loaded machine and a miss means a sync lost, not a slow one.
+    r = run_target(target, tmp_path, fuzz_n, seed=0, sync_timeout=30.0)
     assert r["alive"] and r["syncs_missed"] == 0
-    assert r["sync_rtt_ms"]["max"] < 2000
     assert r["counted_bad"] == r["expected_bad"] > 0
     assert sum(r["counted_by_reason"].values()) == r["counted_bad"]
     assert r["exit_code"] == 143 and r["partial"] is True

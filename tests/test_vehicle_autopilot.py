@@ -128,7 +128,12 @@ def test_params_list_read_set_and_mission_count_zero():
     assert len(read) == 1 and read[0].param_value == 3.0
     assert p.request_read(SimpleNamespace(param_index=len(values), param_id=b"")) == []
     assert p.set(SimpleNamespace(param_id="NO_SUCH", param_value=1.0)) == []
-    assert p.set(SimpleNamespace(param_id="RTL_ALT", param_value=math.inf)) == []
+    # A non-finite value changes nothing and is answered with the unchanged value (ArduPilot's set_float ignores
+    # it, then sends the current value); counted, never silent.
+    for bad in (math.nan, math.inf, -math.inf):
+        (echo,) = p.set(SimpleNamespace(param_id="RTL_ALT", param_value=bad))
+        assert echo.param_id == "RTL_ALT" and echo.param_value == 1500.0 and p.values["RTL_ALT"] == 1500
+    assert p.sets_not_finite == 3 and p.sets_unknown == 1 and p.sets == 0
     assert p.set(SimpleNamespace(param_id="RTL_ALT", param_value=2000.0))[0].param_value == 2000.0
     px4 = default_params("px4", 1, None, 10.0)
     assert px4["MAV_SYS_ID"] == 1 and px4["MPC_XY_VEL_MAX"] == 10.0

@@ -1,5 +1,6 @@
 """Offboard control: velocity setpoints become commands in the scheme's receiver queue, which the model's
-:class:`~gsrc_mav.model.kinematics.Uav` executes on the shared clock; a failsafe holds position after a silence.
+:class:`~gsrc_mav.model.kinematics.Uav` executes on the shared clock; a failsafe holds position after a silence, and
+the envelope of :mod:`.limits` stops the UAV where it would leave it (a fence).
 
 Nothing here knows of sockets or wall time: the runtime passes emulated times, as the simulator does, so the
 queue (Alg. 4) and the kinematics are the very objects the simulator drives.
@@ -15,6 +16,7 @@ from gsrc_mav.model.kinematics import Uav
 from gsrc_mav.model.queues import TIME_EPS, Command, make_queue
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
 
+from .limits import Limits, exit_time
 from .track import TrackWriter, _num
 
 
@@ -28,7 +30,7 @@ class Offboard:
     """The receiver side of one scheme: queue (latest or vaqom) x kinematics, with a logged track."""
 
     def __init__(self, sc: Scenario, scheme: SchemeSpec, p0, track: TrackWriter | None = None,
-                 failsafe_after: float | None = None):
+                 failsafe_after: float | None = None, limits: Limits | None = None):
         self.tti = sc.timing.tti
         self.n_tti = sc.timing.n_tti
         self.uav = Uav(p0, make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget))
@@ -40,6 +42,8 @@ class Offboard:
         self.accepted = 0
         self.duplicates = 0
         self.failsafes = 0
+        self.limits = limits                    # the envelope (None: unbounded, as the simulator's UAV)
+        self.fence_stops = 0
         self._logged = 0
         self._record("start")
 
@@ -57,10 +61,19 @@ class Offboard:
         return self.uav.velocity
 
     def advance(self, t: float) -> None:
-        """Fly to ``t``; each spent budget on the way is its own breakpoint in the track."""
+        """Fly to ``t``; each spent budget on the way is its own breakpoint in the track, and so is a stop at the
+        envelope's edge."""
         uav = self.uav
         while True:
             head = uav.queue.head
+            edge = self.edge_time()
+            if edge is not None and edge <= t and (head is None or edge <= uav.t + head.remaining + TIME_EPS):
+                if edge > uav.t:
+                    uav.advance(edge)
+                self.uav.queue.entries.clear()     # brake: hover here until a setpoint leads back inside
+                self.fence_stops += 1
+                self._record("fence")
+                continue
             if head is None or uav.t + head.remaining >= t - TIME_EPS:
                 break
             before = (head, head.remaining)
@@ -77,6 +90,13 @@ class Offboard:
         self.advance(t)
         self.uav.tti_start(t)
         self._record("tti_start", tti=int(round(t / self.tti)) + 1)
+
+    def is_copy(self, key) -> bool:
+        """Whether ``key`` is a command already received (counted as a duplicate if so)."""
+        if key in self._seen:
+            self.duplicates += 1
+            return True
+        return False
 
     def setpoint(self, velocity, t_gen: float, t: float, key=None, **info) -> bool:
         """A decoded C&C (paper-frame velocity, generated at ``t_gen``) arrives at ``t``. Returns False for a
@@ -100,12 +120,23 @@ class Offboard:
         self._record("arrival", i=cmd.i, t_gen=t_gen, **info)
         return True
 
-    def next_spend(self) -> float | None:
-        """When the executing command's budget runs out (its velocity then changes), or None."""
+    def edge_time(self) -> float | None:
+        """When the executing command would take the UAV out of the envelope, or None."""
         head = self.uav.queue.head
-        if head is None or not np.isfinite(head.remaining) or head.remaining <= TIME_EPS:
-            return None   # none, a budget-free command, or one the next advance drops anyway
-        return self.uav.t + head.remaining
+        if self.limits is None or head is None:
+            return None
+        s = exit_time(self.uav.p, head.command.velocity, self.limits)
+        return None if s is None else self.uav.t + s
+
+    def next_spend(self) -> float | None:
+        """When the velocity next changes by itself: the executing command's budget runs out, or the UAV reaches
+        the envelope's edge; None if neither."""
+        head = self.uav.queue.head
+        if head is None:
+            return None
+        due = [self.uav.t + head.remaining] if np.isfinite(head.remaining) and head.remaining > TIME_EPS else []
+        edge = self.edge_time()   # a spent budget (remaining ~ 0) is dropped by the next advance anyway
+        return min(due + ([edge] if edge is not None else []), default=None)
 
     def failsafe_due(self) -> float | None:
         """The emulated time at which silence triggers the failsafe, or None."""

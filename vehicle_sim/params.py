@@ -1,9 +1,12 @@
 """The parameter capability: a small parameter set in the autopilot's own names, served the MAVLink way
 (PARAM_REQUEST_LIST -> every PARAM_VALUE, PARAM_REQUEST_READ by name or index, PARAM_SET -> the new PARAM_VALUE).
 
-The values are the stub's real settings where it has one (its system id, the failsafe silence, the speed limit of
-the scenario's action set) and the autopilot's documented default otherwise. All are sent as REAL32, which reads the
-same under ArduPilot's C-cast and PX4's bytewise encodings.
+The values are the stub's real settings where it has one (its system id, the failsafe silence, the speed limits and
+the envelope of :mod:`.limits`) and the autopilot's documented default otherwise. All are sent as REAL32, which reads
+the same under ArduPilot's C-cast and PX4's bytewise encodings.
+
+A PARAM_SET with a NaN or infinite value changes nothing and is answered with the unchanged PARAM_VALUE, as
+ArduPilot answers it (``AP_Param::set_float`` ignores such a value, then the current value is sent); it is counted.
 """
 
 from __future__ import annotations
@@ -12,16 +15,23 @@ import math
 
 from gsrc_mav.mavlink.frames import mavlink2 as m
 
+from . import limits
+
 REAL32 = m.MAV_PARAM_TYPE_REAL32
 
 
-def default_params(flavour: str, sysid: int, failsafe_s: float | None, speed_max: float) -> dict[str, float]:
+def default_params(flavour: str, sysid: int, failsafe_s: float | None, speed_max: float,
+                   speed_up: float = 2.5, speed_down: float = 1.5) -> dict[str, float]:
+    """``speed_max`` horizontal, ``speed_up`` / ``speed_down`` vertical, m/s (see :func:`.limits.default_speeds`)."""
     if flavour == "px4":
         return {"MAV_SYS_ID": sysid, "MAV_TYPE": m.MAV_TYPE_QUADROTOR, "SYS_AUTOSTART": 4001,
                 "COM_OF_LOSS_T": failsafe_s or 0.0, "COM_OBL_RC_ACT": 0, "MPC_XY_VEL_MAX": speed_max,
-                "MPC_Z_VEL_MAX_UP": 3.0, "MIS_TAKEOFF_ALT": 2.5, "NAV_ACC_RAD": 2.0}
+                "MPC_Z_VEL_MAX_UP": speed_up, "MPC_Z_VEL_MAX_DN": speed_down, "GF_MAX_HOR_DIST": limits.RADIUS,
+                "GF_MAX_VER_DIST": limits.ALT_MAX, "MIS_TAKEOFF_ALT": 2.5, "NAV_ACC_RAD": 2.0}
     return {"SYSID_THISMAV": sysid, "SYSID_MYGCS": 255, "FRAME_CLASS": 1, "FRAME_TYPE": 1,
-            "GUID_TIMEOUT": failsafe_s or 0.0, "WPNAV_SPEED": speed_max * 100.0, "PILOT_SPEED_UP": 250,
+            "GUID_TIMEOUT": failsafe_s or 0.0, "WPNAV_SPEED": speed_max * 100.0,
+            "WPNAV_SPEED_UP": speed_up * 100.0, "WPNAV_SPEED_DN": speed_down * 100.0, "PILOT_SPEED_UP": 250,
+            "FENCE_RADIUS": limits.RADIUS, "FENCE_ALT_MAX": limits.ALT_MAX, "FENCE_ALT_MIN": limits.ALT_MIN,
             "ARMING_CHECK": 1, "FS_GCS_ENABLE": 0, "RTL_ALT": 1500}
 
 
@@ -30,6 +40,8 @@ class Params:
         self.values = dict(values)
         self.names = list(values)          # the index order
         self.sets = 0
+        self.sets_not_finite = 0           # refused, answered with the unchanged value
+        self.sets_unknown = 0              # no such parameter: ignored, as the autopilots do
 
     def _value(self, name: str):
         return m.MAVLink_param_value_message(name.encode(), float(self.values[name]), REAL32, len(self.names),
@@ -45,10 +57,15 @@ class Params:
         return [self._value(name)] if name in self.values else []
 
     def set(self, msg) -> list:
-        """An unknown name is ignored, as the autopilots do (the GCS times out); a known one is set and echoed."""
+        """An unknown name is ignored, as the autopilots do (the GCS times out); a known one is set and echoed; a
+        non-finite value leaves it as it was, and the unchanged value is echoed (ArduPilot)."""
         name = _name(msg.param_id)
-        if name not in self.values or not math.isfinite(msg.param_value):
+        if name not in self.values:
+            self.sets_unknown += 1
             return []
+        if not math.isfinite(msg.param_value):
+            self.sets_not_finite += 1
+            return [self._value(name)]
         self.values[name] = float(msg.param_value)
         self.sets += 1
         return [self._value(name)]

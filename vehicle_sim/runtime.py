@@ -3,14 +3,21 @@
 Model events (TTI starts and ends) run at exact emulated times; a C&C is placed on the shared clock at the kernel's
 receive stamp, after every model event due before it, so the queue sees events in the order the simulator would.
 Wall-rate streams (HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, LOCAL_POSITION_NED at a steady rate) run beside them.
+
+Nothing a peer sends may stop the vehicle: each frame's handling, each stream, the greeting and the model's events
+are guarded (counted in ``handler_errors``, ``timer_errors``, ``model_errors``, with the first of each), a frame
+that cannot be packed is counted and not sent (``telemetry_unpackable``), what it flies is bounded
+(:mod:`.limits`), and a byte-identical copy of a recent datagram is not parsed again (``datagrams_repeated``). An exception that escapes all of that still leaves a summary, marked partial, with the
+error.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import struct
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -23,7 +30,7 @@ from gsrc_mav.mavlink.frames import mavlink2 as m, ned_to_paper
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
 from gsrc_mav.model.trajectories import build_trajectory
 
-from . import mission, setpoints, telemetry
+from . import limits, mission, setpoints, telemetry
 from .action import Action, Outcome
 from .modes import FLAVOURS
 from .offboard import Offboard
@@ -35,6 +42,11 @@ SYSID, COMPID = 1, 1
 PARAM_LIST_GAP = 0.2          # wall seconds: PARAM_REQUEST_LIST answered at most this often (coalesced)
 MAX_WAIT = 0.05               # wall seconds between checks of the stop flag
 STREAM_WINDOW = 0.5           # PX4 enters OFFBOARD only with a setpoint in the last 0.5 wall s (>= 2 Hz)
+# A byte-identical copy of one of the last this many datagrams is not parsed again: its frames are the original's
+# (handled again, as a copy of a command must be answered again: pymavlink's pack() leaves the sequence number
+# alone, so a GCS's retries can be byte-identical), so a flood of copies costs a lookup, not a parse.
+REPEAT_WINDOW = 64
+UNPACKABLE = (struct.error, OverflowError, ValueError)   # a field out of its type's range (int(inf), int32)
 
 
 @dataclass(frozen=True)
@@ -65,12 +77,12 @@ class Vehicle:
         self.cfg = cfg
         self.tti = sc.timing.tti
         self.n_tti = sc.timing.n_tti
-        self.endpoint = MavEndpoint(cfg.listen, SYSID, COMPID)
+        self.endpoint = MavEndpoint(cfg.listen, SYSID, COMPID, repeat_window=REPEAT_WINDOW)
         self.action = Action(FLAVOURS[cfg.autopilot], self._setpoints_streaming)
         self.heading = Heading()
         self.last_setpoint_wall: float | None = None
-        speed = max(abs(v) for v in (*sc.actions.vx, *sc.actions.vy))
-        self.params = Params(default_params(cfg.autopilot, SYSID, cfg.failsafe_timeout, speed))
+        speeds = limits.default_speeds(cfg.autopilot, sc.actions.vx, sc.actions.vy, sc.actions.vz)
+        self.params = Params(default_params(cfg.autopilot, SYSID, cfg.failsafe_timeout, *speeds))
         self.signing = None
         if cfg.signing_key is not None:
             from gsrc_mav.mavlink.signing import Signing
@@ -79,7 +91,8 @@ class Vehicle:
             self.signing.attach(self.endpoint)
         self.track = TrackWriter(cfg.track)
         failsafe = None if cfg.failsafe_timeout is None else cfg.failsafe_timeout / sc.emulation.time_scale
-        self.offboard = Offboard(sc, scheme, build_trajectory(sc).g(0), self.track, failsafe)
+        self.offboard = Offboard(sc, scheme, build_trajectory(sc).g(0), self.track, failsafe,
+                                 limits.from_params(cfg.autopilot, self.params.values))
         self.queue_kind = scheme.queue
         self.clock: SharedClock | None = None
         self.epoch_source = None
@@ -93,8 +106,8 @@ class Vehicle:
         self.next_wall = {mid: time.time() for mid in self.rates}
         self.counts = {"setpoints_received": 0, "setpoints_ignored_not_offboard": 0, "setpoints_rejected": 0,
                        **{f"setpoints_rejected_{r}": 0 for r in setpoints.REASONS},
-                       "setpoints_flown_on_entry": 0, "commands": 0, "position_reports": 0, "params_sent": 0,
-                       "streams_requested": 0}
+                       "setpoints_flown_on_entry": 0, "setpoints_clamped": 0, "commands": 0, "position_reports": 0,
+                       "params_sent": 0, "streams_requested": 0, "telemetry_unpackable": 0}
         self._held = None
         self.stop_requested = False
         self._param_list_wall = -math.inf     # wall time of the last PARAM_REQUEST_LIST answered
@@ -102,6 +115,13 @@ class Vehicle:
         self.stopped_by: str | None = None    # the signal's name when one stopped the vehicle: the run is partial
         self.handler_errors = 0               # frames whose handling raised: counted, the vehicle carries on
         self.first_handler_error: str | None = None
+        self.timer_errors = 0                 # streams (and the greeting) whose sending raised
+        self.first_timer_error: str | None = None
+        self.model_errors = 0                 # model events that raised: retried after MAX_WAIT, never spun on
+        self.first_model_error: str | None = None
+        self._model_retry = -math.inf         # wall time before which a failed model step is not retried
+        self.first_unpackable: str | None = None
+        self.error: str | None = None         # an exception that escaped the loop: the run is partial
 
     # ---- the clock -------------------------------------------------------------------------------------
     def _set_epoch(self, epoch: float, source: str) -> None:
@@ -117,7 +137,7 @@ class Vehicle:
         for extra in (self.offboard.failsafe_due(), self.offboard.next_spend()):
             if extra is not None:
                 due.append(extra)
-        return self.clock.wall(min(due))
+        return max(self.clock.wall(min(due)), self._model_retry)
 
     def _run_model_until(self, t: float) -> None:
         """Every TTI boundary and failsafe due at or before emulated ``t``, in time order."""
@@ -146,52 +166,77 @@ class Vehicle:
             self._send_position(t_step)
 
     # ---- sending ---------------------------------------------------------------------------------------
+    def _send(self, what, *args) -> None:
+        """Send a message, or build one (``what(*args)``) and send it; one whose fields do not fit their types is
+        counted, not sent (a GCS would rather miss one frame than lose the vehicle)."""
+        try:
+            self.endpoint.send(what(*args) if callable(what) else what)
+        except UNPACKABLE as e:
+            self.counts["telemetry_unpackable"] += 1
+            name = getattr(what, "__name__", type(what).__name__)
+            self.first_unpackable = self.first_unpackable or f"{name}: {e!r}"
+
     def _send_position(self, t: float) -> None:
         boot = self.clock.boot_ms(t) if self.clock is not None else 0
-        self.endpoint.send(telemetry.local_position(boot, self.offboard.position, self.offboard.velocity))
+        self._send(telemetry.local_position, boot, self.offboard.position, self.offboard.velocity)
         self.counts["position_reports"] += 1
 
     def _send_stream(self, mid: int, now: float) -> None:
         if mid == m.MAVLINK_MSG_ID_HEARTBEAT:
-            self.endpoint.send(telemetry.heartbeat(self.action))
+            self._send(telemetry.heartbeat, self.action)
         elif mid == m.MAVLINK_MSG_ID_SYS_STATUS:
-            self.endpoint.send(telemetry.sys_status(errors_comm=self.endpoint.bad_frames))
+            self._send(telemetry.sys_status, 0, self.endpoint.bad_frames)
         elif mid == m.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             if self.clock is not None and self.clock.emulated(now) >= self.offboard.t:
                 self.offboard.mark(self.clock.emulated(now), "report")
             self._send_position(self.offboard.t)
         elif mid == m.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self.endpoint.send(telemetry.autopilot_version())
+            self._send(telemetry.autopilot_version)
         elif mid == m.MAVLINK_MSG_ID_HOME_POSITION:
-            self.endpoint.send(telemetry.home_position(self.cfg.home, int(now * 1e6)))
+            self._send(telemetry.home_position, self.cfg.home, int(now * 1e6))
         elif mid == m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            self.endpoint.send(telemetry.extended_sys_state(self.action.armed))
+            self._send(telemetry.extended_sys_state, self.action.armed)
         else:   # the position-derived streams, at the time of sending
             t, p, v = self._state_now(now)
             boot = self.clock.boot_ms(t) if self.clock is not None else 0
             if mid == m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-                self.endpoint.send(telemetry.global_position(boot, self.cfg.home, p, v, self.heading.at(now)))
+                self._send(telemetry.global_position, boot, self.cfg.home, p, v, self.heading.at(now))
             elif mid == m.MAVLINK_MSG_ID_GPS_RAW_INT:
-                self.endpoint.send(telemetry.gps_raw(int(now * 1e6), self.cfg.home, p, v))
+                self._send(telemetry.gps_raw, int(now * 1e6), self.cfg.home, p, v)
             elif mid == m.MAVLINK_MSG_ID_ATTITUDE:
-                self.endpoint.send(telemetry.attitude(boot, self.heading.at(now), self.heading.rate))
+                self._send(telemetry.attitude, boot, self.heading.at(now), self.heading.rate)
 
     def _state_now(self, now: float):
         """(t, p, v) at wall ``now`` without running the model (its events keep their own order): the head flies
-        on until its budget is spent, then the UAV hovers, unless an event comes first."""
+        on until its budget is spent or the envelope's edge is reached, then the UAV hovers, unless an event
+        comes first."""
         o = self.offboard
         if self.clock is None or self.clock.emulated(now) <= o.t:
             return o.t, o.position, o.velocity
         t = self.clock.emulated(now)
-        head = o.uav.queue.head
-        flown = min(t - o.t, head.remaining) if head is not None else 0.0
+        stop = o.next_spend()
+        flown = 0.0 if o.uav.queue.head is None else t - o.t if stop is None else min(t - o.t, stop - o.t)
         return t, o.position + o.velocity * flown, o.velocity if flown == t - o.t else np.zeros(3)
+
+    def _guarded(self, kind: str, what: str, fn, *args) -> bool:
+        """Run one timer or model step; an exception is counted as ``{kind}_errors`` (the first one kept), never
+        raised. True if it ran through."""
+        try:
+            fn(*args)
+            return True
+        except Exception as e:
+            setattr(self, f"{kind}_errors", getattr(self, f"{kind}_errors") + 1)
+            first = f"first_{kind}_error"
+            setattr(self, first, getattr(self, first) or f"{what}: {e!r}")
+            return False
 
     def _timers(self, now: float) -> None:
         for mid, hz in self.rates.items():
             if hz > 0 and now >= self.next_wall[mid]:
-                self._send_stream(mid, now)
+                # The next time is set first: a stream that fails is retried at its rate, not spun on.
                 self.next_wall[mid] = max(self.next_wall[mid] + 1.0 / hz, now)
+                self._guarded("timer", m.mavlink_map[mid].msgname if mid in m.mavlink_map else str(mid),
+                              self._send_stream, mid, now)
 
     # ---- receiving -------------------------------------------------------------------------------------
     def _for_us(self, msg) -> bool:
@@ -224,12 +269,14 @@ class Vehicle:
                 handler = {"PARAM_REQUEST_LIST": self.params.request_list,
                            "PARAM_REQUEST_READ": self.params.request_read, "PARAM_SET": self.params.set}[kind]
                 for reply in handler(msg):
-                    self.endpoint.send(reply)
+                    self._send(reply)
                     self.counts["params_sent"] += 1
+                if kind == "PARAM_SET":
+                    self.offboard.limits = limits.from_params(self.cfg.autopilot, self.params.values)
         elif kind == "MISSION_REQUEST_LIST":
             if self._for_us(msg):
                 for reply in mission.request_list(msg):
-                    self.endpoint.send(reply)
+                    self._send(reply)
         elif kind == "REQUEST_DATA_STREAM":
             if self._for_us(msg):
                 self.counts["streams_requested"] += 1
@@ -238,8 +285,8 @@ class Vehicle:
 
     def _ack(self, msg, out: Outcome) -> None:
         self.counts["commands"] += 1
-        self.endpoint.send(m.MAVLink_command_ack_message(out.command, out.result, 0, 0, msg.get_srcSystem(),
-                                                         msg.get_srcComponent()))
+        self._send(m.MAVLink_command_ack_message, out.command, out.result, 0, 0, msg.get_srcSystem(),
+                   msg.get_srcComponent())
         for mid in out.send:
             self._send_stream(mid, time.time())
         if out.interval is not None:
@@ -247,11 +294,11 @@ class Vehicle:
             self.rates[mid] = self.default_rates[mid] if hz < 0 else hz
         if out.entered_offboard and self.action.offboard and self.action.flavour.offboard_needs_stream \
                 and self._held is not None:
-            stamp, held, sp = self._held
+            stamp, held, sp, key = self._held
             self._held = None
             if time.time() - stamp <= STREAM_WINDOW:
                 self.counts["setpoints_flown_on_entry"] += 1
-                self._fly(max(stamp, time.time()), held, sp)
+                self._fly(max(stamp, time.time()), held, sp, key)
         if out.hold_reason is not None:
             t = self.clock.emulated(time.time()) if self.clock is not None else self.offboard.t
             self._run_model_until(t)
@@ -263,6 +310,13 @@ class Vehicle:
 
     def _setpoint(self, stamp: float, msg) -> None:
         self.counts["setpoints_received"] += 1
+        # A copy of a frame already flown (a repetition, a flood of copies) has the same source, sequence number,
+        # stamp and content: recognised here, before it is read or the model runs.
+        key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(), msg.time_boot_ms, msg.type_mask,
+               msg.coordinate_frame, msg.vx, msg.vy, msg.vz)
+        if self.offboard.is_copy(key):
+            self.last_setpoint_wall = stamp
+            return
         sp = setpoints.read(msg, self.heading.at(stamp))
         if isinstance(sp, str):
             self.counts["setpoints_rejected"] += 1
@@ -273,17 +327,19 @@ class Vehicle:
         self.last_setpoint_wall = stamp     # the stream PX4 needs before OFFBOARD counts setpoints in any mode
         if not self.action.offboard:
             self.counts["setpoints_ignored_not_offboard"] += 1
-            self._held = (stamp, msg, sp)     # PX4 flies the newest streamed setpoint on entering OFFBOARD
+            self._held = (stamp, msg, sp, key)     # PX4 flies the newest streamed setpoint on entering OFFBOARD
             return
-        self._fly(stamp, msg, sp)
+        self._fly(stamp, msg, sp, key)
 
-    def _fly(self, stamp: float, msg, sp: setpoints.Setpoint) -> None:
+    def _fly(self, stamp: float, msg, sp: setpoints.Setpoint, key) -> None:
         t = self.clock.emulated(stamp)
         self._run_model_until(t)
-        self.heading.set(stamp, sp.yaw, sp.yaw_rate)
-        # A copy of the same frame (a repetition) has the same source, sequence number, stamp and content.
-        key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(), msg.time_boot_ms, sp.velocity_ned)
-        if self.offboard.setpoint(ned_to_paper(sp.velocity_ned), self.clock.from_boot_ms(msg.time_boot_ms), t,
+        # Flown within the autopilot's limits, as GUIDED / OFFBOARD would: 1e38 m/s is flown at WPNAV_SPEED.
+        velocity, clamped = limits.bound_velocity(ned_to_paper(sp.velocity_ned), self.offboard.limits)
+        yaw_rate, clamped_rate = limits.bound_yaw_rate(sp.yaw_rate)
+        self.counts["setpoints_clamped"] += clamped or clamped_rate
+        self.heading.set(stamp, sp.yaw, yaw_rate)
+        if self.offboard.setpoint(velocity, self.clock.from_boot_ms(msg.time_boot_ms), t,
                                   key=key, rx_wall=stamp, src=[msg.get_srcSystem(), msg.get_srcComponent()]):
             self._send_position(t)   # a new velocity from here on (see _run_model_until)
 
@@ -301,12 +357,17 @@ class Vehicle:
                     except Exception as e:   # one bad frame must not take the vehicle down; the count shows it
                         self.handler_errors += 1
                         self.first_handler_error = self.first_handler_error or f"{msg.get_type()}: {e!r}"
-                if not had_peer and self.endpoint.peer is not None:
-                    self._send_stream(m.MAVLINK_MSG_ID_HEARTBEAT, time.time())  # greet a new GCS at once
+                if not had_peer and self.endpoint.peer is not None:   # greet a new GCS at once
+                    self._guarded("timer", "HEARTBEAT", self._send_stream, m.MAVLINK_MSG_ID_HEARTBEAT, time.time())
                 now = time.time()
-                if self.clock is not None:
-                    self._run_model_until(self.clock.emulated(now))
+                if self.clock is not None and now >= self._model_retry:
+                    if not self._guarded("model", "model step", self._run_model_until, self.clock.emulated(now)):
+                        self._model_retry = now + MAX_WAIT
                 self._timers(now)
+        except BaseException as e:
+            # Whatever escaped (a bug, MemoryError, KeyboardInterrupt): the summary below says the run is partial.
+            self.error = f"{type(e).__name__}: {e}"
+            raise
         finally:
             summary = self.summary()
             self.track.close()
@@ -318,10 +379,16 @@ class Vehicle:
     def summary(self) -> dict:
         o = self.offboard
         e = self.endpoint
-        return {"partial": self.stopped_by is not None, "stopped_by": self.stopped_by,
+        return {"partial": self.stopped_by is not None or self.error is not None, "stopped_by": self.stopped_by,
+                "error": self.error,
                 "autopilot": self.cfg.autopilot, "queue": self.queue_kind, **self.counts,
                 "setpoints_accepted": o.accepted, "duplicates_dropped": o.duplicates,
                 "failsafes": o.failsafes, "queue_dropped": o.uav.queue.dropped, "bad_frames": self.endpoint.bad_frames,
+                "fence_stops": o.fence_stops, "limits": asdict(o.limits),
+                "param_sets_not_finite": self.params.sets_not_finite, "param_sets_unknown": self.params.sets_unknown,
+                "datagrams_repeated": e.recent.hits, "first_unpackable": self.first_unpackable,
+                "timer_errors": self.timer_errors, "first_timer_error": self.first_timer_error,
+                "model_errors": self.model_errors, "first_model_error": self.first_model_error,
                 **(self.signing.counts() if self.signing is not None else {}),
                 "frames_in": self.endpoint.frames_in, "frames_out": self.endpoint.frames_out,
                 "armed": self.action.armed, "mode": self.action.mode_name, "epoch": self.clock.epoch if self.clock

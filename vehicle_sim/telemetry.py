@@ -61,11 +61,12 @@ class Home:
     alt: float = 488.0
 
     def geodetic(self, position_paper) -> tuple[float, float, float]:
-        """(lat, lon, alt AMSL) of a paper-frame position (x north, y east, z up)."""
+        """(lat, lon, alt AMSL) of a paper-frame position (x north, y east, z up); the latitude held within
+        [-90, 90] and the longitude wrapped into [-180, 180), so that a home near a pole stays packable."""
         x, y, z = (float(c) for c in position_paper)
-        lat = self.lat + math.degrees(x / EARTH_RADIUS)
-        lon = self.lon + math.degrees(y / (EARTH_RADIUS * math.cos(math.radians(self.lat))))
-        return lat, lon, self.alt + z
+        lat = min(90.0, max(-90.0, self.lat + math.degrees(x / EARTH_RADIUS)))
+        lon = self.lon + math.degrees(y / (EARTH_RADIUS * max(1e-12, math.cos(math.radians(self.lat)))))
+        return lat, (lon + 180.0) % 360.0 - 180.0, self.alt + z
 
 
 class Heading:
@@ -131,13 +132,17 @@ def _cm_s(v: float) -> int:
     return int(max(-32768, min(32767, round(v * 100))))
 
 
+def _i32(v: float) -> int:
+    """An int32 field (degrees * 1e7, mm), saturated: no finite value makes the frame unpackable."""
+    return int(max(-2**31, min(2**31 - 1, round(v))))
+
+
 def global_position(time_boot_ms: int, home: Home, position_paper, velocity_paper, yaw: float):
     lat, lon, alt = home.geodetic(position_paper)
     vx, vy, vz = paper_to_ned(velocity_paper)
     hdg = int(round(math.degrees(yaw) * 100)) % 36000
-    return m.MAVLink_global_position_int_message(time_boot_ms & 0xFFFFFFFF, int(round(lat * 1e7)),
-                                                 int(round(lon * 1e7)), int(round(alt * 1000)),
-                                                 int(round(float(position_paper[2]) * 1000)),
+    return m.MAVLink_global_position_int_message(time_boot_ms & 0xFFFFFFFF, _i32(lat * 1e7), _i32(lon * 1e7),
+                                                 _i32(alt * 1000), _i32(float(position_paper[2]) * 1000),
                                                  _cm_s(vx), _cm_s(vy), _cm_s(vz), hdg)
 
 
@@ -146,8 +151,8 @@ def gps_raw(time_usec: int, home: Home, position_paper, velocity_paper):
     lat, lon, alt = home.geodetic(position_paper)
     vn, ve = float(velocity_paper[0]), float(velocity_paper[1])
     cog = int(round(math.degrees(math.atan2(ve, vn)) * 100)) % 36000 if (vn or ve) else 65535
-    return m.MAVLink_gps_raw_int_message(time_usec, m.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)),
-                                         int(round(lon * 1e7)), int(round(alt * 1000)), 100, 100,
+    return m.MAVLink_gps_raw_int_message(time_usec, m.GPS_FIX_TYPE_3D_FIX, _i32(lat * 1e7), _i32(lon * 1e7),
+                                         _i32(alt * 1000), 100, 100,
                                          min(65534, int(round(math.hypot(vn, ve) * 100))), cog, 12)
 
 

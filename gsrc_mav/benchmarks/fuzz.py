@@ -67,8 +67,9 @@ def _drain(sock: socket.socket, into: list[bytes], until: bytes | None = None, t
     return until is None
 
 
-def fuzz_vehicle(out: Path, n: int, seed: int, sync: int = 50) -> dict:
-    """The vehicle's port: corpus + our C&C; the vehicle armed in GUIDED so that valid setpoints are flown."""
+def fuzz_vehicle(out: Path, n: int, seed: int, sync: int = 50, sync_timeout: float = 2.0) -> dict:
+    """The vehicle's port: corpus + our C&C; the vehicle armed in GUIDED so that valid setpoints are flown. A sync
+    unanswered within ``sync_timeout`` wall seconds counts as missed."""
     port = free_port()
     corpus = Corpus(np.random.default_rng(seed), "gcs")
     kinds: collections.Counter = collections.Counter()
@@ -95,10 +96,10 @@ def fuzz_vehicle(out: Path, n: int, seed: int, sync: int = 50) -> dict:
                 sent.append(data)
                 gcs.send(data)
                 if (k + 1) % sync == 0:
-                    ack, rtt = gcs.ack(SYNC_COMMAND, 1, 1500)
+                    ack, rtt = gcs.ack(SYNC_COMMAND, 1, 1500, timeout=sync_timeout)
                     syncs_missed += ack is None
                     rtts.append(rtt)
-            ack, rtt = gcs.ack(SYNC_COMMAND, 1, 1500)
+            ack, rtt = gcs.ack(SYNC_COMMAND, 1, 1500, timeout=sync_timeout)
             syncs_missed += ack is None
             alive = veh.alive()
             rc = veh.stop(signal.SIGTERM)
@@ -129,11 +130,12 @@ def fuzz_vehicle(out: Path, n: int, seed: int, sync: int = 50) -> dict:
         "valid_cc_sent": len(ours), "valid_cc_flown": sum(1 for t in ours if any(math.isclose(t, a, rel_tol=1e-12)
                                                                                   for a in arrivals)),
         "handler_errors": summary["handler_errors"], "first_handler_error": summary["first_handler_error"],
+        "datagrams_repeated": summary["datagrams_repeated"],
         "partial": summary["partial"],
     }
 
 
-def fuzz_proxy(out: Path, n: int, seed: int, side: str, sync: int = 50) -> dict:
+def fuzz_proxy(out: Path, n: int, seed: int, side: str, sync: int = 50, sync_timeout: float = 2.0) -> dict:
     """One side of the proxy (``gcs`` or ``vehicle``): corpus + valid traffic; what comes out of the other side
     must be exactly the valid frames that went in, and the proxy's rejections those of the independent parser."""
     from emulator.frames import dialect   # the proxy's dialect (ardupilotmega): its unknown ids are not ours
@@ -184,12 +186,12 @@ def fuzz_proxy(out: Path, n: int, seed: int, side: str, sync: int = 50) -> dict:
                     mk = marker(k)
                     t0 = time.perf_counter()
                     send(mk)
-                    ok = _drain(sink, got, until=mk)
+                    ok = _drain(sink, got, until=mk, timeout=sync_timeout)
                     rtts.append(time.perf_counter() - t0)
                     syncs_missed += not ok
             mk = marker(n)
             send(mk)
-            syncs_missed += not _drain(sink, got, until=mk)
+            syncs_missed += not _drain(sink, got, until=mk, timeout=sync_timeout)
             time.sleep(0.1)                       # the last C&C releases (t_CC is ~1e-15 s, the loop's spin is not)
             _drain(sink, got)
             alive = proxy.alive()
@@ -232,11 +234,13 @@ def fuzz_proxy(out: Path, n: int, seed: int, side: str, sync: int = 50) -> dict:
 TARGETS = ("vehicle", "proxy-gcs", "proxy-vehicle")
 
 
-def run_target(target: str, out: Path, n: int, seed: int) -> dict:
+def run_target(target: str, out: Path, n: int, seed: int, sync_timeout: float = 2.0) -> dict:
+    """One target's report; a sync unanswered within ``sync_timeout`` wall seconds is missed (the suite waits
+    long: it checks that every sync is answered, not how fast, which this benchmark reports)."""
     out.mkdir(parents=True, exist_ok=True)
     if target == "vehicle":
-        return fuzz_vehicle(out, n, seed)
-    return fuzz_proxy(out, n, seed, target.split("-", 1)[1])
+        return fuzz_vehicle(out, n, seed, sync_timeout=sync_timeout)
+    return fuzz_proxy(out, n, seed, target.split("-", 1)[1], sync_timeout=sync_timeout)
 
 
 def check(report: dict) -> list[str]:
