@@ -71,11 +71,32 @@ class Child:
     stopped: bool = False                      # we asked it to stop (its exit code then does not count as a death)
 
     def last_line(self) -> str:
+        """The last line the child wrote (its stderr), unless that is its start-up banner: a child killed by a
+        signal wrote nothing after it, and the banner is no error. '' if there is none."""
         try:
-            lines = [ln for ln in self.log.read_text(errors="replace").splitlines() if ln.strip()]
+            lines = [ln.strip() for ln in self.log.read_text(errors="replace").splitlines() if ln.strip()]
         except OSError:
             return ""
-        return lines[-1].strip() if lines else ""
+        if len(lines) == 1 and lines[0].startswith(f"gsrc-mav {self.name}: ") and "error" not in lines[0].lower():
+            return ""
+        return lines[-1] if lines else ""
+
+    def death(self) -> str:
+        """How the child ended, in words: 'killed by SIGKILL', 'exited with code 1', 'exited with code 143
+        (128 + SIGTERM)'."""
+        rc = self.returncode
+        if rc is not None and rc < 0:
+            return f"killed by {_signal_name(-rc) or f'signal {-rc}'}"
+        if rc is not None and rc > 128 and _signal_name(rc - 128):
+            return f"exited with code {rc} (128 + {_signal_name(rc - 128)})"
+        return f"exited with code {rc}"
+
+
+def _signal_name(number: int) -> str | None:
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        return None
 
 
 @dataclass
@@ -241,7 +262,7 @@ class Launcher:
                     why = c.last_line()
                     if "after the epoch" in why:   # the BS's own hint names its --epoch, which up sets from --lead
                         why += " (gsrc-mav up: give a larger --lead)"
-                    self.error = f"{c.name} exited with code {c.returncode}" + (f": {why}" if why else "")
+                    self.error = f"{c.name} {c.death()}" + (f": {why}" if why else "")
                     break
                 if kids["vehicle"].returncode is not None and not kids["vehicle"].stopped:
                     self.error = "vehicle exited before the end of the run"
