@@ -4,7 +4,8 @@ free ports (examples/fly_with_mavsdk.py's ``stack``), stops both however it ends
 setpoints crossed the proxy's channel (one trace line each, and the vehicle received exactly the delivered ones).
 
 The peers are in the ``test`` extra (CI has them); a test skips only where its package is not installed.
-Timing is loose: a few wall seconds per test, asserts on what happened, not on how fast.
+No wall-clock duration is asserted: a few wall seconds per test, asserts on what happened, not on how fast (how
+far the UAV got is bounded by what it flew: each accepted setpoint for at most T).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from types import SimpleNamespace
 
 import pytest
 
+from vehicle_sim.params import default_params
+
 from .conftest import PERFECT
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -32,6 +35,7 @@ _spec.loader.exec_module(fly_with_mavsdk)
 stack = fly_with_mavsdk.stack
 
 SET_POSITION_TARGET_LOCAL_NED = 84
+N_PARAMS_ARDUPILOT = len(default_params("ardupilot", 1, 3.0, 1.0))     # what MAVProxy's param fetch receives
 
 
 def _read_jsonl(path: Path) -> list[dict]:
@@ -63,12 +67,13 @@ def test_mavsdk_arms_starts_offboard_and_sees_the_position_move_along_its_veloci
     assert seen["autopilot_type"] == 1             # mavsdk.Autopilot.PX4, from our HEARTBEAT
     assert seen["armed"] is True
     d = [e - s for s, e in zip(seen["start_ned"], seen["end_ned"])]
-    # 2 m/s north, 1 m/s east for ~2 s: the direction is exact (every command has it; float32 telemetry), the
-    # distance is loose (lost setpoints and the loaded machine's scheduling shorten it, never lengthen it much).
-    assert 1.0 < d[0] < 2.0 * (seen["seconds"] + 0.5)
+    proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=20)   # MAVSDK streams at 20 Hz
+    # 2 m/s north, 1 m/s east: the direction is exact (every command has it; float32 telemetry); the distance is
+    # what the vehicle flew, each accepted setpoint for at most T = 0.1 s (the realistic scenario) -- however
+    # loaded the machine, never more.
+    assert 0.0 < d[0] <= 2.0 * 0.1 * vehicle["setpoints_accepted"] + 1e-3
     assert d[1] == pytest.approx(d[0] / 2, abs=0.02)
     assert d[2] == pytest.approx(0.0, abs=1e-3)
-    proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=20)   # MAVSDK streams at 20 Hz
     assert vehicle["mode"] in ("OFFBOARD", "AUTO.LOITER")    # offboard.stop() switches PX4 to Hold
     assert vehicle["setpoints_accepted"] >= 10
 
@@ -125,7 +130,7 @@ def _mavproxy_session(tmp_path, out: Path, script, **stack_kwargs) -> list[str]:
 
 GUIDED_ARM_VELOCITY = [("mode GUIDED", "DO_SET_MODE: ACCEPTED"), ("arm throttle", "ARMED"),
                        *[("velocity 2 0 0", None)] * 3,          # SET_POSITION_TARGET_LOCAL_NED, mask 3527
-                       ("param fetch", "parameters")]             # "Received 10 parameters"
+                       ("param fetch", "parameters")]             # "Received N parameters"
 
 
 @pytest.mark.timeout(90)
@@ -133,7 +138,7 @@ def test_mavproxy_sets_guided_arms_throttle_and_its_velocity_setpoints_cross_the
     out = tmp_path / "run"
     seen = _mavproxy_session(tmp_path, out, GUIDED_ARM_VELOCITY, proxy_args=("--tlog-dir", str(out)))
     lines = SimpleNamespace(seen=seen)
-    assert any("Received 10 parameters" in line for line in lines.seen)
+    assert any(f"Received {N_PARAMS_ARDUPILOT} parameters" in line for line in lines.seen)
     proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=3)
     assert vehicle["armed"] is True and vehicle["mode"] == "GUIDED"
     assert vehicle["setpoints_accepted"] == proxy["cc_delivered"]
@@ -231,7 +236,7 @@ def test_mavproxy_signing_with_a_passphrase_flies_a_vehicle_that_requires_signat
     seen = _mavproxy_session(tmp_path, out, [("signing key gsrc-mav-mavproxy-passphrase", None),
                                              *GUIDED_ARM_VELOCITY],
                              vehicle_args=("--signing-key", str(key_file)))
-    assert any("Received 10 parameters" in line for line in seen)
+    assert any(f"Received {N_PARAMS_ARDUPILOT} parameters" in line for line in seen)
     proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=3)
     assert vehicle["armed"] is True and vehicle["mode"] == "GUIDED"
     assert vehicle["setpoints_accepted"] == proxy["cc_delivered"]

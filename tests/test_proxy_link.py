@@ -43,15 +43,19 @@ def submit_at(link, clock, t_gen, data=b"cc"):
 
 
 def test_single_transmission_released_at_generation_plus_t_cc():
-    sc, clock, link, finals = make_link(k_max=1)
-    t_gen = 5 * sc.timing.tti
-    cmd = submit_at(link, clock, t_gen, b"frame-bytes")
+    # The paper channel loses ~11 % of single transmissions: the first seed whose command is decoded is taken (the
+    # draws are fixed by the seed, so this is the same seed on every run, and the test cannot pass by skipping).
+    t_gen = 5 * 1e-3
+    for seed in range(20):
+        sc, clock, link, finals = make_link(k_max=1, seed=seed)
+        cmd = submit_at(link, clock, t_gen, b"frame-bytes")
+        assert link.due(clock.wall(t_gen)) == []        # repetition 1 is drawn, nothing arrives yet
+        rep = cmd.state.sent[0]
+        if rep.transmission.decoded:
+            break
+    assert rep.transmission.decoded, "20 seeds in a row lost their command (P = 0.11^20)"
     assert cmd.i == 6                                   # round(t_gen / T) + 1
-    assert link.due(clock.wall(t_gen)) == []            # repetition 1 is drawn, nothing arrives yet
-    rep = cmd.state.sent[0]
     assert rep.t_send == pytest.approx(t_gen)
-    if not rep.transmission.decoded:
-        pytest.skip("seed 0 loses command 0")           # the seed is fixed, so this does not happen
     t_arr = t_gen + rep.transmission.t_cc               # Alg. 3: arrival = t_{i,1} + t_CC,1
     assert link.next_deadline() == pytest.approx(clock.wall(t_arr), abs=1e-9)
     assert link.due(clock.wall(t_arr) - 1e-6) == []

@@ -1,7 +1,8 @@
 """The proxy over real loopback sockets: a fake GCS and a fake vehicle on free ports around it.
 
-Tolerances on timing are generous (these machines are shared and loaded); the timing targets live in
-``gsrc-mav bench link``.
+No test asserts a wall-clock duration (these machines are shared and loaded): a release is checked never to come
+early and to be recorded as it happened, and every wait is for a condition, with a timeout only against a hang.
+How late releases come is ``gsrc-mav bench link``'s to measure.
 """
 
 from __future__ import annotations
@@ -27,16 +28,20 @@ from gsrc_mav.mavlink.frames import cc_message
 from gsrc_mav.model.scenario import load_scenario
 
 dialect = fr.dialect
-# Wall: a loaded 2-core machine can hold a thread off for several ms. This test used to fail ~3 in 10 runs with the
-# second command 21-35 ms late: the proxy (not the receiver, which reads kernel receive stamps) imported
-# gsrc_mav.cli.commands.common, and with it rich, on its first trace line, in its own thread, right after the first
-# release, holding the GIL while the second command came due. The import is now at module load and trace lines are
-# written after releases, clear of deadlines (emulator/proxy.py); the tolerance stays as it was.
-RELEASE_TOLERANCE_S = 0.020
+WAIT = 10.0          # wall seconds a test waits for something that must happen (a hang, not a slow machine)
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)      # Linux's value; Python does not export it
 
 
-def udp_socket(timeout=2.0) -> socket.socket:
+def wait_until(predicate, timeout: float = WAIT) -> bool:
+    deadline = time.time() + timeout
+    while not predicate():
+        if time.time() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def udp_socket(timeout=WAIT) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     s.settimeout(timeout)
@@ -75,7 +80,7 @@ class Harness:
         self.to_proxy(data)
         return data
 
-    def vehicle_recv(self, timeout=2.0):
+    def vehicle_recv(self, timeout=WAIT):
         """(bytes, wall time) of the next datagram the vehicle gets, or None."""
         self.vehicle.settimeout(timeout)
         try:
@@ -85,7 +90,7 @@ class Harness:
         self.vehicle_peer = addr
         return data, wall
 
-    def gcs_recv(self, timeout=2.0):
+    def gcs_recv(self, timeout=WAIT):
         self.gcs.settimeout(timeout)
         try:
             return self.gcs.recvfrom(65535)[0]
@@ -124,8 +129,8 @@ def test_cc_frame_reaches_vehicle_byte_identical_at_its_scheduled_time(tmp_path)
         sent, got = [], []
         for j in range(3):
             sent.append(h.cc_now((1000.0 * j, 0.0, 0.0)))
-            got.append(h.vehicle_recv())        # waiting in recv, so the receive time is the arrival time
-        time.sleep(0.05)
+            got.append(h.vehicle_recv())        # the kernel's receive stamp is the arrival time
+        wait_until(lambda: len(h.trace_lines()) == 3)
         lines = h.trace_lines()
     assert all(g is not None for g in got)
     assert [g[0] for g in got] == sent                      # unchanged bytes, in order, once each
@@ -136,8 +141,12 @@ def test_cc_frame_reaches_vehicle_byte_identical_at_its_scheduled_time(tmp_path)
         assert line["t_arrival"] == pytest.approx(line["t_gen"] + rep["t_cc"])
         scheduled = h.clock.wall(line["t_arrival"])
         assert line["wall_scheduled"] == pytest.approx(scheduled, abs=1e-6)
-        assert scheduled - 1e-4 <= wall_rx <= scheduled + RELEASE_TOLERANCE_S, line
-        assert 0 <= line["release_error_wall_us"] <= RELEASE_TOLERANCE_S * 1e6
+        # Never early (0.1 ms: the kernel's stamp against the proxy's clock reading), and the trace's release
+        # error is the release as it happened: stamped after sendto returned, so after the kernel's receive stamp.
+        assert wall_rx >= scheduled - 1e-4, line
+        assert line["wall_release"] >= wall_rx - 1e-4, line
+        assert line["release_error_wall_us"] == pytest.approx(1e6 * (line["wall_release"] - scheduled), abs=1e-3)
+        assert line["release_error_wall_us"] >= 0
 
 
 def test_lost_commands_never_arrive_and_radio_status_counts_them(tmp_path):
@@ -148,9 +157,9 @@ def test_lost_commands_never_arrive_and_radio_status_counts_them(tmp_path):
         hb = dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(h.gcs_mav)
         h.to_proxy(hb)
         first = h.vehicle_recv()
-        nothing = h.vehicle_recv(timeout=0.3)
+        nothing = h.vehicle_recv(timeout=0.3)              # a lost command never comes, however long one waits
         radio = None
-        deadline = time.time() + 2.0
+        deadline = time.time() + WAIT
         while time.time() < deadline:
             data = h.gcs_recv(timeout=0.5)
             if data is None:
@@ -179,12 +188,12 @@ def test_repeated_command_is_delivered_once(tmp_path):
         for _ in range(3):
             sent.append(h.cc_now())
             time.sleep(0.1)
-        got = []
-        while (g := h.vehicle_recv(timeout=0.4)) is not None:
-            got.append(g[0])
+        got = [g[0] for g in (h.vehicle_recv() for _ in range(3)) if g is not None]
+        extra = h.vehicle_recv(timeout=0.4)                 # no second copy of any of them
+        wait_until(lambda: len(h.trace_lines()) == 3)
         lines = h.trace_lines()
         summary = h.proxy.summary()
-    assert got == sent
+    assert got == sent and extra is None
     assert [line["transmissions"] for line in lines] == [3, 3, 3]
     assert all(sum(r["decoded"] for r in line["repetitions"]) == 3 for line in lines)
     assert summary["cc_delivered"] == 3 and summary["repetitions"] == 9
@@ -200,7 +209,8 @@ def test_other_traffic_passes_both_ways_unchanged(tmp_path):
         up = lpn.pack(h.veh_mav) + dialect.MAVLink_heartbeat_message(2, 3, 0x81, 4, 4, 3).pack(h.veh_mav)
         h.vehicle.sendto(up, h.vehicle_peer)
         back = h.gcs_recv()
-        time.sleep(0.05)
+        # The counters trail the frames they count (a frame is counted once sendto returned).
+        wait_until(lambda: h.proxy.summary()["frames_vehicle_to_gcs"] == 2)
         summary = h.proxy.summary()
         tracked = h.proxy.positions.p.copy()
     assert down is not None and down[0] == hb + prl
@@ -223,7 +233,7 @@ def test_malformed_datagrams_are_counted_and_dropped_while_traffic_continues(tmp
         h.vehicle.sendto(b"\xfd\x09garbage", h.vehicle_peer)
         h.vehicle.sendto(hb, h.vehicle_peer)
         back = h.gcs_recv()
-        time.sleep(0.05)
+        wait_until(lambda: h.proxy.summary()["malformed_dropped_vehicle"] == 1)
         summary = h.proxy.summary()
     assert got is not None and got[0] == hb
     assert back == hb

@@ -103,7 +103,9 @@ def peak_rss_mib(pid: int) -> float | None:
 
 
 def run_load(out: Path, duration: float = 5.0, cc_factor: float = 10.0, flood_rate: float = 0.0, seed: int = 0,
-             overrides: tuple[str, ...] = (), max_inflight: int = 1024, copies: int = 0) -> dict:
+             overrides: tuple[str, ...] = (), max_inflight: int = 1024, copies: int = 0,
+             ack_timeout: float = 1.0) -> dict:
+    """One run at one flood rate; a probe unanswered within ``ack_timeout`` wall seconds counts as missed."""
     from ..model.scenario import load_scenario
 
     sc = load_scenario("paper", list(overrides))
@@ -146,7 +148,7 @@ def run_load(out: Path, duration: float = 5.0, cc_factor: float = 10.0, flood_ra
                     cc_sent += 1
                     next_cc += cc_period
                 elif now >= next_probe:
-                    ack, rtt = gcs.ack(SYNC_COMMAND, 1, 1500, timeout=1.0)
+                    ack, rtt = gcs.ack(SYNC_COMMAND, 1, 1500, timeout=ack_timeout)
                     missed += ack is None
                     if ack is not None:
                         rtts.append(rtt)
