@@ -13,7 +13,8 @@ after the other in the same run, and the flood carries copies of a valid setpoin
 ``--copies`` (60) copies of one setpoint frame from another GCS (sysid 254), the same bytes every time. What is
 compared across rates: the valid setpoints of this GCS that the vehicle flew per second (arrivals in its track with
 source 255/190) and both processes' peak RSS against their idle RSS. The sweep uses a channel that always decodes,
-so every setpoint lost is lost to the flood, not to the channel by design.
+so every setpoint lost is lost to the flood, not to the channel by design. It ends with the vehicle's receive path
+alone: setpoint frames handled per second when every datagram is the same 60 copies of one setpoint.
 """
 
 from __future__ import annotations
@@ -202,6 +203,38 @@ def run_load(out: Path, duration: float = 5.0, cc_factor: float = 10.0, flood_ra
     }
 
 
+def vehicle_copy_rate(copies: int = SWEEP_COPIES, datagrams: int = 200, rounds: int = 5) -> float:
+    """Setpoint frames per second the vehicle's receive path handles when every datagram is ``copies`` copies of
+    one setpoint, the same bytes each time (in this process, no flood beside it): the best of ``rounds``."""
+    from vehicle_sim.runtime import Vehicle, VehicleConfig
+
+    from ..model.scenario import load_scenario
+
+    sc = load_scenario("paper")
+    port = free_port()
+    v = Vehicle(sc, sc.scheme("tucf"), VehicleConfig(listen=f"udpin:127.0.0.1:{port}", epoch=time.time(),
+                                                     failsafe_timeout=None))
+    v.action.armed, v.action.custom_mode = True, 4            # GUIDED, armed: the copies reach the setpoint path
+    data = bytes(cc_message(FLOOD_SETPOINT, 1).pack(m.MAVLink(None, srcSystem=254, srcComponent=190))) * copies
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    best = 0.0
+    try:
+        for _ in range(rounds):
+            for _ in range(datagrams):
+                tx.sendto(data, ("127.0.0.1", port))
+            t0, n = time.perf_counter(), 0
+            while got := v.endpoint.receive():
+                for stamp, msg in got:
+                    v._handle(stamp, msg)
+                    n += 1
+            best = max(best, n / (time.perf_counter() - t0))
+    finally:
+        tx.close()
+        v.endpoint.close()
+        v.track.close()
+    return best
+
+
 def sweep(out: Path, rates=SWEEP_RATES, duration: float = 5.0, cc_factor: float = 10.0, seed: int = 0,
           overrides: tuple[str, ...] = (), max_inflight: int = 1024, copies: int = SWEEP_COPIES) -> dict:
     """One fresh proxy and vehicle per flood rate, one after the other: the valid setpoints delivered per second
@@ -225,7 +258,8 @@ def sweep(out: Path, rates=SWEEP_RATES, duration: float = 5.0, cc_factor: float 
             "proxy": r["proxy"], "vehicle": r["vehicle"], "trace_consistent": r["trace_consistent"],
         }
     return {"duration_s": duration, "cc_factor": cc_factor, "copies": copies, "seed": seed,
-            "channel": "perfect (" + ", ".join(PERFECT_CHANNEL) + ")", "floods": floods}
+            "channel": "perfect (" + ", ".join(PERFECT_CHANNEL) + ")", "floods": floods,
+            "vehicle_copy_frames_per_s": vehicle_copy_rate(max(copies, 1))}
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -323,4 +357,6 @@ def _print_sweep(r: dict, as_json: bool) -> int:
               f"{num(f['vehicle_idle_rss_mb'], '.1f') + ' -> ' + num(f['vehicle_peak_rss_mb'], '.1f'):>27} "
               f"{str(kd['proxy_gcs_side']) + '/' + str(kd['vehicle']):>21} "
               f"{'yes' if all(f['alive'].values()) else f['alive']}")
+    print(f"  vehicle alone, datagrams of {max(r['copies'], 1)} copies of one setpoint: "
+          f"{r['vehicle_copy_frames_per_s']:.0f} setpoint frames handled per s")
     return 0 if ok else 1
