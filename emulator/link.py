@@ -22,6 +22,7 @@ from typing import Callable
 import numpy as np
 
 from gsrc_mav.model.channel import A2GChannel
+from gsrc_mav.model.draws import CommandDraws, StreamDraws, stream_key
 from gsrc_mav.mavlink.clock import SharedClock
 from gsrc_mav.model.repetition import RepetitionState
 
@@ -29,15 +30,6 @@ from gsrc_mav.model.repetition import RepetitionState
 _SEND = 0
 _RELEASE = 1
 RELEASE_SAMPLES = 1 << 17     # release errors kept for the percentiles (~4 MiB as Python floats)
-
-
-def command_rng(seed: int, n: int) -> np.random.Generator:
-    """Command n's own random stream: SeedSequence(seed, spawn_key=(n,)), the one the simulator twin replays
-    (gsrc_mav/benchmarks/fidelity.py). Built as default_rng builds it, minus its argument dispatch (~4 µs)."""
-    return _Generator(_PCG64(_SeedSequence(seed, spawn_key=(n,))))
-
-
-_Generator, _PCG64, _SeedSequence = np.random.Generator, np.random.PCG64, np.random.SeedSequence
 
 
 class PositionTracker:
@@ -82,13 +74,13 @@ class PositionTracker:
 class CcCommand:
     """One C&C frame in the link: its bytes, its Alg. 3 state, and what happened to it."""
 
-    n: int                       # order of reception, 0-based (seeds this command's random stream)
-    i: int                       # command index, round(t_gen / T) + 1
+    n: int                       # order of reception, 0-based
+    i: int                       # command index, round(t_gen / T) + 1 (addresses this command's draws)
     msgid: int
     data: bytes                  # the original frame, released unchanged
     wall_received: float
     state: RepetitionState
-    rng: np.random.Generator
+    draws: CommandDraws
     positions: list[tuple[float, float, float]] = field(default_factory=list)
     wall_scheduled: float | None = None   # wall(t_i^A) once a repetition is decoded
     wall_released: float | None = None
@@ -144,6 +136,9 @@ class CcLink:
         self.t_rep = t_rep
         self.tti = tti
         self.seed = seed
+        # Run 0 of the seed, as the simulator numbers runs: `up --seed S` is the twin of `simulate --seed S` run 0.
+        self.draws = StreamDraws(stream_key(seed, 0))
+        self._last_i, self._copy = None, 0    # frames sharing a command index get their own draws (copy 1, 2, ...)
         self.positions = positions
         self.clock = clock
         self.max_inflight = max_inflight
@@ -177,9 +172,12 @@ class CcLink:
         t_gen = min(self.clock.from_boot_ms(time_boot_ms), self.clock.emulated(wall_now))
         n = self.received
         self.received += 1
-        cmd = CcCommand(n=n, i=int(round(t_gen / self.tti)) + 1, msgid=msgid, data=bytes(data),
+        i = int(round(t_gen / self.tti)) + 1
+        self._copy = self._copy + 1 if i == self._last_i else 0
+        self._last_i = i
+        cmd = CcCommand(n=n, i=i, msgid=msgid, data=bytes(data),
                         wall_received=wall_now, state=RepetitionState(t_gen, self.k_max, self.t_rep),
-                        rng=command_rng(self.seed, n))
+                        draws=self.draws.command(i, self._copy))
         self.inflight[n] = cmd
         self._push(self.clock.wall(t_gen), _SEND, cmd)
         return cmd
@@ -218,7 +216,7 @@ class CcLink:
         t = st.next_send_time()
         if t is not None:
             pos = self.positions.at(t, self.clock)
-            rep = st.transmit(t, pos, self.channel, cmd.rng)
+            rep = st.transmit(t, pos, self.channel, cmd.draws)
             cmd.positions.append(pos)
             self.transmissions += 1
             if rep.k > 1:

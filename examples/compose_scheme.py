@@ -14,6 +14,7 @@ import dataclasses
 
 import numpy as np
 
+from gsrc_mav.model.draws import stream_key
 from gsrc_mav.model.generators import FeedbackGenerator, velocity_bounds
 from gsrc_mav.model.metrics import summarise
 from gsrc_mav.model.scenario import SchemeSpec, load_scenario
@@ -48,8 +49,7 @@ def main() -> None:
     target = build_trajectory(sc)
     gen = LookAheadGenerator(target, *velocity_bounds(sc))
     scheme = SchemeSpec("feedback", "proactive", "vaqom")  # the generator field is only a label here
-    results = [run_episode(sc, scheme, np.random.default_rng(child), gen, target)
-               for child in np.random.SeedSequence(args.seed).spawn(args.runs)]
+    results = [run_episode(sc, scheme, stream_key(args.seed, r), gen, target) for r in range(args.runs)]
     s = summarise(results)
     print(f"{'lookahead':14s} MSE {s.mse_mean:9.2f} ± {s.mse_ci95:7.2f}   tx/cmd {s.avg_transmissions:.2f}   "
           f"loss {s.loss_rate:.3f}")

@@ -61,7 +61,8 @@ def test_sampled_loss_at_p0_matches_closed_form(paper):
     ch = A2GChannel(paper.channel)
     rng = np.random.default_rng(7)
     n = 100_000
-    lost = sum(not ch.transmit(paper.trajectory.p0, rng).decoded for _ in range(n))
+    lost = sum(not ch.transmit(paper.trajectory.p0, rng.random(), rng.standard_exponential()).decoded
+               for _ in range(n))
     q = ch.failure_probability(paper.trajectory.p0)
     sigma = math.sqrt(q * (1 - q) / n)
     assert abs(lost / n - q) < 4 * sigma

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from gsrc_mav.model.draws import stream_key
 from gsrc_mav.cli.main import main
 from gsrc_mav.rl.dqn import (CHECKPOINT_DIR, CheckpointError, DqnConfig, DqnGenerator, generator_from_result,
                           load_checkpoint, save_checkpoint, shipped_checkpoint, train)
@@ -32,7 +33,7 @@ def greedy_mse(result, sc, seed=0, q_network=None):
         generator = generator_from_result(result, sc, target)
     else:
         generator = DqnGenerator(q_network, ObservationSpec.from_scenario(sc, "paper"), action_table(sc), target)
-    return run_episode(sc, sc.scheme("deeppro"), np.random.default_rng(seed), generator, target).mse
+    return run_episode(sc, sc.scheme("deeppro"), stream_key(seed), generator, target).mse
 
 
 def test_paper_state_learns_a_constant_velocity_target_on_a_perfect_channel_to_zero_error():

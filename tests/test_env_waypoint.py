@@ -64,7 +64,8 @@ def test_dead_channel_leaves_the_uav_at_p0_so_reward_is_minus_i_sqrt13():
 
 
 def test_episode_is_n_tti_steps_and_matches_run_episode_with_the_same_seed():
-    # Independent route to the same number: the planned sequence through run_episode with rng = default_rng(seed).
+    # Independent route to the same number: the planned sequence through run_episode on the draw stream the env
+    # takes from its np_random (default_rng(seed), as Gymnasium seeds it).
     sc = load_scenario("paper")
     env = WaypointEnv(sc, "deeppro")
     env.reset(seed=42)
@@ -76,7 +77,8 @@ def test_episode_is_n_tti_steps_and_matches_run_episode_with_the_same_seed():
         if term:
             break
     assert steps == sc.timing.n_tti == 99
-    ref = run_episode(sc, sc.scheme("deeppro"), np.random.default_rng(42), PlannedGenerator(build_trajectory(sc)))
+    stream = int(np.random.default_rng(42).integers(0, 2**64, dtype=np.uint64))
+    ref = run_episode(sc, sc.scheme("deeppro"), stream, PlannedGenerator(build_trajectory(sc)))
     assert info["mse"] == pytest.approx(ref.mse, rel=1e-12)
     assert info["transmissions"] == ref.transmissions
     with pytest.raises(RuntimeError):

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gsrc_mav.benchmarks.fidelity import LateReleaseChannel, ProxySeededChannel, fidelity, simulate, twin
+from gsrc_mav.benchmarks.fidelity import LateReleaseChannel, fidelity, simulate, twin
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.records import read_jsonl
 from gsrc_mav.model.scenario import load_scenario
@@ -26,21 +26,27 @@ def test_late_release_channel_lags_the_line_by_the_delay():
     assert simulate(sc, "tucf", 3, 0) == pytest.approx([0.0] * 3, abs=1e-12)
 
 
-def test_proxy_seeded_channel_draws_what_the_proxy_draws():
+def test_the_proxy_draws_what_the_simulator_twin_draws_at_every_repetition():
+    # Index-addressed draws: command i's repetition k has the same (LoS, SNR) in the proxy's link and in run 0 of
+    # the simulator with the same seed, at K_max = 3 on a channel that loses often (so repetitions go out).
     from emulator.link import CcLink, PositionTracker
     from gsrc_mav.mavlink.clock import SharedClock
 
-    sc = load_scenario("paper")
+    sc = load_scenario("paper", ["channel.power_dbm=0", "timing.n_tti=30"])
     ch = A2GChannel(sc.channel)
-    link = CcLink(ch, 1, 5e-5, 1e-3, 11, PositionTracker(sc.trajectory.p0), SharedClock(1e9, 100.0))
+    clock = SharedClock(1e9, 100.0)
+    link = CcLink(ch, 3, 5e-5, 1e-3, 11, PositionTracker(sc.trajectory.p0), clock)
     cmds = [link.submit(b"x", 84, i * 100, 1e9 + i * 0.1) for i in range(30)]
-    link.due(1e9 + 10.0)                 # draws every command's one transmission
-    proxy = [(c.state.sent[0].transmission.los, c.state.sent[0].transmission.snr) for c in cmds]
-    twin_ch = ProxySeededChannel(ch, 11)
-    rng = np.random.default_rng(0)      # ignored: the twin draws from the proxy's per-command streams
-    ours = [(t.los, t.snr) for t in (twin_ch.transmit(sc.trajectory.p0, rng) for _ in range(30))]
+    link.due(1e9 + 10.0)                 # draws every repetition of every command
+    # The twin: planned commands over the proactive link on a still line (V = 0), so the UAV stays at p_0 as the
+    # proxy's tracker assumes without telemetry.
+    still = load_scenario("paper", ["channel.power_dbm=0", "timing.n_tti=30", "trajectory.velocity=[0,0,0]",
+                                    "schemes.tucf.link=proactive"])
+    tw = twin(still, "tucf", 11)
+    proxy = [[(r.transmission.los, r.transmission.snr) for r in c.state.sent] for c in cmds]
+    ours = [[(r.transmission.los, r.transmission.snr) for r in rec.link.sent] for rec in tw.records]
     assert ours == proxy
-    assert len({snr for _, snr in ours}) == 30
+    assert sum(len(p) for p in proxy) > 30          # some commands needed more than one repetition
 
 
 def test_socket_runs_match_their_twin_episodes_within_the_release_error(tmp_path):
@@ -51,7 +57,7 @@ def test_socket_runs_match_their_twin_episodes_within_the_release_error(tmp_path
     n = 20
     overrides = [f"timing.n_tti={n}"]
     sc = load_scenario("paper", overrides)
-    result = fidelity(sc, "paper", overrides, ["tucf"], runs=2, sim_runs=100, seed=5, lead=1.5, out=tmp_path)
+    result = fidelity(sc, "paper", overrides, ["tucf"], runs=2, sim_runs=100, seed=5, lead=3.0, out=tmp_path)
     r = result["tucf"]
     assert r["paired"]["runs"] == 2 and r["paired"]["same_channel_outcomes"] == 2
     v_max = float(np.hypot(3000.0, 2000.0))

@@ -179,13 +179,15 @@ def test_position_tracker_extrapolates_exactly_as_the_vector_formula():
         assert tr.at(t, clock) == tuple((p + v * (t - clock.emulated(wall))).tolist())
 
 
-def test_command_streams_are_the_seed_sequence_ones_the_twin_replays():
-    from emulator.link import command_rng
-
-    for seed, n in ((0, 0), (11, 5), (3, 12345)):
-        ours = command_rng(seed, n).random(4)
-        ref = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(n,))).random(4)
-        assert ours.tolist() == ref.tolist()
+def test_frames_with_one_command_index_get_their_own_draws():
+    # Two setpoints in one TTI (a GCS sending faster than T) must not share channel draws: copy 0 and copy 1.
+    sc, clock, link, finals = make_link(["channel.power_dbm=0"], k_max=1)
+    a = submit_at(link, clock, 0.001)
+    b = submit_at(link, clock, 0.001)
+    c = submit_at(link, clock, 0.002)
+    assert (a.i, a.draws.copy) == (b.i, b.draws.copy - 1) == (2, 0)
+    assert (c.i, c.draws.copy) == (3, 0)
+    assert a.draws.repetition(1) != b.draws.repetition(1)
 
 
 def test_next_release_names_the_live_release_not_a_draw():

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from gsrc_mav.model.channel import A2GChannel
+from gsrc_mav.model.draws import RngDraws
 from gsrc_mav.model.repetition import RepetitionState
 from gsrc_mav.model.scenario import load_scenario
 
@@ -14,7 +15,7 @@ from .conftest import DEAD, PERFECT
 
 def send_all(state, channel, position, rng):
     while (t := state.next_send_time()) is not None:
-        state.transmit(t, position, channel, rng)
+        state.transmit(t, position, channel, RngDraws(rng))
     return state
 
 

@@ -17,8 +17,9 @@ How the comparison is made, per scheme:
    for its own mean over ``--sim-runs`` episodes; a mean over 20 socket runs has its own sampling spread, so the
    band adds it (the two CIs combine as independent errors do), then the timing effect. ``within`` says whether
    the socket mean lies in that band. Both the plain simulator CI and the band are reported.
-5. Paired, for K_max = 1: each socket run against its *twin*, the simulator episode with the very same channel
-   draws (:class:`ProxySeededChannel`); the MSE differences show what the sockets add, free of sampling noise.
+5. Paired: each socket run against its *twin*, the simulator episode with the very same channel draws (the draws
+   are addressed by (run, command, repetition), docs/design.md §3, so socket run seed S is simulator run 0 of seed S
+   at any K_max and T_rep); the MSE differences show what the sockets add, free of sampling noise.
 """
 
 from __future__ import annotations
@@ -38,8 +39,8 @@ from ..cli.commands.common import add_scenario_args, positive_int, print_json, s
 class LateReleaseChannel:
     """A channel whose decoded transmissions arrive later by a delay drawn from measured release errors.
 
-    Wraps the model's channel (composition): the outcome draws are the wrapped channel's, from the episode's rng;
-    the extra delays come from their own rng, so the episode's channel draws stay paired with the plain run's.
+    Wraps the model's channel (composition): the outcome draws are the episode's own; the extra delays come from
+    their own rng, so the episode's channel draws stay paired with the plain run's.
     """
 
     def __init__(self, channel, delays_s, rng: np.random.Generator):
@@ -47,40 +48,18 @@ class LateReleaseChannel:
         self.delays = np.maximum(np.asarray(delays_s, float), 0.0)
         self.rng = rng
 
-    def transmit(self, position, rng):
-        tr = self.channel.transmit(position, rng)
+    def transmit(self, position, u_los, fading):
+        tr = self.channel.transmit(position, u_los, fading)
         if not tr.decoded or self.delays.size == 0:
             return tr
         return dataclasses.replace(tr, t_cc=tr.t_cc + float(self.delays[self.rng.integers(self.delays.size)]))
 
 
-class ProxySeededChannel:
-    """The channel as the proxy draws it: command n (0-based, in order) from SeedSequence(seed, spawn_key=(n,)).
-
-    With K_max = 1 the simulator's n-th transmission is the n-th command, so a simulator episode over this channel
-    is the socket run's twin: the very same channel draws, with exact timing and exact positions. The difference
-    between the two MSEs is then what the sockets (release timing, position extrapolation) add.
-    """
-
-    def __init__(self, channel, seed: int):
-        self.channel = channel
-        self.seed = seed
-        self.n = 0
-
-    def transmit(self, position, rng):
-        own = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(self.n,)))
-        self.n += 1
-        return self.channel.transmit(position, own)
-
-
 def twin(sc, scheme_name: str, seed: int):
-    """The simulator episode with the channel draws of the socket run with proxy seed ``seed`` (K_max = 1)."""
-    from ..model.channel import A2GChannel
+    """The simulator episode with the channel draws of the socket run with proxy seed ``seed``."""
     from ..sim.simulator import run_scheme
 
-    if sc.k_max_of(sc.scheme(scheme_name)) != 1:
-        raise ValueError("a twin episode needs K_max = 1 (one transmission per command)")
-    return run_scheme(sc, scheme_name, 1, 0, channel=ProxySeededChannel(A2GChannel(sc.channel), seed))[0]
+    return run_scheme(sc, scheme_name, 1, seed)[0]
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -160,8 +139,10 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
     for s in summaries:
         tw = twin(sc, scheme, s["seed"])
         diffs.append(s["mse"] - tw.mse)
-        lost = sorted(r["i"] for r in read_jsonl(Path(s["run_dir"]) / "trace.jsonl") if not r.get("delivered"))
-        same += lost == sorted(rec.command.i for rec in tw.records if not rec.delivered)
+        # Same outcome: every command delivered or lost alike, after as many repetitions.
+        ours = sorted((r["i"], bool(r.get("delivered")), r["transmissions"])
+                      for r in read_jsonl(Path(s["run_dir"]) / "trace.jsonl"))
+        same += ours == sorted((rec.command.i, rec.delivered, rec.link.transmissions) for rec in tw.records)
     d = np.asarray(diffs)
     return {"runs": int(d.size), "same_channel_outcomes": same, "mse_minus_twin_mean": float(d.mean()),
             "mse_minus_twin_max_abs": float(np.abs(d).max()),
@@ -178,8 +159,7 @@ def fidelity(sc, scenario_arg: str, overrides, schemes, runs: int, sim_runs: int
         delays = [e for s in summaries for e in release_errors_s(Path(s["run_dir"]))]
         result[scheme] = compare(sc, scheme, [s["mse"] for s in summaries], delays, sim_runs, seed)
         result[scheme]["socket_wall_s"] = wall
-        if sc.k_max_of(sc.scheme(scheme)) == 1:
-            result[scheme]["paired"] = paired(sc, scheme, summaries)
+        result[scheme]["paired"] = paired(sc, scheme, summaries)
     return result
 
 

@@ -2,7 +2,8 @@
 
 Each part is one equation and one job: LoS probability, free-space path loss, the LoS/NLoS excess loss,
 Rayleigh fading, the decoding threshold and the transmission time. :class:`A2GChannel` composes them into one
-transmission at a given position. Randomness comes only from the ``numpy.random.Generator`` passed in.
+transmission at a given position. The channel draws nothing itself: a transmission's two random numbers (the LoS
+uniform and the fading gain) come in as arguments, addressed by :mod:`gsrc_mav.model.draws`.
 """
 
 from __future__ import annotations
@@ -65,14 +66,6 @@ class ExcessLoss:
         return db_to_linear(self.eta_los_db if los else self.eta_nlos_db)
 
 
-class RayleighFading:
-    """|beta|^2 with beta ~ CN(0, 1): an exponential power gain of mean 1 (Eq. 1)."""
-
-    @staticmethod
-    def sample(rng: np.random.Generator) -> float:
-        return float(rng.standard_exponential())
-
-
 @dataclass(frozen=True)
 class ThresholdDecoder:
     """delta_CC = 1 iff SNR > gamma_th (Eq. 5)."""
@@ -124,7 +117,6 @@ class A2GChannel:
         self.los_probability = LosProbability(cfg.a, cfg.b)
         self.path_loss = FreeSpacePathLoss(cfg.carrier_hz, cfg.alpha)
         self.excess_loss = ExcessLoss(cfg.eta_los_db, cfg.eta_nlos_db)
-        self.fading = RayleighFading()
         self.decoder = ThresholdDecoder(cfg.gamma_th_db)
         self.transmission_time = TransmissionTime(cfg.n_cc_bytes, cfg.bandwidth_hz)
         self.bs = np.asarray(cfg.bs_position, dtype=float)
@@ -155,11 +147,12 @@ class A2GChannel:
         return (p * -math.expm1(-g / self.mean_snr(position, True))
                 + (1 - p) * -math.expm1(-g / self.mean_snr(position, False)))
 
-    def transmit(self, position, rng: np.random.Generator) -> Transmission:
-        """Draw one transmission at ``position`` (paper frame): LoS state, fading, decoding, t_CC."""
+    def transmit(self, position, u_los: float, fading: float) -> Transmission:
+        """One transmission at ``position`` (paper frame): LoS iff ``u_los`` < P_LoS (Eq. 2), ``fading`` = |beta|^2
+        ~ Exp(1) (Rayleigh, Eq. 1), decoding (Eq. 5) and t_CC (Eq. 4)."""
         d, theta = self.geometry(position)
-        los = bool(rng.random() < self.los_probability(theta))
-        snr = self._p_over_n * self.fading.sample(rng) / (self.path_loss(d) * self.excess_loss(los))
+        los = bool(u_los < self.los_probability(theta))
+        snr = self._p_over_n * fading / (self.path_loss(d) * self.excess_loss(los))
         decoded = self.decoder(snr)
         t_cc = self.transmission_time(snr) if decoded else math.inf
         return Transmission(los, snr, decoded, t_cc)

@@ -3,7 +3,8 @@
 Command m_i, generated at t_gen = t_{i-1}, sends repetition k = 1..K_max at t_{i,k} = t_gen + (k-1) T_rep, but only
 while t_{i,k} < t_i^A, the earliest arrival of a repetition decoded so far (the ACK comes back on the ideal uplink
 with zero delay). The UAV keeps the earliest decoded copy; later copies are dropped. K_max = 1 is plain single
-transmission. The simulator and the UDP proxy both drive this same object.
+transmission. The simulator and the UDP proxy both drive this same object; repetition k draws its channel outcome
+from ``draws.repetition(k)``, so the same command sees the same draws in either runtime.
 """
 
 from __future__ import annotations
@@ -11,9 +12,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
+from typing import Protocol
 
 from .channel import A2GChannel, Transmission
+
+
+class RepetitionDraws(Protocol):
+    def repetition(self, k: int) -> tuple[float, float]:
+        """(u_LoS, |beta|^2) of repetition k (1-based) of one command."""
 
 
 @dataclass(frozen=True)
@@ -46,9 +52,10 @@ class RepetitionState:
         t = self.t_gen + k * self.t_rep
         return t if t < self.t_arrival else None
 
-    def transmit(self, t: float, position, channel: A2GChannel, rng: np.random.Generator) -> Repetition:
+    def transmit(self, t: float, position, channel: A2GChannel, draws: RepetitionDraws) -> Repetition:
         """Send the next repetition at ``t`` with the UAV at ``position``; updates t_i^A."""
-        rep = Repetition(len(self.sent) + 1, t, channel.transmit(position, rng))
+        k = len(self.sent) + 1
+        rep = Repetition(k, t, channel.transmit(position, *draws.repetition(k)))
         self.sent.append(rep)
         if rep.t_arrival < self.t_arrival:
             self.t_arrival = rep.t_arrival

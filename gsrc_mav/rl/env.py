@@ -13,7 +13,8 @@ Observations (:class:`ObservationSpec`):
   v_max T. The BS knows g_i (paper §II-A), so this is no extra information, but it lets one policy serve any
   trajectory; trained on a fresh random trajectory every episode (``trajectories="random"``).
 
-Randomness comes only from the env's own ``np_random`` (seeded by ``reset(seed=...)``), as in Gymnasium.
+Randomness comes only from the env's own ``np_random`` (seeded by ``reset(seed=...)``), as in Gymnasium: each
+episode takes one draw-stream key from it.
 """
 
 from __future__ import annotations
@@ -115,7 +116,9 @@ class WaypointEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.target = random_target(self.sc, self.np_random) if self.trajectories == "random" else self.fixed_target
-        self.episode = Episode(self.sc, self.scheme, self.np_random, self.target, self.channel)
+        # The episode's channel draws: one stream key from the env's own generator (docs/design.md §3, draws).
+        stream = int(self.np_random.integers(0, 2**64, dtype=np.uint64))
+        self.episode = Episode(self.sc, self.scheme, stream, self.target, self.channel)
         return self._obs(), {}
 
     def step(self, action):

@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from ..model.channel import A2GChannel
+from ..model.draws import CommandDraws, StreamDraws, stream_key
 from ..model.generators import CommandGenerator, make_generator
 from ..model.kinematics import Uav
 from ..model.metrics import mse
@@ -52,6 +53,7 @@ class CommandRecord:
 
     command: Command
     link: RepetitionState
+    draws: CommandDraws
 
     @property
     def delivered(self) -> bool:
@@ -73,11 +75,11 @@ class EpisodeResult:
 class Episode:
     """The paper's process for one scheme: BS -> proactive link -> UAV queue, stepped one TTI at a time."""
 
-    def __init__(self, sc: Scenario, scheme: SchemeSpec, rng: np.random.Generator,
+    def __init__(self, sc: Scenario, scheme: SchemeSpec, stream: StreamDraws | int,
                  target: TargetTrajectory | None = None, channel: A2GChannel | None = None):
         self.sc = sc
         self.scheme = scheme
-        self.rng = rng
+        self.draws = stream if isinstance(stream, StreamDraws) else StreamDraws(stream)
         self.target = target if target is not None else build_trajectory(sc)
         self.channel = channel if channel is not None else A2GChannel(sc.channel)
         self.tti = sc.timing.tti
@@ -106,7 +108,7 @@ class Episode:
         self.loop.run_until(t0)
         self.uav.tti_start(t0)
         cmd = Command(i, t0, np.asarray(velocity, dtype=float))
-        rec = CommandRecord(cmd, RepetitionState(t0, self.k_max, self.t_rep))
+        rec = CommandRecord(cmd, RepetitionState(t0, self.k_max, self.t_rep), self.draws.command(i))
         self.records.append(rec)
         self.loop.at(t0, lambda: self._send(rec))
         t1 = i * self.tti
@@ -118,7 +120,7 @@ class Episode:
     def _send(self, rec: CommandRecord) -> None:
         t = self.loop.now
         self.uav.advance(t)
-        rep = rec.link.transmit(t, self.uav.p, self.channel, self.rng)
+        rep = rec.link.transmit(t, self.uav.p, self.channel, rec.draws)
         if rep.transmission.decoded:
             self.loop.at(rep.t_arrival, lambda: self._arrive(rec, rep.t_arrival))
         t_next = rec.link.next_send_time()
@@ -148,10 +150,10 @@ class Episode:
         )
 
 
-def run_episode(sc: Scenario, scheme: SchemeSpec, rng: np.random.Generator, generator: CommandGenerator,
+def run_episode(sc: Scenario, scheme: SchemeSpec, stream: StreamDraws | int, generator: CommandGenerator,
                 target: TargetTrajectory | None = None, channel: A2GChannel | None = None) -> EpisodeResult:
-    """One episode of ``scheme`` with ``generator`` producing m_i at every TTI start."""
-    ep = Episode(sc, scheme, rng, target, channel)
+    """One episode of ``scheme`` on draw stream ``stream`` with ``generator`` producing m_i at every TTI start."""
+    ep = Episode(sc, scheme, stream, target, channel)
     generator.reset()
     while not ep.done:
         i = ep.i + 1
@@ -161,16 +163,17 @@ def run_episode(sc: Scenario, scheme: SchemeSpec, rng: np.random.Generator, gene
 
 def run_scheme(sc: Scenario, scheme_name: str, runs: int, seed: int, *, generator_kwargs: dict | None = None,
                progress: Callable[[int], None] | None = None, channel=None) -> list[EpisodeResult]:
-    """Monte Carlo: ``runs`` episodes of one named scheme. Run r draws from SeedSequence(seed).spawn(runs)[r], so
-    every scheme sees the same per-run seeds and results do not depend on which schemes run beside it. ``channel``
-    replaces the scenario's A2G channel (e.g. one wrapped to add delays)."""
+    """Monte Carlo: ``runs`` episodes of one named scheme. Run r draws from stream ``stream_key(seed, r)``, so every
+    scheme sees the same per-run draws, results do not depend on which schemes run beside it, and run 0 is the twin
+    of a socket run with the same seed. ``channel`` replaces the scenario's A2G channel (e.g. one wrapped to add
+    delays)."""
     scheme = sc.scheme(scheme_name)
     target = build_trajectory(sc)
     channel = channel if channel is not None else A2GChannel(sc.channel)
     generator = make_generator(scheme.generator, sc, target, scheme=scheme, **(generator_kwargs or {}))
     results = []
-    for r, child in enumerate(np.random.SeedSequence(seed).spawn(runs)):
-        results.append(run_episode(sc, scheme, np.random.default_rng(child), generator, target, channel))
+    for r in range(runs):
+        results.append(run_episode(sc, scheme, stream_key(seed, r), generator, target, channel))
         if progress is not None:
             progress(r + 1)
     return results

@@ -32,7 +32,7 @@ def register(sub) -> None:
 
 
 def sample(channel, at, n: int, rng: np.random.Generator) -> dict:
-    draws = [channel.transmit(at, rng) for _ in range(n)]
+    draws = [channel.transmit(at, rng.random(), rng.standard_exponential()) for _ in range(n)]
     los = np.array([d.los for d in draws])
     snr = np.array([d.snr for d in draws])
     ok = np.array([d.decoded for d in draws])
