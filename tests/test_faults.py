@@ -1,7 +1,8 @@
 """Faults in the socket system: processes killed, restarted and signalled mid-run, on free loopback ports.
 
-Runs are short (N_TTI = 30 at the paper's time_scale 100: 3 s of streaming). Timing tolerances are loose on purpose
-(a loaded 2-core machine); what is asserted exactly is what the files record: emulated times, counts, exit codes.
+Runs are short (N_TTI = 30 at the paper's time_scale 100: 3 s of streaming). No wall-clock duration is asserted (a
+loaded 2-core machine): what is asserted exactly is what the files record (emulated times, counts, exit codes), and
+a restart test streams for as long as the restarted process needs to come up, then stops the BS itself.
 """
 
 from __future__ import annotations
@@ -15,8 +16,20 @@ from gsrc_mav.benchmarks.harness import free_port, lines, processes, read_json, 
     start_proxy, start_vehicle, wait_for
 
 N_TTI = ["--set", "timing.n_tti=30"]
-# A restart is a new Python process (about 1 s on a loaded machine): 4 s of streaming leave room after it.
-N_TTI_RESTART = ["--set", "timing.n_tti=40"]
+# A restart is a new Python process (1 s, or many on a loaded machine): up to 60 s of streaming, and the test stops
+# the BS once the restarted part has done what is checked.
+N_TTI_RESTART = ["--set", "timing.n_tti=600"]
+WAIT = 60.0                       # wall seconds to wait for what must happen (a hang, not a slow machine)
+
+
+def _arrivals(track, after_wall: float = 0.0) -> int:
+    """Arrivals in a vehicle's track file so far, at wall times after ``after_wall``."""
+    try:
+        recs = read_jsonl(track)
+    except FileNotFoundError:
+        return 0
+    epoch = next((r["epoch"] for r in recs if r.get("event") == "epoch"), None)
+    return sum(1 for r in recs if r.get("event") == "arrival" and epoch + r["t"] * SCALE > after_wall)
 SCALE = 100.0                     # the paper scenario's time_scale: wall seconds per emulated second
 
 
@@ -91,13 +104,17 @@ def test_vehicle_killed_and_restarted_proxy_and_bs_keep_going_and_the_trace_mark
         time.sleep(0.6)                                   # C&C go to a closed port: ICMP port unreachable
         veh2 = start_vehicle(tmp_path, vport, *N_TTI_RESTART, "--epoch", f"{epoch:.6f}", name="vehicle2")
         procs.append(veh2)
-        assert bs.wait(20) == 0                           # the BS sent every command, none the worse
+        # The BS re-arms the new vehicle (--rearm) and it flies again: three arrivals, then the BS is stopped.
+        wait_for(lambda: _arrivals(tmp_path / "vehicle2" / "track.jsonl") >= 3, WAIT, "vehicle2 flying")
+        assert bs.stop() == 143                           # still streaming, none the worse
+        sent = lines(tmp_path / "bs" / "bs.jsonl")
+        wait_for(lambda: lines(tmp_path / "proxy-trace.jsonl") >= sent, WAIT, "every command settled")
         assert proxy.alive()
         assert proxy.stop() == 143 and veh2.stop() == 143
     bs_sum = read_json(tmp_path / "bs" / "bs.json")
-    assert bs_sum["complete"] and bs_sum["commands_sent"] == 40
+    assert bs_sum["partial"] and bs_sum["stopped_by"] == "SIGTERM" and bs_sum["commands_sent"] == sent > 5
     px = read_json(tmp_path / "proxy.json")
-    assert px["cc_received"] == 40
+    assert px["cc_received"] == sent
     assert px["vehicle_refused"] >= 1 and px["vehicle_gaps_total"] >= 1
     gap = px["vehicle_gaps"][0]
     assert gap["wall_to"] is not None and gap["duration_s"] > 0.3          # closed once vehicle2 spoke
@@ -106,7 +123,7 @@ def test_vehicle_killed_and_restarted_proxy_and_bs_keep_going_and_the_trace_mark
     assert marked and all(gap["wall_from"] <= (t["wall_release"] or t["wall_scheduled"]) <= gap["wall_to"]
                           for t in marked)
     assert px["cc_send_failed"] == sum(1 for t in trace if t["send_error"])
-    assert sum(t["delivered"] for t in trace) + px["cc_send_failed"] + px["cc_lost"] == 40
+    assert sum(t["delivered"] for t in trace) + px["cc_send_failed"] + px["cc_lost"] == sent
     v2 = read_json(tmp_path / "vehicle2" / "vehicle.json")
     # vehicle2 came up disarmed (a rebooted autopilot) and ignored C&C until the BS (--rearm) set it up again.
     assert v2["setpoints_received"] >= 1 and v2["handler_errors"] == 0
@@ -120,21 +137,19 @@ def test_proxy_restarted_bs_and_vehicle_carry_on_without_restart(tmp_path):
         wait_for(lambda: lines(tmp_path / "bs" / "bs.jsonl") >= 5, 20, "5 commands sent")
         proxy.kill()
         bs_done_early = (tmp_path / "bs" / "bs.json").exists()    # the BS writes its summary only at its end
-        t_down = time.time()
         proxy2 = start_proxy(tmp_path, f"udpin:127.0.0.1:{pport}", f"udpout:127.0.0.1:{vport}", *N_TTI_RESTART,
                              "--radio-status-hz", "0", name="proxy2")
         procs.append(proxy2)
         t_up = time.time()
-        assert bs.wait(20) == 0
+        track = tmp_path / "vehicle" / "track.jsonl"
+        wait_for(lambda: _arrivals(track, t_up) >= 5, WAIT, "5 arrivals through the new proxy")
+        assert bs.stop() == 143                           # still streaming, none the worse
         assert veh.alive()
         assert proxy2.stop() == 143 and veh.stop() == 143
     assert not bs_done_early                               # the proxy died mid-stream
     bs_sum = read_json(tmp_path / "bs" / "bs.json")
-    assert bs_sum["complete"] and bs_sum["commands_sent"] == 40
+    assert bs_sum["partial"] and bs_sum["stopped_by"] == "SIGTERM"
+    assert bs_sum["commands_sent"] == lines(tmp_path / "bs" / "bs.jsonl") > 5
     p2 = read_json(tmp_path / "proxy2.json")
     assert p2["cc_delivered"] >= 5                         # the BS's later commands went through the new proxy
-    track = read_jsonl(tmp_path / "vehicle" / "track.jsonl")
-    ep = next(r["epoch"] for r in track if r["event"] == "epoch")
-    late = [r for r in track if r.get("event") == "arrival" and ep + r["t"] * SCALE > t_up]
-    assert len(late) >= 5                                  # the same vehicle flew them: no restart
-    assert t_up - t_down < 20
+    assert _arrivals(track, t_up) >= 5                     # the same vehicle flew them: no restart

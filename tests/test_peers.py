@@ -190,22 +190,33 @@ def test_mavutil_px4_offboard_is_denied_until_setpoints_stream_then_flies_north(
             for _ in range(5):
                 setpoint()
                 time.sleep(0.05)
-            master.set_mode("OFFBOARD")
-            assert ack(mavutil.mavlink.MAV_CMD_DO_SET_MODE) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+            # PX4 enters OFFBOARD only with a setpoint in the last 0.5 s: a loaded machine can stall this process
+            # longer between the stream and the request, so, as a GCS does, stream again and ask again.
+            for _ in range(10):
+                setpoint()
+                master.set_mode("OFFBOARD")
+                if ack(mavutil.mavlink.MAV_CMD_DO_SET_MODE) == mavutil.mavlink.MAV_RESULT_ACCEPTED:
+                    break
+            else:
+                raise AssertionError("OFFBOARD never accepted while setpoints streamed")
             first = master.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=5)
             assert first is not None
-            last = None
+            reports = []
             for _ in range(20):       # keep streaming while reading: each setpoint runs for T = 0.1 s
                 setpoint()
                 time.sleep(0.05)
                 while (msg := master.recv_match(type="GLOBAL_POSITION_INT", blocking=False)) is not None:
-                    last = msg
+                    reports.append(msg)
             attitude = master.messages.get("ATTITUDE")
         finally:
             master.close()
-    assert last is not None
+    assert reports
+    last = reports[-1]
     assert last.lat > first.lat and last.lon == pytest.approx(first.lon, abs=2)    # north at 3 m/s; 1e-7 deg
-    assert last.vx == 300 and last.hdg == 9000                                      # cm/s north; yaw 90 deg
+    # A report while a setpoint runs says 3 m/s north (one in a gap between setpoints, longer than T on a loaded
+    # machine, says hover); the heading holds either way.
+    assert {r.vx for r in reports} <= {300, 0} and 300 in {r.vx for r in reports}
+    assert all(r.hdg == 9000 for r in reports)                                      # yaw 90 deg
     assert attitude is not None and attitude.yaw == pytest.approx(math.pi / 2, abs=1e-6)
     proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=25)
     assert vehicle["mode"] == "OFFBOARD" and vehicle["armed"] is True
