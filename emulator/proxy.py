@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gsrc_mav.model.channel import A2GChannel
-from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.mavlink.clock import SharedClock, announced_epoch
 from gsrc_mav.records import dump_json, write_json_atomic
 from gsrc_mav.mavlink.endpoint import udp_kernel_drops
 from gsrc_mav.mavlink.frames import ned_to_paper
@@ -48,6 +48,7 @@ from .link import CcCommand, CcLink, PositionTracker, percentiles_us
 
 DEFAULT_CC_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")
 LOCAL_POSITION_NED = fr.MSG_ID["LOCAL_POSITION_NED"]
+SYSTEM_TIME = fr.MSG_ID["SYSTEM_TIME"]
 RADIO_SYSID = 51      # SiK radios report RADIO_STATUS as system '3' (51), component 'D' (68)
 RADIO_COMPID = 68     # MAV_COMP_ID_TELEMETRY_RADIO
 UINT8_MAX = 255
@@ -163,6 +164,8 @@ class Proxy:
             except ValueError:
                 self._cc_readers[msgid] = None
         self._position_reader = fr.FieldReader(LOCAL_POSITION_NED, ("x", "y", "z", "vx", "vy", "vz"))
+        self._system_time_reader = fr.FieldReader(SYSTEM_TIME, ("time_unix_usec", "time_boot_ms"))
+        self.epoch_source = "command line" if clock is not None else None
         self._final_count = 0
         self._wall_start = None
         self.egress = None
@@ -415,6 +418,8 @@ class Proxy:
                 t = now()
                 if tlog_in is not None:
                     tlog_in.write(t, data)
+                if msgid == SYSTEM_TIME:
+                    self._system_time(data)
                 if msgid in cc_ids:
                     self._submit_cc(data, msgid, t)
                 elif veh.send(data):
@@ -430,6 +435,9 @@ class Proxy:
             t = self.now()
             if tlog_in is not None:
                 tlog_in.write(t, data, found)
+            for f in found:
+                if f.msgid == SYSTEM_TIME:
+                    self._system_time(data[f.start:f.end])
             if not bad and not any(f.msgid in cc_ids for f in found):
                 if found and veh.send(data):      # the fast path: the datagram, unchanged
                     c.frames_gcs_to_vehicle += len(found)
@@ -453,6 +461,15 @@ class Proxy:
             # A burst must not hold back a release that has come due.
             self._release_if_due()
 
+    def _system_time(self, frame: bytes) -> None:
+        """The BS's epoch announcement (docs/design.md §2) sets the clock exactly, unless one is set already (by
+        --epoch, or an earlier announcement or C&C: a running clock is never moved); forwarded either way."""
+        if self.link.clock is None:
+            epoch = announced_epoch(*self._system_time_reader.read(frame))
+            if epoch is not None:
+                self.link.clock = SharedClock(epoch, self.cfg.scenario.emulation.time_scale)
+                self.epoch_source = "SYSTEM_TIME"
+
     def _submit_cc(self, frame: bytes, msgid: int, wall: float) -> None:
         try:
             reader = self._cc_readers[msgid]
@@ -462,8 +479,10 @@ class Proxy:
             return
         link = self.link
         if link.clock is None:
-            # No --epoch: the first C&C fixes it, epoch = wall_now - time_boot_ms / 1000 (docs/design.md §2).
+            # No --epoch and no announcement: the first C&C fixes it, epoch = wall_now - time_boot_ms / 1000
+            # (docs/design.md §2).
             link.clock = SharedClock(wall - time_boot_ms / 1000.0, self.cfg.scenario.emulation.time_scale)
+            self.epoch_source = "first C&C"
         link.submit(frame, msgid, time_boot_ms, wall)
         self._release_if_due()     # repetition 1 is due at t_gen, which has passed: draw it now
 
@@ -564,6 +583,7 @@ class Proxy:
             "t_rep": self.t_rep,
             "time_scale": scale,
             "epoch": self.clock.epoch if self.clock is not None else None,
+            "epoch_source": self.epoch_source,
             "seed": self.cfg.seed,
             "gcs": self.cfg.gcs,
             "vehicle": self.cfg.vehicle,

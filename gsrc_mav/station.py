@@ -1,6 +1,10 @@
 """The ground station (BS): arms the vehicle and sets its offboard mode the ArduPilot way, then at every TTI start
 t_{i-1} on the shared clock generates m_i with the scheme's generator from the latest LOCAL_POSITION_NED (p_{i-1},
 the paper's ideal uplink) and sends it as SET_POSITION_TARGET_LOCAL_NED stamped with its generation time.
+
+The BS owns the shared clock: without ``--epoch`` it fixes t = 0 once its handshake is done (EPOCH_MARGIN later)
+and announces it as SYSTEM_TIME (time_boot_ms = 0, time_unix_usec = the epoch), ANNOUNCE_COPIES times before t = 0
+and then with every heartbeat, so a proxy and a vehicle started without ``--epoch`` share it exactly.
 """
 
 from __future__ import annotations
@@ -12,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .mavlink.clock import SharedClock
+from .mavlink.clock import (ANNOUNCE_COPIES, ANNOUNCE_GAP, EPOCH_MARGIN, SharedClock, epoch_announcement,
+                             epoch_in_us)
 from .records import write_json_atomic
 from .model.generators import make_generator
 from .mavlink.endpoint import MavEndpoint
@@ -34,11 +39,14 @@ class HandshakeError(RuntimeError):
 @dataclass(frozen=True)
 class BsConfig:
     connect: str = "udpout:127.0.0.1:14550"
-    epoch: float | None = None            # None: one second after the handshake
+    epoch: float | None = None            # None: fixed after the handshake (epoch_margin later) and announced
+    epoch_margin: float = EPOCH_MARGIN    # wall seconds from the handshake's end to t = 0
+    epoch_not_before: float | None = None     # t = 0 no earlier than this Unix time (gsrc-mav up --lead)
     out: str | None = None                # writes bs.jsonl (one line per command) and bs.json
     handshake_timeout: float = 15.0       # wall seconds
     uplink_wait: float = 0.002            # wall seconds to wait past t_{i-1} for the report of p_{i-1}
     rearm: bool = False                   # a vehicle seen disarmed or out of GUIDED mid-stream is set up again
+    handshake_delay: float = 0.0          # wall seconds added to the handshake (tests: a BS slow to start)
 
 
 class GroundStation:
@@ -67,13 +75,17 @@ class GroundStation:
         self._offboard_accepted_once = False
         self.vehicle_heartbeat_wall = -np.inf
         self._handshake_wall = np.inf
+        self.epoch_source: str | None = None
+        self.announcements = 0
+        self.next_announce = 0.0
 
     # ---- receiving -------------------------------------------------------------------------------------
     def _poll(self, wall_deadline: float, done=None) -> None:
         """Read until ``wall_deadline`` (or until ``done()``), keeping the latest position, heartbeat and ACKs."""
         while True:
             self._heartbeat()
-            self.endpoint.wait(min(wall_deadline, self.next_heartbeat))
+            self._announce()
+            self.endpoint.wait(min(wall_deadline, self.next_heartbeat, self.next_announce))
             for _, msg in self.endpoint.receive():
                 if msg.get_srcSystem() != VEHICLE_SYSID:
                     continue
@@ -98,6 +110,16 @@ class GroundStation:
                                                            m.MAV_STATE_ACTIVE, 3))
             # 1 Hz once the vehicle is heard; faster before, so a peer that bound late learns of us quickly.
             self.next_heartbeat = now + (1.0 if self.vehicle_heartbeat is not None else 0.1)
+
+    def _announce(self) -> None:
+        """SYSTEM_TIME announcing the epoch: ANNOUNCE_COPIES copies ANNOUNCE_GAP apart, then at 1 Hz (a receiver
+        that lost them, or started late, still learns it)."""
+        now = time.time()
+        if self.clock is None or now < self.next_announce:
+            return
+        self.endpoint.send(epoch_announcement(self.clock.epoch))
+        self.announcements += 1
+        self.next_announce = now + (ANNOUNCE_GAP if self.announcements < ANNOUNCE_COPIES else 1.0)
 
     # ---- the handshake ---------------------------------------------------------------------------------
     def _command(self, command: int, params: list[float], deadline: float) -> int:
@@ -130,6 +152,8 @@ class GroundStation:
             result = self._command(command, params, deadline)
             if result != m.MAV_RESULT_ACCEPTED:
                 raise HandshakeError(f"the vehicle refused to {what} (MAV_RESULT {result})")
+        if self.cfg.handshake_delay > 0:
+            self._poll(time.time() + self.cfg.handshake_delay)
         self.handshake_s = time.time() - t0
         self._handshake_wall = time.time()
 
@@ -194,18 +218,31 @@ class GroundStation:
         self.endpoint.send(m.MAVLink_command_long_message(VEHICLE_SYSID, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                                           1.0, 0, 0, 0, 0, 0, 0))
 
-    def run(self) -> dict:
+    def _fix_epoch(self) -> float:
+        """The epoch: ``--epoch`` as given, or the handshake's end + epoch_margin (not before epoch_not_before),
+        in whole µs, the precision of the announcement."""
+        if self.cfg.epoch is not None:
+            self.epoch_source = "command line"
+            return self.cfg.epoch
+        self.epoch_source = "handshake"
+        return epoch_in_us(max(time.time() + self.cfg.epoch_margin, self.cfg.epoch_not_before or 0.0))
+
+    def run(self, on_epoch=None) -> dict:
+        """Handshake, fix the epoch (``on_epoch(epoch)`` is told it), stream; returns the summary."""
         out = Path(self.cfg.out) if self.cfg.out else None
         if out is not None:
             self.log = open(out / "bs.jsonl", "w", buffering=1)
         error = None
         try:
             self.handshake()
-            epoch = self.cfg.epoch if self.cfg.epoch is not None else time.time() + 1.0
-            self.clock = SharedClock(epoch, self.sc.emulation.time_scale)
-            if time.time() > epoch:
+            epoch = self._fix_epoch()
+            if self.epoch_source == "command line" and time.time() > epoch:
                 raise HandshakeError(f"the handshake ended {time.time() - epoch:.2f} s after the epoch; "
-                                     "give a later --epoch")
+                                     "give a later --epoch, or none (the BS then fixes it)")
+            self.clock = SharedClock(epoch, self.sc.emulation.time_scale)
+            self._announce()
+            if on_epoch is not None:
+                on_epoch(epoch)
             self.stream()
         except HandshakeError as e:
             error = None if self.stopped_by else str(e)     # a signal ended the wait: partial, not a failure
@@ -224,7 +261,8 @@ class GroundStation:
                 "commands_sent": len(self.sent), "n_tti": self.sc.timing.n_tti,
                 "complete": error is None and len(self.sent) == self.sc.timing.n_tti and not self.stop_requested,
                 "error": error, "handshake_s": self.handshake_s, "stale_positions": self.stale_positions,
-                "epoch": self.clock.epoch if self.clock else None,
+                "epoch": self.clock.epoch if self.clock else None, "epoch_source": self.epoch_source,
+                "epoch_announcements": self.announcements,
                 "send_late_us_p50": float(np.percentile(late, 50)) if late.size else None,
                 "send_late_us_p99": float(np.percentile(late, 99)) if late.size else None,
                 "bad_frames": self.endpoint.bad_frames,

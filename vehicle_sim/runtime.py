@@ -16,7 +16,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.mavlink.clock import SharedClock, announced_epoch
 from gsrc_mav.records import write_json_atomic
 from gsrc_mav.mavlink.endpoint import MavEndpoint, udp_kernel_drops
 from gsrc_mav.mavlink.frames import mavlink2 as m, ned_to_paper
@@ -40,7 +40,8 @@ STREAM_WINDOW = 0.5           # PX4 enters OFFBOARD only with a setpoint in the 
 @dataclass(frozen=True)
 class VehicleConfig:
     listen: str = "udpin:127.0.0.1:14560"
-    epoch: float | None = None            # None: taken from the first C&C (assuming it arrived without delay)
+    epoch: float | None = None            # None: the BS's SYSTEM_TIME announcement, else the first C&C (assumed
+                                          # to have arrived without delay)
     track: str | None = None
     summary: str | None = None
     failsafe_timeout: float | None = 3.0  # wall seconds of setpoint silence (ArduPilot GUID_TIMEOUT); None: off
@@ -202,6 +203,10 @@ class Vehicle:
         if kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"):
             if self._for_us(msg):
                 self._setpoint(stamp, msg)
+        elif kind == "SYSTEM_TIME":
+            epoch = announced_epoch(msg.time_unix_usec, msg.time_boot_ms)
+            if epoch is not None and self.clock is None:    # --epoch wins; a running clock is never moved
+                self._set_epoch(epoch, "SYSTEM_TIME")
         elif kind == "COMMAND_LONG":
             if self._for_us(msg):
                 self._ack(msg, self.action.command_long(msg))

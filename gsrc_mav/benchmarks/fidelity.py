@@ -68,7 +68,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=positive_int, default=20, help="socket runs per scheme (default 20)")
     p.add_argument("--sim-runs", type=positive_int, default=1000, help="simulator episodes per scheme")
     p.add_argument("--seed", type=seed_int, default=0)
-    p.add_argument("--lead", type=float, default=2.0, help="wall seconds from launch to t = 0 of each run")
+    p.add_argument("--lead", type=float, default=0.0,
+                   help="t = 0 of each run no earlier than this many wall seconds after its launch (default 0)")
     p.add_argument("--out", default=None, metavar="DIR", help="keep the run directories here (default: a temp dir)")
     p.add_argument("--json", action="store_true")
 

@@ -117,11 +117,12 @@ def render_progress(feed: RunFeed) -> Table:
     st = feed.state
     sc = st.sc
     t = st.emulated_now()
-    tti = int(np.clip(np.floor(t / sc.timing.tti) + 1, 0, sc.timing.n_tti)) if t >= 0 else 0
+    tti = int(np.clip(np.floor(t / sc.timing.tti) + 1, 0, sc.timing.n_tti)) if t is not None and t >= 0 else 0
     g = Table.grid(padding=(0, 1))
     g.add_row(Text(f"{st.scheme} seed {st.seed}", style="bold"),
               ProgressBar(total=sc.timing.n_tti, completed=tti, width=40),
-              Text(f"TTI {tti}/{sc.timing.n_tti}" if t >= 0 else f"t = 0 in {-t * sc.emulation.time_scale:.1f} s"))
+              Text("handshake (t = 0 follows it)" if t is None else f"TTI {tti}/{sc.timing.n_tti}" if t >= 0
+                   else f"t = 0 in {-t * sc.emulation.time_scale:.1f} s"))
     alive = " ".join(f"{n}:{'up' if c.returncode is None else c.returncode}" for n, c in st.children.items())
     g.add_row(Text(str(st.run_dir), style="dim"), Text(alive, style="dim"), "")
     return g

@@ -1,8 +1,13 @@
 """``gsrc-mav up``: one emulated run over real sockets -- vehicle, proxy and BS as three processes on loopback.
 
-The launcher picks free loopback ports and one shared epoch (``lead`` wall seconds ahead, so all three are up by
-t = 0), starts the children with ``sys.executable -m gsrc_mav ...``, watches them, stops them at the end (or on a
-signal, or when one dies), and leaves the run directory of docs/design.md §5:
+The launcher picks free loopback ports, starts the children with ``sys.executable -m gsrc_mav ...`` without an
+epoch, watches them, stops them at the end (or on a signal, or when one dies), and leaves the run directory of
+docs/design.md §5. The shared clock's epoch (t = 0) is fixed by the BS once its handshake is done, so however slow
+the children are to start (a loaded machine, a DQN importing torch) none is late for it: the BS announces it in
+SYSTEM_TIME, which the proxy and the vehicle read on the way (docs/design.md §2), and prints it on its
+``gsrc-mav bs: epoch ...`` line, where the launcher learns it for the run state, the stop time and the dashboard.
+``lead`` only sets the earliest t = 0 (wall seconds after launch; 0: as soon as the handshake is done), so a run
+fails to start only when a child fails. The run directory:
 
     scenario.yaml     the resolved scenario        trace.jsonl    the proxy's per-command link trace
     track.jsonl       the vehicle's track          summary.json   what ``--json`` prints
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -42,6 +48,7 @@ END_MARGIN = 0.3            # wall seconds past t = N_TTI T before the vehicle i
 # The proxy stops itself once N_TTI commands are delivered or lost; if one never reached it (a datagram dropped on
 # the way in), it is stopped this long after the end instead: by then every command in it has long been settled.
 PROXY_GRACE = 2.0
+BS_EPOCH_LINE = re.compile(r"^gsrc-mav bs: epoch (\S+) ", re.M)   # printed by gsrc_mav/cli/commands/bs.py
 
 
 class LaunchError(RuntimeError):
@@ -56,9 +63,11 @@ class UpConfig:
     seed: int = 0
     out: str | None = None                     # the run directory; None: runs/<UTC time>-<scheme>-s<seed>
     checkpoint: str | None = None
-    lead: float = 3.0                          # wall seconds from launch to t = 0
+    lead: float = 0.0                          # t = 0 no earlier than this many wall seconds after launch
+    handshake_timeout: float = 15.0            # the BS's, wall seconds from its start-up to the vehicle's ACKs
     failsafe_timeout: float = 3.0              # the vehicle's, wall seconds (0: off)
     extra_timeout: float = 30.0                # wall seconds past the expected end before the run is abandoned
+    bs_args: tuple[str, ...] = ()              # more arguments for the BS (tests: --handshake-delay)
 
 
 @dataclass
@@ -86,10 +95,12 @@ class RunState:
     sc: Scenario
     scheme: str
     seed: int
-    epoch: float
+    epoch: float | None = None                 # None until the BS has fixed it
     children: dict[str, Child] = field(default_factory=dict)
 
-    def emulated_now(self) -> float:
+    def emulated_now(self) -> float | None:
+        if self.epoch is None:
+            return None
         return (time.time() - self.epoch) / self.sc.emulation.time_scale
 
 
@@ -126,19 +137,23 @@ def default_run_dir(scheme: str, seed: int) -> Path:
     return Path("runs") / f"{stamp}-{scheme}-s{seed}"
 
 
-def child_argv(cfg: UpConfig, sc: Scenario, run_dir: Path, epoch: float, gcs_port: int,
-               vehicle_port: int) -> dict[str, list[str]]:
-    """The three command lines; every one carries the same scenario, scheme, seed and epoch."""
+def child_argv(cfg: UpConfig, sc: Scenario, run_dir: Path, gcs_port: int, vehicle_port: int,
+               not_before: float | None = None) -> dict[str, list[str]]:
+    """The three command lines; every one carries the same scenario and scheme, none an epoch (the BS fixes it, no
+    earlier than ``not_before``)."""
     common = ["--scenario", cfg.scenario_arg]
     for o in cfg.overrides:
         common += ["--set", o]
-    common += ["--scheme", cfg.scheme, "--epoch", repr(epoch)]
+    common += ["--scheme", cfg.scheme]
     py = [sys.executable, "-m", "gsrc_mav"]
     d = str(run_dir)
     bs = py + ["bs", *common, "--seed", str(cfg.seed), "--connect", f"udpout:127.0.0.1:{gcs_port}", "--out", d,
-               "--handshake-timeout", str(max(5.0, cfg.lead + 5.0))]
+               "--handshake-timeout", repr(cfg.handshake_timeout)]
+    if not_before is not None:
+        bs += ["--epoch-not-before", repr(not_before)]
     if cfg.checkpoint:
         bs += ["--checkpoint", cfg.checkpoint]
+    bs += list(cfg.bs_args)
     return {
         "vehicle": py + ["vehicle", *common, "--listen", f"udpin:127.0.0.1:{vehicle_port}", "--out", d,
                          "--failsafe-timeout", str(cfg.failsafe_timeout)],
@@ -175,9 +190,9 @@ class Launcher:
         vehicle_port = free_udp_port()
         while vehicle_port == gcs_port:
             vehicle_port = free_udp_port()
-        epoch = time.time() + self.cfg.lead
-        state = RunState(self.run_dir, self.sc, self.cfg.scheme, self.cfg.seed, epoch)
-        for name, argv in child_argv(self.cfg, self.sc, self.run_dir, epoch, gcs_port, vehicle_port).items():
+        not_before = time.time() + self.cfg.lead if self.cfg.lead > 0 else None
+        state = RunState(self.run_dir, self.sc, self.cfg.scheme, self.cfg.seed)
+        for name, argv in child_argv(self.cfg, self.sc, self.run_dir, gcs_port, vehicle_port, not_before).items():
             state.children[name] = Child(name, argv, self.run_dir / f"{name}.log")
         return state
 
@@ -188,6 +203,18 @@ class Launcher:
                 # Own session: a terminal's Ctrl-C reaches the launcher only, which stops the children in order.
                 child.proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL, stdout=log, stderr=log,
                                               env=env, start_new_session=True, preexec_fn=_die_with_parent)
+
+    def _learn_epoch(self, state: RunState) -> None:
+        """t = 0 from the BS's ``gsrc-mav bs: epoch ...`` line, once it is in bs.log."""
+        try:
+            found = BS_EPOCH_LINE.search(state.children["bs"].log.read_text(errors="replace"))
+        except OSError:
+            return
+        if found is not None:
+            try:
+                state.epoch = float(found.group(1))
+            except ValueError:
+                pass
 
     # ---- stop ------------------------------------------------------------------------------------------
     def _poll(self, state: RunState) -> None:
@@ -224,13 +251,19 @@ class Launcher:
         """Start, watch, stop; returns the summary (also written to summary.json)."""
         state = self.state = self._prepare()
         sc = self.sc
-        t_end_wall = state.epoch + sc.timing.n_tti * sc.timing.tti * sc.emulation.time_scale
-        give_up = t_end_wall + self.cfg.extra_timeout
+        duration = sc.timing.n_tti * sc.timing.tti * sc.emulation.time_scale
+        # Until t = 0 is known, the BS's handshake timeout bounds the wait (it exits when that passes).
+        t_end_wall = time.time() + self.cfg.lead + self.cfg.handshake_timeout + duration
         kids = state.children
         try:
             self._start(state)
             while True:
                 self._poll(state)
+                if state.epoch is None:
+                    self._learn_epoch(state)
+                    if state.epoch is not None:
+                        t_end_wall = state.epoch + duration
+                give_up = t_end_wall + self.cfg.extra_timeout
                 if on_tick is not None:
                     on_tick(state)
                 if self.stop_signal is not None:
@@ -239,8 +272,6 @@ class Launcher:
                 if dead:
                     c = dead[0]
                     why = c.last_line()
-                    if "after the epoch" in why:   # the BS's own hint names its --epoch, which up sets from --lead
-                        why += " (gsrc-mav up: give a larger --lead)"
                     self.error = f"{c.name} exited with code {c.returncode}" + (f": {why}" if why else "")
                     break
                 if kids["vehicle"].returncode is not None and not kids["vehicle"].stopped:
@@ -248,7 +279,8 @@ class Launcher:
                     break
                 now = time.time()
                 settled = kids["proxy"].returncode is not None or now >= t_end_wall + END_MARGIN + PROXY_GRACE
-                if kids["bs"].returncode == 0 and settled and now >= t_end_wall + END_MARGIN:
+                if kids["bs"].returncode == 0 and state.epoch is not None and settled and \
+                        now >= t_end_wall + END_MARGIN:
                     break   # the BS sent every command, the proxy settled each, the vehicle flew past t_N
                 if now > give_up:
                     self.error = f"the run did not finish within {self.cfg.extra_timeout:g} s of its expected end"
@@ -315,6 +347,8 @@ class Launcher:
             "n_tti": sc.timing.n_tti,
             "time_scale": sc.emulation.time_scale,
             "epoch": state.epoch,
+            "epoch_source": {"bs": bs.get("epoch_source"), "proxy": proxy.get("epoch_source"),
+                             "vehicle": vehicle.get("epoch_source")},
             "exit_codes": {n: c.returncode for n, c in state.children.items()},
             "run_dir": str(d),
         }

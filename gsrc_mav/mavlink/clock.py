@@ -1,7 +1,8 @@
 """The shared clock of the socket system (docs/design.md §2): wall = epoch + t * time_scale.
 
-Emulated time t is the paper's time. Every process of one run shares the epoch (a Unix time, seconds), passed by the
-launcher or taken from the first C&C received. ``time_boot_ms`` of a C&C frame carries its generation time on this
+Emulated time t is the paper's time. Every process of one run shares the epoch (a Unix time, seconds): given on its
+command line, or announced by the BS once its handshake is done (SYSTEM_TIME, below), or, failing both, estimated
+from the first C&C received. ``time_boot_ms`` of a C&C frame carries its generation time on this
 clock: wall milliseconds since the epoch.
 """
 
@@ -33,3 +34,33 @@ class SharedClock:
 
     def from_boot_ms(self, ms: int) -> float:
         return ms / 1000.0 / self.time_scale
+
+
+# ---- the epoch announcement (docs/design.md §2) ------------------------------------------------------------------
+# The BS fixes the epoch once its handshake is done and announces it as SYSTEM_TIME with time_boot_ms = 0 and
+# time_unix_usec = the epoch in µs: "the Unix time of t = 0" (0.01 µs emulated at time_scale 100).
+EPOCH_MARGIN = 0.3          # wall seconds from the handshake's end to t = 0: the announcement's time to arrive
+ANNOUNCE_COPIES = 3         # copies sent ANNOUNCE_GAP apart at once (a lost datagram), then one per second
+ANNOUNCE_GAP = 0.1          # wall seconds
+EPOCH_MIN, EPOCH_MAX = 1e8, 1e11   # Unix seconds: 1973 .. 5138; outside, not an epoch (ms or µs by mistake)
+
+
+def epoch_in_us(epoch: float) -> float:
+    """``epoch`` rounded to the µs the announcement carries, so the announcer's clock is the receivers' exactly."""
+    return round(epoch * 1e6) / 1e6
+
+
+def epoch_announcement(epoch: float):
+    """The SYSTEM_TIME that announces ``epoch``."""
+    from .frames import mavlink2 as m   # here: the CLI reads this module's constants without loading pymavlink
+
+    return m.MAVLink_system_time_message(int(round(epoch * 1e6)), 0)
+
+
+def announced_epoch(time_unix_usec: int, time_boot_ms: int) -> float | None:
+    """The epoch a SYSTEM_TIME announces, or None when it is no announcement (time_boot_ms != 0: a component's
+    uptime, as autopilots send it) or its time is no plausible Unix time."""
+    if time_boot_ms != 0:
+        return None
+    epoch = time_unix_usec / 1e6
+    return epoch if EPOCH_MIN <= epoch < EPOCH_MAX else None

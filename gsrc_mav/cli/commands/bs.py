@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ...mavlink.clock import EPOCH_MARGIN
 from .common import (add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args,
                      signal_exit_code)
 
@@ -20,7 +21,13 @@ def register(sub) -> None:
     p.add_argument("--connect", default="udpout:127.0.0.1:14550", metavar="udpout:HOST:PORT",
                    help="the link proxy's GCS side (or the vehicle itself for an ideal link)")
     p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
-                   help="shared clock epoch, t = 0 (default: one second after the handshake)")
+                   help="shared clock epoch, t = 0 (default: the BS fixes it once its handshake is done, "
+                        "--epoch-margin later); announced as SYSTEM_TIME either way")
+    p.add_argument("--epoch-margin", type=nonneg_float, default=EPOCH_MARGIN, metavar="S",
+                   help=f"wall seconds from the handshake's end to t = 0 without --epoch (default {EPOCH_MARGIN:g})")
+    p.add_argument("--epoch-not-before", type=epoch_float, default=None, metavar="UNIX_SECONDS",
+                   help="without --epoch: t = 0 no earlier than this")
+    p.add_argument("--handshake-delay", type=nonneg_float, default=0.0, help=argparse.SUPPRESS)   # tests only
     p.add_argument("--seed", type=int, default=0, help="accepted for symmetry with the other processes; "
                    "the built-in generators are deterministic")
     p.add_argument("--out", default=None, metavar="DIR", help="write bs.jsonl (one line per command) and bs.json")
@@ -57,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
     except SigningKeyError as e:
         raise CliError(f"--signing-key: {e}") from None
     cfg = BsConfig(connect=args.connect, epoch=args.epoch, out=args.out, handshake_timeout=args.handshake_timeout,
-                   uplink_wait=args.uplink_wait, rearm=args.rearm)
+                   uplink_wait=args.uplink_wait, rearm=args.rearm, epoch_margin=args.epoch_margin,
+                   epoch_not_before=args.epoch_not_before, handshake_delay=args.handshake_delay)
     kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
     try:
         bs = GroundStation(sc, scheme, cfg, kwargs)
@@ -73,7 +81,12 @@ def run(args: argparse.Namespace) -> int:
         bs.stop_requested = True
 
     on_stop_signals(stop)
-    summary = bs.run()
+    def on_epoch(epoch):
+        # The launcher reads t = 0 from this line (gsrc_mav/cli/launcher.py: BS_EPOCH_LINE).
+        print(f"gsrc-mav bs: epoch {epoch!r} ({bs.epoch_source}), handshake {bs.handshake_s:.2f} s",
+              file=sys.stderr, flush=True)
+
+    summary = bs.run(on_epoch)
     if summary["partial"]:
         print(f"gsrc-mav bs: stopped by {summary['stopped_by']} after {summary['commands_sent']} commands",
               file=sys.stderr)

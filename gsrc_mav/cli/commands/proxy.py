@@ -22,7 +22,8 @@ def register(sub) -> None:
                    help="vehicle side, a pymavlink connection string (default udpout:127.0.0.1:14560)")
     p.add_argument("--seed", type=seed_int, default=0, help="seed of the channel draws")
     p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
-                   help="shared clock epoch (default: from the first C&C, wall_now - time_boot_ms/1000)")
+                   help="shared clock epoch (default: the BS's SYSTEM_TIME announcement, else the first C&C, "
+                        "wall_now - time_boot_ms/1000)")
     p.add_argument("--trace", metavar="FILE.jsonl", help="per-command link trace")
     p.add_argument("--summary", metavar="FILE.json", help="summary written at exit")
     p.add_argument("--tlog-dir", metavar="DIR", help="write proxy-gcs.tlog and proxy-vehicle.tlog here")

@@ -14,7 +14,7 @@ EXIT_ON_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 def register(sub) -> None:
     p = sub.add_parser("up", help="one emulated run over real sockets: vehicle, proxy, BS, and a dashboard",
                        description="Start the vehicle stub, the link proxy and the BS on free loopback ports with "
-                                   "one shared epoch, show a live dashboard (a TTY without --headless), stop them "
+                                   "one shared epoch (fixed by the BS after its handshake), show a live dashboard (a TTY without --headless), stop them "
                                    "at the end, and leave a run directory: scenario.yaml, trace.jsonl, "
                                    "track.jsonl, summary.json, *.tlog, per-process logs. Ctrl-C stops all three "
                                    "and writes the summary marked partial.")
@@ -26,9 +26,9 @@ def register(sub) -> None:
                    help="DQN weights for a dqn scheme (default: the shipped checkpoint)")
     p.add_argument("--headless", action="store_true", help="no live dashboard; a summary table at the end")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
-    p.add_argument("--lead", type=nonneg_float, default=None, metavar="S",
-                   help="wall seconds from launch to t = 0, for the children to start (default 3; 6 for a dqn "
-                        "generator, which loads torch)")
+    p.add_argument("--lead", type=nonneg_float, default=0.0, metavar="S",
+                   help="t = 0 no earlier than this many wall seconds after launch (default 0: the BS fixes t = 0 "
+                        "once its handshake is done, however long the children take to start)")
     p.add_argument("--failsafe-timeout", type=nonneg_float, default=3.0, metavar="S",
                    help="the vehicle's hold-position failsafe, wall seconds without a setpoint (0: off)")
     p.set_defaults(run=run)
@@ -39,10 +39,9 @@ def run(args: argparse.Namespace) -> int:
     from ..launcher import LaunchError, Launcher, UpConfig
 
     sc = scenario_from_args(args)
-    scheme = sc.scheme(args.scheme)
-    lead = args.lead if args.lead is not None else (6.0 if scheme.generator == "dqn" else 3.0)
+    sc.scheme(args.scheme)      # an unknown scheme: one line, before anything starts
     cfg = UpConfig(scenario_arg=args.scenario, overrides=tuple(args.overrides), scheme=args.scheme, seed=args.seed,
-                   out=args.out, checkpoint=args.checkpoint, lead=lead, failsafe_timeout=args.failsafe_timeout)
+                   out=args.out, checkpoint=args.checkpoint, lead=args.lead, failsafe_timeout=args.failsafe_timeout)
     launcher = Launcher(sc, cfg)
 
     def stop(signum, _frame):

@@ -31,7 +31,8 @@ def register(sub) -> None:
     p.add_argument("--listen", default="udpin:127.0.0.1:14560", metavar="udpin:HOST:PORT",
                    help="where the vehicle listens; it replies to whichever peer sent to it last")
     p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
-                   help="shared clock epoch (default: from the first C&C, assuming it arrived without delay)")
+                   help="shared clock epoch (default: the BS's SYSTEM_TIME announcement, else the first C&C, "
+                        "assuming it arrived without delay)")
     p.add_argument("--out", default=None, metavar="DIR", help="write track.jsonl and vehicle.json here")
     p.add_argument("--track", default=None, metavar="FILE", help="the track file (default: DIR/track.jsonl)")
     p.add_argument("--failsafe-timeout", type=nonneg_float, default=3.0, metavar="S",
