@@ -57,7 +57,7 @@ def test_socket_runs_match_their_twin_episodes_within_the_release_error(tmp_path
     n = 20
     overrides = [f"timing.n_tti={n}"]
     sc = load_scenario("paper", overrides)
-    result = fidelity(sc, "paper", overrides, ["tucf"], runs=2, sim_runs=100, seed=5, lead=3.0, out=tmp_path)
+    result = fidelity(sc, "paper", overrides, ["tucf"], runs=2, sim_runs=100, seed=5, lead=0.0, out=tmp_path)
     r = result["tucf"]
     assert r["paired"]["runs"] == 2 and r["paired"]["same_channel_outcomes"] == 2
     v_max = float(np.hypot(3000.0, 2000.0))

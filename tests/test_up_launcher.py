@@ -1,6 +1,6 @@
 """``gsrc-mav up`` end to end over loopback (three real processes), and the vehicle's COMMAND_ACKs.
 
-Runs are short (``timing.n_tti`` 10-30 TTIs at time_scale 100: 1-3 wall seconds after a 1.5 s lead). Timing
+Runs are short (``timing.n_tti`` 10-30 TTIs at time_scale 100: 1-3 wall seconds after the BS's handshake). Timing
 tolerances are wall-clock and generous, because these machines are shared by several jobs at once; they are stated
 where they are used.
 """
@@ -28,7 +28,7 @@ from gsrc_mav.model.scenario import load_scenario
 from tests.conftest import DEAD, PERFECT
 
 ROOT = Path(__file__).resolve().parents[1]
-LEAD = "1.5"
+LEAD = "0"                # t = 0 as soon as the BS has done its handshake (the default)
 
 
 def up(tmp_path: Path, *extra: str, timeout: float = 60.0) -> tuple[int, dict, str]:
