@@ -77,7 +77,7 @@ class GroundStation:
         self._handshake_wall = np.inf
         self.epoch_source: str | None = None
         self.announcements = 0
-        self.next_announce = 0.0
+        self.next_announce = np.inf            # no epoch yet: nothing to announce
 
     # ---- receiving -------------------------------------------------------------------------------------
     def _poll(self, wall_deadline: float, done=None) -> None:
@@ -115,7 +115,7 @@ class GroundStation:
         """SYSTEM_TIME announcing the epoch: ANNOUNCE_COPIES copies ANNOUNCE_GAP apart, then at 1 Hz (a receiver
         that lost them, or started late, still learns it)."""
         now = time.time()
-        if self.clock is None or now < self.next_announce:
+        if now < self.next_announce:
             return
         self.endpoint.send(epoch_announcement(self.clock.epoch))
         self.announcements += 1
@@ -240,6 +240,7 @@ class GroundStation:
                 raise HandshakeError(f"the handshake ended {time.time() - epoch:.2f} s after the epoch; "
                                      "give a later --epoch, or none (the BS then fixes it)")
             self.clock = SharedClock(epoch, self.sc.emulation.time_scale)
+            self.next_announce = time.time()
             self._announce()
             if on_epoch is not None:
                 on_epoch(epoch)
