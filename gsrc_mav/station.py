@@ -4,7 +4,7 @@ the paper's ideal uplink) and sends it as SET_POSITION_TARGET_LOCAL_NED stamped 
 
 The BS owns the shared clock: without ``--epoch`` it fixes t = 0 once its handshake is done (EPOCH_MARGIN later)
 and announces it as SYSTEM_TIME (time_boot_ms = 0, time_unix_usec = the epoch), ANNOUNCE_COPIES times before t = 0
-and then with every heartbeat, so a proxy and a vehicle started without ``--epoch`` share it exactly.
+and then once a second, so a proxy and a vehicle started without ``--epoch`` share it exactly.
 """
 
 from __future__ import annotations
