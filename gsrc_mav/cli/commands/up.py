@@ -14,8 +14,8 @@ EXIT_ON_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 def register(sub) -> None:
     p = sub.add_parser("up", help="one emulated run over real sockets: vehicle, proxy, BS, and a dashboard",
                        description="Start the vehicle stub, the link proxy and the BS on free loopback ports with "
-                                   "one shared epoch (fixed by the BS after its handshake), show a live dashboard (a TTY without --headless), stop them "
-                                   "at the end, and leave a run directory: scenario.yaml, trace.jsonl, "
+                                   "one shared epoch (fixed by the BS after its handshake), show a live dashboard "
+                                   "(a TTY without --headless), stop them at the end, and leave a run directory: scenario.yaml, trace.jsonl, "
                                    "track.jsonl, summary.json, *.tlog, per-process logs. Ctrl-C stops all three "
                                    "and writes the summary marked partial.")
     add_scenario_args(p)
