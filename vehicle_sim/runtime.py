@@ -7,8 +7,8 @@ Wall-rate streams (HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, LOCAL_POSITION_NED at a stea
 Nothing a peer sends may stop the vehicle: each frame's handling, each stream, the greeting and the model's events
 are guarded (counted in ``handler_errors``, ``timer_errors``, ``model_errors``, with the first of each), a frame
 that cannot be packed is counted and not sent (``telemetry_unpackable``), what it flies is bounded
-(:mod:`.limits`), and a byte-identical copy of a recent datagram is not parsed again (``datagrams_repeated``). An exception that escapes all of that still leaves a summary, marked partial, with the
-error.
+(:mod:`.limits`), and a byte-identical copy of a recent datagram is not parsed again (``datagrams_repeated``). An
+exception that escapes all of that still leaves a summary, marked partial, with the error.
 """
 
 from __future__ import annotations
