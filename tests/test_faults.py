@@ -49,7 +49,7 @@ def _chain(out, procs, proxy_port: int, vehicle_port: int, n_tti=N_TTI, bs_extra
 def test_signal_flushes_files_marks_partial_and_exits_128_plus_signal(sig, tmp_path):
     with processes() as procs:
         veh, proxy, bs = _chain(tmp_path, procs, free_port(), free_port())
-        wait_for(lambda: lines(tmp_path / "bs" / "bs.jsonl") >= 5, 20, "5 commands sent")
+        wait_for(lambda: lines(tmp_path / "bs" / "bs.jsonl") >= 5, WAIT, "5 commands sent")
         codes = {}
         for p in (bs, proxy, veh):
             codes[p.name] = p.stop(sig)
@@ -77,7 +77,7 @@ def test_bs_killed_vehicle_failsafe_holds_position_after_the_silence(tmp_path):
         procs.append(veh)
         bs = start_bs(tmp_path, f"udpout:127.0.0.1:{port}", *N_TTI)      # the ideal link: no proxy
         procs.append(bs)
-        wait_for(lambda: lines(tmp_path / "bs" / "bs.jsonl") >= 8, 20, "8 commands sent")
+        wait_for(lambda: lines(tmp_path / "bs" / "bs.jsonl") >= 8, WAIT, "8 commands sent")
         bs.kill()                                                           # SIGKILL: no goodbye
         time.sleep(1.0)                                                     # > 0.3 s of silence
         assert veh.alive()
@@ -98,7 +98,7 @@ def test_vehicle_killed_and_restarted_proxy_and_bs_keep_going_and_the_trace_mark
     vport = free_port()
     with processes() as procs:
         veh, proxy, bs = _chain(tmp_path, procs, free_port(), vport, N_TTI_RESTART, bs_extra=["--rearm"])
-        wait_for(lambda: lines(tmp_path / "bs" / "bs.jsonl") >= 5, 20, "5 commands sent")
+        wait_for(lambda: lines(tmp_path / "bs" / "bs.jsonl") >= 5, WAIT, "5 commands sent")
         epoch = next(r["epoch"] for r in read_jsonl(tmp_path / "vehicle" / "track.jsonl") if r["event"] == "epoch")
         veh.kill()
         time.sleep(0.6)                                   # C&C go to a closed port: ICMP port unreachable
@@ -116,12 +116,18 @@ def test_vehicle_killed_and_restarted_proxy_and_bs_keep_going_and_the_trace_mark
     px = read_json(tmp_path / "proxy.json")
     assert px["cc_received"] == sent
     assert px["vehicle_refused"] >= 1 and px["vehicle_gaps_total"] >= 1
-    gap = px["vehicle_gaps"][0]
+    gaps = px["vehicle_gaps"]
+    gap = gaps[0]
     assert gap["wall_to"] is not None and gap["duration_s"] > 0.3          # closed once vehicle2 spoke
+    # The C&C marked are those of the outage: released after it began, and one unbroken run of commands (the stamp
+    # of a release and that of the frame that closed the gap come from two sides of the proxy, so they are not
+    # compared: on a loaded machine the last release into the gap can be stamped after it).
     trace = read_jsonl(tmp_path / "proxy-trace.jsonl")
     marked = [t for t in trace if t["send_error"] or t["vehicle_unreachable"]]
-    assert marked and all(gap["wall_from"] <= (t["wall_release"] or t["wall_scheduled"]) <= gap["wall_to"]
-                          for t in marked)
+    assert marked and all(gap["wall_from"] <= (t["wall_release"] or t["wall_scheduled"]) for t in marked)
+    lo, hi = min(t["i"] for t in marked), max(t["i"] for t in marked)
+    released = [t for t in trace if (t["delivered"] or t["send_error"]) and lo <= t["i"] <= hi]   # lost: never sent
+    assert all(t["send_error"] or t["vehicle_unreachable"] for t in released)
     assert px["cc_send_failed"] == sum(1 for t in trace if t["send_error"])
     assert sum(t["delivered"] for t in trace) + px["cc_send_failed"] + px["cc_lost"] == sent
     v2 = read_json(tmp_path / "vehicle2" / "vehicle.json")
@@ -134,7 +140,7 @@ def test_proxy_restarted_bs_and_vehicle_carry_on_without_restart(tmp_path):
     pport, vport = free_port(), free_port()
     with processes() as procs:
         veh, proxy, bs = _chain(tmp_path, procs, pport, vport, N_TTI_RESTART)
-        wait_for(lambda: lines(tmp_path / "bs" / "bs.jsonl") >= 5, 20, "5 commands sent")
+        wait_for(lambda: lines(tmp_path / "bs" / "bs.jsonl") >= 5, WAIT, "5 commands sent")
         proxy.kill()
         bs_done_early = (tmp_path / "bs" / "bs.json").exists()    # the BS writes its summary only at its end
         proxy2 = start_proxy(tmp_path, f"udpin:127.0.0.1:{pport}", f"udpout:127.0.0.1:{vport}", *N_TTI_RESTART,
