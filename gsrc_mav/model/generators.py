@@ -24,6 +24,19 @@ class CommandGenerator(Protocol):
         """m_i, a velocity (paper frame, m/s), for TTI i (1-based) generated at t_gen with the UAV at p_prev."""
 
 
+class BatchCommandGenerator(CommandGenerator, Protocol):
+    """A generator the array engine (``gsrc_mav.sim.array``) can run over many runs at once."""
+
+    def commands(self, i: int, t_gen: float, p_prev: np.ndarray, targets: np.ndarray | None = None) -> np.ndarray:
+        """m_i of every run, (R, 3) (or (3,) for all): ``p_prev`` (R, 3); ``targets`` the runs' own waypoints
+        (R, N_TTI + 1, 3), or None for the generator's target. Row r equals ``command(i, t_gen, p_prev[r])``."""
+
+
+def target_rows(target: TargetTrajectory, targets: np.ndarray | None, i: int) -> np.ndarray:
+    """g_i of every run: (R, 3) from per-run ``targets``, else the shared target's (3,)."""
+    return target.g(i) if targets is None else targets[:, i]
+
+
 class PlannedGenerator:
     """TUCF's generator: the fixed sequence m_i = (g_i - g_{i-1}) / T, whatever the UAV does."""
 
@@ -38,6 +51,9 @@ class PlannedGenerator:
     def command(self, i, t_gen, p_prev):
         return (self.target.g(i) - self.target.g(i - 1)) / self.target.tti
 
+    def commands(self, i, t_gen, p_prev, targets=None):
+        return (target_rows(self.target, targets, i) - target_rows(self.target, targets, i - 1)) / self.target.tti
+
 
 class FeedbackGenerator:
     """Beyond the paper: m_i = (g_i - p_{i-1}) / T, clipped per axis to the velocity set's range."""
@@ -51,6 +67,9 @@ class FeedbackGenerator:
 
     def command(self, i, t_gen, p_prev):
         return np.clip((self.target.g(i) - p_prev) / self.target.tti, self.lo, self.hi)
+
+    def commands(self, i, t_gen, p_prev, targets=None):
+        return np.clip((target_rows(self.target, targets, i) - p_prev) / self.target.tti, self.lo, self.hi)
 
 
 def velocity_bounds(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:

@@ -270,6 +270,26 @@ class DqnGenerator:
     def command(self, i, t_gen, p_prev):
         return self.actions[self.action(i, t_gen, p_prev)]
 
+    def commands(self, i, t_gen, p_prev, targets=None):
+        """m_i of every run (the array engine): one batched forward pass. A batched matrix product rounds
+        differently from the single one :meth:`action` runs, so a row whose two best Q-values lie within that
+        rounding is decided by :meth:`action` itself, and every row equals :meth:`command`."""
+        g_next = self.target.g(i) if targets is None else targets[:, i]
+        obs = self.obs_spec.encode_batch(p_prev, t_gen, g_next)
+        with torch.no_grad():
+            q = self.q_network(torch.from_numpy(obs))
+        best = q.argmax(dim=1).numpy()
+        if q.shape[1] > 1:
+            top = q.topk(2, dim=1).values
+            tol = 1e-4 * (q.abs().max(dim=1).values + 1.0)
+            for r in np.flatnonzero((top[:, 0] - top[:, 1] <= tol).numpy()).tolist():
+                best[r] = self._action_obs(obs[r])
+        return self.actions[best]
+
+    def _action_obs(self, obs: np.ndarray) -> int:
+        with torch.no_grad():
+            return int(self.q_network(torch.from_numpy(np.ascontiguousarray(obs))).argmax())
+
 
 # ---- checkpoints: weights-only state dict + a JSON of everything needed to trust it ----------------------
 

@@ -72,6 +72,14 @@ class ObservationSpec:
             parts.append((np.asarray(g_next, float) - p_prev) / self.rel_scale)
         return np.concatenate(parts).astype(np.float32)
 
+    def encode_batch(self, p_prev: np.ndarray, t_prev: float, g_next: np.ndarray) -> np.ndarray:
+        """:meth:`encode` of many runs at one time: p_prev (R, 3), g_next (R, 3) or (3,); rows equal encode's."""
+        p = np.asarray(p_prev, float)
+        parts = [(p - self.center) / self.pos_scale, np.full((len(p), 1), t_prev / self.t_scale)]
+        if self.kind == "relative":
+            parts.append((np.broadcast_to(np.asarray(g_next, float), p.shape) - p) / self.rel_scale)
+        return np.concatenate(parts, axis=1).astype(np.float32)
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
