@@ -31,7 +31,6 @@ import numpy as np
 from ..model.channel import SPEED_OF_LIGHT, A2GChannel
 from ..model.draws import stream_keys, transmission_draws
 from ..model.generators import make_generator
-from ..model.metrics import sample_times
 from ..model.queues import TIME_EPS, semantic_information, voi
 from ..model.scenario import Scenario, SchemeSpec
 from ..model.trajectories import TargetTrajectory, build_trajectory
@@ -40,7 +39,8 @@ ENGINES = ("auto", "array", "event")
 # Runs per batch: the draws, the queue and the track of one batch stay within tens of MB (issue 10: 10 000 runs
 # in one call under 2 GB).
 DEFAULT_CHUNK = 1000
-_ULP = 2.0 ** -52
+# Fields of a queued command in the packed queue array.
+_GEN, _REM, _STARTED, _VEL, _PGEN, _FIELDS = 0, 1, 2, slice(3, 6), slice(6, 9), 9
 
 
 @dataclass
@@ -117,24 +117,26 @@ class ArrayEpisodes:
         self._budget = self.tti if budget else math.inf
         q = self._q = sc.queue.q_max if self.vaqom else 1
         self.i = 0
+        # Eq. 9 accumulates as the UAV flies: each straight piece of the track adds its samples' squared errors.
+        self._h = self.tti / sc.timing.n_m
+        self._sq_sum = np.zeros(R)
+        self._n_samples = np.zeros(R)
+        self._t0 = 0.0
+        self._g0 = self._u = None
 
         # The UAV: time, position, and the last breakpoint of its piecewise-linear track.
         self.t = np.zeros(R)
         self.p = np.array(wp[:, 0, :], dtype=float)
-        self._track_t: list[np.ndarray] = [self.t]
-        self._track_p: list[np.ndarray] = [self.p]
-        self._bp_t = self.t
-        self._bp_p = self.p
+        self._bp_t = self.t.copy()
+        self._bp_p = self.p.copy()
         self._aoi_rows: list[np.ndarray] = []
         self._aoi_vals: list[np.ndarray] = []
 
-        # The receiver queue, ranked, head in column 0; one spare column takes an arrival before the trim.
-        self.q_valid = np.zeros((R, q + 1), bool)
-        self.q_gen = np.zeros((R, q + 1))
-        self.q_vel = np.zeros((R, q + 1, 3))
-        self.q_pgen = np.zeros((R, q + 1, 3))      # p(t_gen) of Eq. 19
-        self.q_rem = np.zeros((R, q + 1))
-        self.q_started = np.zeros((R, q + 1), bool)
+        # The receiver queue: q_n[r] entries ranked in columns 0..q_n-1 (head first) of one packed array, so a
+        # re-rank or a spent head moves every field with one gather; one spare column takes an arrival before the
+        # trim to Q_max.
+        self.q = np.zeros((R, q + 1, _FIELDS))
+        self.q_n = np.zeros(R, np.int64)
 
         # Commands in flight, in a ring of W slots (command i in slot i % W): W covers the longest a command can
         # stay in flight, (K_max - 1) T_rep + the largest decodable t_CC.
@@ -183,7 +185,8 @@ class ArrayEpisodes:
         t0 = (i - 1) * self.tti
         t1 = i * self.tti
         everyone = self._rows
-        self._advance(np.maximum(self.t, t0))
+        self._advance(everyone, np.full(R, t0))
+        self._set_target_piece(i, t0)
         if self.vaqom:
             self._rerank(everyone, self.t)
         self._note_head(everyone)
@@ -191,30 +194,36 @@ class ArrayEpisodes:
 
         W = self._w
         order = np.array([(i - W + 1 + j) % W for j in range(W)])   # slots oldest first: scheduling order
-        while True:
-            nxt = self.c_next[:, order]
+        live = everyone
+        while live.size:
+            nxt = self.c_next[live][:, order] if W > 1 else self.c_next[live]
             j = nxt.argmin(axis=1)
-            te = nxt[everyone, j]
-            act = te < t1
-            if not act.any():
-                break
-            self._advance(np.where(act, te, self.t))
-            rows = np.flatnonzero(act)
-            slots = order[j[rows]]
-            send = self.c_is_send[rows, slots]
+            te = nxt[np.arange(len(live)), j]
+            has = te < t1
+            if not has.all():
+                live, j, te = live[has], j[has], te[has]
+                if live.size == 0:
+                    break
+            self._advance(live, te)
+            slots = order[j]
+            send = self.c_is_send[live, slots]
             if send.any():
-                self._send(rows[send], slots[send], te[rows[send]])
+                self._send(live[send], slots[send], te[send])
             if not send.all():
                 arrive = ~send
-                self._arrive(rows[arrive], slots[arrive], te[rows[arrive]])
-        self._advance(np.maximum(self.t, t1))
+                self._arrive(live[arrive], slots[arrive], te[arrive])
+        self._advance(everyone, np.full(R, t1))
         self.i = i
         return self.p.copy()
 
     def finish(self) -> ArrayResults:
         """Close every run at t = N_TTI T and score it (Eq. 9)."""
         t_end = self.n_tti * self.tti
-        self._advance(np.maximum(self.t, t_end))
+        self._advance(self._rows, np.full(self.runs, t_end))
+        expected = self.i * self.sc.timing.n_m
+        if not np.all(self._n_samples == expected):
+            raise AssertionError(f"Eq. 9 counted {self._n_samples.min():g}..{self._n_samples.max():g} samples, not "
+                                 f"{expected}")
         lost = self.lost + np.isinf(self.c_arrival[:, self.c_live]).sum(axis=1)
         if self._aoi_rows:
             rows = np.concatenate(self._aoi_rows)
@@ -224,7 +233,7 @@ class ArrayEpisodes:
             aoi = np.split(vals[order], np.cumsum(counts)[:-1])
         else:
             aoi = [np.zeros(0) for _ in range(self.runs)]
-        return ArrayResults(self._mse(), np.full(self.runs, self.i), self.transmissions.copy(), lost, aoi)
+        return ArrayResults(self._sq_sum / max(expected, 1), np.full(self.runs, self.i), self.transmissions.copy(), lost, aoi)
 
     # ---- commands and the link (Alg. 3) --------------------------------------------------------------------
     def _new_command(self, i: int, t0: float, vel: np.ndarray) -> None:
@@ -294,113 +303,157 @@ class ArrayEpisodes:
         """The earliest decoded copy of each row's command enters the receiver queue."""
         self.c_next[rows, slots] = math.inf
         self.c_is_send[rows, slots] = False
-        col = self._q if self.vaqom else 0
-        self.q_valid[rows, col] = True
-        self.q_gen[rows, col] = self.c_gen[slots]
-        self.q_vel[rows, col] = self.c_vel[rows, slots]
-        self.q_pgen[rows, col] = self.c_pgen[rows, slots]
-        self.q_rem[rows, col] = self._budget
-        self.q_started[rows, col] = False
+        if self.vaqom:
+            col = self.q_n[rows]
+            self.q_n[rows] = col + 1
+        else:   # TUCF: the new command replaces the executing one
+            col = 0
+            self.q_n[rows] = 1
+        e = self.q[rows, col]
+        e[:, _GEN] = self.c_gen[slots]
+        e[:, _REM] = self._budget
+        e[:, _STARTED] = 0.0
+        e[:, _VEL] = self.c_vel[rows, slots]
+        e[:, _PGEN] = self.c_pgen[rows, slots]
+        self.q[rows, col] = e
         if self.vaqom:
             self._rerank(rows, t)
         self._note_head(rows)
 
     # ---- the UAV (kinematics.Uav) ----------------------------------------------------------------------------
-    def _advance(self, t_target: np.ndarray) -> None:
-        """Fly every run to ``t_target`` (rows already there stay); a head spent on the way leaves the queue."""
-        while True:
-            act = self.t < t_target - TIME_EPS
-            if not act.any():
-                break
-            head = self.q_valid[:, 0] & act
-            rem = self.q_rem[:, 0]
-            t_stop = np.where(head, np.minimum(t_target, self.t + rem), t_target)
-            dt = t_stop - self.t
-            moving = head & (dt > 0)
-            self.p = np.where(moving[:, None], self.p + self.q_vel[:, 0] * dt[:, None], self.p)
-            self.q_rem[:, 0] = np.where(moving & np.isfinite(rem), rem - dt, rem)
-            self.t = np.where(act, t_stop, self.t)
-            self._bp_t, self._bp_p = self.t, self.p
-            self._track_t.append(self.t)
-            self._track_p.append(self.p)
+    def _advance(self, rows: np.ndarray, t_target: np.ndarray) -> None:
+        """Fly runs ``rows`` to ``t_target`` (those already there stay); a head spent on the way leaves the queue
+        there and the queue re-ranks, and the run flies on with the next head."""
+        short = self.t[rows] < t_target - TIME_EPS
+        go, tt = rows[short], t_target[short]
+        while go.size:
+            t = self.t[go]
+            head = self.q[go, 0]
+            rem = head[:, _REM]
+            has = self.q_n[go] > 0
+            t_stop = np.where(has, np.minimum(tt, t + rem), tt)
+            dt = t_stop - t
+            moving = has & (dt > 0)
+            v = head[:, _VEL] * moving[:, None]          # hovering rows add 0.0: p unchanged, bit for bit
+            p = self.p[go]
+            self._score(go, t, p, t_stop, v)
+            p = p + v * dt[:, None]
+            self.p[go] = p
+            rem = np.where(moving, rem - dt, rem)         # an infinite budget stays infinite
+            self.q[go, 0, _REM] = rem
+            self.t[go] = t_stop
+            self._bp_t[go] = t_stop
+            self._bp_p[go] = p
             if self._pending.any():
-                self._resolve_pgen(act & self._pending)
-            spent = head & (self.q_rem[:, 0] <= TIME_EPS)
+                self._resolve_pgen(go)
+            spent = moving & (rem <= TIME_EPS)
             if spent.any():
-                rows = np.flatnonzero(spent)
-                self._pop_head(rows)
+                sr = go[spent]
+                self.q[sr, :-1] = self.q[sr, 1:]
+                self.q_n[sr] -= 1
                 if self.vaqom:
-                    self._rerank(rows, self.t[rows])
-                self._note_head(rows)
-        self.t = np.maximum(self.t, t_target)
+                    self._rerank(sr, t_stop[spent])
+                self._note_head(sr)
+                more = t_stop < tt - TIME_EPS
+                go, tt = go[more], tt[more]
+            else:
+                break
+        # Within TIME_EPS of the target the UAV is taken to be there without moving (Uav.advance).
+        t = self.t[rows]
+        jump = t_target > t
+        if jump.any():
+            jr = rows[jump]
+            self._score(jr, t[jump], self.p[jr], t_target[jump], np.zeros((len(jr), 3)))
+            self.t[jr] = t_target[jump]
 
-    def _resolve_pgen(self, rows_mask: np.ndarray) -> None:
-        rows = np.flatnonzero(rows_mask)
+    def _set_target_piece(self, i: int, t0: float) -> None:
+        """g(t) = g_{i-1} + u (t - t0) on TTI i, u = (g_i - g_{i-1}) / T."""
+        wp = self.waypoints if self._shared_target is None else self._shared_target.waypoints[None]
+        self._t0 = t0
+        self._g0 = wp[:, i - 1]
+        self._u = (wp[:, i] - wp[:, i - 1]) / self.tti
+
+    def _score(self, rows: np.ndarray, ta: np.ndarray, pa: np.ndarray, tb: np.ndarray, v: np.ndarray) -> None:
+        """Add the Eq. 9 samples t0 + j T / N_M in (ta, tb] of runs ``rows``, flown straight at ``v`` from
+        ``pa``: with the error e(t) = e_a + (v - u)(t - t_a), in closed form over the samples the piece holds."""
+        h, t0 = self._h, self._t0
+        ja = np.floor((ta - t0) / h + 1e-7)
+        n = np.maximum(np.floor((tb - t0) / h + 1e-7) - ja, 0.0)
+        if not np.any(n > 0):
+            return
+        c = t0 + ja * h - ta                     # the first sample lies at t_a + c + h
+        m1 = n * (n + 1) / 2
+        s1 = n * c + h * m1
+        s2 = n * c * c + 2 * c * h * m1 + h * h * n * (n + 1) * (2 * n + 1) / 6
+        g0, u = (self._g0, self._u) if self._shared_target is not None else (self._g0[rows], self._u[rows])
+        e = pa - (g0 + u * (ta - t0)[:, None])
+        w = v - u
+        self._sq_sum[rows] += (n * np.einsum("rj,rj->r", e, e) + 2 * s1 * np.einsum("rj,rj->r", e, w)
+                               + s2 * np.einsum("rj,rj->r", w, w))
+        self._n_samples[rows] += n
+
+    def _resolve_pgen(self, moved: np.ndarray) -> None:
+        rows = moved[self._pending[moved]]
         if rows.size == 0:
             return
         s = self._pend_slot
         ta, pa = self._pend_t[rows], self._pend_p[rows]
         w = (self.c_gen[s] - ta) / (self.t[rows] - ta)
         self.c_pgen[rows, s] = pa + w[:, None] * (self.p[rows] - pa)
-        self._pending = self._pending & ~rows_mask
+        self._pending[rows] = False
 
     def _note_head(self, rows: np.ndarray) -> None:
         """The AoI a head has when it first begins executing (Uav._note_head)."""
-        new = self.q_valid[rows, 0] & ~self.q_started[rows, 0]
+        head = self.q[rows, 0]
+        new = (self.q_n[rows] > 0) & (head[:, _STARTED] == 0.0)
         if new.any():
             r = rows[new]
-            self.q_started[r, 0] = True
+            self.q[r, 0, _STARTED] = 1.0
             self._aoi_rows.append(r)
-            self._aoi_vals.append(self.t[r] - self.q_gen[r, 0])
-
-    def _pop_head(self, rows: np.ndarray) -> None:
-        for a in (self.q_valid, self.q_gen, self.q_vel, self.q_pgen, self.q_rem, self.q_started):
-            a[rows, :-1] = a[rows, 1:]
-        self.q_valid[rows, -1] = False
+            self._aoi_vals.append(self.t[r] - head[new, _GEN])
 
     # ---- VA-QOM (Alg. 4) -----------------------------------------------------------------------------------
     def _rerank(self, rows: np.ndarray, t: np.ndarray) -> None:
         """VaqomQueue.rerank over rows at times ``t``: AoI (17), l* (18), g_hat (19), i^E (15), p_hat (20-21),
-        VoI (16), SI (22); sort by SI descending, ties by smaller AoI; trim to Q_max."""
-        valid = self.q_valid[rows]
-        some = valid.any(axis=1)
+        VoI (16), SI (22); sort by SI descending, ties by smaller AoI; trim to Q_max. A queue of one has nothing
+        to rank."""
+        n_q = self.q_n[rows]
+        some = n_q > 1
         if not some.all():
-            rows, t, valid = rows[some], t[some], valid[some]
-        if rows.size == 0:
-            return
+            rows, t, n_q = rows[some], t[some], n_q[some]
+            if rows.size == 0:
+                return
+        width = int(n_q.max())
         T = self.tti
-        n = len(rows)
-        ar = np.arange(n)
-        gen = self.q_gen[rows]
-        vel = self.q_vel[rows]
+        ar = np.arange(len(rows))
+        q = self.q[rows, :width]
+        valid = np.arange(width)[None, :] < n_q[:, None]
+        gen = q[..., _GEN]
+        vel = q[..., _VEL]
         aoi = t[:, None] - gen
         fresh_idx = np.where(valid, aoi, math.inf).argmin(axis=1)
-        g_hat = self.q_pgen[rows, fresh_idx] + T * vel[ar, fresh_idx]
+        g_hat = q[ar, fresh_idx, _PGEN] + T * vel[ar, fresh_idx]
         horizon = (np.floor(t / T + 1e-9) + 1.0) * T - t
-        p_now = self.p[rows]
-        p_hat = p_now[:, None, :] + vel * horizon[:, None, None]
+        p_hat = self.p[rows][:, None, :] + vel * horizon[:, None, None]
         d = p_hat - g_hat[:, None, :]
         v = -np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
         fresh = aoi < T - TIME_EPS
         si = np.where(valid, np.where(fresh, 1.0, np.exp(v)), -1.0)
         order = np.lexsort((aoi, -si), axis=1)
-        # numpy's exp and the sqrt order round differently from math.exp and np.linalg.norm by an ulp; where two
-        # ranked neighbours lie that close (and are not the same numbers), rank the row with the scalar functions.
+        # numpy's exp and this sqrt round differently from math.exp and np.linalg.norm by an ulp; where two ranked
+        # neighbours lie that close (and are not the same numbers), the row is ranked with the scalar functions.
         s_sorted = np.take_along_axis(si, order, axis=1)
-        d_sorted = np.take_along_axis(d, order[..., None], axis=1)
-        both = (s_sorted[:, 1:] >= 0.0) & (s_sorted[:, :-1] >= 0.0)
-        tol = 4e-15 * (1.0 + np.abs(v).max(axis=1, initial=0.0, where=valid))
+        d_sorted = d[ar[:, None], order]
+        both = s_sorted[:, 1:] >= 0.0
+        tol = 4e-15 * (1.0 + np.abs(np.where(valid, v, 0.0)).max(axis=1))
         close = both & (s_sorted[:, :-1] - s_sorted[:, 1:] <= tol[:, None] * np.maximum(s_sorted[:, :-1], 1e-300))
-        same = np.all(d_sorted[:, 1:] == d_sorted[:, :-1], axis=2)
-        for r in np.flatnonzero((close & ~same).any(axis=1)):
-            order[r] = self._rank_scalar(valid[r], aoi[r], p_hat[r], g_hat[r])
-        cols = order
-        for a in (self.q_valid, self.q_gen, self.q_rem, self.q_started):
-            a[rows] = np.take_along_axis(a[rows], cols, axis=1)
-        for a in (self.q_vel, self.q_pgen):
-            a[rows] = np.take_along_axis(a[rows], cols[..., None], axis=1)
+        if close.any():
+            same = np.all(d_sorted[:, 1:] == d_sorted[:, :-1], axis=2)
+            for r in np.flatnonzero((close & ~same).any(axis=1)).tolist():
+                order[r] = self._rank_scalar(valid[r], aoi[r], p_hat[r], g_hat[r])
+        self.q[rows, :width] = q[ar[:, None], order]
         # Trim beyond Q_max (the lowest SI leaves).
-        self.q_valid[rows, self._q:] = False
+        self.q_n[rows] = np.minimum(n_q, self._q)
 
     def _rank_scalar(self, valid, aoi, p_hat, g_hat) -> np.ndarray:
         T = self.tti
@@ -408,45 +461,6 @@ class ArrayEpisodes:
         keys = {l: (-semantic_information(float(aoi[l]), voi(p_hat[l], g_hat), T), float(aoi[l])) for l in idx}
         ranked = sorted(idx, key=keys.__getitem__)
         return np.array(ranked + [l for l in range(len(valid)) if l not in keys])
-
-    # ---- the metric (Eq. 9) ---------------------------------------------------------------------------------
-    def _mse(self) -> np.ndarray:
-        """Eq. 9 on each run's piecewise-linear track, interpolated as metrics.interpolate_track does."""
-        R = self.runs
-        tt = np.stack(self._track_t, axis=1)                 # (R, C), non-decreasing along each row
-        pp = np.stack(self._track_p, axis=1)                 # (R, C, 3)
-        C = tt.shape[1]
-        s = sample_times(self.tti, self.n_tti, self.sc.timing.n_m)
-        # One searchsorted for all rows: row r's times offset by r * span, a power of two above the episode.
-        span = 2.0 ** math.ceil(math.log2(max(self.n_tti * self.tti, s[-1]) * 2 + 1e-300))
-        off = np.arange(R)[:, None] * span
-        k = np.searchsorted((tt + off).ravel(), (s[None, :] + off).ravel(), side="right").reshape(R, -1)
-        k = k - 1 - np.arange(R)[:, None] * C
-        k = np.clip(k, 0, C - 1)
-        k1 = np.minimum(k + 1, C - 1)
-        rr = np.arange(R)[:, None]
-        t0, t1 = tt[rr, k], tt[rr, k1]
-        p0, p1 = pp[rr, k], pp[rr, k1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            w = np.where(t1 > t0, (s[None, :] - t0) / (t1 - t0), 0.0)
-        w = np.clip(w, 0.0, 1.0)
-        pos = p0 + (p1 - p0) * w[..., None]
-        if self._shared_target is not None:
-            g = self._shared_target.at(s)[None]
-        else:
-            g = _waypoints_at(self.waypoints, self.tti, s)
-        err = pos - g
-        return np.einsum("rsj,rsj->rs", err, err).mean(axis=1)
-
-
-def _waypoints_at(wp: np.ndarray, tti: float, t: np.ndarray) -> np.ndarray:
-    """TargetTrajectory.at for per-run waypoints (R, N + 1, 3) at shared times t: (R, len(t), 3)."""
-    n = wp.shape[1] - 1
-    s = np.clip(np.asarray(t, dtype=float) / tti, 0.0, n)
-    k = np.minimum(np.floor(s).astype(int), n - 1)
-    w = (s - k)[None, :, None]
-    return wp[:, k] * (1 - w) + wp[:, k + 1] * w
-
 
 # ---- Monte Carlo over the engine ---------------------------------------------------------------------------
 
