@@ -61,10 +61,13 @@ def test_random_trajectory_is_seeded_and_stays_inside_the_disk():
         load_scenario("paper", ["trajectory.kind=random"])).waypoints)
 
 
-def test_bench_sim_prints_rates_for_each_scheme():
-    out = json.loads(cli("bench", "sim", "--episodes", "5", "--json"))
-    assert set(out["episodes_per_s"]) == {"tucf", "vaqom", "feedback"}
-    assert out["ratio_to_tucf"]["tucf"] == 1.0
+def test_bench_sim_prints_both_engines_for_each_scheme():
+    out = json.loads(cli("bench", "sim", "--episodes", "3", "--runs", "6", "--scheme", "tucf,vaqom,feedback",
+                         "--json"))
+    assert set(out["schemes"]) == {"tucf", "vaqom", "feedback"}
+    for rates in out["schemes"].values():
+        assert set(rates) == {"event_episodes_per_s", "array_episodes_per_s", "ratio"}
+        assert rates["ratio"] == pytest.approx(rates["array_episodes_per_s"] / rates["event_episodes_per_s"])
 
 
 def test_readme_field_table_is_the_generated_one():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ...model.scenario import ScenarioError
 from .common import add_scenario_args, positive_int, print_json, scenario_from_args, seed_int, stderr_console
 
 
@@ -20,6 +21,10 @@ def register(sub) -> None:
                    help="DQN weights for dqn-generator schemes (default: the shipped checkpoint)")
     p.add_argument("--allow-scenario-mismatch", action="store_true",
                    help="use a DQN checkpoint trained on another scenario (same action space) anyway")
+    p.add_argument("--engine", choices=("auto", "array", "event"), default="auto",
+                   help="array: all runs at once as arrays (same numbers as event, run by run); event: one episode "
+                   "at a time through the event loop; auto (default): array where the scheme's generator and "
+                   "channel allow it, else event (said on stderr)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of a table")
     p.set_defaults(run=run)
 
@@ -49,7 +54,8 @@ def parse_checkpoints(items: list[str], schemes: list[str]) -> dict[str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ...sim.simulator import run_scheme
+    from ...sim.array import simulate_runs
+    from ..main import CliError
 
     sc = scenario_from_args(args)
     names = parse_schemes(args.scheme, sc.schemes)
@@ -65,8 +71,14 @@ def run(args: argparse.Namespace) -> int:
             kwargs = {"checkpoint": checkpoints[name]} if name in checkpoints else {}
             if args.allow_scenario_mismatch and sc.schemes[name].generator == "dqn":
                 kwargs["allow_scenario_mismatch"] = True
-            eps = run_scheme(sc, name, args.runs, args.seed, generator_kwargs=kwargs,
-                             progress=lambda n, task=task: progress.update(task, completed=n))
+            try:
+                eps = simulate_runs(sc, name, args.runs, args.seed, args.engine, generator_kwargs=kwargs,
+                                    progress=lambda n, task=task: progress.update(task, completed=n),
+                                    on_fallback=lambda why: console.print(f"note: {why}"))
+            except ValueError as e:
+                if args.engine != "array" or isinstance(e, ScenarioError):
+                    raise
+                raise CliError(f"--engine array: {e}") from None
             from ...model.metrics import summarise
 
             results[name] = summarise(eps).as_dict()

@@ -1,0 +1,201 @@
+"""The array engine against the event engine, run by run, on the same index-addressed draws (docs/design.md §3).
+
+Every built-in scheme, compositions, both VA-QOM budget readings and a small Q_max, the line, random, CSV and
+.plan trajectories, and the K_max / T_rep sweep points, including (K_max - 1) T_rep = T and arrivals that spill
+over several TTIs. Each run's MSE must agree to a relative 1e-9, and its transmissions, losses and the AoI of
+every command at the start of its execution must be the same.
+"""
+
+from pathlib import Path
+
+import json
+import numpy as np
+import pytest
+
+from gsrc_mav.model import generators
+from gsrc_mav.model.channel import A2GChannel
+from gsrc_mav.model.draws import stream_key, stream_keys
+from gsrc_mav.model.generators import make_generator
+from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.model.trajectories import TargetTrajectory, build_trajectory
+from gsrc_mav.rl.env import random_target
+from gsrc_mav.sim.array import ArrayEpisodes, choose_engine, run_array, simulate_runs
+from gsrc_mav.sim.simulator import Episode, run_episode, run_scheme
+
+from .conftest import DEAD, PERFECT
+
+EXAMPLES = Path(__file__).parents[1] / "examples"
+COMPOSED = ["schemes.fb_pro_vaqom.generator=feedback", "schemes.fb_pro_vaqom.link=proactive",
+            "schemes.fb_pro_vaqom.queue=vaqom", "schemes.planned_pro_vaqom.generator=planned",
+            "schemes.planned_pro_vaqom.link=proactive", "schemes.planned_pro_vaqom.queue=vaqom"]
+
+
+def assert_same_runs(array_runs, event_runs):
+    assert len(array_runs) == len(event_runs)
+    for r, (a, e) in enumerate(zip(array_runs, event_runs)):
+        assert a.commands == e.commands, f"run {r}"
+        assert a.transmissions == e.transmissions, f"run {r}: transmissions {a.transmissions} != {e.transmissions}"
+        assert a.lost == e.lost, f"run {r}: lost {a.lost} != {e.lost}"
+        assert a.mse == pytest.approx(e.mse, rel=1e-9, abs=1e-12), f"run {r}: mse {a.mse!r} != {e.mse!r}"
+        assert len(a.aoi_at_start) == len(e.aoi_at_start), f"run {r}: commands started"
+        np.testing.assert_allclose(a.aoi_at_start, e.aoi_at_start, rtol=1e-9, atol=1e-15, err_msg=f"run {r}")
+
+
+def both(sc, scheme, runs, seed=0):
+    return simulate_runs(sc, scheme, runs, seed, "array"), run_scheme(sc, scheme, runs, seed)
+
+
+@pytest.mark.parametrize("scheme,runs", [("tucf", 40), ("vaqom", 40), ("feedback", 30), ("deeppro", 12),
+                                         ("gsrc", 12)])
+def test_every_builtin_scheme_equals_the_event_engine_run_by_run(scheme, runs):
+    assert_same_runs(*both(load_scenario("paper"), scheme, runs))
+
+
+@pytest.mark.parametrize("scheme", ["tucf", "vaqom", "gsrc", "fb_pro_vaqom"])
+def test_random_trajectory_run_by_run(scheme):
+    sc = load_scenario("paper", ["trajectory.kind=random"] + COMPOSED)
+    assert_same_runs(*both(sc, scheme, 10 if scheme == "gsrc" else 20, seed=3))
+
+
+@pytest.mark.parametrize("kind,file", [("csv", "figure8.csv"), ("plan", "square.plan")])
+@pytest.mark.parametrize("scheme", ["tucf", "vaqom", "fb_pro_vaqom"])
+def test_csv_and_plan_trajectories_run_by_run(kind, file, scheme):
+    sc = load_scenario("paper", [f"trajectory.kind={kind}", f"trajectory.file={EXAMPLES / file}"] + COMPOSED)
+    assert_same_runs(*both(sc, scheme, 15, seed=1))
+
+
+@pytest.mark.parametrize("budget", ["true", "false"])
+@pytest.mark.parametrize("q_max", [1, 2, 10])
+def test_vaqom_both_budget_readings_and_small_q_max(budget, q_max):
+    sc = load_scenario("paper", [f"queue.budget={budget}", f"queue.q_max={q_max}"] + COMPOSED)
+    for scheme in ("vaqom", "planned_pro_vaqom"):
+        assert_same_runs(*both(sc, scheme, 15, seed=2))
+
+
+@pytest.mark.parametrize("k_max,t_rep", [(1, 5e-5), (5, 5e-5), (3, 1e-5), (3, 2.5e-4), (3, 5e-4), (2, 1e-3)])
+def test_k_max_t_rep_sweep_points_with_every_scheme_proactive(k_max, t_rep):
+    # (3, 5e-4) and (2, 1e-3) put the last repetition at t_i itself, and its arrival in the next TTI.
+    sc = load_scenario("paper", [f"link.k_max={k_max}", f"link.t_rep={t_rep!r}"] + COMPOSED).with_all_proactive()
+    for scheme in ("tucf", "vaqom", "fb_pro_vaqom"):
+        assert_same_runs(*both(sc, scheme, 12, seed=4))
+
+
+@pytest.mark.parametrize("bandwidth", [3e5, 1e5])
+def test_arrivals_spilling_over_several_ttis(bandwidth):
+    # At 100 kHz a decodable command takes up to 3.8 ms (Eq. 4 at the threshold): up to four TTIs in flight.
+    sc = load_scenario("paper", [f"channel.bandwidth_hz={bandwidth!r}", "link.t_rep=3e-4"] + COMPOSED)
+    eps = ArrayEpisodes(sc, sc.scheme("planned_pro_vaqom"), stream_keys(0, 2))
+    assert eps._w >= (5 if bandwidth == 1e5 else 3)
+    for scheme in ("tucf", "vaqom", "planned_pro_vaqom", "fb_pro_vaqom"):
+        assert_same_runs(*both(sc, scheme, 12, seed=5))
+
+
+def test_perfect_and_dead_channels_by_hand():
+    # Perfect: every command decoded at once, so the UAV flies the target exactly; dead: it hovers at p_0.
+    for scheme in ("tucf", "vaqom"):
+        for r in simulate_runs(load_scenario("paper", PERFECT), scheme, 5, 0, "array"):
+            assert r.lost == 0 and r.transmissions == r.commands == 99
+            assert r.mse == pytest.approx(0.0, abs=1e-12)
+    sc = load_scenario("paper", DEAD)
+    target = build_trajectory(sc)
+    hover = np.mean(np.sum((target.at(np.arange(1, 99 * 9 + 1) * 1e-3 / 9) - target.g(0)) ** 2, axis=1))
+    for r in simulate_runs(sc, "vaqom", 3, 0, "array"):
+        assert r.lost == 99 and r.aoi_at_start == []
+        assert r.mse == pytest.approx(hover, rel=1e-12)
+
+
+def test_stepping_api_reports_the_event_engines_positions_every_tti():
+    sc = load_scenario("paper", COMPOSED)
+    scheme = sc.scheme("fb_pro_vaqom")
+    target = build_trajectory(sc)
+    gen = make_generator("feedback", sc, target)
+    eps = ArrayEpisodes(sc, scheme, stream_keys(9, 4), target)
+    singles = [Episode(sc, scheme, stream_key(9, r), target) for r in range(4)]
+    while not eps.done:
+        i = eps.i + 1
+        p = eps.run_tti(gen.commands(i, (i - 1) * eps.tti, eps.positions))
+        for r, ep in enumerate(singles):
+            ep.run_tti(gen.command(i, (i - 1) * ep.tti, ep.position))
+            np.testing.assert_array_equal(p[r], ep.position)
+    assert eps.done and eps.i == 99
+    with pytest.raises(RuntimeError):
+        eps.run_tti(np.zeros(3))
+    res = eps.finish()
+    assert_same_runs(res.runs(), [ep.finish() for ep in singles])
+
+
+def test_per_run_targets_equal_one_episode_per_target():
+    sc = load_scenario("paper")
+    rng = np.random.default_rng(4)
+    targets = [random_target(sc, rng) for _ in range(5)]
+    keys = stream_keys(2, 5)
+    gen = make_generator("planned", sc, targets[0])
+    res = run_array(sc, sc.scheme("vaqom"), keys, gen, np.stack([t.waypoints for t in targets]))
+    event = [run_episode(sc, sc.scheme("vaqom"), int(k), make_generator("planned", sc, t), t)
+             for k, t in zip(keys, targets)]
+    assert_same_runs(res.runs(), event)
+
+
+def test_targets_of_the_wrong_shape_are_refused():
+    sc = load_scenario("paper")
+    with pytest.raises(ValueError, match="targets"):
+        ArrayEpisodes(sc, sc.scheme("tucf"), stream_keys(0, 3), np.zeros((2, 100, 3)))
+
+
+class CommandOnly:
+    """A user's generator with no batched commands(): the array engine cannot run it."""
+
+    def __init__(self, target: TargetTrajectory):
+        self.target = target
+
+    def reset(self):
+        pass
+
+    def command(self, i, t_gen, p_prev):
+        return (self.target.g(i) - p_prev) / self.target.tti
+
+
+def test_a_users_own_generator_falls_back_to_the_event_engine_and_says_so(monkeypatch):
+    sc = load_scenario("paper")
+    monkeypatch.setitem(generators.GENERATORS, "planned", lambda sc, target, **kw: CommandOnly(target))
+    notes = []
+    runs = simulate_runs(sc, "tucf", 3, 0, on_fallback=notes.append)
+    assert len(notes) == 1 and "event engine" in notes[0] and "CommandOnly" in notes[0]
+    assert hasattr(runs[0], "track_points")             # event-engine results
+    with pytest.raises(ValueError, match="cannot run"):
+        simulate_runs(sc, "tucf", 3, 0, "array")
+
+
+def test_a_wrapped_channel_runs_on_the_event_engine():
+    class Wrapped(A2GChannel):
+        pass
+
+    sc = load_scenario("paper")
+    assert choose_engine("auto", make_generator("planned", sc, build_trajectory(sc)), Wrapped(sc.channel))[0] == \
+        "event"
+    assert choose_engine("auto", make_generator("planned", sc, build_trajectory(sc)), None)[0] == "array"
+    with pytest.raises(ValueError, match="unknown engine"):
+        choose_engine("fast", None, None)
+
+
+def test_chunks_do_not_change_the_numbers():
+    sc = load_scenario("paper")
+    whole = simulate_runs(sc, "vaqom", 25, 7, "array")
+    chunked = simulate_runs(sc, "vaqom", 25, 7, "array", chunk=6)
+    assert [r.mse for r in whole] == [r.mse for r in chunked]
+
+
+def test_simulate_cli_engines_print_the_same_json(capsys):
+    from gsrc_mav.cli.main import main
+
+    out = {}
+    for engine in ("array", "event"):
+        assert main(["simulate", "--runs", "8", "--scheme", "tucf,vaqom", "--seed", "3", "--engine", engine,
+                     "--json"]) == 0
+        out[engine] = json.loads(capsys.readouterr().out)
+    assert out["array"].keys() == out["event"].keys() == {"scenario", "results"}
+    for name in ("tucf", "vaqom"):
+        a, e = out["array"]["results"][name], out["event"]["results"][name]
+        assert a.keys() == e.keys()
+        for k in a:
+            assert a[k] == pytest.approx(e[k], rel=1e-9)
