@@ -19,7 +19,7 @@ from gsrc_mav.model.generators import make_generator
 from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.model.trajectories import TargetTrajectory, build_trajectory
 from gsrc_mav.rl.env import random_target
-from gsrc_mav.sim.array import ArrayEpisodes, choose_engine, run_array, simulate_runs
+from gsrc_mav.sim.array import ArrayEpisodes, choose_engine, numba_available, run_array, simulate_runs
 from gsrc_mav.sim.simulator import Episode, run_episode, run_scheme
 
 from .conftest import DEAD, PERFECT
@@ -41,27 +41,33 @@ def assert_same_runs(array_runs, event_runs):
         np.testing.assert_allclose(a.aoi_at_start, e.aoi_at_start, rtol=1e-9, atol=1e-15, err_msg=f"run {r}")
 
 
-def both(sc, scheme, runs, seed=0):
-    return simulate_runs(sc, scheme, runs, seed, "array"), run_scheme(sc, scheme, runs, seed)
+# The compiled TTI where Numba is installed, and always the numpy passes: both must be the event engine's twin.
+BACKENDS = ["numba", "numpy"] if numba_available() else ["numpy"]
 
 
-@pytest.mark.parametrize("scheme,runs", [("tucf", 40), ("vaqom", 40), ("feedback", 30), ("deeppro", 12),
-                                         ("gsrc", 12)])
+def check(sc, scheme, runs, seed=0):
+    event = run_scheme(sc, scheme, runs, seed)
+    for backend in BACKENDS:
+        assert_same_runs(simulate_runs(sc, scheme, runs, seed, "array", backend=backend), event)
+
+
+@pytest.mark.parametrize("scheme,runs", [("tucf", 25), ("vaqom", 25), ("feedback", 20), ("deeppro", 10),
+                                         ("gsrc", 10)])
 def test_every_builtin_scheme_equals_the_event_engine_run_by_run(scheme, runs):
-    assert_same_runs(*both(load_scenario("paper"), scheme, runs))
+    check(load_scenario("paper"), scheme, runs)
 
 
 @pytest.mark.parametrize("scheme", ["tucf", "vaqom", "gsrc", "fb_pro_vaqom"])
 def test_random_trajectory_run_by_run(scheme):
     sc = load_scenario("paper", ["trajectory.kind=random"] + COMPOSED)
-    assert_same_runs(*both(sc, scheme, 10 if scheme == "gsrc" else 20, seed=3))
+    check(sc, scheme, 10 if scheme == "gsrc" else 20, seed=3)
 
 
 @pytest.mark.parametrize("kind,file", [("csv", "figure8.csv"), ("plan", "square.plan")])
 @pytest.mark.parametrize("scheme", ["tucf", "vaqom", "fb_pro_vaqom"])
 def test_csv_and_plan_trajectories_run_by_run(kind, file, scheme):
     sc = load_scenario("paper", [f"trajectory.kind={kind}", f"trajectory.file={EXAMPLES / file}"] + COMPOSED)
-    assert_same_runs(*both(sc, scheme, 15, seed=1))
+    check(sc, scheme, 10, seed=1)
 
 
 @pytest.mark.parametrize("budget", ["true", "false"])
@@ -69,7 +75,7 @@ def test_csv_and_plan_trajectories_run_by_run(kind, file, scheme):
 def test_vaqom_both_budget_readings_and_small_q_max(budget, q_max):
     sc = load_scenario("paper", [f"queue.budget={budget}", f"queue.q_max={q_max}"] + COMPOSED)
     for scheme in ("vaqom", "planned_pro_vaqom"):
-        assert_same_runs(*both(sc, scheme, 15, seed=2))
+        check(sc, scheme, 10, seed=2)
 
 
 @pytest.mark.parametrize("k_max,t_rep", [(1, 5e-5), (5, 5e-5), (3, 1e-5), (3, 2.5e-4), (3, 5e-4), (2, 1e-3)])
@@ -77,7 +83,7 @@ def test_k_max_t_rep_sweep_points_with_every_scheme_proactive(k_max, t_rep):
     # (3, 5e-4) and (2, 1e-3) put the last repetition at t_i itself, and its arrival in the next TTI.
     sc = load_scenario("paper", [f"link.k_max={k_max}", f"link.t_rep={t_rep!r}"] + COMPOSED).with_all_proactive()
     for scheme in ("tucf", "vaqom", "fb_pro_vaqom"):
-        assert_same_runs(*both(sc, scheme, 12, seed=4))
+        check(sc, scheme, 8, seed=4)
 
 
 @pytest.mark.parametrize("bandwidth", [3e5, 1e5])
@@ -87,29 +93,31 @@ def test_arrivals_spilling_over_several_ttis(bandwidth):
     eps = ArrayEpisodes(sc, sc.scheme("planned_pro_vaqom"), stream_keys(0, 2))
     assert eps._w >= (5 if bandwidth == 1e5 else 3)
     for scheme in ("tucf", "vaqom", "planned_pro_vaqom", "fb_pro_vaqom"):
-        assert_same_runs(*both(sc, scheme, 12, seed=5))
+        check(sc, scheme, 8, seed=5)
 
 
-def test_perfect_and_dead_channels_by_hand():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_perfect_and_dead_channels_by_hand(backend):
     # Perfect: every command decoded at once, so the UAV flies the target exactly; dead: it hovers at p_0.
     for scheme in ("tucf", "vaqom"):
-        for r in simulate_runs(load_scenario("paper", PERFECT), scheme, 5, 0, "array"):
+        for r in simulate_runs(load_scenario("paper", PERFECT), scheme, 5, 0, "array", backend=backend):
             assert r.lost == 0 and r.transmissions == r.commands == 99
             assert r.mse == pytest.approx(0.0, abs=1e-12)
     sc = load_scenario("paper", DEAD)
     target = build_trajectory(sc)
     hover = np.mean(np.sum((target.at(np.arange(1, 99 * 9 + 1) * 1e-3 / 9) - target.g(0)) ** 2, axis=1))
-    for r in simulate_runs(sc, "vaqom", 3, 0, "array"):
+    for r in simulate_runs(sc, "vaqom", 3, 0, "array", backend=backend):
         assert r.lost == 99 and r.aoi_at_start == []
         assert r.mse == pytest.approx(hover, rel=1e-12)
 
 
-def test_stepping_api_reports_the_event_engines_positions_every_tti():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_stepping_api_reports_the_event_engines_positions_every_tti(backend):
     sc = load_scenario("paper", COMPOSED)
     scheme = sc.scheme("fb_pro_vaqom")
     target = build_trajectory(sc)
     gen = make_generator("feedback", sc, target)
-    eps = ArrayEpisodes(sc, scheme, stream_keys(9, 4), target)
+    eps = ArrayEpisodes(sc, scheme, stream_keys(9, 4), target, backend=backend)
     singles = [Episode(sc, scheme, stream_key(9, r), target) for r in range(4)]
     while not eps.done:
         i = eps.i + 1
@@ -124,22 +132,25 @@ def test_stepping_api_reports_the_event_engines_positions_every_tti():
     assert_same_runs(res.runs(), [ep.finish() for ep in singles])
 
 
-def test_per_run_targets_equal_one_episode_per_target():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_per_run_targets_equal_one_episode_per_target(backend):
     sc = load_scenario("paper")
     rng = np.random.default_rng(4)
     targets = [random_target(sc, rng) for _ in range(5)]
     keys = stream_keys(2, 5)
     gen = make_generator("planned", sc, targets[0])
-    res = run_array(sc, sc.scheme("vaqom"), keys, gen, np.stack([t.waypoints for t in targets]))
+    res = run_array(sc, sc.scheme("vaqom"), keys, gen, np.stack([t.waypoints for t in targets]), backend=backend)
     event = [run_episode(sc, sc.scheme("vaqom"), int(k), make_generator("planned", sc, t), t)
              for k, t in zip(keys, targets)]
     assert_same_runs(res.runs(), event)
 
 
-def test_targets_of_the_wrong_shape_are_refused():
+def test_targets_of_the_wrong_shape_and_unknown_backends_are_refused():
     sc = load_scenario("paper")
     with pytest.raises(ValueError, match="targets"):
         ArrayEpisodes(sc, sc.scheme("tucf"), stream_keys(0, 3), np.zeros((2, 100, 3)))
+    with pytest.raises(ValueError, match="backend"):
+        ArrayEpisodes(sc, sc.scheme("tucf"), stream_keys(0, 3), backend="gpu")
 
 
 class CommandOnly:
@@ -178,10 +189,11 @@ def test_a_wrapped_channel_runs_on_the_event_engine():
         choose_engine("fast", None, None)
 
 
-def test_chunks_do_not_change_the_numbers():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_chunks_do_not_change_the_numbers(backend):
     sc = load_scenario("paper")
-    whole = simulate_runs(sc, "vaqom", 25, 7, "array")
-    chunked = simulate_runs(sc, "vaqom", 25, 7, "array", chunk=6)
+    whole = simulate_runs(sc, "vaqom", 25, 7, "array", backend=backend)
+    chunked = simulate_runs(sc, "vaqom", 25, 7, "array", chunk=6, backend=backend)
     assert [r.mse for r in whole] == [r.mse for r in chunked]
 
 

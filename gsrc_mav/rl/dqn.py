@@ -278,11 +278,14 @@ class DqnGenerator:
         obs = self.obs_spec.encode_batch(p_prev, t_gen, g_next)
         with torch.no_grad():
             q = self.q_network(torch.from_numpy(obs))
-        best = q.argmax(dim=1).numpy()
+        q = q.numpy()
+        best = q.argmax(axis=1)
         if q.shape[1] > 1:
-            top = q.topk(2, dim=1).values
-            tol = 1e-4 * (q.abs().max(dim=1).values + 1.0)
-            for r in np.flatnonzero((top[:, 0] - top[:, 1] <= tol).numpy()).tolist():
+            rows = np.arange(len(q))
+            tol = 1e-5 * (np.abs(q).max(axis=1) + 1.0)     # measured: the two products differ by < 6e-7 of it
+            top = q[rows, best]
+            q[rows, best] = -np.inf
+            for r in np.flatnonzero(top - q.max(axis=1) <= tol).tolist():
                 best[r] = self._action_obs(obs[r])
         return self.actions[best]
 

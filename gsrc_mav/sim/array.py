@@ -86,8 +86,10 @@ class ArrayEpisodes:
     - ``.finish()``: flies every run to N_TTI T and scores it: :class:`ArrayResults`.
     """
 
-    def __init__(self, sc: Scenario, scheme: SchemeSpec, streams, targets=None, channel: A2GChannel | None = None):
+    def __init__(self, sc: Scenario, scheme: SchemeSpec, streams, targets=None, channel: A2GChannel | None = None,
+                 backend: str = "auto"):
         self.sc = sc
+        self.backend = _backend(backend)
         self.scheme = scheme
         self.streams = np.asarray(streams, dtype=np.uint64).reshape(-1)
         R = self.runs = len(self.streams)
@@ -157,6 +159,8 @@ class ArrayEpisodes:
         self._pend_t = np.zeros(R)
         self._pend_p = np.zeros((R, 3))
 
+        self._aoi_buf = np.zeros((R, self.n_tti))      # the compiled TTI's record of aoi_at_start
+        self._aoi_n = np.zeros(R, np.int64)
         self.transmissions = np.zeros(R, np.int64)
         self.lost = np.zeros(R, np.int64)
         self.u_los, self.fading = transmission_draws(self.streams, self.n_tti, self.k_max)
@@ -184,12 +188,15 @@ class ArrayEpisodes:
         i = self.i + 1
         t0 = (i - 1) * self.tti
         t1 = i * self.tti
+        if self.backend == "numba":
+            self._run_tti_compiled(i, t0, t1, np.ascontiguousarray(vel))
+            self.i = i
+            return self.p.copy()
         everyone = self._rows
         self._advance(everyone, np.full(R, t0))
         self._set_target_piece(i, t0)
         if self.vaqom:
-            self._rerank(everyone, self.t)
-        self._note_head(everyone)
+            self._note_head(self._rerank(everyone, self.t))
         self._new_command(i, t0, vel)
 
         W = self._w
@@ -216,6 +223,28 @@ class ArrayEpisodes:
         self.i = i
         return self.p.copy()
 
+    def _run_tti_compiled(self, i: int, t0: float, t1: float, vel: np.ndarray) -> None:
+        from . import array_numba
+
+        s = i % self._w
+        recycle = bool(self.c_live[s])
+        self.c_live[s] = True
+        self.c_i[s] = i
+        self.c_gen[s] = t0
+        self._set_target_piece(i, t0)
+        g0 = np.broadcast_to(self._g0, (self.runs, 3))
+        u = np.broadcast_to(self._u, (self.runs, 3))
+        ch = self.channel
+        array_numba.run_tti(
+            i, t0, t1, vel, self.vaqom, self.tti, self._q, self._budget, self.k_max, self.t_rep, recycle,
+            self.t, self.p, self.q, self.q_n, self._bp_t, self._pending, self._pend_t, self._pend_p,
+            self.c_i, self.c_gen, self.c_vel, self.c_pgen, self.c_sent, self.c_arrival, self.c_next, self.c_is_send,
+            self.u_los, self.fading, self.transmissions, self.lost,
+            self._h, g0, u, self._sq_sum, self._n_samples, self._aoi_buf, self._aoi_n,
+            self._bs, ch.los_probability.a, ch.los_probability.b, ch.path_loss.carrier_hz, ch.path_loss.alpha,
+            ch._p_over_n, self._excess[0], self._excess[1], ch.decoder.gamma_th,
+            8.0 * ch.transmission_time.n_cc_bytes, ch.transmission_time.bandwidth_hz)
+
     def finish(self) -> ArrayResults:
         """Close every run at t = N_TTI T and score it (Eq. 9)."""
         t_end = self.n_tti * self.tti
@@ -225,7 +254,9 @@ class ArrayEpisodes:
             raise AssertionError(f"Eq. 9 counted {self._n_samples.min():g}..{self._n_samples.max():g} samples, not "
                                  f"{expected}")
         lost = self.lost + np.isinf(self.c_arrival[:, self.c_live]).sum(axis=1)
-        if self._aoi_rows:
+        if self.backend == "numba":
+            aoi = [self._aoi_buf[r, :n].copy() for r, n in enumerate(self._aoi_n.tolist())]
+        elif self._aoi_rows:
             rows = np.concatenate(self._aoi_rows)
             vals = np.concatenate(self._aoi_vals)
             order = np.argsort(rows, kind="stable")
@@ -413,16 +444,16 @@ class ArrayEpisodes:
             self._aoi_vals.append(self.t[r] - head[new, _GEN])
 
     # ---- VA-QOM (Alg. 4) -----------------------------------------------------------------------------------
-    def _rerank(self, rows: np.ndarray, t: np.ndarray) -> None:
+    def _rerank(self, rows: np.ndarray, t: np.ndarray) -> np.ndarray:
         """VaqomQueue.rerank over rows at times ``t``: AoI (17), l* (18), g_hat (19), i^E (15), p_hat (20-21),
         VoI (16), SI (22); sort by SI descending, ties by smaller AoI; trim to Q_max. A queue of one has nothing
-        to rank."""
+        to rank. Returns the rows ranked (whose head may have changed)."""
         n_q = self.q_n[rows]
         some = n_q > 1
         if not some.all():
             rows, t, n_q = rows[some], t[some], n_q[some]
             if rows.size == 0:
-                return
+                return rows
         width = int(n_q.max())
         T = self.tti
         ar = np.arange(len(rows))
@@ -439,21 +470,37 @@ class ArrayEpisodes:
         v = -np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
         fresh = aoi < T - TIME_EPS
         si = np.where(valid, np.where(fresh, 1.0, np.exp(v)), -1.0)
-        order = np.lexsort((aoi, -si), axis=1)
         # numpy's exp and this sqrt round differently from math.exp and np.linalg.norm by an ulp; where two ranked
         # neighbours lie that close (and are not the same numbers), the row is ranked with the scalar functions.
-        s_sorted = np.take_along_axis(si, order, axis=1)
-        d_sorted = d[ar[:, None], order]
-        both = s_sorted[:, 1:] >= 0.0
         tol = 4e-15 * (1.0 + np.abs(np.where(valid, v, 0.0)).max(axis=1))
-        close = both & (s_sorted[:, :-1] - s_sorted[:, 1:] <= tol[:, None] * np.maximum(s_sorted[:, :-1], 1e-300))
-        if close.any():
-            same = np.all(d_sorted[:, 1:] == d_sorted[:, :-1], axis=2)
-            for r in np.flatnonzero((close & ~same).any(axis=1)).tolist():
-                order[r] = self._rank_scalar(valid[r], aoi[r], p_hat[r], g_hat[r])
-        self.q[rows, :width] = q[ar[:, None], order]
+        if width == 2:      # the common case, without a sort: every row holds exactly two
+            s0, s1 = si[:, 0], si[:, 1]
+            swap = (s1 > s0) | ((s1 == s0) & (aoi[:, 1] < aoi[:, 0]))
+            close = np.abs(s0 - s1) <= tol * np.maximum(np.maximum(s0, s1), 1e-300)
+            if close.any():
+                close &= ~np.all(d[:, 0] == d[:, 1], axis=1)
+                for r in np.flatnonzero(close).tolist():
+                    swap[r] = self._rank_scalar(valid[r], aoi[r], p_hat[r], g_hat[r])[0] == 1
+            if swap.any():
+                sw = rows[swap]
+                self.q[sw, :2] = self.q[sw, 1::-1]
+        else:
+            order = np.lexsort((aoi, -si), axis=1)
+            s_sorted = np.take_along_axis(si, order, axis=1)
+            both = s_sorted[:, 1:] >= 0.0
+            close = both & (s_sorted[:, :-1] - s_sorted[:, 1:]
+                            <= tol[:, None] * np.maximum(s_sorted[:, :-1], 1e-300))
+            if close.any():
+                d_sorted = d[ar[:, None], order]
+                same = np.all(d_sorted[:, 1:] == d_sorted[:, :-1], axis=2)
+                for r in np.flatnonzero((close & ~same).any(axis=1)).tolist():
+                    order[r] = self._rank_scalar(valid[r], aoi[r], p_hat[r], g_hat[r])
+            moved = np.any(order != np.arange(width), axis=1)
+            if moved.any():
+                self.q[rows[moved], :width] = q[ar[moved][:, None], order[moved]]
         # Trim beyond Q_max (the lowest SI leaves).
         self.q_n[rows] = np.minimum(n_q, self._q)
+        return rows
 
     def _rank_scalar(self, valid, aoi, p_hat, g_hat) -> np.ndarray:
         T = self.tti
@@ -461,6 +508,30 @@ class ArrayEpisodes:
         keys = {l: (-semantic_information(float(aoi[l]), voi(p_hat[l], g_hat), T), float(aoi[l])) for l in idx}
         ranked = sorted(idx, key=keys.__getitem__)
         return np.array(ranked + [l for l in range(len(valid)) if l not in keys])
+
+BACKENDS = ("auto", "numba", "numpy")
+
+
+def numba_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _backend(name: str) -> str:
+    """``auto``: the compiled TTI where Numba is installed (and GSRC_MAV_NUMPY is not set), else numpy passes."""
+    import os
+
+    if name not in BACKENDS:
+        raise ValueError(f"unknown backend {name!r}; known: {', '.join(BACKENDS)}")
+    if name == "auto":
+        return "numba" if numba_available() and not os.environ.get("GSRC_MAV_NUMPY") else "numpy"
+    if name == "numba" and not numba_available():
+        raise ValueError("backend numba: Numba is not installed (pip install 'gsrc-mav[fast]')")
+    return name
+
 
 # ---- Monte Carlo over the engine ---------------------------------------------------------------------------
 
@@ -470,10 +541,10 @@ def array_generator(generator) -> bool:
 
 
 def run_array(sc: Scenario, scheme: SchemeSpec, streams, generator, targets=None,
-              channel: A2GChannel | None = None) -> ArrayResults:
+              channel: A2GChannel | None = None, backend: str = "auto") -> ArrayResults:
     """One batch: every run of ``streams`` through ``scheme``, ``generator.commands`` producing m_i of all runs
     at every TTI start."""
-    eps = ArrayEpisodes(sc, scheme, streams, targets, channel)
+    eps = ArrayEpisodes(sc, scheme, streams, targets, channel, backend)
     wp = None if eps._shared_target is not None else eps.waypoints
     generator.reset()
     while not eps.done:
@@ -497,12 +568,13 @@ def choose_engine(engine: str, generator, channel) -> tuple[str, str]:
 
 def simulate_runs(sc: Scenario, scheme_name: str, runs: int, seed: int, engine: str = "auto", *,
                   generator_kwargs: dict | None = None, progress: Callable[[int], None] | None = None,
-                  channel=None, chunk: int = DEFAULT_CHUNK,
+                  channel=None, chunk: int = DEFAULT_CHUNK, backend: str = "auto",
                   on_fallback: Callable[[str], None] | None = None) -> Sequence:
     """Monte Carlo of one named scheme, as :func:`~gsrc_mav.sim.simulator.run_scheme`: run r on stream
     ``stream_key(seed, r)``. ``engine``: ``auto`` (array where it applies, else event; ``on_fallback(reason)``
     hears why), ``array`` or ``event``. Returns per-run results with ``mse``, ``commands``, ``transmissions``,
-    ``lost`` and ``aoi_at_start`` (the event engine's also carry the track)."""
+    ``lost`` and ``aoi_at_start`` (the event engine's also carry the track). ``backend`` picks the array
+    engine's compiled TTI (``numba``) or its numpy passes (``numpy``); ``auto`` the first that is installed."""
     from .simulator import run_scheme
 
     scheme = sc.scheme(scheme_name)
@@ -519,7 +591,7 @@ def simulate_runs(sc: Scenario, scheme_name: str, runs: int, seed: int, engine: 
     keys = stream_keys(seed, runs)
     out: list[RunResult] = []
     for lo in range(0, runs, max(1, chunk)):
-        batch = run_array(sc, scheme, keys[lo:lo + chunk], generator, target, channel)
+        batch = run_array(sc, scheme, keys[lo:lo + chunk], generator, target, channel, backend)
         out.extend(batch.runs())
         if progress is not None:
             progress(len(out))
