@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# The CPU build of torch lies on the machine's disk; asking for it first keeps pip from a multi-GB CUDA download.
 	$(PY) -m pip install --quiet torch==2.13.0 || true
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[test,fast]'
 	touch $(STAMP)
 
 venv: $(STAMP)

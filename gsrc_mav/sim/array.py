@@ -223,6 +223,19 @@ class ArrayEpisodes:
         self.i = i
         return self.p.copy()
 
+    def _kernel_args(self) -> tuple:
+        return (self.vaqom, self.tti, self._q, self._budget, self.k_max, self.t_rep)
+
+    def _state_args(self) -> tuple:
+        ch = self.channel
+        return (self.t, self.p, self.q, self.q_n, self._bp_t, self._pending, self._pend_t, self._pend_p,
+                self.c_i, self.c_gen, self.c_vel, self.c_pgen, self.c_sent, self.c_arrival, self.c_next,
+                self.c_is_send, self.u_los, self.fading, self.transmissions, self.lost,
+                self._h, self._sq_sum, self._n_samples, self._aoi_buf, self._aoi_n,
+                self._bs, ch.los_probability.a, ch.los_probability.b, ch.path_loss.carrier_hz, ch.path_loss.alpha,
+                ch._p_over_n, self._excess[0], self._excess[1], ch.decoder.gamma_th,
+                8.0 * ch.transmission_time.n_cc_bytes, ch.transmission_time.bandwidth_hz)
+
     def _run_tti_compiled(self, i: int, t0: float, t1: float, vel: np.ndarray) -> None:
         from . import array_numba
 
@@ -232,18 +245,29 @@ class ArrayEpisodes:
         self.c_i[s] = i
         self.c_gen[s] = t0
         self._set_target_piece(i, t0)
-        g0 = np.broadcast_to(self._g0, (self.runs, 3))
-        u = np.broadcast_to(self._u, (self.runs, 3))
-        ch = self.channel
-        array_numba.run_tti(
-            i, t0, t1, vel, self.vaqom, self.tti, self._q, self._budget, self.k_max, self.t_rep, recycle,
-            self.t, self.p, self.q, self.q_n, self._bp_t, self._pending, self._pend_t, self._pend_p,
-            self.c_i, self.c_gen, self.c_vel, self.c_pgen, self.c_sent, self.c_arrival, self.c_next, self.c_is_send,
-            self.u_los, self.fading, self.transmissions, self.lost,
-            self._h, g0, u, self._sq_sum, self._n_samples, self._aoi_buf, self._aoi_n,
-            self._bs, ch.los_probability.a, ch.los_probability.b, ch.path_loss.carrier_hz, ch.path_loss.alpha,
-            ch._p_over_n, self._excess[0], self._excess[1], ch.decoder.gamma_th,
-            8.0 * ch.transmission_time.n_cc_bytes, ch.transmission_time.bandwidth_hz)
+        array_numba.run_tti(i, t0, t1, vel, np.ascontiguousarray(self._g0), np.ascontiguousarray(self._u),
+                            *self._kernel_args(), recycle, *self._state_args())
+
+    def run_episodes(self, velocities) -> None:
+        """Every remaining TTI at once, for commands known in advance (an open-loop generator): velocities
+        (N_TTI, R, 3), (N_TTI, 1, 3) or (N_TTI, 3). Compiled, each run's episode runs start to end in cache."""
+        vel = np.asarray(velocities, dtype=float)
+        if vel.ndim == 2:
+            vel = vel[:, None, :]
+        if self.i != 0 or vel.shape[0] != self.n_tti or vel.shape[1] not in (1, self.runs):
+            raise ValueError(f"run_episodes: expected velocities ({self.n_tti}, {self.runs} or 1, 3) from TTI 1")
+        if self.backend != "numba":
+            for i in range(1, self.n_tti + 1):
+                self.run_tti(vel[i - 1])
+            return
+        from . import array_numba
+
+        wp = self.waypoints if self._shared_target is None else self._shared_target.waypoints[None]
+        g0 = np.ascontiguousarray(wp[:, :-1].transpose(1, 0, 2))
+        u = np.ascontiguousarray(((wp[:, 1:] - wp[:, :-1]) / self.tti).transpose(1, 0, 2))
+        array_numba.run_episodes(np.ascontiguousarray(vel), g0, u, *self._kernel_args(), *self._state_args())
+        self.c_live[:] = True
+        self.i = self.n_tti
 
     def finish(self) -> ArrayResults:
         """Close every run at t = N_TTI T and score it (Eq. 9)."""
@@ -547,6 +571,11 @@ def run_array(sc: Scenario, scheme: SchemeSpec, streams, generator, targets=None
     eps = ArrayEpisodes(sc, scheme, streams, targets, channel, backend)
     wp = None if eps._shared_target is not None else eps.waypoints
     generator.reset()
+    if getattr(generator, "uses_position", True) is False:
+        # Open loop (TUCF's planned commands): m_1..m_N do not wait for the UAV's reports.
+        eps.run_episodes(np.stack([np.broadcast_to(generator.commands(i, (i - 1) * eps.tti, eps.p, wp),
+                                                   (len(eps.p) if wp is not None else 1, 3))
+                                   for i in range(1, eps.n_tti + 1)]))
     while not eps.done:
         i = eps.i + 1
         eps.run_tti(generator.commands(i, (i - 1) * eps.tti, eps.p, wp))
