@@ -239,14 +239,10 @@ class ArrayEpisodes:
     def _run_tti_compiled(self, i: int, t0: float, t1: float, vel: np.ndarray) -> None:
         from . import array_numba
 
-        s = i % self._w
-        recycle = bool(self.c_live[s])
-        self.c_live[s] = True
-        self.c_i[s] = i
-        self.c_gen[s] = t0
+        self.c_live[i % self._w] = True
         self._set_target_piece(i, t0)
-        array_numba.run_tti(i, t0, t1, vel, np.ascontiguousarray(self._g0), np.ascontiguousarray(self._u),
-                            *self._kernel_args(), recycle, *self._state_args())
+        array_numba.run_block(i, vel[None], np.ascontiguousarray(self._g0)[None],
+                              np.ascontiguousarray(self._u)[None], *self._kernel_args(), *self._state_args())
 
     def run_episodes(self, velocities) -> None:
         """Every remaining TTI at once, for commands known in advance (an open-loop generator): velocities
@@ -265,7 +261,7 @@ class ArrayEpisodes:
         wp = self.waypoints if self._shared_target is None else self._shared_target.waypoints[None]
         g0 = np.ascontiguousarray(wp[:, :-1].transpose(1, 0, 2))
         u = np.ascontiguousarray(((wp[:, 1:] - wp[:, :-1]) / self.tti).transpose(1, 0, 2))
-        array_numba.run_episodes(np.ascontiguousarray(vel), g0, u, *self._kernel_args(), *self._state_args())
+        array_numba.run_block(1, np.ascontiguousarray(vel), g0, u, *self._kernel_args(), *self._state_args())
         self.c_live[:] = True
         self.i = self.n_tti
 

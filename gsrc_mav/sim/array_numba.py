@@ -35,7 +35,7 @@ def rank_reference(aoi: np.ndarray, p_hat: np.ndarray, g_hat: np.ndarray, tti: f
 
 
 @njit(cache=True, inline="always")
-def _score(r, ta, tb, px, py, pz, vx, vy, vz, t0, h, g0, u, gr, sq_sum, n_samples):
+def _score(r, ta, tb, px, py, pz, vx, vy, vz, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples):
     ja = math.floor((ta - t0) / h + 1e-7)
     n = math.floor((tb - t0) / h + 1e-7) - ja
     if n <= 0:
@@ -45,12 +45,12 @@ def _score(r, ta, tb, px, py, pz, vx, vy, vz, t0, h, g0, u, gr, sq_sum, n_sample
     s1 = n * c + h * m1
     s2 = n * c * c + 2 * c * h * m1 + h * h * n * (n + 1) * (2 * n + 1) / 6
     dt = ta - t0
-    ex = px - (g0[gr, 0] + u[gr, 0] * dt)
-    ey = py - (g0[gr, 1] + u[gr, 1] * dt)
-    ez = pz - (g0[gr, 2] + u[gr, 2] * dt)
-    wx = vx - u[gr, 0]
-    wy = vy - u[gr, 1]
-    wz = vz - u[gr, 2]
+    ex = px - (gx + ux * dt)
+    ey = py - (gy + uy * dt)
+    ez = pz - (gz + uz * dt)
+    wx = vx - ux
+    wy = vy - uy
+    wz = vz - uz
     sq_sum[r] += (n * (ex * ex + ey * ey + ez * ez) + 2 * s1 * (ex * wx + ey * wy + ez * wz)
                   + s2 * (wx * wx + wy * wy + wz * wz))
     n_samples[r] += n
@@ -124,10 +124,10 @@ def _rerank(r, tnow, tti, q_max, p, q, q_n):
 
 @njit(cache=True, inline="always")
 def _advance(r, target, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, pend_slot, c_gen, c_pgen,
-             t0, h, g0, u, gr, sq_sum, n_samples, aoi_buf, aoi_n):
+             t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, aoi_buf, aoi_n):
     while t[r] < target - EPS:
         if q_n[r] == 0:
-            _score(r, t[r], target, p[r, 0], p[r, 1], p[r, 2], 0.0, 0.0, 0.0, t0, h, g0, u, gr, sq_sum, n_samples)
+            _score(r, t[r], target, p[r, 0], p[r, 1], p[r, 2], 0.0, 0.0, 0.0, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples)
             t_stop = target
             spent = False
         else:
@@ -136,7 +136,7 @@ def _advance(r, target, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, 
             dt = t_stop - t[r]
             if dt > 0:
                 vx, vy, vz = q[r, 0, _VEL], q[r, 0, _VEL + 1], q[r, 0, _VEL + 2]
-                _score(r, t[r], t_stop, p[r, 0], p[r, 1], p[r, 2], vx, vy, vz, t0, h, g0, u, gr, sq_sum, n_samples)
+                _score(r, t[r], t_stop, p[r, 0], p[r, 1], p[r, 2], vx, vy, vz, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples)
                 p[r, 0] = p[r, 0] + vx * dt
                 p[r, 1] = p[r, 1] + vy * dt
                 p[r, 2] = p[r, 2] + vz * dt
@@ -161,140 +161,111 @@ def _advance(r, target, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, 
                 _rerank(r, t[r], tti, q_max, p, q, q_n)
             _note_head(r, t, q, q_n, aoi_buf, aoi_n)
     if target > t[r]:
-        _score(r, t[r], target, p[r, 0], p[r, 1], p[r, 2], 0.0, 0.0, 0.0, t0, h, g0, u, gr, sq_sum, n_samples)
+        _score(r, t[r], target, p[r, 0], p[r, 1], p[r, 2], 0.0, 0.0, 0.0, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples)
         t[r] = target
 
 
 @njit(cache=True)
-def _tti_of_run(r, i, t0, t1, s_new, recycle, vel, vr, g0, u, gr, vaqom, tti, q_max, budget, k_max, t_rep,
-                t, p, q, q_n, bp_t, pending, pend_t, pend_p,
-                c_i, c_gen, c_vel, c_pgen, c_sent, c_arrival, c_next, c_is_send,
-                u_los, fading, transmissions, lost,
-                h, sq_sum, n_samples, aoi_buf, aoi_n,
-                bs, los_a, los_b, carrier, alpha, p_over_n, ex_los, ex_nlos, gamma_th, n_cc8, bandwidth):
-    """TTI i of run r: Episode.run_tti's events in order."""
+def run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
+              t, p, q, q_n, bp_t, pending, pend_t, pend_p,
+              c_i, c_gen, c_vel, c_pgen, c_sent, c_arrival, c_next, c_is_send,
+              u_los, fading, transmissions, lost,
+              h, sq_sum, n_samples, aoi_buf, aoi_n,
+              bs, los_a, los_b, carrier, alpha, p_over_n, ex_los, ex_nlos, gamma_th, n_cc8, bandwidth):
+    """TTIs i_first .. i_first + len(vel) - 1 of every run, one run after the other (state arrays updated in
+    place): vel (TTIs, R or 1, 3) the commands m_i; g0, u (TTIs, R or 1, 3) the target pieces g_{i-1}, (g_i -
+    g_{i-1}) / T. One TTI at a time for a closed-loop generator; a whole episode at once for an open-loop one, so
+    a run's state stays in cache for its episode."""
     W = c_gen.shape[0]
-    _advance(r, t0, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new, c_gen, c_pgen,
-             t0, h, g0, u, gr, sq_sum, n_samples, aoi_buf, aoi_n)
-    if vaqom:
-        _rerank(r, t[r], tti, q_max, p, q, q_n)
-        _note_head(r, t, q, q_n, aoi_buf, aoi_n)
-    # Command i: its slot's previous command (i - W) is long settled.
-    if recycle and math.isinf(c_arrival[r, s_new]):
-        lost[r] += 1
-    for c in range(3):
-        c_vel[r, s_new, c] = vel[vr, c]
-        c_pgen[r, s_new, c] = p[r, c]
-        pend_p[r, c] = p[r, c]
-    pending[r] = bp_t[r] < t0
-    pend_t[r] = bp_t[r]
-    c_sent[r, s_new] = 0
-    c_arrival[r, s_new] = math.inf
-    c_next[r, s_new] = t0
-    c_is_send[r, s_new] = True
-    while True:
-        best = math.inf
-        bslot = -1
-        for j in range(W):
-            s = (i - W + 1 + j) % W
-            if c_next[r, s] < best:
-                best = c_next[r, s]
-                bslot = s
-        if not best < t1:
-            break
-        _advance(r, best, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new, c_gen,
-                 c_pgen, t0, h, g0, u, gr, sq_sum, n_samples, aoi_buf, aoi_n)
-        if c_is_send[r, bslot]:
-            # Alg. 3's next repetition, through the channel of Eqs. 1-5 at the UAV's position now.
-            k = c_sent[r, bslot]
-            ic = c_i[bslot]
-            dx = p[r, 0] - bs[0]
-            dy = p[r, 1] - bs[1]
-            dz = p[r, 2] - bs[2]
-            dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-            theta = 90.0 if dist <= 0.0 else math.degrees(math.asin(max(-1.0, min(1.0, dz / dist))))
-            los = u_los[r, ic - 1, k] < 1.0 / (1.0 + los_a * math.exp(-los_b * (theta - los_a)))
-            path_loss = (4.0 * math.pi * max(dist, 1e-3) * carrier / SPEED_OF_LIGHT) ** alpha
-            snr = p_over_n * fading[r, ic - 1, k] / (path_loss * (ex_los if los else ex_nlos))
-            if snr > gamma_th:
-                t_arr = best + n_cc8 / (bandwidth * math.log2(1.0 + snr))
-                if t_arr < c_arrival[r, bslot]:
-                    c_arrival[r, bslot] = t_arr
-            k += 1
-            c_sent[r, bslot] = k
-            transmissions[r] += 1
-            t_next = c_gen[bslot] + k * t_rep
-            if k < k_max and t_next < c_arrival[r, bslot]:
-                c_next[r, bslot] = t_next
-            else:
-                c_next[r, bslot] = c_arrival[r, bslot]
-                c_is_send[r, bslot] = False
-        else:
-            # The earliest decoded copy enters the receiver queue.
-            c_next[r, bslot] = math.inf
-            if vaqom:
-                col = q_n[r]
-                q_n[r] = col + 1
-            else:
-                col = 0
-                q_n[r] = 1
-            q[r, col, _GEN] = c_gen[bslot]
-            q[r, col, _REM] = budget
-            q[r, col, _STARTED] = 0.0
-            for c in range(3):
-                q[r, col, _VEL + c] = c_vel[r, bslot, c]
-                q[r, col, _PGEN + c] = c_pgen[r, bslot, c]
-            if vaqom:
-                _rerank(r, best, tti, q_max, p, q, q_n)
-            _note_head(r, t, q, q_n, aoi_buf, aoi_n)
-    _advance(r, t1, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new, c_gen, c_pgen,
-             t0, h, g0, u, gr, sq_sum, n_samples, aoi_buf, aoi_n)
-
-
-@njit(cache=True)
-def run_tti(i, t0, t1, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep, recycle,
-            t, p, q, q_n, bp_t, pending, pend_t, pend_p,
-            c_i, c_gen, c_vel, c_pgen, c_sent, c_arrival, c_next, c_is_send,
-            u_los, fading, transmissions, lost,
-            h, sq_sum, n_samples, aoi_buf, aoi_n,
-            bs, los_a, los_b, carrier, alpha, p_over_n, ex_los, ex_nlos, gamma_th, n_cc8, bandwidth):
-    """TTI i of every run (state arrays updated in place); c_i, c_gen of the new slot are set by the caller.
-    vel (R, 3); g0, u (R, 3) or (1, 3): the target piece of TTI i."""
-    s_new = i % c_gen.shape[0]
-    shared = g0.shape[0] == 1
-    for r in range(t.shape[0]):
-        gr = 0 if shared else r
-        _tti_of_run(r, i, t0, t1, s_new, recycle, vel, r, g0, u, gr, vaqom, tti, q_max, budget, k_max, t_rep,
-                    t, p, q, q_n, bp_t, pending, pend_t, pend_p,
-                    c_i, c_gen, c_vel, c_pgen, c_sent, c_arrival, c_next, c_is_send,
-                    u_los, fading, transmissions, lost,
-                    h, sq_sum, n_samples, aoi_buf, aoi_n,
-                    bs, los_a, los_b, carrier, alpha, p_over_n, ex_los, ex_nlos, gamma_th, n_cc8, bandwidth)
-
-
-@njit(cache=True)
-def run_episodes(vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
-                 t, p, q, q_n, bp_t, pending, pend_t, pend_p,
-                 c_i, c_gen, c_vel, c_pgen, c_sent, c_arrival, c_next, c_is_send,
-                 u_los, fading, transmissions, lost,
-                 h, sq_sum, n_samples, aoi_buf, aoi_n,
-                 bs, los_a, los_b, carrier, alpha, p_over_n, ex_los, ex_nlos, gamma_th, n_cc8, bandwidth):
-    """Every TTI of every run, one run after the other, for commands known in advance (an open-loop generator):
-    vel (N_TTI, R or 1, 3); g0, u (N_TTI, R or 1, 3). A run's state stays in cache for its whole episode."""
-    W = c_gen.shape[0]
-    n_tti = vel.shape[0]
+    n_blk = vel.shape[0]
     for r in range(t.shape[0]):
         vr = r if vel.shape[1] > 1 else 0
         gr = r if g0.shape[1] > 1 else 0
-        for i in range(1, n_tti + 1):
+        for ii in range(n_blk):
+            i = i_first + ii
             t0 = (i - 1) * tti
+            t1 = i * tti
             s_new = i % W
             c_i[s_new] = i
             c_gen[s_new] = t0
-            _tti_of_run(r, i, t0, i * tti, s_new, i > W, vel[i - 1], vr, g0[i - 1], u[i - 1], gr, vaqom, tti,
-                        q_max, budget, k_max, t_rep,
-                        t, p, q, q_n, bp_t, pending, pend_t, pend_p,
-                        c_i, c_gen, c_vel, c_pgen, c_sent, c_arrival, c_next, c_is_send,
-                        u_los, fading, transmissions, lost,
-                        h, sq_sum, n_samples, aoi_buf, aoi_n,
-                        bs, los_a, los_b, carrier, alpha, p_over_n, ex_los, ex_nlos, gamma_th, n_cc8, bandwidth)
+            recycle = i > W
+            gx, gy, gz = g0[ii, gr, 0], g0[ii, gr, 1], g0[ii, gr, 2]
+            ux, uy, uz = u[ii, gr, 0], u[ii, gr, 1], u[ii, gr, 2]
+            if t[r] < t0:       # (a call flies nowhere when the run is there: skip its bookkeeping)
+                _advance(r, t0, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new, c_gen,
+                         c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, aoi_buf, aoi_n)
+            if vaqom:
+                _rerank(r, t[r], tti, q_max, p, q, q_n)
+                _note_head(r, t, q, q_n, aoi_buf, aoi_n)
+            # Command i: its slot's previous command (i - W) is long settled.
+            if recycle and math.isinf(c_arrival[r, s_new]):
+                lost[r] += 1
+            for c in range(3):
+                c_vel[r, s_new, c] = vel[ii, vr, c]
+                c_pgen[r, s_new, c] = p[r, c]
+                pend_p[r, c] = p[r, c]
+            pending[r] = bp_t[r] < t0
+            pend_t[r] = bp_t[r]
+            c_sent[r, s_new] = 0
+            c_arrival[r, s_new] = math.inf
+            c_next[r, s_new] = t0
+            c_is_send[r, s_new] = True
+            while True:
+                best = math.inf
+                bslot = -1
+                for j in range(W):
+                    s = (i - W + 1 + j) % W
+                    if c_next[r, s] < best:
+                        best = c_next[r, s]
+                        bslot = s
+                if not best < t1:
+                    break
+                if t[r] < best:
+                    _advance(r, best, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new,
+                             c_gen, c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, aoi_buf, aoi_n)
+                if c_is_send[r, bslot]:
+                    # Alg. 3's next repetition, through the channel of Eqs. 1-5 at the UAV's position now.
+                    k = c_sent[r, bslot]
+                    ic = c_i[bslot]
+                    dx = p[r, 0] - bs[0]
+                    dy = p[r, 1] - bs[1]
+                    dz = p[r, 2] - bs[2]
+                    dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+                    theta = 90.0 if dist <= 0.0 else math.degrees(math.asin(max(-1.0, min(1.0, dz / dist))))
+                    los = u_los[r, ic - 1, k] < 1.0 / (1.0 + los_a * math.exp(-los_b * (theta - los_a)))
+                    path_loss = (4.0 * math.pi * max(dist, 1e-3) * carrier / SPEED_OF_LIGHT) ** alpha
+                    snr = p_over_n * fading[r, ic - 1, k] / (path_loss * (ex_los if los else ex_nlos))
+                    if snr > gamma_th:
+                        t_arr = best + n_cc8 / (bandwidth * math.log2(1.0 + snr))
+                        if t_arr < c_arrival[r, bslot]:
+                            c_arrival[r, bslot] = t_arr
+                    k += 1
+                    c_sent[r, bslot] = k
+                    transmissions[r] += 1
+                    t_next = c_gen[bslot] + k * t_rep
+                    if k < k_max and t_next < c_arrival[r, bslot]:
+                        c_next[r, bslot] = t_next
+                    else:
+                        c_next[r, bslot] = c_arrival[r, bslot]
+                        c_is_send[r, bslot] = False
+                else:
+                    # The earliest decoded copy enters the receiver queue.
+                    c_next[r, bslot] = math.inf
+                    if vaqom:
+                        col = q_n[r]
+                        q_n[r] = col + 1
+                    else:
+                        col = 0
+                        q_n[r] = 1
+                    q[r, col, _GEN] = c_gen[bslot]
+                    q[r, col, _REM] = budget
+                    q[r, col, _STARTED] = 0.0
+                    for c in range(3):
+                        q[r, col, _VEL + c] = c_vel[r, bslot, c]
+                        q[r, col, _PGEN + c] = c_pgen[r, bslot, c]
+                    if vaqom:
+                        _rerank(r, best, tti, q_max, p, q, q_n)
+                    _note_head(r, t, q, q_n, aoi_buf, aoi_n)
+            if t[r] < t1:
+                _advance(r, t1, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new, c_gen,
+                         c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, aoi_buf, aoi_n)
