@@ -3,7 +3,9 @@
 Both engines run every scheme in this one process, alternately, on the same scenario and seed, so the ratio of the
 two rates is measured under the same load. The event engine runs ``--episodes`` episodes, the array engine ``--runs``
 runs in one call (its batches of up to 1000 runs). Each rate is the best of ``--repeat`` timings. Loading a DQN
-checkpoint is not timed; the first timing of each engine is preceded by a short warm-up.
+checkpoint is not timed; the first timing of each engine is preceded by a short warm-up (which also compiles the
+array engine's kernel where Numba is installed). ``GSRC_MAV_NUMPY=1`` measures the array engine's numpy passes
+instead of its compiled TTI; the output names the backend.
 """
 
 from __future__ import annotations
@@ -54,17 +56,21 @@ def measure(sc, name: str, episodes: int, runs: int, repeat: int = 1) -> dict:
 def run(args: argparse.Namespace) -> int:
     from ..cli.commands.simulate import parse_schemes
 
+    from ..sim.array import _backend
+
     sc = scenario_from_args(args)
+    backend = _backend("auto")
     rates = {name: measure(sc, name, args.episodes, args.runs, args.repeat)
              for name in parse_schemes(args.scheme, sc.schemes)}
     if args.json:
-        print_json({"schemes": rates, "episodes": args.episodes, "runs": args.runs, "n_tti": sc.timing.n_tti})
+        print_json({"schemes": rates, "episodes": args.episodes, "runs": args.runs, "n_tti": sc.timing.n_tti,
+                    "array_backend": backend})
         return 0
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"bench sim: event engine {args.episodes} episodes, array engine {args.runs} runs per scheme, "
-                    f"N_TTI = {sc.timing.n_tti}")
+    t = Table(title=f"bench sim: event engine {args.episodes} episodes, array engine ({backend}) {args.runs} runs "
+                    f"per scheme, N_TTI = {sc.timing.n_tti}")
     t.add_column("scheme")
     t.add_column("event episodes/s", justify="right")
     t.add_column("array episodes/s", justify="right")
