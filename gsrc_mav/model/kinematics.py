@@ -3,12 +3,17 @@
 :class:`Uav` advances to a given time, draining the head's budget and letting the queue re-rank when a budget is
 spent on the way. Its :class:`Track` is piecewise linear, so the MSE of Eq. 9 and VA-QOM's p(t_gen) of Eq. 19 are
 read from it exactly. The simulator and the vehicle stub both drive this object with their own clocks.
+
+Its one deadline, the head's budget running out, follows the scheduling contract (:mod:`gsrc_mav.scheduling`):
+``next_deadline()`` / ``fire(t)``. A spend is also handled inside any ``advance`` that passes it, so a caller
+that never schedules the UAV still gets the same path; an ``observer`` hears of every spend either way.
 """
 
 from __future__ import annotations
 
 import bisect
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -45,10 +50,16 @@ class Track:
 
 
 class Uav:
-    """Position, the receiver queue, and the AoI each command had when it started executing."""
+    """Position, the receiver queue, and the AoI each command had when it started executing.
 
-    def __init__(self, p0, queue: ReceiverQueue, t0: float = 0.0):
+    ``observer(event, uav)`` is told of the breakpoints the UAV makes on its own, between its callers' calls:
+    ``"spent"``, a head's budget ran out at ``uav.t`` and the queue re-ranked (the velocity changes there).
+    """
+
+    def __init__(self, p0, queue: ReceiverQueue, t0: float = 0.0,
+                 observer: Callable[[str, "Uav"], None] | None = None):
         self.t = t0
+        self.observer = observer
         self.p = np.array(p0, dtype=float)
         self.queue = queue
         self.track = Track(t0, self.p)
@@ -70,10 +81,30 @@ class Uav:
             t_stop = min(t, self.t + head.remaining)
             self._move_to(t_stop, head)
             if head.remaining <= TIME_EPS:
-                self.queue.on_head_spent(self.t, self.p, self.track.position_at)
-                self._note_head()
+                self._spend()
         if t > self.t:
             self.t = t
+
+    # ---- the scheduling contract ------------------------------------------------------------------------
+    def next_deadline(self) -> float | None:
+        """When the head's budget runs out, or None (no head, or a budget-free one)."""
+        head = self.queue.head
+        if head is None or not math.isfinite(head.remaining):
+            return None
+        # The very sum advance() stops at, so firing here and passing here in a later advance are one float.
+        return self.t + head.remaining
+
+    def fire(self, t: float) -> None:
+        head = self.queue.head
+        self.advance(t)
+        if head is not None and self.queue.head is head and head.remaining <= TIME_EPS:
+            self._spend()    # a budget within TIME_EPS of spent at t: advance() had no time left to move
+
+    def _spend(self) -> None:
+        self.queue.on_head_spent(self.t, self.p, self.track.position_at)
+        self._note_head()
+        if self.observer is not None:
+            self.observer("spent", self)
 
     def _move_to(self, t: float, head: QueuedCommand | None) -> None:
         dt = t - self.t
@@ -101,3 +132,16 @@ class Uav:
         self.advance(t)
         self.queue.on_tti_start(t, self.p, self.track.position_at)
         self._note_head()
+
+    def hold(self, t: float) -> None:
+        """Stop executing at ``t``: the queue is emptied and the UAV hovers until the next command."""
+        self.advance(t)
+        self.queue.clear()
+        self._note_head()
+
+    def relocate(self, t: float, p) -> None:
+        """An outside measurement of where the UAV is at ``t`` (an autopilot's position report) replaces the
+        dead-reckoned position; the track jumps there."""
+        self.advance(t)
+        self.p = np.array(p, dtype=float)
+        self.track.append(self.t, self.p)

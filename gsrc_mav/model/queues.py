@@ -95,6 +95,10 @@ class ReceiverQueue:
         """The head's budget ran out at ``t``: it leaves the queue."""
         self.entries.pop(0)
 
+    def clear(self) -> None:
+        """Forget every queued command (a failsafe or a hold): not counted as dropped, none was outranked."""
+        self.entries.clear()
+
 
 class LatestQueue(ReceiverQueue):
     """TUCF: Q_max = 1 ordered by arrival; a newly decoded command replaces the executing one, whatever its age."""

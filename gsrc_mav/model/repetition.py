@@ -5,6 +5,9 @@ while t_{i,k} < t_i^A, the earliest arrival of a repetition decoded so far (the 
 with zero delay). The UAV keeps the earliest decoded copy; later copies are dropped. K_max = 1 is plain single
 transmission. The simulator and the UDP proxy both drive this same object; repetition k draws its channel outcome
 from ``draws.repetition(k)``, so the same command sees the same draws in either runtime.
+
+:class:`ProactiveTransmission` is one command's Alg. 3 as a process of the scheduling contract
+(:mod:`gsrc_mav.scheduling`): due at each t_{i,k} to send, then at t_i^A to deliver.
 """
 
 from __future__ import annotations
@@ -12,7 +15,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from typing import Protocol
+from typing import Callable, Protocol
+
+import numpy as np
 
 from .channel import A2GChannel, Transmission
 
@@ -68,3 +73,54 @@ class RepetitionState:
     @property
     def delivered(self) -> bool:
         return math.isfinite(self.t_arrival)
+
+
+class ProactiveTransmission:
+    """One command through Alg. 3, as a process: repetition k is sent at t_{i,k} with the UAV where
+    ``position(t)`` says, and the command is delivered once, at t_i^A, by ``deliver(t_i^A)``.
+
+    A later repetition that decodes with an earlier arrival moves the delivery to it, as Alg. 3 keeps the earliest
+    copy. ``on_transmit(rep, position)`` hears of every repetition sent; ``on_lost()`` is called once the last
+    repetition is out and none was decoded. With nothing left to do, ``next_deadline()`` is None for good.
+    """
+
+    __slots__ = ("state", "channel", "draws", "position", "deliver", "on_transmit", "on_lost", "t_delivered")
+
+    def __init__(self, state: RepetitionState, channel: A2GChannel, draws: RepetitionDraws,
+                 position: Callable[[float], np.ndarray], deliver: Callable[[float], None],
+                 on_transmit: Callable[[Repetition, np.ndarray], None] | None = None,
+                 on_lost: Callable[[], None] | None = None):
+        self.state = state
+        self.channel = channel
+        self.draws = draws
+        self.position = position
+        self.deliver = deliver
+        self.on_transmit = on_transmit
+        self.on_lost = on_lost
+        self.t_delivered: float | None = None
+
+    def next_deadline(self) -> float | None:
+        st = self.state
+        t_send = st.next_send_time()      # < t_i^A by Alg. 3, so a send always comes before its delivery
+        if t_send is not None:
+            return t_send
+        if self.t_delivered is None and st.t_arrival != math.inf:
+            return st.t_arrival
+        return None
+
+    def fire(self, t: float) -> None:
+        st = self.state
+        if st.next_send_time() is not None:
+            p = self.position(t)
+            rep = st.transmit(t, p, self.channel, self.draws)
+            if self.on_transmit is not None:
+                self.on_transmit(rep, p)
+            if self.on_lost is not None and not st.delivered and st.next_send_time() is None:
+                self.on_lost()
+            return
+        self.t_delivered = t
+        self.deliver(t)
+
+    @property
+    def finished(self) -> bool:
+        return self.next_deadline() is None

@@ -1,15 +1,16 @@
-"""A discrete-event simulator of one episode, driving the model parts with emulated time.
+"""A discrete-event simulator of one episode, driving the model parts with simulated time.
 
-The core (:class:`EventLoop`) is a SimPy-sized scheduler that knows nothing of channels or MAVLink. An
-:class:`Episode` composes one scheme (generator x link x queue) from the scenario and exposes the paper's loop one
-TTI at a time (:meth:`Episode.run_tti`), so the DQN environment can step it and :func:`run_episode` can drive it
-with any :class:`~gsrc_mav.model.generators.CommandGenerator`.
+The driver is :class:`~gsrc_mav.scheduling.Scheduler`, the one the socket processes run on the wall clock; it
+knows nothing of channels or MAVLink. An :class:`Episode` composes one scheme (generator x link x queue) from the
+scenario and exposes the paper's loop one TTI at a time (:meth:`Episode.run_tti`), so the DQN environment can step
+it and :func:`run_episode` can drive it with any :class:`~gsrc_mav.model.generators.CommandGenerator`. Its
+processes are the UAV (a budget running out) and each command's :class:`~gsrc_mav.model.repetition.
+ProactiveTransmission` (sends, then the delivery), added in that order, which is the order they fire at equal
+times.
 """
 
 from __future__ import annotations
 
-import heapq
-import itertools
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -21,30 +22,10 @@ from ..model.generators import CommandGenerator, make_generator
 from ..model.kinematics import Uav
 from ..model.metrics import mse
 from ..model.queues import Command, make_queue
-from ..model.repetition import RepetitionState
+from ..model.repetition import ProactiveTransmission, RepetitionState
 from ..model.scenario import Scenario, SchemeSpec
 from ..model.trajectories import TargetTrajectory, build_trajectory
-
-
-class EventLoop:
-    """A time-ordered heap of callbacks; ties run in scheduling order."""
-
-    def __init__(self):
-        self.now = 0.0
-        self._heap: list[tuple[float, int, Callable[[], None]]] = []
-        self._seq = itertools.count()
-
-    def at(self, t: float, fn: Callable[[], None]) -> None:
-        heapq.heappush(self._heap, (t, next(self._seq), fn))
-
-    def run_until(self, t_end: float) -> None:
-        """Run every event strictly before ``t_end``."""
-        heap = self._heap
-        while heap and heap[0][0] < t_end:
-            t, _, fn = heapq.heappop(heap)
-            self.now = t
-            fn()
-        self.now = max(self.now, t_end)
+from ..scheduling import Scheduler
 
 
 @dataclass
@@ -86,8 +67,8 @@ class Episode:
         self.n_tti = self.target.n_tti
         self.k_max = sc.k_max_of(scheme)
         self.t_rep = sc.link.t_rep
-        self.loop = EventLoop()
         self.uav = Uav(self.target.g(0), make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget))
+        self.scheduler = Scheduler([self.uav])
         self.records: list[CommandRecord] = []
         self.i = 0  # TTIs completed
 
@@ -105,33 +86,24 @@ class Episode:
         """TTI i = self.i + 1: generate m_i with ``velocity`` at t_{i-1}, run to t_i, return p_i."""
         i = self.i + 1
         t0 = (i - 1) * self.tti
-        self.loop.run_until(t0)
+        self.scheduler.run_until(t0)
         self.uav.tti_start(t0)
         cmd = Command(i, t0, np.asarray(velocity, dtype=float))
         rec = CommandRecord(cmd, RepetitionState(t0, self.k_max, self.t_rep), self.draws.command(i))
         self.records.append(rec)
-        self.loop.at(t0, lambda: self._send(rec))
+        # Only the earliest decoded copy enters the queue; later copies of m_i are dropped (Alg. 3).
+        self.scheduler.add(ProactiveTransmission(rec.link, self.channel, rec.draws, self._uav_position,
+                                                 lambda t: self.uav.receive(cmd, t)), transient=True)
         t1 = i * self.tti
-        self.loop.run_until(t1)
+        self.scheduler.run_until(t1)
         self.uav.advance(t1)
         self.i = i
         return self.uav.p
 
-    def _send(self, rec: CommandRecord) -> None:
-        t = self.loop.now
+    def _uav_position(self, t: float) -> np.ndarray:
+        """Where the UAV is at a send time ``t``: the channel is drawn there (docs/design.md §3)."""
         self.uav.advance(t)
-        rep = rec.link.transmit(t, self.uav.p, self.channel, rec.draws)
-        if rep.transmission.decoded:
-            self.loop.at(rep.t_arrival, lambda: self._arrive(rec, rep.t_arrival))
-        t_next = rec.link.next_send_time()
-        if t_next is not None:
-            self.loop.at(t_next, lambda: self._send(rec))
-
-    def _arrive(self, rec: CommandRecord, t_arrival: float) -> None:
-        # Only the earliest decoded copy enters the queue; later copies of m_i are dropped.
-        if t_arrival != rec.link.t_arrival:
-            return
-        self.uav.receive(rec.command, t_arrival)
+        return self.uav.p
 
     def finish(self) -> EpisodeResult:
         """Close the episode at t = N_TTI T and score it."""
