@@ -2,7 +2,8 @@
 
 The C&C frames the link delivers do not go to the autopilot as they are: they enter the scheme's receiver queue
 (``latest`` or ``vaqom``; :mod:`gsrc_mav.model.queues`), run by the very object the vehicle stub runs
-(:class:`vehicle_sim.offboard.Offboard`: the queue x the kinematics, on the shared clock). Whenever the queue
+(:class:`vehicle_sim.offboard.Offboard`: the queue x the kinematics), with the TTI starts, on the one
+:class:`~gsrc_mav.scheduling.Scheduler` over the shared clock. Whenever the queue
 re-ranks (a TTI start, an arrival, a spent head) and at a refresh rate, the autopilot gets the head command's
 velocity as a fresh velocity-only SET_POSITION_TARGET_LOCAL_NED (zero velocity, i.e. hover, when the queue is
 empty), stamped with the head's generation time. So a plain autopilot, which flies the newest setpoint it got,
@@ -27,6 +28,7 @@ import numpy as np
 from gsrc_mav.mavlink.clock import SharedClock
 from gsrc_mav.mavlink.frames import VELOCITY_TYPE_MASK, paper_to_ned
 from gsrc_mav.model.scenario import Scenario
+from gsrc_mav.scheduling import Scheduler, Ticker
 
 from . import frames as fr
 
@@ -47,22 +49,6 @@ class Emitted:
     i: int | None
 
 
-class _Events:
-    """The Offboard's track sink: each re-ranking event becomes a setpoint to send."""
-
-    def __init__(self, on_event):
-        self.on_event = on_event
-        self.records = 0
-
-    def write(self, record: dict) -> None:
-        self.records += 1
-        if record.get("event") in _REASONS:
-            self.on_event(record)
-
-    def close(self) -> None:
-        pass
-
-
 class EgressQueue:
     """Runs ``kind``'s receiver queue on the shared clock and turns its head into setpoint frames via ``send``."""
 
@@ -79,10 +65,12 @@ class EgressQueue:
         if signing is not None:
             signing.attach(self.mav)
         scheme = replace(sc.scheme("tucf"), queue=kind)
-        self.offboard = Offboard(sc, scheme, sc.trajectory.p0, _Events(self._event))
+        self.offboard = Offboard(sc, scheme, sc.trajectory.p0, listener=self._event)
         self.clock: SharedClock | None = None
         self.target = (1, 1)
-        self.next_step = 0                     # next TTI start j: t = j T
+        self.ttis = Ticker(self.tti, lambda j, t: self.offboard.tti_start(t))   # TTI j+1 starts at j T
+        self.scheduler = Scheduler([self.ttis, self.offboard])
+        # The refresh is a wall-rate stream for the autopilot's own setpoint timeout, not a model event.
         self.next_refresh_wall = math.inf
         self.emitted: deque[Emitted] = deque(maxlen=100_000)   # the setpoints sent, newest kept
         self.counts = {"arrivals": 0, "sent": 0, "send_failed": 0, "anchors": 0,
@@ -93,32 +81,28 @@ class EgressQueue:
         """The clock is known (the first C&C or --epoch): TTI starts from the current TTI on."""
         self.clock = clock
         t = max(0.0, clock.emulated(wall_now))
-        self.next_step = int(math.floor(t / self.tti + 1e-9))
-        self.offboard.uav.t = self.next_step * self.tti
+        self.ttis.j = int(math.floor(t / self.tti + 1e-9))
+        self.offboard.advance(self.ttis.j * self.tti)     # the queue is empty: the UAV waits there
         self.next_refresh_wall = wall_now + self.refresh
+
+    @property
+    def next_step(self) -> int:
+        """The next TTI start j (at t = j T)."""
+        return self.ttis.j
 
     def next_deadline(self) -> float | None:
         """The wall time of the next event: a TTI start, the head's budget running out, or the refresh."""
         if self.clock is None:
             return None
-        due = [self.clock.wall(self.next_step * self.tti), self.next_refresh_wall]
-        head = self.offboard.uav.queue.head
-        if head is not None and math.isfinite(head.remaining):
-            due.append(self.clock.wall(self.offboard.t + head.remaining))
-        return min(due)
+        return min(self.scheduler.next_wall(self.clock), self.next_refresh_wall)
 
     def run_until(self, wall_now: float) -> None:
-        """Every TTI start due by ``wall_now`` (spent heads on the way come out of Offboard.advance), then the
-        refresh if due."""
+        """Every model event due by ``wall_now``, each at its emulated time, then the refresh if due."""
         if self.clock is None:
             return
-        t_now = self.clock.emulated(wall_now)
-        while self.next_step * self.tti <= t_now:
-            self.offboard.tti_start(self.next_step * self.tti)
-            self.next_step += 1
-        self.offboard.advance(max(t_now, self.offboard.t))
+        self.scheduler.run_until_wall(self.clock, wall_now)
         if wall_now >= self.next_refresh_wall:
-            self._emit(self.offboard.t, "refresh")
+            self._emit(max(self.offboard.t, self.clock.emulated(wall_now)), "refresh")
 
     # ---- inputs -----------------------------------------------------------------------------------
     def arrival(self, frame: bytes, t_arrival: float, wall_now: float) -> bool:
@@ -146,15 +130,14 @@ class EgressQueue:
         if t < self.offboard.t:
             return
         self.run_until(wall)
-        uav = self.offboard.uav
-        uav.advance(t)
-        uav.p = np.asarray(position_paper, dtype=float).copy()
-        uav.track.append(uav.t, uav.p)
+        self.offboard.uav.relocate(t, position_paper)
         self.counts["anchors"] += 1
 
     # ---- output -----------------------------------------------------------------------------------
-    def _event(self, record: dict) -> None:
-        self._emit(record["t"], record["event"])
+    def _event(self, event: str, t: float) -> None:
+        """The Offboard's listener: each re-ranking event becomes a setpoint to send."""
+        if event in _REASONS:
+            self._emit(t, event)
 
     def _emit(self, t: float, reason: str) -> None:
         head = self.offboard.uav.queue.head

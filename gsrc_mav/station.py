@@ -19,6 +19,7 @@ from .mavlink.endpoint import MavEndpoint
 from .mavlink.frames import cc_message, mavlink2 as m, ned_to_paper
 from .model.scenario import Scenario, SchemeSpec
 from .model.trajectories import build_trajectory
+from .scheduling import Scheduler, Ticker
 
 GCS_SYSID, GCS_COMPID = 255, m.MAV_COMP_ID_MISSIONPLANNER
 VEHICLE_SYSID = 1
@@ -135,42 +136,49 @@ class GroundStation:
 
     # ---- streaming -------------------------------------------------------------------------------------
     def stream(self) -> None:
-        """m_1 .. m_N at t_0 .. t_{N-1}, then listen until t_N for the last report."""
+        """m_1 .. m_N at t_0 .. t_{N-1} (a Ticker on the wall clock), then listen until t_N for the last report."""
         T = self.sc.timing.tti
         clock = self.clock
         self.generator.reset()
-        for i in range(1, self.sc.timing.n_tti + 1):
-            t_gen = (i - 1) * T
-            boot = clock.boot_ms(t_gen)
-            self._poll(clock.wall(t_gen))
+        scheduler = Scheduler([Ticker(T, self._generate, first=0, last=self.sc.timing.n_tti - 1)])
+        while (t_next := scheduler.next_deadline()) is not None:
+            self._poll(clock.wall(t_next))
             if self.stop_requested:
                 return
-            # The ideal uplink: p_{i-1} is the report stamped t_{i-1}; give it a moment to come in (an open-loop
-            # generator does not read it, and waiting would only make its command late).
-            if self.position_boot_ms < boot and getattr(self.generator, "uses_position", True):
-                self._poll(time.time() + self.cfg.uplink_wait, done=lambda: self.position_boot_ms >= boot)
-            stale = self.position_boot_ms < boot
-            self.stale_positions += stale
-            velocity = np.asarray(self.generator.command(i, t_gen, self.position.copy()), float)
-            wall = time.time()
-            self.endpoint.send(cc_message(velocity, boot))
-            if self.px4 and self.acks.get(m.MAV_CMD_DO_SET_MODE) != m.MAV_RESULT_ACCEPTED:
-                # Until PX4 accepts OFFBOARD (a DENIED can come when the mode command overtakes m_1 in the link).
-                self.acks.pop(m.MAV_CMD_DO_SET_MODE, None)
-                self.endpoint.send(m.MAVLink_command_long_message(
-                    VEHICLE_SYSID, 1, m.MAV_CMD_DO_SET_MODE, 0, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_OFFBOARD,
-                    0, 0, 0, 0, 0))
-            if self.cfg.rearm:
-                self._offboard_accepted_once = self._offboard_accepted_once or \
-                    self.acks.get(m.MAV_CMD_DO_SET_MODE) == m.MAV_RESULT_ACCEPTED
-                self._rearm_if_needed()
-            rec = {"i": i, "t_gen": t_gen, "time_boot_ms": boot, "v": [float(x) for x in velocity],
-                   "p_prev": [float(x) for x in self.position], "p_prev_stale": bool(stale), "wall_send": wall,
-                   "send_late_us": 1e6 * (wall - clock.wall(t_gen))}
-            self.sent.append(rec)
-            if self.log is not None:
-                self.log.write(json.dumps(rec, separators=(",", ":")) + "\n")
+            # One command per pass, even when late: the socket is read between any two.
+            scheduler.run_until(t_next, inclusive=True)
         self._poll(clock.wall(self.sc.timing.n_tti * T) + self.cfg.uplink_wait)
+
+    def _generate(self, j: int, t_gen: float) -> None:
+        """t_{i-1} = j T: generate m_i (i = j + 1) from the latest p_{i-1} and send it."""
+        i = j + 1
+        clock = self.clock
+        boot = clock.boot_ms(t_gen)
+        # The ideal uplink: p_{i-1} is the report stamped t_{i-1}; give it a moment to come in (an open-loop
+        # generator does not read it, and waiting would only make its command late).
+        if self.position_boot_ms < boot and getattr(self.generator, "uses_position", True):
+            self._poll(time.time() + self.cfg.uplink_wait, done=lambda: self.position_boot_ms >= boot)
+        stale = self.position_boot_ms < boot
+        self.stale_positions += stale
+        velocity = np.asarray(self.generator.command(i, t_gen, self.position.copy()), float)
+        wall = time.time()
+        self.endpoint.send(cc_message(velocity, boot))
+        if self.px4 and self.acks.get(m.MAV_CMD_DO_SET_MODE) != m.MAV_RESULT_ACCEPTED:
+            # Until PX4 accepts OFFBOARD (a DENIED can come when the mode command overtakes m_1 in the link).
+            self.acks.pop(m.MAV_CMD_DO_SET_MODE, None)
+            self.endpoint.send(m.MAVLink_command_long_message(
+                VEHICLE_SYSID, 1, m.MAV_CMD_DO_SET_MODE, 0, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_OFFBOARD,
+                0, 0, 0, 0, 0))
+        if self.cfg.rearm:
+            self._offboard_accepted_once = self._offboard_accepted_once or \
+                self.acks.get(m.MAV_CMD_DO_SET_MODE) == m.MAV_RESULT_ACCEPTED
+            self._rearm_if_needed()
+        rec = {"i": i, "t_gen": t_gen, "time_boot_ms": boot, "v": [float(x) for x in velocity],
+               "p_prev": [float(x) for x in self.position], "p_prev_stale": bool(stale), "wall_send": wall,
+               "send_late_us": 1e6 * (wall - clock.wall(t_gen))}
+        self.sent.append(rec)
+        if self.log is not None:
+            self.log.write(json.dumps(rec, separators=(",", ":")) + "\n")
 
     def _rearm_if_needed(self) -> None:
         """A vehicle that rebooted mid-run comes back disarmed in its initial mode: send the set-mode and arm

@@ -2,7 +2,9 @@
 :class:`~gsrc_mav.model.kinematics.Uav` executes on the shared clock; a failsafe holds position after a silence.
 
 Nothing here knows of sockets or wall time: the runtime passes emulated times, as the simulator does, so the
-queue (Alg. 4) and the kinematics are the very objects the simulator drives.
+queue (Alg. 4) and the kinematics are the very objects the simulator drives. :class:`Offboard` is one process of
+the scheduling contract (:mod:`gsrc_mav.scheduling`): due when the failsafe's silence runs out or the head's
+budget is spent, whichever comes first (the failsafe first at a tie).
 """
 
 from __future__ import annotations
@@ -11,8 +13,10 @@ from collections import OrderedDict
 
 import numpy as np
 
+from typing import Callable
+
 from gsrc_mav.model.kinematics import Uav
-from gsrc_mav.model.queues import TIME_EPS, Command, make_queue
+from gsrc_mav.model.queues import Command, make_queue
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
 
 from .track import TrackWriter, _num
@@ -25,13 +29,20 @@ SEEN_WINDOW = 64
 
 
 class Offboard:
-    """The receiver side of one scheme: queue (latest or vaqom) x kinematics, with a logged track."""
+    """The receiver side of one scheme: queue (latest or vaqom) x kinematics x failsafe, with a logged track.
+
+    ``listener(event, t)`` hears of every track record (``tti_start``, ``arrival``, ``spent``, ``failsafe``, a
+    hold's reason, ``mark``'s events) after it is written: the vehicle reports its position when the velocity
+    changes, the egress queue sends the autopilot the new head.
+    """
 
     def __init__(self, sc: Scenario, scheme: SchemeSpec, p0, track: TrackWriter | None = None,
-                 failsafe_after: float | None = None):
+                 failsafe_after: float | None = None, listener: Callable[[str, float], None] | None = None):
         self.tti = sc.timing.tti
         self.n_tti = sc.timing.n_tti
-        self.uav = Uav(p0, make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget))
+        self.listener = listener
+        self.uav = Uav(p0, make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget),
+                       observer=lambda event, uav: self._record(event))
         self.track = track or TrackWriter(None)
         self.failsafe_after = failsafe_after   # emulated seconds of silence, or None for no failsafe
         self.failsafe_active = False
@@ -57,19 +68,25 @@ class Offboard:
         return self.uav.velocity
 
     def advance(self, t: float) -> None:
-        """Fly to ``t``; each spent budget on the way is its own breakpoint in the track."""
-        uav = self.uav
-        while True:
-            head = uav.queue.head
-            if head is None or uav.t + head.remaining >= t - TIME_EPS:
-                break
-            before = (head, head.remaining)
-            uav.advance(uav.t + head.remaining)   # the head spends here; the queue re-ranks
-            self._record("spent")
-            if uav.queue.head is before[0] and head.remaining == before[1]:
-                break  # no progress (cannot happen with a positive budget); never spin
-        if t > uav.t:
-            uav.advance(t)
+        """Fly to ``t`` (never back); each budget spent on the way is its own ``spent`` record (the Uav's
+        observer)."""
+        if t > self.uav.t:
+            self.uav.advance(t)
+
+    # ---- the scheduling contract ------------------------------------------------------------------------
+    def next_deadline(self) -> float | None:
+        fs = self.failsafe_due()
+        spend = self.uav.next_deadline()
+        if fs is None:
+            return spend
+        return fs if spend is None or fs <= spend else spend
+
+    def fire(self, t: float) -> None:
+        fs = self.failsafe_due()
+        if fs is not None and fs <= t:
+            self.failsafe(t)
+        else:
+            self.uav.fire(t)
 
     def tti_start(self, t: float) -> None:
         """t_{i-1}: VA-QOM re-ranks (Alg. 4); the latest queue ignores it."""
@@ -100,13 +117,6 @@ class Offboard:
         self._record("arrival", i=cmd.i, t_gen=t_gen, **info)
         return True
 
-    def next_spend(self) -> float | None:
-        """When the executing command's budget runs out (its velocity then changes), or None."""
-        head = self.uav.queue.head
-        if head is None or not np.isfinite(head.remaining) or head.remaining <= TIME_EPS:
-            return None   # none, a budget-free command, or one the next advance drops anyway
-        return self.uav.t + head.remaining
-
     def failsafe_due(self) -> float | None:
         """The emulated time at which silence triggers the failsafe, or None."""
         if self.failsafe_after is None or self.failsafe_active or self.last_setpoint_t is None:
@@ -115,16 +125,14 @@ class Offboard:
 
     def failsafe(self, t: float) -> None:
         """Hold position: the queue is emptied, so the UAV hovers until the next setpoint (ArduPilot GUID_TIMEOUT)."""
-        self.advance(max(t, self.uav.t))
-        self.uav.queue.entries.clear()
+        self.uav.hold(max(t, self.uav.t))
         self.failsafe_active = True
         self.failsafes += 1
         self._record("failsafe")
 
     def hold(self, t: float, reason: str) -> None:
         """Disarm or a mode change away from offboard: stop executing, keep the queue empty."""
-        self.advance(max(t, self.uav.t))
-        self.uav.queue.entries.clear()
+        self.uav.hold(max(t, self.uav.t))
         self._record(reason)
 
     def mark(self, t: float, event: str, **info) -> None:
@@ -136,7 +144,7 @@ class Offboard:
     def _record(self, event: str, **info) -> None:
         uav = self.uav
         times, points = uav.track.times, uav.track.points
-        # Breakpoints the Uav made inside one call (none expected after advance()'s stepping) are written too.
+        # Breakpoints no record was written for (a caller that moved the Uav itself) are written as moves.
         for k in range(self._logged + 1, len(times) - 1):
             self.track.write({"t": times[k], "event": "move", "p": [float(x) for x in points[k]]})
         self._logged = len(times) - 1
@@ -148,3 +156,5 @@ class Offboard:
         rec["queue"] = [[e.command.i, e.aoi, e.voi, e.si, _num(e.remaining)] for e in uav.queue.entries]
         rec.update(info)
         self.track.write(rec)
+        if self.listener is not None:
+            self.listener(event, uav.t)

@@ -1,7 +1,9 @@
 """The vehicle stub's runtime: one UDP endpoint, the shared clock, and the capabilities wired together.
 
-Model events (TTI starts and ends) run at exact emulated times; a C&C is placed on the shared clock at the kernel's
-receive stamp, after every model event due before it, so the queue sees events in the order the simulator would.
+Model events (TTI starts and ends, the failsafe, spent budgets) are processes of one
+:class:`~gsrc_mav.scheduling.Scheduler` on the wall clock and run at their exact emulated times; a C&C is placed on
+the shared clock at the kernel's receive stamp, after every model event due at or before it, so the queue sees
+events in the order the simulator would.
 Wall-rate streams (HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, LOCAL_POSITION_NED at a steady rate) run beside them.
 """
 
@@ -22,6 +24,7 @@ from gsrc_mav.mavlink.endpoint import MavEndpoint, udp_kernel_drops
 from gsrc_mav.mavlink.frames import mavlink2 as m, ned_to_paper
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
 from gsrc_mav.model.trajectories import build_trajectory
+from gsrc_mav.scheduling import Scheduler, Ticker
 
 from . import mission, setpoints, telemetry
 from .action import Action, Outcome
@@ -79,13 +82,17 @@ class Vehicle:
             self.signing.attach(self.endpoint)
         self.track = TrackWriter(cfg.track)
         failsafe = None if cfg.failsafe_timeout is None else cfg.failsafe_timeout / sc.emulation.time_scale
-        self.offboard = Offboard(sc, scheme, build_trajectory(sc).g(0), self.track, failsafe)
+        self.offboard = Offboard(sc, scheme, build_trajectory(sc).g(0), self.track, failsafe,
+                                 listener=self._model_event)
         self.queue_kind = scheme.queue
         self.clock: SharedClock | None = None
         self.epoch_source = None
         if cfg.epoch is not None:
             self._set_epoch(cfg.epoch, "command line")
-        self.step = 0                         # next model step j: at t = j T, TTI j+1 starts and TTI j ends
+        # Model step j at t = j T: TTI j+1 starts and TTI j ends. At equal times: the step, then the failsafe,
+        # then a spent budget (the Offboard orders those two itself).
+        self.ttis = Ticker(self.tti, self._tti_boundary, first=0, last=self.n_tti)
+        self.scheduler = Scheduler([self.ttis, self.offboard])
         self.default_rates = {**telemetry.DEFAULT_RATES, m.MAVLINK_MSG_ID_HEARTBEAT: cfg.heartbeat_hz,
                               m.MAVLINK_MSG_ID_SYS_STATUS: cfg.status_hz,
                               m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: cfg.position_hz}
@@ -110,40 +117,21 @@ class Vehicle:
         self.track.write({"event": "epoch", "epoch": epoch, "source": source,
                           "time_scale": self.sc.emulation.time_scale})
 
-    def _next_model_wall(self) -> float:
-        if self.clock is None or self.step > self.n_tti:
-            return math.inf
-        due = [self.step * self.tti]
-        for extra in (self.offboard.failsafe_due(), self.offboard.next_spend()):
-            if extra is not None:
-                due.append(extra)
-        return self.clock.wall(min(due))
-
     def _run_model_until(self, t: float) -> None:
-        """Every TTI boundary and failsafe due at or before emulated ``t``, in time order."""
-        while True:
-            t_step = self.step * self.tti if self.step <= self.n_tti else math.inf
-            fs = self.offboard.failsafe_due()
-            fs = math.inf if fs is None else fs
-            spend = self.offboard.next_spend()
-            spend = math.inf if spend is None else spend
-            if min(t_step, fs, spend) > t:
-                return
-            if spend < min(t_step, fs):
-                # The velocity changes here: report it, so the link proxy evaluates the channel where the UAV
-                # really is (it extrapolates the last report with its velocity).
-                self.offboard.advance(spend)
-                self._send_position(spend)
-                continue
-            if fs < t_step:
-                self.offboard.failsafe(fs)
-                continue
-            j = self.step
-            self.step += 1
-            if j < self.n_tti:
-                self.offboard.tti_start(t_step)
-            self.offboard.mark(t_step, "tti_end", tti=j)
-            self._send_position(t_step)
+        """Every model event due at or before emulated ``t``, in time order."""
+        self.scheduler.run_until(t, inclusive=True)
+
+    def _tti_boundary(self, j: int, t: float) -> None:
+        if j < self.n_tti:
+            self.offboard.tti_start(t)
+        self.offboard.mark(t, "tti_end", tti=j)
+        self._send_position(t)
+
+    def _model_event(self, event: str, t: float) -> None:
+        if event == "spent":
+            # The velocity changes here: report it, so the link proxy evaluates the channel where the UAV
+            # really is (it extrapolates the last report with its velocity).
+            self._send_position(t)
 
     # ---- sending ---------------------------------------------------------------------------------------
     def _send_position(self, t: float) -> None:
@@ -183,9 +171,7 @@ class Vehicle:
         if self.clock is None or self.clock.emulated(now) <= o.t:
             return o.t, o.position, o.velocity
         t = self.clock.emulated(now)
-        head = o.uav.queue.head
-        flown = min(t - o.t, head.remaining) if head is not None else 0.0
-        return t, o.position + o.velocity * flown, o.velocity if flown == t - o.t else np.zeros(3)
+        return (t, *o.uav.predict(t))
 
     def _timers(self, now: float) -> None:
         for mid, hz in self.rates.items():
@@ -291,7 +277,7 @@ class Vehicle:
     def run(self) -> dict:
         try:
             while not self.stop_requested:
-                deadline = min([self._next_model_wall(), time.time() + MAX_WAIT]
+                deadline = min([self.scheduler.next_wall(self.clock), time.time() + MAX_WAIT]
                                + [w for mid, w in self.next_wall.items() if self.rates[mid] > 0])
                 self.endpoint.wait(deadline)
                 had_peer = self.endpoint.peer is not None
@@ -325,7 +311,7 @@ class Vehicle:
                 **(self.signing.counts() if self.signing is not None else {}),
                 "frames_in": self.endpoint.frames_in, "frames_out": self.endpoint.frames_out,
                 "armed": self.action.armed, "mode": self.action.mode_name, "epoch": self.clock.epoch if self.clock
-                else None, "epoch_source": self.epoch_source, "t_end": o.t, "ttis_run": min(self.step, self.n_tti),
+                else None, "epoch_source": self.epoch_source, "t_end": o.t, "ttis_run": min(self.ttis.j, self.n_tti),
                 "position": [float(x) for x in o.position], "track_records": self.track.records,
                 "kernel_drops": udp_kernel_drops(e.sock),
                 "frames_dropped_malformed": dict(sorted(e.bad_reasons.items())), "frames_unknown_msgid":

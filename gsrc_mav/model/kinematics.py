@@ -133,6 +133,16 @@ class Uav:
         self.queue.on_tti_start(t, self.p, self.track.position_at)
         self._note_head()
 
+    def predict(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(p, v) at ``t`` >= self.t if no event came first: the head flies on until its budget is spent, then the
+        UAV hovers. A read for telemetry between events; the state does not change."""
+        head = self.queue.head
+        if head is None or t <= self.t:
+            return self.p, self.velocity
+        flown = min(t - self.t, head.remaining)
+        v = head.command.velocity
+        return self.p + v * flown, v if flown == t - self.t else np.zeros(3)
+
     def hold(self, t: float) -> None:
         """Stop executing at ``t``: the queue is emptied and the UAV hovers until the next command."""
         self.advance(t)
