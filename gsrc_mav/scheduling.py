@@ -66,8 +66,11 @@ class Scheduler:
     def __init__(self, processes=()):
         self.now = -math.inf          # the latest deadline fired (emulated seconds)
         self.fired = 0                # events fired, for benchmarks and tests
+        # Three parallel lists, so the hot loop makes no attribute lookups: the processes, their bound
+        # next_deadline methods, and whether each is transient.
         self._processes: list = []
-        self._transient: set[int] = set()
+        self._queries: list = []
+        self._transient: list[bool] = []
         for p in processes:
             self.add(p)
 
@@ -75,12 +78,12 @@ class Scheduler:
         """Run ``process`` from now on. A transient process (one command's link) is dropped the first time it
         has nothing due: nothing outside it can make it due again."""
         self._processes.append(process)
-        if transient:
-            self._transient.add(id(process))
+        self._queries.append(process.next_deadline)
+        self._transient.append(transient)
 
     def remove(self, process: Process) -> None:
-        self._processes.remove(process)
-        self._transient.discard(id(process))
+        k = self._processes.index(process)
+        del self._processes[k], self._queries[k], self._transient[k]
 
     @property
     def processes(self) -> tuple:
@@ -89,8 +92,8 @@ class Scheduler:
     def next_deadline(self) -> float | None:
         """The earliest deadline of any process, or None."""
         best = None
-        for p in self._processes:
-            d = p.next_deadline()
+        for query in self._queries:
+            d = query()
             if d is not None and (best is None or d < best):
                 best = d
         return best
@@ -98,26 +101,26 @@ class Scheduler:
     def run_until(self, t_end: float, *, inclusive: bool = False) -> int:
         """Fire every deadline before ``t_end`` (at or before, with ``inclusive``), earliest first; returns how
         many fired."""
-        procs = self._processes
-        transient = self._transient
+        procs, queries, transient = self._processes, self._queries, self._transient
         fired = 0
         last, repeats = None, 0
         while True:
-            best, t_best, dead = None, math.inf, None
-            for p in procs:
-                d = p.next_deadline()
+            k_best, t_best = -1, math.inf
+            k, n = 0, len(queries)
+            while k < n:
+                d = queries[k]()
                 if d is None:
-                    if transient and id(p) in transient:
-                        dead = dead or []
-                        dead.append(p)
+                    if transient[k]:          # idle for good: drop it here (k_best < k keeps its index)
+                        del procs[k], queries[k], transient[k]
+                        n -= 1
+                        continue
                 elif d < t_best:
-                    best, t_best = p, d
-            if dead:
-                for p in dead:
-                    self.remove(p)
-            if best is None or t_best > t_end or (t_best == t_end and not inclusive):
+                    k_best, t_best = k, d
+                k += 1
+            if k_best < 0 or t_best > t_end or (t_best == t_end and not inclusive):
                 break
-            if best is last and t_best == self.now:
+            best = procs[k_best]
+            if t_best == self.now and best is last:
                 repeats += 1
                 if repeats > STUCK_FIRES:
                     raise SchedulerError(f"{type(best).__name__} stays due at t = {t_best!r} after firing")

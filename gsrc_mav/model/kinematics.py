@@ -88,11 +88,11 @@ class Uav:
     # ---- the scheduling contract ------------------------------------------------------------------------
     def next_deadline(self) -> float | None:
         """When the head's budget runs out, or None (no head, or a budget-free one)."""
-        head = self.queue.head
-        if head is None or not math.isfinite(head.remaining):
+        entries = self.queue.entries
+        if not entries or entries[0].remaining == math.inf:
             return None
         # The very sum advance() stops at, so firing here and passing here in a later advance are one float.
-        return self.t + head.remaining
+        return self.t + entries[0].remaining
 
     def fire(self, t: float) -> None:
         head = self.queue.head

@@ -101,25 +101,27 @@ class ProactiveTransmission:
 
     def next_deadline(self) -> float | None:
         st = self.state
-        t_send = st.next_send_time()      # < t_i^A by Alg. 3, so a send always comes before its delivery
-        if t_send is not None:
-            return t_send
+        k = len(st.sent)
+        if k < st.k_max:
+            t_send = st.t_gen + k * st.t_rep      # next_send_time(), inlined: this is the simulator's hot loop
+            if t_send < st.t_arrival:             # so a send always comes before its delivery
+                return t_send
         if self.t_delivered is None and st.t_arrival != math.inf:
             return st.t_arrival
         return None
 
     def fire(self, t: float) -> None:
         st = self.state
-        if st.next_send_time() is not None:
+        if t < st.t_arrival and len(st.sent) < st.k_max:   # a send: only while t_{i,k} < t_i^A (Alg. 3)
             p = self.position(t)
             rep = st.transmit(t, p, self.channel, self.draws)
             if self.on_transmit is not None:
                 self.on_transmit(rep, p)
             if self.on_lost is not None and not st.delivered and st.next_send_time() is None:
                 self.on_lost()
-            return
-        self.t_delivered = t
-        self.deliver(t)
+        elif self.t_delivered is None:
+            self.t_delivered = t
+            self.deliver(t)
 
     @property
     def finished(self) -> bool:

@@ -68,7 +68,9 @@ class Episode:
         self.k_max = sc.k_max_of(scheme)
         self.t_rep = sc.link.t_rep
         self.uav = Uav(self.target.g(0), make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget))
-        self.scheduler = Scheduler([self.uav])
+        # The UAV's own deadline (a spent budget) needs no event here: every event that follows advances the UAV
+        # through it first, on the same floats (kinematics.py), and nothing in the simulator acts at a spend.
+        self.scheduler = Scheduler()
         self.records: list[CommandRecord] = []
         self.i = 0  # TTIs completed
 
