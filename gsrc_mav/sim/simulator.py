@@ -4,9 +4,9 @@ The driver is :class:`~gsrc_mav.scheduling.Scheduler`, the one the socket proces
 knows nothing of channels or MAVLink. An :class:`Episode` composes one scheme (generator x link x queue) from the
 scenario and exposes the paper's loop one TTI at a time (:meth:`Episode.run_tti`), so the DQN environment can step
 it and :func:`run_episode` can drive it with any :class:`~gsrc_mav.model.generators.CommandGenerator`. Its
-processes are the UAV (a budget running out) and each command's :class:`~gsrc_mav.model.repetition.
-ProactiveTransmission` (sends, then the delivery), added in that order, which is the order they fire at equal
-times.
+processes are the commands' :class:`~gsrc_mav.model.repetition.ProactiveTransmission` (sends, then the delivery),
+in command order, which is the order they fire at equal times. The UAV's own deadline, a spent budget, is passed
+inside the ``advance`` of whichever event follows it, on the same floats as if it were fired (kinematics.py).
 """
 
 from __future__ import annotations
@@ -68,9 +68,7 @@ class Episode:
         self.k_max = sc.k_max_of(scheme)
         self.t_rep = sc.link.t_rep
         self.uav = Uav(self.target.g(0), make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget))
-        # The UAV's own deadline (a spent budget) needs no event here: every event that follows advances the UAV
-        # through it first, on the same floats (kinematics.py), and nothing in the simulator acts at a spend.
-        self.scheduler = Scheduler()
+        self.scheduler = Scheduler()     # the UAV is not in it: nothing in the simulator acts at a spend
         self.records: list[CommandRecord] = []
         self.i = 0  # TTIs completed
 
