@@ -208,3 +208,21 @@ def test_vehicle_offboard_on_the_scheduler_flies_the_simulators_track_from_the_s
     assert np.allclose(veh_p, sim_p, rtol=0, atol=1e-9)
     times, points = ob.uav.track.arrays()
     assert mse(times, points, ep.target, sc.timing.n_m) == pytest.approx(res.mse, rel=1e-9)
+
+
+def test_offboard_fires_failsafe_fence_and_spend_where_they_fall():
+    """One Offboard process on the Scheduler: a budget-free setpoint at 1000 m/s from the origin stops at the 200 m
+    fence at 0.2 s; the failsafe (0.5 s of silence) fires after it; the listener hears each."""
+    from vehicle_sim.limits import Limits
+
+    sc = load_scenario("paper", ["queue.budget=false"])
+    heard = []
+    ob = Offboard(sc, sc.scheme("vaqom"), (0.0, 0.0, 20.0), failsafe_after=0.5,
+                  limits=Limits(speed_xy=1e4, speed_up=3.0, speed_down=3.0, radius=200.0),
+                  listener=lambda event, t: heard.append((event, t)))
+    s = Scheduler([ob])
+    ob.setpoint((1000.0, 0.0, 0.0), 0.0, 0.0)
+    assert ob.next_deadline() == pytest.approx(0.2)
+    s.run_until(1.0)
+    assert [(e, round(t, 9)) for e, t in heard[1:]] == [("arrival", 0.0), ("fence", 0.2), ("failsafe", 0.5)]
+    assert ob.position.tolist() == pytest.approx([200.0, 0.0, 20.0]) and ob.next_deadline() is None
