@@ -1,6 +1,6 @@
 """``gsrc-mav up`` end to end over loopback (three real processes), and the vehicle's COMMAND_ACKs.
 
-Runs are short (``timing.n_tti`` 10-30 TTIs at time_scale 100: 1-3 wall seconds after ``up``'s own 3 s lead).
+Runs are short (``timing.n_tti`` 10-30 TTIs at time_scale 100: 1-3 wall seconds after the BS's handshake).
 No test asserts a wall-clock duration (these machines are shared and loaded): what is asserted is order (nothing
 released before its time) and bounds computed from the run's own trace; the durations are ``gsrc-mav bench
 link|fidelity``'s to measure.
@@ -29,7 +29,7 @@ from gsrc_mav.model.scenario import load_scenario
 from tests.conftest import DEAD, PERFECT
 
 ROOT = Path(__file__).resolve().parents[1]
-LEAD = "3"          # up's default: a shorter one lets a loaded machine start the children after t = 0
+LEAD = "0"                # t = 0 as soon as the BS has done its handshake (the default)
 
 
 def up(tmp_path: Path, *extra: str, timeout: float = 60.0) -> tuple[int, dict, str]:
