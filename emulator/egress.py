@@ -81,14 +81,9 @@ class EgressQueue:
         """The clock is known (the first C&C or --epoch): TTI starts from the current TTI on."""
         self.clock = clock
         t = max(0.0, clock.emulated(wall_now))
-        self.ttis.j = int(math.floor(t / self.tti + 1e-9))
+        self.ttis.j = int(math.floor(t / self.tti + 1e-9))     # the next TTI start, from the current TTI on
         self.offboard.advance(self.ttis.j * self.tti)     # the queue is empty: the UAV waits there
         self.next_refresh_wall = wall_now + self.refresh
-
-    @property
-    def next_step(self) -> int:
-        """The next TTI start j (at t = j T)."""
-        return self.ttis.j
 
     def next_deadline(self) -> float | None:
         """The wall time of the next event: a TTI start, the head's budget running out, or the refresh."""
