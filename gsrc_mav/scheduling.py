@@ -17,8 +17,9 @@ The contract (SimPy's habit: the scheduler knows nothing of models, the models n
 
 - :class:`Scheduler` fires the earliest deadline among its processes, one at a time, in time order; equal
   deadlines fire in the order the processes were added, so a runtime states its tie rule by the order it adds
-  them (the vehicle: the TTI ticker, then the receiver; the simulator: each command's link in command order). ``run_until(t)`` fires every
-  deadline before ``t`` (``inclusive=True``: at or before ``t``); the caller then applies its input at ``t``.
+  them (the vehicle: the TTI ticker, then the receiver; the simulator: each command's link in command order).
+  ``run_until(t)`` fires every deadline before ``t`` (``inclusive=True``: at or before ``t``); the caller then
+  applies its input at ``t``. A process added with ``transient=True`` is dropped once it has nothing due.
 
 - The same driver runs on two clocks: the simulator calls ``run_until`` with simulated times, the socket
   processes with ``clock.emulated(wall_now)`` and sleep until ``clock.wall(next_deadline())`` (wall =
