@@ -15,6 +15,10 @@ Q-network forward against a single one) the values that decide anything are take
 recomputed with them where a decision lies within rounding of a tie. The per-run MSE, transmissions, losses and
 start-of-execution AoI equal the event engine's (tests/test_array_engine.py checks it run by run).
 
+Two backends run these equations on the same state arrays: numpy passes in lockstep over the runs (always
+available), and the TTI compiled with Numba (:mod:`gsrc_mav.sim.array_numba`, the optional ``fast`` extra), each
+run's events in order; ``gsrc-mav bench sim`` measures them against the event engine.
+
 A scheme's generator runs as arrays when it offers ``commands(i, t_gen, p_prev, targets)`` (the built-in
 planned, feedback and dqn generators do); any other generator, or a channel that is not the scenario's
 :class:`~gsrc_mav.model.channel.A2GChannel`, runs on the event engine instead (:func:`simulate_runs` says so).
@@ -83,7 +87,11 @@ class ArrayEpisodes:
     - ``.waypoints``: (R, N_TTI + 1, 3) view of every run's g_0..g_N (shared rows when the target is shared).
     - ``.run_tti(velocities)``: velocities (R, 3) (or (3,) for all) are m_i, generated at t_{i-1}; runs TTI i and
       returns p_i, (R, 3).
+    - ``.run_episodes(velocities)``: every TTI at once for commands known in advance (an open-loop generator),
+      velocities (N_TTI, R or 1, 3).
     - ``.finish()``: flies every run to N_TTI T and scores it: :class:`ArrayResults`.
+    - ``backend``: ``numba`` (the TTI compiled, :mod:`gsrc_mav.sim.array_numba`), ``numpy`` (lockstep passes over
+      the runs), or ``auto`` (numba where installed). Both hold the same state and give the same numbers.
     """
 
     def __init__(self, sc: Scenario, scheme: SchemeSpec, streams, targets=None, channel: A2GChannel | None = None,
