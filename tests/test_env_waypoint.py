@@ -1,7 +1,10 @@
 """The DeepPro environment: Gymnasium's API, the 121 actions, Eq. 11's reward by hand, seeding, the two states."""
 
 import math
+import warnings
+from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
@@ -12,6 +15,7 @@ from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.sim.simulator import run_episode
 from gsrc_mav.model.trajectories import build_trajectory
 
+EXAMPLES = Path(__file__).parents[1] / "examples"
 # Always decodes with t_CC ~ 1e-11 s: mean SNR ~ 1e29 against gamma_th = 3.55, B = 1e12 Hz.
 PERFECT = ["channel.power_dbm=100", "channel.noise_dbm=-200", "channel.bandwidth_hz=1e12"]
 # Never decodes: mean SNR ~ 1e-19.
@@ -22,10 +26,59 @@ def index_of(sc, v):
     return int(np.flatnonzero((action_table(sc) == np.asarray(v, float)).all(axis=1))[0])
 
 
-def test_env_passes_gymnasium_checker():
-    check_env(WaypointEnv(load_scenario("paper"), "deeppro"), skip_render_check=True)
-    check_env(WaypointEnv(load_scenario("paper"), "gsrc", observation="relative", trajectories="random"),
-              skip_render_check=True)
+def test_env_passes_gymnasium_checker_with_no_warning():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(WaypointEnv(load_scenario("paper"), "deeppro"), skip_render_check=True)
+        check_env(WaypointEnv(load_scenario("paper"), "gsrc", observation="relative", trajectories="random"),
+                  skip_render_check=True)
+
+
+def test_gym_make_with_no_arguments_is_the_paper_task():
+    env = gym.make("gsrc_mav/Waypoint-v0")
+    assert env.unwrapped.sc == load_scenario("paper")
+    assert env.action_space.n == 121 and env.observation_space.shape == (4,)
+    obs, _ = env.reset(seed=0)
+    assert obs.tolist() == [0.0, 0.0, 0.0, 0.0]
+    env.close()
+
+
+def test_paper_observation_bounds_are_one_v_max_n_tti_t_and_the_episode_length():
+    # x, y: at most 5000 m/s for 99 ms = 495 m = pos_scale from p_0; z: V^Z = {0}; t in [0, 99 ms] / 99 ms.
+    box = WaypointEnv(load_scenario("paper")).observation_space
+    assert box.high == pytest.approx([1, 1, 0, 1], abs=1e-5) and box.low == pytest.approx([-1, -1, 0, 0], abs=1e-5)
+    assert np.all(box.high >= [1, 1, 0, 1]) and np.all(box.low <= [-1, -1, 0, 0])
+
+
+@pytest.mark.parametrize("observation,trajectories,overrides", [
+    ("paper", "fixed", []),
+    ("relative", "fixed", []),
+    ("relative", "random", []),
+    ("relative", "fixed", ["trajectory.kind=csv", f"trajectory.file={EXAMPLES / 'figure8.csv'}"]),
+    ("relative", "fixed", ["queue.budget=false"]),
+])
+def test_observation_space_contains_every_observation_at_the_extremes(observation, trajectories, overrides):
+    # Flying one corner of V^X x V^Y for the whole episode over a perfect channel reaches the bound (within the
+    # commands' ~1e-15 s delays); random actions cover the rest.
+    sc = load_scenario("paper", PERFECT + overrides)
+    env = WaypointEnv(sc, "gsrc", observation=observation, trajectories=trajectories)
+    box = env.observation_space
+    corners = [index_of(sc, (vx, vy, 0)) for vx in (-5000, 5000) for vy in (-5000, 5000)]
+    policies = [lambda rng, a=a: a for a in corners] + [lambda rng: int(rng.integers(121))] * 3
+    reached = np.zeros(box.shape)
+    for k, policy in enumerate(policies):
+        obs, _ = env.reset(seed=k)
+        rng = np.random.default_rng(k)
+        done = False
+        while not done:
+            assert box.contains(obs), (obs, box)
+            reached = np.maximum(reached, np.abs(obs))
+            obs, _, done, _, _ = env.step(policy(rng))
+        assert box.contains(obs), (obs, box)
+        reached = np.maximum(reached, np.abs(obs))
+    if trajectories == "fixed" and not overrides:
+        # The paper state reaches the corners: |x|, |y| = 1 - 1e-12 (the first command's delay), t = 1.
+        assert reached[:4] == pytest.approx([1, 1, 0, 1], abs=1e-6)
 
 
 def test_action_space_is_the_121_velocity_products_in_order():

@@ -27,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..model.channel import A2GChannel
-from ..model.scenario import Scenario, SchemeSpec
+from ..model.scenario import Scenario, SchemeSpec, load_scenario
 from ..sim.simulator import Episode
 from ..model.trajectories import TargetTrajectory, build_trajectory
 
@@ -86,15 +86,36 @@ def random_target(sc: Scenario, rng: np.random.Generator) -> TargetTrajectory:
     return build_trajectory(dataclasses.replace(sc, trajectory=tr))
 
 
+def observation_bound(sc: Scenario, spec: ObservationSpec, target: TargetTrajectory, trajectories: str) -> np.ndarray:
+    """|S_i| per component, from the scenario: the UAV starts at g_0 and flies at most max|V^a| per axis a for
+    N_TTI T; a random target is a walk from p_0 at most max|V^a| T per step (trajectories.random_walk)."""
+    n, tti = sc.timing.n_tti, sc.timing.tti
+    v_max = np.array([max(abs(v) for v in vs) for vs in (sc.actions.vx, sc.actions.vy, sc.actions.vz)])
+    centre = np.asarray(spec.center)
+    if trajectories == "random":
+        start = np.asarray(sc.trajectory.p0, float)
+        g_off = np.abs(start - centre) + v_max * n * tti * np.array([1.0, 1.0, 0.0])
+    else:
+        start = target.g(0)
+        g_off = np.abs(target.waypoints - centre).max(axis=0)
+    uav_off = np.abs(start - centre) + v_max * n * tti   # |p_i - centre| for every i
+    parts = [uav_off / spec.pos_scale, [1.0]]           # t_{i-1} / (N_TTI T) lies in [0, 1]
+    if spec.kind == "relative":
+        parts.append((g_off + uav_off) / spec.rel_scale)
+    # Headroom for the rounding of the float kinematics; the bound is otherwise exact at the far corner.
+    return (np.concatenate(parts) * (1 + 1e-6) + 1e-6).astype(np.float32)
+
+
 class WaypointEnv(gym.Env):
     """The waypoint-transmission task of one scheme (its link and queue) as a Gymnasium environment."""
 
     metadata = {"render_modes": []}
 
-    def __init__(self, sc: Scenario, scheme: SchemeSpec | str = "deeppro", observation: str = "paper",
+    def __init__(self, sc: Scenario | None = None, scheme: SchemeSpec | str = "deeppro", observation: str = "paper",
                  trajectories: str = "fixed"):
         if trajectories not in TRAJECTORY_MODES:
             raise ValueError(f"unknown trajectories {trajectories!r}; known: {', '.join(TRAJECTORY_MODES)}")
+        sc = load_scenario("paper") if sc is None else sc  # gym.make("gsrc_mav/Waypoint-v0"): the paper's task
         self.sc = sc
         self.scheme = sc.scheme(scheme) if isinstance(scheme, str) else scheme
         self.obs_spec = ObservationSpec.from_scenario(sc, observation)
@@ -104,7 +125,10 @@ class WaypointEnv(gym.Env):
         self.fixed_target = build_trajectory(sc)
         self.target = self.fixed_target
         self.action_space = gym.spaces.Discrete(len(self.actions))
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(self.obs_spec.dim,), dtype=np.float32)
+        high = observation_bound(sc, self.obs_spec, self.fixed_target, trajectories)
+        low = -high
+        low[3] = 0.0  # t_{i-1} >= 0
+        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         self.episode: Episode | None = None
 
     def _obs(self) -> np.ndarray:
