@@ -12,7 +12,7 @@ from .common import add_scenario_args, positive_int, print_json, scenario_from_a
 
 
 def _hp_fields():
-    from ...rl.dqn import DqnConfig
+    from ...rl.config import DqnConfig
 
     hints = typing.get_type_hints(DqnConfig)
     return [(f, hints[f.name]) for f in dataclasses.fields(DqnConfig) if f.name != "episodes"]
@@ -29,7 +29,7 @@ def _widths(text: str) -> tuple[int, ...]:
 
 
 def register(sub) -> None:
-    from ...rl.dqn import DqnConfig
+    from ...rl.config import DqnConfig
 
     p = sub.add_parser("train", help="train the DQN of a dqn scheme (deeppro, gsrc)",
                        description="Alg. 2: train DeepPro's DQN on the link and queue of a scheme and write a "
@@ -59,7 +59,7 @@ def register(sub) -> None:
 
 
 def config_from_args(args: argparse.Namespace):
-    from ...rl.dqn import DqnConfig
+    from ...rl.config import DqnConfig
 
     kw = {f.name: getattr(args, f.name) for f, _ in _hp_fields() if getattr(args, f.name) is not None}
     return DqnConfig(episodes=args.episodes, **kw)

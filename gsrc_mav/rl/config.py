@@ -1,0 +1,73 @@
+"""Alg. 2's hyper-parameters, one field per input with a default and a help line; no torch, so that
+``gsrc-mav train --help`` prints them at once. The algorithm that reads them is :mod:`gsrc_mav.rl.dqn`."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from ..model.scenario import ScenarioError
+
+
+def hp(default: Any, help: str):
+    """A hyper-parameter: a default and a help line (printed by ``gsrc-mav train --help``)."""
+    return field(default=default, metadata={"help": help})
+
+
+@dataclass(frozen=True)
+class DqnConfig:
+    """Alg. 2's inputs. ``paper`` in a help line means the paper gives the value; ``ours`` means it does not."""
+
+    episodes: int = hp(400, "N^I, training episodes of N_TTI TTIs each (ours)")
+    hidden: tuple[int, ...] = hp((128, 128), "Q-network hidden layer widths, ReLU (ours)")
+    memory_size: int = hp(50_000, "replay memory M, transitions kept (ours)")
+    batch_size: int = hp(64, "transitions sampled from M per gradient step (ours)")
+    learning_starts: int = hp(1_000, "transitions stored before the first gradient step (ours)")
+    train_frequency: int = hp(1, "TTIs between gradient steps; Alg. 2 trains every TTI (paper: 1)")
+    target_every: int = hp(5, "N^theta, episodes between copies theta^- = theta (ours)")
+    gamma: float = hp(0.1, "gamma, discount factor of P2 (paper: 0.1)")
+    learning_rate: float = hp(1e-4, "lambda_RMS, RMSprop learning rate, Eq. 13 (paper: 1e-4)")
+    epsilon_start: float = hp(1.0, "epsilon at the first TTI (paper: 1)")
+    epsilon_end: float = hp(0.02, "epsilon after the decay (ours)")
+    exploration_fraction: float = hp(0.5, "fraction of the episodes over which epsilon decays linearly (ours)")
+    reward_scale: float = hp(0.2, "Q is learned on R_i times this (per metre; ours: 1 / (v_max T)); the greedy "
+                                  "policy does not depend on it")
+    observation: str = hp("paper", "state S_i: paper (x, y, z, t) or relative (adds g_i - p_{i-1}, beyond the paper)")
+    trajectories: str = hp("fixed", "fixed: the scenario's trajectory every episode; random: a fresh random one "
+                                    "every episode (for the relative state)")
+
+    def __post_init__(self):
+        positive = ("episodes", "memory_size", "batch_size", "train_frequency", "target_every")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ScenarioError(f"dqn.{name}", f"must be >= 1, got {getattr(self, name)!r}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ScenarioError("dqn.hidden", f"widths must be >= 1, got {self.hidden!r}")
+        for name in ("gamma", "epsilon_start", "epsilon_end", "exploration_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ScenarioError(f"dqn.{name}", f"must lie in [0, 1], got {getattr(self, name)!r}")
+        if self.learning_rate <= 0 or self.reward_scale <= 0:
+            raise ScenarioError("dqn.learning_rate", "learning_rate and reward_scale must be > 0")
+        if self.learning_starts < 0:
+            raise ScenarioError("dqn.learning_starts", "must be >= 0")
+        if self.observation not in ("paper", "relative"):
+            raise ScenarioError("dqn.observation", f"{self.observation!r} is not one of paper, relative")
+        if self.trajectories not in ("fixed", "random"):
+            raise ScenarioError("dqn.trajectories", f"{self.trajectories!r} is not one of fixed, random")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "DqnConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ScenarioError("dqn", f"unknown hyper-parameter(s): {', '.join(sorted(unknown))}")
+        d = dict(d)
+        if "hidden" in d:
+            d["hidden"] = tuple(int(h) for h in d["hidden"])
+        return cls(**d)
