@@ -57,7 +57,7 @@ def test_up_summary_agrees_with_trace_track_and_tlog(tmp_path):
                  "proxy-vehicle.tlog", "bs.log", "proxy.log", "vehicle.log"):
         assert (d / name).is_file(), name
     assert json.loads((d / "summary.json").read_text()) == s
-    assert not s["partial"] and s["error"] is None
+    assert not s["partial"] and s["error"] is None and s["valid"] is True
     trace = jsonl(d / "trace.jsonl")
     delivered = sorted(r["i"] for r in trace if r["delivered"])
     arrivals = sorted(r["i"] for r in jsonl(d / "track.jsonl") if r.get("event") == "arrival")
@@ -184,6 +184,20 @@ def test_up_names_a_child_that_dies_and_stops_the_others(tmp_path):
     s = json.loads(stdout)
     assert s["partial"] is True and s["exit_codes"]["proxy"] == -9
     assert s["exit_codes"]["vehicle"] is not None and s["exit_codes"]["bs"] is not None
+
+
+def test_a_failed_run_has_no_score_and_says_so(tmp_path):
+    # --lead 0 puts t = 0 at launch: the BS's handshake necessarily ends after it, so the BS refuses to start and
+    # no command is sent; the vehicle's hovering track must not pass for a score.
+    rc, s, err = up(tmp_path, "--scheme", "tucf", "--lead", "0", *sets("timing.n_tti=10"))
+    assert rc == 1 and "bs exited with code 1" in err
+    assert s["valid"] is False and s["mse"] is None and s["mse_samples"] == 0 and s["commands_sent"] == 0
+    from gsrc_mav.cli.commands.up import summary_table
+    from rich.console import Console
+
+    console = Console(record=True, width=100, file=io.StringIO())
+    console.print(summary_table(s))
+    assert "none: the run failed" in console.export_text() and "m²" not in console.export_text()
 
 
 def test_up_rejects_an_unknown_scheme_on_one_line(tmp_path):

@@ -12,7 +12,9 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
-from rich.console import Group
+from rich import box
+from rich.console import Console, Group
+from rich.measure import Measurement
 from rich.panel import Panel
 from rich.progress_bar import ProgressBar
 from rich.table import Table
@@ -104,7 +106,7 @@ class RunFeed:
 
 
 def sparkline(values, width: int = 48) -> str:
-    v = np.asarray(list(values)[-width:], float)
+    v = np.asarray(list(values)[-width:], float) if width > 0 else np.zeros(0)
     if v.size == 0:
         return ""
     hi = v.max()
@@ -113,47 +115,95 @@ def sparkline(values, width: int = 48) -> str:
     return "".join(SPARK[min(len(SPARK) - 1, int(x / hi * (len(SPARK) - 1) + 0.5))] for x in v)
 
 
-def render_progress(feed: RunFeed) -> Table:
+def child_status(child) -> str:
+    """up while it runs; stopped when the launcher ended it (its SIGTERM exit code is no failure); else its code."""
+    if child.returncode is None:
+        return "up"
+    if child.stopped:
+        return "stopped"
+    return "done" if child.returncode == 0 else f"exit {child.returncode}"
+
+
+def render_progress(feed: RunFeed, width: int = 76) -> Group:
     st = feed.state
     sc = st.sc
     t = st.emulated_now()
     tti = int(np.clip(np.floor(t / sc.timing.tti) + 1, 0, sc.timing.n_tti)) if t >= 0 else 0
+    label = f"{st.scheme} seed {st.seed}"
+    clock = f"TTI {tti}/{sc.timing.n_tti}" if t >= 0 else f"t = 0 in {-t * sc.emulation.time_scale:.1f} s"
     g = Table.grid(padding=(0, 1))
-    g.add_row(Text(f"{st.scheme} seed {st.seed}", style="bold"),
-              ProgressBar(total=sc.timing.n_tti, completed=tti, width=40),
-              Text(f"TTI {tti}/{sc.timing.n_tti}" if t >= 0 else f"t = 0 in {-t * sc.emulation.time_scale:.1f} s"))
-    alive = " ".join(f"{n}:{'up' if c.returncode is None else c.returncode}" for n, c in st.children.items())
-    g.add_row(Text(str(st.run_dir), style="dim"), Text(alive, style="dim"), "")
-    return g
+    for _ in range(3):
+        g.add_column(no_wrap=True)
+    g.add_row(Text(label, style="bold"),
+              ProgressBar(total=sc.timing.n_tti, completed=tti,
+                          width=max(5, min(40, width - len(label) - len(clock) - 2))), Text(clock))
+    alive = "  ".join(f"{n} {child_status(c)}" for n, c in st.children.items())
+    where = f"  {st.run_dir}" if len(alive) + 2 + len(str(st.run_dir)) <= width else ""  # the summary names it
+    return Group(g, Text(alive + where, style="dim", no_wrap=True))
 
 
-def render_commands(feed: RunFeed) -> Table:
-    tab = Table(title="link outcome per command", expand=True, title_justify="left")
-    for col in ("i", "tx", "LoS", "SNR dB", "decoded", "delay µs", "release err µs"):
-        tab.add_column(col, justify="right")
-    for r in feed.recent:
-        reps = r.get("repetitions") or []
-        los = "".join("L" if x.get("los") else "N" for x in reps)
-        snr = " ".join(f"{x['snr_db']:.1f}" for x in reps if x.get("snr_db") is not None)
-        dec = "".join("✓" if x.get("decoded") else "✗" for x in reps)
-        delay = (r["t_arrival"] - r["t_gen"]) * 1e6 if r.get("t_arrival") is not None else None
-        err = r.get("release_error_us")
-        tab.add_row(str(r.get("i")), str(r.get("transmissions")), los, snr, dec,
-                    "lost" if delay is None else f"{delay:.1f}", "" if err is None else f"{err:.2f}",
-                    style=None if r.get("delivered") else "red")
-    return tab
+# Columns of the per-command table; when the console is too narrow they drop in DROP_ORDER (the per-repetition
+# strings grow with K_max).
+COMMAND_COLUMNS = ("i", "tx", "LoS", "SNR dB", "decoded", "delay µs", "release err µs")
+DROP_ORDER = ("LoS", "SNR dB", "decoded", "release err µs")
 
 
-def render_queue(feed: RunFeed) -> Table:
-    tab = Table(title="receiver queue (AoI, VoI, SI)", expand=True, title_justify="left")
+def _command_cells(r: dict) -> dict[str, str]:
+    reps = r.get("repetitions") or []
+    delay = (r["t_arrival"] - r["t_gen"]) * 1e6 if r.get("t_arrival") is not None else None
+    err = r.get("release_error_us")
+    return {"i": str(r.get("i")), "tx": str(r.get("transmissions")),
+            "LoS": "".join("L" if x.get("los") else "N" for x in reps),
+            "SNR dB": " ".join(f"{x['snr_db']:.1f}" for x in reps if x.get("snr_db") is not None),
+            "decoded": "".join("✓" if x.get("decoded") else "✗" for x in reps),
+            "delay µs": "lost" if delay is None else f"{delay:.1f}",
+            "release err µs": "" if err is None else f"{err:.2f}"}
+
+
+def _table(title: str) -> Table:
+    # No outer edge: a title, a header and its rule are all the lines a table costs beyond its rows.
+    return Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False)
+
+
+def _width(console: Console, table: Table) -> int:
+    return Measurement.get(console, console.options, table).maximum
+
+
+def render_commands(feed: RunFeed, rows: int = RECENT, width: int = 76, console: Console | None = None) -> Table:
+    """The latest ``rows`` commands, with the columns that fit in ``width`` (rows never wrap)."""
+    console = console or Console(width=width)
+    recent = list(feed.recent)[-rows:] if rows > 0 else []
+    cells = [_command_cells(r) for r in recent]
+    columns = list(COMMAND_COLUMNS)
+    while True:
+        tab = _table("link outcome per command")
+        for col in columns:
+            tab.add_column(col, justify="right", no_wrap=True)
+        for r, c in zip(recent, cells):
+            tab.add_row(*(c[col] for col in columns), style=None if r.get("delivered") else "red")
+        dropping = [col for col in DROP_ORDER if col in columns]
+        if _width(console, tab) <= width or not dropping:
+            tab.expand = True
+            return tab
+        columns.remove(dropping[0])
+
+
+def render_queue(feed: RunFeed, rows: int | None = None) -> Table:
+    """The vehicle's receiver queue; beyond ``rows`` lines the rest is counted on the last one."""
+    tab = _table("receiver queue (AoI, VoI, SI)")
     for col in ("cmd", "AoI µs", "VoI m", "SI", "budget µs"):
-        tab.add_column(col, justify="right")
+        tab.add_column(col, justify="right", no_wrap=True)
     rec = feed.last or {}
     head = rec.get("cmd")
-    for cmd, aoi, voi, si, remaining in rec.get("queue") or []:
+    queue = rec.get("queue") or []
+    shown = queue if rows is None or len(queue) <= rows else queue[: max(rows - 1, 0)]
+    for cmd, aoi, voi, si, remaining in shown:
         tab.add_row(str(cmd), _fmt(aoi, 1e6, ".1f"), _fmt(voi, 1.0, ".2f"), _fmt(si, 1.0, ".3g"),
                     "∞" if remaining is None else _fmt(remaining, 1e6, ".1f"),
                     style="bold" if cmd == head else None)
+    if len(shown) < len(queue):
+        tab.add_row(f"+{len(queue) - len(shown)}", "more", "", "", "", style="dim")
+    tab.expand = True
     return tab
 
 
@@ -161,19 +211,49 @@ def _fmt(x, scale: float, spec: str) -> str:
     return "" if x is None else format(x * scale, spec)
 
 
-def render_counters(feed: RunFeed) -> Table:
-    g = Table.grid(padding=(0, 2))
+def render_counters(feed: RunFeed, width: int = 76) -> Group:
+    """Two lines: the running score and link counters (the last ones dropped where they do not fit), and a
+    sparkline of ||p - g|| per TTI as wide as the console allows."""
     final = feed.delivered + feed.lost
     m = feed.running_mse()
-    g.add_row("running MSE", "—" if m is None else f"{m:.1f} m²",
-              "delivered", str(feed.delivered), "lost", str(feed.lost),
-              "loss", f"{feed.lost / final:.3f}" if final else "—",
-              "tx/cmd", f"{feed.transmissions / final:.2f}" if final else "—")
-    g.add_row("‖p − g‖ per TTI", Text(sparkline(feed.errors), style="cyan"),
-              "now", f"{feed.errors[-1]:.1f} m" if feed.errors else "—")
-    return g
+    items = ["MSE " + ("—" if m is None else f"{m:.1f} m²"), f"delivered {feed.delivered}", f"lost {feed.lost}",
+             "loss " + (f"{feed.lost / final:.3f}" if final else "—"),
+             "tx/cmd " + (f"{feed.transmissions / final:.2f}" if final else "—")]
+    while len("   ".join(items)) > width and len(items) > 1:
+        items.pop()
+    now = f"  now {feed.errors[-1]:.1f} m" if feed.errors else ""
+    label = "‖p − g‖ "
+    spark = Text(label) + Text(sparkline(feed.errors, width - len(label) - len(now)), style="cyan") + Text(now)
+    return Group(Text("   ".join(items), no_wrap=True), spark)
 
 
-def dashboard(feed: RunFeed) -> Panel:
-    return Panel(Group(render_progress(feed), render_counters(feed), render_commands(feed), render_queue(feed)),
-                 title="gsrc-mav up", border_style="blue")
+FIXED_LINES = 2 + 2 + 2    # the panel's border, the progress lines, the counters
+TABLE_LINES = 3            # a table's title, header and rule
+
+
+class Dashboard:
+    """The dashboard laid out for the console it is drawn on: tables lose rows and then columns to fit, so at
+    80 x 24 nothing is cut mid-table (rich's Live would cut what overflows the screen)."""
+
+    def __init__(self, feed: RunFeed):
+        self.feed = feed
+
+    def __rich_console__(self, console: Console, options):
+        width = options.max_width - 4                      # the panel's border and padding
+        height = options.height or options.size.height
+        feed = self.feed
+        parts = [render_progress(feed, width), render_counters(feed, width)]
+        one = height - FIXED_LINES - TABLE_LINES          # rows for one table
+        two = one - TABLE_LINES                            # rows for both
+        queue_len = len((feed.last or {}).get("queue") or [])
+        cmd_rows = min(len(feed.recent), RECENT)
+        if two >= 2:
+            q_rows = queue_len if cmd_rows + queue_len <= two else max(min(queue_len, two // 2), two - cmd_rows)
+            parts += [render_commands(feed, two - q_rows, width, console), render_queue(feed, q_rows)]
+        elif one >= 1:                                     # room for one table only: the link outcomes
+            parts.append(render_commands(feed, one, width, console))
+        yield Panel(Group(*parts), title="gsrc-mav up", border_style="blue")
+
+
+def dashboard(feed: RunFeed) -> Dashboard:
+    return Dashboard(feed)

@@ -283,6 +283,10 @@ class Launcher:
         own_wall = [1e6 * (r["wall_release"] - max(r["wall_scheduled"], r["wall_received"])) for r in trace
                     if r.get("wall_release") is not None]
         late_in = sum(1 for r in trace if r.get("wall_release") is not None and r["wall_received"] > r["wall_scheduled"])
+        # A failed run (a child died, the run timed out) or one that sent no command has no score: the track
+        # then shows where the vehicle hovered, not what the scheme did. A run stopped by a signal is scored on
+        # what it flew.
+        valid = self.error is None and sent > 0
         partial = (self.stop_signal is not None or self.error is not None or not bs.get("complete", False)
                    or score["t_covered"] + 1e-12 < sc.timing.n_tti * sc.timing.tti)
         return {
@@ -291,8 +295,9 @@ class Launcher:
             "partial": bool(partial),
             "error": self.error,
             "stopped_by": signal.Signals(self.stop_signal).name if self.stop_signal else None,
-            "mse": score["mse"],
-            "mse_samples": score["mse_samples"],     # N_TTI * N_M for a whole run
+            "valid": valid,
+            "mse": score["mse"] if valid else None,
+            "mse_samples": score["mse_samples"] if valid else 0,     # N_TTI * N_M for a whole run
             "avg_transmissions": transmissions / len(trace) if trace else None,
             "loss_rate": lost / (delivered + lost) if delivered + lost else None,
             "commands_sent": sent,

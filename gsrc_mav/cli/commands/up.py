@@ -105,7 +105,10 @@ def summary_table(s: dict):
               show_header=False)
     t.add_column("field")
     t.add_column("value", justify="right", overflow="fold")
-    t.add_row("MSE (Eq. 9)", num(s["mse"], ".2f") + " m²")
+    if s.get("valid", True):
+        t.add_row("MSE (Eq. 9)", num(s["mse"], ".2f") + " m²")
+    else:
+        t.add_row("MSE (Eq. 9)", "none: the run failed" if s["error"] else "none: no command was sent")
     t.add_row("commands sent / delivered / lost", f"{s['commands_sent']} / {s['commands_delivered']} / "
                                                   f"{s['commands_lost']}")
     t.add_row("loss rate", num(s["loss_rate"], ".4f"))
