@@ -1,28 +1,55 @@
-# `make demo` and `make test` each build .venv from nothing, then run the main job / the whole suite.
+# `make demo` builds .venv with the runtime dependencies and runs the demo; `make test` adds the test extra (pytest,
+# ruff, the real MAVLink peers) and runs the linter and the whole suite. Each step says what it does as it starts.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
-STAMP := $(VENV)/.installed
+PIP := $(PY) -m pip
+RUNTIME := $(VENV)/.runtime
+TESTDEPS := $(VENV)/.test
+# The CPU build of torch: the DQN is small and trains on one core. On Linux the default index's wheel is the CUDA
+# build (several GB of nvidia-* packages) that nothing here uses. If PyTorch's CPU index cannot be reached within
+# the timeout, the default index (or a local wheel the pip configuration points at) serves instead.
+TORCH := torch==2.13.0
+TORCH_CPU_INDEX := https://download.pytorch.org/whl/cpu
 
-.PHONY: demo test venv bench clean
+.PHONY: demo test lint venv bench clean
 
-$(STAMP): pyproject.toml
+$(RUNTIME): pyproject.toml
+	@echo "== set-up: $(VENV) with the runtime dependencies (first time only: ~2 min and ~1.4 GB, most of it torch)"
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	# The CPU build of torch lies on the machine's disk; asking for it first keeps pip from a multi-GB CUDA download.
-	$(PY) -m pip install --quiet torch==2.13.0 || true
-	$(PY) -m pip install --quiet -e '.[test]'
-	touch $(STAMP)
+	$(PIP) install --quiet --upgrade pip
+	@echo "-- $(TORCH), CPU build, from $(TORCH_CPU_INDEX) (the default index if that is unreachable)"
+	$(PIP) install --quiet --timeout 15 --retries 1 --index-url $(TORCH_CPU_INDEX) $(TORCH) \
+	  || { echo "-- the CPU index failed: $(TORCH) from the default index"; $(PIP) install --quiet $(TORCH); }
+	@echo "-- the project and its runtime dependencies (numpy, pyyaml, rich, pymavlink, gymnasium, matplotlib)"
+	$(PIP) install --quiet -e .
+	touch $@
 
-venv: $(STAMP)
+$(TESTDEPS): $(RUNTIME)
+	@echo "== set-up: the test extra: pytest, ruff, MAVSDK, MAVProxy (first time only: ~1 min and ~0.8 GB,"
+	@echo "   most of it MAVProxy's opencv and vtk)"
+	$(PIP) install --quiet -e '.[test]'
+	touch $@
 
-demo: $(STAMP)
-	$(VENV)/bin/gsrc-mav up --scenario paper --scheme gsrc --seed 0 && $(VENV)/bin/gsrc-mav simulate --scenario paper --scheme all --runs 1000
+venv: $(RUNTIME)
 
-test: $(STAMP)
+demo: $(RUNTIME)
+	@echo "== 1/2 one GSRC run over real UDP sockets: BS -> proxy -> vehicle, 99 TTIs of 1 ms at time_scale 100"
+	@echo "   (~10 s wall after a 6 s start). Release error: actual minus scheduled release of each command frame,"
+	@echo "   in emulated µs (the paper's clock) and wall µs (emulated x time_scale)."
+	$(VENV)/bin/gsrc-mav up --scenario paper --scheme gsrc --seed 0
+	@echo "== 2/2 1000 simulated runs per scheme in the discrete-event simulator (paper scenario, seed 0):"
+	@echo "   MSE of Eq. 9 with its 95 % CI, and the change against TUCF"
+	$(VENV)/bin/gsrc-mav simulate --scenario paper --scheme all --runs 1000
+
+lint: $(TESTDEPS)
+	$(VENV)/bin/ruff check .
+
+# pytest's exit code 5 (no test collected) fails like any other.
+test: lint
 	$(PY) -m pytest -q
 
-bench: $(STAMP)
+bench: $(RUNTIME)
 	$(VENV)/bin/gsrc-mav bench sim
 
 clean:
