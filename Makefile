@@ -15,7 +15,7 @@ TORCH_CPU_INDEX := https://download.pytorch.org/whl/cpu
 .PHONY: demo test lint venv bench clean
 
 $(RUNTIME): pyproject.toml
-	@echo "== set-up: $(VENV) with the runtime dependencies (first time only: ~2 min and ~1.4 GB, most of it torch)"
+	@echo "== set-up: $(VENV) with the runtime dependencies (first time only: a few minutes and 1.2 GB, most of it torch)"
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
 	@echo "-- $(TORCH), CPU build, from $(TORCH_CPU_INDEX) (the default index if that is unreachable)"
@@ -26,7 +26,7 @@ $(RUNTIME): pyproject.toml
 	touch $@
 
 $(TESTDEPS): $(RUNTIME)
-	@echo "== set-up: the test extra: pytest, ruff, MAVSDK, MAVProxy (first time only: ~1 min and ~0.8 GB,"
+	@echo "== set-up: the test extra: pytest, ruff, MAVSDK, MAVProxy (first time only: ~1 min and 1 GB more,"
 	@echo "   most of it MAVProxy's opencv and vtk)"
 	$(PIP) install --quiet -e '.[test]'
 	touch $@
@@ -35,9 +35,9 @@ venv: $(RUNTIME)
 
 demo: $(RUNTIME)
 	@echo "== 1/2 one GSRC run over real UDP sockets: BS -> proxy -> vehicle, 99 TTIs of 1 ms at time_scale 100"
-	@echo "   (~10 s wall after a 6 s start). Release error: actual minus scheduled release of each command frame,"
-	@echo "   in emulated µs (the paper's clock) and wall µs (emulated x time_scale)."
-	$(VENV)/bin/gsrc-mav up --scenario paper --scheme gsrc --seed 0
+	@echo "   (~10 s wall after a 10 s start: the BS loads torch). Release error: actual minus scheduled release of each"
+	@echo "   command frame, in emulated µs (the paper's clock) and wall µs (emulated x time_scale)."
+	$(VENV)/bin/gsrc-mav up --scenario paper --scheme gsrc --seed 0 --lead 10
 	@echo "== 2/2 1000 simulated runs per scheme in the discrete-event simulator (paper scenario, seed 0):"
 	@echo "   MSE of Eq. 9 with its 95 % CI, and the change against TUCF"
 	$(VENV)/bin/gsrc-mav simulate --scenario paper --scheme all --runs 1000

@@ -67,10 +67,10 @@ def test_bench_sim_prints_rates_for_each_scheme():
     assert out["ratio_to_tucf"]["tucf"] == 1.0
 
 
-def test_readme_field_table_is_the_generated_one():
+def test_docs_field_table_is_the_generated_one():
     from pathlib import Path
 
     from gsrc_mav.cli.commands.scenario import fields_markdown
 
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
-    assert fields_markdown() in readme, "README's scenario table is stale: paste `gsrc-mav scenario --fields`"
+    doc = (Path(__file__).parents[1] / "docs" / "scenarios.md").read_text()
+    assert fields_markdown() in doc, "docs/scenarios.md's field table is stale: paste `gsrc-mav scenario --fields`"

@@ -413,7 +413,7 @@ def scenario_from_dict(data: Mapping[str, Any], base_dir: str = ".") -> Scenario
 
 
 def field_help(cls: type = Scenario, prefix: str = "") -> list[tuple[str, str, str]]:
-    """(field, default, help) rows for every scenario field: the README's table is generated from this."""
+    """(field, default, help) rows for every scenario field: docs/scenarios.md's table is generated from this."""
     import typing
 
     rows = []
