@@ -35,9 +35,9 @@ venv: $(RUNTIME)
 
 demo: $(RUNTIME)
 	@echo "== 1/2 one GSRC run over real UDP sockets: BS -> proxy -> vehicle, 99 TTIs of 1 ms at time_scale 100"
-	@echo "   (~10 s wall after a 10 s start: the BS loads torch). Release error: actual minus scheduled release of each"
-	@echo "   command frame, in emulated µs (the paper's clock) and wall µs (emulated x time_scale)."
-	$(VENV)/bin/gsrc-mav up --scenario paper --scheme gsrc --seed 0 --lead 10
+	@echo "   (~10 s wall once the BS has loaded torch and armed the vehicle). Release error: actual minus scheduled"
+	@echo "   release of each command frame, in emulated µs (the paper's clock) and wall µs (emulated x time_scale)."
+	$(VENV)/bin/gsrc-mav up --scenario paper --scheme gsrc --seed 0
 	@echo "== 2/2 1000 simulated runs per scheme in the discrete-event simulator (paper scenario, seed 0):"
 	@echo "   MSE of Eq. 9 with its 95 % CI, and the change against TUCF"
 	$(VENV)/bin/gsrc-mav simulate --scenario paper --scheme all --runs 1000

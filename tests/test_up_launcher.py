@@ -1,6 +1,6 @@
 """``gsrc-mav up`` end to end over loopback (three real processes), and the vehicle's COMMAND_ACKs.
 
-Runs are short (``timing.n_tti`` 10-30 TTIs at time_scale 100: 1-3 wall seconds after a 1.5 s lead). Timing
+Runs are short (``timing.n_tti`` 10-30 TTIs at time_scale 100: 1-3 wall seconds after the BS's handshake). Timing
 tolerances are wall-clock and generous, because these machines are shared by several jobs at once; they are stated
 where they are used.
 """
@@ -28,7 +28,7 @@ from gsrc_mav.model.scenario import load_scenario
 from tests.conftest import DEAD, PERFECT
 
 ROOT = Path(__file__).resolve().parents[1]
-LEAD = "1.5"
+LEAD = "0"                # t = 0 as soon as the BS has done its handshake (the default)
 
 
 def up(tmp_path: Path, *extra: str, timeout: float = 60.0) -> tuple[int, dict, str]:
@@ -187,10 +187,12 @@ def test_up_names_a_child_that_dies_and_stops_the_others(tmp_path):
 
 
 def test_a_failed_run_has_no_score_and_says_so(tmp_path):
-    # --lead 0 puts t = 0 at launch: the BS's handshake necessarily ends after it, so the BS refuses to start and
-    # no command is sent; the vehicle's hovering track must not pass for a score.
-    rc, s, err = up(tmp_path, "--scheme", "tucf", "--lead", "0", *sets("timing.n_tti=10"))
-    assert rc == 1 and "bs exited with code 1" in err
+    # A damaged checkpoint: the BS refuses to start and no command is sent; the vehicle's hovering track must not
+    # pass for a score.
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    rc, s, err = up(tmp_path, "--scheme", "deeppro", "--checkpoint", str(bad), *sets("timing.n_tti=10"))
+    assert rc == 1 and "bs exited with code 2" in err
     assert s["valid"] is False and s["mse"] is None and s["mse_samples"] == 0 and s["commands_sent"] == 0
     from gsrc_mav.cli.commands.up import summary_table
     from rich.console import Console

@@ -128,9 +128,10 @@ def render_progress(feed: RunFeed, width: int = 76) -> Group:
     st = feed.state
     sc = st.sc
     t = st.emulated_now()
-    tti = int(np.clip(np.floor(t / sc.timing.tti) + 1, 0, sc.timing.n_tti)) if t >= 0 else 0
+    tti = int(np.clip(np.floor(t / sc.timing.tti) + 1, 0, sc.timing.n_tti)) if t is not None and t >= 0 else 0
     label = f"{st.scheme} seed {st.seed}"
-    clock = f"TTI {tti}/{sc.timing.n_tti}" if t >= 0 else f"t = 0 in {-t * sc.emulation.time_scale:.1f} s"
+    clock = ("handshake (t = 0 follows it)" if t is None else f"TTI {tti}/{sc.timing.n_tti}" if t >= 0
+             else f"t = 0 in {-t * sc.emulation.time_scale:.1f} s")
     g = Table.grid(padding=(0, 1))
     for _ in range(3):
         g.add_column(no_wrap=True)
