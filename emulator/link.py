@@ -16,14 +16,14 @@ import heapq
 import itertools
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
+from gsrc_mav.mavlink.clock import SharedClock
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.draws import CommandDraws, StreamDraws, stream_key
-from gsrc_mav.mavlink.clock import SharedClock
 from gsrc_mav.model.repetition import RepetitionState
 
 # Event kinds on the heap; at equal wall times a send is drawn before a release (Alg. 3 compares t_{i,k} < t^A).

@@ -24,9 +24,7 @@ only the fields used (:class:`~emulator.frames.FieldReader`), not a pymavlink me
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import select
 import signal
 import struct
@@ -35,12 +33,12 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.mavlink.clock import SharedClock, announced_epoch
-from gsrc_mav.records import dump_json, write_json_atomic
 from gsrc_mav.mavlink.endpoint import udp_kernel_drops
 from gsrc_mav.mavlink.frames import ned_to_paper
+from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.scenario import Scenario
+from gsrc_mav.records import dump_json, write_json_atomic
 
 from . import frames as fr
 from .endpoints import Endpoint
@@ -615,7 +613,8 @@ class Proxy:
             # Datagrams the kernel dropped before the proxy read them (a receive buffer full under a flood).
             "kernel_drops": {side: udp_kernel_drops(ep.sock) if ep is not None and ep.sock is not None else None
                              for side, ep in (("gcs", self.gcs), ("vehicle", self.vehicle))},
-            "send_errors": (self.gcs.send_errors if self.gcs else 0) + (self.vehicle.send_errors if self.vehicle else 0),
+            "send_errors": ((self.gcs.send_errors if self.gcs else 0)
+                            + (self.vehicle.send_errors if self.vehicle else 0)),
             "position_reports": c.position_reports,
             "position_decode_errors": c.position_decode_errors,
             "radio_status_sent": c.radio_status_sent,

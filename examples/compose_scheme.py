@@ -18,8 +18,8 @@ from gsrc_mav.model.draws import stream_key
 from gsrc_mav.model.generators import FeedbackGenerator, velocity_bounds
 from gsrc_mav.model.metrics import summarise
 from gsrc_mav.model.scenario import SchemeSpec, load_scenario
-from gsrc_mav.sim.simulator import run_episode, run_scheme
 from gsrc_mav.model.trajectories import build_trajectory
+from gsrc_mav.sim.simulator import run_episode, run_scheme
 
 
 class LookAheadGenerator(FeedbackGenerator):

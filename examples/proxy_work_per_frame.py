@@ -11,9 +11,11 @@ import dataclasses
 import hashlib
 import io
 import time
+
 from emulator.proxy import Proxy, ProxyConfig
-from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.mavlink.frames import cc_message, mavlink2
+from gsrc_mav.model.scenario import load_scenario
+
 sc = load_scenario("paper")
 wall = [1e9]
 kw = {"guard": 0.0} if "guard" in {f.name for f in dataclasses.fields(ProxyConfig)} else {}
@@ -26,7 +28,7 @@ class Gcs:
         b, self.batch = self.batch, []
         return b
 class Veh:
-    refused = 0; last_error = None; sent = 0
+    refused, last_error, sent = 0, None, 0
     def send(self, d):
         self.sent += 1
         return True

@@ -3,7 +3,8 @@
 The shipped ``deeppro-relative`` and ``gsrc-relative`` policies see S_i plus g_i - p_{i-1} and were trained on a
 fresh random trajectory every episode (seeds drawn by the trainer). Here they fly the line (never a training
 trajectory), random trajectories of fixed seeds, a figure-eight CSV and a QGroundControl .plan, against TUCF, the
-closed-loop feedback baseline (over a single transmission and over the DQNs' proactive link), and, where one exists, the paper-state policy trained on that very trajectory.
+closed-loop feedback baseline (over a single transmission and over the DQNs' proactive link), and, where one
+exists, the paper-state policy trained on that very trajectory.
 
     .venv/bin/python examples/relative_policy.py [--runs 300] [--seed 0]
 """
@@ -14,9 +15,9 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from gsrc_mav.rl.dqn import CHECKPOINT_DIR, CheckpointError, shipped_checkpoint
 from gsrc_mav.model.metrics import summarise
 from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.rl.dqn import CHECKPOINT_DIR, CheckpointError, shipped_checkpoint
 from gsrc_mav.sim.simulator import run_scheme
 
 HERE = Path(__file__).parent
@@ -60,7 +61,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     print(f"MSE (m^2) mean ± 95 % CI over {args.runs} runs, seed {args.seed}; paper scenario otherwise")
-    cols = ["tucf", "feedback", "feedback proactive", "deeppro relative", "gsrc relative", "deeppro paper-state", "gsrc paper-state"]
+    cols = ["tucf", "feedback", "feedback proactive", "deeppro relative", "gsrc relative", "deeppro paper-state",
+            "gsrc paper-state"]
     print("| trajectory | " + " | ".join(cols) + " |")
     print("|---|" + "---|" * len(cols))
     for name, out in rows(args.runs, args.seed):

@@ -16,14 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .mavlink.clock import (ANNOUNCE_COPIES, ANNOUNCE_GAP, EPOCH_MARGIN, SharedClock, epoch_announcement,
-                             epoch_in_us)
-from .records import write_json_atomic
-from .model.generators import make_generator
+from .mavlink.clock import ANNOUNCE_COPIES, ANNOUNCE_GAP, EPOCH_MARGIN, SharedClock, epoch_announcement, epoch_in_us
 from .mavlink.endpoint import MavEndpoint
-from .mavlink.frames import cc_message, mavlink2 as m, ned_to_paper
+from .mavlink.frames import cc_message, ned_to_paper
+from .mavlink.frames import mavlink2 as m
+from .model.generators import make_generator
 from .model.scenario import Scenario, SchemeSpec
 from .model.trajectories import build_trajectory
+from .records import write_json_atomic
 
 GCS_SYSID, GCS_COMPID = 255, m.MAV_COMP_ID_MISSIONPLANNER
 VEHICLE_SYSID = 1
@@ -172,7 +172,7 @@ class GroundStation:
             # The ideal uplink: p_{i-1} is the report stamped t_{i-1}; give it a moment to come in (an open-loop
             # generator does not read it, and waiting would only make its command late).
             if self.position_boot_ms < boot and getattr(self.generator, "uses_position", True):
-                self._poll(time.time() + self.cfg.uplink_wait, done=lambda: self.position_boot_ms >= boot)
+                self._poll(time.time() + self.cfg.uplink_wait, done=lambda boot=boot: self.position_boot_ms >= boot)
             stale = self.position_boot_ms < boot
             self.stale_positions += stale
             velocity = np.asarray(self.generator.command(i, t_gen, self.position.copy()), float)

@@ -5,8 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from gsrc_mav.model.channel import (A2GChannel, FreeSpacePathLoss, LosProbability, ThresholdDecoder, TransmissionTime,
-                              db_to_linear)
+from gsrc_mav.model.channel import (
+    A2GChannel,
+    FreeSpacePathLoss,
+    LosProbability,
+    ThresholdDecoder,
+    TransmissionTime,
+    db_to_linear,
+)
 from gsrc_mav.model.scenario import Channel
 
 

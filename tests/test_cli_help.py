@@ -44,8 +44,9 @@ def test_every_help_prints_usage_without_importing_torch():
 
 
 def test_train_help_still_lists_every_dqn_hyper_parameter():
-    from gsrc_mav.rl.config import DqnConfig
     import dataclasses
+
+    from gsrc_mav.rl.config import DqnConfig
 
     proc = subprocess.run([sys.executable, "-m", "gsrc_mav", "train", "--help"], capture_output=True, text=True,
                           timeout=120)

@@ -10,14 +10,23 @@ import numpy as np
 import pytest
 import torch
 
-from gsrc_mav.model.draws import stream_key
 from gsrc_mav.cli.main import main
-from gsrc_mav.rl.dqn import (CHECKPOINT_DIR, CheckpointError, DqnConfig, DqnGenerator, generator_from_result,
-                          load_checkpoint, save_checkpoint, shipped_checkpoint, train)
-from gsrc_mav.rl.env import ObservationSpec, action_table
+from gsrc_mav.model.draws import stream_key
 from gsrc_mav.model.scenario import load_scenario
-from gsrc_mav.sim.simulator import run_episode
 from gsrc_mav.model.trajectories import build_trajectory
+from gsrc_mav.rl.dqn import (
+    CHECKPOINT_DIR,
+    CheckpointError,
+    DqnConfig,
+    DqnGenerator,
+    generator_from_result,
+    load_checkpoint,
+    save_checkpoint,
+    shipped_checkpoint,
+    train,
+)
+from gsrc_mav.rl.env import ObservationSpec, action_table
+from gsrc_mav.sim.simulator import run_episode
 
 from .conftest import PERFECT
 

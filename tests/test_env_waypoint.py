@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from gsrc_mav.rl.env import ObservationSpec, WaypointEnv, action_table
 from gsrc_mav.model.generators import PlannedGenerator
 from gsrc_mav.model.scenario import load_scenario
-from gsrc_mav.sim.simulator import run_episode
 from gsrc_mav.model.trajectories import build_trajectory
+from gsrc_mav.rl.env import ObservationSpec, WaypointEnv, action_table
+from gsrc_mav.sim.simulator import run_episode
 
 EXAMPLES = Path(__file__).parents[1] / "examples"
 # Always decodes with t_CC ~ 1e-11 s: mean SNR ~ 1e29 against gamma_th = 3.55, B = 1e12 Hz.

@@ -17,7 +17,8 @@ import pytest
 from emulator import frames as fr
 from emulator.proxy import Proxy, ProxyConfig
 from gsrc_mav.mavlink.clock import announced_epoch, epoch_announcement, epoch_in_us
-from gsrc_mav.mavlink.frames import cc_message, mavlink2 as m
+from gsrc_mav.mavlink.frames import cc_message
+from gsrc_mav.mavlink.frames import mavlink2 as m
 from gsrc_mav.model.scenario import load_scenario
 
 # An epoch with a fractional µs-exact part, as the BS fixes it: 2026-12-15, 12.345678 s past a whole second.
@@ -58,9 +59,8 @@ def test_a_system_time_that_is_no_announcement_is_not_read_as_one(usec, boot_ms)
 
 @contextmanager
 def vehicle(**cfg):
-    from vehicle_sim.runtime import Vehicle, VehicleConfig
-
     from gsrc_mav.cli.launcher import free_udp_port
+    from vehicle_sim.runtime import Vehicle, VehicleConfig
 
     sc = load_scenario("paper")
     v = Vehicle(sc, sc.scheme("tucf"), VehicleConfig(listen=f"udpin:127.0.0.1:{free_udp_port()}", **cfg))

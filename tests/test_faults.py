@@ -11,8 +11,17 @@ import time
 
 import pytest
 
-from gsrc_mav.benchmarks.harness import free_port, lines, processes, read_json, read_jsonl, start_bs, \
-    start_proxy, start_vehicle, wait_for
+from gsrc_mav.benchmarks.harness import (
+    free_port,
+    lines,
+    processes,
+    read_json,
+    read_jsonl,
+    start_bs,
+    start_proxy,
+    start_vehicle,
+    wait_for,
+)
 
 N_TTI = ["--set", "timing.n_tti=30"]
 # A restart is a new Python process (about 1 s on a loaded machine): 4 s of streaming leave room after it.

@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gsrc_mav.benchmarks.fidelity import LateReleaseChannel, fidelity, simulate, twin
+from gsrc_mav.benchmarks.fidelity import fidelity, simulate, twin
 from gsrc_mav.model.channel import A2GChannel
-from gsrc_mav.records import read_jsonl
 from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.records import read_jsonl
 from tests.conftest import PERFECT
 
 

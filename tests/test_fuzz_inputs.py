@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from gsrc_mav.benchmarks.fuzz import check, run_target
-from gsrc_mav.mavlink.fuzz import KINDS, Corpus, expected
 from gsrc_mav.mavlink.frames import mavlink2 as m
+from gsrc_mav.mavlink.fuzz import KINDS, Corpus, expected
 from vehicle_sim.action import Action
 from vehicle_sim.modes import ARDUPILOT
 from vehicle_sim.telemetry import MAX_STREAM_HZ

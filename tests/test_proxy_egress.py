@@ -19,8 +19,8 @@ from emulator import frames as fr
 from emulator.egress import EgressQueue
 from gsrc_mav.mavlink.clock import SharedClock
 from gsrc_mav.mavlink.frames import cc_message
-from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.mavlink.signing import Signing
+from gsrc_mav.model.scenario import load_scenario
 
 from .conftest import PERFECT
 from .test_proxy_sockets import running_proxy

@@ -9,8 +9,8 @@ import pytest
 
 from emulator.link import CcLink, PositionTracker, percentiles_us
 from emulator.proxy import rssi_from_snr_db
-from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.scenario import load_scenario
 
 EPOCH = 1_000_000.0

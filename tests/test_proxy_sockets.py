@@ -80,7 +80,7 @@ class Harness:
         self.vehicle.settimeout(timeout)
         try:
             data, wall, addr = recv_stamped(self.vehicle)
-        except socket.timeout:
+        except TimeoutError:
             return None
         self.vehicle_peer = addr
         return data, wall
@@ -89,7 +89,7 @@ class Harness:
         self.gcs.settimeout(timeout)
         try:
             return self.gcs.recvfrom(65535)[0]
-        except socket.timeout:
+        except TimeoutError:
             return None
 
     def trace_lines(self) -> list[dict]:
@@ -130,7 +130,7 @@ def test_cc_frame_reaches_vehicle_byte_identical_at_its_scheduled_time(tmp_path)
     assert all(g is not None for g in got)
     assert [g[0] for g in got] == sent                      # unchanged bytes, in order, once each
     assert len(lines) == 3 and all(line["delivered"] for line in lines)
-    for (data, wall_rx), line in zip(got, lines):
+    for (_data, wall_rx), line in zip(got, lines):
         # Alg. 3 with K_max = 1: arrival = t_gen + t_CC of the single repetition, on the shared clock.
         rep = line["repetitions"][0]
         assert line["t_arrival"] == pytest.approx(line["t_gen"] + rep["t_cc"])

@@ -115,7 +115,7 @@ def test_vehicle_requiring_signatures_obeys_the_signed_gcs_through_the_proxy_and
             while heartbeat is None and time.time() < end:
                 try:
                     data = good.recv(65535)
-                except socket.timeout:
+                except TimeoutError:
                     send(good, mav, hb, (host, int(port)))
                     continue
                 heartbeat = next((m for m in rx.parse_buffer(data) or [] if m.get_type() == "HEARTBEAT"), None)
@@ -126,7 +126,7 @@ def test_vehicle_requiring_signatures_obeys_the_signed_gcs_through_the_proxy_and
                 send(good, mav, cmd, (host, int(port)))
                 time.sleep(0.1)
             t0 = time.time()
-            for k in range(10):
+            for _ in range(10):
                 boot = int((time.time() - t0) * 1000) + 1
                 send(good, mav, cc_message((2.0, 0.0, 0.0), boot), (host, int(port)))
                 # Unsigned and wrongly signed setpoints and a disarm, straight at the vehicle's port.

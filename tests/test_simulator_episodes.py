@@ -5,8 +5,8 @@ import pytest
 
 from gsrc_mav.model.metrics import mse, sample_times
 from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.model.trajectories import TargetTrajectory
 from gsrc_mav.sim.simulator import run_scheme
-from gsrc_mav.model.trajectories import TargetTrajectory, build_trajectory
 
 from .conftest import DEAD, PERFECT
 
@@ -46,7 +46,6 @@ def test_dead_channel_leaves_the_uav_at_p0():
     assert r.lost == 99
     np.testing.assert_allclose(r.track_points[-1], sc.trajectory.p0)
     # Hovering at p_0 against g(t) = p_0 + t (3000, 2000, 0): the MSE is the mean of |v t|^2 at the sample points.
-    target = build_trajectory(sc)
     t = sample_times(1e-3, 99, 9)
     assert r.mse == pytest.approx(np.mean((13e6) * t**2), rel=1e-9)
 

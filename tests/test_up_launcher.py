@@ -194,8 +194,9 @@ def test_a_failed_run_has_no_score_and_says_so(tmp_path):
     rc, s, err = up(tmp_path, "--scheme", "deeppro", "--checkpoint", str(bad), *sets("timing.n_tti=10"))
     assert rc == 1 and "bs exited with code 2" in err
     assert s["valid"] is False and s["mse"] is None and s["mse_samples"] == 0 and s["commands_sent"] == 0
-    from gsrc_mav.cli.commands.up import summary_table
     from rich.console import Console
+
+    from gsrc_mav.cli.commands.up import summary_table
 
     console = Console(record=True, width=100, file=io.StringIO())
     console.print(summary_table(s))
@@ -243,7 +244,7 @@ def first(gcs, parser, kind: str, seconds: float, match=lambda x: True):
     while time.time() < deadline:
         try:
             data = gcs.recv(65535)
-        except socket.timeout:
+        except TimeoutError:
             continue
         for x in parser.parse_buffer(data) or []:
             if x.get_type() == kind and match(x):
@@ -301,7 +302,7 @@ def test_vehicle_reports_its_position_at_every_velocity_change():
         while time.time() < end:
             try:
                 data = gcs.recv(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             reports += [x for x in parser.parse_buffer(data) or [] if x.get_type() == "LOCAL_POSITION_NED"]
     off_grid = [r for r in reports if r.time_boot_ms % 100 != 0]        # not a TTI end (wall ms 0, 100, 200 ...)

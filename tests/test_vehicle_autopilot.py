@@ -163,7 +163,7 @@ def test_stub_over_a_socket_answers_requests_and_honours_stream_rates():
         while time.time() < end:
             try:
                 got += rx.parse_buffer(gcs.recv(65535)) or []
-            except socket.timeout:
+            except TimeoutError:
                 pass
         return got
 

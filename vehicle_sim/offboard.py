@@ -17,7 +17,6 @@ from gsrc_mav.model.scenario import Scenario, SchemeSpec
 
 from .track import TrackWriter, _num
 
-
 # Copies of one frame (Alg. 3's repetitions) arrive within K_max * T_rep + t_CC of each other, long before 64 other
 # setpoints have come; a bounded window keeps memory flat on long runs and lets a frame identity recur after the
 # 8-bit MAVLink sequence number wraps (MAVProxy repeats the same velocity with time_boot_ms = 0).

@@ -7,21 +7,20 @@ Wall-rate streams (HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, LOCAL_POSITION_NED at a stea
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 
 from gsrc_mav.mavlink.clock import SharedClock, announced_epoch
-from gsrc_mav.records import write_json_atomic
 from gsrc_mav.mavlink.endpoint import MavEndpoint, udp_kernel_drops
-from gsrc_mav.mavlink.frames import mavlink2 as m, ned_to_paper
+from gsrc_mav.mavlink.frames import mavlink2 as m
+from gsrc_mav.mavlink.frames import ned_to_paper
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
 from gsrc_mav.model.trajectories import build_trajectory
+from gsrc_mav.records import write_json_atomic
 
 from . import mission, setpoints, telemetry
 from .action import Action, Outcome
@@ -334,4 +333,5 @@ class Vehicle:
                 "position": [float(x) for x in o.position], "track_records": self.track.records,
                 "kernel_drops": udp_kernel_drops(e.sock),
                 "frames_dropped_malformed": dict(sorted(e.bad_reasons.items())), "frames_unknown_msgid":
-                e.unknown_frames, "handler_errors": self.handler_errors, "first_handler_error": self.first_handler_error}
+                e.unknown_frames, "handler_errors": self.handler_errors,
+                "first_handler_error": self.first_handler_error}

@@ -10,7 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from gsrc_mav.mavlink.frames import mavlink2 as m, paper_to_ned
+from gsrc_mav.mavlink.frames import mavlink2 as m
+from gsrc_mav.mavlink.frames import paper_to_ned
 
 SOFTWARE_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | m.FIRMWARE_VERSION_TYPE_DEV   # gsrc-mav 0.1.0, dev
 CAPABILITIES = (m.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | m.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED

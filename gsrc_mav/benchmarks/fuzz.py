@@ -22,10 +22,20 @@ from pathlib import Path
 
 import numpy as np
 
+from ..mavlink.frames import cc_message
+from ..mavlink.frames import mavlink2 as m
 from ..mavlink.fuzz import Corpus, expected
-from ..mavlink.frames import cc_message, mavlink2 as m
-from .harness import Gcs, bound_port, free_port, processes, read_json, read_jsonl, start_proxy, start_vehicle, \
-    udp_socket
+from .harness import (
+    Gcs,
+    bound_port,
+    free_port,
+    processes,
+    read_json,
+    read_jsonl,
+    start_proxy,
+    start_vehicle,
+    udp_socket,
+)
 
 # A channel that always decodes at once (tests/conftest.py's PERFECT): every C&C reaches the vehicle.
 PERFECT = ["--set", "channel.power_dbm=100", "--set", "channel.noise_dbm=-200", "--set", "channel.bandwidth_hz=1e15"]
@@ -55,7 +65,7 @@ def _drain(sock: socket.socket, into: list[bytes], until: bytes | None = None, t
         sock.settimeout(max(1e-3, deadline - time.time()) if until is not None else 0.05)
         try:
             data = sock.recvfrom(65535)[0]
-        except socket.timeout:
+        except TimeoutError:
             if until is None:
                 return True
             continue
@@ -136,7 +146,7 @@ def fuzz_vehicle(out: Path, n: int, seed: int, sync: int = 50) -> dict:
 def fuzz_proxy(out: Path, n: int, seed: int, side: str, sync: int = 50) -> dict:
     """One side of the proxy (``gcs`` or ``vehicle``): corpus + valid traffic; what comes out of the other side
     must be exactly the valid frames that went in, and the proxy's rejections those of the independent parser."""
-    from emulator.frames import dialect   # the proxy's dialect (ardupilotmega): its unknown ids are not ours
+    from emulator.frames import dialect  # the proxy's dialect (ardupilotmega): its unknown ids are not ours
 
     corpus = Corpus(np.random.default_rng(seed), side)
     kinds: collections.Counter = collections.Counter()
@@ -277,8 +287,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..cli.main import CliError
     from ..cli.commands.common import print_json
+    from ..cli.main import CliError
 
     targets = [t.strip() for t in args.target.split(",") if t.strip()]
     for t in targets:

@@ -4,7 +4,6 @@ robustness benchmarks (``gsrc-mav bench fuzz|load``) and the tests."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -48,7 +47,7 @@ class Proc:
         self._ready = ready
         self.ready_line = None
 
-    def wait_ready(self, timeout: float = 30.0) -> "Proc":
+    def wait_ready(self, timeout: float = 30.0) -> Proc:
         """Wait for the ready line on stderr (processes start in parallel; wait for each when it matters)."""
         if self._ready and self.ready_line is None:
             self.ready_line = self._wait_ready(self._ready, timeout)
@@ -162,7 +161,7 @@ class Gcs:
             self.sock.settimeout(max(1e-3, deadline - time.time()))
             try:
                 data = self.sock.recvfrom(65535)[0]
-            except (socket.timeout, ConnectionRefusedError):
+            except (TimeoutError, ConnectionRefusedError):
                 continue
             for msg in self.parser.parse_buffer(bytearray(data)) or []:
                 if msg.get_type() != "BAD_DATA" and until(msg):

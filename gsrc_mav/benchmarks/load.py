@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from ..mavlink.clock import SharedClock
+from ..mavlink.frames import cc_message
+from ..mavlink.frames import mavlink2 as m
 from ..mavlink.fuzz import Corpus
-from ..mavlink.frames import cc_message, mavlink2 as m
 from .harness import Gcs, free_port, processes, read_json, read_jsonl, start_proxy, start_vehicle
 
 SYNC_COMMAND = m.MAV_CMD_DO_SET_SERVO
@@ -186,8 +187,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..cli.main import CliError
     from ..cli.commands.common import print_json
+    from ..cli.main import CliError
     from ..model.scenario import load_scenario
 
     if not 0 < args.duration <= 600 or not args.cc_factor > 0 or args.flood_rate < 0 or args.max_inflight < 1:

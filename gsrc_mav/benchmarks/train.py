@@ -6,8 +6,8 @@ MSE 0. Our DQN (gsrc_mav.rl.dqn) and, where it is installed (``pip install -e .[
 train on the same :class:`~gsrc_mav.rl.env.WaypointEnv` with the same hyper-parameters and seeds, one after the other
 in this process; the greedy policy is scored every ``--eval-every`` episodes once learning has started (an
 untrained network picks some constant action, right by chance one time in four here), and that scoring is not
-counted in the training time. SB3 differs where its DQN is fixed: Huber loss instead of the squared TD error of Eq. 12, and
-gradient-norm clipping at 10.
+counted in the training time. SB3 differs where its DQN is fixed: Huber loss instead of the squared TD error of
+Eq. 12, and gradient-norm clipping at 10.
 
 There is no vectorised twin of the environment: the episode is event-driven (a repetition stops at the first
 decoded copy's ACK, VA-QOM re-ranks at every arrival), and an array version would write the model a second time.
@@ -221,8 +221,8 @@ def run(args: argparse.Namespace) -> int:
         s = out[name]
         t = f"{s['median_seconds_to_target']:.2f} s" if s["median_seconds_to_target"] is not None else "-"
         e = f"{s['median_episodes_to_target']:.0f}" if s["median_episodes_to_target"] is not None else "-"
-        c.print(f"  {name:9s} training steps/s ({args.throughput_episodes} episodes) {s['steps_per_s']:5.0f}   reached {s['reached']}   median time "
-                f"{t}   median episodes {e}")
+        c.print(f"  {name:9s} training steps/s ({args.throughput_episodes} episodes) {s['steps_per_s']:5.0f}   "
+                f"reached {s['reached']}   median time {t}   median episodes {e}")
     if "ratio" in out:
         r = out["ratio"]
         tt = f"{r['time_to_target']:.2f}x" if r["time_to_target"] else "- (a trainer missed the target)"

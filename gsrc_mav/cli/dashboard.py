@@ -20,8 +20,8 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
-from .launcher import RunState, covered_mse
 from ..model.trajectories import build_trajectory
+from .launcher import RunState, covered_mse
 
 SPARK = "▁▂▃▄▅▆▇█"
 RECENT = 8          # commands shown

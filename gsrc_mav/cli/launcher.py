@@ -14,13 +14,13 @@ fails to start only when a child fails. The run directory:
     proxy-gcs.tlog, proxy-vehicle.tlog             pymavlink telemetry logs (mavlogdump.py reads them)
     bs.jsonl, bs.json, proxy.json, vehicle.json    each child's own record; bs.log, proxy.log, vehicle.log its stderr
 
-The MSE is Eq. 9 on the vehicle's track against the scenario's target, from :func:`gsrc_mav.model.metrics.squared_errors`,
-which the simulator's score averages too (a partial run is scored over the sample points its track reaches). Nothing here prints: a caller passes ``on_tick`` to watch (the dashboard).
+The MSE is Eq. 9 on the vehicle's track against the scenario's target, from
+:func:`gsrc_mav.model.metrics.squared_errors`, which the simulator's score averages too (a partial run is scored over
+the sample points its track reaches). Nothing here prints: a caller passes ``on_tick`` to watch (the dashboard).
 """
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import signal
@@ -28,17 +28,17 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from ..records import read_json, read_jsonl, write_json_atomic
 from ..model.metrics import sample_times, squared_errors
 from ..model.scenario import Scenario
 from ..model.trajectories import build_trajectory
+from ..records import read_json, read_jsonl, write_json_atomic
 
 RUN_FILES = ("scenario.yaml", "trace.jsonl", "track.jsonl", "summary.json", "proxy-gcs.tlog", "proxy-vehicle.tlog",
              "bs.jsonl", "bs.json", "proxy.json", "vehicle.json", "bs.log", "proxy.log", "vehicle.log")
@@ -314,7 +314,8 @@ class Launcher:
         # The proxy's own share: a frame that reached it after its arrival time was due cannot go out on time.
         own_wall = [1e6 * (r["wall_release"] - max(r["wall_scheduled"], r["wall_received"])) for r in trace
                     if r.get("wall_release") is not None]
-        late_in = sum(1 for r in trace if r.get("wall_release") is not None and r["wall_received"] > r["wall_scheduled"])
+        late_in = sum(1 for r in trace
+                      if r.get("wall_release") is not None and r["wall_received"] > r["wall_scheduled"])
         # A failed run (a child died, the run timed out) or one that sent no command has no score: the track
         # then shows where the vehicle hovered, not what the scheme did. A run stopped by a signal is scored on
         # what it flew.

@@ -52,7 +52,7 @@ def epoch_in_us(epoch: float) -> float:
 
 def epoch_announcement(epoch: float):
     """The SYSTEM_TIME that announces ``epoch``."""
-    from .frames import mavlink2 as m   # here: the CLI reads this module's constants without loading pymavlink
+    from .frames import mavlink2 as m  # here: the CLI reads this module's constants without loading pymavlink
 
     return m.MAVLink_system_time_message(int(round(epoch * 1e6)), 0)
 

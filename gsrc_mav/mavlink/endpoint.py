@@ -17,8 +17,9 @@ import sys
 import time
 from dataclasses import dataclass
 
-from . import frames  # noqa: F401  (selects the MAVLink 2 dialect before pymavlink loads)
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from . import frames  # noqa: F401  (selects the MAVLink 2 dialect before pymavlink loads)
 
 UDP_MAX = 65535
 # pymavlink's MAVLink_bad_data reasons (their leading words) -> our reasons (the names of emulator.frames.REASONS).

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .frames import cc_message, mavlink2 as m
+from .frames import cc_message
+from .frames import mavlink2 as m
 
 UDP_MAX_PAYLOAD = 65507          # the largest UDP datagram over IPv4: 65535 - 20 (IP) - 8 (UDP)
 UNKNOWN_MSGID = 60001            # in no pymavlink dialect: a frame of it is forwarded without a CRC check

@@ -16,7 +16,8 @@ import hashlib
 import time
 from pathlib import Path
 
-from .frames import CC_MESSAGE_IDS, mavlink2 as m
+from .frames import CC_MESSAGE_IDS
+from .frames import mavlink2 as m
 
 KEY_LEN = 32
 EPOCH_2015 = 1420070400        # signing timestamps count 10 µs units since 2015-01-01

@@ -16,7 +16,6 @@ arithmetic); both give the same bits, a test pins that.
 
 from __future__ import annotations
 
-
 import numpy as np
 
 MASK64 = (1 << 64) - 1

@@ -8,7 +8,8 @@ under ``dqn``, so a scheme names its generator and nothing else branches on it.
 from __future__ import annotations
 
 import importlib
-from typing import Callable, Protocol, Union
+from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
@@ -60,7 +61,7 @@ def velocity_bounds(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
 
 GeneratorFactory = Callable[..., CommandGenerator]
 
-GENERATORS: dict[str, Union[GeneratorFactory, str]] = {
+GENERATORS: dict[str, GeneratorFactory | str] = {
     "planned": lambda sc, target, **kw: PlannedGenerator(target),
     "feedback": lambda sc, target, **kw: FeedbackGenerator(target, *velocity_bounds(sc)),
 }

@@ -9,8 +9,8 @@ integrates motion itself: the vehicle tells it the time and where the UAV is (``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Callable
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-
 from typing import Protocol
 
 from .channel import A2GChannel, Transmission

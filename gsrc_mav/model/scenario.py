@@ -11,9 +11,10 @@ import dataclasses
 import hashlib
 import json
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import yaml
 
@@ -127,7 +128,8 @@ class Trajectory:
 
 @dataclass(frozen=True)
 class Emulation:
-    time_scale: float = spec(100.0, help="wall seconds per emulated second in the socket system (ours: 100; 1 for real autopilots)",
+    time_scale: float = spec(100.0, help="wall seconds per emulated second in the socket system (ours: 100; 1 for "
+                                         "real autopilots)",
                              lo=0.0, lo_open=True, hi=1e6)
 
 
@@ -190,7 +192,7 @@ class Scenario:
     def k_max_of(self, scheme: SchemeSpec) -> int:
         return self.link.k_max if scheme.link == "proactive" else 1
 
-    def with_all_proactive(self) -> "Scenario":
+    def with_all_proactive(self) -> Scenario:
         """The sweeps of Figs. MSE_K_T and Ave_MSE apply the same K_max and T_rep to every scheme."""
         return dataclasses.replace(
             self, schemes={n: dataclasses.replace(s, link="proactive") for n, s in self.schemes.items()})

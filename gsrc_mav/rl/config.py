@@ -62,7 +62,7 @@ class DqnConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "DqnConfig":
+    def from_dict(cls, d: dict[str, Any]) -> DqnConfig:
         known = {f.name for f in fields(cls)}
         unknown = set(d) - known
         if unknown:

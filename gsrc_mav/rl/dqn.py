@@ -15,18 +15,19 @@ import dataclasses
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from .config import DqnConfig
-from .env import ObservationSpec, WaypointEnv, action_table
 from ..model.scenario import BUILTIN_SCHEMES, PAPER_SCHEMES, Scenario, ScenarioError, SchemeSpec, Trajectory
 from ..model.trajectories import TargetTrajectory
+from .config import DqnConfig
+from .env import ObservationSpec, WaypointEnv, action_table
 
 CHECKPOINT_DIR = Path(__file__).parents[1] / "checkpoints"
 FORMAT = "gsrc-mav-dqn/1"

@@ -29,8 +29,8 @@ import numpy as np
 
 from ..model.channel import A2GChannel
 from ..model.scenario import Scenario, SchemeSpec, load_scenario
-from ..sim.simulator import Episode
 from ..model.trajectories import TargetTrajectory, build_trajectory
+from ..sim.simulator import Episode
 
 OBSERVATIONS = ("paper", "relative")
 TRAJECTORY_MODES = ("fixed", "random")
@@ -53,7 +53,7 @@ class ObservationSpec:
     rel_scale: float                # metres per unit of g_i - p_{i-1} (relative only)
 
     @classmethod
-    def from_scenario(cls, sc: Scenario, kind: str = "paper") -> "ObservationSpec":
+    def from_scenario(cls, sc: Scenario, kind: str = "paper") -> ObservationSpec:
         if kind not in OBSERVATIONS:
             raise ValueError(f"unknown observation {kind!r}; known: {', '.join(OBSERVATIONS)}")
         step = sc.timing.tti * max(abs(v) for v in (*sc.actions.vx, *sc.actions.vy, *sc.actions.vz, 1e-9))
@@ -76,7 +76,7 @@ class ObservationSpec:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "ObservationSpec":
+    def from_dict(cls, d: dict[str, Any]) -> ObservationSpec:
         return cls(str(d["kind"]), tuple(float(c) for c in d["center"]), float(d["pos_scale"]),
                    float(d["t_scale"]), float(d["rel_scale"]))
 

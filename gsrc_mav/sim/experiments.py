@@ -18,10 +18,11 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -48,7 +49,7 @@ class Plan:
     quick: bool = False
 
     @classmethod
-    def quick_plan(cls, **kw) -> "Plan":
+    def quick_plan(cls, **kw) -> Plan:
         base = dict(runs=50, episodes=80, k_values=(1, 3, 5), t_rep_values=(1e-5, 5e-5, 2.5e-4, 5e-4), quick=True)
         base.update({k: v for k, v in kw.items() if v is not None})
         return cls(**base)
@@ -74,8 +75,8 @@ class Point:
 def evaluate(sc, scheme: str, runs: int, seed: int, generator_kwargs: dict | None = None) -> dict[str, Any]:
     """Monte Carlo of one scheme: the summary, the mean error ||p(t) - g(t)|| over time, run 0's track."""
     from ..model.metrics import sample_times, squared_errors, summarise
-    from .simulator import run_scheme
     from ..model.trajectories import build_trajectory
+    from .simulator import run_scheme
 
     eps = run_scheme(sc, scheme, runs, seed, generator_kwargs=generator_kwargs)
     target = build_trajectory(sc)
@@ -338,8 +339,9 @@ ASSUMPTIONS = [
     "DQN state S_i = (x, y, z, t) normalised: (p - p_0) / (v_max N_TTI T) and t / (N_TTI T); reward Eq. 11 scaled by "
     "1 / (v_max T) for learning (the greedy policy does not change).",
     "DQN sizes the paper omits (ours): Q-network 4 -> 128 -> 128 -> 121 (ReLU), replay memory 50 000, batch 64, "
-    "learning starts after 1 000 transitions, one gradient step per TTI, N_theta = 5 episodes, epsilon linear from 1 to "
-    "0.02 over the first half of the episodes, squared TD loss (Eq. 12), RMSprop lr 1e-4 (paper), gamma 0.1 (paper).",
+    "learning starts after 1 000 transitions, one gradient step per TTI, N_theta = 5 episodes, epsilon linear from "
+    "1 to 0.02 over the first half of the episodes, squared TD loss (Eq. 12), RMSprop lr 1e-4 (paper), gamma 0.1 "
+    "(paper).",
     "Training episodes N^I (ours): as in the plan below; DeepPro and GSRC are retrained at every sweep point with the "
     "same seed; Fig. Comparison uses the shipped checkpoints (trained on the paper scenario) where they match.",
     "Reduction CIs: delta method on the two means treated as independent (the runs share channel seeds, so this is "
@@ -398,7 +400,8 @@ def write_report(data: dict[str, Any], outcome: Outcome, plan: Plan, out_dir: Pa
             if s in d:
                 red, ci = reduction(d[s], d["tucf"])
                 lines.append(f"| {EXTRA_LABELS[s]} | {_fmt(d[s])} | {red:+.2f} ± {ci:.2f} % | — | "
-                             f"{d[s]['avg_transmissions']:.3f} | {d[s]['loss_rate']:.3f} | {d[s].get('checkpoint', '')} |")
+                             f"{d[s]['avg_transmissions']:.3f} | {d[s]['loss_rate']:.3f} | "
+                             f"{d[s].get('checkpoint', '')} |")
         order = sorted(("tucf", "vaqom", "deeppro", "gsrc"), key=lambda s: d[s]["mse_mean"])
         paper_order = ["gsrc", "deeppro", "vaqom", "tucf"]
         verdict = "matches" if order == paper_order else "differs from"
@@ -414,10 +417,11 @@ def write_report(data: dict[str, Any], outcome: Outcome, plan: Plan, out_dir: Pa
     for t, p in zip(plan.t_rep_values, exps["t_sweep"]):
         lines.append(f"| {t:g} | " + " | ".join(_fmt(res[p.key][s]) for s in SCHEMES) + " |")
     lines += ["", "## Fig. Ave_MSE: average transmissions per C&C datum and MSE", "",
-              "| K_max | " + " | ".join(f"{LABELS[s]} tx, MSE" for s in SCHEMES) + " |", "|---|" + "---|" * len(SCHEMES)]
+              "| K_max | " + " | ".join(f"{LABELS[s]} tx, MSE" for s in SCHEMES) + " |",
+              "|---|" + "---|" * len(SCHEMES)]
     for k, p in zip(plan.k_values, exps["k_sweep"]):
-        lines.append(f"| {k} | " + " | ".join(f"{res[p.key][s]['avg_transmissions']:.2f}, {res[p.key][s]['mse_mean']:.1f}"
-                                             for s in SCHEMES) + " |")
+        lines.append(f"| {k} | " + " | ".join(
+            f"{res[p.key][s]['avg_transmissions']:.2f}, {res[p.key][s]['mse_mean']:.1f}" for s in SCHEMES) + " |")
     lines += ["", "## Trends the paper states, checked on our numbers", ""]
     lines += trend_checks(res, plan, exps)
     lines += ["", "## Every assumption we filled in", ""] + [f"- {a}" for a in ASSUMPTIONS]
@@ -440,13 +444,13 @@ def why_we_differ(res, exps) -> list[str]:
         d, nb = res[p.key], res.get(f"{p.key}-nobudget", {})
         va, _ = reduction(d["vaqom"], d["tucf"])
         line = (f"- {p.key}: VA-QOM {va:+.1f} % vs TUCF (paper −40.61 %). Our reading gives every command an "
-                f"execution budget of T (docs/design.md §3: a command left in the queue is dropped after T), so the queue "
-                f"rarely holds more than one command and VA-QOM's ranking has little to choose from; this is our "
+                f"execution budget of T (docs/design.md §3: a command left in the queue is dropped after T), so the "
+                f"queue rarely holds more than one command and VA-QOM's ranking has little to choose from; this is our "
                 f"reading of the paper, not a tuning.")
         if "vaqom" in nb:
             line += (f" Under the other reading (`queue.budget: false`: commands stay queued, the head runs until the "
-                     f"next re-rank) VA-QOM gets {_fmt(nb['vaqom'])} m² here, {reduction(nb['vaqom'], d['tucf'])[0]:+.1f} "
-                     f"% vs TUCF.")
+                     f"next re-rank) VA-QOM gets {_fmt(nb['vaqom'])} m² here, "
+                     f"{reduction(nb['vaqom'], d['tucf'])[0]:+.1f} % vs TUCF.")
         out.append(line)
         tie = _overlap(d["gsrc"], d["deeppro"])
         line = (f"- {p.key}: GSRC {_fmt(d['gsrc'])} vs DeepPro {_fmt(d['deeppro'])} m²"
@@ -476,9 +480,9 @@ def why_we_differ(res, exps) -> list[str]:
                       f"m²." if FEEDBACK_PROACTIVE in d else ""))
     out += ["- The DQN's state is the paper's (x, y, z, t): it never sees the target, so it must learn the trajectory "
             "as a function of time; on a 1 000 m/s action grid (1 m per TTI) that costs metres of error the "
-            "closed-loop feedback generator does not have. The paper gives its MSEs only as plots (its text states the "
-            "reductions), and its channel constants, trajectories and DQN sizes are not given (see the assumptions below), so "
-            "only the ordering and the rough size of the reductions are comparable.", ""]
+            "closed-loop feedback generator does not have. The paper gives its MSEs only as plots (its text states "
+            "the reductions), and its channel constants, trajectories and DQN sizes are not given (see the assumptions "
+            "below), so only the ordering and the rough size of the reductions are comparable.", ""]
     return out
 
 

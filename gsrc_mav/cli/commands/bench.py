@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import importlib
 
 # benchmark name -> module with add_args(parser) and run(args) -> int

@@ -7,8 +7,7 @@ import sys
 from pathlib import Path
 
 from ...mavlink.clock import EPOCH_MARGIN
-from .common import (add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args,
-                     signal_exit_code)
+from .common import add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args, signal_exit_code
 
 
 def register(sub) -> None:
@@ -46,9 +45,9 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ...mavlink.endpoint import EndpointError
     from ...station import BsConfig, GroundStation
     from ..main import CliError
-    from ...mavlink.endpoint import EndpointError
 
     sc = scenario_from_args(args)
     scheme = sc.scheme(args.scheme)

@@ -5,8 +5,15 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import (add_scenario_args, epoch_float, nonneg_float, positive_float, scenario_from_args, seed_int,
-                     signal_exit_code)
+from .common import (
+    add_scenario_args,
+    epoch_float,
+    nonneg_float,
+    positive_float,
+    scenario_from_args,
+    seed_int,
+    signal_exit_code,
+)
 
 
 def register(sub) -> None:

@@ -31,8 +31,8 @@ def register(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ...sim.experiments import Plan, reproduce
     from ...model.scenario import load_scenario
+    from ...sim.experiments import Plan, reproduce
 
     load_scenario("paper", args.overrides)  # validate the overrides once, before any process starts
     kw = dict(runs=args.runs, episodes=args.episodes, workers=args.workers, eval_seed=args.seed)

@@ -73,10 +73,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json({"scenario": sc.to_dict(), "results": results})
         return 0
+    from rich import box
     from rich.console import Console
     from rich.table import Table
-
-    from rich import box
 
     table = Table(title=f"{sc.name}: {args.runs} runs/scheme, seed {args.seed}", box=box.SIMPLE_HEAD, pad_edge=False)
     # AoI statistics are in --json; the table keeps to 80 columns.

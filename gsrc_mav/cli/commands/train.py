@@ -80,10 +80,10 @@ def command_line(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..main import CliError
-    from ...rl.dqn import save_checkpoint, train
     from ...model.metrics import summarise
+    from ...rl.dqn import save_checkpoint, train
     from ...sim.simulator import run_scheme
+    from ..main import CliError
 
     sc = scenario_from_args(args)
     scheme = sc.scheme(args.scheme)

@@ -15,9 +15,9 @@ def register(sub) -> None:
     p = sub.add_parser("up", help="one emulated run over real sockets: vehicle, proxy, BS, and a dashboard",
                        description="Start the vehicle stub, the link proxy and the BS on free loopback ports with "
                                    "one shared epoch (fixed by the BS after its handshake), show a live dashboard "
-                                   "(a TTY without --headless), stop them at the end, and leave a run directory: scenario.yaml, trace.jsonl, "
-                                   "track.jsonl, summary.json, *.tlog, per-process logs. Ctrl-C stops all three "
-                                   "and writes the summary marked partial.")
+                                   "(a TTY without --headless), stop them at the end, and leave a run directory: "
+                                   "scenario.yaml, trace.jsonl, track.jsonl, summary.json, *.tlog, per-process logs. "
+                                   "Ctrl-C stops all three and writes the summary marked partial.")
     add_scenario_args(p)
     p.add_argument("--scheme", default="tucf", help="tucf, vaqom, deeppro, gsrc, or one of the scenario's schemes")
     p.add_argument("--seed", type=seed_int, default=0, help="seed of the channel draws (the proxy's)")
@@ -35,8 +35,8 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..launcher import Launcher, LaunchError, UpConfig
     from ..main import CliError
-    from ..launcher import LaunchError, Launcher, UpConfig
 
     sc = scenario_from_args(args)
     sc.scheme(args.scheme)      # an unknown scheme: one line, before anything starts

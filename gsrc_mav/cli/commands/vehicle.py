@@ -6,8 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .common import (add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args,
-                     signal_exit_code)
+from .common import add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args, signal_exit_code
 
 
 def home_triple(text: str) -> tuple[float, float, float]:
@@ -55,14 +54,14 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..main import CliError
-    from ...mavlink.endpoint import EndpointError
-    from vehicle_sim.runtime import Vehicle, VehicleConfig
-
     import dataclasses
 
-    from ...mavlink.signing import SigningKeyError, load_key
+    from vehicle_sim.runtime import Vehicle, VehicleConfig
     from vehicle_sim.telemetry import Home
+
+    from ...mavlink.endpoint import EndpointError
+    from ...mavlink.signing import SigningKeyError, load_key
+    from ..main import CliError
 
     sc = scenario_from_args(args)
     scheme = sc.scheme(args.scheme)
