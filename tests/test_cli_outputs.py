@@ -70,10 +70,10 @@ def test_bench_sim_prints_both_engines_for_each_scheme():
         assert rates["ratio"] == pytest.approx(rates["array_episodes_per_s"] / rates["event_episodes_per_s"])
 
 
-def test_readme_field_table_is_the_generated_one():
+def test_docs_field_table_is_the_generated_one():
     from pathlib import Path
 
     from gsrc_mav.cli.commands.scenario import fields_markdown
 
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
-    assert fields_markdown() in readme, "README's scenario table is stale: paste `gsrc-mav scenario --fields`"
+    doc = (Path(__file__).parents[1] / "docs" / "scenarios.md").read_text()
+    assert fields_markdown() in doc, "docs/scenarios.md's field table is stale: paste `gsrc-mav scenario --fields`"

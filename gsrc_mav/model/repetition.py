@@ -13,9 +13,9 @@ from ``draws.repetition(k)``, so the same command sees the same draws in either 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 

@@ -11,8 +11,8 @@ inside the ``advance`` of whichever event follows it, on the same floats as if i
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
