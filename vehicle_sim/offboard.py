@@ -3,12 +3,15 @@
 the envelope of :mod:`.limits` stops the UAV where it would leave it (a fence).
 
 Nothing here knows of sockets or wall time: the runtime passes emulated times, as the simulator does, so the
-queue (Alg. 4) and the kinematics are the very objects the simulator drives.
+queue (Alg. 4) and the kinematics are the very objects the simulator drives. :class:`Offboard` is one process of
+the scheduling contract (:mod:`gsrc_mav.scheduling`), due at the first of: the failsafe's silence running out, the
+envelope's edge, the head's budget spent (in that order at a tie).
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Callable
 
 import numpy as np
 
@@ -19,7 +22,6 @@ from gsrc_mav.model.scenario import Scenario, SchemeSpec
 from .limits import Limits, exit_time
 from .track import TrackWriter, _num
 
-
 # Copies of one frame (Alg. 3's repetitions) arrive within K_max * T_rep + t_CC of each other, long before 64 other
 # setpoints have come; a bounded window keeps memory flat on long runs and lets a frame identity recur after the
 # 8-bit MAVLink sequence number wraps (MAVProxy repeats the same velocity with time_boot_ms = 0).
@@ -27,13 +29,22 @@ SEEN_WINDOW = 64
 
 
 class Offboard:
-    """The receiver side of one scheme: queue (latest or vaqom) x kinematics, with a logged track."""
+    """The receiver side of one scheme: queue (latest or vaqom) x kinematics x failsafe x fence, with a logged
+    track.
+
+    ``listener(event, t)`` hears of every track record (``tti_start``, ``arrival``, ``spent``, ``fence``,
+    ``failsafe``, a hold's reason, ``mark``'s events) after it is written: the vehicle reports its position when
+    the velocity changes, the egress queue sends the autopilot the new head.
+    """
 
     def __init__(self, sc: Scenario, scheme: SchemeSpec, p0, track: TrackWriter | None = None,
-                 failsafe_after: float | None = None, limits: Limits | None = None):
+                 failsafe_after: float | None = None, limits: Limits | None = None,
+                 listener: Callable[[str, float], None] | None = None):
         self.tti = sc.timing.tti
         self.n_tti = sc.timing.n_tti
-        self.uav = Uav(p0, make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget))
+        self.listener = listener
+        self.uav = Uav(p0, make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget),
+                       observer=lambda event, uav: self._record(event))
         self.track = track or TrackWriter(None)
         self.failsafe_after = failsafe_after   # emulated seconds of silence, or None for no failsafe
         self.failsafe_active = False
@@ -61,28 +72,47 @@ class Offboard:
         return self.uav.velocity
 
     def advance(self, t: float) -> None:
-        """Fly to ``t``; each spent budget on the way is its own breakpoint in the track, and so is a stop at the
-        envelope's edge."""
+        """Fly to ``t`` (never back); each budget spent on the way is its own ``spent`` record (the Uav's
+        observer), and a stop at the envelope's edge its own ``fence`` record."""
         uav = self.uav
-        while True:
-            head = uav.queue.head
-            edge = self.edge_time()
-            if edge is not None and edge <= t and (head is None or edge <= uav.t + head.remaining + TIME_EPS):
-                if edge > uav.t:
-                    uav.advance(edge)
-                self.uav.queue.entries.clear()     # brake: hover here until a setpoint leads back inside
-                self.fence_stops += 1
-                self._record("fence")
+        while (edge := self.edge_time()) is not None and edge <= t:
+            spend = uav.next_deadline()
+            if spend is not None and spend + TIME_EPS < edge:
+                uav.fire(spend)           # the head spends first; the next head has its own edge
                 continue
-            if head is None or uav.t + head.remaining >= t - TIME_EPS:
-                break
-            before = (head, head.remaining)
-            uav.advance(uav.t + head.remaining)   # the head spends here; the queue re-ranks
-            self._record("spent")
-            if uav.queue.head is before[0] and head.remaining == before[1]:
-                break  # no progress (cannot happen with a positive budget); never spin
+            if edge > uav.t:
+                uav.advance(edge)
+            uav.hold(uav.t)               # brake: hover here until a setpoint leads back inside
+            self.fence_stops += 1
+            self._record("fence")
         if t > uav.t:
             uav.advance(t)
+
+    # ---- the scheduling contract ------------------------------------------------------------------------
+    def next_deadline(self) -> float | None:
+        due = [d for d in (self.failsafe_due(), self.edge_time(), self.uav.next_deadline()) if d is not None]
+        return min(due) if due else None
+
+    def fire(self, t: float) -> None:
+        fs = self.failsafe_due()
+        if fs is not None and fs <= t:
+            self.failsafe(t)
+            return
+        edge = self.edge_time()
+        if edge is not None and edge <= t:
+            self.advance(t)               # stops at the edge
+        else:
+            self.uav.fire(t)
+
+    def predict(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(p, v) at ``t`` >= self.t if no event came first: the head flies on until its budget is spent or the
+        envelope's edge is reached, then the UAV hovers. A read for telemetry; the state does not change."""
+        uav = self.uav
+        if uav.queue.head is None or t <= uav.t:
+            return uav.p, uav.velocity
+        stops = [d for d in (uav.next_deadline(), self.edge_time()) if d is not None]
+        flown = min(t - uav.t, min(stops) - uav.t) if stops else t - uav.t
+        return uav.p + uav.velocity * flown, uav.velocity if flown == t - uav.t else np.zeros(3)
 
     def tti_start(self, t: float) -> None:
         """t_{i-1}: VA-QOM re-ranks (Alg. 4); the latest queue ignores it."""
@@ -128,16 +158,6 @@ class Offboard:
         s = exit_time(self.uav.p, head.command.velocity, self.limits)
         return None if s is None else self.uav.t + s
 
-    def next_spend(self) -> float | None:
-        """When the velocity next changes by itself: the executing command's budget runs out, or the UAV reaches
-        the envelope's edge; None if neither."""
-        head = self.uav.queue.head
-        if head is None:
-            return None
-        due = [self.uav.t + head.remaining] if np.isfinite(head.remaining) and head.remaining > TIME_EPS else []
-        edge = self.edge_time()   # a spent budget (remaining ~ 0) is dropped by the next advance anyway
-        return min(due + ([edge] if edge is not None else []), default=None)
-
     def failsafe_due(self) -> float | None:
         """The emulated time at which silence triggers the failsafe, or None."""
         if self.failsafe_after is None or self.failsafe_active or self.last_setpoint_t is None:
@@ -146,16 +166,16 @@ class Offboard:
 
     def failsafe(self, t: float) -> None:
         """Hold position: the queue is emptied, so the UAV hovers until the next setpoint (ArduPilot GUID_TIMEOUT)."""
-        self.advance(max(t, self.uav.t))
-        self.uav.queue.entries.clear()
+        self.advance(t)
+        self.uav.hold(self.uav.t)
         self.failsafe_active = True
         self.failsafes += 1
         self._record("failsafe")
 
     def hold(self, t: float, reason: str) -> None:
         """Disarm or a mode change away from offboard: stop executing, keep the queue empty."""
-        self.advance(max(t, self.uav.t))
-        self.uav.queue.entries.clear()
+        self.advance(t)
+        self.uav.hold(self.uav.t)
         self._record(reason)
 
     def mark(self, t: float, event: str, **info) -> None:
@@ -167,7 +187,7 @@ class Offboard:
     def _record(self, event: str, **info) -> None:
         uav = self.uav
         times, points = uav.track.times, uav.track.points
-        # Breakpoints the Uav made inside one call (none expected after advance()'s stepping) are written too.
+        # Breakpoints no record was written for (a caller that moved the Uav itself) are written as moves.
         for k in range(self._logged + 1, len(times) - 1):
             self.track.write({"t": times[k], "event": "move", "p": [float(x) for x in points[k]]})
         self._logged = len(times) - 1
@@ -179,3 +199,5 @@ class Offboard:
         rec["queue"] = [[e.command.i, e.aoi, e.voi, e.si, _num(e.remaining)] for e in uav.queue.entries]
         rec.update(info)
         self.track.write(rec)
+        if self.listener is not None:
+            self.listener(event, uav.t)
