@@ -26,7 +26,7 @@ def test_demo_installs_the_runtime_only_and_heads_each_part(tmp_path):
     lines = plan("demo", tmp_path)
     installs = [line for line in lines if "pip install" in line]
     assert any(line.endswith("install --quiet -e .") for line in installs)
-    assert not any("[test]" in line for line in installs)
+    assert not any("[test" in line for line in installs)
     torch = next(line for line in installs if "torch==" in line)
     assert "--index-url https://download.pytorch.org/whl/cpu" in torch and "--timeout" in torch
     assert index(lines, "1/2 one GSRC run over real UDP sockets") < index(lines, "gsrc-mav up") \
@@ -34,9 +34,9 @@ def test_demo_installs_the_runtime_only_and_heads_each_part(tmp_path):
     assert index(lines, "emulated µs") < index(lines, "gsrc-mav up")
 
 
-def test_test_adds_the_test_extra_and_runs_ruff_then_pytest(tmp_path):
+def test_test_adds_the_test_extras_and_runs_ruff_then_pytest(tmp_path):
     lines = plan("test", tmp_path)
-    assert index(lines, "install --quiet -e '.[test]'") < index(lines, "ruff check") < index(lines, "-m pytest")
+    assert index(lines, "install --quiet -e '.[test,fast]'") < index(lines, "ruff check") < index(lines, "-m pytest")
 
 
 def test_no_install_step_hides_a_failure():
