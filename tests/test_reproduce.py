@@ -1,46 +1,203 @@
-"""A tiny `reproduce` (seconds): every file of Section V's output is written, the JSON has its keys, and every
-number is finite."""
+"""A tiny `reproduce` and a tiny calibration (seconds): every file is written, results.json holds per point the
+scheme, digest, seeds, MSE and both CIs, the seed pooling is the arithmetic it claims, the Ray executor gives the
+local executor's numbers, and the calibrated scenario moves nothing the paper states. The statistics helpers are
+checked against hand computations."""
 
 import csv
+import dataclasses
 import json
 import math
 
-from gsrc_mav.sim.experiments import SCHEMES, Plan, reproduce
+import numpy as np
+import pytest
+
+from gsrc_mav.cli.main import main
+from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.sim.executors import LocalExecutor, make_executor, ExecutorError
+from gsrc_mav.sim.experiments import (PAPER_REDUCTIONS, SCHEMES, CalibrationPlan, Plan, aggregate, calibrate,
+                                      distance, lowest_verdict, reduction, reproduce, trend_verdict)
+
+# 3 runs per point, 2 training episodes (no gradient step: learning starts at 1 000 transitions), two training
+# seeds, K_max in {1, 3} at T_rep = 5e-5 s: the pipeline, not the numbers.
+TINY = Plan(runs=3, episodes=2, train_seeds=(1, 2), k_values=(1, 3), t_rep_values=(5e-5,), quick=True)
+T975_1 = 12.706   # Student's t, 97.5 %, one degree of freedom
 
 
-def test_tiny_reproduce_writes_figures_numbers_and_report(tmp_path):
-    # 3 runs per point, 2 training episodes per retrained DQN (no gradient step: learning starts at 1 000
-    # transitions), two K_max and two T_rep points: the pipeline, not the numbers.
-    plan = Plan(runs=3, episodes=2, k_values=(1, 3), t_rep_values=(5e-5, 5e-4), workers=2, quick=True)
-    out = reproduce(plan, tmp_path, "test")
-    names = {p.name for p in tmp_path.iterdir()}
-    assert {"report.md", "results.csv", "results.json", "error_over_time.csv", "fig_comparison_line.png",
-            "fig_comparison_random.png", "fig_mse_k_t.png", "fig_ave_mse.png", "checkpoints"} <= names
-    assert all((tmp_path / f).stat().st_size > 10_000 for f in names if f.endswith(".png"))
-    data = json.loads((tmp_path / "results.json").read_text())
-    assert {"plan", "wall_seconds", "rows", "points"} <= set(data)
-    keys = {"line", "random", "line-nobudget", "random-nobudget", "k1-t5e-05", "k3-t5e-05", "k3-t0.0005"}
-    assert set(data["points"]) == keys
-    for point in ("k1-t5e-05", "k3-t5e-05", "k3-t0.0005"):
-        assert set(data["points"][point]) == set(SCHEMES)        # feedback included everywhere
-    for point in ("line", "random"):  # plus the policy swaps and feedback over the proactive link
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    summary = reproduce(TINY, out, "test", LocalExecutor(2))
+    return out, summary, json.loads((out / "results.json").read_text())
+
+
+def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
+    out, summary, data = tiny
+    names = {p.name for p in out.iterdir()}
+    figs = {"fig_comparison_line.png", "fig_comparison_random.png", "fig_comparison_fit-line.png",
+            "fig_comparison_fit-random.png", "fig_mse_k_t.png", "fig_ave_mse.png"}
+    assert figs | {"report.md", "results.csv", "results.json", "error_over_time.csv", "checkpoints"} <= names
+    assert all((out / f).stat().st_size > 10_000 for f in figs)
+    assert {"plan", "executor", "wall_seconds", "rows", "points"} <= set(data) and data["wall_seconds"] > 0
+    assert set(data["points"]) == {"line", "random", "fit-line", "fit-random", "line-nobudget", "random-nobudget",
+                                   "k1-t5e-05", "k3-t5e-05"}
+    for point in ("line", "fit-random"):   # plus the policy swaps and feedback over the proactive link
         assert set(data["points"][point]) == {*SCHEMES, "deeppro@gsrc", "gsrc@deeppro", "feedback@proactive"}
         assert data["points"][point]["feedback@proactive"]["avg_transmissions"] > 2.0
-        assert data["points"][point]["deeppro@gsrc"]["checkpoint"] == f"shipped: gsrc-{point}.pt"
+    assert set(data["points"]["k1-t5e-05"]) == set(SCHEMES)
     for row in data["rows"]:
-        for k in ("mse_mean", "mse_ci95", "reduction_vs_tucf_pct", "avg_transmissions", "loss_rate"):
+        for k in ("mse_mean", "mse_ci95", "mse_ci95_eval", "reduction_vs_tucf_pct", "avg_transmissions", "seconds"):
             assert math.isfinite(row[k]), (row["point"], row["scheme"], k)
-    # The comparison uses the shipped checkpoints (they match the paper scenario); the sweeps retrain.
-    assert data["points"]["line"]["deeppro"]["checkpoint"] == "shipped: deeppro-line.pt"
-    assert data["points"]["random"]["gsrc"]["checkpoint"] == "shipped: gsrc-random.pt"
-    assert data["points"]["k1-t5e-05"]["gsrc"]["checkpoint"] == "checkpoints/k1-t5e-05-gsrc.pt"
-    # K_max = 1 sends once; K_max = 3 at T_rep = 5e-4 s sends more than once per command.
-    assert data["points"]["k1-t5e-05"]["tucf"]["avg_transmissions"] == 1.0
-    assert data["points"]["k3-t0.0005"]["tucf"]["avg_transmissions"] > 1.0
-    with open(tmp_path / "results.csv") as f:
+    with open(out / "results.csv") as f:
         assert len(list(csv.DictReader(f))) == len(data["rows"])
-    report = (tmp_path / "report.md").read_text()
-    for text in ("-86.92 %", "-40.61 %", "-91.51 %", "Every assumption", "feedback", "budget: false",
-                 "Swapping policies measures it", "Over the same proactive link"):
+    # One checkpoint per point, DQN scheme and training seed: 6 points train DeepPro and GSRC (not the
+    # budget: false ones, which train GSRC only).
+    assert len(list((out / "checkpoints").glob("*.pt"))) == 2 * (6 * 2 + 2 * 1)
+    # K_max = 1 sends once; the sweeps give TUCF the proactive link as well.
+    assert data["points"]["k1-t5e-05"]["tucf"]["avg_transmissions"] == 1.0
+    assert data["points"]["k3-t5e-05"]["tucf"]["avg_transmissions"] > 1.0
+    report = (out / "report.md").read_text()
+    for text in ("-86.92 %", "-40.61 %", "-91.51 %", "`paper-fit`", "Every assumption", "budget: false",
+                 "Swapping policies measures it", "tested on our CIs", "held", "eval ±"):
         assert text in report, text
-    assert out["report"].endswith("report.md") and len(out["figures"]) == 4
+    assert summary["report"].endswith("report.md") and len(summary["figures"]) == 6
+
+
+def test_results_record_scheme_digest_seeds_and_both_cis_per_point(tiny):
+    _, _, data = tiny
+    line = data["points"]["line"]
+    assert line["tucf"]["digest"] == load_scenario("paper", ["trajectory.kind=line"]).digest()
+    assert data["points"]["fit-line"]["tucf"]["digest"] == load_scenario("paper-fit", ["trajectory.kind=line"]).digest()
+    assert line["tucf"]["seeds_trained"] == [] and line["tucf"]["mse_ci95_eval"] == line["tucf"]["mse_ci95"]
+    for scheme in ("deeppro", "gsrc", "deeppro@gsrc"):
+        r = line[scheme]
+        assert r["seeds_trained"] == [1, 2] and [s["seed"] for s in r["per_seed"]] == [1, 2]
+        a, b = (s["mse_mean"] for s in r["per_seed"])
+        assert math.isclose(r["mse_mean"], (a + b) / 2)
+        assert math.isclose(r["mse_ci95_training"], T975_1 * abs(a - b) / 2, rel_tol=1e-9)
+        assert math.isclose(r["mse_ci95_eval"], np.mean([s["mse_ci95"] for s in r["per_seed"]]))
+        assert math.isclose(r["mse_ci95"], math.hypot(r["mse_ci95_training"], r["mse_ci95_eval"]))
+        assert r["seconds"] > 0 and len(r["checkpoints"]) == 2   # a swap names the policies it flew
+
+
+@pytest.mark.timeout(900)   # a Ray instance starts in seconds, but in minutes on a loaded 2-core machine
+def test_ray_executor_gives_the_local_executors_numbers(tiny, tmp_path):
+    pytest.importorskip("ray")
+    _, _, local = tiny
+    # The same jobs minus the paper-fit comparison and the K_max = 1 point: each job is a pure function of its
+    # inputs, so every point Ray runs must equal the local run's, number for number.
+    plan = dataclasses.replace(TINY, fit=None, k_values=(3,))
+    reproduce(plan, tmp_path, "test", make_executor("ray", workers=2))
+    remote = json.loads((tmp_path / "results.json").read_text())
+    assert remote["executor"] == "local Ray instance, 2 CPUs"
+
+    def numbers(obj):  # everything but the times measured
+        if isinstance(obj, dict):
+            return {k: numbers(v) for k, v in obj.items() if "seconds" not in k}
+        if isinstance(obj, list):
+            return [numbers(v) for v in obj]
+        return obj
+
+    assert set(remote["points"]) == {"line", "random", "line-nobudget", "random-nobudget", "k3-t5e-05"}
+    assert numbers(remote["points"]) == numbers({k: local["points"][k] for k in remote["points"]})
+    assert numbers(remote["rows"]) == numbers([r for r in local["rows"] if r["point"] in remote["points"]])
+
+
+def test_aggregate_pools_seeds_by_hand():
+    curve = {"error_times": [0.0, 1.0], "lag": [0, 0], "track": [], "target": [], "digest": "d", "runs": 4,
+             "avg_transmissions": 2.0, "loss_rate": 0.1, "aoi_mean": 1e-3, "aoi_p95": 2e-3}
+    per_seed = [{**curve, "mse_mean": m, "mse_ci95": 0.3, "error_mean": [m, m], "error_ci95": [0.3, 0.3]}
+                for m in (1.0, 2.0, 3.0)]
+    r = aggregate(per_seed, [1, 2, 3])
+    # sd of (1, 2, 3) is 1; t_{0.975, 2} = 4.303.
+    assert r["mse_mean"] == 2.0 and math.isclose(r["mse_ci95_training"], 4.303 / math.sqrt(3))
+    assert math.isclose(r["mse_ci95_eval"], 0.3)
+    assert math.isclose(r["mse_ci95"], math.sqrt((4.303 / math.sqrt(3)) ** 2 + 0.09))
+    assert np.allclose(r["error_ci95"], r["mse_ci95"])
+    fixed = aggregate([{**per_seed[0]}], [None])
+    assert fixed["mse_ci95"] == fixed["mse_ci95_eval"] == 0.3 and fixed["seeds_trained"] == []
+
+
+def test_reduction_and_distance_by_hand():
+    red, ci = reduction({"mse_mean": 25.0, "mse_ci95": 1.96}, {"mse_mean": 100.0, "mse_ci95": 1.96 * 4})
+    # ratio 0.25, relative SEs 1/25 and 4/100: se = 0.25 * sqrt(0.04^2 + 0.04^2).
+    assert red == -75.0 and math.isclose(ci, 100 * 1.96 * 0.25 * 0.04 * math.sqrt(2))
+    assert math.isclose(distance({"vaqom": -40.61, "deeppro": -80.0, "gsrc": -95.51}), 6.92)
+    assert distance(dict(PAPER_REDUCTIONS)) == 0.0
+
+
+def test_trend_verdicts_on_cis():
+    assert trend_verdict([10, 8, 6], [0.5, 0.5, 0.5], -1) == (True, "held")
+    ok, txt = trend_verdict([10, 10.5, 6], [1, 1, 1], -1)     # a rise within the CIs does not break a fall
+    assert ok and "1->2 reversed within its CIs" in txt
+    ok, txt = trend_verdict([10, 14, 6], [1, 1, 1], -1)       # a rise beyond them does
+    assert not ok and "1->2" in txt
+    assert not trend_verdict([10, 9.5], [1, 1], -1)[0]        # first and last overlap
+    assert trend_verdict([1, 2, 4], [0.1, 0.1, 0.1], +1)[0]
+
+
+def test_lowest_verdicts_on_cis():
+    pt = lambda g, d: {"tucf": {"mse_mean": 100, "mse_ci95": 1}, "vaqom": {"mse_mean": 90, "mse_ci95": 1},
+                       "deeppro": {"mse_mean": d, "mse_ci95": 1}, "gsrc": {"mse_mean": g, "mse_ci95": 1}}
+    assert lowest_verdict(pt(10, 20)) == "lowest"
+    assert lowest_verdict(pt(10, 11)) == "lowest within CIs"
+    assert lowest_verdict(pt(11, 10)) == "tied within CIs"
+    assert lowest_verdict(pt(20, 10)) == "not lowest"
+
+
+def test_tiny_calibration_writes_the_table_and_a_fit_that_moves_only_unstated_constants(tmp_path):
+    cp = CalibrationPlan(bandwidths_hz=(150e3, 1e6), runs=3, episodes=2, train_seeds=(1, 2))
+    out = calibrate(cp, tmp_path, "test")
+    data = json.loads((tmp_path / "calibration.json").read_text())
+    rows = data["rows"]
+    assert [(r["bandwidth_hz"], r["reading"]) for r in rows] == [(150e3, "single"), (150e3, "proactive"),
+                                                                 (1e6, "single"), (1e6, "proactive")]
+    for r in rows:
+        # The table's reductions and distance follow from its own MSEs.
+        reds = {s: 100 * (r[f"{s}_mse"] / r["tucf_mse"] - 1) for s in PAPER_REDUCTIONS}
+        assert all(math.isclose(r[f"{s}_pct"], reds[s]) for s in reds)
+        assert math.isclose(r["distance_pp"], max(abs(reds[s] - PAPER_REDUCTIONS[s]) for s in reds))
+    # One training per B serves both readings: the DQN schemes' link does not change with the reading.
+    assert rows[0]["gsrc_mse"] == rows[1]["gsrc_mse"] and rows[2]["deeppro_mse"] == rows[3]["deeppro_mse"]
+    assert data["points"]["B150k-proactive"]["tucf"]["avg_transmissions"] > 1.0
+    assert data["points"]["B150k-single"]["tucf"]["avg_transmissions"] == 1.0
+    best = min(rows, key=lambda r: (r["distance_pp"], r["rms_pp"]))
+    assert data["chosen"] == best and len(list((tmp_path / "checkpoints").glob("*.pt"))) == 2 * 2 * 2
+    fit = load_scenario(str(tmp_path / "paper-fit.yaml")).to_dict()
+    paper = load_scenario("paper").to_dict()
+    changed = {k for k in paper if paper[k] != fit[k]}
+    assert changed <= {"name", "channel", "schemes", "base_dir"}
+    assert {k for k in paper["channel"] if paper["channel"][k] != fit["channel"][k]} <= {"bandwidth_hz"}
+    assert fit["channel"]["bandwidth_hz"] == best["bandwidth_hz"]
+    assert fit["schemes"]["tucf"]["link"] == fit["schemes"]["vaqom"]["link"] == best["reading"]
+    assert fit["schemes"]["deeppro"] == paper["schemes"]["deeppro"]
+    assert "distance" in (tmp_path / "paper-fit.yaml").read_text().splitlines()[4]
+    assert (tmp_path / "fig_calibration.png").stat().st_size > 10_000 and out["jobs"] == 4 * 2 + 2 * 2 * 2
+
+
+def test_builtin_paper_fit_differs_from_paper_only_where_the_paper_is_silent():
+    fit, paper = load_scenario("paper-fit").to_dict(), load_scenario("paper").to_dict()
+    assert {k for k in paper if paper[k] != fit[k]} <= {"name", "channel", "schemes"}
+    assert {k for k in paper["channel"] if paper["channel"][k] != fit["channel"][k]} <= {"bandwidth_hz"}
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--train-seeds", "1,1"], "--train-seeds"),
+    (["--train-seeds", "x"], "--train-seeds"),
+    (["--bandwidths-khz", "0,100"], "--bandwidths-khz"),
+    (["--bandwidths-khz", "100"], "--bandwidths-khz needs --calibrate"),
+    (["--ray-address", "auto"], "--ray-address needs --executor ray"),
+    (["--executor", "slurm"], "--executor"),
+])
+def test_reproduce_rejects_bad_arguments_with_one_line(args, needle, tmp_path, capsys):
+    try:
+        rc = main(["reproduce", "--out", str(tmp_path / "o"), *args])
+    except SystemExit as e:   # argparse's own errors
+        rc = e.code
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and not (tmp_path / "o").exists(), err
+    assert len(err.strip().splitlines()) <= 2   # argparse prints its usage line before the error
+
+
+def test_make_executor_names_the_known_ones():
+    with pytest.raises(ExecutorError, match="known: local, ray"):
+        make_executor("slurm")

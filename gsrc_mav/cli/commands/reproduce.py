@@ -1,4 +1,5 @@
-"""``gsrc-mav reproduce``: every result of Section V as PNG figures, CSV/JSON numbers and report.md."""
+"""``gsrc-mav reproduce``: every result of Section V as PNG figures, CSV/JSON numbers and report.md; with
+``--calibrate``, the calibration of the constants the paper does not state (calibration.md, paper-fit.yaml)."""
 
 from __future__ import annotations
 
@@ -9,21 +10,56 @@ import sys
 from .common import positive_int, print_json, seed_int, stderr_console
 
 
+def _seeds(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(s) for s in text.split(","))
+    except ValueError:
+        seeds = ()
+    if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"expected distinct non-negative integers separated by commas, got {text!r}")
+    return seeds
+
+
+def _bandwidths(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(s) * 1e3 for s in text.split(","))
+    except ValueError:
+        values = ()
+    if not values or any(not (0 < v < float("inf")) for v in values) or len(set(values)) != len(values):
+        raise argparse.ArgumentTypeError(f"expected distinct positive bandwidths in kHz separated by commas, got "
+                                         f"{text!r}")
+    return values
+
+
 def register(sub) -> None:
-    p = sub.add_parser("reproduce", help="reproduce Section V (figures, numbers, report.md)",
-                       description="Fig. Comparison (a-c) for the line and random trajectories, Fig. MSE_K_T (a, b) "
-                                   "and Fig. Ave_MSE, with the feedback baseline everywhere. DeepPro and GSRC are "
-                                   "retrained for every link condition of the sweeps, in parallel processes.")
+    p = sub.add_parser("reproduce", help="reproduce Section V (figures, numbers, report.md), or calibrate",
+                       description="Fig. Comparison (a-c) for the line and random trajectories of the scenarios "
+                                   "paper and paper-fit, Fig. MSE_K_T (a, b) and Fig. Ave_MSE, with the feedback "
+                                   "baseline everywhere. DeepPro and GSRC are retrained at every point with every "
+                                   "training seed. With --calibrate: sweep the bandwidth B and the comparison's "
+                                   "link for TUCF/VA-QOM, and write calibration.md and paper-fit.yaml.")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    p.add_argument("--calibrate", action="store_true", help="run the calibration grid instead of Section V")
     p.add_argument("--runs", type=positive_int, default=None, help="episodes per scheme and point "
                    "(default 1000, quick 50)")
-    p.add_argument("--episodes", type=positive_int, default=None, help="training episodes per retrained DQN "
-                   "(default 1000, quick 80)")
+    p.add_argument("--episodes", type=positive_int, default=None, help="training episodes per DQN and seed "
+                   "(default 1000, quick 60)")
+    p.add_argument("--dqn-runs", type=positive_int, default=None, help="runs per training seed of a DQN point "
+                   "(default: --runs)")
+    p.add_argument("--train-seeds", type=_seeds, default=None, metavar="S,S,...",
+                   help="training seeds of every DQN point (default 1,2,3,4,5)")
+    p.add_argument("--bandwidths-khz", type=_bandwidths, default=None, metavar="B,B,...",
+                   help="with --calibrate: the bandwidths swept (default 100,150,200,300,500,1000)")
     p.add_argument("--quick", action="store_true", help="smoke-test sizes: fewer points, runs and episodes")
-    p.add_argument("--workers", type=positive_int, default=2, help="worker processes (default 2)")
-    p.add_argument("--seed", type=seed_int, default=0, help="seed of the evaluation runs (training uses seed 1)")
+    p.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="local: a process pool (default); ray: Ray tasks (pip install -e '.[cluster]')")
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="with --executor ray: the cluster to join (e.g. ray://head:10001 or auto); default: start "
+                        "a local Ray instance with --workers CPUs")
+    p.add_argument("--workers", type=positive_int, default=2, help="worker processes, or local Ray CPUs (default 2)")
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of the evaluation runs")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a field of the paper scenario at every point (e.g. channel.environment=suburban)")
+                   help="override a field of the scenarios at every point (e.g. channel.environment=suburban)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(run=run)
 
@@ -31,27 +67,53 @@ def register(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ...sim.experiments import Plan, reproduce
     from ...model.scenario import load_scenario
+    from ...sim.executors import ExecutorError, make_executor
+    from ...sim.experiments import CalibrationPlan, Plan, calibrate, reproduce
+    from ..main import CliError
 
     load_scenario("paper", args.overrides)  # validate the overrides once, before any process starts
-    kw = dict(runs=args.runs, episodes=args.episodes, workers=args.workers, eval_seed=args.seed)
-    plan = Plan.quick_plan(**kw) if args.quick else Plan(**{k: v for k, v in kw.items() if v is not None})
+    if args.bandwidths_khz and not args.calibrate:
+        raise CliError("--bandwidths-khz needs --calibrate")
+    try:
+        executor = make_executor(args.executor, args.workers, args.ray_address)
+    except ExecutorError as e:
+        raise CliError(str(e)) from None
+    kw = dict(runs=args.runs, episodes=args.episodes, train_seeds=args.train_seeds, dqn_runs=args.dqn_runs,
+              eval_seed=args.seed)
+    if args.calibrate:
+        quick = dict(runs=50, episodes=60, bandwidths_hz=(150e3, 1e6)) if args.quick else {}
+        quick.update({k: v for k, v in {**kw, "bandwidths_hz": args.bandwidths_khz}.items() if v is not None})
+        plan = CalibrationPlan(**quick)
+    else:
+        plan = Plan.quick_plan(**kw) if args.quick else Plan(**{k: v for k, v in kw.items() if v is not None})
     command = "gsrc-mav reproduce " + shlex.join(sys.argv[2:] if sys.argv[1:2] == ["reproduce"] else
                                                   [f"--out={args.out}"] + (["--quick"] if args.quick else []))
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     console = stderr_console()
-    with Progress(TextColumn("reproduce"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
-                  TimeElapsedColumn(), console=console, disable=args.json or not sys.stderr.isatty()) as progress:
+    with Progress(TextColumn("calibrate" if args.calibrate else "reproduce"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.description}"), TimeElapsedColumn(), console=console,
+                  disable=args.json or not sys.stderr.isatty()) as progress:
         task = progress.add_task("", total=None)
-        out = reproduce(plan, Path(args.out), command, base_overrides=tuple(args.overrides),
-                        progress=lambda n, total, what: progress.update(task, completed=n, total=total,
-                                                                        description=what))
+
+        def tick(n, total, what):
+            progress.update(task, completed=n, total=total, description=what)
+
+        try:
+            if args.calibrate:
+                out = calibrate(plan, Path(args.out), command, executor, tuple(args.overrides), tick)
+            else:
+                out = reproduce(plan, Path(args.out), command, executor, tuple(args.overrides), tick)
+        except ExecutorError as e:
+            raise CliError(str(e)) from None
     if args.json:
         print_json(out)
     else:
         from rich.console import Console
 
-        Console().print(f"wrote {out['report']} and {len(out['figures'])} figures in {out['wall_seconds']:.0f} s")
+        extra = (f"; paper-fit: B = {out['chosen']['bandwidth_hz'] / 1e3:g} kHz, {out['chosen']['reading']}, "
+                 f"distance {out['chosen']['distance_pp']:.1f} pp" if args.calibrate else "")
+        Console().print(f"wrote {out['report']} and {len(out['figures'])} figures in {out['wall_seconds']:.0f} s"
+                        + extra)
     return 0
