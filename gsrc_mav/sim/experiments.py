@@ -654,7 +654,7 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
         order = sorted(PAPER_FOUR, key=lambda s: d[s]["mse_mean"])
         verdict = "matches" if order == ["gsrc", "deeppro", "vaqom", "tucf"] else "differs from"
         lines += ["", f"Our order (lowest mean MSE first): {' < '.join(LABELS[s] for s in order)} — {verdict} the "
-                      f"paper's GSRC < DeepPro < VA-QOM < TUCF; GSRC is {lowest_verdict(d)} of the four.", ""]
+                      f"paper's GSRC < DeepPro < VA-QOM < TUCF; GSRC among the four: {lowest_verdict(d)}.", ""]
     lines += why_we_differ(res, exps)
     lines += ["## Fig. MSE_K_T (a): MSE against K_max, T_rep = " + f"{plan.t_rep_for_k:g} s", "",
               "| K_max | " + " | ".join(LABELS[s] for s in SCHEMES) + " |", "|---|" + "---|" * len(SCHEMES)]
@@ -695,7 +695,7 @@ def why_we_differ(res, exps) -> list[str]:
         va, _ = reduction(d["vaqom"], d["tucf"])
         line = (f"- {p.key}: VA-QOM {va:+.1f} % vs TUCF (paper −40.61 %). At B = 1 MHz t_CC ≈ 0.19 ms ≪ T, and our "
                 f"reading gives every command an execution budget of T (docs/design.md §3), so the queue rarely holds "
-                f"a real choice; the calibration measures how this changes with B (calibration.md).")
+                f"a real choice; the calibration measures how this changes with B (docs/reproduce-calibration).")
         if "vaqom" in nb:
             line += (f" Under the other budget reading (`queue.budget: false`) VA-QOM gets {_fmt(nb['vaqom'])} m² "
                      f"here, {reduction(nb['vaqom'], d['tucf'])[0]:+.1f} % vs TUCF.")
