@@ -283,7 +283,7 @@ def _scheme_jobs(point: Point, schemes: Sequence[str], plan, base_overrides: tup
     jobs = []
     for s in schemes:
         dqn = s in DQN_SCHEMES
-        # Run r of every scheme draws from the same child seed, so a DQN's fewer runs are the first of TUCF's.
+        # Run r of every scheme draws from the same stream, so a DQN's fewer runs are the first of TUCF's.
         runs = (plan.dqn_runs or plan.runs) if dqn else plan.runs
         jobs += [Job(point, s, seed, runs, plan.eval_seed, plan.episodes, base_overrides, swap and dqn)
                  for seed in (plan.train_seeds if dqn else (None,))]
