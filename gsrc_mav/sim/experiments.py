@@ -840,7 +840,12 @@ def draw_calibration(rows, cp: CalibrationPlan, path: Path) -> Path:
                            yerr=[x[f"{s}_ci95_pct"] for x in sel], marker="o", ls=ls, capsize=3,
                            color=STYLES[s], label=f"ours, TUCF/VA-QOM {r}")
         ax[i].axhline(PAPER_REDUCTIONS[s], color="k", lw=1, ls=":", label=f"paper {PAPER_REDUCTIONS[s]:+.2f} %")
-        ax[i].set(title=f"{LABELS[s]} vs TUCF", xlabel="bandwidth B (kHz)", ylabel="MSE reduction (%)", xscale="log")
+        ax[i].set(title=f"{LABELS[s]} vs TUCF", xlabel="bandwidth B (kHz)", ylabel="MSE change vs TUCF (%)",
+                  xscale="log")
+        ax[i].set_xticks([b / 1e3 for b in cp.bandwidths_hz], [f"{b / 1e3:g}" for b in cp.bandwidths_hz])
+        ax[i].minorticks_off()
+        top = max(x[f"{s}_pct"] for x in rows)
+        ax[i].set_ylim(-100, max(0.0, top) + 10)   # a reduction cannot pass -100 %; CIs may reach beyond the frame
         ax[i].legend(fontsize=8)
     fig.suptitle(f"Calibration — scenario paper, {cp.trajectory} trajectory, DeepPro/GSRC K_max = 3, T_rep = 5e-05 s; "
                  f"DQNs: mean of {len(cp.train_seeds)} seeds x {cp.episodes} episodes, {cp.dqn_runs or cp.runs} runs each; "
