@@ -770,37 +770,43 @@ def reading_overrides(reading: str) -> tuple[str, ...]:
 
 def calibration_jobs(cp: CalibrationPlan, base_overrides: tuple[str, ...] = ()) -> list[Job]:
     """TUCF and VA-QOM at every (B, reading); DeepPro and GSRC at every B (their link is proactive under both
-    readings, and a policy does not depend on the other schemes' links: one training serves both rows)."""
+    readings, and a policy does not depend on the other schemes' links: one training serves both rows). Without
+    training seeds only TUCF and VA-QOM run (the part that needs no training)."""
     jobs = []
     for b in cp.bandwidths_hz:
         common = (f"channel.bandwidth_hz={b!r}", f"trajectory.kind={cp.trajectory}")
         for r in cp.readings:
             jobs += _scheme_jobs(Point(f"{_bkey(b)}-{r}", (*common, *reading_overrides(r))), ("tucf", "vaqom"), cp,
                                  base_overrides)
-        jobs += _scheme_jobs(Point(_bkey(b), common), DQN_SCHEMES, cp, base_overrides)
+        if cp.train_seeds:
+            jobs += _scheme_jobs(Point(_bkey(b), common), DQN_SCHEMES, cp, base_overrides)
     return jobs
 
 
 def distance(reductions: dict[str, float]) -> float:
-    """The stated distance to the paper: the largest of the three |ours - paper| in percentage points."""
-    return max(abs(reductions[s] - PAPER_REDUCTIONS[s]) for s in PAPER_REDUCTIONS)
+    """The stated distance to the paper: the largest of the three |ours - paper| in percentage points (of those
+    measured)."""
+    return max(abs(reductions[s] - PAPER_REDUCTIONS[s]) for s in PAPER_REDUCTIONS if s in reductions)
 
 
 def calibration_table(res, cp: CalibrationPlan) -> list[dict[str, Any]]:
     rows = []
     for b in cp.bandwidths_hz:
         for r in cp.readings:
-            fixed, dqn = res[f"{_bkey(b)}-{r}"], res[_bkey(b)]
-            schemes = {**fixed, **dqn}
+            fixed = res[f"{_bkey(b)}-{r}"]
+            schemes = {**fixed, **res.get(_bkey(b), {})}
             row: dict[str, Any] = {"bandwidth_hz": b, "reading": r}
             reds = {}
             for s in PAPER_REDUCTIONS:
-                reds[s], ci = reduction(schemes[s], fixed["tucf"])
-                row[f"{s}_pct"], row[f"{s}_ci95_pct"] = reds[s], ci
+                red, ci = reduction(schemes[s], fixed["tucf"]) if s in schemes else (math.nan, math.nan)
+                row[f"{s}_pct"], row[f"{s}_ci95_pct"] = red, ci
+                if s in schemes:
+                    reds[s] = red
             for s in PAPER_FOUR:
-                row[f"{s}_mse"], row[f"{s}_mse_ci95"] = schemes[s]["mse_mean"], schemes[s]["mse_ci95"]
+                r_s = schemes.get(s, {"mse_mean": math.nan, "mse_ci95": math.nan})
+                row[f"{s}_mse"], row[f"{s}_mse_ci95"] = r_s["mse_mean"], r_s["mse_ci95"]
             row["distance_pp"] = distance(reds)
-            row["rms_pp"] = math.sqrt(np.mean([(reds[s] - PAPER_REDUCTIONS[s]) ** 2 for s in PAPER_REDUCTIONS]))
+            row["rms_pp"] = math.sqrt(np.mean([(reds[s] - PAPER_REDUCTIONS[s]) ** 2 for s in reds]))
             rows.append(row)
     return rows
 
@@ -844,7 +850,7 @@ def draw_calibration(rows, cp: CalibrationPlan, path: Path) -> Path:
                   xscale="log")
         ax[i].set_xticks([b / 1e3 for b in cp.bandwidths_hz], [f"{b / 1e3:g}" for b in cp.bandwidths_hz])
         ax[i].minorticks_off()
-        top = max(x[f"{s}_pct"] for x in rows)
+        top = max([x[f"{s}_pct"] for x in rows if math.isfinite(x[f"{s}_pct"])], default=0.0)
         ax[i].set_ylim(-100, max(0.0, top) + 10)   # a reduction cannot pass -100 %; CIs may reach beyond the frame
         ax[i].legend(fontsize=8)
     fig.suptitle(f"Calibration — scenario paper, {cp.trajectory} trajectory, DeepPro/GSRC K_max = 3, T_rep = 5e-05 s; "
@@ -868,7 +874,8 @@ def calibrate(cp: CalibrationPlan, out_dir: Path, command: str, executor=None, b
     res = collect(jobs, results)
     rows = calibration_table(res, cp)
     best = min(rows, key=lambda r: (r["distance_pp"], r["rms_pp"]))
-    fit = write_fit_scenario(best, out_dir / f"{FIT}.yaml", command)
+    # paper-fit needs all three reductions: without training there is the VA-QOM column and no fit.
+    fit = write_fit_scenario(best, out_dir / f"{FIT}.yaml", command) if cp.train_seeds else None
     with open(out_dir / "calibration.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -878,12 +885,15 @@ def calibrate(cp: CalibrationPlan, out_dir: Path, command: str, executor=None, b
         {"plan": cp.to_dict(), "executor": executor.describe(), "wall_seconds": wall, "rows": rows,
          "chosen": best, "points": slim}, indent=1) + "\n")
     fig = draw_calibration(rows, cp, out_dir / "fig_calibration.png")
+    pct = lambda v, ci: "—" if math.isnan(v) else f"{v:+.2f} ± {ci:.2f} %"
+    mse_ = lambda v, ci: "—" if math.isnan(v) else f"{v:.2f} ± {ci:.2f}"
+    dqn = (f"DeepPro and GSRC: retrained at every B with seeds {', '.join(map(str, cp.train_seeds))}, {cp.episodes} "
+           f"episodes each, {cp.dqn_runs or cp.runs} runs per seed (the first runs of TUCF's draws)."
+           if cp.train_seeds else "DeepPro and GSRC: not run (no training seeds): the VA-QOM column only.")
     lines = ["# Calibration of the constants the paper does not state", "", f"Command: `{command}`", "",
-             f"Grid: B ∈ {{{', '.join(f'{b / 1e3:g}' for b in cp.bandwidths_hz)}}} kHz x the comparison's link for TUCF "
-             f"and VA-QOM ({' / '.join(cp.readings)}), {cp.trajectory} trajectory, every other value the `paper` "
-             f"scenario's. TUCF and VA-QOM: {cp.runs} runs per point. DeepPro and GSRC: retrained at every B with seeds "
-             f"{', '.join(map(str, cp.train_seeds))}, {cp.episodes} episodes each, {cp.dqn_runs or cp.runs} runs per seed "
-             f"(the first runs of TUCF's draws). "
+             f"Grid: B ∈ {{{', '.join(f'{b / 1e3:g}' for b in cp.bandwidths_hz)}}} kHz x the comparison's link for "
+             f"TUCF and VA-QOM ({' / '.join(cp.readings)}), {cp.trajectory} trajectory, every other value the "
+             f"`paper` scenario's. TUCF and VA-QOM: {cp.runs} runs per point. {dqn} "
              f"Executor: {executor.describe()}. Wall time: {wall:.0f} s.", "",
              "Distance = the largest of the three |ours - paper| in percentage points (RMS beside it). Nothing the "
              "paper states is moved.", "",
@@ -892,22 +902,24 @@ def calibrate(cp: CalibrationPlan, out_dir: Path, command: str, executor=None, b
              f"| paper | — | {PAPER_REDUCTIONS['vaqom']:+.2f} % | {PAPER_REDUCTIONS['deeppro']:+.2f} % | "
              f"{PAPER_REDUCTIONS['gsrc']:+.2f} % | 0 | 0 |"]
     for r in rows:
-        mark = " **(paper-fit)**" if r is best else ""
+        mark = " **(paper-fit)**" if r is best and fit else ""
         lines.append(f"| {r['bandwidth_hz'] / 1e3:g}{mark} | {r['reading']} | "
-                     + " | ".join(f"{r[f'{s}_pct']:+.2f} ± {r[f'{s}_ci95_pct']:.2f} %" for s in PAPER_REDUCTIONS)
+                     + " | ".join(pct(r[f"{s}_pct"], r[f"{s}_ci95_pct"]) for s in PAPER_REDUCTIONS)
                      + f" | {r['distance_pp']:.1f} | {r['rms_pp']:.1f} |")
-    lines += ["", f"Chosen for `{FIT}`: B = {best['bandwidth_hz'] / 1e3:g} kHz, TUCF/VA-QOM {best['reading']}; "
-                  f"distance {best['distance_pp']:.1f} pp "
-                  + ("(within the aim of 5 pp)." if best["distance_pp"] <= 5 else "(the aim of 5 pp is not met)."), "",
-              "## MSEs (m², ± 95 % CI incl. training variance for the DQNs)", "",
+    if fit:
+        lines += ["", f"Chosen for `{FIT}`: B = {best['bandwidth_hz'] / 1e3:g} kHz, TUCF/VA-QOM {best['reading']}; "
+                      f"distance {best['distance_pp']:.1f} pp "
+                      + ("(within the aim of 5 pp)." if best["distance_pp"] <= 5 else "(the aim of 5 pp is not met).")]
+    lines += ["", "## MSEs (m², ± 95 % CI incl. training variance for the DQNs)", "",
               "| B (kHz) | link | TUCF | VA-QOM | DeepPro | GSRC |", "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['bandwidth_hz'] / 1e3:g} | {r['reading']} | " + " | ".join(
-            f"{r[f'{s}_mse']:.2f} ± {r[f'{s}_mse_ci95']:.2f}" for s in PAPER_FOUR) + " |")
-    lines += ["", "## Files", "", f"- `{fig.name}`", f"- `{fit.name}`: the chosen point as a scenario (copy it to "
-              "gsrc_mav/scenarios/ to make it the built-in)", "- `calibration.csv`, `calibration.json`",
-              "- `checkpoints/`: every DQN trained (weights + JSON)"]
+            mse_(r[f"{s}_mse"], r[f"{s}_mse_ci95"]) for s in PAPER_FOUR) + " |")
+    lines += ["", "## Files", "", f"- `{fig.name}`", "- `calibration.csv`, `calibration.json`"]
+    if fit:
+        lines += [f"- `{fit.name}`: the chosen point as a scenario (copy it to gsrc_mav/scenarios/ to make it the "
+                  "built-in)", "- `checkpoints/`: every DQN trained (weights + JSON)"]
     report = out_dir / "calibration.md"
     report.write_text("\n".join(lines) + "\n")
     return {"out": str(out_dir), "report": str(report), "chosen": best, "wall_seconds": wall, "jobs": len(jobs),
-            "scenario": str(fit), "figures": [str(fig)]}
+            "scenario": str(fit) if fit else None, "figures": [str(fig)]}

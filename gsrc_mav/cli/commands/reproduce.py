@@ -50,6 +50,8 @@ def register(sub) -> None:
                    help="training seeds of every DQN point (default 1,2,3,4,5)")
     p.add_argument("--bandwidths-khz", type=_bandwidths, default=None, metavar="B,B,...",
                    help="with --calibrate: the bandwidths swept (default 100,150,200,300,500,1000)")
+    p.add_argument("--fixed-only", action="store_true", help="with --calibrate: TUCF and VA-QOM only, no training "
+                   "(the VA-QOM column of the table; no paper-fit.yaml)")
     p.add_argument("--quick", action="store_true", help="smoke-test sizes: fewer points, runs and episodes")
     p.add_argument("--executor", choices=("local", "ray"), default="local",
                    help="local: a process pool (default); ray: Ray tasks (pip install -e '.[cluster]')")
@@ -73,8 +75,9 @@ def run(args: argparse.Namespace) -> int:
     from ..main import CliError
 
     load_scenario("paper", args.overrides)  # validate the overrides once, before any process starts
-    if args.bandwidths_khz and not args.calibrate:
-        raise CliError("--bandwidths-khz needs --calibrate")
+    for flag, given in (("--bandwidths-khz", args.bandwidths_khz), ("--fixed-only", args.fixed_only)):
+        if given and not args.calibrate:
+            raise CliError(f"{flag} needs --calibrate")
     try:
         executor = make_executor(args.executor, args.workers, args.ray_address)
     except ExecutorError as e:
@@ -84,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
     if args.calibrate:
         quick = dict(runs=50, episodes=60, bandwidths_hz=(150e3, 1e6)) if args.quick else {}
         quick.update({k: v for k, v in {**kw, "bandwidths_hz": args.bandwidths_khz}.items() if v is not None})
+        if args.fixed_only:
+            quick["train_seeds"] = ()
         plan = CalibrationPlan(**quick)
     else:
         plan = Plan.quick_plan(**kw) if args.quick else Plan(**{k: v for k, v in kw.items() if v is not None})
@@ -113,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         from rich.console import Console
 
         extra = (f"; paper-fit: B = {out['chosen']['bandwidth_hz'] / 1e3:g} kHz, {out['chosen']['reading']}, "
-                 f"distance {out['chosen']['distance_pp']:.1f} pp" if args.calibrate else "")
+                 f"distance {out['chosen']['distance_pp']:.1f} pp" if args.calibrate and out["scenario"] else "")
         Console().print(f"wrote {out['report']} and {len(out['figures'])} figures in {out['wall_seconds']:.0f} s"
                         + extra)
     return 0
