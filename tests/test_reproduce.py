@@ -174,6 +174,16 @@ def test_tiny_calibration_writes_the_table_and_a_fit_that_moves_only_unstated_co
     assert (tmp_path / "fig_calibration.png").stat().st_size > 10_000 and out["jobs"] == 4 * 2 + 2 * 2 * 2
 
 
+def test_fixed_only_calibration_gives_the_vaqom_column_and_no_fit(tmp_path):
+    out = calibrate(CalibrationPlan(bandwidths_hz=(150e3,), runs=2, train_seeds=()), tmp_path, "test")
+    rows = json.loads((tmp_path / "calibration.json").read_text())["rows"]
+    assert out["jobs"] == 4 and out["scenario"] is None and not (tmp_path / "paper-fit.yaml").exists()
+    for r in rows:
+        assert math.isnan(r["deeppro_pct"]) and math.isnan(r["gsrc_mse"])
+        assert math.isclose(r["distance_pp"], abs(r["vaqom_pct"] - PAPER_REDUCTIONS["vaqom"]))
+    assert "not run (no training seeds)" in (tmp_path / "calibration.md").read_text()
+
+
 def test_builtin_paper_fit_differs_from_paper_only_where_the_paper_is_silent():
     fit, paper = load_scenario("paper-fit").to_dict(), load_scenario("paper").to_dict()
     assert {k for k in paper if paper[k] != fit[k]} <= {"name", "channel", "schemes"}
@@ -186,6 +196,7 @@ def test_builtin_paper_fit_differs_from_paper_only_where_the_paper_is_silent():
     (["--bandwidths-khz", "0,100"], "--bandwidths-khz"),
     (["--bandwidths-khz", "100"], "--bandwidths-khz needs --calibrate"),
     (["--ray-address", "auto"], "--ray-address needs --executor ray"),
+    (["--fixed-only"], "--fixed-only needs --calibrate"),
     (["--executor", "slurm"], "--executor"),
 ])
 def test_reproduce_rejects_bad_arguments_with_one_line(args, needle, tmp_path, capsys):
