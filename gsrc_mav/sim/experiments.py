@@ -838,8 +838,10 @@ def write_fit_scenario(row: dict[str, Any], path: Path, command: str) -> Path:
 
 def draw_calibration(rows, cp: CalibrationPlan, path: Path) -> Path:
     plt = _plt()
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4.5), sharey=False)
-    for i, s in enumerate(PAPER_REDUCTIONS):
+    shown = [s for s in PAPER_REDUCTIONS if any(math.isfinite(x[f"{s}_pct"]) for x in rows)]
+    fig, ax = plt.subplots(1, len(shown), figsize=(max(9, 5 * len(shown) + 1), 4.8), squeeze=False)
+    ax = ax[0]
+    for i, s in enumerate(shown):
         for r, ls in zip(cp.readings, ("-", "--")):
             sel = [x for x in rows if x["reading"] == r]
             ax[i].errorbar([x["bandwidth_hz"] / 1e3 for x in sel], [x[f"{s}_pct"] for x in sel],
@@ -853,9 +855,10 @@ def draw_calibration(rows, cp: CalibrationPlan, path: Path) -> Path:
         top = max([x[f"{s}_pct"] for x in rows if math.isfinite(x[f"{s}_pct"])], default=0.0)
         ax[i].set_ylim(-100, max(0.0, top) + 10)   # a reduction cannot pass -100 %; CIs may reach beyond the frame
         ax[i].legend(fontsize=8)
-    fig.suptitle(f"Calibration — scenario paper, {cp.trajectory} trajectory, DeepPro/GSRC K_max = 3, T_rep = 5e-05 s; "
-                 f"DQNs: mean of {len(cp.train_seeds)} seeds x {cp.episodes} episodes, {cp.dqn_runs or cp.runs} runs each; "
-                 f"TUCF/VA-QOM {cp.runs} runs", fontsize=10)
+    dqn = (f"DQNs: mean of {len(cp.train_seeds)} seeds x {cp.episodes} episodes, {cp.dqn_runs or cp.runs} runs each; "
+           if cp.train_seeds else "no training; ")
+    fig.suptitle(f"Calibration — scenario paper, {cp.trajectory} trajectory; proactive link K_max = 3, T_rep = 5e-05 s"
+                 f"\n{dqn}TUCF/VA-QOM {cp.runs} runs", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
