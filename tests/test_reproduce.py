@@ -13,9 +13,20 @@ import pytest
 
 from gsrc_mav.cli.main import main
 from gsrc_mav.model.scenario import load_scenario
-from gsrc_mav.sim.executors import LocalExecutor, make_executor, ExecutorError
-from gsrc_mav.sim.experiments import (PAPER_REDUCTIONS, SCHEMES, CalibrationPlan, Plan, aggregate, calibrate,
-                                      distance, lowest_verdict, reduction, reproduce, trend_verdict)
+from gsrc_mav.sim.executors import ExecutorError, LocalExecutor, make_executor
+from gsrc_mav.sim.experiments import (
+    PAPER_REDUCTIONS,
+    SCHEMES,
+    CalibrationPlan,
+    Plan,
+    aggregate,
+    calibrate,
+    distance,
+    lowest_verdict,
+    reduction,
+    reproduce,
+    trend_verdict,
+)
 
 # 3 runs per point, 2 training episodes (no gradient step: learning starts at 1 000 transitions), two training
 # seeds, K_max in {1, 3} at T_rep = 5e-5 s: the pipeline, not the numbers.

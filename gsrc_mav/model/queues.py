@@ -9,8 +9,8 @@ integrates motion itself: the vehicle tells it the time and where the UAV is (``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Callable
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -94,6 +94,10 @@ class ReceiverQueue:
     def on_head_spent(self, t: float, position_now: np.ndarray, position_at: PositionAt) -> None:
         """The head's budget ran out at ``t``: it leaves the queue."""
         self.entries.pop(0)
+
+    def clear(self) -> None:
+        """Forget every queued command (a failsafe or a hold): not counted as dropped, none was outranked."""
+        self.entries.clear()
 
 
 class LatestQueue(ReceiverQueue):

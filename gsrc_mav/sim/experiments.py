@@ -26,9 +26,10 @@ import math
 import os
 import tempfile
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -64,7 +65,7 @@ class Plan:
     quick: bool = False
 
     @classmethod
-    def quick_plan(cls, **kw) -> "Plan":
+    def quick_plan(cls, **kw) -> Plan:
         base = dict(runs=50, episodes=60, k_values=(1, 3, 5), t_rep_values=(1e-5, 5e-5, 2.5e-4, 5e-4), quick=True)
         base.update({k: v for k, v in kw.items() if v is not None})
         return cls(**base)
@@ -561,8 +562,9 @@ ASSUMPTIONS = [
     "DQN state S_i = (x, y, z, t) normalised: (p - p_0) / (v_max N_TTI T) and t / (N_TTI T); reward Eq. 11 scaled by "
     "1 / (v_max T) for learning (the greedy policy does not change).",
     "DQN sizes the paper omits (ours): Q-network 4 -> 128 -> 128 -> 121 (ReLU), replay memory 50 000, batch 64, "
-    "learning starts after 1 000 transitions, one gradient step per TTI, N_theta = 5 episodes, epsilon linear from 1 to "
-    "0.02 over the first half of the episodes, squared TD loss (Eq. 12), RMSprop lr 1e-4 (paper), gamma 0.1 (paper).",
+    "learning starts after 1 000 transitions, one gradient step per TTI, N_theta = 5 episodes, epsilon linear from "
+    "1 to 0.02 over the first half of the episodes, squared TD loss (Eq. 12), RMSprop lr 1e-4 (paper), gamma 0.1 "
+    "(paper).",
     "Training: DeepPro and GSRC are retrained at every point (comparison and sweeps) with every training seed of the "
     "plan; all seeds are evaluated on the same channel draws as the fixed schemes (eval seed of the plan).",
     "CIs: evaluation CI = Student's t over runs (mean over seeds for a DQN); training CI = Student's t over the seeds' "
@@ -665,7 +667,8 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
     for t, p in zip(plan.t_rep_values, exps["t_sweep"]):
         lines.append(f"| {t:g} | " + " | ".join(_fmt2(res[p.key][s]) for s in SCHEMES) + " |")
     lines += ["", "## Fig. Ave_MSE: average transmissions per C&C datum and MSE", "",
-              "| K_max | " + " | ".join(f"{LABELS[s]} tx, MSE" for s in SCHEMES) + " |", "|---|" + "---|" * len(SCHEMES)]
+              "| K_max | " + " | ".join(f"{LABELS[s]} tx, MSE" for s in SCHEMES) + " |",
+              "|---|" + "---|" * len(SCHEMES)]
     for k, p in zip(plan.k_values, exps["k_sweep"]):
         lines.append(f"| {k} | " + " | ".join(f"{res[p.key][s]['avg_transmissions']:.2f}, {_fmt(res[p.key][s])}"
                                              for s in SCHEMES) + " |")
@@ -900,7 +903,8 @@ def calibrate(cp: CalibrationPlan, out_dir: Path, command: str, executor=None, b
              f"Executor: {executor.describe()}. Wall time: {wall:.0f} s.", "",
              "Distance = the largest of the three |ours - paper| in percentage points (RMS beside it). Nothing the "
              "paper states is moved.", "",
-             "| B (kHz) | TUCF/VA-QOM link | VA-QOM vs TUCF | DeepPro vs TUCF | GSRC vs TUCF | distance (pp) | RMS (pp) |",
+             "| B (kHz) | TUCF/VA-QOM link | VA-QOM vs TUCF | DeepPro vs TUCF | GSRC vs TUCF | distance (pp) "
+             "| RMS (pp) |",
              "|---|---|---|---|---|---|---|",
              f"| paper | — | {PAPER_REDUCTIONS['vaqom']:+.2f} % | {PAPER_REDUCTIONS['deeppro']:+.2f} % | "
              f"{PAPER_REDUCTIONS['gsrc']:+.2f} % | 0 | 0 |"]

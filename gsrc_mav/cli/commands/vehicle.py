@@ -6,8 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .common import (add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args,
-                     signal_exit_code)
+from .common import add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args, signal_exit_code
 
 
 def home_triple(text: str) -> tuple[float, float, float]:
@@ -31,7 +30,8 @@ def register(sub) -> None:
     p.add_argument("--listen", default="udpin:127.0.0.1:14560", metavar="udpin:HOST:PORT",
                    help="where the vehicle listens; it replies to whichever peer sent to it last")
     p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
-                   help="shared clock epoch (default: from the first C&C, assuming it arrived without delay)")
+                   help="shared clock epoch (default: the BS's SYSTEM_TIME announcement, else the first C&C, "
+                        "assuming it arrived without delay)")
     p.add_argument("--out", default=None, metavar="DIR", help="write track.jsonl and vehicle.json here")
     p.add_argument("--track", default=None, metavar="FILE", help="the track file (default: DIR/track.jsonl)")
     p.add_argument("--failsafe-timeout", type=nonneg_float, default=3.0, metavar="S",
@@ -54,14 +54,14 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..main import CliError
-    from ...mavlink.endpoint import EndpointError
-    from vehicle_sim.runtime import Vehicle, VehicleConfig
-
     import dataclasses
 
-    from ...mavlink.signing import SigningKeyError, load_key
+    from vehicle_sim.runtime import Vehicle, VehicleConfig
     from vehicle_sim.telemetry import Home
+
+    from ...mavlink.endpoint import EndpointError
+    from ...mavlink.signing import SigningKeyError, load_key
+    from ..main import CliError
 
     sc = scenario_from_args(args)
     scheme = sc.scheme(args.scheme)
