@@ -7,8 +7,9 @@ processes live. ``run`` yields ``(index, result)`` as jobs finish, in any order:
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any
 
 EXECUTORS = ("local", "ray")
 
