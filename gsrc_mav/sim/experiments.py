@@ -106,6 +106,10 @@ class Job:
 
 # ---- the work of one job (runs in a worker process, here or on a cluster) ----------------------------------
 
+# Runs flown by the event engine for the error-over-time curves and run 0's track (the array engine keeps no track).
+TRACK_RUNS = 200
+
+
 def train_policy(sc, scheme: str, seed: int, episodes: int):
     """Alg. 2 for one scheme at one scenario: the one place the pipeline trains a DQN."""
     from ..rl.dqn import DqnConfig, train
@@ -114,13 +118,17 @@ def train_policy(sc, scheme: str, seed: int, episodes: int):
 
 
 def evaluate(sc, scheme: str, runs: int, seed: int, generator_kwargs: dict | None = None) -> dict[str, Any]:
-    """Monte Carlo of one scheme: the summary, the error ||p(t) - g(t)|| over time (mean and 95 % CI over runs),
-    and run 0's track with its along-track lag behind the target."""
+    """Monte Carlo of one scheme: the summary over ``runs`` runs (the array engine where it applies), the error
+    ||p(t) - g(t)|| over time (mean and 95 % CI over the first ``TRACK_RUNS`` runs, which the event engine flies
+    with their tracks: the same runs, since draws are addressed by run), and run 0's track with its along-track
+    lag behind the target."""
     from ..model.metrics import interpolate_track, sample_times, squared_errors, summarise
     from ..model.trajectories import build_trajectory
+    from .array import simulate_runs
     from .simulator import run_scheme
 
-    eps = run_scheme(sc, scheme, runs, seed, generator_kwargs=generator_kwargs)
+    summary = summarise(simulate_runs(sc, scheme, runs, seed, generator_kwargs=generator_kwargs))
+    eps = run_scheme(sc, scheme, min(runs, TRACK_RUNS), seed, generator_kwargs=generator_kwargs)
     target = build_trajectory(sc)
     errors = np.array([np.sqrt(squared_errors(r.track_times, r.track_points, target, sc.timing.n_m)) for r in eps])
     t = sample_times(target.tti, target.n_tti, sc.timing.n_m)
@@ -128,7 +136,8 @@ def evaluate(sc, scheme: str, runs: int, seed: int, generator_kwargs: dict | Non
     heading = target.waypoints[-1] - target.waypoints[0]
     heading = heading / max(float(np.linalg.norm(heading)), 1e-12)
     lag = (target.at(t) - interpolate_track(eps[0].track_times, eps[0].track_points, t)) @ heading
-    out = summarise(eps).as_dict()
+    out = summary.as_dict()
+    out["error_runs"] = len(eps)
     out["error_times"] = t.tolist()
     out["error_mean"] = errors.mean(axis=0).tolist()
     out["error_ci95"] = [ci95(col) for col in errors.T]
