@@ -64,14 +64,17 @@ _MCRF4XX = mavcrc.mcrf4xx      # fastcrc's C CRC-16/MCRF4XX when installed (pyma
 _EXTRA_BYTE = [bytes((e,)) for e in range(256)]
 
 
-def _crc_ok(buf, start: int, crc_end: int, extra: int) -> bool:
+def crc16(buf, start: int, end: int, extra: int) -> int:
+    """MAVLink's CRC of ``buf[start:end]`` (the frame after its magic byte, up to the CRC) with CRC_EXTRA."""
     if _MCRF4XX is not None:     # the same CRC without x25crc's object per call
-        crc = _MCRF4XX(_EXTRA_BYTE[extra], _MCRF4XX(bytes(buf[start + 1:crc_end]), 0xFFFF))
-    else:
-        c = x25crc(bytes(buf[start + 1:crc_end]))
-        c.accumulate(_EXTRA_BYTE[extra])
-        crc = c.crc
-    return crc == _UINT16.unpack_from(buf, crc_end)[0]
+        return _MCRF4XX(_EXTRA_BYTE[extra], _MCRF4XX(bytes(buf[start:end]), 0xFFFF))
+    c = x25crc(bytes(buf[start:end]))
+    c.accumulate(_EXTRA_BYTE[extra])
+    return c.crc
+
+
+def _crc_ok(buf, start: int, crc_end: int, extra: int) -> bool:
+    return crc16(buf, start + 1, crc_end, extra) == _UINT16.unpack_from(buf, crc_end)[0]
 
 
 # Why a frame (or run of bytes) was rejected; the keys of ``scan``'s ``reasons`` tally.

@@ -58,10 +58,10 @@ class PositionTracker:
         self.wall_report = wall
         self.reports += 1
 
-    def at(self, t: float, clock: SharedClock) -> tuple[float, float, float]:
+    def at(self, t: float | None, clock: SharedClock | None) -> tuple[float, float, float]:
         """Position at emulated time t (extrapolated from the last report; p_0 before any)."""
-        if self.wall_report is None:
-            return self._p
+        if self.wall_report is None or clock is None:
+            return self._p        # no report yet, or no clock yet to extrapolate on: the latest position
         if self._clock is not clock:
             self._clock = clock
             self._t_report = clock.emulated(self.wall_report)
@@ -83,7 +83,9 @@ class CcCommand:
     draws: CommandDraws
     positions: list[tuple[float, float, float]] = field(default_factory=list)
     wall_scheduled: float | None = None   # wall(t_i^A) once a repetition is decoded
-    wall_released: float | None = None
+    wall_due: float | None = None         # when it was free to go: wall_scheduled, or later if held behind a frame
+    wall_released: float | None = None    # that its side sent earlier (each direction keeps its order)
+    wall_decided: float | None = None     # lost: the wall time of the draw that made it final
     final: bool = False
     send_error: str | None = None          # the vehicle side refused the release (the command never left)
     vehicle_unreachable: bool = False      # released while the vehicle side reported port-unreachable (a gap)
@@ -102,7 +104,8 @@ class CcCommand:
                  "snr_db": r.transmission.snr_db, "decoded": r.transmission.decoded,
                  "t_cc": r.transmission.t_cc if r.transmission.decoded else None}
                 for r, pos in zip(self.state.sent, self.positions)]
-        err_wall = (self.wall_released - self.wall_scheduled) if self.delivered else None
+        err_wall = (self.wall_released - self.wall_due) if self.delivered else None
+        held = (self.wall_due - self.wall_scheduled) if self.delivered else None
         return {
             "n": self.n, "i": self.i, "msgid": self.msgid, "t_gen": self.t_gen,
             "wall_received": self.wall_received, "transmissions": self.state.transmissions,
@@ -112,6 +115,7 @@ class CcCommand:
             "final": self.final,
             "wall_scheduled": self.wall_scheduled,
             "wall_release": self.wall_released,
+            "held_for_order_us": held * 1e6 if held is not None else None,
             "release_error_wall_us": err_wall * 1e6 if err_wall is not None else None,
             "release_error_us": err_wall / clock.time_scale * 1e6 if err_wall is not None else None,
             "send_error": self.send_error,
@@ -122,9 +126,9 @@ class CcCommand:
 class CcLink:
     """A time-ordered heap of repetition draws and releases for the C&C frames in flight.
 
-    ``submit`` takes a frame in; ``next_deadline`` says when the caller must next call ``due``; ``due(now)`` draws
-    the repetitions whose send time has come and returns the commands whose arrival time has come, to be sent and
-    then confirmed with ``released``. Lost commands finish inside ``due``. At most ``max_inflight`` commands are in
+    ``submit`` takes a frame in; ``next_deadline`` says when the caller must next call ``fire``; ``fire(now)`` draws
+    the repetitions whose send time has come and returns the commands whose arrival time has come, to be sent (in
+    their side's order, :class:`~emulator.forward.OrderedOut`) and then confirmed with ``released``. Lost commands finish inside ``due``. At most ``max_inflight`` commands are in
     flight: a frame arriving when the link is full is dropped and counted (tail drop, as a router queue does).
     """
 
@@ -148,6 +152,7 @@ class CcLink:
         # awake and polling at its time; a repetition drawn some µs late changes nothing that is measured.
         self._releases: list[tuple[float, int, CcCommand]] = []
         self._tie = itertools.count()
+        self._fired_until = -math.inf       # fire() has handled every event up to this wall time
         self.inflight: dict[int, CcCommand] = {}
         self.received = 0
         self.delivered = 0
@@ -190,16 +195,20 @@ class CcLink:
         return self._heap[0][0] if self._heap else None
 
     def next_release(self) -> float | None:
-        """Wall time of the next release still to come (not of a draw)."""
+        """Wall time of the next release still to come (not of a draw); one already fired but held behind an
+        earlier frame is not: its turn comes with that frame's."""
         r = self._releases
-        while r and (r[0][2].final or r[0][0] != r[0][2].wall_scheduled):
+        fired = self._fired_until
+        while r and (r[0][0] <= fired or r[0][2].final or r[0][0] != r[0][2].wall_scheduled):
             heapq.heappop(r)
         return r[0][0] if r else None
 
-    def due(self, wall_now: float) -> list[CcCommand]:
+    def fire(self, wall_now: float) -> list[CcCommand]:
         """Draw every repetition due by ``wall_now``; return the commands due for release, earliest first."""
         out: list[CcCommand] = []
         heap = self._heap
+        if wall_now > self._fired_until:
+            self._fired_until = wall_now
         while heap and heap[0][0] <= wall_now:
             wall, kind, _, _, cmd = heapq.heappop(heap)
             if cmd.final:
@@ -234,18 +243,22 @@ class CcLink:
                 return
         if not st.delivered:
             self.lost += 1
+            cmd.wall_decided = wall
             self._finish(cmd)
 
-    def released(self, cmd: CcCommand, wall_actual: float) -> None:
-        """Confirm that ``cmd``'s bytes went to the vehicle at ``wall_actual``."""
+    def released(self, cmd: CcCommand, wall_actual: float, wall_due: float | None = None) -> None:
+        """Confirm that ``cmd``'s bytes went to the vehicle at ``wall_actual``; ``wall_due`` is when it was free to
+        go (its scheduled time unless it waited behind an earlier frame of its side): the release error is from it."""
         cmd.wall_released = wall_actual
+        cmd.wall_due = cmd.wall_scheduled if wall_due is None else wall_due
         self.delivered += 1
-        self.release_errors_wall.append(wall_actual - cmd.wall_scheduled)
+        self.release_errors_wall.append(wall_actual - cmd.wall_due)
         self._finish(cmd)
 
-    def send_failed_at(self, cmd: CcCommand, error: str) -> None:
+    def send_failed_at(self, cmd: CcCommand, error: str, wall: float | None = None) -> None:
         """The release of ``cmd`` could not be sent (no peer yet, the vehicle's port closed): final, not lost."""
         cmd.send_error = error
+        cmd.wall_decided = wall
         self.send_failed += 1
         self._finish(cmd)
 
@@ -264,10 +277,37 @@ class CcLink:
         return float(np.mean(recent)) if recent else None
 
 
-def percentiles_us(errors_s: list[float], scale: float = 1.0) -> dict:
-    """p50 / p99 / max of release errors (seconds in), in microseconds divided by ``scale``."""
-    if not errors_s:
-        return {"n": 0, "p50": None, "p99": None, "max": None}
-    a = np.asarray(errors_s) * 1e6 / scale
-    return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(a.max())}
+
+def frame_stream_key(seed: int, side: int) -> int:
+    """The draws of the non-C&C frames of one side (``emulation.frames: all``), apart from the C&C's stream
+    (run 0 of ``seed``): SeedSequence(seed, spawn_key=(0, 1 + side))."""
+    return int(np.random.SeedSequence(seed, spawn_key=(0, 1 + side)).generate_state(1, np.uint64)[0])
+
+
+class FrameChannel:
+    """``emulation.frames: all``: a non-C&C frame crosses the channel once (no repetition: Alg. 3 is for C&C).
+
+    It is lost unless decoded (Eq. 5) and otherwise delayed by its own transmission time, Eq. 4 with its length L
+    for N_CC: t = 8 L / (B log2(1 + SNR)) = t_CC L / N_CC. Frame n (1-based, per side) draws at address (n, k = 1)
+    of its side's stream (:func:`frame_stream_key`), at the UAV's position when the frame reached the proxy.
+    """
+
+    def __init__(self, channel: A2GChannel, seed: int, side: int, positions: PositionTracker, time_scale: float):
+        self.channel = channel
+        self.draws = StreamDraws(frame_stream_key(seed, side))
+        self.positions = positions
+        self.time_scale = time_scale
+        self.n_cc_bytes = channel.cfg.n_cc_bytes
+        self.n = 0
+        self.lost = 0
+
+    def arrival(self, n_bytes: int, wall: float, clock: SharedClock | None) -> float | None:
+        """Wall arrival time of a frame of ``n_bytes`` received at ``wall``; None when the channel lost it."""
+        self.n += 1
+        t = clock.emulated(wall) if clock is not None else None
+        tr = self.channel.transmit(self.positions.at(t, clock), *self.draws.command(self.n).repetition(1))
+        if not tr.decoded:
+            self.lost += 1
+            return None
+        scale = clock.time_scale if clock is not None else self.time_scale
+        return wall + tr.t_cc * n_bytes / self.n_cc_bytes * scale

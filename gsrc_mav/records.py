@@ -1,7 +1,10 @@
 """Run records on disk: JSON summaries written atomically, JSONL traces and tracks read back whole lines only.
 
 One writer and one reader for every process (bs, proxy, vehicle, launcher) and every consumer (dashboard,
-benchmarks, tests). It sits below the runtimes and the CLI and imports nothing of the project.
+benchmarks, tests), and the records' types: a line of the proxy's trace (:class:`TraceLine`), of the vehicle's
+track (:class:`TrackLine`), of the BS's log (:class:`BsLine`), and the proxy's summary (:class:`ProxySummary`).
+They are TypedDicts: what is on disk is plain JSON, the types say what a reader may rely on. This module sits
+below the runtimes and the CLI and imports nothing of the project.
 """
 
 from __future__ import annotations
@@ -10,7 +13,126 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable, Optional, TypedDict
+
+import numpy as np
+
+
+class Percentiles(TypedDict):
+    n: int
+    p50: Optional[float]
+    p99: Optional[float]
+    max: Optional[float]
+
+
+class TraceRepetition(TypedDict):
+    k: int                    # 1-based repetition index (Alg. 3)
+    t_send: float             # t_{i,k}, emulated seconds
+    p: list[float]            # UAV position (paper frame) the channel was drawn at
+    los: bool
+    snr_db: float
+    decoded: bool
+    t_cc: Optional[float]     # Eq. 4, when decoded
+
+
+class TraceLine(TypedDict):
+    """One C&C frame through the proxy's link (``trace.jsonl``)."""
+
+    n: int                    # order of reception
+    i: int                    # command index, addresses the draws
+    msgid: int
+    t_gen: float
+    wall_received: float
+    transmissions: int
+    repetitions: list[TraceRepetition]
+    t_arrival: Optional[float]
+    delivered: bool
+    final: bool
+    wall_scheduled: Optional[float]       # wall(t_i^A)
+    wall_release: Optional[float]
+    held_for_order_us: Optional[float]    # how long it waited behind an earlier frame of its side
+    release_error_wall_us: Optional[float]
+    release_error_us: Optional[float]
+    send_error: Optional[str]
+    vehicle_unreachable: bool
+
+
+class TrackLine(TypedDict, total=False):
+    """One line of the vehicle's ``track.jsonl``: an event of the receiver queue x kinematics, or the epoch."""
+
+    t: float
+    event: str                # move, arrival, tti_start, spent, failsafe, epoch, ...
+    p: list[float]
+    v: list[float]
+    epoch: float
+    source: str
+
+
+class BsLine(TypedDict):
+    """One command the BS sent (``bs.jsonl``)."""
+
+    i: int
+    t_gen: float
+    time_boot_ms: int
+    v: list[float]
+    p_prev: list[float]
+    p_prev_stale: bool
+    wall_send: float
+    send_late_us: float
+
+
+class ProxySummary(TypedDict):
+    """``proxy.json``."""
+
+    partial: bool
+    stopped_by: Optional[str]
+    scheme: str
+    k_max: int
+    t_rep: float
+    time_scale: float
+    frames: str                            # emulation.frames: cc or all
+    epoch: Optional[float]
+    seed: int
+    gcs: str
+    vehicle: str
+    cc_types: list[str]
+    wall_duration_s: float
+    frames_gcs_to_vehicle: int
+    frames_vehicle_to_gcs: int
+    bytes_gcs_to_vehicle: int
+    bytes_vehicle_to_gcs: int
+    cc_received: int
+    cc_delivered: int
+    cc_lost: int
+    cc_pending: int
+    repetitions: int
+    repetitions_beyond_first: int
+    avg_transmissions: Optional[float]
+    loss_rate: Optional[float]
+    malformed_dropped_gcs: int
+    malformed_dropped_vehicle: int
+    frames_dropped_malformed: dict         # side -> reason -> count
+    duplicates_dropped: dict               # side -> byte-identical copies dropped before parsing
+    order_held: dict                       # side -> frames that waited behind an earlier one
+    order_drops: dict                      # side -> frames refused with that direction's FIFO full
+    cc_order_drops: int
+    frames_channel_lost: dict              # side -> non-C&C frames the channel lost (frames: all)
+    cc_decode_errors: int
+    queue_drops: int
+    cc_send_failed: int
+    vehicle_gaps: list[dict]
+    vehicle_gaps_total: int
+    vehicle_refused: int
+    gcs_clients_evicted: int
+    kernel_drops: dict
+    send_errors: int
+    position_reports: int
+    position_decode_errors: int
+    radio_status_sent: int
+    release_error_wall_us: Percentiles
+    release_error_us: Percentiles
+    trace: Optional[dict]                  # lines written / dropped past the backlog bound
+    egress: Optional[dict]
 
 
 def _finite(obj: Any) -> Any:
@@ -54,7 +176,7 @@ def read_json(path: str | Path) -> dict | None:
         return None
 
 
-def read_jsonl(path: str | Path) -> list[dict]:
+def read_jsonl(path: str | Path) -> list[dict]:   # list[TraceLine], list[TrackLine], list[BsLine]
     """Every whole line of a JSONL file, none if it is not there (a torn last line is skipped)."""
     out = []
     try:
@@ -67,4 +189,15 @@ def read_jsonl(path: str | Path) -> list[dict]:
                 out.append(json.loads(line))
             except json.JSONDecodeError:
                 continue   # a torn last line of a killed process
+    return out
+
+
+def percentiles(values: Iterable[float], scale: float = 1.0, points: tuple[int, ...] = (50, 99)) -> dict:
+    """{"n", "p50", "p99", "max"} of ``values`` multiplied by ``scale`` (e.g. 1e6 for seconds to µs); None when
+    there are none. The one percentile summary of every record (release errors, send lateness, ...)."""
+    a = np.fromiter(values, dtype=float) * scale
+    out: dict = {"n": int(a.size)}
+    for q in points:
+        out[f"p{q}"] = float(np.percentile(a, q)) if a.size else None
+    out["max"] = float(a.max()) if a.size else None
     return out

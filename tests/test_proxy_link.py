@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from emulator.link import CcLink, PositionTracker, percentiles_us
-from emulator.proxy import rssi_from_snr_db
+from emulator.link import CcLink, PositionTracker
+from emulator.radio import rssi_from_snr_db
+from gsrc_mav.records import percentiles
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.mavlink.clock import SharedClock
 from gsrc_mav.model.scenario import load_scenario
@@ -31,7 +32,7 @@ def run_until_idle(link, clock, start_wall):
     released = []
     while link.next_deadline() is not None:
         now = max(start_wall, link.next_deadline())
-        for cmd in link.due(now):
+        for cmd in link.fire(now):
             link.released(cmd, now)
             released.append(cmd)
     return released
@@ -47,15 +48,15 @@ def test_single_transmission_released_at_generation_plus_t_cc():
     t_gen = 5 * sc.timing.tti
     cmd = submit_at(link, clock, t_gen, b"frame-bytes")
     assert cmd.i == 6                                   # round(t_gen / T) + 1
-    assert link.due(clock.wall(t_gen)) == []            # repetition 1 is drawn, nothing arrives yet
+    assert link.fire(clock.wall(t_gen)) == []            # repetition 1 is drawn, nothing arrives yet
     rep = cmd.state.sent[0]
     assert rep.t_send == pytest.approx(t_gen)
     if not rep.transmission.decoded:
         pytest.skip("seed 0 loses command 0")           # the seed is fixed, so this does not happen
     t_arr = t_gen + rep.transmission.t_cc               # Alg. 3: arrival = t_{i,1} + t_CC,1
     assert link.next_deadline() == pytest.approx(clock.wall(t_arr), abs=1e-9)
-    assert link.due(clock.wall(t_arr) - 1e-6) == []
-    out = link.due(clock.wall(t_arr))
+    assert link.fire(clock.wall(t_arr) - 1e-6) == []
+    out = link.fire(clock.wall(t_arr))
     assert out == [cmd] and out[0].data == b"frame-bytes"
     link.released(cmd, clock.wall(t_arr) + 20e-6)
     rec = finals[0].record(clock)
@@ -124,7 +125,7 @@ def test_channel_is_drawn_at_the_extrapolated_position():
     sc, clock, link, _ = make_link(k_max=1)
     link.positions.update(np.array([100.0, 50.0, 20.0]), np.array([1000.0, -2000.0, 0.0]), clock.wall(0.0))
     cmd = submit_at(link, clock, 0.002)
-    link.due(clock.wall(0.002))
+    link.fire(clock.wall(0.002))
     assert cmd.positions[0] == pytest.approx((102.0, 46.0, 20.0))   # p + v (t - t_report)
 
 
@@ -163,9 +164,10 @@ def test_rssi_scale_and_saturation():
 
 def test_percentiles_in_microseconds():
     errs = [i * 1e-6 for i in range(101)]
-    assert percentiles_us(errs) == {"n": 101, "p50": pytest.approx(50.0), "p99": pytest.approx(99.0),
-                                    "max": pytest.approx(100.0)}
-    assert percentiles_us(errs, 100.0)["p50"] == pytest.approx(0.5)
+    assert percentiles(errs, 1e6) == {"n": 101, "p50": pytest.approx(50.0), "p99": pytest.approx(99.0),
+                                      "max": pytest.approx(100.0)}
+    assert percentiles(errs, 1e6 / 100.0)["p50"] == pytest.approx(0.5)
+    assert percentiles([], 1e6) == {"n": 0, "p50": None, "p99": None, "max": None}
 
 
 def test_position_tracker_extrapolates_exactly_as_the_vector_formula():
@@ -197,7 +199,7 @@ def test_next_release_names_the_live_release_not_a_draw():
     assert link.next_release() is None
     cmd = submit_at(link, clock, 0.001)
     assert link.next_release() is None and link.next_deadline() == pytest.approx(clock.wall(0.001))
-    link.due(clock.wall(0.001))                          # the one draw: decoded (40 dBm), its release scheduled
+    link.fire(clock.wall(0.001))                          # the one draw: decoded (40 dBm), its release scheduled
     assert link.next_release() == cmd.wall_scheduled == link.next_deadline()
     link.released(cmd, cmd.wall_scheduled)
     assert link.next_release() is None

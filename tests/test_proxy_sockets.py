@@ -72,6 +72,7 @@ class Harness:
     def cc_now(self, velocity=(3000.0, 2000.0, 0.0)) -> bytes:
         """A C&C frame stamped with the emulated time now, sent from the GCS side."""
         data = cc_message(velocity, self.clock.boot_ms(self.clock.now())).pack(self.gcs_mav)
+        self.gcs_mav.seq = (self.gcs_mav.seq + 1) % 256    # as MAVLink.send does: a new frame, not a copy
         self.to_proxy(data)
         return data
 
@@ -277,28 +278,47 @@ def test_cli_proxy_takes_epoch_from_first_cc_writes_files_and_marks_sigterm_part
     assert "SET_POSITION_TARGET_LOCAL_NED" in gcs_dump and "RADIO_STATUS" in gcs_dump
 
 
+def _trace_writer(tmp_path, wall, backlog_max=None):
+    from emulator.trace import TraceWriter
+
+    kw = {} if backlog_max is None else {"backlog_max": backlog_max}
+    return TraceWriter(tmp_path / "t.jsonl", lambda cmd: f'{{"n": {cmd.n}}}', lambda: wall[0], **kw)
+
+
+class _Final:
+    def __init__(self, n, delivered=True):
+        self.n, self.delivered = n, delivered
+
+
 def test_trace_lines_wait_for_a_clear_moment_but_never_longer_than_the_flush_interval(tmp_path):
     # Releases first: with a deadline nearer than TRACE_MARGIN_S no trace line is written, unless the flush is
     # overdue, and then TRACE_FORCED lines; on close every line is written. Driven by an injected clock.
-    import io
+    from emulator import trace as tr
 
-    from emulator import proxy as px
-
-    sc = load_scenario("paper")
     wall = [1e9]
-    p = Proxy(ProxyConfig(scenario=sc, scheme="gsrc", epoch=1e9, trace=str(tmp_path / "t.jsonl")),
-              clock_fn=lambda: wall[0])
-    p._trace = io.StringIO()
-    p._trace_flushed = wall[0]
+    w = _trace_writer(tmp_path, wall)
     for k in range(40):
-        p.link.submit(b"cc", 84, 0, wall[0])
-        p.link._finish(p.link.inflight[k])               # final at once: into the backlog
-    p.link.submit(b"cc", 84, 0, wall[0])                 # one in flight: its draw is the next deadline, now
-    p._trace_slack(wall[0])
-    assert p._trace.getvalue() == "" and len(p._trace_backlog) == 40
-    wall[0] += px.TRACE_FLUSH_S
-    p._trace_slack(wall[0])
-    assert p._trace.getvalue().count("\n") == px.TRACE_FORCED
-    p.link._heap.clear()                                 # nothing due: the rest goes out
-    p._trace_slack(wall[0])
-    assert p._trace.getvalue().count("\n") == 40 and not p._trace_backlog
+        w.add(_Final(k))
+    w.slack(wall[0], next_deadline=wall[0])            # a deadline now: nothing written
+    assert w.lines_written == 0 and len(w.backlog) == 40
+    wall[0] += tr.TRACE_FLUSH_S
+    w.slack(wall[0], next_deadline=wall[0])            # the flush is overdue: TRACE_FORCED lines regardless
+    assert w.lines_written == tr.TRACE_FORCED
+    w.slack(wall[0], next_deadline=None)               # nothing due: the rest goes out
+    assert w.lines_written == 40 and not w.backlog
+    w.close()
+    assert [json.loads(line)["n"] for line in (tmp_path / "t.jsonl").read_text().splitlines()] == list(range(40))
+
+
+def test_trace_backlog_is_bounded_and_counts_the_lines_it_drops(tmp_path):
+    # A flood makes commands final faster than lines are written: past the bound the newest lines are dropped
+    # and counted (how many were delivered too); the lines kept are the oldest, in order.
+    wall = [1e9]
+    w = _trace_writer(tmp_path, wall, backlog_max=10)
+    for k in range(25):
+        w.add(_Final(k, delivered=k % 3 == 0))
+    assert len(w.backlog) == 10
+    w.close()
+    assert [json.loads(line)["n"] for line in (tmp_path / "t.jsonl").read_text().splitlines()] == list(range(10))
+    # dropped: 10..24, of which 12, 15, 18, 21, 24 delivered
+    assert w.summary() == {"lines_written": 10, "lines_dropped": 15, "lines_dropped_delivered": 5, "backlog_max": 10}

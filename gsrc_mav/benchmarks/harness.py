@@ -149,7 +149,10 @@ class Gcs:
             pass   # ICMP from an earlier datagram to a port nobody held
 
     def pack(self, msg) -> bytes:
-        return bytes(msg.pack(self.mav))
+        """A new frame: the sequence number moves on, as MAVLink.send does (the same bytes again are a copy)."""
+        data = bytes(msg.pack(self.mav))
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return data
 
     def command(self, command: int, *params: float, target: int = 1) -> bytes:
         p = list(params) + [0.0] * (7 - len(params))

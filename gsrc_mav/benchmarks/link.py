@@ -138,7 +138,9 @@ class _Forwarder:
 
 
 class _Sender:
-    """C&C frames stamped with the emulated time now; one packed frame per wall millisecond (the stamp's unit)."""
+    """C&C frames stamped with the emulated time now: packed once per wall millisecond (the stamp's unit), then
+    each datagram a new frame, its sequence number moved on and its CRC redone, as a MAVLink sender's are (the
+    proxy drops byte-identical copies)."""
 
     def __init__(self, epoch: float, time_scale: float):
         from ..mavlink.frames import cc_message, mavlink2
@@ -155,14 +157,25 @@ class _Sender:
         ms = max(0, int((wall - self.epoch) * 1000.0))
         if ms != self._ms:
             self._ms = ms
-            self._frame = self.cc_message((3000.0, 2000.0, 0.0), ms).pack(self.mav)
-        return self._frame
+            self._frame = bytearray(self.cc_message((3000.0, 2000.0, 0.0), ms).pack(self.mav))
+        return _next_seq(self._frame)
 
     def send(self, port: int) -> None:
         try:
             self.sock.sendto(self.frame(time.time()), ("127.0.0.1", port))
         except OSError:
             pass
+
+
+def _next_seq(frame: bytearray) -> bytes:
+    """``frame`` (MAVLink 2, unsigned) with its sequence number + 1 and the CRC (CRC_EXTRA included) redone."""
+    from emulator.frames import CRC_EXTRA, crc16
+
+    frame[4] = (frame[4] + 1) & 0xFF
+    n = len(frame)
+    msgid = frame[7] | frame[8] << 8 | frame[9] << 16
+    frame[n - 2:] = crc16(frame, 1, n - 2, CRC_EXTRA[msgid]).to_bytes(2, "little")
+    return bytes(frame)
 
 
 def _kill(*procs) -> None:

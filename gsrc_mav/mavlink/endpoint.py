@@ -1,26 +1,37 @@
-"""A small MAVLink-over-UDP endpoint for the BS and the vehicle stub, named with pymavlink connection strings.
+"""The one MAVLink endpoint of every process (the proxy's two sides, the BS, the vehicle stub), named with
+pymavlink connection strings: ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``udp:`` (as udpin), ``tcp:``, ``tcpin:``.
 
-``udpin:HOST:PORT`` binds and replies to whichever peer sent to it last (the way an autopilot answers its GCS);
-``udpout:HOST:PORT`` sends to a fixed peer. Frames are parsed and packed with pymavlink's MAVLink 2 dialect, which
-also reads MAVLink 1; bytes that do not parse are counted by reason and dropped, never raised. Each datagram is
-parsed on its own: a frame cut off at a datagram's end is dropped there, not joined to the next datagram (which
-would cost the next, valid, frame too). Every datagram is stamped with the wall time it was read, so a receiver can
-place it on the shared clock without the parse time.
+Two levels on one socket:
+
+- bytes (the proxy): ``recv()`` gives whole datagrams, ``send(bytes)`` sends one. A ``udpin`` side answers every
+  client it heard from recently (at most ``MAX_CLIENTS``, the most recent), as mavutil's udpin does; a ``udpout``
+  side is connected to its peer, so it hears ICMP port-unreachable (how the proxy learns that the vehicle is gone)
+  and sends without sendto's address parsing. TCP goes through mavutil, which also accepts and reconnects, and is
+  read as a byte stream.
+- messages (the BS, the vehicle): ``receive()`` parses each datagram with pymavlink's MAVLink 2 dialect (which also
+  reads MAVLink 1) and stamps it with the kernel's receive time; ``send(msg)`` packs and sends. Bytes that do not
+  parse are counted by reason and dropped, never raised. Each datagram is parsed on its own: a frame cut off at a
+  datagram's end is dropped there, not joined to the next datagram (which would cost the next, valid, frame too).
+  A ``udpin`` endpoint then replies to whoever last sent a valid frame (the way an autopilot answers its GCS).
 """
 
 from __future__ import annotations
 
+import errno
+import os
 import select
 import socket
 import struct
 import sys
 import time
-from dataclasses import dataclass
 
 from . import frames  # noqa: F401  (selects the MAVLink 2 dialect before pymavlink loads)
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 UDP_MAX = 65535
+SCHEMES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:")
+MAX_CLIENTS = 8      # a udpin side answers at most this many peers, the most recently heard: a flood from many
+                     # source ports must not grow the list (and the fan-out of every send) without bound
 # pymavlink's MAVLink_bad_data reasons (their leading words) -> our reasons (the names of emulator.frames.REASONS).
 # A bad signature is not garbage: it is counted apart (signature_rejects, gsrc_mav.mavlink.signing).
 _BAD_DATA_REASONS = (("Bad prefix", "stray_bytes"), ("invalid MAVLink CRC", "bad_crc"),
@@ -32,8 +43,6 @@ UNDECODABLE = "undecodable"   # any other pymavlink refusal (a payload it cannot
 def udp_kernel_drops(sock: socket.socket) -> int | None:
     """Datagrams the kernel dropped at this socket because its receive buffer was full (Linux /proc/net/udp,
     the row whose inode is the socket's); None where that cannot be read."""
-    import os
-
     try:
         inode = str(os.fstat(sock.fileno()).st_ino)
         with open("/proc/net/udp") as f:
@@ -59,61 +68,74 @@ _TIMESPEC = struct.Struct("@qq")
 
 
 class EndpointError(ValueError):
-    """A connection string this endpoint cannot open."""
+    """A connection string that cannot be opened; the message says why, on one line."""
 
 
-@dataclass(frozen=True)
-class Address:
-    mode: str   # "udpin" or "udpout"
-    host: str
-    port: int
+def parse_device(device: str) -> tuple[str, str, int]:
+    """``udpin:127.0.0.1:14560`` -> ("udpin", host, port); ``udp`` reads as ``udpin``. EndpointError otherwise."""
+    if not isinstance(device, str) or not device.startswith(SCHEMES):
+        raise EndpointError(f"{device!r}: expected one of {', '.join(s + 'HOST:PORT' for s in SCHEMES)}")
+    mode, rest = device.split(":", 1)
+    host, sep, port = rest.rpartition(":")
+    lowest = 0 if mode in ("udpin", "udp") else 1      # udpin port 0: the OS picks one
+    if not sep or not host or not port.isdigit() or not lowest <= int(port) < 65536:
+        raise EndpointError(f"{device!r}: expected HOST:PORT with a port in {lowest}..65535")
+    return ("udpin" if mode == "udp" else mode), host, int(port)
 
 
-def parse_address(text: str) -> Address:
-    """``udpin:127.0.0.1:14560`` -> Address; anything else is a one-line error."""
-    parts = text.split(":")
-    if len(parts) != 3 or parts[0] not in ("udpin", "udpout", "udp"):
-        raise EndpointError(f"expected udpin:HOST:PORT or udpout:HOST:PORT, got {text!r}")
-    mode = "udpin" if parts[0] == "udp" else parts[0]
-    try:
-        port = int(parts[2])
-    except ValueError:
-        raise EndpointError(f"bad port in {text!r}") from None
-    if not 0 < port < 65536:
-        raise EndpointError(f"port out of range in {text!r}")
-    return Address(mode, parts[1] or "127.0.0.1", port)
+class Endpoint:
+    """One MAVLink endpoint: a UDP socket (or a mavutil TCP connection) speaking as (source_system,
+    source_component)."""
 
+    def __init__(self, device: str, source_system: int = 255, source_component: int = 190):
+        mode, host, port = parse_device(device)
+        self.device = device
+        self.mode = mode
+        self.stream = mode.startswith("tcp")
+        self.server = mode == "udpin"
+        self.conn = None
+        self.sock: socket.socket | None = None
+        self.peer: tuple[str, int] | None = None     # messages: whom send() answers (udpin: the last valid sender)
+        self.clients: list[tuple[str, int]] = []     # bytes, udpin: every peer heard from recently, in order
+        self.connected = False
+        if self.stream:
+            from pymavlink import mavutil
 
-class MavEndpoint:
-    """One UDP socket speaking MAVLink as (source_system, source_component)."""
-
-    def __init__(self, address: str, source_system: int, source_component: int):
-        self.address = parse_address(address)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)
-        self.peer: tuple[str, int] | None = None
-        try:
-            if self.address.mode == "udpin":
-                self.sock.bind((self.address.host, self.address.port))
-            else:
-                self.peer = (socket.gethostbyname(self.address.host), self.address.port)
-        except OSError as e:
-            self.sock.close()
-            raise EndpointError(f"cannot open {address}: {e.strerror}") from None
-        # Room for bursts (a flood, a 64 KiB datagram), as the proxy's sides have; the kernel may grant less.
-        try:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
-        except OSError:
-            pass
-        self.kernel_stamps = False
-        if sys.platform.startswith("linux"):
             try:
-                self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-                self.kernel_stamps = True
-            except OSError:
-                pass
+                self.conn = mavutil.mavlink_connection(device, source_system=source_system, autoreconnect=True)
+            except OSError as e:
+                raise EndpointError(f"{device!r}: {e.strerror or e}") from None
+            except Exception as e:  # mavutil raises plain exceptions for bad strings
+                raise EndpointError(f"{device!r}: {e}") from None
+        else:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                if self.server:
+                    sock.bind((host, port))
+                else:
+                    self.peer = (socket.gethostbyname(host), port)
+                    # Connected, the socket hears ICMP port-unreachable (ECONNREFUSED on the next send or receive)
+                    # and only that peer; send() then skips sendto's address parsing and route lookup.
+                    sock.connect(self.peer)
+                    self.connected = True
+            except OSError as e:
+                sock.close()
+                raise EndpointError(f"{device!r}: {e.strerror or e}") from None
+            sock.setblocking(False)
+            # Room for bursts (a flood, a 64 KiB datagram): drained in batches between releases and timers.
+            for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+                try:
+                    sock.setsockopt(socket.SOL_SOCKET, opt, 1 << 21)
+                except OSError:
+                    pass
+            self.sock = sock
+        self.kernel_stamps = None        # asked for on the first receive(): the byte level needs no stamps
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True  # garbage becomes MAVLink_bad_data, which we count and drop
+        self.send_errors = 0
+        self.refused = 0                 # ICMP port-unreachable reports (ECONNREFUSED) on send or receive
+        self.last_error: str | None = None
+        self.clients_evicted = 0
         self.bad_frames = 0
         self.bad_reasons: dict[str, int] = {}
         self.unknown_frames = 0      # valid frames of a message id this dialect does not know: ignored
@@ -123,24 +145,80 @@ class MavEndpoint:
         self.frames_out = 0
 
     def fileno(self) -> int:
-        return self.sock.fileno()
+        if self.sock is not None:
+            return self.sock.fileno()
+        return self.conn.fd if getattr(self.conn, "fd", None) is not None else self.conn.port.fileno()
 
-    def send(self, msg) -> bytes | None:
-        """Pack and send ``msg``; returns the bytes, or None while a udpin endpoint has heard from no one."""
-        if self.peer is None:
-            return None
-        buf = msg.pack(self.mav)
+    @property
+    def local_address(self):
+        return self.sock.getsockname() if self.sock is not None else None
+
+    # ---- bytes ------------------------------------------------------------------------------------
+    def recv(self, limit: int = 64) -> list[bytes]:
+        """Up to ``limit`` datagrams (UDP) or one chunk of the stream (TCP); empty when nothing is waiting."""
+        if self.sock is None:
+            try:
+                data = self.conn.recv(16384)
+            except OSError:
+                return []
+            return [bytes(data)] if data else []
+        out = []
+        sock = self.sock
+        server, clients = self.server, self.clients
+        for _ in range(limit):
+            try:
+                data, addr = sock.recvfrom(UDP_MAX)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as e:
+                if e.errno == errno.ECONNREFUSED:   # ICMP from a peer not (or no longer) listening
+                    self.refused += 1
+                    continue
+                break
+            if server and (not clients or addr != clients[-1]):
+                if addr in clients:
+                    clients.remove(addr)          # most recently heard last
+                clients.append(addr)
+                if len(clients) > MAX_CLIENTS:
+                    del clients[0]
+                    self.clients_evicted += 1
+            out.append(data)
+        return out
+
+    def send(self, data) -> bytes | None:
+        """Send one datagram (or stream write): bytes as they are, a pymavlink message packed. Returns the bytes
+        sent, or None when they could not go (no peer yet; an OS error, counted in ``send_errors``)."""
+        if not isinstance(data, (bytes, bytearray, memoryview)):
+            mav = self.mav
+            data = data.pack(mav)
+            mav.seq = (mav.seq + 1) % 256     # as MAVLink.send does: receivers count gaps, and a repeat is a copy
         try:
-            self.sock.sendto(buf, self.peer)
-            self.frames_out += 1
-        except OSError:
-            return None  # a peer that went away (ECONNREFUSED) is not our failure
-        return buf
+            if self.connected:
+                self.sock.send(data)
+            elif self.sock is None:
+                self.conn.write(data)
+            elif self.peer is not None:
+                self.sock.sendto(data, self.peer)
+            elif self.clients:
+                for addr in self.clients:
+                    self.sock.sendto(data, addr)
+            else:
+                self.last_error = "no peer yet"
+                return None       # a udpin side has heard from no one yet: nowhere to send
+        except OSError as e:
+            self.send_errors += 1
+            self.last_error = errno.errorcode.get(e.errno, str(e)) if e.errno else str(e)
+            if e.errno == errno.ECONNREFUSED:
+                self.refused += 1       # a peer that went away is not our failure, but it is worth knowing
+            return None
+        self.frames_out += 1
+        return data
 
+    # ---- messages ---------------------------------------------------------------------------------
     def wait(self, wall_deadline: float) -> bool:
         """Block until a datagram is readable or the wall clock reaches ``wall_deadline``; True if readable."""
         timeout = max(0.0, wall_deadline - time.time())
-        r, _, _ = select.select([self.sock], [], [], timeout)
+        r, _, _ = select.select([self.fileno()], [], [], timeout)
         return bool(r)
 
     def receive(self, limit: int = 256) -> list[tuple[float, object]]:
@@ -148,27 +226,33 @@ class MavEndpoint:
 
         Bounded, so that under a flood the caller's loop still gets round to its timers and model events."""
         out = []
+        if self.sock is None:
+            chunk = self.recv()
+            return [(time.time(), m) for data in chunk for m in self._parse(data)]
+        if self.kernel_stamps is None:
+            self.kernel_stamps = False
+            if sys.platform.startswith("linux"):
+                try:
+                    self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                    self.kernel_stamps = True
+                except OSError:
+                    pass
         for _ in range(limit):
             try:
                 data, anc, _, addr = self.sock.recvmsg(UDP_MAX, 64)
             except (BlockingIOError, InterruptedError):
                 break
-            except OSError:
-                break  # e.g. ECONNREFUSED from an earlier send on loopback
+            except OSError as e:
+                if e.errno == errno.ECONNREFUSED:   # e.g. from an earlier send on loopback
+                    self.refused += 1
+                break
             stamp = time.time()
             for level, kind, payload in anc:
                 if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
                     sec, nsec = _TIMESPEC.unpack_from(payload)
                     stamp = sec + nsec * 1e-9
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except Exception:  # pymavlink raises on some malformed frames even when robust; count, drop
-                msgs = []
-                self._bad(UNDECODABLE)
-            if self.mav.buf_len() > 0:
-                self._bad(TRUNCATED)
-            self._reset_parser()
-            if self.address.mode == "udpin":
+            msgs = self._parse(data)
+            if self.server:
                 # Reply to whoever last sent a valid frame (with signing on: a validly signed one), so garbage
                 # or an unsigned intruder on the port cannot turn our telemetry away from the GCS. Until a valid
                 # frame has come, a frame refused only for its signature names a provisional peer: a GCS must
@@ -191,6 +275,17 @@ class MavEndpoint:
                 out.append((stamp, m))
         return out
 
+    def _parse(self, data: bytes) -> list:
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed frames even when robust; count, drop
+            msgs = []
+            self._bad(UNDECODABLE)
+        if self.mav.buf_len() > 0:
+            self._bad(TRUNCATED)
+        self._reset_parser()
+        return msgs
+
     def _bad(self, reason: str) -> None:
         self.bad_frames += 1
         self.bad_reasons[reason] = self.bad_reasons.get(reason, 0) + 1
@@ -204,4 +299,14 @@ class MavEndpoint:
         mav.have_prefix_error = False
 
     def close(self) -> None:
-        self.sock.close()
+        try:
+            if self.conn is not None:
+                self.conn.close()
+            if self.sock is not None:
+                self.sock.close()
+        except Exception:
+            pass
+
+
+# The name the BS and the vehicle stub use; the same class.
+MavEndpoint = Endpoint

@@ -129,6 +129,9 @@ class Trajectory:
 class Emulation:
     time_scale: float = spec(100.0, help="wall seconds per emulated second in the socket system (ours: 100; 1 for real autopilots)",
                              lo=0.0, lo_open=True, hi=1e6)
+    frames: str = spec("cc", help="frames the proxy sends through the channel: cc (C&C only, the rest unimpaired) or "
+                       "all (every frame, both ways: loss and delay); each direction keeps its order either way",
+                       choices=("cc", "all"))
 
 
 @dataclass(frozen=True)

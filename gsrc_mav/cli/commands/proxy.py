@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
 
     build_trajectory(sc)            # the waypoint file too: a scenario is valid for every process or for none
     from emulator import frames
-    from emulator.endpoints import EndpointError
+    from gsrc_mav.mavlink.endpoint import EndpointError
     from emulator.proxy import ProxyConfig, run_proxy
 
     cc_types = tuple(t.strip().upper() for t in args.cc_types.split(",") if t.strip())

@@ -1,0 +1,88 @@
+"""The per-command trace: one JSONL line per C&C frame once its fate is known, written in the loop's slack.
+
+Releases come first: a line is serialised only while no deadline is near (``TRACE_MARGIN_S``), for at most
+``TRACE_SLICE_S`` a loop turn; when the loop is busy without a break the file still advances, ``TRACE_FORCED``
+lines a turn, once the backlog is past ``TRACE_FORCE_AT`` or the flush is overdue (``TRACE_FLUSH_S``). On close
+every waiting line is written (the signal handlers stop the loop, so a SIGINT/SIGTERM loses nothing).
+
+The backlog is bounded (``TRACE_BACKLOG_MAX``): under a flood the commands become final faster than their lines can
+be written, and an unbounded backlog held every command's state (issue: 61 -> 552 MB). Past the bound, the newest
+command's line is dropped and counted (``lines_dropped``, and how many of those were delivered); the C&C decision
+itself -- released or lost -- is never affected, and the summary's counts include every command.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+from typing import Callable
+
+TRACE_FLUSH_S = 0.25       # the trace reaches the file at least this often, however busy the loop
+TRACE_FORCE_AT = 4096      # past this many waiting lines, they are written even with a release near ...
+TRACE_FORCED = 32          # ... this many a loop turn
+TRACE_SLICE_S = 1e-3       # at most this much wall time of trace writing per loop turn (a release may come next)
+TRACE_MARGIN_S = 100e-6    # and none closer than this to the next deadline (a line takes ~20-40 µs)
+TRACE_BACKLOG_MAX = 16384  # waiting lines kept (each holds a command's state, ~2 KB); newer ones are dropped
+
+
+class TraceWriter:
+    """The trace file and its bounded backlog of final commands; ``line(cmd)`` gives a command's JSON line."""
+
+    def __init__(self, path: str | Path, line: Callable[[object], str], now: Callable[[], float],
+                 backlog_max: int = TRACE_BACKLOG_MAX):
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self.f = open(path, "w")
+        self.line = line
+        self.now = now
+        self.backlog: deque = deque()
+        self.backlog_max = backlog_max
+        self.flushed = now()
+        self.lines_written = 0
+        self.lines_dropped = 0
+        self.dropped_delivered = 0
+
+    def add(self, cmd) -> None:
+        """A command became final: its line waits for the loop's slack (or is dropped past the bound)."""
+        if len(self.backlog) >= self.backlog_max:
+            self.lines_dropped += 1
+            self.dropped_delivered += cmd.delivered
+            return
+        self.backlog.append(cmd)
+
+    def slack(self, t: float, next_deadline: float | None) -> None:
+        """Write lines until TRACE_MARGIN_S before the next deadline, at most TRACE_SLICE_S; forced a few when
+        busy without a break."""
+        until = t + TRACE_SLICE_S
+        if next_deadline is not None and next_deadline - TRACE_MARGIN_S < until:
+            until = next_deadline - TRACE_MARGIN_S
+        forced = len(self.backlog) > TRACE_FORCE_AT or t - self.flushed >= TRACE_FLUSH_S
+        self.drain(until, TRACE_FORCED if forced else 0)
+
+    def drain(self, until: float, at_least: int = 0) -> None:
+        """Write backlog lines while the wall clock is before ``until`` (and ``at_least`` lines); flush once the
+        backlog is empty or the flush is due."""
+        backlog, now, write, line = self.backlog, self.now, self.f.write, self.line
+        n = 0
+        while backlog and (at_least > 0 or now() < until):
+            at_least -= 1
+            write(line(backlog.popleft()) + "\n")
+            n += 1
+        self.lines_written += n
+        if not backlog or now() - self.flushed >= TRACE_FLUSH_S:
+            self.f.flush()
+            self.flushed = now()
+
+    def close(self, pending=()) -> None:
+        """Every waiting line, then the commands still in flight (``pending``: not final, written as they are)."""
+        backlog = self.backlog
+        while backlog:
+            self.f.write(self.line(backlog.popleft()) + "\n")
+            self.lines_written += 1
+        for cmd in pending:
+            self.f.write(self.line(cmd) + "\n")
+            self.lines_written += 1
+        self.f.close()
+
+    def summary(self) -> dict:
+        return {"lines_written": self.lines_written, "lines_dropped": self.lines_dropped,
+                "lines_dropped_delivered": self.dropped_delivered, "backlog_max": self.backlog_max}
