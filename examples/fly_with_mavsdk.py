@@ -117,8 +117,10 @@ def fly(gcs: str, seconds: float = 3.0, velocity=(2.0, 1.0, 0.0)) -> dict:
 
         start = position()
         action.arm()
+        # MAVSDK's standard PX4 sequence, nothing between: a setpoint, then DO_SET_MODE OFFBOARD right behind it.
+        # PX4 (and the stub) accept OFFBOARD only after a setpoint; the proxy keeps the GCS's order, so the command
+        # cannot overtake the setpoint that the channel delays (docs/design.md §4).
         offboard.set_velocity_ned(VelocityNedYaw(*velocity, 0.0))   # streamed at 20 Hz from here on
-        time.sleep(0.3)                   # PX4 enters OFFBOARD only once setpoints are streaming
         offboard.start()
         t0 = time.time()
         time.sleep(seconds)

@@ -51,7 +51,10 @@ def _assert_crossed_the_channel(out: Path, at_least: int) -> tuple[dict, dict, l
 
 
 @pytest.mark.timeout(90)
-def test_mavsdk_arms_starts_offboard_and_sees_the_position_move_along_its_velocity(tmp_path):
+def test_mavsdk_standard_offboard_sequence_is_accepted_through_the_proxy_and_flies_its_velocity(tmp_path):
+    # examples/fly_with_mavsdk.py calls set_velocity_ned() then offboard.start() at once; start() raises
+    # OffboardError (COMMAND_DENIED) if the DO_SET_MODE overtakes the setpoint in the proxy, as it did before each
+    # direction kept its order, and the example then exits non-zero.
     pytest.importorskip("mavsdk", reason="mavsdk (pip install mavsdk) is not installed")
     out = tmp_path / "run"
     # The example in a process of its own: MAVSDK's C++ threads stay out of pytest's.
