@@ -55,7 +55,7 @@ class OrderedOut:
     """One direction's frames, leaving in the order their side sent them.
 
     An entry is (wall_ready, data, spans, cmd): a frame (or the passing frames of one datagram, ``spans`` their
-    (start, end) in ``data``; None for one frame) that may leave at ``wall_ready``, or a C&C command (``cmd``) that may leave at its ``wall_scheduled`` once the link has drawn it.
+    (start, end) in ``data``; None for one frame) that may leave at ``wall_ready``, or a C&C command (``cmd``) that may leave once its arrival has fired in the link (``arrived``).
     The head leaves first; an entry ready before the head left is held and counted. Each entry's due time is
     max(its ready time, the due time of the entry ahead): the release error of a held C&C frame is measured from it.
     """
@@ -115,11 +115,10 @@ class OrderedOut:
                 if cmd.wall_decided is not None and cmd.wall_decided > self._due_ahead:
                     self._due_ahead = cmd.wall_decided
                 continue
-            w = cmd.wall_scheduled
-            if w is None or w > now:
+            if not cmd.arrived:
                 return
             q.popleft()
-            release_cc(cmd, self._due(w))
+            release_cc(cmd, self._due(cmd.wall_scheduled))
 
     def _due(self, ready: float) -> float:
         if ready < self._due_ahead:

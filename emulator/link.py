@@ -24,11 +24,8 @@ import numpy as np
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.draws import CommandDraws, StreamDraws, stream_key
 from gsrc_mav.mavlink.clock import SharedClock
-from gsrc_mav.model.repetition import RepetitionState
+from gsrc_mav.model.repetition import ProactiveTransmission, RepetitionState
 
-# Event kinds on the heap; at equal wall times a send is drawn before a release (Alg. 3 compares t_{i,k} < t^A).
-_SEND = 0
-_RELEASE = 1
 RELEASE_SAMPLES = 1 << 17     # release errors kept for the percentiles (~4 MiB as Python floats)
 
 
@@ -86,6 +83,8 @@ class CcCommand:
     wall_due: float | None = None         # when it was free to go: wall_scheduled, or later if held behind a frame
     wall_released: float | None = None    # that its side sent earlier (each direction keeps its order)
     wall_decided: float | None = None     # lost: the wall time of the draw that made it final
+    arrived: bool = False                 # its arrival t_i^A has fired: it may leave once its turn comes
+    process: ProactiveTransmission | None = field(default=None, repr=False)   # its Alg. 3
     final: bool = False
     send_error: str | None = None          # the vehicle side refused the release (the command never left)
     vehicle_unreachable: bool = False      # released while the vehicle side reported port-unreachable (a gap)
@@ -124,12 +123,17 @@ class CcCommand:
 
 
 class CcLink:
-    """A time-ordered heap of repetition draws and releases for the C&C frames in flight.
+    """The C&C frames in flight, each one's Alg. 3 a process (:class:`~gsrc_mav.model.repetition.
+    ProactiveTransmission`), and the link itself one process of the scheduling contract (:mod:`gsrc_mav.scheduling`)
+    over them: ``next_deadline()`` is the earliest emulated time any command is due (a repetition to draw, an
+    arrival), ``fire(t)`` acts for that command. A heap keeps them in time order, so a thousand commands in flight
+    cost O(log n) per event, not a scan. Tests drive it with a :class:`~gsrc_mav.scheduling.Scheduler`; the proxy,
+    whose only process it is, drives it in line on the shared clock (emulator/proxy.py ``_release_due``).
 
-    ``submit`` takes a frame in; ``next_deadline`` says when the caller must next call ``fire``; ``fire(now)`` draws
-    the repetitions whose send time has come and returns the commands whose arrival time has come, to be sent (in
-    their side's order, :class:`~emulator.forward.OrderedOut`) and then confirmed with ``released``. Lost commands finish inside ``due``. At most ``max_inflight`` commands are in
-    flight: a frame arriving when the link is full is dropped and counted (tail drop, as a router queue does).
+    ``submit`` takes a frame in. A command whose arrival has fired is ``arrived``: it leaves in its side's order
+    (:class:`~emulator.forward.OrderedOut`) and is confirmed with ``released``; a lost command finishes when its last
+    repetition fails. At most ``max_inflight`` commands are in flight: a frame arriving when the link is full is
+    dropped and counted (tail drop, as a router queue does).
     """
 
     def __init__(self, channel: A2GChannel, k_max: int, t_rep: float, tti: float, seed: int,
@@ -147,12 +151,12 @@ class CcLink:
         self.clock = clock
         self.max_inflight = max_inflight
         self.on_final = on_final
-        self._heap: list[tuple[float, int, int, int, CcCommand]] = []
+        self._heap: list[tuple[float, int, CcCommand]] = []    # (emulated deadline, tie, command), one per command
         # The releases alone (wall, tie, cmd), stale ones dropped when seen: only a release needs the proxy to be
         # awake and polling at its time; a repetition drawn some µs late changes nothing that is measured.
         self._releases: list[tuple[float, int, CcCommand]] = []
         self._tie = itertools.count()
-        self._fired_until = -math.inf       # fire() has handled every event up to this wall time
+        self._current: CcCommand | None = None     # the command being fired (its process's callbacks name it)
         self.inflight: dict[int, CcCommand] = {}
         self.received = 0
         self.delivered = 0
@@ -160,7 +164,7 @@ class CcLink:
         self.queue_drops = 0
         self.transmissions = 0
         self.repetitions_beyond_first = 0     # RADIO_STATUS.fixed
-        # seconds, actual - scheduled: the latest RELEASE_SAMPLES, so a long run's memory stays bounded
+        # seconds, actual - due: the latest RELEASE_SAMPLES, so a long run's memory stays bounded
         self.release_errors_wall: deque[float] = deque(maxlen=RELEASE_SAMPLES)
         self.send_failed = 0                  # releases the vehicle side could not take: not channel losses
         self.recent_snr: deque[tuple[float, float]] = deque(maxlen=4096)  # (wall, snr_db) for RADIO_STATUS
@@ -180,71 +184,67 @@ class CcLink:
         i = int(round(t_gen / self.tti)) + 1
         self._copy = self._copy + 1 if i == self._last_i else 0
         self._last_i = i
-        cmd = CcCommand(n=n, i=i, msgid=msgid, data=bytes(data),
-                        wall_received=wall_now, state=RepetitionState(t_gen, self.k_max, self.t_rep),
-                        draws=self.draws.command(i, self._copy))
+        state = RepetitionState(t_gen, self.k_max, self.t_rep)
+        draws = self.draws.command(i, self._copy)
+        cmd = CcCommand(n=n, i=i, msgid=msgid, data=bytes(data), wall_received=wall_now, state=state, draws=draws)
+        cmd.process = ProactiveTransmission(state, self.channel, draws, self._position, self._arrive,
+                                            self._transmitted, self._lost)
         self.inflight[n] = cmd
-        self._push(self.clock.wall(t_gen), _SEND, cmd)
+        heapq.heappush(self._heap, (t_gen, next(self._tie), cmd))
         return cmd
 
-    def _push(self, wall: float, kind: int, cmd: CcCommand) -> None:
-        heapq.heappush(self._heap, (wall, kind, next(self._tie), cmd.n, cmd))
-
-    # ---- time -------------------------------------------------------------------------------------
+    # ---- the scheduling contract (emulated seconds) ------------------------------------------------
     def next_deadline(self) -> float | None:
         return self._heap[0][0] if self._heap else None
 
+    def fire(self, t: float) -> None:
+        """The earliest command acts at ``t``: its next repetition is drawn, or it arrives."""
+        _, _, cmd = heapq.heappop(self._heap)
+        if cmd.final:
+            return
+        self._current = cmd
+        proc = cmd.process
+        proc.fire(t)
+        d = proc.next_deadline()
+        if d is not None and not cmd.final:
+            heapq.heappush(self._heap, (d, next(self._tie), cmd))
+
     def next_release(self) -> float | None:
-        """Wall time of the next release still to come (not of a draw); one already fired but held behind an
+        """Wall time of the next release still to come (not of a draw); one that has arrived but waits behind an
         earlier frame is not: its turn comes with that frame's."""
         r = self._releases
-        fired = self._fired_until
-        while r and (r[0][0] <= fired or r[0][2].final or r[0][0] != r[0][2].wall_scheduled):
+        while r and (r[0][2].arrived or r[0][2].final or r[0][0] != r[0][2].wall_scheduled):
             heapq.heappop(r)
         return r[0][0] if r else None
 
-    def fire(self, wall_now: float) -> list[CcCommand]:
-        """Draw every repetition due by ``wall_now``; return the commands due for release, earliest first."""
-        out: list[CcCommand] = []
-        heap = self._heap
-        if wall_now > self._fired_until:
-            self._fired_until = wall_now
-        while heap and heap[0][0] <= wall_now:
-            wall, kind, _, _, cmd = heapq.heappop(heap)
-            if cmd.final:
-                continue
-            if kind == _SEND:
-                self._draw(cmd, wall)
-            elif wall == cmd.wall_scheduled:      # a stale release (an earlier arrival replaced it) is skipped
-                out.append(cmd)
-        return out
+    # ---- the processes' callbacks ------------------------------------------------------------------
+    def _position(self, t: float):
+        return self.positions.at(t, self.clock)
 
-    def _draw(self, cmd: CcCommand, wall: float) -> None:
-        """Send the next repetition of ``cmd`` through the channel at the UAV's position then (Alg. 3)."""
+    def _transmitted(self, rep, pos) -> None:
+        """A repetition went through the channel (Alg. 3): count it; a decoded one may bring the release forward."""
+        cmd = self._current
+        cmd.positions.append(pos)
+        self.transmissions += 1
+        if rep.k > 1:
+            self.repetitions_beyond_first += 1
+        clock = self.clock
+        self.recent_snr.append((clock.wall(rep.t_send), rep.transmission.snr_db))
         st = cmd.state
-        t = st.next_send_time()
-        if t is not None:
-            pos = self.positions.at(t, self.clock)
-            rep = st.transmit(t, pos, self.channel, cmd.draws)
-            cmd.positions.append(pos)
-            self.transmissions += 1
-            if rep.k > 1:
-                self.repetitions_beyond_first += 1
-            self.recent_snr.append((wall, rep.transmission.snr_db))
-            if st.delivered:
-                w = self.clock.wall(st.t_arrival)
-                if cmd.wall_scheduled is None or w < cmd.wall_scheduled:
-                    cmd.wall_scheduled = w
-                    self._push(w, _RELEASE, cmd)
-                    heapq.heappush(self._releases, (w, next(self._tie), cmd))
-            t = st.next_send_time()
-            if t is not None:
-                self._push(self.clock.wall(t), _SEND, cmd)
-                return
-        if not st.delivered:
-            self.lost += 1
-            cmd.wall_decided = wall
-            self._finish(cmd)
+        if st.delivered:
+            w = clock.wall(st.t_arrival)
+            if cmd.wall_scheduled is None or w < cmd.wall_scheduled:
+                cmd.wall_scheduled = w
+                heapq.heappush(self._releases, (w, next(self._tie), cmd))
+
+    def _arrive(self, t: float) -> None:
+        self._current.arrived = True
+
+    def _lost(self) -> None:
+        cmd = self._current
+        self.lost += 1
+        cmd.wall_decided = self.clock.wall(cmd.state.sent[-1].t_send)
+        self._finish(cmd)
 
     def released(self, cmd: CcCommand, wall_actual: float, wall_due: float | None = None) -> None:
         """Confirm that ``cmd``'s bytes went to the vehicle at ``wall_actual``; ``wall_due`` is when it was free to

@@ -209,8 +209,11 @@ class Proxy:
 
     # ---- time -------------------------------------------------------------------------------------
     def next_deadline(self) -> float | None:
-        """The earliest of the link's draws and releases and the frames waiting in either direction."""
-        dl = self.link.next_deadline()
+        """Wall time of the earliest of the link's draws and arrivals and the frames waiting in either direction."""
+        link = self.link
+        dl = link.next_deadline()
+        if dl is not None:
+            dl = link.clock.wall(dl)
         for side in (self.side_gcs, self.side_vehicle):
             if side.out.q:
                 w = side.out.next_deadline()
@@ -315,12 +318,21 @@ class Proxy:
             self._release_due()
 
     def _release_due(self) -> None:
-        """Draw what is due, then let each direction's frames go whose turn has come, in order."""
+        """Fire what the link owes by now (draws, arrivals), then let each direction's frames go whose turn has
+        come, in order."""
         t = self.now()
         link = self.link
         dl = link.next_deadline()
-        if dl is not None and dl <= t:
-            link.fire(t)
+        if dl is not None:
+            clock = link.clock
+            if clock.wall(dl) <= t:
+                # The link is a process of the scheduling contract; it is the loop's only one, so it is driven
+                # in line (as Scheduler.run_until_wall would, without a layer per event on the hot path): every
+                # event whose wall time has come fires, each at its own emulated time.
+                fire, wall = link.fire, clock.wall
+                while dl is not None and wall(dl) <= t:
+                    fire(dl)
+                    dl = link.next_deadline()
         gcs, veh = self.side_gcs, self.side_vehicle
         if gcs.out.q:
             gcs.out.fire(t, self._send_from_gcs, self._release_cc)

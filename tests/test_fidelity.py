@@ -31,13 +31,14 @@ def test_the_proxy_draws_what_the_simulator_twin_draws_at_every_repetition():
     # the simulator with the same seed, at K_max = 3 on a channel that loses often (so repetitions go out).
     from emulator.link import CcLink, PositionTracker
     from gsrc_mav.mavlink.clock import SharedClock
+    from gsrc_mav.scheduling import Scheduler
 
     sc = load_scenario("paper", ["channel.power_dbm=0", "timing.n_tti=30"])
     ch = A2GChannel(sc.channel)
     clock = SharedClock(1e9, 100.0)
     link = CcLink(ch, 3, 5e-5, 1e-3, 11, PositionTracker(sc.trajectory.p0), clock)
     cmds = [link.submit(b"x", 84, i * 100, 1e9 + i * 0.1) for i in range(30)]
-    link.fire(1e9 + 10.0)                 # draws every repetition of every command
+    Scheduler([link]).run_until(10.0)     # draws every repetition of every command (one driver, emulated time)
     # The twin: planned commands over the proactive link on a still line (V = 0), so the UAV stays at p_0 as the
     # proxy's tracker assumes without telemetry.
     still = load_scenario("paper", ["channel.power_dbm=0", "timing.n_tti=30", "trajectory.velocity=[0,0,0]",

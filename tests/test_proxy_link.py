@@ -13,6 +13,7 @@ from gsrc_mav.records import percentiles
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.mavlink.clock import SharedClock
 from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.scheduling import Scheduler
 
 EPOCH = 1_000_000.0
 
@@ -27,12 +28,26 @@ def make_link(overrides=(), k_max=None, seed=0, max_inflight=1024):
     return sc, clock, link, finals
 
 
+def fire_wall(link, wall):
+    """What the proxy's driver does at wall time ``wall``: every event whose wall time has come fires, each at its
+    own emulated time, on the one Scheduler; returns the commands that arrived and wait to be released."""
+    sched = Scheduler([link])
+    while (d := link.next_deadline()) is not None and link.clock.wall(d) <= wall:
+        sched.run_until(d, inclusive=True)
+    return sorted((c for c in link.inflight.values() if c.arrived), key=lambda c: c.wall_scheduled)
+
+
+def next_wall(link):
+    d = link.next_deadline()
+    return None if d is None else link.clock.wall(d)
+
+
 def run_until_idle(link, clock, start_wall):
     """Step the link through its deadlines, as the proxy loop does, releasing each due command at its time."""
     released = []
     while link.next_deadline() is not None:
-        now = max(start_wall, link.next_deadline())
-        for cmd in link.fire(now):
+        now = max(start_wall, next_wall(link))
+        for cmd in fire_wall(link, now):
             link.released(cmd, now)
             released.append(cmd)
     return released
@@ -48,15 +63,15 @@ def test_single_transmission_released_at_generation_plus_t_cc():
     t_gen = 5 * sc.timing.tti
     cmd = submit_at(link, clock, t_gen, b"frame-bytes")
     assert cmd.i == 6                                   # round(t_gen / T) + 1
-    assert link.fire(clock.wall(t_gen)) == []            # repetition 1 is drawn, nothing arrives yet
+    assert fire_wall(link, clock.wall(t_gen)) == []            # repetition 1 is drawn, nothing arrives yet
     rep = cmd.state.sent[0]
     assert rep.t_send == pytest.approx(t_gen)
-    if not rep.transmission.decoded:
-        pytest.skip("seed 0 loses command 0")           # the seed is fixed, so this does not happen
+    assert rep.transmission.decoded                     # seed 0 delivers command 0 (fixed draws: no skip)
     t_arr = t_gen + rep.transmission.t_cc               # Alg. 3: arrival = t_{i,1} + t_CC,1
-    assert link.next_deadline() == pytest.approx(clock.wall(t_arr), abs=1e-9)
-    assert link.fire(clock.wall(t_arr) - 1e-6) == []
-    out = link.fire(clock.wall(t_arr))
+    assert link.next_deadline() == pytest.approx(t_arr, abs=1e-12)          # emulated seconds (the contract)
+    assert next_wall(link) == pytest.approx(clock.wall(t_arr), abs=1e-9)
+    assert fire_wall(link, clock.wall(t_arr) - 1e-6) == []
+    out = fire_wall(link, clock.wall(t_arr))
     assert out == [cmd] and out[0].data == b"frame-bytes"
     link.released(cmd, clock.wall(t_arr) + 20e-6)
     rec = finals[0].record(clock)
@@ -125,7 +140,7 @@ def test_channel_is_drawn_at_the_extrapolated_position():
     sc, clock, link, _ = make_link(k_max=1)
     link.positions.update(np.array([100.0, 50.0, 20.0]), np.array([1000.0, -2000.0, 0.0]), clock.wall(0.0))
     cmd = submit_at(link, clock, 0.002)
-    link.fire(clock.wall(0.002))
+    fire_wall(link, clock.wall(0.002))
     assert cmd.positions[0] == pytest.approx((102.0, 46.0, 20.0))   # p + v (t - t_report)
 
 
@@ -198,8 +213,8 @@ def test_next_release_names_the_live_release_not_a_draw():
     sc, clock, link, finals = make_link(["channel.power_dbm=40"], k_max=1)
     assert link.next_release() is None
     cmd = submit_at(link, clock, 0.001)
-    assert link.next_release() is None and link.next_deadline() == pytest.approx(clock.wall(0.001))
-    link.fire(clock.wall(0.001))                          # the one draw: decoded (40 dBm), its release scheduled
-    assert link.next_release() == cmd.wall_scheduled == link.next_deadline()
+    assert link.next_release() is None and next_wall(link) == pytest.approx(clock.wall(0.001))
+    fire_wall(link, clock.wall(0.001))                          # the one draw: decoded (40 dBm), its release scheduled
+    assert link.next_release() == cmd.wall_scheduled == pytest.approx(next_wall(link), abs=1e-9)
     link.released(cmd, cmd.wall_scheduled)
     assert link.next_release() is None
