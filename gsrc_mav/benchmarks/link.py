@@ -143,8 +143,11 @@ class _Sender:
     proxy drops byte-identical copies)."""
 
     def __init__(self, epoch: float, time_scale: float):
+        from emulator.frames import CRC_EXTRA, crc16    # here, not at the first send: its import takes ~0.1 s
+
         from ..mavlink.frames import cc_message, mavlink2
 
+        self._crc = (crc16, CRC_EXTRA)
         self.cc_message = cc_message
         self.mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
         self.epoch, self.scale = epoch, time_scale
@@ -158,7 +161,7 @@ class _Sender:
         if ms != self._ms:
             self._ms = ms
             self._frame = bytearray(self.cc_message((3000.0, 2000.0, 0.0), ms).pack(self.mav))
-        return _next_seq(self._frame)
+        return _next_seq(self._frame, *self._crc)
 
     def send(self, port: int) -> None:
         try:
@@ -167,14 +170,12 @@ class _Sender:
             pass
 
 
-def _next_seq(frame: bytearray) -> bytes:
+def _next_seq(frame: bytearray, crc16, crc_extra) -> bytes:
     """``frame`` (MAVLink 2, unsigned) with its sequence number + 1 and the CRC (CRC_EXTRA included) redone."""
-    from emulator.frames import CRC_EXTRA, crc16
-
     frame[4] = (frame[4] + 1) & 0xFF
     n = len(frame)
     msgid = frame[7] | frame[8] << 8 | frame[9] << 16
-    frame[n - 2:] = crc16(frame, 1, n - 2, CRC_EXTRA[msgid]).to_bytes(2, "little")
+    frame[n - 2:] = crc16(frame, 1, n - 2, crc_extra[msgid]).to_bytes(2, "little")
     return bytes(frame)
 
 
