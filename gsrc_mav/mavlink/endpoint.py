@@ -24,6 +24,7 @@ import socket
 import struct
 import sys
 import time
+from collections import deque
 
 from . import frames  # noqa: F401  (selects the MAVLink 2 dialect before pymavlink loads)
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
@@ -83,12 +84,44 @@ def parse_device(device: str) -> tuple[str, str, int]:
     return ("udpin" if mode == "udp" else mode), host, int(port)
 
 
+class RecentParses:
+    """The parses of the last ``window`` distinct datagrams, looked up by their bytes (one hash, one dict lookup):
+    a byte-identical copy gets the same frames without being parsed again. A copy is counted (``hits``) and not
+    remembered again, so the original leaves after ``window`` other distinct datagrams, whatever the flood of
+    copies. Only parses of at most ``MAX_FRAMES`` frames are kept (``window`` x that many message objects at most:
+    a few MB)."""
+
+    MAX_FRAMES = 64
+
+    def __init__(self, window: int):
+        self.window = window
+        self._order: deque[bytes] = deque()
+        self._parses: dict[bytes, tuple] = {}
+        self.hits = 0
+
+    def get(self, data: bytes):
+        hit = self._parses.get(data)
+        self.hits += hit is not None
+        return hit
+
+    def put(self, data: bytes, parse: tuple) -> None:
+        if len(parse[0]) > self.MAX_FRAMES:
+            return
+        self._order.append(data)
+        self._parses[data] = parse
+        if len(self._order) > self.window:
+            del self._parses[self._order.popleft()]
+
+
 class Endpoint:
     """One MAVLink endpoint: a UDP socket (or a mavutil TCP connection) speaking as (source_system,
     source_component)."""
 
-    def __init__(self, device: str, source_system: int = 255, source_component: int = 190):
+    def __init__(self, device: str, source_system: int = 255, source_component: int = 190, repeat_window: int = 0):
+        """``repeat_window`` > 0 (messages): a datagram byte-identical to one of the last that many distinct ones is
+        not parsed again (:class:`RecentParses`); its frames are handled, and counted, as the original's were."""
         mode, host, port = parse_device(device)
+        self.recent = RecentParses(repeat_window) if repeat_window > 0 else None
         self.device = device
         self.mode = mode
         self.stream = mode.startswith("tcp")
@@ -228,7 +261,13 @@ class Endpoint:
         out = []
         if self.sock is None:
             chunk = self.recv()
-            return [(time.time(), m) for data in chunk for m in self._parse(data)]
+            out = []
+            for data in chunk:
+                msgs, broken = self._parse(data)
+                for reason in broken:
+                    self._bad(reason)
+                out.extend((time.time(), m) for m in msgs)
+            return out
         if self.kernel_stamps is None:
             self.kernel_stamps = False
             if sys.platform.startswith("linux"):
@@ -251,7 +290,9 @@ class Endpoint:
                 if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
                     sec, nsec = _TIMESPEC.unpack_from(payload)
                     stamp = sec + nsec * 1e-9
-            msgs = self._parse(data)
+            msgs, broken = self._parse(data)
+            for reason in broken:
+                self._bad(reason)
             if self.server:
                 # Reply to whoever last sent a valid frame (with signing on: a validly signed one), so garbage
                 # or an unsigned intruder on the port cannot turn our telemetry away from the GCS. Until a valid
@@ -275,16 +316,27 @@ class Endpoint:
                 out.append((stamp, m))
         return out
 
-    def _parse(self, data: bytes) -> list:
+    def _parse(self, data: bytes) -> tuple[list, tuple[str, ...]]:
+        """(frames, rejections besides the BAD_DATA frames) of one datagram. A copy of a recent one is looked up,
+        not parsed (never with signing on: a copy of a signed frame is a replay, which the check must see)."""
+        recent = self.recent if self.mav.signing.secret_key is None else None
+        if recent is not None:
+            hit = recent.get(data)
+            if hit is not None:
+                return hit
+        broken = []
         try:
             msgs = self.mav.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some malformed frames even when robust; count, drop
             msgs = []
-            self._bad(UNDECODABLE)
+            broken.append(UNDECODABLE)
         if self.mav.buf_len() > 0:
-            self._bad(TRUNCATED)
+            broken.append(TRUNCATED)
         self._reset_parser()
-        return msgs
+        parse = (msgs, tuple(broken))
+        if recent is not None:
+            recent.put(data, parse)
+        return parse
 
     def _bad(self, reason: str) -> None:
         self.bad_frames += 1
