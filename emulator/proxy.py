@@ -428,6 +428,8 @@ class Proxy:
                 tlog_in.write(t, data, [(f.start, f.end) for f in found])
             passing = []
             for f in found:
+                if len(found) > 1 and is_copy(data[f.start:f.end]):
+                    continue        # a frame repeated in (or across) datagrams: a copy as well
                 if f.msgid in cc_ids:
                     self._submit_cc(data[f.start:f.end], f.msgid, t)
                     continue
@@ -435,7 +437,7 @@ class Proxy:
                     self._position(data[f.start:f.end], t)
                 passing.append(f)
             if passing:
-                if len(passing) == len(found) and not bad:
+                if len(passing) == len(found) and not bad and len(found) > 0:
                     out = data                    # the datagram unchanged
                     spans = [(f.start, f.end) for f in passing]
                 else:

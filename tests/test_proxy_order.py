@@ -234,3 +234,14 @@ def test_frame_channel_before_any_clock_uses_the_scenario_time_scale_and_p0():
     u_los, fade = StreamDraws(frame_stream_key(1, 0)).command(1).repetition(1)
     tr = A2GChannel(sc.channel).transmit(sc.trajectory.p0, u_los, fade)
     assert w == pytest.approx(5.0 + tr.t_cc * sc.emulation.time_scale)      # L = N_CC: exactly t_CC
+
+
+def test_copies_inside_one_datagram_enter_the_link_once():
+    # A datagram of 60 byte-identical setpoint frames (a flood's copies): one command, 59 copies counted.
+    d = Driven(["channel.power_dbm=40"])
+    sp = d.setpoint()
+    d.gcs(sp * 60)
+    d.until(EPOCH + 1.0)
+    s = d.p.summary()
+    assert s["cc_received"] == 1 and s["duplicates_dropped"]["gcs"] == 59
+    assert [data for _, data in d.veh_ep.sent] == [sp]
