@@ -36,7 +36,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.mavlink.clock import SharedClock, announced_epoch
 from gsrc_mav.mavlink.endpoint import Endpoint, udp_kernel_drops
 from gsrc_mav.mavlink.frames import ned_to_paper
 from gsrc_mav.model.channel import A2GChannel
@@ -52,6 +52,7 @@ from .trace import TraceWriter
 
 DEFAULT_CC_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")
 LOCAL_POSITION_NED = fr.MSG_ID["LOCAL_POSITION_NED"]
+SYSTEM_TIME = fr.MSG_ID["SYSTEM_TIME"]
 TLOG_FLUSH_S = 1.0
 _TLOG_STAMP = struct.Struct(">Q")
 
@@ -137,6 +138,8 @@ class Proxy:
             except ValueError:
                 self._cc_readers[msgid] = None
         self._position_reader = fr.FieldReader(LOCAL_POSITION_NED, ("x", "y", "z", "vx", "vy", "vz"))
+        self._system_time_reader = fr.FieldReader(SYSTEM_TIME, ("time_unix_usec", "time_boot_ms"))
+        self.epoch_source = "command line" if clock is not None else None
         self._final_count = 0
         self._wall_start = None
         self.egress = None
@@ -416,7 +419,9 @@ class Proxy:
                 if msgid in cc_ids:
                     self._submit_cc(data, msgid, t)
                 else:
-                    if msgid == LOCAL_POSITION_NED and not from_gcs:
+                    if msgid == SYSTEM_TIME and from_gcs:
+                        self._system_time(data)
+                    elif msgid == LOCAL_POSITION_NED and not from_gcs:
                         self._position(data, t)
                     self._pass(src, dst, data, None, t)
                 self._release_if_due()
@@ -433,7 +438,9 @@ class Proxy:
                 if f.msgid in cc_ids:
                     self._submit_cc(data[f.start:f.end], f.msgid, t)
                     continue
-                if f.msgid == LOCAL_POSITION_NED and not from_gcs:
+                if f.msgid == SYSTEM_TIME and from_gcs:
+                    self._system_time(data[f.start:f.end])
+                elif f.msgid == LOCAL_POSITION_NED and not from_gcs:
                     self._position(data[f.start:f.end], t)
                 passing.append(f)
             if passing:
@@ -465,6 +472,15 @@ class Proxy:
         else:
             src.out.push_frame(data, spans, t)
 
+    def _system_time(self, frame: bytes) -> None:
+        """The BS's epoch announcement (docs/design.md §2) sets the clock exactly, unless one is set already (by
+        --epoch, or an earlier announcement or C&C: a running clock is never moved); forwarded either way."""
+        if self.link.clock is None:
+            epoch = announced_epoch(*self._system_time_reader.read(frame))
+            if epoch is not None:
+                self.link.clock = SharedClock(epoch, self.cfg.scenario.emulation.time_scale)
+                self.epoch_source = "SYSTEM_TIME"
+
     def _submit_cc(self, frame: bytes, msgid: int, wall: float) -> None:
         try:
             reader = self._cc_readers[msgid]
@@ -478,8 +494,10 @@ class Proxy:
             return
         link = self.link
         if link.clock is None:
-            # No --epoch: the first C&C fixes it, epoch = wall_now - time_boot_ms / 1000 (docs/design.md §2).
+            # No --epoch and no announcement: the first C&C fixes it, epoch = wall_now - time_boot_ms / 1000
+            # (docs/design.md §2).
             link.clock = SharedClock(wall - time_boot_ms / 1000.0, self.cfg.scenario.emulation.time_scale)
+            self.epoch_source = "first C&C"
         cmd = link.submit(frame, msgid, time_boot_ms, wall)
         if cmd is not None:
             out.push_cc(cmd)
@@ -538,6 +556,7 @@ class Proxy:
             time_scale=scale,
             frames=self.cfg.scenario.emulation.frames,
             epoch=self.clock.epoch if self.clock is not None else None,
+            epoch_source=self.epoch_source,
             seed=self.cfg.seed,
             gcs=self.cfg.gcs,
             vehicle=self.cfg.vehicle,

@@ -92,6 +92,7 @@ class ProxySummary(TypedDict):
     time_scale: float
     frames: str                            # emulation.frames: cc or all
     epoch: Optional[float]
+    epoch_source: Optional[str]            # command line, SYSTEM_TIME or first C&C
     seed: int
     gcs: str
     vehicle: str
