@@ -88,11 +88,11 @@ class Uav:
     # ---- the scheduling contract ------------------------------------------------------------------------
     def next_deadline(self) -> float | None:
         """When the head's budget runs out, or None (no head, or a budget-free one)."""
-        head = self.queue.head
-        if head is None or not math.isfinite(head.remaining):
+        entries = self.queue.entries
+        if not entries or entries[0].remaining == math.inf:
             return None
         # The very sum advance() stops at, so firing here and passing here in a later advance are one float.
-        return self.t + head.remaining
+        return self.t + entries[0].remaining
 
     def fire(self, t: float) -> None:
         head = self.queue.head
@@ -132,16 +132,6 @@ class Uav:
         self.advance(t)
         self.queue.on_tti_start(t, self.p, self.track.position_at)
         self._note_head()
-
-    def predict(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """(p, v) at ``t`` >= self.t if no event came first: the head flies on until its budget is spent, then the
-        UAV hovers. A read for telemetry between events; the state does not change."""
-        head = self.queue.head
-        if head is None or t <= self.t:
-            return self.p, self.velocity
-        flown = min(t - self.t, head.remaining)
-        v = head.command.velocity
-        return self.p + v * flown, v if flown == t - self.t else np.zeros(3)
 
     def hold(self, t: float) -> None:
         """Stop executing at ``t``: the queue is emptied and the UAV hovers until the next command."""
