@@ -261,11 +261,13 @@ class Vehicle:
             if self._for_us(msg):
                 handler = {"PARAM_REQUEST_LIST": self.params.request_list,
                            "PARAM_REQUEST_READ": self.params.request_read, "PARAM_SET": self.params.set}[kind]
-                for reply in handler(msg):
+                replies = list(handler(msg))
+                if kind == "PARAM_SET":
+                    # In force before the echo goes out: a GCS that reads the echo flies under the new limits.
+                    self.offboard.limits = limits.from_params(self.cfg.autopilot, self.params.values)
+                for reply in replies:
                     self._send(reply)
                     self.counts["params_sent"] += 1
-                if kind == "PARAM_SET":
-                    self.offboard.limits = limits.from_params(self.cfg.autopilot, self.params.values)
         elif kind == "MISSION_REQUEST_LIST":
             if self._for_us(msg):
                 for reply in mission.request_list(msg):

@@ -21,6 +21,14 @@ from .frames import cc_message, mavlink2 as m
 UDP_MAX_PAYLOAD = 65507          # the largest UDP datagram over IPv4: 65535 - 20 (IP) - 8 (UDP)
 UNKNOWN_MSGID = 60001            # in no pymavlink dialect: a frame of it is forwarded without a CRC check
 
+def _pack(msg, mav, v1: bool = False) -> bytes:
+    """A new frame, as MAVLink.send makes one: the sender's sequence number moves on (the proxy drops a
+    byte-identical copy of a recent frame, docs/design.md §4; a real sender never repeats one so soon)."""
+    data = bytes(msg.pack(mav, force_mavlink1=True) if v1 else msg.pack(mav))
+    mav.seq = (mav.seq + 1) % 256
+    return data
+
+
 KINDS = ("random_bytes", "truncated", "bad_crc", "wrong_length", "bad_flags", "mixed_v1_v2", "unknown_msgid",
          "oversized", "hostile_fields")
 
@@ -106,7 +114,7 @@ class Corpus:
         if v1 is None:
             v1 = bool(self.rng.random() < 0.3)
         msg = self._msg()
-        return bytes(msg.pack(self.mav1, force_mavlink1=True) if v1 else msg.pack(self.mav2))
+        return _pack(msg, self.mav1, v1) if v1 else _pack(msg, self.mav2)
 
     # ---- the kinds -------------------------------------------------------------------------------------
     def datagram(self) -> tuple[str, bytes]:
@@ -183,4 +191,4 @@ class Corpus:
             msg = m.MAVLink_set_position_target_local_ned_message(
                 int(r.integers(0, 2**32)), int(r.choice([0, 1, 2])), 1, int(r.integers(0, 256)),
                 int(r.integers(0, 65536)), *(num() for _ in range(11)))
-        return bytes(msg.pack(self.mav2))
+        return _pack(msg, self.mav2)
