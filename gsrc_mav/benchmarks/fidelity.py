@@ -112,6 +112,7 @@ def simulate(sc, scheme_name: str, runs: int, seed: int, delays_s=None) -> np.nd
 
 def compare(sc, scheme: str, socket_mse, delays_s, sim_runs: int, seed: int) -> dict:
     from ..model.metrics import ci95
+    from ..records import percentiles
 
     sim = simulate(sc, scheme, sim_runs, seed)
     late = simulate(sc, scheme, sim_runs, seed, delays_s)
@@ -127,8 +128,7 @@ def compare(sc, scheme: str, socket_mse, delays_s, sim_runs: int, seed: int) -> 
         "band": [float(sim.mean()) - half, float(sim.mean()) + half],
         "within_sim_ci": bool(abs(sock.mean() - sim.mean()) <= ci_sim),
         "within": bool(abs(sock.mean() - sim.mean()) <= half),
-        "release_error_us": {"n": int(d.size), "p50": float(np.percentile(d, 50)) if d.size else None,
-                             "p99": float(np.percentile(d, 99)) if d.size else None},
+        "release_error_us": percentiles(d),
     }
 
 

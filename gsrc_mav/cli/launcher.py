@@ -35,7 +35,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..records import read_json, read_jsonl, write_json_atomic
+from ..records import percentiles, read_json, read_jsonl, write_json_atomic
 from ..model.metrics import sample_times, squared_errors
 from ..model.scenario import Scenario
 from ..model.trajectories import build_trajectory
@@ -333,7 +333,9 @@ class Launcher:
         released = [r["release_error_us"] for r in trace if r.get("release_error_us") is not None]
         released_wall = [r["release_error_wall_us"] for r in trace if r.get("release_error_wall_us") is not None]
         # The proxy's own share: a frame that reached it after its arrival time was due cannot go out on time.
-        own_wall = [1e6 * (r["wall_release"] - max(r["wall_scheduled"], r["wall_received"])) for r in trace
+        # (a frame held behind an earlier one of its side was due once that one left: wall_scheduled + the hold)
+        own_wall = [1e6 * (r["wall_release"] - max(r["wall_scheduled"] + 1e-6 * (r.get("held_for_order_us") or 0.0),
+                                                   r["wall_received"])) for r in trace
                     if r.get("wall_release") is not None]
         late_in = sum(1 for r in trace if r.get("wall_release") is not None and r["wall_received"] > r["wall_scheduled"])
         partial = (self.stop_signal is not None or self.error is not None or not bs.get("complete", False)
@@ -352,9 +354,9 @@ class Launcher:
             "commands_delivered": delivered,
             "commands_lost": lost,
             "commands_accepted_by_vehicle": vehicle.get("setpoints_accepted"),
-            "release_error_us": _percentiles(released),
-            "release_error_wall_us": _percentiles(released_wall),
-            "release_error_proxy_wall_us": _percentiles(own_wall),
+            "release_error_us": percentiles(released),
+            "release_error_wall_us": percentiles(released_wall),
+            "release_error_proxy_wall_us": percentiles(own_wall),
             "commands_reaching_proxy_after_arrival_time": late_in,
             "bs_send_late_wall_us": {"p50": bs.get("send_late_us_p50"), "p99": bs.get("send_late_us_p99")},
             "link": {k: proxy.get(k) for k in ("cc_received", "cc_delivered", "cc_lost", "cc_pending", "repetitions",
@@ -373,14 +375,6 @@ class Launcher:
             "exit_codes": {n: c.returncode for n, c in state.children.items()},
             "run_dir": str(d),
         }
-
-
-def _percentiles(values: list[float]) -> dict:
-    if not values:
-        return {"n": 0, "p50": None, "p99": None, "max": None}
-    a = np.asarray(values, float)
-    return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(a.max())}
 
 
 def covered_mse(times, points, target, n_m: int) -> tuple[float | None, int]:
