@@ -1,7 +1,7 @@
 """``gsrc-mav up`` end to end over loopback (three real processes), and the vehicle's COMMAND_ACKs.
 
-Runs are short (``timing.n_tti`` 10-30 TTIs at time_scale 100: 1-3 wall seconds after the BS's handshake).
-No test asserts a wall-clock duration (these machines are shared and loaded): what is asserted is order (nothing
+Runs are short (``timing.n_tti`` 10-30 TTIs at time_scale 100: 1-3 wall seconds after the BS's handshake). No
+test asserts a wall-clock duration (these machines are shared and loaded): what is asserted is order (nothing
 released before its time) and bounds computed from the run's own trace; the durations are ``gsrc-mav bench
 link|fidelity``'s to measure.
 """
