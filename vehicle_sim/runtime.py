@@ -1,7 +1,9 @@
 """The vehicle stub's runtime: one UDP endpoint, the shared clock, and the capabilities wired together.
 
-Model events (TTI starts and ends) run at exact emulated times; a C&C is placed on the shared clock at the kernel's
-receive stamp, after every model event due before it, so the queue sees events in the order the simulator would.
+Model events (TTI starts and ends, the failsafe, the fence, spent budgets) are processes of one
+:class:`~gsrc_mav.scheduling.Scheduler` on the wall clock and run at their exact emulated times; a C&C is placed on
+the shared clock at the kernel's receive stamp, after every model event due at or before it, so the queue sees
+events in the order the simulator would.
 Wall-rate streams (HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, LOCAL_POSITION_NED at a steady rate) run beside them.
 
 Nothing a peer sends may stop the vehicle: each frame's handling, each stream, the greeting and the model's events
@@ -13,22 +15,20 @@ exception that escapes all of that still leaves a summary, marked partial, with 
 
 from __future__ import annotations
 
-import json
 import math
 import struct
 import time
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from types import SimpleNamespace
 
-import numpy as np
-
 from gsrc_mav.mavlink.clock import SharedClock, announced_epoch
-from gsrc_mav.records import write_json_atomic
 from gsrc_mav.mavlink.endpoint import MavEndpoint, udp_kernel_drops
-from gsrc_mav.mavlink.frames import mavlink2 as m, ned_to_paper
+from gsrc_mav.mavlink.frames import mavlink2 as m
+from gsrc_mav.mavlink.frames import ned_to_paper
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
 from gsrc_mav.model.trajectories import build_trajectory
+from gsrc_mav.records import write_json_atomic
+from gsrc_mav.scheduling import Scheduler, Ticker
 
 from . import limits, mission, setpoints, telemetry
 from .action import Action, Outcome
@@ -93,13 +93,16 @@ class Vehicle:
         self.track = TrackWriter(cfg.track)
         failsafe = None if cfg.failsafe_timeout is None else cfg.failsafe_timeout / sc.emulation.time_scale
         self.offboard = Offboard(sc, scheme, build_trajectory(sc).g(0), self.track, failsafe,
-                                 limits.from_params(cfg.autopilot, self.params.values))
+                                 limits.from_params(cfg.autopilot, self.params.values), listener=self._model_event)
         self.queue_kind = scheme.queue
         self.clock: SharedClock | None = None
         self.epoch_source = None
         if cfg.epoch is not None:
             self._set_epoch(cfg.epoch, "command line")
-        self.step = 0                         # next model step j: at t = j T, TTI j+1 starts and TTI j ends
+        # Model step j at t = j T: TTI j+1 starts and TTI j ends. At equal times: the step, then the receiver's
+        # own events (the failsafe, the fence, a spent budget, in that order: Offboard.fire).
+        self.ttis = Ticker(self.tti, self._tti_boundary, first=0, last=self.n_tti)
+        self.scheduler = Scheduler([self.ttis, self.offboard])
         self.default_rates = {**telemetry.DEFAULT_RATES, m.MAVLINK_MSG_ID_HEARTBEAT: cfg.heartbeat_hz,
                               m.MAVLINK_MSG_ID_SYS_STATUS: cfg.status_hz,
                               m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: cfg.position_hz}
@@ -132,39 +135,23 @@ class Vehicle:
                           "time_scale": self.sc.emulation.time_scale})
 
     def _next_model_wall(self) -> float:
-        if self.clock is None or self.step > self.n_tti:
-            return math.inf
-        due = [self.step * self.tti]
-        for extra in (self.offboard.failsafe_due(), self.offboard.next_spend()):
-            if extra is not None:
-                due.append(extra)
-        return max(self.clock.wall(min(due)), self._model_retry)
+        return max(self.scheduler.next_wall(self.clock), self._model_retry)
 
     def _run_model_until(self, t: float) -> None:
-        """Every TTI boundary and failsafe due at or before emulated ``t``, in time order."""
-        while True:
-            t_step = self.step * self.tti if self.step <= self.n_tti else math.inf
-            fs = self.offboard.failsafe_due()
-            fs = math.inf if fs is None else fs
-            spend = self.offboard.next_spend()
-            spend = math.inf if spend is None else spend
-            if min(t_step, fs, spend) > t:
-                return
-            if spend < min(t_step, fs):
-                # The velocity changes here: report it, so the link proxy evaluates the channel where the UAV
-                # really is (it extrapolates the last report with its velocity).
-                self.offboard.advance(spend)
-                self._send_position(spend)
-                continue
-            if fs < t_step:
-                self.offboard.failsafe(fs)
-                continue
-            j = self.step
-            self.step += 1
-            if j < self.n_tti:
-                self.offboard.tti_start(t_step)
-            self.offboard.mark(t_step, "tti_end", tti=j)
-            self._send_position(t_step)
+        """Every model event due at or before emulated ``t``, in time order."""
+        self.scheduler.run_until(t, inclusive=True)
+
+    def _tti_boundary(self, j: int, t: float) -> None:
+        if j < self.n_tti:
+            self.offboard.tti_start(t)
+        self.offboard.mark(t, "tti_end", tti=j)
+        self._send_position(t)
+
+    def _model_event(self, event: str, t: float) -> None:
+        if event in ("spent", "fence"):
+            # The velocity changes here: report it, so the link proxy evaluates the channel where the UAV
+            # really is (it extrapolates the last report with its velocity).
+            self._send_position(t)
 
     # ---- sending ---------------------------------------------------------------------------------------
     def _send(self, what, *args) -> None:
@@ -215,9 +202,7 @@ class Vehicle:
         if self.clock is None or self.clock.emulated(now) <= o.t:
             return o.t, o.position, o.velocity
         t = self.clock.emulated(now)
-        stop = o.next_spend()
-        flown = 0.0 if o.uav.queue.head is None else t - o.t if stop is None else min(t - o.t, stop - o.t)
-        return t, o.position + o.velocity * flown, o.velocity if flown == t - o.t else np.zeros(3)
+        return (t, *o.predict(t))
 
     def _guarded(self, kind: str, what: str, fn, *args) -> bool:
         """Run one timer or model step; an exception is counted as ``{kind}_errors`` (the first one kept), never
@@ -398,8 +383,9 @@ class Vehicle:
                 **(self.signing.counts() if self.signing is not None else {}),
                 "frames_in": self.endpoint.frames_in, "frames_out": self.endpoint.frames_out,
                 "armed": self.action.armed, "mode": self.action.mode_name, "epoch": self.clock.epoch if self.clock
-                else None, "epoch_source": self.epoch_source, "t_end": o.t, "ttis_run": min(self.step, self.n_tti),
+                else None, "epoch_source": self.epoch_source, "t_end": o.t, "ttis_run": min(self.ttis.j, self.n_tti),
                 "position": [float(x) for x in o.position], "track_records": self.track.records,
                 "kernel_drops": udp_kernel_drops(e.sock),
                 "frames_dropped_malformed": dict(sorted(e.bad_reasons.items())), "frames_unknown_msgid":
-                e.unknown_frames, "handler_errors": self.handler_errors, "first_handler_error": self.first_handler_error}
+                e.unknown_frames, "handler_errors": self.handler_errors,
+                "first_handler_error": self.first_handler_error}
