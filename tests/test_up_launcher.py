@@ -58,7 +58,7 @@ def test_up_summary_agrees_with_trace_track_and_tlog(tmp_path):
                  "proxy-vehicle.tlog", "bs.log", "proxy.log", "vehicle.log"):
         assert (d / name).is_file(), name
     assert json.loads((d / "summary.json").read_text()) == s
-    assert not s["partial"] and s["error"] is None
+    assert not s["partial"] and s["error"] is None and s["valid"] is True
     trace = jsonl(d / "trace.jsonl")
     delivered = sorted(r["i"] for r in trace if r["delivered"])
     arrivals = sorted(r["i"] for r in jsonl(d / "track.jsonl") if r.get("event") == "arrival")
@@ -185,6 +185,23 @@ def test_up_names_a_child_that_dies_and_stops_the_others(tmp_path):
     assert s["exit_codes"]["vehicle"] is not None and s["exit_codes"]["bs"] is not None
 
 
+def test_a_failed_run_has_no_score_and_says_so(tmp_path):
+    # A damaged checkpoint: the BS refuses to start and no command is sent; the vehicle's hovering track must not
+    # pass for a score.
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    rc, s, err = up(tmp_path, "--scheme", "deeppro", "--checkpoint", str(bad), *sets("timing.n_tti=10"))
+    assert rc == 1 and "bs exited with code 2" in err
+    assert s["valid"] is False and s["mse"] is None and s["mse_samples"] == 0 and s["commands_sent"] == 0
+    from rich.console import Console
+
+    from gsrc_mav.cli.commands.up import summary_table
+
+    console = Console(record=True, width=100, file=io.StringIO())
+    console.print(summary_table(s))
+    assert "none: the run failed" in console.export_text() and "m²" not in console.export_text()
+
+
 def test_a_childs_error_line_is_its_last_stderr_line_never_its_banner(tmp_path):
     from gsrc_mav.cli.launcher import Child
 
@@ -193,7 +210,8 @@ def test_a_childs_error_line_is_its_last_stderr_line_never_its_banner(tmp_path):
     c.log.write_text(banner + "\n")
     c.returncode = -9
     assert (c.death(), c.last_line()) == ("killed by SIGKILL", "")
-    c.log.write_text(banner + "\nTraceback (most recent call last):\n  File \"x\"\nstruct.error: argument out of range\n")
+    c.log.write_text(banner + "\nTraceback (most recent call last):\n  File \"x\"\n"
+                     "struct.error: argument out of range\n")
     c.returncode = 1
     assert (c.death(), c.last_line()) == ("exited with code 1", "struct.error: argument out of range")
     c.log.write_text("gsrc-mav vehicle: error: --listen: port out of range\n")      # the only line is the error
@@ -244,7 +262,7 @@ def first(gcs, parser, kind: str, seconds: float, match=lambda x: True):
     while time.time() < deadline:
         try:
             data = gcs.recv(65535)
-        except socket.timeout:
+        except TimeoutError:
             continue
         for x in parser.parse_buffer(data) or []:
             if x.get_type() == kind and match(x):
@@ -302,7 +320,7 @@ def test_vehicle_reports_its_position_at_every_velocity_change():
         while time.time() < end:
             try:
                 data = gcs.recv(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             reports += [x for x in parser.parse_buffer(data) or [] if x.get_type() == "LOCAL_POSITION_NED"]
     off_grid = [r for r in reports if r.time_boot_ms % 100 != 0]        # not a TTI end (wall ms 0, 100, 200 ...)

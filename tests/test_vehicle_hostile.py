@@ -16,7 +16,8 @@ import pytest
 
 from gsrc_mav.benchmarks.harness import free_port
 from gsrc_mav.mavlink.endpoint import MavEndpoint
-from gsrc_mav.mavlink.frames import cc_message, mavlink2 as m
+from gsrc_mav.mavlink.frames import cc_message
+from gsrc_mav.mavlink.frames import mavlink2 as m
 from gsrc_mav.model.scenario import load_scenario
 from vehicle_sim.limits import Limits, bound_velocity, exit_time
 from vehicle_sim.offboard import Offboard
@@ -117,7 +118,7 @@ def first(gcs, kind: str, match=lambda x: True, seconds: float = WAIT):
         gcs.settimeout(max(0.01, deadline - time.time()))
         try:
             data = gcs.recv(65535)
-        except socket.timeout:
+        except TimeoutError:
             break
         for x in parser.parse_buffer(data) or []:
             if x.get_type() == kind and match(x):
@@ -134,7 +135,7 @@ def test_huge_finite_setpoints_are_clamped_and_global_position_int_still_packs(t
     mav = m.MAVLink(None, srcSystem=255, srcComponent=190)
     with running_vehicle(tmp_path, sc, epoch=epoch, failsafe_timeout=None) as (vehicle, gcs, addr):
         gcs.sendto(m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mav), addr)
-        for k in range(5):
+        for _ in range(5):
             boot = int((time.time() - epoch) * 1000)
             gcs.sendto(m.MAVLink_set_position_target_local_ned_message(
                 boot, 1, 1, m.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, 1e38, -1e38, 0, 0, 0, 0, 0, 0).pack(mav), addr)

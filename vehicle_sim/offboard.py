@@ -11,7 +11,7 @@ envelope's edge, the head's budget spent (in that order at a tie).
 from __future__ import annotations
 
 from collections import OrderedDict
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -21,7 +21,6 @@ from gsrc_mav.model.scenario import Scenario, SchemeSpec
 
 from .limits import Limits, exit_time
 from .track import TrackWriter, _num
-
 
 # Copies of one frame (Alg. 3's repetitions) arrive within K_max * T_rep + t_CC of each other, long before 64 other
 # setpoints have come; a bounded window keeps memory flat on long runs and lets a frame identity recur after the

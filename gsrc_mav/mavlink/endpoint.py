@@ -26,8 +26,9 @@ import sys
 import time
 from collections import deque
 
-from . import frames  # noqa: F401  (selects the MAVLink 2 dialect before pymavlink loads)
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from . import frames  # noqa: F401  (selects the MAVLink 2 dialect before pymavlink loads)
 
 UDP_MAX = 65535
 SCHEMES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:")
