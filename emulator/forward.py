@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Callable
+from collections.abc import Callable
 
 ORDER_LIMIT = 4096        # frames waiting in one direction; past it a new frame is dropped and counted (tail drop)
 DUPLICATE_WINDOW = 64     # datagrams of one side remembered to recognise a byte-identical copy
@@ -55,7 +55,8 @@ class OrderedOut:
     """One direction's frames, leaving in the order their side sent them.
 
     An entry is (wall_ready, data, spans, cmd): a frame (or the passing frames of one datagram, ``spans`` their
-    (start, end) in ``data``; None for one frame) that may leave at ``wall_ready``, or a C&C command (``cmd``) that may leave once its arrival has fired in the link (``arrived``).
+    (start, end) in ``data``; None for one frame) that may leave at ``wall_ready``, or a C&C command (``cmd``) that
+    may leave once its arrival has fired in the link (``arrived``).
     The head leaves first; an entry ready before the head left is held and counted. Each entry's due time is
     max(its ready time, the due time of the entry ahead): the release error of a held C&C frame is measured from it.
     """
@@ -144,7 +145,7 @@ class Side:
         self.reasons: dict[str, int] = {}
         self.channel_lost = 0          # frames: all -- frames of this side the channel lost (C&C aside)
 
-    def counted_send(self, dst: "Side", data: bytes, spans, wall: float) -> bool:
+    def counted_send(self, dst: Side, data: bytes, spans, wall: float) -> bool:
         """Send this side's ``data`` (one frame, or the frames at ``spans``) out of ``dst``'s endpoint; counted and
         logged on ``dst``'s wire if it went."""
         if not dst.ep.send(data):

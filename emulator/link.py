@@ -16,14 +16,14 @@ import heapq
 import itertools
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
+from gsrc_mav.mavlink.clock import SharedClock
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.draws import CommandDraws, StreamDraws, stream_key
-from gsrc_mav.mavlink.clock import SharedClock
 from gsrc_mav.model.repetition import ProactiveTransmission, RepetitionState
 
 RELEASE_SAMPLES = 1 << 17     # release errors kept for the percentiles (~4 MiB as Python floats)

@@ -14,8 +14,8 @@ itself -- released or lost -- is never affected, and the summary's counts includ
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 TRACE_FLUSH_S = 0.25       # the trace reaches the file at least this often, however busy the loop
 TRACE_FORCE_AT = 4096      # past this many waiting lines, they are written even with a release near ...

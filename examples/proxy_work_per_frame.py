@@ -11,11 +11,13 @@ import hashlib
 import io
 import os
 import time
+
 from emulator.forward import Side
 from emulator.proxy import Proxy, ProxyConfig
 from emulator.trace import TraceWriter
-from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.mavlink.frames import cc_message, mavlink2
+from gsrc_mav.model.scenario import load_scenario
+
 sc = load_scenario("paper")
 wall = [1e9]
 p = Proxy(ProxyConfig(scenario=sc, scheme="gsrc", epoch=1e9, guard=0.0), clock_fn=lambda: wall[0])
@@ -27,7 +29,9 @@ class Gcs:
         b, self.batch = self.batch, []
         return b
 class Veh:
-    refused = 0; last_error = None; sent = 0
+    refused = 0
+    last_error = None
+    sent = 0
     def send(self, d):
         self.sent += 1
         return True

@@ -12,17 +12,18 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable, Optional, TypedDict
+from typing import Any, TypedDict
 
 import numpy as np
 
 
 class Percentiles(TypedDict):
     n: int
-    p50: Optional[float]
-    p99: Optional[float]
-    max: Optional[float]
+    p50: float | None
+    p99: float | None
+    max: float | None
 
 
 class TraceRepetition(TypedDict):
@@ -32,7 +33,7 @@ class TraceRepetition(TypedDict):
     los: bool
     snr_db: float
     decoded: bool
-    t_cc: Optional[float]     # Eq. 4, when decoded
+    t_cc: float | None     # Eq. 4, when decoded
 
 
 class TraceLine(TypedDict):
@@ -45,15 +46,15 @@ class TraceLine(TypedDict):
     wall_received: float
     transmissions: int
     repetitions: list[TraceRepetition]
-    t_arrival: Optional[float]
+    t_arrival: float | None
     delivered: bool
     final: bool
-    wall_scheduled: Optional[float]       # wall(t_i^A)
-    wall_release: Optional[float]
-    held_for_order_us: Optional[float]    # how long it waited behind an earlier frame of its side
-    release_error_wall_us: Optional[float]
-    release_error_us: Optional[float]
-    send_error: Optional[str]
+    wall_scheduled: float | None       # wall(t_i^A)
+    wall_release: float | None
+    held_for_order_us: float | None    # how long it waited behind an earlier frame of its side
+    release_error_wall_us: float | None
+    release_error_us: float | None
+    send_error: str | None
     vehicle_unreachable: bool
 
 
@@ -85,14 +86,14 @@ class ProxySummary(TypedDict):
     """``proxy.json``."""
 
     partial: bool
-    stopped_by: Optional[str]
+    stopped_by: str | None
     scheme: str
     k_max: int
     t_rep: float
     time_scale: float
     frames: str                            # emulation.frames: cc or all
-    epoch: Optional[float]
-    epoch_source: Optional[str]            # command line, SYSTEM_TIME or first C&C
+    epoch: float | None
+    epoch_source: str | None            # command line, SYSTEM_TIME or first C&C
     seed: int
     gcs: str
     vehicle: str
@@ -108,8 +109,8 @@ class ProxySummary(TypedDict):
     cc_pending: int
     repetitions: int
     repetitions_beyond_first: int
-    avg_transmissions: Optional[float]
-    loss_rate: Optional[float]
+    avg_transmissions: float | None
+    loss_rate: float | None
     malformed_dropped_gcs: int
     malformed_dropped_vehicle: int
     frames_dropped_malformed: dict         # side -> reason -> count
@@ -132,8 +133,8 @@ class ProxySummary(TypedDict):
     radio_status_sent: int
     release_error_wall_us: Percentiles
     release_error_us: Percentiles
-    trace: Optional[dict]                  # lines written / dropped past the backlog bound
-    egress: Optional[dict]
+    trace: dict | None                  # lines written / dropped past the backlog bound
+    egress: dict | None
 
 
 def _finite(obj: Any) -> Any:

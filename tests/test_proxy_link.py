@@ -9,10 +9,10 @@ import pytest
 
 from emulator.link import CcLink, PositionTracker
 from emulator.radio import rssi_from_snr_db
-from gsrc_mav.records import percentiles
-from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.records import percentiles
 from gsrc_mav.scheduling import Scheduler
 
 EPOCH = 1_000_000.0

@@ -143,7 +143,7 @@ class _Sender:
     proxy drops byte-identical copies)."""
 
     def __init__(self, epoch: float, time_scale: float):
-        from emulator.frames import CRC_EXTRA, crc16    # here, not at the first send: its import takes ~0.1 s
+        from emulator.frames import CRC_EXTRA, crc16  # here, not at the first send: its import takes ~0.1 s
 
         from ..mavlink.frames import cc_message, mavlink2
 
