@@ -67,8 +67,8 @@ def run(args: argparse.Namespace) -> int:
 
     build_trajectory(sc)            # the waypoint file too: a scenario is valid for every process or for none
     from emulator import frames
-    from gsrc_mav.mavlink.endpoint import EndpointError
     from emulator.proxy import ProxyConfig, run_proxy
+    from gsrc_mav.mavlink.endpoint import EndpointError
 
     cc_types = tuple(t.strip().upper() for t in args.cc_types.split(",") if t.strip())
     if not cc_types:
