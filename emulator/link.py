@@ -24,11 +24,8 @@ import numpy as np
 from gsrc_mav.mavlink.clock import SharedClock
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.draws import CommandDraws, StreamDraws, stream_key
-from gsrc_mav.model.repetition import RepetitionState
+from gsrc_mav.model.repetition import ProactiveTransmission, RepetitionState
 
-# Event kinds on the heap; at equal wall times a send is drawn before a release (Alg. 3 compares t_{i,k} < t^A).
-_SEND = 0
-_RELEASE = 1
 RELEASE_SAMPLES = 1 << 17     # release errors kept for the percentiles (~4 MiB as Python floats)
 
 
@@ -58,10 +55,10 @@ class PositionTracker:
         self.wall_report = wall
         self.reports += 1
 
-    def at(self, t: float, clock: SharedClock) -> tuple[float, float, float]:
+    def at(self, t: float | None, clock: SharedClock | None) -> tuple[float, float, float]:
         """Position at emulated time t (extrapolated from the last report; p_0 before any)."""
-        if self.wall_report is None:
-            return self._p
+        if self.wall_report is None or clock is None:
+            return self._p        # no report yet, or no clock yet to extrapolate on: the latest position
         if self._clock is not clock:
             self._clock = clock
             self._t_report = clock.emulated(self.wall_report)
@@ -83,7 +80,11 @@ class CcCommand:
     draws: CommandDraws
     positions: list[tuple[float, float, float]] = field(default_factory=list)
     wall_scheduled: float | None = None   # wall(t_i^A) once a repetition is decoded
-    wall_released: float | None = None
+    wall_due: float | None = None         # when it was free to go: wall_scheduled, or later if held behind a frame
+    wall_released: float | None = None    # that its side sent earlier (each direction keeps its order)
+    wall_decided: float | None = None     # lost: the wall time of the draw that made it final
+    arrived: bool = False                 # its arrival t_i^A has fired: it may leave once its turn comes
+    process: ProactiveTransmission | None = field(default=None, repr=False)   # its Alg. 3
     final: bool = False
     send_error: str | None = None          # the vehicle side refused the release (the command never left)
     vehicle_unreachable: bool = False      # released while the vehicle side reported port-unreachable (a gap)
@@ -102,7 +103,8 @@ class CcCommand:
                  "snr_db": r.transmission.snr_db, "decoded": r.transmission.decoded,
                  "t_cc": r.transmission.t_cc if r.transmission.decoded else None}
                 for r, pos in zip(self.state.sent, self.positions)]
-        err_wall = (self.wall_released - self.wall_scheduled) if self.delivered else None
+        err_wall = (self.wall_released - self.wall_due) if self.delivered else None
+        held = (self.wall_due - self.wall_scheduled) if self.delivered else None
         return {
             "n": self.n, "i": self.i, "msgid": self.msgid, "t_gen": self.t_gen,
             "wall_received": self.wall_received, "transmissions": self.state.transmissions,
@@ -112,6 +114,7 @@ class CcCommand:
             "final": self.final,
             "wall_scheduled": self.wall_scheduled,
             "wall_release": self.wall_released,
+            "held_for_order_us": held * 1e6 if held is not None else None,
             "release_error_wall_us": err_wall * 1e6 if err_wall is not None else None,
             "release_error_us": err_wall / clock.time_scale * 1e6 if err_wall is not None else None,
             "send_error": self.send_error,
@@ -120,12 +123,17 @@ class CcCommand:
 
 
 class CcLink:
-    """A time-ordered heap of repetition draws and releases for the C&C frames in flight.
+    """The C&C frames in flight, each one's Alg. 3 a process (:class:`~gsrc_mav.model.repetition.
+    ProactiveTransmission`), and the link itself one process of the scheduling contract (:mod:`gsrc_mav.scheduling`)
+    over them: ``next_deadline()`` is the earliest emulated time any command is due (a repetition to draw, an
+    arrival), ``fire(t)`` acts for that command. A heap keeps them in time order, so a thousand commands in flight
+    cost O(log n) per event, not a scan. Tests drive it with a :class:`~gsrc_mav.scheduling.Scheduler`; the proxy,
+    whose only process it is, drives it in line on the shared clock (emulator/proxy.py ``_release_due``).
 
-    ``submit`` takes a frame in; ``next_deadline`` says when the caller must next call ``due``; ``due(now)`` draws
-    the repetitions whose send time has come and returns the commands whose arrival time has come, to be sent and
-    then confirmed with ``released``. Lost commands finish inside ``due``. At most ``max_inflight`` commands are in
-    flight: a frame arriving when the link is full is dropped and counted (tail drop, as a router queue does).
+    ``submit`` takes a frame in. A command whose arrival has fired is ``arrived``: it leaves in its side's order
+    (:class:`~emulator.forward.OrderedOut`) and is confirmed with ``released``; a lost command finishes when its last
+    repetition fails. At most ``max_inflight`` commands are in flight: a frame arriving when the link is full is
+    dropped and counted (tail drop, as a router queue does).
     """
 
     def __init__(self, channel: A2GChannel, k_max: int, t_rep: float, tti: float, seed: int,
@@ -143,11 +151,12 @@ class CcLink:
         self.clock = clock
         self.max_inflight = max_inflight
         self.on_final = on_final
-        self._heap: list[tuple[float, int, int, int, CcCommand]] = []
+        self._heap: list[tuple[float, int, CcCommand]] = []    # (emulated deadline, tie, command), one per command
         # The releases alone (wall, tie, cmd), stale ones dropped when seen: only a release needs the proxy to be
         # awake and polling at its time; a repetition drawn some µs late changes nothing that is measured.
         self._releases: list[tuple[float, int, CcCommand]] = []
         self._tie = itertools.count()
+        self._current: CcCommand | None = None     # the command being fired (its process's callbacks name it)
         self.inflight: dict[int, CcCommand] = {}
         self.received = 0
         self.delivered = 0
@@ -155,7 +164,7 @@ class CcLink:
         self.queue_drops = 0
         self.transmissions = 0
         self.repetitions_beyond_first = 0     # RADIO_STATUS.fixed
-        # seconds, actual - scheduled: the latest RELEASE_SAMPLES, so a long run's memory stays bounded
+        # seconds, actual - due: the latest RELEASE_SAMPLES, so a long run's memory stays bounded
         self.release_errors_wall: deque[float] = deque(maxlen=RELEASE_SAMPLES)
         self.send_failed = 0                  # releases the vehicle side could not take: not channel losses
         self.recent_snr: deque[tuple[float, float]] = deque(maxlen=4096)  # (wall, snr_db) for RADIO_STATUS
@@ -175,77 +184,81 @@ class CcLink:
         i = int(round(t_gen / self.tti)) + 1
         self._copy = self._copy + 1 if i == self._last_i else 0
         self._last_i = i
-        cmd = CcCommand(n=n, i=i, msgid=msgid, data=bytes(data),
-                        wall_received=wall_now, state=RepetitionState(t_gen, self.k_max, self.t_rep),
-                        draws=self.draws.command(i, self._copy))
+        state = RepetitionState(t_gen, self.k_max, self.t_rep)
+        draws = self.draws.command(i, self._copy)
+        cmd = CcCommand(n=n, i=i, msgid=msgid, data=bytes(data), wall_received=wall_now, state=state, draws=draws)
+        cmd.process = ProactiveTransmission(state, self.channel, draws, self._position, self._arrive,
+                                            self._transmitted, self._lost)
         self.inflight[n] = cmd
-        self._push(self.clock.wall(t_gen), _SEND, cmd)
+        heapq.heappush(self._heap, (t_gen, next(self._tie), cmd))
         return cmd
 
-    def _push(self, wall: float, kind: int, cmd: CcCommand) -> None:
-        heapq.heappush(self._heap, (wall, kind, next(self._tie), cmd.n, cmd))
-
-    # ---- time -------------------------------------------------------------------------------------
+    # ---- the scheduling contract (emulated seconds) ------------------------------------------------
     def next_deadline(self) -> float | None:
         return self._heap[0][0] if self._heap else None
 
+    def fire(self, t: float) -> None:
+        """The earliest command acts at ``t``: its next repetition is drawn, or it arrives."""
+        _, _, cmd = heapq.heappop(self._heap)
+        if cmd.final:
+            return
+        self._current = cmd
+        proc = cmd.process
+        proc.fire(t)
+        d = proc.next_deadline()
+        if d is not None and not cmd.final:
+            heapq.heappush(self._heap, (d, next(self._tie), cmd))
+
     def next_release(self) -> float | None:
-        """Wall time of the next release still to come (not of a draw)."""
+        """Wall time of the next release still to come (not of a draw); one that has arrived but waits behind an
+        earlier frame is not: its turn comes with that frame's."""
         r = self._releases
-        while r and (r[0][2].final or r[0][0] != r[0][2].wall_scheduled):
+        while r and (r[0][2].arrived or r[0][2].final or r[0][0] != r[0][2].wall_scheduled):
             heapq.heappop(r)
         return r[0][0] if r else None
 
-    def due(self, wall_now: float) -> list[CcCommand]:
-        """Draw every repetition due by ``wall_now``; return the commands due for release, earliest first."""
-        out: list[CcCommand] = []
-        heap = self._heap
-        while heap and heap[0][0] <= wall_now:
-            wall, kind, _, _, cmd = heapq.heappop(heap)
-            if cmd.final:
-                continue
-            if kind == _SEND:
-                self._draw(cmd, wall)
-            elif wall == cmd.wall_scheduled:      # a stale release (an earlier arrival replaced it) is skipped
-                out.append(cmd)
-        return out
+    # ---- the processes' callbacks ------------------------------------------------------------------
+    def _position(self, t: float):
+        return self.positions.at(t, self.clock)
 
-    def _draw(self, cmd: CcCommand, wall: float) -> None:
-        """Send the next repetition of ``cmd`` through the channel at the UAV's position then (Alg. 3)."""
+    def _transmitted(self, rep, pos) -> None:
+        """A repetition went through the channel (Alg. 3): count it; a decoded one may bring the release forward."""
+        cmd = self._current
+        cmd.positions.append(pos)
+        self.transmissions += 1
+        if rep.k > 1:
+            self.repetitions_beyond_first += 1
+        clock = self.clock
+        self.recent_snr.append((clock.wall(rep.t_send), rep.transmission.snr_db))
         st = cmd.state
-        t = st.next_send_time()
-        if t is not None:
-            pos = self.positions.at(t, self.clock)
-            rep = st.transmit(t, pos, self.channel, cmd.draws)
-            cmd.positions.append(pos)
-            self.transmissions += 1
-            if rep.k > 1:
-                self.repetitions_beyond_first += 1
-            self.recent_snr.append((wall, rep.transmission.snr_db))
-            if st.delivered:
-                w = self.clock.wall(st.t_arrival)
-                if cmd.wall_scheduled is None or w < cmd.wall_scheduled:
-                    cmd.wall_scheduled = w
-                    self._push(w, _RELEASE, cmd)
-                    heapq.heappush(self._releases, (w, next(self._tie), cmd))
-            t = st.next_send_time()
-            if t is not None:
-                self._push(self.clock.wall(t), _SEND, cmd)
-                return
-        if not st.delivered:
-            self.lost += 1
-            self._finish(cmd)
+        if st.delivered:
+            w = clock.wall(st.t_arrival)
+            if cmd.wall_scheduled is None or w < cmd.wall_scheduled:
+                cmd.wall_scheduled = w
+                heapq.heappush(self._releases, (w, next(self._tie), cmd))
 
-    def released(self, cmd: CcCommand, wall_actual: float) -> None:
-        """Confirm that ``cmd``'s bytes went to the vehicle at ``wall_actual``."""
-        cmd.wall_released = wall_actual
-        self.delivered += 1
-        self.release_errors_wall.append(wall_actual - cmd.wall_scheduled)
+    def _arrive(self, t: float) -> None:
+        self._current.arrived = True
+
+    def _lost(self) -> None:
+        cmd = self._current
+        self.lost += 1
+        cmd.wall_decided = self.clock.wall(cmd.state.sent[-1].t_send)
         self._finish(cmd)
 
-    def send_failed_at(self, cmd: CcCommand, error: str) -> None:
+    def released(self, cmd: CcCommand, wall_actual: float, wall_due: float | None = None) -> None:
+        """Confirm that ``cmd``'s bytes went to the vehicle at ``wall_actual``; ``wall_due`` is when it was free to
+        go (its scheduled time unless it waited behind an earlier frame of its side): the release error is from it."""
+        cmd.wall_released = wall_actual
+        cmd.wall_due = cmd.wall_scheduled if wall_due is None else wall_due
+        self.delivered += 1
+        self.release_errors_wall.append(wall_actual - cmd.wall_due)
+        self._finish(cmd)
+
+    def send_failed_at(self, cmd: CcCommand, error: str, wall: float | None = None) -> None:
         """The release of ``cmd`` could not be sent (no peer yet, the vehicle's port closed): final, not lost."""
         cmd.send_error = error
+        cmd.wall_decided = wall
         self.send_failed += 1
         self._finish(cmd)
 
@@ -264,10 +277,37 @@ class CcLink:
         return float(np.mean(recent)) if recent else None
 
 
-def percentiles_us(errors_s: list[float], scale: float = 1.0) -> dict:
-    """p50 / p99 / max of release errors (seconds in), in microseconds divided by ``scale``."""
-    if not errors_s:
-        return {"n": 0, "p50": None, "p99": None, "max": None}
-    a = np.asarray(errors_s) * 1e6 / scale
-    return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(a.max())}
+
+def frame_stream_key(seed: int, side: int) -> int:
+    """The draws of the non-C&C frames of one side (``emulation.frames: all``), apart from the C&C's stream
+    (run 0 of ``seed``): SeedSequence(seed, spawn_key=(0, 1 + side))."""
+    return int(np.random.SeedSequence(seed, spawn_key=(0, 1 + side)).generate_state(1, np.uint64)[0])
+
+
+class FrameChannel:
+    """``emulation.frames: all``: a non-C&C frame crosses the channel once (no repetition: Alg. 3 is for C&C).
+
+    It is lost unless decoded (Eq. 5) and otherwise delayed by its own transmission time, Eq. 4 with its length L
+    for N_CC: t = 8 L / (B log2(1 + SNR)) = t_CC L / N_CC. Frame n (1-based, per side) draws at address (n, k = 1)
+    of its side's stream (:func:`frame_stream_key`), at the UAV's position when the frame reached the proxy.
+    """
+
+    def __init__(self, channel: A2GChannel, seed: int, side: int, positions: PositionTracker, time_scale: float):
+        self.channel = channel
+        self.draws = StreamDraws(frame_stream_key(seed, side))
+        self.positions = positions
+        self.time_scale = time_scale
+        self.n_cc_bytes = channel.cfg.n_cc_bytes
+        self.n = 0
+        self.lost = 0
+
+    def arrival(self, n_bytes: int, wall: float, clock: SharedClock | None) -> float | None:
+        """Wall arrival time of a frame of ``n_bytes`` received at ``wall``; None when the channel lost it."""
+        self.n += 1
+        t = clock.emulated(wall) if clock is not None else None
+        tr = self.channel.transmit(self.positions.at(t, clock), *self.draws.command(self.n).repetition(1))
+        if not tr.decoded:
+            self.lost += 1
+            return None
+        scale = clock.time_scale if clock is not None else self.time_scale
+        return wall + tr.t_cc * n_bytes / self.n_cc_bytes * scale

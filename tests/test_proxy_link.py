@@ -7,11 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from emulator.link import CcLink, PositionTracker, percentiles_us
-from emulator.proxy import rssi_from_snr_db
+from emulator.link import CcLink, PositionTracker
+from emulator.radio import rssi_from_snr_db
 from gsrc_mav.mavlink.clock import SharedClock
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.records import percentiles
+from gsrc_mav.scheduling import Scheduler
 
 EPOCH = 1_000_000.0
 
@@ -26,12 +28,26 @@ def make_link(overrides=(), k_max=None, seed=0, max_inflight=1024):
     return sc, clock, link, finals
 
 
+def fire_wall(link, wall):
+    """What the proxy's driver does at wall time ``wall``: every event whose wall time has come fires, each at its
+    own emulated time, on the one Scheduler; returns the commands that arrived and wait to be released."""
+    sched = Scheduler([link])
+    while (d := link.next_deadline()) is not None and link.clock.wall(d) <= wall:
+        sched.run_until(d, inclusive=True)
+    return sorted((c for c in link.inflight.values() if c.arrived), key=lambda c: c.wall_scheduled)
+
+
+def next_wall(link):
+    d = link.next_deadline()
+    return None if d is None else link.clock.wall(d)
+
+
 def run_until_idle(link, clock, start_wall):
     """Step the link through its deadlines, as the proxy loop does, releasing each due command at its time."""
     released = []
     while link.next_deadline() is not None:
-        now = max(start_wall, link.next_deadline())
-        for cmd in link.due(now):
+        now = max(start_wall, next_wall(link))
+        for cmd in fire_wall(link, now):
             link.released(cmd, now)
             released.append(cmd)
     return released
@@ -49,7 +65,7 @@ def test_single_transmission_released_at_generation_plus_t_cc():
     for seed in range(20):
         sc, clock, link, finals = make_link(k_max=1, seed=seed)
         cmd = submit_at(link, clock, t_gen, b"frame-bytes")
-        assert link.due(clock.wall(t_gen)) == []        # repetition 1 is drawn, nothing arrives yet
+        assert fire_wall(link, clock.wall(t_gen)) == []    # repetition 1 is drawn, nothing arrives yet
         rep = cmd.state.sent[0]
         if rep.transmission.decoded:
             break
@@ -57,9 +73,10 @@ def test_single_transmission_released_at_generation_plus_t_cc():
     assert cmd.i == 6                                   # round(t_gen / T) + 1
     assert rep.t_send == pytest.approx(t_gen)
     t_arr = t_gen + rep.transmission.t_cc               # Alg. 3: arrival = t_{i,1} + t_CC,1
-    assert link.next_deadline() == pytest.approx(clock.wall(t_arr), abs=1e-9)
-    assert link.due(clock.wall(t_arr) - 1e-6) == []
-    out = link.due(clock.wall(t_arr))
+    assert link.next_deadline() == pytest.approx(t_arr, abs=1e-12)          # emulated seconds (the contract)
+    assert next_wall(link) == pytest.approx(clock.wall(t_arr), abs=1e-9)
+    assert fire_wall(link, clock.wall(t_arr) - 1e-6) == []
+    out = fire_wall(link, clock.wall(t_arr))
     assert out == [cmd] and out[0].data == b"frame-bytes"
     link.released(cmd, clock.wall(t_arr) + 20e-6)
     rec = finals[0].record(clock)
@@ -128,7 +145,7 @@ def test_channel_is_drawn_at_the_extrapolated_position():
     sc, clock, link, _ = make_link(k_max=1)
     link.positions.update(np.array([100.0, 50.0, 20.0]), np.array([1000.0, -2000.0, 0.0]), clock.wall(0.0))
     cmd = submit_at(link, clock, 0.002)
-    link.due(clock.wall(0.002))
+    fire_wall(link, clock.wall(0.002))
     assert cmd.positions[0] == pytest.approx((102.0, 46.0, 20.0))   # p + v (t - t_report)
 
 
@@ -167,9 +184,10 @@ def test_rssi_scale_and_saturation():
 
 def test_percentiles_in_microseconds():
     errs = [i * 1e-6 for i in range(101)]
-    assert percentiles_us(errs) == {"n": 101, "p50": pytest.approx(50.0), "p99": pytest.approx(99.0),
-                                    "max": pytest.approx(100.0)}
-    assert percentiles_us(errs, 100.0)["p50"] == pytest.approx(0.5)
+    assert percentiles(errs, 1e6) == {"n": 101, "p50": pytest.approx(50.0), "p99": pytest.approx(99.0),
+                                      "max": pytest.approx(100.0)}
+    assert percentiles(errs, 1e6 / 100.0)["p50"] == pytest.approx(0.5)
+    assert percentiles([], 1e6) == {"n": 0, "p50": None, "p99": None, "max": None}
 
 
 def test_position_tracker_extrapolates_exactly_as_the_vector_formula():
@@ -200,8 +218,8 @@ def test_next_release_names_the_live_release_not_a_draw():
     sc, clock, link, finals = make_link(["channel.power_dbm=40"], k_max=1)
     assert link.next_release() is None
     cmd = submit_at(link, clock, 0.001)
-    assert link.next_release() is None and link.next_deadline() == pytest.approx(clock.wall(0.001))
-    link.due(clock.wall(0.001))                          # the one draw: decoded (40 dBm), its release scheduled
-    assert link.next_release() == cmd.wall_scheduled == link.next_deadline()
+    assert link.next_release() is None and next_wall(link) == pytest.approx(clock.wall(0.001))
+    fire_wall(link, clock.wall(0.001))                          # the one draw: decoded (40 dBm), its release scheduled
+    assert link.next_release() == cmd.wall_scheduled == pytest.approx(next_wall(link), abs=1e-9)
     link.released(cmd, cmd.wall_scheduled)
     assert link.next_release() is None
