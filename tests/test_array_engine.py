@@ -6,9 +6,9 @@ over several TTIs. Each run's MSE must agree to a relative 1e-9, and its transmi
 every command at the start of its execution must be the same.
 """
 
+import json
 from pathlib import Path
 
-import json
 import numpy as np
 import pytest
 

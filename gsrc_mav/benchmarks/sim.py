@@ -55,7 +55,6 @@ def measure(sc, name: str, episodes: int, runs: int, repeat: int = 1) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from ..cli.commands.simulate import parse_schemes
-
     from ..sim.array import _backend
 
     sc = scenario_from_args(args)

@@ -27,8 +27,8 @@ planned, feedback and dqn generators do); any other generator, or a channel that
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -57,7 +57,7 @@ class ArrayResults:
     lost: np.ndarray            # (R,) commands never decoded
     aoi_at_start: list[np.ndarray] = field(repr=False)  # per run, AoI of each command when it began executing
 
-    def runs(self) -> list["RunResult"]:
+    def runs(self) -> list[RunResult]:
         return [RunResult(float(self.mse[r]), int(self.commands[r]), int(self.transmissions[r]),
                           int(self.lost[r]), self.aoi_at_start[r].tolist()) for r in range(len(self.mse))]
 
@@ -292,7 +292,8 @@ class ArrayEpisodes:
             aoi = np.split(vals[order], np.cumsum(counts)[:-1])
         else:
             aoi = [np.zeros(0) for _ in range(self.runs)]
-        return ArrayResults(self._sq_sum / max(expected, 1), np.full(self.runs, self.i), self.transmissions.copy(), lost, aoi)
+        return ArrayResults(self._sq_sum / max(expected, 1), np.full(self.runs, self.i), self.transmissions.copy(),
+                            lost, aoi)
 
     # ---- commands and the link (Alg. 3) --------------------------------------------------------------------
     def _new_command(self, i: int, t0: float, vel: np.ndarray) -> None:

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import numba
+import numpy as np
 from numba import njit
 
 from ..model.channel import SPEED_OF_LIGHT
@@ -127,7 +127,8 @@ def _advance(r, target, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, 
              t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, aoi_buf, aoi_n):
     while t[r] < target - EPS:
         if q_n[r] == 0:
-            _score(r, t[r], target, p[r, 0], p[r, 1], p[r, 2], 0.0, 0.0, 0.0, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples)
+            _score(r, t[r], target, p[r, 0], p[r, 1], p[r, 2], 0.0, 0.0, 0.0, t0, h, gx, gy, gz, ux, uy, uz,
+                   sq_sum, n_samples)
             t_stop = target
             spent = False
         else:
@@ -136,7 +137,8 @@ def _advance(r, target, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, 
             dt = t_stop - t[r]
             if dt > 0:
                 vx, vy, vz = q[r, 0, _VEL], q[r, 0, _VEL + 1], q[r, 0, _VEL + 2]
-                _score(r, t[r], t_stop, p[r, 0], p[r, 1], p[r, 2], vx, vy, vz, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples)
+                _score(r, t[r], t_stop, p[r, 0], p[r, 1], p[r, 2], vx, vy, vz, t0, h, gx, gy, gz, ux, uy, uz,
+                       sq_sum, n_samples)
                 p[r, 0] = p[r, 0] + vx * dt
                 p[r, 1] = p[r, 1] + vy * dt
                 p[r, 2] = p[r, 2] + vz * dt
@@ -161,7 +163,8 @@ def _advance(r, target, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, 
                 _rerank(r, t[r], tti, q_max, p, q, q_n)
             _note_head(r, t, q, q_n, aoi_buf, aoi_n)
     if target > t[r]:
-        _score(r, t[r], target, p[r, 0], p[r, 1], p[r, 2], 0.0, 0.0, 0.0, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples)
+        _score(r, t[r], target, p[r, 0], p[r, 1], p[r, 2], 0.0, 0.0, 0.0, t0, h, gx, gy, gz, ux, uy, uz,
+               sq_sum, n_samples)
         t[r] = target
 
 
