@@ -44,6 +44,11 @@ class DqnConfig:
     batch_size: int = hp(64, "transitions sampled from M per gradient step (ours)")
     learning_starts: int = hp(1_000, "transitions stored before the first gradient step (ours)")
     train_frequency: int = hp(1, "TTIs between gradient steps; Alg. 2 trains every TTI (paper: 1)")
+    num_envs: int = hp(1, "episodes played side by side, one batched forward pass per TTI (train_vectorised; "
+                          "ours; 1 = Alg. 2's one episode at a time)")
+    gradient_steps: int = hp(1, "gradient steps every train_frequency TTIs, whatever num_envs: the ratio of "
+                                "gradient steps to transitions is gradient_steps / (num_envs * train_frequency) "
+                                "(ours; Alg. 2: 1)")
     target_every: int = hp(5, "N^theta, episodes between copies theta^- = theta (ours)")
     gamma: float = hp(0.1, "gamma, discount factor of P2 (paper: 0.1)")
     learning_rate: float = hp(1e-4, "lambda_RMS, RMSprop learning rate, Eq. 13 (paper: 1e-4)")
@@ -57,7 +62,8 @@ class DqnConfig:
                                     "every episode (for the relative state)")
 
     def __post_init__(self):
-        positive = ("episodes", "memory_size", "batch_size", "train_frequency", "target_every")
+        positive = ("episodes", "memory_size", "batch_size", "train_frequency", "target_every", "num_envs",
+                "gradient_steps")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ScenarioError(f"dqn.{name}", f"must be >= 1, got {getattr(self, name)!r}")
@@ -139,6 +145,19 @@ class ReplayMemory:
         self._pos = (k + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
+    def add_batch(self, obs, actions, rewards, next_obs, dones) -> None:
+        """Rows of transitions at once (the vectorised trainer), in the order ``add`` would store them."""
+        n = len(actions)
+        if n > self.capacity:  # only the newest capacity rows survive a wrap-around anyway
+            obs, actions, rewards, next_obs, dones = (x[-self.capacity:] for x in (obs, actions, rewards, next_obs,
+                                                                                     dones))
+            n = self.capacity
+        idx = (self._pos + np.arange(n)) % self.capacity
+        self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx], self.dones[idx] = (
+            obs, actions, rewards, next_obs, dones)
+        self._pos = int((self._pos + n) % self.capacity)
+        self.size = min(self.size + n, self.capacity)
+
     def sample(self, n: int, rng: np.random.Generator):
         idx = rng.integers(0, self.size, size=n)
         return (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
@@ -180,11 +199,36 @@ def _init_network(net: QNetwork, gen: torch.Generator) -> None:
                 m.bias.uniform_(-bound, bound, generator=gen)
 
 
+def gradient_step(q_network: QNetwork, target_network: QNetwork, optimizer: torch.optim.Optimizer,
+                  memory: ReplayMemory, cfg: DqnConfig, rng: np.random.Generator) -> float:
+    """Sample a batch from M; gradient of Eq. 12; RMSprop update of theta, Eq. 13. Returns the TD loss."""
+    b_obs, b_act, b_rew, b_next, b_done = memory.sample(cfg.batch_size, rng)
+    with torch.no_grad():
+        target = b_rew + cfg.gamma * target_network(b_next).max(dim=1).values * (1.0 - b_done)
+    q = q_network(b_obs).gather(1, b_act[:, None]).squeeze(1)
+    loss = torch.mean((target - q) ** 2)
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    return loss.item()
+
+
+def _networks(obs_dim: int, n_actions: int, cfg: DqnConfig, rng: np.random.Generator):
+    """Initialisation of theta and theta^- = theta, and RMSprop over theta."""
+    q_network = QNetwork(obs_dim, n_actions, cfg.hidden)
+    _init_network(q_network, _seed_torch(rng))
+    target_network = QNetwork(obs_dim, n_actions, cfg.hidden)
+    target_network.load_state_dict(q_network.state_dict())
+    return q_network, target_network, torch.optim.RMSprop(q_network.parameters(), lr=cfg.learning_rate)
+
+
 def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
           on_episode: Callable[[EpisodeLog], None] | None = None,
           stop: Callable[[EpisodeLog, QNetwork], bool] | None = None) -> TrainResult:
     """Alg. 2 on the scenario's link and queue of ``scheme``; ``stop(log, q_network)`` may end training early
-    (benchmarks)."""
+    (benchmarks). With ``cfg.num_envs > 1`` this is :func:`train_vectorised`."""
+    if cfg.num_envs > 1:
+        return train_vectorised(sc, scheme, cfg, seed, on_episode, stop)
     torch.set_num_threads(1)
     rng = np.random.default_rng(seed)
     env = WaypointEnv(sc, scheme, cfg.observation, cfg.trajectories)
@@ -192,11 +236,7 @@ def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
     obs_dim = env.obs_spec.dim
 
     # Initialisation of replay memory M, theta and theta^-.
-    q_network = QNetwork(obs_dim, n_actions, cfg.hidden)
-    _init_network(q_network, _seed_torch(rng))
-    target_network = QNetwork(obs_dim, n_actions, cfg.hidden)
-    target_network.load_state_dict(q_network.state_dict())
-    optimizer = torch.optim.RMSprop(q_network.parameters(), lr=cfg.learning_rate)
+    q_network, target_network, optimizer = _networks(obs_dim, n_actions, cfg, rng)
     memory = ReplayMemory(cfg.memory_size, obs_dim)
     decay_steps = int(cfg.exploration_fraction * cfg.episodes * env.sc.timing.n_tti)
 
@@ -222,17 +262,9 @@ def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
             obs = next_obs
             step += 1
 
-            # Sample a batch from M; gradient of Eq. 12; RMSprop update of theta, Eq. 13.
             if step > cfg.learning_starts and step % cfg.train_frequency == 0:
-                b_obs, b_act, b_rew, b_next, b_done = memory.sample(cfg.batch_size, rng)
-                with torch.no_grad():
-                    target = b_rew + cfg.gamma * target_network(b_next).max(dim=1).values * (1.0 - b_done)
-                q = q_network(b_obs).gather(1, b_act[:, None]).squeeze(1)
-                loss = torch.mean((target - q) ** 2)
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
-                losses.append(loss.item())
+                for _ in range(cfg.gradient_steps):
+                    losses.append(gradient_step(q_network, target_network, optimizer, memory, cfg, rng))
 
         # Bookkeeping, then theta^- = theta every N^theta episodes.
         log = EpisodeLog(episode, float(info["mse"]), float(epsilon), float(np.mean(losses)) if losses else math.nan)
@@ -245,6 +277,79 @@ def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
             break
         obs, _ = env.reset()
     return TrainResult(q_network, cfg, env.obs_spec, history, time.perf_counter() - t0, step)
+
+
+def train_vectorised(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
+                     on_episode: Callable[[EpisodeLog], None] | None = None,
+                     stop: Callable[[EpisodeLog, QNetwork], bool] | None = None,
+                     engine: str = "auto") -> TrainResult:
+    """Alg. 2 over ``cfg.num_envs`` episodes played side by side (:class:`~gsrc_mav.rl.vector_env.WaypointVectorEnv`).
+
+    The algorithm is :func:`train`'s: the same replay memory, target network, epsilon-greedy schedule (over
+    transitions), RMSprop and gamma. What changes is the bookkeeping of time: each TTI of the batch stores
+    ``num_envs`` transitions, picks their actions with one forward pass, and takes ``cfg.gradient_steps`` gradient
+    steps every ``cfg.train_frequency`` TTIs. ``cfg.episodes`` counts episodes over all envs, rounded up to whole
+    rounds of ``num_envs``; theta^- = theta when the count passes a multiple of N^theta; ``on_episode`` sees every
+    episode's log and ``stop`` the last of each round.
+    """
+    from .vector_env import WaypointVectorEnv
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(seed)
+    envs = WaypointVectorEnv(cfg.num_envs, sc, scheme, cfg.observation, cfg.trajectories, engine=engine)
+    n_envs, n_actions, obs_dim = envs.num_envs, len(envs.actions), envs.obs_spec.dim
+    rounds = -(-cfg.episodes // n_envs)
+
+    # Initialisation of replay memory M, theta and theta^-.
+    q_network, target_network, optimizer = _networks(obs_dim, n_actions, cfg, rng)
+    memory = ReplayMemory(cfg.memory_size, obs_dim)
+    decay_steps = int(cfg.exploration_fraction * cfg.episodes * envs.n_tti)
+
+    history: list[EpisodeLog] = []
+    step = 0            # transitions stored
+    tti = 0             # vector steps taken (all envs at once)
+    t0 = time.perf_counter()
+    obs, _ = envs.reset(seed=int(rng.integers(2**31)))
+    for _ in range(rounds):
+        losses: list[float] = []
+        done = False
+        epsilon = cfg.epsilon_start
+        while not done:
+            # epsilon-greedy action selection, one forward pass for the batch.
+            epsilon = linear_schedule(cfg.epsilon_start, cfg.epsilon_end, decay_steps, step)
+            explore = rng.random(n_envs) < epsilon
+            actions = rng.integers(n_actions, size=n_envs)
+            if not explore.all():
+                with torch.no_grad():
+                    greedy = q_network(torch.from_numpy(obs)).argmax(dim=1).numpy()
+                actions = np.where(explore, actions, greedy)
+            # The BS observes S_{i+1} and R_i of every episode; store the transitions.
+            next_obs, rewards, terminated, truncated, info = envs.step(actions)
+            memory.add_batch(obs, actions, (rewards * cfg.reward_scale).astype(np.float32), next_obs,
+                             terminated.astype(np.float32))
+            step += n_envs
+            tti += 1
+            done = bool(terminated.all() or truncated.all())  # one episode length: the batch ends together
+
+            if step > cfg.learning_starts and tti % cfg.train_frequency == 0:
+                for _ in range(cfg.gradient_steps):
+                    losses.append(gradient_step(q_network, target_network, optimizer, memory, cfg, rng))
+            obs = next_obs
+
+        # Bookkeeping; theta^- = theta every N^theta episodes; the autoreset step (NEXT_STEP) starts the next round.
+        loss = float(np.mean(losses)) if losses else math.nan
+        before = len(history)
+        logs = [EpisodeLog(before + j + 1, float(m), float(epsilon), loss) for j, m in enumerate(info["mse"])]
+        history += logs
+        if len(history) // cfg.target_every > before // cfg.target_every:
+            target_network.load_state_dict(q_network.state_dict())
+        if on_episode is not None:
+            for log in logs:
+                on_episode(log)
+        if stop is not None and stop(logs[-1], q_network):
+            break
+        obs, *_ = envs.step(np.zeros(n_envs, np.int64))
+    return TrainResult(q_network, cfg, envs.obs_spec, history, time.perf_counter() - t0, step)
 
 
 # ---- the greedy generator ----------------------------------------------------------------------------------

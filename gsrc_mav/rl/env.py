@@ -135,4 +135,6 @@ class WaypointEnv(gym.Env):
         return self._obs(), reward, terminated, False, info
 
 
-gym.register(id="gsrc_mav/Waypoint-v0", entry_point="gsrc_mav.rl.env:WaypointEnv")
+# gym.make gives the scalar env; gym.make_vec(..., num_envs=N) the batched twin (rl/vector_env.py).
+gym.register(id="gsrc_mav/Waypoint-v0", entry_point="gsrc_mav.rl.env:WaypointEnv",
+             vector_entry_point="gsrc_mav.rl.vector_env:WaypointVectorEnv")
