@@ -27,7 +27,7 @@ from ..model.scenario import Scenario, SchemeSpec, load_scenario
 from ..model.trajectories import TargetTrajectory
 from ..sim.array import ArrayEpisodes, ArrayResults
 from ..sim.simulator import Episode
-from .env import ObservationSpec, WaypointEnv, random_target
+from .env import WaypointEnv, random_target
 
 ENGINES = ("auto", "array", "event")
 ARRAY_QUEUES = ("latest", "vaqom")
@@ -69,15 +69,6 @@ def batch_class(sc: Scenario, scheme: SchemeSpec, engine: str = "auto"):
     if engine == "array":
         raise ValueError(f"the array engine does not run the {scheme.queue!r} queue")
     return EventBatch
-
-
-def encode_batch(spec: ObservationSpec, p_prev: np.ndarray, t_prev: float, g_next: np.ndarray) -> np.ndarray:
-    """S_i of every row, as :meth:`ObservationSpec.encode` writes it for one (same arithmetic, so the same bits)."""
-    pos = (p_prev - np.asarray(spec.center)) / spec.pos_scale
-    parts = [pos, np.full((len(p_prev), 1), t_prev / spec.t_scale)]
-    if spec.kind == "relative":
-        parts.append((g_next - p_prev) / spec.rel_scale)
-    return np.concatenate(parts, axis=1).astype(np.float32)
 
 
 def distance(p: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -137,7 +128,7 @@ class WaypointVectorEnv(gym.vector.VectorEnv):
 
     def _obs(self) -> np.ndarray:
         g_next = self.waypoints[:, min(self.i + 1, self.n_tti)]  # after the last TTI, g_N itself
-        return encode_batch(self.obs_spec, self.positions, self.i * self.tti, g_next)
+        return self.obs_spec.encode_batch(self.positions, self.i * self.tti, g_next)
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         if seed is None or isinstance(seed, (int, np.integer)):
