@@ -205,11 +205,16 @@ def test_every_shipped_checkpoint_records_the_command_that_made_it_and_is_small(
 
 
 def test_bench_train_reports_rates_and_time_to_target(capsys):
-    assert main(["bench", "train", "--episodes", "4", "--seeds", "1", "--throughput-episodes", "3",
-                 "--env-episodes", "2", "--eval-every", "2", "--json"]) == 0
+    # A smoke run of the paper-scenario benchmark's plumbing with tiny budgets (a target of 1e9 m^2 is met at the
+    # first scoring); `gsrc-mav bench train` with its defaults gives the numbers.
+    assert main(["bench", "train", "--episodes", "4", "--seeds", "1", "--env-episodes", "2", "--eval-runs", "2",
+                 "--eval-every", "2", "--num-envs", "2", "--target-mse", "1e9", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["env_steps_per_s"]["scalar"] > 0 and out["gsrc_mav"]["steps_per_s"] > 0
-    assert out["gsrc_mav"]["reached"] in ("0/1", "1/1")
+    assert out["env_steps_per_s"]["scalar"] > 0 and out["env_steps_per_s"]["vectorised"] > 0
+    assert out["scalar"]["reached"] == "1/1" and out["vectorised"]["reached"] == "1/1"
+    assert out["scalar"]["runs"][0]["reached"]["episode"] == 2 and out["vectorised"]["runs"][0]["episodes"] == 2
+    assert out["hyperparameters"]["vectorised"]["num_envs"] == 2
+    assert out["ratio"]["scalar"]["time_to_target"] > 0
     # SB3 is the optional `bench` extra: measured beside ours when installed, said to be missing otherwise.
     assert isinstance(out["sb3"], dict) or out["sb3"].startswith("not installed")
 
@@ -233,6 +238,6 @@ def test_train_cli_writes_a_checkpoint_that_simulate_runs(tmp_path, capsys):
 
 def test_bench_train_says_sb3_is_not_installed_when_it_is_not(monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import fails as if absent
-    assert main(["bench", "train", "--episodes", "3", "--seeds", "1", "--throughput-episodes", "3",
-                 "--env-episodes", "1"]) == 0
+    assert main(["bench", "train", "--episodes", "2", "--seeds", "1", "--env-episodes", "1", "--eval-runs", "2",
+                 "--trainers", "scalar,sb3"]) == 0
     assert "sb3: not installed (pip install -e .[bench])" in capsys.readouterr().out

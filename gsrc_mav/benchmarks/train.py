@@ -1,81 +1,48 @@
-"""DQN training speed: environment steps/s, and wall time to reach a target MSE on a trivially learnable case.
+"""DQN training speed on the paper scenario: wall time to a greedy-MSE target, ours one episode at a time (as the
+shipped checkpoints were trained), ours vectorised, and Stable-Baselines3's DQN, side by side in one run.
 
-The case: a perfect channel (every command arrives after ~1e-15 s) and the constant-velocity ``line`` target with
-V^X = {0, 3000}, V^Y = {0, 2000}, so A = (3000, 2000, 0) is optimal in every state and a learned policy reaches
-MSE 0. Our DQN (gsrc_mav.rl.dqn) and, where it is installed (``pip install -e .[bench]``), Stable-Baselines3's DQN
-train on the same :class:`~gsrc_mav.rl.env.WaypointEnv` with the same hyper-parameters and seeds, one after the other
-in this process; the greedy policy is scored every ``--eval-every`` episodes once learning has started (an
-untrained network picks some constant action, right by chance one time in four here), and that scoring is not
-counted in the training time. SB3 differs where its DQN is fixed: Huber loss instead of the squared TD error of Eq. 12, and
-gradient-norm clipping at 10.
-
-There is no vectorised twin of the environment: the episode is event-driven (a repetition stops at the first
-decoded copy's ACK, VA-QOM re-ranks at every arrival), and an array version would write the model a second time.
+The task is the scenario's (default: ``paper``, ``line``, DeepPro) with Alg. 2's hyper-parameters as the shipped
+checkpoints record them (:class:`~gsrc_mav.rl.dqn.DqnConfig` defaults, ``--episodes`` of budget). The vectorised
+trainer adds :data:`~gsrc_mav.rl.dqn.VECTORISED` (num_envs episodes side by side, fewer and larger gradient steps
+per transition); SB3's DQN (``pip install -e .[bench]``) trains on the scalar
+:class:`~gsrc_mav.rl.env.WaypointEnv` with our hyper-parameters, and differs where its DQN is fixed: Huber loss
+instead of the squared TD error of Eq. 12, gradient-norm clipping at 10. Every trainer's greedy policy is scored
+on the array engine over ``--eval-runs`` runs of fixed channel draws (the same for every scoring, so the trainers
+are compared on common draws) at least every ``--eval-every`` training episodes; the scorings are not counted in
+the training time. The trainers take turns seed by seed, so a burst of load on a shared machine falls on all.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
 
-from ..cli.commands.common import nonneg_float, positive_int, print_json
+from ..cli.commands.common import (add_scenario_args, nonneg_float, positive_int, print_json,
+                                   scenario_from_args)
 
-# Always decodes after ~1e-15 s: mean SNR ~ 1e29 against gamma_th, B = 1e15 Hz (as tests/conftest.py's PERFECT).
-PERFECT_CHANNEL = ["channel.power_dbm=100", "channel.noise_dbm=-200", "channel.bandwidth_hz=1e15"]
-CASE = PERFECT_CHANNEL + ["actions.vx=[0,3000]", "actions.vy=[0,2000]"]
+TRAINERS = ("scalar", "vectorised", "sb3")
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--episodes", type=positive_int, default=80, help="training budget per run (the epsilon "
-                   "schedule spans it)")
-    p.add_argument("--target-mse", type=nonneg_float, default=1.0, help="greedy MSE (m^2) that counts as learned")
-    p.add_argument("--eval-every", type=positive_int, default=2, help="episodes between greedy scorings")
-    p.add_argument("--seeds", type=positive_int, default=5, help="training runs per trainer (seeds 0..N-1)")
-    p.add_argument("--throughput-episodes", type=positive_int, default=10,
-                   help="episodes of a fixed-length training (no early stop) for the training steps/s")
-    p.add_argument("--env-episodes", type=positive_int, default=100,
-                   help="episodes of random actions for the env steps/s (paper scenario)")
+    add_scenario_args(p)
+    p.add_argument("--scheme", default="deeppro", help="a dqn scheme (deeppro, gsrc)")
+    p.add_argument("--target-mse", type=nonneg_float, default=110.0,
+                   help="greedy MSE (m^2) that counts as learned (the shipped deeppro-line scores 96 +- 14)")
+    p.add_argument("--episodes", type=positive_int, default=1000,
+                   help="training budget per trainer (the epsilon schedule spans it; the shipped policies: 1000)")
+    p.add_argument("--eval-runs", type=positive_int, default=200, help="runs of each greedy scoring")
+    p.add_argument("--eval-every", type=positive_int, default=20, help="training episodes between greedy scorings")
+    p.add_argument("--seeds", type=positive_int, default=1, help="training runs per trainer (seeds 1..N)")
+    p.add_argument("--trainers", default=",".join(TRAINERS), help=f"comma list of {', '.join(TRAINERS)}")
+    p.add_argument("--env-episodes", type=positive_int, default=64,
+                   help="episodes of random actions for the env steps/s, scalar and vectorised")
+    p.add_argument("--num-envs", type=positive_int, default=None,
+                   help="the vectorised trainer's num_envs (default: VECTORISED's); gradient steps per TTI scale "
+                        "with it, keeping the ratio to transitions")
     p.add_argument("--json", action="store_true")
-
-
-def config(episodes: int):
-    from ..rl.dqn import DqnConfig
-
-    # Sizes for a case learned in seconds (ours): one small layer, a short exploration phase.
-    return DqnConfig(episodes=episodes, hidden=(32,), learning_starts=200, exploration_fraction=0.2,
-                     learning_rate=1e-3, target_every=1, batch_size=32)
-
-
-def env_steps_per_s(sc, episodes: int) -> float:
-    """Scalar env, uniformly random actions: the simulator's cost per TTI as the DQN sees it."""
-    from ..rl.env import WaypointEnv
-
-    env = WaypointEnv(sc, "deeppro")
-    rng = np.random.default_rng(0)
-    env.reset(seed=0)
-    steps = 0
-    t0 = time.perf_counter()
-    for e in range(episodes):
-        done = False
-        while not done:
-            _, _, done, _, _ = env.step(int(rng.integers(env.action_space.n)))
-            steps += 1
-        env.reset(seed=e + 1)
-    return steps / (time.perf_counter() - t0)
-
-
-def greedy_mse(sc, act, observation: str = "paper") -> float:
-    """One greedy episode (the perfect channel makes it deterministic) with ``act(obs) -> action``."""
-    from ..rl.env import WaypointEnv
-
-    env = WaypointEnv(sc, "deeppro", observation)
-    obs, _ = env.reset(seed=0)
-    while True:
-        obs, _, done, _, info = env.step(act(obs))
-        if done:
-            return float(info["mse"])
 
 
 class Clock:
@@ -89,29 +56,58 @@ class Clock:
         return time.perf_counter() - self.t0 - self.excluded
 
 
-def run_ours(sc, cfg, seed: int, target: float, every: int) -> dict:
-    import torch
+class Scorer:
+    """Greedy MSE of a Q-network on the array engine, on the same ``runs`` draw streams every time."""
 
-    from ..rl.dqn import train
+    def __init__(self, sc, scheme_name: str, runs: int, seed: int = 10_001):
+        from ..model.draws import stream_keys
+        from ..model.trajectories import build_trajectory
+        from ..rl.env import ObservationSpec, action_table
 
-    clock = Clock()
+        self.sc, self.scheme = sc, sc.scheme(scheme_name)
+        self.streams = stream_keys(seed, runs)
+        self.target, self.actions = build_trajectory(sc), action_table(sc)
+        self.obs_spec = ObservationSpec.from_scenario(sc, "paper")
+
+    def __call__(self, q_network, obs_spec=None) -> float:
+        from ..rl.dqn import DqnGenerator
+        from ..sim.array import run_array
+
+        generator = DqnGenerator(q_network, obs_spec or self.obs_spec, self.actions, self.target)
+        mse = float(np.mean(run_array(self.sc, self.scheme, self.streams, generator, self.target).mse))
+        q_network.train()
+        return mse
+
+
+def trial(clock: Clock, scorer: Scorer, target: float, every: int):
+    """``score(episode, q_network) -> bool`` (True: reached) recording the first time the target is met."""
     reached: dict = {}
+    last = [0]
 
-    def stop(log, q_network) -> bool:
-        if log.episode % every or log.episode * sc.timing.n_tti <= cfg.learning_starts:
+    def score(episode: int, q_network) -> bool:
+        if episode - last[0] < every:
             return False
+        last[0] = episode
         t = time.perf_counter()
-        with torch.no_grad():
-            mse = greedy_mse(sc, lambda o: int(q_network(torch.from_numpy(o)).argmax()), cfg.observation)
+        mse = scorer(q_network)
         clock.excluded += time.perf_counter() - t
         if mse <= target:
-            reached.update(episode=log.episode, seconds=clock.elapsed(), mse=mse)
+            reached.update(episode=episode, seconds=clock.elapsed(), mse=mse)
             return True
         return False
 
-    result = train(sc, "deeppro", cfg, seed, stop=stop)
-    return {"steps": result.steps, "train_seconds": clock.elapsed(), "steps_per_s": result.steps / clock.elapsed(),
-            "reached": reached or None}
+    return score, reached
+
+
+def run_ours(sc, scheme: str, cfg, seed: int, scorer: Scorer, target: float, every: int) -> dict:
+    from ..rl.dqn import train
+
+    clock = Clock()
+    score, reached = trial(clock, scorer, target, every)
+    result = train(sc, scheme, cfg, seed, stop=lambda log, q: score(log.episode, q))
+    seconds = clock.elapsed()
+    return {"episodes": len(result.history), "steps": result.steps, "train_seconds": seconds,
+            "steps_per_s": result.steps / seconds, "reached": reached or None}
 
 
 def sb3_available() -> bool:
@@ -122,7 +118,7 @@ def sb3_available() -> bool:
     return True
 
 
-def run_sb3(sc, cfg, seed: int, target: float, every: int) -> dict:
+def run_sb3(sc, scheme: str, cfg, seed: int, scorer: Scorer, target: float, every: int) -> dict:
     import gymnasium as gym
     import torch
     from stable_baselines3 import DQN
@@ -131,17 +127,26 @@ def run_sb3(sc, cfg, seed: int, target: float, every: int) -> dict:
     from ..rl.env import WaypointEnv
 
     torch.set_num_threads(1)
-    env = gym.wrappers.TransformReward(WaypointEnv(sc, "deeppro", cfg.observation, cfg.trajectories),
+    env = gym.wrappers.TransformReward(WaypointEnv(sc, scheme, cfg.observation, cfg.trajectories),
                                        lambda r: r * cfg.reward_scale)
     n_tti = sc.timing.n_tti
     model = DQN("MlpPolicy", env, learning_rate=cfg.learning_rate, buffer_size=cfg.memory_size,
                 learning_starts=cfg.learning_starts, batch_size=cfg.batch_size, tau=1.0, gamma=cfg.gamma,
-                train_freq=cfg.train_frequency, gradient_steps=1, target_update_interval=cfg.target_every * n_tti,
-                exploration_fraction=cfg.exploration_fraction, exploration_initial_eps=cfg.epsilon_start,
-                exploration_final_eps=cfg.epsilon_end, seed=seed, device="cpu", verbose=0,
+                train_freq=cfg.train_frequency, gradient_steps=cfg.gradient_steps,
+                target_update_interval=cfg.target_every * n_tti, exploration_fraction=cfg.exploration_fraction,
+                exploration_initial_eps=cfg.epsilon_start, exploration_final_eps=cfg.epsilon_end, seed=seed,
+                device="cpu", verbose=0,
                 policy_kwargs=dict(net_arch=list(cfg.hidden), optimizer_class=torch.optim.RMSprop))
     clock = Clock()
-    reached: dict = {}
+    score, reached = trial(clock, scorer, target, every)
+
+    class Greedy(torch.nn.Module):
+        """SB3's Q-network as the scorer's DqnGenerator calls it (it also passes single observations)."""
+
+        def forward(self, x):
+            return model.q_net(x[None])[0] if x.ndim == 1 else model.q_net(x)
+
+    greedy = Greedy()
 
     class Stop(BaseCallback):
         episodes = 0
@@ -150,83 +155,126 @@ def run_sb3(sc, cfg, seed: int, target: float, every: int) -> dict:
             if not self.locals["dones"][0]:
                 return True
             self.episodes += 1
-            if self.episodes % every or self.episodes * n_tti <= cfg.learning_starts:
-                return True
-            t = time.perf_counter()
-            mse = greedy_mse(sc, lambda o: int(model.predict(o, deterministic=True)[0]), cfg.observation)
-            clock.excluded += time.perf_counter() - t
-            if mse <= target:
-                reached.update(episode=self.episodes, seconds=clock.elapsed(), mse=mse)
-                return False
-            return True
+            return not score(self.episodes, greedy)
 
+    stop = Stop()
     clock.t0 = time.perf_counter()
-    model.learn(total_timesteps=cfg.episodes * n_tti, callback=Stop())
-    steps = model.num_timesteps
-    return {"steps": steps, "train_seconds": clock.elapsed(), "steps_per_s": steps / clock.elapsed(),
-            "reached": reached or None}
+    model.learn(total_timesteps=cfg.episodes * n_tti, callback=stop)
+    seconds = clock.elapsed()
+    return {"episodes": stop.episodes, "steps": model.num_timesteps, "train_seconds": seconds,
+            "steps_per_s": model.num_timesteps / seconds, "reached": reached or None}
 
 
-def summarise(runs: list[dict], throughput: dict) -> dict:
-    hit = [r["reached"]["seconds"] for r in runs if r["reached"]]
-    return {"runs": runs, "steps_per_s": throughput["steps_per_s"],
-            "reached": f"{len(hit)}/{len(runs)}",
-            "median_seconds_to_target": float(np.median(hit)) if len(hit) == len(runs) else None,
-            "median_episodes_to_target": float(np.median([r["reached"]["episode"] for r in runs]))
-            if len(hit) == len(runs) else None}
+def env_steps_per_s(sc, scheme: str, episodes: int, num_envs: int) -> dict:
+    """Uniformly random actions: the env's cost per transition as a trainer sees it, scalar and vectorised."""
+    from ..rl.env import WaypointEnv
+    from ..rl.vector_env import WaypointVectorEnv
+
+    rng = np.random.default_rng(0)
+    env = WaypointEnv(sc, scheme)
+    env.reset(seed=0)
+    t0 = time.perf_counter()
+    for _ in range(episodes):
+        done = False
+        while not done:
+            done = env.step(int(rng.integers(env.action_space.n)))[2]
+        env.reset()
+    scalar = episodes * sc.timing.n_tti / (time.perf_counter() - t0)
+    envs = WaypointVectorEnv(num_envs, sc, scheme)
+    envs.reset(seed=0)
+    rounds = max(1, episodes // num_envs)
+    t0 = time.perf_counter()
+    for _ in range(rounds * (sc.timing.n_tti + 1)):  # + the autoreset step of each round
+        envs.step(rng.integers(len(envs.actions), size=num_envs))
+    vectorised = rounds * num_envs * sc.timing.n_tti / (time.perf_counter() - t0)
+    return {"scalar": scalar, "vectorised": vectorised, "num_envs": num_envs, "ratio": vectorised / scalar}
+
+
+def summarise(runs: list[dict]) -> dict:
+    hit = [r["reached"] for r in runs if r["reached"]]
+    every = len(hit) == len(runs)
+    return {"runs": runs, "reached": f"{len(hit)}/{len(runs)}",
+            "steps_per_s": float(np.median([r["steps_per_s"] for r in runs])),
+            "median_seconds_to_target": float(np.median([h["seconds"] for h in hit])) if every else None,
+            "median_episodes_to_target": float(np.median([h["episode"] for h in hit])) if every else None}
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..model.scenario import load_scenario
+    from ..cli.main import CliError
+    from ..rl.dqn import VECTORISED, DqnConfig
 
-    paper, case = load_scenario("paper"), load_scenario("paper", CASE)
-    cfg = config(args.episodes)
-    out: dict = {"env_steps_per_s": {"scalar": env_steps_per_s(paper, args.env_episodes), "vectorised": None},
-                 "case": CASE, "target_mse": args.target_mse, "hyperparameters": cfg.to_dict()}
-    trainers = {"gsrc_mav": run_ours}
-    if sb3_available():
-        trainers["sb3"] = run_sb3
-    # Warm up first: torch's first optimiser step imports much of torch (seconds), which no trainer should pay.
-    for fn in trainers.values():
-        fn(case, config(3), 0, -1.0, 10**9)
-    # Training steps/s over a fixed length (learning from step learning_starts on), no scoring, no early stop;
-    # the trainers alternate and each keeps its best of three, so a burst of load on the shared machine does not
-    # decide the ratio.
-    rates: dict[str, list[dict]] = {name: [] for name in trainers}
-    for _ in range(3):
-        for name, fn in trainers.items():
-            rates[name].append(fn(case, config(args.throughput_episodes), 0, -1.0, 10**9))
-    for name, fn in trainers.items():
-        best = max(rates[name], key=lambda r: r["steps_per_s"])
-        out[name] = summarise([fn(case, cfg, s, args.target_mse, args.eval_every) for s in range(args.seeds)], best)
-    if "sb3" not in out:
+    sc = scenario_from_args(args)
+    if sc.scheme(args.scheme).generator != "dqn":
+        raise CliError(f"--scheme {args.scheme} is not a dqn scheme")
+    names = [n.strip() for n in args.trainers.split(",") if n.strip()]
+    unknown = sorted(set(names) - set(TRAINERS))
+    if unknown or not names:
+        raise CliError(f"--trainers: unknown {', '.join(unknown) or '(none)'}; known: {', '.join(TRAINERS)}")
+    scalar_cfg = DqnConfig(episodes=args.episodes)
+    fast = dict(VECTORISED)
+    if args.num_envs is not None:
+        per_env = fast["gradient_steps"] / fast["num_envs"]
+        fast.update(num_envs=args.num_envs, gradient_steps=max(1, round(per_env * args.num_envs)))
+    configs = {"scalar": scalar_cfg, "vectorised": dataclasses.replace(scalar_cfg, **fast), "sb3": scalar_cfg}
+    fns = {"scalar": run_ours, "vectorised": run_ours, "sb3": run_sb3}
+    out: dict = {"scenario": sc.name, "scheme": args.scheme, "target_mse": args.target_mse,
+                 "eval_runs": args.eval_runs, "episodes_budget": args.episodes,
+                 "hyperparameters": {n: configs[n].to_dict() for n in names}}
+    if "sb3" in names and not sb3_available():
+        names.remove("sb3")
         out["sb3"] = "not installed (pip install -e .[bench])"
-    else:
-        ours, sb3 = out["gsrc_mav"], out["sb3"]
-        out["ratio"] = {"steps_per_s": ours["steps_per_s"] / sb3["steps_per_s"],
-                        "time_to_target": (sb3["median_seconds_to_target"] / ours["median_seconds_to_target"]
-                                           if ours["median_seconds_to_target"] and sb3["median_seconds_to_target"]
-                                           else None)}
+    scorer = Scorer(sc, args.scheme, args.eval_runs)
+    out["env_steps_per_s"] = env_steps_per_s(sc, args.scheme, args.env_episodes, fast["num_envs"])
+    # Warm up first: torch's first optimiser step imports much of torch (seconds), which no trainer should pay.
+    for n in names:
+        warm = dataclasses.replace(configs[n], episodes=configs[n].num_envs, learning_starts=50)
+        fns[n](sc, args.scheme, warm, 0, scorer, -1.0, 10**9)
+    runs: dict[str, list[dict]] = {n: [] for n in names}
+    for seed in range(1, args.seeds + 1):
+        for n in names:
+            runs[n].append(fns[n](sc, args.scheme, configs[n], seed, scorer, args.target_mse, args.eval_every))
+    for n in names:
+        out[n] = summarise(runs[n])
+    fast = out.get("vectorised")
+    if isinstance(fast, dict):
+        out["ratio"] = {}
+        for n in ("scalar", "sb3"):
+            if isinstance(out.get(n), dict):
+                out["ratio"][n] = {"steps_per_s": fast["steps_per_s"] / out[n]["steps_per_s"],
+                                   "time_to_target": time_ratio(out[n], fast)}
     if args.json:
         print_json(out)
         return 0
+    print_table(out, names, args)
+    return 0
+
+
+def time_ratio(slow: dict, fast: dict) -> float | None:
+    """slow's median time to the target over fast's; None when either missed it in some seed."""
+    a, b = slow["median_seconds_to_target"], fast["median_seconds_to_target"]
+    return a / b if a is not None and b else None
+
+
+def print_table(out: dict, names: list[str], args: argparse.Namespace) -> None:
     from rich.console import Console
+    from rich.table import Table
 
     c = Console()
-    c.print(f"env steps/s (paper scenario, random actions, scalar env): {out['env_steps_per_s']['scalar']:.0f}; "
-            "vectorised twin: none (see the module's docstring)")
-    c.print(f"trivially learnable case (perfect channel, line, 4 actions), target greedy MSE <= {args.target_mse} "
-            f"m^2, {args.seeds} seeds, <= {args.episodes} episodes each:")
-    for name in trainers:
-        s = out[name]
-        t = f"{s['median_seconds_to_target']:.2f} s" if s["median_seconds_to_target"] is not None else "-"
-        e = f"{s['median_episodes_to_target']:.0f}" if s["median_episodes_to_target"] is not None else "-"
-        c.print(f"  {name:9s} training steps/s ({args.throughput_episodes} episodes) {s['steps_per_s']:5.0f}   reached {s['reached']}   median time "
-                f"{t}   median episodes {e}")
-    if "ratio" in out:
-        r = out["ratio"]
-        tt = f"{r['time_to_target']:.2f}x" if r["time_to_target"] else "- (a trainer missed the target)"
-        c.print(f"  ratio gsrc_mav / sb3: steps/s {r['steps_per_s']:.2f}x; time to target (sb3 / ours) {tt}")
-    else:
-        c.print(f"  sb3: {out['sb3']}", markup=False)  # keep ".[bench]" from being read as markup
-    return 0
+    e = out["env_steps_per_s"]
+    c.print(f"env steps/s ({args.scheme}, random actions): scalar {e['scalar']:.0f}, vectorised "
+            f"({e['num_envs']} envs, array engine) {e['vectorised']:.0f}: {e['ratio']:.1f}x")
+    t = Table(title=f"bench train: {out['scenario']} / {args.scheme}, greedy MSE <= {args.target_mse:g} m^2 over "
+                    f"{args.eval_runs} runs, <= {args.episodes} episodes, {args.seeds} seed(s)")
+    for col in ("trainer", "reached", "median s to target", "median episodes", "training steps/s",
+                "vectorised is faster by"):
+        t.add_column(col, justify="left" if col == "trainer" else "right")
+    for n in names:
+        s = out[n]
+        secs = f"{s['median_seconds_to_target']:.1f}" if s["median_seconds_to_target"] is not None else "-"
+        eps = f"{s['median_episodes_to_target']:.0f}" if s["median_episodes_to_target"] is not None else "-"
+        r = out.get("ratio", {}).get(n, {}).get("time_to_target")
+        t.add_row(n, s["reached"], secs, eps, f"{s['steps_per_s']:.0f}",
+                  f"{r:.1f}x" if r else ("" if n == "vectorised" else "-"))
+    c.print(t)
+    if isinstance(out.get("sb3"), str):
+        c.print(f"sb3: {out['sb3']}", markup=False)  # keep ".[bench]" from being read as markup

@@ -98,6 +98,12 @@ class DqnConfig:
         return cls(**d)
 
 
+# What train_vectorised changes against the defaults (ours, measured by `gsrc-mav bench train`): 32 episodes side
+# by side, and per TTI of all 32 (32 transitions) 8 gradient steps of 256 transitions each, so a quarter of a
+# gradient step per transition where Alg. 2 takes one, and the same 64 replayed samples per transition.
+VECTORISED = {"num_envs": 32, "gradient_steps": 8, "batch_size": 256}
+
+
 # ---- the Q-network ---------------------------------------------------------------------------------------
 
 class QNetwork(nn.Module):
