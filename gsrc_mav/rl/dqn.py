@@ -152,15 +152,12 @@ class ReplayMemory:
         self.size = min(self.size + 1, self.capacity)
 
     def add_batch(self, obs, actions, rewards, next_obs, dones) -> None:
-        """Rows of transitions at once (the vectorised trainer), in the order ``add`` would store them."""
+        """Rows of transitions at once (the vectorised trainer), stored as ``add`` would store them one by one."""
         n = len(actions)
-        if n > self.capacity:  # only the newest capacity rows survive a wrap-around anyway
-            obs, actions, rewards, next_obs, dones = (x[-self.capacity:] for x in (obs, actions, rewards, next_obs,
-                                                                                     dones))
-            n = self.capacity
-        idx = (self._pos + np.arange(n)) % self.capacity
+        k = max(0, n - self.capacity)  # rows that a later row of this same batch overwrites
+        idx = (self._pos + np.arange(k, n)) % self.capacity
         self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx], self.dones[idx] = (
-            obs, actions, rewards, next_obs, dones)
+            obs[k:], actions[k:], rewards[k:], next_obs[k:], dones[k:])
         self._pos = int((self._pos + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
 

@@ -1,0 +1,96 @@
+"""Alg. 2 over vectorised environments (train_vectorised): it learns the trivially learnable case to zero error,
+train() hands it a num_envs > 1 config, the same seed trains the same weights, episodes and epsilon are counted
+over all envs, and the replay memory stores a batch as it would store its rows one by one."""
+
+import numpy as np
+import pytest
+import torch
+
+from gsrc_mav.model.draws import stream_key
+from gsrc_mav.model.scenario import ScenarioError, load_scenario
+from gsrc_mav.model.trajectories import build_trajectory
+from gsrc_mav.rl.dqn import DqnConfig, ReplayMemory, generator_from_result, train, train_vectorised
+from gsrc_mav.sim.simulator import run_episode
+
+from .conftest import PERFECT
+
+FAST = dict(hidden=(32,), learning_starts=200, exploration_fraction=0.1, learning_rate=1e-3, target_every=1,
+            batch_size=32)
+LINE4 = PERFECT + ["actions.vx=[0,3000]", "actions.vy=[0,2000]"]
+
+
+def greedy_mse(result, sc):
+    target = build_trajectory(sc)
+    return run_episode(sc, sc.scheme("deeppro"), stream_key(0), generator_from_result(result, sc, target),
+                       target).mse
+
+
+def test_vectorised_trainer_learns_a_constant_velocity_target_on_a_perfect_channel_to_zero_error():
+    # As tests/test_dqn.py's scalar case: with V^X = {0, 3000}, V^Y = {0, 2000} the line's own velocity is optimal
+    # in every state and its greedy episode has MSE 0 exactly; any other action once leaves >= 2 m for good. Here
+    # 4 episodes side by side, 48 episodes allowed, epsilon decaying over the first 14 (3.6 rounds: a decay
+    # shorter than a round would explore only the early TTIs, t being part of S_i); training stops at the first
+    # greedy MSE of 0, scored after every round. Seed 0 took 2 rounds; over seeds 0..5, 1-9 of the 12.
+    sc = load_scenario("paper", LINE4)
+    cfg = DqnConfig(episodes=48, num_envs=4, gradient_steps=4, **dict(FAST, exploration_fraction=0.3))
+    target = build_trajectory(sc)
+    scores = []
+
+    def learned(log, q_network):
+        from gsrc_mav.rl.dqn import DqnGenerator
+        from gsrc_mav.rl.env import ObservationSpec, action_table
+
+        gen = DqnGenerator(q_network, ObservationSpec.from_scenario(sc), action_table(sc), target)
+        scores.append(run_episode(sc, sc.scheme("deeppro"), stream_key(0), gen, target).mse)
+        return scores[-1] < 1e-6
+
+    result = train_vectorised(sc, "deeppro", cfg, seed=0, stop=learned)
+    assert result.history[0].mse > 100                       # the first round explores (epsilon ~ 1)
+    assert scores[-1] < 1e-6 and len(result.history) < 48    # learned within the budget
+    assert len(result.history) % 4 == 0 and greedy_mse(result, sc) < 1e-6
+
+
+def test_train_hands_a_vectorised_config_to_train_vectorised_and_the_same_seed_trains_the_same_weights():
+    sc = load_scenario("paper")
+    cfg = DqnConfig(episodes=6, num_envs=3, gradient_steps=2, **dict(FAST, learning_starts=100))
+    a, b = train(sc, "gsrc", cfg, seed=3), train_vectorised(sc, "gsrc", cfg, seed=3)
+    c = train_vectorised(sc, "gsrc", cfg, seed=4)
+    sa, sb, sc_ = a.q_network.state_dict(), b.q_network.state_dict(), c.q_network.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert [(h.mse, h.epsilon) for h in a.history] == [(h.mse, h.epsilon) for h in b.history]
+    assert not all(torch.equal(sa[k], sc_[k]) for k in sa)
+    # 6 episodes = 2 rounds of 3, 99 transitions each: 594 stored, and every episode logged.
+    assert a.steps == 6 * 99 and [h.episode for h in a.history] == [1, 2, 3, 4, 5, 6]
+
+
+def test_episodes_round_up_to_whole_rounds_and_epsilon_decays_over_all_transitions():
+    # 5 episodes over 4 envs: 2 rounds, 8 episodes, 792 transitions. The decay spans 1.0 * 5 * 99 = 495
+    # transitions; a round's epsilon is read at its last TTI, after 98 TTIs of 4: at 392 transitions it is
+    # 1 - 0.98 * 392 / 495 = 0.22392, at 396 + 392 = 788 it has reached its end, 0.02.
+    sc = load_scenario("paper", LINE4)
+    cfg = DqnConfig(episodes=5, num_envs=4, **dict(FAST, learning_starts=10_000, exploration_fraction=1.0))
+    result = train_vectorised(sc, "deeppro", cfg, seed=0)
+    assert len(result.history) == 8 and result.steps == 8 * 99
+    assert [h.epsilon for h in result.history] == pytest.approx([1 - 0.98 * 392 / 495] * 4 + [0.02] * 4)
+    assert all(np.isnan(h.loss) for h in result.history)      # learning never started
+
+
+def test_replay_memory_add_batch_equals_adding_the_rows_one_by_one_across_the_wrap():
+    rng = np.random.default_rng(0)
+    rows = [(rng.normal(size=(n, 2)).astype(np.float32), rng.integers(0, 9, n), rng.normal(size=n).astype(np.float32),
+             rng.normal(size=(n, 2)).astype(np.float32), (rng.random(n) < 0.3).astype(np.float32))
+            for n in (3, 4, 9)]                                  # 16 rows into 5 slots: wraps, then overfills
+    one, batch = ReplayMemory(5, 2), ReplayMemory(5, 2)
+    for obs, act, rew, nxt, done in rows:
+        for j in range(len(act)):
+            one.add(obs[j], int(act[j]), float(rew[j]), nxt[j], bool(done[j]))
+        batch.add_batch(obs, act, rew, nxt, done)
+        assert (batch.size, batch._pos) == (one.size, one._pos)
+        for f in ("obs", "actions", "rewards", "next_obs", "dones"):
+            assert np.array_equal(getattr(batch, f), getattr(one, f)), f
+
+
+def test_vectorised_hyperparameters_are_validated():
+    for bad in ({"num_envs": 0}, {"gradient_steps": 0}):
+        with pytest.raises(ScenarioError, match=next(iter(bad))):
+            DqnConfig(**bad)
