@@ -94,3 +94,21 @@ def test_vectorised_hyperparameters_are_validated():
     for bad in ({"num_envs": 0}, {"gradient_steps": 0}):
         with pytest.raises(ScenarioError, match=next(iter(bad))):
             DqnConfig(**bad)
+
+
+def test_train_cli_vectorised_flag_takes_the_preset_and_records_it(tmp_path, capsys):
+    from gsrc_mav.cli.main import main
+    from gsrc_mav.rl.dqn import VECTORISED, load_checkpoint
+    import json
+
+    out = tmp_path / "v.pt"
+    # An explicit --num-envs wins over the preset's; the rest (gradient_steps, batch_size) come from it.
+    assert main(["train", "--scheme", "deeppro", "--episodes", "4", "--vectorised", "--num-envs", "2", "--hidden",
+                 "8", "--eval-runs", "0", "--out", str(out), "--json"]) == 0
+    capsys.readouterr()
+    meta = json.loads(out.with_suffix(".json").read_text())
+    hp = meta["hyperparameters"]
+    assert hp["num_envs"] == 2 and hp["gradient_steps"] == VECTORISED["gradient_steps"]
+    assert hp["batch_size"] == VECTORISED["batch_size"] and len(meta["history_mse"]) == 4
+    assert "--vectorised --hidden 8 --num-envs 2" in meta["command"]
+    assert load_checkpoint(out, load_scenario("paper")).obs_spec.kind == "paper"

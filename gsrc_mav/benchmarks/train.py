@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from ..cli.commands.common import (add_scenario_args, nonneg_float, positive_int, print_json,
-                                   scenario_from_args)
+                                   scenario_from_args, stderr_console)
 
 TRAINERS = ("scalar", "vectorised", "sb3")
 
@@ -230,9 +230,14 @@ def run(args: argparse.Namespace) -> int:
         warm = dataclasses.replace(configs[n], episodes=configs[n].num_envs, learning_starts=50)
         fns[n](sc, args.scheme, warm, 0, scorer, -1.0, 10**9)
     runs: dict[str, list[dict]] = {n: [] for n in names}
+    log = stderr_console()
     for seed in range(1, args.seeds + 1):
         for n in names:
             runs[n].append(fns[n](sc, args.scheme, configs[n], seed, scorer, args.target_mse, args.eval_every))
+            r = runs[n][-1]
+            got = (f"reached {r['reached']['mse']:.1f} m^2 at episode {r['reached']['episode']} after "
+                   f"{r['reached']['seconds']:.1f} s" if r["reached"] else "missed the target")
+            log.print(f"{n} seed {seed}: {got}; {r['episodes']} episodes in {r['train_seconds']:.1f} s", markup=False)
     for n in names:
         out[n] = summarise(runs[n])
     fast = out.get("vectorised")

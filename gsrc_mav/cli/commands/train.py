@@ -45,6 +45,9 @@ def register(sub) -> None:
     p.add_argument("--eval-runs", type=int, default=200, metavar="N",
                    help="greedy evaluation episodes after training, recorded in the JSON (0: none)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.add_argument("--vectorised", action="store_true",
+                   help="train over vectorised environments: num_envs, gradient_steps and batch_size from "
+                        "gsrc_mav.rl.dqn.VECTORISED unless given below")
     g = p.add_argument_group("DQN hyper-parameters (DqnConfig)")
     for f, tp in _hp_fields():
         flag = "--" + f.name.replace("_", "-")
@@ -59,10 +62,11 @@ def register(sub) -> None:
 
 
 def config_from_args(args: argparse.Namespace):
-    from ...rl.dqn import DqnConfig
+    from ...rl.dqn import VECTORISED, DqnConfig
 
     kw = {f.name: getattr(args, f.name) for f, _ in _hp_fields() if getattr(args, f.name) is not None}
-    return DqnConfig(episodes=args.episodes, **kw)
+    preset = VECTORISED if getattr(args, "vectorised", False) else {}
+    return DqnConfig(episodes=args.episodes, **{**preset, **kw})
 
 
 def command_line(args: argparse.Namespace) -> str:
@@ -71,6 +75,8 @@ def command_line(args: argparse.Namespace) -> str:
              "--episodes", str(args.episodes), "--seed", str(args.seed)]
     for o in args.overrides:
         parts += ["--set", o]
+    if getattr(args, "vectorised", False):
+        parts.append("--vectorised")
     for f, _ in _hp_fields():
         v = getattr(args, f.name)
         if v is not None:
