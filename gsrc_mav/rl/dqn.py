@@ -99,9 +99,12 @@ class DqnConfig:
 
 
 # What train_vectorised changes against the defaults (ours, measured by `gsrc-mav bench train`): 32 episodes side
-# by side, and per TTI of all 32 (32 transitions) 8 gradient steps of 256 transitions each, so a quarter of a
-# gradient step per transition where Alg. 2 takes one, and the same 64 replayed samples per transition.
-VECTORISED = {"num_envs": 32, "gradient_steps": 8, "batch_size": 256}
+# by side; per TTI of all 32 (32 transitions) 8 gradient steps of 256 transitions, so a quarter of a gradient
+# step per transition where Alg. 2 takes one, replaying the same 64 samples per transition; and RMSprop's lambda
+# doubled to 2e-4 for the 4x batch (the square-root scaling rule of adaptive optimisers): at the paper's 1e-4 this
+# ratio learned about half as fast per episode (greedy 197-379 m^2 after 768-896 episodes on paper/line/deeppro
+# against 108 with 2e-4).
+VECTORISED = {"num_envs": 32, "gradient_steps": 8, "batch_size": 256, "learning_rate": 2e-4}
 
 
 # ---- the Q-network ---------------------------------------------------------------------------------------
