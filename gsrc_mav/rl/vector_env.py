@@ -107,7 +107,8 @@ class WaypointVectorEnv(gym.vector.VectorEnv):
         self.n_tti, self.tti = self.fixed_target.n_tti, sc.timing.tti
         self.rngs: list[np.random.Generator] | None = None
         self.batch = None
-        self.waypoints = np.empty((0, 0, 3))
+        self.waypoints = np.empty((0, self.n_tti + 1, 3))   # g_0..g_N of every row, this round
+        self.positions = np.empty((0, 3))                    # p_i of every row
         self.i = 0
         self._autoreset = False
 
@@ -115,13 +116,12 @@ class WaypointVectorEnv(gym.vector.VectorEnv):
     def _new_round(self) -> np.ndarray:
         """Every row draws its episode from its own np_random, in WaypointEnv.reset's order: target, stream."""
         if self.trajectories == "random":
-            targets = np.stack([random_target(self.sc, rng).waypoints for rng in self.rngs])
+            targets = waypoints = np.stack([random_target(self.sc, rng).waypoints for rng in self.rngs])
         else:
-            targets = self.fixed_target
+            targets, waypoints = self.fixed_target, self.fixed_target.waypoints
         streams = np.array([rng.integers(0, 2**64, dtype=np.uint64) for rng in self.rngs], np.uint64)
         self.batch = self.batch_type(self.sc, self.scheme, streams, targets, self.channel)
-        self.waypoints = np.broadcast_to(targets.waypoints if self.trajectories != "random" else targets,
-                                         (self.num_envs, self.n_tti + 1, 3))
+        self.waypoints = np.broadcast_to(waypoints, (self.num_envs, self.n_tti + 1, 3))
         self.positions = self.waypoints[:, 0].copy()
         self.i = 0
         return self._obs()
