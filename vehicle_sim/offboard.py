@@ -1,13 +1,17 @@
 """Offboard control: velocity setpoints become commands in the scheme's receiver queue, which the model's
-:class:`~gsrc_mav.model.kinematics.Uav` executes on the shared clock; a failsafe holds position after a silence.
+:class:`~gsrc_mav.model.kinematics.Uav` executes on the shared clock; a failsafe holds position after a silence, and
+the envelope of :mod:`.limits` stops the UAV where it would leave it (a fence).
 
 Nothing here knows of sockets or wall time: the runtime passes emulated times, as the simulator does, so the
-queue (Alg. 4) and the kinematics are the very objects the simulator drives.
+queue (Alg. 4) and the kinematics are the very objects the simulator drives. :class:`Offboard` is one process of
+the scheduling contract (:mod:`gsrc_mav.scheduling`), due at the first of: the failsafe's silence running out, the
+envelope's edge, the head's budget spent (in that order at a tie).
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
+from typing import Callable
 
 import numpy as np
 
@@ -15,6 +19,7 @@ from gsrc_mav.model.kinematics import Uav
 from gsrc_mav.model.queues import TIME_EPS, Command, make_queue
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
 
+from .limits import Limits, exit_time
 from .track import TrackWriter, _num
 
 
@@ -25,13 +30,22 @@ SEEN_WINDOW = 64
 
 
 class Offboard:
-    """The receiver side of one scheme: queue (latest or vaqom) x kinematics, with a logged track."""
+    """The receiver side of one scheme: queue (latest or vaqom) x kinematics x failsafe x fence, with a logged
+    track.
+
+    ``listener(event, t)`` hears of every track record (``tti_start``, ``arrival``, ``spent``, ``fence``,
+    ``failsafe``, a hold's reason, ``mark``'s events) after it is written: the vehicle reports its position when
+    the velocity changes, the egress queue sends the autopilot the new head.
+    """
 
     def __init__(self, sc: Scenario, scheme: SchemeSpec, p0, track: TrackWriter | None = None,
-                 failsafe_after: float | None = None):
+                 failsafe_after: float | None = None, limits: Limits | None = None,
+                 listener: Callable[[str, float], None] | None = None):
         self.tti = sc.timing.tti
         self.n_tti = sc.timing.n_tti
-        self.uav = Uav(p0, make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget))
+        self.listener = listener
+        self.uav = Uav(p0, make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget),
+                       observer=lambda event, uav: self._record(event))
         self.track = track or TrackWriter(None)
         self.failsafe_after = failsafe_after   # emulated seconds of silence, or None for no failsafe
         self.failsafe_active = False
@@ -40,6 +54,8 @@ class Offboard:
         self.accepted = 0
         self.duplicates = 0
         self.failsafes = 0
+        self.limits = limits                    # the envelope (None: unbounded, as the simulator's UAV)
+        self.fence_stops = 0
         self._logged = 0
         self._record("start")
 
@@ -57,19 +73,47 @@ class Offboard:
         return self.uav.velocity
 
     def advance(self, t: float) -> None:
-        """Fly to ``t``; each spent budget on the way is its own breakpoint in the track."""
+        """Fly to ``t`` (never back); each budget spent on the way is its own ``spent`` record (the Uav's
+        observer), and a stop at the envelope's edge its own ``fence`` record."""
         uav = self.uav
-        while True:
-            head = uav.queue.head
-            if head is None or uav.t + head.remaining >= t - TIME_EPS:
-                break
-            before = (head, head.remaining)
-            uav.advance(uav.t + head.remaining)   # the head spends here; the queue re-ranks
-            self._record("spent")
-            if uav.queue.head is before[0] and head.remaining == before[1]:
-                break  # no progress (cannot happen with a positive budget); never spin
+        while (edge := self.edge_time()) is not None and edge <= t:
+            spend = uav.next_deadline()
+            if spend is not None and spend + TIME_EPS < edge:
+                uav.fire(spend)           # the head spends first; the next head has its own edge
+                continue
+            if edge > uav.t:
+                uav.advance(edge)
+            uav.hold(uav.t)               # brake: hover here until a setpoint leads back inside
+            self.fence_stops += 1
+            self._record("fence")
         if t > uav.t:
             uav.advance(t)
+
+    # ---- the scheduling contract ------------------------------------------------------------------------
+    def next_deadline(self) -> float | None:
+        due = [d for d in (self.failsafe_due(), self.edge_time(), self.uav.next_deadline()) if d is not None]
+        return min(due) if due else None
+
+    def fire(self, t: float) -> None:
+        fs = self.failsafe_due()
+        if fs is not None and fs <= t:
+            self.failsafe(t)
+            return
+        edge = self.edge_time()
+        if edge is not None and edge <= t:
+            self.advance(t)               # stops at the edge
+        else:
+            self.uav.fire(t)
+
+    def predict(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(p, v) at ``t`` >= self.t if no event came first: the head flies on until its budget is spent or the
+        envelope's edge is reached, then the UAV hovers. A read for telemetry; the state does not change."""
+        uav = self.uav
+        if uav.queue.head is None or t <= uav.t:
+            return uav.p, uav.velocity
+        stops = [d for d in (uav.next_deadline(), self.edge_time()) if d is not None]
+        flown = min(t - uav.t, min(stops) - uav.t) if stops else t - uav.t
+        return uav.p + uav.velocity * flown, uav.velocity if flown == t - uav.t else np.zeros(3)
 
     def tti_start(self, t: float) -> None:
         """t_{i-1}: VA-QOM re-ranks (Alg. 4); the latest queue ignores it."""
@@ -77,6 +121,13 @@ class Offboard:
         self.advance(t)
         self.uav.tti_start(t)
         self._record("tti_start", tti=int(round(t / self.tti)) + 1)
+
+    def is_copy(self, key) -> bool:
+        """Whether ``key`` is a command already received (counted as a duplicate if so)."""
+        if key in self._seen:
+            self.duplicates += 1
+            return True
+        return False
 
     def setpoint(self, velocity, t_gen: float, t: float, key=None, **info) -> bool:
         """A decoded C&C (paper-frame velocity, generated at ``t_gen``) arrives at ``t``. Returns False for a
@@ -100,12 +151,13 @@ class Offboard:
         self._record("arrival", i=cmd.i, t_gen=t_gen, **info)
         return True
 
-    def next_spend(self) -> float | None:
-        """When the executing command's budget runs out (its velocity then changes), or None."""
+    def edge_time(self) -> float | None:
+        """When the executing command would take the UAV out of the envelope, or None."""
         head = self.uav.queue.head
-        if head is None or not np.isfinite(head.remaining) or head.remaining <= TIME_EPS:
-            return None   # none, a budget-free command, or one the next advance drops anyway
-        return self.uav.t + head.remaining
+        if self.limits is None or head is None:
+            return None
+        s = exit_time(self.uav.p, head.command.velocity, self.limits)
+        return None if s is None else self.uav.t + s
 
     def failsafe_due(self) -> float | None:
         """The emulated time at which silence triggers the failsafe, or None."""
@@ -115,16 +167,16 @@ class Offboard:
 
     def failsafe(self, t: float) -> None:
         """Hold position: the queue is emptied, so the UAV hovers until the next setpoint (ArduPilot GUID_TIMEOUT)."""
-        self.advance(max(t, self.uav.t))
-        self.uav.queue.entries.clear()
+        self.advance(t)
+        self.uav.hold(self.uav.t)
         self.failsafe_active = True
         self.failsafes += 1
         self._record("failsafe")
 
     def hold(self, t: float, reason: str) -> None:
         """Disarm or a mode change away from offboard: stop executing, keep the queue empty."""
-        self.advance(max(t, self.uav.t))
-        self.uav.queue.entries.clear()
+        self.advance(t)
+        self.uav.hold(self.uav.t)
         self._record(reason)
 
     def mark(self, t: float, event: str, **info) -> None:
@@ -136,7 +188,7 @@ class Offboard:
     def _record(self, event: str, **info) -> None:
         uav = self.uav
         times, points = uav.track.times, uav.track.points
-        # Breakpoints the Uav made inside one call (none expected after advance()'s stepping) are written too.
+        # Breakpoints no record was written for (a caller that moved the Uav itself) are written as moves.
         for k in range(self._logged + 1, len(times) - 1):
             self.track.write({"t": times[k], "event": "move", "p": [float(x) for x in points[k]]})
         self._logged = len(times) - 1
@@ -148,3 +200,5 @@ class Offboard:
         rec["queue"] = [[e.command.i, e.aoi, e.voi, e.si, _num(e.remaining)] for e in uav.queue.entries]
         rec.update(info)
         self.track.write(rec)
+        if self.listener is not None:
+            self.listener(event, uav.t)
