@@ -33,7 +33,8 @@ Nothing here imports from the project: the model implements the contract by shap
 from __future__ import annotations
 
 import math
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 
 class Process(Protocol):

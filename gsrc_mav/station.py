@@ -16,14 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .mavlink.clock import (ANNOUNCE_COPIES, ANNOUNCE_GAP, EPOCH_MARGIN, SharedClock, epoch_announcement,
-                             epoch_in_us)
-from .records import write_json_atomic
-from .model.generators import make_generator
+from .mavlink.clock import ANNOUNCE_COPIES, ANNOUNCE_GAP, EPOCH_MARGIN, SharedClock, epoch_announcement, epoch_in_us
 from .mavlink.endpoint import MavEndpoint
-from .mavlink.frames import cc_message, mavlink2 as m, ned_to_paper
+from .mavlink.frames import cc_message, ned_to_paper
+from .mavlink.frames import mavlink2 as m
+from .model.generators import make_generator
 from .model.scenario import Scenario, SchemeSpec
 from .model.trajectories import build_trajectory
+from .records import write_json_atomic
 from .scheduling import Scheduler, Ticker
 
 GCS_SYSID, GCS_COMPID = 255, m.MAV_COMP_ID_MISSIONPLANNER

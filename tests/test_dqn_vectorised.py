@@ -97,9 +97,10 @@ def test_vectorised_hyperparameters_are_validated():
 
 
 def test_train_cli_vectorised_flag_takes_the_preset_and_records_it(tmp_path, capsys):
+    import json
+
     from gsrc_mav.cli.main import main
     from gsrc_mav.rl.dqn import VECTORISED, load_checkpoint
-    import json
 
     out = tmp_path / "v.pt"
     # An explicit --num-envs wins over the preset's; the rest (gradient_steps, batch_size) come from it.

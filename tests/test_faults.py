@@ -12,8 +12,17 @@ import time
 
 import pytest
 
-from gsrc_mav.benchmarks.harness import free_port, lines, processes, read_json, read_jsonl, start_bs, \
-    start_proxy, start_vehicle, wait_for
+from gsrc_mav.benchmarks.harness import (
+    free_port,
+    lines,
+    processes,
+    read_json,
+    read_jsonl,
+    start_bs,
+    start_proxy,
+    start_vehicle,
+    wait_for,
+)
 
 N_TTI = ["--set", "timing.n_tti=30"]
 # A restart is a new Python process (1 s, or many on a loaded machine): up to 60 s of streaming, and the test stops

@@ -244,6 +244,6 @@ def _imports(path: Path) -> set[str]:
 def test_the_scheduler_imports_nothing_of_the_project_and_the_model_nothing_of_it():
     """SimPy's habit: the driver knows no model, runtime or CLI; the model meets the contract by shape."""
     root = Path(__file__).resolve().parents[1] / "gsrc_mav"
-    assert _imports(root / "scheduling.py") <= {"__future__", "math", "typing"}
+    assert _imports(root / "scheduling.py") <= {"__future__", "collections.abc", "math", "typing"}
     for f in (root / "model").glob("*.py"):
         assert not any("scheduling" in m for m in _imports(f)), f.name

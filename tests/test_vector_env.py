@@ -109,7 +109,8 @@ def test_perfect_channel_planned_actions_track_the_line_and_other_rows_keep_thei
     for _ in range(98):
         _, r, term, _, info = envs.step(np.array([planned, planned]))
     assert term.all() and r == pytest.approx([0.0, -math.sqrt(68)], abs=1e-6)
-    assert info["mse"][0] == pytest.approx(0.0, abs=1e-6) and info["transmissions"].tolist() == [99, 99]  # the first copy is ACKed before T_rep
+    # The first copy of every command is ACKed long before T_rep: one transmission each.
+    assert info["mse"][0] == pytest.approx(0.0, abs=1e-6) and info["transmissions"].tolist() == [99, 99]
 
 
 def test_reset_seeds_rows_like_sync_vector_env_and_an_unseeded_reset_continues():

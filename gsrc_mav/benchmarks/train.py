@@ -20,8 +20,14 @@ import time
 
 import numpy as np
 
-from ..cli.commands.common import (add_scenario_args, nonneg_float, positive_int, print_json,
-                                   scenario_from_args, stderr_console)
+from ..cli.commands.common import (
+    add_scenario_args,
+    nonneg_float,
+    positive_int,
+    print_json,
+    scenario_from_args,
+    stderr_console,
+)
 
 TRAINERS = ("scalar", "vectorised", "sb3")
 
@@ -201,7 +207,7 @@ def summarise(runs: list[dict]) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from ..cli.main import CliError
-    from ..rl.dqn import VECTORISED, DqnConfig
+    from ..rl.config import VECTORISED, DqnConfig
 
     sc = scenario_from_args(args)
     if sc.scheme(args.scheme).generator != "dqn":

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -57,7 +57,7 @@ class Uav:
     """
 
     def __init__(self, p0, queue: ReceiverQueue, t0: float = 0.0,
-                 observer: Callable[[str, "Uav"], None] | None = None):
+                 observer: Callable[[str, Uav], None] | None = None):
         self.t = t0
         self.observer = observer
         self.p = np.array(p0, dtype=float)

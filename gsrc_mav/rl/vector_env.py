@@ -14,8 +14,6 @@ queue, else :class:`EventBatch`, N event-engine :class:`~gsrc_mav.sim.simulator.
 
 from __future__ import annotations
 
-from typing import Any
-
 import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding

@@ -12,7 +12,7 @@ from .common import add_scenario_args, positive_int, print_json, scenario_from_a
 
 
 def _hp_fields():
-    from ...rl.dqn import DqnConfig
+    from ...rl.config import DqnConfig
 
     hints = typing.get_type_hints(DqnConfig)
     return [(f, hints[f.name]) for f in dataclasses.fields(DqnConfig) if f.name != "episodes"]
@@ -29,7 +29,7 @@ def _widths(text: str) -> tuple[int, ...]:
 
 
 def register(sub) -> None:
-    from ...rl.dqn import DqnConfig
+    from ...rl.config import DqnConfig
 
     p = sub.add_parser("train", help="train the DQN of a dqn scheme (deeppro, gsrc)",
                        description="Alg. 2: train DeepPro's DQN on the link and queue of a scheme and write a "
@@ -62,7 +62,7 @@ def register(sub) -> None:
 
 
 def config_from_args(args: argparse.Namespace):
-    from ...rl.dqn import VECTORISED, DqnConfig
+    from ...rl.config import VECTORISED, DqnConfig
 
     kw = {f.name: getattr(args, f.name) for f, _ in _hp_fields() if getattr(args, f.name) is not None}
     preset = VECTORISED if getattr(args, "vectorised", False) else {}
@@ -86,10 +86,10 @@ def command_line(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..main import CliError
-    from ...rl.dqn import save_checkpoint, train
     from ...model.metrics import summarise
+    from ...rl.dqn import save_checkpoint, train
     from ...sim.simulator import run_scheme
+    from ..main import CliError
 
     sc = scenario_from_args(args)
     scheme = sc.scheme(args.scheme)
