@@ -25,6 +25,11 @@ class DqnConfig:
     batch_size: int = hp(64, "transitions sampled from M per gradient step (ours)")
     learning_starts: int = hp(1_000, "transitions stored before the first gradient step (ours)")
     train_frequency: int = hp(1, "TTIs between gradient steps; Alg. 2 trains every TTI (paper: 1)")
+    num_envs: int = hp(1, "episodes played side by side, one batched forward pass per TTI (train_vectorised; "
+                          "ours; 1 = Alg. 2's one episode at a time)")
+    gradient_steps: int = hp(1, "gradient steps every train_frequency TTIs, whatever num_envs: the ratio of "
+                                "gradient steps to transitions is gradient_steps / (num_envs * train_frequency) "
+                                "(ours; Alg. 2: 1)")
     target_every: int = hp(5, "N^theta, episodes between copies theta^- = theta (ours)")
     gamma: float = hp(0.1, "gamma, discount factor of P2 (paper: 0.1)")
     learning_rate: float = hp(1e-4, "lambda_RMS, RMSprop learning rate, Eq. 13 (paper: 1e-4)")
@@ -38,7 +43,8 @@ class DqnConfig:
                                     "every episode (for the relative state)")
 
     def __post_init__(self):
-        positive = ("episodes", "memory_size", "batch_size", "train_frequency", "target_every")
+        positive = ("episodes", "memory_size", "batch_size", "train_frequency", "target_every", "num_envs",
+                    "gradient_steps")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ScenarioError(f"dqn.{name}", f"must be >= 1, got {getattr(self, name)!r}")
@@ -71,3 +77,12 @@ class DqnConfig:
         if "hidden" in d:
             d["hidden"] = tuple(int(h) for h in d["hidden"])
         return cls(**d)
+
+
+# What train_vectorised changes against the defaults (ours, measured by `gsrc-mav bench train`): 32 episodes side
+# by side; per TTI of all 32 (32 transitions) 8 gradient steps of 256 transitions, so a quarter of a gradient
+# step per transition where Alg. 2 takes one, replaying the same 64 samples per transition; and RMSprop's lambda
+# doubled to 2e-4 for the 4x batch (the square-root scaling rule of adaptive optimisers): at the paper's 1e-4 this
+# ratio learned about half as fast per episode (greedy 197-379 m^2 after 768-896 episodes on paper/line/deeppro
+# against 108 with 2e-4).
+VECTORISED = {"num_envs": 32, "gradient_steps": 8, "batch_size": 256, "learning_rate": 2e-4}
