@@ -4,9 +4,10 @@
 
 starts ``gsrc-mav vehicle`` (the stub) and ``gsrc-mav proxy`` (the A2G channel) on free loopback ports, connects
 MAVSDK (``pip install mavsdk``, the native 4.x binding) to the proxy's GCS side, arms, starts offboard with a
-velocity setpoint of 2 m/s north and 1 m/s east, reads the position back from MAVSDK's telemetry, stops
-offboard and prints what it saw. Every process it started is stopped on the way out, whatever happens. The proxy's
-trace (DIR/trace.jsonl) holds one line per setpoint MAVSDK sent (MAVSDK streams them at 20 Hz).
+velocity setpoint of 2 m/s north and 1 m/s east (trying again while the channel loses the first setpoints), reads
+the position back from MAVSDK's telemetry, stops offboard and prints what it saw. Every process it started is
+stopped on the way out, whatever happens. The proxy's trace (DIR/trace.jsonl) holds one line per setpoint MAVSDK
+sent (MAVSDK streams them at 20 Hz); DIR/proxy-vehicle.tlog and proxy-gcs.tlog what it sent out of each side.
 
 ``stack()`` is reused by the peer tests (tests/test_peers.py) to put MAVProxy and mavutil in MAVSDK's place.
 """
@@ -26,6 +27,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+START_TRIES = 10        # offboard.start() attempts, 0.2 s apart, before giving up on a link that loses everything
 
 
 def free_udp_port() -> int:
@@ -67,7 +69,8 @@ def _wait_for_line(proc: subprocess.Popen, needle: str, timeout: float) -> str:
 def stack(out: Path, autopilot: str = "px4", scheme: str = "tucf", scenario: str = "realistic",
           vehicle_args: tuple = (), proxy_args: tuple = (), seed: int = 1):
     """Vehicle stub + proxy on free ports; yields the URL a GCS connects to (``udpout:127.0.0.1:PORT``) and the
-    two processes. On exit both are stopped and their summaries are in ``out`` (vehicle.json, proxy.json)."""
+    two processes. On exit both are stopped and their summaries are in ``out`` (vehicle.json, proxy.json), beside the
+    proxy's trace and tlogs."""
     out.mkdir(parents=True, exist_ok=True)
     gcs_port, veh_port = free_udp_port(), free_udp_port()
     py = [sys.executable, "-m", "gsrc_mav"]
@@ -82,7 +85,7 @@ def stack(out: Path, autopilot: str = "px4", scheme: str = "tucf", scenario: str
                                        "--gcs", f"udpin:127.0.0.1:{gcs_port}",
                                        "--vehicle", f"udpout:127.0.0.1:{veh_port}",
                                        "--trace", str(out / "trace.jsonl"), "--summary", str(out / "proxy.json"),
-                                       *proxy_args],
+                                       "--tlog-dir", str(out), *proxy_args],
                                  cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
         procs.append(proxy)
         _wait_for_line(proxy, "ready", 30)
@@ -96,7 +99,7 @@ def fly(gcs: str, seconds: float = 3.0, velocity=(2.0, 1.0, 0.0)) -> dict:
     """Connect MAVSDK, arm, fly ``velocity`` (m/s NED) in offboard for ``seconds``; what MAVSDK saw."""
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action import Action
-    from mavsdk.plugins.offboard import Offboard, VelocityNedYaw
+    from mavsdk.plugins.offboard import Offboard, OffboardError, OffboardResult, VelocityNedYaw
     from mavsdk.plugins.telemetry import Telemetry
 
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
@@ -119,16 +122,28 @@ def fly(gcs: str, seconds: float = 3.0, velocity=(2.0, 1.0, 0.0)) -> dict:
         action.arm()
         # MAVSDK's standard PX4 sequence, nothing between: a setpoint, then DO_SET_MODE OFFBOARD right behind it.
         # PX4 (and the stub) accept OFFBOARD only after a setpoint; the proxy keeps the GCS's order, so the command
-        # cannot overtake the setpoint that the channel delays (docs/design.md §4).
+        # cannot overtake the setpoint that the channel delays (docs/design.md §4). The channel may lose the first
+        # setpoints (which draws they get depends on the TTI they fall in), and then OFFBOARD is rightly denied:
+        # as over any lossy radio, try again while the 20 Hz stream goes on.
         offboard.set_velocity_ned(VelocityNedYaw(*velocity, 0.0))   # streamed at 20 Hz from here on
-        offboard.start()
+        start_calls = []
+        while True:
+            start_calls.append(time.time())
+            try:
+                offboard.start()
+                break
+            except OffboardError as e:
+                if e.result != OffboardResult.COMMAND_DENIED or len(start_calls) >= START_TRIES:
+                    raise
+            time.sleep(0.2)
         t0 = time.time()
         time.sleep(seconds)
         end = position()
         flown = time.time() - t0
         offboard.stop()
         return {"autopilot_type": int(system.autopilot_type()), "start_ned": start, "end_ned": end,
-                "seconds": flown, "armed": bool(telemetry.armed()), "velocity_ned": list(velocity)}
+                "seconds": flown, "armed": bool(telemetry.armed()), "velocity_ned": list(velocity),
+                "start_calls_wall": start_calls}
     finally:
         sdk.destroy()
 

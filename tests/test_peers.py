@@ -23,8 +23,10 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+from pymavlink import mavutil
 
 from vehicle_sim.params import default_params
+from vehicle_sim.runtime import STREAM_WINDOW
 
 from .conftest import PERFECT
 
@@ -42,6 +44,16 @@ def _read_jsonl(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
+def _tlog_frames(path: Path) -> list:
+    """Every frame of a tlog, in its order."""
+    log = mavutil.mavlink_connection(str(path), dialect="common")
+    frames = []
+    while (f := log.recv_match()) is not None:
+        frames.append(f)
+    log.close()
+    return frames
+
+
 def _assert_crossed_the_channel(out: Path, at_least: int) -> tuple[dict, dict, list[dict]]:
     """Every setpoint the peer sent has one trace line; the vehicle got exactly the delivered ones."""
     proxy = json.loads((out / "proxy.json").read_text())
@@ -56,9 +68,10 @@ def _assert_crossed_the_channel(out: Path, at_least: int) -> tuple[dict, dict, l
 
 @pytest.mark.timeout(90)
 def test_mavsdk_standard_offboard_sequence_is_accepted_through_the_proxy_and_flies_its_velocity(tmp_path):
-    # examples/fly_with_mavsdk.py calls set_velocity_ned() then offboard.start() at once; start() raises
-    # OffboardError (COMMAND_DENIED) if the DO_SET_MODE overtakes the setpoint in the proxy, as it did before each
-    # direction kept its order, and the example then exits non-zero.
+    # examples/fly_with_mavsdk.py calls set_velocity_ned() then offboard.start() at once; start() is denied
+    # (COMMAND_DENIED) if the DO_SET_MODE overtakes the setpoint in the proxy, as it did before each direction kept
+    # its order -- or, rightly, if the channel lost every setpoint sent before it (which draws the first setpoints
+    # get depends on the TTI they fall in), and then the example tries again on the stream.
     pytest.importorskip("mavsdk", reason="mavsdk (pip install mavsdk) is not installed")
     out = tmp_path / "run"
     # The example in a process of its own: MAVSDK's C++ threads stay out of pytest's.
@@ -70,7 +83,24 @@ def test_mavsdk_standard_offboard_sequence_is_accepted_through_the_proxy_and_fli
     assert seen["autopilot_type"] == 1             # mavsdk.Autopilot.PX4, from our HEARTBEAT
     assert seen["armed"] is True
     d = [e - s for s, e in zip(seen["start_ned"], seen["end_ned"])]
-    proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=20)   # MAVSDK streams at 20 Hz
+    proxy, vehicle, trace = _assert_crossed_the_channel(out, at_least=20)   # MAVSDK streams at 20 Hz
+    # What the proxy sent the vehicle, in its order: MAVSDK's frames in the order MAVSDK sent them (its MAVLink
+    # sequence numbers), gaps only where the channel lost a setpoint; a first start() denied is the channel's doing
+    # only, with no setpoint ahead of the first DO_SET_MODE.
+    def is_set_mode(f):
+        return f.get_type() == "COMMAND_LONG" and f.command == mavutil.mavlink.MAV_CMD_DO_SET_MODE
+
+    wire = _tlog_frames(out / "proxy-vehicle.tlog")      # the vehicle side's wire, both ways
+    mavsdk_src = next((f.get_srcSystem(), f.get_srcComponent()) for f in wire if is_set_mode(f))
+    sent = [f for f in wire if (f.get_srcSystem(), f.get_srcComponent()) == mavsdk_src]
+    first_mode = next(i for i, f in enumerate(sent) if is_set_mode(f))
+    seqs = [f.get_seq() for f in sent]
+    assert all((b - a) % 256 in range(1, 128) for a, b in zip(seqs, seqs[1:])), seqs
+    # The stub's rule is PX4's: a setpoint in the last STREAM_WINDOW wall seconds (the tlog's stamps).
+    t_mode = sent[first_mode]._timestamp
+    streaming = any(f.get_msgId() == SET_POSITION_TARGET_LOCAL_NED and t_mode - f._timestamp <= STREAM_WINDOW
+                    for f in sent[:first_mode])
+    assert streaming == (len(seen["start_calls_wall"]) == 1), (seen["start_calls_wall"], sent[:first_mode])
     # 2 m/s north, 1 m/s east: the direction is exact (every command has it; float32 telemetry); the distance is
     # what the vehicle flew, each accepted setpoint for at most T = 0.1 s (the realistic scenario) -- however
     # loaded the machine, never more.
@@ -139,19 +169,14 @@ GUIDED_ARM_VELOCITY = [("mode GUIDED", "DO_SET_MODE: ACCEPTED"), ("arm throttle"
 @pytest.mark.timeout(90)
 def test_mavproxy_sets_guided_arms_throttle_and_its_velocity_setpoints_cross_the_channel(tmp_path):
     out = tmp_path / "run"
-    seen = _mavproxy_session(tmp_path, out, GUIDED_ARM_VELOCITY, proxy_args=("--tlog-dir", str(out)))
+    seen = _mavproxy_session(tmp_path, out, GUIDED_ARM_VELOCITY)
     lines = SimpleNamespace(seen=seen)
     assert any(f"Received {N_PARAMS_ARDUPILOT} parameters" in line for line in lines.seen)
     proxy, vehicle, _ = _assert_crossed_the_channel(out, at_least=3)
     assert vehicle["armed"] is True and vehicle["mode"] == "GUIDED"
     assert vehicle["setpoints_accepted"] == proxy["cc_delivered"]
     # Independently of the stub's own summary: the HEARTBEATs MAVProxy received through the proxy say armed GUIDED.
-    from pymavlink import mavutil
-
-    log = mavutil.mavlink_connection(str(out / "proxy-gcs.tlog"))
-    beats = []
-    while (msg := log.recv_match(type="HEARTBEAT")) is not None:
-        beats.append(msg)
+    beats = [f for f in _tlog_frames(out / "proxy-gcs.tlog") if f.get_type() == "HEARTBEAT"]
     armed = [b for b in beats if b.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED]
     assert armed and armed[-1].custom_mode == 4 and armed[-1].autopilot == mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
     assert armed[-1].type == mavutil.mavlink.MAV_TYPE_QUADROTOR
@@ -159,7 +184,6 @@ def test_mavproxy_sets_guided_arms_throttle_and_its_velocity_setpoints_cross_the
 
 @pytest.mark.timeout(60)
 def test_mavutil_px4_offboard_is_denied_until_setpoints_stream_then_flies_north(tmp_path):
-    from pymavlink import mavutil
 
     out = tmp_path / "run"
     # A channel that never loses (the realistic one loses ~11 % at p_0): the asserts below read single reports.
