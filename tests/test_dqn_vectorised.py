@@ -113,3 +113,14 @@ def test_train_cli_vectorised_flag_takes_the_preset_and_records_it(tmp_path, cap
     assert hp["batch_size"] == VECTORISED["batch_size"] and len(meta["history_mse"]) == 4
     assert "--vectorised --hidden 8 --num-envs 2" in meta["command"]
     assert load_checkpoint(out, load_scenario("paper")).obs_spec.kind == "paper"
+
+
+def test_vectorised_preset_keeps_its_ratio_of_gradient_steps_to_transitions_and_fits_the_budget():
+    from gsrc_mav.rl.config import VECTORISED, vectorised
+
+    full = vectorised(1000)
+    assert (full.num_envs, full.gradient_steps, full.batch_size) == (32, 8, 256) == tuple(
+        VECTORISED[k] for k in ("num_envs", "gradient_steps", "batch_size"))
+    assert (vectorised(64, num_envs=8).num_envs, vectorised(64, num_envs=8).gradient_steps) == (8, 2)
+    tiny = vectorised(2)      # reproduce's smoke sizes: no more envs than episodes, at least one step per TTI
+    assert (tiny.num_envs, tiny.gradient_steps, tiny.episodes) == (2, 1, 2)

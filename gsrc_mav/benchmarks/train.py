@@ -207,7 +207,7 @@ def summarise(runs: list[dict]) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from ..cli.main import CliError
-    from ..rl.config import VECTORISED, DqnConfig
+    from ..rl.config import DqnConfig, vectorised
 
     sc = scenario_from_args(args)
     if sc.scheme(args.scheme).generator != "dqn":
@@ -217,11 +217,7 @@ def run(args: argparse.Namespace) -> int:
     if unknown or not names:
         raise CliError(f"--trainers: unknown {', '.join(unknown) or '(none)'}; known: {', '.join(TRAINERS)}")
     scalar_cfg = DqnConfig(episodes=args.episodes)
-    fast = dict(VECTORISED)
-    if args.num_envs is not None:
-        per_env = fast["gradient_steps"] / fast["num_envs"]
-        fast.update(num_envs=args.num_envs, gradient_steps=max(1, round(per_env * args.num_envs)))
-    configs = {"scalar": scalar_cfg, "vectorised": dataclasses.replace(scalar_cfg, **fast), "sb3": scalar_cfg}
+    configs = {"scalar": scalar_cfg, "vectorised": vectorised(args.episodes, args.num_envs), "sb3": scalar_cfg}
     fns = {"scalar": run_ours, "vectorised": run_ours, "sb3": run_sb3}
     out: dict = {"scenario": sc.name, "scheme": args.scheme, "target_mse": args.target_mse,
                  "eval_runs": args.eval_runs, "episodes_budget": args.episodes,
@@ -230,7 +226,7 @@ def run(args: argparse.Namespace) -> int:
         names.remove("sb3")
         out["sb3"] = "not installed (pip install -e .[bench])"
     scorer = Scorer(sc, args.scheme, args.eval_runs)
-    out["env_steps_per_s"] = env_steps_per_s(sc, args.scheme, args.env_episodes, fast["num_envs"])
+    out["env_steps_per_s"] = env_steps_per_s(sc, args.scheme, args.env_episodes, configs["vectorised"].num_envs)
     # Warm up first: torch's first optimiser step imports much of torch (seconds), which no trainer should pay.
     for n in names:
         warm = dataclasses.replace(configs[n], episodes=configs[n].num_envs, learning_starts=50)

@@ -86,3 +86,12 @@ class DqnConfig:
 # ratio learned about half as fast per episode (greedy 197-379 m^2 after 768-896 episodes on paper/line/deeppro
 # against 108 with 2e-4).
 VECTORISED = {"num_envs": 32, "gradient_steps": 8, "batch_size": 256, "learning_rate": 2e-4}
+
+
+def vectorised(episodes: int, num_envs: int | None = None, **overrides: Any) -> DqnConfig:
+    """:data:`VECTORISED` for a budget of ``episodes``: ``num_envs`` (default VECTORISED's, at most the budget)
+    episodes side by side, gradient steps per TTI scaled with it so that the ratio to transitions stays
+    VECTORISED's."""
+    n = min(VECTORISED["num_envs"] if num_envs is None else num_envs, episodes)
+    steps = max(1, round(VECTORISED["gradient_steps"] * n / VECTORISED["num_envs"]))
+    return DqnConfig(episodes=episodes, **{**VECTORISED, "num_envs": n, "gradient_steps": steps, **overrides})

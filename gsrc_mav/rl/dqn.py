@@ -145,6 +145,85 @@ def gradient_step(q_network: QNetwork, target_network: QNetwork, optimizer: torc
     return loss.item()
 
 
+class FusedStep:
+    """:func:`gradient_step` for the vectorised trainer, written out by hand: the same batch, Eq. 12's loss, its
+    gradient and torch's RMSprop (alpha 0.99, eps 1e-8) of Eq. 13, with theta held in one flat buffer so that
+    the update is four tensor operations where autograd and ``torch.optim.RMSprop`` dispatch about a hundred.
+    On this CPU a step of the paper-sized network is bound by that dispatch, not by arithmetic. It is checked
+    step by step against :func:`gradient_step` (tests/test_dqn_fused.py); the reference stays the readable one.
+
+    ``q_network``'s parameters become views of the flat buffer, so the module, its checkpoints and the greedy
+    generator see every update; ``sync_target`` is theta^- = theta."""
+
+    ALPHA, EPS = 0.99, 1e-8     # torch.optim.RMSprop's defaults, which the reference uses
+
+    def __init__(self, q_network: QNetwork, target_network: QNetwork, cfg: DqnConfig):
+        self.cfg = cfg
+        self.theta, self.layers = self._flatten(q_network)
+        self.theta_minus, self.target_layers = self._flatten(target_network)
+        self.grad = torch.zeros_like(self.theta)
+        self.grad_layers = self._views(self.grad, [(w.shape, b.shape) for w, b in self.layers])
+        self.square_avg = torch.zeros_like(self.theta)
+        self._denominator = torch.empty_like(self.theta)
+
+    @staticmethod
+    def _views(flat: torch.Tensor, shapes) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        out, k = [], 0
+        for ws, bs in shapes:
+            nw, nb = math.prod(ws), math.prod(bs)
+            out.append((flat[k:k + nw].view(ws), flat[k + nw:k + nw + nb].view(bs)))
+            k += nw + nb
+        return out
+
+    @classmethod
+    def _flatten(cls, net: QNetwork):
+        linears = [m for m in net.network if isinstance(m, nn.Linear)]
+        flat = torch.cat([t.detach().reshape(-1) for m in linears for t in (m.weight, m.bias)])
+        views = cls._views(flat, [(m.weight.shape, m.bias.shape) for m in linears])
+        for m, (w, b) in zip(linears, views):
+            m.weight.data, m.bias.data = w, b      # the module now reads theta from the flat buffer
+        return flat, views
+
+    @staticmethod
+    def _forward(layers, x: torch.Tensor, keep: list | None = None) -> torch.Tensor:
+        for j, (w, b) in enumerate(layers):
+            if keep is not None:
+                keep.append(x)
+            x = torch.addmm(b, x, w.t())
+            if j < len(layers) - 1:
+                x = torch.relu_(x)
+        return x
+
+    def sync_target(self) -> None:
+        self.theta_minus.copy_(self.theta)
+
+    def __call__(self, memory: ReplayMemory, rng: np.random.Generator) -> float:
+        cfg = self.cfg
+        b_obs, b_act, b_rew, b_next, b_done = memory.sample(cfg.batch_size, rng)
+        with torch.no_grad():
+            target = b_rew + cfg.gamma * self._forward(self.target_layers, b_next).max(dim=1).values * (1.0 - b_done)
+            inputs: list[torch.Tensor] = []
+            q_all = self._forward(self.layers, b_obs, inputs)
+            rows = torch.arange(len(b_act))
+            err = q_all[rows, b_act] - target
+            loss = float(torch.dot(err, err)) / len(err)
+            # d loss / d Q(S, .): 2 (Q - y) / n in the action taken, 0 elsewhere; then back through the layers.
+            delta = torch.zeros_like(q_all)
+            delta[rows, b_act] = err * (2.0 / len(err))
+            for j in range(len(self.layers) - 1, -1, -1):
+                w, _ = self.layers[j]
+                gw, gb = self.grad_layers[j]
+                torch.mm(delta.t(), inputs[j], out=gw)
+                torch.sum(delta, dim=0, out=gb)
+                if j:
+                    delta = torch.mm(delta, w) * (inputs[j] > 0)
+            # RMSprop, Eq. 13, over all of theta at once.
+            self.square_avg.mul_(self.ALPHA).addcmul_(self.grad, self.grad, value=1.0 - self.ALPHA)
+            torch.sqrt(self.square_avg, out=self._denominator).add_(self.EPS)
+            self.theta.addcdiv_(self.grad, self._denominator, value=-cfg.learning_rate)
+        return loss
+
+
 def _networks(obs_dim: int, n_actions: int, cfg: DqnConfig, rng: np.random.Generator):
     """Initialisation of theta and theta^- = theta, and RMSprop over theta."""
     q_network = QNetwork(obs_dim, n_actions, cfg.hidden)
@@ -233,7 +312,8 @@ def train_vectorised(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, see
     rounds = -(-cfg.episodes // n_envs)
 
     # Initialisation of replay memory M, theta and theta^-.
-    q_network, target_network, optimizer = _networks(obs_dim, n_actions, cfg, rng)
+    q_network, target_network, _ = _networks(obs_dim, n_actions, cfg, rng)
+    step_theta = FusedStep(q_network, target_network, cfg)      # gradient_step's arithmetic, fewer dispatches
     memory = ReplayMemory(cfg.memory_size, obs_dim)
     decay_steps = int(cfg.exploration_fraction * cfg.episodes * envs.n_tti)
 
@@ -265,7 +345,7 @@ def train_vectorised(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, see
 
             if step > cfg.learning_starts and tti % cfg.train_frequency == 0:
                 for _ in range(cfg.gradient_steps):
-                    losses.append(gradient_step(q_network, target_network, optimizer, memory, cfg, rng))
+                    losses.append(step_theta(memory, rng))
             obs = next_obs
 
         # Bookkeeping; theta^- = theta every N^theta episodes; the autoreset step (NEXT_STEP) starts the next round.
@@ -274,7 +354,7 @@ def train_vectorised(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, see
         logs = [EpisodeLog(before + j + 1, float(m), float(epsilon), loss) for j, m in enumerate(info["mse"])]
         history += logs
         if len(history) // cfg.target_every > before // cfg.target_every:
-            target_network.load_state_dict(q_network.state_dict())
+            step_theta.sync_target()
         if on_episode is not None:
             for log in logs:
                 on_episode(log)
@@ -376,7 +456,8 @@ def save_checkpoint(path: str | Path, result: TrainResult, sc: Scenario, scheme_
     """Write ``path`` (weights-only state dict) and its JSON (hyper-parameters, scenario digest, provenance)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(result.q_network.state_dict(), path)
+    # Each tensor on its own storage: the vectorised trainer's parameters are views of one flat buffer.
+    torch.save({k: v.clone() for k, v in result.q_network.state_dict().items()}, path)
     tail = result.history[-min(20, len(result.history)):]
     meta = {
         "format": FORMAT,

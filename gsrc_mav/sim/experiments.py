@@ -111,10 +111,13 @@ TRACK_RUNS = 200
 
 
 def train_policy(sc, scheme: str, seed: int, episodes: int):
-    """Alg. 2 for one scheme at one scenario: the one place the pipeline trains a DQN."""
-    from ..rl.dqn import DqnConfig, train
+    """Alg. 2 for one scheme at one scenario: the one place the pipeline trains a DQN, over vectorised
+    environments (:func:`gsrc_mav.rl.config.vectorised`: 32 episodes side by side, RMSprop's lambda 2e-4 for its
+    4x batch; docs/deeppro.md)."""
+    from ..rl.config import vectorised
+    from ..rl.dqn import train
 
-    return train(sc, scheme, DqnConfig(episodes=episodes), seed)
+    return train(sc, scheme, vectorised(episodes), seed)
 
 
 def evaluate(sc, scheme: str, runs: int, seed: int, generator_kwargs: dict | None = None) -> dict[str, Any]:
@@ -171,7 +174,8 @@ def run_job(job: Job) -> dict[str, Any]:
         result = train_policy(sc, job.scheme, job.train_seed, job.episodes)
         out["train_seconds"] = result.seconds
         name = f"{job.point.key}-{job.scheme}-s{job.train_seed}.pt"
-        command = (f"gsrc-mav train --scheme {job.scheme} --episodes {job.episodes} --seed {job.train_seed} "
+        command = (f"gsrc-mav train --vectorised --scheme {job.scheme} --episodes {job.episodes} "
+                   f"--seed {job.train_seed} "
                    + (f"--scenario {job.point.base} " if job.point.base != "paper" else "")
                    + " ".join(f"--set {o}" for o in (*job.base_overrides, *job.point.overrides)) + f" --out {name}")
         with tempfile.TemporaryDirectory() as d:
@@ -570,10 +574,7 @@ ASSUMPTIONS = [
     "The sweeps run on the line trajectory of the `paper` scenario.",
     "DQN state S_i = (x, y, z, t) normalised: (p - p_0) / (v_max N_TTI T) and t / (N_TTI T); reward Eq. 11 scaled by "
     "1 / (v_max T) for learning (the greedy policy does not change).",
-    "DQN sizes the paper omits (ours): Q-network 4 -> 128 -> 128 -> 121 (ReLU), replay memory 50 000, batch 64, "
-    "learning starts after 1 000 transitions, one gradient step per TTI, N_theta = 5 episodes, epsilon linear from "
-    "1 to 0.02 over the first half of the episodes, squared TD loss (Eq. 12), RMSprop lr 1e-4 (paper), gamma 0.1 "
-    "(paper).",
+    "{dqn}",    # written from the configuration train_policy uses (_dqn_sizes)
     "Training: DeepPro and GSRC are retrained at every point (comparison and sweeps) with every training seed of the "
     "plan; all seeds are evaluated on the same channel draws as the fixed schemes (eval seed of the plan).",
     "CIs: evaluation CI = Student's t over runs (mean over seeds for a DQN); training CI = Student's t over the seeds' "
@@ -581,6 +582,22 @@ ASSUMPTIONS = [
     "independent (the runs share channel draws, so this is conservative).",
     "feedback (beyond the paper): m_i = (g_i - p_{i-1}) / T clipped to the velocity range, a closed-loop baseline.",
 ]
+
+
+def _dqn_sizes() -> str:
+    """The DQN line of the assumptions, from the configuration train_policy uses."""
+    from ..rl.config import vectorised
+
+    c = vectorised(10**6)
+    return (f"DQN sizes the paper omits (ours): Q-network 4 -> {' -> '.join(map(str, c.hidden))} -> one output per "
+            f"action (ReLU), replay memory {c.memory_size:,}, learning starts after {c.learning_starts:,} "
+            f"transitions, N_theta = {c.target_every} episodes, epsilon linear from {c.epsilon_start:g} to "
+            f"{c.epsilon_end:g} over the first {c.exploration_fraction:.0%} of the transitions, squared TD loss "
+            f"(Eq. 12), gamma {c.gamma:g} (paper). Trained over vectorised environments (episodes below "
+            f"{c.num_envs}: that many): {c.num_envs} episodes side by side, {c.gradient_steps} gradient steps of "
+            f"{c.batch_size} transitions per TTI of all {c.num_envs} (one per "
+            f"{c.num_envs * c.train_frequency / c.gradient_steps:g} transitions, Alg. 2: one per transition), "
+            f"RMSprop lr {c.learning_rate:g} (paper: 1e-4, for a batch of 64; docs/deeppro.md).")
 
 
 def _fmt(r: dict) -> str:
@@ -683,7 +700,8 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
                                              for s in SCHEMES) + " |")
     lines += ["", "## Trends the paper states, tested on our CIs", ""]
     lines += trend_checks(res, plan, exps)
-    lines += ["", "## Every assumption we filled in", ""] + [f"- {a}" for a in ASSUMPTIONS]
+    lines += ["", "## Every assumption we filled in", ""] + [f"- {_dqn_sizes() if a == '{dqn}' else a}"
+                                                               for a in ASSUMPTIONS]
     lines += ["", "## Files", ""] + [f"- `{p.name}`" for p in figures] + \
              ["- `results.csv`, `results.json`: every point and scheme (digest, seeds, MSE, both CIs, seconds)",
               "- `error_over_time.csv`: Fig. Comparison (b) with its CI", "- `checkpoints/`: every DQN trained by this "
