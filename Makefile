@@ -1,5 +1,6 @@
 # `make demo` builds .venv with the runtime dependencies and runs the demo; `make test` adds the test extra (pytest,
-# ruff, the real MAVLink peers) and runs the linter and the whole suite. Each step says what it does as it starts.
+# ruff, the real MAVLink peers) and the optional ones, and runs the linter and the whole suite. Each step says what
+# it does as it starts.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -25,10 +26,12 @@ $(RUNTIME): pyproject.toml
 	$(PIP) install --quiet -e .
 	touch $@
 
-$(TESTDEPS): $(RUNTIME)
-	@echo "== set-up: the test extras: pytest, ruff, MAVSDK, MAVProxy, Numba (first time only: ~1 min and 1 GB more,"
-	@echo "   most of it MAVProxy's opencv and vtk)"
-	$(PIP) install --quiet -e '.[test,fast]'
+# Every optional extra too, so that the suite runs the tests of what they bring (Numba's kernel, Stable-Baselines3
+# on our env, the Ray executor) instead of skipping them. Listed here, so a change of the list installs again.
+$(TESTDEPS): $(RUNTIME) Makefile
+	@echo "== set-up: the test extras: pytest, ruff, MAVSDK, MAVProxy, Numba, Stable-Baselines3, Ray (first time"
+	@echo "   only: ~2 min and 1.5 GB more, most of it MAVProxy's opencv and vtk and Ray)"
+	$(PIP) install --quiet -e '.[test,fast,bench,cluster]'
 	touch $@
 
 venv: $(RUNTIME)
