@@ -4,10 +4,23 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from ...mavlink.clock import EPOCH_MARGIN
-from .common import add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args, signal_exit_code
+from .common import (
+    add_epoch_arg,
+    add_out_arg,
+    add_scenario_args,
+    add_scheme_arg,
+    add_seed_arg,
+    add_signing_key_arg,
+    epoch_float,
+    nonneg_float,
+    on_stop_signals,
+    out_dir,
+    scenario_from_args,
+    signal_exit_code,
+    signing_key,
+)
 
 
 def register(sub) -> None:
@@ -16,20 +29,18 @@ def register(sub) -> None:
                                    "COMMAND_ACK), then send m_i as SET_POSITION_TARGET_LOCAL_NED at every TTI start "
                                    "on the shared clock; stop after N_TTI.")
     add_scenario_args(p)
-    p.add_argument("--scheme", default="tucf", help="scheme whose generator runs here (default: tucf)")
+    add_scheme_arg(p, "scheme whose generator runs here")
     p.add_argument("--connect", default="udpout:127.0.0.1:14550", metavar="udpout:HOST:PORT",
                    help="the link proxy's GCS side (or the vehicle itself for an ideal link)")
-    p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
-                   help="shared clock epoch, t = 0 (default: the BS fixes it once its handshake is done, "
-                        "--epoch-margin later); announced as SYSTEM_TIME either way")
+    add_epoch_arg(p, "the BS fixes it once its handshake is done, --epoch-margin later; announced as SYSTEM_TIME "
+                     "either way")
     p.add_argument("--epoch-margin", type=nonneg_float, default=EPOCH_MARGIN, metavar="S",
                    help=f"wall seconds from the handshake's end to t = 0 without --epoch (default {EPOCH_MARGIN:g})")
     p.add_argument("--epoch-not-before", type=epoch_float, default=None, metavar="UNIX_SECONDS",
                    help="without --epoch: t = 0 no earlier than this")
     p.add_argument("--handshake-delay", type=nonneg_float, default=0.0, help=argparse.SUPPRESS)   # tests only
-    p.add_argument("--seed", type=int, default=0, help="accepted for symmetry with the other processes; "
-                   "the built-in generators are deterministic")
-    p.add_argument("--out", default=None, metavar="DIR", help="write bs.jsonl (one line per command) and bs.json")
+    add_seed_arg(p, "accepted for symmetry with the other processes; the built-in generators are deterministic")
+    add_out_arg(p, "write bs.jsonl (one line per command) and bs.json")
     p.add_argument("--checkpoint", default=None, metavar="FILE", help="DQN weights for a dqn-generator scheme")
     p.add_argument("--handshake-timeout", type=nonneg_float, default=15.0, metavar="S",
                    help="wall seconds to wait for HEARTBEAT and the ACKs (default 15)")
@@ -38,9 +49,8 @@ def register(sub) -> None:
     p.add_argument("--rearm", action="store_true",
                    help="if the vehicle is seen disarmed or out of GUIDED/OFFBOARD mid-stream (a reboot), send the "
                         "set-mode and arm commands again (at most every 0.5 s; counted in bs.json as rearms)")
-    p.add_argument("--signing-key", default=None, metavar="FILE",
-                   help="sign every frame with this MAVLink 2 key (32 raw bytes, 64 hex digits or a passphrase), "
-                        "for a vehicle run with --signing-key; never logged or written")
+    add_signing_key_arg(p, "sign every frame with this MAVLink 2 key (32 raw bytes, 64 hex digits or a passphrase), "
+                           "for a vehicle run with --signing-key")
     p.set_defaults(run=run)
 
 
@@ -51,17 +61,11 @@ def run(args: argparse.Namespace) -> int:
 
     sc = scenario_from_args(args)
     scheme = sc.scheme(args.scheme)
-    if args.out:
-        try:
-            Path(args.out).mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise CliError(f"--out: cannot create {args.out}: {e.strerror}") from None
-    from ...mavlink.signing import Signing, SigningKeyError, load_key
+    out_dir(args)
+    from ...mavlink.signing import Signing
 
-    try:
-        signing = Signing(load_key(args.signing_key), require=False) if args.signing_key else None
-    except SigningKeyError as e:
-        raise CliError(f"--signing-key: {e}") from None
+    key = signing_key(args)
+    signing = Signing(key, require=False) if key is not None else None
     cfg = BsConfig(connect=args.connect, epoch=args.epoch, out=args.out, handshake_timeout=args.handshake_timeout,
                    uplink_wait=args.uplink_wait, rearm=args.rearm, epoch_margin=args.epoch_margin,
                    epoch_not_before=args.epoch_not_before, handshake_delay=args.handshake_delay)

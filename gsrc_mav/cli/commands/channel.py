@@ -6,7 +6,7 @@ import argparse
 
 import numpy as np
 
-from .common import add_scenario_args, positive_int, print_json, scenario_from_args, seed_int
+from .common import add_scenario_args, add_seed_arg, positive_int, print_json, scenario_from_args
 
 
 def position(text: str) -> tuple[float, float, float]:
@@ -26,7 +26,7 @@ def register(sub) -> None:
     add_scenario_args(p)
     p.add_argument("--at", type=position, default=None, metavar="X,Y,Z", help="UAV position (default: p_0)")
     p.add_argument("--samples", type=positive_int, default=100_000)
-    p.add_argument("--seed", type=seed_int, default=0)
+    add_seed_arg(p, "seed of the channel draws")
     p.add_argument("--json", action="store_true")
     p.set_defaults(run=run)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
 from rich.console import Console
@@ -22,6 +23,62 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     return load_scenario(args.scenario, args.overrides)
+
+
+# The flags below mean the same in every process that takes them (bs, vehicle, proxy, up, train, ...); one
+# declaration each keeps their parsing and validation alike, and the caller says what the flag does there.
+
+def add_scheme_arg(p: argparse.ArgumentParser, role_help: str, default: str | None = "tucf") -> None:
+    """``--scheme NAME``, required where ``default`` is None."""
+    p.add_argument("--scheme", default=default, required=default is None,
+                   help=role_help if default is None else f"{role_help} (default: {default})")
+
+
+def add_seed_arg(p: argparse.ArgumentParser, help: str) -> None:
+    p.add_argument("--seed", type=seed_int, default=0, help=f"{help} (default: 0)")
+
+
+def add_epoch_arg(p: argparse.ArgumentParser, default_help: str) -> None:
+    """``--epoch UNIX_SECONDS``, t = 0 of the shared clock; ``default_help`` says where it comes from without it."""
+    p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
+                   help=f"shared clock epoch, t = 0 (default: {default_help})")
+
+
+def add_out_arg(p: argparse.ArgumentParser, help: str, metavar: str = "DIR", required: bool = False) -> None:
+    p.add_argument("--out", default=None, required=required, metavar=metavar, help=help)
+
+
+def add_signing_key_arg(p: argparse.ArgumentParser, help: str) -> None:
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help=f"{help}. The key is never logged or written.")
+
+
+def out_dir(args: argparse.Namespace) -> Path | None:
+    """``--out DIR``, created; None without it."""
+    from ..main import CliError
+
+    if not args.out:
+        return None
+    try:
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CliError(f"--out: cannot create {args.out}: {e.strerror}") from None
+    return Path(args.out)
+
+
+def signing_key(args: argparse.Namespace) -> bytes | None:
+    """The key ``--signing-key FILE`` holds; None without the flag."""
+    if args.signing_key is None:
+        return None
+    from ...mavlink.signing import SigningKeyError, load_key
+    from ..main import CliError
+
+    if not args.signing_key:    # read as a path, "" is the working directory
+        raise CliError("--signing-key: expected a file name, got ''")
+    try:
+        return load_key(args.signing_key)
+    except SigningKeyError as e:
+        raise CliError(f"--signing-key: {e}") from None
 
 
 def _int_at_least(lo: int, what: str):
@@ -60,7 +117,8 @@ nonneg_float = _finite_float(False, "a finite number >= 0")
 
 def epoch_float(text: str) -> float:
     v = nonneg_float(text)
-    if v < 1e8:  # 1973: a Unix time in seconds, not milliseconds or an emulated time
+    # From 1973 to 5138: a Unix time in seconds, not an emulated time (too small) or milliseconds (too large).
+    if not 1e8 <= v < 1e11:
         raise argparse.ArgumentTypeError(f"expected a Unix time in seconds, got {text!r}")
     return v
 

@@ -6,13 +6,16 @@ import argparse
 import sys
 
 from .common import (
+    add_epoch_arg,
     add_scenario_args,
-    epoch_float,
+    add_scheme_arg,
+    add_seed_arg,
+    add_signing_key_arg,
     nonneg_float,
     positive_float,
     scenario_from_args,
-    seed_int,
     signal_exit_code,
+    signing_key,
 )
 
 
@@ -22,15 +25,13 @@ def register(sub) -> None:
                                    "the proactive repetition scheme and the A2G channel and are released at their "
                                    "emulated arrival time, unchanged. Everything else passes at once.")
     add_scenario_args(p)
-    p.add_argument("--scheme", required=True, help="scheme whose link (k_max) applies, e.g. tucf, gsrc")
+    add_scheme_arg(p, "scheme whose link (k_max) applies, e.g. tucf, gsrc", default=None)
     p.add_argument("--gcs", default="udpin:127.0.0.1:14550", metavar="CONN",
                    help="GCS side, a pymavlink connection string (default udpin:127.0.0.1:14550)")
     p.add_argument("--vehicle", default="udpout:127.0.0.1:14560", metavar="CONN",
                    help="vehicle side, a pymavlink connection string (default udpout:127.0.0.1:14560)")
-    p.add_argument("--seed", type=seed_int, default=0, help="seed of the channel draws")
-    p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
-                   help="shared clock epoch (default: the BS's SYSTEM_TIME announcement, else the first C&C, "
-                        "wall_now - time_boot_ms/1000)")
+    add_seed_arg(p, "seed of the channel draws")
+    add_epoch_arg(p, "the BS's SYSTEM_TIME announcement, else the first C&C, wall_now - time_boot_ms/1000")
     p.add_argument("--trace", metavar="FILE.jsonl", help="per-command link trace")
     p.add_argument("--summary", metavar="FILE.json", help="summary written at exit")
     p.add_argument("--tlog-dir", metavar="DIR", help="write proxy-gcs.tlog and proxy-vehicle.tlog here")
@@ -50,9 +51,8 @@ def register(sub) -> None:
                         "the head command's velocity as fresh setpoints at every re-rank and --egress-refresh-hz")
     p.add_argument("--egress-refresh-hz", type=positive_float, default=4.0,
                    help="with --egress-queue: resend the head's velocity this often, wall Hz (default 4)")
-    p.add_argument("--signing-key", default=None, metavar="FILE",
-                   help="with --egress-queue: sign the egress queue's own setpoints with this MAVLink 2 key (frames "
-                        "from the GCS are forwarded unchanged, signed or not). Never logged or written.")
+    add_signing_key_arg(p, "with --egress-queue: sign the egress queue's own setpoints with this MAVLink 2 key "
+                           "(frames from the GCS are forwarded unchanged, signed or not)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout at exit")
     p.set_defaults(run=run)
 
@@ -84,19 +84,10 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--max-inflight: expected a positive integer")
     if args.stop_after is not None and args.stop_after < 1:
         raise CliError("--stop-after: expected a positive integer")
-    if args.epoch is not None and not (args.epoch > 0 and args.epoch < 1e11):
-        raise CliError("--epoch: expected Unix seconds")
-    key = None
-    if args.signing_key is not None:
-        if args.egress_queue is None:
-            raise CliError("--signing-key: the proxy signs only its egress queue's setpoints; give --egress-queue "
-                           "(signed GCS frames cross the proxy unchanged without a key)")
-        from ...mavlink.signing import SigningKeyError, load_key
-
-        try:
-            key = load_key(args.signing_key)
-        except SigningKeyError as e:
-            raise CliError(f"--signing-key: {e}") from None
+    if args.signing_key is not None and args.egress_queue is None:
+        raise CliError("--signing-key: the proxy signs only its egress queue's setpoints; give --egress-queue "
+                       "(signed GCS frames cross the proxy unchanged without a key)")
+    key = signing_key(args)
     cfg = ProxyConfig(scenario=sc, scheme=args.scheme, gcs=args.gcs, vehicle=args.vehicle, seed=args.seed,
                       epoch=args.epoch, trace=args.trace, summary=args.summary, tlog_dir=args.tlog_dir,
                       cc_types=cc_types, radio_status_hz=args.radio_status_hz, max_inflight=args.max_inflight,

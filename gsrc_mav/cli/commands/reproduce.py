@@ -7,7 +7,7 @@ import argparse
 import shlex
 import sys
 
-from .common import positive_int, print_json, seed_int, stderr_console
+from .common import add_seed_arg, positive_int, print_json, stderr_console
 
 
 def _seeds(text: str) -> tuple[int, ...]:
@@ -59,7 +59,7 @@ def register(sub) -> None:
                    help="with --executor ray: the cluster to join (e.g. ray://head:10001 or auto); default: start "
                         "a local Ray instance with --workers CPUs")
     p.add_argument("--workers", type=positive_int, default=2, help="worker processes, or local Ray CPUs (default 2)")
-    p.add_argument("--seed", type=seed_int, default=0, help="seed of the evaluation runs")
+    add_seed_arg(p, "seed of the evaluation runs")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field of the scenarios at every point (e.g. channel.environment=suburban)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")

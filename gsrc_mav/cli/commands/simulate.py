@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from ...model.scenario import ScenarioError
-from .common import add_scenario_args, positive_int, print_json, scenario_from_args, seed_int, stderr_console
+from .common import add_scenario_args, add_seed_arg, positive_int, print_json, scenario_from_args, stderr_console
 
 
 def register(sub) -> None:
@@ -16,7 +16,7 @@ def register(sub) -> None:
     p.add_argument("--scheme", default="tucf,vaqom", help="comma list of scheme names, or 'all' "
                    "(built in: tucf, vaqom, deeppro, gsrc, feedback; more in the scenario's schemes:)")
     p.add_argument("--runs", type=positive_int, default=1000, help="episodes per scheme (paper: 1000)")
-    p.add_argument("--seed", type=seed_int, default=0, help="master seed; run r uses SeedSequence(seed).spawn()[r]")
+    add_seed_arg(p, "master seed; run r uses SeedSequence(seed).spawn()[r]")
     p.add_argument("--checkpoint", action="append", default=[], metavar="[SCHEME=]FILE",
                    help="DQN weights for dqn-generator schemes (default: the shipped checkpoint)")
     p.add_argument("--allow-scenario-mismatch", action="store_true",

@@ -8,7 +8,16 @@ import shlex
 import sys
 import typing
 
-from .common import add_scenario_args, positive_int, print_json, scenario_from_args, seed_int, stderr_console
+from .common import (
+    add_out_arg,
+    add_scenario_args,
+    add_scheme_arg,
+    add_seed_arg,
+    positive_int,
+    print_json,
+    scenario_from_args,
+    stderr_console,
+)
 
 
 def _hp_fields():
@@ -36,12 +45,12 @@ def register(sub) -> None:
                                    "checkpoint FILE (weights-only state dict) with FILE.json beside it "
                                    "(hyper-parameters, scenario digest, the command, training time, MSE).")
     add_scenario_args(p)
-    p.add_argument("--scheme", default="deeppro", help="a scheme whose generator is dqn (deeppro, gsrc, or one "
-                                                       "from the scenario's schemes:)")
+    add_scheme_arg(p, "a scheme whose generator is dqn: deeppro, gsrc, or one from the scenario's schemes:",
+                   default="deeppro")
     p.add_argument("--episodes", type=positive_int, default=DqnConfig().episodes,
                    help=f"N^I, training episodes (default {DqnConfig().episodes})")
-    p.add_argument("--seed", type=seed_int, default=0, help="seed of training (network, exploration, channel)")
-    p.add_argument("--out", required=True, metavar="FILE", help="checkpoint path, e.g. runs/deeppro-line.pt")
+    add_seed_arg(p, "seed of training (network, exploration, channel)")
+    add_out_arg(p, "checkpoint path, e.g. runs/deeppro-line.pt", metavar="FILE", required=True)
     p.add_argument("--eval-runs", type=int, default=200, metavar="N",
                    help="greedy evaluation episodes after training, recorded in the JSON (0: none)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")

@@ -6,7 +6,15 @@ import argparse
 import signal
 import sys
 
-from .common import add_scenario_args, nonneg_float, print_json, scenario_from_args, seed_int
+from .common import (
+    add_out_arg,
+    add_scenario_args,
+    add_scheme_arg,
+    add_seed_arg,
+    nonneg_float,
+    print_json,
+    scenario_from_args,
+)
 
 EXIT_ON_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
@@ -19,9 +27,9 @@ def register(sub) -> None:
                                    "scenario.yaml, trace.jsonl, track.jsonl, summary.json, *.tlog, per-process logs. "
                                    "Ctrl-C stops all three and writes the summary marked partial.")
     add_scenario_args(p)
-    p.add_argument("--scheme", default="tucf", help="tucf, vaqom, deeppro, gsrc, or one of the scenario's schemes")
-    p.add_argument("--seed", type=seed_int, default=0, help="seed of the channel draws (the proxy's)")
-    p.add_argument("--out", default=None, metavar="DIR", help="run directory (default runs/<UTC>-<scheme>-s<seed>)")
+    add_scheme_arg(p, "tucf, vaqom, deeppro, gsrc, or one of the scenario's schemes")
+    add_seed_arg(p, "seed of the proxy's channel draws")
+    add_out_arg(p, "run directory (default runs/<UTC>-<scheme>-s<seed>)")
     p.add_argument("--checkpoint", default=None, metavar="FILE",
                    help="DQN weights for a dqn scheme (default: the shipped checkpoint)")
     p.add_argument("--headless", action="store_true", help="no live dashboard; a summary table at the end")

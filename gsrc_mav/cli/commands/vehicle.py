@@ -4,9 +4,20 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from .common import add_scenario_args, epoch_float, nonneg_float, on_stop_signals, scenario_from_args, signal_exit_code
+from .common import (
+    add_epoch_arg,
+    add_out_arg,
+    add_scenario_args,
+    add_scheme_arg,
+    add_signing_key_arg,
+    nonneg_float,
+    on_stop_signals,
+    out_dir,
+    scenario_from_args,
+    signal_exit_code,
+    signing_key,
+)
 
 
 def home_triple(text: str) -> tuple[float, float, float]:
@@ -26,13 +37,11 @@ def register(sub) -> None:
                                    "COMMAND_ACK; executes velocity setpoints through the scheme's receiver queue on "
                                    "the shared clock.")
     add_scenario_args(p)
-    p.add_argument("--scheme", default="tucf", help="scheme whose receiver queue runs here (default: tucf)")
+    add_scheme_arg(p, "scheme whose receiver queue runs here")
     p.add_argument("--listen", default="udpin:127.0.0.1:14560", metavar="udpin:HOST:PORT",
                    help="where the vehicle listens; it replies to whichever peer sent to it last")
-    p.add_argument("--epoch", type=epoch_float, default=None, metavar="UNIX_SECONDS",
-                   help="shared clock epoch (default: the BS's SYSTEM_TIME announcement, else the first C&C, "
-                        "assuming it arrived without delay)")
-    p.add_argument("--out", default=None, metavar="DIR", help="write track.jsonl and vehicle.json here")
+    add_epoch_arg(p, "the BS's SYSTEM_TIME announcement, else the first C&C, assuming it arrived without delay")
+    add_out_arg(p, "write track.jsonl and vehicle.json here")
     p.add_argument("--track", default=None, metavar="FILE", help="the track file (default: DIR/track.jsonl)")
     p.add_argument("--failsafe-timeout", type=nonneg_float, default=3.0, metavar="S",
                    help="hold position after S wall seconds without a setpoint (ArduPilot GUID_TIMEOUT; 0 = off)")
@@ -46,10 +55,9 @@ def register(sub) -> None:
     p.add_argument("--queue", choices=("latest", "vaqom", "hold"), default=None,
                    help="override the scheme's receiver queue; 'hold' is a plain autopilot's: the newest setpoint "
                         "holds until replaced (use it behind 'gsrc-mav proxy --egress-queue')")
-    p.add_argument("--signing-key", default=None, metavar="FILE",
-                   help="require MAVLink 2 signed commands with this key (32 raw bytes, 64 hex digits or a "
-                        "passphrase as for MAVProxy's 'signing key'); unsigned or wrongly signed ones are "
-                        "rejected and counted. The key is never logged or written.")
+    add_signing_key_arg(p, "require MAVLink 2 signed commands with this key (32 raw bytes, 64 hex digits or a "
+                           "passphrase as for MAVProxy's 'signing key'); unsigned or wrongly signed ones are "
+                           "rejected and counted")
     p.set_defaults(run=run)
 
 
@@ -60,23 +68,14 @@ def run(args: argparse.Namespace) -> int:
     from vehicle_sim.telemetry import Home
 
     from ...mavlink.endpoint import EndpointError
-    from ...mavlink.signing import SigningKeyError, load_key
     from ..main import CliError
 
     sc = scenario_from_args(args)
     scheme = sc.scheme(args.scheme)
     if args.queue is not None:
         scheme = dataclasses.replace(scheme, queue=args.queue)
-    try:
-        key = load_key(args.signing_key) if args.signing_key else None
-    except SigningKeyError as e:
-        raise CliError(f"--signing-key: {e}") from None
-    out = Path(args.out) if args.out else None
-    if out is not None:
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise CliError(f"--out: cannot create {out}: {e.strerror}") from None
+    key = signing_key(args)
+    out = out_dir(args)
     track = args.track or (str(out / "track.jsonl") if out else None)
     cfg = VehicleConfig(listen=args.listen, epoch=args.epoch, track=track,
                         summary=str(out / "vehicle.json") if out else None,
