@@ -249,6 +249,19 @@ def aggregate(per_seed: list[dict[str, Any]], seeds: list[int | None]) -> dict[s
     return out
 
 
+def run_points(jobs: Sequence[Job], out_dir: Path, executor=None,
+               progress: Callable[[int, int, str], None] | None = None
+               ) -> tuple[dict[str, dict[str, dict[str, Any]]], float, str]:
+    """``run_jobs`` on ``executor`` (default: a local process pool) into ``out_dir`` (created), then ``collect``:
+    the pooled numbers by point, the wall seconds, and the executor's description for the record."""
+    from .executors import LocalExecutor
+
+    executor = executor or LocalExecutor()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results, wall = run_jobs(jobs, executor, out_dir, progress)
+    return collect(jobs, results), wall, executor.describe()
+
+
 def collect(jobs: Sequence[Job], results: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
     """point -> scheme -> pooled numbers, seeds in ascending order whatever order the jobs finished in."""
     grouped: dict[tuple[str, str], list[tuple[int | None, dict, dict]]] = {}
@@ -739,14 +752,9 @@ def why_we_differ(res, exps) -> list[str]:
 
 def reproduce(plan: Plan, out_dir: Path, command: str, executor=None, base_overrides: tuple[str, ...] = (),
               progress: Callable[[int, int, str], None] | None = None) -> dict[str, Any]:
-    from .executors import LocalExecutor
-
-    executor = executor or LocalExecutor()
-    out_dir.mkdir(parents=True, exist_ok=True)
     jobs = reproduce_jobs(plan, base_overrides)
-    results, wall = run_jobs(jobs, executor, out_dir, progress)
-    res = collect(jobs, results)
-    data = write_numbers(res, plan, out_dir, wall, executor.describe())
+    res, wall, executor_desc = run_points(jobs, out_dir, executor, progress)
+    data = write_numbers(res, plan, out_dir, wall, executor_desc)
     figures = draw_figures(res, plan, out_dir, base_overrides)
     report = write_report(data, res, plan, out_dir, figures, command, base_overrides)
     return {"out": str(out_dir), "report": str(report), "figures": [str(p) for p in figures],
@@ -880,13 +888,8 @@ def draw_calibration(rows, cp: CalibrationPlan, path: Path) -> Path:
 def calibrate(cp: CalibrationPlan, out_dir: Path, command: str, executor=None, base_overrides: tuple[str, ...] = (),
               progress: Callable[[int, int, str], None] | None = None) -> dict[str, Any]:
     """Run the grid, write calibration.{md,json,csv}, its figure and ``paper-fit.yaml`` (the closest point)."""
-    from .executors import LocalExecutor
-
-    executor = executor or LocalExecutor()
-    out_dir.mkdir(parents=True, exist_ok=True)
     jobs = calibration_jobs(cp, base_overrides)
-    results, wall = run_jobs(jobs, executor, out_dir, progress)
-    res = collect(jobs, results)
+    res, wall, executor_desc = run_points(jobs, out_dir, executor, progress)
     rows = calibration_table(res, cp)
     best = min(rows, key=lambda r: (r["distance_pp"], r["rms_pp"]))
     # paper-fit needs all three reductions: without training there is the VA-QOM column and no fit.
@@ -897,7 +900,7 @@ def calibrate(cp: CalibrationPlan, out_dir: Path, command: str, executor=None, b
         w.writerows(rows)
     slim = {pk: {s: {k: v for k, v in r.items() if k not in CURVES} for s, r in d.items()} for pk, d in res.items()}
     (out_dir / "calibration.json").write_text(json.dumps(
-        {"plan": cp.to_dict(), "executor": executor.describe(), "wall_seconds": wall, "rows": rows,
+        {"plan": cp.to_dict(), "executor": executor_desc, "wall_seconds": wall, "rows": rows,
          "chosen": best, "points": slim}, indent=1) + "\n")
     fig = draw_calibration(rows, cp, out_dir / "fig_calibration.png")
     pct = lambda v, ci: "—" if math.isnan(v) else f"{v:+.2f} ± {ci:.2f} %"
@@ -909,7 +912,7 @@ def calibrate(cp: CalibrationPlan, out_dir: Path, command: str, executor=None, b
              f"Grid: B ∈ {{{', '.join(f'{b / 1e3:g}' for b in cp.bandwidths_hz)}}} kHz x the comparison's link for "
              f"TUCF and VA-QOM ({' / '.join(cp.readings)}), {cp.trajectory} trajectory, every other value the "
              f"`paper` scenario's. TUCF and VA-QOM: {cp.runs} runs per point. {dqn} "
-             f"Executor: {executor.describe()}. Wall time: {wall:.0f} s.", "",
+             f"Executor: {executor_desc}. Wall time: {wall:.0f} s.", "",
              "Distance = the largest of the three |ours - paper| in percentage points (RMS beside it). Nothing the "
              "paper states is moved.", "",
              "| B (kHz) | TUCF/VA-QOM link | VA-QOM vs TUCF | DeepPro vs TUCF | GSRC vs TUCF | distance (pp) "
