@@ -87,16 +87,6 @@ class OrderedOut:
         """A command just submitted to the link (the caller checked ``full`` first)."""
         self.q.append((None, None, None, cmd))
 
-    def next_deadline(self) -> float | None:
-        """When the head frame may leave; None when the head is a C&C command (its time is the link's) or nothing
-        waits."""
-        q = self.q
-        if q:
-            wall = q[0][0]
-            if wall is not None:
-                return wall
-        return None
-
     def fire(self, now: float, send_frame: Callable[[bytes, object, float], None],
              release_cc: Callable[[object, float], None]) -> None:
         """Let every entry go whose turn and time have come: ``send_frame(data, spans, due)`` for frames,
@@ -127,6 +117,18 @@ class OrderedOut:
             return self._due_ahead
         self._due_ahead = ready
         return ready
+
+
+def earliest_ready(dl: float | None, a: OrderedOut, b: OrderedOut) -> float | None:
+    """``dl`` or the time the head frame of ``a`` or ``b`` may leave, whichever is earlier. A C&C command at the
+    head adds nothing (its time is the link's). The proxy asks on every datagram, with a frame waiting in either
+    direction: the heads are read here, without a call per direction."""
+    for q in (a.q, b.q):
+        if q:
+            wall = q[0][0]
+            if wall is not None and (dl is None or wall < dl):
+                dl = wall
+    return dl
 
 
 class Side:

@@ -44,7 +44,7 @@ from gsrc_mav.model.scenario import Scenario
 from gsrc_mav.records import ProxySummary, dump_json, percentiles, write_json_atomic
 
 from . import frames as fr
-from .forward import Side
+from .forward import Side, earliest_ready
 from .gaps import GapTracker
 from .link import CcCommand, CcLink, FrameChannel, PositionTracker
 from .radio import RadioStatus
@@ -139,6 +139,10 @@ class Proxy:
                 self._cc_readers[msgid] = None
         self._position_reader = fr.FieldReader(LOCAL_POSITION_NED, ("x", "y", "z", "vx", "vy", "vz"))
         self._system_time_reader = fr.FieldReader(SYSTEM_TIME, ("time_unix_usec", "time_boot_ms"))
+        # What the proxy reads of the frames it forwards, by the side that sent them: the BS's epoch announcement
+        # and the vehicle's position reports. One table for both of _forward's frame paths; a lookup per frame
+        # costs no more than the comparisons it replaces.
+        self._readers = {"gcs": {SYSTEM_TIME: self._system_time}, "vehicle": {LOCAL_POSITION_NED: self._position}}
         self.epoch_source = "command line" if clock is not None else None
         self._final_count = 0
         self._wall_start = None
@@ -217,23 +221,16 @@ class Proxy:
         dl = link.next_deadline()
         if dl is not None:
             dl = link.clock.wall(dl)
-        for side in (self.side_gcs, self.side_vehicle):
-            if side.out.q:
-                w = side.out.next_deadline()
-                if w is not None and (dl is None or w < dl):
-                    dl = w
-        return dl
+        gcs, veh = self.side_gcs.out, self.side_vehicle.out
+        # Both directions empty, the usual case, costs no call: these two run on every datagram.
+        return earliest_ready(dl, gcs, veh) if gcs.q or veh.q else dl
 
     def next_release(self) -> float | None:
         """The earliest moment a frame leaves (a C&C release, a frame waiting in a direction), not a draw: only
         these need the loop awake and polling at their time."""
         r = self.link.next_release()
-        for side in (self.side_gcs, self.side_vehicle):
-            if side.out.q:
-                w = side.out.next_deadline()
-                if w is not None and (r is None or w < r):
-                    r = w
-        return r
+        gcs, veh = self.side_gcs.out, self.side_vehicle.out
+        return earliest_ready(r, gcs, veh) if gcs.q or veh.q else r
 
     # ---- the loop ---------------------------------------------------------------------------------
     def run(self) -> None:
@@ -402,6 +399,7 @@ class Proxy:
         is_copy = src.copies.is_copy
         from_gcs = src is self.side_gcs
         cc_ids = self.cc_ids if from_gcs else ()
+        readers = self._readers["gcs" if from_gcs else "vehicle"]
         tlog_in = src.tlog
         gaps = None if from_gcs else self.gaps
         for data in src.ep.recv():
@@ -419,10 +417,8 @@ class Proxy:
                 if msgid in cc_ids:
                     self._submit_cc(data, msgid, t)
                 else:
-                    if msgid == SYSTEM_TIME and from_gcs:
-                        self._system_time(data)
-                    elif msgid == LOCAL_POSITION_NED and not from_gcs:
-                        self._position(data, t)
+                    if msgid in readers:
+                        readers[msgid](data, t)
                     self._pass(src, dst, data, None, t)
                 self._release_if_due()
                 continue
@@ -438,10 +434,8 @@ class Proxy:
                 if f.msgid in cc_ids:
                     self._submit_cc(data[f.start:f.end], f.msgid, t)
                     continue
-                if f.msgid == SYSTEM_TIME and from_gcs:
-                    self._system_time(data[f.start:f.end])
-                elif f.msgid == LOCAL_POSITION_NED and not from_gcs:
-                    self._position(data[f.start:f.end], t)
+                if f.msgid in readers:
+                    readers[f.msgid](data[f.start:f.end], t)
                 passing.append(f)
             if passing:
                 if len(passing) == len(found) and not bad and len(found) > 0:
@@ -472,7 +466,7 @@ class Proxy:
         else:
             src.out.push_frame(data, spans, t)
 
-    def _system_time(self, frame: bytes) -> None:
+    def _system_time(self, frame: bytes, _wall: float) -> None:
         """The BS's epoch announcement (docs/design.md §2) sets the clock exactly, unless one is set already (by
         --epoch, or an earlier announcement or C&C: a running clock is never moved); forwarded either way."""
         if self.link.clock is None:
