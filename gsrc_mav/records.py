@@ -65,6 +65,11 @@ class TrackLine(TypedDict, total=False):
     event: str                # move, arrival, tti_start, spent, failsafe, epoch, ...
     p: list[float]
     v: list[float]
+    cmd: int | None           # index i of the command executing (the queue's head)
+    aoi: float                # the head's AoI, VoI and SI as of the queue's last ranking
+    voi: float
+    si: float
+    queue: list[list]         # every entry, head first: [i, aoi, voi, si, remaining budget (None: unbounded)]
     epoch: float
     source: str
 

@@ -21,6 +21,7 @@ from rich.table import Table
 from rich.text import Text
 
 from ..model.trajectories import build_trajectory
+from ..records import TraceLine, TrackLine
 from .launcher import RunState, covered_mse
 
 SPARK = "▁▂▃▄▅▆▇█"
@@ -67,12 +68,12 @@ class RunFeed:
         self.n_m = sc.timing.n_m
         self.trace = Tail(state.run_dir / "trace.jsonl")
         self.track = Tail(state.run_dir / "track.jsonl")
-        self.recent: deque[dict] = deque(maxlen=RECENT)
+        self.recent: deque[TraceLine] = deque(maxlen=RECENT)
         self.delivered = self.lost = self.transmissions = 0
         self.times: list[float] = []
         self.points: list[list[float]] = []
         self.errors: list[float] = []            # ||p - g|| at each TTI end
-        self.last: dict | None = None            # the latest track record (its queue)
+        self.last: TrackLine | None = None       # the latest track record (its queue)
 
     def update(self) -> None:
         for r in self.trace.lines():
@@ -149,7 +150,7 @@ COMMAND_COLUMNS = ("i", "tx", "LoS", "SNR dB", "decoded", "delay µs", "release 
 DROP_ORDER = ("LoS", "SNR dB", "decoded", "release err µs")
 
 
-def _command_cells(r: dict) -> dict[str, str]:
+def _command_cells(r: TraceLine) -> dict[str, str]:
     reps = r.get("repetitions") or []
     delay = (r["t_arrival"] - r["t_gen"]) * 1e6 if r.get("t_arrival") is not None else None
     err = r.get("release_error_us")

@@ -38,7 +38,7 @@ import numpy as np
 from ..model.metrics import sample_times, squared_errors
 from ..model.scenario import Scenario
 from ..model.trajectories import build_trajectory
-from ..records import percentiles, read_json, read_jsonl, write_json_atomic
+from ..records import TraceLine, percentiles, read_json, read_jsonl, write_json_atomic
 
 RUN_FILES = ("scenario.yaml", "trace.jsonl", "track.jsonl", "summary.json", "proxy-gcs.tlog", "proxy-vehicle.tlog",
              "bs.jsonl", "bs.json", "proxy.json", "vehicle.json", "bs.log", "proxy.log", "vehicle.log")
@@ -324,7 +324,7 @@ class Launcher:
         bs = read_json(d / "bs.json") or {}
         proxy = read_json(d / "proxy.json") or {}
         vehicle = read_json(d / "vehicle.json") or {}
-        trace = read_jsonl(d / "trace.jsonl")
+        trace: list[TraceLine] = read_jsonl(d / "trace.jsonl")
         score = score_track(sc, d / "track.jsonl")
         sent = bs.get("commands_sent", 0)
         delivered = sum(1 for r in trace if r.get("delivered"))
