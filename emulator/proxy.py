@@ -140,8 +140,8 @@ class Proxy:
         self._position_reader = fr.FieldReader(LOCAL_POSITION_NED, ("x", "y", "z", "vx", "vy", "vz"))
         self._system_time_reader = fr.FieldReader(SYSTEM_TIME, ("time_unix_usec", "time_boot_ms"))
         # What the proxy reads of the frames it forwards, by the side that sent them: the BS's epoch announcement
-        # and the vehicle's position reports. One table for both of _forward's frame paths; a lookup per frame
-        # costs no more than the comparisons it replaces.
+        # and the vehicle's position reports. One table for both of _forward's frame paths; a dict lookup per
+        # frame is as cheap as comparing the msgid and the side.
         self._readers = {"gcs": {SYSTEM_TIME: self._system_time}, "vehicle": {LOCAL_POSITION_NED: self._position}}
         self.epoch_source = "command line" if clock is not None else None
         self._final_count = 0
