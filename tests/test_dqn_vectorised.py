@@ -103,13 +103,14 @@ def test_train_cli_vectorised_flag_takes_the_preset_and_records_it(tmp_path, cap
     from gsrc_mav.rl.dqn import VECTORISED, load_checkpoint
 
     out = tmp_path / "v.pt"
-    # An explicit --num-envs wins over the preset's; the rest (gradient_steps, batch_size) come from it.
+    # An explicit --num-envs wins over the preset's, its gradient steps per TTI scaled to keep the preset's ratio
+    # to transitions (8 per 32 envs: 1 for 2, at least one); batch_size comes from the preset.
     assert main(["train", "--scheme", "deeppro", "--episodes", "4", "--vectorised", "--num-envs", "2", "--hidden",
                  "8", "--eval-runs", "0", "--out", str(out), "--json"]) == 0
     capsys.readouterr()
     meta = json.loads(out.with_suffix(".json").read_text())
     hp = meta["hyperparameters"]
-    assert hp["num_envs"] == 2 and hp["gradient_steps"] == VECTORISED["gradient_steps"]
+    assert hp["num_envs"] == 2 and hp["gradient_steps"] == 1
     assert hp["batch_size"] == VECTORISED["batch_size"] and len(meta["history_mse"]) == 4
     assert "--vectorised --hidden 8 --num-envs 2" in meta["command"]
     assert load_checkpoint(out, load_scenario("paper")).obs_spec.kind == "paper"

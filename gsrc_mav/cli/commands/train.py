@@ -55,8 +55,9 @@ def register(sub) -> None:
                    help="greedy evaluation episodes after training, recorded in the JSON (0: none)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("--vectorised", action="store_true",
-                   help="train over vectorised environments: num_envs, gradient_steps and batch_size from "
-                        "gsrc_mav.rl.dqn.VECTORISED unless given below")
+                   help="train over vectorised environments, as reproduce does: num_envs, gradient_steps, "
+                        "batch_size and learning_rate from gsrc_mav.rl.config.VECTORISED unless given below "
+                        "(num_envs at most --episodes; gradient_steps scaled with num_envs)")
     g = p.add_argument_group("DQN hyper-parameters (DqnConfig)")
     for f, tp in _hp_fields():
         flag = "--" + f.name.replace("_", "-")
@@ -71,11 +72,12 @@ def register(sub) -> None:
 
 
 def config_from_args(args: argparse.Namespace):
-    from ...rl.config import VECTORISED, DqnConfig
+    from ...rl.config import DqnConfig, vectorised
 
     kw = {f.name: getattr(args, f.name) for f, _ in _hp_fields() if getattr(args, f.name) is not None}
-    preset = VECTORISED if getattr(args, "vectorised", False) else {}
-    return DqnConfig(episodes=args.episodes, **{**preset, **kw})
+    if getattr(args, "vectorised", False):   # what reproduce trains with (train_policy), given flags on top
+        return vectorised(args.episodes, kw.pop("num_envs", None), **kw)
+    return DqnConfig(episodes=args.episodes, **kw)
 
 
 def command_line(args: argparse.Namespace) -> str:
