@@ -70,6 +70,11 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
     for text in ("-86.92 %", "-40.61 %", "-91.51 %", "`paper-fit`", "Every assumption", "budget: false",
                  "Swapping policies measures it", "tested on our CIs", "held", "eval ±"):
         assert text in report, text
+    # The DQN line says what train_policy trained with (the vectorised preset), not a fixed text.
+    assert "32 episodes side by side, 8 gradient steps of 256 transitions" in report
+    assert "RMSprop lr 0.0002" in report
+    ckpt_meta = json.loads(next((out / "checkpoints").glob("line-deeppro-s1.json")).read_text())
+    assert ckpt_meta["hyperparameters"]["learning_rate"] == 2e-4 and "--vectorised" in ckpt_meta["command"]
     assert summary["report"].endswith("report.md") and len(summary["figures"]) == 6
 
 
