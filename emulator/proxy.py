@@ -390,6 +390,15 @@ class Proxy:
             veh.tlog.write(self.now(), data)
         return True
 
+    def _heard_in_gap(self, stamped: list[tuple[float, bytes]]) -> list[bytes]:
+        """The vehicle side's datagrams while a gap is open: the first one the kernel took in after the gap opened
+        closes it (those before are the dead vehicle's last words)."""
+        gaps = self.gaps
+        for stamp, _ in stamped:
+            if gaps.heard(self.now(), stamp):
+                break
+        return [data for _, data in stamped]
+
     # ---- forwarding, both directions --------------------------------------------------------------
     def _forward(self, src: Side, dst: Side) -> None:
         """Every datagram waiting at ``src``: copies dropped, frames validated, C&C into the link, positions read,
@@ -402,9 +411,11 @@ class Proxy:
         readers = self._readers["gcs" if from_gcs else "vehicle"]
         tlog_in = src.tlog
         gaps = None if from_gcs else self.gaps
-        for data in src.ep.recv():
-            if gaps is not None and gaps.open is not None:
-                gaps.heard(now())
+        if gaps is not None and gaps.open is not None:
+            datagrams = self._heard_in_gap(src.ep.recv_stamped())
+        else:
+            datagrams = src.ep.recv()
+        for data in datagrams:
             self._release_first()
             if is_copy(data):
                 continue

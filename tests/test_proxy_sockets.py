@@ -332,3 +332,50 @@ def test_trace_backlog_is_bounded_and_counts_the_lines_it_drops(tmp_path):
     assert [json.loads(line)["n"] for line in (tmp_path / "t.jsonl").read_text().splitlines()] == list(range(10))
     # dropped: 10..24, of which 12, 15, 18, 21, 24 delivered
     assert w.summary() == {"lines_written": 10, "lines_dropped": 15, "lines_dropped_delivered": 5, "backlog_max": 10}
+
+
+def test_a_datagram_the_dead_vehicle_left_queued_does_not_close_the_gap_its_restart_does():
+    # The race a loaded proxy ran into: the vehicle dies with a datagram of its own still queued at the proxy, the
+    # next C&C is refused (the gap opens), and only then is the queue read. Its kernel stamp is older than the gap,
+    # so it does not close it; the restarted vehicle's first datagram does.
+    from emulator.gaps import GapTracker
+    from gsrc_mav.benchmarks.harness import free_port
+    from gsrc_mav.mavlink.endpoint import Endpoint
+
+    port = free_port()
+    veh = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    veh.bind(("127.0.0.1", port))
+    ep = Endpoint(f"udpout:127.0.0.1:{port}", 255, 190)
+    gaps = GapTracker()
+    try:
+        assert ep.send(b"hello") is not None
+        _, proxy_addr = veh.recvfrom(64)
+        veh.sendto(b"last words", proxy_addr)
+        time.sleep(0.05)            # queued at the proxy's socket, not read
+        veh.close()
+        for _ in range(500):        # the kernel's port-unreachable comes back to a later send (ICMP is rate-limited)
+            ep.send(b"into the gap")
+            if ep.refused:
+                break
+            time.sleep(0.01)
+        assert ep.refused >= 1, (ep.send_errors, ep.last_error)
+        gaps.refused(time.time(), ep.refused)
+        stale = ep.recv_stamped()
+        assert [d for _, d in stale] == [b"last words"], stale
+        assert ep.kernel_stamps and stale[0][0] < gaps.opened_kernel_time, (stale, gaps.opened_kernel_time)
+        assert not gaps.heard(time.time(), stale[0][0]) and gaps.open is not None
+        veh = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        veh.bind(("127.0.0.1", port))
+        veh.sendto(b"back", proxy_addr)
+        fresh = []
+        for _ in range(500):
+            fresh = ep.recv_stamped()
+            if fresh:
+                break
+            time.sleep(0.01)
+        assert [d for _, d in fresh] == [b"back"], fresh
+        assert gaps.heard(time.time(), fresh[0][0])
+        assert gaps.open is None and gaps.gaps[0]["duration_s"] > 0
+    finally:
+        veh.close()
+        ep.close()

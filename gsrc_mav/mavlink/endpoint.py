@@ -69,6 +69,15 @@ _SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@qq")
 
 
+def _kernel_stamp(anc) -> float:
+    """The SO_TIMESTAMPNS stamp among a recvmsg's ancillary data; the time now where there is none."""
+    for level, kind, payload in anc:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(payload)
+            return sec + nsec * 1e-9
+    return time.time()
+
+
 class EndpointError(ValueError):
     """A connection string that cannot be opened; the message says why, on one line."""
 
@@ -163,7 +172,11 @@ class Endpoint:
                 except OSError:
                     pass
             self.sock = sock
-        self.kernel_stamps = None        # asked for on the first receive(): the byte level needs no stamps
+        # Kernel arrival stamps, asked for at once: a datagram queued before the option was set carries none
+        # (the stamp would be the time it is read, which is what recv_stamped must tell apart from arrival).
+        self.kernel_stamps: bool | None = None
+        if self.sock is not None:
+            self._ask_kernel_stamps()
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True  # garbage becomes MAVLink_bad_data, which we count and drop
         self.send_errors = 0
@@ -210,14 +223,20 @@ class Endpoint:
                     continue
                 break
             if server and (not clients or addr != clients[-1]):
-                if addr in clients:
-                    clients.remove(addr)          # most recently heard last
-                clients.append(addr)
-                if len(clients) > MAX_CLIENTS:
-                    del clients[0]
-                    self.clients_evicted += 1
+                self._heard_client(addr)
             out.append(data)
         return out
+
+    def _heard_client(self, addr) -> None:
+        clients = self.clients
+        if clients and addr == clients[-1]:
+            return
+        if addr in clients:
+            clients.remove(addr)          # most recently heard last
+        clients.append(addr)
+        if len(clients) > MAX_CLIENTS:
+            del clients[0]
+            self.clients_evicted += 1
 
     def send(self, data) -> bytes | None:
         """Send one datagram (or stream write): bytes as they are, a pymavlink message packed. Returns the bytes
@@ -255,6 +274,37 @@ class Endpoint:
         r, _, _ = select.select([self.fileno()], [], [], timeout)
         return bool(r)
 
+    def recv_stamped(self, limit: int = 64) -> list[tuple[float, bytes]]:
+        """As :meth:`recv`, each datagram with the wall time the kernel took it in (SO_TIMESTAMPNS; the time it was
+        read where the platform has none): what tells a datagram queued before an event from one after it."""
+        if self.sock is None:
+            return [(time.time(), d) for d in self.recv(limit)]
+        out = []
+        for _ in range(limit):
+            try:
+                data, anc, _, addr = self.sock.recvmsg(UDP_MAX, 64)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as e:
+                if e.errno == errno.ECONNREFUSED:
+                    self.refused += 1
+                    continue
+                break
+            if self.server:
+                self._heard_client(addr)
+            out.append((_kernel_stamp(anc), data))
+        return out
+
+    def _ask_kernel_stamps(self) -> None:
+        if self.kernel_stamps is None:
+            self.kernel_stamps = False
+            if sys.platform.startswith("linux"):
+                try:
+                    self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                    self.kernel_stamps = True
+                except OSError:
+                    pass
+
     def receive(self, limit: int = 256) -> list[tuple[float, object]]:
         """The frames of up to ``limit`` datagrams waiting now, each with the wall time its datagram was read.
 
@@ -269,14 +319,6 @@ class Endpoint:
                     self._bad(reason)
                 out.extend((time.time(), m) for m in msgs)
             return out
-        if self.kernel_stamps is None:
-            self.kernel_stamps = False
-            if sys.platform.startswith("linux"):
-                try:
-                    self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-                    self.kernel_stamps = True
-                except OSError:
-                    pass
         for _ in range(limit):
             try:
                 data, anc, _, addr = self.sock.recvmsg(UDP_MAX, 64)
@@ -286,11 +328,7 @@ class Endpoint:
                 if e.errno == errno.ECONNREFUSED:   # e.g. from an earlier send on loopback
                     self.refused += 1
                 break
-            stamp = time.time()
-            for level, kind, payload in anc:
-                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
-                    sec, nsec = _TIMESPEC.unpack_from(payload)
-                    stamp = sec + nsec * 1e-9
+            stamp = _kernel_stamp(anc)
             msgs, broken = self._parse(data)
             for reason in broken:
                 self._bad(reason)
