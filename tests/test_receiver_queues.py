@@ -106,3 +106,22 @@ def test_semantic_information_is_one_when_fresh_and_exp_voi_when_stale():
     assert semantic_information(0.5 * T, -100.0, T) == 1.0
     assert semantic_information(T, -2.0, T) == pytest.approx(math.exp(-2.0))
     assert semantic_information(2 * T, 0.0, T) == 1.0  # a stale command landing exactly on g_hat
+
+
+@pytest.mark.parametrize("left", [1.5e-12, 1.1e-12])
+def test_a_budget_left_below_the_clocks_resolution_is_spent_not_flown_forever(left):
+    # The vehicle takes its epoch from the first C&C, so with MAVSDK (time_boot_ms = the host's uptime) its clock
+    # reads ~16 600 s, where one float step is 3.6e-12 s: a budget of 1.1-1.5e-12 s left (above TIME_EPS, below
+    # half a step) could not move the clock, and advance() spun on it for good (seen once under load).
+    t0 = 16604.845540285110
+    assert t0 + left == t0
+    uav = Uav(ORIGIN, LatestQueue(0.1), t0=t0)
+    uav.receive(cmd(1, 2.0), t0)
+    uav.queue.head.remaining = left
+    assert uav.next_deadline() == t0
+    uav.fire(t0)                                   # the scheduler fires it at its deadline: spent there
+    assert uav.queue.head is None and uav.next_deadline() is None
+    uav.receive(cmd(2, 2.0), t0)
+    uav.queue.head.remaining = left
+    uav.advance(t0 + 0.05)                          # or a later advance passes through it
+    assert uav.queue.head is None and uav.t == t0 + 0.05

@@ -80,7 +80,7 @@ class Uav:
                 break
             t_stop = min(t, self.t + head.remaining)
             self._move_to(t_stop, head)
-            if head.remaining <= TIME_EPS:
+            if self._spent(head):
                 self._spend()
         if t > self.t:
             self.t = t
@@ -97,8 +97,13 @@ class Uav:
     def fire(self, t: float) -> None:
         head = self.queue.head
         self.advance(t)
-        if head is not None and self.queue.head is head and head.remaining <= TIME_EPS:
+        if head is not None and self.queue.head is head and self._spent(head):
             self._spend()    # a budget within TIME_EPS of spent at t: advance() had no time left to move
+
+    def _spent(self, head: QueuedCommand) -> bool:
+        """Within TIME_EPS of spent, or with less left than the clock can resolve at t (t + remaining == t: far
+        from t = 0, as on a vehicle whose epoch is a GCS's boot, a float step exceeds TIME_EPS)."""
+        return head.remaining <= TIME_EPS or self.t + head.remaining <= self.t
 
     def _spend(self) -> None:
         self.queue.on_head_spent(self.t, self.p, self.track.position_at)

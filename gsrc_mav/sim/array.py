@@ -406,7 +406,8 @@ class ArrayEpisodes:
             self._bp_p[go] = p
             if self._pending.any():
                 self._resolve_pgen(go)
-            spent = moving & (rem <= TIME_EPS)
+            # Uav._spent: within TIME_EPS, or below the clock's resolution at t_stop (far from t = 0).
+            spent = (moving & (rem <= TIME_EPS)) | (has & (t_stop + rem <= t_stop))
             if spent.any():
                 sr = go[spent]
                 self.q[sr, :-1] = self.q[sr, 1:]

@@ -144,7 +144,8 @@ def _advance(r, target, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, 
                 p[r, 2] = p[r, 2] + vz * dt
                 if math.isfinite(rem):
                     q[r, 0, _REM] = rem - dt
-            spent = q[r, 0, _REM] <= EPS
+            left = q[r, 0, _REM]
+            spent = left <= EPS or t_stop + left <= t_stop    # Uav._spent: below the clock's resolution too
         t[r] = t_stop
         bp_t[r] = t_stop
         if pending[r]:
