@@ -69,6 +69,9 @@ _SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@qq")
 
 
+_REFUSED = object()     # Endpoint._recvmsg: the read returned an ICMP port-unreachable report, not a datagram
+
+
 def _kernel_stamp(anc) -> float:
     """The SO_TIMESTAMPNS stamp among a recvmsg's ancillary data; the time now where there is none."""
     for level, kind, payload in anc:
@@ -281,19 +284,30 @@ class Endpoint:
             return [(time.time(), d) for d in self.recv(limit)]
         out = []
         for _ in range(limit):
-            try:
-                data, anc, _, addr = self.sock.recvmsg(UDP_MAX, 64)
-            except (BlockingIOError, InterruptedError):
+            got = self._recvmsg()
+            if got is _REFUSED:
+                continue
+            if got is None:
                 break
-            except OSError as e:
-                if e.errno == errno.ECONNREFUSED:
-                    self.refused += 1
-                    continue
-                break
+            stamp, data, addr = got
             if self.server:
                 self._heard_client(addr)
-            out.append((_kernel_stamp(anc), data))
+            out.append((stamp, data))
         return out
+
+    def _recvmsg(self):
+        """One datagram as (kernel stamp, bytes, sender); None when nothing is waiting (or the socket failed);
+        _REFUSED after an ICMP port-unreachable report, counted in ``refused``."""
+        try:
+            data, anc, _, addr = self.sock.recvmsg(UDP_MAX, 64)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError as e:
+            if e.errno == errno.ECONNREFUSED:   # e.g. from an earlier send on loopback
+                self.refused += 1
+                return _REFUSED
+            return None
+        return _kernel_stamp(anc), data, addr
 
     def _ask_kernel_stamps(self) -> None:
         if self.kernel_stamps is None:
@@ -320,15 +334,10 @@ class Endpoint:
                 out.extend((time.time(), m) for m in msgs)
             return out
         for _ in range(limit):
-            try:
-                data, anc, _, addr = self.sock.recvmsg(UDP_MAX, 64)
-            except (BlockingIOError, InterruptedError):
+            got = self._recvmsg()
+            if got is None or got is _REFUSED:    # a refusal ends this batch, as nothing waiting does
                 break
-            except OSError as e:
-                if e.errno == errno.ECONNREFUSED:   # e.g. from an earlier send on loopback
-                    self.refused += 1
-                break
-            stamp = _kernel_stamp(anc)
+            stamp, data, addr = got
             msgs, broken = self._parse(data)
             for reason in broken:
                 self._bad(reason)
