@@ -350,6 +350,16 @@ def test_a_datagram_the_dead_vehicle_left_queued_does_not_close_the_gap_its_rest
     try:
         assert ep.send(b"hello") is not None
         _, proxy_addr = veh.recvfrom(64)
+        # Linux turns arrival stamping on for the whole host a moment after the first socket asks for it (deferred
+        # work); until then a datagram is stamped when read. Wait until a probe read 20 ms late carries its arrival.
+        for _ in range(100):
+            veh.sendto(b"probe", proxy_addr)
+            time.sleep(0.02)
+            probe = ep.recv_stamped()
+            if probe and time.time() - probe[0][0] >= 0.015:
+                break
+        else:
+            raise AssertionError("no kernel arrival stamps on this host")
         veh.sendto(b"last words", proxy_addr)
         time.sleep(0.05)            # queued at the proxy's socket, not read
         veh.close()
