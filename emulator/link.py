@@ -99,10 +99,16 @@ class CcCommand:
 
     def record(self, clock: SharedClock) -> dict:
         """One line of the per-command trace."""
-        reps = [{"k": r.k, "t_send": r.t_send, "p": [round(c, 4) for c in pos], "los": r.transmission.los,
-                 "snr_db": r.transmission.snr_db, "decoded": r.transmission.decoded,
-                 "t_cc": r.transmission.t_cc if r.transmission.decoded else None}
-                for r, pos in zip(self.state.sent, self.positions)]
+        reps = []
+        last = rounded = None
+        for r, pos in zip(self.state.sent, self.positions):
+            # round() is correctly rounded, about half a µs a coordinate; the repetitions of a command share one
+            # position tuple until a report comes in (PositionTracker.at), so each tuple is rounded once.
+            if pos is not last:
+                last, rounded = pos, tuple(round(c, 4) for c in pos)
+            tr = r.transmission
+            reps.append({"k": r.k, "t_send": r.t_send, "p": list(rounded), "los": tr.los, "snr_db": tr.snr_db,
+                         "decoded": tr.decoded, "t_cc": tr.t_cc if tr.decoded else None})
         err_wall = (self.wall_released - self.wall_due) if self.delivered else None
         held = (self.wall_due - self.wall_scheduled) if self.delivered else None
         return {
