@@ -51,10 +51,14 @@ def _counter(i: int, k: int, copy: int, which: int) -> int:
     return (((i * K_LIMIT + k) * COPY_LIMIT + copy) << 1) | which
 
 
+def _uniform_at(stream: int, counter: int) -> float:
+    h = _mix((stream ^ _mix((counter + _GOLDEN) & MASK64)) & MASK64)
+    return (h >> 11) * _TWO_M53
+
+
 def uniform(stream: int, i: int, k: int, copy: int, which: int) -> float:
     """One uniform in [0, 1) at an address (Python ints)."""
-    h = _mix((stream ^ _mix((_counter(i, k, copy, which) + _GOLDEN) & MASK64)) & MASK64)
-    return (h >> 11) * _TWO_M53
+    return _uniform_at(stream, _counter(i, k, copy, which))
 
 
 def fading_from_uniform(u):
@@ -76,9 +80,12 @@ class CommandDraws:
     def repetition(self, k: int) -> tuple[float, float]:
         if not 1 <= k < K_LIMIT:
             raise ValueError(f"repetition index {k} outside 1..{K_LIMIT - 1}")
-        u_los = uniform(self.stream, self.i, k, self.copy, _WHICH_LOS)
-        u_fade = uniform(self.stream, self.i, k, self.copy, _WHICH_FADE)
-        return u_los, float(fading_from_uniform(np.float64(u_fade)))
+        # The two draws' counters differ in ``which`` alone, the lowest bit. numpy's log1p takes the Python float
+        # into the same float64 loop as an np.float64 would go (same bits), without building the scalar first.
+        counter = _counter(self.i, k, self.copy, _WHICH_LOS)
+        u_los = _uniform_at(self.stream, counter)
+        u_fade = _uniform_at(self.stream, counter | _WHICH_FADE)
+        return u_los, float(fading_from_uniform(u_fade))
 
 
 class StreamDraws:
