@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -62,8 +63,17 @@ class ExcessLoss:
     eta_los_db: float
     eta_nlos_db: float
 
+    # Linear once, not per transmission (cached_property writes the instance's __dict__, frozen or not).
+    @cached_property
+    def eta_los(self) -> float:
+        return db_to_linear(self.eta_los_db)
+
+    @cached_property
+    def eta_nlos(self) -> float:
+        return db_to_linear(self.eta_nlos_db)
+
     def __call__(self, los: bool) -> float:
-        return db_to_linear(self.eta_los_db if los else self.eta_nlos_db)
+        return self.eta_los if los else self.eta_nlos
 
 
 @dataclass(frozen=True)
@@ -72,7 +82,7 @@ class ThresholdDecoder:
 
     gamma_th_db: float
 
-    @property
+    @cached_property
     def gamma_th(self) -> float:
         return db_to_linear(self.gamma_th_db)
 
