@@ -324,15 +324,13 @@ class Proxy:
         link = self.link
         dl = link.next_deadline()
         if dl is not None:
-            clock = link.clock
-            if clock.wall(dl) <= t:
-                # The link is a process of the scheduling contract; it is the loop's only one, so it is driven
-                # in line (as Scheduler.run_until_wall would, without a layer per event on the hot path): every
-                # event whose wall time has come fires, each at its own emulated time.
-                fire, wall = link.fire, clock.wall
-                while dl is not None and wall(dl) <= t:
-                    fire(dl)
-                    dl = link.next_deadline()
+            # The link is a process of the scheduling contract; it is the loop's only one, so it is driven in line
+            # (as Scheduler.run_until_wall would, without a layer per event on the hot path): every event whose
+            # wall time has come fires, each at its own emulated time.
+            fire, wall = link.fire, link.clock.wall
+            while dl is not None and wall(dl) <= t:
+                fire(dl)
+                dl = link.next_deadline()
         gcs, veh = self.side_gcs, self.side_vehicle
         if gcs.out.q:
             gcs.out.fire(t, self._send_from_gcs, self._release_cc)
