@@ -154,8 +154,10 @@ def _finite(obj: Any) -> Any:
 
 
 # One encoder, built once: json.dumps with non-default arguments builds a new one per call (the proxy writes a
-# trace line per command). Same settings, same text.
-_ENCODER = json.JSONEncoder(sort_keys=False, indent=None, separators=(", ", ": "), allow_nan=False)
+# trace line per command). Same settings, same text. No circular check (a dict insert and delete per container):
+# what is written here is built fresh, a tree (a cycle would recurse in _finite below anyway).
+_ENCODER = json.JSONEncoder(sort_keys=False, indent=None, separators=(", ", ": "), allow_nan=False,
+                            check_circular=False)
 
 
 def dump_json(obj: Any) -> str:
