@@ -225,12 +225,12 @@ class FusedStep:
 
 
 def _networks(obs_dim: int, n_actions: int, cfg: DqnConfig, rng: np.random.Generator):
-    """Initialisation of theta and theta^- = theta, and RMSprop over theta."""
+    """Initialisation of theta and theta^- = theta."""
     q_network = QNetwork(obs_dim, n_actions, cfg.hidden)
     _init_network(q_network, _seed_torch(rng))
     target_network = QNetwork(obs_dim, n_actions, cfg.hidden)
     target_network.load_state_dict(q_network.state_dict())
-    return q_network, target_network, torch.optim.RMSprop(q_network.parameters(), lr=cfg.learning_rate)
+    return q_network, target_network
 
 
 def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
@@ -247,7 +247,8 @@ def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
     obs_dim = env.obs_spec.dim
 
     # Initialisation of replay memory M, theta and theta^-.
-    q_network, target_network, optimizer = _networks(obs_dim, n_actions, cfg, rng)
+    q_network, target_network = _networks(obs_dim, n_actions, cfg, rng)
+    optimizer = torch.optim.RMSprop(q_network.parameters(), lr=cfg.learning_rate)
     memory = ReplayMemory(cfg.memory_size, obs_dim)
     decay_steps = int(cfg.exploration_fraction * cfg.episodes * env.sc.timing.n_tti)
 
@@ -312,7 +313,7 @@ def train_vectorised(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, see
     rounds = -(-cfg.episodes // n_envs)
 
     # Initialisation of replay memory M, theta and theta^-.
-    q_network, target_network, _ = _networks(obs_dim, n_actions, cfg, rng)
+    q_network, target_network = _networks(obs_dim, n_actions, cfg, rng)
     step_theta = FusedStep(q_network, target_network, cfg)      # gradient_step's arithmetic, fewer dispatches
     memory = ReplayMemory(cfg.memory_size, obs_dim)
     decay_steps = int(cfg.exploration_fraction * cfg.episodes * envs.n_tti)
