@@ -51,3 +51,17 @@ def test_an_unreadable_signing_key_is_one_line_naming_the_flag(tmp_path, capsys)
     missing = str(tmp_path / "nosuch.key")
     lines = {cmd: _refusal(argv + ["--signing-key", missing], capsys) for cmd, argv in SIGNED.items()}
     assert set(lines.values()) == {f"--signing-key: cannot read signing key {missing}: No such file or directory\n"}
+
+
+@pytest.mark.parametrize("argv,flag,what", [
+    (["proxy", "--scheme", "tucf"], "--max-inflight", "a positive integer"),
+    (["proxy", "--scheme", "tucf"], "--stop-after", "a positive integer"),
+    (["train", "--out", "x.pt"], "--eval-runs", "a non-negative integer"),
+])
+@pytest.mark.parametrize("value", ["-1", "2.5", "x"])
+def test_a_count_flag_out_of_range_is_refused_by_its_parser(argv, flag, what, value, capsys):
+    assert _refusal(argv + [flag, value], capsys) == f"argument {flag}: expected {what}, got {value!r} (see --help)\n"
+
+
+def test_zero_is_a_count_only_where_the_flag_says_so(capsys):
+    assert _refusal(["proxy", "--scheme", "tucf", "--max-inflight", "0"], capsys).startswith("argument --max-inflight")

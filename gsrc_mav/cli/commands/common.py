@@ -95,6 +95,7 @@ def _int_at_least(lo: int, what: str):
 
 
 positive_int = _int_at_least(1, "a positive integer")
+nonneg_int = _int_at_least(0, "a non-negative integer")
 seed_int = _int_at_least(0, "a non-negative integer seed")
 
 

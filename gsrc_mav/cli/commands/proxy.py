@@ -13,6 +13,7 @@ from .common import (
     add_signing_key_arg,
     nonneg_float,
     positive_float,
+    positive_int,
     scenario_from_args,
     signal_exit_code,
     signing_key,
@@ -38,12 +39,12 @@ def register(sub) -> None:
     p.add_argument("--cc-types", default="SET_POSITION_TARGET_LOCAL_NED,SET_POSITION_TARGET_GLOBAL_INT",
                    help="comma list of message names that go through the emulated link")
     p.add_argument("--radio-status-hz", type=nonneg_float, default=1.0, help="RADIO_STATUS rate (0: off)")
-    p.add_argument("--max-inflight", type=int, default=1024,
+    p.add_argument("--max-inflight", type=positive_int, default=1024,
                    help="C&C frames in the link at once; more are dropped and counted (default 1024)")
     p.add_argument("--spin-us", type=nonneg_float, default=300.0,
                    help="stop sleeping this many wall µs before a release and poll (default 300)")
     p.add_argument("--duration", type=positive_float, default=None, help="stop cleanly after this many wall s")
-    p.add_argument("--stop-after", type=int, default=None, metavar="N",
+    p.add_argument("--stop-after", type=positive_int, default=None, metavar="N",
                    help="stop cleanly once N C&C frames are delivered or lost, after --linger s more")
     p.add_argument("--linger", type=nonneg_float, default=0.5, help="see --stop-after (default 0.5 s)")
     p.add_argument("--egress-queue", choices=("vaqom", "latest"), default=None,
@@ -80,10 +81,6 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"--cc-types: {e}") from None
         if not any(f == "time_boot_ms" for f in frames.dialect.mavlink_map[msgid].fieldnames):
             raise CliError(f"--cc-types: {name} has no time_boot_ms field to carry the generation time")
-    if args.max_inflight < 1:
-        raise CliError("--max-inflight: expected a positive integer")
-    if args.stop_after is not None and args.stop_after < 1:
-        raise CliError("--stop-after: expected a positive integer")
     if args.signing_key is not None and args.egress_queue is None:
         raise CliError("--signing-key: the proxy signs only its egress queue's setpoints; give --egress-queue "
                        "(signed GCS frames cross the proxy unchanged without a key)")

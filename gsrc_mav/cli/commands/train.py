@@ -13,6 +13,7 @@ from .common import (
     add_scenario_args,
     add_scheme_arg,
     add_seed_arg,
+    nonneg_int,
     positive_int,
     print_json,
     scenario_from_args,
@@ -51,7 +52,7 @@ def register(sub) -> None:
                    help=f"N^I, training episodes (default {DqnConfig().episodes})")
     add_seed_arg(p, "seed of training (network, exploration, channel)")
     add_out_arg(p, "checkpoint path, e.g. runs/deeppro-line.pt", metavar="FILE", required=True)
-    p.add_argument("--eval-runs", type=int, default=200, metavar="N",
+    p.add_argument("--eval-runs", type=nonneg_int, default=200, metavar="N",
                    help="greedy evaluation episodes after training, recorded in the JSON (0: none)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("--vectorised", action="store_true",
@@ -107,8 +108,6 @@ def run(args: argparse.Namespace) -> int:
     if scheme.generator != "dqn":
         raise CliError(f"--scheme {args.scheme} uses the {scheme.generator!r} generator; train needs a dqn scheme "
                        f"(deeppro, gsrc)")
-    if args.eval_runs < 0:
-        raise CliError("--eval-runs must be >= 0")
     cfg = config_from_args(args)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
