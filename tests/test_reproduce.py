@@ -22,9 +22,11 @@ from gsrc_mav.sim.experiments import (
     aggregate,
     calibrate,
     distance,
+    experiment_points,
     lowest_verdict,
     reduction,
     reproduce,
+    seed_failures,
     trend_verdict,
 )
 
@@ -149,6 +151,20 @@ def test_trend_verdicts_on_cis():
     assert not ok and "1->2" in txt
     assert not trend_verdict([10, 9.5], [1, 1], -1)[0]        # first and last overlap
     assert trend_verdict([1, 2, 4], [0.1, 0.1, 0.1], +1)[0]
+
+
+def test_seeds_above_tucf_are_named_with_the_median_beside_the_mean():
+    plan = Plan.quick_plan()
+    exps = experiment_points(plan)
+    keys = {p.key for ps in exps.values() for p in ps}
+    seeds = lambda *m: {"mse_mean": float(np.mean(m)), "per_seed": [{"seed": i + 1, "mse_mean": x}
+                                                                   for i, x in enumerate(m)]}
+    res = {k: {"tucf": {"mse_mean": 100.0}, "deeppro": seeds(10, 20, 30), "gsrc": seeds(10, 20, 30)} for k in keys}
+    assert seed_failures(res, exps)[-2] == "Every seed of every DQN point did better than TUCF."
+    key = exps["comparison"][0].key
+    res[key]["gsrc"] = seeds(10, 500, 30)          # seed 2 flies worse than TUCF: mean 180, median 30
+    rows = [r for r in seed_failures(res, exps) if r.startswith(f"| {key} |")]
+    assert rows == [f"| {key} | GSRC | 180.00 | 30.00 | 2 (500) of 3 (TUCF 100.00) |"]
 
 
 def test_lowest_verdicts_on_cis():

@@ -393,6 +393,30 @@ def trend_checks(res, plan: Plan, exps) -> list[str]:
     return out
 
 
+def seed_failures(res, exps) -> list[str]:
+    """The training seeds whose policy did worse than TUCF at its point, which is what a wide training CI means.
+
+    A seed's MSE above TUCF's (the paper's baseline, same draws) is a policy that did not learn within the
+    budget; the median over seeds, beside the mean, shows how much the mean rests on such seeds."""
+    out = ["A seed whose greedy policy scores above TUCF at the same point (same draws) did not learn within the "
+           "training budget; the median over seeds is beside the mean.", "",
+           "| point | scheme | mean | median | seeds above TUCF (their MSE, m²) |", "|---|---|---|---|---|"]
+    for p in _all_points(exps):
+        tucf = _tucf_of(res, p.key)["mse_mean"]
+        for s in DQN_SCHEMES:
+            r = res[p.key].get(s)
+            if not r or not r.get("per_seed"):
+                continue
+            bad = [f"{x['seed']} ({x['mse_mean']:.0f})" for x in r["per_seed"] if x["mse_mean"] > tucf]
+            if bad:
+                median = float(np.median([x["mse_mean"] for x in r["per_seed"]]))
+                out.append(f"| {p.key} | {LABELS[s]} | {r['mse_mean']:.2f} | {median:.2f} | {', '.join(bad)} "
+                           f"of {len(r['per_seed'])} (TUCF {tucf:.2f}) |")
+    if len(out) == 4:
+        out[2:] = ["Every seed of every DQN point did better than TUCF."]
+    return out + [""]
+
+
 # ---- numbers -----------------------------------------------------------------------------------------------
 
 CURVES = ("error_times", "error_mean", "error_ci95", "lag", "track", "target")
@@ -713,6 +737,8 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
                                              for s in SCHEMES) + " |")
     lines += ["", "## Trends the paper states, tested on our CIs", ""]
     lines += trend_checks(res, plan, exps)
+    lines += ["", "## Training seeds that did not learn", ""]
+    lines += seed_failures(res, exps)
     lines += ["", "## Every assumption we filled in", ""] + [f"- {_dqn_sizes() if a == '{dqn}' else a}"
                                                                for a in ASSUMPTIONS]
     lines += ["", "## Files", ""] + [f"- `{p.name}`" for p in figures] + \
