@@ -81,6 +81,17 @@ def _kernel_stamp(anc) -> float:
     return time.time()
 
 
+def _ask_kernel_stamps(sock: socket.socket) -> bool:
+    """SO_TIMESTAMPNS on ``sock`` (Linux); whether the kernel will stamp each datagram's arrival."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+    except OSError:
+        return False
+    return True
+
+
 class EndpointError(ValueError):
     """A connection string that cannot be opened; the message says why, on one line."""
 
@@ -177,9 +188,7 @@ class Endpoint:
             self.sock = sock
         # Kernel arrival stamps, asked for at once: a datagram queued before the option was set carries none
         # (the stamp would be the time it is read, which is what recv_stamped must tell apart from arrival).
-        self.kernel_stamps: bool | None = None
-        if self.sock is not None:
-            self._ask_kernel_stamps()
+        self.kernel_stamps = self.sock is not None and _ask_kernel_stamps(self.sock)
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True  # garbage becomes MAVLink_bad_data, which we count and drop
         self.send_errors = 0
@@ -214,7 +223,7 @@ class Endpoint:
             return [bytes(data)] if data else []
         out = []
         sock = self.sock
-        server, clients = self.server, self.clients
+        server = self.server
         for _ in range(limit):
             try:
                 data, addr = sock.recvfrom(UDP_MAX)
@@ -225,12 +234,13 @@ class Endpoint:
                     self.refused += 1
                     continue
                 break
-            if server and (not clients or addr != clients[-1]):
+            if server:
                 self._heard_client(addr)
             out.append(data)
         return out
 
     def _heard_client(self, addr) -> None:
+        """A server's clients, most recently heard last (at most MAX_CLIENTS)."""
         clients = self.clients
         if clients and addr == clients[-1]:
             return
@@ -308,16 +318,6 @@ class Endpoint:
                 return _REFUSED
             return None
         return _kernel_stamp(anc), data, addr
-
-    def _ask_kernel_stamps(self) -> None:
-        if self.kernel_stamps is None:
-            self.kernel_stamps = False
-            if sys.platform.startswith("linux"):
-                try:
-                    self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-                    self.kernel_stamps = True
-                except OSError:
-                    pass
 
     def receive(self, limit: int = 256) -> list[tuple[float, object]]:
         """The frames of up to ``limit`` datagrams waiting now, each with the wall time its datagram was read.

@@ -398,9 +398,7 @@ def seed_failures(res, exps) -> list[str]:
 
     A seed's MSE above TUCF's (the paper's baseline, same draws) is a policy that did not learn within the
     budget; the median over seeds, beside the mean, shows how much the mean rests on such seeds."""
-    out = ["A seed whose greedy policy scores above TUCF at the same point (same draws) did not learn within the "
-           "training budget; the median over seeds is beside the mean.", "",
-           "| point | scheme | mean | median | seeds above TUCF (their MSE, m²) |", "|---|---|---|---|---|"]
+    rows = []
     for p in _all_points(exps):
         tucf = _tucf_of(res, p.key)["mse_mean"]
         for s in DQN_SCHEMES:
@@ -410,11 +408,14 @@ def seed_failures(res, exps) -> list[str]:
             bad = [f"{x['seed']} ({x['mse_mean']:.0f})" for x in r["per_seed"] if x["mse_mean"] > tucf]
             if bad:
                 median = float(np.median([x["mse_mean"] for x in r["per_seed"]]))
-                out.append(f"| {p.key} | {LABELS[s]} | {r['mse_mean']:.2f} | {median:.2f} | {', '.join(bad)} "
-                           f"of {len(r['per_seed'])} (TUCF {tucf:.2f}) |")
-    if len(out) == 4:
-        out[2:] = ["Every seed of every DQN point did better than TUCF."]
-    return out + [""]
+                rows.append(f"| {p.key} | {LABELS[s]} | {r['mse_mean']:.2f} | {median:.2f} | {', '.join(bad)} "
+                            f"of {len(r['per_seed'])} (TUCF {tucf:.2f}) |")
+    if not rows:
+        return ["Every seed of every DQN point did better than TUCF.", ""]
+    return ["A seed whose greedy policy scores above TUCF at the same point (same draws) did not learn within the "
+            "training budget; the median over seeds is beside the mean.", "",
+            "| point | scheme | mean | median | seeds above TUCF (their MSE, m²) |", "|---|---|---|---|---|",
+            *rows, ""]
 
 
 # ---- numbers -----------------------------------------------------------------------------------------------
