@@ -109,6 +109,7 @@ def test_vehicle_killed_and_restarted_proxy_and_bs_keep_going_and_the_trace_mark
         veh, proxy, bs = _chain(tmp_path, procs, free_port(), vport, N_TTI_RESTART, bs_extra=["--rearm"])
         wait_for(lambda: lines(tmp_path / "bs" / "bs.jsonl") >= 5, WAIT, "5 commands sent")
         epoch = next(r["epoch"] for r in read_jsonl(tmp_path / "vehicle" / "track.jsonl") if r["event"] == "epoch")
+        wall_kill = time.time()
         veh.kill()
         time.sleep(0.6)                                   # C&C go to a closed port: ICMP port unreachable
         veh2 = start_vehicle(tmp_path, vport, *N_TTI_RESTART, "--epoch", f"{epoch:.6f}", name="vehicle2")
@@ -125,8 +126,9 @@ def test_vehicle_killed_and_restarted_proxy_and_bs_keep_going_and_the_trace_mark
     px = read_json(tmp_path / "proxy.json")
     assert px["cc_received"] == sent
     assert px["vehicle_refused"] >= 1 and px["vehicle_gaps_total"] >= 1
-    gaps = px["vehicle_gaps"]
-    gap = gaps[0]
+    # The gap the kill opened. All three start at once, so a frame the proxy forwards before the first vehicle has
+    # bound its port opens (and its first report closes) an earlier gap of its own.
+    gap = next(g for g in px["vehicle_gaps"] if g["wall_from"] >= wall_kill)
     assert gap["wall_to"] is not None and gap["duration_s"] > 0.3          # closed once vehicle2 spoke
     # The C&C marked are those of the outage: released after it began, and one unbroken run of commands (the stamp
     # of a release and that of the frame that closed the gap come from two sides of the proxy, so they are not
