@@ -2,7 +2,7 @@
 
 The C&C frames the link delivers do not go to the autopilot as they are: they enter the scheme's receiver queue
 (``latest`` or ``vaqom``; :mod:`gsrc_mav.model.queues`), run by the very object the vehicle stub runs
-(:class:`vehicle_sim.offboard.Offboard`: the queue x the kinematics), with the TTI starts, on the one
+(:class:`gsrc_mav.model.receiver.Offboard`: the queue x the kinematics), with the TTI starts, on the one
 :class:`~gsrc_mav.scheduling.Scheduler` over the shared clock. Whenever the queue
 re-ranks (a TTI start, an arrival, a spent head) and at a refresh rate, the autopilot gets the head command's
 velocity as a fresh velocity-only SET_POSITION_TARGET_LOCAL_NED (zero velocity, i.e. hover, when the queue is
@@ -53,7 +53,7 @@ class EgressQueue:
     """Runs ``kind``'s receiver queue on the shared clock and turns its head into setpoint frames via ``send``."""
 
     def __init__(self, sc: Scenario, kind: str, send, refresh_hz: float = 4.0, signing=None):
-        from vehicle_sim.offboard import Offboard
+        from gsrc_mav.model.receiver import Offboard
 
         if kind not in QUEUE_KINDS:
             raise ValueError(f"egress queue: expected one of {', '.join(QUEUE_KINDS)}, got {kind!r}")

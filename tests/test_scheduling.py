@@ -17,11 +17,11 @@ from gsrc_mav.model.generators import make_generator
 from gsrc_mav.model.kinematics import Uav
 from gsrc_mav.model.metrics import mse
 from gsrc_mav.model.queues import Command, LatestQueue, VaqomQueue
+from gsrc_mav.model.receiver import Offboard
 from gsrc_mav.model.repetition import ProactiveTransmission, RepetitionState
 from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.scheduling import Scheduler, SchedulerError, Ticker
 from gsrc_mav.sim.simulator import Episode
-from vehicle_sim.offboard import Offboard
 
 
 class Timer:
@@ -215,7 +215,7 @@ def test_vehicle_offboard_on_the_scheduler_flies_the_simulators_track_from_the_s
 def test_offboard_fires_failsafe_fence_and_spend_where_they_fall():
     """One Offboard process on the Scheduler: a budget-free setpoint at 1000 m/s from the origin stops at the 200 m
     fence at 0.2 s; the failsafe (0.5 s of silence) fires after it; the listener hears each."""
-    from vehicle_sim.limits import Limits
+    from gsrc_mav.model.limits import Limits
 
     sc = load_scenario("paper", ["queue.budget=false"])
     heard = []

@@ -18,9 +18,9 @@ from gsrc_mav.benchmarks.harness import free_port
 from gsrc_mav.mavlink.endpoint import MavEndpoint
 from gsrc_mav.mavlink.frames import cc_message
 from gsrc_mav.mavlink.frames import mavlink2 as m
+from gsrc_mav.model.limits import Limits, bound_velocity, exit_time
+from gsrc_mav.model.receiver import Offboard
 from gsrc_mav.model.scenario import load_scenario
-from vehicle_sim.limits import Limits, bound_velocity, exit_time
-from vehicle_sim.offboard import Offboard
 from vehicle_sim.runtime import Vehicle, VehicleConfig
 from vehicle_sim.telemetry import EARTH_RADIUS, Home
 

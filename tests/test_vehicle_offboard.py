@@ -1,7 +1,7 @@
 """The vehicle's offboard receiver: the earliest copy of a frame wins, and its memory of frames stays bounded."""
 
+from gsrc_mav.model.receiver import SEEN_WINDOW, Offboard
 from gsrc_mav.model.scenario import load_scenario
-from vehicle_sim.offboard import SEEN_WINDOW, Offboard
 
 
 def _offboard():

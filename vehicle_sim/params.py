@@ -14,8 +14,7 @@ from __future__ import annotations
 import math
 
 from gsrc_mav.mavlink.frames import mavlink2 as m
-
-from . import limits
+from gsrc_mav.model import limits
 
 REAL32 = m.MAV_PARAM_TYPE_REAL32
 

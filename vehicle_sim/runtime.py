@@ -25,15 +25,16 @@ from gsrc_mav.mavlink.clock import SharedClock, announced_epoch
 from gsrc_mav.mavlink.endpoint import MavEndpoint, udp_kernel_drops
 from gsrc_mav.mavlink.frames import mavlink2 as m
 from gsrc_mav.mavlink.frames import ned_to_paper
+from gsrc_mav.model import limits
+from gsrc_mav.model.receiver import Offboard
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
 from gsrc_mav.model.trajectories import build_trajectory
 from gsrc_mav.records import write_json_atomic
 from gsrc_mav.scheduling import Scheduler, Ticker
 
-from . import limits, mission, setpoints, telemetry
+from . import mission, setpoints, telemetry
 from .action import Action, Outcome
 from .modes import FLAVOURS
-from .offboard import Offboard
 from .params import Params, default_params
 from .telemetry import Heading, Home
 from .track import TrackWriter

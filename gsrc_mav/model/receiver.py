@@ -18,9 +18,9 @@ import numpy as np
 from gsrc_mav.model.kinematics import Uav
 from gsrc_mav.model.queues import TIME_EPS, Command, make_queue
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
+from vehicle_sim.track import TrackWriter, _num  # (moved next commit: the model imports nothing above it)
 
 from .limits import Limits, exit_time
-from .track import TrackWriter, _num
 
 # Copies of one frame (Alg. 3's repetitions) arrive within K_max * T_rep + t_CC of each other, long before 64 other
 # setpoints have come; a bounded window keeps memory flat on long runs and lets a frame identity recur after the
