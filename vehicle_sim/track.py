@@ -9,14 +9,9 @@ lines is a straight segment and Eq. 9 is computed from the file exactly.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
-
-
-def _num(x: float):
-    return x if math.isfinite(x) else None   # JSON has no infinity (a budget-free VA-QOM command)
 
 
 class TrackWriter:

@@ -10,15 +10,16 @@ envelope's edge, the head's budget spent (in that order at a tie).
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
 from gsrc_mav.model.kinematics import Uav
 from gsrc_mav.model.queues import TIME_EPS, Command, make_queue
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
-from vehicle_sim.track import TrackWriter, _num  # (moved next commit: the model imports nothing above it)
 
 from .limits import Limits, exit_time
 
@@ -26,6 +27,29 @@ from .limits import Limits, exit_time
 # setpoints have come; a bounded window keeps memory flat on long runs and lets a frame identity recur after the
 # 8-bit MAVLink sequence number wraps (MAVProxy repeats the same velocity with time_boot_ms = 0).
 SEEN_WINDOW = 64
+
+
+def finite_or_none(x: float) -> float | None:
+    """A number for a track record: JSON has no infinity (a budget-free VA-QOM command's remaining budget)."""
+    return x if math.isfinite(x) else None
+
+
+class Track(Protocol):
+    """Where the receiver writes its track records (the vehicle's JSONL file, vehicle_sim/track.py)."""
+
+    records: int
+
+    def write(self, record: dict) -> None: ...
+
+
+class CountedTrack:
+    """No track kept, the records counted (the egress queue's receiver)."""
+
+    def __init__(self):
+        self.records = 0
+
+    def write(self, record: dict) -> None:
+        self.records += 1
 
 
 class Offboard:
@@ -37,7 +61,7 @@ class Offboard:
     the velocity changes, the egress queue sends the autopilot the new head.
     """
 
-    def __init__(self, sc: Scenario, scheme: SchemeSpec, p0, track: TrackWriter | None = None,
+    def __init__(self, sc: Scenario, scheme: SchemeSpec, p0, track: Track | None = None,
                  failsafe_after: float | None = None, limits: Limits | None = None,
                  listener: Callable[[str, float], None] | None = None):
         self.tti = sc.timing.tti
@@ -45,7 +69,7 @@ class Offboard:
         self.listener = listener
         self.uav = Uav(p0, make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget),
                        observer=lambda event, uav: self._record(event))
-        self.track = track or TrackWriter(None)
+        self.track = track or CountedTrack()
         self.failsafe_after = failsafe_after   # emulated seconds of silence, or None for no failsafe
         self.failsafe_active = False
         self.last_setpoint_t: float | None = None
@@ -196,7 +220,7 @@ class Offboard:
                "cmd": head.command.i if head else None}
         if head is not None:
             rec.update(aoi=head.aoi, voi=head.voi, si=head.si)
-        rec["queue"] = [[e.command.i, e.aoi, e.voi, e.si, _num(e.remaining)] for e in uav.queue.entries]
+        rec["queue"] = [[e.command.i, e.aoi, e.voi, e.si, finite_or_none(e.remaining)] for e in uav.queue.entries]
         rec.update(info)
         self.track.write(rec)
         if self.listener is not None:
