@@ -2,7 +2,7 @@
 
 The C&C frames the link delivers do not go to the autopilot as they are: they enter the scheme's receiver queue
 (``latest`` or ``vaqom``; :mod:`gsrc_mav.model.queues`), run by the very object the vehicle stub runs
-(:class:`gsrc_mav.model.receiver.Offboard`: the queue x the kinematics), with the TTI starts, on the one
+(:class:`gsrc_mav.model.receiver.Receiver`: the queue x the kinematics), with the TTI starts, on the one
 :class:`~gsrc_mav.scheduling.Scheduler` over the shared clock. Whenever the queue
 re-ranks (a TTI start, an arrival, a spent head) and at a refresh rate, the autopilot gets the head command's
 velocity as a fresh velocity-only SET_POSITION_TARGET_LOCAL_NED (zero velocity, i.e. hover, when the queue is
@@ -27,6 +27,7 @@ import numpy as np
 
 from gsrc_mav.mavlink.clock import SharedClock
 from gsrc_mav.mavlink.frames import VELOCITY_TYPE_MASK, paper_to_ned
+from gsrc_mav.model.receiver import Receiver
 from gsrc_mav.model.scenario import Scenario
 from gsrc_mav.scheduling import Scheduler, Ticker
 
@@ -53,8 +54,6 @@ class EgressQueue:
     """Runs ``kind``'s receiver queue on the shared clock and turns its head into setpoint frames via ``send``."""
 
     def __init__(self, sc: Scenario, kind: str, send, refresh_hz: float = 4.0, signing=None):
-        from gsrc_mav.model.receiver import Offboard
-
         if kind not in QUEUE_KINDS:
             raise ValueError(f"egress queue: expected one of {', '.join(QUEUE_KINDS)}, got {kind!r}")
         self.tti = sc.timing.tti
@@ -65,7 +64,7 @@ class EgressQueue:
         if signing is not None:
             signing.attach(self.mav)
         scheme = replace(sc.scheme("tucf"), queue=kind)
-        self.offboard = Offboard(sc, scheme, sc.trajectory.p0, listener=self._event)
+        self.offboard = Receiver(sc, scheme, sc.trajectory.p0, listener=self._event)
         self.clock: SharedClock | None = None
         self.target = (1, 1)
         self.ttis = Ticker(self.tti, lambda j, t: self.offboard.tti_start(t))   # TTI j+1 starts at j T
@@ -130,7 +129,7 @@ class EgressQueue:
 
     # ---- output -----------------------------------------------------------------------------------
     def _event(self, event: str, t: float) -> None:
-        """The Offboard's listener: each re-ranking event becomes a setpoint to send."""
+        """The receiver's listener: each re-ranking event becomes a setpoint to send."""
         if event in _REASONS:
             self._emit(t, event)
 

@@ -17,7 +17,7 @@ from gsrc_mav.model.generators import make_generator
 from gsrc_mav.model.kinematics import Uav
 from gsrc_mav.model.metrics import mse
 from gsrc_mav.model.queues import Command, LatestQueue, VaqomQueue
-from gsrc_mav.model.receiver import Offboard
+from gsrc_mav.model.receiver import Receiver
 from gsrc_mav.model.repetition import ProactiveTransmission, RepetitionState
 from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.scheduling import Scheduler, SchedulerError, Ticker
@@ -178,7 +178,7 @@ def test_proactive_transmission_reports_a_loss_once_after_the_last_repetition():
 
 
 def test_vehicle_offboard_on_the_scheduler_flies_the_simulators_track_from_the_same_arrivals():
-    """One model, two runtimes: the arrivals of a simulated GSRC-queue episode, fed to the vehicle's Offboard with
+    """One model, two runtimes: the arrivals of a simulated GSRC-queue episode, fed to the vehicle's Receiver with
     the vehicle's TTI ticker, give the same positions at every TTI end and the same MSE (Eq. 9)."""
     sc = load_scenario("paper", ["timing.n_tti=40", "link.k_max=3", "queue.budget=true"])
     scheme = sc.scheme("vaqom")
@@ -192,7 +192,7 @@ def test_vehicle_offboard_on_the_scheduler_flies_the_simulators_track_from_the_s
     arrivals = sorted((r.link.t_arrival, r.command) for r in res.records if r.delivered)
     assert 10 < len(arrivals) <= 40
 
-    ob = Offboard(sc, scheme, ep.target.g(0))
+    ob = Receiver(sc, scheme, ep.target.g(0))
     veh_p = []
 
     def boundary(j, t):
@@ -213,13 +213,13 @@ def test_vehicle_offboard_on_the_scheduler_flies_the_simulators_track_from_the_s
 
 
 def test_offboard_fires_failsafe_fence_and_spend_where_they_fall():
-    """One Offboard process on the Scheduler: a budget-free setpoint at 1000 m/s from the origin stops at the 200 m
+    """One Receiver process on the Scheduler: a budget-free setpoint at 1000 m/s from the origin stops at the 200 m
     fence at 0.2 s; the failsafe (0.5 s of silence) fires after it; the listener hears each."""
     from gsrc_mav.model.limits import Limits
 
     sc = load_scenario("paper", ["queue.budget=false"])
     heard = []
-    ob = Offboard(sc, sc.scheme("vaqom"), (0.0, 0.0, 20.0), failsafe_after=0.5,
+    ob = Receiver(sc, sc.scheme("vaqom"), (0.0, 0.0, 20.0), failsafe_after=0.5,
                   limits=Limits(speed_xy=1e4, speed_up=3.0, speed_down=3.0, radius=200.0),
                   listener=lambda event, t: heard.append((event, t)))
     s = Scheduler([ob])

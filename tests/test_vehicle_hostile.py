@@ -19,7 +19,7 @@ from gsrc_mav.mavlink.endpoint import MavEndpoint
 from gsrc_mav.mavlink.frames import cc_message
 from gsrc_mav.mavlink.frames import mavlink2 as m
 from gsrc_mav.model.limits import Limits, bound_velocity, exit_time
-from gsrc_mav.model.receiver import Offboard
+from gsrc_mav.model.receiver import Receiver
 from gsrc_mav.model.scenario import load_scenario
 from vehicle_sim.runtime import Vehicle, VehicleConfig
 from vehicle_sim.telemetry import EARTH_RADIUS, Home
@@ -76,7 +76,7 @@ def test_fence_exit_time_by_hand():
 def test_the_uav_stops_at_the_fence_and_flies_again_when_led_back_inside():
     sc = load_scenario("paper", ["queue.budget=false"])
     lim = Limits(speed_xy=1e4, speed_up=3.0, speed_down=3.0, radius=200.0)
-    o = Offboard(sc, sc.scheme("vaqom"), (0.0, 0.0, 20.0), limits=lim)
+    o = Receiver(sc, sc.scheme("vaqom"), (0.0, 0.0, 20.0), limits=lim)
     o.setpoint((1000.0, 0.0, 0.0), 0.0, 0.0)          # budget-free (queue.budget=false): flies until stopped
     assert o.next_deadline() == pytest.approx(0.2)       # 200 m at 1000 m/s
     o.advance(1.0)

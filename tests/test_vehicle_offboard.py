@@ -1,12 +1,12 @@
 """The vehicle's offboard receiver: the earliest copy of a frame wins, and its memory of frames stays bounded."""
 
-from gsrc_mav.model.receiver import SEEN_WINDOW, Offboard
+from gsrc_mav.model.receiver import SEEN_WINDOW, Receiver
 from gsrc_mav.model.scenario import load_scenario
 
 
 def _offboard():
     sc = load_scenario("paper")
-    return Offboard(sc, sc.scheme("tucf"), (80.0, 80.0, 20.0))
+    return Receiver(sc, sc.scheme("tucf"), (80.0, 80.0, 20.0))
 
 
 def test_a_repeated_copy_of_a_frame_is_dropped_and_counted():

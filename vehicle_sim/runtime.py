@@ -26,7 +26,7 @@ from gsrc_mav.mavlink.endpoint import MavEndpoint, udp_kernel_drops
 from gsrc_mav.mavlink.frames import mavlink2 as m
 from gsrc_mav.mavlink.frames import ned_to_paper
 from gsrc_mav.model import limits
-from gsrc_mav.model.receiver import Offboard
+from gsrc_mav.model.receiver import Receiver
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
 from gsrc_mav.model.trajectories import build_trajectory
 from gsrc_mav.records import write_json_atomic
@@ -93,7 +93,7 @@ class Vehicle:
             self.signing.attach(self.endpoint)
         self.track = TrackWriter(cfg.track)
         failsafe = None if cfg.failsafe_timeout is None else cfg.failsafe_timeout / sc.emulation.time_scale
-        self.offboard = Offboard(sc, scheme, build_trajectory(sc).g(0), self.track, failsafe,
+        self.offboard = Receiver(sc, scheme, build_trajectory(sc).g(0), self.track, failsafe,
                                  limits.from_params(cfg.autopilot, self.params.values), listener=self._model_event)
         self.queue_kind = scheme.queue
         self.clock: SharedClock | None = None
@@ -101,7 +101,7 @@ class Vehicle:
         if cfg.epoch is not None:
             self._set_epoch(cfg.epoch, "command line")
         # Model step j at t = j T: TTI j+1 starts and TTI j ends. At equal times: the step, then the receiver's
-        # own events (the failsafe, the fence, a spent budget, in that order: Offboard.fire).
+        # own events (the failsafe, the fence, a spent budget, in that order: Receiver.fire).
         self.ttis = Ticker(self.tti, self._tti_boundary, first=0, last=self.n_tti)
         self.scheduler = Scheduler([self.ttis, self.offboard])
         self.default_rates = {**telemetry.DEFAULT_RATES, m.MAVLINK_MSG_ID_HEARTBEAT: cfg.heartbeat_hz,

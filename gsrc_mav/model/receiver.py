@@ -1,9 +1,10 @@
-"""Offboard control: velocity setpoints become commands in the scheme's receiver queue, which the model's
-:class:`~gsrc_mav.model.kinematics.Uav` executes on the shared clock; a failsafe holds position after a silence, and
+"""The UAV's receiver: decoded C&C velocities become commands in the scheme's receiver queue, which the model's
+:class:`~gsrc_mav.model.kinematics.Uav` executes on the shared clock (the vehicle stub's offboard control, and the
+proxy's egress queue in front of an autopilot); a failsafe holds position after a silence, and
 the envelope of :mod:`.limits` stops the UAV where it would leave it (a fence).
 
 Nothing here knows of sockets or wall time: the runtime passes emulated times, as the simulator does, so the
-queue (Alg. 4) and the kinematics are the very objects the simulator drives. :class:`Offboard` is one process of
+queue (Alg. 4) and the kinematics are the very objects the simulator drives. :class:`Receiver` is one process of
 the scheduling contract (:mod:`gsrc_mav.scheduling`), due at the first of: the failsafe's silence running out, the
 envelope's edge, the head's budget spent (in that order at a tie).
 """
@@ -52,7 +53,7 @@ class CountedTrack:
         self.records += 1
 
 
-class Offboard:
+class Receiver:
     """The receiver side of one scheme: queue (latest or vaqom) x kinematics x failsafe x fence, with a logged
     track.
 
