@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.mavlink.clock import EpochLatch, SharedClock
 from gsrc_mav.mavlink.frames import VELOCITY_TYPE_MASK, paper_to_ned
 from gsrc_mav.model.receiver import Receiver
 from gsrc_mav.model.scenario import Scenario
@@ -53,7 +53,7 @@ class Emitted:
 class EgressQueue:
     """Runs ``kind``'s receiver queue on the shared clock and turns its head into setpoint frames via ``send``."""
 
-    def __init__(self, sc: Scenario, kind: str, send, refresh_hz: float = 4.0, signing=None):
+    def __init__(self, sc: Scenario, kind: str, send, epoch: EpochLatch, refresh_hz: float = 4.0, signing=None):
         if kind not in QUEUE_KINDS:
             raise ValueError(f"egress queue: expected one of {', '.join(QUEUE_KINDS)}, got {kind!r}")
         self.tti = sc.timing.tti
@@ -65,7 +65,8 @@ class EgressQueue:
             signing.attach(self.mav)
         scheme = replace(sc.scheme("tucf"), queue=kind)
         self.offboard = Receiver(sc, scheme, sc.trajectory.p0, listener=self._event)
-        self.clock: SharedClock | None = None
+        self.epoch = epoch                     # the proxy's: its clock is the egress queue's
+        self.clock: SharedClock | None = None  # the latch's, from start() on
         self.target = (1, 1)
         self.ttis = Ticker(self.tti, lambda j, t: self.offboard.tti_start(t))   # TTI j+1 starts at j T
         self.scheduler = Scheduler([self.ttis, self.offboard])
@@ -76,21 +77,28 @@ class EgressQueue:
                        **{f"sent_{r}": 0 for r in sorted(_REASONS | {"refresh"})}}
 
     # ---- the shared clock -------------------------------------------------------------------------
-    def start(self, clock: SharedClock, wall_now: float) -> None:
-        """The clock is known (the first C&C or --epoch): TTI starts from the current TTI on."""
+    def start(self, wall_now: float) -> bool:
+        """Whether the clock is known; the first call that finds it latched (--epoch, SYSTEM_TIME, the first C&C)
+        starts the TTIs from the current TTI on."""
+        if self.clock is not None:
+            return True
+        clock = self.epoch.clock
+        if clock is None:
+            return False
         self.clock = clock
         t = max(0.0, clock.emulated(wall_now))
         self.ttis.j = int(math.floor(t / self.tti + 1e-9))     # the next TTI start, from the current TTI on
         self.offboard.advance(self.ttis.j * self.tti)     # the queue is empty: the UAV waits there
         self.next_refresh_wall = wall_now + self.refresh
+        return True
 
-    def next_deadline(self) -> float | None:
+    def next_wall(self) -> float | None:
         """The wall time of the next event: a TTI start, the head's budget running out, or the refresh."""
         if self.clock is None:
             return None
         return min(self.scheduler.next_wall(self.clock), self.next_refresh_wall)
 
-    def run_until(self, wall_now: float) -> None:
+    def run_until_wall(self, wall_now: float) -> None:
         """Every model event due by ``wall_now``, each at its emulated time, then the refresh if due."""
         if self.clock is None:
             return
@@ -110,7 +118,7 @@ class EgressQueue:
         if not all(math.isfinite(x) for x in v):
             return False
         self.target = (int(msg.target_system), int(msg.target_component))
-        self.run_until(min(wall_now, self.clock.wall(t_arrival)))   # model events before it, in time order
+        self.run_until_wall(min(wall_now, self.clock.wall(t_arrival)))   # model events before it, in time order
         self.counts["arrivals"] += 1
         self.offboard.setpoint(np.array([v[0], v[1], -v[2]]), min(t_gen, t_arrival), t_arrival,
                                key=(bytes(frame),))
@@ -123,7 +131,7 @@ class EgressQueue:
         t = self.clock.emulated(wall)
         if t < self.offboard.t:
             return
-        self.run_until(wall)
+        self.run_until_wall(wall)
         self.offboard.uav.relocate(t, position_paper)
         self.counts["anchors"] += 1
 

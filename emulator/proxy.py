@@ -36,7 +36,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gsrc_mav.mavlink.clock import SharedClock, announced_epoch
+from gsrc_mav.mavlink.clock import EpochLatch, SharedClock
 from gsrc_mav.mavlink.endpoint import Endpoint, udp_kernel_drops
 from gsrc_mav.mavlink.frames import ned_to_paper
 from gsrc_mav.model.channel import A2GChannel
@@ -110,10 +110,10 @@ class Proxy:
         self.t_rep = sc.link.t_rep
         self.cc_ids = frozenset(fr.msgid_of(name) for name in cfg.cc_types)
         self.positions = PositionTracker(sc.trajectory.p0)
-        clock = SharedClock(cfg.epoch, sc.emulation.time_scale) if cfg.epoch is not None else None
+        self.epoch = EpochLatch(sc.emulation.time_scale, cfg.epoch)   # the link's clock once latched
         channel = A2GChannel(sc.channel)
         self.link = CcLink(channel, self.k_max, self.t_rep, sc.timing.tti, cfg.seed,
-                           self.positions, clock, cfg.max_inflight, on_final=self._on_final)
+                           self.positions, self.epoch.clock, cfg.max_inflight, on_final=self._on_final)
         # emulation.frames = all: the other frames of each side cross the channel too (docs/design.md §4).
         self.frames_all = sc.emulation.frames == "all"
         self._frame_channels = {name: FrameChannel(channel, cfg.seed, k, self.positions, sc.emulation.time_scale)
@@ -143,7 +143,6 @@ class Proxy:
         # and the vehicle's position reports. One table for both of _forward's frame paths; a dict lookup per
         # frame is as cheap as comparing the msgid and the side.
         self._readers = {"gcs": {SYSTEM_TIME: self._system_time}, "vehicle": {LOCAL_POSITION_NED: self._position}}
-        self.epoch_source = "command line" if clock is not None else None
         self._final_count = 0
         self._wall_start = None
         self.egress = None
@@ -155,11 +154,16 @@ class Proxy:
                 from gsrc_mav.mavlink.signing import Signing
 
                 signing = Signing(cfg.signing_key, link_id=EGRESS_LINK_ID)
-            self.egress = EgressQueue(sc, cfg.egress_queue, self._egress_send, cfg.egress_refresh_hz, signing)
+            self.egress = EgressQueue(sc, cfg.egress_queue, self._egress_send, self.epoch, cfg.egress_refresh_hz,
+                                      signing)
 
     @property
     def clock(self) -> SharedClock | None:
         return self.link.clock
+
+    @property
+    def epoch_source(self) -> str | None:
+        return self.epoch.source
 
     @property
     def gcs(self) -> Endpoint | None:
@@ -215,7 +219,7 @@ class Proxy:
         signal.signal(signal.SIGTERM, handler)
 
     # ---- time -------------------------------------------------------------------------------------
-    def next_deadline(self) -> float | None:
+    def next_wall(self) -> float | None:
         """Wall time of the earliest of the link's draws and arrivals and the frames waiting in either direction."""
         link = self.link
         dl = link.next_deadline()
@@ -235,7 +239,7 @@ class Proxy:
     # ---- the loop ---------------------------------------------------------------------------------
     def run(self) -> None:
         now = self.now
-        gcs, veh, link, radio = self.side_gcs, self.side_vehicle, self.link, self.radio
+        gcs, veh, radio = self.side_gcs, self.side_vehicle, self.radio
         fds = [gcs.ep.fileno(), veh.ep.fileno()]
         cfg = self.cfg
         spin = cfg.spin
@@ -248,15 +252,13 @@ class Proxy:
         while self.stop_reason is None:
             t = now()
             wake = min(radio.next, next_flush, end, linger_until)
-            deadline = self.next_deadline()
+            deadline = self.next_wall()
             if deadline is not None and deadline < wake:
                 wake = deadline
             egress = self.egress
-            if egress is not None:
-                if egress.clock is None and link.clock is not None:
-                    egress.start(link.clock, t)
-                e_dl = egress.next_deadline()
-                if e_dl is not None and e_dl - spin < wake:
+            if egress is not None and egress.start(t):
+                e_dl = egress.next_wall()
+                if e_dl - spin < wake:
                     wake = e_dl - spin       # the egress queue's sends are timed like releases
             # Sleep in select until ``spin`` before the next release (or egress send), then poll (timeout 0) until it
             # comes; other deadlines (draws, RADIO_STATUS, flushes) are slept to, not spun for, which keeps the CPU
@@ -279,7 +281,7 @@ class Proxy:
                 self._release_due()
             t = now()
             if egress is not None and egress.clock is not None:
-                egress.run_until(t)
+                egress.run_until_wall(t)
             # Releases first: RADIO_STATUS waits while one is near, but not past RADIO_DEFER_S (a busy link).
             if t >= radio.next and radio.due(t, self.next_release(), spin):
                 self._radio_status(t)
@@ -295,7 +297,7 @@ class Proxy:
             if t >= linger_until:
                 self.request_stop("stop_after", partial=False)
             if trace is not None and trace.backlog:
-                trace.slack(t, self.next_deadline())
+                trace.slack(t, self.next_wall())
 
     def _release_first(self) -> None:
         """Releases before other work: a release due within ``guard`` is waited for and sent before the caller
@@ -313,7 +315,7 @@ class Proxy:
 
     def _release_if_due(self) -> None:
         """A release (or draw) that came due while a datagram was handled goes now, before the next one."""
-        dl = self.next_deadline()
+        dl = self.next_wall()
         if dl is not None and dl <= self.now():
             self._release_due()
 
@@ -372,8 +374,7 @@ class Proxy:
         """Delivered C&C goes into the egress queue, which sends its own setpoints (emulator/egress.py)."""
         t = self.now()
         egress = self.egress
-        if egress.clock is None:
-            egress.start(self.link.clock, t)
+        egress.start(t)
         self.link.released(cmd, t, due)
         egress.arrival(cmd.data, cmd.state.t_arrival, t)
 
@@ -478,11 +479,8 @@ class Proxy:
     def _system_time(self, frame: bytes, _wall: float) -> None:
         """The BS's epoch announcement (docs/design.md §2) sets the clock exactly, unless one is set already (by
         --epoch, or an earlier announcement or C&C: a running clock is never moved); forwarded either way."""
-        if self.link.clock is None:
-            epoch = announced_epoch(*self._system_time_reader.read(frame))
-            if epoch is not None:
-                self.link.clock = SharedClock(epoch, self.cfg.scenario.emulation.time_scale)
-                self.epoch_source = "SYSTEM_TIME"
+        if self.link.clock is None and self.epoch.announced(*self._system_time_reader.read(frame)):
+            self.link.clock = self.epoch.clock
 
     def _submit_cc(self, frame: bytes, msgid: int, wall: float) -> None:
         try:
@@ -496,11 +494,8 @@ class Proxy:
             self.cc_order_drops += 1
             return
         link = self.link
-        if link.clock is None:
-            # No --epoch and no announcement: the first C&C fixes it, epoch = wall_now - time_boot_ms / 1000
-            # (docs/design.md §2).
-            link.clock = SharedClock(wall - time_boot_ms / 1000.0, self.cfg.scenario.emulation.time_scale)
-            self.epoch_source = "first C&C"
+        if link.clock is None and self.epoch.first_cc(wall, time_boot_ms):
+            link.clock = self.epoch.clock    # no --epoch and no announcement: the first C&C fixes it (design.md §2)
         cmd = link.submit(frame, msgid, time_boot_ms, wall)
         if cmd is not None:
             out.push_cc(cmd)

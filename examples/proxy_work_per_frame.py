@@ -52,7 +52,7 @@ for k in range(N):
     p._forward(p.side_gcs, p.side_vehicle)
     p._release_due()
     if p.trace.backlog:
-        p.trace.slack(wall[0], p.next_deadline())
+        p.trace.slack(wall[0], p.next_wall())
 wall[0] += 1.0
 p._release_due()
 p.trace.drain(float("inf"))

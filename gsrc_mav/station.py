@@ -16,7 +16,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .mavlink.clock import ANNOUNCE_COPIES, ANNOUNCE_GAP, EPOCH_MARGIN, SharedClock, epoch_announcement, epoch_in_us
+from .mavlink.clock import (
+    ANNOUNCE_COPIES,
+    ANNOUNCE_GAP,
+    COMMAND_LINE,
+    EPOCH_MARGIN,
+    HANDSHAKE,
+    EpochLatch,
+    SharedClock,
+    epoch_announcement,
+    epoch_in_us,
+)
 from .mavlink.endpoint import MavEndpoint
 from .mavlink.frames import cc_message, ned_to_paper
 from .mavlink.frames import mavlink2 as m
@@ -57,7 +67,8 @@ class GroundStation:
         self.target = build_trajectory(sc)
         self.generator = make_generator(scheme.generator, sc, self.target, scheme=scheme, **(generator_kwargs or {}))
         self.endpoint = MavEndpoint(cfg.connect, GCS_SYSID, GCS_COMPID)
-        self.clock: SharedClock | None = None
+        # t = 0, latched once the handshake is done: --epoch if given, else the handshake's end + epoch_margin.
+        self.epoch = EpochLatch(sc.emulation.time_scale)
         self.position = np.array(self.target.g(0), float)   # p_0 until the vehicle reports
         self.position_boot_ms = -1
         self.vehicle_heartbeat = None
@@ -76,9 +87,16 @@ class GroundStation:
         self._offboard_accepted_once = False
         self.vehicle_heartbeat_wall = -np.inf
         self._handshake_wall = np.inf
-        self.epoch_source: str | None = None
         self.announcements = 0
         self.next_announce = np.inf            # no epoch yet: nothing to announce
+
+    @property
+    def clock(self) -> SharedClock | None:
+        return self.epoch.clock
+
+    @property
+    def epoch_source(self) -> str | None:
+        return self.epoch.source
 
     # ---- receiving -------------------------------------------------------------------------------------
     def _poll(self, wall_deadline: float, done=None) -> None:
@@ -230,10 +248,11 @@ class GroundStation:
         """The epoch: ``--epoch`` as given, or the handshake's end + epoch_margin (not before epoch_not_before),
         in whole µs, the precision of the announcement."""
         if self.cfg.epoch is not None:
-            self.epoch_source = "command line"
-            return self.cfg.epoch
-        self.epoch_source = "handshake"
-        return epoch_in_us(max(time.time() + self.cfg.epoch_margin, self.cfg.epoch_not_before or 0.0))
+            self.epoch.offer(self.cfg.epoch, COMMAND_LINE)
+        else:
+            self.epoch.offer(epoch_in_us(max(time.time() + self.cfg.epoch_margin, self.cfg.epoch_not_before or 0.0)),
+                             HANDSHAKE)
+        return self.epoch.clock.epoch
 
     def run(self, on_epoch=None) -> dict:
         """Handshake, fix the epoch (``on_epoch(epoch)`` is told it), stream; returns the summary."""
@@ -244,10 +263,9 @@ class GroundStation:
         try:
             self.handshake()
             epoch = self._fix_epoch()
-            if self.epoch_source == "command line" and time.time() > epoch:
+            if self.epoch_source == COMMAND_LINE and time.time() > epoch:
                 raise HandshakeError(f"the handshake ended {time.time() - epoch:.2f} s after the epoch; "
                                      "give a later --epoch, or none (the BS then fixes it)")
-            self.clock = SharedClock(epoch, self.sc.emulation.time_scale)
             self.next_announce = time.time()
             self._announce()
             if on_epoch is not None:

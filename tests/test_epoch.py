@@ -16,7 +16,7 @@ import pytest
 
 from emulator import frames as fr
 from emulator.proxy import Proxy, ProxyConfig
-from gsrc_mav.mavlink.clock import announced_epoch, epoch_announcement, epoch_in_us
+from gsrc_mav.mavlink.clock import EpochLatch, announced_epoch, epoch_announcement, epoch_in_us
 from gsrc_mav.mavlink.frames import cc_message
 from gsrc_mav.mavlink.frames import mavlink2 as m
 from gsrc_mav.model.scenario import load_scenario
@@ -53,6 +53,42 @@ def test_announcement_carries_the_epoch_in_whole_microseconds_and_reads_back_exa
 ])
 def test_a_system_time_that_is_no_announcement_is_not_read_as_one(usec, boot_ms):
     assert announced_epoch(usec, boot_ms) is None
+
+
+# ---- the latch: one rule for every process -------------------------------------------------------------------------
+
+US = 1797292812345678            # EPOCH in µs, as announced
+
+
+def test_latch_an_explicit_epoch_wins_over_every_later_offer():
+    latch = EpochLatch(100.0, EPOCH + 3.0)
+    assert (latch.clock.epoch, latch.clock.time_scale, latch.source) == (EPOCH + 3.0, 100.0, "command line")
+    assert not latch.announced(US, 0)
+    assert not latch.first_cc(EPOCH + 10.0, 500)
+    assert not latch.offer(EPOCH, "handshake")
+    assert (latch.clock.epoch, latch.source) == (EPOCH + 3.0, "command line")
+
+
+def test_latch_the_first_announcement_wins_and_is_never_moved():
+    latch = EpochLatch(100.0)
+    assert latch.clock is None and latch.source is None
+    assert not latch.announced(US, 1234)          # an autopilot's uptime: no announcement, nothing latched
+    assert latch.clock is None
+    assert latch.announced(US, 0)
+    clock = latch.clock
+    assert (clock.epoch, latch.source) == (EPOCH, "SYSTEM_TIME")
+    assert not latch.announced(US + 5_000_000, 0)  # a second, different announcement: the clock stays
+    assert not latch.first_cc(EPOCH + 1.0, 200)
+    assert latch.clock is clock and latch.clock.epoch == EPOCH
+
+
+def test_latch_without_announcement_the_first_cc_fixes_it_from_its_stamp():
+    latch = EpochLatch(100.0)
+    # Received at EPOCH + 7.5 wall s with time_boot_ms = 7000: t = 0 was 0.5 s before the receive time - 7 s.
+    assert latch.first_cc(EPOCH + 7.5, 7000)
+    assert latch.clock.epoch == pytest.approx(EPOCH + 0.5, abs=1e-6) and latch.source == "first C&C"
+    assert not latch.announced(US, 0)             # a late announcement does not move a running clock
+    assert latch.clock.epoch == pytest.approx(EPOCH + 0.5, abs=1e-6)
 
 
 # ---- the vehicle ---------------------------------------------------------------------------------------------------

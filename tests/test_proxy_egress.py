@@ -17,7 +17,7 @@ import pytest
 
 from emulator import frames as fr
 from emulator.egress import EgressQueue
-from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.mavlink.clock import EpochLatch, SharedClock
 from gsrc_mav.mavlink.frames import cc_message
 from gsrc_mav.mavlink.signing import Signing
 from gsrc_mav.model.scenario import load_scenario
@@ -37,14 +37,15 @@ def _frame(v, t_gen: float, clock: SharedClock, mav) -> bytes:
 def _drive(kind: str):
     sc = load_scenario("realistic")
     sent: list[bytes] = []
-    eg = EgressQueue(sc, kind, lambda data: sent.append(data) or True, refresh_hz=1e-3)   # no refresh in 1 s
+    eg = EgressQueue(sc, kind, lambda data: sent.append(data) or True, EpochLatch(1.0, EPOCH),
+                     refresh_hz=1e-3)   # no refresh in 1 s
     clock = SharedClock(EPOCH, 1.0)
     gcs = fr.dialect.MAVLink(None, srcSystem=255, srcComponent=190)
-    eg.start(clock, clock.wall(0.0))
-    eg.run_until(clock.wall(0.2))
+    eg.start(clock.wall(0.0))
+    eg.run_until_wall(clock.wall(0.2))
     eg.arrival(_frame(V1, 0.21, clock, gcs), 0.21, clock.wall(0.21))
     eg.arrival(_frame(V2, 0.25, clock, gcs), 0.25, clock.wall(0.25))
-    eg.run_until(clock.wall(0.6))
+    eg.run_until_wall(clock.wall(0.6))
     return eg, sent
 
 
@@ -75,11 +76,11 @@ def test_latest_egress_lets_the_newer_command_replace_the_executing_one_for_good
 
 def test_egress_refresh_resends_the_head_between_reranks():
     sc = load_scenario("realistic")
-    eg = EgressQueue(sc, "vaqom", lambda data: True, refresh_hz=40.0)   # every 25 ms
+    eg = EgressQueue(sc, "vaqom", lambda data: True, EpochLatch(1.0, EPOCH), refresh_hz=40.0)   # every 25 ms
     clock = SharedClock(EPOCH, 1.0)
-    eg.start(clock, clock.wall(0.0))
-    for k in range(1, 9):           # the proxy's loop calls run_until at least this often
-        eg.run_until(clock.wall(0.0125 * k))
+    eg.start(clock.wall(0.0))
+    for k in range(1, 9):           # the proxy's loop calls run_until_wall at least this often
+        eg.run_until_wall(clock.wall(0.0125 * k))
     reasons = [e.reason for e in eg.emitted]
     # 0 ms TTI start; refresh at 25, 50, 75 ms; the TTI start at 100 ms re-ranks and restarts the refresh timer.
     assert reasons == ["tti_start", "refresh", "refresh", "refresh", "tti_start"]
@@ -89,10 +90,11 @@ def test_egress_frames_are_signed_with_the_proxys_key_and_verify_at_the_autopilo
     key = bytes(range(32))
     sc = load_scenario("realistic")
     sent: list[bytes] = []
-    eg = EgressQueue(sc, "vaqom", lambda d: sent.append(d) or True, refresh_hz=1e-3, signing=Signing(key, 7))
+    eg = EgressQueue(sc, "vaqom", lambda d: sent.append(d) or True, EpochLatch(1.0, EPOCH), refresh_hz=1e-3,
+                     signing=Signing(key, 7))
     clock = SharedClock(EPOCH, 1.0)
-    eg.start(clock, clock.wall(0.0))
-    eg.run_until(clock.wall(0.25))
+    eg.start(clock.wall(0.0))
+    eg.run_until_wall(clock.wall(0.25))
     autopilot = fr.dialect.MAVLink(None)
     Signing(key).attach(autopilot)
     got = [autopilot.parse_buffer(d)[0] for d in sent]

@@ -78,7 +78,7 @@ class Driven:
         self.p._forward(self.p.side_vehicle, self.p.side_gcs)
 
     def until(self, t_end: float) -> None:
-        while (dl := self.p.next_deadline()) is not None and dl <= t_end:
+        while (dl := self.p.next_wall()) is not None and dl <= t_end:
             self.wall[0] = max(self.wall[0], dl)
             self.p._release_due()
         self.wall[0] = max(self.wall[0], t_end)

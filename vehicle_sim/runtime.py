@@ -21,7 +21,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from types import SimpleNamespace
 
-from gsrc_mav.mavlink.clock import SharedClock, announced_epoch
+from gsrc_mav.mavlink.clock import EpochLatch, SharedClock
 from gsrc_mav.mavlink.endpoint import MavEndpoint, udp_kernel_drops
 from gsrc_mav.mavlink.frames import mavlink2 as m
 from gsrc_mav.mavlink.frames import ned_to_paper
@@ -96,10 +96,9 @@ class Vehicle:
         self.offboard = Receiver(sc, scheme, build_trajectory(sc).g(0), self.track, failsafe,
                                  limits.from_params(cfg.autopilot, self.params.values), listener=self._model_event)
         self.queue_kind = scheme.queue
-        self.clock: SharedClock | None = None
-        self.epoch_source = None
-        if cfg.epoch is not None:
-            self._set_epoch(cfg.epoch, "command line")
+        self.epoch = EpochLatch(sc.emulation.time_scale, cfg.epoch)
+        if self.clock is not None:
+            self._epoch_latched()
         # Model step j at t = j T: TTI j+1 starts and TTI j ends. At equal times: the step, then the receiver's
         # own events (the failsafe, the fence, a spent budget, in that order: Receiver.fire).
         self.ttis = Ticker(self.tti, self._tti_boundary, first=0, last=self.n_tti)
@@ -129,10 +128,16 @@ class Vehicle:
         self.error: str | None = None         # an exception that escaped the loop: the run is partial
 
     # ---- the clock -------------------------------------------------------------------------------------
-    def _set_epoch(self, epoch: float, source: str) -> None:
-        self.clock = SharedClock(epoch, self.sc.emulation.time_scale)
-        self.epoch_source = source
-        self.track.write({"event": "epoch", "epoch": epoch, "source": source,
+    @property
+    def clock(self) -> SharedClock | None:
+        return self.epoch.clock
+
+    @property
+    def epoch_source(self) -> str | None:
+        return self.epoch.source
+
+    def _epoch_latched(self) -> None:
+        self.track.write({"event": "epoch", "epoch": self.clock.epoch, "source": self.epoch_source,
                           "time_scale": self.sc.emulation.time_scale})
 
     def _next_model_wall(self) -> float:
@@ -235,9 +240,8 @@ class Vehicle:
             if self._for_us(msg):
                 self._setpoint(stamp, msg)
         elif kind == "SYSTEM_TIME":
-            epoch = announced_epoch(msg.time_unix_usec, msg.time_boot_ms)
-            if epoch is not None and self.clock is None:    # --epoch wins; a running clock is never moved
-                self._set_epoch(epoch, "SYSTEM_TIME")
+            if self.epoch.announced(msg.time_unix_usec, msg.time_boot_ms):
+                self._epoch_latched()
         elif kind == "COMMAND_LONG":
             if self._for_us(msg):
                 self._ack(msg, self.action.command_long(msg))
@@ -314,8 +318,8 @@ class Vehicle:
             self.counts["setpoints_rejected"] += 1
             self.counts[f"setpoints_rejected_{sp}"] += 1
             return
-        if self.clock is None:
-            self._set_epoch(stamp - msg.time_boot_ms / 1000.0, "first C&C")
+        if self.clock is None and self.epoch.first_cc(stamp, msg.time_boot_ms):
+            self._epoch_latched()
         self.last_setpoint_wall = stamp     # the stream PX4 needs before OFFBOARD counts setpoints in any mode
         if not self.action.offboard:
             self.counts["setpoints_ignored_not_offboard"] += 1

@@ -64,3 +64,44 @@ def announced_epoch(time_unix_usec: int, time_boot_ms: int) -> float | None:
         return None
     epoch = time_unix_usec / 1e6
     return epoch if EPOCH_MIN <= epoch < EPOCH_MAX else None
+
+
+# How a process learned t = 0 (each summary's ``epoch_source``).
+COMMAND_LINE = "command line"
+SYSTEM_TIME = "SYSTEM_TIME"
+FIRST_CC = "first C&C"
+HANDSHAKE = "handshake"     # the BS fixed it itself
+
+
+class EpochLatch:
+    """The one rule by which every process (BS, proxy, its egress queue, vehicle) learns t = 0 (docs/design.md §2):
+    an explicit ``--epoch`` wins everywhere (given here at construction, it is latched before anything is heard);
+    otherwise the first epoch offered wins — the BS's own after its handshake, else the first SYSTEM_TIME
+    announcement, else the first C&C; once latched the clock is never moved, and ``source`` says which it was."""
+
+    def __init__(self, time_scale: float, epoch: float | None = None):
+        self.time_scale = time_scale
+        self.clock: SharedClock | None = None
+        self.source: str | None = None
+        if epoch is not None:
+            self.offer(epoch, COMMAND_LINE)
+
+    def offer(self, epoch: float, source: str) -> bool:
+        """Latch ``epoch`` (learned from ``source``) unless one is latched already; True if this one was taken."""
+        if self.clock is not None:
+            return False
+        self.clock = SharedClock(epoch, self.time_scale)
+        self.source = source
+        return True
+
+    def announced(self, time_unix_usec: int, time_boot_ms: int) -> bool:
+        """A SYSTEM_TIME heard: latched if it is an announcement (:func:`announced_epoch`) and none came first."""
+        if self.clock is not None:
+            return False
+        epoch = announced_epoch(time_unix_usec, time_boot_ms)
+        return epoch is not None and self.offer(epoch, SYSTEM_TIME)
+
+    def first_cc(self, wall: float, time_boot_ms: int) -> bool:
+        """A C&C received at ``wall`` with no epoch known: epoch = wall - time_boot_ms / 1000, exact but for the
+        link's delay (the frame is taken to have arrived as it was generated)."""
+        return self.offer(wall - time_boot_ms / 1000.0, FIRST_CC)
