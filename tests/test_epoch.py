@@ -108,22 +108,22 @@ def vehicle(**cfg):
 
 def test_vehicle_takes_the_announced_epoch_exactly_and_a_later_cc_does_not_move_it():
     with vehicle() as v:
-        v._handle(EPOCH - 0.2, decoded(frame(epoch_announcement(EPOCH))))
+        v.dispatch(EPOCH - 0.2, decoded(frame(epoch_announcement(EPOCH))))
         assert v.clock.epoch == EPOCH and v.epoch_source == "SYSTEM_TIME"
         # A second announcement (another epoch) and a C&C whose first-C&C estimate would differ by 70 ms: kept.
-        v._handle(EPOCH + 1.0, decoded(frame(epoch_announcement(EPOCH + 5.0))))
-        v._handle(EPOCH + 0.57, decoded(frame(cc_message((3000.0, 2000.0, 0.0), 500))))
+        v.dispatch(EPOCH + 1.0, decoded(frame(epoch_announcement(EPOCH + 5.0))))
+        v.dispatch(EPOCH + 0.57, decoded(frame(cc_message((3000.0, 2000.0, 0.0), 500))))
         assert v.clock.epoch == EPOCH and v.summary()["epoch_source"] == "SYSTEM_TIME"
 
 
 def test_vehicle_keeps_its_command_line_epoch_and_falls_back_to_the_first_cc_without_announcement():
     with vehicle(epoch=EPOCH + 3.0) as v:
-        v._handle(EPOCH - 0.2, decoded(frame(epoch_announcement(EPOCH))))
+        v.dispatch(EPOCH - 0.2, decoded(frame(epoch_announcement(EPOCH))))
         assert v.clock.epoch == EPOCH + 3.0 and v.epoch_source == "command line"
     with vehicle() as v:
-        v._handle(EPOCH - 0.2, decoded(frame(m.MAVLink_system_time_message(1797292812345678, 1234))))
+        v.dispatch(EPOCH - 0.2, decoded(frame(m.MAVLink_system_time_message(1797292812345678, 1234))))
         assert v.clock is None
-        v._handle(EPOCH + 0.57, decoded(frame(cc_message((3000.0, 2000.0, 0.0), 500))))
+        v.dispatch(EPOCH + 0.57, decoded(frame(cc_message((3000.0, 2000.0, 0.0), 500))))
         assert v.clock.epoch == pytest.approx(EPOCH + 0.07, abs=1e-9) and v.epoch_source == "first C&C"
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 from gsrc_mav.mavlink.frames import mavlink2 as m
 
@@ -136,3 +137,18 @@ class Action:
             return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, UNSUPPORTED)
         hz = 0.0 if us < 0 else (min(1e6 / us, MAX_STREAM_HZ) if us > 0 else -1.0)   # 0: default rate; -1: stop
         return Outcome(m.MAV_CMD_SET_MESSAGE_INTERVAL, ACCEPTED, interval=(mid, hz))
+
+
+def as_command_long(msg) -> SimpleNamespace:
+    """COMMAND_INT's params 1-4 are COMMAND_LONG's; x, y, z stand in params 5-7 (none of our commands reads them
+    as coordinates), so one set of handlers serves both."""
+    return SimpleNamespace(command=msg.command, param1=msg.param1, param2=msg.param2, param3=msg.param3,
+                           param4=msg.param4, param5=float(msg.x), param6=float(msg.y), param7=float(msg.z))
+
+
+def register(dispatch, vehicle) -> None:
+    """COMMAND_LONG, COMMAND_INT and SET_MODE, each answered with COMMAND_ACK (``vehicle.ack``)."""
+    act = vehicle.action
+    dispatch.register("COMMAND_LONG", lambda _stamp, msg: vehicle.ack(msg, act.command_long(msg)))
+    dispatch.register("COMMAND_INT", lambda _stamp, msg: vehicle.ack(msg, act.command_long(as_command_long(msg))))
+    dispatch.register("SET_MODE", lambda _stamp, msg: vehicle.ack(msg, act.set_mode_message(msg)))

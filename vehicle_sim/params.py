@@ -17,6 +17,7 @@ from gsrc_mav.mavlink.frames import mavlink2 as m
 from gsrc_mav.model import limits
 
 REAL32 = m.MAV_PARAM_TYPE_REAL32
+PARAM_LIST_GAP = 0.2          # wall seconds: PARAM_REQUEST_LIST answered at most this often (coalesced)
 
 
 def default_params(flavour: str, sysid: int, failsafe_s: float | None, speed_max: float,
@@ -68,6 +69,38 @@ class Params:
         self.values[name] = float(msg.param_value)
         self.sets += 1
         return [self._value(name)]
+
+
+def register(dispatch, vehicle) -> None:
+    """PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET, answered with PARAM_VALUE (``vehicle.send``)."""
+    params = vehicle.params
+    list_wall = -math.inf        # wall time of the last PARAM_REQUEST_LIST answered
+
+    def reply(replies) -> None:
+        for r in replies:
+            vehicle.send(r)
+            vehicle.counts["params_sent"] += 1
+
+    def request_list(stamp: float, msg) -> None:
+        # One request is answered with every parameter: a flood of requests would be amplified that many times
+        # (found by bench load). A request within PARAM_LIST_GAP of the last answered one is covered by that
+        # answer and coalesced, as an autopilot restarts its one param stream.
+        nonlocal list_wall
+        if stamp < list_wall + PARAM_LIST_GAP:
+            vehicle.counts["param_lists_coalesced"] += 1
+            return
+        list_wall = stamp
+        reply(params.request_list(msg))
+
+    def set_(_stamp: float, msg) -> None:
+        replies = params.set(msg)
+        # In effect before the echo says so.
+        vehicle.offboard.limits = limits.from_params(vehicle.cfg.autopilot, params.values)
+        reply(replies)
+
+    dispatch.register("PARAM_REQUEST_LIST", request_list)
+    dispatch.register("PARAM_REQUEST_READ", lambda _stamp, msg: reply(params.request_read(msg)))
+    dispatch.register("PARAM_SET", set_)
 
 
 def _name(param_id) -> str:

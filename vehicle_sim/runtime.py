@@ -19,7 +19,6 @@ import math
 import struct
 import time
 from dataclasses import asdict, dataclass, field
-from types import SimpleNamespace
 
 from gsrc_mav.mavlink.clock import EpochLatch, SharedClock
 from gsrc_mav.mavlink.endpoint import MavEndpoint, udp_kernel_drops
@@ -32,15 +31,15 @@ from gsrc_mav.model.trajectories import build_trajectory
 from gsrc_mav.records import write_json_atomic
 from gsrc_mav.scheduling import Scheduler, Ticker
 
-from . import mission, setpoints, telemetry
+from . import action, mission, params, setpoints, telemetry
 from .action import Action, Outcome
+from .dispatch import Dispatch
 from .modes import FLAVOURS
 from .params import Params, default_params
 from .telemetry import Heading, Home
 from .track import TrackWriter
 
 SYSID, COMPID = 1, 1
-PARAM_LIST_GAP = 0.2          # wall seconds: PARAM_REQUEST_LIST answered at most this often (coalesced)
 MAX_WAIT = 0.05               # wall seconds between checks of the stop flag
 STREAM_WINDOW = 0.5           # PX4 enters OFFBOARD only with a setpoint in the last 0.5 wall s (>= 2 Hz)
 # A byte-identical copy of one of the last this many datagrams is not parsed again: its frames are the original's
@@ -64,13 +63,6 @@ class VehicleConfig:
     status_hz: float = 1.0
     home: Home = Home()
     signing_key: bytes | None = field(default=None, repr=False)   # never printed, logged or written
-
-
-def _as_command_long(msg) -> SimpleNamespace:
-    """COMMAND_INT's params 1-4 are COMMAND_LONG's; x, y, z stand in params 5-7 (none of our commands reads them
-    as coordinates), so one set of handlers serves both."""
-    return SimpleNamespace(command=msg.command, param1=msg.param1, param2=msg.param2, param3=msg.param3,
-                           param4=msg.param4, param5=float(msg.x), param6=float(msg.y), param7=float(msg.z))
 
 
 class Vehicle:
@@ -114,7 +106,6 @@ class Vehicle:
                        "params_sent": 0, "streams_requested": 0, "telemetry_unpackable": 0}
         self._held = None
         self.stop_requested = False
-        self._param_list_wall = -math.inf     # wall time of the last PARAM_REQUEST_LIST answered
         self.counts["param_lists_coalesced"] = 0
         self.stopped_by: str | None = None    # the signal's name when one stopped the vehicle: the run is partial
         self.handler_errors = 0               # frames whose handling raised: counted, the vehicle carries on
@@ -126,6 +117,11 @@ class Vehicle:
         self._model_retry = -math.inf         # wall time before which a failed model step is not retried
         self.first_unpackable: str | None = None
         self.error: str | None = None         # an exception that escaped the loop: the run is partial
+        # The receive path: the clock's announcement, then each capability's messages (vehicle_sim/dispatch.py).
+        self.dispatch = Dispatch(SYSID, COMPID)
+        self.dispatch.register("SYSTEM_TIME", self._system_time)
+        for capability in (setpoints, action, params, mission, telemetry):
+            capability.register(self.dispatch, self)
 
     # ---- the clock -------------------------------------------------------------------------------------
     @property
@@ -160,7 +156,7 @@ class Vehicle:
             self._send_position(t)
 
     # ---- sending ---------------------------------------------------------------------------------------
-    def _send(self, what, *args) -> None:
+    def send(self, what, *args) -> None:
         """Send a message, or build one (``what(*args)``) and send it; one whose fields do not fit their types is
         counted, not sent (a GCS would rather miss one frame than lose the vehicle)."""
         try:
@@ -172,33 +168,33 @@ class Vehicle:
 
     def _send_position(self, t: float) -> None:
         boot = self.clock.boot_ms(t) if self.clock is not None else 0
-        self._send(telemetry.local_position, boot, self.offboard.position, self.offboard.velocity)
+        self.send(telemetry.local_position, boot, self.offboard.position, self.offboard.velocity)
         self.counts["position_reports"] += 1
 
     def _send_stream(self, mid: int, now: float) -> None:
         if mid == m.MAVLINK_MSG_ID_HEARTBEAT:
-            self._send(telemetry.heartbeat, self.action)
+            self.send(telemetry.heartbeat, self.action)
         elif mid == m.MAVLINK_MSG_ID_SYS_STATUS:
-            self._send(telemetry.sys_status, 0, self.endpoint.bad_frames)
+            self.send(telemetry.sys_status, 0, self.endpoint.bad_frames)
         elif mid == m.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             if self.clock is not None and self.clock.emulated(now) >= self.offboard.t:
                 self.offboard.mark(self.clock.emulated(now), "report")
             self._send_position(self.offboard.t)
         elif mid == m.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self._send(telemetry.autopilot_version)
+            self.send(telemetry.autopilot_version)
         elif mid == m.MAVLINK_MSG_ID_HOME_POSITION:
-            self._send(telemetry.home_position, self.cfg.home, int(now * 1e6))
+            self.send(telemetry.home_position, self.cfg.home, int(now * 1e6))
         elif mid == m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            self._send(telemetry.extended_sys_state, self.action.armed)
+            self.send(telemetry.extended_sys_state, self.action.armed)
         else:   # the position-derived streams, at the time of sending
             t, p, v = self._state_now(now)
             boot = self.clock.boot_ms(t) if self.clock is not None else 0
             if mid == m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-                self._send(telemetry.global_position, boot, self.cfg.home, p, v, self.heading.at(now))
+                self.send(telemetry.global_position, boot, self.cfg.home, p, v, self.heading.at(now))
             elif mid == m.MAVLINK_MSG_ID_GPS_RAW_INT:
-                self._send(telemetry.gps_raw, int(now * 1e6), self.cfg.home, p, v)
+                self.send(telemetry.gps_raw, int(now * 1e6), self.cfg.home, p, v)
             elif mid == m.MAVLINK_MSG_ID_ATTITUDE:
-                self._send(telemetry.attitude, boot, self.heading.at(now), self.heading.rate)
+                self.send(telemetry.attitude, boot, self.heading.at(now), self.heading.rate)
 
     def _state_now(self, now: float):
         """(t, p, v) at wall ``now`` without running the model (its events keep their own order): the head flies
@@ -231,58 +227,15 @@ class Vehicle:
                               self._send_stream, mid, now)
 
     # ---- receiving -------------------------------------------------------------------------------------
-    def _for_us(self, msg) -> bool:
-        return getattr(msg, "target_system", 0) in (0, SYSID)
+    def _system_time(self, _stamp: float, msg) -> None:
+        if self.epoch.announced(msg.time_unix_usec, msg.time_boot_ms):
+            self._epoch_latched()
 
-    def _handle(self, stamp: float, msg) -> None:
-        kind = msg.get_type()
-        if kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"):
-            if self._for_us(msg):
-                self._setpoint(stamp, msg)
-        elif kind == "SYSTEM_TIME":
-            if self.epoch.announced(msg.time_unix_usec, msg.time_boot_ms):
-                self._epoch_latched()
-        elif kind == "COMMAND_LONG":
-            if self._for_us(msg):
-                self._ack(msg, self.action.command_long(msg))
-        elif kind == "COMMAND_INT":
-            if self._for_us(msg):
-                self._ack(msg, self.action.command_long(_as_command_long(msg)))
-        elif kind == "SET_MODE":
-            if self._for_us(msg):
-                self._ack(msg, self.action.set_mode_message(msg))
-        elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
-            if kind == "PARAM_REQUEST_LIST" and self._for_us(msg):
-                # One request is answered with every parameter: a flood of requests would be amplified that many
-                # times (found by bench load). A request within PARAM_LIST_GAP of the last answered one is
-                # covered by that answer and coalesced, as an autopilot restarts its one param stream.
-                if stamp < self._param_list_wall + PARAM_LIST_GAP:
-                    self.counts["param_lists_coalesced"] += 1
-                    return
-                self._param_list_wall = stamp
-            if self._for_us(msg):
-                handler = {"PARAM_REQUEST_LIST": self.params.request_list,
-                           "PARAM_REQUEST_READ": self.params.request_read, "PARAM_SET": self.params.set}[kind]
-                replies = handler(msg)
-                if kind == "PARAM_SET":   # in effect before the echo says so
-                    self.offboard.limits = limits.from_params(self.cfg.autopilot, self.params.values)
-                for reply in replies:
-                    self._send(reply)
-                    self.counts["params_sent"] += 1
-        elif kind == "MISSION_REQUEST_LIST":
-            if self._for_us(msg):
-                for reply in mission.request_list(msg):
-                    self._send(reply)
-        elif kind == "REQUEST_DATA_STREAM":
-            if self._for_us(msg):
-                self.counts["streams_requested"] += 1
-                self.rates.update(telemetry.data_stream_rates(msg.req_stream_id, msg.req_message_rate,
-                                                              bool(msg.start_stop)))
-
-    def _ack(self, msg, out: Outcome) -> None:
+    def ack(self, msg, out: Outcome) -> None:
+        """COMMAND_ACK for a command, then what its outcome asks of the runtime."""
         self.counts["commands"] += 1
-        self._send(m.MAVLink_command_ack_message, out.command, out.result, 0, 0, msg.get_srcSystem(),
-                   msg.get_srcComponent())
+        self.send(m.MAVLink_command_ack_message, out.command, out.result, 0, 0, msg.get_srcSystem(),
+                  msg.get_srcComponent())
         for mid in out.send:
             self._send_stream(mid, time.time())
         if out.interval is not None:
@@ -304,7 +257,7 @@ class Vehicle:
     def _setpoints_streaming(self) -> bool:
         return self.last_setpoint_wall is not None and time.time() - self.last_setpoint_wall <= STREAM_WINDOW
 
-    def _setpoint(self, stamp: float, msg) -> None:
+    def setpoint(self, stamp: float, msg) -> None:
         self.counts["setpoints_received"] += 1
         # A copy of a frame already flown (a repetition, a flood of copies) has the same source, sequence number,
         # stamp and content: recognised here, before it is read or the model runs.
@@ -349,7 +302,7 @@ class Vehicle:
                 had_peer = self.endpoint.peer is not None
                 for stamp, msg in self.endpoint.receive():
                     try:
-                        self._handle(stamp, msg)
+                        self.dispatch(stamp, msg)
                     except Exception as e:   # one bad frame must not take the vehicle down; the count shows it
                         self.handler_errors += 1
                         self.first_handler_error = self.first_handler_error or f"{msg.get_type()}: {e!r}"
@@ -392,5 +345,6 @@ class Vehicle:
                 "position": [float(x) for x in o.position], "track_records": self.track.records,
                 "kernel_drops": udp_kernel_drops(e.sock),
                 "frames_dropped_malformed": dict(sorted(e.bad_reasons.items())), "frames_unknown_msgid":
-                e.unknown_frames, "handler_errors": self.handler_errors,
+                e.unknown_frames, "frames_addressed_elsewhere": self.dispatch.addressed_elsewhere,
+                "handler_errors": self.handler_errors,
                 "first_handler_error": self.first_handler_error}

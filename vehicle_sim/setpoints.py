@@ -64,3 +64,9 @@ def read(msg, yaw_now: float) -> Setpoint | str:
         c, s = math.cos(yaw_now), math.sin(yaw_now)
         v = (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
     return Setpoint(v, yaw, rate)
+
+
+def register(dispatch, vehicle) -> None:
+    """Both setpoint messages go to ``vehicle.setpoint``, which reads them with :func:`read` on the shared clock."""
+    dispatch.register("SET_POSITION_TARGET_LOCAL_NED", vehicle.setpoint)
+    dispatch.register("SET_POSITION_TARGET_GLOBAL_INT", vehicle.setpoint)

@@ -178,3 +178,12 @@ def home_position(home: Home, time_usec: int = 0):
 def autopilot_version():
     return m.MAVLink_autopilot_version_message(CAPABILITIES, SOFTWARE_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                0, 0, UID)
+
+
+def register(dispatch, vehicle) -> None:
+    """REQUEST_DATA_STREAM sets the wall rates of its group's streams (``vehicle.rates``)."""
+    def request_data_stream(_stamp: float, msg) -> None:
+        vehicle.counts["streams_requested"] += 1
+        vehicle.rates.update(data_stream_rates(msg.req_stream_id, msg.req_message_rate, bool(msg.start_stop)))
+
+    dispatch.register("REQUEST_DATA_STREAM", request_data_stream)

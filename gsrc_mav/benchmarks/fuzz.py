@@ -124,7 +124,7 @@ def fuzz_vehicle(out: Path, n: int, seed: int, sync: int = 50, sync_timeout: flo
         for f, mid in e.frames:
             if mid == m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
                 msg = m.MAVLink(None).decode(bytearray(f))
-                setpoints_for_us += msg.target_system in (0, 1)
+                setpoints_for_us += msg.target_system in (0, 1) and msg.target_component in (0, 1)
             elif mid not in m.mavlink_map:
                 unknown += 1
     arrivals = {r["t_gen"] for r in track if r.get("event") == "arrival"}

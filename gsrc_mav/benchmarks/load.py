@@ -226,7 +226,7 @@ def vehicle_copy_rate(copies: int = SWEEP_COPIES, datagrams: int = 200, rounds: 
             t0, n = time.perf_counter(), 0
             while got := v.endpoint.receive():
                 for stamp, msg in got:
-                    v._handle(stamp, msg)
+                    v.dispatch(stamp, msg)
                     n += 1
             best = max(best, n / (time.perf_counter() - t0))
     finally:

@@ -1,0 +1,45 @@
+"""The vehicle's message dispatch: one table, message type -> handler, that the capability modules fill (each
+module's ``register(dispatch, vehicle)``, as MAVSDK's plugins register their message handlers with the system),
+and the one place where a frame's addressing is checked.
+
+A new protocol (parameters, missions) slots in as a module that registers its handlers; nothing here or in the
+runtime's receive path changes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+Handler = Callable[[float, object], None]    # (the kernel's receive stamp, wall s; the decoded message)
+
+
+class Dispatch:
+    """Hands each received message to the handler registered for its type, if it is addressed to us."""
+
+    def __init__(self, sysid: int, compid: int):
+        self.sysid = sysid
+        self.compid = compid
+        self.handlers: dict[str, Handler] = {}
+        self.addressed_elsewhere = 0     # frames of a handled type whose target is another system or component
+
+    def register(self, kind: str, handler: Handler) -> None:
+        """``handler(stamp, msg)`` answers messages of type ``kind`` (pymavlink's name); one handler per type."""
+        if kind in self.handlers:
+            raise ValueError(f"a handler for {kind} is registered already")
+        self.handlers[kind] = handler
+
+    def for_us(self, msg) -> bool:
+        """MAVLink's addressing, as ArduPilot routes a frame (MAVLink_routing::check_and_forward): a message with
+        no target (SYSTEM_TIME), or whose target system is 0 (broadcast) or ours and whose target component, where
+        it has one, is 0 or ours."""
+        return getattr(msg, "target_system", 0) in (0, self.sysid) \
+            and getattr(msg, "target_component", 0) in (0, self.compid)
+
+    def __call__(self, stamp: float, msg) -> None:
+        handler = self.handlers.get(msg.get_type())
+        if handler is None:
+            return                       # a type the vehicle does not answer: ignored, as an autopilot does
+        if not self.for_us(msg):
+            self.addressed_elsewhere += 1
+            return
+        handler(stamp, msg)
