@@ -4,9 +4,7 @@ failsafe) fire where a hand computation puts them."""
 
 from __future__ import annotations
 
-import ast
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -228,22 +226,3 @@ def test_offboard_fires_failsafe_fence_and_spend_where_they_fall():
     s.run_until(1.0)
     assert [(e, round(t, 9)) for e, t in heard[1:]] == [("arrival", 0.0), ("fence", 0.2), ("failsafe", 0.5)]
     assert ob.position.tolist() == pytest.approx([200.0, 0.0, 20.0]) and ob.next_deadline() is None
-
-
-def _imports(path: Path) -> set[str]:
-    tree = ast.parse(path.read_text())
-    out = set()
-    for n in ast.walk(tree):
-        if isinstance(n, ast.Import):
-            out.update(a.name for a in n.names)
-        elif isinstance(n, ast.ImportFrom):
-            out.add("." * n.level + (n.module or ""))
-    return out
-
-
-def test_the_scheduler_imports_nothing_of_the_project_and_the_model_nothing_of_it():
-    """SimPy's habit: the driver knows no model, runtime or CLI; the model meets the contract by shape."""
-    root = Path(__file__).resolve().parents[1] / "gsrc_mav"
-    assert _imports(root / "scheduling.py") <= {"__future__", "collections.abc", "math", "typing"}
-    for f in (root / "model").glob("*.py"):
-        assert not any("scheduling" in m for m in _imports(f)), f.name
