@@ -26,7 +26,8 @@ PLACES = {
     "sim": ("gsrc_mav/sim/",),
     "rl": ("gsrc_mav/rl/",),
     "experiments": ("gsrc_mav/experiments/",
-                    "gsrc_mav/sim/experiments.py", "gsrc_mav/sim/executors.py"),  # old paths: drop once moved
+                    "gsrc_mav/sim/experiments.py", "gsrc_mav/sim/executors.py",  # their paths before the move: remove
+                    ),
     "mavlink": ("gsrc_mav/mavlink/",),
     "records": ("gsrc_mav/records.py",),
     "station": ("gsrc_mav/station.py",),
