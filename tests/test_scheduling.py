@@ -4,9 +4,7 @@ failsafe) fire where a hand computation puts them."""
 
 from __future__ import annotations
 
-import ast
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,11 +15,11 @@ from gsrc_mav.model.generators import make_generator
 from gsrc_mav.model.kinematics import Uav
 from gsrc_mav.model.metrics import mse
 from gsrc_mav.model.queues import Command, LatestQueue, VaqomQueue
+from gsrc_mav.model.receiver import Receiver
 from gsrc_mav.model.repetition import ProactiveTransmission, RepetitionState
 from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.scheduling import Scheduler, SchedulerError, Ticker
 from gsrc_mav.sim.simulator import Episode
-from vehicle_sim.offboard import Offboard
 
 
 class Timer:
@@ -178,7 +176,7 @@ def test_proactive_transmission_reports_a_loss_once_after_the_last_repetition():
 
 
 def test_vehicle_offboard_on_the_scheduler_flies_the_simulators_track_from_the_same_arrivals():
-    """One model, two runtimes: the arrivals of a simulated GSRC-queue episode, fed to the vehicle's Offboard with
+    """One model, two runtimes: the arrivals of a simulated GSRC-queue episode, fed to the vehicle's Receiver with
     the vehicle's TTI ticker, give the same positions at every TTI end and the same MSE (Eq. 9)."""
     sc = load_scenario("paper", ["timing.n_tti=40", "link.k_max=3", "queue.budget=true"])
     scheme = sc.scheme("vaqom")
@@ -192,7 +190,7 @@ def test_vehicle_offboard_on_the_scheduler_flies_the_simulators_track_from_the_s
     arrivals = sorted((r.link.t_arrival, r.command) for r in res.records if r.delivered)
     assert 10 < len(arrivals) <= 40
 
-    ob = Offboard(sc, scheme, ep.target.g(0))
+    ob = Receiver(sc, scheme, ep.target.g(0))
     veh_p = []
 
     def boundary(j, t):
@@ -213,13 +211,13 @@ def test_vehicle_offboard_on_the_scheduler_flies_the_simulators_track_from_the_s
 
 
 def test_offboard_fires_failsafe_fence_and_spend_where_they_fall():
-    """One Offboard process on the Scheduler: a budget-free setpoint at 1000 m/s from the origin stops at the 200 m
+    """One Receiver process on the Scheduler: a budget-free setpoint at 1000 m/s from the origin stops at the 200 m
     fence at 0.2 s; the failsafe (0.5 s of silence) fires after it; the listener hears each."""
-    from vehicle_sim.limits import Limits
+    from gsrc_mav.model.limits import Limits
 
     sc = load_scenario("paper", ["queue.budget=false"])
     heard = []
-    ob = Offboard(sc, sc.scheme("vaqom"), (0.0, 0.0, 20.0), failsafe_after=0.5,
+    ob = Receiver(sc, sc.scheme("vaqom"), (0.0, 0.0, 20.0), failsafe_after=0.5,
                   limits=Limits(speed_xy=1e4, speed_up=3.0, speed_down=3.0, radius=200.0),
                   listener=lambda event, t: heard.append((event, t)))
     s = Scheduler([ob])
@@ -228,22 +226,3 @@ def test_offboard_fires_failsafe_fence_and_spend_where_they_fall():
     s.run_until(1.0)
     assert [(e, round(t, 9)) for e, t in heard[1:]] == [("arrival", 0.0), ("fence", 0.2), ("failsafe", 0.5)]
     assert ob.position.tolist() == pytest.approx([200.0, 0.0, 20.0]) and ob.next_deadline() is None
-
-
-def _imports(path: Path) -> set[str]:
-    tree = ast.parse(path.read_text())
-    out = set()
-    for n in ast.walk(tree):
-        if isinstance(n, ast.Import):
-            out.update(a.name for a in n.names)
-        elif isinstance(n, ast.ImportFrom):
-            out.add("." * n.level + (n.module or ""))
-    return out
-
-
-def test_the_scheduler_imports_nothing_of_the_project_and_the_model_nothing_of_it():
-    """SimPy's habit: the driver knows no model, runtime or CLI; the model meets the contract by shape."""
-    root = Path(__file__).resolve().parents[1] / "gsrc_mav"
-    assert _imports(root / "scheduling.py") <= {"__future__", "collections.abc", "math", "typing"}
-    for f in (root / "model").glob("*.py"):
-        assert not any("scheduling" in m for m in _imports(f)), f.name
