@@ -81,7 +81,7 @@ def _crc_ok(buf, start: int, crc_end: int, extra: int) -> bool:
 STRAY_BYTES = "stray_bytes"      # bytes before the next magic: noise, or the tail of a frame whose start was lost
 BAD_FLAGS = "bad_flags"          # a MAVLink 2 incompatibility flag other than SIGNED
 BAD_CRC = "bad_crc"              # a known message id whose CRC (with CRC_EXTRA) does not match: also a wrong length
-TRUNCATED = "truncated"          # a frame cut off by the end of its datagram
+TRUNCATED = "truncated"          # a frame cut off by the end of its datagram (or of its TCP connection)
 REASONS = (STRAY_BYTES, BAD_FLAGS, BAD_CRC, TRUNCATED)
 
 
@@ -146,6 +146,58 @@ def scan(buf, stream: bool = False, reasons: dict[str, int] | None = None) -> tu
             reasons[TRUNCATED] = reasons.get(TRUNCATED, 0) + 1
         i = n
     return frames, bad, i
+
+
+def whole(buf) -> int:
+    """How many bytes at the front of a stream buffer are whole frames or runs of stray bytes: what
+    ``scan(buf, stream=True)`` consumes, found from the headers alone (a frame's extent does not depend on its CRC or
+    flags, so scanning those bytes as a datagram finds the same frames and rejections, with nothing truncated)."""
+    n = len(buf)
+    i = 0
+    while i < n:
+        magic = buf[i]
+        if magic != MAGIC_V2 and magic != MAGIC_V1:
+            i += 1
+            continue
+        if n - i < 3:
+            break
+        if magic == MAGIC_V2:
+            end = i + HEADER_V2 + buf[i + 1] + 2 + (SIGNATURE_LEN if buf[i + 2] & IFLAG_SIGNED else 0)
+        else:
+            end = i + HEADER_V1 + buf[i + 1] + 2
+        if end > n:
+            break
+        i = end
+    return i
+
+
+class StreamJoiner:
+    """A TCP side's reads as units of whole frames, for the proxy's datagram path (:func:`scan`, :func:`single`):
+    a frame cut across reads waits for its tail (at most one frame, < 300 bytes, is ever held); a read of many
+    frames is one unit. ``None`` in the reads marks the end of a connection (``Endpoint.recv``): the partial frame
+    held then is handed on alone, so the datagram path counts it as truncated, and is never joined to the next
+    connection's bytes."""
+
+    __slots__ = ("buf",)
+
+    def __init__(self):
+        self.buf = bytearray()
+
+    def units(self, reads) -> list[bytes]:
+        out = []
+        buf = self.buf
+        for data in reads:
+            if data is None:
+                if buf:
+                    out.append(bytes(buf))
+                    buf.clear()
+                continue
+            buf += data
+            n = whole(buf)
+            if n:
+                out.append(bytes(buf[:n]))
+                del buf[:n]
+        return out
 
 
 def single(buf) -> int | None:

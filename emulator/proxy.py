@@ -245,6 +245,7 @@ class Proxy:
         end = start + cfg.duration if cfg.duration else math.inf
         linger_until = math.inf
         trace = self.trace
+        streams = [s.ep for s in (gcs, veh) if s.joiner is not None]    # TCP sides: (re)connected between reads
         while self.stop_reason is None:
             t = now()
             wake = min(radio.next, next_flush, end, linger_until)
@@ -268,6 +269,8 @@ class Proxy:
             if trace is not None and trace.backlog:
                 timeout = 0.0
             readable, _, _ = select.select(fds, [], [], timeout if timeout > 0 else 0)
+            for ep in streams:
+                ep.keep_up()
             if readable:
                 if fds[0] in readable:
                     self._forward(gcs, veh)
@@ -409,7 +412,13 @@ class Proxy:
         readers = self._readers["gcs" if from_gcs else "vehicle"]
         tlog_in = src.tlog
         gaps = None if from_gcs else self.gaps
-        if gaps is not None and gaps.open is not None:
+        if src.joiner is not None:
+            # TCP: the stream's reads as units of whole frames (emulator.frames.StreamJoiner). A connection's end
+            # is counted in the endpoint's ``refused``, which opens a gap; the next bytes heard close it.
+            datagrams = src.joiner.units(src.ep.recv())
+            if datagrams and gaps is not None and gaps.open is not None:
+                gaps.heard(now())
+        elif gaps is not None and gaps.open is not None:
             datagrams = self._heard_in_gap(src.ep.recv_stamped())
         else:
             datagrams = src.ep.recv()
@@ -598,6 +607,8 @@ class Proxy:
             kernel_drops={name: udp_kernel_drops(s.ep.sock) if s is not None and s.ep.sock is not None else None
                           for name, s in (("gcs", gcs), ("vehicle", veh))},
             send_errors=ep_count(gcs, "send_errors") + ep_count(veh, "send_errors"),
+            streams={s.name: s.ep.stream_counts() if s.joiner is not None else None for s in (gcs, veh)
+                     if s is not None},
             position_reports=self.position_reports,
             position_decode_errors=self.position_decode_errors,
             radio_status_sent=self.radio.sent,

@@ -132,6 +132,7 @@ class ProxySummary(TypedDict):
     vehicle_refused: int
     gcs_clients_evicted: int
     kernel_drops: dict
+    streams: dict                          # side -> TCP connections (made, ended, refused, up); null for UDP
     send_errors: int
     position_reports: int
     position_decode_errors: int

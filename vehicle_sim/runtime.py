@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field
 from types import SimpleNamespace
 
 from gsrc_mav.mavlink.clock import SharedClock, announced_epoch
-from gsrc_mav.mavlink.endpoint import MavEndpoint, udp_kernel_drops
+from gsrc_mav.mavlink.endpoint import MavEndpoint
 from gsrc_mav.mavlink.frames import mavlink2 as m
 from gsrc_mav.mavlink.frames import ned_to_paper
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
@@ -385,7 +385,7 @@ class Vehicle:
                 "armed": self.action.armed, "mode": self.action.mode_name, "epoch": self.clock.epoch if self.clock
                 else None, "epoch_source": self.epoch_source, "t_end": o.t, "ttis_run": min(self.ttis.j, self.n_tti),
                 "position": [float(x) for x in o.position], "track_records": self.track.records,
-                "kernel_drops": udp_kernel_drops(e.sock),
+                "kernel_drops": e.kernel_drops(), "stream": e.stream_counts(),
                 "frames_dropped_malformed": dict(sorted(e.bad_reasons.items())), "frames_unknown_msgid":
                 e.unknown_frames, "handler_errors": self.handler_errors,
                 "first_handler_error": self.first_handler_error}

@@ -6,12 +6,15 @@ Two levels on one socket:
 - bytes (the proxy): ``recv()`` gives whole datagrams, ``send(bytes)`` sends one. A ``udpin`` side answers every
   client it heard from recently (at most ``MAX_CLIENTS``, the most recent), as mavutil's udpin does; a ``udpout``
   side is connected to its peer, so it hears ICMP port-unreachable (how the proxy learns that the vehicle is gone)
-  and sends without sendto's address parsing. TCP goes through mavutil, which also accepts and reconnects, and is
-  read as a byte stream.
+  and sends without sendto's address parsing. TCP (:class:`TcpStream`) is a byte stream that outlives its
+  connections: ``recv()`` gives what was read, ``None`` where a connection ended, and the proxy joins the reads
+  into whole frames (``emulator.frames.StreamJoiner``).
 - messages (the BS, the vehicle): ``receive()`` parses each datagram with pymavlink's MAVLink 2 dialect (which also
   reads MAVLink 1) and stamps it with the kernel's receive time; ``send(msg)`` packs and sends. Bytes that do not
   parse are counted by reason and dropped, never raised. Each datagram is parsed on its own: a frame cut off at a
   datagram's end is dropped there, not joined to the next datagram (which would cost the next, valid, frame too).
+  A TCP stream is parsed as one: a frame split across reads is joined, garbage between frames is counted and
+  skipped to the next magic byte, and only a frame cut off by the connection's end is dropped as truncated.
   A ``udpin`` endpoint then replies to whoever last sent a valid frame (the way an autopilot answers its GCS).
 """
 
@@ -20,6 +23,7 @@ from __future__ import annotations
 import errno
 import os
 import select
+import selectors
 import socket
 import struct
 import sys
@@ -40,6 +44,11 @@ _BAD_DATA_REASONS = (("Bad prefix", "stray_bytes"), ("invalid MAVLink CRC", "bad
                      ("invalid incompat_flags", "bad_flags"), ("invalid MAVLink message length", "bad_length"))
 TRUNCATED = "truncated"
 UNDECODABLE = "undecodable"   # any other pymavlink refusal (a payload it cannot unpack, ...)
+STREAM_READ = 4096            # bytes per read of a TCP stream: one read's frames are handled before the next read
+RECONNECT_FIRST = 0.1         # wall s: a tcp: endpoint connects again this long after a refusal or a lost connection,
+RECONNECT_MAX = 2.0           # doubling at each refusal up to this; back to RECONNECT_FIRST once connected
+STREAM_BACKLOG = 1 << 20      # bytes written to a TCP peer that its kernel has not taken yet; past it a frame is
+                              # dropped whole (send_errors), never cut, so the stream stays in frames
 
 
 def udp_kernel_drops(sock: socket.socket) -> int | None:
@@ -96,6 +105,215 @@ class EndpointError(ValueError):
     """A connection string that cannot be opened; the message says why, on one line."""
 
 
+class TcpStream:
+    """One TCP byte stream that outlives its connections, never blocking.
+
+    ``tcpin``: listens and serves one peer at a time; a new connection replaces the current one (a peer that
+    restarts is served at once, before its old connection's end is noticed). ``tcp``: connects, and after a refusal
+    or a lost connection connects again RECONNECT_FIRST later, doubling up to RECONNECT_MAX while refused. Callers
+    wait on one descriptor (an epoll set of the listening, connecting and connected sockets), as on a UDP socket:
+    it is readable when a read, an accept, a finished connect or a backlog flush has work to do.
+    """
+
+    def __init__(self, mode: str, host: str, port: int):
+        self.mode = mode
+        self.addr = (socket.gethostbyname(host), port)
+        self.selector = selectors.DefaultSelector()
+        self.listener: socket.socket | None = None
+        self.sock: socket.socket | None = None      # the connection (or, with ``connecting``, the attempt)
+        self.connecting = False
+        self.remote: tuple[str, int] | None = None
+        self.backlog = bytearray()                  # written, not yet taken by the kernel
+        self.retry_at = 0.0
+        self.backoff = RECONNECT_FIRST
+        self.connections = 0        # connections made (tcpin: accepted)
+        self.ended = 0              # connections that ended: the peer closed or reset it, or a new one replaced it
+        self.refused = 0            # tcp: connection attempts refused
+        self._ends = 0              # ends not yet reported by read()
+        if mode == "tcpin":
+            ls = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            try:
+                ls.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                ls.bind(self.addr)
+                ls.listen(4)
+            except OSError:
+                ls.close()
+                raise
+            ls.setblocking(False)
+            self.listener = ls
+            self.selector.register(ls, selectors.EVENT_READ)
+        else:
+            self._connect()
+
+    def fileno(self) -> int:
+        return self.selector.fileno()
+
+    @property
+    def up(self) -> bool:
+        return self.sock is not None and not self.connecting
+
+    def _watch(self, sock, events: int) -> None:
+        try:
+            self.selector.modify(sock, events)
+        except KeyError:
+            self.selector.register(sock, events)
+
+    def _connect(self) -> None:
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setblocking(False)
+        err = s.connect_ex(self.addr)
+        if err == 0:
+            self._established(s)
+        elif err in (errno.EINPROGRESS, errno.EWOULDBLOCK, errno.EALREADY):
+            self.sock, self.connecting = s, True
+            self._watch(s, selectors.EVENT_WRITE)      # writable once the attempt has an outcome
+        else:
+            s.close()
+            self._refused()
+
+    def _refused(self) -> None:
+        self.refused += 1
+        self.retry_at = time.time() + self.backoff
+        self.backoff = min(2 * self.backoff, RECONNECT_MAX)
+
+    def _established(self, s: socket.socket) -> None:
+        s.setblocking(False)
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)   # a frame goes when written, as a datagram would
+        try:
+            self.remote = s.getpeername()[:2]
+        except OSError:
+            self.remote = None
+        self.sock, self.connecting = s, False
+        self._watch(s, selectors.EVENT_READ)
+        self.connections += 1
+        self.backoff = RECONNECT_FIRST
+
+    def _drop(self) -> None:
+        """End the current connection (or attempt); a connection's end is reported by the next read()."""
+        s = self.sock
+        if s is None:
+            return
+        try:
+            self.selector.unregister(s)
+        except (KeyError, ValueError):
+            pass
+        s.close()
+        if not self.connecting:
+            self.ended += 1
+            self._ends += 1
+        self.sock, self.connecting, self.remote = None, False, None
+        self.backlog.clear()         # bytes for a peer that is gone
+        if self.mode == "tcp":
+            self.retry_at = time.time() + self.backoff
+
+    def keep_up(self) -> None:
+        """Accept a new peer (tcpin), settle a connection attempt or start one that is due (tcp), write what the
+        backlog holds. Cheap when there is nothing to do; called by every read and write and by the callers' loops."""
+        if self.listener is not None:
+            while True:
+                try:
+                    s, _ = self.listener.accept()
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    break
+                self._drop()      # the newest connection is the peer
+                self._established(s)
+        elif self.sock is None:
+            if time.time() >= self.retry_at:
+                self._connect()
+        elif self.connecting:
+            _, writable, _ = select.select([], [self.sock], [], 0)
+            if writable:
+                err = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+                if err == 0:
+                    self._established(self.sock)
+                else:
+                    self._drop()
+                    self._refused()
+        if self.backlog and self.up:
+            self._flush()
+
+    def read(self, limit: int) -> list:
+        """Up to ``limit`` reads of the current connection, each the bytes it gave; ``None`` where a connection
+        ended (what follows, if anything, is the next connection's)."""
+        out: list = []
+        self._read(out, limit)       # the current peer's last bytes before a newer connection replaces it
+        self.keep_up()
+        if self._ends:
+            out.extend([None] * self._ends)
+            self._ends = 0
+        self._read(out, limit)
+        return out
+
+    def _read(self, out: list, limit: int) -> None:
+        for _ in range(limit):
+            if not self.up:
+                return
+            try:
+                data = self.sock.recv(STREAM_READ)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                data = b""           # reset by the peer: an end, as a close is
+            if not data:
+                self._drop()
+                out.extend([None] * self._ends)
+                self._ends = 0
+                return
+            out.append(data)
+
+    def write(self, data) -> str | None:
+        """Queue ``data`` whole for the peer and write what the kernel takes; None if done, else why not."""
+        self.keep_up()
+        if not self.up:
+            return "not connected"
+        backlog = self.backlog
+        if backlog:
+            if len(backlog) + len(data) > STREAM_BACKLOG:
+                return "stream backlog full"
+            backlog += data
+            self._flush()
+            return None
+        try:
+            n = self.sock.send(data)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError as e:
+            # The peer is gone: its connection's end is read (EOF or reset) where the next read notices it.
+            return errno.errorcode.get(e.errno, str(e)) if e.errno else str(e)
+        if n < len(data):
+            backlog += memoryview(data)[n:]
+            self._watch(self.sock, selectors.EVENT_READ | selectors.EVENT_WRITE)
+        return None
+
+    def _flush(self) -> None:
+        try:
+            n = self.sock.send(self.backlog)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            return
+        del self.backlog[:n]
+        if not self.backlog:
+            self._watch(self.sock, selectors.EVENT_READ)
+
+    def wake_at(self) -> float | None:
+        """When ``keep_up`` next has timed work (a connection attempt due), if any."""
+        return self.retry_at if self.mode == "tcp" and self.sock is None else None
+
+    def counts(self) -> dict:
+        return {"connections": self.connections, "connections_ended": self.ended, "connects_refused": self.refused,
+                "connected": self.up}
+
+    def close(self) -> None:
+        for s in (self.sock, self.listener):
+            if s is not None:
+                s.close()
+        self.sock = self.listener = None
+        self.selector.close()
+
+
 def parse_device(device: str) -> tuple[str, str, int]:
     """``udpin:127.0.0.1:14560`` -> ("udpin", host, port); ``udp`` reads as ``udpin``. EndpointError otherwise."""
     if not isinstance(device, str) or not device.startswith(SCHEMES):
@@ -150,20 +368,16 @@ class Endpoint:
         self.mode = mode
         self.stream = mode.startswith("tcp")
         self.server = mode == "udpin"
-        self.conn = None
+        self.tcp: TcpStream | None = None
         self.sock: socket.socket | None = None
         self.peer: tuple[str, int] | None = None     # messages: whom send() answers (udpin: the last valid sender)
         self.clients: list[tuple[str, int]] = []     # bytes, udpin: every peer heard from recently, in order
         self.connected = False
         if self.stream:
-            from pymavlink import mavutil
-
             try:
-                self.conn = mavutil.mavlink_connection(device, source_system=source_system, autoreconnect=True)
+                self.tcp = TcpStream(mode, host, port)
             except OSError as e:
                 raise EndpointError(f"{device!r}: {e.strerror or e}") from None
-            except Exception as e:  # mavutil raises plain exceptions for bad strings
-                raise EndpointError(f"{device!r}: {e}") from None
         else:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             try:
@@ -206,21 +420,43 @@ class Endpoint:
     def fileno(self) -> int:
         if self.sock is not None:
             return self.sock.fileno()
-        return self.conn.fd if getattr(self.conn, "fd", None) is not None else self.conn.port.fileno()
+        return self.tcp.fileno()
 
     @property
     def local_address(self):
+        if self.tcp is not None:
+            return self.tcp.listener.getsockname() if self.tcp.listener is not None else None
         return self.sock.getsockname() if self.sock is not None else None
+
+    def kernel_drops(self) -> int | None:
+        """Datagrams the kernel dropped at this socket (:func:`udp_kernel_drops`); None for TCP, which drops none
+        (a full receive buffer holds the sender back instead)."""
+        return udp_kernel_drops(self.sock) if self.sock is not None else None
+
+    def stream_counts(self) -> dict | None:
+        """TCP: connections made, ended and refused, and whether one is up now; None for UDP."""
+        return self.tcp.counts() if self.tcp is not None else None
+
+    def keep_up(self) -> None:
+        """TCP: accept a new peer, (re)connect when due, write the backlog (a loop that waits on ``fileno`` itself
+        calls this once per pass; ``wait`` and every read and write do it anyway)."""
+        self.tcp.keep_up()
+        self._tcp_refused()
+
+    def _tcp_refused(self) -> None:
+        # For TCP, ``refused`` counts refused connection attempts and connections that ended: the proxy's vehicle
+        # gaps open on it as on ICMP port-unreachable.
+        tcp = self.tcp
+        self.refused = tcp.refused + tcp.ended
 
     # ---- bytes ------------------------------------------------------------------------------------
     def recv(self, limit: int = 64) -> list[bytes]:
-        """Up to ``limit`` datagrams (UDP) or one chunk of the stream (TCP); empty when nothing is waiting."""
+        """Up to ``limit`` datagrams (UDP) or reads of the stream (TCP, ``None`` where a connection ended: a frame
+        may be cut across reads, see ``emulator.frames.StreamJoiner``); empty when nothing is waiting."""
         if self.sock is None:
-            try:
-                data = self.conn.recv(16384)
-            except OSError:
-                return []
-            return [bytes(data)] if data else []
+            out = self.tcp.read(limit)
+            self._tcp_refused()
+            return out
         out = []
         sock = self.sock
         server = self.server
@@ -262,7 +498,12 @@ class Endpoint:
             if self.connected:
                 self.sock.send(data)
             elif self.sock is None:
-                self.conn.write(data)
+                why = self.tcp.write(data)
+                if why is not None:
+                    self.last_error = why
+                    if why != "not connected":    # as a udpin side with no peer yet: nowhere to send, no fault
+                        self.send_errors += 1
+                    return None
             elif self.peer is not None:
                 self.sock.sendto(data, self.peer)
             elif self.clients:
@@ -283,6 +524,11 @@ class Endpoint:
     # ---- messages ---------------------------------------------------------------------------------
     def wait(self, wall_deadline: float) -> bool:
         """Block until a datagram is readable or the wall clock reaches ``wall_deadline``; True if readable."""
+        if self.tcp is not None:
+            self.keep_up()
+            retry = self.tcp.wake_at()
+            if retry is not None:
+                wall_deadline = min(wall_deadline, retry)     # a connection attempt falls due before
         timeout = max(0.0, wall_deadline - time.time())
         r, _, _ = select.select([self.fileno()], [], [], timeout)
         return bool(r)
@@ -291,7 +537,7 @@ class Endpoint:
         """As :meth:`recv`, each datagram with the wall time the kernel took it in (SO_TIMESTAMPNS; the time it was
         read where the platform has none): what tells a datagram queued before an event from one after it."""
         if self.sock is None:
-            return [(time.time(), d) for d in self.recv(limit)]
+            return [(time.time(), d) for d in self.recv(limit)]     # TCP has no kernel stamps
         out = []
         for _ in range(limit):
             got = self._recvmsg()
@@ -325,13 +571,14 @@ class Endpoint:
         Bounded, so that under a flood the caller's loop still gets round to its timers and model events."""
         out = []
         if self.sock is None:
-            chunk = self.recv()
-            out = []
-            for data in chunk:
-                msgs, broken = self._parse(data)
+            for data in self.recv(min(limit, 64)):
+                if data is None:
+                    self._stream_ended()
+                    continue
+                msgs, broken = self._parse_stream(data)
                 for reason in broken:
                     self._bad(reason)
-                out.extend((time.time(), m) for m in msgs)
+                self._take(time.time(), msgs, self.tcp.remote, out)
             return out
         for _ in range(limit):
             got = self._recvmsg()
@@ -341,28 +588,70 @@ class Endpoint:
             msgs, broken = self._parse(data)
             for reason in broken:
                 self._bad(reason)
-            if self.server:
-                # Reply to whoever last sent a valid frame (with signing on: a validly signed one), so garbage
-                # or an unsigned intruder on the port cannot turn our telemetry away from the GCS. Until a valid
-                # frame has come, a frame refused only for its signature names a provisional peer: a GCS must
-                # hear our (signed) heartbeat before it can sign anything, as with a real autopilot.
-                if any(m.get_type() != "BAD_DATA" for m in msgs):
-                    self.peer, self.peer_verified = addr, True
-                elif not self.peer_verified and any(getattr(m, "reason", "") == "Invalid signature" for m in msgs):
-                    self.peer = addr
-            for m in msgs:
-                if m.get_type() == "BAD_DATA":
-                    if getattr(m, "reason", "") == "Invalid signature":
-                        self.signature_rejects += 1   # counted by kind in gsrc_mav.mavlink.signing, not as garbage
-                    else:
-                        self._bad(bad_data_reason(str(m.reason)))
-                    continue
-                if isinstance(m, mavlink2.MAVLink_unknown):
-                    self.unknown_frames += 1
-                    continue
-                self.frames_in += 1
-                out.append((stamp, m))
+            self._take(stamp, msgs, addr, out)
         return out
+
+    def _take(self, stamp: float, msgs: list, addr, out: list) -> None:
+        """One datagram's (or stream read's) frames: rejections counted, valid frames into ``out``."""
+        if self.server or self.tcp is not None:
+            # Reply to whoever last sent a valid frame (with signing on: a validly signed one), so garbage
+            # or an unsigned intruder on the port cannot turn our telemetry away from the GCS. Until a valid
+            # frame has come, a frame refused only for its signature names a provisional peer: a GCS must
+            # hear our (signed) heartbeat before it can sign anything, as with a real autopilot.
+            if any(m.get_type() != "BAD_DATA" for m in msgs):
+                self.peer, self.peer_verified = addr, True
+            elif not self.peer_verified and any(getattr(m, "reason", "") == "Invalid signature" for m in msgs):
+                self.peer = addr
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                if getattr(m, "reason", "") == "Invalid signature":
+                    self.signature_rejects += 1   # counted by kind in gsrc_mav.mavlink.signing, not as garbage
+                else:
+                    self._bad(bad_data_reason(str(m.reason)))
+                continue
+            if isinstance(m, mavlink2.MAVLink_unknown):
+                self.unknown_frames += 1
+                continue
+            self.frames_in += 1
+            out.append((stamp, m))
+
+    def _parse_stream(self, data: bytes) -> tuple[list, tuple[str, ...]]:
+        """(frames, rejections besides the BAD_DATA frames) of one read of a stream, joined to what the reads
+        before left: pymavlink's parser keeps a partial frame for the next read and resynchronises on the next magic
+        byte after garbage (a BAD_DATA "Bad prefix" frame, counted as stray bytes)."""
+        mav = self.mav
+        msgs, broken = [], []
+        while True:
+            at = mav.buf_index
+            try:
+                m = mav.parse_char(data)
+            except Exception:  # as in _parse; the frame that raised is skipped, the ones after it still parse
+                broken.append(UNDECODABLE)
+                m = None
+                if mav.buf_len() > 0:
+                    if mav.buf_index == at:
+                        mav.buf_index += 1      # no progress: skip the byte, resynchronise on the next magic
+                    mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+                    data = b""
+                    continue
+            data = b""
+            if m is None:
+                break
+            msgs.append(m)
+        if mav.buf_index:
+            # pymavlink keeps the bytes it has parsed until its buffer empties, which on a stream cut mid-frame at
+            # every read may be never: keep only the partial frame (< 300 bytes).
+            del mav.buf[:mav.buf_index]
+            mav.buf_index = 0
+        return msgs, tuple(broken)
+
+    def _stream_ended(self) -> None:
+        """A TCP connection ended: a partial frame it left is truncated, not joined to the next connection's
+        bytes, and the next peer is whoever speaks on the next connection."""
+        if self.mav.buf_len() > 0:
+            self._bad(TRUNCATED)
+        self._reset_parser()
+        self.peer, self.peer_verified = None, False
 
     def _parse(self, data: bytes) -> tuple[list, tuple[str, ...]]:
         """(frames, rejections besides the BAD_DATA frames) of one datagram. A copy of a recent one is looked up,
@@ -400,8 +689,8 @@ class Endpoint:
 
     def close(self) -> None:
         try:
-            if self.conn is not None:
-                self.conn.close()
+            if self.tcp is not None:
+                self.tcp.close()
             if self.sock is not None:
                 self.sock.close()
         except Exception:
