@@ -208,7 +208,8 @@ class TcpStream:
 
     def keep_up(self) -> None:
         """Accept a new peer (tcpin), settle a connection attempt or start one that is due (tcp), write what the
-        backlog holds. Cheap when there is nothing to do; called by every read and write and by the callers' loops."""
+        backlog holds. Cheap when there is nothing to do; called by every read and by ``Endpoint.wait`` (the proxy,
+        which waits on the descriptor itself, calls it once per pass)."""
         if self.listener is not None:
             while True:
                 try:
@@ -265,7 +266,6 @@ class TcpStream:
 
     def write(self, data) -> str | None:
         """Queue ``data`` whole for the peer and write what the kernel takes; None if done, else why not."""
-        self.keep_up()
         if not self.up:
             return "not connected"
         backlog = self.backlog
@@ -356,7 +356,7 @@ class RecentParses:
 
 
 class Endpoint:
-    """One MAVLink endpoint: a UDP socket (or a mavutil TCP connection) speaking as (source_system,
+    """One MAVLink endpoint: a UDP socket (or a :class:`TcpStream`) speaking as (source_system,
     source_component)."""
 
     def __init__(self, device: str, source_system: int = 255, source_component: int = 190, repeat_window: int = 0):
