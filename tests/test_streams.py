@@ -111,6 +111,48 @@ def test_a_stream_cut_anywhere_gives_the_frames_of_the_stream_scanned_whole():
         assert not joiner.buf
 
 
+def noisy_stream(rng: random.Random, n_frames: int = 30) -> bytes:
+    """Valid frames with random garbage between some of them, magic bytes (false frame starts) included."""
+    out = bytearray()
+    for f in heartbeats(n_frames):
+        if rng.random() < 0.4:
+            out += bytes(rng.choice([0xFD, 0xFE, rng.randrange(256)]) for _ in range(rng.randrange(1, 40)))
+        out += f
+    return bytes(out)
+
+
+def random_reads(rng: random.Random, data: bytes) -> list[bytes]:
+    cuts = sorted(rng.sample(range(1, len(data)), rng.randrange(1, 40)))
+    return [data[a:b] for a, b in zip([0, *cuts], [*cuts, len(data)])]
+
+
+def test_joined_reads_of_a_noisy_stream_find_what_one_scan_of_the_whole_stream_finds():
+    rng = random.Random(11)
+    for _ in range(100):
+        stream = noisy_stream(rng)
+        expect = [stream[f.start:f.end] for f in fr.scan(stream)[0]]
+        units = fr.StreamJoiner().units(random_reads(rng, stream))
+        assert b"".join(units) == stream[:fr.whole(stream)]
+        assert [u[f.start:f.end] for u in units for f in fr.scan(u)[0]] == expect
+
+
+def test_the_endpoint_parses_a_noisy_stream_as_pymavlink_parses_it_whole():
+    """Over a real TCP connection, written in random pieces: the frames the endpoint gives are those of one
+    pymavlink parse of the whole stream (the reference), whatever the read boundaries."""
+    rng = random.Random(3)
+    stream = b"".join(noisy_stream(rng) for _ in range(5)) + heartbeats(1)[0] * 2  # the last frames settle any
+    ref = m.MAVLink(None)                                                      # false frame start before them
+    ref.robust_parsing = True
+    expect = [(x.get_seq(), x.custom_mode) for x in ref.parse_buffer(stream) if x.get_type() == "HEARTBEAT"]
+    with tcpin_endpoint() as (ep, port), connect(port) as c:
+        for piece in random_reads(rng, stream):
+            c.sendall(piece)
+        got = drain(ep, lambda g: len(g) >= len(expect))
+        seen = [(x.get_seq(), x.custom_mode) for x in got]
+        assert seen == expect and ep.bad_frames >= 1
+        assert "truncated" not in ep.bad_reasons and "undecodable" not in ep.bad_reasons
+
+
 def test_a_frame_cut_off_by_the_connection_end_is_truncated_not_joined_to_the_next_connection():
     a, b = heartbeats(2)
     joiner = fr.StreamJoiner()
@@ -149,18 +191,20 @@ def connect(port: int) -> socket.socket:
 def test_frames_split_across_reads_many_in_one_read_and_garbage_between_all_handled():
     frames = heartbeats(40)
     with tcpin_endpoint() as (ep, port), connect(port) as c:
-        # byte by byte, each byte its own read
-        for byte in frames[0]:
+        # byte by byte, each byte read before the next is written
+        got = []
+        for k, byte in enumerate(frames[0], 1):
             c.sendall(bytes([byte]))
-            drain(ep, lambda g: False, timeout=0.01)
-        got = drain(ep, lambda g: len(g) >= 0, timeout=0.2)
+            got += drain(ep, lambda g, k=k: ep.mav.total_bytes_received >= k)
+        assert ep.mav.total_bytes_received == len(frames[0])
+        assert len(got) == 1 and got[0].custom_mode == 0
         # 20 frames in one write, then garbage between frames
         c.sendall(b"".join(frames[1:21]))
         got += drain(ep, lambda g: len(g) >= 20)
         c.sendall(b"".join(f + b"\x00garbage" for f in frames[21:40]))
         got += drain(ep, lambda g: len(g) >= 19)
         assert ep.frames_in == 40
-        assert [msg.custom_mode for msg in got][-39:] == list(range(1, 40))
+        assert [msg.custom_mode for msg in got] == list(range(40))
         assert ep.bad_reasons == {"stray_bytes": 19} and ep.bad_frames == 19
 
 
