@@ -275,7 +275,9 @@ def test_an_outgoing_connection_reconnects_with_a_bounded_back_off(monkeypatch):
             assert ep.send(heartbeats(1)[0])
             conn.settimeout(5)
             assert conn.recv(100)[0] == fr.MAGIC_V2
-            conn.close()                                          # the peer goes: connect again, unasked
+            conn.close()                                          # the peer goes: connect again, unasked,
+            drain(ep, lambda g: ep.tcp.ended >= 1)
+            assert ep.tcp.sock is None and ep.tcp.backoff == 2 * RECONNECT_FIRST   # RECONNECT_FIRST after the loss
             drain(ep, lambda g: ep.stream_counts()["connections"] >= 2, timeout=10.0)
             conn2, _ = srv.accept()
             conn2.sendall(heartbeats(1)[0])

@@ -173,6 +173,10 @@ class TcpStream:
 
     def _refused(self) -> None:
         self.refused += 1
+        self._retry_later()
+
+    def _retry_later(self) -> None:
+        """The next attempt waits ``backoff``, and the one after it twice that (up to RECONNECT_MAX)."""
         self.retry_at = time.time() + self.backoff
         self.backoff = min(2 * self.backoff, RECONNECT_MAX)
 
@@ -198,13 +202,14 @@ class TcpStream:
         except (KeyError, ValueError):
             pass
         s.close()
-        if not self.connecting:
+        ended = not self.connecting      # (a failed attempt is the caller's to count: _refused)
+        self.sock, self.connecting, self.remote = None, False, None
+        self.backlog.clear()             # bytes for a peer that is gone
+        if ended:
             self.ended += 1
             self._ends += 1
-        self.sock, self.connecting, self.remote = None, False, None
-        self.backlog.clear()         # bytes for a peer that is gone
-        if self.mode == "tcp":
-            self.retry_at = time.time() + self.backoff
+            if self.mode == "tcp":
+                self._retry_later()
 
     def keep_up(self) -> None:
         """Accept a new peer (tcpin), settle a connection attempt or start one that is due (tcp), write what the
