@@ -3,6 +3,7 @@ damaged checkpoint fails on one line (exit 2), training is reproducible, and the
 trajectory."""
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -14,6 +15,7 @@ from gsrc_mav.cli.main import main
 from gsrc_mav.model.draws import stream_key
 from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.model.trajectories import build_trajectory
+from gsrc_mav.rl import dqn as dqn_module
 from gsrc_mav.rl.dqn import (
     CHECKPOINT_DIR,
     CheckpointError,
@@ -179,20 +181,30 @@ def test_damaged_checkpoint_from_a_real_process_exits_2_without_traceback(tmp_pa
 
 
 @pytest.mark.parametrize("scheme", ["deeppro", "gsrc"])
-def test_shipped_checkpoint_follows_the_trajectory(scheme):
+def test_shipped_checkpoint_follows_the_trajectory(scheme, tmp_path, monkeypatch):
     line = load_scenario("paper")
     rand = load_scenario("paper", ["trajectory.kind=random"])
     plan = load_scenario("paper", ["trajectory.kind=plan", "trajectory.file=examples/square.plan"])
     other_seed = load_scenario("paper", ["trajectory.kind=random", "trajectory.seed=123"])
     assert shipped_checkpoint(line, line.scheme(scheme)).name == f"{scheme}-line.pt"
     assert shipped_checkpoint(rand, rand.scheme(scheme)).name == f"{scheme}-random.pt"
-    # A trajectory no paper-state policy was trained on falls to the relative-state policy, if one is shipped.
+    # A trajectory no paper-state policy was trained on falls to the shipped relative-state policy ...
     for sc in (plan, other_seed):
-        if (CHECKPOINT_DIR / f"{scheme}-relative.pt").is_file():
-            assert shipped_checkpoint(sc, sc.scheme(scheme)).name == f"{scheme}-relative.pt"
-        else:
-            with pytest.raises(CheckpointError, match="another scenario|no shipped checkpoint"):
-                shipped_checkpoint(sc, sc.scheme(scheme))
+        assert shipped_checkpoint(sc, sc.scheme(scheme)).name == f"{scheme}-relative.pt"
+    # ... and without one (a directory of the paper-state policies only) it is the clear error, not a wrong policy.
+    only = tmp_path / "paper-state"
+    only.mkdir()
+    for kind in ("line", "random"):
+        for ext in (".pt", ".json"):
+            shutil.copy(CHECKPOINT_DIR / f"{scheme}-{kind}{ext}", only)
+    monkeypatch.setattr(dqn_module, "CHECKPOINT_DIR", only)
+    assert shipped_checkpoint(rand, rand.scheme(scheme)).name == f"{scheme}-random.pt"
+    # (no policy for a plan at all; the random-trajectory policy was trained on another trajectory seed)
+    with pytest.raises(CheckpointError, match=f"no shipped checkpoint for {scheme} on trajectory 'plan'"):
+        shipped_checkpoint(plan, plan.scheme(scheme))
+    with pytest.raises(CheckpointError, match="another scenario"):
+        shipped_checkpoint(other_seed, other_seed.scheme(scheme))
+    monkeypatch.undo()
     # Another scheme's composition is no part of a policy's scenario ...
     other = load_scenario("paper", ["schemes.feedback.link=proactive"])
     assert shipped_checkpoint(other, other.scheme(scheme)).name == f"{scheme}-line.pt"
@@ -217,15 +229,32 @@ def test_bench_train_reports_rates_and_time_to_target(capsys):
     # A smoke run of the paper-scenario benchmark's plumbing with tiny budgets (a target of 1e9 m^2 is met at the
     # first scoring); `gsrc-mav bench train` with its defaults gives the numbers.
     assert main(["bench", "train", "--episodes", "4", "--seeds", "1", "--env-episodes", "2", "--eval-runs", "2",
-                 "--eval-every", "2", "--num-envs", "2", "--target-mse", "1e9", "--json"]) == 0
+                 "--eval-every", "2", "--num-envs", "2", "--target-mse", "1e9", "--trainers", "scalar,vectorised",
+                 "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["env_steps_per_s"]["scalar"] > 0 and out["env_steps_per_s"]["vectorised"] > 0
     assert out["scalar"]["reached"] == "1/1" and out["vectorised"]["reached"] == "1/1"
     assert out["scalar"]["runs"][0]["reached"]["episode"] == 2 and out["vectorised"]["runs"][0]["episodes"] == 2
     assert out["hyperparameters"]["vectorised"]["num_envs"] == 2
-    assert out["ratio"]["scalar"]["time_to_target"] > 0
-    # SB3 is the optional `bench` extra: measured beside ours when installed, said to be missing otherwise.
-    assert isinstance(out["sb3"], dict) or out["sb3"].startswith("not installed")
+    r = out["ratio"]["scalar"]
+    assert r["time_to_target"] == pytest.approx(out["scalar"]["median_seconds_to_target"] /
+                                                out["vectorised"]["median_seconds_to_target"])
+    assert r["steps_per_s"] == pytest.approx(out["vectorised"]["steps_per_s"] / out["scalar"]["steps_per_s"])
+    assert "sb3" not in out
+
+
+def test_bench_train_measures_sb3_beside_ours(capsys):
+    # Stable-Baselines3 is the `bench` extra, which `make test` installs: its DQN trains on our env, scored like ours
+    # (the target of 1e9 m^2 met at the first scoring, after episode 2 of 99 TTIs).
+    pytest.importorskip("stable_baselines3", reason="the bench extra (pip install -e .[bench])")
+    assert main(["bench", "train", "--episodes", "4", "--seeds", "1", "--env-episodes", "2", "--eval-runs", "2",
+                 "--eval-every", "2", "--num-envs", "2", "--target-mse", "1e9", "--trainers", "vectorised,sb3",
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    sb3 = out["sb3"]
+    assert sb3["reached"] == "1/1" and sb3["runs"][0]["episodes"] == 2 and sb3["runs"][0]["reached"]["episode"] == 2
+    assert sb3["runs"][0]["steps"] == 2 * 99
+    assert out["ratio"]["sb3"]["steps_per_s"] == pytest.approx(out["vectorised"]["steps_per_s"] / sb3["steps_per_s"])
 
 
 def test_train_cli_writes_a_checkpoint_that_simulate_runs(tmp_path, capsys):

@@ -69,6 +69,24 @@ def test_socket_runs_match_their_twin_episodes_within_the_release_error(tmp_path
                   for rec in read_jsonl(d / "track.jsonl") if rec.get("event") == "arrival")
         tw = twin(sc, "tucf", seed)
         assert abs(np.sqrt(s["mse"]) - np.sqrt(tw.mse)) <= v_max * lag + 1e-6
-    # The unpaired comparison the bench reports is computed from the same numbers.
-    assert r["sim_mse_ci95"] > 0 and r["band"][0] < r["sim_mse_mean"] < r["band"][1]
-    assert r["timing_effect"] >= 0
+    # The unpaired comparison the bench reports, computed again here from the runs' files and fresh simulator
+    # episodes: the CI half-widths with Student's t at 1 degree of freedom (12.706) and, beyond ci95's table of 30,
+    # the normal 1.96 (Student's 1.984 at 99 is 1.2 % more), the band of step 4 of gsrc_mav/benchmarks/fidelity.py,
+    # and the verdict, which for these runs is "within".
+    sock = np.array([json.loads((tmp_path / f"tucf-s{s}" / "summary.json").read_text())["mse"] for s in (5, 6)])
+    sim = simulate(sc, "tucf", 100, 5)
+    delays = [rec["release_error_us"] * 1e-6 for s in (5, 6) for rec in read_jsonl(tmp_path / f"tucf-s{s}" /
+                                                                                      "trace.jsonl")
+              if rec.get("release_error_us") is not None]
+    late = simulate(sc, "tucf", 100, 5, delays_s=delays)
+    ci_sim = 1.96 * sim.std(ddof=1) / np.sqrt(100)
+    ci_sock = 12.706 * sock.std(ddof=1) / np.sqrt(2)
+    timing = abs(late.mean() - sim.mean())
+    half = np.sqrt(ci_sim**2 + ci_sock**2) + timing
+    assert r["socket_mse_mean"] == pytest.approx(sock.mean(), rel=1e-12)
+    assert r["sim_mse_mean"] == pytest.approx(sim.mean(), rel=1e-12)
+    assert r["sim_mse_ci95"] == pytest.approx(ci_sim, rel=1e-3) and r["socket_mse_ci95"] == pytest.approx(ci_sock,
+                                                                                                         rel=1e-3)
+    assert r["timing_effect"] == pytest.approx(timing, rel=1e-9, abs=1e-9)
+    assert r["band"] == pytest.approx([sim.mean() - half, sim.mean() + half], rel=1e-3)
+    assert r["within"] == bool(abs(sock.mean() - sim.mean()) <= half) and r["within"]
