@@ -39,6 +39,9 @@ CASES = [
     ("bad --set, no =", ["--set", "timing.n_tti"], "--set: expected key=value"),
     ("bad --set, unparsable value", ["--set", "timing.n_tti=[1,"], "timing.n_tti: cannot parse"),
     ("bad --set, empty key", ["--set", "=5"], "--set: bad field name"),
+    ("unknown generator", ["--set", "schemes.x.generator=nosuch"],
+     "schemes.x.generator: 'nosuch' is not one of planned, feedback, dqn"),
+    ("unknown queue", ["--set", "schemes.x.queue=fifo"], "schemes.x.queue: 'fifo' is not one of latest, vaqom, hold"),
     ("binary waypoint file", ["--set", "trajectory.kind=csv", "--set", "trajectory.file={d}/bin.csv"],
      "trajectory.file"),
 ]

@@ -151,7 +151,10 @@ class VaqomQueue(ReceiverQueue):
             del self.entries[self.q_max:]
 
 
-QUEUES: dict[str, Callable[..., ReceiverQueue]] = {
+QueueFactory = Callable[[float, int, bool], ReceiverQueue]
+
+# The receiver queues a scheme may name (``SchemeSpec.queue``): a factory ``(tti, q_max, budget) -> ReceiverQueue``.
+QUEUES: dict[str, QueueFactory] = {
     # TUCF's command runs for T from its arrival, then the UAV hovers (Section III): its budget is not optional.
     "latest": lambda tti, q_max, budget: LatestQueue(tti, True),
     "vaqom": lambda tti, q_max, budget: VaqomQueue(tti, q_max, budget),
@@ -161,5 +164,14 @@ QUEUES: dict[str, Callable[..., ReceiverQueue]] = {
 }
 
 
+def register_queue(name: str, factory: QueueFactory) -> None:
+    """Register a receiver queue ``(tti, q_max, budget) -> ReceiverQueue``; scenarios may then name it."""
+    QUEUES[name] = factory
+
+
 def make_queue(kind: str, tti: float, q_max: int, budget: bool) -> ReceiverQueue:
-    return QUEUES[kind](tti, q_max, budget)
+    try:
+        factory = QUEUES[kind]
+    except KeyError:
+        raise ValueError(f"unknown queue {kind!r}; known: {', '.join(QUEUES)}") from None
+    return factory(tti, q_max, budget)

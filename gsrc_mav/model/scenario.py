@@ -11,7 +11,7 @@ import dataclasses
 import hashlib
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -30,8 +30,10 @@ class ScenarioError(ValueError):
 
 
 def spec(default: Any = dataclasses.MISSING, *, help: str, lo: float | None = None, hi: float | None = None,
-         lo_open: bool = False, choices: Sequence[Any] | None = None, factory: Any = None):
-    """A dataclass field carrying its validation rules and help line."""
+         lo_open: bool = False, choices: Sequence[Any] | Callable[[], Sequence[Any]] | None = None,
+         factory: Any = None):
+    """A dataclass field carrying its validation rules and help line. ``choices`` may be a function giving them
+    when a value is checked: the names in a registry, including those registered after import."""
     meta = {"help": help, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices}
     if factory is not None:
         return field(default_factory=factory, metadata=meta)
@@ -140,11 +142,20 @@ class Emulation:
 class SchemeSpec:
     """A scheme is a composition generator x link x queue (docs/design.md §3), never a copy of code."""
 
-    generator: str = spec("planned", help="C&C generator: planned, feedback, dqn",
-                          choices=("planned", "feedback", "dqn"))
+    generator: str = spec("planned", help="C&C generator: planned, feedback, dqn, or one registered with "
+                          "gsrc_mav.register_generator", choices=lambda: _registered("generators", "GENERATORS"))
     link: str = spec("single", help="single (K_max = 1) or proactive (link.k_max, link.t_rep)",
                      choices=("single", "proactive"))
-    queue: str = spec("latest", help="receiver queue: latest (TUCF) or vaqom (Alg. 4)", choices=("latest", "vaqom"))
+    queue: str = spec("latest", help="receiver queue: latest (TUCF), vaqom (Alg. 4), hold (a plain autopilot's: "
+                      "the newest setpoint until the next), or one registered with gsrc_mav.model.queues."
+                      "register_queue", choices=lambda: _registered("queues", "QUEUES"))
+
+
+def _registered(module: str, registry: str) -> tuple[str, ...]:
+    """The names in a model registry, read when a scheme is checked (the registries' modules import this one)."""
+    import importlib
+
+    return tuple(getattr(importlib.import_module(f"{__package__}.{module}"), registry))
 
 
 PAPER_SCHEMES: dict[str, SchemeSpec] = {
@@ -297,6 +308,8 @@ def _coerce(value: Any, tp: Any, path: str, meta: Mapping[str, Any]) -> Any:
         if not isinstance(value, str):
             raise ScenarioError(path, f"expected a string, got {value!r}")
         choices = meta.get("choices")
+        if callable(choices):
+            choices = choices()
         if choices and value not in choices:
             raise ScenarioError(path, f"{value!r} is not one of {', '.join(map(str, choices))}")
         return value

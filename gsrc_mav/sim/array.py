@@ -40,6 +40,8 @@ from ..model.scenario import Scenario, SchemeSpec
 from ..model.trajectories import TargetTrajectory, build_trajectory
 
 ENGINES = ("auto", "array", "event")
+# The receiver queues the array engine runs; a scheme with another (e.g. "hold") runs in the event engine.
+ARRAY_QUEUES = ("latest", "vaqom")
 # Runs per batch: the draws, the queue and the track of one batch stay within tens of MB (issue 10: 10 000 runs
 # in one call under 2 GB).
 DEFAULT_CHUNK = 1000
@@ -120,7 +122,7 @@ class ArrayEpisodes:
         self.k_max = sc.k_max_of(scheme)
         self.t_rep = sc.link.t_rep
         self.vaqom = scheme.queue == "vaqom"
-        if scheme.queue not in ("latest", "vaqom"):
+        if scheme.queue not in ARRAY_QUEUES:
             raise ValueError(f"the array engine runs the latest and vaqom queues, not {scheme.queue!r}")
         # TUCF's command always runs for T (queues.QUEUES); VA-QOM's budget is the scenario's reading.
         budget = sc.queue.budget if self.vaqom else True
@@ -588,12 +590,14 @@ def run_array(sc: Scenario, scheme: SchemeSpec, streams, generator, targets=None
     return eps.finish()
 
 
-def choose_engine(engine: str, generator, channel) -> tuple[str, str]:
-    """(engine to run, why): ``auto`` takes the array engine where it applies."""
+def choose_engine(engine: str, generator, channel, queue: str | None = None) -> tuple[str, str]:
+    """(engine to run, why): ``auto`` takes the array engine where it applies (``queue``: the scheme's)."""
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}; known: {', '.join(ENGINES)}")
     if engine == "event":
         return "event", "asked for"
+    if queue is not None and queue not in ARRAY_QUEUES:
+        return "event", f"the {queue!r} queue is not one the array engine runs ({', '.join(ARRAY_QUEUES)})"
     if not array_generator(generator):
         return "event", f"generator {type(generator).__name__} has no batched commands()"
     if channel is not None and type(channel) is not A2GChannel:
@@ -615,7 +619,7 @@ def simulate_runs(sc: Scenario, scheme_name: str, runs: int, seed: int, engine: 
     scheme = sc.scheme(scheme_name)
     target = build_trajectory(sc)
     generator = make_generator(scheme.generator, sc, target, scheme=scheme, **(generator_kwargs or {}))
-    chosen, why = choose_engine(engine, generator, channel)
+    chosen, why = choose_engine(engine, generator, channel, scheme.queue)
     if chosen == "event":
         if engine == "array":
             raise ValueError(f"the array engine cannot run scheme {scheme_name!r}: {why}")
