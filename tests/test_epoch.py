@@ -166,9 +166,22 @@ def test_up_runs_and_scores_when_the_bs_finishes_its_handshake_long_after_launch
     n = 10
     launched, s = up_run(tmp_path, n, bs_args=("--handshake-delay", "4"))
     assert s["error"] is None and not s["partial"], s["error"]
-    assert s["commands_sent"] == n and s["mse_samples"] == n * 9 and s["mse"] is not None
+    assert s["commands_sent"] == n and s["mse_samples"] == n * 9
     assert s["epoch_source"] == {"bs": "handshake", "proxy": "SYSTEM_TIME", "vehicle": "SYSTEM_TIME"}
     d = tmp_path / "run"
+    # Scored against its twin episode (same channel draws): the UAV lags the twin's by at most v_max * sum of how
+    # much later than its arrival the vehicle got each command (tests/test_fidelity.py), so the RMSEs differ by
+    # no more than that.
+    import numpy as np
+
+    from gsrc_mav.benchmarks.fidelity import twin
+    from gsrc_mav.records import read_jsonl
+
+    trace = {x["i"]: x for x in read_jsonl(d / "trace.jsonl")}
+    lag = sum(max(0.0, rec["t"] - trace[rec["i"]]["t_arrival"])
+              for rec in read_jsonl(d / "track.jsonl") if rec.get("event") == "arrival")
+    tw = twin(load_scenario("paper", [f"timing.n_tti={n}"]), "tucf", 2)
+    assert abs(np.sqrt(s["mse"]) - np.sqrt(tw.mse)) <= np.hypot(3000.0, 2000.0) * lag + 1e-6
     bs = read_json(d / "bs.json")
     assert bs["handshake_s"] >= 4.0 and s["epoch"] >= launched + 4.0 + 0.3     # delay + EPOCH_MARGIN
     assert bs["epoch"] == read_json(d / "proxy.json")["epoch"] == read_json(d / "vehicle.json")["epoch"] == \

@@ -135,9 +135,10 @@ class _Lines:
 def _mavproxy_session(tmp_path, out: Path, script, **stack_kwargs) -> list[str]:
     """MAVProxy on the proxy's GCS side, fed ``script`` on stdin: (command, text to wait for in its output, or
     None to wait 0.2 s). Returns every line it printed."""
+    pytest.importorskip("MAVProxy", reason="MAVProxy (the test extra: pip install -e .[test]) is not installed")
+    # Installed, its script must be there: a missing one is a broken install, not a reason to skip.
     mavproxy = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
-    if mavproxy is None:
-        pytest.skip("MAVProxy (pip install MAVProxy) is not installed")
+    assert mavproxy is not None, "MAVProxy is installed but mavproxy.py is on neither the venv's bin nor PATH"
     state = tmp_path / "mavproxy"
     state.mkdir()
     with stack(out, autopilot="ardupilot", **stack_kwargs) as (gcs, _veh, _proxy):

@@ -181,8 +181,11 @@ def test_up_names_a_child_that_dies_and_stops_the_others(tmp_path):
     assert stderr.startswith("gsrc-mav up: error: proxy killed by SIGKILL (logs in ") and stderr.count("\n") == 1
     assert "ready" not in stderr
     s = json.loads(stdout)
+    # The others stopped by the launcher's SIGTERM: 143 where a child had installed its handler, -15 where it was
+    # still starting (which of the two depends on the machine's speed; neither is a death of its own).
     assert s["partial"] is True and s["exit_codes"]["proxy"] == -9
-    assert s["exit_codes"]["vehicle"] is not None and s["exit_codes"]["bs"] is not None
+    for name in ("vehicle", "bs"):
+        assert s["exit_codes"][name] in (-signal.SIGTERM, 128 + signal.SIGTERM), (name, s["exit_codes"])
 
 
 def test_a_failed_run_has_no_score_and_says_so(tmp_path):

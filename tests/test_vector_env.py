@@ -82,6 +82,7 @@ def test_same_step_autoreset_matches_sync_vector_env_with_final_obs_and_final_in
     assert last[0].tolist() == [[0.0] * 4] * 2                # already the next episode's S_1 at p_0, t = 0
     for x, y in zip(a, b):
         if len(x) == 5 and "final_info" in x[4]:
+            assert np.allclose(x[4]["final_info"]["mse"], y[4]["final_info"]["mse"], rtol=1e-12, atol=0)
             x[4]["final_info"]["mse"] = y[4]["final_info"]["mse"]   # Eq. 9's sum order, as above
         assert data_equivalence(x, y, exact=True)
 
