@@ -16,22 +16,23 @@ TORCH_CPU_INDEX := https://download.pytorch.org/whl/cpu
 .PHONY: demo test lint venv bench clean
 
 $(RUNTIME): pyproject.toml
-	@echo "== set-up: $(VENV) with the runtime dependencies (first time only: a few minutes and 1.2 GB, most of it torch)"
+	@echo "== set-up: $(VENV) with the runtime dependencies (first time only: a few minutes and 1.4 GB, most of it torch)"
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
 	@echo "-- $(TORCH), CPU build, from $(TORCH_CPU_INDEX) (the default index if that is unreachable)"
 	$(PIP) install --quiet --timeout 15 --retries 1 --index-url $(TORCH_CPU_INDEX) $(TORCH) \
 	  || { echo "-- the CPU index failed: $(TORCH) from the default index"; $(PIP) install --quiet $(TORCH); }
-	@echo "-- the project and its runtime dependencies (numpy, pyyaml, rich, pymavlink, gymnasium, matplotlib)"
+	@echo "-- the project and its runtime dependencies (numpy, numba, pyyaml, rich, pymavlink, gymnasium, matplotlib)"
 	$(PIP) install --quiet -e .
 	touch $@
 
-# Every optional extra too, so that the suite runs the tests of what they bring (Numba's kernel, Stable-Baselines3
-# on our env, the Ray executor) instead of skipping them. Listed here, so a change of the list installs again.
+# Every optional extra too, so that the suite runs the tests of what they bring (Stable-Baselines3 on our env, the
+# Ray executor) instead of skipping them. Listed here, so a change of the list installs again. (Numba, whose kernel
+# the array engine's tests run, is a runtime dependency.)
 $(TESTDEPS): $(RUNTIME) Makefile
-	@echo "== set-up: the test extras: pytest, ruff, MAVSDK, MAVProxy, Numba, Stable-Baselines3, Ray (first time"
+	@echo "== set-up: the test extras: pytest, ruff, MAVSDK, MAVProxy, Stable-Baselines3, Ray (first time"
 	@echo "   only: ~2 min and 1.5 GB more, most of it MAVProxy's opencv and vtk and Ray)"
-	$(PIP) install --quiet -e '.[test,fast,bench,cluster]'
+	$(PIP) install --quiet -e '.[test,bench,cluster]'
 	touch $@
 
 venv: $(RUNTIME)

@@ -7,6 +7,9 @@ every command at the start of its execution must be the same.
 """
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +22,14 @@ from gsrc_mav.model.generators import make_generator
 from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.model.trajectories import TargetTrajectory, build_trajectory
 from gsrc_mav.rl.env import random_target
-from gsrc_mav.sim.array import ArrayEpisodes, choose_engine, numba_available, run_array, simulate_runs
+from gsrc_mav.sim.array import (
+    ArrayEpisodes,
+    choose_engine,
+    numba_available,
+    numba_missing,
+    run_array,
+    simulate_runs,
+)
 from gsrc_mav.sim.simulator import Episode, run_episode, run_scheme
 
 from .conftest import DEAD, PERFECT
@@ -41,62 +51,71 @@ def assert_same_runs(array_runs, event_runs):
         np.testing.assert_allclose(a.aoi_at_start, e.aoi_at_start, rtol=1e-9, atol=1e-15, err_msg=f"run {r}")
 
 
-# The compiled TTI where Numba is installed, and always the numpy passes: both must be the event engine's twin.
-BACKENDS = ["numba", "numpy"] if numba_available() else ["numpy"]
+# Both backends must be the event engine's twin: the compiled TTI (Numba, a dependency; where it does not import,
+# its tests show as skipped with the reason) and the numpy passes.
+NEEDS_NUMBA = pytest.mark.skipif(not numba_available(), reason=f"backend numba: {numba_missing()}")
 
 
-def check(sc, scheme, runs, seed=0):
-    event = run_scheme(sc, scheme, runs, seed)
-    for backend in BACKENDS:
-        assert_same_runs(simulate_runs(sc, scheme, runs, seed, "array", backend=backend), event)
+@pytest.fixture(params=[pytest.param("numba", marks=NEEDS_NUMBA), "numpy"])
+def backend(request):
+    return request.param
+
+
+_EVENT: dict = {}
+
+
+def check(sc, scheme, runs, seed, backend):
+    key = (sc.digest(), scheme, runs, seed)       # the event engine's runs once for both backends
+    if key not in _EVENT:
+        _EVENT[key] = run_scheme(sc, scheme, runs, seed)
+    assert_same_runs(simulate_runs(sc, scheme, runs, seed, "array", backend=backend), _EVENT[key])
 
 
 @pytest.mark.parametrize("scheme,runs", [("tucf", 25), ("vaqom", 25), ("feedback", 20), ("deeppro", 10),
                                          ("gsrc", 10)])
-def test_every_builtin_scheme_equals_the_event_engine_run_by_run(scheme, runs):
-    check(load_scenario("paper"), scheme, runs)
+def test_every_builtin_scheme_equals_the_event_engine_run_by_run(scheme, runs, backend):
+    check(load_scenario("paper"), scheme, runs, 0, backend)
 
 
 @pytest.mark.parametrize("scheme", ["tucf", "vaqom", "gsrc", "fb_pro_vaqom"])
-def test_random_trajectory_run_by_run(scheme):
+def test_random_trajectory_run_by_run(scheme, backend):
     sc = load_scenario("paper", ["trajectory.kind=random"] + COMPOSED)
-    check(sc, scheme, 10 if scheme == "gsrc" else 20, seed=3)
+    check(sc, scheme, 10 if scheme == "gsrc" else 20, seed=3, backend=backend)
 
 
 @pytest.mark.parametrize("kind,file", [("csv", "figure8.csv"), ("plan", "square.plan")])
 @pytest.mark.parametrize("scheme", ["tucf", "vaqom", "fb_pro_vaqom"])
-def test_csv_and_plan_trajectories_run_by_run(kind, file, scheme):
+def test_csv_and_plan_trajectories_run_by_run(kind, file, scheme, backend):
     sc = load_scenario("paper", [f"trajectory.kind={kind}", f"trajectory.file={EXAMPLES / file}"] + COMPOSED)
-    check(sc, scheme, 10, seed=1)
+    check(sc, scheme, 10, seed=1, backend=backend)
 
 
 @pytest.mark.parametrize("budget", ["true", "false"])
 @pytest.mark.parametrize("q_max", [1, 2, 10])
-def test_vaqom_both_budget_readings_and_small_q_max(budget, q_max):
+def test_vaqom_both_budget_readings_and_small_q_max(budget, q_max, backend):
     sc = load_scenario("paper", [f"queue.budget={budget}", f"queue.q_max={q_max}"] + COMPOSED)
     for scheme in ("vaqom", "planned_pro_vaqom"):
-        check(sc, scheme, 10, seed=2)
+        check(sc, scheme, 10, seed=2, backend=backend)
 
 
 @pytest.mark.parametrize("k_max,t_rep", [(1, 5e-5), (5, 5e-5), (3, 1e-5), (3, 2.5e-4), (3, 5e-4), (2, 1e-3)])
-def test_k_max_t_rep_sweep_points_with_every_scheme_proactive(k_max, t_rep):
+def test_k_max_t_rep_sweep_points_with_every_scheme_proactive(k_max, t_rep, backend):
     # (3, 5e-4) and (2, 1e-3) put the last repetition at t_i itself, and its arrival in the next TTI.
     sc = load_scenario("paper", [f"link.k_max={k_max}", f"link.t_rep={t_rep!r}"] + COMPOSED).with_all_proactive()
     for scheme in ("tucf", "vaqom", "fb_pro_vaqom"):
-        check(sc, scheme, 8, seed=4)
+        check(sc, scheme, 8, seed=4, backend=backend)
 
 
 @pytest.mark.parametrize("bandwidth", [3e5, 1e5])
-def test_arrivals_spilling_over_several_ttis(bandwidth):
+def test_arrivals_spilling_over_several_ttis(bandwidth, backend):
     # At 100 kHz a decodable command takes up to 3.8 ms (Eq. 4 at the threshold): up to four TTIs in flight.
     sc = load_scenario("paper", [f"channel.bandwidth_hz={bandwidth!r}", "link.t_rep=3e-4"] + COMPOSED)
     eps = ArrayEpisodes(sc, sc.scheme("planned_pro_vaqom"), stream_keys(0, 2))
     assert eps._w >= (5 if bandwidth == 1e5 else 3)
     for scheme in ("tucf", "vaqom", "planned_pro_vaqom", "fb_pro_vaqom"):
-        check(sc, scheme, 8, seed=5)
+        check(sc, scheme, 8, seed=5, backend=backend)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
 def test_perfect_and_dead_channels_by_hand(backend):
     # Perfect: every command decoded at once, so the UAV flies the target exactly; dead: it hovers at p_0.
     for scheme in ("tucf", "vaqom"):
@@ -111,7 +130,6 @@ def test_perfect_and_dead_channels_by_hand(backend):
         assert r.mse == pytest.approx(hover, rel=1e-12)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
 def test_stepping_api_reports_the_event_engines_positions_every_tti(backend):
     sc = load_scenario("paper", COMPOSED)
     scheme = sc.scheme("fb_pro_vaqom")
@@ -132,7 +150,6 @@ def test_stepping_api_reports_the_event_engines_positions_every_tti(backend):
     assert_same_runs(res.runs(), [ep.finish() for ep in singles])
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
 def test_per_run_targets_equal_one_episode_per_target(backend):
     sc = load_scenario("paper")
     rng = np.random.default_rng(4)
@@ -189,7 +206,6 @@ def test_a_wrapped_channel_runs_on_the_event_engine():
         choose_engine("fast", None, None)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
 def test_chunks_do_not_change_the_numbers(backend):
     sc = load_scenario("paper")
     whole = simulate_runs(sc, "vaqom", 25, 7, "array", backend=backend)
@@ -211,3 +227,93 @@ def test_simulate_cli_engines_print_the_same_json(capsys):
         assert a.keys() == e.keys()
         for k in a:
             assert a[k] == pytest.approx(e[k], rel=1e-9)
+
+
+# A process that runs the compiled TTI on 6 runs and says whether its first call compiled or loaded the cache.
+KERNEL_CHILD = """
+import json
+from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.sim import array_numba
+from gsrc_mav.sim.array import simulate_runs
+runs = simulate_runs(load_scenario("paper"), "vaqom", 6, 3, "array", backend="numba")
+st = array_numba._run_block.stats
+print(json.dumps({"mse": [r.mse for r in runs], "lost": [r.lost for r in runs],
+                  "misses": sum(st.cache_misses.values()), "hits": sum(st.cache_hits.values())}))
+"""
+
+
+def _children(script, n, env):
+    procs = [subprocess.Popen([sys.executable, "-c", script], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(n)]
+    try:
+        return [(p.communicate(timeout=250), p.returncode) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+@NEEDS_NUMBA
+def test_two_fresh_processes_compiling_the_kernel_at_once_share_one_compile(tmp_path):
+    # A fresh clone's first `reproduce --workers 2`: two processes reach the kernel at once with an empty cache.
+    # The cache's lock lets one compile; the other waits and loads what it saved. Both give the event engine's runs.
+    cache = tmp_path / "numba-cache"
+    env = {k: v for k, v in os.environ.items() if k != "GSRC_MAV_NUMPY"} | {"NUMBA_CACHE_DIR": str(cache)}
+    results = []
+    for (out, err), rc in _children(KERNEL_CHILD, 2, env):
+        assert rc == 0, err
+        results.append(json.loads(out))
+    event = run_scheme(load_scenario("paper"), "vaqom", 6, 3)
+    for r in results:
+        assert r["mse"] == pytest.approx([e.mse for e in event], rel=1e-9)
+        assert r["lost"] == [e.lost for e in event]
+    assert sorted((r["misses"], r["hits"]) for r in results) == [(0, 1), (1, 0)]
+    assert len(list(cache.rglob("array_numba._run_block-*.nbi"))) == 1
+
+
+NO_NUMBA_CHILD = """
+import json, sys
+sys.modules["numba"] = None            # import numba fails, as where its wheel is missing
+from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.sim.array import backend_choice, simulate_runs
+runs = simulate_runs(load_scenario("paper"), "vaqom", 6, 3)
+print(json.dumps({"choice": backend_choice(), "mse": [r.mse for r in runs], "lost": [r.lost for r in runs]}))
+"""
+
+
+def test_without_numba_the_numpy_passes_run_and_say_so_once():
+    env = {k: v for k, v in os.environ.items() if k != "GSRC_MAV_NUMPY"}
+    ((out, err), rc), = _children(NO_NUMBA_CHILD, 1, env)
+    assert rc == 0, err
+    r = json.loads(out)
+    assert r["choice"][0] == "numpy" and r["choice"][1].startswith("the compiled TTI does not import (")
+    assert err.splitlines() == [f"gsrc-mav: {r['choice'][1]}; the array engine runs its numpy passes (the same "
+                                "numbers, slower)"]
+    event = run_scheme(load_scenario("paper"), "vaqom", 6, 3)
+    assert r["mse"] == pytest.approx([e.mse for e in event], rel=1e-9) and r["lost"] == [e.lost for e in event]
+
+
+BENCH_SIM = ["bench", "sim", "--episodes", "2", "--runs", "4", "--scheme", "tucf", "--json"]
+
+
+def test_bench_sim_names_the_numpy_backend_when_asked(monkeypatch, capsys):
+    from gsrc_mav.cli.main import main
+
+    monkeypatch.setenv("GSRC_MAV_NUMPY", "1")
+    assert main(BENCH_SIM) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert (out["array_backend"], out["array_backend_why"]) == ("numpy", "GSRC_MAV_NUMPY is set")
+
+
+@NEEDS_NUMBA
+def test_bench_sim_names_the_compiled_backend_by_default(monkeypatch, capsys):
+    import numba
+
+    from gsrc_mav.cli.main import main
+
+    monkeypatch.delenv("GSRC_MAV_NUMPY", raising=False)
+    assert main(BENCH_SIM) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert (out["array_backend"], out["array_backend_why"]) == ("numba", f"the TTI compiled by Numba "
+                                                                          f"{numba.__version__}")

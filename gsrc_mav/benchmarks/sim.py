@@ -4,8 +4,8 @@ Both engines run every scheme in this one process, alternately, on the same scen
 two rates is measured under the same load. The event engine runs ``--episodes`` episodes, the array engine ``--runs``
 runs in one call (its batches of up to 1000 runs). Each rate is the best of ``--repeat`` timings. Loading a DQN
 checkpoint is not timed; the first timing of each engine is preceded by a short warm-up (which also compiles the
-array engine's kernel where Numba is installed). ``GSRC_MAV_NUMPY=1`` measures the array engine's numpy passes
-instead of its compiled TTI; the output names the backend.
+array engine's kernel, or loads it from Numba's cache). ``GSRC_MAV_NUMPY=1`` measures the array engine's numpy
+passes instead of its compiled TTI; the output names the backend that ran and why.
 """
 
 from __future__ import annotations
@@ -55,15 +55,15 @@ def measure(sc, name: str, episodes: int, runs: int, repeat: int = 1) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from ..cli.commands.simulate import parse_schemes
-    from ..sim.array import _backend
+    from ..sim.array import backend_choice
 
     sc = scenario_from_args(args)
-    backend = _backend("auto")
+    backend, why = backend_choice()
     rates = {name: measure(sc, name, args.episodes, args.runs, args.repeat)
              for name in parse_schemes(args.scheme, sc.schemes)}
     if args.json:
         print_json({"schemes": rates, "episodes": args.episodes, "runs": args.runs, "n_tti": sc.timing.n_tti,
-                    "array_backend": backend})
+                    "array_backend": backend, "array_backend_why": why})
         return 0
     from rich.console import Console
     from rich.table import Table
@@ -77,4 +77,5 @@ def run(args: argparse.Namespace) -> int:
     for k, v in rates.items():
         t.add_row(k, f"{v['event_episodes_per_s']:.0f}", f"{v['array_episodes_per_s']:.0f}", f"{v['ratio']:.1f}x")
     Console().print(t)
+    print(f"array engine backend: {backend} ({why})")
     return 0

@@ -16,7 +16,7 @@ recomputed with them where a decision lies within rounding of a tie. The per-run
 start-of-execution AoI equal the event engine's (tests/test_array_engine.py checks it run by run).
 
 Two backends run these equations on the same state arrays: numpy passes in lockstep over the runs (always
-available), and the TTI compiled with Numba (:mod:`gsrc_mav.sim.array_numba`, the optional ``fast`` extra), each
+available), and the TTI compiled with Numba (:mod:`gsrc_mav.sim.array_numba`, the default where Numba imports), each
 run's events in order; ``gsrc-mav bench sim`` measures them against the event engine.
 
 A scheme's generator runs as arrays when it offers ``commands(i, t_gen, p_prev, targets)`` (the built-in
@@ -26,7 +26,9 @@ planned, feedback and dqn generators do); any other generator, or a channel that
 
 from __future__ import annotations
 
+import functools
 import math
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -93,7 +95,7 @@ class ArrayEpisodes:
       velocities (N_TTI, R or 1, 3).
     - ``.finish()``: flies every run to N_TTI T and scores it: :class:`ArrayResults`.
     - ``backend``: ``numba`` (the TTI compiled, :mod:`gsrc_mav.sim.array_numba`), ``numpy`` (lockstep passes over
-      the runs), or ``auto`` (numba where installed). Both hold the same state and give the same numbers.
+      the runs), or ``auto`` (numba where it imports). Both hold the same state and give the same numbers.
     """
 
     def __init__(self, sc: Scenario, scheme: SchemeSpec, streams, targets=None, channel: A2GChannel | None = None,
@@ -544,24 +546,52 @@ class ArrayEpisodes:
 BACKENDS = ("auto", "numba", "numpy")
 
 
-def numba_available() -> bool:
+@functools.cache
+def numba_missing() -> str | None:
+    """Why the compiled TTI cannot run here, or None where it can. Numba is a dependency, but a platform without
+    its wheel (or a Python newer than it supports) installs or imports without it."""
     try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
+        from . import array_numba  # noqa: F401
+    except ImportError as e:
+        return f"the compiled TTI does not import ({e})"
+    return None
+
+
+def numba_available() -> bool:
+    return numba_missing() is None
+
+
+def backend_choice() -> tuple[str, str]:
+    """(backend ``auto`` runs, why): the compiled TTI unless GSRC_MAV_NUMPY is set or Numba does not import."""
+    import os
+
+    if os.environ.get("GSRC_MAV_NUMPY"):
+        return "numpy", "GSRC_MAV_NUMPY is set"
+    missing = numba_missing()
+    if missing:
+        return "numpy", missing
+    import numba
+
+    return "numba", f"the TTI compiled by Numba {numba.__version__}"
+
+
+@functools.cache
+def _notice_fallback(why: str) -> None:
+    """Once per process: the numpy passes run where the compiled TTI was expected."""
+    print(f"gsrc-mav: {why}; the array engine runs its numpy passes (the same numbers, slower)", file=sys.stderr)
 
 
 def _backend(name: str) -> str:
-    """``auto``: the compiled TTI where Numba is installed (and GSRC_MAV_NUMPY is not set), else numpy passes."""
-    import os
-
+    """``auto``: the compiled TTI where Numba imports (and GSRC_MAV_NUMPY is not set), else numpy passes."""
     if name not in BACKENDS:
         raise ValueError(f"unknown backend {name!r}; known: {', '.join(BACKENDS)}")
     if name == "auto":
-        return "numba" if numba_available() and not os.environ.get("GSRC_MAV_NUMPY") else "numpy"
+        chosen, why = backend_choice()
+        if chosen == "numpy" and numba_missing():
+            _notice_fallback(why)
+        return chosen
     if name == "numba" and not numba_available():
-        raise ValueError("backend numba: Numba is not installed (pip install 'gsrc-mav[fast]')")
+        raise ValueError(f"backend numba: {numba_missing()}; pip install 'numba>=0.60'")
     return name
 
 
@@ -613,7 +643,7 @@ def simulate_runs(sc: Scenario, scheme_name: str, runs: int, seed: int, engine: 
     ``stream_key(seed, r)``. ``engine``: ``auto`` (array where it applies, else event; ``on_fallback(reason)``
     hears why), ``array`` or ``event``. Returns per-run results with ``mse``, ``commands``, ``transmissions``,
     ``lost`` and ``aoi_at_start`` (the event engine's also carry the track). ``backend`` picks the array
-    engine's compiled TTI (``numba``) or its numpy passes (``numpy``); ``auto`` the first that is installed."""
+    engine's compiled TTI (``numba``) or its numpy passes (``numpy``); ``auto`` the first that imports."""
     from .simulator import run_scheme
 
     scheme = sc.scheme(scheme_name)

@@ -1,7 +1,8 @@
 """The array engine's TTI compiled with Numba: each run's events of one TTI in order, over all runs of a batch.
 
-Optional (``pip install gsrc-mav[fast]``): :class:`~gsrc_mav.sim.array.ArrayEpisodes` uses it when Numba imports,
-else its numpy lockstep passes; both hold the same state arrays and give the same numbers (the tests run both).
+Numba is a dependency; :class:`~gsrc_mav.sim.array.ArrayEpisodes` uses this where it imports, else its numpy
+lockstep passes (a platform without Numba's wheel); both hold the same state arrays and give the same numbers (the
+tests run both).
 Why it earns its place, measured by ``gsrc-mav bench sim``: a numpy pass costs tens of microseconds per array
 operation whatever the batch, and a TTI of VA-QOM takes dozens of passes; compiled, a run's TTI is a few
 microseconds of scalar code.
@@ -14,10 +15,13 @@ its rounding, the row is ranked by the event engine's own scalar functions (``nu
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 
 import numba
 import numpy as np
+from filelock import FileLock
 from numba import njit
 
 from ..model.channel import SPEED_OF_LIGHT
@@ -170,7 +174,7 @@ def _advance(r, target, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, 
 
 
 @njit(cache=True)
-def run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
+def _run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
               t, p, q, q_n, bp_t, pending, pend_t, pend_p,
               c_i, c_gen, c_vel, c_pgen, c_sent, c_arrival, c_next, c_is_send,
               u_los, fading, transmissions, lost,
@@ -273,3 +277,39 @@ def run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
             if t[r] < t1:
                 _advance(r, t1, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new, c_gen,
                          c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, aoi_buf, aoi_n)
+
+
+# The kernel is compiled on its first call and cached on disk (cache=True: the __pycache__ beside this file, or
+# NUMBA_CACHE_DIR). Numba writes each cache file to a unique temporary name and renames it into place, so no reader
+# sees a torn file; but two processes starting at once (a fresh clone's `reproduce --workers 2`) would both miss
+# the cache, both spend the compile (tens of seconds on a loaded core), and each rewrite the index from what it
+# read, the last writer's copy winning. A lock in the cache directory around the first call of each process
+# serialises them: the first compiles and saves, the next loads what it saved.
+_loaded = False
+
+
+@contextlib.contextmanager
+def _first_call_lock():
+    path = os.path.join(_run_block.stats.cache_path, "gsrc-mav-compile.lock")
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        lock = FileLock(path)
+        lock.acquire()
+    except OSError:          # a cache directory we cannot write: Numba then compiles without caching anyway
+        yield
+        return
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def run_block(*args):
+    """:func:`_run_block`, its first call in a process (compile, or load the cache) under the cache's lock."""
+    global _loaded
+    if _loaded:
+        return _run_block(*args)
+    with _first_call_lock():
+        out = _run_block(*args)
+    _loaded = True
+    return out
