@@ -185,20 +185,24 @@ class FieldReader:
 
     pymavlink's ``decode`` builds a message object with every field (~10 µs); the proxy needs two to seven numbers.
     This does what it does for those: the payload zero-padded to the message's size (MAVLink 2 drops trailing
-    zeros), cut to it, unpacked with the dialect's own struct, fields picked by the dialect's wire order. Messages
-    with arrays are not handled (``ValueError`` at construction), nor are fields the message lacks.
+    zeros), cut to it, unpacked with the dialect's own struct, fields picked by the dialect's wire order. Only
+    scalar fields are read (an array field named is a ``ValueError`` at construction, as is a field the message
+    lacks); a message may hold arrays besides them (LOCAL_POSITION_NED_COV's covariance).
     """
 
     def __init__(self, msgid: int, names: tuple[str, ...]):
         cls = dialect.mavlink_map[msgid]
-        if sum(cls.lengths) != len(cls.lengths):
-            raise ValueError(f"{cls.msgname} has array fields")
         missing = [n for n in names if n not in cls.fieldnames]
         if missing:
             raise ValueError(f"{cls.msgname} has no field {missing[0]!r}")
+        arrays = [n for n in names if cls.array_lengths[cls.fieldnames.index(n)]]
+        if arrays:
+            raise ValueError(f"{cls.msgname}.{arrays[0]} is an array field")
         self.unpacker = cls.unpacker
         self.size = cls.unpacker.size
-        self.index = tuple(cls.orders[cls.fieldnames.index(n)] for n in names)
+        # The unpacked tuple is flat: a field's place is the sum of the lengths of the fields before it on the wire.
+        starts = [sum(cls.lengths[:k]) for k in range(len(cls.lengths))]
+        self.index = tuple(starts[cls.orders[cls.fieldnames.index(n)]] for n in names)
 
     def read(self, frame) -> tuple:
         """The fields of one valid frame (as :func:`scan` or :func:`single` accepted it), in the order named."""

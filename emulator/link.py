@@ -12,6 +12,7 @@ repetition was decoded, never otherwise. Exactly one copy reaches the vehicle (s
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import itertools
 import math
@@ -30,11 +31,25 @@ RELEASE_SAMPLES = 1 << 17     # release errors kept for the percentiles (~4 MiB 
 
 
 class PositionTracker:
-    """The UAV's latest reported position, extrapolated with its reported velocity: p + v (t - t_report).
+    """Where the UAV is at emulated time t, from its position reports: p + v (t - t_report), from the report in force
+    at t. Positions are in the paper frame; before any report the UAV is at the scenario's p_0 and still.
 
-    Positions are in the paper frame. Before any telemetry the UAV is at the scenario's p_0 and still. ``at`` works
-    on Python floats: per component the same IEEE operations as numpy's on 3-vectors, without an array per draw.
+    Two kinds of report (docs/design.md §4, "How the proxy knows the position"):
+
+    - *stamped* (``report``): the vehicle stub's LOCAL_POSITION_NED_COV, stamped on the shared clock at each of its
+      breakpoints and at each instant the link may draw, with the position at the stamp. Between breakpoints the
+      UAV flies at constant velocity, so a report determines its path until the next one. The last ``HISTORY``
+      are kept in time order and the one stamped at or before t is in force there: a draw made after a later
+      report came in still uses the segment the UAV was on at t. ``covers(t)``: a report stamped at or after t has
+      come, so none in force at t is still on its way (reports leave the vehicle in time order).
+    - *unstamped* (``update``): an autopilot's LOCAL_POSITION_NED, whose time_boot_ms counts from its own boot,
+      placed at its receipt; used only while no stamped report has come.
+
+    ``at`` works on Python floats: per component the same IEEE operations as numpy's on 3-vectors, without an array
+    per draw.
     """
+
+    HISTORY = 64
 
     def __init__(self, p0):
         self.p = np.asarray(p0, dtype=float)
@@ -45,6 +60,10 @@ class PositionTracker:
         self._clock: SharedClock | None = None
         self.wall_report: float | None = None
         self.reports = 0
+        self._times: list[float] = []                     # stamped reports, ascending
+        self._states: list[tuple[tuple, tuple]] = []      # their (p, v)
+        self.tol = 0.0            # a stamp's resolution: reports within it of t count as at t
+        self.stamped = 0
 
     def update(self, position, velocity, wall: float) -> None:
         self.p = np.asarray(position, dtype=float)
@@ -55,8 +74,33 @@ class PositionTracker:
         self.wall_report = wall
         self.reports += 1
 
+    def report(self, t: float, position, velocity, resolution: float = 0.0) -> None:
+        """A stamped report: the UAV at ``position`` at emulated ``t``, flying at ``velocity`` from there on.
+        ``resolution``: the stamp's step, emulated seconds (1 µs wall / time_scale)."""
+        self.p = np.asarray(position, dtype=float)
+        self.v = np.asarray(velocity, dtype=float)
+        state = (tuple(float(c) for c in self.p), tuple(float(c) for c in self.v))
+        times = self._times
+        k = len(times) if not times or t >= times[-1] else bisect.bisect_right(times, t)
+        times.insert(k, t)
+        self._states.insert(k, state)
+        if len(times) > self.HISTORY:
+            del times[0], self._states[0]
+        self.tol = resolution / 2
+        self.stamped += 1
+
+    def covers(self, t: float) -> bool:
+        """Whether the report in force at t has come (always, while the reports are unstamped)."""
+        return not self._times or self._times[-1] >= t - self.tol
+
     def at(self, t: float | None, clock: SharedClock | None) -> tuple[float, float, float]:
-        """Position at emulated time t (extrapolated from the last report; p_0 before any)."""
+        """Position at emulated time t (extrapolated from the report in force; p_0 before any)."""
+        times = self._times
+        if times and t is not None:
+            # A report stamped within half a stamp step after t is the one made at t (stamps are rounded up).
+            k = max(0, bisect.bisect_right(times, t + self.tol) - 1)
+            (p, v), dt = self._states[k], t - times[k]
+            return (p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt)
         if self.wall_report is None or clock is None:
             return self._p        # no report yet, or no clock yet to extrapolate on: the latest position
         if self._clock is not clock:
@@ -79,6 +123,7 @@ class CcCommand:
     state: RepetitionState
     draws: CommandDraws
     positions: list[tuple[float, float, float]] = field(default_factory=list)
+    reported: list[bool] = field(default_factory=list)   # per repetition: the report in force at t_send had come
     wall_scheduled: float | None = None   # wall(t_i^A) once a repetition is decoded
     wall_due: float | None = None         # when it was free to go: wall_scheduled, or later if held behind a frame
     wall_released: float | None = None    # that its side sent earlier (each direction keeps its order)
@@ -101,14 +146,15 @@ class CcCommand:
         """One line of the per-command trace."""
         reps = []
         last = rounded = None
-        for r, pos in zip(self.state.sent, self.positions):
-            # round() is correctly rounded, about half a µs a coordinate; the repetitions of a command share one
-            # position tuple until a report comes in (PositionTracker.at), so each tuple is rounded once.
+        for r, pos, reported in zip(self.state.sent, self.positions, self.reported):
+            # round() is correctly rounded, about half a µs a coordinate; to the µm, below a float32 report's
+            # rounding (~30 µm at 300 m), so the trace shows where the channel was drawn to that rounding.
             if pos is not last:
-                last, rounded = pos, tuple(round(c, 4) for c in pos)
+                last, rounded = pos, tuple(round(c, 6) for c in pos)
             tr = r.transmission
-            reps.append({"k": r.k, "t_send": r.t_send, "p": list(rounded), "los": tr.los, "snr_db": tr.snr_db,
-                         "decoded": tr.decoded, "t_cc": tr.t_cc if tr.decoded else None})
+            reps.append({"k": r.k, "t_send": r.t_send, "p": list(rounded), "p_reported": reported,
+                         "los": tr.los, "snr_db": tr.snr_db, "decoded": tr.decoded,
+                         "t_cc": tr.t_cc if tr.decoded else None})
         err_wall = (self.wall_released - self.wall_due) if self.delivered else None
         held = (self.wall_due - self.wall_scheduled) if self.delivered else None
         return {
@@ -170,6 +216,7 @@ class CcLink:
         self.queue_drops = 0
         self.transmissions = 0
         self.repetitions_beyond_first = 0     # RADIO_STATUS.fixed
+        self.draws_before_report = 0          # drawn before the stamped report in force at t_send had come
         # seconds, actual - due: the latest RELEASE_SAMPLES, so a long run's memory stays bounded
         self.release_errors_wall: deque[float] = deque(maxlen=RELEASE_SAMPLES)
         self.send_failed = 0                  # releases the vehicle side could not take: not channel losses
@@ -223,6 +270,19 @@ class CcLink:
             heapq.heappop(r)
         return r[0][0] if r else None
 
+    def draw_ahead(self) -> tuple[int, float, float] | None:
+        """If the next event is a repetition's draw: (its heap tie, t_{i,k}, the arrival it would have if drawn
+        now, inf if not decoded), so the proxy can tell how long it may wait for the position report of t_{i,k}
+        (emulator/proxy.py). A read: nothing is drawn, nothing changes."""
+        if not self._heap:
+            return None
+        t, tie, cmd = self._heap[0]
+        st = cmd.state
+        if cmd.final or len(st.sent) >= st.k_max or t >= st.t_arrival:
+            return None
+        tr = self.channel.transmit(self.positions.at(t, self.clock), *cmd.draws.repetition(len(st.sent) + 1))
+        return tie, t, t + tr.t_cc if tr.decoded else math.inf
+
     # ---- the processes' callbacks ------------------------------------------------------------------
     def _position(self, t: float):
         return self.positions.at(t, self.clock)
@@ -231,6 +291,10 @@ class CcLink:
         """A repetition went through the channel (Alg. 3): count it; a decoded one may bring the release forward."""
         cmd = self._current
         cmd.positions.append(pos)
+        reported = self.positions.covers(rep.t_send)
+        cmd.reported.append(reported)
+        if not reported:
+            self.draws_before_report += 1
         self.transmissions += 1
         if rep.k > 1:
             self.repetitions_beyond_first += 1

@@ -52,6 +52,10 @@ from .trace import TraceWriter
 
 DEFAULT_CC_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")
 LOCAL_POSITION_NED = fr.MSG_ID["LOCAL_POSITION_NED"]
+LOCAL_POSITION_NED_COV = fr.MSG_ID["LOCAL_POSITION_NED_COV"]
+# A stamped report more than this far (wall seconds) from its receipt is not on the shared clock (an autopilot's
+# time_usec counts from its own boot): refused and counted.
+STAMP_WINDOW_S = 1.0
 SYSTEM_TIME = fr.MSG_ID["SYSTEM_TIME"]
 TLOG_FLUSH_S = 1.0
 _TLOG_STAMP = struct.Struct(">Q")
@@ -92,6 +96,9 @@ class ProxyConfig:
     max_inflight: int = 1024
     spin: float = 300e-6          # wall seconds before a release at which the loop stops sleeping and polls
     guard: float = 30e-6          # a release this close is waited for before the next datagram is handled
+    # Emulated seconds a repetition's draw may wait for the vehicle's stamped report of its instant (never past the
+    # arrival it would have, nor a release due after it): the channel is then drawn where the vehicle was.
+    position_wait: float = 100e-6
     duration: float | None = None     # stop cleanly after this many wall seconds
     stop_after: int | None = None     # stop cleanly once this many C&C frames are final (delivered or lost) ...
     linger: float = 0.5               # ... and this many wall seconds more of forwarding have passed
@@ -129,6 +136,9 @@ class Proxy:
         self.cc_order_drops = 0             # C&C frames refused because the GCS side's FIFO was full
         self.position_reports = 0
         self.position_decode_errors = 0
+        self.position_stamps_refused = 0    # stamped reports not on the shared clock (or before it was set)
+        self.draws_waited = 0               # draws that waited for the vehicle's report of their instant
+        self._hold: list | None = None      # [heap tie, wall until which that draw waits, counted in draws_waited]
         # The fields the proxy reads. A C&C type without time_boot_ms (or with arrays) is decoded by pymavlink and
         # fails there the same way: counted in cc_decode_errors.
         self._cc_readers: dict[int, fr.FieldReader | None] = {}
@@ -138,11 +148,14 @@ class Proxy:
             except ValueError:
                 self._cc_readers[msgid] = None
         self._position_reader = fr.FieldReader(LOCAL_POSITION_NED, ("x", "y", "z", "vx", "vy", "vz"))
+        self._stamped_reader = fr.FieldReader(LOCAL_POSITION_NED_COV,
+                                              ("time_usec", "x", "y", "z", "vx", "vy", "vz"))
         self._system_time_reader = fr.FieldReader(SYSTEM_TIME, ("time_unix_usec", "time_boot_ms"))
         # What the proxy reads of the frames it forwards, by the side that sent them: the BS's epoch announcement
         # and the vehicle's position reports. One table for both of _forward's frame paths; a dict lookup per
         # frame is as cheap as comparing the msgid and the side.
-        self._readers = {"gcs": {SYSTEM_TIME: self._system_time}, "vehicle": {LOCAL_POSITION_NED: self._position}}
+        self._readers = {"gcs": {SYSTEM_TIME: self._system_time},
+                         "vehicle": {LOCAL_POSITION_NED: self._position, LOCAL_POSITION_NED_COV: self._stamped}}
         self.epoch_source = "command line" if clock is not None else None
         self._final_count = 0
         self._wall_start = None
@@ -220,7 +233,8 @@ class Proxy:
         link = self.link
         dl = link.next_deadline()
         if dl is not None:
-            dl = link.clock.wall(dl)
+            hold = self._draw_hold(dl)
+            dl = link.clock.wall(dl) if hold is None else max(hold, link.clock.wall(dl))
         gcs, veh = self.side_gcs.out, self.side_vehicle.out
         # Both directions empty, the usual case, costs no call: these two run on every datagram.
         return earliest_ready(dl, gcs, veh) if gcs.q or veh.q else dl
@@ -329,6 +343,12 @@ class Proxy:
             # wall time has come fires, each at its own emulated time.
             fire, wall = link.fire, link.clock.wall
             while dl is not None and wall(dl) <= t:
+                hold = self._draw_hold(dl)
+                if hold is not None and t < hold:
+                    if not self._hold[2]:
+                        self._hold[2] = True
+                        self.draws_waited += 1
+                    break             # a draw waiting for its position report; what follows it waits too
                 fire(dl)
                 dl = link.next_deadline()
         gcs, veh = self.side_gcs, self.side_vehicle
@@ -336,6 +356,31 @@ class Proxy:
             gcs.out.fire(t, self._send_from_gcs, self._release_cc)
         if veh.out.q:
             veh.out.fire(t, self._send_from_vehicle, None)
+
+    def _draw_hold(self, t: float) -> float | None:
+        """The wall time until which the link's next event, a repetition's draw at ``t``, waits for the vehicle's
+        stamped report of ``t``; None when it need not (not a draw, the report has come, or the vehicle sends no
+        stamped reports). The wait ends ``2 spin`` before the arrival the draw would have if made now and before
+        the next release due, so it never makes a release late, and after ``position_wait``."""
+        positions = self.positions
+        if not positions.stamped or positions.covers(t):
+            return None
+        link = self.link
+        ahead = link.draw_ahead()
+        if ahead is None:
+            return None
+        tie = ahead[0]
+        if self._hold is None or self._hold[0] != tie:
+            _, t_draw, t_arrival = ahead
+            clock, margin = link.clock, 2 * self.cfg.spin
+            end = clock.wall(t_draw + self.cfg.position_wait)
+            if t_arrival != math.inf:
+                end = min(end, clock.wall(t_arrival) - margin)
+            release = link.next_release()
+            if release is not None:
+                end = min(end, release - margin)
+            self._hold = [tie, end, False]
+        return self._hold[1]
 
     def _send_from_gcs(self, data: bytes, spans, _due: float) -> None:
         self.side_gcs.counted_send(self.side_vehicle, data, spans, self.now())
@@ -516,10 +561,29 @@ class Proxy:
             self.position_decode_errors += 1
             return
         p, v = ned_to_paper(f[:3]), ned_to_paper(f[3:])
-        self.positions.update(p, v, wall)
+        if not self.positions.stamped:       # stamped reports, where they come, say the same exactly
+            self.positions.update(p, v, wall)
         self.position_reports += 1
         if self.egress is not None:
             self.egress.anchor(p, wall)
+
+    def _stamped(self, frame: bytes, wall: float) -> None:
+        """A position report stamped on the shared clock (LOCAL_POSITION_NED_COV, time_usec = wall µs since the
+        epoch; vehicle_sim/telemetry.py ``position_report``): the UAV's path from its stamp on."""
+        try:
+            f = self._stamped_reader.read(frame)
+        except Exception:
+            self.position_decode_errors += 1
+            return
+        if not all(map(math.isfinite, f[1:])):
+            self.position_decode_errors += 1
+            return
+        clock = self.link.clock
+        t = clock.from_boot_us(f[0]) if clock is not None else None
+        if t is None or abs(clock.wall(t) - wall) > STAMP_WINDOW_S:
+            self.position_stamps_refused += 1
+            return
+        self.positions.report(t, ned_to_paper(f[1:4]), ned_to_paper(f[4:]), clock.from_boot_us(1))
 
     def _radio_status(self, wall: float) -> None:
         data = self.radio.frame(wall, self.link)
@@ -600,6 +664,10 @@ class Proxy:
             send_errors=ep_count(gcs, "send_errors") + ep_count(veh, "send_errors"),
             position_reports=self.position_reports,
             position_decode_errors=self.position_decode_errors,
+            position_reports_stamped=self.positions.stamped,
+            position_stamps_refused=self.position_stamps_refused,
+            draws_waited_for_position=self.draws_waited,
+            draws_before_position_report=link.draws_before_report,
             radio_status_sent=self.radio.sent,
             release_error_wall_us=percentiles(link.release_errors_wall, 1e6),
             release_error_us=percentiles(link.release_errors_wall, 1e6 / scale),

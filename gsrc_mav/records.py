@@ -135,6 +135,10 @@ class ProxySummary(TypedDict):
     send_errors: int
     position_reports: int
     position_decode_errors: int
+    position_reports_stamped: int          # LOCAL_POSITION_NED_COV on the shared clock (docs/design.md §4)
+    position_stamps_refused: int           # stamped reports not on it
+    draws_waited_for_position: int         # draws that waited for the report of their instant
+    draws_before_position_report: int      # draws made without it (the wait ran out)
     radio_status_sent: int
     release_error_wall_us: Percentiles
     release_error_us: Percentiles

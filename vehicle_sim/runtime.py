@@ -102,7 +102,10 @@ class Vehicle:
         # Model step j at t = j T: TTI j+1 starts and TTI j ends. At equal times: the step, then the receiver's
         # own events (the failsafe, the fence, a spent budget, in that order: Offboard.fire).
         self.ttis = Ticker(self.tti, self._tti_boundary, first=0, last=self.n_tti)
-        self.scheduler = Scheduler([self.ttis, self.offboard])
+        # The position at each instant the link may draw a repetition, after the events due then (docs/design.md §4).
+        draws = telemetry.DrawInstants(self.tti, sc.link.t_rep, sc.k_max_of(scheme), self.n_tti,
+                                       self._report_position_at)
+        self.scheduler = Scheduler([self.ttis, self.offboard, draws])
         self.default_rates = {**telemetry.DEFAULT_RATES, m.MAVLINK_MSG_ID_HEARTBEAT: cfg.heartbeat_hz,
                               m.MAVLINK_MSG_ID_SYS_STATUS: cfg.status_hz,
                               m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: cfg.position_hz}
@@ -111,6 +114,7 @@ class Vehicle:
         self.counts = {"setpoints_received": 0, "setpoints_ignored_not_offboard": 0, "setpoints_rejected": 0,
                        **{f"setpoints_rejected_{r}": 0 for r in setpoints.REASONS},
                        "setpoints_flown_on_entry": 0, "setpoints_clamped": 0, "commands": 0, "position_reports": 0,
+                       "position_reports_stamped": 0,
                        "params_sent": 0, "streams_requested": 0, "telemetry_unpackable": 0}
         self._held = None
         self.stop_requested = False
@@ -148,9 +152,9 @@ class Vehicle:
         self._send_position(t)
 
     def _model_event(self, event: str, t: float) -> None:
-        if event in ("spent", "fence"):
+        if event in ("spent", "fence", "failsafe", "disarm", "mode_change"):
             # The velocity changes here: report it, so the link proxy evaluates the channel where the UAV
-            # really is (it extrapolates the last report with its velocity).
+            # really is (it carries each report on along its velocity until the next).
             self._send_position(t)
 
     # ---- sending ---------------------------------------------------------------------------------------
@@ -168,6 +172,19 @@ class Vehicle:
         boot = self.clock.boot_ms(t) if self.clock is not None else 0
         self._send(telemetry.local_position, boot, self.offboard.position, self.offboard.velocity)
         self.counts["position_reports"] += 1
+        self._send_stamped(t, self.offboard.position, self.offboard.velocity)
+
+    def _report_position_at(self, t: float) -> None:
+        """The UAV's (p, v) at ``t`` for the link proxy alone (no track record, no LOCAL_POSITION_NED): the events
+        due by ``t`` have fired, so the head flies on to it."""
+        self._send_stamped(t, *self.offboard.predict(t))
+
+    def _send_stamped(self, t: float, p, v) -> None:
+        # On the shared clock, and only from t = 0 on: a report before the epoch would be stamped in the future
+        # (1 ms of slack for the float rounding of wall(emulated(now)), far below the epoch margin).
+        if self.clock is not None and self.clock.wall(t) <= time.time() + 1e-3:
+            self._send(telemetry.position_report, self.clock, t, p, v)
+            self.counts["position_reports_stamped"] += 1
 
     def _send_stream(self, mid: int, now: float) -> None:
         if mid == m.MAVLINK_MSG_ID_HEARTBEAT:

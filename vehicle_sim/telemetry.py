@@ -129,6 +129,44 @@ def local_position(time_boot_ms: int, position_paper, velocity_paper):
     return m.MAVLink_local_position_ned_message(time_boot_ms & 0xFFFFFFFF, x, y, z, vx, vy, vz)
 
 
+def position_report(clock, t: float, position_paper, velocity_paper):
+    """The breakpoint report the link proxy draws the channel with (docs/design.md §4): LOCAL_POSITION_NED_COV
+    stamped ``time_usec`` = wall µs since the epoch (the shared clock, as time_boot_ms is in ms), the first µs at or
+    after ``t``, with the position carried on to that stamp along the velocity (constant until the next breakpoint,
+    which has its own report), so stamp, position and velocity give the UAV's path p + v (t' - stamp) exactly to
+    float32. Acceleration 0 (the kinematics is piecewise-constant velocity), covariance unknown (NaN first)."""
+    us = clock.boot_us(t)
+    ahead = clock.from_boot_us(us) - t
+    p = [float(c) + float(v) * ahead for c, v in zip(position_paper, velocity_paper)]
+    x, y, z = paper_to_ned(p)
+    vx, vy, vz = paper_to_ned(velocity_paper)
+    return m.MAVLink_local_position_ned_cov_message(us, m.MAV_ESTIMATOR_TYPE_NAIVE, x, y, z, vx, vy, vz,
+                                                    0.0, 0.0, 0.0, [math.nan] + [0.0] * 44)
+
+
+class DrawInstants:
+    """The instants t_{i,k} = (i-1) T + (k-1) T_rep, k = 2..K_max, at which the link proxy may draw repetition k of
+    command i (Alg. 3), as a process of the scheduling contract: the vehicle reports its position at each (k = 1 is
+    the TTI boundary, reported there), so the proxy draws at the position the vehicle itself had then, whatever the
+    telemetry's delay (it waits for that report, emulator/proxy.py)."""
+
+    def __init__(self, tti: float, t_rep: float, k_max: int, n_tti: int, report):
+        self.tti, self.t_rep, self.n_tti, self.report = tti, t_rep, n_tti, report
+        self.k_top = k_max if t_rep > 0 else 1     # T_rep = 0: every repetition at the TTI boundary
+        self.i, self.k = 1, 2
+
+    def next_deadline(self) -> float | None:
+        if self.k > self.k_top or self.i > self.n_tti:
+            return None
+        return (self.i - 1) * self.tti + (self.k - 1) * self.t_rep
+
+    def fire(self, t: float) -> None:
+        self.report(t)
+        self.k += 1
+        if self.k > self.k_top:
+            self.i, self.k = self.i + 1, 2
+
+
 def _cm_s(v: float) -> int:
     return int(max(-32768, min(32767, round(v * 100))))
 

@@ -55,11 +55,114 @@ class LateReleaseChannel:
         return dataclasses.replace(tr, t_cc=tr.t_cc + float(self.delays[self.rng.integers(self.delays.size)]))
 
 
-def twin(sc, scheme_name: str, seed: int):
+class RecordingChannel:
+    """The model's channel, noting the position of every transmission (in time order, which is command order:
+    (K_max - 1) T_rep < T)."""
+
+    def __init__(self, channel):
+        self.channel = channel
+        self.positions: list[np.ndarray] = []
+
+    def transmit(self, position, u_los, fading):
+        self.positions.append(np.array(position, dtype=float))
+        return self.channel.transmit(position, u_los, fading)
+
+    def __getattr__(self, name):
+        return getattr(self.channel, name)
+
+
+def twin(sc, scheme_name: str, seed: int, channel=None):
     """The simulator episode with the channel draws of the socket run with proxy seed ``seed``."""
     from ..sim.simulator import run_scheme
 
-    return run_scheme(sc, scheme_name, 1, seed)[0]
+    return run_scheme(sc, scheme_name, 1, seed, channel=channel)[0]
+
+
+def twin_positions(sc, scheme_name: str, seed: int):
+    """The twin episode and the UAV's position at each of its repetitions, by (command i, repetition k)."""
+    from ..model.channel import A2GChannel
+
+    rec = RecordingChannel(A2GChannel(sc.channel))
+    tw = twin(sc, scheme_name, seed, channel=rec)
+    keys = [(r.command.i, rep.k) for r in tw.records for rep in r.link.sent]
+    return tw, dict(zip(keys, rec.positions))
+
+
+def float32_bound(p) -> float:
+    """How far a float32 report of ``p`` can be from it, with margin: one float32 step per coordinate, plus the
+    µm of the trace's rounding (the proxy carries the report on along its velocity in float64)."""
+    p = np.asarray(p, dtype=float)
+    return float(np.linalg.norm(np.spacing(np.abs(p).astype(np.float32)).astype(float))) + 2e-6
+
+
+def vehicle_path(run_dir: Path):
+    """The vehicle's own position at emulated t, from the breakpoints of its track (the path is linear between)."""
+    from vehicle_sim.track import read_track, track_arrays
+
+    times, points = track_arrays(read_track(run_dir / "track.jsonl"))
+    return lambda t: np.array([np.interp(t, times, points[:, c]) for c in range(3)])
+
+
+def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
+    """Each repetition the proxy drew (its trace) against the vehicle's own position at t_send (its track) and the
+    twin's; the first repetition whose decoding differs from the twin's, classified by what moved the position:
+
+    - ``position``: the proxy's position is not the vehicle's own (beyond float32 rounding): the fault this
+      check is for;
+    - ``rounding``: the proxy's position is the twin's to float32 rounding (or the twin's own decision flips
+      when its position is rounded to float32): the flip float32 alone causes;
+    - ``timing``: the proxy's position is the vehicle's, but the vehicle was elsewhere than its twin (its
+      commands reach it up to the release error later than the twin's);
+    - ``command``: before any repetition decodes differently, the BS sent a command unlike the twin's: its
+      generator read a p_{i-1} other than the twin's (a stale one, its report not in by the BS's ``uplink_wait``,
+      or the vehicle's own, which lags the twin's by the release errors), and the paths part there;
+    - ``t_cc``: no repetition decodes differently; an arrival moved across a repetition's send time.
+    """
+    from ..model.channel import A2GChannel
+    from ..model.draws import StreamDraws, stream_key
+    from ..records import read_jsonl
+
+    tw, at_twin = twin_positions(sc, scheme, seed)
+    own = vehicle_path(run_dir)
+    trace = sorted(read_jsonl(run_dir / "trace.jsonl"), key=lambda r: r["n"])
+    channel = A2GChannel(sc.channel)
+    draws = StreamDraws(stream_key(seed, 0))
+    twin_decoded = {(r.command.i, rep.k): rep.transmission.decoded for r in tw.records for rep in r.link.sent}
+    n = off = 0
+    worst_own = worst_twin = 0.0
+    flip = None
+    for line in trace:
+        for r in line["repetitions"]:
+            key = (line["i"], r["k"])
+            p = np.asarray(r["p"], float)
+            mine = own(r["t_send"])
+            d_own = float(np.linalg.norm(p - mine))
+            n += 1
+            off += d_own > float32_bound(mine)
+            worst_own = max(worst_own, d_own)
+            if key in at_twin:
+                worst_twin = max(worst_twin, float(np.linalg.norm(p - at_twin[key])))
+            if flip is None and key in twin_decoded and r["decoded"] != twin_decoded[key]:
+                p_tw = at_twin[key]
+                u = draws.command(key[0]).repetition(key[1])
+                rounded = channel.transmit(p_tw.astype(np.float32).astype(float), *u).decoded
+                if d_own > float32_bound(mine):
+                    kind = "position"
+                elif np.linalg.norm(p - p_tw) <= float32_bound(p_tw) or rounded != twin_decoded[key]:
+                    kind = "rounding"
+                else:
+                    kind = "timing"
+                flip = {"kind": kind, "i": key[0], "k": key[1], "decoded": r["decoded"],
+                        "from_vehicle_m": d_own, "from_twin_m": float(np.linalg.norm(p - p_tw))}
+    bs = read_jsonl(run_dir / "bs.jsonl")
+    twin_v = {r.command.i: np.asarray(r.command.velocity, float) for r in tw.records}
+    parted = next((r["i"] for r in bs if r["i"] in twin_v and not np.allclose(r["v"], twin_v[r["i"]], atol=1e-9)),
+                  None)
+    if parted is not None and (flip is None or parted <= flip["i"]):
+        flip = {"kind": "command", "i": parted, "k": None, "decoded": None, "from_vehicle_m": None,
+                "from_twin_m": None}
+    return {"repetitions": n, "off_vehicle": off, "from_vehicle_max_m": worst_own, "from_twin_max_m": worst_twin,
+            "flip": flip, "twin": tw, "stale_p_prev": sum(bool(r.get("p_prev_stale")) for r in bs)}
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -133,21 +236,46 @@ def compare(sc, scheme: str, socket_mse, delays_s, sim_runs: int, seed: int) -> 
 
 
 def paired(sc, scheme: str, summaries: list[dict]) -> dict:
-    """Each socket run against its twin episode (same channel draws): how far the sockets move the MSE."""
+    """Each socket run against its twin episode (same channel draws): how far the sockets move the MSE, where the
+    proxy drew the channel (against the vehicle's own position and the twin's), and why an unpaired run is."""
+    import json
+
     from ..records import read_jsonl
 
-    diffs, same = [], 0
+    diffs, same, unpaired = [], 0, []
+    flips = {"position": 0, "rounding": 0, "timing": 0, "command": 0, "t_cc": 0}
+    reps = off = waited = before = stale = 0
+    worst_own = worst_twin = 0.0
     for s in summaries:
-        tw = twin(sc, scheme, s["seed"])
+        run_dir = Path(s["run_dir"])
+        check = position_check(sc, scheme, run_dir, s["seed"])
+        tw = check["twin"]
         diffs.append(s["mse"] - tw.mse)
         # Same outcome: every command delivered or lost alike, after as many repetitions.
         ours = sorted((r["i"], bool(r.get("delivered")), r["transmissions"])
-                      for r in read_jsonl(Path(s["run_dir"]) / "trace.jsonl"))
-        same += ours == sorted((rec.command.i, rec.delivered, rec.link.transmissions) for rec in tw.records)
+                      for r in read_jsonl(run_dir / "trace.jsonl"))
+        alike = ours == sorted((rec.command.i, rec.delivered, rec.link.transmissions) for rec in tw.records)
+        same += alike
+        if not alike:
+            flip = check["flip"] or {"kind": "t_cc"}
+            flips[flip["kind"]] += 1
+            unpaired.append({"seed": s["seed"], "mse_minus_twin": s["mse"] - tw.mse, **flip})
+        reps += check["repetitions"]
+        stale += check["stale_p_prev"]
+        off += check["off_vehicle"]
+        worst_own = max(worst_own, check["from_vehicle_max_m"])
+        worst_twin = max(worst_twin, check["from_twin_max_m"])
+        proxy = json.loads((run_dir / "proxy.json").read_text())
+        waited += proxy.get("draws_waited_for_position", 0)
+        before += proxy.get("draws_before_position_report", 0)
     d = np.asarray(diffs)
     return {"runs": int(d.size), "same_channel_outcomes": same, "mse_minus_twin_mean": float(d.mean()),
             "mse_minus_twin_max_abs": float(np.abs(d).max()),
-            "mse_minus_twin_relative_max": float(np.max(np.abs(d) / np.maximum([s["mse"] for s in summaries], 1e-12)))}
+            "mse_minus_twin_relative_max": float(np.max(np.abs(d) / np.maximum([s["mse"] for s in summaries], 1e-12))),
+            "flips": flips, "unpaired": unpaired,
+            "repetitions": reps, "repetitions_off_vehicle": off, "position_from_vehicle_max_m": worst_own,
+            "position_from_twin_max_m": worst_twin, "draws_waited_for_position": waited,
+            "draws_before_position_report": before, "bs_stale_p_prev": stale}
 
 
 def fidelity(sc, scenario_arg: str, overrides, schemes, runs: int, sim_runs: int, seed: int, lead: float,
@@ -214,4 +342,15 @@ def run(args: argparse.Namespace) -> int:
                             f"{p['runs']} runs with identical losses; socket - twin MSE mean "
                             f"{p['mse_minus_twin_mean']:+.2f}, max |.| {p['mse_minus_twin_max_abs']:.2f} "
                             f"({100 * p['mse_minus_twin_relative_max']:.2f} % of the run's MSE)", highlight=False)
+            f = p["flips"]
+            Console().print(f"{name}: channel drawn at the vehicle's own position (to float32) in "
+                            f"{p['repetitions'] - p['repetitions_off_vehicle']}/{p['repetitions']} repetitions "
+                            f"(max {p['position_from_vehicle_max_m']:.2e} m from it, "
+                            f"{p['position_from_twin_max_m']:.2e} m from the twin's); draws that waited for the "
+                            f"report of their instant {p['draws_waited_for_position']}, drawn without it "
+                            f"{p['draws_before_position_report']}", highlight=False)
+            Console().print(f"{name}: unpaired runs by their first flip: position {f['position']}, "
+                            f"timing {f['timing']}, command {f['command']} (BS commands from a stale p_(i-1): "
+                            f"{p['bs_stale_p_prev']}), t_cc {f['t_cc']}", highlight=False)
+            Console().print(f"{name}: rounding flips (float32 alone): {f['rounding']}", highlight=False)
     return 0

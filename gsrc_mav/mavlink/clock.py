@@ -8,6 +8,7 @@ clock: wall milliseconds since the epoch.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -34,6 +35,14 @@ class SharedClock:
 
     def from_boot_ms(self, ms: int) -> float:
         return ms / 1000.0 / self.time_scale
+
+    def boot_us(self, t: float) -> int:
+        """A µs stamp for emulated time t (wall µs since the epoch, 0.01 µs emulated at time_scale 100): the first
+        µs at or after t, so a state reported at t holds at the stamp too (docs/design.md §4, position reports)."""
+        return max(0, math.ceil(t * self.time_scale * 1e6))
+
+    def from_boot_us(self, us: int) -> float:
+        return us / 1e6 / self.time_scale
 
 
 # ---- the epoch announcement (docs/design.md §2) ------------------------------------------------------------------
