@@ -208,6 +208,7 @@ class CcLink:
         # awake and polling at its time; a repetition drawn some µs late changes nothing that is measured.
         self._releases: list[tuple[float, int, CcCommand]] = []
         self._tie = itertools.count()
+        self._ahead: tuple[int, float, float] | None = None    # draw_ahead's answer for the head it was asked of
         self._current: CcCommand | None = None     # the command being fired (its process's callbacks name it)
         self.inflight: dict[int, CcCommand] = {}
         self.received = 0
@@ -277,11 +278,14 @@ class CcLink:
         if not self._heap:
             return None
         t, tie, cmd = self._heap[0]
+        if self._ahead is not None and self._ahead[0] == tie:
+            return self._ahead       # asked on every pass of the proxy's loop while it waits: drawn once
         st = cmd.state
         if cmd.final or len(st.sent) >= st.k_max or t >= st.t_arrival:
             return None
         tr = self.channel.transmit(self.positions.at(t, self.clock), *cmd.draws.repetition(len(st.sent) + 1))
-        return tie, t, t + tr.t_cc if tr.decoded else math.inf
+        self._ahead = (tie, t, t + tr.t_cc if tr.decoded else math.inf)
+        return self._ahead
 
     # ---- the processes' callbacks ------------------------------------------------------------------
     def _position(self, t: float):

@@ -72,3 +72,26 @@ def test_socket_runs_match_their_twin_episodes_within_the_release_error(tmp_path
     # The unpaired comparison the bench reports is computed from the same numbers.
     assert r["sim_mse_ci95"] > 0 and r["band"][0] < r["sim_mse_mean"] < r["band"][1]
     assert r["timing_effect"] >= 0
+
+
+def test_the_proxy_draws_at_the_vehicles_own_position_over_loopback(tmp_path):
+    # One short socket run with repetitions (planned commands, K_max = 3, VA-QOM's queue): every repetition the
+    # proxy drew with the vehicle's report of its instant in hand is at the vehicle's own position at t_send (its
+    # track) to float32 rounding. A counted property, not a timed one: a draw the wait ran out on is marked and
+    # left out, and on a quiet machine there are none.
+    from gsrc_mav.benchmarks.fidelity import float32_bound, socket_runs, vehicle_path
+
+    overrides = ["timing.n_tti=20", "schemes.vaqom.link=proactive"]
+    sc = load_scenario("paper", overrides)
+    [s] = socket_runs(sc, "paper", overrides, "vaqom", 1, 7, 0.0, tmp_path)
+    run_dir = tmp_path / "vaqom-s7"
+    own = vehicle_path(run_dir)
+    reps = [r for line in read_jsonl(run_dir / "trace.jsonl") for r in line["repetitions"]]
+    reported = [r for r in reps if r["p_reported"]]
+    assert len(reps) > 20 and reported
+    for r in reported:
+        mine = own(r["t_send"])
+        assert np.linalg.norm(np.asarray(r["p"]) - mine) <= float32_bound(mine)
+    proxy = json.loads((run_dir / "proxy.json").read_text())
+    assert proxy["position_reports_stamped"] > 0 and proxy["position_stamps_refused"] == 0
+    assert proxy["draws_before_position_report"] == len(reps) - len(reported)
