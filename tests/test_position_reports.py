@@ -83,3 +83,44 @@ def test_the_vehicle_reports_at_every_instant_the_link_may_draw():
     assert seen == pytest.approx([5e-5, 1e-4, 1.05e-3, 1.1e-3], abs=1e-15)
     none = telemetry.DrawInstants(1e-3, 0.0, 3, 2, seen.append)    # T_rep = 0: all at the boundary
     assert none.next_deadline() is None
+
+
+def _on_the_threshold(channel, direction, draws):
+    """The distance along ``direction`` at which SNR = gamma_th for ``draws`` (bisection; SNR falls with d)."""
+    lo, hi = 1.0, 5000.0
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        if channel.transmit(direction * mid, *draws).decoded:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def test_a_flip_that_float32_rounding_alone_causes_is_counted_as_such():
+    from gsrc_mav.benchmarks.fidelity import flip_kind
+    from gsrc_mav.model.channel import A2GChannel
+    from gsrc_mav.model.scenario import load_scenario
+
+    channel = A2GChannel(load_scenario("paper", []).channel)
+    draws = (0.999999, 1.0)          # NLoS (u_LoS above P_LoS), |beta|^2 = 1
+    # A twin position just inside the decoding edge whose float32 rounding lands outside it: the twin decodes,
+    # a report of the same point in float32 does not.
+    for seed in range(50):
+        direction = np.random.default_rng(seed).normal(size=3)
+        direction[2] = abs(direction[2]) + 0.2
+        direction /= np.linalg.norm(direction)
+        p_twin = direction * _on_the_threshold(channel, direction, draws)
+        p32 = p_twin.astype(np.float32).astype(float)
+        if channel.transmit(p_twin, *draws).decoded and not channel.transmit(p32, *draws).decoded:
+            break
+    else:
+        raise AssertionError("no direction found whose float32 rounding crosses the edge")
+    assert flip_kind(p32, p32, p_twin, channel, draws) == "rounding"
+    # The proxy 0.1 m from the vehicle's own position: its fault, whatever the twin.
+    assert flip_kind(p32 + [0.1, 0, 0], p32, p_twin, channel, draws) == "position"
+    # A twin 5 cm inside the edge, the proxy at the vehicle's own position 5 cm outside it (the vehicle got its
+    # commands later than its twin): timing.
+    inside, outside = p_twin - direction * 0.05, p_twin + direction * 0.05
+    assert channel.transmit(inside, *draws).decoded and not channel.transmit(outside, *draws).decoded
+    assert flip_kind(outside, outside, inside, channel, draws) == "timing"

@@ -103,6 +103,21 @@ def vehicle_path(run_dir: Path):
     return lambda t: np.array([np.interp(t, times, points[:, c]) for c in range(3)])
 
 
+def flip_kind(p_proxy, p_vehicle, p_twin, channel, draws) -> str:
+    """Why a repetition drawn at ``p_proxy`` decoded otherwise than its twin's at ``p_twin`` (same ``draws``,
+    (u_LoS, |beta|^2)): ``position`` if the proxy was not at the vehicle's own position ``p_vehicle`` (beyond
+    float32 rounding); ``rounding`` if it was at the twin's to float32 rounding, or the twin's decision itself
+    changes when its position is rounded to float32; else ``timing`` (the vehicle was elsewhere than its twin)."""
+    p_proxy, p_vehicle, p_twin = (np.asarray(x, float) for x in (p_proxy, p_vehicle, p_twin))
+    if np.linalg.norm(p_proxy - p_vehicle) > float32_bound(p_vehicle):
+        return "position"
+    exact = channel.transmit(p_twin, *draws).decoded
+    rounded = channel.transmit(p_twin.astype(np.float32).astype(float), *draws).decoded
+    if np.linalg.norm(p_proxy - p_twin) <= float32_bound(p_twin) or rounded != exact:
+        return "rounding"
+    return "timing"
+
+
 def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
     """Each repetition the proxy drew (its trace) against the vehicle's own position at t_send (its track) and the
     twin's; the first repetition whose decoding differs from the twin's, classified by what moved the position:
@@ -113,9 +128,9 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
       when its position is rounded to float32): the flip float32 alone causes;
     - ``timing``: the proxy's position is the vehicle's, but the vehicle was elsewhere than its twin (its
       commands reach it up to the release error later than the twin's);
-    - ``command``: before any repetition decodes differently, the BS sent a command unlike the twin's: its
-      generator read a p_{i-1} other than the twin's (a stale one, its report not in by the BS's ``uplink_wait``,
-      or the vehicle's own, which lags the twin's by the release errors), and the paths part there;
+    - ``stale``: before any repetition decodes differently, the BS sent a command unlike the twin's, generated
+      from a stale p_{i-1} (its report not in by the BS's ``uplink_wait``), and the paths part there;
+    - ``lag``: the same from a fresh p_{i-1}: the vehicle's own, which lags the twin's by the release errors;
     - ``t_cc``: no repetition decodes differently; an arrival moved across a repetition's send time.
     """
     from ..model.channel import A2GChannel
@@ -144,14 +159,7 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
                 worst_twin = max(worst_twin, float(np.linalg.norm(p - at_twin[key])))
             if flip is None and key in twin_decoded and r["decoded"] != twin_decoded[key]:
                 p_tw = at_twin[key]
-                u = draws.command(key[0]).repetition(key[1])
-                rounded = channel.transmit(p_tw.astype(np.float32).astype(float), *u).decoded
-                if d_own > float32_bound(mine):
-                    kind = "position"
-                elif np.linalg.norm(p - p_tw) <= float32_bound(p_tw) or rounded != twin_decoded[key]:
-                    kind = "rounding"
-                else:
-                    kind = "timing"
+                kind = flip_kind(p, mine, p_tw, channel, draws.command(key[0]).repetition(key[1]))
                 flip = {"kind": kind, "i": key[0], "k": key[1], "decoded": r["decoded"],
                         "from_vehicle_m": d_own, "from_twin_m": float(np.linalg.norm(p - p_tw))}
     bs = read_jsonl(run_dir / "bs.jsonl")
@@ -159,7 +167,8 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
     parted = next((r["i"] for r in bs if r["i"] in twin_v and not np.allclose(r["v"], twin_v[r["i"]], atol=1e-9)),
                   None)
     if parted is not None and (flip is None or parted <= flip["i"]):
-        flip = {"kind": "command", "i": parted, "k": None, "decoded": None, "from_vehicle_m": None,
+        stale = any(r.get("p_prev_stale") for r in bs if r["i"] == parted)
+        flip = {"kind": "stale" if stale else "lag", "i": parted, "k": None, "decoded": None, "from_vehicle_m": None,
                 "from_twin_m": None}
     return {"repetitions": n, "off_vehicle": off, "from_vehicle_max_m": worst_own, "from_twin_max_m": worst_twin,
             "flip": flip, "twin": tw, "stale_p_prev": sum(bool(r.get("p_prev_stale")) for r in bs)}
@@ -243,7 +252,7 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
     from ..records import read_jsonl
 
     diffs, same, unpaired = [], 0, []
-    flips = {"position": 0, "rounding": 0, "timing": 0, "command": 0, "t_cc": 0}
+    flips = {"position": 0, "rounding": 0, "timing": 0, "stale": 0, "lag": 0, "t_cc": 0}
     reps = off = waited = before = stale = 0
     worst_own = worst_twin = 0.0
     for s in summaries:
@@ -350,7 +359,8 @@ def run(args: argparse.Namespace) -> int:
                             f"report of their instant {p['draws_waited_for_position']}, drawn without it "
                             f"{p['draws_before_position_report']}", highlight=False)
             Console().print(f"{name}: unpaired runs by their first flip: position {f['position']}, "
-                            f"timing {f['timing']}, command {f['command']} (BS commands from a stale p_(i-1): "
-                            f"{p['bs_stale_p_prev']}), t_cc {f['t_cc']}", highlight=False)
+                            f"timing {f['timing']}, t_cc {f['t_cc']}; the BS's command parted from the twin's first, "
+                            f"from a stale p_(i-1) {f['stale']} (stale in {p['bs_stale_p_prev']} commands of all "
+                            f"runs), from the vehicle's lagging one {f['lag']}", highlight=False)
             Console().print(f"{name}: rounding flips (float32 alone): {f['rounding']}", highlight=False)
     return 0
