@@ -12,8 +12,9 @@ same as pymavlink's robust parser (``tests/test_proxy_frames.py`` checks that on
   so messages of other dialects pass through the link;
 - a signature is not checked (the proxy holds no key; the receiver checks it on the unchanged bytes).
 
-Only C&C frames and LOCAL_POSITION_NED are read, and only the fields the proxy uses (:class:`FieldReader`, checked
-against pymavlink's :func:`decode` in ``tests/test_proxy_frames.py``).
+Only C&C frames and the position reports (LOCAL_POSITION_NED, LOCAL_POSITION_NED_COV) are read, and only the
+fields the proxy uses (:class:`FieldReader`, checked against pymavlink's :func:`decode` in
+``tests/test_proxy_frames.py`` and ``tests/test_position_reports.py``).
 """
 
 from __future__ import annotations

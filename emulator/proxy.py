@@ -12,10 +12,11 @@ The parts, one job each:
 - forwarding, written once for both directions (:meth:`Proxy._forward`, :mod:`emulator.forward`): each side's
   frames leave towards the other in the order that side sent them. GCS -> vehicle: C&C frames (by message id) go
   through :class:`~emulator.link.CcLink` (Alg. 3 over the A2G channel); vehicle -> GCS is the ideal uplink, and its
-  LOCAL_POSITION_NED gives the UAV position the channel is evaluated at. With ``emulation.frames: all`` every other
-  frame, both ways, crosses the channel too (:class:`~emulator.link.FrameChannel`). A byte-identical copy of a
-  recent datagram is dropped before any parsing; malformed frames are counted per side and dropped, the valid
-  frames of the same datagram still go through.
+  position reports give the UAV position the channel is evaluated at (stamped on the shared clock, with a wait
+  for the report of each draw's instant: :meth:`Proxy._draw_hold`, docs/design.md §4). With
+  ``emulation.frames: all`` every other frame, both ways, crosses the channel too
+  (:class:`~emulator.link.FrameChannel`). A byte-identical copy of a recent datagram is dropped before any parsing;
+  malformed frames are counted per side and dropped, the valid frames of the same datagram still go through.
 - the trace writer (:mod:`emulator.trace`): a JSONL line per C&C once its fate is known, in the loop's slack,
   bounded; ``.tlog`` files per side.
 - the vehicle-side gap tracker (:mod:`emulator.gaps`), RADIO_STATUS (:mod:`emulator.radio`), the summary
