@@ -4,8 +4,9 @@ Layers, each importing only from those below it:
 
 - ``model/``     the paper's parts (channel, repetition, queues, kinematics, generators, trajectories, metrics,
                  scenario, draws); time is an argument, randomness is passed in.
-- ``sim/``       the event engine (one episode at a time) and the experiments of Section V.
+- ``sim/``       the event engine (one episode at a time) and the array engine (many runs at once).
 - ``rl/``        the Gymnasium environment, DeepPro's DQN and its checkpoints.
+- ``experiments/`` Section V: plan, jobs, executors, aggregation, report, figures, calibration (above ``rl/``).
 - ``mavlink/``   frames, the endpoint, signing, the shared clock; ``records`` the run files.
 - ``station``    the ground station process (``emulator/`` the proxy and ``vehicle_sim/`` the vehicle sit here too).
 - ``cli/``       commands, the launcher and its dashboard; ``benchmarks/`` beside it.

@@ -13,8 +13,8 @@ import pytest
 
 from gsrc_mav.cli.main import main
 from gsrc_mav.model.scenario import load_scenario
-from gsrc_mav.sim.executors import ExecutorError, LocalExecutor, make_executor
-from gsrc_mav.sim.experiments import (
+from gsrc_mav.experiments.executors import ExecutorError, LocalExecutor, make_executor
+from gsrc_mav.experiments import (
     PAPER_REDUCTIONS,
     SCHEMES,
     CalibrationPlan,

@@ -70,8 +70,8 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from ...model.scenario import load_scenario
-    from ...sim.executors import ExecutorError, make_executor
-    from ...sim.experiments import CalibrationPlan, Plan, calibrate, reproduce
+    from ...experiments.executors import ExecutorError, make_executor
+    from ...experiments import CalibrationPlan, Plan, calibrate, reproduce
     from ..main import CliError
 
     load_scenario("paper", args.overrides)  # validate the overrides once, before any process starts

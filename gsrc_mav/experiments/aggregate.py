@@ -1,0 +1,113 @@
+"""One scheme at one point pooled over its training seeds, the reduction against TUCF, and the verdicts the report
+gives on the CIs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ..model.metrics import ci95
+from .plan import PAPER_FOUR, Job
+
+CURVES = ("error_times", "error_mean", "error_ci95", "lag", "track", "target")
+
+
+def aggregate(per_seed: list[dict[str, Any]], seeds: list[int | None]) -> dict[str, Any]:
+    """One scheme at one point over its training seeds.
+
+    Every seed is evaluated on the same channel draws (paired with TUCF's), so the evaluation noise is shared by
+    the seeds, not averaged away: the evaluation CI is the seeds' mean evaluation CI, the training CI is Student's
+    t over the seeds' MSEs, and ``mse_ci95`` = sqrt(training^2 + evaluation^2) includes both. A scheme without
+    training has only the evaluation CI.
+    """
+    first = per_seed[0]
+    if seeds == [None]:
+        out = dict(first)
+        out.update(mse_ci95_eval=first["mse_ci95"], mse_ci95_training=0.0, seeds_trained=[])
+        return out
+    means = np.array([r["mse_mean"] for r in per_seed])
+    ci_eval = float(np.mean([r["mse_ci95"] for r in per_seed]))
+    ci_train = ci95(means)
+    curves = np.array([r["error_mean"] for r in per_seed])
+    curve_ci_eval = np.mean([r["error_ci95"] for r in per_seed], axis=0)
+    curve_ci_train = np.array([ci95(col) for col in curves.T])
+    out = {k: v for k, v in first.items() if k in ("error_times", "lag", "track", "target", "digest", "runs")}
+    out.update(
+        mse_mean=float(means.mean()), mse_ci95=math.hypot(ci_train, ci_eval), mse_ci95_training=ci_train,
+        mse_ci95_eval=ci_eval, seeds_trained=list(seeds),
+        avg_transmissions=float(np.mean([r["avg_transmissions"] for r in per_seed])),
+        loss_rate=float(np.mean([r["loss_rate"] for r in per_seed])),
+        aoi_mean=float(np.mean([r["aoi_mean"] for r in per_seed])),
+        aoi_p95=float(np.mean([r["aoi_p95"] for r in per_seed])),
+        error_mean=curves.mean(axis=0).tolist(), error_ci95=np.hypot(curve_ci_train, curve_ci_eval).tolist(),
+        per_seed=[{"seed": s, "mse_mean": r["mse_mean"], "mse_ci95": r["mse_ci95"]} for s, r in zip(seeds, per_seed)],
+    )
+    return out
+
+
+def collect(jobs: Sequence[Job], results: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """point -> scheme -> pooled numbers, seeds in ascending order whatever order the jobs finished in."""
+    grouped: dict[tuple[str, str], list[tuple[int | None, dict, dict]]] = {}
+    for job, res in zip(jobs, results):
+        for name, ev in res["evaluations"].items():
+            grouped.setdefault((job.point.key, name), []).append((job.train_seed, ev, res))
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for (pk, name), items in grouped.items():
+        items.sort(key=lambda x: -1 if x[0] is None else x[0])
+        agg = aggregate([ev for _, ev, _ in items], [s for s, _, _ in items])
+        agg["seconds"] = float(sum(r["seconds"] for _, _, r in items))
+        train = [r["train_seconds"] for _, _, r in items if "train_seconds" in r]
+        if train:
+            agg["train_seconds"] = float(sum(train))
+            agg["checkpoints"] = [r["checkpoint"] for _, _, r in items if "checkpoint" in r]
+        out.setdefault(pk, {})[name] = agg
+    return out
+
+
+def reduction(r: dict, base: dict) -> tuple[float, float]:
+    """100 (m / m_TUCF - 1) and its 95 % half-width by the delta method (independent means: conservative for the
+    paired draws we use)."""
+    m, b = r["mse_mean"], base["mse_mean"]
+    se_m, se_b = r["mse_ci95"] / 1.96, base["mse_ci95"] / 1.96
+    ratio = m / b
+    se = ratio * math.sqrt((se_m / m) ** 2 + (se_b / b) ** 2) if m > 0 and b > 0 else 0.0
+    return 100 * (ratio - 1), 100 * 1.96 * se
+
+
+def trend_verdict(means: Sequence[float], cis: Sequence[float], direction: int) -> tuple[bool, str]:
+    """Does a sequence move in ``direction`` (-1 falls, +1 rises)? Held: the change from the first point to the
+    last is larger than their CIs and no step goes the other way by more than its two CIs. A step reversed within
+    its CIs is named but does not break the claim."""
+    pairs = list(zip(range(len(means) - 1), range(1, len(means))))
+    against = [(a, b) for a, b in pairs if (means[b] - means[a]) * direction < -(cis[a] + cis[b])]
+    within = [(a, b) for a, b in pairs if (means[b] - means[a]) * direction < 0 and (a, b) not in against]
+    overall = (means[-1] - means[0]) * direction > cis[0] + cis[-1]
+    if against:
+        return False, "not held: step " + ", ".join(f"{a + 1}->{b + 1}" for a, b in against) + " goes the other way " \
+                      "beyond the CIs"
+    if not overall:
+        return False, "not held: first and last points overlap within their CIs"
+    return True, "held" + (f" (step {', '.join(f'{a + 1}->{b + 1}' for a, b in within)} reversed within its CIs)"
+                           if within else "")
+
+
+def lowest_verdict(point: dict[str, dict], best: str = "gsrc", others: Sequence[str] = PAPER_FOUR) -> str:
+    """'lowest' (below every other beyond the CIs), 'lowest within CIs', or 'not lowest' (some scheme below it
+    beyond the CIs, or a lower mean)."""
+    g = point[best]
+    rest = [point[s] for s in others if s != best]
+    if any(r["mse_mean"] + r["mse_ci95"] < g["mse_mean"] - g["mse_ci95"] for r in rest):
+        return "not lowest"
+    if all(g["mse_mean"] + g["mse_ci95"] < r["mse_mean"] - r["mse_ci95"] for r in rest):
+        return "lowest"
+    if all(g["mse_mean"] <= r["mse_mean"] for r in rest):
+        return "lowest within CIs"
+    return "tied within CIs"
+
+
+def _tucf_of(res, key: str) -> dict:
+    return res[key].get("tucf") or res[key.replace("-nobudget", "")]["tucf"]

@@ -1,0 +1,142 @@
+"""The work of one job, a pure function of it (:func:`run_job`: runs in a worker process, here or on a cluster), and
+running a list of jobs on an executor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..model.metrics import ci95
+from .aggregate import collect
+from .plan import DQN_SCHEMES, FEEDBACK_PROACTIVE, SWAP_OF, Job
+
+# Runs flown by the event engine for the error-over-time curves and run 0's track (the array engine keeps no track).
+TRACK_RUNS = 200
+
+
+def train_policy(sc, scheme: str, seed: int, episodes: int):
+    """Alg. 2 for one scheme at one scenario: the one place the pipeline trains a DQN, over vectorised
+    environments (:func:`gsrc_mav.rl.config.vectorised`: 32 episodes side by side, RMSprop's lambda 2e-4 for its
+    4x batch; docs/deeppro.md)."""
+    from ..rl.config import vectorised
+    from ..rl.dqn import train
+
+    return train(sc, scheme, vectorised(episodes), seed)
+
+
+def evaluate(sc, scheme: str, runs: int, seed: int, generator_kwargs: dict | None = None) -> dict[str, Any]:
+    """Monte Carlo of one scheme: the summary over ``runs`` runs (the array engine where it applies), the error
+    ||p(t) - g(t)|| over time (mean and 95 % CI over the first ``TRACK_RUNS`` runs, which the event engine flies
+    with their tracks: the same runs, since draws are addressed by run), and run 0's track with its along-track
+    lag behind the target."""
+    from ..model.metrics import interpolate_track, sample_times, squared_errors, summarise
+    from ..model.trajectories import build_trajectory
+    from ..sim.array import simulate_runs
+    from ..sim.simulator import run_scheme
+
+    summary = summarise(simulate_runs(sc, scheme, runs, seed, generator_kwargs=generator_kwargs))
+    eps = run_scheme(sc, scheme, min(runs, TRACK_RUNS), seed, generator_kwargs=generator_kwargs)
+    target = build_trajectory(sc)
+    errors = np.array([np.sqrt(squared_errors(r.track_times, r.track_points, target, sc.timing.n_m)) for r in eps])
+    t = sample_times(target.tti, target.n_tti, sc.timing.n_m)
+    # Along-track lag of run 0: what tells the schemes apart on the line, where every track lies on the target.
+    heading = target.waypoints[-1] - target.waypoints[0]
+    heading = heading / max(float(np.linalg.norm(heading)), 1e-12)
+    lag = (target.at(t) - interpolate_track(eps[0].track_times, eps[0].track_points, t)) @ heading
+    out = summary.as_dict()
+    out["error_runs"] = len(eps)
+    out["error_times"] = t.tolist()
+    out["error_mean"] = errors.mean(axis=0).tolist()
+    out["error_ci95"] = [ci95(col) for col in errors.T]
+    out["lag"] = lag.tolist()
+    out["track"] = eps[0].track_points[:, :2].tolist()
+    out["target"] = target.waypoints[:, :2].tolist()
+    out["digest"] = sc.digest()
+    return out
+
+
+def _proactive(sc, scheme: str):
+    return dataclasses.replace(sc, schemes={**sc.schemes, scheme: dataclasses.replace(sc.scheme(scheme),
+                                                                                    link="proactive")})
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """A pure function of ``job``: the evaluations it makes and, for a DQN, its checkpoint files' bytes (the caller
+    writes them, so a job on a cluster node needs no shared disk)."""
+    import torch
+
+    torch.set_num_threads(1)
+    from ..rl.dqn import json_path, save_checkpoint
+
+    sc = job.point.scenario(job.base_overrides)
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {"point": job.point.key, "scheme": job.scheme, "train_seed": job.train_seed,
+                           "evaluations": {}, "files": {}}
+    if job.scheme == FEEDBACK_PROACTIVE:
+        out["evaluations"][job.scheme] = evaluate(_proactive(sc, "feedback"), "feedback", job.runs, job.eval_seed)
+    elif job.scheme in DQN_SCHEMES:
+        result = train_policy(sc, job.scheme, job.train_seed, job.episodes)
+        out["train_seconds"] = result.seconds
+        name = f"{job.point.key}-{job.scheme}-s{job.train_seed}.pt"
+        command = (f"gsrc-mav train --vectorised --scheme {job.scheme} --episodes {job.episodes} "
+                   f"--seed {job.train_seed} "
+                   + (f"--scenario {job.point.base} " if job.point.base != "paper" else "")
+                   + " ".join(f"--set {o}" for o in (*job.base_overrides, *job.point.overrides)) + f" --out {name}")
+        with tempfile.TemporaryDirectory() as d:
+            ckpt = Path(d) / name
+            save_checkpoint(ckpt, result, sc, job.scheme, job.train_seed, command)
+            t1 = time.perf_counter()
+            out["evaluations"][job.scheme] = evaluate(sc, job.scheme, job.runs, job.eval_seed,
+                                                      {"checkpoint": str(ckpt)})
+            if job.swap:
+                other = SWAP_OF[job.scheme].split("@")[0]
+                out["evaluations"][SWAP_OF[job.scheme]] = evaluate(
+                    sc, other, job.runs, job.eval_seed, {"checkpoint": str(ckpt), "allow_scenario_mismatch": True})
+            out["eval_seconds"] = time.perf_counter() - t1
+            out["files"] = {p.name: p.read_bytes() for p in (ckpt, json_path(ckpt))}
+    else:
+        out["evaluations"][job.scheme] = evaluate(sc, job.scheme, job.runs, job.eval_seed)
+        out["eval_seconds"] = time.perf_counter() - t0
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def run_jobs(jobs: Sequence[Job], executor, out_dir: Path,
+             progress: Callable[[int, int, str], None] | None = None) -> tuple[list[dict[str, Any]], float]:
+    """Every job on the executor (DQN trainings first: they take longest); results in job order, checkpoints
+    written under ``out_dir/checkpoints``."""
+    order = sorted(range(len(jobs)), key=lambda i: jobs[i].train_seed is None)
+    results: list[dict[str, Any] | None] = [None] * len(jobs)
+    t0 = time.perf_counter()
+    for n, (i, result) in enumerate(executor.run(run_job, [jobs[k] for k in order]), 1):
+        job = jobs[order[i]]
+        for name, blob in result.pop("files").items():
+            path = out_dir / "checkpoints" / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(blob)
+            if name.endswith(".pt"):
+                result["checkpoint"] = str(path.relative_to(out_dir))
+        results[order[i]] = result
+        if progress is not None:
+            progress(n, len(jobs), f"{job.point.key} {job.scheme}" + (f" s{job.train_seed}" if job.train_seed else ""))
+    return results, time.perf_counter() - t0  # type: ignore[return-value]
+
+
+def run_points(jobs: Sequence[Job], out_dir: Path, executor=None,
+               progress: Callable[[int, int, str], None] | None = None
+               ) -> tuple[dict[str, dict[str, dict[str, Any]]], float, str]:
+    """``run_jobs`` on ``executor`` (default: a local process pool) into ``out_dir`` (created), then ``collect``:
+    the pooled numbers by point, the wall seconds, and the executor's description for the record."""
+    from .executors import LocalExecutor
+
+    executor = executor or LocalExecutor()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results, wall = run_jobs(jobs, executor, out_dir, progress)
+    return collect(jobs, results), wall, executor.describe()

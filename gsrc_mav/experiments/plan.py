@@ -1,0 +1,166 @@
+"""What a reproduce run does: the schemes, the :class:`Plan`, the points of every experiment of Section V and the
+flat list of :class:`Job` values they make.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+SCHEMES = ("tucf", "vaqom", "deeppro", "gsrc", "feedback")
+
+
+PAPER_FOUR = ("tucf", "vaqom", "deeppro", "gsrc")
+
+
+DQN_SCHEMES = ("deeppro", "gsrc")
+
+
+# A trained policy also flown over the other DQN scheme's link and queue: "deeppro@gsrc" is DeepPro's link and
+# queue with GSRC's policy. It tells the queue's share of the GSRC - DeepPro gap from the policy's.
+SWAP_OF = {"gsrc": "deeppro@gsrc", "deeppro": "gsrc@deeppro"}
+
+
+SWAPS = tuple(SWAP_OF.values())
+
+
+FEEDBACK_PROACTIVE = "feedback@proactive"  # the closed-loop baseline over the DQNs' proactive link
+
+
+PAPER_REDUCTIONS = {"vaqom": -40.61, "deeppro": -86.92, "gsrc": -91.51}  # Fig. Comparison (c), vs TUCF, in %
+
+
+FIT = "paper-fit"
+
+
+LINK_READINGS = ("single", "proactive")  # the comparison's link for TUCF and VA-QOM (the paper does not say)
+
+
+LABELS = {"tucf": "TUCF", "vaqom": "VA-QOM", "deeppro": "DeepPro", "gsrc": "GSRC", "feedback": "feedback (ours)"}
+
+
+EXTRA_LABELS = {"deeppro@gsrc": "DeepPro's link and queue, GSRC's policy",
+                "gsrc@deeppro": "GSRC's link and queue, DeepPro's policy",
+                FEEDBACK_PROACTIVE: "feedback (ours), proactive link"}
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What one reproduce run does; ``quick`` shrinks every size so the whole run takes minutes."""
+
+    runs: int = 1000
+    episodes: int = 1000
+    train_seeds: tuple[int, ...] = (1, 2, 3, 4, 5)
+    dqn_runs: int | None = None   # runs per training seed of a DQN point (default: runs)
+    eval_seed: int = 0
+    k_values: tuple[int, ...] = (1, 2, 3, 4, 5)
+    t_rep_values: tuple[float, ...] = (1e-5, 5e-5, 1e-4, 2e-4, 3e-4, 4e-4, 5e-4)
+    k_for_t_rep: int = 3
+    t_rep_for_k: float = 5e-5
+    fit: str | None = FIT   # the calibrated scenario whose Fig. Comparison is shown beside paper's; None: none
+    quick: bool = False
+
+    @classmethod
+    def quick_plan(cls, **kw) -> Plan:
+        base = dict(runs=50, episodes=60, k_values=(1, 3, 5), t_rep_values=(1e-5, 5e-5, 2.5e-4, 5e-4), quick=True)
+        base.update({k: v for k, v in kw.items() if v is not None})
+        return cls(**base)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class Point:
+    """One scenario of an experiment: a built-in scenario plus overrides; ``all_proactive`` for the sweeps."""
+
+    key: str
+    overrides: tuple[str, ...]
+    all_proactive: bool = False
+    base: str = "paper"
+
+    def scenario(self, base_overrides: tuple[str, ...] = ()):
+        from ..model.scenario import load_scenario
+
+        sc = load_scenario(self.base, [*base_overrides, *self.overrides])
+        return sc.with_all_proactive() if self.all_proactive else sc
+
+
+@dataclass(frozen=True)
+class Job:
+    """One scheme at one point, with one training seed for a DQN scheme (None otherwise)."""
+
+    point: Point
+    scheme: str
+    train_seed: int | None
+    runs: int
+    eval_seed: int
+    episodes: int
+    base_overrides: tuple[str, ...] = ()
+    swap: bool = False   # also fly the trained policy over the other DQN scheme's link and queue
+
+
+def _g(x: float) -> str:
+    return f"{x:g}"
+
+
+def experiment_points(plan: Plan) -> dict[str, list[Point]]:
+    comparison = [Point("line", ("trajectory.kind=line",)), Point("random", ("trajectory.kind=random",))]
+    if plan.fit:
+        comparison += [Point(f"fit-{kind}", (f"trajectory.kind={kind}",), base=plan.fit) for kind in ("line", "random")]
+    # VA-QOM's unsettled budget reading (docs/design.md §3): both are reported wherever VA-QOM is shown.
+    nobudget = [Point("line-nobudget", ("trajectory.kind=line", "queue.budget=false")),
+                Point("random-nobudget", ("trajectory.kind=random", "queue.budget=false"))]
+    k_sweep = [Point(f"k{k}-t{_g(plan.t_rep_for_k)}", (f"link.k_max={k}", f"link.t_rep={plan.t_rep_for_k!r}"), True)
+               for k in plan.k_values]
+    t_sweep = [Point(f"k{plan.k_for_t_rep}-t{_g(t)}", (f"link.k_max={plan.k_for_t_rep}", f"link.t_rep={t!r}"), True)
+               for t in plan.t_rep_values]
+    return {"comparison": comparison, "nobudget": nobudget, "k_sweep": k_sweep, "t_sweep": t_sweep}
+
+
+def _scheme_jobs(point: Point, schemes: Sequence[str], plan, base_overrides: tuple[str, ...],
+                 swap: bool = False) -> list[Job]:
+    jobs = []
+    for s in schemes:
+        dqn = s in DQN_SCHEMES
+        # Run r of every scheme draws from the same stream, so a DQN's fewer runs are the first of TUCF's.
+        runs = (plan.dqn_runs or plan.runs) if dqn else plan.runs
+        jobs += [Job(point, s, seed, runs, plan.eval_seed, plan.episodes, base_overrides, swap and dqn)
+                 for seed in (plan.train_seeds if dqn else (None,))]
+    return jobs
+
+
+def reproduce_jobs(plan: Plan, base_overrides: tuple[str, ...] = ()) -> list[Job]:
+    exps = experiment_points(plan)
+    jobs = []
+    for p in exps["comparison"]:
+        jobs += _scheme_jobs(p, (*SCHEMES, FEEDBACK_PROACTIVE), plan, base_overrides, swap=True)
+    for p in exps["nobudget"]:
+        jobs += _scheme_jobs(p, ("vaqom", "gsrc"), plan, base_overrides)
+    seen = set()
+    for p in [*exps["k_sweep"], *exps["t_sweep"]]:
+        if p.key not in seen:   # K_max = k_for_t_rep at T_rep = t_rep_for_k is in both sweeps
+            seen.add(p.key)
+            jobs += _scheme_jobs(p, SCHEMES, plan, base_overrides)
+    return jobs
+
+
+def _all_points(exps) -> list[Point]:
+    return list({p.key: p for ps in exps.values() for p in ps}.values())
+
+
+def _khz(b: float) -> str:
+    return f"{b / 1e6:g} MHz" if b >= 1e6 else f"{b / 1e3:g} kHz"
+
+
+def describe(point: Point, base_overrides: tuple[str, ...] = ()) -> str:
+    """The assumptions that matter for a figure: scenario, B, trajectory, and the link of TUCF / VA-QOM."""
+    sc = point.scenario(base_overrides)
+    links = {sc.scheme(s).link for s in ("tucf", "vaqom")}
+    link = "single transmission" if links == {"single"} else (
+        f"proactive K_max = {sc.link.k_max}" if links == {"proactive"} else "mixed links")
+    return (f"scenario {point.base}, B = {_khz(sc.channel.bandwidth_hz)}, {sc.trajectory.kind} trajectory, "
+            f"TUCF/VA-QOM {link}" + ("" if point.all_proactive else f", DeepPro/GSRC K_max = {sc.link.k_max}")
+            + f", T_rep = {sc.link.t_rep:g} s")

@@ -1,0 +1,302 @@
+"""The numbers (results.csv, results.json, error_over_time.csv) and report.md.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .aggregate import CURVES, _tucf_of, lowest_verdict, reduction, trend_verdict
+from .plan import (
+    DQN_SCHEMES,
+    EXTRA_LABELS,
+    FEEDBACK_PROACTIVE,
+    LABELS,
+    PAPER_FOUR,
+    PAPER_REDUCTIONS,
+    SCHEMES,
+    SWAPS,
+    Plan,
+    _all_points,
+    describe,
+    experiment_points,
+    reproduce_jobs,
+)
+
+
+def trend_checks(res, plan: Plan, exps) -> list[str]:
+    out = ["Each claim is tested on the 95 % CIs that include training variance (docs/reproduction.md): a trend is "
+           "held when the first and last points differ beyond their CIs and no step reverses beyond its CIs.", ""]
+    for s in SCHEMES:
+        ks = [res[p.key][s] for p in exps["k_sweep"]]
+        ts = [res[p.key][s] for p in exps["t_sweep"]]
+        k_ok, k_txt = trend_verdict([r["mse_mean"] for r in ks], [r["mse_ci95"] for r in ks], -1)
+        t_ok, t_txt = trend_verdict([r["mse_mean"] for r in ts], [r["mse_ci95"] for r in ts], +1)
+        out.append(f"- {LABELS[s]}: MSE falls with K_max — {k_txt} ({', '.join(_fmt(r) for r in ks)}); rises with "
+                   f"T_rep — {t_txt} ({', '.join(_fmt(r) for r in ts)}).")
+    sweep = list({p.key: p for p in [*exps["k_sweep"], *exps["t_sweep"]]}.values())
+    verdicts = {p.key: lowest_verdict(res[p.key]) for p in sweep}
+    held = all(v in ("lowest", "lowest within CIs") for v in verdicts.values())
+    out.append(f"- GSRC lowest of the paper's four at every sweep point — {'held' if held else 'not held'}: "
+               + ", ".join(f"{k}: {v}" for k, v in verdicts.items()) + ".")
+    return out
+
+
+def seed_failures(res, exps) -> list[str]:
+    """The training seeds whose policy did worse than TUCF at its point, which is what a wide training CI means.
+
+    A seed's MSE above TUCF's (the paper's baseline, same draws) is a policy that did not learn within the
+    budget; the median over seeds, beside the mean, shows how much the mean rests on such seeds."""
+    rows = []
+    for p in _all_points(exps):
+        tucf = _tucf_of(res, p.key)["mse_mean"]
+        for s in DQN_SCHEMES:
+            r = res[p.key].get(s)
+            if not r or not r.get("per_seed"):
+                continue
+            bad = [f"{x['seed']} ({x['mse_mean']:.0f})" for x in r["per_seed"] if x["mse_mean"] > tucf]
+            if bad:
+                median = float(np.median([x["mse_mean"] for x in r["per_seed"]]))
+                rows.append(f"| {p.key} | {LABELS[s]} | {r['mse_mean']:.2f} | {median:.2f} | {', '.join(bad)} "
+                            f"of {len(r['per_seed'])} (TUCF {tucf:.2f}) |")
+    if not rows:
+        return ["Every seed of every DQN point did better than TUCF.", ""]
+    return ["A seed whose greedy policy scores above TUCF at the same point (same draws) did not learn within the "
+            "training budget; the median over seeds is beside the mean.", "",
+            "| point | scheme | mean | median | seeds above TUCF (their MSE, m²) |", "|---|---|---|---|---|",
+            *rows, ""]
+
+
+def write_numbers(res, plan: Plan, out_dir: Path, wall_seconds: float, executor: str) -> dict[str, Any]:
+    exps = experiment_points(plan)
+    rows = []
+    for p in _all_points(exps):
+        base = _tucf_of(res, p.key)
+        for s, r in res[p.key].items():
+            red, red_ci = reduction(r, base)
+            rows.append({"point": p.key, "scenario": p.base, "overrides": " ".join(p.overrides), "scheme": s,
+                         "digest": r["digest"], "seeds_trained": " ".join(map(str, r["seeds_trained"])),
+                         "mse_mean": r["mse_mean"], "mse_ci95": r["mse_ci95"], "mse_ci95_eval": r["mse_ci95_eval"],
+                         "mse_ci95_training": r["mse_ci95_training"], "reduction_vs_tucf_pct": red,
+                         "reduction_ci95_pct": red_ci, "avg_transmissions": r["avg_transmissions"],
+                         "loss_rate": r["loss_rate"], "aoi_mean_s": r["aoi_mean"], "runs": r["runs"],
+                         "seconds": r["seconds"], "train_seconds": r.get("train_seconds", "")})
+    with open(out_dir / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    with open(out_dir / "error_over_time.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["point", "scheme", "t_s", "mean_error_m", "ci95_m"])
+        for p in exps["comparison"]:
+            for s, r in res[p.key].items():
+                for t, e, c in zip(r["error_times"], r["error_mean"], r["error_ci95"]):
+                    w.writerow([p.key, s, f"{t:.6g}", f"{e:.6g}", f"{c:.6g}"])
+    slim = {pk: {s: {k: v for k, v in r.items() if k not in CURVES} for s, r in d.items()} for pk, d in res.items()}
+    data = {"plan": plan.to_dict(), "executor": executor, "wall_seconds": wall_seconds, "rows": rows, "points": slim}
+    (out_dir / "results.json").write_text(json.dumps(data, indent=1) + "\n")
+    return data
+
+
+ASSUMPTIONS = [
+    "Channel constants the paper omits (docs/design.md §3): Al-Hourani urban a = 9.61, b = 0.16, eta_LoS = 1 dB, "
+    "eta_NLoS = 20 dB; path-loss exponent alpha = 2; bandwidth B (sets t_CC of Eq. 4): 1 MHz in `paper`, the "
+    "calibrated value in `paper-fit`; BS at (0, 0, 0).",
+    "Path loss read as a loss: SNR = P |beta|^2 / (PL sigma^2); LoS state and Rayleigh fading drawn per transmission.",
+    "Default link for DeepPro and GSRC: K_max = 3, T_rep = 5e-5 s. In Fig. Comparison TUCF and VA-QOM transmit once "
+    "in `paper`; in `paper-fit` they use the link the calibration chose (see its figure titles).",
+    "In Figs. MSE_K_T and Ave_MSE every scheme (TUCF and VA-QOM included) uses the same K_max and T_rep.",
+    "ACKs return on an ideal uplink with zero delay; the UAV reports p_i at every TTI end (ideal uplink).",
+    "TUCF's latest queue: a decoded command replaces the executing one and runs for T from its arrival, then hover.",
+    "VA-QOM budget reading: each command executes for at most T, then leaves the queue (budget: true, default); "
+    "budget: false is reported beside it.",
+    "Trajectories: line g_i = p_0 + i T (3000, 2000, 0); random = per-step velocity uniform over V^X x V^Y, seed 7, "
+    "reflected into the disk R = 500 m. The paper's own trajectories are not published.",
+    "The sweeps run on the line trajectory of the `paper` scenario.",
+    "DQN state S_i = (x, y, z, t) normalised: (p - p_0) / (v_max N_TTI T) and t / (N_TTI T); reward Eq. 11 scaled by "
+    "1 / (v_max T) for learning (the greedy policy does not change).",
+    "{dqn}",    # written from the configuration train_policy uses (_dqn_sizes)
+    "Training: DeepPro and GSRC are retrained at every point (comparison and sweeps) with every training seed of the "
+    "plan; all seeds are evaluated on the same channel draws as the fixed schemes (eval seed of the plan).",
+    "CIs: evaluation CI = Student's t over runs (mean over seeds for a DQN); training CI = Student's t over the seeds' "
+    "MSEs; the CI shown is sqrt(training^2 + evaluation^2). Reduction CIs: delta method on the two means treated as "
+    "independent (the runs share channel draws, so this is conservative).",
+    "feedback (beyond the paper): m_i = (g_i - p_{i-1}) / T clipped to the velocity range, a closed-loop baseline.",
+]
+
+
+def _dqn_sizes() -> str:
+    """The DQN line of the assumptions, from the configuration train_policy uses."""
+    from ..rl.config import vectorised
+
+    c = vectorised(10**6)
+    return (f"DQN sizes the paper omits (ours): Q-network 4 -> {' -> '.join(map(str, c.hidden))} -> one output per "
+            f"action (ReLU), replay memory {c.memory_size:,}, learning starts after {c.learning_starts:,} "
+            f"transitions, N_theta = {c.target_every} episodes, epsilon linear from {c.epsilon_start:g} to "
+            f"{c.epsilon_end:g} over the first {c.exploration_fraction:.0%} of the transitions, squared TD loss "
+            f"(Eq. 12), gamma {c.gamma:g} (paper). Trained over vectorised environments (episodes below "
+            f"{c.num_envs}: that many): {c.num_envs} episodes side by side, {c.gradient_steps} gradient steps of "
+            f"{c.batch_size} transitions per TTI of all {c.num_envs} (one per "
+            f"{c.num_envs * c.train_frequency / c.gradient_steps:g} transitions, Alg. 2: one per transition), "
+            f"RMSprop lr {c.learning_rate:g} (paper: 1e-4, for a batch of 64; docs/deeppro.md).")
+
+
+def _fmt(r: dict) -> str:
+    return f"{r['mse_mean']:.2f} ± {r['mse_ci95']:.2f}"
+
+
+def _fmt2(r: dict) -> str:
+    return (f"{r['mse_mean']:.2f} ± {r['mse_ci95']:.2f} (eval ± {r['mse_ci95_eval']:.2f})" if r["seeds_trained"]
+            else _fmt(r))
+
+
+def _cost_lines(res, plan: Plan) -> list[str]:
+    per_seed_train = [(r["train_seconds"], len(r["seeds_trained"])) for d in res.values() for r in d.values()
+                      if "train_seconds" in r]
+    if not per_seed_train:
+        return []
+    per_ep = sum(t for t, _ in per_seed_train) / (sum(n for _, n in per_seed_train) * plan.episodes)
+    fixed = [r["seconds"] / r["runs"] for d in res.values() for s, r in d.items() if not r["seeds_trained"]]
+    per_run = float(np.mean(fixed)) if fixed else 0.0
+    full = Plan()
+    jobs = reproduce_jobs(full)
+    cpu = sum(full.episodes * per_ep * (j.train_seed is not None) + full.runs * per_run * (1 + j.swap) for j in jobs)
+    return [f"Measured cost: {per_ep * 1e3:.1f} ms per training episode, {per_run * 1e3:.2f} ms per evaluated run. "
+            f"The full run (`gsrc-mav reproduce` without --quick: {len(jobs)} jobs, {full.episodes} episodes x "
+            f"{len(full.train_seeds)} seeds per DQN point, {full.runs} runs) needs about {cpu / 3600:.1f} CPU-hours "
+            f"at these costs: {cpu / 3600 / 2:.1f} h on 2 cores, {cpu / 3600 / 64:.2f} h on a 64-CPU Ray cluster.", ""]
+
+
+def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: list[Path], command: str,
+                 base_overrides: tuple[str, ...] = ()) -> Path:
+    exps = experiment_points(plan)
+    comp = {p.key: p for p in exps["comparison"]}
+    lines = ["# gsrc-mav reproduce: Section V of Wu et al., IEEE TWC 2024", ""]
+    quick_note = (" — QUICK: smoke-test sizes; the DQNs are undertrained and their numbers are not meaningful"
+                  if plan.quick else "")
+    lines += [f"Command: `{command}`", "",
+              f"Plan: {plan.runs} runs per point; DeepPro and GSRC trained at every point with seeds "
+              f"{', '.join(map(str, plan.train_seeds))}, {plan.episodes} episodes each; executor: {data['executor']}"
+              f"{quick_note}.", f"Wall time: {data['wall_seconds']:.0f} s.", ""]
+    lines += _cost_lines(res, plan)
+    lines += ["## Fig. Comparison (c): reductions against TUCF, `paper` and `paper-fit` side by side", "",
+              "Mean over training seeds; ± is the 95 % CI including training variance.", ""]
+    kinds = [k for k in ("line", "random") if k in comp]
+    head = ["scheme", "paper"]
+    cols = [(k, k) for k in kinds] + [(f"fit-{k}", f"fit-{k}") for k in kinds if f"fit-{k}" in comp]
+    head += [f"`{comp[c].base}` {comp[c].scenario(base_overrides).trajectory.kind}" for c, _ in cols]
+    lines += ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
+    for s in ("vaqom", "deeppro", "gsrc"):
+        cells = [LABELS[s], f"{PAPER_REDUCTIONS[s]:+.2f} %"]
+        for c, _ in cols:
+            red, ci = reduction(res[c][s], res[c]["tucf"])
+            cells.append(f"{red:+.2f} ± {ci:.2f} %")
+        lines.append("| " + " | ".join(cells) + " |")
+    dist = []
+    for c, _ in cols:
+        diffs = [reduction(res[c][s], res[c]["tucf"])[0] - PAPER_REDUCTIONS[s] for s in PAPER_REDUCTIONS]
+        dist.append(f"{c}: {max(abs(x) for x in diffs):.1f} pp")
+    lines += ["", "Distance to the paper (largest of the three differences, percentage points): " + ", ".join(dist)
+              + ".", ""]
+    for key, p in comp.items():
+        d = res[key]
+        nb = res.get(f"{key}-nobudget", {})
+        lines += [f"### {key}: {describe(p, base_overrides)}", "",
+                  "| scheme | MSE (m²) ± 95 % CI (evaluation CI) | ours vs TUCF | paper vs TUCF | tx/command | loss | "
+                  "seeds |", "|---|---|---|---|---|---|---|"]
+        for s in SCHEMES:
+            red, ci = reduction(d[s], d["tucf"])
+            paper = f"{PAPER_REDUCTIONS[s]:+.2f} %" if s in PAPER_REDUCTIONS else ("0 %" if s == "tucf" else "—")
+            lines.append(f"| {LABELS[s]} | {_fmt2(d[s])} | {red:+.2f} ± {ci:.2f} % | {paper} | "
+                         f"{d[s]['avg_transmissions']:.3f} | {d[s]['loss_rate']:.3f} | "
+                         f"{len(d[s]['seeds_trained']) or '—'} |")
+        for s, r in nb.items():
+            red, ci = reduction(r, d["tucf"])
+            lines.append(f"| {LABELS[s]}, budget: false | {_fmt2(r)} | {red:+.2f} ± {ci:.2f} % | — | "
+                         f"{r['avg_transmissions']:.3f} | {r['loss_rate']:.3f} | {len(r['seeds_trained']) or '—'} |")
+        for s in (*SWAPS, FEEDBACK_PROACTIVE):
+            if s in d:
+                red, ci = reduction(d[s], d["tucf"])
+                lines.append(f"| {EXTRA_LABELS[s]} | {_fmt2(d[s])} | {red:+.2f} ± {ci:.2f} % | — | "
+                             f"{d[s]['avg_transmissions']:.3f} | {d[s]['loss_rate']:.3f} | "
+                             f"{len(d[s]['seeds_trained']) or '—'} |")
+        order = sorted(PAPER_FOUR, key=lambda s: d[s]["mse_mean"])
+        verdict = "matches" if order == ["gsrc", "deeppro", "vaqom", "tucf"] else "differs from"
+        lines += ["", f"Our order (lowest mean MSE first): {' < '.join(LABELS[s] for s in order)} — {verdict} the "
+                      f"paper's GSRC < DeepPro < VA-QOM < TUCF; GSRC among the four: {lowest_verdict(d)}.", ""]
+    lines += why_we_differ(res, exps)
+    lines += ["## Fig. MSE_K_T (a): MSE against K_max, T_rep = " + f"{plan.t_rep_for_k:g} s", "",
+              "| K_max | " + " | ".join(LABELS[s] for s in SCHEMES) + " |", "|---|" + "---|" * len(SCHEMES)]
+    for k, p in zip(plan.k_values, exps["k_sweep"]):
+        lines.append(f"| {k} | " + " | ".join(_fmt2(res[p.key][s]) for s in SCHEMES) + " |")
+    lines += ["", f"## Fig. MSE_K_T (b): MSE against T_rep, K_max = {plan.k_for_t_rep}", "",
+              "| T_rep (s) | " + " | ".join(LABELS[s] for s in SCHEMES) + " |", "|---|" + "---|" * len(SCHEMES)]
+    for t, p in zip(plan.t_rep_values, exps["t_sweep"]):
+        lines.append(f"| {t:g} | " + " | ".join(_fmt2(res[p.key][s]) for s in SCHEMES) + " |")
+    lines += ["", "## Fig. Ave_MSE: average transmissions per C&C datum and MSE", "",
+              "| K_max | " + " | ".join(f"{LABELS[s]} tx, MSE" for s in SCHEMES) + " |",
+              "|---|" + "---|" * len(SCHEMES)]
+    for k, p in zip(plan.k_values, exps["k_sweep"]):
+        lines.append(f"| {k} | " + " | ".join(f"{res[p.key][s]['avg_transmissions']:.2f}, {_fmt(res[p.key][s])}"
+                                             for s in SCHEMES) + " |")
+    lines += ["", "## Trends the paper states, tested on our CIs", ""]
+    lines += trend_checks(res, plan, exps)
+    lines += ["", "## Training seeds that did not learn", ""]
+    lines += seed_failures(res, exps)
+    lines += ["", "## Every assumption we filled in", ""] + [f"- {_dqn_sizes() if a == '{dqn}' else a}"
+                                                               for a in ASSUMPTIONS]
+    lines += ["", "## Files", ""] + [f"- `{p.name}`" for p in figures] + \
+             ["- `results.csv`, `results.json`: every point and scheme (digest, seeds, MSE, both CIs, seconds)",
+              "- `error_over_time.csv`: Fig. Comparison (b) with its CI", "- `checkpoints/`: every DQN trained by this "
+              "run, one per point, scheme and seed (weights + JSON)"]
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _overlap(a: dict, b: dict) -> bool:
+    return abs(a["mse_mean"] - b["mse_mean"]) <= a["mse_ci95"] + b["mse_ci95"]
+
+
+def why_we_differ(res, exps) -> list[str]:
+    """Our reading of the gaps to the paper, each tied to a number of this run (docs/design.md §3)."""
+    out = ["## Where and why our numbers differ from the paper's", ""]
+    for p in exps["comparison"]:
+        if p.base != "paper":
+            continue
+        d, nb = res[p.key], res.get(f"{p.key}-nobudget", {})
+        va, _ = reduction(d["vaqom"], d["tucf"])
+        line = (f"- {p.key}: VA-QOM {va:+.1f} % vs TUCF (paper −40.61 %). At B = 1 MHz t_CC ≈ 0.19 ms ≪ T, and our "
+                f"reading gives every command an execution budget of T (docs/design.md §3), so the queue rarely holds "
+                f"a real choice; the calibration measures how this changes with B (docs/reproduce-calibration).")
+        if "vaqom" in nb:
+            line += (f" Under the other budget reading (`queue.budget: false`) VA-QOM gets {_fmt(nb['vaqom'])} m² "
+                     f"here, {reduction(nb['vaqom'], d['tucf'])[0]:+.1f} % vs TUCF.")
+        out.append(line)
+        tie = _overlap(d["gsrc"], d["deeppro"])
+        line = (f"- {p.key}: GSRC {_fmt(d['gsrc'])} vs DeepPro {_fmt(d['deeppro'])} m²"
+                + (" (equal within the CIs)" if tie else "") + ". A command younger than T has SI = 1 (Eq. 22) and "
+                "outranks every older one, so VA-QOM mostly acts as the latest-wins queue.")
+        if all(k in d for k in SWAPS):
+            queue_part = abs(d["gsrc"]["mse_mean"] - d["deeppro@gsrc"]["mse_mean"])
+            policy_part = abs(d["gsrc"]["mse_mean"] - d["gsrc@deeppro"]["mse_mean"])
+            big, small = ("the policies", "the queues") if policy_part > queue_part else ("the queues", "the policies")
+            line += (f" Swapping policies measures it: GSRC's policies on the latest queue get "
+                     f"{_fmt(d['deeppro@gsrc'])} m², DeepPro's on VA-QOM's queue {_fmt(d['gsrc@deeppro'])} m²"
+                     + (", all within the CIs of each other: no part can be told apart at these runs." if tie and
+                        _overlap(d["gsrc"], d["deeppro@gsrc"]) and _overlap(d["gsrc"], d["gsrc@deeppro"]) else
+                        f", so the gap is mostly {big}, not {small}."))
+        out.append(line)
+        fb = d["feedback"]
+        out.append(f"- {p.key}: the feedback baseline (single transmission, beyond the paper) gets {_fmt(fb)} m² "
+                   f"against DeepPro's {_fmt(d['deeppro'])}"
+                   + (f"; over the same proactive link feedback gets {_fmt(d[FEEDBACK_PROACTIVE])} m²."
+                      if FEEDBACK_PROACTIVE in d else "."))
+    out += ["- The DQN's state is the paper's (x, y, z, t): it never sees the target, so it must learn the trajectory "
+            "as a function of time. The paper gives its MSEs only as plots (its text states the reductions), and its "
+            "channel constants, trajectories and DQN sizes are not given, so `paper-fit` fits only what it omits.", ""]
+    return out
