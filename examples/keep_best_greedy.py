@@ -15,9 +15,9 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 
 from gsrc_mav.benchmarks.train import Scorer
+from gsrc_mav.experiments import Plan, experiment_points
 from gsrc_mav.rl.config import vectorised
 from gsrc_mav.rl.dqn import train
-from gsrc_mav.experiments import Plan, experiment_points
 
 # Four seeds that did not learn in docs/reproduce-full, and one that did.
 CASES = ["fit-random:gsrc:4", "fit-random:deeppro:3", "k3-t0.0003:gsrc:1", "k4-t5e-05:deeppro:5", "line:deeppro:1"]

@@ -12,8 +12,6 @@ import numpy as np
 import pytest
 
 from gsrc_mav.cli.main import main
-from gsrc_mav.model.scenario import load_scenario
-from gsrc_mav.experiments.executors import ExecutorError, LocalExecutor, make_executor
 from gsrc_mav.experiments import (
     PAPER_REDUCTIONS,
     SCHEMES,
@@ -27,8 +25,12 @@ from gsrc_mav.experiments import (
     reduction,
     reproduce,
     seed_failures,
+    seed_spread,
     trend_verdict,
 )
+from gsrc_mav.experiments.executors import ExecutorError, LocalExecutor, make_executor
+from gsrc_mav.experiments.report import cost
+from gsrc_mav.model.scenario import load_scenario
 
 # 3 runs per point, 2 training episodes (no gradient step: learning starts at 1 000 transitions), two training
 # seeds, K_max in {1, 3} at T_rep = 5e-5 s: the pipeline, not the numbers.
@@ -70,7 +72,8 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
     assert data["points"]["k3-t5e-05"]["tucf"]["avg_transmissions"] > 1.0
     report = (out / "report.md").read_text()
     for text in ("-86.92 %", "-40.61 %", "-91.51 %", "`paper-fit`", "Every assumption", "budget: false",
-                 "Swapping policies measures it", "tested on our CIs", "held", "eval ±"):
+                 "Swapping policies measures it", "tested on our CIs", "held", "eval ±", "Seed spread",
+                 "s per training", "ms per evaluated run", "28 trainings"):
         assert text in report, text
     # The DQN line says what train_policy trained with (the vectorised preset), not a fixed text.
     assert "32 episodes side by side, 8 gradient steps of 256 transitions" in report
@@ -95,6 +98,18 @@ def test_results_record_scheme_digest_seeds_and_both_cis_per_point(tiny):
         assert math.isclose(r["mse_ci95_eval"], np.mean([s["mse_ci95"] for s in r["per_seed"]]))
         assert math.isclose(r["mse_ci95"], math.hypot(r["mse_ci95_training"], r["mse_ci95_eval"]))
         assert r["seconds"] > 0 and len(r["checkpoints"]) == 2   # a swap names the policies it flew
+        for s in r["per_seed"]:   # each seed's own evaluation, as the job measured it
+            assert {"mse_mean", "mse_ci95", "avg_transmissions", "loss_rate", "aoi_mean", "runs",
+                    "eval_seconds"} <= set(s) and s["runs"] == TINY.runs and s["eval_seconds"] > 0
+        worst = max(s["mse_mean"] for s in r["per_seed"])
+        best = min(s["mse_mean"] for s in r["per_seed"])
+        assert math.isclose(r["seed_spread"], worst / best)
+    assert all(s["train_seconds"] > 0 for s in line["gsrc"]["per_seed"])
+    assert all("train_seconds" not in s for s in line["deeppro@gsrc"]["per_seed"])   # the same training as gsrc's
+    # Every job timed itself: TUCF, VA-QOM, feedback, feedback@proactive, and 2 schemes x 2 seeds trained.
+    jobs = [j for j in data["jobs"] if j["point"] == "line"]
+    assert len(jobs) == 3 + 1 + 2 * 2 and all(j["eval_seconds"] > 0 for j in jobs)
+    assert all(j["train_seconds"] > 0 and j["runs_evaluated"] == 2 * TINY.runs for j in jobs if j["train_seed"])
 
 
 @pytest.mark.timeout(900)   # a Ray instance starts in seconds, but in minutes on a loaded 2-core machine
@@ -153,18 +168,42 @@ def test_trend_verdicts_on_cis():
     assert trend_verdict([1, 2, 4], [0.1, 0.1, 0.1], +1)[0]
 
 
-def test_seeds_above_tucf_are_named_with_the_median_beside_the_mean():
+def test_seeds_above_tucf_are_named_with_the_median_beside_the_mean_and_the_spread_per_point():
     plan = Plan.quick_plan()
     exps = experiment_points(plan)
     keys = {p.key for ps in exps.values() for p in ps}
     seeds = lambda *m: {"mse_mean": float(np.mean(m)), "per_seed": [{"seed": i + 1, "mse_mean": x}
                                                                    for i, x in enumerate(m)]}
-    res = {k: {"tucf": {"mse_mean": 100.0}, "deeppro": seeds(10, 20, 30), "gsrc": seeds(10, 20, 30)} for k in keys}
-    assert seed_failures(res, exps)[-2] == "Every seed of every DQN point did better than TUCF."
+    res = {k: {"tucf": {"mse_mean": 100.0}, "deeppro": seeds(10, 20, 30), "gsrc": seeds(12, 20, 30)} for k in keys}
+    lines = seed_failures(res, exps)
+    assert lines[0] == "Seeds scoring above TUCF at their point: none."
+    # Worst over best by hand: DeepPro 30 / 10 = 3, GSRC 30 / 12 = 2.5, at every point.
     key = exps["comparison"][0].key
+    assert f"| {key} | 30.00 (seed 3) / 10.00 (seed 1) = 3.00 | 30.00 (seed 3) / 12.00 (seed 1) = 2.50 |" in lines
+    assert len([r for r in lines if r.startswith("| ") and "= 3.00" in r]) == len(keys)
     res[key]["gsrc"] = seeds(10, 500, 30)          # seed 2 flies worse than TUCF: mean 180, median 30
-    rows = [r for r in seed_failures(res, exps) if r.startswith(f"| {key} |")]
+    lines = seed_failures(res, exps)
+    rows = [r for r in lines if r.startswith(f"| {key} | GSRC")]
     assert rows == [f"| {key} | GSRC | 180.00 | 30.00 | 2 (500) of 3 (TUCF 100.00) |"]
+    assert "none" not in lines[0]
+    assert f"| {key} | 30.00 (seed 3) / 10.00 (seed 1) = 3.00 | 500.00 (seed 2) / 10.00 (seed 1) = 50.00 |" in lines
+    # A point trained for GSRC only (budget: false) shows a dash for DeepPro.
+    nb = exps["nobudget"][0].key
+    del res[nb]["deeppro"]
+    assert f"| {nb} | — | 30.00 (seed 3) / 12.00 (seed 1) = 2.50 |" in seed_failures(res, exps)
+
+
+def test_seed_spread_and_costs_by_hand():
+    r = {"per_seed": [{"seed": 1, "mse_mean": 4.0}, {"seed": 2, "mse_mean": 1.0}, {"seed": 3, "mse_mean": 2.0}]}
+    worst, best, ratio = seed_spread(r)
+    assert (worst["seed"], best["seed"], ratio) == (1, 2, 4.0)
+    job = lambda seed, train, ev, runs, n=1: {"train_seed": seed, "episodes": 10 if seed else 0, "train_seconds": train,
+                                              "eval_seconds": ev, "runs_evaluated": runs, "evaluations": n}
+    c = cost([job(1, 20.0, 3.0, 200, 2), job(2, 40.0, 1.0, 100), job(None, 0.0, 0.5, 100)])
+    # Trainings (20 + 40) / 2 = 30 s, per episode 60 / 20 = 3 s; runs (3 + 1 + 0.5) / 400, DQN 4 / 300, fixed 0.5 / 100.
+    assert c["trainings"] == 2 and c["per_training"] == 30.0 and c["per_episode"] == 3.0
+    assert math.isclose(c["per_run"], 4.5 / 400) and math.isclose(c["per_run_dqn"], 4 / 300)
+    assert math.isclose(c["per_run_fixed"], 0.005) and c["evaluated_runs"] == 400
 
 
 def test_lowest_verdicts_on_cis():

@@ -31,7 +31,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .aggregate import aggregate, collect, lowest_verdict, reduction, trend_verdict
+from .aggregate import aggregate, collect, lowest_verdict, reduction, seed_spread, trend_verdict
 from .calibration import CalibrationPlan, calibrate, distance
 from .executors import EXECUTORS, ExecutorError, LocalExecutor, RayExecutor, make_executor
 from .figures import draw_figures
@@ -53,15 +53,15 @@ __all__ = [
     "DQN_SCHEMES", "EXECUTORS", "PAPER_FOUR", "PAPER_REDUCTIONS", "SCHEMES", "CalibrationPlan", "ExecutorError",
     "Job", "LocalExecutor", "Plan", "Point", "RayExecutor", "aggregate", "calibrate", "collect", "distance",
     "evaluate", "experiment_points", "lowest_verdict", "make_executor", "reduction", "reproduce", "reproduce_jobs",
-    "run_job", "seed_failures", "train_policy", "trend_verdict", "why_we_differ",
+    "run_job", "seed_failures", "seed_spread", "train_policy", "trend_verdict", "why_we_differ",
 ]
 
 
 def reproduce(plan: Plan, out_dir: Path, command: str, executor=None, base_overrides: tuple[str, ...] = (),
               progress: Callable[[int, int, str], None] | None = None) -> dict[str, Any]:
     jobs = reproduce_jobs(plan, base_overrides)
-    res, wall, executor_desc = run_points(jobs, out_dir, executor, progress)
-    data = write_numbers(res, plan, out_dir, wall, executor_desc)
+    res, wall, executor_desc, timings = run_points(jobs, out_dir, executor, progress)
+    data = write_numbers(res, plan, out_dir, wall, executor_desc, timings)
     figures = draw_figures(res, plan, out_dir, base_overrides)
     report = write_report(data, res, plan, out_dir, figures, command, base_overrides)
     return {"out": str(out_dir), "report": str(report), "figures": [str(p) for p in figures],

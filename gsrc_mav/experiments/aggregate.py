@@ -44,9 +44,23 @@ def aggregate(per_seed: list[dict[str, Any]], seeds: list[int | None]) -> dict[s
         aoi_mean=float(np.mean([r["aoi_mean"] for r in per_seed])),
         aoi_p95=float(np.mean([r["aoi_p95"] for r in per_seed])),
         error_mean=curves.mean(axis=0).tolist(), error_ci95=np.hypot(curve_ci_train, curve_ci_eval).tolist(),
-        per_seed=[{"seed": s, "mse_mean": r["mse_mean"], "mse_ci95": r["mse_ci95"]} for s, r in zip(seeds, per_seed)],
+        per_seed=[{"seed": s, **{k: r[k] for k in SEED_KEYS if k in r}} for s, r in zip(seeds, per_seed)],
     )
+    out["seed_spread"] = seed_spread(out)[2]
     return out
+
+
+# What results.json keeps of each training seed's evaluation (its curves and track are pooled, not kept).
+SEED_KEYS = ("mse_mean", "mse_ci95", "avg_transmissions", "loss_rate", "aoi_mean", "aoi_p95", "runs")
+
+
+def seed_spread(r: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any], float]:
+    """(worst seed, best seed, worst / best MSE) of a DQN point: how far one training seed's policy lies from
+    another's on the same draws (1 when they fly alike)."""
+    seeds = r["per_seed"]
+    worst = max(seeds, key=lambda x: x["mse_mean"])
+    best = min(seeds, key=lambda x: x["mse_mean"])
+    return worst, best, (worst["mse_mean"] / best["mse_mean"] if best["mse_mean"] > 0 else math.inf)
 
 
 def collect(jobs: Sequence[Job], results: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
@@ -60,6 +74,11 @@ def collect(jobs: Sequence[Job], results: Sequence[dict[str, Any]]) -> dict[str,
         items.sort(key=lambda x: -1 if x[0] is None else x[0])
         agg = aggregate([ev for _, ev, _ in items], [s for s, _, _ in items])
         agg["seconds"] = float(sum(r["seconds"] for _, _, r in items))
+        agg["eval_seconds"] = float(sum(r["evaluation_seconds"][name] for _, _, r in items))
+        for entry, (_, _, r) in zip(agg.get("per_seed", []), items):
+            entry["eval_seconds"] = r["evaluation_seconds"][name]
+            if r["scheme"] == name:   # the trained scheme's entry, not the swap's (the same training)
+                entry["train_seconds"] = r["train_seconds"]
         train = [r["train_seconds"] for _, _, r in items if "train_seconds" in r]
         if train:
             agg["train_seconds"] = float(sum(train))

@@ -19,6 +19,7 @@ from .aggregate import CURVES, reduction
 from .figures import STYLES, _plt
 from .jobs import run_points
 from .plan import DQN_SCHEMES, FIT, LABELS, LINK_READINGS, PAPER_FOUR, PAPER_REDUCTIONS, Job, Point, _scheme_jobs
+from .report import cost
 
 
 @dataclass(frozen=True)
@@ -143,11 +144,17 @@ def draw_calibration(rows, cp: CalibrationPlan, path: Path) -> Path:
     return path
 
 
+def _cost_note(timings: list[dict[str, Any]]) -> str:
+    c = cost(timings)
+    train = f"{c['per_training']:.1f} core-s per training, " if c["trainings"] else ""
+    return f" ({train}{c['per_run'] * 1e3:.2f} ms per evaluated run, measured by the jobs)"
+
+
 def calibrate(cp: CalibrationPlan, out_dir: Path, command: str, executor=None, base_overrides: tuple[str, ...] = (),
               progress: Callable[[int, int, str], None] | None = None) -> dict[str, Any]:
     """Run the grid, write calibration.{md,json,csv}, its figure and ``paper-fit.yaml`` (the closest point)."""
     jobs = calibration_jobs(cp, base_overrides)
-    res, wall, executor_desc = run_points(jobs, out_dir, executor, progress)
+    res, wall, executor_desc, timings = run_points(jobs, out_dir, executor, progress)
     rows = calibration_table(res, cp)
     best = min(rows, key=lambda r: (r["distance_pp"], r["rms_pp"]))
     # paper-fit needs all three reductions: without training there is the VA-QOM column and no fit.
@@ -159,7 +166,7 @@ def calibrate(cp: CalibrationPlan, out_dir: Path, command: str, executor=None, b
     slim = {pk: {s: {k: v for k, v in r.items() if k not in CURVES} for s, r in d.items()} for pk, d in res.items()}
     (out_dir / "calibration.json").write_text(json.dumps(
         {"plan": cp.to_dict(), "executor": executor_desc, "wall_seconds": wall, "rows": rows,
-         "chosen": best, "points": slim}, indent=1) + "\n")
+         "chosen": best, "points": slim, "jobs": timings}, indent=1) + "\n")
     fig = draw_calibration(rows, cp, out_dir / "fig_calibration.png")
     pct = lambda v, ci: "—" if math.isnan(v) else f"{v:+.2f} ± {ci:.2f} %"
     mse_ = lambda v, ci: "—" if math.isnan(v) else f"{v:.2f} ± {ci:.2f}"
@@ -170,7 +177,7 @@ def calibrate(cp: CalibrationPlan, out_dir: Path, command: str, executor=None, b
              f"Grid: B ∈ {{{', '.join(f'{b / 1e3:g}' for b in cp.bandwidths_hz)}}} kHz x the comparison's link for "
              f"TUCF and VA-QOM ({' / '.join(cp.readings)}), {cp.trajectory} trajectory, every other value the "
              f"`paper` scenario's. TUCF and VA-QOM: {cp.runs} runs per point. {dqn} "
-             f"Executor: {executor_desc}. Wall time: {wall:.0f} s.", "",
+             f"Executor: {executor_desc}. Wall time: {wall:.0f} s{_cost_note(timings)}.", "",
              "Distance = the largest of the three |ours - paper| in percentage points (RMS beside it). Nothing the "
              "paper states is moved.", "",
              "| B (kHz) | TUCF/VA-QOM link | VA-QOM vs TUCF | DeepPro vs TUCF | GSRC vs TUCF | distance (pp) "

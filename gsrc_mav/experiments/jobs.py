@@ -69,18 +69,25 @@ def _proactive(sc, scheme: str):
 
 def run_job(job: Job) -> dict[str, Any]:
     """A pure function of ``job``: the evaluations it makes and, for a DQN, its checkpoint files' bytes (the caller
-    writes them, so a job on a cluster node needs no shared disk)."""
+    writes them, so a job on a cluster node needs no shared disk). The job times itself: ``train_seconds`` (the
+    training), ``eval_seconds`` per evaluation and in all, ``seconds`` (everything, scenario loading included)."""
     import torch
 
     torch.set_num_threads(1)
     from ..rl.dqn import json_path, save_checkpoint
 
-    sc = job.point.scenario(job.base_overrides)
     t0 = time.perf_counter()
+    sc = job.point.scenario(job.base_overrides)
     out: dict[str, Any] = {"point": job.point.key, "scheme": job.scheme, "train_seed": job.train_seed,
-                           "evaluations": {}, "files": {}}
+                           "evaluations": {}, "evaluation_seconds": {}, "files": {}}
+
+    def timed(name: str, *args, **kw) -> None:
+        t = time.perf_counter()
+        out["evaluations"][name] = evaluate(*args, **kw)
+        out["evaluation_seconds"][name] = time.perf_counter() - t
+
     if job.scheme == FEEDBACK_PROACTIVE:
-        out["evaluations"][job.scheme] = evaluate(_proactive(sc, "feedback"), "feedback", job.runs, job.eval_seed)
+        timed(job.scheme, _proactive(sc, "feedback"), "feedback", job.runs, job.eval_seed)
     elif job.scheme in DQN_SCHEMES:
         result = train_policy(sc, job.scheme, job.train_seed, job.episodes)
         out["train_seconds"] = result.seconds
@@ -92,20 +99,28 @@ def run_job(job: Job) -> dict[str, Any]:
         with tempfile.TemporaryDirectory() as d:
             ckpt = Path(d) / name
             save_checkpoint(ckpt, result, sc, job.scheme, job.train_seed, command)
-            t1 = time.perf_counter()
-            out["evaluations"][job.scheme] = evaluate(sc, job.scheme, job.runs, job.eval_seed,
-                                                      {"checkpoint": str(ckpt)})
+            timed(job.scheme, sc, job.scheme, job.runs, job.eval_seed, {"checkpoint": str(ckpt)})
             if job.swap:
                 other = SWAP_OF[job.scheme].split("@")[0]
-                out["evaluations"][SWAP_OF[job.scheme]] = evaluate(
-                    sc, other, job.runs, job.eval_seed, {"checkpoint": str(ckpt), "allow_scenario_mismatch": True})
-            out["eval_seconds"] = time.perf_counter() - t1
+                timed(SWAP_OF[job.scheme], sc, other, job.runs, job.eval_seed,
+                      {"checkpoint": str(ckpt), "allow_scenario_mismatch": True})
             out["files"] = {p.name: p.read_bytes() for p in (ckpt, json_path(ckpt))}
     else:
-        out["evaluations"][job.scheme] = evaluate(sc, job.scheme, job.runs, job.eval_seed)
-        out["eval_seconds"] = time.perf_counter() - t0
+        timed(job.scheme, sc, job.scheme, job.runs, job.eval_seed)
+    out["eval_seconds"] = float(sum(out["evaluation_seconds"].values()))
     out["seconds"] = time.perf_counter() - t0
     return out
+
+
+def job_timings(jobs: Sequence[Job], results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """What each job measured of itself, for results.json and the report's cost lines: its training's and its
+    evaluations' core-seconds and the runs it evaluated."""
+    return [{"point": job.point.key, "scheme": job.scheme, "train_seed": job.train_seed,
+             "episodes": job.episodes if job.train_seed is not None else 0,
+             "train_seconds": res.get("train_seconds", 0.0), "eval_seconds": res["eval_seconds"],
+             "evaluations": len(res["evaluations"]),
+             "runs_evaluated": sum(ev["runs"] for ev in res["evaluations"].values()), "seconds": res["seconds"]}
+            for job, res in zip(jobs, results)]
 
 
 def run_jobs(jobs: Sequence[Job], executor, out_dir: Path,
@@ -131,12 +146,13 @@ def run_jobs(jobs: Sequence[Job], executor, out_dir: Path,
 
 def run_points(jobs: Sequence[Job], out_dir: Path, executor=None,
                progress: Callable[[int, int, str], None] | None = None
-               ) -> tuple[dict[str, dict[str, dict[str, Any]]], float, str]:
+               ) -> tuple[dict[str, dict[str, dict[str, Any]]], float, str, list[dict[str, Any]]]:
     """``run_jobs`` on ``executor`` (default: a local process pool) into ``out_dir`` (created), then ``collect``:
-    the pooled numbers by point, the wall seconds, and the executor's description for the record."""
+    the pooled numbers by point, the wall seconds, the executor's description for the record, and each job's
+    timings (:func:`job_timings`)."""
     from .executors import LocalExecutor
 
     executor = executor or LocalExecutor()
     out_dir.mkdir(parents=True, exist_ok=True)
     results, wall = run_jobs(jobs, executor, out_dir, progress)
-    return collect(jobs, results), wall, executor.describe()
+    return collect(jobs, results), wall, executor.describe(), job_timings(jobs, results)

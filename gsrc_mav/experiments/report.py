@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from .aggregate import CURVES, _tucf_of, lowest_verdict, reduction, trend_verdict
+from .aggregate import CURVES, _tucf_of, lowest_verdict, reduction, seed_spread, trend_verdict
 from .plan import (
     DQN_SCHEMES,
     EXTRA_LABELS,
@@ -47,31 +47,45 @@ def trend_checks(res, plan: Plan, exps) -> list[str]:
 
 
 def seed_failures(res, exps) -> list[str]:
-    """The training seeds whose policy did worse than TUCF at its point, which is what a wide training CI means.
+    """The training seeds whose policy did worse than TUCF at its point, which is what a wide training CI means,
+    then every DQN point's seed spread.
 
     A seed's MSE above TUCF's (the paper's baseline, same draws) is a policy that did not learn within the
-    budget; the median over seeds, beside the mean, shows how much the mean rests on such seeds."""
-    rows = []
+    budget; the median over seeds, beside the mean, shows how much the mean rests on such seeds. The spread is the
+    worst seed's MSE over the best's (1: every seed flies alike)."""
+    rows, spread = [], []
     for p in _all_points(exps):
         tucf = _tucf_of(res, p.key)["mse_mean"]
+        cells = []
         for s in DQN_SCHEMES:
             r = res[p.key].get(s)
             if not r or not r.get("per_seed"):
+                cells.append("—")
                 continue
+            worst, best, ratio = seed_spread(r)
+            cells.append(f"{worst['mse_mean']:.2f} (seed {worst['seed']}) / {best['mse_mean']:.2f} "
+                         f"(seed {best['seed']}) = {ratio:.2f}")
             bad = [f"{x['seed']} ({x['mse_mean']:.0f})" for x in r["per_seed"] if x["mse_mean"] > tucf]
             if bad:
                 median = float(np.median([x["mse_mean"] for x in r["per_seed"]]))
                 rows.append(f"| {p.key} | {LABELS[s]} | {r['mse_mean']:.2f} | {median:.2f} | {', '.join(bad)} "
                             f"of {len(r['per_seed'])} (TUCF {tucf:.2f}) |")
-    if not rows:
-        return ["Every seed of every DQN point did better than TUCF.", ""]
-    return ["A seed whose greedy policy scores above TUCF at the same point (same draws) did not learn within the "
+        if any(c != "—" for c in cells):
+            spread.append(f"| {p.key} | " + " | ".join(cells) + " |")
+    if not spread:
+        return ["No DQN point was trained.", ""]
+    out = (["Seeds scoring above TUCF at their point: none.", ""] if not rows else
+           ["A seed whose greedy policy scores above TUCF at the same point (same draws) did not learn within the "
             "training budget; the median over seeds is beside the mean.", "",
             "| point | scheme | mean | median | seeds above TUCF (their MSE, m²) |", "|---|---|---|---|---|",
-            *rows, ""]
+            *rows, ""])
+    return out + ["Seed spread: the worst training seed's MSE over the best's at each DQN point (m², same draws).",
+                  "", "| point | " + " | ".join(f"{LABELS[s]} worst / best" for s in DQN_SCHEMES) + " |",
+                  "|---|" + "---|" * len(DQN_SCHEMES), *spread, ""]
 
 
-def write_numbers(res, plan: Plan, out_dir: Path, wall_seconds: float, executor: str) -> dict[str, Any]:
+def write_numbers(res, plan: Plan, out_dir: Path, wall_seconds: float, executor: str,
+                  jobs: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     exps = experiment_points(plan)
     rows = []
     for p in _all_points(exps):
@@ -97,7 +111,8 @@ def write_numbers(res, plan: Plan, out_dir: Path, wall_seconds: float, executor:
                 for t, e, c in zip(r["error_times"], r["error_mean"], r["error_ci95"]):
                     w.writerow([p.key, s, f"{t:.6g}", f"{e:.6g}", f"{c:.6g}"])
     slim = {pk: {s: {k: v for k, v in r.items() if k not in CURVES} for s, r in d.items()} for pk, d in res.items()}
-    data = {"plan": plan.to_dict(), "executor": executor, "wall_seconds": wall_seconds, "rows": rows, "points": slim}
+    data = {"plan": plan.to_dict(), "executor": executor, "wall_seconds": wall_seconds, "rows": rows, "points": slim,
+            "jobs": jobs or []}
     (out_dir / "results.json").write_text(json.dumps(data, indent=1) + "\n")
     return data
 
@@ -154,19 +169,37 @@ def _fmt2(r: dict) -> str:
             else _fmt(r))
 
 
-def _cost_lines(res, plan: Plan) -> list[str]:
-    per_seed_train = [(r["train_seconds"], len(r["seeds_trained"])) for d in res.values() for r in d.values()
-                      if "train_seconds" in r]
-    if not per_seed_train:
+def cost(jobs: list[dict[str, Any]]) -> dict[str, float]:
+    """What the jobs measured of themselves, in core-seconds: per training (and per training episode), per
+    evaluated run (of the fixed schemes and of the DQNs apart)."""
+    trained = [j for j in jobs if j["train_seed"] is not None]
+    fixed = [j for j in jobs if j["train_seed"] is None]
+    per_run = lambda js: (sum(j["eval_seconds"] for j in js) / max(sum(j["runs_evaluated"] for j in js), 1))
+    return {"trainings": len(trained), "train_seconds": sum(j["train_seconds"] for j in trained),
+            "per_training": sum(j["train_seconds"] for j in trained) / max(len(trained), 1),
+            "per_episode": sum(j["train_seconds"] for j in trained) / max(sum(j["episodes"] for j in trained), 1),
+            "evaluated_runs": sum(j["runs_evaluated"] for j in jobs),
+            "eval_seconds": sum(j["eval_seconds"] for j in jobs), "per_run": per_run(jobs),
+            "per_run_fixed": per_run(fixed), "per_run_dqn": per_run(trained)}
+
+
+def _cost_lines(data: dict[str, Any], plan: Plan) -> list[str]:
+    jobs = data.get("jobs") or []
+    if not jobs:
         return []
-    per_ep = sum(t for t, _ in per_seed_train) / (sum(n for _, n in per_seed_train) * plan.episodes)
-    fixed = [r["seconds"] / r["runs"] for d in res.values() for s, r in d.items() if not r["seeds_trained"]]
-    per_run = float(np.mean(fixed)) if fixed else 0.0
+    c = cost(jobs)
     full = Plan()
-    jobs = reproduce_jobs(full)
-    cpu = sum(full.episodes * per_ep * (j.train_seed is not None) + full.runs * per_run * (1 + j.swap) for j in jobs)
-    return [f"Measured cost: {per_ep * 1e3:.1f} ms per training episode, {per_run * 1e3:.2f} ms per evaluated run. "
-            f"The full run (`gsrc-mav reproduce` without --quick: {len(jobs)} jobs, {full.episodes} episodes x "
+    full_jobs = reproduce_jobs(full)
+    # The full run at these costs: every training scaled by its episodes, every evaluation by its runs.
+    cpu = sum(full.episodes * c["per_episode"] * (j.train_seed is not None)
+              + j.runs * (c["per_run_dqn"] if j.train_seed is not None else c["per_run_fixed"]) * (1 + j.swap)
+              for j in full_jobs)
+    return [f"Measured by the jobs (core-seconds): {c['trainings']} trainings, {c['per_training']:.1f} s per "
+            f"training ({c['per_episode'] * 1e3:.1f} ms per episode); {c['evaluated_runs']} evaluated runs, "
+            f"{c['per_run'] * 1e3:.2f} ms per evaluated run ({c['per_run_fixed'] * 1e3:.2f} ms for the fixed "
+            f"schemes, {c['per_run_dqn'] * 1e3:.2f} ms for the DQNs); {c['train_seconds']:.0f} s training and "
+            f"{c['eval_seconds']:.0f} s evaluating in all, in {data['wall_seconds']:.0f} s of wall time. "
+            f"The full run (`gsrc-mav reproduce` without --quick: {len(full_jobs)} jobs, {full.episodes} episodes x "
             f"{len(full.train_seeds)} seeds per DQN point, {full.runs} runs) needs about {cpu / 3600:.1f} CPU-hours "
             f"at these costs: {cpu / 3600 / 2:.1f} h on 2 cores, {cpu / 3600 / 64:.2f} h on a 64-CPU Ray cluster.", ""]
 
@@ -182,7 +215,7 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
               f"Plan: {plan.runs} runs per point; DeepPro and GSRC trained at every point with seeds "
               f"{', '.join(map(str, plan.train_seeds))}, {plan.episodes} episodes each; executor: {data['executor']}"
               f"{quick_note}.", f"Wall time: {data['wall_seconds']:.0f} s.", ""]
-    lines += _cost_lines(res, plan)
+    lines += _cost_lines(data, plan)
     lines += ["## Fig. Comparison (c): reductions against TUCF, `paper` and `paper-fit` side by side", "",
               "Mean over training seeds; ± is the 95 % CI including training variance.", ""]
     kinds = [k for k in ("line", "random") if k in comp]

@@ -69,9 +69,9 @@ def register(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ...model.scenario import load_scenario
-    from ...experiments.executors import ExecutorError, make_executor
     from ...experiments import CalibrationPlan, Plan, calibrate, reproduce
+    from ...experiments.executors import ExecutorError, make_executor
+    from ...model.scenario import load_scenario
     from ..main import CliError
 
     load_scenario("paper", args.overrides)  # validate the overrides once, before any process starts
