@@ -30,7 +30,8 @@ from gsrc_mav.experiments import (
 )
 from gsrc_mav.experiments.executors import ExecutorError, LocalExecutor, make_executor
 from gsrc_mav.experiments.report import cost
-from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.model.scenario import ScenarioError, load_scenario
+from gsrc_mav.rl.config import DEFAULT_PRESET
 
 # 3 runs per point, 2 training episodes (no gradient step: learning starts at 1 000 transitions), two training
 # seeds, K_max in {1, 3} at T_rep = 5e-5 s: the pipeline, not the numbers.
@@ -52,7 +53,8 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
             "fig_comparison_fit-random.png", "fig_mse_k_t.png", "fig_ave_mse.png"}
     assert figs | {"report.md", "results.csv", "results.json", "error_over_time.csv", "checkpoints"} <= names
     assert all((out / f).stat().st_size > 10_000 for f in figs)
-    assert {"plan", "executor", "wall_seconds", "rows", "points"} <= set(data) and data["wall_seconds"] > 0
+    assert {"plan", "executor", "wall_seconds", "rows", "points", "jobs"} <= set(data) and data["wall_seconds"] > 0
+    assert data["plan"]["preset"] == "vectorised" and "(DQN preset `vectorised`)" in (out / "report.md").read_text()
     assert set(data["points"]) == {"line", "random", "fit-line", "fit-random", "line-nobudget", "random-nobudget",
                                    "k1-t5e-05", "k3-t5e-05"}
     for point in ("line", "fit-random"):   # plus the policy swaps and feedback over the proactive link
@@ -269,6 +271,7 @@ def test_builtin_paper_fit_differs_from_paper_only_where_the_paper_is_silent():
     (["--ray-address", "auto"], "--ray-address needs --executor ray"),
     (["--fixed-only"], "--fixed-only needs --calibrate"),
     (["--executor", "slurm"], "--executor"),
+    (["--preset", "nonesuch"], "--preset"),
 ])
 def test_reproduce_rejects_bad_arguments_with_one_line(args, needle, tmp_path, capsys):
     try:
@@ -278,6 +281,14 @@ def test_reproduce_rejects_bad_arguments_with_one_line(args, needle, tmp_path, c
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and not (tmp_path / "o").exists(), err
     assert len(err.strip().splitlines()) <= 2   # argparse prints its usage line before the error
+
+
+def test_a_plan_names_a_known_dqn_preset():
+    with pytest.raises(ScenarioError, match="dqn.preset"):
+        Plan(preset="nonesuch")
+    with pytest.raises(ScenarioError, match="dqn.preset"):
+        CalibrationPlan(preset="nonesuch")
+    assert Plan().preset == DEFAULT_PRESET and CalibrationPlan().preset == DEFAULT_PRESET
 
 
 def test_make_executor_names_the_known_ones():

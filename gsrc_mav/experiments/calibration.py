@@ -15,10 +15,22 @@ from typing import Any
 
 import numpy as np
 
+from ..rl.config import DEFAULT_PRESET
 from .aggregate import CURVES, reduction
 from .figures import STYLES, _plt
 from .jobs import run_points
-from .plan import DQN_SCHEMES, FIT, LABELS, LINK_READINGS, PAPER_FOUR, PAPER_REDUCTIONS, Job, Point, _scheme_jobs
+from .plan import (
+    DQN_SCHEMES,
+    FIT,
+    LABELS,
+    LINK_READINGS,
+    PAPER_FOUR,
+    PAPER_REDUCTIONS,
+    Job,
+    Point,
+    _scheme_jobs,
+    check_preset,
+)
 from .report import cost
 
 
@@ -34,6 +46,10 @@ class CalibrationPlan:
     train_seeds: tuple[int, ...] = (1, 2, 3, 4, 5)
     dqn_runs: int | None = None   # runs per training seed of a DQN point (default: runs)
     eval_seed: int = 0
+    preset: str = DEFAULT_PRESET   # the DQN configuration every training uses (gsrc_mav.rl.config.preset)
+
+    def __post_init__(self):
+        check_preset(self.preset)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -171,7 +187,8 @@ def calibrate(cp: CalibrationPlan, out_dir: Path, command: str, executor=None, b
     pct = lambda v, ci: "—" if math.isnan(v) else f"{v:+.2f} ± {ci:.2f} %"
     mse_ = lambda v, ci: "—" if math.isnan(v) else f"{v:.2f} ± {ci:.2f}"
     dqn = (f"DeepPro and GSRC: retrained at every B with seeds {', '.join(map(str, cp.train_seeds))}, {cp.episodes} "
-           f"episodes each, {cp.dqn_runs or cp.runs} runs per seed (the first runs of TUCF's draws)."
+           f"episodes each (DQN preset `{cp.preset}`), {cp.dqn_runs or cp.runs} runs per seed (the first runs of "
+           f"TUCF's draws)."
            if cp.train_seeds else "DeepPro and GSRC: not run (no training seeds): the VA-QOM column only.")
     lines = ["# Calibration of the constants the paper does not state", "", f"Command: `{command}`", "",
              f"Grid: B ∈ {{{', '.join(f'{b / 1e3:g}' for b in cp.bandwidths_hz)}}} kHz x the comparison's link for "

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..model.metrics import ci95
+from ..rl.config import DEFAULT_PRESET
 from .aggregate import collect
 from .plan import DQN_SCHEMES, FEEDBACK_PROACTIVE, SWAP_OF, Job
 
@@ -21,14 +22,13 @@ from .plan import DQN_SCHEMES, FEEDBACK_PROACTIVE, SWAP_OF, Job
 TRACK_RUNS = 200
 
 
-def train_policy(sc, scheme: str, seed: int, episodes: int):
-    """Alg. 2 for one scheme at one scenario: the one place the pipeline trains a DQN, over vectorised
-    environments (:func:`gsrc_mav.rl.config.vectorised`: 32 episodes side by side, RMSprop's lambda 2e-4 for its
-    4x batch; docs/deeppro.md)."""
-    from ..rl.config import vectorised
+def train_policy(sc, scheme: str, seed: int, episodes: int, preset: str = DEFAULT_PRESET):
+    """Alg. 2 for one scheme at one scenario: the one place the pipeline trains a DQN, with the configuration
+    :func:`gsrc_mav.rl.config.preset` gives ``preset`` for ``episodes`` (docs/deeppro.md)."""
+    from ..rl.config import preset as dqn_preset
     from ..rl.dqn import train
 
-    return train(sc, scheme, vectorised(episodes), seed)
+    return train(sc, scheme, dqn_preset(preset, episodes), seed)
 
 
 def evaluate(sc, scheme: str, runs: int, seed: int, generator_kwargs: dict | None = None) -> dict[str, Any]:
@@ -89,10 +89,11 @@ def run_job(job: Job) -> dict[str, Any]:
     if job.scheme == FEEDBACK_PROACTIVE:
         timed(job.scheme, _proactive(sc, "feedback"), "feedback", job.runs, job.eval_seed)
     elif job.scheme in DQN_SCHEMES:
-        result = train_policy(sc, job.scheme, job.train_seed, job.episodes)
+        result = train_policy(sc, job.scheme, job.train_seed, job.episodes, job.preset)
         out["train_seconds"] = result.seconds
         name = f"{job.point.key}-{job.scheme}-s{job.train_seed}.pt"
-        command = (f"gsrc-mav train --vectorised --scheme {job.scheme} --episodes {job.episodes} "
+        how = "--vectorised" if job.preset == "vectorised" else f"--preset {job.preset}"
+        command = (f"gsrc-mav train {how} --scheme {job.scheme} --episodes {job.episodes} "
                    f"--seed {job.train_seed} "
                    + (f"--scenario {job.point.base} " if job.point.base != "paper" else "")
                    + " ".join(f"--set {o}" for o in (*job.base_overrides, *job.point.overrides)) + f" --out {name}")

@@ -9,6 +9,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from ..rl.config import DEFAULT_PRESET
+from ..rl.config import preset as dqn_preset
+
 SCHEMES = ("tucf", "vaqom", "deeppro", "gsrc", "feedback")
 
 
@@ -46,6 +49,11 @@ EXTRA_LABELS = {"deeppro@gsrc": "DeepPro's link and queue, GSRC's policy",
                 FEEDBACK_PROACTIVE: "feedback (ours), proactive link"}
 
 
+def check_preset(name: str) -> None:
+    """A plan names a DQN preset that exists: :func:`gsrc_mav.rl.config.preset` raises its one error if not."""
+    dqn_preset(name, 1)
+
+
 @dataclass(frozen=True)
 class Plan:
     """What one reproduce run does; ``quick`` shrinks every size so the whole run takes minutes."""
@@ -61,6 +69,10 @@ class Plan:
     t_rep_for_k: float = 5e-5
     fit: str | None = FIT   # the calibrated scenario whose Fig. Comparison is shown beside paper's; None: none
     quick: bool = False
+    preset: str = DEFAULT_PRESET   # the DQN configuration every training uses (gsrc_mav.rl.config.preset)
+
+    def __post_init__(self):
+        check_preset(self.preset)
 
     @classmethod
     def quick_plan(cls, **kw) -> Plan:
@@ -100,6 +112,7 @@ class Job:
     episodes: int
     base_overrides: tuple[str, ...] = ()
     swap: bool = False   # also fly the trained policy over the other DQN scheme's link and queue
+    preset: str = DEFAULT_PRESET
 
 
 def _g(x: float) -> str:
@@ -127,7 +140,7 @@ def _scheme_jobs(point: Point, schemes: Sequence[str], plan, base_overrides: tup
         dqn = s in DQN_SCHEMES
         # Run r of every scheme draws from the same stream, so a DQN's fewer runs are the first of TUCF's.
         runs = (plan.dqn_runs or plan.runs) if dqn else plan.runs
-        jobs += [Job(point, s, seed, runs, plan.eval_seed, plan.episodes, base_overrides, swap and dqn)
+        jobs += [Job(point, s, seed, runs, plan.eval_seed, plan.episodes, base_overrides, swap and dqn, plan.preset)
                  for seed in (plan.train_seeds if dqn else (None,))]
     return jobs
 

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ..rl.config import DEFAULT_PRESET
 from .aggregate import CURVES, _tucf_of, lowest_verdict, reduction, seed_spread, trend_verdict
 from .plan import (
     DQN_SCHEMES,
@@ -144,16 +145,16 @@ ASSUMPTIONS = [
 ]
 
 
-def _dqn_sizes() -> str:
+def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
     """The DQN line of the assumptions, from the configuration train_policy uses."""
-    from ..rl.config import vectorised
+    from ..rl.config import preset
 
-    c = vectorised(10**6)
+    c = preset(name, 10**6)
     return (f"DQN sizes the paper omits (ours): Q-network 4 -> {' -> '.join(map(str, c.hidden))} -> one output per "
             f"action (ReLU), replay memory {c.memory_size:,}, learning starts after {c.learning_starts:,} "
             f"transitions, N_theta = {c.target_every} episodes, epsilon linear from {c.epsilon_start:g} to "
             f"{c.epsilon_end:g} over the first {c.exploration_fraction:.0%} of the transitions, squared TD loss "
-            f"(Eq. 12), gamma {c.gamma:g} (paper). Trained over vectorised environments (episodes below "
+            f"(Eq. 12), gamma {c.gamma:g} (paper). Preset `{name}`, over vectorised environments (episodes below "
             f"{c.num_envs}: that many): {c.num_envs} episodes side by side, {c.gradient_steps} gradient steps of "
             f"{c.batch_size} transitions per TTI of all {c.num_envs} (one per "
             f"{c.num_envs * c.train_frequency / c.gradient_steps:g} transitions, Alg. 2: one per transition), "
@@ -213,7 +214,8 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
                   if plan.quick else "")
     lines += [f"Command: `{command}`", "",
               f"Plan: {plan.runs} runs per point; DeepPro and GSRC trained at every point with seeds "
-              f"{', '.join(map(str, plan.train_seeds))}, {plan.episodes} episodes each; executor: {data['executor']}"
+              f"{', '.join(map(str, plan.train_seeds))}, {plan.episodes} episodes each (DQN preset `{plan.preset}`); "
+              f"executor: {data['executor']}"
               f"{quick_note}.", f"Wall time: {data['wall_seconds']:.0f} s.", ""]
     lines += _cost_lines(data, plan)
     lines += ["## Fig. Comparison (c): reductions against TUCF, `paper` and `paper-fit` side by side", "",
@@ -280,7 +282,7 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
     lines += trend_checks(res, plan, exps)
     lines += ["", "## Training seeds that did not learn", ""]
     lines += seed_failures(res, exps)
-    lines += ["", "## Every assumption we filled in", ""] + [f"- {_dqn_sizes() if a == '{dqn}' else a}"
+    lines += ["", "## Every assumption we filled in", ""] + [f"- {_dqn_sizes(plan.preset) if a == '{dqn}' else a}"
                                                                for a in ASSUMPTIONS]
     lines += ["", "## Files", ""] + [f"- `{p.name}`" for p in figures] + \
              ["- `results.csv`, `results.json`: every point and scheme (digest, seeds, MSE, both CIs, seconds)",

@@ -95,3 +95,13 @@ def vectorised(episodes: int, num_envs: int | None = None, **overrides: Any) -> 
     n = min(VECTORISED["num_envs"] if num_envs is None else num_envs, episodes)
     steps = max(1, round(VECTORISED["gradient_steps"] * n / VECTORISED["num_envs"]))
     return DqnConfig(episodes=episodes, **{**VECTORISED, "num_envs": n, "gradient_steps": steps, **overrides})
+
+
+PRESETS = ("vectorised",)
+DEFAULT_PRESET = "vectorised"
+
+
+def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:
+    if name not in PRESETS:
+        raise ScenarioError("dqn.preset", f"{name!r} is not one of {', '.join(PRESETS)}")
+    return vectorised(episodes, **overrides)

@@ -7,6 +7,7 @@ import argparse
 import shlex
 import sys
 
+from ...rl.config import DEFAULT_PRESET, PRESETS
 from .common import add_seed_arg, positive_int, print_json, stderr_console
 
 
@@ -48,6 +49,9 @@ def register(sub) -> None:
                    "(default: --runs)")
     p.add_argument("--train-seeds", type=_seeds, default=None, metavar="S,S,...",
                    help="training seeds of every DQN point (default 1,2,3,4,5)")
+    p.add_argument("--preset", choices=PRESETS, default=DEFAULT_PRESET,
+                   help=f"the DQN configuration every training uses (gsrc_mav.rl.config.preset; default "
+                        f"{DEFAULT_PRESET})")
     p.add_argument("--bandwidths-khz", type=_bandwidths, default=None, metavar="B,B,...",
                    help="with --calibrate: the bandwidths swept (default 100,150,200,300,500,1000)")
     p.add_argument("--fixed-only", action="store_true", help="with --calibrate: TUCF and VA-QOM only, no training "
@@ -83,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     except ExecutorError as e:
         raise CliError(str(e)) from None
     kw = dict(runs=args.runs, episodes=args.episodes, train_seeds=args.train_seeds, dqn_runs=args.dqn_runs,
-              eval_seed=args.seed)
+              eval_seed=args.seed, preset=args.preset)
     if args.calibrate:
         quick = dict(runs=50, episodes=60, bandwidths_hz=(150e3, 1e6)) if args.quick else {}
         quick.update({k: v for k, v in {**kw, "bandwidths_hz": args.bandwidths_khz}.items() if v is not None})
