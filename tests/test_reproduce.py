@@ -24,6 +24,7 @@ from gsrc_mav.experiments import (
     lowest_verdict,
     reduction,
     reproduce,
+    reproduce_jobs,
     seed_failures,
     seed_spread,
     trend_verdict,
@@ -140,16 +141,35 @@ def test_ray_executor_gives_the_local_executors_numbers(tiny, tmp_path):
 def test_aggregate_pools_seeds_by_hand():
     curve = {"error_times": [0.0, 1.0], "lag": [0, 0], "track": [], "target": [], "digest": "d", "runs": 4,
              "avg_transmissions": 2.0, "loss_rate": 0.1, "aoi_mean": 1e-3, "aoi_p95": 2e-3}
-    per_seed = [{**curve, "mse_mean": m, "mse_ci95": 0.3, "error_mean": [m, m], "error_ci95": [0.3, 0.3]}
-                for m in (1.0, 2.0, 3.0)]
+    # Each seed flew its share of the curve's runs: seed 1 two runs, seeds 2 and 3 one each.
+    shares = ([[1.0, 0.0], [3.0, 0.0]], [[4.0, 1.0]], [[4.0, 3.0]])
+    per_seed = [{**curve, "mse_mean": m, "mse_ci95": 0.3, "error_values": np.array(v)}
+                for m, v in zip((1.0, 2.0, 3.0), shares)]
     r = aggregate(per_seed, [1, 2, 3])
     # sd of (1, 2, 3) is 1; t_{0.975, 2} = 4.303.
     assert r["mse_mean"] == 2.0 and math.isclose(r["mse_ci95_training"], 4.303 / math.sqrt(3))
     assert math.isclose(r["mse_ci95_eval"], 0.3)
     assert math.isclose(r["mse_ci95"], math.sqrt((4.303 / math.sqrt(3)) ** 2 + 0.09))
-    assert np.allclose(r["error_ci95"], r["mse_ci95"])
+    # The curve over the four runs: at t = 0 the errors 1, 3, 4, 4 (mean 3, sd sqrt(2)), at t = 1 0, 0, 1, 3
+    # (mean 1, sd sqrt(2)); t_{0.975, 3} = 3.182.
+    assert r["error_runs"] == 4 and r["error_mean"] == [3.0, 1.0]
+    assert np.allclose(r["error_ci95"], 3.182 * math.sqrt(2) / 2) and "error_values" not in r
     fixed = aggregate([{**per_seed[0]}], [None])
     assert fixed["mse_ci95"] == fixed["mse_ci95_eval"] == 0.3 and fixed["seeds_trained"] == []
+    assert "error_values" not in fixed
+
+
+def test_a_dqns_seeds_share_out_the_curve_runs_of_a_fixed_scheme():
+    plan = dataclasses.replace(TINY, runs=200, train_seeds=(1, 2, 3))
+    jobs = [j for j in reproduce_jobs(plan) if j.point.key == "line"]
+    # 200 runs over 3 seeds: 67, 67, 66, together the fixed schemes' runs 0..199; no curves for the swaps' or
+    # feedback@proactive's jobs (not drawn), nor at any point Fig. Comparison does not show.
+    assert [j.curve_runs for j in jobs if j.scheme == "gsrc"] == [(0, 67), (67, 134), (134, 200)]
+    assert {j.curve_runs for j in jobs if j.scheme in ("tucf", "vaqom", "feedback")} == {(0, 200)}
+    assert [j.curve_runs for j in jobs if j.scheme == "feedback@proactive"] == [None]
+    assert all(j.curve_runs is None for j in reproduce_jobs(plan) if not j.point.key.startswith(("line", "random",
+                                                                                                    "fit-"))
+               or j.point.key.endswith("-nobudget"))
 
 
 def test_reduction_and_distance_by_hand():

@@ -26,15 +26,12 @@ def aggregate(per_seed: list[dict[str, Any]], seeds: list[int | None]) -> dict[s
     """
     first = per_seed[0]
     if seeds == [None]:
-        out = dict(first)
+        out = {k: v for k, v in first.items() if k != "error_values"}
         out.update(mse_ci95_eval=first["mse_ci95"], mse_ci95_training=0.0, seeds_trained=[])
         return out
     means = np.array([r["mse_mean"] for r in per_seed])
     ci_eval = float(np.mean([r["mse_ci95"] for r in per_seed]))
     ci_train = ci95(means)
-    curves = np.array([r["error_mean"] for r in per_seed])
-    curve_ci_eval = np.mean([r["error_ci95"] for r in per_seed], axis=0)
-    curve_ci_train = np.array([ci95(col) for col in curves.T])
     out = {k: v for k, v in first.items() if k in ("error_times", "lag", "track", "target", "digest", "runs")}
     out.update(
         mse_mean=float(means.mean()), mse_ci95=math.hypot(ci_train, ci_eval), mse_ci95_training=ci_train,
@@ -43,9 +40,14 @@ def aggregate(per_seed: list[dict[str, Any]], seeds: list[int | None]) -> dict[s
         loss_rate=float(np.mean([r["loss_rate"] for r in per_seed])),
         aoi_mean=float(np.mean([r["aoi_mean"] for r in per_seed])),
         aoi_p95=float(np.mean([r["aoi_p95"] for r in per_seed])),
-        error_mean=curves.mean(axis=0).tolist(), error_ci95=np.hypot(curve_ci_train, curve_ci_eval).tolist(),
         per_seed=[{"seed": s, **{k: r[k] for k in SEED_KEYS if k in r}} for s, r in zip(seeds, per_seed)],
     )
+    if "error_values" in first:
+        # The seeds shared the curve's runs out (each draw flown by one seed's policy): the curve is the mean over
+        # all of them and its CI Student's t over those runs, which holds the seeds' variance as it holds the draws'.
+        errors = np.concatenate([r["error_values"] for r in per_seed])
+        out.update(error_runs=len(errors), error_mean=errors.mean(axis=0).tolist(),
+                   error_ci95=[ci95(col) for col in errors.T])
     out["seed_spread"] = seed_spread(out)[2]
     return out
 

@@ -16,10 +16,7 @@ import numpy as np
 from ..model.metrics import ci95
 from ..rl.config import DEFAULT_PRESET
 from .aggregate import collect
-from .plan import DQN_SCHEMES, FEEDBACK_PROACTIVE, SWAP_OF, Job
-
-# Runs flown by the event engine for the error-over-time curves and run 0's track (the array engine keeps no track).
-TRACK_RUNS = 200
+from .plan import DQN_SCHEMES, FEEDBACK_PROACTIVE, SWAP_OF, TRACK_RUNS, Job
 
 
 def train_policy(sc, scheme: str, seed: int, episodes: int, preset: str = DEFAULT_PRESET):
@@ -31,34 +28,50 @@ def train_policy(sc, scheme: str, seed: int, episodes: int, preset: str = DEFAUL
     return train(sc, scheme, dqn_preset(preset, episodes), seed)
 
 
-def evaluate(sc, scheme: str, runs: int, seed: int, generator_kwargs: dict | None = None) -> dict[str, Any]:
-    """Monte Carlo of one scheme: the summary over ``runs`` runs (the array engine where it applies), the error
-    ||p(t) - g(t)|| over time (mean and 95 % CI over the first ``TRACK_RUNS`` runs, which the event engine flies
-    with their tracks: the same runs, since draws are addressed by run), and run 0's track with its along-track
-    lag behind the target."""
-    from ..model.metrics import interpolate_track, sample_times, squared_errors, summarise
-    from ..model.trajectories import build_trajectory
+def evaluate(sc, scheme: str, runs: int, seed: int, generator_kwargs: dict | None = None,
+             curve_runs: tuple[int, int] | None = (0, TRACK_RUNS)) -> dict[str, Any]:
+    """Monte Carlo of one scheme: the summary over ``runs`` runs (the array engine where it applies) and, for
+    ``curve_runs`` (first, stop) (None: none), what Fig. Comparison (a, b) draws (:func:`error_curves`)."""
+    from ..model.metrics import summarise
     from ..sim.array import simulate_runs
-    from ..sim.simulator import run_scheme
 
-    summary = summarise(simulate_runs(sc, scheme, runs, seed, generator_kwargs=generator_kwargs))
-    eps = run_scheme(sc, scheme, min(runs, TRACK_RUNS), seed, generator_kwargs=generator_kwargs)
+    out = summarise(simulate_runs(sc, scheme, runs, seed, generator_kwargs=generator_kwargs)).as_dict()
+    if curve_runs is not None:
+        out.update(error_curves(sc, scheme, curve_runs, seed, generator_kwargs))
+    out["digest"] = sc.digest()
+    return out
+
+
+def error_curves(sc, scheme: str, curve_runs: tuple[int, int], seed: int,
+                 generator_kwargs: dict | None = None) -> dict[str, Any]:
+    """The error ||p(t) - g(t)|| over time of runs ``first..stop-1``, which the event engine flies with their
+    tracks (the same draws as the summary's runs of those numbers, since draws are addressed by run): its mean and
+    95 % CI, the runs' curves themselves (``error_values``, for pooling; not written out), and where run 0 is
+    among them, run 0's track with its along-track lag behind the target."""
+    from ..model.channel import A2GChannel
+    from ..model.draws import stream_key
+    from ..model.generators import make_generator
+    from ..model.metrics import interpolate_track, sample_times, squared_errors
+    from ..model.trajectories import build_trajectory
+    from ..sim.simulator import run_episode
+
+    first, stop = curve_runs
+    spec = sc.scheme(scheme)
     target = build_trajectory(sc)
+    channel = A2GChannel(sc.channel)
+    generator = make_generator(spec.generator, sc, target, scheme=spec, **(generator_kwargs or {}))
+    eps = [run_episode(sc, spec, stream_key(seed, r), generator, target, channel) for r in range(first, stop)]
     errors = np.array([np.sqrt(squared_errors(r.track_times, r.track_points, target, sc.timing.n_m)) for r in eps])
     t = sample_times(target.tti, target.n_tti, sc.timing.n_m)
-    # Along-track lag of run 0: what tells the schemes apart on the line, where every track lies on the target.
-    heading = target.waypoints[-1] - target.waypoints[0]
-    heading = heading / max(float(np.linalg.norm(heading)), 1e-12)
-    lag = (target.at(t) - interpolate_track(eps[0].track_times, eps[0].track_points, t)) @ heading
-    out = summary.as_dict()
-    out["error_runs"] = len(eps)
-    out["error_times"] = t.tolist()
-    out["error_mean"] = errors.mean(axis=0).tolist()
-    out["error_ci95"] = [ci95(col) for col in errors.T]
-    out["lag"] = lag.tolist()
-    out["track"] = eps[0].track_points[:, :2].tolist()
-    out["target"] = target.waypoints[:, :2].tolist()
-    out["digest"] = sc.digest()
+    out = {"error_runs": len(eps), "error_times": t.tolist(), "error_mean": errors.mean(axis=0).tolist(),
+           "error_ci95": [ci95(col) for col in errors.T], "error_values": errors}
+    if first == 0:
+        # Along-track lag of run 0: what tells the schemes apart on the line, where every track lies on the target.
+        heading = target.waypoints[-1] - target.waypoints[0]
+        heading = heading / max(float(np.linalg.norm(heading)), 1e-12)
+        lag = (target.at(t) - interpolate_track(eps[0].track_times, eps[0].track_points, t)) @ heading
+        out.update(lag=lag.tolist(), track=eps[0].track_points[:, :2].tolist(),
+                   target=target.waypoints[:, :2].tolist())
     return out
 
 
@@ -87,7 +100,7 @@ def run_job(job: Job) -> dict[str, Any]:
         out["evaluation_seconds"][name] = time.perf_counter() - t
 
     if job.scheme == FEEDBACK_PROACTIVE:
-        timed(job.scheme, _proactive(sc, "feedback"), "feedback", job.runs, job.eval_seed)
+        timed(job.scheme, _proactive(sc, "feedback"), "feedback", job.runs, job.eval_seed, curve_runs=job.curve_runs)
     elif job.scheme in DQN_SCHEMES:
         result = train_policy(sc, job.scheme, job.train_seed, job.episodes, job.preset)
         out["train_seconds"] = result.seconds
@@ -100,14 +113,14 @@ def run_job(job: Job) -> dict[str, Any]:
         with tempfile.TemporaryDirectory() as d:
             ckpt = Path(d) / name
             save_checkpoint(ckpt, result, sc, job.scheme, job.train_seed, command)
-            timed(job.scheme, sc, job.scheme, job.runs, job.eval_seed, {"checkpoint": str(ckpt)})
+            timed(job.scheme, sc, job.scheme, job.runs, job.eval_seed, {"checkpoint": str(ckpt)}, job.curve_runs)
             if job.swap:
                 other = SWAP_OF[job.scheme].split("@")[0]
                 timed(SWAP_OF[job.scheme], sc, other, job.runs, job.eval_seed,
-                      {"checkpoint": str(ckpt), "allow_scenario_mismatch": True})
+                      {"checkpoint": str(ckpt), "allow_scenario_mismatch": True}, curve_runs=None)
             out["files"] = {p.name: p.read_bytes() for p in (ckpt, json_path(ckpt))}
     else:
-        timed(job.scheme, sc, job.scheme, job.runs, job.eval_seed)
+        timed(job.scheme, sc, job.scheme, job.runs, job.eval_seed, curve_runs=job.curve_runs)
     out["eval_seconds"] = float(sum(out["evaluation_seconds"].values()))
     out["seconds"] = time.perf_counter() - t0
     return out

@@ -113,6 +113,9 @@ class Job:
     base_overrides: tuple[str, ...] = ()
     swap: bool = False   # also fly the trained policy over the other DQN scheme's link and queue
     preset: str = DEFAULT_PRESET
+    # The runs (first, stop) the event engine flies with their tracks for the error-over-time curves and run 0's
+    # track; None: none. Only Fig. Comparison (a, b) draws them: the array engine's summary gives every number.
+    curve_runs: tuple[int, int] | None = None
 
 
 def _g(x: float) -> str:
@@ -133,15 +136,30 @@ def experiment_points(plan: Plan) -> dict[str, list[Point]]:
     return {"comparison": comparison, "nobudget": nobudget, "k_sweep": k_sweep, "t_sweep": t_sweep}
 
 
+# Runs flown by the event engine for the error-over-time curves and run 0's track at a point (the array engine
+# keeps no track), shared out between a DQN's training seeds.
+TRACK_RUNS = 200
+
+
+def _curve_share(runs: int, k: int, n: int) -> tuple[int, int]:
+    """Seed k of n flies the k-th of n contiguous shares of runs 0..runs-1 (the first shares one longer): the
+    seeds together fly the same draws as a fixed scheme's curve, each draw by one seed's policy."""
+    size, extra = divmod(runs, n)
+    first = k * size + min(k, extra)
+    return first, first + size + (k < extra)
+
+
 def _scheme_jobs(point: Point, schemes: Sequence[str], plan, base_overrides: tuple[str, ...],
-                 swap: bool = False) -> list[Job]:
+                 swap: bool = False, curves: bool = False) -> list[Job]:
     jobs = []
     for s in schemes:
         dqn = s in DQN_SCHEMES
         # Run r of every scheme draws from the same stream, so a DQN's fewer runs are the first of TUCF's.
         runs = (plan.dqn_runs or plan.runs) if dqn else plan.runs
-        jobs += [Job(point, s, seed, runs, plan.eval_seed, plan.episodes, base_overrides, swap and dqn, plan.preset)
-                 for seed in (plan.train_seeds if dqn else (None,))]
+        seeds = plan.train_seeds if dqn else (None,)
+        jobs += [Job(point, s, seed, runs, plan.eval_seed, plan.episodes, base_overrides, swap and dqn, plan.preset,
+                     _curve_share(min(runs, TRACK_RUNS), k, len(seeds)) if curves else None)
+                 for k, seed in enumerate(seeds)]
     return jobs
 
 
@@ -149,7 +167,8 @@ def reproduce_jobs(plan: Plan, base_overrides: tuple[str, ...] = ()) -> list[Job
     exps = experiment_points(plan)
     jobs = []
     for p in exps["comparison"]:
-        jobs += _scheme_jobs(p, (*SCHEMES, FEEDBACK_PROACTIVE), plan, base_overrides, swap=True)
+        jobs += _scheme_jobs(p, SCHEMES, plan, base_overrides, swap=True, curves=True)
+        jobs += _scheme_jobs(p, (FEEDBACK_PROACTIVE,), plan, base_overrides)
     for p in exps["nobudget"]:
         jobs += _scheme_jobs(p, ("vaqom", "gsrc"), plan, base_overrides)
     seen = set()

@@ -109,7 +109,7 @@ def write_numbers(res, plan: Plan, out_dir: Path, wall_seconds: float, executor:
         w.writerow(["point", "scheme", "t_s", "mean_error_m", "ci95_m"])
         for p in exps["comparison"]:
             for s, r in res[p.key].items():
-                for t, e, c in zip(r["error_times"], r["error_mean"], r["error_ci95"]):
+                for t, e, c in zip(r.get("error_times", ()), r.get("error_mean", ()), r.get("error_ci95", ())):
                     w.writerow([p.key, s, f"{t:.6g}", f"{e:.6g}", f"{c:.6g}"])
     slim = {pk: {s: {k: v for k, v in r.items() if k not in CURVES} for s, r in d.items()} for pk, d in res.items()}
     data = {"plan": plan.to_dict(), "executor": executor, "wall_seconds": wall_seconds, "rows": rows, "points": slim,

@@ -7,6 +7,7 @@ import importlib
 # benchmark name -> module with add_args(parser) and run(args) -> int
 BENCHMARKS = {
     "sim": "gsrc_mav.benchmarks.sim",
+    "evaluate": "gsrc_mav.benchmarks.evaluate",
     "train": "gsrc_mav.benchmarks.train",
     "link": "gsrc_mav.benchmarks.link",
     "fidelity": "gsrc_mav.benchmarks.fidelity",
