@@ -56,7 +56,7 @@ def draw_comparison(d: dict[str, dict], point: Point, plan: Plan, base_overrides
         m, c = np.asarray(d[s]["error_mean"]), np.asarray(d[s]["error_ci95"])
         ax[1].plot(t, m, color=STYLES[s], ls=LINES[s], label=LABELS[s])
         ax[1].fill_between(t, np.maximum(m - c, 1e-3), m + c, color=STYLES[s], alpha=0.25, lw=0)
-    ax[1].set(title=f"(b) mean error over {d['tucf']['runs']} runs, 95 % CI bands", xlabel="t (ms)",
+    ax[1].set(title=f"(b) mean error over the first {d['tucf']['error_runs']} runs, 95 % CI bands", xlabel="t (ms)",
               ylabel="||p(t) - g(t)|| (m)", yscale="log")
     ms = [d[s]["mse_mean"] for s in SCHEMES]
     ax[2].bar(range(len(SCHEMES)), ms, yerr=[d[s]["mse_ci95"] for s in SCHEMES], color=[STYLES[s] for s in SCHEMES],

@@ -21,6 +21,7 @@ from .plan import (
     PAPER_REDUCTIONS,
     SCHEMES,
     SWAPS,
+    TRACK_RUNS,
     Plan,
     _all_points,
     describe,
@@ -141,6 +142,10 @@ ASSUMPTIONS = [
     "CIs: evaluation CI = Student's t over runs (mean over seeds for a DQN); training CI = Student's t over the seeds' "
     "MSEs; the CI shown is sqrt(training^2 + evaluation^2). Reduction CIs: delta method on the two means treated as "
     "independent (the runs share channel draws, so this is conservative).",
+    "Fig. Comparison (a, b): the tracks are flown again by the event engine for the first {track} runs (every number "
+    "of the tables is the array engine's, over all runs); a DQN's training seeds share those runs out (seed k of n "
+    "flies the k-th of n shares), so its curve covers the same draws as TUCF's and its band is Student's t over "
+    "them; run 0's track is the first seed's. No other point flies track runs.",
     "feedback (beyond the paper): m_i = (g_i - p_{i-1}) / T clipped to the velocity range, a closed-loop baseline.",
 ]
 
@@ -159,6 +164,10 @@ def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
             f"{c.batch_size} transitions per TTI of all {c.num_envs} (one per "
             f"{c.num_envs * c.train_frequency / c.gradient_steps:g} transitions, Alg. 2: one per transition), "
             f"RMSprop lr {c.learning_rate:g} (paper: 1e-4, for a batch of 64; docs/deeppro.md).")
+
+
+def _track_runs(plan: Plan) -> int:
+    return min(plan.runs, TRACK_RUNS)   # a DQN's seeds: min(dqn_runs, TRACK_RUNS) in all
 
 
 def _fmt(r: dict) -> str:
@@ -282,11 +291,13 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
     lines += trend_checks(res, plan, exps)
     lines += ["", "## Training seeds that did not learn", ""]
     lines += seed_failures(res, exps)
-    lines += ["", "## Every assumption we filled in", ""] + [f"- {_dqn_sizes(plan.preset) if a == '{dqn}' else a}"
-                                                               for a in ASSUMPTIONS]
+    filled = {"{dqn}": _dqn_sizes(plan.preset)}
+    lines += ["", "## Every assumption we filled in", ""] + [
+        f"- {filled.get(a, a).replace('{track}', str(_track_runs(plan)))}" for a in ASSUMPTIONS]
     lines += ["", "## Files", ""] + [f"- `{p.name}`" for p in figures] + \
              ["- `results.csv`, `results.json`: every point and scheme (digest, seeds, MSE, both CIs, seconds)",
-              "- `error_over_time.csv`: Fig. Comparison (b) with its CI", "- `checkpoints/`: every DQN trained by this "
+              f"- `error_over_time.csv`: Fig. Comparison (b) with its CI (the schemes drawn, the first "
+              f"{_track_runs(plan)} runs)", "- `checkpoints/`: every DQN trained by this "
               "run, one per point, scheme and seed (weights + JSON)"]
     path = out_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")
