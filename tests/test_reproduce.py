@@ -314,3 +314,15 @@ def test_a_plan_names_a_known_dqn_preset():
 def test_make_executor_names_the_known_ones():
     with pytest.raises(ExecutorError, match="known: local, ray"):
         make_executor("slurm")
+
+
+def test_bench_evaluate_times_the_forward_passes_of_a_dqn_only(capsys):
+    assert main(["bench", "evaluate", "--runs", "6", "--track-runs", "2", "--scheme", "tucf,gsrc", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["runs"] == 6 and out["track_runs"] == 2
+    tucf, gsrc = out["schemes"]["tucf"], out["schemes"]["gsrc"]
+    assert tucf["summary_forward_s"] == tucf["curves_forward_s"] == 0.0   # a planned scheme has no Q-network
+    assert 0 < gsrc["summary_forward_s"] < gsrc["summary_s"] and 0 < gsrc["curves_forward_s"] < gsrc["curves_s"]
+    for r in (tucf, gsrc):
+        assert r["with_curves_over_without"] == pytest.approx((r["summary_s"] + r["curves_s"]) / r["summary_s"])
+        assert r["curves_ms_per_run"] == pytest.approx(1e3 * r["curves_s"] / 2)
