@@ -167,6 +167,9 @@ def test_a_dqns_seeds_share_out_the_curve_runs_of_a_fixed_scheme():
     assert [j.curve_runs for j in jobs if j.scheme == "gsrc"] == [(0, 67), (67, 134), (134, 200)]
     assert {j.curve_runs for j in jobs if j.scheme in ("tucf", "vaqom", "feedback")} == {(0, 200)}
     assert [j.curve_runs for j in jobs if j.scheme == "feedback@proactive"] == [None]
+    few = [j.curve_runs for j in reproduce_jobs(dataclasses.replace(plan, runs=2)) if j.point.key == "line"
+           and j.scheme == "deeppro"]
+    assert few == [(0, 1), (1, 2), None]   # more seeds than runs: the third flies none
     assert all(j.curve_runs is None for j in reproduce_jobs(plan) if not j.point.key.startswith(("line", "random",
                                                                                                     "fit-"))
                or j.point.key.endswith("-nobudget"))

@@ -45,7 +45,7 @@ def aggregate(per_seed: list[dict[str, Any]], seeds: list[int | None]) -> dict[s
     if "error_values" in first:
         # The seeds shared the curve's runs out (each draw flown by one seed's policy): the curve is the mean over
         # all of them and its CI Student's t over those runs, which holds the seeds' variance as it holds the draws'.
-        errors = np.concatenate([r["error_values"] for r in per_seed])
+        errors = np.concatenate([r["error_values"] for r in per_seed if "error_values" in r])
         out.update(error_runs=len(errors), error_mean=errors.mean(axis=0).tolist(),
                    error_ci95=[ci95(col) for col in errors.T])
     out["seed_spread"] = seed_spread(out)[2]

@@ -141,12 +141,14 @@ def experiment_points(plan: Plan) -> dict[str, list[Point]]:
 TRACK_RUNS = 200
 
 
-def _curve_share(runs: int, k: int, n: int) -> tuple[int, int]:
+def _curve_share(runs: int, k: int, n: int) -> tuple[int, int] | None:
     """Seed k of n flies the k-th of n contiguous shares of runs 0..runs-1 (the first shares one longer): the
-    seeds together fly the same draws as a fixed scheme's curve, each draw by one seed's policy."""
+    seeds together fly the same draws as a fixed scheme's curve, each draw by one seed's policy. None: an empty
+    share (more seeds than runs)."""
     size, extra = divmod(runs, n)
     first = k * size + min(k, extra)
-    return first, first + size + (k < extra)
+    stop = first + size + (k < extra)
+    return (first, stop) if stop > first else None
 
 
 def _scheme_jobs(point: Point, schemes: Sequence[str], plan, base_overrides: tuple[str, ...],
