@@ -25,9 +25,7 @@ PLACES = {
     "model": ("gsrc_mav/model/",),
     "sim": ("gsrc_mav/sim/",),
     "rl": ("gsrc_mav/rl/",),
-    "experiments": ("gsrc_mav/experiments/",
-                    "gsrc_mav/sim/experiments.py", "gsrc_mav/sim/executors.py",  # their paths before the move: remove
-                    ),
+    "experiments": ("gsrc_mav/experiments/",),
     "mavlink": ("gsrc_mav/mavlink/",),
     "records": ("gsrc_mav/records.py",),
     "station": ("gsrc_mav/station.py",),

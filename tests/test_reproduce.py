@@ -12,9 +12,7 @@ import numpy as np
 import pytest
 
 from gsrc_mav.cli.main import main
-from gsrc_mav.model.scenario import load_scenario
-from gsrc_mav.sim.executors import ExecutorError, LocalExecutor, make_executor
-from gsrc_mav.sim.experiments import (
+from gsrc_mav.experiments import (
     PAPER_REDUCTIONS,
     SCHEMES,
     CalibrationPlan,
@@ -26,9 +24,15 @@ from gsrc_mav.sim.experiments import (
     lowest_verdict,
     reduction,
     reproduce,
+    reproduce_jobs,
     seed_failures,
+    seed_spread,
     trend_verdict,
 )
+from gsrc_mav.experiments.executors import ExecutorError, LocalExecutor, make_executor
+from gsrc_mav.experiments.report import cost
+from gsrc_mav.model.scenario import ScenarioError, load_scenario
+from gsrc_mav.rl.config import DEFAULT_PRESET
 
 # 3 runs per point, 2 training episodes (no gradient step: learning starts at 1 000 transitions), two training
 # seeds, K_max in {1, 3} at T_rep = 5e-5 s: the pipeline, not the numbers.
@@ -50,7 +54,8 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
             "fig_comparison_fit-random.png", "fig_mse_k_t.png", "fig_ave_mse.png"}
     assert figs | {"report.md", "results.csv", "results.json", "error_over_time.csv", "checkpoints"} <= names
     assert all((out / f).stat().st_size > 10_000 for f in figs)
-    assert {"plan", "executor", "wall_seconds", "rows", "points"} <= set(data) and data["wall_seconds"] > 0
+    assert {"plan", "executor", "wall_seconds", "rows", "points", "jobs"} <= set(data) and data["wall_seconds"] > 0
+    assert data["plan"]["preset"] == "vectorised" and "(DQN preset `vectorised`)" in (out / "report.md").read_text()
     assert set(data["points"]) == {"line", "random", "fit-line", "fit-random", "line-nobudget", "random-nobudget",
                                    "k1-t5e-05", "k3-t5e-05"}
     for point in ("line", "fit-random"):   # plus the policy swaps and feedback over the proactive link
@@ -70,7 +75,8 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
     assert data["points"]["k3-t5e-05"]["tucf"]["avg_transmissions"] > 1.0
     report = (out / "report.md").read_text()
     for text in ("-86.92 %", "-40.61 %", "-91.51 %", "`paper-fit`", "Every assumption", "budget: false",
-                 "Swapping policies measures it", "tested on our CIs", "held", "eval ±"):
+                 "Swapping policies measures it", "tested on our CIs", "held", "eval ±", "Seed spread",
+                 "s per training", "ms per evaluated run", "28 trainings"):
         assert text in report, text
     # The DQN line says what train_policy trained with (the vectorised preset), not a fixed text.
     assert "32 episodes side by side, 8 gradient steps of 256 transitions" in report
@@ -95,6 +101,18 @@ def test_results_record_scheme_digest_seeds_and_both_cis_per_point(tiny):
         assert math.isclose(r["mse_ci95_eval"], np.mean([s["mse_ci95"] for s in r["per_seed"]]))
         assert math.isclose(r["mse_ci95"], math.hypot(r["mse_ci95_training"], r["mse_ci95_eval"]))
         assert r["seconds"] > 0 and len(r["checkpoints"]) == 2   # a swap names the policies it flew
+        for s in r["per_seed"]:   # each seed's own evaluation, as the job measured it
+            assert {"mse_mean", "mse_ci95", "avg_transmissions", "loss_rate", "aoi_mean", "runs",
+                    "eval_seconds"} <= set(s) and s["runs"] == TINY.runs and s["eval_seconds"] > 0
+        worst = max(s["mse_mean"] for s in r["per_seed"])
+        best = min(s["mse_mean"] for s in r["per_seed"])
+        assert math.isclose(r["seed_spread"], worst / best)
+    assert all(s["train_seconds"] > 0 for s in line["gsrc"]["per_seed"])
+    assert all("train_seconds" not in s for s in line["deeppro@gsrc"]["per_seed"])   # the same training as gsrc's
+    # Every job timed itself: TUCF, VA-QOM, feedback, feedback@proactive, and 2 schemes x 2 seeds trained.
+    jobs = [j for j in data["jobs"] if j["point"] == "line"]
+    assert len(jobs) == 3 + 1 + 2 * 2 and all(j["eval_seconds"] > 0 for j in jobs)
+    assert all(j["train_seconds"] > 0 and j["runs_evaluated"] == 2 * TINY.runs for j in jobs if j["train_seed"])
 
 
 @pytest.mark.timeout(900)   # a Ray instance starts in seconds, but in minutes on a loaded 2-core machine
@@ -123,16 +141,38 @@ def test_ray_executor_gives_the_local_executors_numbers(tiny, tmp_path):
 def test_aggregate_pools_seeds_by_hand():
     curve = {"error_times": [0.0, 1.0], "lag": [0, 0], "track": [], "target": [], "digest": "d", "runs": 4,
              "avg_transmissions": 2.0, "loss_rate": 0.1, "aoi_mean": 1e-3, "aoi_p95": 2e-3}
-    per_seed = [{**curve, "mse_mean": m, "mse_ci95": 0.3, "error_mean": [m, m], "error_ci95": [0.3, 0.3]}
-                for m in (1.0, 2.0, 3.0)]
+    # Each seed flew its share of the curve's runs: seed 1 two runs, seeds 2 and 3 one each.
+    shares = ([[1.0, 0.0], [3.0, 0.0]], [[4.0, 1.0]], [[4.0, 3.0]])
+    per_seed = [{**curve, "mse_mean": m, "mse_ci95": 0.3, "error_values": np.array(v)}
+                for m, v in zip((1.0, 2.0, 3.0), shares)]
     r = aggregate(per_seed, [1, 2, 3])
     # sd of (1, 2, 3) is 1; t_{0.975, 2} = 4.303.
     assert r["mse_mean"] == 2.0 and math.isclose(r["mse_ci95_training"], 4.303 / math.sqrt(3))
     assert math.isclose(r["mse_ci95_eval"], 0.3)
     assert math.isclose(r["mse_ci95"], math.sqrt((4.303 / math.sqrt(3)) ** 2 + 0.09))
-    assert np.allclose(r["error_ci95"], r["mse_ci95"])
+    # The curve over the four runs: at t = 0 the errors 1, 3, 4, 4 (mean 3, sd sqrt(2)), at t = 1 0, 0, 1, 3
+    # (mean 1, sd sqrt(2)); t_{0.975, 3} = 3.182.
+    assert r["error_runs"] == 4 and r["error_mean"] == [3.0, 1.0]
+    assert np.allclose(r["error_ci95"], 3.182 * math.sqrt(2) / 2) and "error_values" not in r
     fixed = aggregate([{**per_seed[0]}], [None])
     assert fixed["mse_ci95"] == fixed["mse_ci95_eval"] == 0.3 and fixed["seeds_trained"] == []
+    assert "error_values" not in fixed
+
+
+def test_a_dqns_seeds_share_out_the_curve_runs_of_a_fixed_scheme():
+    plan = dataclasses.replace(TINY, runs=200, train_seeds=(1, 2, 3))
+    jobs = [j for j in reproduce_jobs(plan) if j.point.key == "line"]
+    # 200 runs over 3 seeds: 67, 67, 66, together the fixed schemes' runs 0..199; no curves for the swaps' or
+    # feedback@proactive's jobs (not drawn), nor at any point Fig. Comparison does not show.
+    assert [j.curve_runs for j in jobs if j.scheme == "gsrc"] == [(0, 67), (67, 134), (134, 200)]
+    assert {j.curve_runs for j in jobs if j.scheme in ("tucf", "vaqom", "feedback")} == {(0, 200)}
+    assert [j.curve_runs for j in jobs if j.scheme == "feedback@proactive"] == [None]
+    few = [j.curve_runs for j in reproduce_jobs(dataclasses.replace(plan, runs=2)) if j.point.key == "line"
+           and j.scheme == "deeppro"]
+    assert few == [(0, 1), (1, 2), None]   # more seeds than runs: the third flies none
+    assert all(j.curve_runs is None for j in reproduce_jobs(plan) if not j.point.key.startswith(("line", "random",
+                                                                                                    "fit-"))
+               or j.point.key.endswith("-nobudget"))
 
 
 def test_reduction_and_distance_by_hand():
@@ -153,18 +193,42 @@ def test_trend_verdicts_on_cis():
     assert trend_verdict([1, 2, 4], [0.1, 0.1, 0.1], +1)[0]
 
 
-def test_seeds_above_tucf_are_named_with_the_median_beside_the_mean():
+def test_seeds_above_tucf_are_named_with_the_median_beside_the_mean_and_the_spread_per_point():
     plan = Plan.quick_plan()
     exps = experiment_points(plan)
     keys = {p.key for ps in exps.values() for p in ps}
     seeds = lambda *m: {"mse_mean": float(np.mean(m)), "per_seed": [{"seed": i + 1, "mse_mean": x}
                                                                    for i, x in enumerate(m)]}
-    res = {k: {"tucf": {"mse_mean": 100.0}, "deeppro": seeds(10, 20, 30), "gsrc": seeds(10, 20, 30)} for k in keys}
-    assert seed_failures(res, exps)[-2] == "Every seed of every DQN point did better than TUCF."
+    res = {k: {"tucf": {"mse_mean": 100.0}, "deeppro": seeds(10, 20, 30), "gsrc": seeds(12, 20, 30)} for k in keys}
+    lines = seed_failures(res, exps)
+    assert lines[0] == "Seeds scoring above TUCF at their point: none."
+    # Worst over best by hand: DeepPro 30 / 10 = 3, GSRC 30 / 12 = 2.5, at every point.
     key = exps["comparison"][0].key
+    assert f"| {key} | 30.00 (seed 3) / 10.00 (seed 1) = 3.00 | 30.00 (seed 3) / 12.00 (seed 1) = 2.50 |" in lines
+    assert len([r for r in lines if r.startswith("| ") and "= 3.00" in r]) == len(keys)
     res[key]["gsrc"] = seeds(10, 500, 30)          # seed 2 flies worse than TUCF: mean 180, median 30
-    rows = [r for r in seed_failures(res, exps) if r.startswith(f"| {key} |")]
+    lines = seed_failures(res, exps)
+    rows = [r for r in lines if r.startswith(f"| {key} | GSRC")]
     assert rows == [f"| {key} | GSRC | 180.00 | 30.00 | 2 (500) of 3 (TUCF 100.00) |"]
+    assert "none" not in lines[0]
+    assert f"| {key} | 30.00 (seed 3) / 10.00 (seed 1) = 3.00 | 500.00 (seed 2) / 10.00 (seed 1) = 50.00 |" in lines
+    # A point trained for GSRC only (budget: false) shows a dash for DeepPro.
+    nb = exps["nobudget"][0].key
+    del res[nb]["deeppro"]
+    assert f"| {nb} | — | 30.00 (seed 3) / 12.00 (seed 1) = 2.50 |" in seed_failures(res, exps)
+
+
+def test_seed_spread_and_costs_by_hand():
+    r = {"per_seed": [{"seed": 1, "mse_mean": 4.0}, {"seed": 2, "mse_mean": 1.0}, {"seed": 3, "mse_mean": 2.0}]}
+    worst, best, ratio = seed_spread(r)
+    assert (worst["seed"], best["seed"], ratio) == (1, 2, 4.0)
+    job = lambda seed, train, ev, runs, n=1: {"train_seed": seed, "episodes": 10 if seed else 0, "train_seconds": train,
+                                              "eval_seconds": ev, "runs_evaluated": runs, "evaluations": n}
+    c = cost([job(1, 20.0, 3.0, 200, 2), job(2, 40.0, 1.0, 100), job(None, 0.0, 0.5, 100)])
+    # Trainings (20 + 40) / 2 = 30 s, per episode 60 / 20 = 3 s; runs (3 + 1 + 0.5) / 400, DQN 4 / 300, fixed 0.5 / 100.
+    assert c["trainings"] == 2 and c["per_training"] == 30.0 and c["per_episode"] == 3.0
+    assert math.isclose(c["per_run"], 4.5 / 400) and math.isclose(c["per_run_dqn"], 4 / 300)
+    assert math.isclose(c["per_run_fixed"], 0.005) and c["evaluated_runs"] == 400
 
 
 def test_lowest_verdicts_on_cis():
@@ -230,6 +294,7 @@ def test_builtin_paper_fit_differs_from_paper_only_where_the_paper_is_silent():
     (["--ray-address", "auto"], "--ray-address needs --executor ray"),
     (["--fixed-only"], "--fixed-only needs --calibrate"),
     (["--executor", "slurm"], "--executor"),
+    (["--preset", "nonesuch"], "--preset"),
 ])
 def test_reproduce_rejects_bad_arguments_with_one_line(args, needle, tmp_path, capsys):
     try:
@@ -241,6 +306,26 @@ def test_reproduce_rejects_bad_arguments_with_one_line(args, needle, tmp_path, c
     assert len(err.strip().splitlines()) <= 2   # argparse prints its usage line before the error
 
 
+def test_a_plan_names_a_known_dqn_preset():
+    with pytest.raises(ScenarioError, match="dqn.preset"):
+        Plan(preset="nonesuch")
+    with pytest.raises(ScenarioError, match="dqn.preset"):
+        CalibrationPlan(preset="nonesuch")
+    assert Plan().preset == DEFAULT_PRESET and CalibrationPlan().preset == DEFAULT_PRESET
+
+
 def test_make_executor_names_the_known_ones():
     with pytest.raises(ExecutorError, match="known: local, ray"):
         make_executor("slurm")
+
+
+def test_bench_evaluate_times_the_forward_passes_of_a_dqn_only(capsys):
+    assert main(["bench", "evaluate", "--runs", "6", "--track-runs", "2", "--scheme", "tucf,gsrc", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["runs"] == 6 and out["track_runs"] == 2
+    tucf, gsrc = out["schemes"]["tucf"], out["schemes"]["gsrc"]
+    assert tucf["summary_forward_s"] == tucf["curves_forward_s"] == 0.0   # a planned scheme has no Q-network
+    assert 0 < gsrc["summary_forward_s"] < gsrc["summary_s"] and 0 < gsrc["curves_forward_s"] < gsrc["curves_s"]
+    for r in (tucf, gsrc):
+        assert r["with_curves_over_without"] == pytest.approx((r["summary_s"] + r["curves_s"]) / r["summary_s"])
+        assert r["curves_ms_per_run"] == pytest.approx(1e3 * r["curves_s"] / 2)

@@ -1,0 +1,172 @@
+"""The work of one job, a pure function of it (:func:`run_job`: runs in a worker process, here or on a cluster), and
+running a list of jobs on an executor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..model.metrics import ci95
+from ..rl.config import DEFAULT_PRESET
+from .aggregate import collect
+from .plan import DQN_SCHEMES, FEEDBACK_PROACTIVE, SWAP_OF, TRACK_RUNS, Job
+
+
+def train_policy(sc, scheme: str, seed: int, episodes: int, preset: str = DEFAULT_PRESET):
+    """Alg. 2 for one scheme at one scenario: the one place the pipeline trains a DQN, with the configuration
+    :func:`gsrc_mav.rl.config.preset` gives ``preset`` for ``episodes`` (docs/deeppro.md)."""
+    from ..rl.config import preset as dqn_preset
+    from ..rl.dqn import train
+
+    return train(sc, scheme, dqn_preset(preset, episodes), seed)
+
+
+def evaluate(sc, scheme: str, runs: int, seed: int, generator_kwargs: dict | None = None,
+             curve_runs: tuple[int, int] | None = (0, TRACK_RUNS)) -> dict[str, Any]:
+    """Monte Carlo of one scheme: the summary over ``runs`` runs (the array engine where it applies) and, for
+    ``curve_runs`` (first, stop) (None: none), what Fig. Comparison (a, b) draws (:func:`error_curves`)."""
+    from ..model.metrics import summarise
+    from ..sim.array import simulate_runs
+
+    out = summarise(simulate_runs(sc, scheme, runs, seed, generator_kwargs=generator_kwargs)).as_dict()
+    if curve_runs is not None:
+        out.update(error_curves(sc, scheme, curve_runs, seed, generator_kwargs))
+    out["digest"] = sc.digest()
+    return out
+
+
+def error_curves(sc, scheme: str, curve_runs: tuple[int, int], seed: int,
+                 generator_kwargs: dict | None = None) -> dict[str, Any]:
+    """The error ||p(t) - g(t)|| over time of runs ``first..stop-1``, which the event engine flies with their
+    tracks (the same draws as the summary's runs of those numbers, since draws are addressed by run): its mean and
+    95 % CI, the runs' curves themselves (``error_values``, for pooling; not written out), and where run 0 is
+    among them, run 0's track with its along-track lag behind the target."""
+    from ..model.channel import A2GChannel
+    from ..model.draws import stream_key
+    from ..model.generators import make_generator
+    from ..model.metrics import interpolate_track, sample_times, squared_errors
+    from ..model.trajectories import build_trajectory
+    from ..sim.simulator import run_episode
+
+    first, stop = curve_runs
+    spec = sc.scheme(scheme)
+    target = build_trajectory(sc)
+    channel = A2GChannel(sc.channel)
+    generator = make_generator(spec.generator, sc, target, scheme=spec, **(generator_kwargs or {}))
+    eps = [run_episode(sc, spec, stream_key(seed, r), generator, target, channel) for r in range(first, stop)]
+    errors = np.array([np.sqrt(squared_errors(r.track_times, r.track_points, target, sc.timing.n_m)) for r in eps])
+    t = sample_times(target.tti, target.n_tti, sc.timing.n_m)
+    out = {"error_runs": len(eps), "error_times": t.tolist(), "error_mean": errors.mean(axis=0).tolist(),
+           "error_ci95": [ci95(col) for col in errors.T], "error_values": errors}
+    if first == 0:
+        # Along-track lag of run 0: what tells the schemes apart on the line, where every track lies on the target.
+        heading = target.waypoints[-1] - target.waypoints[0]
+        heading = heading / max(float(np.linalg.norm(heading)), 1e-12)
+        lag = (target.at(t) - interpolate_track(eps[0].track_times, eps[0].track_points, t)) @ heading
+        out.update(lag=lag.tolist(), track=eps[0].track_points[:, :2].tolist(),
+                   target=target.waypoints[:, :2].tolist())
+    return out
+
+
+def _proactive(sc, scheme: str):
+    return dataclasses.replace(sc, schemes={**sc.schemes, scheme: dataclasses.replace(sc.scheme(scheme),
+                                                                                    link="proactive")})
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """A pure function of ``job``: the evaluations it makes and, for a DQN, its checkpoint files' bytes (the caller
+    writes them, so a job on a cluster node needs no shared disk). The job times itself: ``train_seconds`` (the
+    training), ``eval_seconds`` per evaluation and in all, ``seconds`` (everything, scenario loading included)."""
+    import torch
+
+    torch.set_num_threads(1)
+    from ..rl.dqn import json_path, save_checkpoint
+
+    t0 = time.perf_counter()
+    sc = job.point.scenario(job.base_overrides)
+    out: dict[str, Any] = {"point": job.point.key, "scheme": job.scheme, "train_seed": job.train_seed,
+                           "evaluations": {}, "evaluation_seconds": {}, "files": {}}
+
+    def timed(name: str, *args, **kw) -> None:
+        t = time.perf_counter()
+        out["evaluations"][name] = evaluate(*args, **kw)
+        out["evaluation_seconds"][name] = time.perf_counter() - t
+
+    if job.scheme == FEEDBACK_PROACTIVE:
+        timed(job.scheme, _proactive(sc, "feedback"), "feedback", job.runs, job.eval_seed, curve_runs=job.curve_runs)
+    elif job.scheme in DQN_SCHEMES:
+        result = train_policy(sc, job.scheme, job.train_seed, job.episodes, job.preset)
+        out["train_seconds"] = result.seconds
+        name = f"{job.point.key}-{job.scheme}-s{job.train_seed}.pt"
+        how = "--vectorised" if job.preset == "vectorised" else f"--preset {job.preset}"
+        command = (f"gsrc-mav train {how} --scheme {job.scheme} --episodes {job.episodes} "
+                   f"--seed {job.train_seed} "
+                   + (f"--scenario {job.point.base} " if job.point.base != "paper" else "")
+                   + " ".join(f"--set {o}" for o in (*job.base_overrides, *job.point.overrides)) + f" --out {name}")
+        with tempfile.TemporaryDirectory() as d:
+            ckpt = Path(d) / name
+            save_checkpoint(ckpt, result, sc, job.scheme, job.train_seed, command)
+            timed(job.scheme, sc, job.scheme, job.runs, job.eval_seed, {"checkpoint": str(ckpt)}, job.curve_runs)
+            if job.swap:
+                other = SWAP_OF[job.scheme].split("@")[0]
+                timed(SWAP_OF[job.scheme], sc, other, job.runs, job.eval_seed,
+                      {"checkpoint": str(ckpt), "allow_scenario_mismatch": True}, curve_runs=None)
+            out["files"] = {p.name: p.read_bytes() for p in (ckpt, json_path(ckpt))}
+    else:
+        timed(job.scheme, sc, job.scheme, job.runs, job.eval_seed, curve_runs=job.curve_runs)
+    out["eval_seconds"] = float(sum(out["evaluation_seconds"].values()))
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def job_timings(jobs: Sequence[Job], results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """What each job measured of itself, for results.json and the report's cost lines: its training's and its
+    evaluations' core-seconds and the runs it evaluated."""
+    return [{"point": job.point.key, "scheme": job.scheme, "train_seed": job.train_seed,
+             "episodes": job.episodes if job.train_seed is not None else 0,
+             "train_seconds": res.get("train_seconds", 0.0), "eval_seconds": res["eval_seconds"],
+             "evaluations": len(res["evaluations"]),
+             "runs_evaluated": sum(ev["runs"] for ev in res["evaluations"].values()), "seconds": res["seconds"]}
+            for job, res in zip(jobs, results)]
+
+
+def run_jobs(jobs: Sequence[Job], executor, out_dir: Path,
+             progress: Callable[[int, int, str], None] | None = None) -> tuple[list[dict[str, Any]], float]:
+    """Every job on the executor (DQN trainings first: they take longest); results in job order, checkpoints
+    written under ``out_dir/checkpoints``."""
+    order = sorted(range(len(jobs)), key=lambda i: jobs[i].train_seed is None)
+    results: list[dict[str, Any] | None] = [None] * len(jobs)
+    t0 = time.perf_counter()
+    for n, (i, result) in enumerate(executor.run(run_job, [jobs[k] for k in order]), 1):
+        job = jobs[order[i]]
+        for name, blob in result.pop("files").items():
+            path = out_dir / "checkpoints" / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(blob)
+            if name.endswith(".pt"):
+                result["checkpoint"] = str(path.relative_to(out_dir))
+        results[order[i]] = result
+        if progress is not None:
+            progress(n, len(jobs), f"{job.point.key} {job.scheme}" + (f" s{job.train_seed}" if job.train_seed else ""))
+    return results, time.perf_counter() - t0  # type: ignore[return-value]
+
+
+def run_points(jobs: Sequence[Job], out_dir: Path, executor=None,
+               progress: Callable[[int, int, str], None] | None = None
+               ) -> tuple[dict[str, dict[str, dict[str, Any]]], float, str, list[dict[str, Any]]]:
+    """``run_jobs`` on ``executor`` (default: a local process pool) into ``out_dir`` (created), then ``collect``:
+    the pooled numbers by point, the wall seconds, the executor's description for the record, and each job's
+    timings (:func:`job_timings`)."""
+    from .executors import LocalExecutor
+
+    executor = executor or LocalExecutor()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results, wall = run_jobs(jobs, executor, out_dir, progress)
+    return collect(jobs, results), wall, executor.describe(), job_timings(jobs, results)
