@@ -89,17 +89,24 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"{sc.name}: {args.runs} runs/scheme, seed {args.seed}", box=box.SIMPLE_HEAD, pad_edge=False)
+    from ...experiments.plan import PAPER_REDUCTIONS
+
+    table = Table(title=f"{sc.name}: {args.runs} runs/scheme, seed {args.seed}", box=box.SIMPLE_HEAD, pad_edge=False,
+                  padding=(0, 1), collapse_padding=True)
+    # The paper's Fig. Comparison (c) beside ours where the scenario is a reading of the paper's own.
+    paper = sc.name in ("paper", "paper-fit") and any(n in PAPER_REDUCTIONS for n in results)
     # AoI statistics are in --json; the table keeps to 80 columns.
-    for col in ("scheme", "gen·K·queue", "MSE m²", "±95%", "vs tucf", "tx/cmd", "loss"):
+    cols = ("scheme", "gen·K·queue", "MSE m²", "±95%", "vs tucf", *(("paper",) if paper else ()), "tx/cmd", "loss")
+    for col in cols:
         table.add_column(col, justify="left" if col.startswith(("scheme", "gen")) else "right",
-                         min_width=16 if col.startswith("gen") else None)
+                         min_width=17 if col.startswith("gen") else None)
     base = results.get("tucf", {}).get("mse_mean")
     for name, r in results.items():
         s = sc.schemes[name]
         k = sc.k_max_of(s)
         rel = f"{100 * (r['mse_mean'] / base - 1):+.1f}%" if base else "-"
+        ref = ((f"{PAPER_REDUCTIONS[name]:+.1f}%" if name in PAPER_REDUCTIONS else "-"),) if paper else ()
         table.add_row(name, f"{s.generator}·{k}·{s.queue}", f"{r['mse_mean']:.2f}", f"{r['mse_ci95']:.2f}", rel,
-                      f"{r['avg_transmissions']:.2f}", f"{r['loss_rate']:.3f}")
+                      *ref, f"{r['avg_transmissions']:.2f}", f"{r['loss_rate']:.3f}")
     Console().print(table)
     return 0
