@@ -136,6 +136,100 @@ class Emulation:
                        choices=("cc", "all"))
 
 
+# Radio presets (docs/radio.md gives each number's source). "clean" is no radio: the link of docs/design.md §4.
+# SiK: ArduPilot/SiK Firmware/radio (parameters.c: 57 600 baud serial, 64 kbps air, MAX_WINDOW 131 ms; serial.c:
+# 1850 B serial-to-air buffer; radio.h: 252 B packets; tdm.c: TDM). sik-lossy adds Gilbert-Elliott bursts whose
+# numbers are ours (no published burst figures for 433/915 MHz telemetry radios). elrs: ArduPilot's SITL ELRS
+# simulator (libraries/SITL/SIM_ELRS.cpp): 500 B/s each way, 2048 B buffers, RADIO_STATUS at 100 Hz.
+RADIO_PRESETS: dict[str, dict[str, Any]] = {
+    "clean": {},
+    "sik": {"serial_baud": 57600, "air_rate_bps": 64000.0, "packet_bytes": 252, "tdm": True, "max_window_s": 0.131,
+            "status_hz": 0.0, "side": {"buffer_bytes": 1850, "channel": True, "gemodel": (0.0, 1.0, 0.0, 0.0),
+                                       "outages": (), "byte_loss_pct": 0.0}},
+    "sik-lossy": {"serial_baud": 57600, "air_rate_bps": 64000.0, "packet_bytes": 252, "tdm": True,
+                  "max_window_s": 0.131, "status_hz": 0.0,
+                  "side": {"buffer_bytes": 1850, "channel": True, "gemodel": (0.01, 0.25, 1.0, 0.0),
+                           "outages": (), "byte_loss_pct": 0.0}},
+    "elrs": {"serial_baud": 0, "air_rate_bps": 4000.0, "packet_bytes": 280, "tdm": False, "max_window_s": 0.131,
+             "status_hz": 100.0, "side": {"buffer_bytes": 2048, "channel": False, "gemodel": (0.0, 1.0, 0.0, 0.0),
+                                          "outages": (), "byte_loss_pct": 0.0}},
+}
+
+
+@dataclass(frozen=True)
+class RadioSide:
+    """One radio's settings: its air queue (frames from its side wait there) and the loss of the air packets it
+    sends. Unset fields (null) take the preset's value."""
+
+    buffer_bytes: int | None = spec(None, help="bytes the air queue holds; a frame that does not fit is dropped "
+                                    "whole (sik: 1850, serial.c; elrs: 2048)", lo=1, hi=1 << 24)
+    channel: bool | None = spec(None, help="each air packet crosses the scenario's A2G channel at the UAV's live "
+                                "position (Eqs. 1-5: lost unless SNR > gamma_th)")
+    gemodel: tuple[float, float, float, float] | None = spec(
+        None, help="Gilbert-Elliott bursts per air packet, netem's `loss gemodel p r 1-h 1-k`: p = P(good->bad), "
+        "r = P(bad->good), 1-h = loss in bad, 1-k = loss in good (off: [0, 1, 0, 0])")
+    outages: tuple[tuple[float, float], ...] | None = spec(
+        None, help="scripted outages [[start, duration], ...] in emulated seconds from t = 0: every air packet "
+        "sent in one is lost")
+    byte_loss_pct: float | None = spec(None, help="percent of bytes lost, as ArduPilot's SIM_UART_LOSS; a frame "
+                                       "with a lost byte is lost", lo=0.0, hi=100.0)
+
+    def __post_init__(self):
+        if self.gemodel is not None:
+            for name, v in zip(("p", "r", "1-h", "1-k"), self.gemodel):
+                if not 0.0 <= v <= 1.0:
+                    raise ScenarioError(f"gemodel.{name}", f"{v!r} is not a probability (0..1)")
+            if self.gemodel[0] > 0 and self.gemodel[1] == 0:
+                raise ScenarioError("gemodel.r", "r = 0 with p > 0 never leaves the bad state")
+        for j, (start, duration) in enumerate(self.outages or ()):
+            if not duration > 0 or not math.isfinite(start):
+                raise ScenarioError(f"outages[{j}]", f"[{start!r}, {duration!r}]: duration must be > 0")
+
+
+@dataclass(frozen=True)
+class Radio:
+    """A telemetry radio between the proxy's sides (docs/radio.md); ``clean`` is none (docs/design.md §4)."""
+
+    preset: str = spec("clean", help="clean (no radio: today's link, exactly), sik, sik-lossy or elrs; the other "
+                       "fields, left unset, take the preset's values", choices=tuple(RADIO_PRESETS))
+    serial_baud: int | None = spec(None, help="serial rate between each device and its radio, baud, 10 bits a "
+                                   "byte (sik: 57600; 0: no serial limit)", lo=0, hi=100_000_000)
+    air_rate_bps: float | None = spec(None, help="air rate in bits per second (sik: 64000; elrs: 4000 = 500 B/s)",
+                                      lo=0.0, lo_open=True, hi=1e9)
+    packet_bytes: int | None = spec(None, help="largest air packet; whole MAVLink frames are packed into it "
+                                    "(sik: 252, radio.h)", lo=16, hi=65535)
+    tdm: bool | None = spec(None, help="SiK's TDM: the sides take turns on the air, an idle side yields (tdm.c); "
+                            "false: full duplex")
+    max_window_s: float | None = spec(None, help="TDM: the longest transmit window, seconds (sik: MAX_WINDOW "
+                                      "131 ms)", lo=0.0, lo_open=True, hi=10.0)
+    status_hz: float | None = spec(None, help="RADIO_STATUS to each side per emulated second; 0: one each time "
+                                   "that side's HEARTBEAT enters its radio, as SiK does (elrs: 100)", lo=0.0, hi=1e4)
+    gcs: RadioSide = spec(help="the ground radio: frames from the GCS side", factory=RadioSide)
+    vehicle: RadioSide = spec(help="the air radio: frames from the vehicle side", factory=RadioSide)
+
+    def __post_init__(self):
+        preset = RADIO_PRESETS[self.preset]
+        if not preset:
+            for f in fields(self):
+                default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+                if f.name != "preset" and getattr(self, f.name) != default:
+                    raise ScenarioError(f.name, "the clean preset has no radio; pick a radio preset (sik, "
+                                        "sik-lossy, elrs) to set radio fields")
+            return
+        # The preset fills only what the scenario left unset, so an explicit value always wins.
+        for name, value in preset.items():
+            if name != "side" and getattr(self, name) is None:
+                object.__setattr__(self, name, value)
+        for side in ("gcs", "vehicle"):
+            cfg = getattr(self, side)
+            fill = {k: v for k, v in preset["side"].items() if getattr(cfg, k) is None}
+            object.__setattr__(self, side, dataclasses.replace(cfg, **fill))
+
+    @property
+    def enabled(self) -> bool:
+        return bool(RADIO_PRESETS[self.preset])
+
+
 @dataclass(frozen=True)
 class SchemeSpec:
     """A scheme is a composition generator x link x queue (docs/design.md §3), never a copy of code."""
@@ -168,6 +262,8 @@ class Scenario:
     actions: Actions = spec(help="the velocity sets V^X, V^Y, V^Z", factory=Actions)
     trajectory: Trajectory = spec(help="the target trajectory g", factory=Trajectory)
     emulation: Emulation = spec(help="socket-mode clock", factory=Emulation)
+    radio: Radio = spec(help="a telemetry radio between the proxy's sides (docs/radio.md; socket system only)",
+                        factory=Radio)
     schemes: Mapping[str, SchemeSpec] = spec(help="named compositions; the paper's four are built in",
                                              factory=lambda: dict(BUILTIN_SCHEMES))
     base_dir: str = field(default=".", metadata={"help": "folder relative paths resolve against", "internal": True})
@@ -215,6 +311,7 @@ class Scenario:
         d = _drop_none(self.to_dict())
         d.pop("name", None)
         d.pop("emulation", None)
+        d.pop("radio", None)        # the socket system's radio changes no simulator number
         blob = json.dumps(d, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 

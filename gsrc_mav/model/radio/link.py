@@ -1,0 +1,229 @@
+"""The radio link: two radios (the GCS side's, the vehicle side's) and the air between them, one process of the
+scheduling contract (docs/design.md §2) on emulated seconds of its own clock.
+
+A frame offered by side s crosses s's serial line into s's air queue (:mod:`.air`; dropped whole if the queue is
+full), waits for the air (:mod:`.medium`: TDM or full duplex), goes out in an air packet with the frames packed with
+it (:class:`~.air.Packetiser`), whose loss the direction's causes decide (:mod:`.loss`), and, if its packet (every
+piece of it) got through and no byte of it was lost, crosses the far radio's serial line to the other device.
+Every frame ends in exactly one count: delivered, dropped at a full queue, or lost on the air by one cause; until
+then it is pending (:meth:`RadioLink.accounts`).
+
+The link takes time as an argument and knows nothing of sockets: ``offer`` a frame, ``next_deadline()``/``fire(t)``
+move it, ``on_deliver(side, token, t)`` and ``on_lost(side, token, cause, t)`` give the outcome, ``on_status(side,
+status, t)`` asks for a RADIO_STATUS to side s's device. ``where(t)`` gives (scenario time or None, the UAV's
+position) at the radio's time t, for the channel and the outages.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..channel import A2GChannel
+from ..scenario import Radio, RadioSide
+from .air import AirPacket, AirQueue, Packetiser, RadioFrame, SerialLine
+from .loss import LOSS_CAUSES, ByteLoss, ChannelLoss, GilbertElliott, Outages, PacketLoss
+from .medium import FullDuplex, Tdm
+from .stats import RadioStats
+from .timing import ideal_timing, sik_tdm
+
+SIDES = ("gcs", "vehicle")
+
+
+@dataclass(frozen=True)
+class RadioStatusFields:
+    """One RADIO_STATUS as radio s reports it to its own device."""
+
+    rssi: int
+    remrssi: int
+    txbuf: int
+    noise: int
+    remnoise: int
+    rxerrors: int
+    fixed: int
+
+
+class RadioCounts:
+    """One direction's tallies; ``offered == delivered + dropped_full + sum(lost) + pending`` always."""
+
+    __slots__ = ("offered", "offered_bytes", "delivered", "delivered_bytes", "dropped_full", "lost", "packets",
+                 "packets_lost", "max_queue_bytes")
+
+    def __init__(self):
+        self.offered = self.offered_bytes = self.delivered = self.delivered_bytes = self.dropped_full = 0
+        self.lost = {c: 0 for c in LOSS_CAUSES}
+        self.packets = self.packets_lost = self.max_queue_bytes = 0
+
+
+class RadioSideState:
+    """One radio: its serial line in, its air queue, the loss of what it sends, its serial line out, its stats."""
+
+    def __init__(self, cfg: RadioSide, radio: Radio, channel: A2GChannel, rng: np.random.Generator):
+        self.serial_in = SerialLine(radio.serial_baud)
+        self.serial_out = SerialLine(radio.serial_baud)     # the far radio writes what this side sent
+        self.queue = AirQueue(cfg.buffer_bytes)
+        self.loss = PacketLoss(ChannelLoss(channel, rng, cfg.channel), GilbertElliott(*cfg.gemodel, rng),
+                               Outages(cfg.outages), ByteLoss(cfg.byte_loss_pct, rng))
+        self.stats = RadioStats(channel.cfg.noise_dbm)      # what this radio received (from the other side)
+        self.counts = RadioCounts()
+        self.on_air: tuple[AirPacket, str | None, float] | None = None   # packet, cause, SNR dB
+        self.deliveries: deque[tuple[float, RadioFrame]] = deque()    # through the far serial line, in order
+        self.pending = 0
+
+
+class RadioLink:
+    def __init__(self, radio: Radio, channel: A2GChannel, rngs: tuple[np.random.Generator, np.random.Generator],
+                 where: Callable[[float], tuple[float | None, tuple]],
+                 on_deliver: Callable[[int, object, float], None],
+                 on_lost: Callable[[int, object, str, float], None] | None = None,
+                 on_status: Callable[[int, RadioStatusFields, float], None] | None = None):
+        if not radio.enabled:
+            raise ValueError("the clean preset has no radio")
+        self.cfg = radio
+        self.where = where
+        self.on_deliver, self.on_lost, self.on_status = on_deliver, on_lost, on_status
+        self.sides = tuple(RadioSideState(getattr(radio, name), radio, channel, rng)
+                           for name, rng in zip(SIDES, rngs))
+        if radio.tdm:
+            self.tdm = sik_tdm(radio.air_rate_bps, radio.packet_bytes, radio.max_window_s)
+            self.air = self.tdm.air
+            payload = radio.packet_bytes - self.air.trailer_bytes
+            self.medium = Tdm(self.tdm, payload)
+        else:
+            self.tdm = None
+            self.air = ideal_timing(radio.air_rate_bps)
+            payload = radio.packet_bytes
+            self.medium = FullDuplex(self.air, payload)
+        self.packetiser = Packetiser(payload)
+        self.status_period = 1.0 / radio.status_hz if radio.status_hz else None
+        self.status_next = [0.0, 0.0] if self.status_period else [math.inf, math.inf]
+        self.status_sent = [0, 0]
+
+    # ---- input ------------------------------------------------------------------------------------
+    def offer(self, side: int, n_bytes: int, t: float, token: object = None, heartbeat: bool = False) -> bool:
+        """Side ``side``'s device writes a frame of ``n_bytes`` to its radio at ``t``; False if its queue is full
+        (the frame is dropped and counted). A HEARTBEAT is where SiK injects its RADIO_STATUS (status_hz 0)."""
+        s = self.sides[side]
+        c = s.counts
+        c.offered += 1
+        c.offered_bytes += n_bytes
+        if heartbeat and self.status_period is None:
+            self._status(side, t)
+        self.medium.wake(t, self)          # the idle turns up to now, before this frame can be seen
+        frame = RadioFrame(side, n_bytes, t, s.serial_in.send(t, n_bytes), token)
+        if not s.queue.offer(frame):
+            c.dropped_full += 1
+            return False
+        s.pending += 1
+        if s.queue.used > c.max_queue_bytes:
+            c.max_queue_bytes = s.queue.used
+        return True
+
+    # ---- the scheduling contract --------------------------------------------------------------------
+    def busy(self) -> bool:
+        a, b = self.sides
+        return bool(a.queue.q or b.queue.q or a.on_air or b.on_air)
+
+    def next_deadline(self) -> float | None:
+        best = self.medium.next_deadline(self)
+        for s in self.sides:
+            if s.deliveries and (best is None or s.deliveries[0][0] < best):
+                best = s.deliveries[0][0]
+        for t in self.status_next:
+            if t < math.inf and (best is None or t < best):
+                best = t
+        return best
+
+    def fire(self, t: float) -> None:
+        """Deliveries due at ``t`` first, then the air, then RADIO_STATUS."""
+        for k, s in enumerate(self.sides):
+            if s.deliveries and s.deliveries[0][0] <= t:
+                t_del, frame = s.deliveries.popleft()
+                s.pending -= 1
+                s.counts.delivered += 1
+                s.counts.delivered_bytes += frame.n
+                self.on_deliver(k, frame.token, t_del)
+                return
+        air = self.medium.next_deadline(self)
+        if air is not None and air <= t:
+            self.medium.fire(air, self)
+            return
+        for k in (0, 1):
+            if self.status_next[k] <= t:
+                self.status_next[k] += self.status_period
+                self._status(k, t)
+                return
+
+    # ---- the medium's calls ---------------------------------------------------------------------------
+    def ready(self, side: int, t: float) -> bool:
+        return self.sides[side].queue.ready(t)
+
+    def ready_at(self, side: int) -> float | None:
+        s = self.sides[side]
+        return s.queue.head_ready_at() if s.on_air is None else None
+
+    def start(self, side: int, t: float, n_max: int) -> float | None:
+        """A packet of side ``side``'s ready frames goes on air at ``t``; its air time, or None (none ready/fits).
+        Its fate is drawn now, at the UAV's position as it goes out."""
+        s = self.sides[side]
+        packet = self.packetiser.fill(s.queue, t, n_max)
+        if packet is None:
+            return None
+        t_scenario, position = self.where(t)
+        cause, snr_db = s.loss.packet(t_scenario, position)
+        s.on_air = (packet, cause, snr_db)
+        s.counts.packets += 1
+        return self.air.airtime(packet.n_bytes)
+
+    def end(self, side: int, t: float) -> None:
+        """Side ``side``'s packet on air is through at ``t``: its frames go on to the far device, or are lost."""
+        s = self.sides[side]
+        packet, cause, snr_db = s.on_air
+        s.on_air = None
+        far = self.sides[1 - side]
+        if cause != "outage":
+            far.stats.packet(snr_db, cause is not None)    # the far radio heard it, well or not
+        if cause is not None:
+            s.counts.packets_lost += 1
+        for frame, _ in packet.pieces:
+            if cause is not None and frame.cause is None:
+                frame.cause = cause
+            if frame.remaining:
+                continue                 # more pieces to come
+            if frame.cause is None and s.loss.bytes.frame_lost(frame.n):
+                frame.cause = "bytes"
+            if frame.cause is not None:
+                s.pending -= 1
+                s.counts.lost[frame.cause] += 1
+                if self.on_lost is not None:
+                    self.on_lost(side, frame.token, frame.cause, t)
+            else:
+                s.deliveries.append((s.serial_out.send(t, frame.n), frame))
+
+    # ---- reporting ------------------------------------------------------------------------------------
+    def _status(self, side: int, t: float) -> None:
+        if self.on_status is None:
+            return
+        me, other = self.sides[side], self.sides[1 - side]
+        self.status_sent[side] += 1
+        self.on_status(side, RadioStatusFields(
+            rssi=me.stats.rssi, remrssi=other.stats.rssi, txbuf=me.queue.txbuf(), noise=me.stats.noise,
+            remnoise=other.stats.noise, rxerrors=min(me.stats.rxerrors, 65535), fixed=me.stats.fixed), t)
+
+    def accounts(self) -> dict[str, dict]:
+        """Per direction (by the side that sent): every frame offered, and where it went."""
+        out = {}
+        for name, s in zip(SIDES, self.sides):
+            c = s.counts
+            out[name] = {"offered": c.offered, "delivered": c.delivered, "dropped_full": c.dropped_full,
+                         "lost": dict(c.lost), "pending": s.pending, "offered_bytes": c.offered_bytes,
+                         "delivered_bytes": c.delivered_bytes, "packets": c.packets,
+                         "packets_lost": c.packets_lost, "queue_bytes": s.queue.used,
+                         "max_queue_bytes": c.max_queue_bytes, "txbuf": s.queue.txbuf(),
+                         "rssi": s.stats.rssi, "rxerrors": s.stats.rxerrors,
+                         "radio_status_sent": self.status_sent[SIDES.index(name)]}
+        return out

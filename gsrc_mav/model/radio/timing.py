@@ -1,0 +1,82 @@
+"""Air time: how long an air packet of n bytes takes, and SiK's TDM windows (``Firmware/radio/tdm.c: tdm_init``).
+
+SiK counts time in 16 µs ticks. At air rate R kbps:
+
+- ticks per byte = (8 + 8 000 000 / (R 1000)) / 16 + 1 (integer division; 9 ticks = 144 µs at 64 kbps),
+- packet latency = (8 + 10 / 2) ticks per byte + 13 ticks (preamble, sync, hop: 2.08 ms at 64 kbps),
+- a packet carries a 2-byte TDM trailer, so at most 252 - 2 = 250 bytes of data,
+- the transmit window holds 3 full packets, 3 (latency + 250 ticks per byte) (114.24 ms at 64 kbps), at most
+  MAX_WINDOW (ms, times 1000 / 16 = 62 ticks, as the firmware's integer arithmetic has it),
+- silence between windows = 2 packet latencies (4.16 ms); a round = 2 (window + silence) (236.8 ms).
+
+Without TDM the air is ideal: 8 / rate seconds a byte, no per-packet cost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+TICK_S = 16e-6
+SIK_AIR_RATES_KBPS = (2, 4, 8, 16, 19, 24, 32, 48, 64, 96, 128, 192, 250)   # radio_443x.c
+SIK_TRAILER_BYTES = 2                    # struct tdm_trailer: window, command, bonus, resend bits
+SIK_PACKETS_PER_WINDOW = 3
+
+
+@dataclass(frozen=True)
+class AirTiming:
+    """Air time of a packet: ``overhead`` seconds per packet plus ``byte_time`` per byte (its trailer's too)."""
+
+    byte_time: float
+    overhead: float = 0.0
+    trailer_bytes: int = 0
+
+    def airtime(self, n_bytes: int) -> float:
+        return self.overhead + (n_bytes + self.trailer_bytes) * self.byte_time
+
+    def fits(self, seconds: float) -> int:
+        """The most data bytes one packet can carry in ``seconds`` (0 if not even the trailer fits)."""
+        n = int((seconds - self.overhead) / self.byte_time + 1e-9) - self.trailer_bytes
+        return max(0, n)
+
+
+def ideal_timing(air_rate_bps: float) -> AirTiming:
+    return AirTiming(byte_time=8.0 / air_rate_bps)
+
+
+def sik_air_rate_kbps(air_rate_bps: float) -> int:
+    """The rate a SiK radio uses: the first it supports at or above the one asked for (the highest beyond)."""
+    want = air_rate_bps / 1000.0
+    for r in SIK_AIR_RATES_KBPS:
+        if r >= want - 1e-9:
+            return r
+    return SIK_AIR_RATES_KBPS[-1]
+
+
+@dataclass(frozen=True)
+class TdmTiming:
+    """SiK's TDM numbers at one air rate, in seconds."""
+
+    air: AirTiming
+    window: float
+    silence: float
+
+    @property
+    def round(self) -> float:
+        return 2 * (self.window + self.silence)
+
+    @property
+    def yield_time(self) -> float:
+        """An idle side's empty packet (the trailer alone), after which it hands the air over."""
+        return self.air.airtime(0)
+
+
+def sik_tdm(air_rate_bps: float, packet_bytes: int, max_window_s: float) -> TdmTiming:
+    """tdm_init's numbers (module docstring) for a SiK radio at ``air_rate_bps``."""
+    rate = sik_air_rate_kbps(air_rate_bps)
+    tpb = (8 + 8_000_000 // (rate * 1000)) // 16 + 1
+    latency = (8 + 10 // 2) * tpb + 13
+    data = packet_bytes - SIK_TRAILER_BYTES
+    window = SIK_PACKETS_PER_WINDOW * (latency + data * tpb)
+    window = min(window, int(round(max_window_s * 1000)) * (1000 // 16))
+    air = AirTiming(byte_time=tpb * TICK_S, overhead=latency * TICK_S, trailer_bytes=SIK_TRAILER_BYTES)
+    return TdmTiming(air=air, window=window * TICK_S, silence=2 * latency * TICK_S)
