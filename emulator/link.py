@@ -173,6 +173,7 @@ class CcLink:
         # seconds, actual - due: the latest RELEASE_SAMPLES, so a long run's memory stays bounded
         self.release_errors_wall: deque[float] = deque(maxlen=RELEASE_SAMPLES)
         self.send_failed = 0                  # releases the vehicle side could not take: not channel losses
+        self.radio_lost = 0                   # released by Alg. 3, then lost in the radio (docs/radio.md)
         self.recent_snr: deque[tuple[float, float]] = deque(maxlen=4096)  # (wall, snr_db) for RADIO_STATUS
 
     # ---- input ------------------------------------------------------------------------------------
@@ -266,6 +267,14 @@ class CcLink:
         cmd.send_error = error
         cmd.wall_decided = wall
         self.send_failed += 1
+        self._finish(cmd)
+
+    def lost_on_radio(self, cmd: CcCommand, cause: str, wall: float) -> None:
+        """Alg. 3 released ``cmd`` into the radio, which lost it (``cause``: a full air queue, the air): final,
+        counted apart from the channel's losses of Alg. 3."""
+        cmd.send_error = f"radio: {cause}"
+        cmd.wall_decided = wall
+        self.radio_lost += 1
         self._finish(cmd)
 
     def _finish(self, cmd: CcCommand) -> None:

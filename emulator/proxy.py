@@ -18,6 +18,9 @@ The parts, one job each:
   frames of the same datagram still go through.
 - the trace writer (:mod:`emulator.trace`): a JSONL line per C&C once its fate is known, in the loop's slack,
   bounded; ``.tlog`` files per side.
+- with a radio (scenario section ``radio``, docs/radio.md), :mod:`emulator.airlink`: every frame both ways goes
+  through it once its FIFO lets it go, in place of the per-frame channel; hooked in by :meth:`Proxy._install_radio`
+  alone, so the ``clean`` path has no radio work on it.
 - the vehicle-side gap tracker (:mod:`emulator.gaps`), RADIO_STATUS (:mod:`emulator.radio`), the summary
   (:meth:`Proxy.summary`, typed as :class:`gsrc_mav.records.ProxySummary`).
 
@@ -44,6 +47,7 @@ from gsrc_mav.model.scenario import Scenario
 from gsrc_mav.records import ProxySummary, dump_json, percentiles, write_json_atomic
 
 from . import frames as fr
+from .airlink import ProxyRadio
 from .forward import Side, earliest_ready
 from .gaps import GapTracker
 from .link import CcCommand, CcLink, FrameChannel, PositionTracker
@@ -156,6 +160,65 @@ class Proxy:
                 signing = Signing(cfg.signing_key, link_id=EGRESS_LINK_ID)
             self.egress = EgressQueue(sc, cfg.egress_queue, self._egress_send, self.epoch, cfg.egress_refresh_hz,
                                       signing)
+        self.air: ProxyRadio | None = None
+        if sc.radio.enabled:
+            self._install_radio(channel)
+
+    # ---- the radio (docs/radio.md) ----------------------------------------------------------------
+    def _install_radio(self, channel: A2GChannel) -> None:
+        """Every frame both ways through the radio: the frames each side's FIFO lets go (C&C once Alg. 3 releases
+        it) are offered to that side's radio instead of being sent, and the radio sends them on. Installed as
+        instance methods over the class's, so a proxy without a radio runs the class's code unchanged."""
+        if self.egress is not None:
+            raise ValueError("a radio and --egress-queue together are not supported: the egress queue would sit "
+                             "behind the radio; use one of them")
+        sc = self.cfg.scenario
+        self.frames_all, self._frame_channels = False, {}     # the radio is every frame's link
+        self.air = ProxyRadio(sc.radio, channel, self.cfg.seed, sc.emulation.time_scale, self.now(),
+                              self._air_deliver, self._air_lost_cc, self._air_status, self._air_where)
+        self.radio = RadioStatus(0.0, sc.channel.noise_dbm)   # each radio reports itself (SideStatus) instead
+        offer = self.air.offer
+        self._pass = lambda src, dst, data, spans, t: (
+            offer(0 if src is self.side_gcs else 1, data, spans, t) if not src.out.q
+            else src.out.push_frame(data, spans, t))
+        self._send_from_gcs = lambda data, spans, _due: offer(0, data, spans, self.now())
+        self._send_from_vehicle = lambda data, spans, _due: offer(1, data, spans, self.now())
+        self._release_cc = lambda cmd, _due: offer(0, cmd.data, None, self.now(), cmd)
+        self.next_wall = self._next_wall_radio
+        self._release_due = self._release_due_radio
+
+    def _next_wall_radio(self) -> float | None:
+        a, b = Proxy.next_wall(self), self.air.next_wall()
+        return b if a is None else a if b is None else min(a, b)
+
+    def _release_due_radio(self) -> None:
+        self.air.run_until_wall(self.now())
+        Proxy._release_due(self)
+
+    def _air_deliver(self, side: int, frame: bytes, cmd: CcCommand | None, wall_due: float) -> None:
+        """Out of the far radio: to the other side's socket (a C&C frame as Alg. 3's release would go)."""
+        if cmd is not None:
+            Proxy._release_cc(self, cmd, wall_due)
+            return
+        src, dst = (self.side_gcs, self.side_vehicle) if side == 0 else (self.side_vehicle, self.side_gcs)
+        src.counted_send(dst, frame, None, self.now())
+
+    def _air_lost_cc(self, _side: int, cmd: CcCommand, cause: str, wall: float) -> None:
+        if not cmd.final:
+            self.link.lost_on_radio(cmd, cause, wall)
+
+    def _air_status(self, side: int, data: bytes) -> None:
+        """A radio's RADIO_STATUS to its own device: not over the air."""
+        s = self.side_gcs if side == 0 else self.side_vehicle
+        if s.ep.send(data):
+            self.radio.sent += 1
+            if s.tlog is not None:
+                s.tlog.write(self.now(), data)
+
+    def _air_where(self, wall: float):
+        clock = self.link.clock
+        t = clock.emulated(wall) if clock is not None else None
+        return t, self.positions.at(t, clock)
 
     @property
     def clock(self) -> SharedClock | None:
@@ -600,7 +663,17 @@ class Proxy:
             release_error_us=percentiles(link.release_errors_wall, 1e6 / scale),
             trace=self.trace.summary() if self.trace is not None else None,
             egress=self.egress.summary() if self.egress is not None else None,
+            radio=self._radio_summary() if self.air is not None else None,
         )
+
+    def _radio_summary(self) -> dict:
+        """The radio's accounts, per direction: every frame offered is delivered, dropped at a full air queue,
+        lost on the air (by cause) or still pending; malformed frames never reach it (counted beside)."""
+        out = self.air.summary()
+        for name, side in (("gcs", self.side_gcs), ("vehicle", self.side_vehicle)):
+            out[name]["malformed"] = side.malformed if side is not None else 0
+        out["cc_lost_on_radio"] = self.link.radio_lost
+        return out
 
 
 def run_proxy(cfg: ProxyConfig, ready=None, signals: bool = True) -> dict:

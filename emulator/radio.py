@@ -1,13 +1,21 @@
-"""RADIO_STATUS towards the GCS, the way a SiK radio reports its link: signal, queue room, errors and fixes.
+"""RADIO_STATUS, the way a SiK radio reports its link: signal, queue room, errors and fixes.
 
-Sent ``hz`` times a second as system 51, component 68 (SiK's own ids); it waits while a release is near, but at
-most ``RADIO_DEFER_S`` (a busy link). rssi and noise are on the SiK scale from the channel's recent SNRs; ``rxerrors``
-counts lost C&C frames and ``fixed`` the repetitions beyond the first (Alg. 3's proactive copies).
+Two sources, one encoding (system 51, component 68, SiK's own ids):
+
+- without a radio (the ``clean`` preset), :class:`RadioStatus` towards the GCS, ``hz`` times a wall second; it
+  waits while a release is near, but at most ``RADIO_DEFER_S`` (a busy link). rssi and noise are on the SiK scale
+  from the channel's recent SNRs; ``rxerrors`` counts lost C&C frames and ``fixed`` the repetitions beyond the
+  first (Alg. 3's proactive copies);
+- with a radio (docs/radio.md), :class:`SideStatus`: each radio's own report to its own device, when the radio model
+  asks (SiK: as that device's HEARTBEAT enters it; elrs: at a fixed rate), from
+  :class:`~gsrc_mav.model.radio.RadioStatusFields` (``txbuf``: percent free of that side's air queue).
 """
 
 from __future__ import annotations
 
 import math
+
+from gsrc_mav.model.radio.stats import sik_rssi
 
 from . import frames as fr
 
@@ -25,7 +33,7 @@ def rssi_from_snr_db(snr_db: float | None, noise_dbm: float) -> int:
     """
     if snr_db is None or not math.isfinite(snr_db):
         return UINT8_MAX
-    return int(min(254, max(0, round((snr_db + noise_dbm + 127.0) * 1.9))))
+    return sik_rssi(snr_db, noise_dbm)
 
 
 class RadioStatus:
@@ -56,4 +64,19 @@ class RadioStatus:
         data = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         self.next += self.period * max(1, math.floor((t - self.next) / self.period) + 1)
+        return data
+
+
+class SideStatus:
+    """One radio's RADIO_STATUS frames to its own device (its own sequence numbers), from the radio model's fields."""
+
+    def __init__(self):
+        self.sent = 0
+        self._mav = fr.dialect.MAVLink(None, srcSystem=RADIO_SYSID, srcComponent=RADIO_COMPID)
+
+    def frame(self, f) -> bytes:
+        msg = self._mav.radio_status_encode(f.rssi, f.remrssi, f.txbuf, f.noise, f.remnoise,
+                                            min(f.rxerrors, UINT16_MAX), min(f.fixed, UINT16_MAX))
+        data = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
         return data

@@ -140,6 +140,7 @@ class ProxySummary(TypedDict):
     release_error_us: Percentiles
     trace: dict | None                  # lines written / dropped past the backlog bound
     egress: dict | None
+    radio: dict | None                  # the radio's accounts per direction (docs/radio.md); None: clean
 
 
 def _finite(obj: Any) -> Any:

@@ -21,8 +21,22 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
                    help="override one scenario field, e.g. --set link.k_max=5 (repeatable)")
 
 
+def add_radio_arg(p: argparse.ArgumentParser) -> None:
+    from ...model.scenario import RADIO_PRESETS
+
+    p.add_argument("--radio", default=None, choices=tuple(RADIO_PRESETS), metavar="NAME",
+                   help=f"a telemetry radio between the sides, {', '.join(RADIO_PRESETS)} (docs/radio.md); the "
+                        "same as --set radio.preset=NAME (default: the scenario's, clean)")
+
+
+def scenario_overrides(args: argparse.Namespace) -> list[str]:
+    """--set assignments, with --radio NAME as radio.preset=NAME ahead of them (an explicit --set wins)."""
+    radio = getattr(args, "radio", None)
+    return ([f"radio.preset={radio}"] if radio else []) + list(args.overrides)
+
+
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    return load_scenario(args.scenario, args.overrides)
+    return load_scenario(args.scenario, scenario_overrides(args))
 
 
 # The flags below mean the same in every process that takes them (bs, vehicle, proxy, up, train, ...); one

@@ -7,6 +7,7 @@ import sys
 
 from .common import (
     add_epoch_arg,
+    add_radio_arg,
     add_scenario_args,
     add_scheme_arg,
     add_seed_arg,
@@ -26,6 +27,7 @@ def register(sub) -> None:
                                    "the proactive repetition scheme and the A2G channel and are released at their "
                                    "emulated arrival time, unchanged. Everything else passes at once.")
     add_scenario_args(p)
+    add_radio_arg(p)
     add_scheme_arg(p, "scheme whose link (k_max) applies, e.g. tucf, gsrc", default=None)
     p.add_argument("--gcs", default="udpin:127.0.0.1:14550", metavar="CONN",
                    help="GCS side, a pymavlink connection string (default udpin:127.0.0.1:14550)")
@@ -84,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
     if args.signing_key is not None and args.egress_queue is None:
         raise CliError("--signing-key: the proxy signs only its egress queue's setpoints; give --egress-queue "
                        "(signed GCS frames cross the proxy unchanged without a key)")
+    if sc.radio.enabled and args.egress_queue is not None:
+        raise CliError("--egress-queue: not with a radio (the egress queue would sit behind it); use one of them")
     key = signing_key(args)
     cfg = ProxyConfig(scenario=sc, scheme=args.scheme, gcs=args.gcs, vehicle=args.vehicle, seed=args.seed,
                       epoch=args.epoch, trace=args.trace, summary=args.summary, tlog_dir=args.tlog_dir,

@@ -8,12 +8,14 @@ import sys
 
 from .common import (
     add_out_arg,
+    add_radio_arg,
     add_scenario_args,
     add_scheme_arg,
     add_seed_arg,
     nonneg_float,
     print_json,
     scenario_from_args,
+    scenario_overrides,
 )
 
 EXIT_ON_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
@@ -27,6 +29,7 @@ def register(sub) -> None:
                                    "scenario.yaml, trace.jsonl, track.jsonl, summary.json, *.tlog, per-process logs. "
                                    "Ctrl-C stops all three and writes the summary marked partial.")
     add_scenario_args(p)
+    add_radio_arg(p)
     add_scheme_arg(p, "tucf, vaqom, deeppro, gsrc, or one of the scenario's schemes")
     add_seed_arg(p, "seed of the proxy's channel draws")
     add_out_arg(p, "run directory (default runs/<UTC>-<scheme>-s<seed>)")
@@ -48,8 +51,9 @@ def run(args: argparse.Namespace) -> int:
 
     sc = scenario_from_args(args)
     sc.scheme(args.scheme)      # an unknown scheme: one line, before anything starts
-    cfg = UpConfig(scenario_arg=args.scenario, overrides=tuple(args.overrides), scheme=args.scheme, seed=args.seed,
-                   out=args.out, checkpoint=args.checkpoint, lead=args.lead, failsafe_timeout=args.failsafe_timeout)
+    cfg = UpConfig(scenario_arg=args.scenario, overrides=tuple(scenario_overrides(args)), scheme=args.scheme,
+                   seed=args.seed, out=args.out, checkpoint=args.checkpoint, lead=args.lead,
+                   failsafe_timeout=args.failsafe_timeout)
     launcher = Launcher(sc, cfg)
 
     def stop(signum, _frame):

@@ -40,7 +40,7 @@ class Tdm:
         tm = self.timing
         cycle = tm.yield_time + tm.silence
         while self.at < t:
-            if self.kind == self.START and t - self.at > cycle:
+            if self.kind == self.START and t - self.at > cycle and not link.busy():
                 k = int((t - self.at) // cycle)
                 self.at += k * cycle
                 self.holder ^= k & 1

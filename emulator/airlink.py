@@ -1,0 +1,107 @@
+"""The proxy's radio (docs/radio.md): :class:`~gsrc_mav.model.radio.RadioLink` on the proxy's clock, between the
+frames each side lets go and the other side's socket.
+
+With a radio (a preset other than ``clean``) every frame, both ways, goes through it: what a side's FIFO lets go
+(:mod:`emulator.forward`; a C&C frame once Alg. 3 has released it) is offered to that side's radio, frame by frame,
+and the radio hands it to the other side's socket when it comes out of the far radio, or reports it lost. The radio
+replaces the per-frame channel of ``emulation.frames: all``. The radio runs on emulated seconds of its own clock,
+t = (wall - start) / time_scale from the proxy's start (so frames before the shared epoch is known have a time
+too); the UAV's position and the scripted outages are read on the shared clock once it is set.
+
+Its draws come from two numpy Generators, SeedSequence(seed, spawn_key=(0, 3 + side)), apart from the C&C's and
+the frames' streams, so a radio changes no draw of Alg. 3.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from gsrc_mav.model.channel import A2GChannel
+from gsrc_mav.model.radio import SIDES, RadioLink
+from gsrc_mav.model.scenario import Radio
+
+from .radio import SideStatus
+
+HEARTBEAT = 0
+
+
+def radio_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    return tuple(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0, 3 + k))) for k in (0, 1))
+
+
+def msgid_of_frame(frame) -> int:
+    """The message id of one valid frame, from its header."""
+    return frame[7] | (frame[8] << 8) | (frame[9] << 16) if frame[0] == 0xFD else frame[5]
+
+
+class ProxyRadio:
+    """The radio between the sides. ``deliver(side, data, cmd, wall_due)`` sends what side ``side`` sent out of the
+    other side's socket; ``lost(side, cmd, cause, wall)`` hears of a lost C&C frame; ``send_status(side, data)``
+    writes a RADIO_STATUS to side ``side``'s own device; ``where(wall)`` gives (the shared clock's t or None, the
+    UAV's position)."""
+
+    def __init__(self, cfg: Radio, channel: A2GChannel, seed: int, time_scale: float, wall_start: float,
+                 deliver: Callable, lost: Callable, send_status: Callable, where: Callable):
+        self.scale = time_scale
+        self.start = wall_start
+        self._deliver, self._lost_cc, self._send_status, self._where_wall = deliver, lost, send_status, where
+        self.status = (SideStatus(), SideStatus())
+        self.link = RadioLink(cfg, channel, radio_rngs(seed), self._where, self._delivered, self._lost,
+                              self._status)
+
+    def t(self, wall: float) -> float:
+        return (wall - self.start) / self.scale
+
+    def wall(self, t: float) -> float:
+        return self.start + t * self.scale
+
+    # ---- in -------------------------------------------------------------------------------------------
+    def offer(self, side: int, data, spans, wall: float, cmd=None) -> None:
+        """One frame (``spans`` None) or the frames at ``spans`` of ``data``, from side ``side``'s device."""
+        link, t = self.link, self.t(wall)
+        if spans is None:
+            frames = (bytes(data),)
+        else:
+            frames = tuple(bytes(data[a:b]) for a, b in spans)
+        for frame in frames:
+            ok = link.offer(side, len(frame), t, (frame, cmd), msgid_of_frame(frame) == HEARTBEAT)
+            if not ok and cmd is not None:
+                self._lost_cc(side, cmd, "dropped_full", wall)
+
+    # ---- the scheduling contract on the wall clock -------------------------------------------------------
+    def next_wall(self) -> float | None:
+        d = self.link.next_deadline()
+        return None if d is None else self.wall(d)
+
+    def run_until_wall(self, wall: float) -> None:
+        """Fire every event due by ``wall``, each at its own time."""
+        link, t = self.link, self.t(wall)
+        d = link.next_deadline()
+        while d is not None and d <= t:
+            link.fire(d)
+            d = link.next_deadline()
+
+    # ---- the model's callbacks ------------------------------------------------------------------------------
+    def _where(self, t: float):
+        return self._where_wall(self.wall(t))
+
+    def _delivered(self, side: int, token, t: float) -> None:
+        frame, cmd = token
+        self._deliver(side, frame, cmd, self.wall(t))
+
+    def _lost(self, side: int, token, cause: str, t: float) -> None:
+        if token[1] is not None:
+            self._lost_cc(side, token[1], cause, self.wall(t))
+
+    def _status(self, side: int, fields, t: float) -> None:
+        self._send_status(side, self.status[side].frame(fields))
+
+    def summary(self) -> dict:
+        cfg = self.link.cfg
+        return {"preset": cfg.preset, "tdm": cfg.tdm, "air_rate_bps": cfg.air_rate_bps,
+                "serial_baud": cfg.serial_baud, "packet_bytes": cfg.packet_bytes, **self.link.accounts()}
+
+
+__all__ = ["ProxyRadio", "SIDES", "msgid_of_frame", "radio_rngs"]
