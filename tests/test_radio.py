@@ -300,7 +300,7 @@ def test_the_same_seed_gives_the_same_outcomes():
 
 def test_sik_reports_radio_status_on_each_heartbeat_with_its_queue_room():
     link, out = make_link("sik", QUIET)
-    for j in range(9):
+    for _ in range(9):
         link.offer(1, 100, 0.0)               # 900 of 1850 B queued on the vehicle's radio
     link.offer(1, 9, 0.0, heartbeat=True)     # the status is taken as the heartbeat enters, before it queues
     assert [(side, f.txbuf) for side, f, _ in out["status"]] == [(1, 950 * 100 // 1850)]    # 51 % free
