@@ -349,3 +349,41 @@ def test_clean_is_no_radio_and_leaves_the_scenario_digest_alone():
         load_scenario("paper", ["radio.preset=sik", "radio.vehicle.outages=[[1, 0]]"])
     with pytest.raises(ScenarioError, match="radio.preset"):
         load_scenario("paper", ["radio.preset=wifi"])
+
+
+# ---- the vehicle's flow control on RADIO_STATUS (vehicle_sim/flow.py) ----------------------------------------
+
+def test_stream_slowdown_follows_ardupilots_steps():
+    from vehicle_sim.flow import StreamSlowdown
+
+    f = StreamSlowdown()
+    steps = [(10, 60), (10, 120), (30, 140), (60, 140), (92, 120), (99, 100), (99, 80), (99, 60)]
+    for k, (txbuf, ms) in enumerate(steps):
+        f.report(float(k), txbuf)
+        assert round(f.slowdown * 1000) == ms, (k, txbuf)
+    # > 95 takes 40 ms only above 200 ms; > 90 takes 20 ms down to 0
+    for k in range(10):
+        f.report(10.0 + k, 99)
+    assert f.slowdown == 0.0
+    for k in range(40):                      # txbuf < 20: +60 ms while under 2 s: 34 steps reach 2040 ms
+        f.report(20.0 + k, 5)
+    assert round(f.slowdown * 1000) == 2040
+    assert f.at(59.0) == pytest.approx(2.04)
+    assert f.at(59.0 + 5.0 + 1e-6) == 0.0    # the last report (t = 59) is older than 5 s
+
+
+def test_the_vehicle_slows_its_streams_on_its_radios_status():
+    from types import SimpleNamespace
+
+    from vehicle_sim import flow
+    from vehicle_sim.dispatch import Dispatch
+
+    vehicle = SimpleNamespace(flow=flow.StreamSlowdown())
+    d = Dispatch(1, 1)
+    flow.register(d, vehicle)
+    from emulator.frames import dialect
+
+    mav = dialect.MAVLink(None, srcSystem=51, srcComponent=68)
+    msg = mav.radio_status_encode(100, 100, 15, 44, 44, 0, 0)
+    d(1.0, msg)
+    assert vehicle.flow.at(1.0) == pytest.approx(0.06)

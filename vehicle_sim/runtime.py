@@ -31,7 +31,7 @@ from gsrc_mav.model.trajectories import build_trajectory
 from gsrc_mav.records import write_json_atomic
 from gsrc_mav.scheduling import Scheduler, Ticker
 
-from . import action, mission, params, setpoints, telemetry
+from . import action, flow, mission, params, setpoints, telemetry
 from .action import Action, Outcome
 from .dispatch import Dispatch
 from .modes import FLAVOURS
@@ -120,7 +120,8 @@ class Vehicle:
         # The receive path: the clock's announcement, then each capability's messages (vehicle_sim/dispatch.py).
         self.dispatch = Dispatch(SYSID, COMPID)
         self.dispatch.register("SYSTEM_TIME", self._system_time)
-        for capability in (setpoints, action, params, mission, telemetry):
+        self.flow = flow.StreamSlowdown()     # ArduPilot's flow control on the radio's RADIO_STATUS
+        for capability in (setpoints, action, params, mission, telemetry, flow):
             capability.register(self.dispatch, self)
 
     # ---- the clock -------------------------------------------------------------------------------------
@@ -222,7 +223,7 @@ class Vehicle:
         for mid, hz in self.rates.items():
             if hz > 0 and now >= self.next_wall[mid]:
                 # The next time is set first: a stream that fails is retried at its rate, not spun on.
-                self.next_wall[mid] = max(self.next_wall[mid] + 1.0 / hz, now)
+                self.next_wall[mid] = max(self.next_wall[mid] + 1.0 / hz + self.flow.at(now), now)
                 self._guarded("timer", m.mavlink_map[mid].msgname if mid in m.mavlink_map else str(mid),
                               self._send_stream, mid, now)
 
