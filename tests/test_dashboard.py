@@ -107,3 +107,29 @@ def test_a_child_the_launcher_stopped_shows_as_stopped_not_as_its_exit_code(tmp_
     assert "vehicle stopped" in text and "proxy done" in text and "143" not in text
     assert child_status(Child("bs", [], tmp_path / "bs.log", returncode=1)) == "exit 1"
     assert child_status(Child("bs", [], tmp_path / "bs.log")) == "up"
+
+
+def test_with_a_radio_its_state_shows_on_one_line_and_still_fits_80_by_24(tmp_path):
+    from emulator import frames as fr
+
+    write_run(tmp_path)
+    mav = fr.dialect.MAVLink(None, srcSystem=51, srcComponent=68)
+    for side, (rssi, remrssi, txbuf, rxerrors) in (("gcs", (67, 66, 98, 21)), ("vehicle", (66, 67, 40, 2))):
+        with open(tmp_path / f"proxy-{side}.tlog", "wb") as f:
+            for k in range(3):        # the latest report is the one shown
+                frame = mav.radio_status_encode(rssi, remrssi, txbuf - 2 + k, 44, 44, rxerrors, 0).pack(mav)
+                f.write((1_000_000 * k).to_bytes(8, "big") + frame)
+            f.write(b"\x00" * 8 + frame[:5])      # a record still being written
+    sc = load_scenario("paper", [f"link.k_max={K_MAX}", "link.t_rep=1e-5", "radio.preset=sik-lossy"])
+    state = RunState(tmp_path, sc, "gsrc", 0, time.time() - 20.0)
+    feed = RunFeed(state)
+    feed.update()
+    try:
+        lines = render(feed, 80, 24)
+    finally:
+        feed.close()
+    assert len(lines) <= 24 and all(len(line) <= 80 for line in lines)
+    assert lines[-1].startswith("╰")
+    radio = next(line for line in lines if "radio sik-lossy" in line)
+    # air queue fill = 100 - txbuf of each radio's latest RADIO_STATUS
+    assert "GCS buf 2% rssi 67/66 err 21" in radio and "UAV buf 60% rssi 66/67 err 2" in radio

@@ -1,9 +1,10 @@
-"""The live console dashboard of ``gsrc-mav up``: small rich renderables fed by the run's own JSONL files.
+"""The live console dashboard of ``gsrc-mav up``: small rich renderables fed by the run's own files.
 
 :class:`RunFeed` tails trace.jsonl (the proxy's per-command link outcomes) and track.jsonl (the vehicle's track,
-with its receiver queue at every breakpoint); the ``render_*`` functions turn what it holds into renderables, and
-:func:`dashboard` composes them. The processes never print for it: it reads what they record anyway.
-"""
+with its receiver queue at every breakpoint), and with a radio (docs/radio.md) the RADIO_STATUS frames each radio
+sent its own side, from the proxy's .tlog files (:class:`RadioFeed`); the ``render_*`` functions turn what it holds
+into renderables, and :func:`dashboard` composes them. The processes never print for it: it reads what they record
+anyway."""
 
 from __future__ import annotations
 
@@ -58,6 +59,65 @@ class Tail:
             self._f.close()
 
 
+class TlogTail:
+    """New frames of a pymavlink .tlog that another process is appending to (8-byte stamp, then one frame)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._f = None
+        self._rest = b""
+
+    def frames(self) -> list[bytes]:
+        if self._f is None:
+            try:
+                self._f = open(self.path, "rb")
+            except OSError:
+                return []
+        data = self._rest + self._f.read()
+        out, i, n = [], 0, len(data)
+        while n - i >= 8 + 3:
+            magic, length = data[i + 8], data[i + 9]
+            size = 12 + length + (13 if data[i + 10] & 1 else 0) if magic == 0xFD else 8 + length
+            if magic not in (0xFD, 0xFE):
+                i = n                      # not a tlog the proxy wrote: nothing more to read from it
+                break
+            if n - i < 8 + size:
+                break                      # a record still being written
+            out.append(data[i + 8:i + 8 + size])
+            i += 8 + size
+        self._rest = data[i:]
+        return out
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+
+
+class RadioFeed:
+    """The latest RADIO_STATUS each radio sent its own side (system 51, as the proxy's radio reports)."""
+
+    def __init__(self, run_dir: Path, preset: str):
+        from emulator import frames as fr
+
+        self.preset = preset
+        self._single = fr.single
+        self._msgid = fr.MSG_ID["RADIO_STATUS"]
+        self._reader = fr.FieldReader(self._msgid, ("rssi", "remrssi", "txbuf", "rxerrors"))
+        self.tails = {side: TlogTail(run_dir / f"proxy-{side}.tlog") for side in ("gcs", "vehicle")}
+        self.last: dict[str, tuple] = {}
+
+    def update(self) -> None:
+        for side, tail in self.tails.items():
+            for frame in tail.frames():
+                sysid = frame[5] if frame[0] == 0xFD else frame[3]
+                if sysid == 51 and self._single(frame) == self._msgid:
+                    self.last[side] = self._reader.read(frame)
+
+    def close(self) -> None:
+        for tail in self.tails.values():
+            tail.close()
+
+
 class RunFeed:
     """The state the dashboard shows, updated from the run directory at every tick."""
 
@@ -74,6 +134,7 @@ class RunFeed:
         self.points: list[list[float]] = []
         self.errors: list[float] = []            # ||p - g|| at each TTI end
         self.last: TrackLine | None = None       # the latest track record (its queue)
+        self.radio = RadioFeed(state.run_dir, sc.radio.preset) if sc.radio.enabled else None
 
     def update(self) -> None:
         for r in self.trace.lines():
@@ -96,6 +157,8 @@ class RunFeed:
                 self.points.append(r["p"])
             if r.get("event") == "tti_end":
                 self.errors.append(float(np.linalg.norm(np.asarray(r["p"]) - self.target.at(np.array([r["t"]]))[0])))
+        if self.radio is not None:
+            self.radio.update()
 
     def running_mse(self) -> float | None:
         """Eq. 9 over the sample points the track already covers (the whole episode's MSE once it ends)."""
@@ -104,6 +167,8 @@ class RunFeed:
     def close(self) -> None:
         self.trace.close()
         self.track.close()
+        if self.radio is not None:
+            self.radio.close()
 
 
 def sparkline(values, width: int = 48) -> str:
@@ -229,6 +294,19 @@ def render_counters(feed: RunFeed, width: int = 76) -> Group:
     return Group(Text("   ".join(items), no_wrap=True), spark)
 
 
+def render_radio(feed: RunFeed, width: int = 76) -> Text:
+    """One line: each radio's air queue fill (100 - txbuf), its rssi and the other's, the packets it received in
+    error, from its latest RADIO_STATUS; the vehicle's radio's part dropped where it does not fit."""
+    radio = feed.radio
+    parts = [f"radio {radio.preset}"]
+    for side, label in (("gcs", "GCS"), ("vehicle", "UAV")):
+        f = radio.last.get(side)
+        parts.append(f"{label} —" if f is None else f"{label} buf {100 - f[2]}% rssi {f[0]}/{f[1]} err {f[3]}")
+    while len("  ".join(parts)) > width and len(parts) > 1:
+        parts.pop()
+    return Text("  ".join(parts), no_wrap=True)
+
+
 FIXED_LINES = 2 + 2 + 2    # the panel's border, the progress lines, the counters
 TABLE_LINES = 3            # a table's title, header and rule
 
@@ -246,6 +324,9 @@ class Dashboard:
         feed = self.feed
         parts = [render_progress(feed, width), render_counters(feed, width)]
         one = height - FIXED_LINES - TABLE_LINES          # rows for one table
+        if feed.radio is not None:
+            parts.append(render_radio(feed, width))
+            one -= 1
         two = one - TABLE_LINES                            # rows for both
         queue_len = len((feed.last or {}).get("queue") or [])
         cmd_rows = min(len(feed.recent), RECENT)

@@ -368,7 +368,8 @@ class Launcher:
             "link": {k: proxy.get(k) for k in ("cc_received", "cc_delivered", "cc_lost", "cc_pending", "repetitions",
                                                "repetitions_beyond_first", "queue_drops", "malformed_dropped_gcs",
                                                "malformed_dropped_vehicle", "frames_gcs_to_vehicle",
-                                               "frames_vehicle_to_gcs", "radio_status_sent", "send_errors")},
+                                               "frames_vehicle_to_gcs", "radio_status_sent", "send_errors",
+                                               "radio")},     # the radio's accounts (docs/radio.md); None: clean
             "vehicle": {k: vehicle.get(k) for k in ("ttis_run", "duplicates_dropped", "queue_dropped", "failsafes",
                                                     "setpoints_rejected", "setpoints_ignored_not_offboard",
                                                     "bad_frames", "armed", "mode")},
