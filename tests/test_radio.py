@@ -24,6 +24,11 @@ P0 = (80.0, 80.0, 20.0)
 QUIET = ["radio.gcs.channel=false", "radio.vehicle.channel=false", "radio.serial_baud=0"]
 
 
+def settled(a: dict) -> int:
+    """Frames of one direction with an outcome: delivered, dropped at either buffer, or lost on the air."""
+    return a["delivered"] + a["dropped_full"] + a["dropped_out"] + sum(a["lost"].values())
+
+
 def make_link(preset="sik", extra=(), seed=0, where=None):
     sc = load_scenario("paper", [f"radio.preset={preset}", *extra])
     out = {"delivered": [], "lost": [], "status": []}
@@ -103,6 +108,21 @@ def test_the_radio_delivers_the_frames_its_buffer_took_and_counts_the_rest():
     assert (a["offered"], a["delivered"], a["dropped_full"], a["pending"]) == (20, 18, 2, 0)
 
 
+def test_serial_out_backlog_and_a_full_serial_out_buffer():
+    line = SerialLine(9600)                  # 960 B/s
+    line.send(0.0, 100)                      # through at 104.17 ms
+    assert (line.backlog(0.0), line.backlog(100 / 960 / 2), line.backlog(0.2)) == (100, 50, 0)
+    # the far radio's serial-out buffer holds 50 B: a 100 B frame that got through the air is dropped there
+    link, out = make_link("sik", [*QUIET, "radio.vehicle.serial_out_bytes=50"])
+    link.offer(0, 100, 0.0, token="big")
+    link.offer(0, 40, 0.0, token="small")
+    run(link, 1.0)
+    a = link.accounts()["gcs"]
+    assert (a["delivered"], a["dropped_out"], a["pending"]) == (1, 1, 0)
+    assert [tok for _, tok, _ in out["delivered"]] == ["small"]
+    assert [(tok, cause) for _, tok, cause, _ in out["lost"]] == [("big", "dropped_out")]
+
+
 # ---- packing ----------------------------------------------------------------------------------------------
 
 def test_the_packetiser_packs_whole_frames_up_to_the_payload():
@@ -137,6 +157,19 @@ def test_one_lost_air_packet_loses_exactly_the_frames_in_it():
     assert t[0] == t[1] == pytest.approx(0.031168)
     assert t[4] == t[5] == pytest.approx(3 * 0.031168)
     assert link.accounts()["gcs"]["packets"] == 3 and link.accounts()["gcs"]["packets_lost"] == 1
+
+
+def test_at_2_kbps_a_frame_longer_than_a_window_goes_in_pieces():
+    # 2 kbps: 251 ticks a byte (4.016 ms), latency 3276 ticks, window = MAX_WINDOW 8122 ticks, which carries
+    # (8122 - 3276) // 251 - 2 = 17 bytes: a 20 B frame goes as 17 B (3276 + 19 * 251 = 8045 ticks), then, after
+    # the window's end, a silence (6552), side 1's empty packet (3276 + 2 * 251 = 3778) and a silence, as 3 B
+    # (3276 + 5 * 251 = 4531): delivered at 8122 + 6552 + 3778 + 6552 + 4531 = 29535 ticks = 472.56 ms.
+    link, out = make_link("sik", [*QUIET, "radio.air_rate_bps=2000"])
+    assert link.packetiser.whole == 17
+    link.offer(0, 20, 0.0, token="g")
+    run(link, 2.0)
+    assert out["delivered"] == [(0, "g", pytest.approx(29535 * 16e-6))]
+    assert link.accounts()["gcs"]["packets"] == 2
 
 
 # ---- TDM --------------------------------------------------------------------------------------------------
@@ -277,12 +310,12 @@ def test_every_frame_offered_is_accounted_for():
         link.offer(int(rng.integers(2)), int(rng.integers(12, 281)), t, heartbeat=bool(rng.random() < 0.01))
         run(link, t)
         for a in link.accounts().values():
-            assert a["offered"] == a["delivered"] + a["dropped_full"] + sum(a["lost"].values()) + a["pending"]
+            assert a["offered"] == settled(a) + a["pending"]
     run(link, t + 60.0)
     acc = link.accounts()
     for a in acc.values():
         assert a["pending"] == 0
-        assert a["offered"] == a["delivered"] + a["dropped_full"] + sum(a["lost"].values())
+        assert a["offered"] == settled(a)
     assert acc["gcs"]["dropped_full"] > 0 and acc["gcs"]["lost"]["bytes"] > 0
     assert acc["vehicle"]["lost"]["outage"] > 0 and acc["gcs"]["lost"]["burst"] > 0
 

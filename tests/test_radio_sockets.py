@@ -13,6 +13,11 @@ RADIO_STATUS = fr.MSG_ID["RADIO_STATUS"]
 N_GCS, N_VEHICLE = 60, 40
 
 
+def settled(a: dict) -> int:
+    """Frames of one direction with an outcome: delivered, dropped at either buffer, or lost on the air."""
+    return a["delivered"] + a["dropped_full"] + a["dropped_out"] + sum(a["lost"].values())
+
+
 def drain(sock, n_expected_max: int) -> list[bytes]:
     got = []
     sock.settimeout(0.5)
@@ -49,7 +54,7 @@ def test_sik_lossy_counts_add_up_through_the_proxy(tmp_path):
     for side, n in (("gcs", N_GCS), ("vehicle", N_VEHICLE)):
         a = radio[side]
         assert a["offered"] == n
-        assert a["offered"] == a["delivered"] + a["dropped_full"] + sum(a["lost"].values()) + a["pending"]
+        assert a["offered"] == settled(a) + a["pending"]
         assert a["malformed"] == 0
     assert radio["gcs"]["dropped_full"] > 0                 # 60 frames of ~52 B > 1850 B at once
     assert len(at_vehicle) == radio["gcs"]["delivered"] == summary["frames_gcs_to_vehicle"]

@@ -7,8 +7,9 @@
   and a whole-frame drop keeps the buffer holding whole frames). Its bytes count from the moment the frame is
   offered, its serial transit included: the radio's buffer is charged a little early, never late.
 - :class:`Packetiser`: fills an air packet with the whole frames at the head of the queue that fit (SiK with
-  MAVLINK framing: one lost air packet loses every frame in it). A frame longer than any packet (a signed 280 B
-  MAVLink 2 frame in a 250 B payload) goes in pieces, alone, and is lost if any piece is.
+  MAVLINK framing: one lost air packet loses every frame in it). A frame longer than any packet can carry whole (a
+  signed 280 B MAVLink 2 frame in a 250 B payload; at a low air rate, more than a TDM window holds) goes in
+  pieces, alone, and is lost if any piece is.
 """
 
 from __future__ import annotations
@@ -33,6 +34,12 @@ class SerialLine:
     def __init__(self, baud: int):
         self.baud = baud
         self.free_at = -math.inf
+
+    def backlog(self, t: float) -> int:
+        """Bytes still waiting to go out at ``t`` (the radio's serial-out buffer)."""
+        if not self.baud or self.free_at <= t:
+            return 0
+        return int((self.free_at - t) * self.baud / BITS_PER_SERIAL_BYTE + 0.5)
 
     def send(self, t: float, n_bytes: int) -> float:
         """The time the last of ``n_bytes`` written at ``t`` is through (behind what the line still carries)."""
@@ -112,10 +119,12 @@ class AirPacket:
 
 class Packetiser:
     """Fills an air packet with whole frames from the head of an :class:`AirQueue` (SiK ``packet_get_next`` with
-    MAVLink framing), up to ``payload`` bytes or the ``n_max`` the air allows now (a TDM window's remainder)."""
+    MAVLink framing), up to ``payload`` bytes or the ``n_max`` the air allows now (a TDM window's remainder).
+    ``whole`` is the longest frame that can go whole (at most the payload; a TDM window may hold less)."""
 
-    def __init__(self, payload: int):
+    def __init__(self, payload: int, whole: int | None = None):
         self.payload = payload
+        self.whole = payload if whole is None else min(whole, payload)
 
     def fill(self, queue: AirQueue, t: float, n_max: int) -> AirPacket | None:
         """The next packet of frames ready by ``t``, or None when none is ready or the head does not fit."""
@@ -124,7 +133,7 @@ class Packetiser:
         if n_max <= 0 or not q or q[0].t_ready > t:
             return None
         head = q[0]
-        if head.n > self.payload:
+        if head.n > self.whole:
             # Longer than any packet: in pieces, alone (a piece of it already on air goes on first).
             take = min(head.remaining, n_max)
             head.remaining -= take
@@ -133,7 +142,7 @@ class Packetiser:
                 q.popleft()
             return AirPacket([(head, take)], take)
         packet = AirPacket()
-        while q and q[0].t_ready <= t and q[0].n <= self.payload and packet.n_bytes + q[0].n <= n_max:
+        while q and q[0].t_ready <= t and q[0].n <= self.whole and packet.n_bytes + q[0].n <= n_max:
             f = q.popleft()
             f.remaining = 0
             queue.used -= f.n

@@ -5,8 +5,8 @@ A frame offered by side s crosses s's serial line into s's air queue (:mod:`.air
 full), waits for the air (:mod:`.medium`: TDM or full duplex), goes out in an air packet with the frames packed with
 it (:class:`~.air.Packetiser`), whose loss the direction's causes decide (:mod:`.loss`), and, if its packet (every
 piece of it) got through and no byte of it was lost, crosses the far radio's serial line to the other device.
-Every frame ends in exactly one count: delivered, dropped at a full queue, or lost on the air by one cause; until
-then it is pending (:meth:`RadioLink.accounts`).
+Every frame ends in exactly one count: delivered, dropped at a full air queue, dropped at the far radio's full
+serial-out buffer, or lost on the air by one cause; until then it is pending (:meth:`RadioLink.accounts`).
 
 The link takes time as an argument and knows nothing of sockets: ``offer`` a frame, ``next_deadline()``/``fire(t)``
 move it, ``on_deliver(side, token, t)`` and ``on_lost(side, token, cause, t)`` give the outcome, ``on_status(side,
@@ -48,13 +48,14 @@ class RadioStatusFields:
 
 
 class RadioCounts:
-    """One direction's tallies; ``offered == delivered + dropped_full + sum(lost) + pending`` always."""
+    """One direction's tallies; ``offered == delivered + dropped_full + dropped_out + sum(lost) + pending``."""
 
-    __slots__ = ("offered", "offered_bytes", "delivered", "delivered_bytes", "dropped_full", "lost", "packets",
-                 "packets_lost", "max_queue_bytes")
+    __slots__ = ("offered", "offered_bytes", "delivered", "delivered_bytes", "dropped_full", "dropped_out", "lost",
+                 "packets", "packets_lost", "max_queue_bytes")
 
     def __init__(self):
         self.offered = self.offered_bytes = self.delivered = self.delivered_bytes = self.dropped_full = 0
+        self.dropped_out = 0
         self.lost = {c: 0 for c in LOSS_CAUSES}
         self.packets = self.packets_lost = self.max_queue_bytes = 0
 
@@ -62,9 +63,10 @@ class RadioCounts:
 class RadioSideState:
     """One radio: its serial line in, its air queue, the loss of what it sends, its serial line out, its stats."""
 
-    def __init__(self, cfg: RadioSide, radio: Radio, channel: A2GChannel, rng: np.random.Generator):
+    def __init__(self, cfg: RadioSide, far: RadioSide, radio: Radio, channel: A2GChannel, rng: np.random.Generator):
         self.serial_in = SerialLine(radio.serial_baud)
         self.serial_out = SerialLine(radio.serial_baud)     # the far radio writes what this side sent
+        self.out_bytes = far.serial_out_bytes                # from its serial-out buffer
         self.queue = AirQueue(cfg.buffer_bytes)
         self.loss = PacketLoss(ChannelLoss(channel, rng, cfg.channel), GilbertElliott(*cfg.gemodel, rng),
                                Outages(cfg.outages), ByteLoss(cfg.byte_loss_pct, rng))
@@ -86,19 +88,22 @@ class RadioLink:
         self.cfg = radio
         self.where = where
         self.on_deliver, self.on_lost, self.on_status = on_deliver, on_lost, on_status
-        self.sides = tuple(RadioSideState(getattr(radio, name), radio, channel, rng)
-                           for name, rng in zip(SIDES, rngs))
+        self.sides = (RadioSideState(radio.gcs, radio.vehicle, radio, channel, rngs[0]),
+                      RadioSideState(radio.vehicle, radio.gcs, radio, channel, rngs[1]))
         if radio.tdm:
             self.tdm = sik_tdm(radio.air_rate_bps, radio.packet_bytes, radio.max_window_s)
             self.air = self.tdm.air
             payload = radio.packet_bytes - self.air.trailer_bytes
+            whole = self.air.fits(self.tdm.window)      # a frame longer than a window holds goes in pieces
             self.medium = Tdm(self.tdm, payload)
         else:
             self.tdm = None
             self.air = ideal_timing(radio.air_rate_bps)
-            payload = radio.packet_bytes
+            payload = whole = radio.packet_bytes
             self.medium = FullDuplex(self.air, payload)
-        self.packetiser = Packetiser(payload)
+        if whole < 1:
+            raise ValueError(f"a TDM window of {self.tdm.window:g} s carries no byte at this air rate")
+        self.packetiser = Packetiser(payload, whole)
         self.status_period = 1.0 / radio.status_hz if radio.status_hz else None
         self.status_next = [0.0, 0.0] if self.status_period else [math.inf, math.inf]
         self.status_sent = [0, 0]
@@ -196,9 +201,14 @@ class RadioLink:
                 continue                 # more pieces to come
             if frame.cause is None and s.loss.bytes.frame_lost(frame.n):
                 frame.cause = "bytes"
+            if frame.cause is None and s.serial_out.backlog(t) + frame.n > s.out_bytes:
+                frame.cause = "dropped_out"     # the far radio's serial-out buffer is full
             if frame.cause is not None:
                 s.pending -= 1
-                s.counts.lost[frame.cause] += 1
+                if frame.cause == "dropped_out":
+                    s.counts.dropped_out += 1
+                else:
+                    s.counts.lost[frame.cause] += 1
                 if self.on_lost is not None:
                     self.on_lost(side, frame.token, frame.cause, t)
             else:
@@ -220,8 +230,8 @@ class RadioLink:
         for name, s in zip(SIDES, self.sides):
             c = s.counts
             out[name] = {"offered": c.offered, "delivered": c.delivered, "dropped_full": c.dropped_full,
-                         "lost": dict(c.lost), "pending": s.pending, "offered_bytes": c.offered_bytes,
-                         "delivered_bytes": c.delivered_bytes, "packets": c.packets,
+                         "dropped_out": c.dropped_out, "lost": dict(c.lost), "pending": s.pending,
+                         "offered_bytes": c.offered_bytes, "delivered_bytes": c.delivered_bytes, "packets": c.packets,
                          "packets_lost": c.packets_lost, "queue_bytes": s.queue.used,
                          "max_queue_bytes": c.max_queue_bytes, "txbuf": s.queue.txbuf(),
                          "rssi": s.stats.rssi, "rxerrors": s.stats.rxerrors,
