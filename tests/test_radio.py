@@ -283,7 +283,7 @@ def test_byte_loss_reads_like_sim_uart_loss():
 
 def test_the_channel_decides_each_packet_at_the_uavs_position():
     # At p_0 one transmission fails with 0.1097 (docs/design.md §3); far away (5 km up) every packet is lost.
-    link, out = make_link("sik", ["radio.serial_baud=0"])
+    link, out = make_link("sik", ["radio.serial_baud=0", "radio.gcs.channel=true"])
     for j in range(2000):
         link.offer(0, 200, j * 0.05, token=j)     # one packet each (200 + 200 > 250)
         run(link, j * 0.05)
@@ -291,7 +291,8 @@ def test_the_channel_decides_each_packet_at_the_uavs_position():
     a = link.accounts()["gcs"]
     assert a["packets"] == 2000
     assert abs(a["lost"]["channel"] / 2000 - 0.1097) < ci_tolerance(0.1097, 2000)
-    far, out_far = make_link("sik", ["radio.serial_baud=0"], where=lambda t: (t, (0.0, 0.0, 5e5)))
+    far, out_far = make_link("sik", ["radio.serial_baud=0", "radio.gcs.channel=true"],
+                             where=lambda t: (t, (0.0, 0.0, 5e5)))
     for j in range(8):
         far.offer(0, 200, 0.0, token=j)          # 1600 of 1850 B
     run(far, 10.0)

@@ -144,11 +144,11 @@ class Emulation:
 RADIO_PRESETS: dict[str, dict[str, Any]] = {
     "clean": {},
     "sik": {"serial_baud": 57600, "air_rate_bps": 64000.0, "packet_bytes": 252, "tdm": True, "max_window_s": 0.131,
-            "status_hz": 0.0, "side": {"buffer_bytes": 1850, "serial_out_bytes": 645, "channel": True,
+            "status_hz": 0.0, "side": {"buffer_bytes": 1850, "serial_out_bytes": 645, "channel": False,
                                        "gemodel": (0.0, 1.0, 0.0, 0.0), "outages": (), "byte_loss_pct": 0.0}},
     "sik-lossy": {"serial_baud": 57600, "air_rate_bps": 64000.0, "packet_bytes": 252, "tdm": True,
                   "max_window_s": 0.131, "status_hz": 0.0,
-                  "side": {"buffer_bytes": 1850, "serial_out_bytes": 645, "channel": True,
+                  "side": {"buffer_bytes": 1850, "serial_out_bytes": 645, "channel": False,
                            "gemodel": (0.01, 0.25, 1.0, 0.0), "outages": (), "byte_loss_pct": 0.0}},
     "elrs": {"serial_baud": 0, "air_rate_bps": 4000.0, "packet_bytes": 280, "tdm": False, "max_window_s": 0.131,
              "status_hz": 100.0, "side": {"buffer_bytes": 2048, "serial_out_bytes": 2048, "channel": False,
@@ -167,7 +167,8 @@ class RadioSide:
                                         "waiting for its device's serial line); a frame that does not fit is "
                                         "dropped (sik: 645, serial.c; elrs: 2048)", lo=1, hi=1 << 24)
     channel: bool | None = spec(None, help="each air packet crosses the scenario's A2G channel at the UAV's live "
-                                "position (Eqs. 1-5: lost unless SNR > gamma_th)")
+                                "position (Eqs. 1-5: lost unless SNR > gamma_th); off in the presets: C&C frames "
+                                "cross it in Alg. 3 already")
     gemodel: tuple[float, float, float, float] | None = spec(
         None, help="Gilbert-Elliott bursts per air packet, netem's `loss gemodel p r 1-h 1-k`: p = P(good->bad), "
         "r = P(bad->good), 1-h = loss in bad, 1-k = loss in good (off: [0, 1, 0, 0])")
