@@ -63,3 +63,17 @@ def test_sik_lossy_counts_add_up_through_the_proxy(tmp_path):
     # SiK's RADIO_STATUS as each HEARTBEAT from the GCS enters its radio: to the GCS, from system 51, component 68
     assert len(status) == radio["gcs"]["radio_status_sent"] == N_GCS // 10
     assert {(d[5], d[6]) for d in status} == {(51, 68)}
+
+
+def test_clean_builds_no_radio_and_keeps_the_class_paths():
+    from emulator.proxy import Proxy, ProxyConfig
+    from gsrc_mav.model.scenario import load_scenario
+
+    proxy = Proxy(ProxyConfig(scenario=load_scenario("paper"), scheme="tucf"))
+    assert proxy.air is None
+    # no instance method over the class's: the per-frame path is the one without a radio
+    assert not {"_pass", "_send_from_gcs", "_send_from_vehicle", "_release_cc", "next_wall",
+                "_release_due"} & set(vars(proxy))
+    assert proxy.summary()["radio"] is None
+    radio = Proxy(ProxyConfig(scenario=load_scenario("paper", ["radio.preset=sik"]), scheme="tucf"))
+    assert radio.air is not None and "_pass" in vars(radio)
