@@ -114,8 +114,9 @@ def test_each_message_type_is_answered_as_the_autopilot_answers_it():
         assert answered(v, EPOCH, data_stream()) == []
         assert v.rates[m.MAVLINK_MSG_ID_ATTITUDE] == 10.0 and v.counts["streams_requested"] == 1
         # Armed in GUIDED: a setpoint is flown. The first C&C fixes the epoch (received 0.45 wall s after t = 0:
-        # t = 4.5 ms at time_scale 100): the TTI ends at 0..4 ms are reported first, then the new velocity.
-        assert answered(v, EPOCH + 0.57, setpoint()) == ["LOCAL_POSITION_NED"] * 6
+        # t = 4.5 ms at time_scale 100): the TTI ends at 0..4 ms are reported first, then the new velocity, each as
+        # LOCAL_POSITION_NED and as the link proxy's report stamped on the shared clock (LOCAL_POSITION_NED_COV).
+        assert answered(v, EPOCH + 0.57, setpoint()) == ["LOCAL_POSITION_NED", "LOCAL_POSITION_NED_COV"] * 6
         assert v.offboard.accepted == 1 and v.epoch_source == "first C&C"
         assert v.clock.epoch == pytest.approx(EPOCH + 0.12, abs=1e-9)
         # ... within the 5 m/s just set, its direction kept: 5 (3, 2) / sqrt(13).
