@@ -15,6 +15,14 @@ def hp(default: Any, help: str):
     return field(default=default, metadata={"help": help})
 
 
+LOSSES = ("mse", "huber")
+LR_SCHEDULES = ("constant", "linear")
+# Model selection scores on master seed VALIDATION_SEED_BASE + training seed, runs 0..select_runs-1. Evaluation
+# (Section V, simulate) uses small master seeds (0 by default), so these streams are other SeedSequences: disjoint
+# from every evaluation stream (tests/test_dqn_robust.py checks seed 0's runs 0..999).
+VALIDATION_SEED_BASE = 2**32
+
+
 @dataclass(frozen=True)
 class DqnConfig:
     """Alg. 2's inputs. ``paper`` in a help line means the paper gives the value; ``ours`` means it does not."""
@@ -41,6 +49,20 @@ class DqnConfig:
     observation: str = hp("paper", "state S_i: paper (x, y, z, t) or relative (adds g_i - p_{i-1}, beyond the paper)")
     trajectories: str = hp("fixed", "fixed: the scenario's trajectory every episode; random: a fresh random one "
                                     "every episode (for the relative state)")
+    # Deviations from Alg. 2 (each off by default; docs/deeppro.md measures them).
+    double_dqn: bool = hp(False, "Double DQN target: theta picks argmax_A Q(S_{i+1}, A), theta^- values it "
+                                 "(van Hasselt et al. 2016; ours; Alg. 2: max over theta^-)")
+    loss: str = hp("mse", "TD loss: mse (Eq. 12) or huber (quadratic within huber_delta, linear beyond; ours)")
+    huber_delta: float = hp(1.0, "delta of the Huber loss, in units of the scaled reward (ours)")
+    max_grad_norm: float = hp(0.0, "clip the gradient's L2 norm to this before RMSprop (ours; 0: no clip, Alg. 2)")
+    lr_schedule: str = hp("constant", "lambda_RMS over training: constant (Eq. 13) or linear (to 0 at the last "
+                                      "gradient step; ours)")
+    target_every_steps: int = hp(0, "theta^- = theta every this many gradient steps instead of every target_every "
+                                    "episodes (ours; 0: episodes, Alg. 2)")
+    select_every: int = hp(0, "model selection: score the greedy policy this many times, evenly over training, on "
+                              "validation draws and keep the best-scored network (ours; 0: keep the last, Alg. 2)")
+    select_runs: int = hp(100, "Monte Carlo runs of each validation scoring (master seed VALIDATION_SEED_BASE + "
+                               "the training seed, never an evaluation seed; ours)")
 
     def __post_init__(self):
         positive = ("episodes", "memory_size", "batch_size", "train_frequency", "target_every", "num_envs",
@@ -57,6 +79,21 @@ class DqnConfig:
             raise ScenarioError("dqn.learning_rate", "learning_rate and reward_scale must be > 0")
         if self.learning_starts < 0:
             raise ScenarioError("dqn.learning_starts", "must be >= 0")
+        if self.loss not in LOSSES:
+            raise ScenarioError("dqn.loss", f"{self.loss!r} is not one of {', '.join(LOSSES)}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ScenarioError("dqn.lr_schedule", f"{self.lr_schedule!r} is not one of {', '.join(LR_SCHEDULES)}")
+        if not self.huber_delta > 0:
+            raise ScenarioError("dqn.huber_delta", f"must be > 0, got {self.huber_delta!r}")
+        if not self.max_grad_norm >= 0:
+            raise ScenarioError("dqn.max_grad_norm", f"must be >= 0 (0: no clip), got {self.max_grad_norm!r}")
+        for name in ("target_every_steps", "select_every"):
+            if getattr(self, name) < 0:
+                raise ScenarioError(f"dqn.{name}", f"must be >= 0 (0: off), got {getattr(self, name)!r}")
+        if self.select_runs < 1:
+            raise ScenarioError("dqn.select_runs", f"must be >= 1, got {self.select_runs!r}")
+        if not isinstance(self.double_dqn, bool):
+            raise ScenarioError("dqn.double_dqn", f"must be true or false, got {self.double_dqn!r}")
         if self.observation not in ("paper", "relative"):
             raise ScenarioError("dqn.observation", f"{self.observation!r} is not one of paper, relative")
         if self.trajectories not in ("fixed", "random"):
@@ -95,3 +132,40 @@ def vectorised(episodes: int, num_envs: int | None = None, **overrides: Any) -> 
     n = min(VECTORISED["num_envs"] if num_envs is None else num_envs, episodes)
     steps = max(1, round(VECTORISED["gradient_steps"] * n / VECTORISED["num_envs"]))
     return DqnConfig(episodes=episodes, **{**VECTORISED, "num_envs": n, "gradient_steps": steps, **overrides})
+
+
+# ---- named presets: what ``gsrc-mav train --preset`` and Section V train with ------------------------------
+
+# The robust trainer's changes against VECTORISED; each is measured in docs/deeppro.md (examples/ablation.py).
+ROBUST: dict[str, Any] = {
+    "double_dqn": True, "loss": "huber",
+}
+ROBUST_EPISODES = 1000   # the robust preset's own budget: it trains min(episodes, ROBUST_EPISODES) episodes
+
+PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust")
+DEFAULT_PRESET = "robust"
+
+
+def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:
+    """The named trainer for a budget of ``episodes``: ``paper`` (Alg. 2 as the paper gives it, one episode at a
+    time: :class:`DqnConfig`'s defaults), ``vectorised`` (:func:`vectorised`) or ``robust`` (VECTORISED with
+    :data:`ROBUST` on top, at most :data:`ROBUST_EPISODES` episodes). ``overrides`` replace any field."""
+    if name == "paper":
+        return DqnConfig(episodes=episodes, **overrides)
+    if name == "vectorised":
+        return vectorised(episodes, overrides.pop("num_envs", None), **overrides)
+    if name == "robust":
+        n = min(episodes, ROBUST_EPISODES)
+        return vectorised(n, overrides.pop("num_envs", ROBUST.get("num_envs")), **{**ROBUST, **overrides})
+    raise ScenarioError("preset", f"unknown trainer preset {name!r}; known: {', '.join(PRESETS)}")
+
+
+def preset_of(cfg: DqnConfig) -> str | None:
+    """The name of the preset that gives ``cfg`` for its episodes (checkpoints record it), None if none does."""
+    for name in PRESETS:
+        try:
+            if preset(name, cfg.episodes, num_envs=cfg.num_envs) == cfg:
+                return name
+        except ScenarioError:
+            continue
+    return None

@@ -26,7 +26,7 @@ from torch import nn
 
 from ..model.scenario import BUILTIN_SCHEMES, PAPER_SCHEMES, Scenario, ScenarioError, SchemeSpec, Trajectory
 from ..model.trajectories import TargetTrajectory
-from .config import VECTORISED, DqnConfig  # noqa: F401  (VECTORISED: the vectorised trainer's preset)
+from .config import VECTORISED, DqnConfig, preset_of  # noqa: F401  (VECTORISED: the vectorised trainer's preset)
 from .env import ObservationSpec, WaypointEnv, action_table
 
 CHECKPOINT_DIR = Path(__file__).parents[1] / "checkpoints"
@@ -115,6 +115,10 @@ class TrainResult:
     history: list[EpisodeLog]
     seconds: float
     steps: int
+    selection: list[tuple[int, float]] = dataclasses.field(default_factory=list)  # (episode, validation MSE)
+    selected_episode: int | None = None     # the episode whose network was kept (None: the last, Alg. 2)
+    select_seconds: float = 0.0             # of ``seconds``, the time spent scoring on validation draws
+    last_weights: dict[str, torch.Tensor] | None = None  # the last network's, where selection kept another
 
 
 def _seed_torch(rng: np.random.Generator) -> torch.Generator:
@@ -131,16 +135,43 @@ def _init_network(net: QNetwork, gen: torch.Generator) -> None:
                 m.bias.uniform_(-bound, bound, generator=gen)
 
 
+def learning_rate_at(cfg: DqnConfig, step: int, total_steps: int) -> float:
+    """lambda_RMS at gradient step ``step`` (0-based) of ``total_steps``: constant, or linear from
+    ``cfg.learning_rate`` at the first step to 0 after the last."""
+    if cfg.lr_schedule == "linear" and total_steps > 0:
+        return cfg.learning_rate * max(0.0, 1.0 - step / total_steps)
+    return cfg.learning_rate
+
+
+def td_target(q_network, target_network, b_rew: torch.Tensor, b_next: torch.Tensor, b_done: torch.Tensor,
+              cfg: DqnConfig) -> torch.Tensor:
+    """y = R + gamma Q(S', A*; theta^-) (1 - done): A* the argmax of theta^- (Alg. 2) or, with ``double_dqn``,
+    of theta (Double DQN). ``*_network``: callables from a batch of states to Q-values."""
+    with torch.no_grad():
+        q_next = target_network(b_next)
+        if cfg.double_dqn:
+            best = q_network(b_next).argmax(dim=1)
+            v_next = q_next.gather(1, best[:, None]).squeeze(1)
+        else:
+            v_next = q_next.max(dim=1).values
+        return b_rew + cfg.gamma * v_next * (1.0 - b_done)
+
+
 def gradient_step(q_network: QNetwork, target_network: QNetwork, optimizer: torch.optim.Optimizer,
                   memory: ReplayMemory, cfg: DqnConfig, rng: np.random.Generator) -> float:
-    """Sample a batch from M; gradient of Eq. 12; RMSprop update of theta, Eq. 13. Returns the TD loss."""
+    """Sample a batch from M; gradient of Eq. 12 (or the Huber loss); the gradient's norm clipped if asked;
+    RMSprop update of theta, Eq. 13, at the optimiser's current lambda. Returns the TD loss."""
     b_obs, b_act, b_rew, b_next, b_done = memory.sample(cfg.batch_size, rng)
-    with torch.no_grad():
-        target = b_rew + cfg.gamma * target_network(b_next).max(dim=1).values * (1.0 - b_done)
+    target = td_target(q_network, target_network, b_rew, b_next, b_done, cfg)
     q = q_network(b_obs).gather(1, b_act[:, None]).squeeze(1)
-    loss = torch.mean((target - q) ** 2)
+    if cfg.loss == "huber":
+        loss = torch.nn.functional.huber_loss(q, target, delta=cfg.huber_delta)
+    else:
+        loss = torch.mean((target - q) ** 2)
     optimizer.zero_grad()
     loss.backward()
+    if cfg.max_grad_norm > 0:
+        nn.utils.clip_grad_norm_(q_network.parameters(), cfg.max_grad_norm)
     optimizer.step()
     return loss.item()
 
@@ -157,8 +188,10 @@ class FusedStep:
 
     ALPHA, EPS = 0.99, 1e-8     # torch.optim.RMSprop's defaults, which the reference uses
 
-    def __init__(self, q_network: QNetwork, target_network: QNetwork, cfg: DqnConfig):
+    def __init__(self, q_network: QNetwork, target_network: QNetwork, cfg: DqnConfig, total_steps: int = 0):
         self.cfg = cfg
+        self.steps = 0                  # gradient steps taken (the LR schedule's and target_every_steps' clock)
+        self.total_steps = total_steps  # gradient steps the whole training takes (the linear LR schedule's end)
         self.theta, self.layers = self._flatten(q_network)
         self.theta_minus, self.target_layers = self._flatten(target_network)
         self.grad = torch.zeros_like(self.theta)
@@ -201,15 +234,23 @@ class FusedStep:
         cfg = self.cfg
         b_obs, b_act, b_rew, b_next, b_done = memory.sample(cfg.batch_size, rng)
         with torch.no_grad():
-            target = b_rew + cfg.gamma * self._forward(self.target_layers, b_next).max(dim=1).values * (1.0 - b_done)
+            target = td_target(lambda x: self._forward(self.layers, x),
+                               lambda x: self._forward(self.target_layers, x), b_rew, b_next, b_done, cfg)
             inputs: list[torch.Tensor] = []
             q_all = self._forward(self.layers, b_obs, inputs)
             rows = torch.arange(len(b_act))
             err = q_all[rows, b_act] - target
-            loss = float(torch.dot(err, err)) / len(err)
-            # d loss / d Q(S, .): 2 (Q - y) / n in the action taken, 0 elsewhere; then back through the layers.
+            n = len(err)
+            # d loss / d Q(S, .): in the action taken, 2 (Q - y) / n for Eq. 12, (Q - y) clipped to +-delta over n
+            # for the Huber loss (torch's huber_loss, mean reduction); 0 elsewhere. Then back through the layers.
             delta = torch.zeros_like(q_all)
-            delta[rows, b_act] = err * (2.0 / len(err))
+            if cfg.loss == "huber":
+                d, a = cfg.huber_delta, err.abs()
+                loss = float(torch.where(a <= d, 0.5 * err * err, d * (a - 0.5 * d)).mean())
+                delta[rows, b_act] = err.clamp(-d, d) / n
+            else:
+                loss = float(torch.dot(err, err)) / n
+                delta[rows, b_act] = err * (2.0 / n)
             for j in range(len(self.layers) - 1, -1, -1):
                 w, _ = self.layers[j]
                 gw, gb = self.grad_layers[j]
@@ -217,11 +258,91 @@ class FusedStep:
                 torch.sum(delta, dim=0, out=gb)
                 if j:
                     delta = torch.mm(delta, w) * (inputs[j] > 0)
+            if cfg.max_grad_norm > 0:   # as torch.nn.utils.clip_grad_norm_: scale by max / (norm + 1e-6) if < 1
+                scale = cfg.max_grad_norm / (float(torch.linalg.vector_norm(self.grad)) + 1e-6)
+                if scale < 1.0:
+                    self.grad.mul_(scale)
             # RMSprop, Eq. 13, over all of theta at once.
             self.square_avg.mul_(self.ALPHA).addcmul_(self.grad, self.grad, value=1.0 - self.ALPHA)
             torch.sqrt(self.square_avg, out=self._denominator).add_(self.EPS)
-            self.theta.addcdiv_(self.grad, self._denominator, value=-cfg.learning_rate)
+            self.theta.addcdiv_(self.grad, self._denominator,
+                                value=-learning_rate_at(cfg, self.steps, self.total_steps))
+        self.steps += 1
+        if cfg.target_every_steps and self.steps % cfg.target_every_steps == 0:
+            self.sync_target()
         return loss
+
+
+# ---- model selection: the greedy policy scored on validation draws, the best kept ----------------------------
+
+def validation_seed(train_seed: int) -> int:
+    """The master seed of a training's validation draws: VALIDATION_SEED_BASE + seed, never an evaluation seed."""
+    from .config import VALIDATION_SEED_BASE
+
+    return VALIDATION_SEED_BASE + int(train_seed)
+
+
+class GreedyScorer:
+    """Mean MSE (Eq. 9) of a Q-network's greedy policy over fixed draw streams on the array engine: one batched
+    forward pass per TTI for all runs."""
+
+    def __init__(self, sc: Scenario, scheme: SchemeSpec | str, streams: np.ndarray, obs_spec: ObservationSpec):
+        from ..model.trajectories import build_trajectory
+
+        self.sc = sc
+        self.scheme = sc.scheme(scheme) if isinstance(scheme, str) else scheme
+        self.streams = streams
+        self.target, self.actions, self.obs_spec = build_trajectory(sc), action_table(sc), obs_spec
+
+    def __call__(self, q_network: QNetwork) -> float:
+        from ..sim.array import run_array
+
+        generator = DqnGenerator(q_network, self.obs_spec, self.actions, self.target)
+        try:
+            return float(np.mean(run_array(self.sc, self.scheme, self.streams, generator, self.target).mse))
+        finally:
+            q_network.train()
+
+
+class Selector:
+    """``cfg.select_every`` scorings evenly over ``cfg.episodes`` (the last at the end) on ``cfg.select_runs``
+    validation runs; :meth:`finish` loads the best-scored weights into the network (ties: the later)."""
+
+    def __init__(self, sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int, obs_spec: ObservationSpec):
+        from ..model.draws import stream_keys
+
+        n = cfg.select_every
+        self.marks = sorted({max(1, math.ceil(j * cfg.episodes / n)) for j in range(1, n + 1)}) if n else []
+        self.scorer = (GreedyScorer(sc, scheme, stream_keys(validation_seed(seed), cfg.select_runs), obs_spec)
+                       if n else None)
+        self.scores: list[tuple[int, float]] = []
+        self.best: tuple[float, int, dict] | None = None
+        self.seconds = 0.0
+
+    def after(self, episodes_done: int, q_network: QNetwork) -> None:
+        """Score if ``episodes_done`` passed the next mark (the vectorised trainer ends rounds of num_envs)."""
+        if not self.marks or episodes_done < self.marks[0]:
+            return
+        while self.marks and self.marks[0] <= episodes_done:
+            self.marks.pop(0)
+        t0 = time.perf_counter()
+        mse = self.scorer(q_network)
+        self.seconds += time.perf_counter() - t0
+        self.scores.append((episodes_done, mse))
+        if self.best is None or mse <= self.best[0]:
+            self.best = (mse, episodes_done, {k: v.clone() for k, v in q_network.state_dict().items()})
+
+    def finish(self, result: TrainResult) -> TrainResult:
+        if self.best is None:
+            return result
+        if self.scores[-1][0] != len(result.history):   # stopped early: score the last network too
+            self.marks = [len(result.history)]
+            self.after(len(result.history), result.q_network)
+        _, episode, weights = self.best
+        result.last_weights = {k: v.clone() for k, v in result.q_network.state_dict().items()}
+        result.q_network.load_state_dict(weights)   # in place: FusedStep's flat buffer keeps its views
+        result.selection, result.selected_episode, result.select_seconds = self.scores, episode, self.seconds
+        return result
 
 
 def _networks(obs_dim: int, n_actions: int, cfg: DqnConfig, rng: np.random.Generator):
@@ -231,6 +352,14 @@ def _networks(obs_dim: int, n_actions: int, cfg: DqnConfig, rng: np.random.Gener
     target_network = QNetwork(obs_dim, n_actions, cfg.hidden)
     target_network.load_state_dict(q_network.state_dict())
     return q_network, target_network
+
+
+def gradient_steps_of(cfg: DqnConfig, ttis: int, n_envs: int) -> int:
+    """Gradient steps a training of ``ttis`` steps of ``n_envs`` episodes takes (the LR schedule's length): at
+    every ``train_frequency``-th step once more than ``learning_starts`` transitions are stored."""
+    tti = np.arange(1, ttis + 1)
+    return int(np.count_nonzero((tti * n_envs > cfg.learning_starts) & (tti % cfg.train_frequency == 0))
+               * cfg.gradient_steps)
 
 
 def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
@@ -251,6 +380,9 @@ def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
     optimizer = torch.optim.RMSprop(q_network.parameters(), lr=cfg.learning_rate)
     memory = ReplayMemory(cfg.memory_size, obs_dim)
     decay_steps = int(cfg.exploration_fraction * cfg.episodes * env.sc.timing.n_tti)
+    total_steps = gradient_steps_of(cfg, cfg.episodes * env.sc.timing.n_tti, 1)
+    selector = Selector(env.sc, scheme, cfg, seed, env.obs_spec)
+    updates = 0         # gradient steps taken
 
     history: list[EpisodeLog] = []
     step = 0
@@ -276,19 +408,24 @@ def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
 
             if step > cfg.learning_starts and step % cfg.train_frequency == 0:
                 for _ in range(cfg.gradient_steps):
+                    optimizer.param_groups[0]["lr"] = learning_rate_at(cfg, updates, total_steps)
                     losses.append(gradient_step(q_network, target_network, optimizer, memory, cfg, rng))
+                    updates += 1
+                    if cfg.target_every_steps and updates % cfg.target_every_steps == 0:
+                        target_network.load_state_dict(q_network.state_dict())
 
         # Bookkeeping, then theta^- = theta every N^theta episodes.
         log = EpisodeLog(episode, float(info["mse"]), float(epsilon), float(np.mean(losses)) if losses else math.nan)
         history.append(log)
-        if episode % cfg.target_every == 0:
+        if not cfg.target_every_steps and episode % cfg.target_every == 0:
             target_network.load_state_dict(q_network.state_dict())
         if on_episode is not None:
             on_episode(log)
+        selector.after(episode, q_network)
         if stop is not None and stop(log, q_network):
             break
         obs, _ = env.reset()
-    return TrainResult(q_network, cfg, env.obs_spec, history, time.perf_counter() - t0, step)
+    return selector.finish(TrainResult(q_network, cfg, env.obs_spec, history, time.perf_counter() - t0, step))
 
 
 def train_vectorised(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
@@ -314,9 +451,11 @@ def train_vectorised(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, see
 
     # Initialisation of replay memory M, theta and theta^-.
     q_network, target_network = _networks(obs_dim, n_actions, cfg, rng)
-    step_theta = FusedStep(q_network, target_network, cfg)      # gradient_step's arithmetic, fewer dispatches
+    total_steps = gradient_steps_of(cfg, rounds * envs.n_tti, n_envs)
+    step_theta = FusedStep(q_network, target_network, cfg, total_steps)  # gradient_step's arithmetic, fewer dispatches
     memory = ReplayMemory(cfg.memory_size, obs_dim)
     decay_steps = int(cfg.exploration_fraction * cfg.episodes * envs.n_tti)
+    selector = Selector(sc, scheme, cfg, seed, envs.obs_spec)
 
     history: list[EpisodeLog] = []
     step = 0            # transitions stored
@@ -354,15 +493,16 @@ def train_vectorised(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, see
         before = len(history)
         logs = [EpisodeLog(before + j + 1, float(m), float(epsilon), loss) for j, m in enumerate(info["mse"])]
         history += logs
-        if len(history) // cfg.target_every > before // cfg.target_every:
+        if not cfg.target_every_steps and len(history) // cfg.target_every > before // cfg.target_every:
             step_theta.sync_target()
         if on_episode is not None:
             for log in logs:
                 on_episode(log)
+        selector.after(len(history), q_network)
         if stop is not None and stop(logs[-1], q_network):
             break
         obs, *_ = envs.step(np.zeros(n_envs, np.int64))
-    return TrainResult(q_network, cfg, envs.obs_spec, history, time.perf_counter() - t0, step)
+    return selector.finish(TrainResult(q_network, cfg, envs.obs_spec, history, time.perf_counter() - t0, step))
 
 
 # ---- the greedy generator ----------------------------------------------------------------------------------
@@ -465,6 +605,7 @@ def save_checkpoint(path: str | Path, result: TrainResult, sc: Scenario, scheme_
         "scheme": scheme_name,
         "scheme_spec": dataclasses.asdict(sc.scheme(scheme_name)),
         "seed": seed,
+        "preset": preset_of(result.config),
         "hyperparameters": result.config.to_dict(),
         "observation": result.obs_spec.to_dict(),
         "actions": {"vx": list(sc.actions.vx), "vy": list(sc.actions.vy), "vz": list(sc.actions.vz)},
@@ -477,6 +618,10 @@ def save_checkpoint(path: str | Path, result: TrainResult, sc: Scenario, scheme_
         "final_training_mse": float(np.mean([h.mse for h in tail])) if tail else math.nan,
         "history_mse": [round(h.mse, 4) for h in result.history],
     }
+    if result.config.select_every:
+        meta["selection"] = {"validation_seed": validation_seed(seed), "runs": result.config.select_runs,
+                             "selected_episode": result.selected_episode,
+                             "scores": [[e, round(m, 4)] for e, m in result.selection]}
     jpath = json_path(path)
     jpath.write_text(json.dumps(meta, indent=1) + "\n")
     return path, jpath

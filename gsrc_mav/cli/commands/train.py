@@ -38,8 +38,17 @@ def _widths(text: str) -> tuple[int, ...]:
     return widths
 
 
+def _bool(text: str) -> bool:
+    t = text.strip().lower()
+    if t in ("true", "1", "yes", "on"):
+        return True
+    if t in ("false", "0", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
 def register(sub) -> None:
-    from ...rl.config import DqnConfig
+    from ...rl.config import DEFAULT_PRESET, PRESETS, ROBUST_EPISODES, DqnConfig
 
     p = sub.add_parser("train", help="train the DQN of a dqn scheme (deeppro, gsrc)",
                        description="Alg. 2: train DeepPro's DQN on the link and queue of a scheme and write a "
@@ -48,17 +57,22 @@ def register(sub) -> None:
     add_scenario_args(p)
     add_scheme_arg(p, "a scheme whose generator is dqn: deeppro, gsrc, or one from the scenario's schemes:",
                    default="deeppro")
-    p.add_argument("--episodes", type=positive_int, default=DqnConfig().episodes,
-                   help=f"N^I, training episodes (default {DqnConfig().episodes})")
+    p.add_argument("--preset", choices=PRESETS, default=DEFAULT_PRESET,
+                   help=f"trainer (gsrc_mav.rl.config.preset; docs/deeppro.md): paper = Alg. 2 as the paper gives it, "
+                        f"one episode at a time; vectorised = what reproduce trained with before robust; robust = "
+                        f"vectorised with the measured remedies (default {DEFAULT_PRESET}); flags below override")
+    p.add_argument("--episodes", type=positive_int, default=None,
+                   help=f"N^I, training episodes (default {DqnConfig().episodes}; robust: {ROBUST_EPISODES}, and "
+                        f"at most that)")
     add_seed_arg(p, "seed of training (network, exploration, channel)")
     add_out_arg(p, "checkpoint path, e.g. runs/deeppro-line.pt", metavar="FILE", required=True)
     p.add_argument("--eval-runs", type=nonneg_int, default=200, metavar="N",
                    help="greedy evaluation episodes after training, recorded in the JSON (0: none)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("--vectorised", action="store_true",
-                   help="train over vectorised environments, as reproduce does: num_envs, gradient_steps, "
-                        "batch_size and learning_rate from gsrc_mav.rl.config.VECTORISED unless given below "
-                        "(num_envs at most --episodes; gradient_steps scaled with num_envs)")
+                   help="the same as --preset vectorised: num_envs, gradient_steps, batch_size and learning_rate "
+                        "from gsrc_mav.rl.config.VECTORISED unless given below (num_envs at most --episodes; "
+                        "gradient_steps scaled with num_envs)")
     g = p.add_argument_group("DQN hyper-parameters (DqnConfig)")
     for f, tp in _hp_fields():
         flag = "--" + f.name.replace("_", "-")
@@ -66,33 +80,45 @@ def register(sub) -> None:
         if f.name == "hidden":
             g.add_argument(flag, type=_widths, default=None, metavar="W1,W2",
                            help=f"{f.metadata['help']} (default {','.join(map(str, default))})")
+        elif tp is bool:
+            g.add_argument(flag, type=_bool, default=None, metavar="true|false",
+                           help=f"{f.metadata['help']} (default {str(default).lower()})")
         else:
             g.add_argument(flag, type=tp if tp in (int, float) else str, default=None,
                            help=f"{f.metadata['help']} (default {default})")
     p.set_defaults(run=run)
 
 
+def preset_name(args: argparse.Namespace) -> str:
+    from ...rl.config import DEFAULT_PRESET
+
+    return "vectorised" if getattr(args, "vectorised", False) else getattr(args, "preset", DEFAULT_PRESET)
+
+
 def config_from_args(args: argparse.Namespace):
-    from ...rl.config import DqnConfig, vectorised
+    """The preset's configuration for --episodes (or the preset's own budget), given flags on top."""
+    from ...rl.config import ROBUST_EPISODES, DqnConfig, preset
 
     kw = {f.name: getattr(args, f.name) for f, _ in _hp_fields() if getattr(args, f.name) is not None}
-    if getattr(args, "vectorised", False):   # what reproduce trains with (train_policy), given flags on top
-        return vectorised(args.episodes, kw.pop("num_envs", None), **kw)
-    return DqnConfig(episodes=args.episodes, **kw)
+    name = preset_name(args)
+    episodes = args.episodes or (ROBUST_EPISODES if name == "robust" else DqnConfig().episodes)
+    return preset(name, episodes, **kw)
 
 
 def command_line(args: argparse.Namespace) -> str:
     """The canonical command that reproduces this training (recorded in the checkpoint's JSON)."""
-    parts = ["gsrc-mav", "train", "--scenario", args.scenario, "--scheme", args.scheme,
-             "--episodes", str(args.episodes), "--seed", str(args.seed)]
+    parts = ["gsrc-mav", "train", "--scenario", args.scenario, "--scheme", args.scheme, "--preset",
+             preset_name(args)]
+    if args.episodes is not None:
+        parts += ["--episodes", str(args.episodes)]
+    parts += ["--seed", str(args.seed)]
     for o in args.overrides:
         parts += ["--set", o]
-    if getattr(args, "vectorised", False):
-        parts.append("--vectorised")
     for f, _ in _hp_fields():
         v = getattr(args, f.name)
         if v is not None:
-            parts += ["--" + f.name.replace("_", "-"), ",".join(map(str, v)) if isinstance(v, tuple) else str(v)]
+            text = ",".join(map(str, v)) if isinstance(v, tuple) else str(v).lower() if isinstance(v, bool) else str(v)
+            parts += ["--" + f.name.replace("_", "-"), text]
     parts += ["--out", args.out]
     return shlex.join(parts)
 

@@ -1,0 +1,164 @@
+"""Ablation of the DQN trainer's ingredients (docs/deeppro.md): each variant trained on every (point, scheme,
+seed), its final policy (the kept one where the variant selects) scored on the evaluation draws that Section V uses
+(1000 runs of master seed 0, array engine) beside TUCF's at the same point. Every run is appended as one JSON line
+to ``--out`` (runs already there are skipped, so an interrupted ablation resumes); ``--table`` prints the table.
+Core-seconds are the training process's CPU time (``time.process_time``), not wall time, so a loaded machine
+does not inflate them.
+
+    .venv/bin/python examples/ablation.py --variants robust,robust-double --seeds 1-5      # 2 processes
+    .venv/bin/python examples/ablation.py --table                                           # docs/deeppro.md
+    .venv/bin/python examples/ablation.py --variants robust --points fit-random --seeds 1 --out /tmp/a.jsonl
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from gsrc_mav.sim.experiments import Point
+
+OUT = Path(__file__).parents[1] / "docs" / "deeppro-ablation.jsonl"
+EVAL_SEED, EVAL_RUNS = 0, 1000
+
+# The hard points of Section V: the calibrated scenario on the random trajectory, the paper's line at the
+# calibration's B = 100 kHz, and a sweep point (all links proactive) where seeds went astray in docs/reproduce-full.
+POINTS = {
+    "fit-random": Point("fit-random", ("trajectory.kind=random",), base="paper-fit"),
+    "B100k": Point("B100k", ("channel.bandwidth_hz=100000.0", "trajectory.kind=line")),
+    "k4-t5e-05": Point("k4-t5e-05", ("link.k_max=4", "link.t_rep=5e-05"), all_proactive=True),
+}
+
+# name -> (preset, overrides on top of it). "robust" is the shipped default; "robust-X" removes or changes one
+# ingredient, "robust+X" adds one; "vectorised" / "vectorised+..." are today's trainer at its size.
+VARIANTS: dict[str, tuple[str, dict]] = {
+    "vectorised": ("vectorised", {}),
+    "vectorised+double+huber": ("vectorised", {"double_dqn": True, "loss": "huber"}),
+    "robust": ("robust", {}),
+    # exploration of the cost levers (double + Huber throughout)
+    "dh-w64-b128-e320": ("vectorised", {"double_dqn": True, "loss": "huber", "hidden": (64, 64), "batch_size": 128,
+                                        "episodes": 320}),
+    "dh-w64-b128-e320-lr5e-4": ("vectorised", {"double_dqn": True, "loss": "huber", "hidden": (64, 64),
+                                               "batch_size": 128, "episodes": 320, "learning_rate": 5e-4}),
+    "dh-w64-b128-e320-sel8": ("vectorised", {"double_dqn": True, "loss": "huber", "hidden": (64, 64),
+                                             "batch_size": 128, "episodes": 320, "select_every": 8,
+                                             "select_runs": 50}),
+    "dh-w32-b128-e320": ("vectorised", {"double_dqn": True, "loss": "huber", "hidden": (32, 32), "batch_size": 128,
+                                        "episodes": 320}),
+}
+
+
+def parse_seeds(text: str) -> list[int]:
+    if "-" in text:
+        a, b = text.split("-")
+        return list(range(int(a), int(b) + 1))
+    return [int(s) for s in text.split(",")]
+
+
+def tucf_mse(point: str) -> float:
+    from gsrc_mav.model.metrics import summarise
+    from gsrc_mav.sim.array import simulate_runs
+
+    return summarise(simulate_runs(POINTS[point].scenario(), "tucf", EVAL_RUNS, EVAL_SEED)).mse_mean
+
+
+def run(job: tuple[str, str, str, int, int]) -> dict:
+    import torch
+
+    from gsrc_mav.model.draws import stream_keys
+    from gsrc_mav.rl.config import preset
+    from gsrc_mav.rl.dqn import GreedyScorer, train
+
+    torch.set_num_threads(1)
+    variant, point, scheme, seed, budget = job
+    episodes = budget
+    name, overrides = VARIANTS[variant]
+    overrides = dict(overrides)
+    episodes = overrides.pop("episodes", episodes)   # a variant with its own budget
+    sc = POINTS[point].scenario()
+    cfg = preset(name, episodes, **overrides)
+    cpu0, t0 = time.process_time(), time.perf_counter()
+    result = train(sc, scheme, cfg, seed)
+    cpu = time.process_time() - cpu0
+    wall = time.perf_counter() - t0
+    evaluation = GreedyScorer(sc, scheme, stream_keys(EVAL_SEED, EVAL_RUNS), result.obs_spec)
+    out = {"variant": variant, "point": point, "scheme": scheme, "seed": seed, "episodes_budget": budget,
+           "config": cfg.to_dict(), "mse": evaluation(result.q_network), "train_core_seconds": cpu,
+           "train_wall_seconds": wall, "select_seconds": result.select_seconds, "steps": result.steps,
+           "selected_episode": result.selected_episode, "selection": result.selection}
+    if result.last_weights is not None:     # the last network too: the same run without selection
+        result.q_network.load_state_dict(result.last_weights)
+        out["mse_last"] = evaluation(result.q_network)
+    return out
+
+
+def done_keys(path: Path) -> set:
+    if not path.is_file():
+        return set()
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return {(r["variant"], r["point"], r["scheme"], r["seed"], r["episodes_budget"]) for r in rows if "variant" in r}
+
+
+def table(path: Path) -> str:
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    tucf = {r["point"]: r["tucf"] for r in rows if "tucf" in r}
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        if "variant" in r:
+            groups.setdefault((r["point"], r["scheme"], r["variant"], r["episodes_budget"]), []).append(r)
+    lines = ["| point | scheme | variant (budget) | greedy MSE per seed (m²) | worst/best | beat TUCF | "
+             "mean vs TUCF | core-s / training |", "|---|---|---|---|---|---|---|---|"]
+    for (point, scheme, variant, budget), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["seed"])
+        m = np.array([r["mse"] for r in rs])
+        t = tucf.get(point, float("nan"))
+        per = ", ".join(f"{x:.0f}" for x in m)
+        lines.append(f"| {point} (TUCF {t:.0f}) | {scheme} | {variant} ({budget}) | {per} | "
+                     f"{m.max() / m.min():.1f} | {int((m < t).sum())}/{len(m)} | {100 * (m.mean() / t - 1):+.0f} % | "
+                     f"{np.mean([r['train_core_seconds'] for r in rs]):.1f} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--variants", default="robust", help=f"comma list of {', '.join(VARIANTS)}")
+    ap.add_argument("--points", default="fit-random,B100k", help=f"comma list of {', '.join(POINTS)}")
+    ap.add_argument("--schemes", default="deeppro", help="comma list of deeppro, gsrc")
+    ap.add_argument("--seeds", default="1-5", help="training seeds: 1-5 or 1,3,7")
+    ap.add_argument("--episodes", type=int, default=1000, help="the budget passed to the preset (Section V's)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--table", action="store_true", help="print the table of --out and exit")
+    args = ap.parse_args()
+    if args.table:
+        print(table(args.out))
+        return
+    variants, points = args.variants.split(","), args.points.split(",")
+    unknown = [v for v in variants if v not in VARIANTS] + [p for p in points if p not in POINTS]
+    if unknown:
+        raise SystemExit(f"unknown variant(s) or point(s): {', '.join(unknown)}")
+    done = done_keys(args.out)
+    have_tucf = {json.loads(x)["point"] for x in args.out.read_text().splitlines() if '"tucf"' in x} \
+        if args.out.is_file() else set()
+    with args.out.open("a") as f:
+        for p in points:
+            if p not in have_tucf:
+                f.write(json.dumps({"point": p, "tucf": tucf_mse(p)}) + "\n")
+                f.flush()
+        jobs = [(v, p, s, seed, args.episodes) for v in variants for p in points for s in args.schemes.split(",")
+                for seed in parse_seeds(args.seeds)]
+        jobs = [j for j in jobs if j not in done]
+        with ProcessPoolExecutor(max_workers=args.workers) as pool:
+            for r in pool.map(run, jobs):
+                f.write(json.dumps(r) + "\n")
+                f.flush()
+                last = f", last {r['mse_last']:.0f}" if "mse_last" in r else ""
+                print(f"{r['variant']:28} {r['point']:11} {r['scheme']:8} seed {r['seed']}: {r['mse']:8.0f} m^2"
+                      f"{last}, {r['train_core_seconds']:.1f} core-s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
