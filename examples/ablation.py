@@ -38,16 +38,12 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "vectorised": ("vectorised", {}),
     "vectorised+double+huber": ("vectorised", {"double_dqn": True, "loss": "huber"}),
     "robust": ("robust", {}),
-    # exploration of the cost levers (double + Huber throughout)
-    "dh-w64-b128-e320": ("vectorised", {"double_dqn": True, "loss": "huber", "hidden": (64, 64), "batch_size": 128,
-                                        "episodes": 320}),
-    "dh-w64-b128-e320-lr5e-4": ("vectorised", {"double_dqn": True, "loss": "huber", "hidden": (64, 64),
-                                               "batch_size": 128, "episodes": 320, "learning_rate": 5e-4}),
-    "dh-w64-b128-e320-sel8": ("vectorised", {"double_dqn": True, "loss": "huber", "hidden": (64, 64),
-                                             "batch_size": 128, "episodes": 320, "select_every": 8,
-                                             "select_runs": 50}),
-    "dh-w32-b128-e320": ("vectorised", {"double_dqn": True, "loss": "huber", "hidden": (32, 32), "batch_size": 128,
-                                        "episodes": 320}),
+    # exploration of the cost levers (double + Huber throughout; scored 10 times on 50 validation runs, so each
+    # run gives its kept and its last network)
+    **{f"dh-w64-b128-e{e}-x{x}-lr{lr:g}": ("vectorised", {
+        "double_dqn": True, "loss": "huber", "hidden": (64, 64), "batch_size": 128, "episodes": e,
+        "exploration_fraction": x, "learning_rate": lr, "select_every": 10, "select_runs": 50})
+       for e in (320, 500) for x in (0.2, 0.5) for lr in (2e-4, 5e-4, 1e-3)},
 }
 
 

@@ -112,7 +112,8 @@ def test_train_cli_vectorised_flag_takes_the_preset_and_records_it(tmp_path, cap
     hp = meta["hyperparameters"]
     assert hp["num_envs"] == 2 and hp["gradient_steps"] == 1
     assert hp["batch_size"] == VECTORISED["batch_size"] and len(meta["history_mse"]) == 4
-    assert "--vectorised --hidden 8 --num-envs 2" in meta["command"]
+    assert "--preset vectorised --episodes 4" in meta["command"] and "--hidden 8 --num-envs 2" in meta["command"]
+    assert meta["preset"] is None   # --hidden moved it off the preset; the JSON records the config in full
     assert load_checkpoint(out, load_scenario("paper")).obs_spec.kind == "paper"
 
 

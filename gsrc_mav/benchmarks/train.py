@@ -1,15 +1,18 @@
 """DQN training speed on the paper scenario: wall time to a greedy-MSE target, ours one episode at a time (as the
-shipped checkpoints were trained), ours vectorised, and Stable-Baselines3's DQN, side by side in one run.
+shipped checkpoints were trained), ours vectorised, ours robust (the default preset), and Stable-Baselines3's DQN,
+side by side in one run.
 
 The task is the scenario's (default: ``paper``, ``line``, DeepPro) with Alg. 2's hyper-parameters as the shipped
 checkpoints record them (:class:`~gsrc_mav.rl.dqn.DqnConfig` defaults, ``--episodes`` of budget). The vectorised
 trainer adds :data:`~gsrc_mav.rl.dqn.VECTORISED` (num_envs episodes side by side, fewer and larger gradient steps
-per transition); SB3's DQN (``pip install -e .[bench]``) trains on the scalar
-:class:`~gsrc_mav.rl.env.WaypointEnv` with our hyper-parameters, and differs where its DQN is fixed: Huber loss
-instead of the squared TD error of Eq. 12, gradient-norm clipping at 10. Every trainer's greedy policy is scored
-on the array engine over ``--eval-runs`` runs of fixed channel draws (the same for every scoring, so the trainers
-are compared on common draws) at least every ``--eval-every`` training episodes; the scorings are not counted in
-the training time. The trainers take turns seed by seed, so a burst of load on a shared machine falls on all.
+per transition); the robust trainer is :func:`~gsrc_mav.rl.config.preset` ``"robust"`` for the same budget (its
+model selection's validation scorings are part of its training time); SB3's DQN (``pip install -e .[bench]``) trains
+on the scalar :class:`~gsrc_mav.rl.env.WaypointEnv` with our hyper-parameters, and differs where its DQN is fixed:
+Huber loss instead of the squared TD error of Eq. 12, gradient-norm clipping at 10. Every trainer's greedy policy is
+scored on the array engine over ``--eval-runs`` runs of fixed channel draws (the same for every scoring, so the
+trainers are compared on common draws) at least every ``--eval-every`` training episodes; the scorings are not
+counted in the training time. The trainers take turns seed by seed, so a burst of load on a shared machine falls on
+all.
 """
 
 from __future__ import annotations
@@ -29,7 +32,9 @@ from ..cli.commands.common import (
     stderr_console,
 )
 
-TRAINERS = ("scalar", "vectorised", "sb3")
+TRAINERS = ("scalar", "vectorised", "robust", "sb3")
+FAST = ("robust", "vectorised")   # the trainers whose speed-ups over the others are printed
+RATIO_KEY = {"vectorised": "ratio", "robust": "ratio_robust"}
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -207,7 +212,7 @@ def summarise(runs: list[dict]) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from ..cli.main import CliError
-    from ..rl.config import DqnConfig, vectorised
+    from ..rl.config import DqnConfig, preset, vectorised
 
     sc = scenario_from_args(args)
     if sc.scheme(args.scheme).generator != "dqn":
@@ -217,8 +222,9 @@ def run(args: argparse.Namespace) -> int:
     if unknown or not names:
         raise CliError(f"--trainers: unknown {', '.join(unknown) or '(none)'}; known: {', '.join(TRAINERS)}")
     scalar_cfg = DqnConfig(episodes=args.episodes)
-    configs = {"scalar": scalar_cfg, "vectorised": vectorised(args.episodes, args.num_envs), "sb3": scalar_cfg}
-    fns = {"scalar": run_ours, "vectorised": run_ours, "sb3": run_sb3}
+    configs = {"scalar": scalar_cfg, "vectorised": vectorised(args.episodes, args.num_envs),
+               "robust": preset("robust", args.episodes), "sb3": scalar_cfg}
+    fns = {"scalar": run_ours, "vectorised": run_ours, "robust": run_ours, "sb3": run_sb3}
     out: dict = {"scenario": sc.name, "scheme": args.scheme, "target_mse": args.target_mse,
                  "eval_runs": args.eval_runs, "episodes_budget": args.episodes,
                  "hyperparameters": {n: configs[n].to_dict() for n in names}}
@@ -242,13 +248,13 @@ def run(args: argparse.Namespace) -> int:
             log.print(f"{n} seed {seed}: {got}; {r['episodes']} episodes in {r['train_seconds']:.1f} s", markup=False)
     for n in names:
         out[n] = summarise(runs[n])
-    fast = out.get("vectorised")
-    if isinstance(fast, dict):
-        out["ratio"] = {}
-        for n in ("scalar", "sb3"):
-            if isinstance(out.get(n), dict):
-                out["ratio"][n] = {"steps_per_s": fast["steps_per_s"] / out[n]["steps_per_s"],
-                                   "time_to_target": time_ratio(out[n], fast)}
+    # ratio[other] (vectorised) and ratio_robust[other]: how much faster each is than ``other`` (training
+    # steps/s; median time to the target).
+    for f in FAST:
+        if isinstance(out.get(f), dict):
+            out[RATIO_KEY[f]] = {n: {"steps_per_s": out[f]["steps_per_s"] / out[n]["steps_per_s"],
+                                     "time_to_target": time_ratio(out[n], out[f])}
+                                 for n in names if n != f and isinstance(out.get(n), dict)}
     if args.json:
         print_json(out)
         return 0
@@ -272,16 +278,19 @@ def print_table(out: dict, names: list[str], args: argparse.Namespace) -> None:
             f"({e['num_envs']} envs, array engine) {e['vectorised']:.0f}: {e['ratio']:.1f}x")
     t = Table(title=f"bench train: {out['scenario']} / {args.scheme}, greedy MSE <= {args.target_mse:g} m^2 over "
                     f"{args.eval_runs} runs, <= {args.episodes} episodes, {args.seeds} seed(s)")
+    fast = [f for f in FAST if RATIO_KEY[f] in out]
     for col in ("trainer", "reached", "median s to target", "median episodes", "training steps/s",
-                "vectorised is faster by"):
+                *(f"{f} is faster by" for f in fast)):
         t.add_column(col, justify="left" if col == "trainer" else "right")
     for n in names:
         s = out[n]
         secs = f"{s['median_seconds_to_target']:.1f}" if s["median_seconds_to_target"] is not None else "-"
         eps = f"{s['median_episodes_to_target']:.0f}" if s["median_episodes_to_target"] is not None else "-"
-        r = out.get("ratio", {}).get(n, {}).get("time_to_target")
-        t.add_row(n, s["reached"], secs, eps, f"{s['steps_per_s']:.0f}",
-                  f"{r:.1f}x" if r else ("" if n == "vectorised" else "-"))
+        ratios = []
+        for f in fast:
+            r = out[RATIO_KEY[f]].get(n, {}).get("time_to_target")
+            ratios.append(f"{r:.1f}x" if r else ("" if n == f else "-"))
+        t.add_row(n, s["reached"], secs, eps, f"{s['steps_per_s']:.0f}", *ratios)
     c.print(t)
     if isinstance(out.get("sb3"), str):
         c.print(f"sb3: {out['sb3']}", markup=False)  # keep ".[bench]" from being read as markup
