@@ -43,7 +43,19 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     **{f"dh-w64-b128-e{e}-x{x}-lr{lr:g}": ("vectorised", {
         "double_dqn": True, "loss": "huber", "hidden": (64, 64), "batch_size": 128, "episodes": e,
         "exploration_fraction": x, "learning_rate": lr, "select_every": 10, "select_runs": 50})
-       for e in (320, 500) for x in (0.2, 0.5) for lr in (2e-4, 5e-4, 1e-3)},
+       for e in (320, 500, 1000) for x in (0.2, 0.5) for lr in (2e-4, 5e-4, 1e-3, 2e-3)},
+    # the e500 / x0.2 / w64 / b128 point with the linear LR schedule, and with one ingredient removed
+    **{f"{tag}-w64-b128-e500-x0.2-lr{lr:g}": ("vectorised", {
+        **ings, "hidden": (64, 64), "batch_size": 128, "episodes": 500, "exploration_fraction": 0.2,
+        "learning_rate": lr, "select_every": 10, "select_runs": 50, **extra})
+       for lr in (5e-4, 1e-3)
+       for tag, ings, extra in (("h", {"loss": "huber"}, {}), ("d", {"double_dqn": True}, {}),
+                                ("dhL", {"double_dqn": True, "loss": "huber"}, {"lr_schedule": "linear"}),
+                                ("hL", {"loss": "huber"}, {"lr_schedule": "linear"}),
+                                ("dL", {"double_dqn": True}, {"lr_schedule": "linear"}),
+                                ("L", {}, {"lr_schedule": "linear"}),
+                                ("dhS20", {"double_dqn": True, "loss": "huber"},
+                                 {"select_every": 20, "select_runs": 100}))},
 }
 
 
@@ -65,10 +77,24 @@ def run(job: tuple[str, str, str, int, int]) -> dict:
     import torch
 
     from gsrc_mav.model.draws import stream_keys
+    from gsrc_mav.rl import dqn
     from gsrc_mav.rl.config import preset
     from gsrc_mav.rl.dqn import GreedyScorer, train
 
     torch.set_num_threads(1)
+    # Where the training's CPU time goes: the gradient steps (FusedStep), the rest being the environment, the
+    # epsilon-greedy forward passes and the validation scorings (timed by the trainer itself).
+    grad_cpu = [0.0]
+    step = dqn.FusedStep.__call__
+
+    def timed(self, memory, rng):
+        c = time.process_time()
+        try:
+            return step(self, memory, rng)
+        finally:
+            grad_cpu[0] += time.process_time() - c
+
+    dqn.FusedStep.__call__ = timed
     variant, point, scheme, seed, budget = job
     episodes = budget
     name, overrides = VARIANTS[variant]
@@ -83,7 +109,8 @@ def run(job: tuple[str, str, str, int, int]) -> dict:
     evaluation = GreedyScorer(sc, scheme, stream_keys(EVAL_SEED, EVAL_RUNS), result.obs_spec)
     out = {"variant": variant, "point": point, "scheme": scheme, "seed": seed, "episodes_budget": budget,
            "config": cfg.to_dict(), "mse": evaluation(result.q_network), "train_core_seconds": cpu,
-           "train_wall_seconds": wall, "select_seconds": result.select_seconds, "steps": result.steps,
+           "train_wall_seconds": wall, "grad_core_seconds": grad_cpu[0], "select_seconds": result.select_seconds,
+           "steps": result.steps,
            "selected_episode": result.selected_episode, "selection": result.selection}
     if result.last_weights is not None:     # the last network too: the same run without selection
         result.q_network.load_state_dict(result.last_weights)
@@ -109,12 +136,20 @@ def table(path: Path) -> str:
              "mean vs TUCF | core-s / training |", "|---|---|---|---|---|---|---|---|"]
     for (point, scheme, variant, budget), rs in sorted(groups.items()):
         rs = sorted(rs, key=lambda r: r["seed"])
-        m = np.array([r["mse"] for r in rs])
         t = tucf.get(point, float("nan"))
-        per = ", ".join(f"{x:.0f}" for x in m)
-        lines.append(f"| {point} (TUCF {t:.0f}) | {scheme} | {variant} ({budget}) | {per} | "
-                     f"{m.max() / m.min():.1f} | {int((m < t).sum())}/{len(m)} | {100 * (m.mean() / t - 1):+.0f} % | "
-                     f"{np.mean([r['train_core_seconds'] for r in rs]):.1f} |")
+        from gsrc_mav.rl.config import preset
+
+        same = rs[0]["config"] == preset("robust", budget).to_dict()
+        rows_of = [(f"{variant} (= robust)" if same else variant, [r["mse"] for r in rs])]
+        if all("mse_last" in r for r in rs):   # the same runs' last networks: the variant without selection
+            rows_of.append((f"{variant}, last network (no selection)", [r["mse_last"] for r in rs]))
+        for name, ms in rows_of:
+            m = np.array(ms)
+            per = ", ".join(f"{x:.0f}" for x in m)
+            lines.append(f"| {point} (TUCF {t:.0f}) | {scheme} | {name} ({budget}) | {per} | "
+                         f"{m.max() / m.min():.1f} | {int((m < t).sum())}/{len(m)} | "
+                         f"{100 * (m.mean() / t - 1):+.0f} % | "
+                         f"{np.mean([r['train_core_seconds'] for r in rs]):.1f} |")
     return "\n".join(lines)
 
 
