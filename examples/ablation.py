@@ -55,7 +55,9 @@ VARIANTS: dict[str, tuple[str, dict]] = {
                                 ("dL", {"double_dqn": True}, {"lr_schedule": "linear"}),
                                 ("L", {}, {"lr_schedule": "linear"}),
                                 ("dhS20", {"double_dqn": True, "loss": "huber"},
-                                 {"select_every": 20, "select_runs": 100}))},
+                                 {"select_every": 20, "select_runs": 100}),
+                                ("hS20", {"loss": "huber"}, {"select_every": 20, "select_runs": 100}),
+                                ("m", {}, {}))},
 }
 
 
@@ -132,8 +134,8 @@ def table(path: Path) -> str:
     for r in rows:
         if "variant" in r:
             groups.setdefault((r["point"], r["scheme"], r["variant"], r["episodes_budget"]), []).append(r)
-    lines = ["| point | scheme | variant (budget) | greedy MSE per seed (m²) | worst/best | beat TUCF | "
-             "mean vs TUCF | core-s / training |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| point | scheme | variant | episodes | greedy MSE per seed (m²) | worst/best | beat TUCF | "
+             "mean vs TUCF | core-s / training |", "|---|---|---|---|---|---|---|---|---|"]
     for (point, scheme, variant, budget), rs in sorted(groups.items()):
         rs = sorted(rs, key=lambda r: r["seed"])
         t = tucf.get(point, float("nan"))
@@ -146,7 +148,7 @@ def table(path: Path) -> str:
         for name, ms in rows_of:
             m = np.array(ms)
             per = ", ".join(f"{x:.0f}" for x in m)
-            lines.append(f"| {point} (TUCF {t:.0f}) | {scheme} | {name} ({budget}) | {per} | "
+            lines.append(f"| {point} (TUCF {t:.0f}) | {scheme} | {name} | {rs[0]['config']['episodes']} | {per} | "
                          f"{m.max() / m.min():.1f} | {int((m < t).sum())}/{len(m)} | "
                          f"{100 * (m.mean() / t - 1):+.0f} % | "
                          f"{np.mean([r['train_core_seconds'] for r in rs]):.1f} |")

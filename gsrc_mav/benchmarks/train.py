@@ -68,26 +68,18 @@ class Clock:
 
 
 class Scorer:
-    """Greedy MSE of a Q-network on the array engine, on the same ``runs`` draw streams every time."""
+    """Greedy MSE of a Q-network on the array engine, on the same ``runs`` draw streams every time (the trainer's
+    own :class:`~gsrc_mav.rl.dqn.GreedyScorer`, for the paper state)."""
 
     def __init__(self, sc, scheme_name: str, runs: int, seed: int = 10_001):
         from ..model.draws import stream_keys
-        from ..model.trajectories import build_trajectory
-        from ..rl.env import ObservationSpec, action_table
+        from ..rl.dqn import GreedyScorer
+        from ..rl.env import ObservationSpec
 
-        self.sc, self.scheme = sc, sc.scheme(scheme_name)
-        self.streams = stream_keys(seed, runs)
-        self.target, self.actions = build_trajectory(sc), action_table(sc)
-        self.obs_spec = ObservationSpec.from_scenario(sc, "paper")
+        self.scorer = GreedyScorer(sc, scheme_name, stream_keys(seed, runs), ObservationSpec.from_scenario(sc, "paper"))
 
-    def __call__(self, q_network, obs_spec=None) -> float:
-        from ..rl.dqn import DqnGenerator
-        from ..sim.array import run_array
-
-        generator = DqnGenerator(q_network, obs_spec or self.obs_spec, self.actions, self.target)
-        mse = float(np.mean(run_array(self.sc, self.scheme, self.streams, generator, self.target).mse))
-        q_network.train()
-        return mse
+    def __call__(self, q_network) -> float:
+        return self.scorer(q_network)
 
 
 def trial(clock: Clock, scorer: Scorer, target: float, every: int):
