@@ -155,6 +155,45 @@ def table(path: Path) -> str:
     return "\n".join(lines)
 
 
+# docs/deeppro.md's table: (variant, what it is against robust, its last networks instead of the kept ones)
+DOC_ROWS = [
+    ("hS20-w64-b128-e500-x0.2-lr0.001", "**robust**", False),
+    ("hS20-w64-b128-e500-x0.2-lr0.001", "robust without model selection (the same runs' last networks)", True),
+    ("h-w64-b128-e500-x0.2-lr0.001", "robust, 10 scorings of 50 runs instead of 20 of 100 (base of the rows below)",
+     False),
+    ("m-w64-b128-e500-x0.2-lr0.001", "… − Huber (Eq. 12's squared error)", False),
+    ("m-w64-b128-e500-x0.2-lr0.001", "… − Huber, last networks", True),
+    ("dh-w64-b128-e500-x0.2-lr0.001", "… + Double DQN", False),
+    ("dhL-w64-b128-e500-x0.2-lr0.001", "… + Double DQN + λ decayed linearly to 0", False),
+    ("dh-w64-b128-e500-x0.2-lr0.0005", "… + Double DQN, λ 5e-4", False),
+    ("dh-w64-b128-e320", "Double DQN + Huber, 320 episodes, ε over 50 %, λ 2e-4, no selection", False),
+]
+
+
+def doc_table(path: Path) -> str:
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    tucf = {r["point"]: r["tucf"] for r in rows if "tucf" in r}
+    lines = []
+    for point in POINTS:
+        if point not in tucf:
+            continue
+        t = tucf[point]
+        lines += [f"**{point}** (TUCF {t:.0f} m²):", "",
+                  "| trainer | greedy MSE per seed 1–5 (m²) | worst/best | below TUCF | mean vs TUCF | core-s |",
+                  "|---|---|---|---|---|---|"]
+        for variant, label, last in DOC_ROWS:
+            rs = sorted((r for r in rows if r.get("variant") == variant and r["point"] == point),
+                        key=lambda r: r["seed"])
+            if not rs:
+                continue
+            m = np.array([r["mse_last" if last else "mse"] for r in rs])
+            lines.append(f"| {label} | {', '.join(f'{x:.0f}' for x in m)} | {m.max() / m.min():.1f} | "
+                         f"{int((m < t).sum())}/{len(m)} | {100 * (m.mean() / t - 1):+.0f} % | "
+                         f"{np.mean([r['train_core_seconds'] for r in rs]):.1f} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variants", default="robust", help=f"comma list of {', '.join(VARIANTS)}")
@@ -164,10 +203,11 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=1000, help="the budget passed to the preset (Section V's)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=OUT)
-    ap.add_argument("--table", action="store_true", help="print the table of --out and exit")
+    ap.add_argument("--table", action="store_true", help="print the table of every run in --out and exit")
+    ap.add_argument("--docs", action="store_true", help="print docs/deeppro.md's table from --out and exit")
     args = ap.parse_args()
-    if args.table:
-        print(table(args.out))
+    if args.table or args.docs:
+        print(table(args.out) if args.table else doc_table(args.out))
         return
     variants, points = args.variants.split(","), args.points.split(",")
     unknown = [v for v in variants if v not in VARIANTS] + [p for p in points if p not in POINTS]
