@@ -155,7 +155,8 @@ def table(path: Path) -> str:
     return "\n".join(lines)
 
 
-# docs/deeppro.md's table: (variant, what it is against robust, its last networks instead of the kept ones)
+# docs/deeppro.md's table: (variant, what it is against robust, its last networks instead of the kept ones);
+# DeepPro's runs, except the variant "robust", run for GSRC
 DOC_ROWS = [
     ("hS20-w64-b128-e500-x0.2-lr0.001", "**robust**", False),
     ("hS20-w64-b128-e500-x0.2-lr0.001", "robust without model selection (the same runs' last networks)", True),
@@ -167,6 +168,8 @@ DOC_ROWS = [
     ("dhL-w64-b128-e500-x0.2-lr0.001", "… + Double DQN + λ decayed linearly to 0", False),
     ("dh-w64-b128-e500-x0.2-lr0.0005", "… + Double DQN, λ 5e-4", False),
     ("dh-w64-b128-e320", "Double DQN + Huber, 320 episodes, ε over 50 %, λ 2e-4, no selection", False),
+    ("robust", "**robust**, GSRC's policy (its link and queue)", False),
+    ("robust", "robust without model selection, GSRC", True),
 ]
 
 
