@@ -155,21 +155,24 @@ def table(path: Path) -> str:
     return "\n".join(lines)
 
 
-# docs/deeppro.md's table: (variant, what it is against robust, its last networks instead of the kept ones);
-# DeepPro's runs, except the variant "robust", run for GSRC
+# docs/deeppro.md's tables: (variant, scheme, what it is against robust, its last networks instead of the kept
+# ones). "hS20-…" is robust's configuration under its exploration name; "robust" the preset itself.
 DOC_ROWS = [
-    ("hS20-w64-b128-e500-x0.2-lr0.001", "**robust**", False),
-    ("hS20-w64-b128-e500-x0.2-lr0.001", "robust without model selection (the same runs' last networks)", True),
-    ("h-w64-b128-e500-x0.2-lr0.001", "robust, 10 scorings of 50 runs instead of 20 of 100 (base of the rows below)",
-     False),
-    ("m-w64-b128-e500-x0.2-lr0.001", "… − Huber (Eq. 12's squared error)", False),
-    ("m-w64-b128-e500-x0.2-lr0.001", "… − Huber, last networks", True),
-    ("dh-w64-b128-e500-x0.2-lr0.001", "… + Double DQN", False),
-    ("dhL-w64-b128-e500-x0.2-lr0.001", "… + Double DQN + λ decayed linearly to 0", False),
-    ("dh-w64-b128-e500-x0.2-lr0.0005", "… + Double DQN, λ 5e-4", False),
-    ("dh-w64-b128-e320", "Double DQN + Huber, 320 episodes, ε over 50 %, λ 2e-4, no selection", False),
-    ("robust", "**robust**, GSRC's policy (its link and queue)", False),
-    ("robust", "robust without model selection, GSRC", True),
+    ("hS20-w64-b128-e500-x0.2-lr0.001", "deeppro", "**robust**", False),
+    ("robust", "deeppro", "**robust**", False),
+    ("hS20-w64-b128-e500-x0.2-lr0.001", "deeppro", "robust without model selection (the same runs' last networks)",
+     True),
+    ("robust", "deeppro", "robust without model selection (the same runs' last networks)", True),
+    ("h-w64-b128-e500-x0.2-lr0.001", "deeppro",
+     "robust, 10 scorings of 50 runs instead of 20 of 100 (base of the rows below)", False),
+    ("m-w64-b128-e500-x0.2-lr0.001", "deeppro", "… − Huber (Eq. 12's squared error)", False),
+    ("m-w64-b128-e500-x0.2-lr0.001", "deeppro", "… − Huber, last networks", True),
+    ("dh-w64-b128-e500-x0.2-lr0.001", "deeppro", "… + Double DQN", False),
+    ("dhL-w64-b128-e500-x0.2-lr0.001", "deeppro", "… + Double DQN + λ decayed linearly to 0", False),
+    ("dh-w64-b128-e500-x0.2-lr0.0005", "deeppro", "… + Double DQN, λ 5e-4", False),
+    ("dh-w64-b128-e320", "deeppro", "Double DQN + Huber, 320 episodes, ε over 50 %, λ 2e-4, no selection", False),
+    ("robust", "gsrc", "**robust**, GSRC's policy (its link and queue)", False),
+    ("robust", "gsrc", "robust without model selection, GSRC", True),
 ]
 
 
@@ -184,8 +187,9 @@ def doc_table(path: Path) -> str:
         lines += [f"**{point}** (TUCF {t:.0f} m²):", "",
                   "| trainer | greedy MSE per seed 1–5 (m²) | worst/best | below TUCF | mean vs TUCF | core-s |",
                   "|---|---|---|---|---|---|"]
-        for variant, label, last in DOC_ROWS:
-            rs = sorted((r for r in rows if r.get("variant") == variant and r["point"] == point),
+        for variant, scheme, label, last in DOC_ROWS:
+            rs = sorted((r for r in rows if r.get("variant") == variant and r["point"] == point
+                         and r["scheme"] == scheme),
                         key=lambda r: r["seed"])
             if not rs:
                 continue
