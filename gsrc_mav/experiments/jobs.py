@@ -105,8 +105,7 @@ def run_job(job: Job) -> dict[str, Any]:
         result = train_policy(sc, job.scheme, job.train_seed, job.episodes, job.preset)
         out["train_seconds"] = result.seconds
         name = f"{job.point.key}-{job.scheme}-s{job.train_seed}.pt"
-        how = "--vectorised" if job.preset == "vectorised" else f"--preset {job.preset}"
-        command = (f"gsrc-mav train {how} --scheme {job.scheme} --episodes {job.episodes} "
+        command = (f"gsrc-mav train --preset {job.preset} --scheme {job.scheme} --episodes {job.episodes} "
                    f"--seed {job.train_seed} "
                    + (f"--scenario {job.point.base} " if job.point.base != "paper" else "")
                    + " ".join(f"--set {o}" for o in (*job.base_overrides, *job.point.overrides)) + f" --out {name}")

@@ -150,6 +150,13 @@ ASSUMPTIONS = [
 ]
 
 
+def _selection(c) -> str:
+    if not c.select_every:
+        return ""
+    return (f", the greedy policy scored {c.select_every} times on {c.select_runs} validation runs (seeds disjoint "
+            "from the evaluation draws) and the best kept")
+
+
 def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
     """The DQN line of the assumptions, from the configuration train_policy uses."""
     from ..rl.config import preset
@@ -158,8 +165,12 @@ def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
     return (f"DQN sizes the paper omits (ours): Q-network 4 -> {' -> '.join(map(str, c.hidden))} -> one output per "
             f"action (ReLU), replay memory {c.memory_size:,}, learning starts after {c.learning_starts:,} "
             f"transitions, N_theta = {c.target_every} episodes, epsilon linear from {c.epsilon_start:g} to "
-            f"{c.epsilon_end:g} over the first {c.exploration_fraction:.0%} of the transitions, squared TD loss "
-            f"(Eq. 12), gamma {c.gamma:g} (paper). Preset `{name}`, over vectorised environments (episodes below "
+            f"{c.epsilon_end:g} over the first {c.exploration_fraction:.0%} of the transitions, "
+            f"{'squared TD loss (Eq. 12)' if c.loss == 'mse' else f'Huber TD loss (delta {c.huber_delta:g})'}"
+            f"{', Double DQN target' if c.double_dqn else ''}, gamma {c.gamma:g} (paper)"
+            f"{f', at most {c.episodes:,} episodes' if c.episodes < 10**6 else ''}"
+            f"{_selection(c)}"
+            f". Preset `{name}`, over vectorised environments (episodes below "
             f"{c.num_envs}: that many): {c.num_envs} episodes side by side, {c.gradient_steps} gradient steps of "
             f"{c.batch_size} transitions per TTI of all {c.num_envs} (one per "
             f"{c.num_envs * c.train_frequency / c.gradient_steps:g} transitions, Alg. 2: one per transition), "

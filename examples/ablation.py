@@ -1,0 +1,244 @@
+"""Ablation of the DQN trainer's ingredients (docs/deeppro.md): each variant trained on every (point, scheme,
+seed), its final policy (the kept one where the variant selects) scored on the evaluation draws that Section V uses
+(1000 runs of master seed 0, array engine) beside TUCF's at the same point. Every run is appended as one JSON line
+to ``--out`` (runs already there are skipped, so an interrupted ablation resumes); ``--table`` prints the table.
+Core-seconds are the training process's CPU time (``time.process_time``), not wall time, so a loaded machine
+does not inflate them.
+
+    .venv/bin/python examples/ablation.py --variants robust,robust-double --seeds 1-5      # 2 processes
+    .venv/bin/python examples/ablation.py --table                                           # docs/deeppro.md
+    .venv/bin/python examples/ablation.py --variants robust --points fit-random --seeds 1 --out /tmp/a.jsonl
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from gsrc_mav.sim.experiments import Point
+
+OUT = Path(__file__).parents[1] / "docs" / "deeppro-ablation.jsonl"
+EVAL_SEED, EVAL_RUNS = 0, 1000
+
+# The hard points of Section V: the calibrated scenario on the random trajectory, the paper's line at the
+# calibration's B = 100 kHz, and a sweep point (all links proactive) where seeds went astray in docs/reproduce-full.
+POINTS = {
+    "fit-random": Point("fit-random", ("trajectory.kind=random",), base="paper-fit"),
+    "B100k": Point("B100k", ("channel.bandwidth_hz=100000.0", "trajectory.kind=line")),
+    "k4-t5e-05": Point("k4-t5e-05", ("link.k_max=4", "link.t_rep=5e-05"), all_proactive=True),
+}
+
+# name -> (preset, overrides on top of it). "robust" is the shipped default; "robust-X" removes or changes one
+# ingredient, "robust+X" adds one; "vectorised" / "vectorised+..." are today's trainer at its size.
+VARIANTS: dict[str, tuple[str, dict]] = {
+    "vectorised": ("vectorised", {}),
+    "vectorised+double+huber": ("vectorised", {"double_dqn": True, "loss": "huber"}),
+    "robust": ("robust", {}),
+    # exploration of the cost levers (double + Huber throughout; scored 10 times on 50 validation runs, so each
+    # run gives its kept and its last network)
+    **{f"dh-w64-b128-e{e}-x{x}-lr{lr:g}": ("vectorised", {
+        "double_dqn": True, "loss": "huber", "hidden": (64, 64), "batch_size": 128, "episodes": e,
+        "exploration_fraction": x, "learning_rate": lr, "select_every": 10, "select_runs": 50})
+       for e in (320, 500, 1000) for x in (0.2, 0.5) for lr in (2e-4, 5e-4, 1e-3, 2e-3)},
+    # the e500 / x0.2 / w64 / b128 point with the linear LR schedule, and with one ingredient removed
+    **{f"{tag}-w64-b128-e500-x0.2-lr{lr:g}": ("vectorised", {
+        **ings, "hidden": (64, 64), "batch_size": 128, "episodes": 500, "exploration_fraction": 0.2,
+        "learning_rate": lr, "select_every": 10, "select_runs": 50, **extra})
+       for lr in (5e-4, 1e-3)
+       for tag, ings, extra in (("h", {"loss": "huber"}, {}), ("d", {"double_dqn": True}, {}),
+                                ("dhL", {"double_dqn": True, "loss": "huber"}, {"lr_schedule": "linear"}),
+                                ("hL", {"loss": "huber"}, {"lr_schedule": "linear"}),
+                                ("dL", {"double_dqn": True}, {"lr_schedule": "linear"}),
+                                ("L", {}, {"lr_schedule": "linear"}),
+                                ("dhS20", {"double_dqn": True, "loss": "huber"},
+                                 {"select_every": 20, "select_runs": 100}),
+                                ("hS20", {"loss": "huber"}, {"select_every": 20, "select_runs": 100}),
+                                ("m", {}, {}))},
+}
+
+
+def parse_seeds(text: str) -> list[int]:
+    if "-" in text:
+        a, b = text.split("-")
+        return list(range(int(a), int(b) + 1))
+    return [int(s) for s in text.split(",")]
+
+
+def tucf_mse(point: str) -> float:
+    from gsrc_mav.model.metrics import summarise
+    from gsrc_mav.sim.array import simulate_runs
+
+    return summarise(simulate_runs(POINTS[point].scenario(), "tucf", EVAL_RUNS, EVAL_SEED)).mse_mean
+
+
+def run(job: tuple[str, str, str, int, int]) -> dict:
+    import torch
+
+    from gsrc_mav.model.draws import stream_keys
+    from gsrc_mav.rl import dqn
+    from gsrc_mav.rl.config import preset
+    from gsrc_mav.rl.dqn import GreedyScorer, train
+
+    torch.set_num_threads(1)
+    # Where the training's CPU time goes: the gradient steps (FusedStep), the rest being the environment, the
+    # epsilon-greedy forward passes and the validation scorings (timed by the trainer itself).
+    grad_cpu = [0.0]
+    step = dqn.FusedStep.__call__
+
+    def timed(self, memory, rng):
+        c = time.process_time()
+        try:
+            return step(self, memory, rng)
+        finally:
+            grad_cpu[0] += time.process_time() - c
+
+    dqn.FusedStep.__call__ = timed
+    variant, point, scheme, seed, budget = job
+    episodes = budget
+    name, overrides = VARIANTS[variant]
+    overrides = dict(overrides)
+    episodes = overrides.pop("episodes", episodes)   # a variant with its own budget
+    sc = POINTS[point].scenario()
+    cfg = preset(name, episodes, **overrides)
+    cpu0, t0 = time.process_time(), time.perf_counter()
+    result = train(sc, scheme, cfg, seed)
+    cpu = time.process_time() - cpu0
+    wall = time.perf_counter() - t0
+    evaluation = GreedyScorer(sc, scheme, stream_keys(EVAL_SEED, EVAL_RUNS), result.obs_spec)
+    out = {"variant": variant, "point": point, "scheme": scheme, "seed": seed, "episodes_budget": budget,
+           "config": cfg.to_dict(), "mse": evaluation(result.q_network), "train_core_seconds": cpu,
+           "train_wall_seconds": wall, "grad_core_seconds": grad_cpu[0], "select_seconds": result.select_seconds,
+           "steps": result.steps,
+           "selected_episode": result.selected_episode, "selection": result.selection}
+    if result.last_weights is not None:     # the last network too: the same run without selection
+        result.q_network.load_state_dict(result.last_weights)
+        out["mse_last"] = evaluation(result.q_network)
+    return out
+
+
+def done_keys(path: Path) -> set:
+    if not path.is_file():
+        return set()
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return {(r["variant"], r["point"], r["scheme"], r["seed"], r["episodes_budget"]) for r in rows if "variant" in r}
+
+
+def table(path: Path) -> str:
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    tucf = {r["point"]: r["tucf"] for r in rows if "tucf" in r}
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        if "variant" in r:
+            groups.setdefault((r["point"], r["scheme"], r["variant"], r["episodes_budget"]), []).append(r)
+    lines = ["| point | scheme | variant | episodes | greedy MSE per seed (m²) | worst/best | beat TUCF | "
+             "mean vs TUCF | core-s / training |", "|---|---|---|---|---|---|---|---|---|"]
+    for (point, scheme, variant, budget), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["seed"])
+        t = tucf.get(point, float("nan"))
+        from gsrc_mav.rl.config import preset
+
+        same = rs[0]["config"] == preset("robust", budget).to_dict()
+        rows_of = [(f"{variant} (= robust)" if same else variant, [r["mse"] for r in rs])]
+        if all("mse_last" in r for r in rs):   # the same runs' last networks: the variant without selection
+            rows_of.append((f"{variant}, last network (no selection)", [r["mse_last"] for r in rs]))
+        for name, ms in rows_of:
+            m = np.array(ms)
+            per = ", ".join(f"{x:.0f}" for x in m)
+            lines.append(f"| {point} (TUCF {t:.0f}) | {scheme} | {name} | {rs[0]['config']['episodes']} | {per} | "
+                         f"{m.max() / m.min():.1f} | {int((m < t).sum())}/{len(m)} | "
+                         f"{100 * (m.mean() / t - 1):+.0f} % | "
+                         f"{np.mean([r['train_core_seconds'] for r in rs]):.1f} |")
+    return "\n".join(lines)
+
+
+# docs/deeppro.md's tables: (variant, scheme, what it is against robust, its last networks instead of the kept
+# ones). "hS20-…" is robust's configuration under its exploration name; "robust" the preset itself.
+DOC_ROWS = [
+    ("hS20-w64-b128-e500-x0.2-lr0.001", "deeppro", "**robust**", False),
+    ("robust", "deeppro", "**robust**", False),
+    ("hS20-w64-b128-e500-x0.2-lr0.001", "deeppro", "robust without model selection (the same runs' last networks)",
+     True),
+    ("robust", "deeppro", "robust without model selection (the same runs' last networks)", True),
+    ("h-w64-b128-e500-x0.2-lr0.001", "deeppro",
+     "robust, 10 scorings of 50 runs instead of 20 of 100 (base of the rows below)", False),
+    ("m-w64-b128-e500-x0.2-lr0.001", "deeppro", "… − Huber (Eq. 12's squared error)", False),
+    ("m-w64-b128-e500-x0.2-lr0.001", "deeppro", "… − Huber, last networks", True),
+    ("dh-w64-b128-e500-x0.2-lr0.001", "deeppro", "… + Double DQN", False),
+    ("dhL-w64-b128-e500-x0.2-lr0.001", "deeppro", "… + Double DQN + λ decayed linearly to 0", False),
+    ("dh-w64-b128-e500-x0.2-lr0.0005", "deeppro", "… + Double DQN, λ 5e-4", False),
+    ("dh-w64-b128-e320", "deeppro", "Double DQN + Huber, 320 episodes, ε over 50 %, λ 2e-4, no selection", False),
+    ("robust", "gsrc", "**robust**, GSRC's policy (its link and queue)", False),
+    ("robust", "gsrc", "robust without model selection, GSRC", True),
+]
+
+
+def doc_table(path: Path) -> str:
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    tucf = {r["point"]: r["tucf"] for r in rows if "tucf" in r}
+    lines = []
+    for point in POINTS:
+        if point not in tucf:
+            continue
+        t = tucf[point]
+        lines += [f"**{point}** (TUCF {t:.0f} m²):", "",
+                  "| trainer | greedy MSE per seed 1–5 (m²) | worst/best | below TUCF | mean vs TUCF | core-s |",
+                  "|---|---|---|---|---|---|"]
+        for variant, scheme, label, last in DOC_ROWS:
+            rs = sorted((r for r in rows if r.get("variant") == variant and r["point"] == point
+                         and r["scheme"] == scheme),
+                        key=lambda r: r["seed"])
+            if not rs:
+                continue
+            m = np.array([r["mse_last" if last else "mse"] for r in rs])
+            lines.append(f"| {label} | {', '.join(f'{x:.0f}' for x in m)} | {m.max() / m.min():.1f} | "
+                         f"{int((m < t).sum())}/{len(m)} | {100 * (m.mean() / t - 1):+.0f} % | "
+                         f"{np.mean([r['train_core_seconds'] for r in rs]):.1f} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--variants", default="robust", help=f"comma list of {', '.join(VARIANTS)}")
+    ap.add_argument("--points", default="fit-random,B100k", help=f"comma list of {', '.join(POINTS)}")
+    ap.add_argument("--schemes", default="deeppro", help="comma list of deeppro, gsrc")
+    ap.add_argument("--seeds", default="1-5", help="training seeds: 1-5 or 1,3,7")
+    ap.add_argument("--episodes", type=int, default=1000, help="the budget passed to the preset (Section V's)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--table", action="store_true", help="print the table of every run in --out and exit")
+    ap.add_argument("--docs", action="store_true", help="print docs/deeppro.md's table from --out and exit")
+    args = ap.parse_args()
+    if args.table or args.docs:
+        print(table(args.out) if args.table else doc_table(args.out))
+        return
+    variants, points = args.variants.split(","), args.points.split(",")
+    unknown = [v for v in variants if v not in VARIANTS] + [p for p in points if p not in POINTS]
+    if unknown:
+        raise SystemExit(f"unknown variant(s) or point(s): {', '.join(unknown)}")
+    done = done_keys(args.out)
+    have_tucf = {json.loads(x)["point"] for x in args.out.read_text().splitlines() if '"tucf"' in x} \
+        if args.out.is_file() else set()
+    with args.out.open("a") as f:
+        for p in points:
+            if p not in have_tucf:
+                f.write(json.dumps({"point": p, "tucf": tucf_mse(p)}) + "\n")
+                f.flush()
+        jobs = [(v, p, s, seed, args.episodes) for v in variants for p in points for s in args.schemes.split(",")
+                for seed in parse_seeds(args.seeds)]
+        jobs = [j for j in jobs if j not in done]
+        with ProcessPoolExecutor(max_workers=args.workers) as pool:
+            for r in pool.map(run, jobs):
+                f.write(json.dumps(r) + "\n")
+                f.flush()
+                last = f", last {r['mse_last']:.0f}" if "mse_last" in r else ""
+                print(f"{r['variant']:28} {r['point']:11} {r['scheme']:8} seed {r['seed']}: {r['mse']:8.0f} m^2"
+                      f"{last}, {r['train_core_seconds']:.1f} core-s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
