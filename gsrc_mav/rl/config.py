@@ -163,7 +163,7 @@ def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:
     if name == "robust":
         n = min(episodes, ROBUST_EPISODES)
         return vectorised(n, overrides.pop("num_envs", ROBUST.get("num_envs")), **{**ROBUST, **overrides})
-    raise ScenarioError("preset", f"unknown trainer preset {name!r}; known: {', '.join(PRESETS)}")
+    raise ScenarioError("dqn.preset", f"unknown trainer preset {name!r}; known: {', '.join(PRESETS)}")
 
 
 def preset_of(cfg: DqnConfig) -> str | None:
