@@ -42,8 +42,13 @@ demo: $(RUNTIME)
 	@echo "   (~10 s wall once the BS has loaded torch and armed the vehicle). Release error: actual minus scheduled"
 	@echo "   release of each command frame, in emulated µs (the paper's clock) and wall µs (emulated x time_scale)."
 	$(VENV)/bin/gsrc-mav up --scenario paper --scheme gsrc --seed 0
-	@echo "== 2/2 1000 simulated runs per scheme in the discrete-event simulator (paper scenario, seed 0):"
-	@echo "   MSE of Eq. 9 with its 95 % CI, and the change against TUCF"
+	@echo "== 2/2 1000 simulated runs per scheme in the discrete-event simulator (seed 0): MSE of Eq. 9 with its"
+	@echo "   95 % CI, the change against TUCF, and the paper's own change (Fig. Comparison (c)) beside it."
+	@echo "   paper-fit: the constants the paper leaves out (bandwidth B, the baselines' link) calibrated to its three"
+	@echo "   reductions (gsrc-mav reproduce --calibrate; docs/reproduction.md):"
+	$(VENV)/bin/gsrc-mav simulate --scenario paper-fit --scheme all --runs 1000
+	@echo "   paper: the uncalibrated reading (our defaults for what the paper omits: B = 1 MHz, a single"
+	@echo "   transmission for TUCF and VA-QOM):"
 	$(VENV)/bin/gsrc-mav simulate --scenario paper --scheme all --runs 1000
 
 lint: $(TESTDEPS)

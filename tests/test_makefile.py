@@ -32,6 +32,9 @@ def test_demo_installs_the_runtime_only_and_heads_each_part(tmp_path):
     assert index(lines, "1/2 one GSRC run over real UDP sockets") < index(lines, "gsrc-mav up") \
         < index(lines, "2/2 1000 simulated runs per scheme") < index(lines, "gsrc-mav simulate")
     assert index(lines, "emulated µs") < index(lines, "gsrc-mav up")
+    # The calibrated scenario first, beside the paper's reductions, then the uncalibrated reading.
+    assert index(lines, "simulate --scenario paper-fit --scheme all") < index(lines, "uncalibrated reading") \
+        < index(lines, "simulate --scenario paper --scheme all")
 
 
 def test_test_adds_the_test_extras_and_runs_ruff_then_pytest(tmp_path):

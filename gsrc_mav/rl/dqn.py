@@ -693,10 +693,13 @@ def scheme_name_of(sc: Scenario, scheme: SchemeSpec) -> str | None:
 def shipped_checkpoint(sc: Scenario, scheme: SchemeSpec, allow_scenario_mismatch: bool = False) -> Path:
     """The shipped policy for ``scheme`` on ``sc``: ``{scheme}-{trajectory.kind}.pt`` (paper state, trained on this
     very trajectory) where it matches ``sc``, else ``{scheme}-relative.pt`` (relative state, trained on random
-    trajectories, so it serves any trajectory of an otherwise identical scenario). The first mismatch is raised."""
+    trajectories, so it serves any trajectory of an otherwise identical scenario). A built-in scenario other than
+    ``paper`` ships its own under its name first (``paper-fit-gsrc-line.pt``). The first mismatch is raised."""
     name = scheme_name_of(sc, scheme)
     what = name or f"{scheme.generator} x {scheme.link} x {scheme.queue}"
-    candidates = [CHECKPOINT_DIR / f"{name}-{k}.pt" for k in (sc.trajectory.kind, "relative")] if name else []
+    prefixes = ([f"{sc.name}-"] if sc.name != "paper" else []) + [""]
+    candidates = [CHECKPOINT_DIR / f"{pre}{name}-{k}.pt" for pre in prefixes
+                  for k in (sc.trajectory.kind, "relative")] if name else []
     first_error: CheckpointError | None = None
     for path in candidates:
         if path.is_file():
