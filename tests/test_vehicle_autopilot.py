@@ -139,7 +139,7 @@ def test_params_list_read_set_and_mission_count_zero():
     assert px4["MAV_SYS_ID"] == 1 and px4["MPC_XY_VEL_MAX"] == 10.0
     req = m.MAVLink_mission_request_list_message(1, 1, m.MAV_MISSION_TYPE_FENCE)
     req._header = SimpleNamespace(srcSystem=255, srcComponent=190)
-    (count,) = mission.request_list(req)
+    (count,) = mission.Missions().request_list(0.0, req)
     assert count.count == 0 and count.mission_type == m.MAV_MISSION_TYPE_FENCE and count.target_system == 255
 
 

@@ -94,18 +94,27 @@ def test_each_message_type_is_answered_as_the_autopilot_answers_it():
         # COMMAND_INT is read as COMMAND_LONG: the ack, then the message asked for.
         assert answered(v, EPOCH, request_message()) == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
         assert v.counts["commands"] == 3
-        # Every parameter for a list; a second request 0.1 s later is covered by that answer; 0.3 s later, not.
+        # A list is streamed by the parameter timer, 5 PARAM_VALUE a tick from index 0; a second request 0.1 s
+        # later is covered by the stream under way; 0.3 s later it restarts the stream from index 0.
         n = len(v.params.names)
-        assert answered(v, EPOCH, param_list()) == ["PARAM_VALUE"] * n
+        stream = next(t for t in v.timers if t.name == "param stream")
+        assert answered(v, EPOCH, param_list()) == [] and stream.next_wall() == EPOCH
+        v.sent.clear()
+        stream.fire(EPOCH)
+        assert [s.param_index for s in v.sent] == [0, 1, 2, 3, 4] and v.sent[0].param_count == n
         assert answered(v, EPOCH + 0.1, param_list()) == []
-        assert answered(v, EPOCH + 0.3, param_list()) == ["PARAM_VALUE"] * n
-        assert v.counts["param_lists_coalesced"] == 1
+        assert answered(v, EPOCH + 0.3, param_list()) == []
+        assert v.counts["param_lists_coalesced"] == 1 and stream.next_wall() == EPOCH + 0.3
+        v.sent.clear()
+        stream.fire(EPOCH + 0.3)
+        assert [s.param_index for s in v.sent] == [0, 1, 2, 3, 4]
+        v.param_stream.next_index = None         # the rest of the list is not this test's
         assert answered(v, EPOCH, param_read()) == ["PARAM_VALUE"]
         assert v.sent[0].param_id == "WPNAV_SPEED" and v.sent[0].param_value == pytest.approx(707106.78, rel=1e-6)
         # A PARAM_SET is echoed, and the receiver flies the new limit (500 cm/s) at once.
         assert answered(v, EPOCH, param_set()) == ["PARAM_VALUE"] and v.sent[0].param_value == 500.0
         assert v.offboard.limits.speed_xy == 5.0
-        assert v.counts["params_sent"] == 2 * n + 2
+        assert v.counts["params_sent"] == 2 * 5 + 2
         # No mission, fence or rally points: MISSION_COUNT 0 of the type asked for, to the sender.
         assert answered(v, EPOCH, mission_list()) == ["MISSION_COUNT"]
         assert (v.sent[0].count, v.sent[0].mission_type, v.sent[0].target_system) == (0, m.MAV_MISSION_TYPE_FENCE,
@@ -157,7 +166,7 @@ def test_set_mode_addressed_to_another_system_is_refused():
 
 def test_a_type_no_capability_registers_is_ignored_and_not_counted_as_addressed_elsewhere():
     with vehicle() as v:
-        assert answered(v, EPOCH, m.MAVLink_mission_clear_all_message(2, 1, 0)) == []
+        assert answered(v, EPOCH, m.MAVLink_mission_request_partial_list_message(2, 1, 0, 1, 0)) == []
         assert v.dispatch.addressed_elsewhere == 0
 
 

@@ -4,6 +4,7 @@ the way ArduPilot (or PX4) answers its GCS."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
@@ -43,10 +44,26 @@ class Action:
         self.custom_mode = flavour.modes[flavour.initial_mode]
         self.takeoff_altitude: float | None = None
         self.acks = 0
+        # Told after every accepted arm, disarm or mode change (the mission capability starts AUTO so).
+        self.listeners: list[Callable[[], None]] = []
 
     @property
     def mode_name(self) -> str:
         return self.flavour.mode_name(self.custom_mode) or str(self.custom_mode)
+
+    @property
+    def auto(self) -> bool:
+        """The mission is flown only armed and in AUTO (PX4: AUTO.MISSION)."""
+        return self.armed and self.mode_name == self.flavour.mission_mode
+
+    def landed(self) -> None:
+        """A mission's landing touched down: the autopilots disarm then."""
+        self.armed = False
+        self._changed()
+
+    def _changed(self) -> None:
+        for listener in self.listeners:
+            listener()
 
     @property
     def offboard(self) -> bool:
@@ -69,12 +86,16 @@ class Action:
         except (ValueError, OverflowError):     # int() of a NaN or infinite param: refused, never raised
             out = Outcome(cmd, DENIED)
         self.acks += 1
+        if out.result == ACCEPTED and cmd in (m.MAV_CMD_COMPONENT_ARM_DISARM, m.MAV_CMD_DO_SET_MODE):
+            self._changed()
         return out
 
     def set_mode_message(self, msg) -> Outcome:
         """The legacy SET_MODE message (pymavlink's set_mode); ArduPilot acks it with command = its message id."""
         out = self._change_mode(m.MAVLINK_MSG_ID_SET_MODE, msg.base_mode, msg.custom_mode)
         self.acks += 1
+        if out.result == ACCEPTED:
+            self._changed()
         return out
 
     # ---- handlers --------------------------------------------------------------------------------------
@@ -102,7 +123,9 @@ class Action:
         if name == self.flavour.offboard_mode and self.flavour.offboard_needs_stream \
                 and not self.setpoints_streaming() and self.mode_name != name:
             return Outcome(command, DENIED)   # PX4: "offboard control signal lost", no setpoints streaming
-        leaving = self.offboard and self.flavour.mode_name(custom_mode) != self.flavour.offboard_mode
+        # Leaving GUIDED/OFFBOARD or AUTO while armed stops what was flown there; into AUTO, the mission's first
+        # leg replaces it (vehicle_sim/auto.py).
+        leaving = (self.offboard or self.auto) and name != self.mode_name and name != self.flavour.mission_mode
         entering = name == self.flavour.offboard_mode and self.mode_name != name
         self.custom_mode = custom_mode
         return Outcome(command, ACCEPTED, hold_reason="mode_change" if leaving else None,

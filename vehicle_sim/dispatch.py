@@ -9,8 +9,20 @@ runtime's receive path changes.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 Handler = Callable[[float, object], None]    # (the kernel's receive stamp, wall s; the decoded message)
+
+
+@dataclass(frozen=True)
+class Timer:
+    """A capability's own wall-clock work (the parameter stream, the mission protocol's re-requests and timeout),
+    which the runtime ticks beside its telemetry streams: due at ``next_wall()`` (wall s, None: nothing due),
+    ``fire(now)`` then does it and must move the deadline on; ``name`` names it in the runtime's error counts."""
+
+    name: str
+    next_wall: Callable[[], float | None]
+    fire: Callable[[float], None]
 
 
 class Dispatch:

@@ -20,6 +20,8 @@ class Flavour:
     modes: dict[str, int]           # mode name -> custom_mode
     offboard_mode: str              # the mode in which velocity setpoints are obeyed
     initial_mode: str
+    mission_mode: str               # the mode that flies the uploaded mission (AUTO)
+    first_item: int                 # the mission's first item flown: ArduPilot keeps home at seq 0
     # PX4 enters OFFBOARD only while setpoints stream (at >= 2 Hz); ArduPilot enters GUIDED at any time.
     offboard_needs_stream: bool = False
     # MAV_CMD_DO_SET_MODE: ArduPilot reads param2 as the whole custom_mode, PX4 as main mode with param3 sub mode.
@@ -43,12 +45,14 @@ ARDUPILOT = Flavour(
     # ArduCopter's mode numbers (a subset): GUIDED = 4 is the one that takes SET_POSITION_TARGET_*.
     {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9,
      "BRAKE": 17},
-    offboard_mode="GUIDED", initial_mode="STABILIZE")
+    offboard_mode="GUIDED", initial_mode="STABILIZE", mission_mode="AUTO", first_item=1)
 
 PX4 = Flavour(
     "px4", mavlink2.MAV_AUTOPILOT_PX4,
     {"MANUAL": _px4(1), "ALTCTL": _px4(2), "POSCTL": _px4(3), "AUTO.LOITER": _px4(4, 3), "AUTO.RTL": _px4(4, 5),
-     "AUTO.LAND": _px4(4, 6), "AUTO.TAKEOFF": _px4(4, 2), "OFFBOARD": _px4(6), "STABILIZED": _px4(7)},
-    offboard_mode="OFFBOARD", initial_mode="POSCTL", offboard_needs_stream=True, split_mode_params=True)
+     "AUTO.LAND": _px4(4, 6), "AUTO.TAKEOFF": _px4(4, 2),
+     "AUTO.MISSION": _px4(4, 4), "OFFBOARD": _px4(6), "STABILIZED": _px4(7)},
+    offboard_mode="OFFBOARD", initial_mode="POSCTL", mission_mode="AUTO.MISSION", first_item=0,
+    offboard_needs_stream=True, split_mode_params=True)
 
 FLAVOURS = {f.name: f for f in (ARDUPILOT, PX4)}

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import struct
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 from gsrc_mav.mavlink.clock import EpochLatch, SharedClock
@@ -33,9 +34,9 @@ from gsrc_mav.scheduling import Scheduler, Ticker
 
 from . import action, mission, params, setpoints, telemetry
 from .action import Action, Outcome
-from .dispatch import Dispatch
+from .dispatch import Dispatch, Timer
 from .modes import FLAVOURS
-from .params import Params, default_params
+from .params import Params, default_params, from_file, own_params
 from .telemetry import Heading, Home
 from .track import TrackWriter
 
@@ -47,6 +48,8 @@ STREAM_WINDOW = 0.5           # PX4 enters OFFBOARD only with a setpoint in the 
 # alone, so a GCS's retries can be byte-identical), so a flood of copies costs a lookup, not a parse.
 REPEAT_WINDOW = 64
 UNPACKABLE = (struct.error, OverflowError, ValueError)   # a field out of its type's range (int(inf), int32)
+# Served as the stub uses them, whatever a parameter file says (its system id, the failsafe silence).
+FIXED_PARAMS = ("SYSID_THISMAV", "GUID_TIMEOUT", "MAV_SYS_ID", "COM_OF_LOSS_T")
 
 
 @dataclass(frozen=True)
@@ -63,6 +66,10 @@ class VehicleConfig:
     status_hz: float = 1.0
     home: Home = Home()
     signing_key: bytes | None = field(default=None, repr=False)   # never printed, logged or written
+    params_file: str | None = None        # a NAME VALUE parameter file served instead of the generated set
+    param_rate: float = 200.0             # PARAM_VALUE per wall second while a list streams (params.py)
+    mission_retry: float = 1.0            # wall s: an upload's item re-requested (ArduPilot: 1000 ms)
+    mission_timeout: float = 8.0          # wall s without an item: the upload is cancelled (ArduPilot: 8000 ms)
 
 
 class Vehicle:
@@ -76,7 +83,9 @@ class Vehicle:
         self.heading = Heading()
         self.last_setpoint_wall: float | None = None
         speeds = limits.default_speeds(cfg.autopilot, sc.actions.vx, sc.actions.vy, sc.actions.vz)
-        self.params = Params(default_params(cfg.autopilot, SYSID, cfg.failsafe_timeout, *speeds))
+        own = own_params(cfg.autopilot, SYSID, cfg.failsafe_timeout, *speeds)
+        self.params = Params(default_params(cfg.autopilot, SYSID, cfg.failsafe_timeout, *speeds)
+                             if cfg.params_file is None else from_file(cfg.params_file, own, FIXED_PARAMS))
         self.signing = None
         if cfg.signing_key is not None:
             from gsrc_mav.mavlink.signing import Signing
@@ -117,8 +126,12 @@ class Vehicle:
         self._model_retry = -math.inf         # wall time before which a failed model step is not retried
         self.first_unpackable: str | None = None
         self.error: str | None = None         # an exception that escaped the loop: the run is partial
-        # The receive path: the clock's announcement, then each capability's messages (vehicle_sim/dispatch.py).
+        # The receive path: the clock's announcement, then each capability's messages (vehicle_sim/dispatch.py);
+        # a capability's own wall-clock work (dispatch.Timer) and streams of its own (message id -> the message
+        # now) are ticked beside the telemetry streams.
         self.dispatch = Dispatch(SYSID, COMPID)
+        self.timers: list[Timer] = []
+        self.stream_messages: dict[int, Callable[[], object]] = {}
         self.dispatch.register("SYSTEM_TIME", self._system_time)
         for capability in (setpoints, action, params, mission, telemetry):
             capability.register(self.dispatch, self)
@@ -131,6 +144,11 @@ class Vehicle:
     @property
     def epoch_source(self) -> str | None:
         return self.epoch.source
+
+    def latch_epoch(self, wall: float, source: str) -> None:
+        """t = 0 at ``wall``, learned from ``source``, unless an epoch is latched already."""
+        if self.epoch.offer(wall, source):
+            self._epoch_latched()
 
     def _epoch_latched(self) -> None:
         self.track.write({"event": "epoch", "epoch": self.clock.epoch, "source": self.epoch_source,
@@ -186,6 +204,8 @@ class Vehicle:
             self.send(telemetry.home_position, self.cfg.home, int(now * 1e6))
         elif mid == m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             self.send(telemetry.extended_sys_state, self.action.armed)
+        elif mid in self.stream_messages:
+            self.send(self.stream_messages[mid])
         else:   # the position-derived streams, at the time of sending
             t, p, v = self._state_now(now)
             boot = self.clock.boot_ms(t) if self.clock is not None else 0
@@ -225,6 +245,10 @@ class Vehicle:
                 self.next_wall[mid] = max(self.next_wall[mid] + 1.0 / hz, now)
                 self._guarded("timer", m.mavlink_map[mid].msgname if mid in m.mavlink_map else str(mid),
                               self._send_stream, mid, now)
+        for timer in self.timers:
+            due = timer.next_wall()
+            if due is not None and now >= due:
+                self._guarded("timer", timer.name, timer.fire, now)
 
     # ---- receiving -------------------------------------------------------------------------------------
     def _system_time(self, _stamp: float, msg) -> None:
@@ -297,7 +321,8 @@ class Vehicle:
         try:
             while not self.stop_requested:
                 deadline = min([self._next_model_wall(), time.time() + MAX_WAIT]
-                               + [w for mid, w in self.next_wall.items() if self.rates[mid] > 0])
+                               + [w for mid, w in self.next_wall.items() if self.rates[mid] > 0]
+                               + [w for timer in self.timers if (w := timer.next_wall()) is not None])
                 self.endpoint.wait(deadline)
                 had_peer = self.endpoint.peer is not None
                 for stamp, msg in self.endpoint.receive():

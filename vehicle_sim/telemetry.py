@@ -31,6 +31,7 @@ DEFAULT_RATES = {
     m.MAVLINK_MSG_ID_ATTITUDE: 4.0,
     m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
     m.MAVLINK_MSG_ID_HOME_POSITION: 0.2,
+    m.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,     # sent by the mission capability (vehicle.stream_messages)
 }
 # No stream goes faster, whatever is asked (PX4's GCS link streams at up to 50 Hz): a request for 1 µs intervals
 # must not turn the stub into a flood.
@@ -38,7 +39,7 @@ MAX_STREAM_HZ = 50.0
 # REQUEST_DATA_STREAM's groups, after ArduCopter's (GCS_Mavlink.cpp): the messages of ours each group holds.
 DATA_STREAMS = {
     m.MAV_DATA_STREAM_EXTENDED_STATUS: (m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_GPS_RAW_INT,
-                                        m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE),
+                                        m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, m.MAVLINK_MSG_ID_MISSION_CURRENT),
     m.MAV_DATA_STREAM_POSITION: (m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
     m.MAV_DATA_STREAM_EXTRA1: (m.MAVLINK_MSG_ID_ATTITUDE,),
 }
@@ -68,6 +69,13 @@ class Home:
         lat = min(90.0, max(-90.0, self.lat + math.degrees(x / EARTH_RADIUS)))
         lon = self.lon + math.degrees(y / (EARTH_RADIUS * max(1e-12, math.cos(math.radians(self.lat)))))
         return lat, (lon + 180.0) % 360.0 - 180.0, self.alt + z
+
+    def local(self, lat: float, lon: float) -> tuple[float, float]:
+        """(x north, y east) in metres of a latitude and longitude: :meth:`geodetic`'s inverse (the longitude
+        difference taken the short way round)."""
+        dlon = (lon - self.lon + 180.0) % 360.0 - 180.0
+        return (math.radians(lat - self.lat) * EARTH_RADIUS,
+                math.radians(dlon) * EARTH_RADIUS * max(1e-12, math.cos(math.radians(self.lat))))
 
 
 class Heading:

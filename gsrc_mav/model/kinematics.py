@@ -138,6 +138,15 @@ class Uav:
         self.queue.on_tti_start(t, self.p, self.track.position_at)
         self._note_head()
 
+    def fly(self, command: Command, t: float) -> QueuedCommand:
+        """Execute ``command`` from ``t`` without a budget, in place of whatever was queued: an autopilot's own
+        navigation (a mission leg in AUTO), which no C&C queue ranks. Returns its queue entry."""
+        self.advance(t)
+        entry = QueuedCommand(command, self.t, math.inf)
+        self.queue.entries = [entry]
+        self._note_head()
+        return entry
+
     def hold(self, t: float) -> None:
         """Stop executing at ``t``: the queue is emptied and the UAV hovers until the next command."""
         self.advance(t)

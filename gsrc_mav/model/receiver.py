@@ -197,6 +197,19 @@ class Receiver:
         self.failsafes += 1
         self._record("failsafe")
 
+    def navigate(self, t: float, velocity, **info):
+        """The autopilot flies ``velocity`` from ``t`` on its own (a mission leg in AUTO): one budget-free command
+        replaces the queue, until the next leg, a hold or the envelope's edge; the setpoint-silence failsafe
+        (GUIDED's) does not apply to it. Returns the queue entry, by which the caller knows whether it still
+        flies."""
+        t = max(t, self.uav.t)
+        self.advance(t)
+        self.last_setpoint_t = None
+        self.failsafe_active = False
+        entry = self.uav.fly(Command(0, t, np.asarray(velocity, dtype=float)), t)
+        self._record("auto", **info)
+        return entry
+
     def hold(self, t: float, reason: str) -> None:
         """Disarm or a mode change away from offboard: stop executing, keep the queue empty."""
         self.advance(t)
