@@ -151,6 +151,7 @@ class Navigator:
     def _done(self, seq: int) -> bool:
         """Item ``seq`` is complete: MISSION_ITEM_REACHED, the next item current; False if it was the last."""
         self.reached.append(seq)
+        self.missions.counts["mission_items_reached"] += 1
         self.vehicle.send(m.MAVLink_mission_item_reached_message(seq))
         more = seq + 1 < len(self.missions.items)
         if more:

@@ -130,7 +130,7 @@ class Missions:
         self.on_change = lambda: None    # the current item or the mission changed (auto.Navigator replans)
         self.counts = {"mission_uploads": 0, "mission_uploads_cancelled": 0, "mission_uploads_refused": 0,
                        "mission_items_received": 0, "mission_items_out_of_sequence": 0, "mission_rerequests": 0,
-                       "mission_downloads_acked": 0, "mission_items_sent": 0}
+                       "mission_downloads_acked": 0, "mission_items_sent": 0, "mission_items_reached": 0}
 
     @property
     def items(self) -> list[Item]:

@@ -359,6 +359,7 @@ class Vehicle:
                 "setpoints_accepted": o.accepted, "duplicates_dropped": o.duplicates,
                 "failsafes": o.failsafes, "queue_dropped": o.uav.queue.dropped, "bad_frames": self.endpoint.bad_frames,
                 "fence_stops": o.fence_stops, "limits": asdict(o.limits),
+                **self.missions.counts,
                 "param_sets_not_finite": self.params.sets_not_finite, "param_sets_unknown": self.params.sets_unknown,
                 "datagrams_repeated": e.recent.hits, "first_unpackable": self.first_unpackable,
                 "timer_errors": self.timer_errors, "first_timer_error": self.first_timer_error,

@@ -97,12 +97,19 @@ EARTH_RADIUS = 6_371_000.0
 NAV_WAYPOINT, NAV_TAKEOFF = 16, 22
 
 
-def plan_waypoints(path) -> np.ndarray:
-    """A QGroundControl .plan's waypoints in metres, paper frame (x north, y east, z up) about its home position.
+@dataclass(frozen=True)
+class PlanItem:
+    """One SimpleItem of a QGroundControl .plan: its MAV_CMD, MAV_FRAME and seven params (null -> NaN)."""
 
-    Home is ``mission.plannedHomePosition`` (else the first waypoint); altitudes are taken as relative to home.
-    Flat-earth (equirectangular) projection: good to centimetres over the few kilometres a mission spans.
-    """
+    command: int
+    frame: int
+    params: tuple[float, ...]
+    autocontinue: bool = True
+
+
+def plan_items(path) -> tuple[list[float] | None, list[PlanItem]]:
+    """A QGroundControl .plan's ``mission.plannedHomePosition`` (lat, lon, alt, or None) and its simple items, in
+    order (a complex item, a survey, is refused: its waypoints are computed by QGC)."""
     try:
         with open(path) as f:
             plan = json.load(f)
@@ -112,15 +119,36 @@ def plan_waypoints(path) -> np.ndarray:
         raise ScenarioError("trajectory.file", f"cannot read {path}: {e.strerror}") from None
     except (ValueError, KeyError, TypeError):
         raise ScenarioError("trajectory.file", f"{path} is not a QGroundControl .plan (mission.items)") from None
-    coords = []
-    for item in items if isinstance(items, list) else []:
-        if isinstance(item, dict) and item.get("command") in (NAV_WAYPOINT, NAV_TAKEOFF):
-            params = item.get("params") or []
-            if len(params) >= 7 and all(isinstance(v, (int, float)) for v in params[4:7]):
-                coords.append([float(v) for v in params[4:7]])
+    out = []
+    for n, item in enumerate(items if isinstance(items, list) else [], 1):
+        if not isinstance(item, dict) or item.get("type", "SimpleItem") != "SimpleItem":
+            raise ScenarioError("trajectory.file", f"{path} mission item {n}: only SimpleItems are read")
+        params = item.get("params")
+        if not (isinstance(item.get("command"), int) and isinstance(params, list) and len(params) == 7
+                and all(v is None or isinstance(v, (int, float)) for v in params)):
+            raise ScenarioError("trajectory.file", f"{path} mission item {n}: expected a command and 7 params")
+        out.append(PlanItem(item["command"], int(item.get("frame", 3)),
+                            tuple(math.nan if v is None else float(v) for v in params),
+                            bool(item.get("autoContinue", True))))
+    home = mission.get("plannedHomePosition")
+    if home is not None and not (isinstance(home, list) and len(home) >= 3
+                                 and all(isinstance(v, (int, float)) for v in home[:3])):
+        raise ScenarioError("trajectory.file", f"{path}: plannedHomePosition is not [lat, lon, alt]")
+    return (None if home is None else [float(v) for v in home[:3]]), out
+
+
+def plan_waypoints(path) -> np.ndarray:
+    """A QGroundControl .plan's waypoints in metres, paper frame (x north, y east, z up) about its home position.
+
+    Home is ``mission.plannedHomePosition`` (else the first waypoint); altitudes are taken as relative to home.
+    Flat-earth (equirectangular) projection: good to centimetres over the few kilometres a mission spans.
+    """
+    home, items = plan_items(path)
+    coords = [list(item.params[4:7]) for item in items if item.command in (NAV_WAYPOINT, NAV_TAKEOFF)
+              and all(math.isfinite(v) for v in item.params[4:7])]
     if len(coords) < 2:
         raise ScenarioError("trajectory.file", f"{path} holds fewer than two waypoints")
-    home = mission.get("plannedHomePosition") or coords[0]
+    home = home or coords[0]
     lat0, lon0 = math.radians(float(home[0])), math.radians(float(home[1]))
     pts = [[EARTH_RADIUS * (math.radians(lat) - lat0),
             EARTH_RADIUS * math.cos(lat0) * (math.radians(lon) - lon0), alt] for lat, lon, alt in coords]

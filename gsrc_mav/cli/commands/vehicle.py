@@ -14,6 +14,7 @@ from .common import (
     nonneg_float,
     on_stop_signals,
     out_dir,
+    positive_float,
     scenario_from_args,
     signal_exit_code,
     signing_key,
@@ -55,6 +56,15 @@ def register(sub) -> None:
     p.add_argument("--queue", choices=("latest", "vaqom", "hold"), default=None,
                    help="override the scheme's receiver queue; 'hold' is a plain autopilot's: the newest setpoint "
                         "holds until replaced (use it behind 'gsrc-mav proxy --egress-queue')")
+    p.add_argument("--params", default=None, metavar="FILE",
+                   help="serve this parameter set instead of the generated one: NAME VALUE per line (ArduPilot "
+                        ".parm, MAVProxy's param save; # comments; QGC's tab-separated .params lines too); the "
+                        "stub's own settings it lacks are added")
+    p.add_argument("--param-rate", type=positive_float, default=200.0, metavar="N",
+                   help="PARAM_VALUE per wall second while a parameter list streams, 5 at a tick (default 200)")
+    p.add_argument("--mission-timeout", type=positive_float, default=8.0, metavar="S",
+                   help="cancel a mission upload after S wall seconds without an item (ArduPilot: 8); the item is "
+                        "re-requested every S/8 s (ArduPilot: 1)")
     add_signing_key_arg(p, "require MAVLink 2 signed commands with this key (32 raw bytes, 64 hex digits or a "
                            "passphrase as for MAVProxy's 'signing key'); unsigned or wrongly signed ones are "
                            "rejected and counted")
@@ -64,6 +74,7 @@ def register(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from vehicle_sim.params import ParamFileError
     from vehicle_sim.runtime import Vehicle, VehicleConfig
     from vehicle_sim.telemetry import Home
 
@@ -81,11 +92,14 @@ def run(args: argparse.Namespace) -> int:
                         summary=str(out / "vehicle.json") if out else None,
                         failsafe_timeout=args.failsafe_timeout or None, autopilot=args.autopilot,
                         position_hz=args.position_hz, home=Home(*args.home) if args.home else Home(),
-                        signing_key=key)
+                        signing_key=key, params_file=args.params, param_rate=args.param_rate,
+                        mission_retry=args.mission_timeout / 8, mission_timeout=args.mission_timeout)
     try:
         vehicle = Vehicle(sc, scheme, cfg)
     except EndpointError as e:
         raise CliError(f"--listen: {e}") from None
+    except ParamFileError as e:
+        raise CliError(f"--params: {e}") from None
     except OSError as e:
         raise CliError(f"--track: cannot write {track}: {e.strerror}") from None
 
