@@ -150,6 +150,7 @@ class Missions:
             self.counts["mission_uploads_refused"] += 1
             return [_ack(peer, m.MAV_MISSION_DENIED, kind)]
         self.uploads.pop(kind, None)          # the uploader's own new count restarts it
+        self.completed.pop(kind, None)        # and supersedes the last upload (no ACK of its last item again)
         if msg.count > MAX_ITEMS:
             self.counts["mission_uploads_refused"] += 1
             return [_ack(peer, m.MAV_MISSION_NO_SPACE, kind)]
