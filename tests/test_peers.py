@@ -132,7 +132,8 @@ class _Lines:
         return False
 
 
-def _mavproxy_session(tmp_path, out: Path, script, **stack_kwargs) -> list[str]:
+def _mavproxy_session(tmp_path, out: Path, script, modules="mode,arm,param,cmdlong,signing",
+                      **stack_kwargs) -> list[str]:
     """MAVProxy on the proxy's GCS side, fed ``script`` on stdin: (command, text to wait for in its output, or
     None to wait 0.2 s). Returns every line it printed."""
     mavproxy = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
@@ -142,7 +143,7 @@ def _mavproxy_session(tmp_path, out: Path, script, **stack_kwargs) -> list[str]:
     state.mkdir()
     with stack(out, autopilot="ardupilot", **stack_kwargs) as (gcs, _veh, _proxy):
         mp = subprocess.Popen([sys.executable, mavproxy, f"--master=udpout:{gcs}", f"--state-basedir={state}",
-                               "--default-modules=mode,arm,param,cmdlong,signing", "--streamrate=4"],
+                               f"--default-modules={modules}", "--streamrate=4"],
                               cwd=state, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                               text=True)
         lines = _Lines(mp)
@@ -281,3 +282,33 @@ def test_mavproxy_signing_with_a_passphrase_flies_a_vehicle_that_requires_signat
     assert vehicle["signed_accepted"] >= 5 and vehicle["cc_rejected_bad_signature"] == 0
     assert vehicle["cc_rejected_unsigned"] == 0
     assert vehicle["rejected_unsigned"] >= 1      # what MAVProxy sent before it had the key (heartbeats, requests)
+
+
+SQUARE_WPL = """QGC WPL 110
+0\t1\t0\t16\t0\t0\t0\t0\t47.397742\t8.545594\t488.000000\t1
+1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t20.000000\t1
+2\t0\t3\t16\t0\t2.5\t0\t0\t47.398300\t8.545594\t20.000000\t1
+3\t0\t3\t16\t1\t0\t0\t0\t47.398300\t8.546400\t25.500000\t1
+4\t0\t3\t21\t0\t0\t0\t0\t0\t0\t0\t1
+"""
+
+
+@pytest.mark.timeout(120)
+def test_mavproxy_uploads_a_mission_and_saves_it_back_item_for_item(tmp_path):
+    wpl, back = tmp_path / "square.txt", tmp_path / "back.txt"
+    wpl.write_text(SQUARE_WPL)
+    out = tmp_path / "run"
+    _mavproxy_session(tmp_path, out, [(f"wp load {wpl}", "Sent all 5 waypoints"),
+                                      (f"wp save {back}", "Saved 5 waypoints")], modules="mode,arm,wp")
+    vehicle = json.loads((out / "vehicle.json").read_text())
+    assert vehicle["mission_uploads"] == 1 and vehicle["mission_items_received"] == 5
+    assert vehicle["mission_uploads_cancelled"] == vehicle["mission_uploads_refused"] == 0
+    # QGC WPL 110 rows: seq, current, frame, command, param1-4, lat, lon, alt, autocontinue.
+    def rows(path):
+        return [[float(x) for x in line.split()] for line in path.read_text().splitlines()[1:] if line.strip()]
+
+    sent, got = rows(wpl), rows(back)
+    assert len(got) == len(sent) == 5
+    for a, b in zip(sent, got):
+        assert a[:8] + a[10:] == b[:8] + b[10:]
+        assert a[8:10] == pytest.approx(b[8:10], abs=1e-7)          # degrees, as 1e-7 integers on the wire
