@@ -1,6 +1,7 @@
 """Fly the vehicle stub with MAVSDK through the link emulator, as one would fly PX4 SITL.
 
     .venv/bin/python examples/fly_with_mavsdk.py [--autopilot px4|ardupilot] [--seconds 3] [--out DIR] [--json]
+    .venv/bin/python examples/fly_with_mavsdk.py --mission examples/square.plan [--json]
 
 starts ``gsrc-mav vehicle`` (the stub) and ``gsrc-mav proxy`` (the A2G channel) on free loopback ports, connects
 MAVSDK (``pip install mavsdk``, the native 4.x binding) to the proxy's GCS side, arms, starts offboard with a
@@ -8,6 +9,11 @@ velocity setpoint of 2 m/s north and 1 m/s east (trying again while the channel 
 the position back from MAVSDK's telemetry, stops offboard and prints what it saw. Every process it started is
 stopped on the way out, whatever happens. The proxy's trace (DIR/trace.jsonl) holds one line per setpoint MAVSDK
 sent (MAVSDK streams them at 20 Hz); DIR/proxy-vehicle.tlog and proxy-gcs.tlog what it sent out of each side.
+
+With ``--mission PLAN`` it flies a QGroundControl .plan instead (PX4 only, MAVSDK's mission protocol): MAVSDK
+imports the plan, uploads it with its ``mission_raw`` plugin, downloads it back, arms, starts the mission
+(AUTO.MISSION) and waits until MAVSDK says it is finished. The stub is given the plan's home and runs 10 times
+faster than real time (``emulation.time_scale=0.1``, the proxy too).
 
 ``stack()`` is reused by the peer tests (tests/test_peers.py) to put MAVProxy and mavutil in MAVSDK's place.
 """
@@ -148,14 +154,61 @@ def fly(gcs: str, seconds: float = 3.0, velocity=(2.0, 1.0, 0.0)) -> dict:
         sdk.destroy()
 
 
+def fly_mission(gcs: str, plan: str, timeout: float = 60.0) -> dict:
+    """Connect MAVSDK, upload ``plan`` with mission_raw, download it, arm, start it and wait until it is finished;
+    what MAVSDK saw."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.mission_raw import MissionRaw
+
+    fields = ("seq", "frame", "command", "param1", "param2", "param3", "x", "y", "z", "mission_type")
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        sdk.add_any_connection(f"udpout://{gcs}")
+        system = sdk.first_autopilot(10.0)
+        if system is None:
+            raise RuntimeError("MAVSDK found no autopilot through the proxy")
+        mission, action = MissionRaw(system), Action(system)
+        items = mission.import_qgroundcontrol_mission(plan).mission_items
+        mission.upload_mission(items)
+        back = mission.download_mission()
+        action.arm()
+        mission.start_mission()
+        end = time.time() + timeout
+        while time.time() < end and not mission.is_mission_finished():
+            time.sleep(0.1)
+        progress = mission.mission_progress()
+        return {"uploaded": len(items), "downloaded": len(back),
+                "equal": [[getattr(a, f) for f in fields] for a in items]
+                == [[getattr(b, f) for f in fields] for b in back],
+                "finished": bool(mission.is_mission_finished()), "progress": [progress.current, progress.total]}
+    finally:
+        sdk.destroy()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--out", default=None, help="run directory (default: a temporary one)")
     ap.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    ap.add_argument("--mission", default=None, metavar="PLAN", help="fly this QGroundControl .plan instead (PX4)")
     args = ap.parse_args(argv)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="gsrc-mavsdk-"))
+    if args.mission:
+        from gsrc_mav.model.trajectories import plan_items
+
+        home, _ = plan_items(args.mission)
+        fast = ("--set", "emulation.time_scale=0.1")
+        home_arg = ("--home", ",".join(str(v) for v in home)) if home else ()
+        with stack(out, "px4", vehicle_args=fast + home_arg + ("--failsafe-timeout", "0"), proxy_args=fast) \
+                as (gcs, _veh, _proxy):
+            seen = fly_mission(gcs, args.mission)
+        seen["vehicle"] = json.loads((out / "vehicle.json").read_text())
+        print(json.dumps(seen) if args.json else
+              f"MAVSDK uploaded {seen['uploaded']} items, downloaded {seen['downloaded']} (equal: {seen['equal']}), "
+              f"mission finished: {seen['finished']} at {seen['progress']}; run dir {out}")
+        return 0 if seen["equal"] and seen["finished"] else 1
     with stack(out, args.autopilot) as (gcs, _veh, _proxy):
         seen = fly(gcs, args.seconds)
     seen["proxy"] = json.loads((out / "proxy.json").read_text())

@@ -312,3 +312,21 @@ def test_mavproxy_uploads_a_mission_and_saves_it_back_item_for_item(tmp_path):
     for a, b in zip(sent, got):
         assert a[:8] + a[10:] == b[:8] + b[10:]
         assert a[8:10] == pytest.approx(b[8:10], abs=1e-7)          # degrees, as 1e-7 integers on the wire
+
+
+@pytest.mark.timeout(120)
+def test_mavsdk_uploads_a_plan_downloads_it_equal_and_flies_it_to_the_end(tmp_path):
+    # MAVSDK's own mission protocol (mission_raw) against the stub posing as PX4, through the proxy: it imports
+    # the .plan, uploads it, downloads it back, starts it (AUTO.MISSION) and follows it to "finished".
+    pytest.importorskip("mavsdk", reason="mavsdk (pip install mavsdk) is not installed")
+    out = tmp_path / "run"
+    res = subprocess.run([sys.executable, str(ROOT / "examples" / "fly_with_mavsdk.py"), "--mission",
+                          str(ROOT / "examples" / "square.plan"), "--out", str(out), "--json"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=100)
+    assert res.returncode == 0, res.stderr[-2000:]
+    seen = json.loads(res.stdout.strip().splitlines()[-1])
+    assert (seen["uploaded"], seen["downloaded"], seen["equal"]) == (5, 5, True)
+    assert seen["finished"] is True and seen["progress"] == [5, 5]
+    vehicle = seen["vehicle"]
+    assert vehicle["mode"] == "AUTO.MISSION" and vehicle["mission_items_reached"] == 5
+    assert vehicle["mission_uploads"] == 1 and vehicle["mission_uploads_cancelled"] == 0
