@@ -305,3 +305,49 @@ def test_auto_flies_takeoff_three_waypoints_and_a_landing_to_mission_item_reache
     down = landing[-1]
     assert down["v"][:2] == pytest.approx([0.0, 0.0], abs=1e-9)
     assert -down["v"][2] == pytest.approx(0.5 if first else 0.7)      # LAND_SPEED 50 cm/s; MPC_LAND_SPEED
+
+
+@pytest.mark.timeout(120)
+def test_leaving_auto_or_disarming_stops_the_leg_and_auto_again_resumes_the_current_item(tmp_path):
+    far = HOME.geodetic((5000.0, 80.0, 0.0))[:2]            # 350 emulated s away at 14 m/s: never reached here
+    items = [item(0, lat=HOME.lat, lon=HOME.lon, alt=0.0), item(1, lat=far[0], lon=far[1], alt=20.0)]
+    track = tmp_path / "track.jsonl"
+
+    def mode(custom):
+        master.mav.command_long_send(1, 1, m.MAV_CMD_DO_SET_MODE, 0, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom,
+                                     0, 0, 0, 0, 0)
+        until(master, ["COMMAND_ACK"], lambda got: any(g.command == m.MAV_CMD_DO_SET_MODE for g in got))
+
+    with running(overrides=["emulation.time_scale=0.1"], track=str(track)) as (v, master):
+        assert upload_plan.upload(master, items) == m.MAV_MISSION_ACCEPTED
+        master.arducopter_arm()
+        mode(ARDU_AUTO)
+        until(master, ["MISSION_CURRENT"], lambda got: any(g.mission_state == m.MISSION_STATE_ACTIVE for g in got))
+        mode(4)                                               # GUIDED: the leg stops
+        mode(ARDU_AUTO)                                       # AUTO again: item 1 from where it is
+        master.arducopter_disarm()
+        until(master, ["COMMAND_ACK"], lambda got: any(g.command == 400 for g in got))
+        time.sleep(0.2)                                       # the ACK goes out before the hold it reports
+    records = [r for r in map(json.loads, track.read_text().splitlines())
+               if r["event"] in ("auto", "mode_change", "disarm")]
+    assert [r["event"] for r in records] == ["auto", "mode_change", "auto", "disarm"]
+    north = [math.hypot(10, 10), 0.0, 0.0]                    # item 1 is due north, at the speed limit
+    assert records[0]["v"] == pytest.approx(north, abs=1e-3) and records[2]["v"] == pytest.approx(north, abs=1e-3)
+    assert records[1]["v"] == records[3]["v"] == [0.0, 0.0, 0.0]
+    assert records[1]["t"] < records[2]["t"] < records[3]["t"]
+    assert records[2]["p"] == pytest.approx(records[1]["p"], abs=1e-9)   # resumed where it stopped (hovered)
+
+
+def test_a_plan_becomes_mission_items_with_the_plans_home_first_for_ardupilot():
+    plan = json.loads((ROOT / "examples" / "square.plan").read_text())["mission"]
+    items = upload_plan.mission_from_plan(ROOT / "examples" / "square.plan", home_first=True)
+    assert [i.seq for i in items] == list(range(6))
+    home = plan["plannedHomePosition"]
+    assert (items[0].x, items[0].y, items[0].frame) == (round(home[0] * 1e7), round(home[1] * 1e7),
+                                                       m.MAV_FRAME_GLOBAL)
+    for msg, p in zip(items[1:], plan["items"]):
+        assert (msg.command, msg.frame, msg.x, msg.y, msg.z) == (p["command"], p["frame"],
+                                                                 round(p["params"][4] * 1e7),
+                                                                 round(p["params"][5] * 1e7), p["params"][6])
+        assert math.isnan(msg.param4)                         # QGC's null yaw: unset
+    assert len(upload_plan.mission_from_plan(ROOT / "examples" / "square.plan", home_first=False)) == 5

@@ -94,6 +94,11 @@ def invalid(item: Item) -> int | None:
     """The MAV_MISSION_RESULT that refuses ``item``, or None."""
     if item.frame not in FRAMES:
         return m.MAV_MISSION_UNSUPPORTED_FRAME
+    # x, y must fit MISSION_ITEM_INT's int32 (a MISSION_ITEM's float that does not, or is NaN, cannot be stored).
+    if not -2**31 <= item.x < 2**31:
+        return m.MAV_MISSION_INVALID_PARAM5_X
+    if not -2**31 <= item.y < 2**31:
+        return m.MAV_MISSION_INVALID_PARAM6_Y
     if item.frame != m.MAV_FRAME_MISSION:
         if not -900_000_000 <= item.x <= 900_000_000:
             return m.MAV_MISSION_INVALID_PARAM5_X
