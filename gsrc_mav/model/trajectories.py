@@ -107,9 +107,9 @@ class PlanItem:
     autocontinue: bool = True
 
 
-def plan_items(path) -> tuple[list[float] | None, list[PlanItem]]:
+def plan_items(path, complex_ok: bool = False) -> tuple[list[float] | None, list[PlanItem]]:
     """A QGroundControl .plan's ``mission.plannedHomePosition`` (lat, lon, alt, or None) and its simple items, in
-    order (a complex item, a survey, is refused: its waypoints are computed by QGC)."""
+    order. A complex item (a survey: QGC computes its waypoints) is refused, or with ``complex_ok`` left out."""
     try:
         with open(path) as f:
             plan = json.load(f)
@@ -121,6 +121,8 @@ def plan_items(path) -> tuple[list[float] | None, list[PlanItem]]:
         raise ScenarioError("trajectory.file", f"{path} is not a QGroundControl .plan (mission.items)") from None
     out = []
     for n, item in enumerate(items if isinstance(items, list) else [], 1):
+        if complex_ok and isinstance(item, dict) and item.get("type") == "ComplexItem":
+            continue
         if not isinstance(item, dict) or item.get("type", "SimpleItem") != "SimpleItem":
             raise ScenarioError("trajectory.file", f"{path} mission item {n}: only SimpleItems are read")
         params = item.get("params")
@@ -143,7 +145,7 @@ def plan_waypoints(path) -> np.ndarray:
     Home is ``mission.plannedHomePosition`` (else the first waypoint); altitudes are taken as relative to home.
     Flat-earth (equirectangular) projection: good to centimetres over the few kilometres a mission spans.
     """
-    home, items = plan_items(path)
+    home, items = plan_items(path, complex_ok=True)
     coords = [list(item.params[4:7]) for item in items if item.command in (NAV_WAYPOINT, NAV_TAKEOFF)
               and all(math.isfinite(v) for v in item.params[4:7])]
     if len(coords) < 2:
