@@ -89,6 +89,27 @@ def test_a_withheld_item_is_re_requested_every_second_and_the_upload_cancelled_a
     assert kinds(ms.item(9.0, from_gcs(item(1)))) == [("MISSION_ACK", m.MAV_MISSION_ERROR)]
 
 
+def test_posing_as_ardupilot_items_are_written_as_they_come_and_one_out_of_sequence_is_invalid_sequence():
+    # ArduPilot's MissionItemProtocol: truncate to the count, replace or append each item as it arrives; an item
+    # out of sequence answered INVALID_SEQUENCE, the upload going on; a clear while receiving is an ERROR.
+    ms = Missions(first_item=1, in_place=True)
+    ms.count(0.0, from_gcs(m.MAVLink_mission_count_message(1, 1, 4)))
+    for k in range(4):
+        ms.item(0.1 * k, from_gcs(item(k, lat=47.0)))
+    assert [i.x for i in ms.items] == [470000000] * 4
+    assert kinds(ms.count(1.0, from_gcs(m.MAVLink_mission_count_message(1, 1, 3)))) == [("MISSION_REQUEST_INT", 0)]
+    assert len(ms.items) == 3                                  # truncated at once
+    ms.item(1.1, from_gcs(item(0, lat=48.0)))
+    assert kinds(ms.item(1.2, from_gcs(item(0, lat=48.0)))) == [("MISSION_ACK", m.MAV_MISSION_INVALID_SEQUENCE)]
+    assert kinds(ms.clear_all(1.3, from_gcs(m.MAVLink_mission_clear_all_message(1, 1)))) == \
+        [("MISSION_ACK", m.MAV_MISSION_ERROR)]
+    assert kinds(ms.item(1.4, from_gcs(item(1, lat=48.0)))) == [("MISSION_REQUEST_INT", 2)]   # it went on
+    while (due := ms.next_wall()) is not None:                # item 2 never comes: cancelled after 8 s
+        ms.fire(due)
+    assert ms.counts["mission_uploads_cancelled"] == 1
+    assert [i.x for i in ms.items] == [480000000, 480000000, 470000000]   # two new, then the old one
+
+
 def test_another_gcs_is_denied_while_an_upload_runs_and_a_bad_item_ends_it_with_its_error_code():
     ms = Missions()
     other = SimpleNamespace(srcSystem=254, srcComponent=190)

@@ -46,6 +46,7 @@ NAV_PARAMS = {
 @dataclass
 class Leg:
     seq: int
+    command: int                  # the item's MAV_CMD (the mission may change under a leg: ArduPilot uploads)
     targets: list[np.ndarray]     # the item's straight segments, flown in turn (a landing: over, then down)
     radius: float                 # acceptance radius of the last segment
     k: int = 0                    # the segment under way
@@ -118,7 +119,7 @@ class Navigator:
             return
         self.leg = None
         more = self._done(leg.seq)
-        if self.missions.items[leg.seq].command in (LAND, RTL):
+        if leg.command in (LAND, RTL):
             self.receiver.hold(t, "landed")
             self.action.landed()              # disarmed: no longer flies (action_changed)
         elif more:
@@ -167,15 +168,15 @@ class Navigator:
             return None
         if item.command == RTL:
             z = max(float(here[2]), self._param("rtl_alt"))
-            return Leg(item.seq, [np.array([0.0, 0.0, z]), np.zeros(3)], 0.0)
+            return Leg(item.seq, item.command, [np.array([0.0, 0.0, z]), np.zeros(3)], 0.0)
         x, y = self.home.local(item.x / 1e7, item.y / 1e7) if item.located else (here[0], here[1])
         z = float(item.z) - (self.home.alt if item.frame in GLOBAL_FRAMES else 0.0)
         if item.command == TAKEOFF:
-            return Leg(item.seq, [np.array([here[0], here[1], max(here[2], z)])], 0.0)
+            return Leg(item.seq, item.command, [np.array([here[0], here[1], max(here[2], z)])], 0.0)
         if item.command == LAND:
-            return Leg(item.seq, [np.array([x, y, here[2]]), np.array([x, y, 0.0])], 0.0)
+            return Leg(item.seq, item.command, [np.array([x, y, here[2]]), np.array([x, y, 0.0])], 0.0)
         radius = item.param2 if math.isfinite(item.param2) and item.param2 > 0 else self._param("radius")
-        return Leg(item.seq, [np.array([x, y, z])], radius)
+        return Leg(item.seq, item.command, [np.array([x, y, z])], radius)
 
     def _fly(self, t: float) -> None:
         """The leg's segment k, straight, as fast as the speed limits let it, from the UAV's position at ``t``."""
@@ -189,7 +190,7 @@ class Navigator:
             return
         lim = self.receiver.limits
         down = lim.speed_down
-        if last and self.missions.items[leg.seq].command in (LAND, RTL):
+        if last and leg.command in (LAND, RTL):
             down = min(down, self._param("land_speed"))
         h = math.hypot(d[0], d[1])
         # The largest s with |s d_h| <= the horizontal limit and s d_z within the climb or descent limit.

@@ -9,15 +9,20 @@ Upload (GCS -> vehicle), per type::
 
 - The vehicle drives it: with no item for ``retry`` wall seconds it requests the item again (ArduPilot: every
   1000 ms), and with none for ``timeout`` (ArduPilot: 8000 ms, counted from the last item or the count) it gives
-  up as ArduPilot does: MISSION_ACK OPERATION_CANCELLED to the uploader. The stored items change only when an
-  upload completes, so a cancelled or refused upload leaves the old mission whole.
-- An item out of sequence (a duplicate, one ahead) is not stored: the item wanted is requested again. A GCS that
-  sends MISSION_ITEM (float) is answered with MISSION_REQUEST from then on (the old protocol); the item is stored
-  as the INT form. MISSION_COUNT 0 clears the type; more than :data:`MAX_ITEMS` is NO_SPACE.
+  up as ArduPilot does: MISSION_ACK OPERATION_CANCELLED to the uploader (``MissionItemProtocol::update``).
+- Posing as ArduPilot, the mission is written as ArduPilot writes it: truncated to the count when the count comes,
+  each item stored as it arrives (``replace_item`` / ``append_item``), so a cancelled upload leaves the new items
+  received and the old ones after them; an item out of sequence (a duplicate, one ahead) is answered MISSION_ACK
+  INVALID_SEQUENCE and the upload goes on. Posing as PX4 (and for fence and rally points either way), the new
+  items replace the old ones only when the upload completes, and an item out of sequence is not stored: the item
+  wanted is requested again (the stub's choice, not checked against PX4's code).
+- A GCS that sends MISSION_ITEM (float) is answered with MISSION_REQUEST from then on (the old protocol); the item
+  is stored as the INT form. MISSION_COUNT 0 clears the type; more than :data:`MAX_ITEMS` is NO_SPACE.
 - An invalid item (an unsupported frame; a latitude, longitude or altitude that is no number or out of range)
   ends the upload with the MISSION_ACK error code that names it (MAV_MISSION_UNSUPPORTED_FRAME, INVALID_PARAM5_X,
-  _PARAM6_Y, _PARAM7). Another GCS's count or item while an upload runs is DENIED; so is a download or a clear of
-  the type being uploaded. The uploader's own new count restarts its upload; its MISSION_ACK cancels it.
+  _PARAM6_Y, _PARAM7). Another GCS's count or item while an upload runs is DENIED; so is a download of the type
+  being uploaded, and a clear of it is an ERROR (ArduPilot). The uploader's own new count restarts its upload;
+  its MISSION_ACK cancels it.
 - After an upload, the last item again (its MISSION_ACK was lost) is answered with MISSION_ACK ACCEPTED again.
 
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT n; MISSION_REQUEST_INT k -> MISSION_ITEM_INT k (MISSION_REQUEST
@@ -124,8 +129,10 @@ class Upload:
 class Missions:
     """The stores, the uploads under way and the current item; each handler returns the messages to send."""
 
-    def __init__(self, first_item: int = 0, retry: float = RETRY, timeout: float = TIMEOUT):
+    def __init__(self, first_item: int = 0, retry: float = RETRY, timeout: float = TIMEOUT,
+                 in_place: bool = False):
         self.first_item = first_item
+        self.in_place = in_place      # ArduPilot's way (modes.Flavour.mission_in_place), for the mission type
         self.retry = retry
         self.timeout = timeout
         self.stores: dict[int, list[Item]] = {t: [] for t in TYPES}
@@ -162,6 +169,8 @@ class Missions:
         if msg.count == 0:
             self._commit(kind, [], peer)
             return [_ack(peer, m.MAV_MISSION_ACCEPTED, kind)]
+        if self._in_place(kind):
+            del self.stores[kind][msg.count:]          # ArduPilot truncates to the count at once
         self.uploads[kind] = Upload(peer, msg.count, stamp, stamp)
         return [self._request(kind)]
 
@@ -177,6 +186,8 @@ class Missions:
         up.as_int = msg.get_type() == "MISSION_ITEM_INT"
         if msg.seq != len(up.items):
             self.counts["mission_items_out_of_sequence"] += 1
+            if self._in_place(kind):
+                return [_ack(peer, m.MAV_MISSION_INVALID_SEQUENCE, kind)]   # ArduPilot; the upload goes on
             up.last_request = stamp
             return [self._request(kind)]
         item = Item.of(msg)
@@ -186,6 +197,9 @@ class Missions:
             self.counts["mission_uploads_refused"] += 1
             return [_ack(peer, error, kind)]
         up.items.append(replace(item, mission_type=kind))
+        if self._in_place(kind):
+            store = self.stores[kind]
+            store[msg.seq:msg.seq + 1] = [up.items[-1]]     # replaced, or appended at the end
         up.last_receive = up.last_request = stamp
         self.counts["mission_items_received"] += 1
         if len(up.items) < up.count:
@@ -193,6 +207,9 @@ class Missions:
         del self.uploads[kind]
         self._commit(kind, up.items, peer)
         return [_ack(peer, m.MAV_MISSION_ACCEPTED, kind)]
+
+    def _in_place(self, kind: int) -> bool:
+        return self.in_place and kind == m.MAV_MISSION_TYPE_MISSION
 
     def _request(self, kind: int):
         up = self.uploads[kind]
@@ -261,7 +278,7 @@ class Missions:
         if not set(kinds) <= set(TYPES):
             return [_ack(peer, m.MAV_MISSION_UNSUPPORTED, kind)]
         if any(k in self.uploads for k in kinds):
-            return [_ack(peer, m.MAV_MISSION_DENIED, kind)]
+            return [_ack(peer, m.MAV_MISSION_ERROR, kind)]       # ArduPilot: no clear while receiving
         for k in kinds:
             self.stores[k] = []
         if m.MAV_MISSION_TYPE_MISSION in kinds:
@@ -294,7 +311,8 @@ def register(dispatch, vehicle) -> None:
     from . import auto
 
     flavour = vehicle.action.flavour
-    missions = Missions(flavour.first_item, vehicle.cfg.mission_retry, vehicle.cfg.mission_timeout)
+    missions = Missions(flavour.first_item, vehicle.cfg.mission_retry, vehicle.cfg.mission_timeout,
+                        flavour.mission_in_place)
     vehicle.missions = missions
     navigator = auto.register(vehicle, missions)
 

@@ -22,6 +22,10 @@ class Flavour:
     initial_mode: str
     mission_mode: str               # the mode that flies the uploaded mission (AUTO)
     first_item: int                 # the mission's first item flown: ArduPilot keeps home at seq 0
+    # ArduPilot's mission upload (MissionItemProtocol): each item written into the mission as it arrives (the
+    # mission truncated to the count first), and an item out of sequence answered MISSION_ACK INVALID_SEQUENCE.
+    # Otherwise the new mission replaces the old on completion, and the wanted item is requested again.
+    mission_in_place: bool = False
     # PX4 enters OFFBOARD only while setpoints stream (at >= 2 Hz); ArduPilot enters GUIDED at any time.
     offboard_needs_stream: bool = False
     # MAV_CMD_DO_SET_MODE: ArduPilot reads param2 as the whole custom_mode, PX4 as main mode with param3 sub mode.
@@ -45,7 +49,8 @@ ARDUPILOT = Flavour(
     # ArduCopter's mode numbers (a subset): GUIDED = 4 is the one that takes SET_POSITION_TARGET_*.
     {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9,
      "BRAKE": 17},
-    offboard_mode="GUIDED", initial_mode="STABILIZE", mission_mode="AUTO", first_item=1)
+    offboard_mode="GUIDED", initial_mode="STABILIZE", mission_mode="AUTO", first_item=1,
+    mission_in_place=True)
 
 PX4 = Flavour(
     "px4", mavlink2.MAV_AUTOPILOT_PX4,
