@@ -30,6 +30,7 @@ from .plan import (
     Point,
     _scheme_jobs,
     check_preset,
+    trained_episodes,
 )
 from .report import cost
 
@@ -186,8 +187,9 @@ def calibrate(cp: CalibrationPlan, out_dir: Path, command: str, executor=None, b
     fig = draw_calibration(rows, cp, out_dir / "fig_calibration.png")
     pct = lambda v, ci: "—" if math.isnan(v) else f"{v:+.2f} ± {ci:.2f} %"
     mse_ = lambda v, ci: "—" if math.isnan(v) else f"{v:.2f} ± {ci:.2f}"
-    dqn = (f"DeepPro and GSRC: retrained at every B with seeds {', '.join(map(str, cp.train_seeds))}, {cp.episodes} "
-           f"episodes each (DQN preset `{cp.preset}`), {cp.dqn_runs or cp.runs} runs per seed (the first runs of "
+    dqn = (f"DeepPro and GSRC: retrained at every B with seeds {', '.join(map(str, cp.train_seeds))}, "
+           f"{trained_episodes(cp.preset, cp.episodes)} episodes each (DQN preset `{cp.preset}`), "
+           f"{cp.dqn_runs or cp.runs} runs per seed (the first runs of "
            f"TUCF's draws)."
            if cp.train_seeds else "DeepPro and GSRC: not run (no training seeds): the VA-QOM column only.")
     lines = ["# Calibration of the constants the paper does not state", "", f"Command: `{command}`", "",

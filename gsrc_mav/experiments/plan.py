@@ -54,6 +54,11 @@ def check_preset(name: str) -> None:
     dqn_preset(name, 1)
 
 
+def trained_episodes(name: str, episodes: int) -> int:
+    """The episodes a training of the plan's budget really runs (the robust preset caps its own)."""
+    return dqn_preset(name, episodes).episodes
+
+
 @dataclass(frozen=True)
 class Plan:
     """What one reproduce run does; ``quick`` shrinks every size so the whole run takes minutes."""

@@ -27,6 +27,7 @@ from .plan import (
     describe,
     experiment_points,
     reproduce_jobs,
+    trained_episodes,
 )
 
 
@@ -234,7 +235,8 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
                   if plan.quick else "")
     lines += [f"Command: `{command}`", "",
               f"Plan: {plan.runs} runs per point; DeepPro and GSRC trained at every point with seeds "
-              f"{', '.join(map(str, plan.train_seeds))}, {plan.episodes} episodes each (DQN preset `{plan.preset}`); "
+              f"{', '.join(map(str, plan.train_seeds))}, {trained_episodes(plan.preset, plan.episodes)} episodes each "
+              f"(DQN preset `{plan.preset}`); "
               f"executor: {data['executor']}"
               f"{quick_note}.", f"Wall time: {data['wall_seconds']:.0f} s.", ""]
     lines += _cost_lines(data, plan)
