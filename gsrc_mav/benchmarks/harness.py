@@ -37,13 +37,13 @@ def udp_socket(timeout: float = 2.0) -> socket.socket:
 class Proc:
     """One started process: its Popen, the first stderr line (its ready line), and where its files go."""
 
-    def __init__(self, name: str, args: list[str], out: Path, ready: str | None):
+    def __init__(self, name: str, args: list[str], out: Path, ready: str | None, env: dict | None = None):
         self.name = name
         self.out = out
         self.stderr_path = out / f"{name}.stderr"
         self._err = open(self.stderr_path, "w+")
         self.popen = subprocess.Popen([sys.executable, "-m", "gsrc_mav", *args], stdout=subprocess.PIPE,
-                                      stderr=self._err, text=True, env=ENV)
+                                      stderr=self._err, text=True, env=env or ENV)
         self._ready = ready
         self.ready_line = None
 

@@ -12,6 +12,7 @@ BENCHMARKS = {
     "fidelity": "gsrc_mav.benchmarks.fidelity",
     "fuzz": "gsrc_mav.benchmarks.fuzz",
     "load": "gsrc_mav.benchmarks.load",
+    "soak": "gsrc_mav.benchmarks.soak",
 }
 
 
