@@ -37,6 +37,7 @@ EGRESS_COMPID = 240          # MAV_COMP_ID_UDP_BRIDGE
 EGRESS_LINK_ID = 7           # the proxy's own signing stream, apart from the GCS's
 QUEUE_KINDS = ("latest", "vaqom")
 _REASONS = {"tti_start", "arrival", "spent", "failsafe"}
+EMITTED_KEEP = 4096          # the newest setpoints sent, kept for a reader (a test, a debugger): seconds of them
 
 
 @dataclass(frozen=True)
@@ -72,7 +73,7 @@ class EgressQueue:
         self.scheduler = Scheduler([self.ttis, self.offboard])
         # The refresh is a wall-rate stream for the autopilot's own setpoint timeout, not a model event.
         self.next_refresh_wall = math.inf
-        self.emitted: deque[Emitted] = deque(maxlen=100_000)   # the setpoints sent, newest kept
+        self.emitted: deque[Emitted] = deque(maxlen=EMITTED_KEEP)   # the setpoints sent, newest kept
         self.counts = {"arrivals": 0, "sent": 0, "send_failed": 0, "anchors": 0,
                        **{f"sent_{r}": 0 for r in sorted(_REASONS | {"refresh"})}}
 

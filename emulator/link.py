@@ -26,7 +26,34 @@ from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.draws import CommandDraws, StreamDraws, stream_key
 from gsrc_mav.model.repetition import ProactiveTransmission, RepetitionState
 
-RELEASE_SAMPLES = 1 << 17     # release errors kept for the percentiles (~4 MiB as Python floats)
+RELEASE_SAMPLES = 1 << 17     # release errors kept for the percentiles (1 MiB of float64, held from the start)
+
+
+class FloatRing:
+    """The newest ``size`` floats, in a float64 array allocated once: the memory is the same after a minute as after
+    hours (a deque of Python floats costs 32 B a value and grows until full, ~44 min at 50 commands/s)."""
+
+    def __init__(self, size: int):
+        self._a = np.zeros(size)
+        self.size = size
+        self.n = 0                    # values ever appended
+
+    def append(self, x: float) -> None:
+        self._a[self.n % self.size] = x
+        self.n += 1
+
+    def __len__(self) -> int:
+        return min(self.n, self.size)
+
+    def values(self) -> np.ndarray:
+        """The values held, oldest first."""
+        if self.n <= self.size:
+            return self._a[:self.n].copy()
+        k = self.n % self.size
+        return np.concatenate((self._a[k:], self._a[:k]))
+
+    def __iter__(self):
+        return iter(self.values().tolist())
 
 
 class PositionTracker:
@@ -171,7 +198,7 @@ class CcLink:
         self.transmissions = 0
         self.repetitions_beyond_first = 0     # RADIO_STATUS.fixed
         # seconds, actual - due: the latest RELEASE_SAMPLES, so a long run's memory stays bounded
-        self.release_errors_wall: deque[float] = deque(maxlen=RELEASE_SAMPLES)
+        self.release_errors_wall = FloatRing(RELEASE_SAMPLES)
         self.send_failed = 0                  # releases the vehicle side could not take: not channel losses
         self.recent_snr: deque[tuple[float, float]] = deque(maxlen=4096)  # (wall, snr_db) for RADIO_STATUS
 

@@ -26,6 +26,10 @@ from .track import TrackWriter, _num
 # setpoints have come; a bounded window keeps memory flat on long runs and lets a frame identity recur after the
 # 8-bit MAVLink sequence number wraps (MAVProxy repeats the same velocity with time_boot_ms = 0).
 SEEN_WINDOW = 64
+# Breakpoints of the path (and AoIs at start) held in memory: the queue reads p(t_gen) of its freshest command
+# (Eq. 19), seconds back at most, while a vehicle or proxy runs for hours. 4096 breakpoints are ~50 s of a
+# 10 Hz-TTI flight with a 50 Hz setpoint stream; the track file, when one is asked for, has every one.
+TRACK_KEEP = 4096
 
 
 class Offboard:
@@ -39,12 +43,12 @@ class Offboard:
 
     def __init__(self, sc: Scenario, scheme: SchemeSpec, p0, track: TrackWriter | None = None,
                  failsafe_after: float | None = None, limits: Limits | None = None,
-                 listener: Callable[[str, float], None] | None = None):
+                 listener: Callable[[str, float], None] | None = None, keep: int | None = TRACK_KEEP):
         self.tti = sc.timing.tti
         self.n_tti = sc.timing.n_tti
         self.listener = listener
         self.uav = Uav(p0, make_queue(scheme.queue, self.tti, sc.queue.q_max, sc.queue.budget),
-                       observer=lambda event, uav: self._record(event))
+                       observer=lambda event, uav: self._record(event), keep=keep)
         self.track = track or TrackWriter(None)
         self.failsafe_after = failsafe_after   # emulated seconds of silence, or None for no failsafe
         self.failsafe_active = False
@@ -55,7 +59,7 @@ class Offboard:
         self.failsafes = 0
         self.limits = limits                    # the envelope (None: unbounded, as the simulator's UAV)
         self.fence_stops = 0
-        self._logged = 0
+        self._logged = 0                        # breakpoints (Track.count) written to the track so far
         self._record("start")
 
     # ---- what the runtime calls ------------------------------------------------------------------------
@@ -186,18 +190,26 @@ class Offboard:
     # ---- the track ------------------------------------------------------------------------------------
     def _record(self, event: str, **info) -> None:
         uav = self.uav
-        times, points = uav.track.times, uav.track.points
-        # Breakpoints no record was written for (a caller that moved the Uav itself) are written as moves.
-        for k in range(self._logged + 1, len(times) - 1):
-            self.track.write({"t": times[k], "event": "move", "p": [float(x) for x in points[k]]})
-        self._logged = len(times) - 1
-        head = uav.queue.head
-        rec = {"t": uav.t, "event": event, "p": [float(x) for x in uav.p], "v": [float(x) for x in uav.velocity],
-               "cmd": head.command.i if head else None}
-        if head is not None:
-            rec.update(aoi=head.aoi, voi=head.voi, si=head.si)
-        rec["queue"] = [[e.command.i, e.aoi, e.voi, e.si, _num(e.remaining)] for e in uav.queue.entries]
-        rec.update(info)
-        self.track.write(rec)
+        track = uav.track
+        n = track.count
+        if self.track.writing:
+            # Breakpoints no record was written for (a caller that moved the Uav itself) are written as moves
+            # (those the bounded track dropped already cannot be: none is, short of keep moves in one call).
+            times, points, base = track.times, track.points, track.dropped
+            for k in range(max(self._logged + 1, base), n - 1):
+                self.track.write({"t": times[k - base], "event": "move",
+                                  "p": [float(x) for x in points[k - base]]})
+            head = uav.queue.head
+            rec = {"t": uav.t, "event": event, "p": [float(x) for x in uav.p],
+                   "v": [float(x) for x in uav.velocity], "cmd": head.command.i if head else None}
+            if head is not None:
+                rec.update(aoi=head.aoi, voi=head.voi, si=head.si)
+            rec["queue"] = [[e.command.i, e.aoi, e.voi, e.si, _num(e.remaining)] for e in uav.queue.entries]
+            rec.update(info)
+            self.track.write(rec)
+        else:
+            # No file: the records are counted (the summary's track_records), not built.
+            self.track.records += max(0, n - 1 - max(self._logged + 1, track.dropped)) + 1
+        self._logged = n - 1
         if self.listener is not None:
             self.listener(event, uav.t)

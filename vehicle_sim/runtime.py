@@ -385,6 +385,7 @@ class Vehicle:
                 "armed": self.action.armed, "mode": self.action.mode_name, "epoch": self.clock.epoch if self.clock
                 else None, "epoch_source": self.epoch_source, "t_end": o.t, "ttis_run": min(self.ttis.j, self.n_tti),
                 "position": [float(x) for x in o.position], "track_records": self.track.records,
+                "aoi_at_start": o.uav.aoi_stats.summary(),     # every command of the run, in constant memory
                 "kernel_drops": udp_kernel_drops(e.sock),
                 "frames_dropped_malformed": dict(sorted(e.bad_reasons.items())), "frames_unknown_msgid":
                 e.unknown_frames, "handler_errors": self.handler_errors,

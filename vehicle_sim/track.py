@@ -26,6 +26,11 @@ class TrackWriter:
         self._f = open(path, "w", buffering=1) if path else None
         self.records = 0
 
+    @property
+    def writing(self) -> bool:
+        """Whether records go to a file (else they are only counted)."""
+        return self._f is not None
+
     def write(self, record: dict) -> None:
         self.records += 1
         if self._f is not None:

@@ -38,6 +38,8 @@ from ..records import write_json_atomic
 from .harness import ENV, Gcs, Proc, free_port, processes, read_json
 
 CHAINS = ("plain", "egress")
+STOP_S = 30.0            # wall seconds for a process to write its summary and exit on SIGTERM
+READY_S = 120.0          # wall seconds for a process's ready line (a busy machine imports numpy slowly)
 TURN_S = 60.0            # wall seconds per turn of the setpoints' circle
 SPEED = 6.0              # m/s along the circle (the realistic scenario's line speed is 7.2 m/s)
 PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
@@ -101,6 +103,7 @@ def run_soak(out: Path, minutes: float, interval: float, warmup: float, rate: fl
     if code:
         env["PYTHONPATH"] = os.pathsep.join([str(Path(code).resolve()), env.get("PYTHONPATH", "")]).rstrip(
             os.pathsep)
+        env["PYTHONSAFEPATH"] = "1"      # python -m puts the working directory first otherwise, before DIR
     epoch = time.time() + 3.0
     clock = SharedClock(epoch, sc.emulation.time_scale)
     common = ["--scenario", scenario, "--scheme", scheme, "--epoch", f"{epoch:.6f}", *sets]
@@ -131,7 +134,7 @@ def run_soak(out: Path, minutes: float, interval: float, warmup: float, rate: fl
                 named[proxy.name], named[veh.name] = proxy, veh
                 gcss[chain] = Gcs(("127.0.0.1", pport))
             for p in procs:
-                p.wait_ready()
+                p.wait_ready(READY_S)
             result["pids"] = {name: p.popen.pid for name, p in named.items()}
             heard = {chain: {"position_reports": 0, "last_velocity": None} for chain in CHAINS}
             for gcs in gcss.values():
@@ -166,7 +169,8 @@ def run_soak(out: Path, minutes: float, interval: float, warmup: float, rate: fl
                         write_json_atomic(json_out, result)
                     if now - t0 >= duration - 1e-6:
                         break
-                    next_sample = min(next_sample + interval, t0 + duration)
+                    # The next on the grid of samples from t0 (a stalled loop skips the ones it missed).
+                    next_sample = min(t0 + interval * (math.floor((now - t0) / interval + 1e-9) + 1), t0 + duration)
                     if not all(p.alive() for p in named.values()):
                         result["stopped_by"] = "a process exited"
                         break
@@ -186,8 +190,7 @@ def run_soak(out: Path, minutes: float, interval: float, warmup: float, rate: fl
                 for chain, gcs in gcss.items():
                     _drain(gcs, heard[chain])
                 time.sleep(max(0.0, min(next_cc, next_sample) - time.time()))
-            codes = {name: p.stop(signal.SIGTERM) for name, p in named.items()}
-            result["exit_codes"] = codes
+            result["exit_codes"] = {name: _stop(p) for name, p in named.items()}
     except (KeyboardInterrupt, _Stop) as e:
         result["stopped_by"] = "SIGINT" if isinstance(e, KeyboardInterrupt) else "SIGTERM"
     finally:
@@ -203,6 +206,14 @@ def run_soak(out: Path, minutes: float, interval: float, warmup: float, rate: fl
     if json_out:
         write_json_atomic(json_out, result)
     return result
+
+
+def _stop(p: Proc) -> int | str:
+    """SIGTERM, then (the harness) SIGKILL if it has not exited within STOP_S: its exit code, or "killed"."""
+    try:
+        return p.stop(signal.SIGTERM, STOP_S)
+    except AssertionError:
+        return "killed"
 
 
 def _drain(gcs: Gcs, heard: dict) -> None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -21,11 +22,27 @@ from .queues import TIME_EPS, Command, QueuedCommand, ReceiverQueue
 
 
 class Track:
-    """Breakpoints (t, p) of a piecewise-linear path; ``position_at`` interpolates."""
+    """Breakpoints (t, p) of a piecewise-linear path; ``position_at`` interpolates.
 
-    def __init__(self, t0: float, p0: np.ndarray):
+    ``keep`` bounds the breakpoints held (None: all, as the simulator's metrics need): beyond it the oldest are
+    dropped, in batches of a quarter of ``keep``, so a socket process that runs for hours holds a window of its
+    recent path. The start (t0, p0) stays: before it the path is p0, and between it and the oldest breakpoint
+    kept ``position_at`` answers that breakpoint's position (only a command generated that far back reads it).
+    ``count`` is every breakpoint ever made, ``dropped`` those no longer held.
+    """
+
+    def __init__(self, t0: float, p0: np.ndarray, keep: int | None = None):
+        if keep is not None and keep < 2:
+            raise ValueError(f"Track keep: expected None or >= 2 breakpoints, got {keep}")
+        self.keep = keep
         self.times: list[float] = [t0]
         self.points: list[np.ndarray] = [np.array(p0, dtype=float)]
+        self.start = (t0, self.points[0])
+        self.dropped = 0
+
+    @property
+    def count(self) -> int:
+        return self.dropped + len(self.times)
 
     def append(self, t: float, p: np.ndarray) -> None:
         if t <= self.times[-1]:
@@ -33,11 +50,16 @@ class Track:
             return
         self.times.append(t)
         self.points.append(p.copy())
+        keep = self.keep
+        if keep is not None and len(self.times) > keep + keep // 4:
+            cut = len(self.times) - keep
+            del self.times[:cut], self.points[:cut]
+            self.dropped += cut
 
     def position_at(self, t: float) -> np.ndarray:
         times = self.times
         if t <= times[0]:
-            return self.points[0]
+            return self.points[0] if self.dropped == 0 or t > self.start[0] else self.start[1]
         if t >= times[-1]:
             return self.points[-1]
         k = bisect.bisect_right(times, t)
@@ -46,24 +68,54 @@ class Track:
         return self.points[k - 1] + w * (self.points[k] - self.points[k - 1])
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The breakpoints held (all of them unless ``keep`` dropped some)."""
         return np.asarray(self.times), np.vstack(self.points)
+
+
+class AoiStats:
+    """A running aggregate of the AoI each command had when it started executing: n, sum, min, max over the
+    whole run, in constant memory."""
+
+    __slots__ = ("n", "total", "min", "max")
+
+    def __init__(self):
+        self.n, self.total, self.min, self.max = 0, 0.0, math.inf, -math.inf
+
+    def add(self, x: float) -> None:
+        self.n += 1
+        self.total += x
+        if x < self.min:
+            self.min = x
+        if x > self.max:
+            self.max = x
+
+    def summary(self) -> dict:
+        """{"n", "mean", "min", "max"} in seconds; None where there is none."""
+        if not self.n:
+            return {"n": 0, "mean": None, "min": None, "max": None}
+        return {"n": self.n, "mean": self.total / self.n, "min": self.min, "max": self.max}
 
 
 class Uav:
     """Position, the receiver queue, and the AoI each command had when it started executing.
+
+    ``keep`` (None: everything, the simulator's metrics read it all) bounds what is held for a long-running
+    process: the track's breakpoints (:class:`Track`) and ``aoi_at_start``, which then holds the newest ``keep``
+    values; ``aoi_stats`` aggregates every one either way.
 
     ``observer(event, uav)`` is told of the breakpoints the UAV makes on its own, between its callers' calls:
     ``"spent"``, a head's budget ran out at ``uav.t`` and the queue re-ranked (the velocity changes there).
     """
 
     def __init__(self, p0, queue: ReceiverQueue, t0: float = 0.0,
-                 observer: Callable[[str, Uav], None] | None = None):
+                 observer: Callable[[str, Uav], None] | None = None, keep: int | None = None):
         self.t = t0
         self.observer = observer
         self.p = np.array(p0, dtype=float)
         self.queue = queue
-        self.track = Track(t0, self.p)
-        self.aoi_at_start: list[float] = []
+        self.track = Track(t0, self.p, keep)
+        self.aoi_at_start: list[float] | deque[float] = [] if keep is None else deque(maxlen=keep)
+        self.aoi_stats = AoiStats()
         self._head: QueuedCommand | None = None
 
     @property
@@ -124,7 +176,9 @@ class Uav:
         head = self.queue.head
         if head is not None and head is not self._head and head.t_start is None:
             head.t_start = self.t
-            self.aoi_at_start.append(self.t - head.command.t_gen)
+            age = self.t - head.command.t_gen
+            self.aoi_at_start.append(age)
+            self.aoi_stats.add(age)
         self._head = head
 
     def receive(self, command: Command, t: float) -> None:
