@@ -35,9 +35,19 @@ gcs_mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
 veh_mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
 
 
+TURN_S, SPEED = 60.0, 6.0                     # the setpoints trace a circle of 57 m radius, as in bench soak
+RADIUS = SPEED * TURN_S / (2 * math.pi)
+
+
 def velocity(t):
-    w = 2 * math.pi * t / 60.0
-    return (6.0 * math.cos(w), 6.0 * math.sin(w), 0.0)
+    w = 2 * math.pi * t / TURN_S
+    return (SPEED * math.cos(w), SPEED * math.sin(w), 0.0)
+
+
+def position(t):
+    """Where the circle of ``velocity`` from p_0 = (80, 80, 20) has the UAV (paper frame; NED for the report)."""
+    w = 2 * math.pi * t / TURN_S
+    return (80.0 + RADIUS * math.sin(w), 80.0 + RADIUS * (1.0 - math.cos(w)), 20.0)
 
 
 def top(snap0, snap1, what):
@@ -75,6 +85,7 @@ p = Proxy(ProxyConfig(scenario=sc, scheme="gsrc", epoch=epoch, guard=0.0, egress
           clock_fn=lambda: wall[0])
 p.side_gcs, p.side_vehicle = Side("gcs", FakeEndpoint()), Side("vehicle", FakeEndpoint())
 clock = SharedClock(epoch, 1.0)
+run_egress = getattr(p.egress, "run_until_wall", None) or p.egress.run_until   # its name in later checkouts
 tracemalloc.start(1)
 snap0 = None
 t_cpu = time.process_time()
@@ -86,13 +97,13 @@ for k in range(n_steps):
         gcs_mav.seq = (gcs_mav.seq + 1) % 256
         p._forward(p.side_gcs, p.side_vehicle)
     if k % POS_EVERY == 0:
-        v = velocity(t)
+        (x, y, z), v = position(t), velocity(t)
         p.side_vehicle.ep.batch = [mavlink2.MAVLink_local_position_ned_message(
-            int(t * 1000), 80.0 + t, 80.0, -20.0, v[0], v[1], 0.0).pack(veh_mav)]
+            int(t * 1000), x, y, -z, v[0], v[1], 0.0).pack(veh_mav)]
         p._forward(p.side_vehicle, p.side_gcs)
     p._release_due()
     if p.egress.clock is not None:
-        p.egress.run_until(wall[0])
+        run_egress(wall[0])
     if snap0 is None and k >= n_steps // 5:
         snap0 = tracemalloc.take_snapshot()
 snap1 = tracemalloc.take_snapshot()

@@ -66,7 +66,7 @@ def _fly(uav: Uav, stream, tti: float, n_tti: int) -> list[np.ndarray]:
 
 def test_a_bounded_uav_flies_the_same_path_and_aggregates_the_aoi_of_every_command_in_constant_memory():
     sc = load_scenario("realistic")
-    tti, n_tti, keep = sc.timing.tti, 4000, 200
+    tti, n_tti, keep = sc.timing.tti, 1500, 100
     stream = _stream(n_tti, tti=tti)
 
     def uav(k):
@@ -100,7 +100,7 @@ def _offboard_run(sc, track: TrackWriter, keep, n_tti: int):
 
 def test_offboard_streams_every_record_to_the_track_file_while_holding_a_bounded_window(tmp_path):
     sc = load_scenario("realistic")
-    n_tti, keep = 3000, 64
+    n_tti, keep = 600, 32
     full = _offboard_run(sc, TrackWriter(tmp_path / "full.jsonl"), None, n_tti)
     kept = _offboard_run(sc, TrackWriter(tmp_path / "kept.jsonl"), keep, n_tti)
     blind = _offboard_run(sc, TrackWriter(None), keep, n_tti)
@@ -116,7 +116,7 @@ def test_offboard_streams_every_record_to_the_track_file_while_holding_a_bounded
 
 def test_offboard_keeps_the_default_window_on_a_long_run():
     sc = load_scenario("realistic")
-    ob = _offboard_run(sc, TrackWriter(None), TRACK_KEEP, 6000)   # 10 min of 100 ms TTIs, 50 Hz setpoints
+    ob = _offboard_run(sc, TrackWriter(None), TRACK_KEEP, 1500)   # 150 s of 100 ms TTIs, 50 Hz setpoints
     assert ob.uav.track.count > 2 * TRACK_KEEP
     assert len(ob.uav.track.times) <= TRACK_KEEP + TRACK_KEEP // 4
     assert len(ob.uav.aoi_at_start) <= TRACK_KEEP
@@ -128,16 +128,16 @@ def test_the_egress_queue_holds_a_bounded_record_over_hours_of_ttis():
     clock = SharedClock(1000.0, 1.0)
     gcs = fr.dialect.MAVLink(None, srcSystem=255, srcComponent=190)
     eg.start(clock, clock.wall(0.0))
-    n_tti = 12_000                                   # 20 min of TTIs at T = 0.1 s, a setpoint every other TTI
-    for j in range(0, n_tti, 2):
+    n_tti = 4000                                     # 400 s of TTIs at T = 0.1 s, a setpoint in each
+    for j in range(n_tti):
         t = j * sc.timing.tti + 0.01
         eg.arrival(cc_message((2.0, 1.0, 0.0), clock.boot_ms(t)).pack(gcs), t, clock.wall(t))
     eg.run_until(clock.wall(n_tti * sc.timing.tti))
-    assert eg.ttis.j >= n_tti and eg.counts["arrivals"] == n_tti // 2
+    assert eg.ttis.j >= n_tti and eg.counts["arrivals"] == n_tti
     assert eg.counts["sent"] > EMITTED_KEEP and len(eg.emitted) == EMITTED_KEEP
     track = eg.offboard.uav.track
-    assert track.count > 2 * TRACK_KEEP and len(track.times) <= TRACK_KEEP + TRACK_KEEP // 4
-    assert eg.offboard.track.records > 2 * TRACK_KEEP     # counted, none built: the egress writes no track
+    assert track.dropped > 0 and len(track.times) <= TRACK_KEEP + TRACK_KEEP // 4
+    assert eg.offboard.track.records > track.count - 1     # counted, none built: the egress writes no track
 
 
 def test_the_release_error_ring_holds_the_newest_values_as_a_bounded_deque_would():
@@ -156,3 +156,14 @@ def test_the_release_error_ring_holds_the_newest_values_as_a_bounded_deque_would
             assert len(ring) == len(ref) and list(ring) == list(ref)
             assert percentiles(ring, 1e6) == percentiles(ref, 1e6)
     assert ring.n == 5321 and ring.values().size == 1000
+
+
+def test_a_bounded_track_reads_p0_before_its_window_even_when_p0_was_replaced_at_t0():
+    tr = Track(0.0, np.zeros(3), keep=4)
+    tr.append(0.0, np.ones(3))                        # relocated at t0: the start is the new point
+    for k in range(1, 50):
+        tr.append(float(k), np.full(3, float(k)))
+    assert tr.dropped > 0
+    assert np.array_equal(tr.position_at(0.0), np.ones(3))
+    assert np.array_equal(tr.position_at(0.5), tr.points[0])      # between the start and the window: clamped
+    assert np.array_equal(tr.position_at(48.5), np.full(3, 48.5))

@@ -47,6 +47,8 @@ class Track:
     def append(self, t: float, p: np.ndarray) -> None:
         if t <= self.times[-1]:
             self.points[-1] = p.copy()
+            if len(self.times) == 1 and not self.dropped:
+                self.start = (self.times[0], self.points[0])    # p0 itself replaced (a jump at t0)
             return
         self.times.append(t)
         self.points.append(p.copy())
