@@ -167,3 +167,20 @@ def test_a_bounded_track_reads_p0_before_its_window_even_when_p0_was_replaced_at
     assert np.array_equal(tr.position_at(0.0), np.ones(3))
     assert np.array_equal(tr.position_at(0.5), tr.points[0])      # between the start and the window: clamped
     assert np.array_equal(tr.position_at(48.5), np.full(3, 48.5))
+
+
+def test_bench_soak_reads_rss_and_cpu_from_proc_and_fits_the_growth_after_warmup():
+    import os
+
+    from gsrc_mav.benchmarks.soak import cpu_s, growth, rss_mb
+
+    assert 1.0 < rss_mb(os.getpid()) < 10_000 and cpu_s(os.getpid()) > 0
+    assert rss_mb(2 ** 22 + 12345) is None and cpu_s(2 ** 22 + 12345) is None   # above pid_max: gone
+    # 3 MB an hour after a warm-up jump: the growth counts from the first sample at or after the warm-up.
+    samples = [{"t": t, "procs": {"p": {"rss_mb": 50.0 + (5.0 if t >= 60 else 0.0) + 3.0 * t / 3600}}}
+               for t in range(0, 1830, 30)]
+    g = growth(samples, "p", 60.0)
+    assert g["samples"] == (1800 - 60) // 30 + 1 and g["from_t"] == 60 and g["to_t"] == 1800
+    assert g["growth_mb"] == pytest.approx(3.0 * 1740 / 3600, rel=1e-9)
+    assert g["slope_mb_per_h"] == pytest.approx(3.0, rel=1e-9)
+    assert growth(samples, "p", 5000.0)["growth_mb"] is None

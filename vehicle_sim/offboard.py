@@ -38,7 +38,8 @@ class Offboard:
 
     ``listener(event, t)`` hears of every track record (``tti_start``, ``arrival``, ``spent``, ``fence``,
     ``failsafe``, a hold's reason, ``mark``'s events) after it is written: the vehicle reports its position when
-    the velocity changes, the egress queue sends the autopilot the new head.
+    the velocity changes, the egress queue sends the autopilot the new head. ``keep`` bounds the path and AoIs held
+    in memory (``TRACK_KEEP``; None: all of them, as the simulator keeps).
     """
 
     def __init__(self, sc: Scenario, scheme: SchemeSpec, p0, track: TrackWriter | None = None,
