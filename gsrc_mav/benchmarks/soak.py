@@ -120,79 +120,83 @@ def run_soak(out: Path, minutes: float, interval: float, warmup: float, rate: fl
     try:
         with processes() as procs:
             named: dict[str, Proc] = {}
-            for chain in CHAINS:
-                pport, vport = free_port(), free_port()
-                veh = _start(out, f"vehicle-{chain}",
-                             ["vehicle", *common, "--listen", f"udpin:127.0.0.1:{vport}",
-                              *(["--queue", "hold"] if chain == "egress" else [])], "stub sysid 1", env)
-                procs.append(veh)
-                proxy = _start(out, f"proxy-{chain}",
-                               ["proxy", *common, "--gcs", f"udpin:127.0.0.1:{pport}",
-                                "--vehicle", f"udpout:127.0.0.1:{vport}", "--summary", str(out / f"proxy-{chain}.json"),
-                                *(["--egress-queue", "vaqom"] if chain == "egress" else [])], "ready", env)
-                procs.append(proxy)
-                named[proxy.name], named[veh.name] = proxy, veh
-                gcss[chain] = Gcs(("127.0.0.1", pport))
-            for p in procs:
-                p.wait_ready(READY_S)
-            result["pids"] = {name: p.popen.pid for name, p in named.items()}
-            heard = {chain: {"position_reports": 0, "last_velocity": None} for chain in CHAINS}
-            for gcs in gcss.values():
-                gcs.send(gcs.pack(m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)))
-                gcs.arm_guided()
-                gcs.sock.setblocking(False)
-            time.sleep(max(0.0, epoch - time.time()))
-            t0 = time.time()
-            period = 1.0 / rate
-            next_cc, next_sample, sent = t0, t0, 0
-            last_cpu: dict[str, float | None] = {}
-            last_t: float | None = None
-            while True:
-                now = time.time()
-                if now >= next_sample:
-                    sample = {"t": round(now - t0, 3), "cc_sent": sent, "procs": {}}
-                    for name, p in named.items():
-                        pid = p.popen.pid
-                        rss, cpu = rss_mb(pid), cpu_s(pid)
-                        prev = last_cpu.get(name)
-                        dt = now - last_t if last_t is not None and now > last_t else None
-                        sample["procs"][name] = {
-                            "alive": p.alive(), "rss_mb": rss, "cpu_s": cpu,
-                            "cpu_pct": 100.0 * (cpu - prev) / dt if None not in (cpu, prev, dt) else None}
-                        last_cpu[name] = cpu
-                    last_t = now
-                    sample["heard"] = {c: dict(h) for c, h in heard.items()}
-                    result["samples"].append(sample)
-                    log(f"  t {sample['t']:7.0f} s  " + "  ".join(
-                        f"{name} {_mb(s['rss_mb'])} MB {_pct(s['cpu_pct'])}" for name, s in sample["procs"].items()))
-                    if json_out:
-                        write_json_atomic(json_out, result)
-                    if now - t0 >= duration - 1e-6:
-                        break
-                    # The next on the grid of samples from t0 (a stalled loop skips the ones it missed).
-                    next_sample = min(t0 + interval * (math.floor((now - t0) / interval + 1e-9) + 1), t0 + duration)
-                    if not all(p.alive() for p in named.values()):
-                        result["stopped_by"] = "a process exited"
-                        break
-                if now >= next_cc:
-                    # Stamped with its scheduled generation time; a late loop makes the next one late, never two
-                    # of one millisecond.
-                    w = 2 * math.pi * (next_cc - t0) / TURN_S
-                    v = (SPEED * math.cos(w), SPEED * math.sin(w), 0.0)
-                    boot = clock.boot_ms(clock.emulated(next_cc))
-                    for gcs in gcss.values():
-                        gcs.send(gcs.pack(cc_message(v, boot)))
-                        if sent % int(rate) == 0:      # and a HEARTBEAT a second, as a GCS does
-                            gcs.send(gcs.pack(m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID,
-                                                                          0, 0, 4, 3)))
-                    sent += 1
-                    next_cc += period
-                for chain, gcs in gcss.items():
-                    _drain(gcs, heard[chain])
-                time.sleep(max(0.0, min(next_cc, next_sample) - time.time()))
+            try:
+                for chain in CHAINS:
+                    pport, vport = free_port(), free_port()
+                    veh = _start(out, f"vehicle-{chain}",
+                                 ["vehicle", *common, "--listen", f"udpin:127.0.0.1:{vport}",
+                                  *(["--queue", "hold"] if chain == "egress" else [])], "stub sysid 1", env)
+                    procs.append(veh)
+                    proxy = _start(out, f"proxy-{chain}",
+                                   ["proxy", *common, "--gcs", f"udpin:127.0.0.1:{pport}",
+                                    "--vehicle", f"udpout:127.0.0.1:{vport}",
+                                    "--summary", str(out / f"proxy-{chain}.json"),
+                                    *(["--egress-queue", "vaqom"] if chain == "egress" else [])], "ready", env)
+                    procs.append(proxy)
+                    named[proxy.name], named[veh.name] = proxy, veh
+                    gcss[chain] = Gcs(("127.0.0.1", pport))
+                for p in procs:
+                    p.wait_ready(READY_S)
+                result["pids"] = {name: p.popen.pid for name, p in named.items()}
+                heard = {chain: {"position_reports": 0, "last_velocity": None} for chain in CHAINS}
+                for gcs in gcss.values():
+                    gcs.send(gcs.pack(m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)))
+                    gcs.arm_guided()
+                    gcs.sock.setblocking(False)
+                time.sleep(max(0.0, epoch - time.time()))
+                t0 = time.time()
+                period = 1.0 / rate
+                next_cc, next_sample, sent = t0, t0, 0
+                last_cpu: dict[str, float | None] = {}
+                last_t: float | None = None
+                while True:
+                    now = time.time()
+                    if now >= next_sample:
+                        sample = {"t": round(now - t0, 3), "cc_sent": sent, "procs": {}}
+                        for name, p in named.items():
+                            pid = p.popen.pid
+                            rss, cpu = rss_mb(pid), cpu_s(pid)
+                            prev = last_cpu.get(name)
+                            dt = now - last_t if last_t is not None and now > last_t else None
+                            sample["procs"][name] = {
+                                "alive": p.alive(), "rss_mb": rss, "cpu_s": cpu,
+                                "cpu_pct": 100.0 * (cpu - prev) / dt if None not in (cpu, prev, dt) else None}
+                            last_cpu[name] = cpu
+                        last_t = now
+                        sample["heard"] = {c: dict(h) for c, h in heard.items()}
+                        result["samples"].append(sample)
+                        cols = [f"{name} {_mb(s['rss_mb'])} MB {_pct(s['cpu_pct'])}"
+                                for name, s in sample["procs"].items()]
+                        log(f"  t {sample['t']:7.0f} s  " + "  ".join(cols))
+                        if json_out:
+                            write_json_atomic(json_out, result)
+                        if now - t0 >= duration - 1e-6:
+                            break
+                        # The next on the grid of samples from t0 (a stalled loop skips the ones it missed).
+                        next_sample = min(t0 + interval * (math.floor((now - t0) / interval + 1e-9) + 1), t0 + duration)
+                        if not all(p.alive() for p in named.values()):
+                            result["stopped_by"] = "a process exited"
+                            break
+                    if now >= next_cc:
+                        # Stamped with its scheduled generation time; a late loop makes the next one late, never two
+                        # of one millisecond.
+                        w = 2 * math.pi * (next_cc - t0) / TURN_S
+                        v = (SPEED * math.cos(w), SPEED * math.sin(w), 0.0)
+                        boot = clock.boot_ms(clock.emulated(next_cc))
+                        for gcs in gcss.values():
+                            gcs.send(gcs.pack(cc_message(v, boot)))
+                            if sent % int(rate) == 0:      # and a HEARTBEAT a second, as a GCS does
+                                gcs.send(gcs.pack(m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID,
+                                                                              0, 0, 4, 3)))
+                        sent += 1
+                        next_cc += period
+                    for chain, gcs in gcss.items():
+                        _drain(gcs, heard[chain])
+                    time.sleep(max(0.0, min(next_cc, next_sample) - time.time()))
+            except (KeyboardInterrupt, _Stop) as e:
+                result["stopped_by"] = "SIGINT" if isinstance(e, KeyboardInterrupt) else "SIGTERM"
+            # SIGTERM to each (its summary written), SIGKILL past STOP_S; processes() kills any left on the way out.
             result["exit_codes"] = {name: _stop(p) for name, p in named.items()}
-    except (KeyboardInterrupt, _Stop) as e:
-        result["stopped_by"] = "SIGINT" if isinstance(e, KeyboardInterrupt) else "SIGTERM"
     finally:
         signal.signal(signal.SIGTERM, old_term)
         for gcs in gcss.values():
