@@ -66,7 +66,9 @@ class GroundStation:
         self.stop_requested = False
         self.stopped_by: str | None = None    # the signal's name when one stopped the BS: the run is partial
         self.log = None
-        self.sent: list[dict] = []
+        # Each command's lateness, for the summary's exact percentiles: a float a command, not its record (that
+        # goes to bs.jsonl), so an hour at 10 Hz holds ~1 MB.
+        self.send_late_us: list[float] = []
         self.stale_positions = 0
         self.handshake_s = None
         self.px4 = False
@@ -200,7 +202,7 @@ class GroundStation:
         rec = {"i": i, "t_gen": t_gen, "time_boot_ms": boot, "v": [float(x) for x in velocity],
                "p_prev": [float(x) for x in self.position], "p_prev_stale": bool(stale), "wall_send": wall,
                "send_late_us": 1e6 * (wall - clock.wall(t_gen))}
-        self.sent.append(rec)
+        self.send_late_us.append(rec["send_late_us"])
         if self.log is not None:
             self.log.write(json.dumps(rec, separators=(",", ":")) + "\n")
 
@@ -265,10 +267,10 @@ class GroundStation:
         return summary
 
     def summary(self, error: str | None) -> dict:
-        late = np.array([r["send_late_us"] for r in self.sent]) if self.sent else np.zeros(0)
+        late = np.asarray(self.send_late_us, dtype=float)
         return {"partial": self.stopped_by is not None, "stopped_by": self.stopped_by,
-                "commands_sent": len(self.sent), "n_tti": self.sc.timing.n_tti,
-                "complete": error is None and len(self.sent) == self.sc.timing.n_tti and not self.stop_requested,
+                "commands_sent": late.size, "n_tti": self.sc.timing.n_tti,
+                "complete": error is None and late.size == self.sc.timing.n_tti and not self.stop_requested,
                 "error": error, "handshake_s": self.handshake_s, "stale_positions": self.stale_positions,
                 "epoch": self.clock.epoch if self.clock else None, "epoch_source": self.epoch_source,
                 "epoch_announcements": self.announcements,
