@@ -40,6 +40,7 @@ from pathlib import Path
 from gsrc_mav.mavlink.clock import EpochLatch, SharedClock
 from gsrc_mav.mavlink.endpoint import Endpoint, udp_kernel_drops
 from gsrc_mav.mavlink.frames import ned_to_paper
+from gsrc_mav.mavlink.position import STAMP_WINDOW_S, PositionTracker
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.scenario import Scenario
 from gsrc_mav.records import ProxySummary, dump_json, percentiles, write_json_atomic
@@ -47,16 +48,13 @@ from gsrc_mav.records import ProxySummary, dump_json, percentiles, write_json_at
 from . import frames as fr
 from .forward import Side, earliest_ready
 from .gaps import GapTracker
-from .link import CcCommand, CcLink, FrameChannel, PositionTracker
+from .link import CcCommand, CcLink, FrameChannel
 from .radio import RadioStatus
 from .trace import TraceWriter
 
 DEFAULT_CC_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")
 LOCAL_POSITION_NED = fr.MSG_ID["LOCAL_POSITION_NED"]
 LOCAL_POSITION_NED_COV = fr.MSG_ID["LOCAL_POSITION_NED_COV"]
-# A stamped report more than this far (wall seconds) from its receipt is not on the shared clock (an autopilot's
-# time_usec counts from its own boot): refused and counted.
-STAMP_WINDOW_S = 1.0
 SYSTEM_TIME = fr.MSG_ID["SYSTEM_TIME"]
 TLOG_FLUSH_S = 1.0
 _TLOG_STAMP = struct.Struct(">Q")

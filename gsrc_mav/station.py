@@ -1,6 +1,14 @@
 """The ground station (BS): arms the vehicle and sets its offboard mode the ArduPilot way, then at every TTI start
-t_{i-1} on the shared clock generates m_i with the scheme's generator from the latest LOCAL_POSITION_NED (p_{i-1},
-the paper's ideal uplink) and sends it as SET_POSITION_TARGET_LOCAL_NED stamped with its generation time.
+t_{i-1} on the shared clock generates m_i with the scheme's generator from p_{i-1}, the vehicle's position at
+t_{i-1} (the paper's ideal uplink), and sends it as SET_POSITION_TARGET_LOCAL_NED stamped with its generation time.
+
+p_{i-1} comes from the vehicle's stamped reports (LOCAL_POSITION_NED_COV on the shared clock), evaluated at t_{i-1}
+by the rule the link proxy draws the channel with (:class:`~gsrc_mav.mavlink.position.PositionTracker`), so both
+see the vehicle exactly where it was, to float32. The BS waits for a report covering t_{i-1} as long as the release
+can afford (:meth:`GroundStation.position_deadline`): a late command costs release timing only, one generated from
+a stale position is another command. Past that it generates from the latest report carried on, and counts it
+(``commands_from_stale_position``). An autopilot's unstamped LOCAL_POSITION_NED (ArduPilot, PX4) is used as it
+comes, with a wait of ``uplink_wait`` for the report of t_{i-1}.
 
 The BS owns the shared clock: without ``--epoch`` it fixes t = 0 once its handshake is done (EPOCH_MARGIN later)
 and announces it as SYSTEM_TIME (time_boot_ms = 0, time_unix_usec = the epoch), ANNOUNCE_COPIES times before t = 0
@@ -10,6 +18,7 @@ and then once a second, so a proxy and a vehicle started without ``--epoch`` sha
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +39,8 @@ from .mavlink.clock import (
 from .mavlink.endpoint import MavEndpoint
 from .mavlink.frames import cc_message, ned_to_paper
 from .mavlink.frames import mavlink2 as m
+from .mavlink.position import STAMP_WINDOW_S, PositionTracker
+from .model.channel import A2GChannel
 from .model.generators import make_generator
 from .model.scenario import Scenario, SchemeSpec
 from .model.trajectories import build_trajectory
@@ -41,6 +52,8 @@ VEHICLE_SYSID = 1
 ARDUCOPTER_GUIDED = 4
 PX4_OFFBOARD = 6         # PX4 main mode 6: MAV_CMD_DO_SET_MODE takes it in param2 (custom_mode bits 16-23)
 RETRY = 0.5              # wall seconds between repeats of an unanswered COMMAND_LONG
+# |beta|^2 ~ Exp(1) exceeds ln(1e6) once in a million draws: the fade bounding how soon a first repetition decodes.
+FADE_QUANTILE = math.log(1e6)
 
 
 class HandshakeError(RuntimeError):
@@ -55,7 +68,11 @@ class BsConfig:
     epoch_not_before: float | None = None     # t = 0 no earlier than this Unix time (gsrc-mav up --lead)
     out: str | None = None                # writes bs.jsonl (one line per command) and bs.json
     handshake_timeout: float = 15.0       # wall seconds
-    uplink_wait: float = 0.002            # wall seconds to wait past t_{i-1} for the report of p_{i-1}
+    uplink_wait: float = 0.002            # wall seconds to wait past t_{i-1} for an unstamped report of p_{i-1}
+    # Stamped reports: emulated seconds past t_{i-1} the BS may wait for the report covering t_{i-1}; None: as long
+    # as the release of m_i's first repetition allows (release_floor, less release_margin).
+    position_wait: float | None = None
+    release_margin: float = 0.001         # wall seconds kept for generating, sending and the proxy's handling
     rearm: bool = False                   # a vehicle seen disarmed or out of GUIDED mid-stream is set up again
     handshake_delay: float = 0.0          # wall seconds added to the handshake (tests: a BS slow to start)
 
@@ -71,6 +88,9 @@ class GroundStation:
         self.epoch = EpochLatch(sc.emulation.time_scale)
         self.position = np.array(self.target.g(0), float)   # p_0 until the vehicle reports
         self.position_boot_ms = -1
+        self.positions = PositionTracker(self.position)     # the stamped reports (LOCAL_POSITION_NED_COV)
+        self.position_stamps_refused = 0
+        self.channel = A2GChannel(sc.channel)
         self.vehicle_heartbeat = None
         self.acks: dict[int, int] = {}
         self.next_heartbeat = 0.0
@@ -78,7 +98,7 @@ class GroundStation:
         self.stopped_by: str | None = None    # the signal's name when one stopped the BS: the run is partial
         self.log = None
         self.sent: list[dict] = []
-        self.stale_positions = 0
+        self.commands_from_stale_position = 0
         self.handshake_s = None
         self.px4 = False
         self.rearms = 0
@@ -105,7 +125,7 @@ class GroundStation:
             self._heartbeat()
             self._announce()
             self.endpoint.wait(min(wall_deadline, self.next_heartbeat, self.next_announce))
-            for _, msg in self.endpoint.receive():
+            for wall, msg in self.endpoint.receive():
                 if msg.get_srcSystem() != VEHICLE_SYSID:
                     continue
                 kind = msg.get_type()
@@ -113,6 +133,8 @@ class GroundStation:
                     if msg.time_boot_ms >= self.position_boot_ms:
                         self.position = ned_to_paper((msg.x, msg.y, msg.z))
                         self.position_boot_ms = msg.time_boot_ms
+                elif kind == "LOCAL_POSITION_NED_COV":
+                    self._stamped(wall, msg)
                 elif kind == "HEARTBEAT":
                     self.vehicle_heartbeat = msg
                     self.vehicle_heartbeat_wall = time.time()
@@ -120,6 +142,45 @@ class GroundStation:
                     self.acks[msg.command] = msg.result
             if time.time() >= wall_deadline or self.stop_requested or (done is not None and done()):
                 return
+
+    def _stamped(self, wall: float, msg) -> None:
+        """A report stamped on the shared clock (time_usec = wall µs since the epoch), read as the proxy reads it
+        (emulator/proxy.py ``_stamped``); one not on the shared clock (an autopilot's time_usec counts from its
+        boot), non-finite, or before the epoch is known, is refused and counted."""
+        clock = self.clock
+        values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+        t = clock.from_boot_us(msg.time_usec) if clock is not None else None
+        if t is None or abs(clock.wall(t) - wall) > STAMP_WINDOW_S or not all(map(math.isfinite, values)):
+            self.position_stamps_refused += 1
+            return
+        self.positions.report(t, ned_to_paper(values[:3]), ned_to_paper(values[3:]), clock.from_boot_us(1))
+
+    def position_deadline(self, t: float) -> float:
+        """Wall time until which m_i (generated at ``t`` = t_{i-1}) may wait for the report covering t_{i-1}: its
+        first repetition is released at t_{i-1} + t_CC,1 at the earliest; a command generated later than that, less
+        ``release_margin``, would make that release late, while one from a stale p_{i-1} changes the command."""
+        wait = self.cfg.position_wait
+        if wait is None:
+            wait = release_floor(self.channel, self.positions.at(t, self.clock))
+            return self.clock.wall(t + wait) - self.cfg.release_margin
+        return self.clock.wall(t + wait)
+
+    def position_at(self, t: float) -> tuple[np.ndarray, bool]:
+        """(p_{i-1}, stale): the vehicle's position at ``t`` from its stamped reports, once one covering ``t`` has
+        come or ``position_deadline`` has passed (then the latest carried on, stale); without stamped reports the
+        latest LOCAL_POSITION_NED, given ``uplink_wait`` to come (stale if its time_boot_ms is before ``t``'s)."""
+        clock = self.clock
+        if self.positions.stamped:
+            if not self.positions.covers(t):
+                self._poll(self.position_deadline(t), done=lambda: self.positions.covers(t))
+            return np.array(self.positions.at(t, clock), float), not self.positions.covers(t)
+        boot = clock.boot_ms(t)
+        if self.position_boot_ms < boot:
+            self._poll(time.time() + self.cfg.uplink_wait, done=lambda: self.position_boot_ms >= boot
+                       or self.positions.stamped > 0)
+            if self.positions.stamped:
+                return self.position_at(t)
+        return self.position.copy(), self.position_boot_ms < boot
 
     def _heartbeat(self) -> None:
         """A GCS heartbeat at 1 Hz: it also tells a udpin peer (the proxy, the vehicle) where we are."""
@@ -196,13 +257,15 @@ class GroundStation:
         i = j + 1
         clock = self.clock
         boot = clock.boot_ms(t_gen)
-        # The ideal uplink: p_{i-1} is the report stamped t_{i-1}; give it a moment to come in (an open-loop
-        # generator does not read it, and waiting would only make its command late).
-        if self.position_boot_ms < boot and getattr(self.generator, "uses_position", True):
-            self._poll(time.time() + self.cfg.uplink_wait, done=lambda: self.position_boot_ms >= boot)
-        stale = self.position_boot_ms < boot
-        self.stale_positions += stale
-        velocity = np.asarray(self.generator.command(i, t_gen, self.position.copy()), float)
+        # The ideal uplink: p_{i-1}, the vehicle's position at t_{i-1} (an open-loop generator does not read it,
+        # and waiting for it would only make its command late).
+        if getattr(self.generator, "uses_position", True):
+            p_prev, stale = self.position_at(t_gen)
+        else:
+            p_prev, stale = np.array(self.positions.at(t_gen, clock) if self.positions.stamped else self.position,
+                                     float), False
+        self.commands_from_stale_position += stale
+        velocity = np.asarray(self.generator.command(i, t_gen, p_prev.copy()), float)
         wall = time.time()
         self.endpoint.send(cc_message(velocity, boot))
         if self.px4 and self.acks.get(m.MAV_CMD_DO_SET_MODE) != m.MAV_RESULT_ACCEPTED:
@@ -216,7 +279,7 @@ class GroundStation:
                 self.acks.get(m.MAV_CMD_DO_SET_MODE) == m.MAV_RESULT_ACCEPTED
             self._rearm_if_needed()
         rec = {"i": i, "t_gen": t_gen, "time_boot_ms": boot, "v": [float(x) for x in velocity],
-               "p_prev": [float(x) for x in self.position], "p_prev_stale": bool(stale), "wall_send": wall,
+               "p_prev": [float(x) for x in p_prev], "p_prev_stale": bool(stale), "wall_send": wall,
                "send_late_us": 1e6 * (wall - clock.wall(t_gen))}
         self.sent.append(rec)
         if self.log is not None:
@@ -287,10 +350,19 @@ class GroundStation:
         return {"partial": self.stopped_by is not None, "stopped_by": self.stopped_by,
                 "commands_sent": len(self.sent), "n_tti": self.sc.timing.n_tti,
                 "complete": error is None and len(self.sent) == self.sc.timing.n_tti and not self.stop_requested,
-                "error": error, "handshake_s": self.handshake_s, "stale_positions": self.stale_positions,
+                "error": error, "handshake_s": self.handshake_s,
+                "commands_from_stale_position": self.commands_from_stale_position,
+                "position_reports_stamped": self.positions.stamped,
+                "position_stamps_refused": self.position_stamps_refused,
                 "epoch": self.clock.epoch if self.clock else None, "epoch_source": self.epoch_source,
                 "epoch_announcements": self.announcements,
                 "send_late_us_p50": float(np.percentile(late, 50)) if late.size else None,
                 "send_late_us_p99": float(np.percentile(late, 99)) if late.size else None,
                 "bad_frames": self.endpoint.bad_frames,
                 "frames_dropped_malformed": dict(sorted(self.endpoint.bad_reasons.items())), "rearms": self.rearms}
+
+
+def release_floor(channel: A2GChannel, position) -> float:
+    """The earliest a command's first repetition can decode after its generation, emulated seconds: t_CC (Eq. 4) of
+    a LoS transmission at ``position`` in a fade exceeded once in a million draws (``FADE_QUANTILE``)."""
+    return channel.transmission_time(channel.mean_snr(position, True) * FADE_QUANTILE)

@@ -45,7 +45,14 @@ def register(sub) -> None:
     p.add_argument("--handshake-timeout", type=nonneg_float, default=15.0, metavar="S",
                    help="wall seconds to wait for HEARTBEAT and the ACKs (default 15)")
     p.add_argument("--uplink-wait", type=nonneg_float, default=0.002, metavar="S",
-                   help="wall seconds past t_{i-1} to wait for the report of p_{i-1} (default 0.002)")
+                   help="wall seconds past t_{i-1} to wait for an unstamped report of p_{i-1} (an autopilot's "
+                        "LOCAL_POSITION_NED; default 0.002)")
+    p.add_argument("--position-wait", type=nonneg_float, default=None, metavar="S",
+                   help="emulated seconds past t_{i-1} to wait for the vehicle's stamped report covering t_{i-1} "
+                        "(default: until the earliest release of the command's first repetition, less "
+                        "--release-margin)")
+    p.add_argument("--release-margin", type=nonneg_float, default=0.001, metavar="S",
+                   help="wall seconds the default --position-wait keeps before that release (default 0.001)")
     p.add_argument("--rearm", action="store_true",
                    help="if the vehicle is seen disarmed or out of GUIDED/OFFBOARD mid-stream (a reboot), send the "
                         "set-mode and arm commands again (at most every 0.5 s; counted in bs.json as rearms)")
@@ -67,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
     key = signing_key(args)
     signing = Signing(key, require=False) if key is not None else None
     cfg = BsConfig(connect=args.connect, epoch=args.epoch, out=args.out, handshake_timeout=args.handshake_timeout,
-                   uplink_wait=args.uplink_wait, rearm=args.rearm, epoch_margin=args.epoch_margin,
+                   uplink_wait=args.uplink_wait, position_wait=args.position_wait,
+                   release_margin=args.release_margin, rearm=args.rearm, epoch_margin=args.epoch_margin,
                    epoch_not_before=args.epoch_not_before, handshake_delay=args.handshake_delay)
     kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
     try:
