@@ -185,7 +185,7 @@ class Vehicle:
         # On the shared clock, and only from t = 0 on: a report before the epoch would be stamped in the future
         # (1 ms of slack for the float rounding of wall(emulated(now)), far below the epoch margin).
         if self.clock is not None and self.clock.wall(t) <= time.time() + 1e-3:
-            self._send(telemetry.position_report, self.clock, t, p, v)
+            self.send(telemetry.position_report, self.clock, t, p, v)
             self.counts["position_reports_stamped"] += 1
 
     def _send_stream(self, mid: int, now: float) -> None:
