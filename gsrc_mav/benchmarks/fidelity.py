@@ -129,8 +129,13 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
     - ``timing``: the proxy's position is the vehicle's, but the vehicle was elsewhere than its twin (its
       commands reach it up to the release error later than the twin's);
     - ``stale``: before any repetition decodes differently, the BS sent a command unlike the twin's, generated
-      from a stale p_{i-1} (its report not in by the BS's ``uplink_wait``), and the paths part there;
-    - ``lag``: the same from a fresh p_{i-1}: the vehicle's own, which lags the twin's by the release errors;
+      from a stale p_{i-1} (no report covering t_{i-1} by the BS's deadline), and the paths part there;
+    - ``rounding`` too: the same from a fresh p_{i-1} that is the twin's to float32 rounding (the BS's command
+      flips by the report's rounding alone);
+    - ``lag``: the same from a fresh p_{i-1} farther from the twin's: the vehicle's own, which lags the twin's by
+      the release errors.
+
+    The BS's p_{i-1} is checked against the vehicle's own position at t_{i-1} too (``bs_off_vehicle``).
     - ``t_cc``: no repetition decodes differently; an arrival moved across a repetition's send time.
     """
     from ..model.channel import A2GChannel
@@ -163,15 +168,26 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
                 flip = {"kind": kind, "i": key[0], "k": key[1], "decoded": r["decoded"],
                         "from_vehicle_m": d_own, "from_twin_m": float(np.linalg.norm(p - p_tw))}
     bs = read_jsonl(run_dir / "bs.jsonl")
+    bs_off = 0
+    bs_worst = 0.0
+    for r in bs:
+        mine = own(r["t_gen"])
+        d = float(np.linalg.norm(np.asarray(r["p_prev"], float) - mine))
+        bs_off += d > float32_bound(mine)
+        bs_worst = max(bs_worst, d)
     twin_v = {r.command.i: np.asarray(r.command.velocity, float) for r in tw.records}
-    parted = next((r["i"] for r in bs if r["i"] in twin_v and not np.allclose(r["v"], twin_v[r["i"]], atol=1e-9)),
+    parted = next((r for r in bs if r["i"] in twin_v and not np.allclose(r["v"], twin_v[r["i"]], atol=1e-9)),
                   None)
-    if parted is not None and (flip is None or parted <= flip["i"]):
-        stale = any(r.get("p_prev_stale") for r in bs if r["i"] == parted)
-        flip = {"kind": "stale" if stale else "lag", "i": parted, "k": None, "decoded": None, "from_vehicle_m": None,
-                "from_twin_m": None}
+    if parted is not None and (flip is None or parted["i"] <= flip["i"]):
+        p_tw = np.array([np.interp(parted["t_gen"], tw.track_times, tw.track_points[:, c]) for c in range(3)])
+        d_tw = float(np.linalg.norm(np.asarray(parted["p_prev"], float) - p_tw))
+        kind = "stale" if parted.get("p_prev_stale") else "rounding" if d_tw <= float32_bound(p_tw) else "lag"
+        flip = {"kind": kind, "i": parted["i"], "k": None, "decoded": None,
+                "from_vehicle_m": float(np.linalg.norm(np.asarray(parted["p_prev"], float) - own(parted["t_gen"]))),
+                "from_twin_m": d_tw}
     return {"repetitions": n, "off_vehicle": off, "from_vehicle_max_m": worst_own, "from_twin_max_m": worst_twin,
-            "flip": flip, "twin": tw, "stale_p_prev": sum(bool(r.get("p_prev_stale")) for r in bs)}
+            "flip": flip, "twin": tw, "stale_p_prev": sum(bool(r.get("p_prev_stale")) for r in bs),
+            "bs_commands": len(bs), "bs_off_vehicle": bs_off, "bs_from_vehicle_max_m": bs_worst}
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -253,8 +269,8 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
 
     diffs, same, unpaired = [], 0, []
     flips = {"position": 0, "rounding": 0, "timing": 0, "stale": 0, "lag": 0, "t_cc": 0}
-    reps = off = waited = before = stale = 0
-    worst_own = worst_twin = 0.0
+    reps = off = waited = before = stale = bs_n = bs_off = 0
+    worst_own = worst_twin = bs_worst = 0.0
     for s in summaries:
         run_dir = Path(s["run_dir"])
         check = position_check(sc, scheme, run_dir, s["seed"])
@@ -271,6 +287,9 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
             unpaired.append({"seed": s["seed"], "mse_minus_twin": s["mse"] - tw.mse, **flip})
         reps += check["repetitions"]
         stale += check["stale_p_prev"]
+        bs_n += check["bs_commands"]
+        bs_off += check["bs_off_vehicle"]
+        bs_worst = max(bs_worst, check["bs_from_vehicle_max_m"])
         off += check["off_vehicle"]
         worst_own = max(worst_own, check["from_vehicle_max_m"])
         worst_twin = max(worst_twin, check["from_twin_max_m"])
@@ -284,7 +303,8 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
             "flips": flips, "unpaired": unpaired,
             "repetitions": reps, "repetitions_off_vehicle": off, "position_from_vehicle_max_m": worst_own,
             "position_from_twin_max_m": worst_twin, "draws_waited_for_position": waited,
-            "draws_before_position_report": before, "bs_stale_p_prev": stale}
+            "draws_before_position_report": before, "bs_stale_p_prev": stale, "bs_commands": bs_n,
+            "bs_p_prev_off_vehicle": bs_off, "bs_p_prev_from_vehicle_max_m": bs_worst}
 
 
 def fidelity(sc, scenario_arg: str, overrides, schemes, runs: int, sim_runs: int, seed: int, lead: float,
@@ -362,5 +382,9 @@ def run(args: argparse.Namespace) -> int:
                             f"timing {f['timing']}, t_cc {f['t_cc']}; the BS's command parted from the twin's first, "
                             f"from a stale p_(i-1) {f['stale']} (stale in {p['bs_stale_p_prev']} commands of all "
                             f"runs), from the vehicle's lagging one {f['lag']}", highlight=False)
-            Console().print(f"{name}: rounding flips (float32 alone): {f['rounding']}", highlight=False)
+            Console().print(f"{name}: the BS's p_(i-1) at the vehicle's own position at t_(i-1) (to float32) in "
+                            f"{p['bs_commands'] - p['bs_p_prev_off_vehicle']}/{p['bs_commands']} commands (max "
+                            f"{p['bs_p_prev_from_vehicle_max_m']:.2e} m from it)", highlight=False)
+            Console().print(f"{name}: rounding flips (float32 alone, in the channel or the BS's command): "
+                            f"{f['rounding']}", highlight=False)
     return 0
