@@ -1,5 +1,5 @@
-"""Where the proxy draws the channel: the vehicle's stamped position reports and the proxy's tracker of them
-(docs/design.md §4, "How the proxy knows the position")."""
+"""Where the proxy draws the channel and the BS reads p_{i-1}: the vehicle's stamped position reports and the
+tracker of them (docs/design.md §4, "How the proxy knows the position")."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 
 from emulator import frames as fr  # noqa: E402
-from emulator.link import PositionTracker  # noqa: E402
 from gsrc_mav.mavlink.clock import SharedClock  # noqa: E402
 from gsrc_mav.mavlink.frames import mavlink2 as m  # noqa: E402
 from gsrc_mav.mavlink.frames import ned_to_paper  # noqa: E402
+from gsrc_mav.mavlink.position import PositionTracker  # noqa: E402
 from vehicle_sim import telemetry  # noqa: E402
 
 EPOCH = 1_000_000.0
@@ -124,3 +124,14 @@ def test_a_flip_that_float32_rounding_alone_causes_is_counted_as_such():
     inside, outside = p_twin - direction * 0.05, p_twin + direction * 0.05
     assert channel.transmit(inside, *draws).decoded and not channel.transmit(outside, *draws).decoded
     assert flip_kind(outside, outside, inside, channel, draws) == "timing"
+
+
+def test_a_bs_command_parted_by_float32_rounding_alone_is_counted_as_such():
+    from gsrc_mav.benchmarks.fidelity import command_flip_kind
+
+    p_twin = np.array([312.123456789, -87.654321, 20.000001])
+    p32 = p_twin.astype(np.float32).astype(float)          # the vehicle's report of the twin's very point
+    assert np.linalg.norm(p32 - p_twin) > 0
+    assert command_flip_kind(p32, False, p_twin) == "rounding"
+    assert command_flip_kind(p_twin + [0.01, 0.0, 0.0], False, p_twin) == "lag"     # 1 cm behind: the vehicle's lag
+    assert command_flip_kind(p32, True, p_twin) == "stale"

@@ -118,6 +118,16 @@ def flip_kind(p_proxy, p_vehicle, p_twin, channel, draws) -> str:
     return "timing"
 
 
+def command_flip_kind(p_prev, stale: bool, p_twin) -> str:
+    """Why the BS's command m_i parted from its twin's, the paths equal until then: ``stale`` if generated from a
+    stale p_{i-1}; ``rounding`` if from a p_{i-1} that is the twin's to float32 rounding (the report's rounding
+    alone flipped the generator's choice); else ``lag`` (the vehicle's own position, behind the twin's)."""
+    if stale:
+        return "stale"
+    p_twin = np.asarray(p_twin, float)
+    return "rounding" if np.linalg.norm(np.asarray(p_prev, float) - p_twin) <= float32_bound(p_twin) else "lag"
+
+
 def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
     """Each repetition the proxy drew (its trace) against the vehicle's own position at t_send (its track) and the
     twin's; the first repetition whose decoding differs from the twin's, classified by what moved the position:
@@ -181,7 +191,7 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
     if parted is not None and (flip is None or parted["i"] <= flip["i"]):
         p_tw = np.array([np.interp(parted["t_gen"], tw.track_times, tw.track_points[:, c]) for c in range(3)])
         d_tw = float(np.linalg.norm(np.asarray(parted["p_prev"], float) - p_tw))
-        kind = "stale" if parted.get("p_prev_stale") else "rounding" if d_tw <= float32_bound(p_tw) else "lag"
+        kind = command_flip_kind(parted["p_prev"], bool(parted.get("p_prev_stale")), p_tw)
         flip = {"kind": kind, "i": parted["i"], "k": None, "decoded": None,
                 "from_vehicle_m": float(np.linalg.norm(np.asarray(parted["p_prev"], float) - own(parted["t_gen"]))),
                 "from_twin_m": d_tw}
