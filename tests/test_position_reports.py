@@ -132,6 +132,9 @@ def test_a_bs_command_parted_by_float32_rounding_alone_is_counted_as_such():
     p_twin = np.array([312.123456789, -87.654321, 20.000001])
     p32 = p_twin.astype(np.float32).astype(float)          # the vehicle's report of the twin's very point
     assert np.linalg.norm(p32 - p_twin) > 0
-    assert command_flip_kind(p32, False, p_twin) == "rounding"
-    assert command_flip_kind(p_twin + [0.01, 0.0, 0.0], False, p_twin) == "lag"     # 1 cm behind: the vehicle's lag
-    assert command_flip_kind(p32, True, p_twin) == "stale"
+    assert command_flip_kind(p32, p_twin, p_twin) == "rounding"
+    behind = p_twin - [0.01, 0.0, 0.0]                      # the vehicle 1 cm behind its twin, reported exactly
+    assert command_flip_kind(behind.astype(np.float32), behind, p_twin) == "lag"
+    # A BS 0.4 m off the vehicle's own position (a report carried on past a breakpoint): stale, whatever the twin.
+    assert command_flip_kind(behind + [0.4, 0.0, 0.0], behind, p_twin) == "stale"
+    assert command_flip_kind(p_twin, p_twin + [0.4, 0.0, 0.0], p_twin) == "stale"

@@ -118,14 +118,16 @@ def flip_kind(p_proxy, p_vehicle, p_twin, channel, draws) -> str:
     return "timing"
 
 
-def command_flip_kind(p_prev, stale: bool, p_twin) -> str:
-    """Why the BS's command m_i parted from its twin's, the paths equal until then: ``stale`` if generated from a
-    stale p_{i-1}; ``rounding`` if from a p_{i-1} that is the twin's to float32 rounding (the report's rounding
-    alone flipped the generator's choice); else ``lag`` (the vehicle's own position, behind the twin's)."""
-    if stale:
+def command_flip_kind(p_prev, p_vehicle, p_twin) -> str:
+    """Why the BS's command m_i parted from its twin's, the commands equal until then, by where the BS's p_{i-1}
+    was: ``stale`` if not at the vehicle's own position at t_{i-1} ``p_vehicle`` (beyond float32 rounding: a
+    report carried on past a breakpoint the BS had no report of); ``rounding`` if at the twin's to float32 rounding
+    (the report's rounding alone flipped the generator's choice); else ``lag`` (the vehicle's own position, behind
+    the twin's by the release errors)."""
+    p_prev, p_vehicle, p_twin = (np.asarray(x, float) for x in (p_prev, p_vehicle, p_twin))
+    if np.linalg.norm(p_prev - p_vehicle) > float32_bound(p_vehicle):
         return "stale"
-    p_twin = np.asarray(p_twin, float)
-    return "rounding" if np.linalg.norm(np.asarray(p_prev, float) - p_twin) <= float32_bound(p_twin) else "lag"
+    return "rounding" if np.linalg.norm(p_prev - p_twin) <= float32_bound(p_twin) else "lag"
 
 
 def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
@@ -138,14 +140,13 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
       when its position is rounded to float32): the flip float32 alone causes;
     - ``timing``: the proxy's position is the vehicle's, but the vehicle was elsewhere than its twin (its
       commands reach it up to the release error later than the twin's);
-    - ``stale``: before any repetition decodes differently, the BS sent a command unlike the twin's, generated
-      from a stale p_{i-1} (no report covering t_{i-1} by the BS's deadline), and the paths part there;
-    - ``rounding`` too: the same from a fresh p_{i-1} that is the twin's to float32 rounding (the BS's command
-      flips by the report's rounding alone);
-    - ``lag``: the same from a fresh p_{i-1} farther from the twin's: the vehicle's own, which lags the twin's by
-      the release errors.
+    - ``stale``, ``rounding``, ``lag``: before any repetition decodes differently, the BS sent a command unlike
+      the twin's, and the paths part there; by :func:`command_flip_kind`: from a p_{i-1} off the vehicle's own
+      (stale), at the twin's to float32 (rounding), or at the vehicle's own, which lags the twin's (lag).
 
-    The BS's p_{i-1} is checked against the vehicle's own position at t_{i-1} too (``bs_off_vehicle``).
+    The BS's p_{i-1} is checked against the vehicle's own position at t_{i-1} (``bs_off_vehicle``), and the first
+    command that parts from the twin's is classified in every run (``parted``), paired or not: a run can lose the
+    same commands as its twin with other commands between.
     - ``t_cc``: no repetition decodes differently; an arrival moved across a repetition's send time.
     """
     from ..model.channel import A2GChannel
@@ -186,17 +187,21 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
         bs_off += d > float32_bound(mine)
         bs_worst = max(bs_worst, d)
     twin_v = {r.command.i: np.asarray(r.command.velocity, float) for r in tw.records}
-    parted = next((r for r in bs if r["i"] in twin_v and not np.allclose(r["v"], twin_v[r["i"]], atol=1e-9)),
-                  None)
-    if parted is not None and (flip is None or parted["i"] <= flip["i"]):
-        p_tw = np.array([np.interp(parted["t_gen"], tw.track_times, tw.track_points[:, c]) for c in range(3)])
-        d_tw = float(np.linalg.norm(np.asarray(parted["p_prev"], float) - p_tw))
-        kind = command_flip_kind(parted["p_prev"], bool(parted.get("p_prev_stale")), p_tw)
-        flip = {"kind": kind, "i": parted["i"], "k": None, "decoded": None,
-                "from_vehicle_m": float(np.linalg.norm(np.asarray(parted["p_prev"], float) - own(parted["t_gen"]))),
-                "from_twin_m": d_tw}
+    first = next((r for r in bs if r["i"] in twin_v and not np.allclose(r["v"], twin_v[r["i"]], atol=1e-9)), None)
+    parted = None
+    if first is not None:
+        p_tw = np.array([np.interp(first["t_gen"], tw.track_times, tw.track_points[:, c]) for c in range(3)])
+        p_prev, mine = np.asarray(first["p_prev"], float), own(first["t_gen"])
+        parted = {"kind": command_flip_kind(p_prev, mine, p_tw), "i": first["i"], "k": None, "decoded": None,
+                  "p_prev_stale": bool(first.get("p_prev_stale")),
+                  "from_vehicle_m": float(np.linalg.norm(p_prev - mine)),
+                  "from_twin_m": float(np.linalg.norm(p_prev - p_tw)),
+                  "vehicle_from_twin_m": float(np.linalg.norm(mine - p_tw))}
+        if flip is None or first["i"] <= flip["i"]:
+            flip = parted
     return {"repetitions": n, "off_vehicle": off, "from_vehicle_max_m": worst_own, "from_twin_max_m": worst_twin,
-            "flip": flip, "twin": tw, "stale_p_prev": sum(bool(r.get("p_prev_stale")) for r in bs),
+            "flip": flip, "parted": parted, "twin": tw,
+            "stale_p_prev": sum(bool(r.get("p_prev_stale")) for r in bs),
             "bs_commands": len(bs), "bs_off_vehicle": bs_off, "bs_from_vehicle_max_m": bs_worst}
 
 
@@ -279,6 +284,8 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
 
     diffs, same, unpaired = [], 0, []
     flips = {"position": 0, "rounding": 0, "timing": 0, "stale": 0, "lag": 0, "t_cc": 0}
+    commands_parted = {"stale": 0, "rounding": 0, "lag": 0}
+    same_commands, parted_runs = 0, []
     reps = off = waited = before = stale = bs_n = bs_off = 0
     worst_own = worst_twin = bs_worst = 0.0
     for s in summaries:
@@ -295,6 +302,11 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
             flip = check["flip"] or {"kind": "t_cc"}
             flips[flip["kind"]] += 1
             unpaired.append({"seed": s["seed"], "mse_minus_twin": s["mse"] - tw.mse, **flip})
+        if check["parted"] is None:
+            same_commands += 1
+        else:
+            commands_parted[check["parted"]["kind"]] += 1
+            parted_runs.append({"seed": s["seed"], "paired": alike, **check["parted"]})
         reps += check["repetitions"]
         stale += check["stale_p_prev"]
         bs_n += check["bs_commands"]
@@ -310,7 +322,8 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
     return {"runs": int(d.size), "same_channel_outcomes": same, "mse_minus_twin_mean": float(d.mean()),
             "mse_minus_twin_max_abs": float(np.abs(d).max()),
             "mse_minus_twin_relative_max": float(np.max(np.abs(d) / np.maximum([s["mse"] for s in summaries], 1e-12))),
-            "flips": flips, "unpaired": unpaired,
+            "flips": flips, "unpaired": unpaired, "same_commands": same_commands,
+            "commands_parted": commands_parted, "parted": parted_runs,
             "repetitions": reps, "repetitions_off_vehicle": off, "position_from_vehicle_max_m": worst_own,
             "position_from_twin_max_m": worst_twin, "draws_waited_for_position": waited,
             "draws_before_position_report": before, "bs_stale_p_prev": stale, "bs_commands": bs_n,
@@ -390,11 +403,17 @@ def run(args: argparse.Namespace) -> int:
                             f"{p['draws_before_position_report']}", highlight=False)
             Console().print(f"{name}: unpaired runs by their first flip: position {f['position']}, "
                             f"timing {f['timing']}, t_cc {f['t_cc']}; the BS's command parted from the twin's first, "
-                            f"from a stale p_(i-1) {f['stale']} (stale in {p['bs_stale_p_prev']} commands of all "
-                            f"runs), from the vehicle's lagging one {f['lag']}", highlight=False)
+                            f"from a p_(i-1) off the vehicle's {f['stale']} (generated past the wait for the report "
+                            f"in {p['bs_stale_p_prev']} commands of all runs), from the vehicle's lagging one "
+                            f"{f['lag']}", highlight=False)
             Console().print(f"{name}: the BS's p_(i-1) at the vehicle's own position at t_(i-1) (to float32) in "
                             f"{p['bs_commands'] - p['bs_p_prev_off_vehicle']}/{p['bs_commands']} commands (max "
                             f"{p['bs_p_prev_from_vehicle_max_m']:.2e} m from it)", highlight=False)
+            c = p["commands_parted"]
+            Console().print(f"{name}: runs whose every command equals the twin's {p['same_commands']}/{p['runs']}; "
+                            f"the first that parts, from a p_(i-1) off the vehicle's {c['stale']}, at the twin's "
+                            f"to float32 {c['rounding']}, at the vehicle's own lagging the twin's {c['lag']}",
+                            highlight=False)
             Console().print(f"{name}: rounding flips (float32 alone, in the channel or the BS's command): "
                             f"{f['rounding']}", highlight=False)
     return 0
