@@ -253,7 +253,7 @@ class GroundStation:
         self._poll(clock.wall(self.sc.timing.n_tti * T) + self.cfg.uplink_wait)
 
     def _generate(self, j: int, t_gen: float) -> None:
-        """t_{i-1} = j T: generate m_i (i = j + 1) from the latest p_{i-1} and send it."""
+        """t_{i-1} = j T: generate m_i (i = j + 1) from p_{i-1} (``position_at``) and send it."""
         i = j + 1
         clock = self.clock
         boot = clock.boot_ms(t_gen)
