@@ -118,6 +118,18 @@ def flip_kind(p_proxy, p_vehicle, p_twin, channel, draws) -> str:
     return "timing"
 
 
+def command_flip_kind(p_prev, p_vehicle, p_twin) -> str:
+    """Why the BS's command m_i parted from its twin's, the commands equal until then, by where the BS's p_{i-1}
+    was: ``stale`` if not at the vehicle's own position at t_{i-1} ``p_vehicle`` (beyond float32 rounding: a
+    report carried on past a breakpoint the BS had no report of); ``rounding`` if at the twin's to float32 rounding
+    (the report's rounding alone flipped the generator's choice); else ``lag`` (the vehicle's own position, behind
+    the twin's by the release errors)."""
+    p_prev, p_vehicle, p_twin = (np.asarray(x, float) for x in (p_prev, p_vehicle, p_twin))
+    if np.linalg.norm(p_prev - p_vehicle) > float32_bound(p_vehicle):
+        return "stale"
+    return "rounding" if np.linalg.norm(p_prev - p_twin) <= float32_bound(p_twin) else "lag"
+
+
 def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
     """Each repetition the proxy drew (its trace) against the vehicle's own position at t_send (its track) and the
     twin's; the first repetition whose decoding differs from the twin's, classified by what moved the position:
@@ -128,9 +140,13 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
       when its position is rounded to float32): the flip float32 alone causes;
     - ``timing``: the proxy's position is the vehicle's, but the vehicle was elsewhere than its twin (its
       commands reach it up to the release error later than the twin's);
-    - ``stale``: before any repetition decodes differently, the BS sent a command unlike the twin's, generated
-      from a stale p_{i-1} (its report not in by the BS's ``uplink_wait``), and the paths part there;
-    - ``lag``: the same from a fresh p_{i-1}: the vehicle's own, which lags the twin's by the release errors;
+    - ``stale``, ``rounding``, ``lag``: before any repetition decodes differently, the BS sent a command unlike
+      the twin's, and the paths part there; by :func:`command_flip_kind`: from a p_{i-1} off the vehicle's own
+      (stale), at the twin's to float32 (rounding), or at the vehicle's own, which lags the twin's (lag).
+
+    The BS's p_{i-1} is checked against the vehicle's own position at t_{i-1} (``bs_off_vehicle``), and the first
+    command that parts from the twin's is classified in every run (``parted``), paired or not: a run can lose the
+    same commands as its twin with other commands between.
     - ``t_cc``: no repetition decodes differently; an arrival moved across a repetition's send time.
     """
     from ..model.channel import A2GChannel
@@ -163,15 +179,30 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
                 flip = {"kind": kind, "i": key[0], "k": key[1], "decoded": r["decoded"],
                         "from_vehicle_m": d_own, "from_twin_m": float(np.linalg.norm(p - p_tw))}
     bs = read_jsonl(run_dir / "bs.jsonl")
+    bs_off = 0
+    bs_worst = 0.0
+    for r in bs:
+        mine = own(r["t_gen"])
+        d = float(np.linalg.norm(np.asarray(r["p_prev"], float) - mine))
+        bs_off += d > float32_bound(mine)
+        bs_worst = max(bs_worst, d)
     twin_v = {r.command.i: np.asarray(r.command.velocity, float) for r in tw.records}
-    parted = next((r["i"] for r in bs if r["i"] in twin_v and not np.allclose(r["v"], twin_v[r["i"]], atol=1e-9)),
-                  None)
-    if parted is not None and (flip is None or parted <= flip["i"]):
-        stale = any(r.get("p_prev_stale") for r in bs if r["i"] == parted)
-        flip = {"kind": "stale" if stale else "lag", "i": parted, "k": None, "decoded": None, "from_vehicle_m": None,
-                "from_twin_m": None}
+    first = next((r for r in bs if r["i"] in twin_v and not np.allclose(r["v"], twin_v[r["i"]], atol=1e-9)), None)
+    parted = None
+    if first is not None:
+        p_tw = np.array([np.interp(first["t_gen"], tw.track_times, tw.track_points[:, c]) for c in range(3)])
+        p_prev, mine = np.asarray(first["p_prev"], float), own(first["t_gen"])
+        parted = {"kind": command_flip_kind(p_prev, mine, p_tw), "i": first["i"], "k": None, "decoded": None,
+                  "p_prev_stale": bool(first.get("p_prev_stale")),
+                  "from_vehicle_m": float(np.linalg.norm(p_prev - mine)),
+                  "from_twin_m": float(np.linalg.norm(p_prev - p_tw)),
+                  "vehicle_from_twin_m": float(np.linalg.norm(mine - p_tw))}
+        if flip is None or first["i"] <= flip["i"]:
+            flip = parted
     return {"repetitions": n, "off_vehicle": off, "from_vehicle_max_m": worst_own, "from_twin_max_m": worst_twin,
-            "flip": flip, "twin": tw, "stale_p_prev": sum(bool(r.get("p_prev_stale")) for r in bs)}
+            "flip": flip, "parted": parted, "twin": tw,
+            "stale_p_prev": sum(bool(r.get("p_prev_stale")) for r in bs),
+            "bs_commands": len(bs), "bs_off_vehicle": bs_off, "bs_from_vehicle_max_m": bs_worst}
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -253,8 +284,10 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
 
     diffs, same, unpaired = [], 0, []
     flips = {"position": 0, "rounding": 0, "timing": 0, "stale": 0, "lag": 0, "t_cc": 0}
-    reps = off = waited = before = stale = 0
-    worst_own = worst_twin = 0.0
+    commands_parted = {"stale": 0, "rounding": 0, "lag": 0}
+    same_commands, parted_runs = 0, []
+    reps = off = waited = before = stale = bs_n = bs_off = 0
+    worst_own = worst_twin = bs_worst = 0.0
     for s in summaries:
         run_dir = Path(s["run_dir"])
         check = position_check(sc, scheme, run_dir, s["seed"])
@@ -269,8 +302,16 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
             flip = check["flip"] or {"kind": "t_cc"}
             flips[flip["kind"]] += 1
             unpaired.append({"seed": s["seed"], "mse_minus_twin": s["mse"] - tw.mse, **flip})
+        if check["parted"] is None:
+            same_commands += 1
+        else:
+            commands_parted[check["parted"]["kind"]] += 1
+            parted_runs.append({"seed": s["seed"], "paired": alike, **check["parted"]})
         reps += check["repetitions"]
         stale += check["stale_p_prev"]
+        bs_n += check["bs_commands"]
+        bs_off += check["bs_off_vehicle"]
+        bs_worst = max(bs_worst, check["bs_from_vehicle_max_m"])
         off += check["off_vehicle"]
         worst_own = max(worst_own, check["from_vehicle_max_m"])
         worst_twin = max(worst_twin, check["from_twin_max_m"])
@@ -281,10 +322,12 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
     return {"runs": int(d.size), "same_channel_outcomes": same, "mse_minus_twin_mean": float(d.mean()),
             "mse_minus_twin_max_abs": float(np.abs(d).max()),
             "mse_minus_twin_relative_max": float(np.max(np.abs(d) / np.maximum([s["mse"] for s in summaries], 1e-12))),
-            "flips": flips, "unpaired": unpaired,
+            "flips": flips, "unpaired": unpaired, "same_commands": same_commands,
+            "commands_parted": commands_parted, "parted": parted_runs,
             "repetitions": reps, "repetitions_off_vehicle": off, "position_from_vehicle_max_m": worst_own,
             "position_from_twin_max_m": worst_twin, "draws_waited_for_position": waited,
-            "draws_before_position_report": before, "bs_stale_p_prev": stale}
+            "draws_before_position_report": before, "bs_stale_p_prev": stale, "bs_commands": bs_n,
+            "bs_p_prev_off_vehicle": bs_off, "bs_p_prev_from_vehicle_max_m": bs_worst}
 
 
 def fidelity(sc, scenario_arg: str, overrides, schemes, runs: int, sim_runs: int, seed: int, lead: float,
@@ -360,7 +403,17 @@ def run(args: argparse.Namespace) -> int:
                             f"{p['draws_before_position_report']}", highlight=False)
             Console().print(f"{name}: unpaired runs by their first flip: position {f['position']}, "
                             f"timing {f['timing']}, t_cc {f['t_cc']}; the BS's command parted from the twin's first, "
-                            f"from a stale p_(i-1) {f['stale']} (stale in {p['bs_stale_p_prev']} commands of all "
-                            f"runs), from the vehicle's lagging one {f['lag']}", highlight=False)
-            Console().print(f"{name}: rounding flips (float32 alone): {f['rounding']}", highlight=False)
+                            f"from a p_(i-1) off the vehicle's {f['stale']} (generated past the wait for the report "
+                            f"in {p['bs_stale_p_prev']} commands of all runs), from the vehicle's lagging one "
+                            f"{f['lag']}", highlight=False)
+            Console().print(f"{name}: the BS's p_(i-1) at the vehicle's own position at t_(i-1) (to float32) in "
+                            f"{p['bs_commands'] - p['bs_p_prev_off_vehicle']}/{p['bs_commands']} commands (max "
+                            f"{p['bs_p_prev_from_vehicle_max_m']:.2e} m from it)", highlight=False)
+            c = p["commands_parted"]
+            Console().print(f"{name}: runs whose every command equals the twin's {p['same_commands']}/{p['runs']}; "
+                            f"the first that parts, from a p_(i-1) off the vehicle's {c['stale']}, at the twin's "
+                            f"to float32 {c['rounding']}, at the vehicle's own lagging the twin's {c['lag']}",
+                            highlight=False)
+            Console().print(f"{name}: rounding flips (float32 alone, in the channel or the BS's command): "
+                            f"{f['rounding']}", highlight=False)
     return 0
