@@ -101,6 +101,7 @@ class GroundStation:
         # goes to bs.jsonl), so an hour at 10 Hz holds ~1 MB.
         self.send_late_us: list[float] = []
         self.commands_from_stale_position = 0
+        self.last_sent: dict | None = None     # the latest command's record (the rest are in bs.jsonl)
         self.handshake_s = None
         self.px4 = False
         self.rearms = 0
@@ -284,6 +285,7 @@ class GroundStation:
                "p_prev": [float(x) for x in p_prev], "p_prev_stale": bool(stale), "wall_send": wall,
                "send_late_us": 1e6 * (wall - clock.wall(t_gen))}
         self.send_late_us.append(rec["send_late_us"])
+        self.last_sent = rec
         if self.log is not None:
             self.log.write(json.dumps(rec, separators=(",", ":")) + "\n")
 

@@ -71,7 +71,7 @@ def test_without_a_report_covering_t_prev_the_latest_is_carried_on_and_the_comma
     bs.generator.reset()
     _report(bs, 90_000, (100.5, 80.25, -20.0), (4000.0, -2000.0, 0.0))
     bs._generate(1, 1e-3)                    # m_2 at t_1 = 1 ms: the report of t_1 has not come
-    rec = bs.sent[-1]
+    rec = bs.last_sent
     assert rec["p_prev"] == pytest.approx([100.9, 80.05, 20.0], abs=1e-9) and rec["p_prev_stale"] is True
     assert bs.commands_from_stale_position == 1
     # The feedback generator's m_2 = (g_2 - p_1) / T, clipped per axis: from the carried-on p_1.
@@ -79,7 +79,7 @@ def test_without_a_report_covering_t_prev_the_latest_is_carried_on_and_the_comma
     assert rec["v"] == pytest.approx(list(expect), abs=1e-6)
     _report(bs, 200_000, (104.5, 78.25, -20.0), (0.0, 0.0, 0.0))     # the report of t_2 = 2 ms is in
     bs._generate(2, 2e-3)
-    assert bs.sent[-1]["p_prev"] == pytest.approx([104.5, 78.25, 20.0], abs=0) and not bs.sent[-1]["p_prev_stale"]
+    assert bs.last_sent["p_prev"] == pytest.approx([104.5, 78.25, 20.0], abs=0) and not bs.last_sent["p_prev_stale"]
     summary = bs.summary(None)
     assert summary["commands_from_stale_position"] == 1 and summary["position_reports_stamped"] == 2
 
