@@ -9,22 +9,17 @@ import importlib.util
 import json
 import math
 import os
-import threading
 import time
-from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
 
-from gsrc_mav.benchmarks.harness import free_port  # noqa: E402
 from gsrc_mav.mavlink.frames import mavlink2 as m  # noqa: E402
-from gsrc_mav.model.scenario import load_scenario  # noqa: E402
+from tests.vehicle_thread import running  # noqa: E402
 from vehicle_sim.mission import Missions  # noqa: E402
-from vehicle_sim.runtime import Vehicle, VehicleConfig  # noqa: E402
 from vehicle_sim.telemetry import Home  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -165,23 +160,6 @@ def test_fence_and_rally_are_stores_of_their_own_and_clear_all_clears_one_type_o
 
 
 # ---- over a socket ----------------------------------------------------------------------------------------
-@contextmanager
-def running(autopilot="ardupilot", overrides=(), **cfg):
-    sc = load_scenario("realistic", list(overrides))
-    port = free_port()
-    v = Vehicle(sc, sc.scheme("tucf"), VehicleConfig(listen=f"udpin:127.0.0.1:{port}", autopilot=autopilot,
-                                                     failsafe_timeout=None, **cfg))
-    thread = threading.Thread(target=v.run, daemon=True)
-    thread.start()
-    master = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
-    try:
-        master.mav.heartbeat_send(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        assert master.wait_heartbeat(timeout=10) is not None
-        yield v, master
-    finally:
-        master.close()
-        v.stop_requested = True
-        thread.join(10)
 
 
 def until(master, types, done, seconds=WAIT) -> list:

@@ -8,20 +8,18 @@ import math
 import os
 import subprocess
 import sys
-import threading
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
 
 from gsrc_mav.benchmarks.harness import free_port  # noqa: E402
 from gsrc_mav.mavlink.frames import mavlink2 as m  # noqa: E402
 from gsrc_mav.model import limits  # noqa: E402
 from gsrc_mav.model.scenario import load_scenario  # noqa: E402
+from tests.vehicle_thread import running  # noqa: E402
 from vehicle_sim.params import (  # noqa: E402
     FAMILIES,
     ParamFileError,
@@ -37,23 +35,6 @@ ROOT = Path(__file__).resolve().parent.parent
 WAIT = 60.0          # wall seconds before a test gives up on what must come (a hang, not a slow machine)
 
 
-@contextmanager
-def running(autopilot="ardupilot", **cfg):
-    sc = load_scenario("realistic")
-    port = free_port()
-    v = Vehicle(sc, sc.scheme("tucf"), VehicleConfig(listen=f"udpin:127.0.0.1:{port}", autopilot=autopilot,
-                                                     failsafe_timeout=None, **cfg))
-    thread = threading.Thread(target=v.run, daemon=True)
-    thread.start()
-    master = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
-    try:
-        master.mav.heartbeat_send(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        assert master.wait_heartbeat(timeout=10) is not None
-        yield v, master
-    finally:
-        master.close()
-        v.stop_requested = True
-        thread.join(10)
 
 
 def values(master, until) -> list:
