@@ -38,6 +38,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "vectorised": ("vectorised", {}),
     "vectorised+double+huber": ("vectorised", {"double_dqn": True, "loss": "huber"}),
     "robust": ("robust", {}),
+    "robust+layernorm": ("robust", {"layer_norm": True}),
     # exploration of the cost levers (double + Huber throughout; scored 10 times on 50 validation runs, so each
     # run gives its kept and its last network)
     **{f"dh-w64-b128-e{e}-x{x}-lr{lr:g}": ("vectorised", {
@@ -171,6 +172,7 @@ DOC_ROWS = [
     ("dhL-w64-b128-e500-x0.2-lr0.001", "deeppro", "… + Double DQN + λ decayed linearly to 0", False),
     ("dh-w64-b128-e500-x0.2-lr0.0005", "deeppro", "… + Double DQN, λ 5e-4", False),
     ("dh-w64-b128-e320", "deeppro", "Double DQN + Huber, 320 episodes, ε over 50 %, λ 2e-4, no selection", False),
+    ("robust+layernorm", "deeppro", "robust + LayerNorm (no affine) after each hidden Linear", False),
     ("robust", "gsrc", "**robust**, GSRC's policy (its link and queue)", False),
     ("robust", "gsrc", "robust without model selection, GSRC", True),
 ]

@@ -62,6 +62,8 @@ def test_double_dqn_target_equals_a_hand_built_one():
     dict(loss="huber", double_dqn=True),
     dict(loss="huber", huber_delta=0.3, max_grad_norm=0.02, lr_schedule="linear"),
     dict(double_dqn=True, max_grad_norm=0.02, target_every_steps=7),
+    dict(layer_norm=True),
+    dict(layer_norm=True, loss="huber", double_dqn=True, max_grad_norm=0.02),
 ])
 def test_fused_step_with_the_ingredients_takes_the_autograd_steps(extra):
     # The reference: autograd through torch.nn.functional.huber_loss, torch.nn.utils.clip_grad_norm_ and
@@ -94,6 +96,34 @@ def test_fused_step_with_the_ingredients_takes_the_autograd_steps(extra):
         torch.testing.assert_close(b.detach(), a.detach(), rtol=1e-4, atol=1e-6)
     for a, b in zip(t_ref.parameters(), t.parameters()):
         torch.testing.assert_close(b.detach(), a.detach(), rtol=1e-4, atol=1e-6)
+
+
+def test_layer_norm_network_is_linear_layer_norm_relu_by_hand():
+    # Independent of nn.Sequential: each hidden layer by hand, x W^T + b, then F.layer_norm over the units (no
+    # affine, eps 1e-5), then ReLU; the output layer plain. A second hand check: one row's normalised units have
+    # mean 0 and (biased) variance var / (var + eps).
+    cfg = DqnConfig(hidden=(16, 8), layer_norm=True)
+    q, _ = _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(2))
+    linears = [m for m in q.network if isinstance(m, torch.nn.Linear)]
+    assert len(linears) == 3 and sum(isinstance(m, torch.nn.LayerNorm) for m in q.network) == 2
+    x = torch.from_numpy(np.random.default_rng(4).normal(size=(32, OBS_DIM)).astype(np.float32))
+    h = x
+    for m in linears[:-1]:
+        pre = h @ m.weight.T + m.bias
+        y = torch.nn.functional.layer_norm(pre, (pre.shape[1],), eps=1e-5)
+        var = pre[0].var(unbiased=False)
+        assert float(y[0].mean()) == pytest.approx(0.0, abs=1e-6)
+        assert float(y[0].var(unbiased=False)) == pytest.approx(float(var / (var + 1e-5)), rel=1e-5)
+        h = torch.relu(y)
+    expected = h @ linears[-1].weight.T + linears[-1].bias
+    with torch.no_grad():
+        torch.testing.assert_close(q(x), expected)
+        # FusedStep's own forward (which its gradient step differentiates by hand) is the same function.
+        fused = FusedStep(q, _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(2))[1], cfg)
+        torch.testing.assert_close(fused._forward(fused.layers, x), expected, rtol=1e-5, atol=1e-6)
+    # Off by default: the network and its state-dict keys are the ones without normalisation.
+    assert not any(isinstance(m, torch.nn.LayerNorm) for m in _networks(OBS_DIM, N_ACTIONS, DqnConfig(),
+                                                                         np.random.default_rng(2))[0].network)
 
 
 def test_huber_loss_of_the_fused_step_is_torchs_and_a_hand_value():
@@ -234,7 +264,8 @@ def test_presets():
 
 @pytest.mark.parametrize("bad", [dict(loss="l1"), dict(lr_schedule="cosine"), dict(max_grad_norm=-1),
                                  dict(huber_delta=0), dict(target_every_steps=-1), dict(select_every=-2),
-                                 dict(select_runs=0), dict(double_dqn="yes")])
+                                 dict(select_runs=0), dict(double_dqn="yes"),
+                                 dict(layer_norm=1)])
 def test_bad_ingredients_are_refused_on_one_line(bad):
     with pytest.raises(ScenarioError) as e:
         DqnConfig(**bad)

@@ -63,6 +63,8 @@ class DqnConfig:
                               "validation draws and keep the best-scored network (ours; 0: keep the last, Alg. 2)")
     select_runs: int = hp(100, "Monte Carlo runs of each validation scoring (master seed VALIDATION_SEED_BASE + "
                                "the training seed, never an evaluation seed; ours)")
+    layer_norm: bool = hp(False, "LayerNorm without affine parameters after each hidden Linear, before its ReLU "
+                                 "(Ba et al. 2016; as PQN; ours; Alg. 2: none)")
 
     def __post_init__(self):
         positive = ("episodes", "memory_size", "batch_size", "train_frequency", "target_every", "num_envs",
@@ -92,8 +94,9 @@ class DqnConfig:
                 raise ScenarioError(f"dqn.{name}", f"must be >= 0 (0: off), got {getattr(self, name)!r}")
         if self.select_runs < 1:
             raise ScenarioError("dqn.select_runs", f"must be >= 1, got {self.select_runs!r}")
-        if not isinstance(self.double_dqn, bool):
-            raise ScenarioError("dqn.double_dqn", f"must be true or false, got {self.double_dqn!r}")
+        for name in ("double_dqn", "layer_norm"):
+            if not isinstance(getattr(self, name), bool):
+                raise ScenarioError(f"dqn.{name}", f"must be true or false, got {getattr(self, name)!r}")
         if self.observation not in ("paper", "relative"):
             raise ScenarioError("dqn.observation", f"{self.observation!r} is not one of paper, relative")
         if self.trajectories not in ("fixed", "random"):

@@ -36,14 +36,20 @@ FORMAT = "gsrc-mav-dqn/1"
 # ---- the Q-network ---------------------------------------------------------------------------------------
 
 class QNetwork(nn.Module):
-    """Q(S, .; theta): one value per action of V^X x V^Y x V^Z."""
+    """Q(S, .; theta): one value per action of V^X x V^Y x V^Z. With ``layer_norm``, each hidden pre-activation is
+    normalised over its units before the ReLU, without affine parameters: theta stays the Linear layers' weights
+    and biases alone (FusedStep's flat buffer, the checkpoints' tensors), and the following Linear already scales
+    and shifts what the normalisation emits (PQN's placement; Bjorck et al. normalise to bound the features)."""
 
-    def __init__(self, obs_dim: int, n_actions: int, hidden: tuple[int, ...]):
+    LN_EPS = 1e-5   # torch.nn.LayerNorm's default, which FusedStep uses too
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: tuple[int, ...], layer_norm: bool = False):
         super().__init__()
         layers: list[nn.Module] = []
         width = obs_dim
         for h in hidden:
-            layers += [nn.Linear(width, h), nn.ReLU()]
+            norm = [nn.LayerNorm(h, eps=self.LN_EPS, elementwise_affine=False)] if layer_norm else []
+            layers += [nn.Linear(width, h), *norm, nn.ReLU()]
             width = h
         layers.append(nn.Linear(width, n_actions))
         self.network = nn.Sequential(*layers)
@@ -192,6 +198,7 @@ class FusedStep:
 
     def __init__(self, q_network: QNetwork, target_network: QNetwork, cfg: DqnConfig, total_steps: int = 0):
         self.cfg = cfg
+        self.layer_norm = cfg.layer_norm
         self.steps = 0                  # gradient steps taken (the LR schedule's and target_every_steps' clock)
         self.total_steps = total_steps  # gradient steps the whole training takes (the linear LR schedule's end)
         self.theta, self.layers = self._flatten(q_network)
@@ -219,14 +226,23 @@ class FusedStep:
             m.weight.data, m.bias.data = w, b      # the module now reads theta from the flat buffer
         return flat, views
 
-    @staticmethod
-    def _forward(layers, x: torch.Tensor, keep: list | None = None) -> torch.Tensor:
+    def _forward(self, layers, x: torch.Tensor, keep: list | None = None, norms: list | None = None) -> torch.Tensor:
+        """Q(x) through ``layers``; ``keep`` gets each layer's input, ``norms`` each hidden layer's normalised
+        pre-activation and 1 / sigma (layer_norm only) for the backward pass."""
         for j, (w, b) in enumerate(layers):
             if keep is not None:
                 keep.append(x)
             x = torch.addmm(b, x, w.t())
             if j < len(layers) - 1:
-                x = torch.relu_(x)
+                if self.layer_norm:     # (x - mean) / sqrt(var + eps) over the units, biased var, as torch's
+                    var, mean = torch.var_mean(x, dim=1, keepdim=True, correction=0)
+                    rstd = torch.rsqrt(var + QNetwork.LN_EPS)
+                    x = (x - mean) * rstd
+                    if norms is not None:
+                        norms.append((x, rstd))
+                    x = torch.relu(x)
+                else:
+                    x = torch.relu_(x)
         return x
 
     def sync_target(self) -> None:
@@ -239,7 +255,8 @@ class FusedStep:
             target = td_target(lambda x: self._forward(self.layers, x),
                                lambda x: self._forward(self.target_layers, x), b_rew, b_next, b_done, cfg)
             inputs: list[torch.Tensor] = []
-            q_all = self._forward(self.layers, b_obs, inputs)
+            norms: list[tuple[torch.Tensor, torch.Tensor]] = []
+            q_all = self._forward(self.layers, b_obs, inputs, norms)
             rows = torch.arange(len(b_act))
             err = q_all[rows, b_act] - target
             n = len(err)
@@ -260,6 +277,10 @@ class FusedStep:
                 torch.sum(delta, dim=0, out=gb)
                 if j:
                     delta = torch.mm(delta, w) * (inputs[j] > 0)
+                    if self.layer_norm:     # back through y = (x - mean) / sigma: (g - mean g - y mean(g y)) / sigma
+                        y, rstd = norms[j - 1]
+                        delta = (delta - delta.mean(dim=1, keepdim=True)
+                                 - y * (delta * y).mean(dim=1, keepdim=True)) * rstd
             if cfg.max_grad_norm > 0:   # as torch.nn.utils.clip_grad_norm_: scale by max / (norm + 1e-6) if < 1
                 scale = cfg.max_grad_norm / (float(torch.linalg.vector_norm(self.grad)) + 1e-6)
                 if scale < 1.0:
@@ -349,9 +370,9 @@ class Selector:
 
 def _networks(obs_dim: int, n_actions: int, cfg: DqnConfig, rng: np.random.Generator):
     """Initialisation of theta and theta^- = theta."""
-    q_network = QNetwork(obs_dim, n_actions, cfg.hidden)
+    q_network = QNetwork(obs_dim, n_actions, cfg.hidden, cfg.layer_norm)
     _init_network(q_network, _seed_torch(rng))
-    target_network = QNetwork(obs_dim, n_actions, cfg.hidden)
+    target_network = QNetwork(obs_dim, n_actions, cfg.hidden, cfg.layer_norm)
     target_network.load_state_dict(q_network.state_dict())
     return q_network, target_network
 
@@ -672,7 +693,7 @@ def load_checkpoint(path: str | Path, sc: Scenario, allow_scenario_mismatch: boo
     if scheme is not None and trained_on != dataclasses.asdict(scheme) and not allow_scenario_mismatch:
         raise CheckpointError(f"{path} was trained for {trained_on} but runs on {dataclasses.asdict(scheme)}: train "
                               f"one for it, or pass --allow-scenario-mismatch to use it anyway")
-    net = QNetwork(obs_spec.dim, len(action_table(sc)), cfg.hidden)
+    net = QNetwork(obs_spec.dim, len(action_table(sc)), cfg.hidden, cfg.layer_norm)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
         net.load_state_dict(state)
