@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gsrc_mav.sim.experiments import Point
+from gsrc_mav.experiments.plan import Point
 
 OUT = Path(__file__).parents[1] / "docs" / "deeppro-ablation.jsonl"
 EVAL_SEED, EVAL_RUNS = 0, 1000

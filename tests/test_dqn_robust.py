@@ -109,13 +109,13 @@ def test_layer_norm_network_is_linear_layer_norm_relu_by_hand():
     x = torch.from_numpy(np.random.default_rng(4).normal(size=(32, OBS_DIM)).astype(np.float32))
     h = x
     for m in linears[:-1]:
-        pre = h @ m.weight.T + m.bias
+        pre = h @ m.weight.detach().T + m.bias.detach()
         y = torch.nn.functional.layer_norm(pre, (pre.shape[1],), eps=1e-5)
         var = pre[0].var(unbiased=False)
         assert float(y[0].mean()) == pytest.approx(0.0, abs=1e-6)
         assert float(y[0].var(unbiased=False)) == pytest.approx(float(var / (var + 1e-5)), rel=1e-5)
         h = torch.relu(y)
-    expected = h @ linears[-1].weight.T + linears[-1].bias
+    expected = h @ linears[-1].weight.detach().T + linears[-1].bias.detach()
     with torch.no_grad():
         torch.testing.assert_close(q(x), expected)
         # FusedStep's own forward (which its gradient step differentiates by hand) is the same function.
