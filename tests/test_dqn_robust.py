@@ -286,3 +286,19 @@ def test_train_cli_takes_a_preset_and_the_checkpoint_records_it(tmp_path):
     assert meta["preset"] is None     # flags moved it off the preset: recorded as such, the config in full
     assert meta["selection"]["validation_seed"] == VALIDATION_SEED_BASE + 0 and len(meta["selection"]["scores"]) == 2
     assert "--preset robust" in meta["command"] and "--double-dqn false" in meta["command"]
+
+
+def test_a_layer_norm_training_saves_and_loads_its_network(tmp_path):
+    # The vectorised trainer (FusedStep) on a layer_norm network, saved and loaded: the checkpoint's config
+    # rebuilds the LayerNorm, so the loaded network gives the trained one's Q-values exactly.
+    sc = load_scenario("paper", PERFECT)
+    cfg = preset("robust", 4, num_envs=2, learning_starts=50, select_every=2, select_runs=2, layer_norm=True)
+    result = dqn.train(sc, "deeppro", cfg, seed=3)
+    assert result.steps > 0
+    path = tmp_path / "ln.pt"
+    dqn.save_checkpoint(path, result, sc, "deeppro", 3, "test")
+    loaded = dqn.load_checkpoint(path, sc)
+    assert sum(isinstance(m, torch.nn.LayerNorm) for m in loaded.q_network.network) == 2
+    obs = torch.from_numpy(np.random.default_rng(0).normal(size=(200, result.obs_spec.dim)).astype(np.float32))
+    with torch.no_grad():
+        assert torch.equal(result.q_network(obs), loaded.q_network(obs))
