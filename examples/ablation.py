@@ -164,6 +164,8 @@ DOC_ROWS = [
     ("hS20-w64-b128-e500-x0.2-lr0.001", "deeppro", "robust without model selection (the same runs' last networks)",
      True),
     ("robust", "deeppro", "robust without model selection (the same runs' last networks)", True),
+    ("robust+layernorm", "deeppro", "robust + LayerNorm (no affine) after each hidden Linear", False),
+    ("robust+layernorm", "deeppro", "robust + LayerNorm, last networks", True),
     ("h-w64-b128-e500-x0.2-lr0.001", "deeppro",
      "robust, 10 scorings of 50 runs instead of 20 of 100 (base of the rows below)", False),
     ("m-w64-b128-e500-x0.2-lr0.001", "deeppro", "… − Huber (Eq. 12's squared error)", False),
@@ -172,7 +174,6 @@ DOC_ROWS = [
     ("dhL-w64-b128-e500-x0.2-lr0.001", "deeppro", "… + Double DQN + λ decayed linearly to 0", False),
     ("dh-w64-b128-e500-x0.2-lr0.0005", "deeppro", "… + Double DQN, λ 5e-4", False),
     ("dh-w64-b128-e320", "deeppro", "Double DQN + Huber, 320 episodes, ε over 50 %, λ 2e-4, no selection", False),
-    ("robust+layernorm", "deeppro", "robust + LayerNorm (no affine) after each hidden Linear", False),
     ("robust", "gsrc", "**robust**, GSRC's policy (its link and queue)", False),
     ("robust", "gsrc", "robust without model selection, GSRC", True),
 ]
