@@ -192,7 +192,8 @@ class FusedStep:
     ``q_network``'s parameters become views of the flat buffer, so the module, its checkpoints and the greedy
     generator see every update; ``sync_target`` is theta^- = theta. The deviations a configuration may ask for
     (Double DQN target, Huber loss, gradient-norm clip, linear lambda over ``total_steps``, theta^- = theta every
-    ``target_every_steps``) are checked against autograd with torch's own functions (tests/test_dqn_robust.py)."""
+    ``target_every_steps``, LayerNorm in the hidden layers) are checked against autograd with torch's own functions
+    (tests/test_dqn_robust.py)."""
 
     ALPHA, EPS = 0.99, 1e-8     # torch.optim.RMSprop's defaults, which the reference uses
 
