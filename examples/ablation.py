@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gsrc_mav.sim.experiments import Point
+from gsrc_mav.experiments.plan import Point
 
 OUT = Path(__file__).parents[1] / "docs" / "deeppro-ablation.jsonl"
 EVAL_SEED, EVAL_RUNS = 0, 1000
@@ -38,6 +38,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "vectorised": ("vectorised", {}),
     "vectorised+double+huber": ("vectorised", {"double_dqn": True, "loss": "huber"}),
     "robust": ("robust", {}),
+    "robust+layernorm": ("robust", {"layer_norm": True}),
     # exploration of the cost levers (double + Huber throughout; scored 10 times on 50 validation runs, so each
     # run gives its kept and its last network)
     **{f"dh-w64-b128-e{e}-x{x}-lr{lr:g}": ("vectorised", {
@@ -163,6 +164,8 @@ DOC_ROWS = [
     ("hS20-w64-b128-e500-x0.2-lr0.001", "deeppro", "robust without model selection (the same runs' last networks)",
      True),
     ("robust", "deeppro", "robust without model selection (the same runs' last networks)", True),
+    ("robust+layernorm", "deeppro", "robust + LayerNorm (no affine) after each hidden Linear", False),
+    ("robust+layernorm", "deeppro", "robust + LayerNorm, last networks", True),
     ("h-w64-b128-e500-x0.2-lr0.001", "deeppro",
      "robust, 10 scorings of 50 runs instead of 20 of 100 (base of the rows below)", False),
     ("m-w64-b128-e500-x0.2-lr0.001", "deeppro", "… − Huber (Eq. 12's squared error)", False),
