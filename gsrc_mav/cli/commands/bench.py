@@ -13,6 +13,7 @@ BENCHMARKS = {
     "fidelity": "gsrc_mav.benchmarks.fidelity",
     "fuzz": "gsrc_mav.benchmarks.fuzz",
     "load": "gsrc_mav.benchmarks.load",
+    "gcs": "gsrc_mav.benchmarks.gcs",
 }
 
 
