@@ -239,14 +239,14 @@ PATIENT = gcs.Profile("patient", 5.0, 4, 1.0, 10, 10, 3.0, 10, True, 3.0, 2)
 def test_sik_lossy_full_parameter_download_and_mission_upload_with_the_accounts_adding_up(tmp_path, monkeypatch):
     monkeypatch.setitem(gcs.PROFILES, "patient", PATIENT)
     r = gcs.run_link(gcs.link_spec("sik-lossy"), tmp_path, ops=("params", "mission50"), profiles=("patient",),
-                     trials=1, max_op_s=50.0)
+                     trials=1, max_op_s=50.0, param_rate=100.0)
     params, up, down = r["ops"]["params"]["patient"][0], *r["ops"]["mission50"]["patient"]
     assert params["outcome"] == "done", params
     assert up["op"] == "mission50 up" and up["outcome"] == "done", up
     assert down["op"] == "mission50 down" and down["outcome"] == "done", down
     vehicle = json.loads((tmp_path / "vehicle" / "vehicle.json").read_text())
     assert vehicle["mission_uploads"] == 1 and vehicle["mission_uploads_cancelled"] == 0
-    # every PARAM_VALUE the vehicle answered with is in its count; at 200/s it overflows SiK's 5760 B/s
+    # the stream at 100/s (3.7 kB/s, below SiK's 5.76 kB/s with the telemetry) and the answers to re-requests
     assert vehicle["params_sent"] >= 1059
     radio = r["radio"]
     for side in ("gcs", "vehicle"):

@@ -36,6 +36,7 @@ and the frames it received from the vehicle the vehicle side's delivered.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import signal
 import statistics
@@ -54,6 +55,7 @@ RADIO_SYSID = 51                     # SiK's RADIO_STATUS source ('3'): the radi
 HOME = (47.397742, 8.545594, 488.0)  # the stub's default home (PX4 SITL's)
 P0 = (80.0, 80.0, 20.0)              # the paper's p_0
 EDGE = (480.0, 0.0, 20.0)            # near the disk's edge (R = 500 m)
+N_PARAMS = 1059                      # the stub's list posing as ArduPilot (vehicle_sim/params.py)
 COMMAND = m.MAV_CMD_DO_SET_MODE      # the round trip timed: GUIDED again (accepted, changes nothing while disarmed)
 
 # The links measured side by side: name -> scenario overrides (the realistic scenario, both processes).
@@ -518,23 +520,25 @@ def link_spec(name: str, extra: tuple[str, ...] = ()) -> LinkSpec:
 
 def _outcome(tr: Transfer, seconds: float) -> Outcome:
     kind = "done" if tr.done else "gave_up" if tr.failed is not None else "capped"
-    return Outcome(kind, seconds, tr.retries, tr.failed, getattr(tr, "rtt", None))
+    return Outcome(kind, seconds, tr.retries, tr.failed if kind == "gave_up" else None if tr.done else
+                   f"capped at {seconds:.0f} s", getattr(tr, "rtt", None))
 
 
 def run_link(spec: LinkSpec, out: Path, ops=OPS, profiles=tuple(PROFILES), trials: int = 3, commands: int = 20,
-             max_op_s: float = 60.0, seed: int = 1, progress=None) -> dict:
+             max_op_s: float = 60.0, seed: int = 1, param_rate: float = 200.0, progress=None) -> dict:
     """Every operation of ``ops``, ``trials`` times per profile, through one fresh vehicle and proxy; the outcomes,
     the radio's accounts and whether they add up."""
     rate = one_way_rate(spec.radio)
-    # between operations, long enough for full air queues to empty: what is left of one is not the next one's
-    drain_s = 0.5 if rate is None else 0.5 + 2 * max(spec.radio.gcs.buffer_bytes,
-                                                     spec.radio.vehicle.buffer_bytes) / rate
+    # between operations, long enough for a full air queue to empty: what is left of one is not the next one's
+    drain_s = 0.5 if rate is None else 0.5 + max(spec.radio.gcs.buffer_bytes, spec.radio.vehicle.buffer_bytes) / rate
+    stream_s = 1.1 * N_PARAMS / param_rate            # the stub's PARAM_VALUE stream, start to end
     sets = [x for o in spec.overrides for x in ("--set", o)]
     common = ("--scenario", "realistic", *sets)
     results: dict[str, dict] = {}
     with processes() as procs:
         vport = free_port()
-        veh = start_vehicle(out, vport, *common, "--autopilot", "ardupilot", "--failsafe-timeout", "0")
+        veh = start_vehicle(out, vport, *common, "--autopilot", "ardupilot", "--failsafe-timeout", "0",
+                            "--param-rate", f"{param_rate:g}")
         procs.append(veh)
         proxy = start_proxy(out, "udpin:127.0.0.1:0", f"udpout:127.0.0.1:{vport}", *common, "--seed", str(seed))
         procs.append(proxy)
@@ -548,7 +552,7 @@ def run_link(spec: LinkSpec, out: Path, ops=OPS, profiles=tuple(PROFILES), trial
                     for trial in range(trials):
                         if progress is not None:
                             progress(spec.name, op, name, trial)
-                        rows.extend(_run_op(gcs, op, prof, commands, max_op_s, drain_s))
+                        rows.extend(_run_op(gcs, op, prof, commands, max_op_s, drain_s, stream_s))
                     results.setdefault(op, {})[name] = rows
             gcs.idle(drain_s)
             proxy.stop(signal.SIGTERM)
@@ -563,20 +567,27 @@ def run_link(spec: LinkSpec, out: Path, ops=OPS, profiles=tuple(PROFILES), trial
             "radio_status_received": gcs.radio_frames, **accounts_check(radio, gcs.sent, gcs.received)}
 
 
-def _run_op(gcs: GroundStation, op: str, prof: Profile, commands: int, max_op_s: float, drain_s: float) -> list:
+def _run_op(gcs: GroundStation, op: str, prof: Profile, commands: int, max_op_s: float, drain_s: float,
+            stream_s: float) -> list:
     """One trial of ``op``: its outcome rows (a mission: upload then download; commands: one row each)."""
     if op == "params":
         t0 = gcs.clock()
         tr = ParamDownload(prof)
         row = _outcome(tr, gcs.run(tr, max_op_s))
-        row.why = row.why or (f"{len(tr.values)}/{tr.count} values" if not tr.done else None)
+        if not tr.done:
+            row.why = f"{row.why}, {len(tr.values)}/{tr.count} values"
         # the stub's stream runs on (5.3 s at 200/s) after a transfer that ended early: let it end, then the queues
-        gcs.idle(max(0.0, t0 + 6.0 - gcs.clock()) + drain_s)
+        gcs.idle(max(0.0, t0 + stream_s - gcs.clock()) + drain_s)
         return [{"op": "params", **row.as_dict()}]
     if op.startswith("mission"):
         items = mission_items(int(op[len("mission"):]))
         up = MissionUpload(prof, items)
         r_up = _outcome(up, gcs.run(up, max_op_s))
+        if not up.done:
+            # The bench's own clean-up, not the profile's: the vehicle's upload may still run (ArduPilot waits
+            # 8 s), and would refuse the download (DENIED); this GCS's MISSION_ACK cancels it, if it gets through.
+            gcs.send([m.MAVLink_mission_ack_message(*VEHICLE, m.MAV_MISSION_OPERATION_CANCELLED,
+                                                    m.MAV_MISSION_TYPE_MISSION)])
         gcs.idle(drain_s)
         down = MissionDownload(prof, items if up.done else None)
         r_down = _outcome(down, gcs.run(down, max_op_s))
@@ -645,6 +656,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-op-s", type=float, default=60.0,
                    help="the bench's bound on one operation, wall s: past it the operation is 'capped' (default 60)")
     p.add_argument("--quick", action="store_true", help="one trial, 50 items only, 5 commands (for CI)")
+    p.add_argument("--param-rate", type=float, default=200.0, metavar="N",
+                   help="the vehicle's PARAM_VALUE stream, per s (default 200, the stub's; ArduPilot's own budget, "
+                        "30 %% of a 57 600 baud link, is ~47)")
     p.add_argument("--seed", type=int, default=1, help="the proxy's seed (the radio's draws)")
     p.add_argument("--out", default=None, metavar="DIR", help="keep the processes' files here")
     p.add_argument("--json", action="store_true")
@@ -659,8 +673,10 @@ def run(args: argparse.Namespace) -> int:
     trials = args.trials if args.trials is not None else (1 if args.quick else 3)
     commands = args.commands if args.commands is not None else (5 if args.quick else 20)
     ops = args.ops or (("params", "mission50", "commands") if args.quick else OPS)
-    if not 1 <= trials <= 100 or not 1 <= commands <= 1000 or not 0 < args.max_op_s <= 3600:
-        raise CliError("--trials in [1, 100], --commands in [1, 1000], --max-op-s in (0, 3600]")
+    if not 1 <= trials <= 100 or not 1 <= commands <= 1000 or not 0 < args.max_op_s <= 3600 \
+            or not 1 <= args.param_rate <= 10_000:
+        raise CliError("--trials in [1, 100], --commands in [1, 1000], --max-op-s in (0, 3600], --param-rate in "
+                       "[1, 10000]")
     specs = [link_spec(name) for name in args.presets]
     err = Console(stderr=True)
 
@@ -668,7 +684,7 @@ def run(args: argparse.Namespace) -> int:
         err.print(f"bench gcs: {link} {op} {profile} trial {trial + 1}/{trials}", highlight=False)
 
     doc = {"scenario": "realistic", "autopilot": "ardupilot", "peer": "pymavlink", "trials": trials,
-           "commands": commands, "max_op_s": args.max_op_s, "seed": args.seed,
+           "commands": commands, "max_op_s": args.max_op_s, "seed": args.seed, "param_rate": args.param_rate,
            "profiles": {k: vars(PROFILES[k]) for k in args.profiles}, "links": {}}
     with tempfile.TemporaryDirectory(prefix="gsrc-gcs-") as tmp:
         root = Path(args.out) if args.out else Path(tmp)
@@ -676,7 +692,9 @@ def run(args: argparse.Namespace) -> int:
             d = root / spec.name
             d.mkdir(parents=True, exist_ok=True)
             doc["links"][spec.name] = run_link(spec, d, ops, args.profiles, trials, commands, args.max_op_s,
-                                               args.seed, progress)
+                                               args.seed, args.param_rate, progress)
+            if args.out:        # each link's result as it comes: a long run stopped early keeps what it measured
+                (d / "result.json").write_text(json.dumps(doc["links"][spec.name], indent=1))
     ok = all(r["accounts_add_up"] is not False and r["gcs_counts_agree"] is not False for r in doc["links"].values())
     if args.json:
         print_json(doc)
@@ -702,15 +720,15 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def table(doc: dict) -> list[str]:
-    """The 80-column table: per link and operation, the lower bound and each profile's done/trials, median time,
-    retries (commands: p50 and p99 of the round trip)."""
+    """The table, 76 columns: per link and operation, the lower bound and, per profile, done of trials, the median
+    seconds of those done (commands: the round trip's p50 and p99) and the retries of all trials."""
     profiles = list(doc["profiles"])
-    head = f"{'link':<13}{'operation':<16}{'bound s':>8}"
-    for p in profiles:
-        head += f" | {p + ' ok':>9} {'s':>6} {'retry':>5}"
-    lines = [f"bench gcs: realistic scenario, ArduPilot stub (1059 parameters at 200/s), pymavlink with each "
-             f"profile's timeouts; {doc['trials']} trial(s), {doc['commands']} commands a trial",
-             head, "-" * len(head)]
+    top = f"{'':<36}" + "".join(f" {p:-^19}" for p in profiles)
+    head = f"{'link':<13}{'operation':<16}{'bound s':>7}" + f" {'ok':>6} {'s':>6} {'retry':>5}" * len(profiles)
+    lines = [f"bench gcs: realistic scenario, ArduPilot stub ({N_PARAMS} parameters at {doc['param_rate']:g}/s),",
+             f"  pymavlink with each profile's timeouts and retries; {doc['trials']} trial(s), {doc['commands']} "
+             f"commands a trial,", f"  an operation capped at {doc['max_op_s']:g} s; ok = done / tried, s = median "
+             f"of those done", top, head, "-" * len(head)]
     for name, link in doc["links"].items():
         for by_profile in link["ops"].values():
             labels = sorted({r["op"] for rows in by_profile.values() for r in rows},
@@ -719,16 +737,23 @@ def table(doc: dict) -> list[str]:
                 sums = {p: summarise([r for r in by_profile.get(p, []) if r["op"] == label]) for p in profiles}
                 rows = [("", "median_s")] if label != "command" else [(" p50", "p50_s"), (" p99", "p99_s")]
                 for suffix, key in rows:
-                    bound = link["bounds_s"].get(label, 0.0)
-                    line = f"{name:<13}{label + suffix:<16}{bound:>8.2f}"
+                    line = f"{name:<13}{label + suffix:<16}{link['bounds_s'].get(label, 0.0):>7.2f}"
                     for p in profiles:
-                        s = sums[p]
-                        t = s.get(key)
-                        line += f" | {str(s['done']) + '/' + str(s['n']):>9} {'-' if t is None else f'{t:.2f}':>6} " \
-                                f"{s['retries']:>5}"
+                        sm = sums[p]
+                        t = sm.get(key)
+                        line += f" {str(sm['done']) + '/' + str(sm['n']):>6} {'-' if t is None else f'{t:.2f}':>6}" \
+                                f" {sm['retries']:>5}"
                     lines.append(line)
+        whys = {}
+        for op_rows in link["ops"].values():
+            for p, rows in op_rows.items():
+                for r in rows:
+                    if r["outcome"] != "done":
+                        whys.setdefault((r["op"], p), []).append(r.get("why") or r["outcome"])
+        for (op, p), why in whys.items():
+            lines.append(f"{name:<13}{op} {p}: {len(why)} not done: " + "; ".join(dict.fromkeys(why))[:200])
         check = link["accounts_add_up"]
         lines.append(f"{name:<13}radio accounts add up: "
-                     + ("- (no radio)" if check is None else f"{'yes' if check else 'NO'}, GCS counts agree: "
+                     + ("- (no radio)" if check is None else f"{'yes' if check else 'NO'}; GCS counts agree: "
                         f"{'yes' if link['gcs_counts_agree'] else 'NO'}"))
     return lines
