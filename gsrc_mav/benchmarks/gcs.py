@@ -427,27 +427,26 @@ class GroundStation:
             self.send([m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)])
 
     def receive(self, until: float) -> list:
-        """The vehicle's messages arriving before ``until`` (at least one read, nonblocking past it)."""
+        """The vehicle's messages in the next datagram to arrive before ``until`` (none: an empty list), so that
+        each is handled as it arrives."""
+        self.sock.settimeout(max(1e-4, until - self.clock()))
+        try:
+            data = self.sock.recvfrom(65535)[0]
+        except (TimeoutError, OSError):
+            return []
+        return self._parse(data)
+
+    def _parse(self, data: bytes) -> list:
         out = []
-        while True:
-            self.sock.settimeout(max(1e-4, min(0.05, until - self.clock())))
-            try:
-                data = self.sock.recvfrom(65535)[0]
-            except (TimeoutError, ConnectionRefusedError):
-                return out
-            except OSError:
-                return out
-            for msg in self.parser.parse_buffer(bytearray(data)) or []:
-                if msg.get_type() == "BAD_DATA":
-                    continue
-                if msg.get_srcSystem() == RADIO_SYSID:
-                    self.radio_frames += 1
-                    continue
-                if msg.get_srcSystem() == VEHICLE[0]:
-                    self.received += 1
-                    out.append(msg)
-            if self.clock() >= until:
-                return out
+        for msg in self.parser.parse_buffer(bytearray(data)) or []:
+            if msg.get_type() == "BAD_DATA":
+                continue
+            if msg.get_srcSystem() == RADIO_SYSID:
+                self.radio_frames += 1
+            elif msg.get_srcSystem() == VEHICLE[0]:
+                self.received += 1
+                out.append(msg)
+        return out
 
     def run(self, transfer: Transfer, cap: float) -> float:
         """Run ``transfer`` until it ends or ``cap`` seconds pass (then it is left unfinished); its seconds."""
@@ -479,13 +478,7 @@ class GroundStation:
                 data = self.sock.recvfrom(65535)[0]
             except (BlockingIOError, OSError):
                 break
-            for msg in self.parser.parse_buffer(bytearray(data)) or []:
-                if msg.get_type() == "BAD_DATA":
-                    continue
-                if msg.get_srcSystem() == RADIO_SYSID:
-                    self.radio_frames += 1
-                elif msg.get_srcSystem() == VEHICLE[0]:
-                    self.received += 1
+            self._parse(data)
 
     def close(self) -> None:
         self.sock.close()
@@ -686,6 +679,21 @@ def run(args: argparse.Namespace) -> int:
     doc = {"scenario": "realistic", "autopilot": "ardupilot", "peer": "pymavlink", "trials": trials,
            "commands": commands, "max_op_s": args.max_op_s, "seed": args.seed, "param_rate": args.param_rate,
            "profiles": {k: vars(PROFILES[k]) for k in args.profiles}, "links": {}}
+    try:
+        _run_links(args, specs, ops, trials, commands, progress, doc)
+    except KeyboardInterrupt:        # every process was stopped on the way out (harness.processes)
+        err.print("bench gcs: interrupted; every process it started is stopped", highlight=False)
+        return 130
+    ok = all(r["accounts_add_up"] is not False and r["gcs_counts_agree"] is not False for r in doc["links"].values())
+    if args.json:
+        print_json(doc)
+    else:
+        for line in table(doc):
+            print(line)
+    return 0 if ok else 1
+
+
+def _run_links(args, specs, ops, trials, commands, progress, doc) -> None:
     with tempfile.TemporaryDirectory(prefix="gsrc-gcs-") as tmp:
         root = Path(args.out) if args.out else Path(tmp)
         for spec in specs:
@@ -695,13 +703,6 @@ def run(args: argparse.Namespace) -> int:
                                                args.seed, args.param_rate, progress)
             if args.out:        # each link's result as it comes: a long run stopped early keeps what it measured
                 (d / "result.json").write_text(json.dumps(doc["links"][spec.name], indent=1))
-    ok = all(r["accounts_add_up"] is not False and r["gcs_counts_agree"] is not False for r in doc["links"].values())
-    if args.json:
-        print_json(doc)
-    else:
-        for line in table(doc):
-            print(line)
-    return 0 if ok else 1
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -728,19 +729,21 @@ def table(doc: dict) -> list[str]:
     lines = [f"bench gcs: realistic scenario, ArduPilot stub ({N_PARAMS} parameters at {doc['param_rate']:g}/s),",
              f"  pymavlink with each profile's timeouts and retries; {doc['trials']} trial(s), {doc['commands']} "
              f"commands a trial,", f"  an operation capped at {doc['max_op_s']:g} s; ok = done / tried, s = median "
-             f"of those done", top, head, "-" * len(head)]
+             f"of those done (commands: ms)", top, head, "-" * len(head)]
     for name, link in doc["links"].items():
         for by_profile in link["ops"].values():
             labels = sorted({r["op"] for rows in by_profile.values() for r in rows},
                             key=lambda x: (not x.endswith("up"), x))
             for label in labels:
                 sums = {p: summarise([r for r in by_profile.get(p, []) if r["op"] == label]) for p in profiles}
-                rows = [("", "median_s")] if label != "command" else [(" p50", "p50_s"), (" p99", "p99_s")]
+                # a command's round trip in ms (bound included), the rest in s
+                rows = [("", "median_s")] if label != "command" else [(" p50 ms", "p50_s"), (" p99 ms", "p99_s")]
+                unit = 1e3 if label == "command" else 1.0
                 for suffix, key in rows:
-                    line = f"{name:<13}{label + suffix:<16}{link['bounds_s'].get(label, 0.0):>7.2f}"
+                    line = f"{name:<13}{label + suffix:<16}{unit * link['bounds_s'].get(label, 0.0):>7.2f}"
                     for p in profiles:
                         sm = sums[p]
-                        t = sm.get(key)
+                        t = None if sm.get(key) is None else unit * sm[key]
                         line += f" {str(sm['done']) + '/' + str(sm['n']):>6} {'-' if t is None else f'{t:.2f}':>6}" \
                                 f" {sm['retries']:>5}"
                     lines.append(line)
