@@ -155,6 +155,10 @@ def test_qgc_upload_resends_only_the_count_and_gives_up_at_the_first_stalled_ite
     tr = gcs.MissionUpload(QGC, items)
     drive(tr, requests(lose={3}), 60.0)
     assert tr.failed == "vehicle did not request all items (stopped after item 2)" and tr.retries == 0
+    # nor does QGC send the last item again when its MISSION_ACK is lost
+    tr = gcs.MissionUpload(QGC, items)
+    log = drive(tr, requests(lose=set(), ack=False), 60.0)
+    assert tr.failed == "no MISSION_ACK after the last item" and [msg.seq for _, msg in log[1:]] == [0, 1, 2, 3, 4]
 
 
 def test_mavsdk_upload_resends_the_last_item_and_an_invalid_sequence_ack_ends_it():

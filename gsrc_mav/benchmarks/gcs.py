@@ -257,6 +257,8 @@ class MissionUpload(MissionStep):
         if self.finished or now < self.deadline:
             return []
         if self.next_seq >= 0 and not self.p.upload_resends_item:
+            if self.next_seq == len(self.items) - 1:
+                return self.fail("no MISSION_ACK after the last item")
             return self.fail(f"vehicle did not request all items (stopped after item {self.next_seq})")
         return self._retry(now, "MISSION_COUNT" if self.next_seq < 0 else f"item {self.next_seq}")
 
@@ -555,6 +557,8 @@ def run_link(spec: LinkSpec, out: Path, ops=OPS, profiles=tuple(PROFILES), trial
             gcs.close()
     px = read_json(out / "proxy.json") or {}
     radio = px.get("radio")
+    if spec.radio.enabled and not radio:
+        raise RuntimeError(f"{spec.name}: the proxy left no radio accounts ({out / 'proxy.stderr'})")
     return {"overrides": list(spec.overrides), "one_way_rate_Bps": rate, "ops": results,
             "bounds_s": bounds(rate, ops), "radio": radio, "gcs_sent": gcs.sent, "gcs_received": gcs.received,
             "radio_status_received": gcs.radio_frames, **accounts_check(radio, gcs.sent, gcs.received)}
