@@ -41,6 +41,7 @@ import math
 import signal
 import statistics
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -397,6 +398,13 @@ def lower_bound(up_bytes: int, down_bytes: int, rate: float | None) -> float:
 
 
 # ---- the ground station on a socket ----------------------------------------------------------------------------
+STOP = threading.Event()             # set on Ctrl-C: every GroundStation raises Interrupted at its next wait
+
+
+class Interrupted(Exception):
+    pass
+
+
 class GroundStation:
     """pymavlink's MAVLink over a UDP socket to the proxy's GCS side: runs a Transfer to its end, a HEARTBEAT every
     second meanwhile, and counts every frame it sends and every vehicle frame it receives."""
@@ -431,6 +439,8 @@ class GroundStation:
     def receive(self, until: float) -> list:
         """The vehicle's messages in the next datagram to arrive before ``until`` (none: an empty list), so that
         each is handled as it arrives."""
+        if STOP.is_set():
+            raise Interrupted
         self.sock.settimeout(max(1e-4, until - self.clock()))
         try:
             data = self.sock.recvfrom(65535)[0]
@@ -656,6 +666,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--param-rate", type=float, default=200.0, metavar="N",
                    help="the vehicle's PARAM_VALUE stream, per s (default 200, the stub's; ArduPilot's own budget, "
                         "30 %% of a 57 600 baud link, is ~47)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="links measured at once, each with its own vehicle and proxy (default 1)")
     p.add_argument("--seed", type=int, default=1, help="the proxy's seed (the radio's draws)")
     p.add_argument("--out", default=None, metavar="DIR", help="keep the processes' files here")
     p.add_argument("--json", action="store_true")
@@ -671,9 +683,9 @@ def run(args: argparse.Namespace) -> int:
     commands = args.commands if args.commands is not None else (5 if args.quick else 20)
     ops = args.ops or (("params", "mission50", "commands") if args.quick else OPS)
     if not 1 <= trials <= 100 or not 1 <= commands <= 1000 or not 0 < args.max_op_s <= 3600 \
-            or not 1 <= args.param_rate <= 10_000:
+            or not 1 <= args.param_rate <= 10_000 or not 1 <= args.jobs <= 8:
         raise CliError("--trials in [1, 100], --commands in [1, 1000], --max-op-s in (0, 3600], --param-rate in "
-                       "[1, 10000]")
+                       "[1, 10000], --jobs in [1, 8]")
     specs = [link_spec(name) for name in args.presets]
     err = Console(stderr=True)
 
@@ -682,12 +694,19 @@ def run(args: argparse.Namespace) -> int:
 
     doc = {"scenario": "realistic", "autopilot": "ardupilot", "peer": "pymavlink", "trials": trials,
            "commands": commands, "max_op_s": args.max_op_s, "seed": args.seed, "param_rate": args.param_rate,
+           "jobs": args.jobs,
            "profiles": {k: vars(PROFILES[k]) for k in args.profiles}, "links": {}}
+    def interrupt(_signum, _frame):
+        raise KeyboardInterrupt
+
+    before = signal.signal(signal.SIGTERM, interrupt)      # a SIGTERM (timeout, kill) stops it as Ctrl-C does
     try:
         _run_links(args, specs, ops, trials, commands, progress, doc)
     except KeyboardInterrupt:        # every process was stopped on the way out (harness.processes)
         err.print("bench gcs: interrupted; every process it started is stopped", highlight=False)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, before)
     ok = all(r["accounts_add_up"] is not False and r["gcs_counts_agree"] is not False for r in doc["links"].values())
     if args.json:
         print_json(doc)
@@ -698,15 +717,40 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_links(args, specs, ops, trials, commands, progress, doc) -> None:
+    """Each link in a thread of its own, ``--jobs`` at once (their processes and ports are their own; the threads
+    wait on sockets). Ctrl-C stops them all: each unwinds at its next socket wait and stops its processes."""
+    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
+
     with tempfile.TemporaryDirectory(prefix="gsrc-gcs-") as tmp:
         root = Path(args.out) if args.out else Path(tmp)
-        for spec in specs:
+
+        def one(spec: LinkSpec) -> dict:
             d = root / spec.name
             d.mkdir(parents=True, exist_ok=True)
-            doc["links"][spec.name] = run_link(spec, d, ops, args.profiles, trials, commands, args.max_op_s,
-                                               args.seed, args.param_rate, progress)
+            r = run_link(spec, d, ops, args.profiles, trials, commands, args.max_op_s, args.seed, args.param_rate,
+                         progress)
             if args.out:        # each link's result as it comes: a long run stopped early keeps what it measured
-                (d / "result.json").write_text(json.dumps(doc["links"][spec.name], indent=1))
+                (d / "result.json").write_text(json.dumps(r, indent=1))
+            return r
+
+        STOP.clear()
+        pool = ThreadPoolExecutor(max_workers=args.jobs)
+        futures = {spec.name: pool.submit(one, spec) for spec in specs}
+        try:
+            pending = set(futures.values())
+            while pending:
+                done, pending = wait(pending, timeout=0.2, return_when=FIRST_EXCEPTION)
+                for f in done:
+                    f.result()            # a link's error ends the run (the others are stopped below)
+        except BaseException:
+            STOP.set()
+            for f in futures.values():
+                f.cancel()
+            raise
+        finally:
+            pool.shutdown(wait=True)
+        for name, f in futures.items():     # in the order asked for, whichever finished first
+            doc["links"][name] = f.result()
 
 
 def summarise(rows: list[dict]) -> dict:
