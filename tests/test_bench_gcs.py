@@ -265,3 +265,17 @@ def test_sik_lossy_full_parameter_download_and_mission_upload_with_the_accounts_
     assert radio["vehicle"]["lost"]["burst"] > 0                 # the lossy air took some of the vehicle's packets
     assert radio["vehicle"]["offered"] > radio["vehicle"]["delivered"]
     assert not math.isnan(r["bounds_s"]["params"]) and r["bounds_s"]["params"] == pytest.approx(39197 / 5760.0)
+
+
+@pytest.mark.timeout(90)
+def test_mavsdk_itself_uploads_and_downloads_the_bench_mission_beside_the_pymavlink_station(tmp_path):
+    # MAVSDK's MissionRaw (its own timeouts and retries) on the proxy's GCS port while the bench's station reads on:
+    # the items come back as sent, and the vehicle-side frames this station counted are still all it was sent.
+    pytest.importorskip("mavsdk", reason="mavsdk (pip install mavsdk) is not installed")
+    r = gcs.run_link(gcs.link_spec("sik"), tmp_path, ops=("mission50",), profiles=(gcs.MAVSDK_LIB,), trials=1)
+    rows = r["ops"]["mission50"][gcs.MAVSDK_LIB]
+    assert [(x["op"], x["outcome"]) for x in rows] == [("mission50 up", "done"), ("mission50 down", "done")], rows
+    vehicle = json.loads((tmp_path / "vehicle" / "vehicle.json").read_text())
+    assert vehicle["mission_uploads"] == 1 and vehicle["mission_items_received"] >= 50
+    assert r["accounts_add_up"] is True and r["gcs_counts_agree"] is True
+    assert r["radio"]["gcs"]["offered"] > r["gcs_sent"]            # MAVSDK's frames crossed the same radio

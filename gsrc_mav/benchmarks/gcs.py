@@ -182,9 +182,10 @@ class ParamDownload(Transfer):
 
 
 def mission_items(n: int, home=HOME) -> list:
-    """n MISSION_ITEM_INT: item 0 the home (ArduPilot's seq 0), then waypoints 20 m up, 1e-5 degrees apart."""
+    """n MISSION_ITEM_INT: item 0 the home (ArduPilot's seq 0; current, as QGC and MAVSDK want one item to be), then
+    waypoints 20 m up, 1e-5 degrees apart."""
     lat, lon, alt = (int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), home[2])
-    items = [m.MAVLink_mission_item_int_message(*VEHICLE, 0, m.MAV_FRAME_GLOBAL_INT, m.MAV_CMD_NAV_WAYPOINT, 0, 1,
+    items = [m.MAVLink_mission_item_int_message(*VEHICLE, 0, m.MAV_FRAME_GLOBAL_INT, m.MAV_CMD_NAV_WAYPOINT, 1, 1,
                                                 0, 0, 0, 0, lat, lon, alt, m.MAV_MISSION_TYPE_MISSION)]
     for k in range(1, n):
         items.append(m.MAVLink_mission_item_int_message(
@@ -496,6 +497,90 @@ class GroundStation:
         self.sock.close()
 
 
+# ---- MAVSDK itself --------------------------------------------------------------------------------------------
+# MAVSDK's own Param.get_all_params and MissionRaw.upload_mission / download_mission, in a process of their own
+# (MAVSDK's C++ threads stay out of this one), with MAVSDK's own timeouts and retries: the ``mavsdk-lib`` column.
+MAVSDK_WORKER = r"""
+import json, sys, time
+from mavsdk import ComponentType, Configuration, Mavsdk
+url, op, n, items = sys.argv[1], sys.argv[2], int(sys.argv[3]), json.loads(sys.argv[4])
+rows = []
+def row(name, t0, ok, why=None):
+    rows.append({"op": name, "outcome": "done" if ok else "gave_up", "seconds": time.monotonic() - t0,
+                 "retries": None, **({"why": why} if why else {})})
+sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+try:
+    sdk.add_any_connection(url)
+    system = sdk.first_autopilot(15.0)
+    if system is None:
+        raise RuntimeError("MAVSDK heard no autopilot in 15 s")
+    if op == "params":
+        from mavsdk.plugins.param import Param
+        t0 = time.monotonic()
+        try:
+            p = Param(system).get_all_params()
+            got = len(p.int_params) + len(p.float_params) + len(p.custom_params)
+            row("params", t0, got >= n, None if got >= n else f"{got}/{n} values")
+        except Exception as e:
+            row("params", t0, False, f"{type(e).__name__}: {str(e).split(';')[0]}")
+    else:
+        from mavsdk.plugins.mission_raw import MissionItem, MissionRaw
+        mission = MissionRaw(system)
+        t0 = time.monotonic()
+        try:
+            mission.upload_mission([MissionItem(*i) for i in items])
+            row(op + " up", t0, True)
+        except Exception as e:
+            row(op + " up", t0, False, f"{type(e).__name__}: {str(e).split(';')[0]}")
+        t0 = time.monotonic()
+        try:
+            back = mission.download_mission()
+            same = [(b.seq, b.frame, b.command, b.x, b.y) for b in back] == [tuple(i[:3]) + tuple(i[9:11])
+                                                                           for i in items]
+            row(op + " down", t0, same, None if same else f"{len(back)} items, not those uploaded")
+        except Exception as e:
+            row(op + " down", t0, False, f"{type(e).__name__}: {str(e).split(';')[0]}")
+except Exception as e:
+    rows.append({"op": op, "outcome": "gave_up", "seconds": 0.0, "retries": None,
+                 "why": f"{type(e).__name__}: {str(e).split(';')[0]}"})
+finally:
+    sdk.destroy()
+print(json.dumps(rows))
+"""
+MAVSDK_LIB = "mavsdk-lib"
+
+
+def run_mavsdk(gcs: GroundStation, op: str, max_op_s: float) -> list[dict]:
+    """One operation by MAVSDK itself on the proxy's GCS port, beside this GCS (which keeps reading: the proxy's
+    GCS side sends to every peer it heard). Killed, and ``capped``, past ``max_op_s`` + 20 s (its start, its
+    connection)."""
+    import subprocess
+    import sys
+
+    items = [] if op == "params" else [
+        [i.seq, i.frame, i.command, i.current, i.autocontinue, i.param1, i.param2, i.param3, i.param4, i.x, i.y,
+         i.z, i.mission_type] for i in mission_items(int(op[len("mission"):]))]
+    url = f"udpout://{gcs.dest[0]}:{gcs.dest[1]}"
+    proc = subprocess.Popen([sys.executable, "-c", MAVSDK_WORKER, url, op, str(N_PARAMS), json.dumps(items)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    t0 = gcs.clock()
+    try:
+        while proc.poll() is None and gcs.clock() - t0 < max_op_s + 20.0:
+            gcs.idle(0.2)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+            rows = [{"op": op, "outcome": "capped", "seconds": gcs.clock() - t0, "retries": None,
+                     "why": f"capped at {max_op_s + 20.0:.0f} s"}]
+        else:
+            out = proc.stdout.read().strip().splitlines()
+            rows = json.loads(out[-1]) if out else [{"op": op, "outcome": "gave_up", "seconds": 0.0,
+                                                     "retries": None, "why": f"MAVSDK exited {proc.returncode}"}]
+        proc.stdout.close()
+    return rows
+
+
 # ---- one link -------------------------------------------------------------------------------------------------
 @dataclass
 class Outcome:
@@ -552,12 +637,17 @@ def run_link(spec: LinkSpec, out: Path, ops=OPS, profiles=tuple(PROFILES), trial
             gcs.idle(1.5)                       # the proxy learns this GCS; the first telemetry comes through
             for op in ops:
                 for name in profiles:
-                    prof = PROFILES[name]
+                    if name == MAVSDK_LIB and op == "commands":
+                        continue             # MAVSDK's Action has no plain COMMAND_LONG to time; pymavlink's is
                     rows = []
                     for trial in range(trials):
                         if progress is not None:
                             progress(spec.name, op, name, trial)
-                        rows.extend(_run_op(gcs, op, prof, commands, max_op_s, drain_s, stream_s))
+                        if name == MAVSDK_LIB:
+                            rows.extend(run_mavsdk(gcs, op, max_op_s))
+                            gcs.idle(drain_s if op != "params" else stream_s + drain_s)
+                        else:
+                            rows.extend(_run_op(gcs, op, PROFILES[name], commands, max_op_s, drain_s, stream_s))
                     results.setdefault(op, {})[name] = rows
             gcs.idle(drain_s)
             proxy.stop(signal.SIGTERM)
@@ -571,7 +661,8 @@ def run_link(spec: LinkSpec, out: Path, ops=OPS, profiles=tuple(PROFILES), trial
         raise RuntimeError(f"{spec.name}: the proxy left no radio accounts ({out / 'proxy.stderr'})")
     return {"overrides": list(spec.overrides), "one_way_rate_Bps": rate, "ops": results,
             "bounds_s": bounds(rate, ops), "radio": radio, "gcs_sent": gcs.sent, "gcs_received": gcs.received,
-            "radio_status_received": gcs.radio_frames, **accounts_check(radio, gcs.sent, gcs.received)}
+            "radio_status_received": gcs.radio_frames,
+            **accounts_check(radio, gcs.sent, gcs.received, other_peer=MAVSDK_LIB in profiles)}
 
 
 def _run_op(gcs: GroundStation, op: str, prof: Profile, commands: int, max_op_s: float, drain_s: float,
@@ -624,14 +715,15 @@ def bounds(rate: float | None, ops) -> dict[str, float]:
     return out
 
 
-def accounts_check(radio: dict | None, sent: int, received: int) -> dict:
-    """Whether the radio's accounts add up per direction, and agree with what this GCS sent and received."""
+def accounts_check(radio: dict | None, sent: int, received: int, other_peer: bool = False) -> dict:
+    """Whether the radio's accounts add up per direction, and agree with what this GCS sent and received (with
+    another peer on the GCS side too, its frames are in the GCS side's offered: at least this GCS's, then)."""
     if not radio:
         return {"accounts_add_up": None, "gcs_counts_agree": None}
     add_up = all(a["offered"] == a["delivered"] + a["dropped_full"] + a["dropped_out"] + sum(a["lost"].values())
                  + a["pending"] for a in (radio["gcs"], radio["vehicle"]))
-    agree = (radio["gcs"]["offered"] + radio["gcs"]["malformed"] == sent
-             and radio["vehicle"]["delivered"] == received)
+    offered = radio["gcs"]["offered"] + radio["gcs"]["malformed"]
+    agree = (offered >= sent if other_peer else offered == sent) and radio["vehicle"]["delivered"] == received
     return {"accounts_add_up": add_up, "gcs_counts_agree": agree}
 
 
@@ -655,9 +747,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
                         "--quick: params,mission50,commands)")
     p.add_argument("--profiles", type=_names(tuple(PROFILES)), default=tuple(PROFILES), metavar="NAME[,NAME...]",
                    help="the ground stations' timeouts and retries: qgc, mavsdk (default both)")
-    p.add_argument("--peers", type=_names(("pymavlink",)), default=("pymavlink",), metavar="pymavlink",
-                   help="the MAVLink implementation of the ground station (pymavlink; the profiles give it QGC's and "
-                        "MAVSDK's timeouts and retries)")
+    p.add_argument("--peers", type=_names(("pymavlink", "mavsdk")), default=("pymavlink",),
+                   metavar="pymavlink[,mavsdk]",
+                   help="pymavlink: the profiles (QGC's and MAVSDK's timeouts and retries); mavsdk: MAVSDK itself "
+                        "too (Param.get_all_params, MissionRaw upload and download; the mavsdk-lib column; needs "
+                        "the mavsdk package)")
     p.add_argument("--trials", type=int, default=None, help="trials per operation and profile (default 3; --quick 1)")
     p.add_argument("--commands", type=int, default=None, help="command round trips per trial (default 20; --quick 5)")
     p.add_argument("--max-op-s", type=float, default=60.0,
@@ -687,15 +781,24 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--trials in [1, 100], --commands in [1, 1000], --max-op-s in (0, 3600], --param-rate in "
                        "[1, 10000], --jobs in [1, 8]")
     specs = [link_spec(name) for name in args.presets]
+    profiles = tuple(args.profiles) if "pymavlink" in args.peers else ()
+    if "mavsdk" in args.peers:
+        import importlib.util
+
+        if importlib.util.find_spec("mavsdk") is None:
+            raise CliError("--peers mavsdk needs the mavsdk package (pip install mavsdk)")
+        profiles += (MAVSDK_LIB,)
+    args.profiles = profiles
     err = Console(stderr=True)
 
     def progress(link, op, profile, trial):
         err.print(f"bench gcs: {link} {op} {profile} trial {trial + 1}/{trials}", highlight=False)
 
-    doc = {"scenario": "realistic", "autopilot": "ardupilot", "peer": "pymavlink", "trials": trials,
+    doc = {"scenario": "realistic", "autopilot": "ardupilot", "peers": list(args.peers), "trials": trials,
            "commands": commands, "max_op_s": args.max_op_s, "seed": args.seed, "param_rate": args.param_rate,
            "jobs": args.jobs,
-           "profiles": {k: vars(PROFILES[k]) for k in args.profiles}, "links": {}}
+           "profiles": {k: vars(PROFILES[k]) if k in PROFILES else "MAVSDK's own" for k in args.profiles},
+           "links": {}}
     def interrupt(_signum, _frame):
         raise KeyboardInterrupt
 
@@ -757,7 +860,8 @@ def summarise(rows: list[dict]) -> dict:
     """A profile's trials of one operation: done of all, the median seconds of those done, retries in all."""
     done = [r for r in rows if r["outcome"] == "done"]
     times = [r["rtt"] if r["op"] == "command" else r["seconds"] for r in done]
-    out = {"done": len(done), "n": len(rows), "retries": sum(r["retries"] for r in rows),
+    known = [r["retries"] for r in rows if r.get("retries") is not None]
+    out = {"done": len(done), "n": len(rows), "retries": sum(known) if known else None,
            "gave_up": sum(r["outcome"] == "gave_up" for r in rows),
            "capped": sum(r["outcome"] == "capped" for r in rows),
            "median_s": statistics.median(times) if times else None}
@@ -792,8 +896,9 @@ def table(doc: dict) -> list[str]:
                     for p in profiles:
                         sm = sums[p]
                         t = None if sm.get(key) is None else unit * sm[key]
-                        line += f" {str(sm['done']) + '/' + str(sm['n']):>6} {'-' if t is None else f'{t:.2f}':>6}" \
-                                f" {sm['retries']:>5}"
+                        ok = f"{sm['done']}/{sm['n']}" if sm["n"] else "-"
+                        retries = "-" if sm["retries"] is None else sm["retries"]
+                        line += f" {ok:>6} {'-' if t is None else f'{t:.2f}':>6} {retries:>5}"
                     lines.append(line)
         whys = {}
         for op_rows in link["ops"].values():
