@@ -9,13 +9,16 @@ each operation with the timeouts and retries of a real one, a *profile*:
 
 - ``qgc`` (QGroundControl): parameters 5 s x 4 retries for the list, then the missing indices re-requested 10 at a
   time after 3 s without a PARAM_VALUE, at most 5 times each (``ParameterManager``; the next 10 as soon as a batch
-  is answered is ours); missions 1.5 s per step, 5
-  retries (``PlanManager``): a download re-requests the item (or the list), an upload resends only the count -- once
-  items flow the vehicle drives the upload, and a timeout is QGC's "Vehicle did not request all items" (our reading
-  of ``PlanManager::_ackTimeout``); commands 3 tries, 3 s each (``Vehicle``).
+  is answered is ours); missions 1.5 s per step, 5 retries (``PlanManager``): a download re-requests the item (or
+  the list), an upload resends only the count -- once items flow the vehicle drives the upload, and a timeout is
+  QGC's "Vehicle did not request all items" (our reading of ``PlanManager::_ackTimeout``); commands 3 tries, 3 s
+  each (``Vehicle``).
 - ``mavsdk`` (MAVSDK): 0.5 s everywhere (``DEFAULT_TIMEOUT_S``); parameters: the list asked 1 + 3 times, then the
   missing indices one at a time, 3 re-requests each (one at a time is ours); missions 5 retries per step, an upload
   resending its last message (the count or the item); commands 1 + 3 tries.
+
+With ``--peers pymavlink,mavsdk``, MAVSDK itself too (``mavsdk-lib``: its Param and MissionRaw plugins, with its
+own timeouts and retries, in a process of its own on the same port).
 
 A transfer *fails* when its profile gives up (a step out of retries, or the vehicle's MISSION_ACK with an error: an
 item sent again and received twice is ArduPilot's INVALID_SEQUENCE, which ends the transfer for both), and is
@@ -66,8 +69,9 @@ LINKS: dict[str, tuple[str, ...]] = {
     "sik": ("radio.preset=sik",),
     "sik-lossy": ("radio.preset=sik-lossy",),
     "elrs": ("radio.preset=elrs",),
-    "sik-a2g-p0": ("radio.preset=sik", *CHANNEL_ON_AIR, "trajectory.p0=[80, 80, 20]"),
-    "sik-a2g-edge": ("radio.preset=sik", *CHANNEL_ON_AIR, "trajectory.p0=[480, 0, 20]"),
+    "sik-a2g-p0": ("radio.preset=sik", *CHANNEL_ON_AIR, f"trajectory.p0=[{P0[0]:g}, {P0[1]:g}, {P0[2]:g}]"),
+    "sik-a2g-edge": ("radio.preset=sik", *CHANNEL_ON_AIR,
+                     f"trajectory.p0=[{EDGE[0]:g}, {EDGE[1]:g}, {EDGE[2]:g}]"),
 }
 OPS = ("params", "mission50", "mission200", "commands")
 
@@ -552,7 +556,7 @@ MAVSDK_LIB = "mavsdk-lib"
 
 def run_mavsdk(gcs: GroundStation, op: str, max_op_s: float) -> list[dict]:
     """One operation by MAVSDK itself on the proxy's GCS port, beside this GCS (which keeps reading: the proxy's
-    GCS side sends to every peer it heard). Killed, and ``capped``, past ``max_op_s`` + 20 s (its start, its
+    GCS side sends to every peer it heard). Killed, and ``capped``, past ``max_op_s`` + 15 s (its start, its
     connection)."""
     import subprocess
     import sys
@@ -565,14 +569,14 @@ def run_mavsdk(gcs: GroundStation, op: str, max_op_s: float) -> list[dict]:
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     t0 = gcs.clock()
     try:
-        while proc.poll() is None and gcs.clock() - t0 < max_op_s + 20.0:
+        while proc.poll() is None and gcs.clock() - t0 < max_op_s + 15.0:
             gcs.idle(0.2)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
             rows = [{"op": op, "outcome": "capped", "seconds": gcs.clock() - t0, "retries": None,
-                     "why": f"capped at {max_op_s + 20.0:.0f} s"}]
+                     "why": f"capped at {max_op_s + 15.0:.0f} s"}]
         else:
             out = proc.stdout.read().strip().splitlines()
             rows = json.loads(out[-1]) if out else [{"op": op, "outcome": "gave_up", "seconds": 0.0,
@@ -644,8 +648,10 @@ def run_link(spec: LinkSpec, out: Path, ops=OPS, profiles=tuple(PROFILES), trial
                         if progress is not None:
                             progress(spec.name, op, name, trial)
                         if name == MAVSDK_LIB:
-                            rows.extend(run_mavsdk(gcs, op, max_op_s))
-                            gcs.idle(drain_s if op != "params" else stream_s + drain_s)
+                            got = run_mavsdk(gcs, op, max_op_s)
+                            rows.extend(got)
+                            ended_early = op == "params" and got[0]["outcome"] != "done"
+                            gcs.idle(drain_s + (stream_s if ended_early else 0.0))
                         else:
                             rows.extend(_run_op(gcs, op, PROFILES[name], commands, max_op_s, drain_s, stream_s))
                     results.setdefault(op, {})[name] = rows
