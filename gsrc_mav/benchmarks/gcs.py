@@ -60,6 +60,7 @@ HOME = (47.397742, 8.545594, 488.0)  # the stub's default home (PX4 SITL's)
 P0 = (80.0, 80.0, 20.0)              # the paper's p_0
 EDGE = (480.0, 0.0, 20.0)            # near the disk's edge (R = 500 m)
 N_PARAMS = 1059                      # the stub's list posing as ArduPilot (vehicle_sim/params.py)
+UPLOAD_ABORT_S = 8.0                 # ArduPilot's MissionItemProtocol: an upload without an item this long ends
 COMMAND = m.MAV_CMD_DO_SET_MODE      # the round trip timed: GUIDED again (accepted, changes nothing while disarmed)
 
 # The links measured side by side: name -> scenario overrides (the realistic scenario, both processes).
@@ -688,10 +689,12 @@ def _run_op(gcs: GroundStation, op: str, prof: Profile, commands: int, max_op_s:
         up = MissionUpload(prof, items)
         r_up = _outcome(up, gcs.run(up, max_op_s))
         if not up.done:
-            # The bench's own clean-up, not the profile's: the vehicle's upload may still run (ArduPilot waits
-            # 8 s), and would refuse the download (DENIED); this GCS's MISSION_ACK cancels it, if it gets through.
+            # The bench's own clean-up, not the profile's: the vehicle's upload may still run and would refuse the
+            # download (DENIED). This GCS's MISSION_ACK cancels it if it gets through; ArduPilot's own abort, 8 s
+            # after the last item it got, ends it in any case (a lossy radio can lose the cancel).
             gcs.send([m.MAVLink_mission_ack_message(*VEHICLE, m.MAV_MISSION_OPERATION_CANCELLED,
                                                     m.MAV_MISSION_TYPE_MISSION)])
+            gcs.idle(UPLOAD_ABORT_S)
         gcs.idle(drain_s)
         down = MissionDownload(prof, items if up.done else None)
         r_down = _outcome(down, gcs.run(down, max_op_s))
