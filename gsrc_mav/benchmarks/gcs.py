@@ -652,7 +652,9 @@ def run_link(spec: LinkSpec, out: Path, ops=OPS, profiles=tuple(PROFILES), trial
                             got = run_mavsdk(gcs, op, max_op_s)
                             rows.extend(got)
                             ended_early = op == "params" and got[0]["outcome"] != "done"
-                            gcs.idle(drain_s + (stream_s if ended_early else 0.0))
+                            failed_upload = op != "params" and got[0]["outcome"] != "done"
+                            gcs.idle(drain_s + (stream_s if ended_early else 0.0)
+                                     + (UPLOAD_ABORT_S if failed_upload else 0.0))   # as after _run_op's
                         else:
                             rows.extend(_run_op(gcs, op, PROFILES[name], commands, max_op_s, drain_s, stream_s))
                     results.setdefault(op, {})[name] = rows
