@@ -589,7 +589,7 @@ def run_mavsdk(gcs: GroundStation, op: str, max_op_s: float) -> list[dict]:
 # ---- one link -------------------------------------------------------------------------------------------------
 @dataclass
 class Outcome:
-    outcome: str                         # done, gave_up, capped
+    outcome: str                         # done, gave_up, capped; short: a download after a failed upload
     seconds: float
     retries: int
     why: str | None = None
@@ -700,6 +700,10 @@ def _run_op(gcs: GroundStation, op: str, prof: Profile, commands: int, max_op_s:
         gcs.idle(drain_s)
         down = MissionDownload(prof, items if up.done else None)
         r_down = _outcome(down, gcs.run(down, max_op_s))
+        if down.done and not up.done:
+            # after a failed upload the vehicle holds what it got of it (ArduPilot writes items as they come): the
+            # download of that is no download of the N-item mission
+            r_down.outcome, r_down.why = "short", f"{len(down.items)} of {len(items)} items: the upload failed"
         gcs.idle(drain_s)
         return [{"op": f"{op} up", **r_up.as_dict()}, {"op": f"{op} down", **r_down.as_dict()}]
     if op == "commands":
