@@ -14,6 +14,7 @@ BENCHMARKS = {
     "fuzz": "gsrc_mav.benchmarks.fuzz",
     "load": "gsrc_mav.benchmarks.load",
     "soak": "gsrc_mav.benchmarks.soak",
+    "gcs": "gsrc_mav.benchmarks.gcs",
 }
 
 
