@@ -45,7 +45,7 @@ from gsrc_mav.mavlink.endpoint import Endpoint, udp_kernel_drops
 from gsrc_mav.mavlink.frames import ned_to_paper
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.scenario import Scenario
-from gsrc_mav.records import ProxySummary, dump_json, percentiles, write_json_atomic
+from gsrc_mav.records import ProxySummary, percentiles, write_json_atomic
 
 from . import frames as fr
 from .airlink import ProxyRadio
@@ -53,7 +53,7 @@ from .forward import Side, earliest_ready
 from .gaps import GapTracker
 from .link import CcCommand, CcLink, FrameChannel, PositionTracker
 from .radio import RadioStatus
-from .trace import TraceWriter
+from .trace import TraceWriter, trace_line
 
 DEFAULT_CC_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")
 LOCAL_POSITION_NED = fr.MSG_ID["LOCAL_POSITION_NED"]
@@ -668,7 +668,7 @@ class Proxy:
             self.trace.add(cmd)      # written in the loop's slack, after the releases
 
     def _trace_line(self, cmd: CcCommand) -> str:
-        return dump_json(cmd.record(self.clock))
+        return trace_line(cmd, self.clock)
 
     def summary(self) -> ProxySummary:
         link = self.link

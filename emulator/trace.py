@@ -15,7 +15,10 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable
+from json.encoder import encode_basestring_ascii
 from pathlib import Path
+
+from gsrc_mav.records import dump_json
 
 TRACE_FLUSH_S = 0.25       # the trace reaches the file at least this often, however busy the loop
 TRACE_FORCE_AT = 4096      # past this many waiting lines, they are written even with a release near ...
@@ -23,6 +26,65 @@ TRACE_FORCED = 32          # ... this many a loop turn
 TRACE_SLICE_S = 1e-3       # at most this much wall time of trace writing per loop turn (a release may come next)
 TRACE_MARGIN_S = 100e-6    # and none closer than this to the next deadline (a line takes ~20-40 µs)
 TRACE_BACKLOG_MAX = 16384  # waiting lines kept (each holds a command's state, ~2 KB); newer ones are dropped
+
+
+# A command's trace line, the text ``dump_json(cmd.record(clock))`` gives (emulator/link.py ``CcCommand.record``),
+# formatted from the command itself without building its dicts: the same values, the same float repr (json writes
+# a float as float.__repr__, an int as int.__repr__), the same separators. About a third of the time that way,
+# which was ~40 % of the proxy's work per C&C frame. Whatever this does not cover exactly -- a non-finite float
+# (JSON null), a value not a float where one is expected (a test's integer clock) -- takes the reference path.
+_REP = ('{"k": %d, "t_send": %s, "p": [%s, %s, %s], "p_reported": %s, "los": %s, "snr_db": %s, "decoded": %s, '
+        '"t_cc": %s}')
+_HEAD = ('{"n": %d, "i": %d, "msgid": %d, "t_gen": %s, "wall_received": %s, "transmissions": %d, '
+         '"repetitions": [')
+_TAIL = ('], "t_arrival": %s, "delivered": %s, "final": %s, "wall_scheduled": %s, "wall_release": %s, '
+         '"held_for_order_us": %s, "release_error_wall_us": %s, "release_error_us": %s, "send_error": %s, '
+         '"vehicle_unreachable": %s}')
+_BOOL = ("false", "true")
+_FLOAT = float.__repr__
+
+
+def _opt(x) -> str:
+    return "null" if x is None else _FLOAT(x)
+
+
+def trace_line(cmd, clock) -> str:
+    """``cmd``'s line of the trace (no newline): exactly ``dump_json(cmd.record(clock))``."""
+    try:
+        line = _fast_line(cmd, clock)
+    except (TypeError, ValueError, IndexError):
+        line = None
+    if line is None or "inf" in line or "nan" in line:     # no key holds either; a float repr does when not finite
+        return dump_json(cmd.record(clock))
+    return line
+
+
+def _fast_line(cmd, clock) -> str:
+    f, b, st = _FLOAT, _BOOL, cmd.state
+    reps = []
+    last = rounded = None
+    for r, pos, reported in zip(st.sent, cmd.positions, cmd.reported):
+        if pos is not last:
+            last, rounded = pos, (f(round(pos[0], 6)), f(round(pos[1], 6)), f(round(pos[2], 6)))
+        tr = r.transmission
+        decoded = tr.decoded
+        reps.append(_REP % (r.k, f(r.t_send), rounded[0], rounded[1], rounded[2], b[reported], b[tr.los],
+                            f(tr.snr_db), b[decoded], f(tr.t_cc) if decoded else "null"))
+    released, due, scheduled = cmd.wall_released, cmd.wall_due, cmd.wall_scheduled
+    if released is not None:
+        err_wall = released - due
+        held = f((due - scheduled) * 1e6)
+        err = f(err_wall * 1e6)
+        err_em = f(err_wall / clock.time_scale * 1e6)
+    else:
+        held = err = err_em = "null"
+    error = cmd.send_error
+    t_arrival = st.t_arrival
+    return (_HEAD % (cmd.n, cmd.i, cmd.msgid, f(st.t_gen), f(cmd.wall_received), len(st.sent))
+            + ", ".join(reps)
+            + _TAIL % (f(t_arrival) if st.delivered else "null", b[released is not None], b[cmd.final],
+                       _opt(scheduled), _opt(released), held, err, err_em,
+                       "null" if error is None else encode_basestring_ascii(error), b[cmd.vehicle_unreachable]))
 
 
 class TraceWriter:

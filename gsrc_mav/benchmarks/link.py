@@ -10,7 +10,17 @@ drained by a counting sink process, so none of them shares a GIL with another.
   the errors (actual release - scheduled arrival time) come from the proxy's own trace.
 - Rate: C&C frames offered at rising rates (x1.5, then three bisections) for ``--seconds`` each. A rate is
   sustained when the frames that reach the sink plus the frames the channel lost (the proxy's count) make up >= 99 %
-  of those sent; the highest sustained rate of each forwarder is reported, and their ratio.
+  of those sent, and the proxy wrote every command's trace line (none dropped past its backlog bound); the highest
+  sustained rate of each forwarder is reported, and their ratio.
+- ``--frames all`` (the scenario's ``emulation.frames: all``): every frame crosses the channel, so the frames offered
+  are telemetry as well as C&C (``MIX``: one C&C frame in four), each non-C&C frame drawn once through the channel
+  (lost or delayed, :class:`~emulator.link.FrameChannel`); its losses count as handled, as the C&C frames' do.
+- ``--radio NAME`` (``radio.preset``, docs/radio.md): every frame through that radio. Its air rate, not the proxy,
+  bounds what reaches the sink (SiK: 64 kbps), so a frame the radio dropped (full air queue) or lost on the air
+  counts as handled: the rate is how many frames a second the proxy takes in and decides on with the radio's work on
+  its path, beside the plain forwarder's.
+
+Both forwarders get the same frames, so the ratio compares the proxy's work per frame with a bare forward's.
 """
 
 from __future__ import annotations
@@ -25,11 +35,15 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..cli.commands.common import add_scenario_args, positive_int, print_json, scenario_from_args
+from ..cli.commands.common import add_radio_arg, add_scenario_args, positive_int, print_json, scenario_from_args
 
 SUSTAINED = 0.99
 RATES = tuple(int(round(1000 * 1.5 ** k)) for k in range(13))    # 1000 .. ~130k frames/s
 REFINE = 3          # bisections after the ladder: the rate is then known to within 1.5 ** (1/8), about 5 %
+# --frames all: the frames offered in turn, C&C one in four; the rest a vehicle's usual telemetry (a HEARTBEAT, with
+# a radio, also makes it send a RADIO_STATUS, as SiK does).
+MIX = ("cc", "ATTITUDE", "GLOBAL_POSITION_INT", "cc", "VFR_HUD", "SYS_STATUS", "cc", "HEARTBEAT", "ATTITUDE",
+       "cc", "GLOBAL_POSITION_INT", "VFR_HUD")
 
 # A counting sink: binds, says its port, counts datagrams until one reads b"END", prints the count.
 _SINK = r"""
@@ -68,11 +82,20 @@ asyncio.run(main())
 
 def add_args(p: argparse.ArgumentParser) -> None:
     add_scenario_args(p)
+    add_radio_arg(p)
+    p.add_argument("--frames", choices=("cc", "all"), default=None,
+                   help="emulation.frames: cc (C&C frames offered, the default scenario's) or all (every frame "
+                        "through the channel; telemetry offered beside the C&C)")
     p.add_argument("--scheme", default="gsrc", help="scheme whose link applies (default gsrc: K_max repetitions)")
     p.add_argument("--commands", type=positive_int, default=300, help="C&C frames for the release error")
     p.add_argument("--gap-ms", type=float, default=10.0, help="wall ms between those frames (default 10)")
     p.add_argument("--seconds", type=float, default=1.0, help="wall seconds per offered rate (default 1)")
     p.add_argument("--json", action="store_true")
+
+
+def _overrides(args) -> list[str]:
+    """--set assignments, --frames as emulation.frames ahead of them (an explicit --set wins)."""
+    return ([f"emulation.frames={args.frames}"] if args.frames else []) + list(args.overrides)
 
 
 def _free_port() -> int:
@@ -111,6 +134,8 @@ class _Forwarder:
         self.summary_path.unlink(missing_ok=True)   # an earlier step's summary must not pass for this one's
         if channel:
             argv = [sys.executable, "-m", "gsrc_mav", "proxy", "--scenario", args.scenario]
+            if args.radio:
+                argv += ["--radio", args.radio]
             for o in args.overrides:
                 argv += ["--set", o]
             argv += ["--scheme", args.scheme, "--gcs", f"udpin:127.0.0.1:{self.port}",
@@ -142,7 +167,7 @@ class _Sender:
     each datagram a new frame, its sequence number moved on and its CRC redone, as a MAVLink sender's are (the
     proxy drops byte-identical copies)."""
 
-    def __init__(self, epoch: float, time_scale: float):
+    def __init__(self, epoch: float, time_scale: float, mix: tuple[str, ...] = ("cc",)):
         from emulator.frames import CRC_EXTRA, crc16  # here, not at the first send: its import takes ~0.1 s
 
         from ..mavlink.frames import cc_message, mavlink2
@@ -155,8 +180,16 @@ class _Sender:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 21)
         self._ms = None
         self._frame = b""
+        # The other frames of the mix, packed once: each send moves its sequence number on, as for C&C.
+        self.mix = tuple(None if name == "cc" else bytearray(_telemetry(mavlink2, name).pack(self.mav))
+                         for name in mix)
+        self._k = 0
 
     def frame(self, wall: float) -> bytes:
+        other = self.mix[self._k]
+        self._k = (self._k + 1) % len(self.mix)
+        if other is not None:
+            return _next_seq(other, *self._crc)
         ms = max(0, int((wall - self.epoch) * 1000.0))
         if ms != self._ms:
             self._ms = ms
@@ -168,6 +201,12 @@ class _Sender:
             self.sock.sendto(self.frame(time.time()), ("127.0.0.1", port))
         except OSError:
             pass
+
+
+def _telemetry(mavlink2, name: str):
+    """One frame of a vehicle's telemetry, its fields zero (the proxy forwards it without reading them)."""
+    cls = getattr(mavlink2, f"MAVLink_{name.lower()}_message")
+    return cls(*(([0] * n if n else 0) for n in cls.array_lengths))
 
 
 def _next_seq(frame: bytearray, crc16, crc_extra) -> bytes:
@@ -220,7 +259,7 @@ def offered(args, sc, tmp: Path, channel: bool, rate: int) -> dict:
     fwd = None
     try:
         fwd = _Forwarder(args, sc, sink.port, channel, epoch, tmp)
-        sender = _Sender(epoch, sc.emulation.time_scale)
+        sender = _Sender(epoch, sc.emulation.time_scale, MIX if sc.emulation.frames == "all" else ("cc",))
         n = int(rate * args.seconds)
         period = 1.0 / rate
         start = time.perf_counter()
@@ -235,9 +274,25 @@ def offered(args, sc, tmp: Path, channel: bool, rate: int) -> dict:
         got = sink.count()
     finally:
         _kill(sink.proc, fwd.proc if fwd else None)
-    lost = ((summary or {}).get("cc_lost", 0) or 0) if channel else 0
+    lost = _decided_lost(summary) if channel else 0
+    # A radio's RADIO_STATUS to the vehicle's device (a preset with status_hz) reaches the sink too: not a frame sent.
+    got -= (((summary or {}).get("radio") or {}).get("vehicle") or {}).get("radio_status_sent", 0) if channel else 0
+    trace_dropped = ((summary or {}).get("trace") or {}).get("lines_dropped") if channel else 0
     return {"rate_offered": rate, "rate_achieved_by_sender": n / elapsed, "sent": n, "at_sink": got,
-            "channel_lost": lost, "handled": (got + lost) / n if n else 0.0}
+            "channel_lost": lost, "handled": (got + lost) / n if n else 0.0, "trace_lines_dropped": trace_dropped}
+
+
+def _decided_lost(summary: dict | None) -> int:
+    """The frames the proxy decided not to deliver, from its summary: C&C lost in Alg. 3, frames the channel lost
+    (frames: all), and, with a radio, the GCS side's frames its radio dropped or lost (C&C among them, counted once:
+    the radio's accounts are of every frame offered to it)."""
+    if not summary:
+        return 0
+    lost = (summary.get("cc_lost") or 0) + ((summary.get("frames_channel_lost") or {}).get("gcs") or 0)
+    radio = (summary.get("radio") or {}).get("gcs")
+    if radio:
+        lost += radio["dropped_full"] + radio["dropped_out"] + sum(radio["lost"].values()) + radio["pending"]
+    return lost
 
 
 def highest_sustained(args, sc, tmp: Path, channel: bool) -> tuple[float, list[dict]]:
@@ -248,7 +303,8 @@ def highest_sustained(args, sc, tmp: Path, channel: bool) -> tuple[float, list[d
     def sustained(rate: int) -> bool:
         step = offered(args, sc, tmp, channel, rate)
         steps.append(step)
-        return step["handled"] >= SUSTAINED and step["rate_achieved_by_sender"] >= 0.95 * rate
+        return (step["handled"] >= SUSTAINED and step["rate_achieved_by_sender"] >= 0.95 * rate
+                and not step["trace_lines_dropped"])
 
     lo, hi = None, None
     for rate in RATES:
@@ -267,6 +323,7 @@ def highest_sustained(args, sc, tmp: Path, channel: bool) -> tuple[float, list[d
 
 
 def run(args: argparse.Namespace) -> int:
+    args.overrides = _overrides(args)      # the proxies started below take the same scenario
     sc = scenario_from_args(args)
     sc.scheme(args.scheme)
     with tempfile.TemporaryDirectory(prefix="gsrc-bench-link-") as d:
@@ -279,7 +336,8 @@ def run(args: argparse.Namespace) -> int:
         load = os.getloadavg()
     except OSError:
         load = None
-    result = {"scheme": args.scheme, "release": rel, "plain_forwarder_fps": plain, "proxy_with_channel_fps": proxy,
+    result = {"scheme": args.scheme, "frames": sc.emulation.frames, "radio": sc.radio.preset, "release": rel,
+              "plain_forwarder_fps": plain, "proxy_with_channel_fps": proxy,
               "ratio": proxy / plain if plain else None, "load_average": load,
               "steps": {"plain": plain_steps, "proxy": proxy_steps}}
     if args.json:
@@ -289,7 +347,8 @@ def run(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     w, e = rel["release_error_wall_us"] or {}, rel["release_error_us"] or {}
-    t = Table(title=f"bench link: scheme {args.scheme}, load average {load[0]:.2f}" if load else "bench link")
+    what = f"scheme {args.scheme}, frames {sc.emulation.frames}, radio {sc.radio.preset}"
+    t = Table(title=f"bench link: {what}, load average {load[0]:.2f}" if load else f"bench link: {what}")
     t.add_column("measure")
     t.add_column("value", justify="right")
     t.add_row(f"release error p50 / p99 / max, wall µs ({w.get('n')} releases)",

@@ -1,0 +1,158 @@
+"""The proxy's trace lines as emulator/trace.py formats them are the reference text, ``dump_json(cmd.record(clock))``,
+character for character and so field for field once read back; and a fixed-seed run through the proxy's per-frame
+path gives the counts and the trace that the proxy gave before that path was trimmed (pinned from a1d4aa5)."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import pytest
+
+from emulator.forward import Side
+from emulator.proxy import Proxy, ProxyConfig
+from emulator.trace import TraceWriter, trace_line
+from gsrc_mav.mavlink.frames import cc_message, mavlink2
+from gsrc_mav.model.scenario import load_scenario
+from gsrc_mav.records import dump_json, read_jsonl
+
+EPOCH = 1e9
+
+
+class FakeEndpoint:
+    sock = None
+    refused = send_errors = clients_evicted = 0
+    last_error = None
+
+    def __init__(self):
+        self.batch: list[bytes] = []
+        self.sent = 0
+
+    def recv(self):
+        b, self.batch = self.batch, []
+        return b
+
+    def send(self, data):
+        self.sent += 1
+        return data
+
+    def close(self):
+        pass
+
+
+def drive(overrides=(), n=600, rate=2000.0, every_other=3, seed=4, trace=None):
+    """A proxy on a fake clock: ``n`` C&C frames at ``rate`` a wall second from the GCS, a COMMAND_LONG after every
+    ``every_other``-th, and an ATTITUDE from the vehicle beside each; every deadline stepped to. Returns the proxy,
+    every command in the order it became final; ``trace``: the proxy's trace file, left open."""
+    sc = load_scenario("paper", ["channel.power_dbm=3", *overrides])     # some repetitions lost, most delivered
+    wall = [EPOCH]
+    p = Proxy(ProxyConfig(scenario=sc, scheme="gsrc", epoch=EPOCH, seed=seed, guard=0.0, radio_status_hz=0),
+              clock_fn=lambda: wall[0])
+    p.side_gcs, p.side_vehicle = Side("gcs", FakeEndpoint()), Side("vehicle", FakeEndpoint())
+    if trace is not None:
+        p.trace = TraceWriter(trace, p._trace_line, p.now)
+    cmds = []
+    p.link.on_final = lambda cmd, f=p._on_final: (cmds.append(cmd), f(cmd))
+    mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    veh = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def pack(m, msg):
+        data = bytes(msg.pack(m))
+        m.seq = (m.seq + 1) % 256
+        return data
+
+    def until(t_end):
+        last = None
+        while (dl := p.next_wall()) is not None and dl <= t_end:
+            # A radio's deadline, wall(t) on the float grid, may fall an ulp short of t: the next float is past it.
+            wall[0] = max(wall[0], dl if dl != last else math.nextafter(dl, math.inf))
+            last = dl
+            p._release_due()
+        wall[0] = max(wall[0], t_end)
+        p._release_due()
+
+    for k in range(n):
+        t = EPOCH + k / rate
+        until(t)
+        clock = p.link.clock
+        batch = [pack(mav, cc_message((3000.0, 2000.0, 0.0), clock.boot_ms(clock.emulated(t))))]
+        if k % every_other == 0:
+            batch.append(pack(mav, mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)))
+        p.side_gcs.ep.batch = batch
+        p._forward(p.side_gcs, p.side_vehicle)
+        p.side_vehicle.ep.batch = [pack(veh, mavlink2.MAVLink_attitude_message(k, 0, 0, 0, 0, 0, 0))]
+        p._forward(p.side_vehicle, p.side_gcs)
+    until(wall[0] + 1.0)
+    return p, cmds
+
+
+COUNTS = ("cc_received", "cc_delivered", "cc_lost", "cc_pending", "repetitions", "repetitions_beyond_first",
+          "frames_gcs_to_vehicle", "frames_vehicle_to_gcs", "bytes_gcs_to_vehicle", "order_held",
+          "frames_channel_lost", "duplicates_dropped")
+
+# What a1d4aa5's proxy gives for drive(overrides): its summary's COUNTS, and the sha1 of the reference trace text
+# (every command's dump_json(cmd.record(clock)), in the order they became final).
+PINNED = {
+    (): ({"cc_received": 600, "cc_delivered": 196, "cc_lost": 404, "cc_pending": 0, "repetitions": 1799,
+          "repetitions_beyond_first": 1199, "frames_gcs_to_vehicle": 396, "frames_vehicle_to_gcs": 600,
+          "bytes_gcs_to_vehicle": 21540, "order_held": {"gcs": 356, "vehicle": 0},
+          "frames_channel_lost": {"gcs": 0, "vehicle": 0}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
+         "9c2a4685b2b0f62c51655372bade60b0cf3ebf8c"),
+    ("emulation.frames=all",): (
+        {"cc_received": 600, "cc_delivered": 196, "cc_lost": 404, "cc_pending": 0, "repetitions": 1799,
+         "repetitions_beyond_first": 1199, "frames_gcs_to_vehicle": 224, "frames_vehicle_to_gcs": 73,
+         "bytes_gcs_to_vehicle": 13972, "order_held": {"gcs": 184, "vehicle": 9},
+         "frames_channel_lost": {"gcs": 172, "vehicle": 527}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
+        "9c2a4685b2b0f62c51655372bade60b0cf3ebf8c"),
+    # On a real radio's time: at time_scale 100 no SiK air packet would go out within the run.
+    ("radio.preset=sik", "emulation.time_scale=1"): (
+        {"cc_received": 600, "cc_delivered": 17, "cc_lost": 428, "cc_pending": 4, "repetitions": 1799,
+         "repetitions_beyond_first": 1199, "frames_gcs_to_vehicle": 33, "frames_vehicle_to_gcs": 206,
+         "bytes_gcs_to_vehicle": 1809, "order_held": {"gcs": 158, "vehicle": 0},
+         "frames_channel_lost": {"gcs": 0, "vehicle": 0}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
+        "4bac5a8de16cdcc5e20bb233cf3ee2abe48cc287"),
+}
+
+
+@pytest.mark.parametrize("overrides", list(PINNED))
+def test_a_fixed_seed_run_gives_the_counts_and_the_trace_it_gave_before(overrides):
+    p, cmds = drive(overrides)
+    s = p.summary()
+    clock = p.clock
+    ref = "".join(dump_json(c.record(clock)) + "\n" for c in cmds)
+    got = {k: s[k] for k in COUNTS}
+    assert (got, hashlib.sha1(ref.encode()).hexdigest()) == PINNED[overrides]
+
+
+@pytest.mark.parametrize("overrides", list(PINNED))
+def test_each_line_is_the_reference_text_and_reads_back_the_same(overrides, tmp_path):
+    p, cmds = drive(overrides, trace=tmp_path / "trace.jsonl")
+    clock = p.clock
+    pending = p.link.pending()
+    p.trace.close(pending)
+    # What the proxy's writer wrote: every final command's line, then those still in flight.
+    assert read_jsonl(tmp_path / "trace.jsonl") == [c.record(clock) for c in cmds + pending]
+    delivered = [c for c in cmds if c.delivered]
+    assert delivered and len(delivered) < len(cmds)          # both kinds of line are compared
+    if overrides:     # frames held behind a frame of their side, and (radio) commands the radio lost
+        assert any(c.wall_due != c.wall_scheduled for c in delivered) or any(c.send_error for c in cmds)
+    new = [trace_line(c, clock) for c in cmds]
+    old = [dump_json(c.record(clock)) for c in cmds]
+    assert new == old
+    (tmp_path / "old.jsonl").write_text("".join(x + "\n" for x in old))
+    (tmp_path / "new.jsonl").write_text("".join(x + "\n" for x in new))
+    assert read_jsonl(tmp_path / "new.jsonl") == read_jsonl(tmp_path / "old.jsonl") == [c.record(clock) for c in cmds]
+
+
+def test_what_the_fast_path_does_not_cover_takes_the_reference_path():
+    p, cmds = drive(n=40)
+    clock = p.clock
+    delivered = next(c for c in cmds if c.delivered)
+    lost = next(c for c in cmds if not c.delivered)
+    delivered.wall_received = math.inf          # non-finite: JSON null
+    lost.wall_received = 1_000_000_000          # an int (a test's clock): written as an int
+    lost.send_error = 'refused: "port" \u00e9\n'   # escaped as the encoder escapes it
+    for c in (delivered, lost):
+        assert trace_line(c, clock) == dump_json(c.record(clock))
+    assert '"wall_received": null' in trace_line(delivered, clock)
+    assert '"wall_received": 1000000000,' in trace_line(lost, clock)
