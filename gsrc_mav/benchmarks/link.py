@@ -42,8 +42,8 @@ RATES = tuple(int(round(1000 * 1.5 ** k)) for k in range(13))    # 1000 .. ~130k
 REFINE = 3          # bisections after the ladder: the rate is then known to within 1.5 ** (1/8), about 5 %
 # --frames all: the frames offered in turn, C&C one in four; the rest a vehicle's usual telemetry (a HEARTBEAT, with
 # a radio, also makes it send a RADIO_STATUS, as SiK does).
-MIX = ("cc", "ATTITUDE", "GLOBAL_POSITION_INT", "cc", "VFR_HUD", "SYS_STATUS", "cc", "HEARTBEAT", "ATTITUDE",
-       "cc", "GLOBAL_POSITION_INT", "VFR_HUD")
+MIX = ("cc", "ATTITUDE", "GLOBAL_POSITION_INT", "VFR_HUD", "cc", "SYS_STATUS", "ATTITUDE", "HEARTBEAT",
+       "cc", "GLOBAL_POSITION_INT", "ATTITUDE", "VFR_HUD")
 
 # A counting sink: binds, says its port, counts datagrams until one reads b"END", prints the count.
 _SINK = r"""
@@ -180,9 +180,10 @@ class _Sender:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 21)
         self._ms = None
         self._frame = b""
-        # The other frames of the mix, packed once: each send moves its sequence number on, as for C&C.
-        self.mix = tuple(None if name == "cc" else bytearray(_telemetry(mavlink2, name).pack(self.mav))
-                         for name in mix)
+        # The other frames of the mix, packed once per message: each send moves its sequence number on, as for C&C
+        # (one frame per message, so two turns of the same message are never the same bytes).
+        packed = {name: bytearray(_telemetry(mavlink2, name).pack(self.mav)) for name in set(mix) - {"cc"}}
+        self.mix = tuple(packed.get(name) for name in mix)
         self._k = 0
 
     def frame(self, wall: float) -> bytes:
