@@ -123,13 +123,16 @@ class TraceWriter:
     def drain(self, until: float, at_least: int = 0) -> None:
         """Write backlog lines while the wall clock is before ``until`` (and ``at_least`` lines); flush once the
         backlog is empty or the flush is due."""
-        backlog, now, write, line = self.backlog, self.now, self.f.write, self.line
-        n = 0
+        backlog, now, line = self.backlog, self.now, self.line
+        popleft = backlog.popleft
+        out = []
+        append = out.append
         while backlog and (at_least > 0 or now() < until):
             at_least -= 1
-            write(line(backlog.popleft()) + "\n")
-            n += 1
-        self.lines_written += n
+            append(line(popleft()))
+        if out:
+            self.f.write("\n".join(out) + "\n")     # one write a turn, not one a line
+            self.lines_written += len(out)
         if not backlog or now() - self.flushed >= TRACE_FLUSH_S:
             self.f.flush()
             self.flushed = now()

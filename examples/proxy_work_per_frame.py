@@ -5,11 +5,16 @@ A figure that the machine's load barely moves (CPU time, not wall), beside ``gsr
 prints a hash of the trace written: same seed, same draws, same lines, so two versions of the proxy can be compared
 for behaviour as well as cost.
 
-    .venv/bin/python examples/proxy_work_per_frame.py
+    .venv/bin/python examples/proxy_work_per_frame.py              # CPU µs per frame, the trace's hash
+    .venv/bin/python examples/proxy_work_per_frame.py --no-trace   # the same work without a trace writer
+    .venv/bin/python examples/proxy_work_per_frame.py --profile    # where a frame's time goes (cProfile, top 25)
 """
+import argparse
+import cProfile
 import hashlib
 import io
 import os
+import pstats
 import time
 
 from emulator.forward import Side
@@ -18,6 +23,10 @@ from emulator.trace import TraceWriter
 from gsrc_mav.mavlink.frames import cc_message, mavlink2
 from gsrc_mav.model.scenario import load_scenario
 
+ap = argparse.ArgumentParser()
+ap.add_argument("--no-trace", action="store_true", help="no trace writer: what the rest of the work costs")
+ap.add_argument("--profile", action="store_true", help="cProfile the frames, top 25 by own time")
+opts = ap.parse_args()
 sc = load_scenario("paper")
 wall = [1e9]
 p = Proxy(ProxyConfig(scenario=sc, scheme="gsrc", epoch=1e9, guard=0.0), clock_fn=lambda: wall[0])
@@ -37,26 +46,35 @@ class Veh:
         return True
 trace = io.StringIO()
 p.side_gcs, p.side_vehicle = Side("gcs", Gcs()), Side("vehicle", Veh())
-p.trace = TraceWriter(os.devnull, p._trace_line, p.now)
-p.trace.f = trace
+if not opts.no_trace:
+    p.trace = TraceWriter(os.devnull, p._trace_line, p.now)
+    p.trace.f = trace
 mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
 N, gap = 20000, 1 / 5000
 frames = []
 for k in range(N):
     frames.append(cc_message((3000.0, 2000.0, 0.0), int(k * gap * 1000)).pack(mav))
     mav.seq = (mav.seq + 1) % 256      # new frames, not copies
+profile = cProfile.Profile() if opts.profile else None
 t0 = time.process_time()
+if profile is not None:
+    profile.enable()
 for k in range(N):
     wall[0] = 1e9 + k * gap
     p.side_gcs.ep.batch = [frames[k]]
     p._forward(p.side_gcs, p.side_vehicle)
     p._release_due()
-    if p.trace.backlog:
+    if p.trace is not None and p.trace.backlog:
         p.trace.slack(wall[0], p.next_wall())
 wall[0] += 1.0
 p._release_due()
-p.trace.drain(float("inf"))
+if p.trace is not None:
+    p.trace.drain(float("inf"))
+if profile is not None:
+    profile.disable()
 cpu = time.process_time() - t0
+if profile is not None:
+    pstats.Stats(profile).sort_stats("tottime").print_stats(25)
 lines = trace.getvalue().count("\n")
 print("trace sha1", hashlib.sha1(trace.getvalue().encode()).hexdigest()[:12], end="; ")
 print(f"{cpu / N * 1e6:.1f} CPU us per C&C frame; released {p.vehicle.sent}, lost {p.link.lost}, trace lines {lines}")
