@@ -59,13 +59,20 @@ def trace_line(cmd, clock) -> str:
     return line
 
 
+# The last position formatted, (the tuple, its three coordinates as text): until a report moves the UAV, every
+# draw's position is the same tuple object (emulator/link.py PositionTracker.at), so its text is made once.
+_last_position: tuple = (None, None)
+
+
 def _fast_line(cmd, clock) -> str:
+    global _last_position
     f, b, st = _FLOAT, _BOOL, cmd.state
     reps = []
-    last = rounded = None
+    last, rounded = _last_position
     for r, pos, reported in zip(st.sent, cmd.positions, cmd.reported):
         if pos is not last:
             last, rounded = pos, (f(round(pos[0], 6)), f(round(pos[1], 6)), f(round(pos[2], 6)))
+            _last_position = (last, rounded)
         tr = r.transmission
         decoded = tr.decoded
         reps.append(_REP % (r.k, f(r.t_send), rounded[0], rounded[1], rounded[2], b[reported], b[tr.los],

@@ -42,8 +42,8 @@ class FakeEndpoint:
 
 def drive(overrides=(), n=600, rate=2000.0, every_other=3, seed=4, trace=None):
     """A proxy on a fake clock: ``n`` C&C frames at ``rate`` a wall second from the GCS, a COMMAND_LONG after every
-    ``every_other``-th, and an ATTITUDE from the vehicle beside each; every deadline stepped to. Returns the proxy,
-    every command in the order it became final; ``trace``: the proxy's trace file, left open."""
+    ``every_other``-th, and a frame of telemetry from the vehicle beside each; every deadline stepped to. Returns
+    the proxy, every command in the order it became final; ``trace``: the proxy's trace file, left open."""
     sc = load_scenario("paper", ["channel.power_dbm=3", *overrides])     # some repetitions lost, most delivered
     wall = [EPOCH]
     p = Proxy(ProxyConfig(scenario=sc, scheme="gsrc", epoch=EPOCH, seed=seed, guard=0.0, radio_status_hz=0),
@@ -80,7 +80,10 @@ def drive(overrides=(), n=600, rate=2000.0, every_other=3, seed=4, trace=None):
             batch.append(pack(mav, mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)))
         p.side_gcs.ep.batch = batch
         p._forward(p.side_gcs, p.side_vehicle)
-        p.side_vehicle.ep.batch = [pack(veh, mavlink2.MAVLink_attitude_message(k, 0, 0, 0, 0, 0, 0))]
+        # The vehicle's telemetry; every fifth a position report, so the UAV moves under the draws.
+        report = (mavlink2.MAVLink_local_position_ned_message(k, 0.37 * k, -0.11 * k, -20.0 - 0.01 * k, 1.5, 0.25, 0.0)
+                  if k % 5 == 0 else mavlink2.MAVLink_attitude_message(k, 0, 0, 0, 0, 0, 0))
+        p.side_vehicle.ep.batch = [pack(veh, report)]
         p._forward(p.side_vehicle, p.side_gcs)
     until(wall[0] + 1.0)
     return p, cmds
@@ -93,24 +96,24 @@ COUNTS = ("cc_received", "cc_delivered", "cc_lost", "cc_pending", "repetitions",
 # What a1d4aa5's proxy gives for drive(overrides): its summary's COUNTS, and the sha1 of the reference trace text
 # (every command's dump_json(cmd.record(clock)), in the order they became final).
 PINNED = {
-    (): ({"cc_received": 600, "cc_delivered": 196, "cc_lost": 404, "cc_pending": 0, "repetitions": 1799,
-          "repetitions_beyond_first": 1199, "frames_gcs_to_vehicle": 396, "frames_vehicle_to_gcs": 600,
-          "bytes_gcs_to_vehicle": 21540, "order_held": {"gcs": 356, "vehicle": 0},
+    (): ({"cc_received": 600, "cc_delivered": 291, "cc_lost": 309, "cc_pending": 0, "repetitions": 1718,
+          "repetitions_beyond_first": 1118, "frames_gcs_to_vehicle": 491, "frames_vehicle_to_gcs": 600,
+          "bytes_gcs_to_vehicle": 27715, "order_held": {"gcs": 431, "vehicle": 0},
           "frames_channel_lost": {"gcs": 0, "vehicle": 0}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
-         "9c2a4685b2b0f62c51655372bade60b0cf3ebf8c"),
+         "0a753157bbcf8098e686a6e0b498bd5cd9731014"),
     ("emulation.frames=all",): (
-        {"cc_received": 600, "cc_delivered": 196, "cc_lost": 404, "cc_pending": 0, "repetitions": 1799,
-         "repetitions_beyond_first": 1199, "frames_gcs_to_vehicle": 224, "frames_vehicle_to_gcs": 73,
-         "bytes_gcs_to_vehicle": 13972, "order_held": {"gcs": 184, "vehicle": 9},
-         "frames_channel_lost": {"gcs": 172, "vehicle": 527}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
-        "9c2a4685b2b0f62c51655372bade60b0cf3ebf8c"),
+        {"cc_received": 600, "cc_delivered": 291, "cc_lost": 309, "cc_pending": 0, "repetitions": 1718,
+         "repetitions_beyond_first": 1118, "frames_gcs_to_vehicle": 361, "frames_vehicle_to_gcs": 198,
+         "bytes_gcs_to_vehicle": 21995, "order_held": {"gcs": 301, "vehicle": 100},
+         "frames_channel_lost": {"gcs": 130, "vehicle": 402}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
+        "0a753157bbcf8098e686a6e0b498bd5cd9731014"),
     # On a real radio's time: at time_scale 100 no SiK air packet would go out within the run.
     ("radio.preset=sik", "emulation.time_scale=1"): (
-        {"cc_received": 600, "cc_delivered": 17, "cc_lost": 428, "cc_pending": 4, "repetitions": 1799,
-         "repetitions_beyond_first": 1199, "frames_gcs_to_vehicle": 33, "frames_vehicle_to_gcs": 206,
-         "bytes_gcs_to_vehicle": 1809, "order_held": {"gcs": 158, "vehicle": 0},
+        {"cc_received": 600, "cc_delivered": 23, "cc_lost": 295, "cc_pending": 5, "repetitions": 1719,
+         "repetitions_beyond_first": 1119, "frames_gcs_to_vehicle": 31, "frames_vehicle_to_gcs": 140,
+         "bytes_gcs_to_vehicle": 1847, "order_held": {"gcs": 180, "vehicle": 0},
          "frames_channel_lost": {"gcs": 0, "vehicle": 0}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
-        "4bac5a8de16cdcc5e20bb233cf3ee2abe48cc287"),
+        "df712cb1032eba4fe5f1f21a3aab63d384827ab7"),
 }
 
 
@@ -145,7 +148,7 @@ def test_each_line_is_the_reference_text_and_reads_back_the_same(overrides, tmp_
 
 
 def test_what_the_fast_path_does_not_cover_takes_the_reference_path():
-    p, cmds = drive(n=40)
+    p, cmds = drive(n=200)
     clock = p.clock
     delivered = next(c for c in cmds if c.delivered)
     lost = next(c for c in cmds if not c.delivered)
