@@ -9,6 +9,10 @@ The backlog is bounded (``TRACE_BACKLOG_MAX``): under a flood the commands becom
 be written, and an unbounded backlog held every command's state (issue: 61 -> 552 MB). Past the bound, the newest
 command's line is dropped and counted (``lines_dropped``, and how many of those were delivered); the C&C decision
 itself -- released or lost -- is never affected, and the summary's counts include every command.
+
+A line is formatted straight from the command (:func:`trace_line`), the same text as the reference
+``dump_json(cmd.record(clock))`` gives; about 12 µs of a line's cost is its ~26 floats' shortest repr, which any
+text of the same values pays.
 """
 
 from __future__ import annotations
@@ -24,15 +28,15 @@ TRACE_FLUSH_S = 0.25       # the trace reaches the file at least this often, how
 TRACE_FORCE_AT = 4096      # past this many waiting lines, they are written even with a release near ...
 TRACE_FORCED = 32          # ... this many a loop turn
 TRACE_SLICE_S = 1e-3       # at most this much wall time of trace writing per loop turn (a release may come next)
-TRACE_MARGIN_S = 100e-6    # and none closer than this to the next deadline (a line takes ~20-40 µs)
+TRACE_MARGIN_S = 100e-6    # and none closer than this to the next deadline (a line takes ~15-20 µs)
 TRACE_BACKLOG_MAX = 16384  # waiting lines kept (each holds a command's state, ~2 KB); newer ones are dropped
 
 
 # A command's trace line, the text ``dump_json(cmd.record(clock))`` gives (emulator/link.py ``CcCommand.record``),
 # formatted from the command itself without building its dicts: the same values, the same float repr (json writes
-# a float as float.__repr__, an int as int.__repr__), the same separators. About a third of the time that way,
-# which was ~40 % of the proxy's work per C&C frame. Whatever this does not cover exactly -- a non-finite float
-# (JSON null), a value not a float where one is expected (a test's integer clock) -- takes the reference path.
+# a float as float.__repr__, an int as int.__repr__), the same separators; about two thirds of the reference's
+# time. Whatever this does not cover exactly -- a non-finite float (JSON null), a value not a float where one is
+# expected (a test's integer clock) -- takes the reference path.
 _REP = ('{"k": %d, "t_send": %s, "p": [%s, %s, %s], "p_reported": %s, "los": %s, "snr_db": %s, "decoded": %s, '
         '"t_cc": %s}')
 _HEAD = ('{"n": %d, "i": %d, "msgid": %d, "t_gen": %s, "wall_received": %s, "transmissions": %d, '
