@@ -10,9 +10,10 @@ behind ``paper-fit``).
 Every experiment is a list of *points* (a built-in scenario plus ``--set`` overrides). The work is a flat list of
 *jobs* — one scheme at one point, with one training seed where the scheme has a DQN — and each job is a pure
 function of its inputs (:func:`.jobs.run_job`), so the local process pool and a Ray cluster give the same numbers.
-DeepPro and GSRC are trained at every point with every training seed (:func:`.jobs.train_policy`, the one place
-training happens) and then simulated greedily; the planned schemes and the feedback baseline are simulated as they
-are (:func:`.jobs.evaluate`, the one place simulation happens). A DQN point is reported as the mean over its
+DeepPro and GSRC are trained at every point with every training seed (:func:`.jobs.train_policies`, the one place
+training happens; a point's seeds train in one task, their gradient steps taken together, each seed's training the
+one it would be alone) and then simulated greedily; the planned schemes and the feedback baseline are simulated as
+they are (:func:`.jobs.evaluate`, the one place simulation happens). A DQN point is reported as the mean over its
 training seeds with a 95 % CI that includes the training variance, the evaluation CI beside it
 (:func:`.aggregate.aggregate`). The sweeps apply the same K_max and T_rep to every scheme
 (``Scenario.with_all_proactive``), as docs/design.md §3 says.
@@ -35,7 +36,7 @@ from .aggregate import aggregate, collect, lowest_verdict, reduction, seed_sprea
 from .calibration import CalibrationPlan, calibrate, distance
 from .executors import EXECUTORS, ExecutorError, LocalExecutor, RayExecutor, make_executor
 from .figures import draw_figures
-from .jobs import evaluate, run_job, run_points, train_policy
+from .jobs import evaluate, run_job, run_points, train_policies, train_policy
 from .plan import (
     DQN_SCHEMES,
     PAPER_FOUR,
@@ -53,7 +54,7 @@ __all__ = [
     "DQN_SCHEMES", "EXECUTORS", "PAPER_FOUR", "PAPER_REDUCTIONS", "SCHEMES", "CalibrationPlan", "ExecutorError",
     "Job", "LocalExecutor", "Plan", "Point", "RayExecutor", "aggregate", "calibrate", "collect", "distance",
     "evaluate", "experiment_points", "lowest_verdict", "make_executor", "reduction", "reproduce", "reproduce_jobs",
-    "run_job", "seed_failures", "seed_spread", "train_policy", "trend_verdict", "why_we_differ",
+    "run_job", "seed_failures", "seed_spread", "train_policies", "train_policy", "trend_verdict", "why_we_differ",
 ]
 
 

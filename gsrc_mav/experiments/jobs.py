@@ -19,13 +19,24 @@ from .aggregate import collect
 from .plan import DQN_SCHEMES, FEEDBACK_PROACTIVE, SWAP_OF, TRACK_RUNS, Job
 
 
-def train_policy(sc, scheme: str, seed: int, episodes: int, preset: str = DEFAULT_PRESET):
-    """Alg. 2 for one scheme at one scenario: the one place the pipeline trains a DQN, with the configuration
-    :func:`gsrc_mav.rl.config.preset` gives ``preset`` for ``episodes`` (docs/deeppro.md)."""
+def train_policies(sc, scheme: str, seeds: Sequence[int], episodes: int, preset: str = DEFAULT_PRESET):
+    """Alg. 2 for one scheme at one scenario, one training per seed: the one place the pipeline trains a DQN, with
+    the configuration :func:`gsrc_mav.rl.config.preset` gives ``preset`` for ``episodes`` (docs/deeppro.md). A
+    vectorised preset trains the seeds in one program (:func:`gsrc_mav.rl.dqn.train_stacked`: each seed's
+    training is the one it would be alone, its gradient steps taken beside the others'); the paper's one episode at
+    a time trains them one after another."""
     from ..rl.config import preset as dqn_preset
-    from ..rl.dqn import train
+    from ..rl.dqn import train, train_stacked
 
-    return train(sc, scheme, dqn_preset(preset, episodes), seed)
+    cfg = dqn_preset(preset, episodes)
+    if cfg.num_envs > 1:
+        return train_stacked(sc, scheme, cfg, tuple(seeds))
+    return [train(sc, scheme, cfg, seed) for seed in seeds]
+
+
+def train_policy(sc, scheme: str, seed: int, episodes: int, preset: str = DEFAULT_PRESET):
+    """:func:`train_policies` of one seed."""
+    return train_policies(sc, scheme, (seed,), episodes, preset)[0]
 
 
 def evaluate(sc, scheme: str, runs: int, seed: int, generator_kwargs: dict | None = None,
@@ -80,19 +91,39 @@ def _proactive(sc, scheme: str):
                                                                                     link="proactive")})
 
 
-def run_job(job: Job) -> dict[str, Any]:
-    """A pure function of ``job``: the evaluations it makes and, for a DQN, its checkpoint files' bytes (the caller
-    writes them, so a job on a cluster node needs no shared disk). The job times itself: ``train_seconds`` (the
-    training), ``eval_seconds`` per evaluation and in all, ``seconds`` (everything, scenario loading included)."""
+def run_job(job: Job | tuple[Job, ...]) -> list[dict[str, Any]]:
+    """A pure function of ``job`` (one job, or the jobs of one DQN scheme at one point, one per training seed,
+    which :func:`train_policies` trains together): per job, the evaluations it makes and, for a DQN, its
+    checkpoint files' bytes (the caller writes them, so a job on a cluster node needs no shared disk). A job times
+    itself: ``train_seconds`` (its training: a share of the program that trained its group), ``eval_seconds`` per
+    evaluation and in all, ``seconds`` (its training share, its evaluations, its share of the scenario's
+    loading)."""
     import torch
 
     torch.set_num_threads(1)
-    from ..rl.dqn import json_path, save_checkpoint
-
+    group = job if isinstance(job, tuple) else (job,)
     t0 = time.perf_counter()
-    sc = job.point.scenario(job.base_overrides)
-    out: dict[str, Any] = {"point": job.point.key, "scheme": job.scheme, "train_seed": job.train_seed,
-                           "evaluations": {}, "evaluation_seconds": {}, "files": {}}
+    first = group[0]
+    sc = first.point.scenario(first.base_overrides)
+    outs = [{"point": j.point.key, "scheme": j.scheme, "train_seed": j.train_seed, "evaluations": {},
+             "evaluation_seconds": {}, "files": {}} for j in group]
+    if first.scheme in DQN_SCHEMES:
+        trained = train_policies(sc, first.scheme, [j.train_seed for j in group], first.episodes, first.preset)
+    else:
+        trained = [None]
+    train_share = sum(r.seconds for r in trained if r is not None) / len(group)
+    shared = (time.perf_counter() - t0) / len(group) - train_share
+    for j, out, result in zip(group, outs, trained):
+        t = time.perf_counter()
+        _evaluations(j, sc, result, out)
+        out["eval_seconds"] = float(sum(out["evaluation_seconds"].values()))
+        out["seconds"] = time.perf_counter() - t + shared + out.get("train_seconds", 0.0)
+    return outs
+
+
+def _evaluations(job: Job, sc, result, out: dict[str, Any]) -> None:
+    """The evaluations of one job into ``out``; ``result``: its trained policy (a DQN job)."""
+    from ..rl.dqn import json_path, save_checkpoint
 
     def timed(name: str, *args, **kw) -> None:
         t = time.perf_counter()
@@ -102,7 +133,6 @@ def run_job(job: Job) -> dict[str, Any]:
     if job.scheme == FEEDBACK_PROACTIVE:
         timed(job.scheme, _proactive(sc, "feedback"), "feedback", job.runs, job.eval_seed, curve_runs=job.curve_runs)
     elif job.scheme in DQN_SCHEMES:
-        result = train_policy(sc, job.scheme, job.train_seed, job.episodes, job.preset)
         out["train_seconds"] = result.seconds
         name = f"{job.point.key}-{job.scheme}-s{job.train_seed}.pt"
         command = (f"gsrc-mav train --preset {job.preset} --scheme {job.scheme} --episodes {job.episodes} "
@@ -120,9 +150,20 @@ def run_job(job: Job) -> dict[str, Any]:
             out["files"] = {p.name: p.read_bytes() for p in (ckpt, json_path(ckpt))}
     else:
         timed(job.scheme, sc, job.scheme, job.runs, job.eval_seed, curve_runs=job.curve_runs)
-    out["eval_seconds"] = float(sum(out["evaluation_seconds"].values()))
-    out["seconds"] = time.perf_counter() - t0
-    return out
+
+
+def training_groups(jobs: Sequence[Job]) -> list[list[int]]:
+    """Indices of ``jobs`` as the tasks :func:`run_jobs` runs: the DQN jobs that differ only in their training
+    seed (and their share of the curve runs) as one task, trained together; every other job alone. DQN tasks
+    first: they take longest."""
+    groups: dict[Any, list[int]] = {}
+    fixed = []
+    for i, job in enumerate(jobs):
+        if job.train_seed is None:
+            fixed.append([i])
+        else:
+            groups.setdefault(dataclasses.replace(job, train_seed=0, curve_runs=None), []).append(i)
+    return [*groups.values(), *fixed]
 
 
 def job_timings(jobs: Sequence[Job], results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -138,22 +179,27 @@ def job_timings(jobs: Sequence[Job], results: Sequence[dict[str, Any]]) -> list[
 
 def run_jobs(jobs: Sequence[Job], executor, out_dir: Path,
              progress: Callable[[int, int, str], None] | None = None) -> tuple[list[dict[str, Any]], float]:
-    """Every job on the executor (DQN trainings first: they take longest); results in job order, checkpoints
-    written under ``out_dir/checkpoints``."""
-    order = sorted(range(len(jobs)), key=lambda i: jobs[i].train_seed is None)
+    """Every job on the executor, a DQN point's training seeds as one task (:func:`training_groups`); results in
+    job order, checkpoints written under ``out_dir/checkpoints``."""
+    tasks = training_groups(jobs)
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     t0 = time.perf_counter()
-    for n, (i, result) in enumerate(executor.run(run_job, [jobs[k] for k in order]), 1):
-        job = jobs[order[i]]
-        for name, blob in result.pop("files").items():
-            path = out_dir / "checkpoints" / name
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(blob)
-            if name.endswith(".pt"):
-                result["checkpoint"] = str(path.relative_to(out_dir))
-        results[order[i]] = result
-        if progress is not None:
-            progress(n, len(jobs), f"{job.point.key} {job.scheme}" + (f" s{job.train_seed}" if job.train_seed else ""))
+    done = 0
+    payload = [tuple(jobs[i] for i in task) if len(task) > 1 else jobs[task[0]] for task in tasks]
+    for t, outs in executor.run(run_job, payload):
+        for i, result in zip(tasks[t], outs):
+            job = jobs[i]
+            for name, blob in result.pop("files").items():
+                path = out_dir / "checkpoints" / name
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_bytes(blob)
+                if name.endswith(".pt"):
+                    result["checkpoint"] = str(path.relative_to(out_dir))
+            results[i] = result
+            done += 1
+            if progress is not None:
+                progress(done, len(jobs),
+                         f"{job.point.key} {job.scheme}" + (f" s{job.train_seed}" if job.train_seed else ""))
     return results, time.perf_counter() - t0  # type: ignore[return-value]
 
 

@@ -15,7 +15,7 @@ import dataclasses
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -102,6 +102,50 @@ class ReplayMemory:
                 torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
                 torch.from_numpy(self.dones[idx]))
 
+    def sample_members(self, n: int, rngs: Sequence[np.random.Generator]):
+        """:meth:`sample` as a stack of one member (FusedStep's shapes: (1, n, ...))."""
+        (rng,) = rngs
+        return tuple(t.unsqueeze(0) for t in self.sample(n, rng))
+
+
+class StackedMemory(ReplayMemory):
+    """K replay memories side by side, one per member of :func:`train_stacked`: the members store the same number
+    of transitions at every TTI, so they share the ring's position and fill; each is sampled with its own
+    generator, drawing the indices a lone :class:`ReplayMemory` of its transitions would draw."""
+
+    def __init__(self, members: int, capacity: int, obs_dim: int):
+        self.members, self.capacity = members, capacity
+        self.obs = np.zeros((members, capacity, obs_dim), np.float32)
+        self.next_obs = np.zeros((members, capacity, obs_dim), np.float32)
+        self.actions = np.zeros((members, capacity), np.int64)
+        self.rewards = np.zeros((members, capacity), np.float32)
+        self.dones = np.zeros((members, capacity), np.float32)
+        self.size = 0
+        self._pos = 0
+
+    def add(self, *_):
+        raise TypeError("a StackedMemory stores every member's rows at once: add_batch")
+
+    def add_batch(self, obs, actions, rewards, next_obs, dones) -> None:
+        """Each argument stacked over the members: (K, n, ...)."""
+        n = actions.shape[1]
+        k = max(0, n - self.capacity)
+        idx = (self._pos + np.arange(k, n)) % self.capacity
+        self.obs[:, idx], self.actions[:, idx], self.rewards[:, idx], self.next_obs[:, idx], self.dones[:, idx] = (
+            obs[:, k:], actions[:, k:], rewards[:, k:], next_obs[:, k:], dones[:, k:])
+        self._pos = int((self._pos + n) % self.capacity)
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, n, rng):
+        raise TypeError("a StackedMemory is sampled per member: sample_members")
+
+    def sample_members(self, n: int, rngs: Sequence[np.random.Generator]):
+        idx = np.stack([rng.integers(0, self.size, size=n) for rng in rngs])
+        member = np.arange(self.members)[:, None]
+        return (torch.from_numpy(self.obs[member, idx]), torch.from_numpy(self.actions[member, idx]),
+                torch.from_numpy(self.rewards[member, idx]), torch.from_numpy(self.next_obs[member, idx]),
+                torch.from_numpy(self.dones[member, idx]))
+
 
 # ---- training: Alg. 2 ------------------------------------------------------------------------------------
 
@@ -152,14 +196,15 @@ def learning_rate_at(cfg: DqnConfig, step: int, total_steps: int) -> float:
 def td_target(q_network, target_network, b_rew: torch.Tensor, b_next: torch.Tensor, b_done: torch.Tensor,
               cfg: DqnConfig) -> torch.Tensor:
     """y = R + gamma Q(S', A*; theta^-) (1 - done): A* the argmax of theta^- (Alg. 2) or, with ``double_dqn``,
-    of theta (Double DQN). ``*_network``: callables from a batch of states to Q-values."""
+    of theta (Double DQN). ``*_network``: callables from a batch of states to Q-values (the actions on the last
+    axis: a batch, or a stack of members' batches)."""
     with torch.no_grad():
         q_next = target_network(b_next)
         if cfg.double_dqn:
-            best = q_network(b_next).argmax(dim=1)
-            v_next = q_next.gather(1, best[:, None]).squeeze(1)
+            best = q_network(b_next).argmax(dim=-1)
+            v_next = q_next.gather(-1, best.unsqueeze(-1)).squeeze(-1)
         else:
-            v_next = q_next.max(dim=1).values
+            v_next = q_next.max(dim=-1).values
         return b_rew + cfg.gamma * v_next * (1.0 - b_done)
 
 
@@ -189,54 +234,79 @@ class FusedStep:
     On this CPU a step of the paper-sized network is bound by that dispatch, not by arithmetic. It is checked
     step by step against :func:`gradient_step` (tests/test_dqn_fused.py); the reference stays the readable one.
 
-    ``q_network``'s parameters become views of the flat buffer, so the module, its checkpoints and the greedy
+    It steps K networks at once (``q_network`` one QNetwork, or a list of K of the same sizes: the members of
+    :func:`train_stacked`, one per training seed), each on its own batch from its own memory and generator: the
+    layers are stacked K-deep and every product is a batched one (``torch.baddbmm``, ``torch.bmm``), so K models
+    cost one dispatch where K steps would cost K. Nothing mixes between members: each member's arithmetic is the
+    single model's (tests/test_dqn_stacked.py checks it against K single steps).
+
+    The networks' parameters become views of the flat buffer, so the modules, their checkpoints and the greedy
     generator see every update; ``sync_target`` is theta^- = theta. The deviations a configuration may ask for
-    (Double DQN target, Huber loss, gradient-norm clip, linear lambda over ``total_steps``, theta^- = theta every
-    ``target_every_steps``, LayerNorm in the hidden layers) are checked against autograd with torch's own functions
-    (tests/test_dqn_robust.py)."""
+    (Double DQN target, Huber loss, gradient-norm clip per member, linear lambda over ``total_steps``, theta^- =
+    theta every ``target_every_steps``, LayerNorm in the hidden layers) are checked against autograd with torch's
+    own functions (tests/test_dqn_robust.py)."""
 
     ALPHA, EPS = 0.99, 1e-8     # torch.optim.RMSprop's defaults, which the reference uses
 
-    def __init__(self, q_network: QNetwork, target_network: QNetwork, cfg: DqnConfig, total_steps: int = 0):
+    def __init__(self, q_network: QNetwork | Sequence[QNetwork], target_network: QNetwork | Sequence[QNetwork],
+                 cfg: DqnConfig, total_steps: int = 0):
+        self.single = isinstance(q_network, QNetwork)
+        q_networks = [q_network] if self.single else list(q_network)
+        target_networks = [target_network] if self.single else list(target_network)
+        if not q_networks or len(q_networks) != len(target_networks):
+            raise ValueError("FusedStep needs as many target networks as networks, at least one")
+        self.members = len(q_networks)
         self.cfg = cfg
         self.layer_norm = cfg.layer_norm
         self.steps = 0                  # gradient steps taken (the LR schedule's and target_every_steps' clock)
         self.total_steps = total_steps  # gradient steps the whole training takes (the linear LR schedule's end)
-        self.theta, self.layers = self._flatten(q_network)
-        self.theta_minus, self.target_layers = self._flatten(target_network)
+        self.theta, self.layers = self._stack(q_networks)
+        self.theta_minus, self.target_layers = self._stack(target_networks)
         self.grad = torch.zeros_like(self.theta)
-        self.grad_layers = self._views(self.grad, [(w.shape, b.shape) for w, b in self.layers])
+        self.grad_layers = self._views(self.grad, self.members, [(w.shape[1:], b.shape[1:]) for w, b in self.layers])
         self.square_avg = torch.zeros_like(self.theta)
         self._denominator = torch.empty_like(self.theta)
 
     @staticmethod
-    def _views(flat: torch.Tensor, shapes) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        out, k = [], 0
+    def _views(flat: torch.Tensor, k: int, shapes) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Layer by layer, the K members' weights (K, out, in) then their biases (K, out), each block contiguous:
+        member k's weight is a contiguous (out, in) matrix, as a single model's."""
+        out, at = [], 0
         for ws, bs in shapes:
-            nw, nb = math.prod(ws), math.prod(bs)
-            out.append((flat[k:k + nw].view(ws), flat[k + nw:k + nw + nb].view(bs)))
-            k += nw + nb
+            nw, nb = k * math.prod(ws), k * math.prod(bs)
+            out.append((flat[at:at + nw].view(k, *ws), flat[at + nw:at + nw + nb].view(k, *bs)))
+            at += nw + nb
         return out
 
     @classmethod
-    def _flatten(cls, net: QNetwork):
-        linears = [m for m in net.network if isinstance(m, nn.Linear)]
-        flat = torch.cat([t.detach().reshape(-1) for m in linears for t in (m.weight, m.bias)])
-        views = cls._views(flat, [(m.weight.shape, m.bias.shape) for m in linears])
-        for m, (w, b) in zip(linears, views):
-            m.weight.data, m.bias.data = w, b      # the module now reads theta from the flat buffer
+    def _stack(cls, nets: Sequence[QNetwork]):
+        members = [[m for m in net.network if isinstance(m, nn.Linear)] for net in nets]
+        shapes = [(m.weight.shape, m.bias.shape) for m in members[0]]
+        if any([(m.weight.shape, m.bias.shape) for m in linears] != shapes for linears in members):
+            raise ValueError("FusedStep stacks networks of the same sizes only")
+        flat = torch.cat([torch.stack([linears[j].weight.detach() if t == 0 else linears[j].bias.detach()
+                                       for linears in members]).reshape(-1)
+                          for j in range(len(shapes)) for t in (0, 1)])
+        views = cls._views(flat, len(nets), shapes)
+        for k, linears in enumerate(members):
+            for m, (w, b) in zip(linears, views):
+                m.weight.data, m.bias.data = w[k], b[k]    # the module now reads theta from the flat buffer
         return flat, views
 
     def _forward(self, layers, x: torch.Tensor, keep: list | None = None, norms: list | None = None) -> torch.Tensor:
-        """Q(x) through ``layers``; ``keep`` gets each layer's input, ``norms`` each hidden layer's normalised
-        pre-activation and 1 / sigma (layer_norm only) for the backward pass."""
+        """Q(x) through ``layers``, x of shape (K, batch, inputs) (or (batch, inputs) for one member); ``keep``
+        gets each layer's input, ``norms`` each hidden layer's normalised pre-activation and 1 / sigma
+        (layer_norm only) for the backward pass."""
+        squeeze = x.dim() == 2
+        if squeeze:
+            x = x.unsqueeze(0)
         for j, (w, b) in enumerate(layers):
             if keep is not None:
                 keep.append(x)
-            x = torch.addmm(b, x, w.t())
+            x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
             if j < len(layers) - 1:
                 if self.layer_norm:     # (x - mean) / sqrt(var + eps) over the units, biased var, as torch's
-                    var, mean = torch.var_mean(x, dim=1, keepdim=True, correction=0)
+                    var, mean = torch.var_mean(x, dim=2, keepdim=True, correction=0)
                     rstd = torch.rsqrt(var + QNetwork.LN_EPS)
                     x = (x - mean) * rstd
                     if norms is not None:
@@ -244,49 +314,57 @@ class FusedStep:
                     x = torch.relu(x)
                 else:
                     x = torch.relu_(x)
-        return x
+        return x.squeeze(0) if squeeze else x
 
     def sync_target(self) -> None:
         self.theta_minus.copy_(self.theta)
 
-    def __call__(self, memory: ReplayMemory, rng: np.random.Generator) -> float:
+    def __call__(self, memory: ReplayMemory, rng: np.random.Generator | Sequence[np.random.Generator]):
+        """One gradient step of every member: a batch of ``cfg.batch_size`` from ``memory`` (one member's, or the
+        members' stacked memory) drawn with ``rng`` (one generator, or one per member). Returns the TD loss (a
+        list of one per member for several)."""
         cfg = self.cfg
-        b_obs, b_act, b_rew, b_next, b_done = memory.sample(cfg.batch_size, rng)
+        rngs = [rng] if self.single else rng
+        b_obs, b_act, b_rew, b_next, b_done = memory.sample_members(cfg.batch_size, rngs)
         with torch.no_grad():
             target = td_target(lambda x: self._forward(self.layers, x),
                                lambda x: self._forward(self.target_layers, x), b_rew, b_next, b_done, cfg)
             inputs: list[torch.Tensor] = []
             norms: list[tuple[torch.Tensor, torch.Tensor]] = []
             q_all = self._forward(self.layers, b_obs, inputs, norms)
-            rows = torch.arange(len(b_act))
-            err = q_all[rows, b_act] - target
-            n = len(err)
+            k, n = b_act.shape
+            members, rows = torch.arange(k)[:, None], torch.arange(n)[None, :]
+            err = q_all[members, rows, b_act] - target
             # d loss / d Q(S, .): in the action taken, 2 (Q - y) / n for Eq. 12, (Q - y) clipped to +-delta over n
             # for the Huber loss (torch's huber_loss, mean reduction); 0 elsewhere. Then back through the layers.
             delta = torch.zeros_like(q_all)
             if cfg.loss == "huber":
                 d, a = cfg.huber_delta, err.abs()
-                loss = float(torch.where(a <= d, 0.5 * err * err, d * (a - 0.5 * d)).mean())
-                delta[rows, b_act] = err.clamp(-d, d) / n
+                loss = torch.where(a <= d, 0.5 * err * err, d * (a - 0.5 * d)).mean(dim=1)
+                delta[members, rows, b_act] = err.clamp(-d, d) / n
             else:
-                loss = float(torch.dot(err, err)) / n
-                delta[rows, b_act] = err * (2.0 / n)
+                loss = (err * err).sum(dim=1) / n
+                delta[members, rows, b_act] = err * (2.0 / n)
             for j in range(len(self.layers) - 1, -1, -1):
                 w, _ = self.layers[j]
                 gw, gb = self.grad_layers[j]
-                torch.mm(delta.t(), inputs[j], out=gw)
-                torch.sum(delta, dim=0, out=gb)
+                torch.bmm(delta.transpose(1, 2), inputs[j], out=gw)
+                torch.sum(delta, dim=1, out=gb)
                 if j:
-                    delta = torch.mm(delta, w) * (inputs[j] > 0)
+                    delta = torch.bmm(delta, w) * (inputs[j] > 0)
                     if self.layer_norm:     # back through y = (x - mean) / sigma: (g - mean g - y mean(g y)) / sigma
                         y, rstd = norms[j - 1]
-                        delta = (delta - delta.mean(dim=1, keepdim=True)
-                                 - y * (delta * y).mean(dim=1, keepdim=True)) * rstd
-            if cfg.max_grad_norm > 0:   # as torch.nn.utils.clip_grad_norm_: scale by max / (norm + 1e-6) if < 1
-                scale = cfg.max_grad_norm / (float(torch.linalg.vector_norm(self.grad)) + 1e-6)
-                if scale < 1.0:
-                    self.grad.mul_(scale)
-            # RMSprop, Eq. 13, over all of theta at once.
+                        delta = (delta - delta.mean(dim=2, keepdim=True)
+                                 - y * (delta * y).mean(dim=2, keepdim=True)) * rstd
+            if cfg.max_grad_norm > 0:   # as torch.nn.utils.clip_grad_norm_, each member on its own norm
+                square = sum(g.reshape(k, -1).square().sum(dim=1) for layer in self.grad_layers for g in layer)
+                scale = cfg.max_grad_norm / (torch.sqrt(square) + 1e-6)
+                if bool((scale < 1.0).any()):
+                    scale = scale.clamp(max=1.0)
+                    for gw, gb in self.grad_layers:
+                        gw.mul_(scale[:, None, None])
+                        gb.mul_(scale[:, None])
+            # RMSprop, Eq. 13, over all of theta (every member's) at once.
             self.square_avg.mul_(self.ALPHA).addcmul_(self.grad, self.grad, value=1.0 - self.ALPHA)
             torch.sqrt(self.square_avg, out=self._denominator).add_(self.EPS)
             self.theta.addcdiv_(self.grad, self._denominator,
@@ -294,7 +372,8 @@ class FusedStep:
         self.steps += 1
         if cfg.target_every_steps and self.steps % cfg.target_every_steps == 0:
             self.sync_target()
-        return loss
+        losses = loss.tolist()
+        return losses[0] if self.single else losses
 
 
 # ---- model selection: the greedy policy scored on validation draws, the best kept ----------------------------
@@ -463,70 +542,100 @@ def train_vectorised(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, see
     ``num_envs`` transitions, picks their actions with one forward pass, and takes ``cfg.gradient_steps`` gradient
     steps every ``cfg.train_frequency`` TTIs. ``cfg.episodes`` counts episodes over all envs, rounded up to whole
     rounds of ``num_envs``; theta^- = theta when the count passes a multiple of N^theta; ``on_episode`` sees every
-    episode's log and ``stop`` the last of each round.
+    episode's log and ``stop`` the last of each round. It is :func:`train_stacked` of one seed.
     """
+    member_log = None if on_episode is None else (lambda _k, log: on_episode(log))
+    member_stop = None if stop is None else (lambda logs, nets: stop(logs[0], nets[0]))
+    return train_stacked(sc, scheme, cfg, (seed,), member_log, member_stop, engine)[0]
+
+
+def train_stacked(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seeds: Sequence[int],
+                  on_episode: Callable[[int, EpisodeLog], None] | None = None,
+                  stop: Callable[[list[EpisodeLog], list[QNetwork]], bool] | None = None,
+                  engine: str = "auto") -> list[TrainResult]:
+    """:func:`train_vectorised` of every seed in ``seeds`` in one program: K trainings whose gradient steps are
+    taken together (:class:`FusedStep` over K members), each with its own generator, environments, memory,
+    networks and model selection, drawing what a lone training of its seed draws, in the same order. Returns one
+    :class:`TrainResult` per seed, in order; each one's ``seconds`` is the program's time over K.
+    ``on_episode(k, log)`` sees member k's episodes; ``stop(last logs, networks)`` may end all of them."""
     from .vector_env import WaypointVectorEnv
 
     torch.set_num_threads(1)
-    rng = np.random.default_rng(seed)
-    envs = WaypointVectorEnv(cfg.num_envs, sc, scheme, cfg.observation, cfg.trajectories, engine=engine)
-    n_envs, n_actions, obs_dim = envs.num_envs, len(envs.actions), envs.obs_spec.dim
+    if not seeds:
+        raise ValueError("train_stacked needs at least one seed")
+    rngs = [np.random.default_rng(seed) for seed in seeds]
+    envs = [WaypointVectorEnv(cfg.num_envs, sc, scheme, cfg.observation, cfg.trajectories, engine=engine)
+            for _ in seeds]
+    n_envs, n_actions, obs_dim, n_tti = envs[0].num_envs, len(envs[0].actions), envs[0].obs_spec.dim, envs[0].n_tti
     rounds = -(-cfg.episodes // n_envs)
+    members = range(len(seeds))
 
-    # Initialisation of replay memory M, theta and theta^-.
-    q_network, target_network = _networks(obs_dim, n_actions, cfg, rng)
-    total_steps = gradient_steps_of(cfg, rounds * envs.n_tti, n_envs)
-    step_theta = FusedStep(q_network, target_network, cfg, total_steps)  # gradient_step's arithmetic, fewer dispatches
-    memory = ReplayMemory(cfg.memory_size, obs_dim)
-    decay_steps = int(cfg.exploration_fraction * cfg.episodes * envs.n_tti)
-    selector = Selector(sc, scheme, cfg, seed, envs.obs_spec)
+    # Initialisation of replay memory M, theta and theta^- of every member.
+    networks = [_networks(obs_dim, n_actions, cfg, rng) for rng in rngs]
+    q_networks = [q for q, _ in networks]
+    total_steps = gradient_steps_of(cfg, rounds * n_tti, n_envs)
+    step_theta = FusedStep(q_networks, [t for _, t in networks], cfg, total_steps)   # fewer dispatches, one for all
+    memory = StackedMemory(len(seeds), cfg.memory_size, obs_dim)
+    decay_steps = int(cfg.exploration_fraction * cfg.episodes * n_tti)
+    selectors = [Selector(sc, scheme, cfg, seed, envs[0].obs_spec) for seed in seeds]
 
-    history: list[EpisodeLog] = []
-    step = 0            # transitions stored
+    histories: list[list[EpisodeLog]] = [[] for _ in seeds]
+    step = 0            # transitions stored, per member
     tti = 0             # vector steps taken (all envs at once)
     t0 = time.perf_counter()
-    obs, _ = envs.reset(seed=int(rng.integers(2**31)))
+    obs = [env.reset(seed=int(rng.integers(2**31)))[0] for env, rng in zip(envs, rngs)]
     for _ in range(rounds):
-        losses: list[float] = []
+        losses: list[list[float]] = [[] for _ in seeds]
         done = False
         epsilon = cfg.epsilon_start
         while not done:
-            # epsilon-greedy action selection, one forward pass for the batch.
+            # epsilon-greedy action selection, one forward pass for each member's batch.
             epsilon = linear_schedule(cfg.epsilon_start, cfg.epsilon_end, decay_steps, step)
-            explore = rng.random(n_envs) < epsilon
-            actions = rng.integers(n_actions, size=n_envs)
-            if not explore.all():
-                with torch.no_grad():
-                    greedy = q_network(torch.from_numpy(obs)).argmax(dim=1).numpy()
-                actions = np.where(explore, actions, greedy)
-            # The BS observes S_{i+1} and R_i of every episode; store the transitions.
-            next_obs, rewards, terminated, truncated, info = envs.step(actions)
-            memory.add_batch(obs, actions, (rewards * cfg.reward_scale).astype(np.float32), next_obs,
-                             terminated.astype(np.float32))
+            stepped = []
+            for k in members:
+                explore = rngs[k].random(n_envs) < epsilon
+                actions = rngs[k].integers(n_actions, size=n_envs)
+                if not explore.all():
+                    with torch.no_grad():
+                        greedy = q_networks[k](torch.from_numpy(obs[k])).argmax(dim=1).numpy()
+                    actions = np.where(explore, actions, greedy)
+                # The BS observes S_{i+1} and R_i of every episode.
+                stepped.append((actions, *envs[k].step(actions)))
+            actions, next_obs, rewards, terminated, truncated, info = zip(*stepped)
+            memory.add_batch(np.stack(obs), np.stack(actions),
+                             (np.stack(rewards) * cfg.reward_scale).astype(np.float32), np.stack(next_obs),
+                             np.stack(terminated).astype(np.float32))
             step += n_envs
             tti += 1
-            done = bool(terminated.all() or truncated.all())  # one episode length: the batch ends together
+            done = bool(terminated[0].all() or truncated[0].all())  # one episode length: every batch ends together
 
             if step > cfg.learning_starts and tti % cfg.train_frequency == 0:
                 for _ in range(cfg.gradient_steps):
-                    losses.append(step_theta(memory, rng))
-            obs = next_obs
+                    for k, loss in zip(members, step_theta(memory, rngs)):
+                        losses[k].append(loss)
+            obs = list(next_obs)
 
         # Bookkeeping; theta^- = theta every N^theta episodes; the autoreset step (NEXT_STEP) starts the next round.
-        loss = float(np.mean(losses)) if losses else math.nan
-        before = len(history)
-        logs = [EpisodeLog(before + j + 1, float(m), float(epsilon), loss) for j, m in enumerate(info["mse"])]
-        history += logs
-        if not cfg.target_every_steps and len(history) // cfg.target_every > before // cfg.target_every:
+        before = len(histories[0])
+        last = []
+        for k in members:
+            loss = float(np.mean(losses[k])) if losses[k] else math.nan
+            logs = [EpisodeLog(before + j + 1, float(m), float(epsilon), loss) for j, m in enumerate(info[k]["mse"])]
+            histories[k] += logs
+            last.append(logs[-1])
+            if on_episode is not None:
+                for log in logs:
+                    on_episode(k, log)
+        if not cfg.target_every_steps and len(histories[0]) // cfg.target_every > before // cfg.target_every:
             step_theta.sync_target()
-        if on_episode is not None:
-            for log in logs:
-                on_episode(log)
-        selector.after(len(history), q_network)
-        if stop is not None and stop(logs[-1], q_network):
+        for k in members:
+            selectors[k].after(len(histories[k]), q_networks[k])
+        if stop is not None and stop(last, q_networks):
             break
-        obs, *_ = envs.step(np.zeros(n_envs, np.int64))
-    return selector.finish(TrainResult(q_network, cfg, envs.obs_spec, history, time.perf_counter() - t0, step))
+        obs = [env.step(np.zeros(n_envs, np.int64))[0] for env in envs]
+    seconds = (time.perf_counter() - t0) / len(seeds)
+    return [selectors[k].finish(TrainResult(q_networks[k], cfg, envs[k].obs_spec, histories[k], seconds, step))
+            for k in members]
 
 
 # ---- the greedy generator ----------------------------------------------------------------------------------
