@@ -1,6 +1,7 @@
 """The proxy's trace lines as emulator/trace.py formats them are the reference text, ``dump_json(cmd.record(clock))``,
 character for character and so field for field once read back; and a fixed-seed run through the proxy's per-frame
-path gives the counts and the trace that the proxy gave before that path was trimmed (pinned from a1d4aa5)."""
+path gives the counts and the trace that the proxy gave before that path was trimmed (pinned from b547c12, the
+version just before the trim)."""
 
 from __future__ import annotations
 
@@ -93,27 +94,27 @@ COUNTS = ("cc_received", "cc_delivered", "cc_lost", "cc_pending", "repetitions",
           "frames_gcs_to_vehicle", "frames_vehicle_to_gcs", "bytes_gcs_to_vehicle", "order_held",
           "frames_channel_lost", "duplicates_dropped")
 
-# What a1d4aa5's proxy gives for drive(overrides): its summary's COUNTS, and the sha1 of the reference trace text
-# (every command's dump_json(cmd.record(clock)), in the order they became final).
+# What b547c12's proxy gives for drive(overrides): its summary's COUNTS (a1d4aa5's too), and the sha1 of the reference
+# trace text (every command's dump_json(cmd.record(clock)), in the order they became final).
 PINNED = {
     (): ({"cc_received": 600, "cc_delivered": 291, "cc_lost": 309, "cc_pending": 0, "repetitions": 1718,
           "repetitions_beyond_first": 1118, "frames_gcs_to_vehicle": 491, "frames_vehicle_to_gcs": 600,
           "bytes_gcs_to_vehicle": 27715, "order_held": {"gcs": 431, "vehicle": 0},
           "frames_channel_lost": {"gcs": 0, "vehicle": 0}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
-         "0a753157bbcf8098e686a6e0b498bd5cd9731014"),
+         "968103497697664d2c4652b9149e19f1d954c255"),
     ("emulation.frames=all",): (
         {"cc_received": 600, "cc_delivered": 291, "cc_lost": 309, "cc_pending": 0, "repetitions": 1718,
          "repetitions_beyond_first": 1118, "frames_gcs_to_vehicle": 361, "frames_vehicle_to_gcs": 198,
          "bytes_gcs_to_vehicle": 21995, "order_held": {"gcs": 301, "vehicle": 100},
          "frames_channel_lost": {"gcs": 130, "vehicle": 402}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
-        "0a753157bbcf8098e686a6e0b498bd5cd9731014"),
+        "968103497697664d2c4652b9149e19f1d954c255"),
     # On a real radio's time: at time_scale 100 no SiK air packet would go out within the run.
     ("radio.preset=sik", "emulation.time_scale=1"): (
         {"cc_received": 600, "cc_delivered": 23, "cc_lost": 295, "cc_pending": 5, "repetitions": 1719,
          "repetitions_beyond_first": 1119, "frames_gcs_to_vehicle": 31, "frames_vehicle_to_gcs": 140,
          "bytes_gcs_to_vehicle": 1847, "order_held": {"gcs": 180, "vehicle": 0},
          "frames_channel_lost": {"gcs": 0, "vehicle": 0}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
-        "df712cb1032eba4fe5f1f21a3aab63d384827ab7"),
+        "fed9777102351ecddad6e0dfa3c829d9da9bd312"),
 }
 
 
