@@ -3,7 +3,8 @@ seed), its final policy (the kept one where the variant selects) scored on the e
 (1000 runs of master seed 0, array engine) beside TUCF's at the same point. Every run is appended as one JSON line
 to ``--out`` (runs already there are skipped, so an interrupted ablation resumes); ``--table`` prints the table.
 Core-seconds are the training process's CPU time (``time.process_time``), not wall time, so a loaded machine
-does not inflate them.
+does not inflate them; a vectorised variant trains a point's seeds in one program (as reproduce does) and each
+seed's row gets the program's core-seconds over the seeds (rows written before that were one program each).
 
     .venv/bin/python examples/ablation.py --variants robust,robust-double --seeds 1-5      # 2 processes
     .venv/bin/python examples/ablation.py --table                                           # docs/deeppro.md
@@ -39,6 +40,12 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "vectorised+double+huber": ("vectorised", {"double_dqn": True, "loss": "huber"}),
     "robust": ("robust", {}),
     "robust+layernorm": ("robust", {"layer_norm": True}),
+    # the cost levers on robust, one at a time: half the gradient steps per transition, half the width, half the
+    # batch, 320 episodes instead of 500
+    "robust-g4": ("robust", {"gradient_steps": 4}),
+    "robust-w32": ("robust", {"hidden": (32, 32)}),
+    "robust-b64": ("robust", {"batch_size": 64}),
+    "robust-e320": ("robust", {"episodes": 320}),
     # exploration of the cost levers (double + Huber throughout; scored 10 times on 50 validation runs, so each
     # run gives its kept and its last network)
     **{f"dh-w64-b128-e{e}-x{x}-lr{lr:g}": ("vectorised", {
@@ -76,13 +83,16 @@ def tucf_mse(point: str) -> float:
     return summarise(simulate_runs(POINTS[point].scenario(), "tucf", EVAL_RUNS, EVAL_SEED)).mse_mean
 
 
-def run(job: tuple[str, str, str, int, int]) -> dict:
+def run(job: tuple[str, str, str, tuple[int, ...], int]) -> list[dict]:
+    """Train a variant at a point for every seed of ``job``, the seeds in one program where the variant is
+    vectorised (train_stacked: each seed's training is its lone one; core-seconds are the program's over the seeds),
+    and score each kept (and last) network on the evaluation draws."""
     import torch
 
     from gsrc_mav.model.draws import stream_keys
     from gsrc_mav.rl import dqn
     from gsrc_mav.rl.config import preset
-    from gsrc_mav.rl.dqn import GreedyScorer, train
+    from gsrc_mav.rl.dqn import GreedyScorer, train, train_stacked
 
     torch.set_num_threads(1)
     # Where the training's CPU time goes: the gradient steps (FusedStep), the rest being the environment, the
@@ -98,7 +108,7 @@ def run(job: tuple[str, str, str, int, int]) -> dict:
             grad_cpu[0] += time.process_time() - c
 
     dqn.FusedStep.__call__ = timed
-    variant, point, scheme, seed, budget = job
+    variant, point, scheme, seeds, budget = job
     episodes = budget
     name, overrides = VARIANTS[variant]
     overrides = dict(overrides)
@@ -106,19 +116,23 @@ def run(job: tuple[str, str, str, int, int]) -> dict:
     sc = POINTS[point].scenario()
     cfg = preset(name, episodes, **overrides)
     cpu0, t0 = time.process_time(), time.perf_counter()
-    result = train(sc, scheme, cfg, seed)
-    cpu = time.process_time() - cpu0
-    wall = time.perf_counter() - t0
-    evaluation = GreedyScorer(sc, scheme, stream_keys(EVAL_SEED, EVAL_RUNS), result.obs_spec)
-    out = {"variant": variant, "point": point, "scheme": scheme, "seed": seed, "episodes_budget": budget,
-           "config": cfg.to_dict(), "mse": evaluation(result.q_network), "train_core_seconds": cpu,
-           "train_wall_seconds": wall, "grad_core_seconds": grad_cpu[0], "select_seconds": result.select_seconds,
-           "steps": result.steps,
-           "selected_episode": result.selected_episode, "selection": result.selection}
-    if result.last_weights is not None:     # the last network too: the same run without selection
-        result.q_network.load_state_dict(result.last_weights)
-        out["mse_last"] = evaluation(result.q_network)
-    return out
+    stacked = cfg.num_envs > 1
+    results = train_stacked(sc, scheme, cfg, seeds) if stacked else [train(sc, scheme, cfg, s) for s in seeds]
+    cpu = (time.process_time() - cpu0) / len(seeds)
+    wall = (time.perf_counter() - t0) / len(seeds)
+    rows = []
+    for seed, result in zip(seeds, results):
+        evaluation = GreedyScorer(sc, scheme, stream_keys(EVAL_SEED, EVAL_RUNS), result.obs_spec)
+        out = {"variant": variant, "point": point, "scheme": scheme, "seed": seed, "episodes_budget": budget,
+               "config": cfg.to_dict(), "mse": evaluation(result.q_network), "train_core_seconds": cpu,
+               "train_wall_seconds": wall, "grad_core_seconds": grad_cpu[0] / len(seeds),
+               "select_seconds": result.select_seconds, "steps": result.steps, "stacked": len(seeds) if stacked else 1,
+               "selected_episode": result.selected_episode, "selection": result.selection}
+        if result.last_weights is not None:     # the last network too: the same run without selection
+            result.q_network.load_state_dict(result.last_weights)
+            out["mse_last"] = evaluation(result.q_network)
+        rows.append(out)
+    return rows
 
 
 def done_keys(path: Path) -> set:
@@ -231,16 +245,18 @@ def main() -> None:
             if p not in have_tucf:
                 f.write(json.dumps({"point": p, "tucf": tucf_mse(p)}) + "\n")
                 f.flush()
-        jobs = [(v, p, s, seed, args.episodes) for v in variants for p in points for s in args.schemes.split(",")
-                for seed in parse_seeds(args.seeds)]
-        jobs = [j for j in jobs if j not in done]
+        # One job per (variant, point, scheme): its seeds not yet in --out, trained in one program.
+        jobs = [(v, p, s, seeds, args.episodes) for v in variants for p in points for s in args.schemes.split(",")
+                if (seeds := tuple(seed for seed in parse_seeds(args.seeds)
+                                   if (v, p, s, seed, args.episodes) not in done))]
         with ProcessPoolExecutor(max_workers=args.workers) as pool:
-            for r in pool.map(run, jobs):
-                f.write(json.dumps(r) + "\n")
-                f.flush()
-                last = f", last {r['mse_last']:.0f}" if "mse_last" in r else ""
-                print(f"{r['variant']:28} {r['point']:11} {r['scheme']:8} seed {r['seed']}: {r['mse']:8.0f} m^2"
-                      f"{last}, {r['train_core_seconds']:.1f} core-s", flush=True)
+            for rows in pool.map(run, jobs):
+                for r in rows:
+                    f.write(json.dumps(r) + "\n")
+                    f.flush()
+                    last = f", last {r['mse_last']:.0f}" if "mse_last" in r else ""
+                    print(f"{r['variant']:28} {r['point']:11} {r['scheme']:8} seed {r['seed']}: {r['mse']:8.0f} "
+                          f"m^2{last}, {r['train_core_seconds']:.1f} core-s", flush=True)
 
 
 if __name__ == "__main__":

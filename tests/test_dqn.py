@@ -243,6 +243,20 @@ def test_bench_train_reports_rates_and_time_to_target(capsys):
     assert "sb3" not in out
 
 
+def test_bench_train_stacked_trains_its_seeds_in_one_program(capsys):
+    # --stack 3: seeds 1..3 in one program, one entry each; the robust preset's 32 envs are cut to the 4-episode
+    # budget, so the target (met at the first scoring) is reached after the first round of 4 episodes by all three.
+    assert main(["bench", "train", "--episodes", "4", "--seeds", "1", "--env-episodes", "2", "--eval-runs", "2",
+                 "--eval-every", "2", "--num-envs", "2", "--target-mse", "1e9", "--trainers", "robust,stacked",
+                 "--stack", "3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    st = out["stacked"]
+    assert st["reached"] == "3/3" and [r["reached"]["episode"] for r in st["runs"]] == [4, 4, 4]
+    assert st["runs"][0]["steps"] == out["robust"]["runs"][0]["steps"] == 4 * 99
+    assert out["ratio_stacked"]["robust"]["steps_per_s"] == pytest.approx(st["steps_per_s"] /
+                                                                       out["robust"]["steps_per_s"])
+
+
 def test_bench_train_measures_sb3_beside_ours(capsys):
     # Stable-Baselines3 is the `bench` extra, which `make test` installs: its DQN trains on our env, scored like ours
     # (the target of 1e9 m^2 met at the first scoring, after episode 2 of 99 TTIs).

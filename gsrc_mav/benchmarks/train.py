@@ -1,18 +1,20 @@
 """DQN training speed on the paper scenario: wall time to a greedy-MSE target, ours one episode at a time (as the
-shipped checkpoints were trained), ours vectorised, ours robust (the default preset), and Stable-Baselines3's DQN,
-side by side in one run.
+shipped checkpoints were trained), ours vectorised, ours robust (the default preset), robust with ``--stack`` seeds
+trained in one program (as reproduce trains a point's seeds), and Stable-Baselines3's DQN, side by side in one run.
 
 The task is the scenario's (default: ``paper``, ``line``, DeepPro) with Alg. 2's hyper-parameters as the shipped
 checkpoints record them (:class:`~gsrc_mav.rl.dqn.DqnConfig` defaults, ``--episodes`` of budget). The vectorised
 trainer adds :data:`~gsrc_mav.rl.dqn.VECTORISED` (num_envs episodes side by side, fewer and larger gradient steps
 per transition); the robust trainer is :func:`~gsrc_mav.rl.config.preset` ``"robust"`` for the same budget (its
-model selection's validation scorings are part of its training time); SB3's DQN (``pip install -e .[bench]``) trains
-on the scalar :class:`~gsrc_mav.rl.env.WaypointEnv` with our hyper-parameters, and differs where its DQN is fixed:
-Huber loss instead of the squared TD error of Eq. 12, gradient-norm clipping at 10. Every trainer's greedy policy is
-scored on the array engine over ``--eval-runs`` runs of fixed channel draws (the same for every scoring, so the
-trainers are compared on common draws) at least every ``--eval-every`` training episodes; the scorings are not
-counted in the training time. The trainers take turns seed by seed, so a burst of load on a shared machine falls on
-all.
+model selection's validation scorings are part of its training time); ``stacked`` is the robust trainer of seeds
+1..``--stack`` at once (:func:`~gsrc_mav.rl.dqn.train_stacked`), each seed's time to the target being the program's
+time until that seed met it over the number of seeds (its share), and it stops when every seed has; SB3's DQN (``pip
+install -e .[bench]``) trains on the scalar :class:`~gsrc_mav.rl.env.WaypointEnv` with our hyper-parameters, and
+differs where its DQN is fixed: Huber loss instead of the squared TD error of Eq. 12, gradient-norm clipping at 10.
+Every trainer's greedy policy is scored on the array engine over ``--eval-runs`` runs of fixed channel draws (the
+same for every scoring, so the trainers are compared on common draws) at least every ``--eval-every`` training
+episodes; the scorings are not counted in the training time. The trainers take turns seed by seed, so a burst of
+load on a shared machine falls on all.
 """
 
 from __future__ import annotations
@@ -32,9 +34,9 @@ from ..cli.commands.common import (
     stderr_console,
 )
 
-TRAINERS = ("scalar", "vectorised", "robust", "sb3")
-FAST = ("robust", "vectorised")   # the trainers whose speed-ups over the others are printed
-RATIO_KEY = {"vectorised": "ratio", "robust": "ratio_robust"}
+TRAINERS = ("scalar", "vectorised", "robust", "stacked", "sb3")
+FAST = ("stacked", "robust", "vectorised")   # the trainers whose speed-ups over the others are printed
+RATIO_KEY = {"vectorised": "ratio", "robust": "ratio_robust", "stacked": "ratio_stacked"}
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -48,6 +50,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eval-every", type=positive_int, default=20, help="training episodes between greedy scorings")
     p.add_argument("--seeds", type=positive_int, default=1, help="training runs per trainer (seeds 1..N)")
     p.add_argument("--trainers", default=",".join(TRAINERS), help=f"comma list of {', '.join(TRAINERS)}")
+    p.add_argument("--stack", type=positive_int, default=5,
+                   help="seeds the stacked trainer trains in one program (seeds 1..N; reproduce: a point's seeds)")
     p.add_argument("--env-episodes", type=positive_int, default=64,
                    help="episodes of random actions for the env steps/s, scalar and vectorised")
     p.add_argument("--num-envs", type=positive_int, default=None,
@@ -111,6 +115,34 @@ def run_ours(sc, scheme: str, cfg, seed: int, scorer: Scorer, target: float, eve
     seconds = clock.elapsed()
     return {"episodes": len(result.history), "steps": result.steps, "train_seconds": seconds,
             "steps_per_s": result.steps / seconds, "reached": reached or None}
+
+
+def run_stacked(sc, scheme: str, cfg, seeds: int, scorer: Scorer, target: float, every: int) -> list[dict]:
+    """The robust trainer of seeds 1..``seeds`` in one program; one entry per seed, as :func:`run_ours` gives."""
+    from ..rl.dqn import train_stacked
+
+    clock = Clock()
+    reached: list[dict] = [{} for _ in range(seeds)]
+    last = [0]
+
+    def score(logs, networks) -> bool:
+        if logs[0].episode - last[0] < every:
+            return False
+        last[0] = logs[0].episode
+        for k, (log, q) in enumerate(zip(logs, networks)):
+            if reached[k]:
+                continue
+            t = time.perf_counter()
+            mse = scorer(q)
+            clock.excluded += time.perf_counter() - t
+            if mse <= target:
+                reached[k].update(episode=log.episode, seconds=clock.elapsed() / seeds, mse=mse)
+        return all(reached)
+
+    results = train_stacked(sc, scheme, cfg, tuple(range(1, seeds + 1)), stop=score)
+    seconds = clock.elapsed() / seeds
+    return [{"episodes": len(r.history), "steps": r.steps, "train_seconds": seconds,
+             "steps_per_s": r.steps / seconds, "reached": reached[k] or None} for k, r in enumerate(results)]
 
 
 def sb3_available() -> bool:
@@ -215,7 +247,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--trainers: unknown {', '.join(unknown) or '(none)'}; known: {', '.join(TRAINERS)}")
     scalar_cfg = DqnConfig(episodes=args.episodes)
     configs = {"scalar": scalar_cfg, "vectorised": vectorised(args.episodes, args.num_envs),
-               "robust": preset("robust", args.episodes), "sb3": scalar_cfg}
+               "robust": preset("robust", args.episodes), "stacked": preset("robust", args.episodes),
+               "sb3": scalar_cfg}
     fns = {"scalar": run_ours, "vectorised": run_ours, "robust": run_ours, "sb3": run_sb3}
     out: dict = {"scenario": sc.name, "scheme": args.scheme, "target_mse": args.target_mse,
                  "eval_runs": args.eval_runs, "episodes_budget": args.episodes,
@@ -226,18 +259,30 @@ def run(args: argparse.Namespace) -> int:
     scorer = Scorer(sc, args.scheme, args.eval_runs)
     out["env_steps_per_s"] = env_steps_per_s(sc, args.scheme, args.env_episodes, configs["vectorised"].num_envs)
     # Warm up first: torch's first optimiser step imports much of torch (seconds), which no trainer should pay.
+    per_seed = [n for n in names if n != "stacked"]
     for n in names:
         warm = dataclasses.replace(configs[n], episodes=configs[n].num_envs, learning_starts=50)
-        fns[n](sc, args.scheme, warm, 0, scorer, -1.0, 10**9)
+        if n == "stacked":
+            run_stacked(sc, args.scheme, warm, args.stack, scorer, -1.0, 10**9)
+        else:
+            fns[n](sc, args.scheme, warm, 0, scorer, -1.0, 10**9)
     runs: dict[str, list[dict]] = {n: [] for n in names}
     log = stderr_console()
+
+    def logged(n: str, seed: int, r: dict) -> None:
+        got = (f"reached {r['reached']['mse']:.1f} m^2 at episode {r['reached']['episode']} after "
+               f"{r['reached']['seconds']:.1f} s" if r["reached"] else "missed the target")
+        log.print(f"{n} seed {seed}: {got}; {r['episodes']} episodes in {r['train_seconds']:.1f} s", markup=False)
+
     for seed in range(1, args.seeds + 1):
-        for n in names:
+        for n in per_seed:
             runs[n].append(fns[n](sc, args.scheme, configs[n], seed, scorer, args.target_mse, args.eval_every))
-            r = runs[n][-1]
-            got = (f"reached {r['reached']['mse']:.1f} m^2 at episode {r['reached']['episode']} after "
-                   f"{r['reached']['seconds']:.1f} s" if r["reached"] else "missed the target")
-            log.print(f"{n} seed {seed}: {got}; {r['episodes']} episodes in {r['train_seconds']:.1f} s", markup=False)
+            logged(n, seed, runs[n][-1])
+    if "stacked" in names:
+        runs["stacked"] = run_stacked(sc, args.scheme, configs["stacked"], args.stack, scorer, args.target_mse,
+                                      args.eval_every)
+        for seed, r in enumerate(runs["stacked"], 1):
+            logged("stacked", seed, r)
     for n in names:
         out[n] = summarise(runs[n])
     # ratio[other] (vectorised) and ratio_robust[other]: how much faster each is than ``other`` (training
@@ -269,7 +314,8 @@ def print_table(out: dict, names: list[str], args: argparse.Namespace) -> None:
     c.print(f"env steps/s ({args.scheme}, random actions): scalar {e['scalar']:.0f}, vectorised "
             f"({e['num_envs']} envs, array engine) {e['vectorised']:.0f}: {e['ratio']:.1f}x")
     t = Table(title=f"bench train: {out['scenario']} / {args.scheme}, greedy MSE <= {args.target_mse:g} m^2 over "
-                    f"{args.eval_runs} runs, <= {args.episodes} episodes, {args.seeds} seed(s)")
+                    f"{args.eval_runs} runs, <= {args.episodes} episodes, {args.seeds} seed(s)"
+                    + (f" (stacked: {args.stack} in one program)" if "stacked" in names else ""))
     fast = [f for f in FAST if RATIO_KEY[f] in out]
     for col in ("trainer", "reached", "median s to target", "median episodes", "training steps/s",
                 *(f"{f} is faster by" for f in fast)):
