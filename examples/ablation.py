@@ -46,6 +46,8 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "robust-w32": ("robust", {"hidden": (32, 32)}),
     "robust-b64": ("robust", {"batch_size": 64}),
     "robust-e320": ("robust", {"episodes": 320}),
+    "robust+layernorm-g4": ("robust", {"layer_norm": True, "gradient_steps": 4}),
+    "robust+layernorm-w32": ("robust", {"layer_norm": True, "hidden": (32, 32)}),
     # exploration of the cost levers (double + Huber throughout; scored 10 times on 50 validation runs, so each
     # run gives its kept and its last network)
     **{f"dh-w64-b128-e{e}-x{x}-lr{lr:g}": ("vectorised", {

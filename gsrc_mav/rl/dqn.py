@@ -140,11 +140,16 @@ class StackedMemory(ReplayMemory):
         raise TypeError("a StackedMemory is sampled per member: sample_members")
 
     def sample_members(self, n: int, rngs: Sequence[np.random.Generator]):
-        idx = np.stack([rng.integers(0, self.size, size=n) for rng in rngs])
-        member = np.arange(self.members)[:, None]
-        return (torch.from_numpy(self.obs[member, idx]), torch.from_numpy(self.actions[member, idx]),
-                torch.from_numpy(self.rewards[member, idx]), torch.from_numpy(self.next_obs[member, idx]),
-                torch.from_numpy(self.dones[member, idx]))
+        # Row member * capacity + i of the arrays seen flat: one take per array, not a two-index gather.
+        flat = (np.stack([rng.integers(0, self.size, size=n) for rng in rngs])
+                + (np.arange(self.members) * self.capacity)[:, None]).reshape(-1)
+        k, dim = self.members, self.obs.shape[2]
+
+        def take(a: np.ndarray, shape) -> torch.Tensor:
+            return torch.from_numpy(a.reshape(k * self.capacity, *a.shape[2:]).take(flat, axis=0).reshape(shape))
+
+        return (take(self.obs, (k, n, dim)), take(self.actions, (k, n)), take(self.rewards, (k, n)),
+                take(self.next_obs, (k, n, dim)), take(self.dones, (k, n)))
 
 
 # ---- training: Alg. 2 ------------------------------------------------------------------------------------
@@ -295,8 +300,8 @@ class FusedStep:
 
     def _forward(self, layers, x: torch.Tensor, keep: list | None = None, norms: list | None = None) -> torch.Tensor:
         """Q(x) through ``layers``, x of shape (K, batch, inputs) (or (batch, inputs) for one member); ``keep``
-        gets each layer's input, ``norms`` each hidden layer's normalised pre-activation and 1 / sigma
-        (layer_norm only) for the backward pass."""
+        gets each layer's input, ``norms`` each hidden layer's pre-activation, mean and 1 / sigma (layer_norm
+        only) for the backward pass."""
         squeeze = x.dim() == 2
         if squeeze:
             x = x.unsqueeze(0)
@@ -305,13 +310,12 @@ class FusedStep:
                 keep.append(x)
             x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
             if j < len(layers) - 1:
-                if self.layer_norm:     # (x - mean) / sqrt(var + eps) over the units, biased var, as torch's
-                    var, mean = torch.var_mean(x, dim=2, keepdim=True, correction=0)
-                    rstd = torch.rsqrt(var + QNetwork.LN_EPS)
-                    x = (x - mean) * rstd
+                if self.layer_norm:     # (x - mean) / sqrt(var + eps) over the units: torch's own kernel, one call
+                    pre = x
+                    x, mean, rstd = torch.native_layer_norm(pre, (pre.shape[2],), None, None, QNetwork.LN_EPS)
                     if norms is not None:
-                        norms.append((x, rstd))
-                    x = torch.relu(x)
+                        norms.append((pre, mean, rstd))
+                    x = torch.relu_(x)
                 else:
                     x = torch.relu_(x)
         return x.squeeze(0) if squeeze else x
@@ -330,21 +334,21 @@ class FusedStep:
             target = td_target(lambda x: self._forward(self.layers, x),
                                lambda x: self._forward(self.target_layers, x), b_rew, b_next, b_done, cfg)
             inputs: list[torch.Tensor] = []
-            norms: list[tuple[torch.Tensor, torch.Tensor]] = []
+            norms: list[tuple[torch.Tensor, ...]] = []
             q_all = self._forward(self.layers, b_obs, inputs, norms)
             k, n = b_act.shape
-            members, rows = torch.arange(k)[:, None], torch.arange(n)[None, :]
-            err = q_all[members, rows, b_act] - target
+            taken = b_act.unsqueeze(2)
+            err = q_all.gather(2, taken).squeeze(2) - target
             # d loss / d Q(S, .): in the action taken, 2 (Q - y) / n for Eq. 12, (Q - y) clipped to +-delta over n
             # for the Huber loss (torch's huber_loss, mean reduction); 0 elsewhere. Then back through the layers.
-            delta = torch.zeros_like(q_all)
             if cfg.loss == "huber":
                 d, a = cfg.huber_delta, err.abs()
                 loss = torch.where(a <= d, 0.5 * err * err, d * (a - 0.5 * d)).mean(dim=1)
-                delta[members, rows, b_act] = err.clamp(-d, d) / n
+                d_taken = err.clamp(-d, d) / n
             else:
                 loss = (err * err).sum(dim=1) / n
-                delta[members, rows, b_act] = err * (2.0 / n)
+                d_taken = err * (2.0 / n)
+            delta = torch.zeros_like(q_all).scatter_(2, taken, d_taken.unsqueeze(2))
             for j in range(len(self.layers) - 1, -1, -1):
                 w, _ = self.layers[j]
                 gw, gb = self.grad_layers[j]
@@ -353,9 +357,9 @@ class FusedStep:
                 if j:
                     delta = torch.bmm(delta, w) * (inputs[j] > 0)
                     if self.layer_norm:     # back through y = (x - mean) / sigma: (g - mean g - y mean(g y)) / sigma
-                        y, rstd = norms[j - 1]
-                        delta = (delta - delta.mean(dim=2, keepdim=True)
-                                 - y * (delta * y).mean(dim=2, keepdim=True)) * rstd
+                        pre, mean, rstd = norms[j - 1]
+                        delta = torch.ops.aten.native_layer_norm_backward(
+                            delta, pre, (pre.shape[2],), mean, rstd, None, None, [True, False, False])[0]
             if cfg.max_grad_norm > 0:   # as torch.nn.utils.clip_grad_norm_, each member on its own norm
                 square = sum(g.reshape(k, -1).square().sum(dim=1) for layer in self.grad_layers for g in layer)
                 scale = cfg.max_grad_norm / (torch.sqrt(square) + 1e-6)
