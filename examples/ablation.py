@@ -39,15 +39,18 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "vectorised": ("vectorised", {}),
     "vectorised+double+huber": ("vectorised", {"double_dqn": True, "loss": "huber"}),
     "robust": ("robust", {}),
+    # robust before LayerNorm joined it (docs/deeppro-ablation.jsonl's "robust"), and LayerNorm added to that (the
+    # name of those rows; today robust itself)
+    "robust-layernorm": ("robust", {"layer_norm": False}),
     "robust+layernorm": ("robust", {"layer_norm": True}),
-    # the cost levers on robust, one at a time: half the gradient steps per transition, half the width, half the
-    # batch, 320 episodes instead of 500
+    # the cost levers, one at a time, on robust and on robust without LayerNorm: half the gradient steps per
+    # transition, half the width, half the batch, 320 episodes instead of 500
     "robust-g4": ("robust", {"gradient_steps": 4}),
     "robust-w32": ("robust", {"hidden": (32, 32)}),
-    "robust-b64": ("robust", {"batch_size": 64}),
-    "robust-e320": ("robust", {"episodes": 320}),
-    "robust+layernorm-g4": ("robust", {"layer_norm": True, "gradient_steps": 4}),
-    "robust+layernorm-w32": ("robust", {"layer_norm": True, "hidden": (32, 32)}),
+    "robust-layernorm-g4": ("robust", {"layer_norm": False, "gradient_steps": 4}),
+    "robust-layernorm-w32": ("robust", {"layer_norm": False, "hidden": (32, 32)}),
+    "robust-layernorm-b64": ("robust", {"layer_norm": False, "batch_size": 64}),
+    "robust-layernorm-e320": ("robust", {"layer_norm": False, "episodes": 320}),
     # exploration of the cost levers (double + Huber throughout; scored 10 times on 50 validation runs, so each
     # run gives its kept and its last network)
     **{f"dh-w64-b128-e{e}-x{x}-lr{lr:g}": ("vectorised", {
@@ -195,8 +198,53 @@ DOC_ROWS = [
 ]
 
 
+# docs/deeppro-ablation-stacked.jsonl's table (seeds trained in one program, at the version where LayerNorm joined
+# robust): (variant, label, its last networks instead of the kept ones). "robust@hand-ln" is robust with the
+# LayerNorm arithmetic written out op by op (var_mean, rsqrt, ...) instead of torch's kernels: the same function to
+# float rounding, which is all that tells its rows from robust's.
+STACKED_ROWS = [
+    ("robust", "**robust** (LayerNorm before each hidden ReLU)", False),
+    ("robust", "robust, last networks (no selection)", True),
+    ("robust@hand-ln", "robust, LayerNorm written out op by op (float rounding apart, the same function)", False),
+    ("robust-layernorm", "robust without LayerNorm (`robust` before it)", False),
+    ("robust-layernorm", "robust without LayerNorm, last networks", True),
+    ("robust-g4", "robust, half the gradient steps (4 per TTI)", False),
+    ("robust-w32", "robust, 32-wide", False),
+    ("robust-layernorm-g4", "without LayerNorm, half the gradient steps", False),
+    ("robust-layernorm-w32", "without LayerNorm, 32-wide", False),
+    ("robust-layernorm-e320", "without LayerNorm, 320 episodes", False),
+]
+
+
+def stacked_table(rows: list[dict]) -> str:
+    tucf = {r["point"]: r["tucf"] for r in rows if "tucf" in r}
+    lines = []
+    for point in POINTS:
+        if point not in tucf:
+            continue
+        t = tucf[point]
+        lines += [f"**{point}** (TUCF {t:.0f} m²):", "",
+                  "| scheme | trainer | greedy MSE per seed 1–5 (m²) | worst/best | below TUCF | mean vs TUCF "
+                  "| core-s |",
+                  "|---|---|---|---|---|---|---|"]
+        for scheme in ("deeppro", "gsrc"):
+            for variant, label, last in STACKED_ROWS:
+                rs = sorted((r for r in rows if r.get("variant") == variant and r["point"] == point
+                             and r["scheme"] == scheme), key=lambda r: r["seed"])
+                if not rs:
+                    continue
+                m = np.array([r["mse_last" if last else "mse"] for r in rs])
+                lines.append(f"| {scheme} | {label} | {', '.join(f'{x:.0f}' for x in m)} | {m.max() / m.min():.1f} | "
+                             f"{int((m < t).sum())}/{len(m)} | {100 * (m.mean() / t - 1):+.0f} % | "
+                             f"{np.mean([r['train_core_seconds'] for r in rs]):.1f} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def doc_table(path: Path) -> str:
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    if any(r.get("stacked", 1) > 1 for r in rows):
+        return stacked_table(rows)
     tucf = {r["point"]: r["tucf"] for r in rows if "tucf" in r}
     lines = []
     for point in POINTS:

@@ -164,7 +164,8 @@ def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
 
     c = preset(name, 10**6)
     return (f"DQN sizes the paper omits (ours): Q-network 4 -> {' -> '.join(map(str, c.hidden))} -> one output per "
-            f"action (ReLU), replay memory {c.memory_size:,}, learning starts after {c.learning_starts:,} "
+            f"action (ReLU{', LayerNorm without affine parameters before each hidden ReLU' if c.layer_norm else ''}), "
+            f"replay memory {c.memory_size:,}, learning starts after {c.learning_starts:,} "
             f"transitions, N_theta = {c.target_every} episodes, epsilon linear from {c.epsilon_start:g} to "
             f"{c.epsilon_end:g} over the first {c.exploration_fraction:.0%} of the transitions, "
             f"{'squared TD loss (Eq. 12)' if c.loss == 'mse' else f'Huber TD loss (delta {c.huber_delta:g})'}"
@@ -175,7 +176,9 @@ def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
             f"{c.num_envs}: that many): {c.num_envs} episodes side by side, {c.gradient_steps} gradient steps of "
             f"{c.batch_size} transitions per TTI of all {c.num_envs} (one per "
             f"{c.num_envs * c.train_frequency / c.gradient_steps:g} transitions, Alg. 2: one per transition), "
-            f"RMSprop lr {c.learning_rate:g} (paper: 1e-4, for a batch of 64; docs/deeppro.md).")
+            f"RMSprop lr {c.learning_rate:g} (paper: 1e-4, for a batch of 64; docs/deeppro.md)"
+            + ("; a point's seeds train in one program, each seed's training the one it would be alone."
+               if c.num_envs > 1 else "."))
 
 
 def _track_runs(plan: Plan) -> int:

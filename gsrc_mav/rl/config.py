@@ -142,12 +142,15 @@ def vectorised(episodes: int, num_envs: int | None = None, **overrides: Any) -> 
 # The robust trainer's changes against VECTORISED, each measured in docs/deeppro.md (examples/ablation.py): the
 # Huber loss, a 64-wide network with a batch of 128 (about a third of the arithmetic per gradient step), RMSprop's
 # lambda 1e-3 (at 5e-4 the 500 episodes leave the policy unconverged; a linear decay to 0 did worse), epsilon over
-# the first 20 % of the episodes, and the greedy policy scored 20 times on 100 validation runs with the best kept (a
-# seed's last network diverges at times; 10 scorings of 50 runs kept worse ones). The Double DQN target did no
-# better at this size, for one more forward pass per step: it is a field (double_dqn), not part of the preset.
+# the first 20 % of the episodes, LayerNorm before each hidden ReLU (without it, seeds ended above TUCF at two of the
+# three ablation points, for both schemes; with it, none, at about 1.15x the compute), and the greedy policy scored
+# 20 times on 100 validation runs with the best kept (a seed's last network diverges at times; 10 scorings of 50
+# runs kept worse ones). The Double DQN target did no better at this size, for one more forward pass per step: it
+# is a field (double_dqn), not part of the preset; so are half the gradient steps and half the width (cheaper,
+# worse at K_max = 4).
 ROBUST: dict[str, Any] = {
     "loss": "huber", "hidden": (64, 64), "batch_size": 128, "learning_rate": 1e-3, "exploration_fraction": 0.2,
-    "select_every": 20, "select_runs": 100,
+    "layer_norm": True, "select_every": 20, "select_runs": 100,
 }
 ROBUST_EPISODES = 500    # the robust preset's own budget: it trains min(episodes, ROBUST_EPISODES) episodes
 

@@ -2,7 +2,7 @@
 # TUCF (VA-QOM -40.61 %, DeepPro -86.92 %, GSRC -91.51 %). Written by
 #   gsrc-mav reproduce --calibrate --out docs/reproduce-calibration --runs 1000 --workers 2 --bandwidths 100,120,150,200,300,500,1000 --json
 # Chosen: B = 150 kHz, TUCF/VA-QOM link single; ours at that point VA-QOM -32.73 %,
-# DeepPro -79.83 %, GSRC -82.87 %: distance (largest |ours - paper|) 8.6 pp.
+# DeepPro -89.66 %, GSRC -88.49 %: distance (largest |ours - paper|) 7.9 pp.
 # Every other value is paper.yaml's (see it for what is the paper's and what is ours).
 name: paper-fit
 timing:
