@@ -216,27 +216,29 @@ STACKED_ROWS = [
 ]
 
 
-def stacked_table(rows: list[dict]) -> str:
+def points_table(rows: list[dict], entries: list[tuple[str, str, str, bool]], scheme_column: bool) -> str:
+    """A table per point of ``entries`` (variant, scheme, label, last networks instead of the kept ones) found in
+    ``rows``: each one's per-seed MSEs, worst/best, seeds below TUCF, mean vs TUCF and core-s per training."""
     tucf = {r["point"]: r["tucf"] for r in rows if "tucf" in r}
     lines = []
     for point in POINTS:
         if point not in tucf:
             continue
         t = tucf[point]
+        head = "| scheme " if scheme_column else ""
         lines += [f"**{point}** (TUCF {t:.0f} m²):", "",
-                  "| scheme | trainer | greedy MSE per seed 1–5 (m²) | worst/best | below TUCF | mean vs TUCF "
-                  "| core-s |",
-                  "|---|---|---|---|---|---|---|"]
-        for scheme in ("deeppro", "gsrc"):
-            for variant, label, last in STACKED_ROWS:
-                rs = sorted((r for r in rows if r.get("variant") == variant and r["point"] == point
-                             and r["scheme"] == scheme), key=lambda r: r["seed"])
-                if not rs:
-                    continue
-                m = np.array([r["mse_last" if last else "mse"] for r in rs])
-                lines.append(f"| {scheme} | {label} | {', '.join(f'{x:.0f}' for x in m)} | {m.max() / m.min():.1f} | "
-                             f"{int((m < t).sum())}/{len(m)} | {100 * (m.mean() / t - 1):+.0f} % | "
-                             f"{np.mean([r['train_core_seconds'] for r in rs]):.1f} |")
+                  f"{head}| trainer | greedy MSE per seed 1–5 (m²) | worst/best | below TUCF | mean vs TUCF | core-s |",
+                  "|---" * (6 + scheme_column) + "|"]
+        for variant, scheme, label, last in entries:
+            rs = sorted((r for r in rows if r.get("variant") == variant and r["point"] == point
+                         and r["scheme"] == scheme), key=lambda r: r["seed"])
+            if not rs:
+                continue
+            m = np.array([r["mse_last" if last else "mse"] for r in rs])
+            cell = f"| {scheme} " if scheme_column else ""
+            lines.append(f"{cell}| {label} | {', '.join(f'{x:.0f}' for x in m)} | {m.max() / m.min():.1f} | "
+                         f"{int((m < t).sum())}/{len(m)} | {100 * (m.mean() / t - 1):+.0f} % | "
+                         f"{np.mean([r['train_core_seconds'] for r in rs]):.1f} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -244,28 +246,9 @@ def stacked_table(rows: list[dict]) -> str:
 def doc_table(path: Path) -> str:
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
     if any(r.get("stacked", 1) > 1 for r in rows):
-        return stacked_table(rows)
-    tucf = {r["point"]: r["tucf"] for r in rows if "tucf" in r}
-    lines = []
-    for point in POINTS:
-        if point not in tucf:
-            continue
-        t = tucf[point]
-        lines += [f"**{point}** (TUCF {t:.0f} m²):", "",
-                  "| trainer | greedy MSE per seed 1–5 (m²) | worst/best | below TUCF | mean vs TUCF | core-s |",
-                  "|---|---|---|---|---|---|"]
-        for variant, scheme, label, last in DOC_ROWS:
-            rs = sorted((r for r in rows if r.get("variant") == variant and r["point"] == point
-                         and r["scheme"] == scheme),
-                        key=lambda r: r["seed"])
-            if not rs:
-                continue
-            m = np.array([r["mse_last" if last else "mse"] for r in rs])
-            lines.append(f"| {label} | {', '.join(f'{x:.0f}' for x in m)} | {m.max() / m.min():.1f} | "
-                         f"{int((m < t).sum())}/{len(m)} | {100 * (m.mean() / t - 1):+.0f} % | "
-                         f"{np.mean([r['train_core_seconds'] for r in rs]):.1f} |")
-        lines.append("")
-    return "\n".join(lines)
+        entries = [(v, scheme, label, last) for scheme in ("deeppro", "gsrc") for v, label, last in STACKED_ROWS]
+        return points_table(rows, entries, scheme_column=True)
+    return points_table(rows, DOC_ROWS, scheme_column=False)
 
 
 def main() -> None:
