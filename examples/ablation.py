@@ -47,6 +47,8 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     # transition, half the width, half the batch, 320 episodes instead of 500
     "robust-g4": ("robust", {"gradient_steps": 4}),
     "robust-w32": ("robust", {"hidden": (32, 32)}),
+    "robust-e320": ("robust", {"episodes": 320}),
+    "robust-e400": ("robust", {"episodes": 400}),
     "robust-layernorm-g4": ("robust", {"layer_norm": False, "gradient_steps": 4}),
     "robust-layernorm-w32": ("robust", {"layer_norm": False, "hidden": (32, 32)}),
     "robust-layernorm-b64": ("robust", {"layer_norm": False, "batch_size": 64}),

@@ -8,6 +8,7 @@ for behaviour as well as cost.
     .venv/bin/python examples/proxy_work_per_frame.py              # CPU µs per frame, the trace's hash
     .venv/bin/python examples/proxy_work_per_frame.py --no-trace   # the same work without a trace writer
     .venv/bin/python examples/proxy_work_per_frame.py --profile    # where a frame's time goes (cProfile, top 25)
+    .venv/bin/python examples/proxy_work_per_frame.py --set radio.preset=sik --set emulation.time_scale=1
 """
 import argparse
 import cProfile
@@ -26,8 +27,10 @@ from gsrc_mav.model.scenario import load_scenario
 ap = argparse.ArgumentParser()
 ap.add_argument("--no-trace", action="store_true", help="no trace writer: what the rest of the work costs")
 ap.add_argument("--profile", action="store_true", help="cProfile the frames, top 25 by own time")
+ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                help="a scenario override (e.g. radio.preset=sik), repeatable")
 opts = ap.parse_args()
-sc = load_scenario("paper")
+sc = load_scenario("paper", opts.overrides)
 wall = [1e9]
 p = Proxy(ProxyConfig(scenario=sc, scheme="gsrc", epoch=1e9, guard=0.0), clock_fn=lambda: wall[0])
 
