@@ -212,6 +212,8 @@ STACKED_ROWS = [
     ("robust-layernorm", "robust without LayerNorm, last networks", True),
     ("robust-g4", "robust, half the gradient steps (4 per TTI)", False),
     ("robust-w32", "robust, 32-wide", False),
+    ("robust-e400", "robust, 400 episodes", False),
+    ("robust-e320", "robust, 320 episodes", False),
     ("robust-layernorm-g4", "without LayerNorm, half the gradient steps", False),
     ("robust-layernorm-w32", "without LayerNorm, 32-wide", False),
     ("robust-layernorm-e320", "without LayerNorm, 320 episodes", False),
