@@ -45,3 +45,43 @@ def test_fused_step_takes_the_reference_steps(hidden):
         torch.testing.assert_close(q(x), q_ref(x), rtol=1e-5, atol=1e-6)
         assert not torch.allclose(q(x), start)
         torch.testing.assert_close(t(x), t_ref(x), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("double_dqn,layer_norm", [(False, False), (True, True)])
+def test_cached_target_values_follow_the_memory_and_the_copies(double_dqn, layer_norm):
+    """The cache of Q(S'; theta^-) while the memory fills, wraps round its ring and theta^- is copied (rows stored
+    after the cache was computed, rows overwritten, every copy): the losses the reference's at every step, the
+    weights those of the same step computing Q(S'; theta^-) of each batch afresh."""
+    torch.set_num_threads(1)
+    cfg = DqnConfig(hidden=(16, 16), batch_size=32, learning_rate=3e-3, gamma=0.9, double_dqn=double_dqn,
+                    layer_norm=layer_norm, loss="huber")
+    r = np.random.default_rng(11)
+    memories = [ReplayMemory(300, OBS_DIM) for _ in range(3)]
+
+    def add(n):
+        rows = (r.normal(size=(n, OBS_DIM)).astype(np.float32), r.integers(N_ACTIONS, size=n),
+                r.normal(size=n).astype(np.float32), r.normal(size=(n, OBS_DIM)).astype(np.float32),
+                (r.random(n) < 0.2).astype(np.float32))
+        for m in memories:
+            m.add_batch(*rows)
+
+    q_ref, t_ref = _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
+    opt = torch.optim.RMSprop(q_ref.parameters(), lr=cfg.learning_rate)
+    nets = [_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3)) for _ in range(2)]
+    cached, fresh = (FusedStep(q, t, cfg) for q, t in nets)
+    fresh.cache_targets = False
+    assert cached.cache_targets
+    rngs = [np.random.default_rng(5) for _ in range(3)]
+    add(100)
+    for k in range(80):
+        add(int(r.integers(1, 40)))                 # 100 + ~1600 rows through a ring of 300
+        loss_ref = gradient_step(q_ref, t_ref, opt, memories[0], cfg, rngs[0])
+        loss, loss_fresh = cached(memories[1], rngs[1]), fresh(memories[2], rngs[2])
+        assert loss == pytest.approx(loss_ref, rel=1e-5) and loss == pytest.approx(loss_fresh, rel=1e-6)
+        if k % 9 == 8:
+            t_ref.load_state_dict(q_ref.state_dict())
+            cached.sync_target()
+            fresh.sync_target()
+    assert memories[1].added > 1500
+    for a, b in zip(nets[1][0].parameters(), nets[0][0].parameters()):
+        torch.testing.assert_close(b.detach(), a.detach(), rtol=1e-5, atol=1e-6)

@@ -13,14 +13,18 @@ from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.rl.dqn import (
     DqnConfig,
     FusedStep,
+    GreedyScorer,
     ReplayMemory,
+    Selector,
     StackedMemory,
     _networks,
     gradient_step,
     learning_rate_at,
+    score_members,
     train_stacked,
     train_vectorised,
 )
+from gsrc_mav.rl.env import ObservationSpec, action_table
 
 from .conftest import PERFECT
 
@@ -115,6 +119,24 @@ def test_a_stacked_training_gives_each_seed_its_lone_training():
     assert [(h.mse, h.epsilon, h.loss) for h in a.history] == [(h.mse, h.epsilon, h.loss) for h in b.history]
     assert a.selection == b.selection and a.selected_episode == b.selected_episode and a.steps == b.steps
     assert len({round(r.history[-1].mse, 6) for r in stacked}) == 3     # three seeds, three trainings
+
+
+@pytest.mark.parametrize("scenario", ["paper", "paper-fit"])
+def test_the_members_scored_together_score_what_each_scores_alone(scenario):
+    """score_members (every member's validation runs in one batch, one stacked forward per TTI) against each
+    member's own GreedyScorer: the same mean MSE to the last bit, on the line and on random waypoints."""
+    sc = load_scenario(scenario, ["trajectory.kind=random"] if scenario == "paper-fit" else ())
+    cfg = DqnConfig(episodes=4, hidden=(16,), layer_norm=True, select_every=1, select_runs=6)
+    obs_spec = ObservationSpec.from_scenario(sc, cfg.observation)
+    nets = [_networks(obs_spec.dim, len(action_table(sc)), cfg, np.random.default_rng(20 + k)) for k in range(K)]
+    step = FusedStep([q for q, _ in nets], [t for _, t in nets], cfg)
+    selectors = [Selector(sc, "deeppro", cfg, seed, obs_spec) for seed in (3, 4, 5)]
+    score_members(selectors, 4, [q for q, _ in nets], step)
+    alone = [GreedyScorer(sc, "deeppro", s.scorer.streams, obs_spec)(q) for s, (q, _) in zip(selectors, nets)]
+    assert [s.scores for s in selectors] == [[(4, a)] for a in alone]
+    assert len(set(alone)) == K                           # three networks, three policies
+    score_members(selectors, 4, [q for q, _ in nets], step)
+    assert all(len(s.scores) == 1 for s in selectors)     # no mark left: not scored again
 
 
 def test_reproduce_trains_a_points_seeds_as_one_task():

@@ -69,14 +69,17 @@ def linear_schedule(start: float, end: float, duration: int, t: int) -> float:
 class ReplayMemory:
     """M: a ring buffer of (S_i, A_i, R_i, S_{i+1}, done), sampled uniformly."""
 
+    members = 1
+
     def __init__(self, capacity: int, obs_dim: int):
-        self.capacity = capacity
+        self.capacity, self.obs_dim = capacity, obs_dim
         self.obs = np.zeros((capacity, obs_dim), np.float32)
         self.next_obs = np.zeros((capacity, obs_dim), np.float32)
         self.actions = np.zeros(capacity, np.int64)
         self.rewards = np.zeros(capacity, np.float32)
         self.dones = np.zeros(capacity, np.float32)
         self.size = 0
+        self.added = 0      # rows ever stored (FusedStep's cache of target values follows it)
         self._pos = 0
 
     def add(self, obs, action: int, reward: float, next_obs, done: bool) -> None:
@@ -85,6 +88,7 @@ class ReplayMemory:
             obs, action, reward, next_obs, float(done))
         self._pos = (k + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
+        self.added += 1
 
     def add_batch(self, obs, actions, rewards, next_obs, dones) -> None:
         """Rows of transitions at once (the vectorised trainer), stored as ``add`` would store them one by one."""
@@ -95,6 +99,7 @@ class ReplayMemory:
             obs[k:], actions[k:], rewards[k:], next_obs[k:], dones[k:])
         self._pos = int((self._pos + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
+        self.added += n
 
     def sample(self, n: int, rng: np.random.Generator):
         idx = rng.integers(0, self.size, size=n)
@@ -102,10 +107,37 @@ class ReplayMemory:
                 torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
                 torch.from_numpy(self.dones[idx]))
 
-    def sample_members(self, n: int, rngs: Sequence[np.random.Generator]):
-        """:meth:`sample` as a stack of one member (FusedStep's shapes: (1, n, ...))."""
+    def sample_rows(self, n: int, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        """The rows of a batch of ``n`` per member, member k's drawn with ``rngs[k]`` as :meth:`sample` draws them,
+        numbered flat (member * capacity + i)."""
         (rng,) = rngs
-        return tuple(t.unsqueeze(0) for t in self.sample(n, rng))
+        return rng.integers(0, self.size, size=n)
+
+    def take(self, flat: np.ndarray):
+        """(S, A, R, S', done) of rows ``flat``, stacked over the members: (K, n, ...) (FusedStep's shapes)."""
+        k = self.members
+        n = len(flat) // k
+
+        def one(a: np.ndarray, tail: tuple) -> torch.Tensor:
+            return torch.from_numpy(a.reshape(k * self.capacity, *tail).take(flat, axis=0).reshape(k, n, *tail))
+
+        dim = (self.obs_dim,)
+        return (one(self.obs, dim), one(self.actions, ()), one(self.rewards, ()), one(self.next_obs, dim),
+                one(self.dones, ()))
+
+    def sample_members(self, n: int, rngs: Sequence[np.random.Generator]):
+        """:meth:`take` of :meth:`sample_rows`."""
+        return self.take(self.sample_rows(n, rngs))
+
+    def last_rows(self, n: int) -> np.ndarray:
+        """Ring positions of the ``n`` rows stored last, oldest first (all stored rows if n >= size)."""
+        if n >= self.size:
+            return np.arange(self.size)
+        return (self._pos - np.arange(n, 0, -1)) % self.capacity
+
+    def next_states(self, rows: np.ndarray) -> torch.Tensor:
+        """S' of ring positions ``rows`` of every member: (K, len(rows), obs_dim)."""
+        return torch.from_numpy(self.next_obs.reshape(self.members, self.capacity, self.obs_dim)[:, rows])
 
 
 class StackedMemory(ReplayMemory):
@@ -114,13 +146,14 @@ class StackedMemory(ReplayMemory):
     generator, drawing the indices a lone :class:`ReplayMemory` of its transitions would draw."""
 
     def __init__(self, members: int, capacity: int, obs_dim: int):
-        self.members, self.capacity = members, capacity
+        self.members, self.capacity, self.obs_dim = members, capacity, obs_dim
         self.obs = np.zeros((members, capacity, obs_dim), np.float32)
         self.next_obs = np.zeros((members, capacity, obs_dim), np.float32)
         self.actions = np.zeros((members, capacity), np.int64)
         self.rewards = np.zeros((members, capacity), np.float32)
         self.dones = np.zeros((members, capacity), np.float32)
         self.size = 0
+        self.added = 0
         self._pos = 0
 
     def add(self, *_):
@@ -135,21 +168,15 @@ class StackedMemory(ReplayMemory):
             obs[:, k:], actions[:, k:], rewards[:, k:], next_obs[:, k:], dones[:, k:])
         self._pos = int((self._pos + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
+        self.added += n
 
     def sample(self, n, rng):
         raise TypeError("a StackedMemory is sampled per member: sample_members")
 
-    def sample_members(self, n: int, rngs: Sequence[np.random.Generator]):
+    def sample_rows(self, n: int, rngs: Sequence[np.random.Generator]) -> np.ndarray:
         # Row member * capacity + i of the arrays seen flat: one take per array, not a two-index gather.
-        flat = (np.stack([rng.integers(0, self.size, size=n) for rng in rngs])
+        return (np.stack([rng.integers(0, self.size, size=n) for rng in rngs])
                 + (np.arange(self.members) * self.capacity)[:, None]).reshape(-1)
-        k, dim = self.members, self.obs.shape[2]
-
-        def take(a: np.ndarray, shape) -> torch.Tensor:
-            return torch.from_numpy(a.reshape(k * self.capacity, *a.shape[2:]).take(flat, axis=0).reshape(shape))
-
-        return (take(self.obs, (k, n, dim)), take(self.actions, (k, n)), take(self.rewards, (k, n)),
-                take(self.next_obs, (k, n, dim)), take(self.dones, (k, n)))
 
 
 # ---- training: Alg. 2 ------------------------------------------------------------------------------------
@@ -252,6 +279,7 @@ class FusedStep:
     own functions (tests/test_dqn_robust.py)."""
 
     ALPHA, EPS = 0.99, 1e-8     # torch.optim.RMSprop's defaults, which the reference uses
+    FLT_MIN = float(torch.finfo(torch.float32).tiny)
 
     def __init__(self, q_network: QNetwork | Sequence[QNetwork], target_network: QNetwork | Sequence[QNetwork],
                  cfg: DqnConfig, total_steps: int = 0):
@@ -271,6 +299,11 @@ class FusedStep:
         self.grad_layers = self._views(self.grad, self.members, [(w.shape[1:], b.shape[1:]) for w, b in self.layers])
         self.square_avg = torch.zeros_like(self.theta)
         self._denominator = torch.empty_like(self.theta)
+        # theta^- changes only at sync_target: with theta^- copied every few episodes, Q(S', .; theta^-) of each
+        # stored row is computed once per copy (and once for each row stored since), not once per sampling.
+        self.cache_targets = not cfg.target_every_steps
+        self._targets: torch.Tensor | None = None     # (K, capacity) max Q(S'; theta^-), (K, capacity, A) Double
+        self._targets_of: tuple[int, int] | None = None   # (id of the memory, memory.added) it was computed at
 
     @staticmethod
     def _views(flat: torch.Tensor, k: int, shapes) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -298,49 +331,96 @@ class FusedStep:
                 m.weight.data, m.bias.data = w[k], b[k]    # the module now reads theta from the flat buffer
         return flat, views
 
-    def _forward(self, layers, x: torch.Tensor, keep: list | None = None, norms: list | None = None) -> torch.Tensor:
-        """Q(x) through ``layers``, x of shape (K, batch, inputs) (or (batch, inputs) for one member); ``keep``
-        gets each layer's input, ``norms`` each hidden layer's pre-activation, mean and 1 / sigma (layer_norm
-        only) for the backward pass."""
-        squeeze = x.dim() == 2
-        if squeeze:
-            x = x.unsqueeze(0)
-        for j, (w, b) in enumerate(layers):
+    def _hidden(self, layers, x: torch.Tensor, keep: list | None = None, norms: list | None = None) -> torch.Tensor:
+        """The hidden layers of ``layers`` over x (K, rows, inputs): the last hidden activations. ``keep`` gets
+        each layer's input (the output layer's last), ``norms`` each hidden pre-activation, mean and 1 / sigma
+        (layer_norm only), for the backward pass."""
+        for w, b in layers[:-1]:
             if keep is not None:
                 keep.append(x)
             x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
-            if j < len(layers) - 1:
-                if self.layer_norm:     # (x - mean) / sqrt(var + eps) over the units: torch's own kernel, one call
-                    pre = x
-                    x, mean, rstd = torch.native_layer_norm(pre, (pre.shape[2],), None, None, QNetwork.LN_EPS)
-                    if norms is not None:
-                        norms.append((pre, mean, rstd))
-                    x = torch.relu_(x)
-                else:
-                    x = torch.relu_(x)
-        return x.squeeze(0) if squeeze else x
+            if self.layer_norm:     # (x - mean) / sqrt(var + eps) over the units: torch's own kernel, one call
+                pre = x
+                x, mean, rstd = torch.native_layer_norm(pre, (pre.shape[2],), None, None, QNetwork.LN_EPS)
+                if norms is not None:
+                    norms.append((pre, mean, rstd))
+            x = torch.relu_(x)
+        if keep is not None:
+            keep.append(x)
+        return x
+
+    def _forward(self, layers, x: torch.Tensor) -> torch.Tensor:
+        """Q(x) through ``layers``, x of shape (K, batch, inputs) (or (batch, inputs) for one member)."""
+        squeeze = x.dim() == 2
+        w, b = layers[-1]
+        q = torch.baddbmm(b.unsqueeze(1), self._hidden(layers, x.unsqueeze(0) if squeeze else x), w.transpose(1, 2))
+        return q.squeeze(0) if squeeze else q
+
+    def q_values(self, x: torch.Tensor) -> torch.Tensor:
+        """Q(x; theta) of every member, x of shape (K, batch, inputs): (K, batch, actions)."""
+        return self._forward(self.layers, x)
 
     def sync_target(self) -> None:
         self.theta_minus.copy_(self.theta)
+        self._targets_of = None
+
+    CHUNK = 4096    # rows of S' per product when the cached target values are recomputed
+
+    def _target_values(self, memory: ReplayMemory, flat: np.ndarray, b_next: torch.Tensor) -> torch.Tensor:
+        """Q(S', .; theta^-) of the batch's rows (rows ``flat`` of ``memory``, S' = ``b_next``) where Double DQN
+        needs all of them, else max_a Q(S', a; theta^-): from the cache, brought up to date first."""
+        k, n = b_next.shape[:2]
+        if not self.cache_targets:
+            q_next = self._forward(self.target_layers, b_next)
+            return q_next if self.cfg.double_dqn else q_next.max(dim=2).values
+        n_actions = self.target_layers[-1][0].shape[1]
+        if self._targets is None or self._targets.shape[1] != memory.capacity:
+            self._targets = torch.empty((k, memory.capacity) + ((n_actions,) if self.cfg.double_dqn else ()))
+        if self._targets_of is None or self._targets_of[0] != id(memory):
+            rows = np.arange(memory.size)                           # theta^- copied: every stored row again
+        else:
+            rows = memory.last_rows(memory.added - self._targets_of[1])   # the rows stored since
+        self._targets_of = (id(memory), memory.added)
+        for lo in range(0, len(rows), self.CHUNK):
+            part = rows[lo:lo + self.CHUNK]
+            q_next = self._forward(self.target_layers, memory.next_states(part))
+            self._targets[:, part] = q_next if self.cfg.double_dqn else q_next.max(dim=2).values
+        flat_targets = self._targets.view(k * memory.capacity, *self._targets.shape[2:])
+        return flat_targets.index_select(0, torch.from_numpy(flat)).view(k, n, *self._targets.shape[2:])
 
     def __call__(self, memory: ReplayMemory, rng: np.random.Generator | Sequence[np.random.Generator]):
         """One gradient step of every member: a batch of ``cfg.batch_size`` from ``memory`` (one member's, or the
         members' stacked memory) drawn with ``rng`` (one generator, or one per member). Returns the TD loss (a
-        list of one per member for several)."""
+        list of one per member for several).
+
+        Only the action taken has a loss, so the output layer is worked in that row alone: Q(S, A) is the dot
+        product of the last hidden layer with row A of the output weights, its gradient is added into row A only,
+        and the gradient that flows back is row A times the error: a third of the products of the dense form
+        (which computes all 121 Q-values and multiplies mostly zeros back). With Double DQN, theta's hidden layers
+        run over S and S' in one product each."""
         cfg = self.cfg
         rngs = [rng] if self.single else rng
-        b_obs, b_act, b_rew, b_next, b_done = memory.sample_members(cfg.batch_size, rngs)
+        flat = memory.sample_rows(cfg.batch_size, rngs)
+        b_obs, b_act, b_rew, b_next, b_done = memory.take(flat)
         with torch.no_grad():
-            target = td_target(lambda x: self._forward(self.layers, x),
-                               lambda x: self._forward(self.target_layers, x), b_rew, b_next, b_done, cfg)
+            k, n = b_act.shape
             inputs: list[torch.Tensor] = []
             norms: list[tuple[torch.Tensor, ...]] = []
-            q_all = self._forward(self.layers, b_obs, inputs, norms)
-            k, n = b_act.shape
-            taken = b_act.unsqueeze(2)
-            err = q_all.gather(2, taken).squeeze(2) - target
-            # d loss / d Q(S, .): in the action taken, 2 (Q - y) / n for Eq. 12, (Q - y) clipped to +-delta over n
-            # for the Huber loss (torch's huber_loss, mean reduction); 0 elsewhere. Then back through the layers.
+            hidden = self._hidden(self.layers, torch.cat((b_obs, b_next), dim=1) if cfg.double_dqn else b_obs,
+                                  inputs, norms)
+            w_out, b_out = self.layers[-1]
+            # y = R + gamma Q(S', A*; theta^-) (1 - done), A* theta^-'s argmax (Alg. 2) or theta's (Double DQN).
+            v_next = self._target_values(memory, flat, b_next)
+            if cfg.double_dqn:
+                best = torch.baddbmm(b_out.unsqueeze(1), hidden[:, n:], w_out.transpose(1, 2)).argmax(dim=2)
+                v_next = v_next.gather(2, best.unsqueeze(2)).squeeze(2)
+            target = b_rew + cfg.gamma * v_next * (1.0 - b_done)
+            h = hidden[:, :n]
+            slot = (b_act + torch.arange(k).unsqueeze(1) * w_out.shape[1]).reshape(-1)   # row A of member k
+            w_taken = w_out.reshape(-1, h.shape[2]).index_select(0, slot).view(k, n, -1)   # (K, n, H)
+            err = (h * w_taken).sum(dim=2) + b_out.reshape(-1).index_select(0, slot).view(k, n) - target
+            # d loss / d Q(S, A): 2 (Q - y) / n for Eq. 12, (Q - y) clipped to +-delta over n for the Huber loss
+            # (torch's huber_loss, mean reduction). Into row A of the output layer, then back through the layers.
             if cfg.loss == "huber":
                 d, a = cfg.huber_delta, err.abs()
                 loss = torch.where(a <= d, 0.5 * err * err, d * (a - 0.5 * d)).mean(dim=1)
@@ -348,18 +428,22 @@ class FusedStep:
             else:
                 loss = (err * err).sum(dim=1) / n
                 d_taken = err * (2.0 / n)
-            delta = torch.zeros_like(q_all).scatter_(2, taken, d_taken.unsqueeze(2))
-            for j in range(len(self.layers) - 1, -1, -1):
-                w, _ = self.layers[j]
+            gw, gb = self.grad_layers[-1]
+            gw.zero_().view(-1, gw.shape[2]).index_add_(0, slot, (d_taken.unsqueeze(2) * h).reshape(-1, h.shape[2]))
+            gb.zero_().view(-1).index_add_(0, slot, d_taken.reshape(-1))
+            delta = torch.ops.aten.threshold_backward(d_taken.unsqueeze(2) * w_taken, h, 0.0)   # through ReLU
+            for j in range(len(self.layers) - 2, -1, -1):
+                if self.layer_norm:     # back through y = (x - mean) / sigma: (g - mean g - y mean(g y)) / sigma
+                    pre, mean, rstd = norms[j]
+                    delta = torch.ops.aten.native_layer_norm_backward(
+                        delta, pre[:, :n], (pre.shape[2],), mean[:, :n], rstd[:, :n], None, None,
+                        [True, False, False])[0]
                 gw, gb = self.grad_layers[j]
-                torch.bmm(delta.transpose(1, 2), inputs[j], out=gw)
+                torch.bmm(delta.transpose(1, 2), inputs[j][:, :n], out=gw)
                 torch.sum(delta, dim=1, out=gb)
                 if j:
-                    delta = torch.bmm(delta, w) * (inputs[j] > 0)
-                    if self.layer_norm:     # back through y = (x - mean) / sigma: (g - mean g - y mean(g y)) / sigma
-                        pre, mean, rstd = norms[j - 1]
-                        delta = torch.ops.aten.native_layer_norm_backward(
-                            delta, pre, (pre.shape[2],), mean, rstd, None, None, [True, False, False])[0]
+                    delta = torch.ops.aten.threshold_backward(torch.bmm(delta, self.layers[j][0]),
+                                                              inputs[j][:, :n], 0.0)
             if cfg.max_grad_norm > 0:   # as torch.nn.utils.clip_grad_norm_, each member on its own norm
                 square = sum(g.reshape(k, -1).square().sum(dim=1) for layer in self.grad_layers for g in layer)
                 scale = cfg.max_grad_norm / (torch.sqrt(square) + 1e-6)
@@ -369,7 +453,11 @@ class FusedStep:
                         gw.mul_(scale[:, None, None])
                         gb.mul_(scale[:, None])
             # RMSprop, Eq. 13, over all of theta (every member's) at once.
-            self.square_avg.mul_(self.ALPHA).addcmul_(self.grad, self.grad, value=1.0 - self.ALPHA)
+            # Clamped at the smallest normal float: a weight whose gradient stays 0 (an output row no batch took)
+            # decays its average into subnormals, whose square root costs ~30x; sqrt(FLT_MIN) + eps is eps, as
+            # sqrt of any subnormal + eps is, so the update is the same number.
+            self.square_avg.mul_(self.ALPHA).addcmul_(self.grad, self.grad, value=1.0 - self.ALPHA).clamp_min_(
+                self.FLT_MIN)
             torch.sqrt(self.square_avg, out=self._denominator).add_(self.EPS)
             self.theta.addcdiv_(self.grad, self._denominator,
                                 value=-learning_rate_at(cfg, self.steps, self.total_steps))
@@ -411,6 +499,26 @@ class GreedyScorer:
             q_network.train()
 
 
+def score_members(selectors: Sequence[Selector], episodes_done: int, q_networks: Sequence[QNetwork],
+                  step: FusedStep) -> None:
+    """:meth:`Selector.after` of every member of :func:`train_stacked` at once: their validation runs in one batch
+    of the array engine, the members' greedy policies in one stacked forward pass per TTI. Each member's score is
+    the one its own scoring gives (the same runs, and each action the one its network picks: :func:`greedy_rows`)."""
+    if not selectors[0].due(episodes_done):
+        return
+    from ..sim.array import run_array
+
+    t0 = time.perf_counter()
+    scorer = selectors[0].scorer
+    runs = len(scorer.streams)
+    generator = StackedGreedy(step, q_networks, scorer.obs_spec, scorer.actions, scorer.target, runs)
+    mse = run_array(scorer.sc, scorer.scheme, np.concatenate([s.scorer.streams for s in selectors]), generator,
+                    scorer.target).mse
+    seconds = (time.perf_counter() - t0) / len(selectors)
+    for k, (selector, q_network) in enumerate(zip(selectors, q_networks)):
+        selector.record(episodes_done, float(np.mean(mse[k * runs:(k + 1) * runs])), q_network, seconds)
+
+
 class Selector:
     """``cfg.select_every`` scorings evenly over ``cfg.episodes`` (the last at the end) on ``cfg.select_runs``
     validation runs; :meth:`finish` loads the best-scored weights into the network (ties: the later)."""
@@ -426,15 +534,22 @@ class Selector:
         self.best: tuple[float, int, dict] | None = None
         self.seconds = 0.0
 
+    def due(self, episodes_done: int) -> bool:
+        """Whether ``episodes_done`` passed the next mark (the vectorised trainer ends rounds of num_envs)."""
+        return bool(self.marks) and episodes_done >= self.marks[0]
+
     def after(self, episodes_done: int, q_network: QNetwork) -> None:
-        """Score if ``episodes_done`` passed the next mark (the vectorised trainer ends rounds of num_envs)."""
-        if not self.marks or episodes_done < self.marks[0]:
-            return
+        """Score if :meth:`due`."""
+        if self.due(episodes_done):
+            t0 = time.perf_counter()
+            mse = self.scorer(q_network)
+            self.record(episodes_done, mse, q_network, time.perf_counter() - t0)
+
+    def record(self, episodes_done: int, mse: float, q_network: QNetwork, seconds: float) -> None:
+        """The scoring ``mse`` of ``q_network`` after ``episodes_done`` episodes (``seconds`` its cost)."""
         while self.marks and self.marks[0] <= episodes_done:
             self.marks.pop(0)
-        t0 = time.perf_counter()
-        mse = self.scorer(q_network)
-        self.seconds += time.perf_counter() - t0
+        self.seconds += seconds
         self.scores.append((episodes_done, mse))
         if self.best is None or mse <= self.best[0]:
             self.best = (mse, episodes_done, {k: v.clone() for k, v in q_network.state_dict().items()})
@@ -593,16 +708,18 @@ def train_stacked(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seeds:
         done = False
         epsilon = cfg.epsilon_start
         while not done:
-            # epsilon-greedy action selection, one forward pass for each member's batch.
+            # epsilon-greedy action selection, one stacked forward pass for every member's batch.
             epsilon = linear_schedule(cfg.epsilon_start, cfg.epsilon_end, decay_steps, step)
+            draws = [(rng.random(n_envs) < epsilon, rng.integers(n_actions, size=n_envs)) for rng in rngs]
+            greedy = None
+            if not all(explore.all() for explore, _ in draws):
+                with torch.no_grad():
+                    greedy = step_theta.q_values(torch.from_numpy(np.stack(obs))).argmax(dim=2).numpy()
             stepped = []
             for k in members:
-                explore = rngs[k].random(n_envs) < epsilon
-                actions = rngs[k].integers(n_actions, size=n_envs)
-                if not explore.all():
-                    with torch.no_grad():
-                        greedy = q_networks[k](torch.from_numpy(obs[k])).argmax(dim=1).numpy()
-                    actions = np.where(explore, actions, greedy)
+                explore, actions = draws[k]
+                if greedy is not None:
+                    actions = np.where(explore, actions, greedy[k])
                 # The BS observes S_{i+1} and R_i of every episode.
                 stepped.append((actions, *envs[k].step(actions)))
             actions, next_obs, rewards, terminated, truncated, info = zip(*stepped)
@@ -632,8 +749,7 @@ def train_stacked(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seeds:
                     on_episode(k, log)
         if not cfg.target_every_steps and len(histories[0]) // cfg.target_every > before // cfg.target_every:
             step_theta.sync_target()
-        for k in members:
-            selectors[k].after(len(histories[k]), q_networks[k])
+        score_members(selectors, len(histories[0]), q_networks, step_theta)
         if stop is not None and stop(last, q_networks):
             break
         obs = [env.step(np.zeros(n_envs, np.int64))[0] for env in envs]
@@ -658,35 +774,61 @@ class DqnGenerator:
         pass
 
     def action(self, i: int, t_gen: float, p_prev: np.ndarray) -> int:
-        obs = self.obs_spec.encode(p_prev, t_gen, self.target.g(i))
-        with torch.no_grad():
-            return int(self.q_network(torch.from_numpy(obs)).argmax())
+        return single_action(self.q_network, self.obs_spec.encode(p_prev, t_gen, self.target.g(i)))
 
     def command(self, i, t_gen, p_prev):
         return self.actions[self.action(i, t_gen, p_prev)]
 
     def commands(self, i, t_gen, p_prev, targets=None):
-        """m_i of every run (the array engine): one batched forward pass. A batched matrix product rounds
-        differently from the single one :meth:`action` runs, so a row whose two best Q-values lie within that
-        rounding is decided by :meth:`action` itself, and every row equals :meth:`command`."""
+        """m_i of every run (the array engine): one batched forward pass, every row equal to :meth:`command`
+        (:func:`greedy_rows`)."""
         g_next = self.target.g(i) if targets is None else targets[:, i]
         obs = self.obs_spec.encode_batch(p_prev, t_gen, g_next)
         with torch.no_grad():
             q = self.q_network(torch.from_numpy(obs))
-        q = q.numpy()
-        best = q.argmax(axis=1)
-        if q.shape[1] > 1:
-            rows = np.arange(len(q))
-            tol = 1e-5 * (np.abs(q).max(axis=1) + 1.0)     # measured: the two products differ by < 6e-7 of it
-            top = q[rows, best]
-            q[rows, best] = -np.inf
-            for r in np.flatnonzero(top - q.max(axis=1) <= tol).tolist():
-                best[r] = self._action_obs(obs[r])
-        return self.actions[best]
+        return self.actions[greedy_rows(q.numpy(), obs, lambda r: self.q_network)]
 
-    def _action_obs(self, obs: np.ndarray) -> int:
+
+def single_action(q_network: QNetwork, obs: np.ndarray) -> int:
+    """argmax_A Q(obs, A) by one unbatched forward pass (:meth:`DqnGenerator.action`'s arithmetic)."""
+    with torch.no_grad():
+        return int(q_network(torch.from_numpy(np.ascontiguousarray(obs))).argmax())
+
+
+def greedy_rows(q: np.ndarray, obs: np.ndarray, network_of: Callable[[int], QNetwork]) -> np.ndarray:
+    """The argmax of each row of batched Q-values ``q`` (overwritten). A batched matrix product rounds differently
+    from the single one :meth:`DqnGenerator.action` runs, so a row whose two best Q-values lie within that rounding
+    is decided by that single pass of ``network_of(row)`` on ``obs[row]``: every row is what ``action`` picks."""
+    best = q.argmax(axis=1)
+    if q.shape[1] > 1:
+        rows = np.arange(len(q))
+        tol = 1e-5 * (np.abs(q).max(axis=1) + 1.0)     # measured: the two products differ by < 6e-7 of it
+        top = q[rows, best]
+        q[rows, best] = -np.inf
+        for r in np.flatnonzero(top - q.max(axis=1) <= tol).tolist():
+            best[r] = single_action(network_of(r), obs[r])
+    return best
+
+
+class StackedGreedy:
+    """The greedy policies of the K members of a :class:`FusedStep` as one generator over K blocks of ``runs``
+    runs (member k's the k-th), with one stacked forward pass per TTI."""
+
+    def __init__(self, step: FusedStep, q_networks: Sequence[QNetwork], obs_spec: ObservationSpec,
+                 actions: np.ndarray, target: TargetTrajectory, runs: int):
+        self.step, self.q_networks, self.runs = step, q_networks, runs
+        self.obs_spec, self.actions, self.target = obs_spec, actions, target
+
+    def reset(self) -> None:
+        pass
+
+    def commands(self, i, t_gen, p_prev, targets=None):
+        g_next = self.target.g(i) if targets is None else targets[:, i]
+        obs = self.obs_spec.encode_batch(p_prev, t_gen, g_next)
+        k = len(self.q_networks)
         with torch.no_grad():
-            return int(self.q_network(torch.from_numpy(np.ascontiguousarray(obs))).argmax())
+            q = self.step.q_values(torch.from_numpy(obs).view(k, self.runs, -1)).reshape(k * self.runs, -1)
+        return self.actions[greedy_rows(q.numpy(), obs, lambda r: self.q_networks[r // self.runs])]
 
 
 # ---- checkpoints: weights-only state dict + a JSON of everything needed to trust it ----------------------
