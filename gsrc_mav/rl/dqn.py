@@ -272,6 +272,11 @@ class FusedStep:
     cost one dispatch where K steps would cost K. Nothing mixes between members: each member's arithmetic is the
     single model's (tests/test_dqn_stacked.py checks it against K single steps).
 
+    Two things are computed once rather than at every step, with the same result: of the output layer only the
+    action taken's row (the loss has no other), and Q(S'; theta^-) of each stored transition once per copy of
+    theta^- (``cache_targets``, where theta^- is copied every few episodes; tests/test_dqn_fused.py follows the
+    cache while the memory wraps).
+
     The networks' parameters become views of the flat buffer, so the modules, their checkpoints and the greedy
     generator see every update; ``sync_target`` is theta^- = theta. The deviations a configuration may ask for
     (Double DQN target, Huber loss, gradient-norm clip per member, linear lambda over ``total_steps``, theta^- =
