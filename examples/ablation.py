@@ -53,6 +53,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     # more episodes than robust's 500, where fit-random's validation scores are still falling at the end
     "robust+e640": ("robust", {"episodes": 640}),
     "robust+e800": ("robust", {"episodes": 800}),
+    "robust-g4+e800": ("robust", {"gradient_steps": 4, "episodes": 800}),   # 0.8x robust's gradient steps
     "robust-layernorm-g4": ("robust", {"layer_norm": False, "gradient_steps": 4}),
     "robust-layernorm-w32": ("robust", {"layer_norm": False, "hidden": (32, 32)}),
     "robust-layernorm-b64": ("robust", {"layer_norm": False, "batch_size": 64}),
@@ -220,6 +221,10 @@ STACKED_ROWS = [
     ("robust-w32", "robust, 32-wide", False),
     ("robust-e400", "robust, 400 episodes", False),
     ("robust-e320", "robust, 320 episodes", False),
+    ("robust+e640", "robust, 640 episodes", False),
+    ("robust+e800", "robust, 800 episodes", False),
+    ("robust+e800", "robust, 800 episodes, last networks", True),
+    ("robust-g4+e800", "robust, 800 episodes at 4 gradient steps per TTI (0.8× robust's gradient steps)", False),
     ("robust-layernorm-g4", "without LayerNorm, half the gradient steps", False),
     ("robust-layernorm-w32", "without LayerNorm, 32-wide", False),
     ("robust-layernorm-e320", "without LayerNorm, 320 episodes", False),
