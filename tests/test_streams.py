@@ -31,6 +31,13 @@ from vehicle_sim.params import default_params
 
 from .conftest import PERFECT
 
+
+def waiting(end: float, what: str) -> None:
+    """A wait loop's guard against a hang, not a timing assertion: past ``end``, fail naming what never came."""
+    if time.time() >= end:
+        pytest.fail(f"gave up waiting: {what}")
+
+
 ROOT = Path(__file__).resolve().parent.parent
 PY = [sys.executable, "-m", "gsrc_mav"]
 N_PARAMS_ARDUPILOT = len(default_params("ardupilot", 1, 3.0, 1.0))
@@ -256,7 +263,7 @@ def test_an_outgoing_connection_reconnects_with_a_bounded_back_off(monkeypatch):
         for _ in range(7):
             end = time.time() + 5
             while ep.tcp.sock is not None:             # the attempt in progress: settled as refused
-                assert time.time() < end
+                waiting(end, "the connection attempt to be refused")
                 ep.keep_up()
             waits.append(ep.tcp.retry_at - NOW)
             ep.tcp.retry_at = 0.0                      # the next attempt due now
@@ -445,7 +452,7 @@ def test_bs_proxy_vehicle_all_on_tcp_fly_every_command_and_survive_a_vehicle_res
     assert r["complete"] is True and r["commands_sent"] == n and r["bad_frames"] == 0
     end = time.time() + 30
     while len((tmp_path / "trace.jsonl").read_text().splitlines()) < n:   # every command settled
-        assert time.time() < end
+        waiting(end, "every command in the trace")
         time.sleep(0.1)
     time.sleep(0.2)
     rc, err = procs.stop(v)
@@ -456,7 +463,7 @@ def test_bs_proxy_vehicle_all_on_tcp_fly_every_command_and_survive_a_vehicle_res
     with connect(gcs_port) as c:        # a new GCS connection, answered by the new vehicle through the proxy
         end = time.time() + 30
         while not ask(c, param_read(pack, "SYSID_THISMAV"), split=True):
-            assert time.time() < end
+            waiting(end, "the new vehicle's answer")
     rc, err = procs.stop(v2)
     s2 = assert_clean_exit(rc, err, tmp_path / "v2" / "vehicle.json")
     assert s2["params_sent"] >= 1 and s2["bad_frames"] == 0
@@ -481,7 +488,7 @@ def test_proxy_on_tcp_joins_frames_split_across_reads_on_its_byte_path(tmp_path,
     with connect(port=gcs_port) as c:
         end = time.time() + 30
         while not ask(c, param_read(pack, "SYSID_THISMAV"), split=False):   # until the vehicle is up
-            assert time.time() < end
+            waiting(end, "the vehicle's answer")
         assert sum(ask(c, param_read(pack, "SYSID_THISMAV"), split=True) for _ in range(5)) == 5
     rc, err = procs.stop(proxy)
     p = assert_clean_exit(rc, err, tmp_path / "proxy.json")
