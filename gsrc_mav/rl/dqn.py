@@ -308,7 +308,7 @@ class FusedStep:
         # stored row is computed once per copy (and once for each row stored since), not once per sampling.
         self.cache_targets = not cfg.target_every_steps
         self._targets: torch.Tensor | None = None     # (K, capacity) max Q(S'; theta^-), (K, capacity, A) Double
-        self._targets_of: tuple[int, int] | None = None   # (id of the memory, memory.added) it was computed at
+        self._targets_of: tuple[ReplayMemory, int] | None = None   # (the memory, its .added) at the last update
 
     @staticmethod
     def _views(flat: torch.Tensor, k: int, shapes) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -381,11 +381,11 @@ class FusedStep:
         n_actions = self.target_layers[-1][0].shape[1]
         if self._targets is None or self._targets.shape[1] != memory.capacity:
             self._targets = torch.empty((k, memory.capacity) + ((n_actions,) if self.cfg.double_dqn else ()))
-        if self._targets_of is None or self._targets_of[0] != id(memory):
-            rows = np.arange(memory.size)                           # theta^- copied: every stored row again
+        if self._targets_of is None or self._targets_of[0] is not memory:
+            rows = np.arange(memory.size)            # theta^- copied (or another memory): every stored row again
         else:
             rows = memory.last_rows(memory.added - self._targets_of[1])   # the rows stored since
-        self._targets_of = (id(memory), memory.added)
+        self._targets_of = (memory, memory.added)
         for lo in range(0, len(rows), self.CHUNK):
             part = rows[lo:lo + self.CHUNK]
             q_next = self._forward(self.target_layers, memory.next_states(part))
