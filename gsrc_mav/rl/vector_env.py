@@ -23,12 +23,10 @@ from gymnasium.vector.vector_env import AutoresetMode
 from ..model.channel import A2GChannel
 from ..model.scenario import Scenario, SchemeSpec, load_scenario
 from ..model.trajectories import TargetTrajectory
-from ..sim.array import ArrayEpisodes, ArrayResults
+from ..sim.array import ARRAY_QUEUES, ENGINES, ArrayEpisodes, ArrayResults
 from ..sim.simulator import Episode
 from .env import WaypointEnv, random_target
 
-ENGINES = ("auto", "array", "event")
-ARRAY_QUEUES = ("latest", "vaqom")
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
 
 
