@@ -4,6 +4,7 @@ huber_loss, clip_grad_norm_ and RMSprop, the linear LR schedule's end, the targe
 model selection keeping the best-scored network on validation draws disjoint from the evaluation's, and the
 presets (``paper`` is Alg. 2's defaults)."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -255,10 +256,16 @@ def test_presets():
             paper.select_every) == ("mse", False, 0.0, "constant", 0, 0)
     from gsrc_mav.rl.config import vectorised
     assert preset("vectorised", 1000) == vectorised(1000)
-    for name in PRESETS:
+    for name in ("paper", "vectorised", "robust"):
         assert preset_of(preset(name, 64)) == name
+    # robust-long is robust with a budget of at most 800 episodes instead of 500: the same trainer below 500.
+    assert PRESETS[-1] == "robust-long" and preset("robust-long", 300) == preset("robust", 300)
+    long = preset("robust-long", 1000)
+    assert long.episodes == 800 and preset("robust", 1000).episodes == 500 and preset_of(long) == "robust-long"
+    assert dataclasses.replace(long, episodes=500) == preset("robust", 1000)
     assert preset("paper", 10, gamma=0.5).gamma == 0.5
-    with pytest.raises(ScenarioError, match="unknown trainer preset 'nope'; known: paper, vectorised, robust"):
+    with pytest.raises(ScenarioError,
+                       match="unknown trainer preset 'nope'; known: paper, vectorised, robust, robust-long"):
         preset("nope", 10)
 
 

@@ -153,21 +153,25 @@ ROBUST: dict[str, Any] = {
     "layer_norm": True, "select_every": 20, "select_runs": 100,
 }
 ROBUST_EPISODES = 500    # the robust preset's own budget: it trains min(episodes, ROBUST_EPISODES) episodes
+# robust-long: robust with 800 episodes at most. Measured in docs/deeppro.md ("More episodes"): better than 500 at
+# every ablation point, every seed below TUCF there, for 1.5x the compute.
+PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800}
 
-PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust")
+PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long")
 DEFAULT_PRESET = "robust"
 
 
 def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:
     """The named trainer for a budget of ``episodes``: ``paper`` (Alg. 2 as the paper gives it, one episode at a
-    time: :class:`DqnConfig`'s defaults), ``vectorised`` (:func:`vectorised`) or ``robust`` (VECTORISED with
-    :data:`ROBUST` on top, at most :data:`ROBUST_EPISODES` episodes). ``overrides`` replace any field."""
+    time: :class:`DqnConfig`'s defaults), ``vectorised`` (:func:`vectorised`), ``robust`` (VECTORISED with
+    :data:`ROBUST` on top, at most :data:`ROBUST_EPISODES` episodes) or ``robust-long`` (the same, at most
+    ``PRESET_EPISODES["robust-long"]``). ``overrides`` replace any field."""
     if name == "paper":
         return DqnConfig(episodes=episodes, **overrides)
     if name == "vectorised":
         return vectorised(episodes, overrides.pop("num_envs", None), **overrides)
-    if name == "robust":
-        n = min(episodes, ROBUST_EPISODES)
+    if name in ("robust", "robust-long"):
+        n = min(episodes, PRESET_EPISODES[name])
         return vectorised(n, overrides.pop("num_envs", ROBUST.get("num_envs")), **{**ROBUST, **overrides})
     raise ScenarioError("dqn.preset", f"unknown trainer preset {name!r}; known: {', '.join(PRESETS)}")
 

@@ -48,7 +48,7 @@ def _bool(text: str) -> bool:
 
 
 def register(sub) -> None:
-    from ...rl.config import DEFAULT_PRESET, PRESETS, ROBUST_EPISODES, DqnConfig
+    from ...rl.config import DEFAULT_PRESET, PRESET_EPISODES, PRESETS, DqnConfig
 
     p = sub.add_parser("train", help="train the DQN of a dqn scheme (deeppro, gsrc)",
                        description="Alg. 2: train DeepPro's DQN on the link and queue of a scheme and write a "
@@ -60,10 +60,11 @@ def register(sub) -> None:
     p.add_argument("--preset", choices=PRESETS, default=DEFAULT_PRESET,
                    help=f"trainer (gsrc_mav.rl.config.preset; docs/deeppro.md): paper = Alg. 2 as the paper gives it, "
                         f"one episode at a time; vectorised = what reproduce trained with before robust; robust = "
-                        f"vectorised with the measured remedies (default {DEFAULT_PRESET}); flags below override")
+                        f"vectorised with the measured remedies (default {DEFAULT_PRESET}); robust-long = robust "
+                        f"with a longer budget; flags below override")
+    budgets = ", ".join(f"{name}: {n}" for name, n in PRESET_EPISODES.items())
     p.add_argument("--episodes", type=positive_int, default=None,
-                   help=f"N^I, training episodes (default {DqnConfig().episodes}; robust: {ROBUST_EPISODES}, and "
-                        f"at most that)")
+                   help=f"N^I, training episodes (default {DqnConfig().episodes}; {budgets}, and at most that)")
     add_seed_arg(p, "seed of training (network, exploration, channel)")
     add_out_arg(p, "checkpoint path, e.g. runs/deeppro-line.pt", metavar="FILE", required=True)
     p.add_argument("--eval-runs", type=nonneg_int, default=200, metavar="N",
@@ -97,11 +98,11 @@ def preset_name(args: argparse.Namespace) -> str:
 
 def config_from_args(args: argparse.Namespace):
     """The preset's configuration for --episodes (or the preset's own budget), given flags on top."""
-    from ...rl.config import ROBUST_EPISODES, DqnConfig, preset
+    from ...rl.config import PRESET_EPISODES, DqnConfig, preset
 
     kw = {f.name: getattr(args, f.name) for f, _ in _hp_fields() if getattr(args, f.name) is not None}
     name = preset_name(args)
-    episodes = args.episodes or (ROBUST_EPISODES if name == "robust" else DqnConfig().episodes)
+    episodes = args.episodes or PRESET_EPISODES.get(name, DqnConfig().episodes)
     return preset(name, episodes, **kw)
 
 
