@@ -13,7 +13,6 @@ seed's row gets the program's core-seconds over the seeds (rows written before t
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -51,9 +50,9 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "robust-e320": ("robust", {"episodes": 320}),
     "robust-e400": ("robust", {"episodes": 400}),
     # more episodes than robust's 500, where fit-random's validation scores are still falling at the end
-    "robust+e640": ("robust", {"episodes": 640}),
-    "robust+e800": ("robust", {"episodes": 800}),
-    "robust-g4+e800": ("robust", {"gradient_steps": 4, "episodes": 800}),   # 0.8x robust's gradient steps
+    "robust+e640": ("robust-long", {"episodes": 640}),
+    "robust+e800": ("robust-long", {}),                                    # the preset robust-long itself
+    "robust-g4+e800": ("robust-long", {"gradient_steps": 4}),   # 0.8x robust's gradient steps
     "robust-layernorm-g4": ("robust", {"layer_norm": False, "gradient_steps": 4}),
     "robust-layernorm-w32": ("robust", {"layer_norm": False, "hidden": (32, 32)}),
     "robust-layernorm-b64": ("robust", {"layer_norm": False, "batch_size": 64}),
@@ -124,11 +123,9 @@ def run(job: tuple[str, str, str, tuple[int, ...], int]) -> list[dict]:
     episodes = budget
     name, overrides = VARIANTS[variant]
     overrides = dict(overrides)
-    own = overrides.pop("episodes", None)   # a variant with its own budget, above the preset's cap too
+    episodes = overrides.pop("episodes", episodes)   # a variant with its own budget
     sc = POINTS[point].scenario()
-    cfg = preset(name, own or episodes, **overrides)
-    if own is not None and cfg.episodes != own:
-        cfg = dataclasses.replace(cfg, episodes=own)
+    cfg = preset(name, episodes, **overrides)
     cpu0, t0 = time.process_time(), time.perf_counter()
     stacked = cfg.num_envs > 1
     results = train_stacked(sc, scheme, cfg, seeds) if stacked else [train(sc, scheme, cfg, s) for s in seeds]

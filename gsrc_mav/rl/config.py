@@ -170,7 +170,7 @@ def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:
         return DqnConfig(episodes=episodes, **overrides)
     if name == "vectorised":
         return vectorised(episodes, overrides.pop("num_envs", None), **overrides)
-    if name in ("robust", "robust-long"):
+    if name in PRESET_EPISODES:     # robust and robust-long: ROBUST on top, capped at the preset's budget
         n = min(episodes, PRESET_EPISODES[name])
         return vectorised(n, overrides.pop("num_envs", ROBUST.get("num_envs")), **{**ROBUST, **overrides})
     raise ScenarioError("dqn.preset", f"unknown trainer preset {name!r}; known: {', '.join(PRESETS)}")

@@ -102,10 +102,8 @@ class ReplayMemory:
         self.added += n
 
     def sample(self, n: int, rng: np.random.Generator):
-        idx = rng.integers(0, self.size, size=n)
-        return (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
-                torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
-                torch.from_numpy(self.dones[idx]))
+        """A batch of ``n`` drawn uniformly with ``rng``: (S, A, R, S', done), each of ``n`` rows."""
+        return tuple(t[0] for t in self.take(self.sample_rows(n, [rng])))
 
     def sample_rows(self, n: int, rngs: Sequence[np.random.Generator]) -> np.ndarray:
         """The rows of a batch of ``n`` per member, member k's drawn with ``rngs[k]`` as :meth:`sample` draws them,
@@ -309,6 +307,8 @@ class FusedStep:
         self.cache_targets = not cfg.target_every_steps
         self._targets: torch.Tensor | None = None     # (K, capacity) max Q(S'; theta^-), (K, capacity, A) Double
         self._targets_of: tuple[ReplayMemory, int] | None = None   # (the memory, its .added) at the last update
+        # Member k's output rows in the flat (K * actions, H) view of the output layer's weights.
+        self._first_row = torch.arange(self.members).unsqueeze(1) * self.layers[-1][0].shape[1]
 
     @staticmethod
     def _views(flat: torch.Tensor, k: int, shapes) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -375,9 +375,13 @@ class FusedStep:
         """Q(S', .; theta^-) of the batch's rows (rows ``flat`` of ``memory``, S' = ``b_next``) where Double DQN
         needs all of them, else max_a Q(S', a; theta^-): from the cache, brought up to date first."""
         k, n = b_next.shape[:2]
-        if not self.cache_targets:
-            q_next = self._forward(self.target_layers, b_next)
+
+        def values(s_next: torch.Tensor) -> torch.Tensor:
+            q_next = self._forward(self.target_layers, s_next)
             return q_next if self.cfg.double_dqn else q_next.max(dim=2).values
+
+        if not self.cache_targets:
+            return values(b_next)
         n_actions = self.target_layers[-1][0].shape[1]
         if self._targets is None or self._targets.shape[1] != memory.capacity:
             self._targets = torch.empty((k, memory.capacity) + ((n_actions,) if self.cfg.double_dqn else ()))
@@ -388,8 +392,7 @@ class FusedStep:
         self._targets_of = (memory, memory.added)
         for lo in range(0, len(rows), self.CHUNK):
             part = rows[lo:lo + self.CHUNK]
-            q_next = self._forward(self.target_layers, memory.next_states(part))
-            self._targets[:, part] = q_next if self.cfg.double_dqn else q_next.max(dim=2).values
+            self._targets[:, part] = values(memory.next_states(part))
         flat_targets = self._targets.view(k * memory.capacity, *self._targets.shape[2:])
         return flat_targets.index_select(0, torch.from_numpy(flat)).view(k, n, *self._targets.shape[2:])
 
@@ -421,7 +424,7 @@ class FusedStep:
                 v_next = v_next.gather(2, best.unsqueeze(2)).squeeze(2)
             target = b_rew + cfg.gamma * v_next * (1.0 - b_done)
             h = hidden[:, :n]
-            slot = (b_act + torch.arange(k).unsqueeze(1) * w_out.shape[1]).reshape(-1)   # row A of member k
+            slot = (b_act + self._first_row).reshape(-1)                     # row A of member k
             w_taken = w_out.reshape(-1, h.shape[2]).index_select(0, slot).view(k, n, -1)   # (K, n, H)
             err = (h * w_taken).sum(dim=2) + b_out.reshape(-1).index_select(0, slot).view(k, n) - target
             # d loss / d Q(S, A): 2 (Q - y) / n for Eq. 12, (Q - y) clipped to +-delta over n for the Huber loss
