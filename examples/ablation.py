@@ -33,8 +33,9 @@ POINTS = {
     "k4-t5e-05": Point("k4-t5e-05", ("link.k_max=4", "link.t_rep=5e-05"), all_proactive=True),
 }
 
-# name -> (preset, overrides on top of it). "robust" is the shipped default; "robust-X" removes or changes one
-# ingredient, "robust+X" adds one; "vectorised" / "vectorised+..." are today's trainer at its size.
+# name -> (preset, overrides on top of it). "robust" is the 500-episode preset the ablation is built on (the
+# shipped default, robust-long, is "robust+e800"); "robust-X" removes or changes one ingredient, "robust+X" adds one;
+# "vectorised" / "vectorised+..." are the trainer before robust at its size.
 VARIANTS: dict[str, tuple[str, dict]] = {
     "vectorised": ("vectorised", {}),
     "vectorised+double+huber": ("vectorised", {"double_dqn": True, "loss": "huber"}),
@@ -53,6 +54,14 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "robust+e640": ("robust-long", {"episodes": 640}),
     "robust+e800": ("robust-long", {}),                                    # the preset robust-long itself
     "robust-g4+e800": ("robust-long", {"gradient_steps": 4}),   # 0.8x robust's gradient steps
+    # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step
+    **{f"robust+avg{tau:g}": ("robust", {"weight_average": tau}) for tau in (0.01, 0.002, 0.0005)},
+    **{f"robust+e800+avg{tau:g}": ("robust-long", {"weight_average": tau}) for tau in (0.01, 0.002, 0.0005)},
+    # cost-neutral or nearly: epsilon over 10 %, 640 episodes at 6 gradient steps per TTI (0.96x robust's gradient
+    # steps), 800 at 5 (1.0x)
+    "robust-x0.1": ("robust", {"exploration_fraction": 0.1}),
+    "robust-g6+e640": ("robust-long", {"episodes": 640, "gradient_steps": 6}),
+    "robust-g5+e800": ("robust-long", {"gradient_steps": 5}),
     "robust-layernorm-g4": ("robust", {"layer_norm": False, "gradient_steps": 4}),
     "robust-layernorm-w32": ("robust", {"layer_norm": False, "hidden": (32, 32)}),
     "robust-layernorm-b64": ("robust", {"layer_norm": False, "batch_size": 64}),
@@ -138,6 +147,7 @@ def run(job: tuple[str, str, str, tuple[int, ...], int]) -> list[dict]:
                "config": cfg.to_dict(), "mse": evaluation(result.q_network), "train_core_seconds": cpu,
                "train_wall_seconds": wall, "grad_core_seconds": grad_cpu[0] / len(seeds),
                "select_seconds": result.select_seconds, "steps": result.steps, "stacked": len(seeds) if stacked else 1,
+               "step_backend": result.step_backend,
                "selected_episode": result.selected_episode, "selection": result.selection}
         if result.last_weights is not None:     # the last network too: the same run without selection
             result.q_network.load_state_dict(result.last_weights)
@@ -222,6 +232,12 @@ STACKED_ROWS = [
     ("robust+e800", "robust, 800 episodes", False),
     ("robust+e800", "robust, 800 episodes, last networks", True),
     ("robust-g4+e800", "robust, 800 episodes at 4 gradient steps per TTI (0.8× robust's gradient steps)", False),
+    ("robust-x0.1", "robust, ε over the first 10 % of the episodes", False),
+    ("robust-g6+e640", "robust, 640 episodes at 6 gradient steps per TTI (0.96× robust's gradient steps)", False),
+    ("robust-g5+e800", "robust, 800 episodes at 5 gradient steps per TTI (1.0× robust's gradient steps)", False),
+    *[(f"robust+avg{tau:g}", f"robust, the greedy policy a moving average of θ (τ = {tau:g})", False)
+      for tau in (0.01, 0.002, 0.0005)],
+    *[(f"robust+avg{tau:g}", f"robust, moving average τ = {tau:g}, last networks", True) for tau in (0.01, 0.0005)],
     ("robust-layernorm-g4", "without LayerNorm, half the gradient steps", False),
     ("robust-layernorm-w32", "without LayerNorm, 32-wide", False),
     ("robust-layernorm-e320", "without LayerNorm, 320 episodes", False),

@@ -27,6 +27,7 @@ def train_and_evaluate(timesteps: int, seed: int, eval_episodes: int) -> dict:
     import torch
     from stable_baselines3 import DQN
     from stable_baselines3.common.env_checker import check_env
+    from stable_baselines3.common.logger import Logger
 
     torch.set_num_threads(1)  # one core: the same seed gives the same weights
     env = gym.make("gsrc_mav/Waypoint-v0")
@@ -35,6 +36,7 @@ def train_and_evaluate(timesteps: int, seed: int, eval_episodes: int) -> dict:
         check_env(env.unwrapped)  # SB3's own checker, independent of Gymnasium's
     # Alg. 2's gamma (paper: 0.1); every other setting is SB3's default.
     model = DQN("MlpPolicy", env, gamma=0.1, seed=seed, device="cpu", verbose=0)
+    model.set_logger(Logger(None, []))  # SB3's default logger makes an empty folder in /tmp per run
     model.learn(total_timesteps=timesteps)
     mses, steps = [], []
     for k in range(eval_episodes):

@@ -33,3 +33,13 @@ def fuzz_n(request) -> int:
     if request.config.getoption("--fuzz-long"):
         return 20000
     return int(os.environ.get("GSRC_FUZZ_N", "400"))
+
+
+@pytest.fixture(autouse=True)
+def _eager_gradient_steps(monkeypatch):
+    """FusedStep's eager backend for the suite: compiling each tiny test network's kernels would cost seconds per
+    shape. tests/test_dqn_backends.py tests the compiled backend (the default outside tests) against it."""
+    import os
+
+    if "GSRC_MAV_STEP" not in os.environ:
+        monkeypatch.setenv("GSRC_MAV_STEP", "eager")

@@ -55,7 +55,8 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
     assert figs | {"report.md", "results.csv", "results.json", "error_over_time.csv", "checkpoints"} <= names
     assert all((out / f).stat().st_size > 10_000 for f in figs)
     assert {"plan", "executor", "wall_seconds", "rows", "points", "jobs"} <= set(data) and data["wall_seconds"] > 0
-    assert data["plan"]["preset"] == "robust" and "(DQN preset `robust`)" in (out / "report.md").read_text()
+    assert data["plan"]["preset"] == DEFAULT_PRESET == "robust-long"
+    assert "(DQN preset `robust-long`)" in (out / "report.md").read_text()
     assert set(data["points"]) == {"line", "random", "fit-line", "fit-random", "line-nobudget", "random-nobudget",
                                    "k1-t5e-05", "k3-t5e-05"}
     for point in ("line", "fit-random"):   # plus the policy swaps and feedback over the proactive link

@@ -1,11 +1,13 @@
 """DQN training speed on the paper scenario: wall time to a greedy-MSE target, ours one episode at a time (as the
 shipped checkpoints were trained), ours vectorised, ours robust (the default preset), robust with ``--stack`` seeds
-trained in one program (as reproduce trains a point's seeds), and Stable-Baselines3's DQN, side by side in one run.
+trained in one program (as reproduce trains a point's seeds; ``stacked-eager`` the same with FusedStep's eager
+arithmetic instead of the compiled one), and Stable-Baselines3's DQN, side by side in one run.
 
 The task is the scenario's (default: ``paper``, ``line``, DeepPro) with Alg. 2's hyper-parameters as the shipped
 checkpoints record them (:class:`~gsrc_mav.rl.dqn.DqnConfig` defaults, ``--episodes`` of budget). The vectorised
 trainer adds :data:`~gsrc_mav.rl.dqn.VECTORISED` (num_envs episodes side by side, fewer and larger gradient steps
-per transition); the robust trainer is :func:`~gsrc_mav.rl.config.preset` ``"robust"`` for the same budget (its
+per transition); the robust trainer is :func:`~gsrc_mav.rl.config.preset` of the default preset for the same
+budget (its
 model selection's validation scorings are part of its training time); ``stacked`` is the robust trainer of seeds
 1..``--stack`` at once (:func:`~gsrc_mav.rl.dqn.train_stacked`), each seed's time to the target being the program's
 time until that seed met it over the number of seeds (its share), and it stops when every seed has; SB3's DQN (``pip
@@ -20,7 +22,9 @@ load on a shared machine falls on all.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import os
 import time
 
 import numpy as np
@@ -34,7 +38,7 @@ from ..cli.commands.common import (
     stderr_console,
 )
 
-TRAINERS = ("scalar", "vectorised", "robust", "stacked", "sb3")
+TRAINERS = ("scalar", "vectorised", "robust", "stacked", "stacked-eager", "sb3")
 FAST = ("stacked", "robust", "vectorised")   # the trainers whose speed-ups over the others are printed
 RATIO_KEY = {"vectorised": "ratio", "robust": "ratio_robust", "stacked": "ratio_stacked"}
 
@@ -158,6 +162,7 @@ def run_sb3(sc, scheme: str, cfg, seed: int, scorer: Scorer, target: float, ever
     import torch
     from stable_baselines3 import DQN
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
 
     from ..rl.env import WaypointEnv
 
@@ -194,6 +199,7 @@ def run_sb3(sc, scheme: str, cfg, seed: int, scorer: Scorer, target: float, ever
 
     stop = Stop()
     clock.t0 = time.perf_counter()
+    model.set_logger(Logger(None, []))  # SB3's default logger makes an empty folder in /tmp per run
     model.learn(total_timesteps=cfg.episodes * n_tti, callback=stop)
     seconds = clock.elapsed()
     return {"episodes": stop.episodes, "steps": model.num_timesteps, "train_seconds": seconds,
@@ -236,7 +242,7 @@ def summarise(runs: list[dict]) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from ..cli.main import CliError
-    from ..rl.config import DqnConfig, preset, vectorised
+    from ..rl.config import DEFAULT_PRESET, DqnConfig, preset, vectorised
 
     sc = scenario_from_args(args)
     if sc.scheme(args.scheme).generator != "dqn":
@@ -247,8 +253,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--trainers: unknown {', '.join(unknown) or '(none)'}; known: {', '.join(TRAINERS)}")
     scalar_cfg = DqnConfig(episodes=args.episodes)
     configs = {"scalar": scalar_cfg, "vectorised": vectorised(args.episodes, args.num_envs),
-               "robust": preset("robust", args.episodes), "stacked": preset("robust", args.episodes),
-               "sb3": scalar_cfg}
+               "robust": preset(DEFAULT_PRESET, args.episodes), "stacked": preset(DEFAULT_PRESET, args.episodes),
+               "stacked-eager": preset(DEFAULT_PRESET, args.episodes), "sb3": scalar_cfg}
     fns = {"scalar": run_ours, "vectorised": run_ours, "robust": run_ours, "sb3": run_sb3}
     out: dict = {"scenario": sc.name, "scheme": args.scheme, "target_mse": args.target_mse,
                  "eval_runs": args.eval_runs, "episodes_budget": args.episodes,
@@ -259,11 +265,13 @@ def run(args: argparse.Namespace) -> int:
     scorer = Scorer(sc, args.scheme, args.eval_runs)
     out["env_steps_per_s"] = env_steps_per_s(sc, args.scheme, args.env_episodes, configs["vectorised"].num_envs)
     # Warm up first: torch's first optimiser step imports much of torch (seconds), which no trainer should pay.
-    per_seed = [n for n in names if n != "stacked"]
+    per_seed = [n for n in names if not n.startswith("stacked")]
     for n in names:
+        # (the compiled step's kernels too: compiled once per process, loaded from torch's cache after)
         warm = dataclasses.replace(configs[n], episodes=configs[n].num_envs, learning_starts=50)
-        if n == "stacked":
-            run_stacked(sc, args.scheme, warm, args.stack, scorer, -1.0, 10**9)
+        if n.startswith("stacked"):
+            with step_backend_of(n):
+                run_stacked(sc, args.scheme, warm, args.stack, scorer, -1.0, 10**9)
         else:
             fns[n](sc, args.scheme, warm, 0, scorer, -1.0, 10**9)
     runs: dict[str, list[dict]] = {n: [] for n in names}
@@ -278,11 +286,11 @@ def run(args: argparse.Namespace) -> int:
         for n in per_seed:
             runs[n].append(fns[n](sc, args.scheme, configs[n], seed, scorer, args.target_mse, args.eval_every))
             logged(n, seed, runs[n][-1])
-    if "stacked" in names:
-        runs["stacked"] = run_stacked(sc, args.scheme, configs["stacked"], args.stack, scorer, args.target_mse,
-                                      args.eval_every)
-        for seed, r in enumerate(runs["stacked"], 1):
-            logged("stacked", seed, r)
+    for n in (n for n in names if n.startswith("stacked")):
+        with step_backend_of(n):
+            runs[n] = run_stacked(sc, args.scheme, configs[n], args.stack, scorer, args.target_mse, args.eval_every)
+        for seed, r in enumerate(runs[n], 1):
+            logged(n, seed, r)
     for n in names:
         out[n] = summarise(runs[n])
     # ratio[other] (vectorised) and ratio_robust[other]: how much faster each is than ``other`` (training
@@ -297,6 +305,22 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print_table(out, names, args)
     return 0
+
+
+@contextlib.contextmanager
+def step_backend_of(trainer: str):
+    """``stacked-eager``: the stacked trainer with FusedStep's eager arithmetic (GSRC_MAV_STEP=eager), beside
+    ``stacked`` on the default backend (compiled where torch.compile works)."""
+    old = os.environ.get("GSRC_MAV_STEP")
+    if trainer == "stacked-eager":
+        os.environ["GSRC_MAV_STEP"] = "eager"
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("GSRC_MAV_STEP", None)
+        else:
+            os.environ["GSRC_MAV_STEP"] = old
 
 
 def time_ratio(slow: dict, fast: dict) -> float | None:

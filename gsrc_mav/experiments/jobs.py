@@ -134,6 +134,7 @@ def _evaluations(job: Job, sc, result, out: dict[str, Any]) -> None:
         timed(job.scheme, _proactive(sc, "feedback"), "feedback", job.runs, job.eval_seed, curve_runs=job.curve_runs)
     elif job.scheme in DQN_SCHEMES:
         out["train_seconds"] = result.seconds
+        out["step_backend"] = result.step_backend
         name = f"{job.point.key}-{job.scheme}-s{job.train_seed}.pt"
         command = (f"gsrc-mav train --preset {job.preset} --scheme {job.scheme} --episodes {job.episodes} "
                    f"--seed {job.train_seed} "
@@ -171,7 +172,8 @@ def job_timings(jobs: Sequence[Job], results: Sequence[dict[str, Any]]) -> list[
     evaluations' core-seconds and the runs it evaluated."""
     return [{"point": job.point.key, "scheme": job.scheme, "train_seed": job.train_seed,
              "episodes": job.episodes if job.train_seed is not None else 0,
-             "train_seconds": res.get("train_seconds", 0.0), "eval_seconds": res["eval_seconds"],
+             "train_seconds": res.get("train_seconds", 0.0), "step_backend": res.get("step_backend"),
+             "eval_seconds": res["eval_seconds"],
              "evaluations": len(res["evaluations"]),
              "runs_evaluated": sum(ev["runs"] for ev in res["evaluations"].values()), "seconds": res["seconds"]}
             for job, res in zip(jobs, results)]

@@ -219,8 +219,10 @@ def _cost_lines(data: dict[str, Any], plan: Plan) -> list[str]:
     cpu = sum(full.episodes * c["per_episode"] * (j.train_seed is not None)
               + j.runs * (c["per_run_dqn"] if j.train_seed is not None else c["per_run_fixed"]) * (1 + j.swap)
               for j in full_jobs)
+    backends = sorted({j["step_backend"] for j in jobs if j.get("step_backend")})
+    steps = f", gradient steps {' and '.join(backends)}" if backends else ""
     return [f"Measured by the jobs (core-seconds): {c['trainings']} trainings, {c['per_training']:.1f} s per "
-            f"training ({c['per_episode'] * 1e3:.1f} ms per episode); {c['evaluated_runs']} evaluated runs, "
+            f"training ({c['per_episode'] * 1e3:.1f} ms per episode{steps}); {c['evaluated_runs']} evaluated runs, "
             f"{c['per_run'] * 1e3:.2f} ms per evaluated run ({c['per_run_fixed'] * 1e3:.2f} ms for the fixed "
             f"schemes, {c['per_run_dqn'] * 1e3:.2f} ms for the DQNs); {c['train_seconds']:.0f} s training and "
             f"{c['eval_seconds']:.0f} s evaluating in all, in {data['wall_seconds']:.0f} s of wall time. "

@@ -65,6 +65,10 @@ class DqnConfig:
                                "the training seed, never an evaluation seed; ours)")
     layer_norm: bool = hp(False, "LayerNorm without affine parameters after each hidden Linear, before its ReLU "
                                  "(Ba et al. 2016; as PQN; ours; Alg. 2: none)")
+    weight_average: float = hp(0.0, "tau of an exponential moving average of theta after every gradient step, "
+                                    "theta_bar += tau (theta - theta_bar); the greedy policy (scored, kept, "
+                                    "shipped) is theta_bar's, the behaviour policy theta's (Polyak averaging; "
+                                    "trained by the vectorised trainer; ours; 0: off, Alg. 2)")
 
     def __post_init__(self):
         positive = ("episodes", "memory_size", "batch_size", "train_frequency", "target_every", "num_envs",
@@ -92,6 +96,8 @@ class DqnConfig:
         for name in ("target_every_steps", "select_every"):
             if getattr(self, name) < 0:
                 raise ScenarioError(f"dqn.{name}", f"must be >= 0 (0: off), got {getattr(self, name)!r}")
+        if not 0.0 <= self.weight_average < 1.0:
+            raise ScenarioError("dqn.weight_average", f"must lie in [0, 1) (0: off), got {self.weight_average!r}")
         if self.select_runs < 1:
             raise ScenarioError("dqn.select_runs", f"must be >= 1, got {self.select_runs!r}")
         for name in ("double_dqn", "layer_norm"):
@@ -158,7 +164,7 @@ ROBUST_EPISODES = 500    # the robust preset's own budget: it trains min(episode
 PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800}
 
 PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long")
-DEFAULT_PRESET = "robust"
+DEFAULT_PRESET = "robust-long"
 
 
 def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:

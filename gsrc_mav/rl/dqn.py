@@ -11,9 +11,11 @@ so the same seed trains the same weights.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -199,6 +201,7 @@ class TrainResult:
     selected_episode: int | None = None     # the episode whose network was kept (None: the last, Alg. 2)
     select_seconds: float = 0.0             # of ``seconds``, the time spent scoring on validation draws
     last_weights: dict[str, torch.Tensor] | None = None  # the last network's, where selection kept another
+    step_backend: str = "autograd"          # the gradient steps' arithmetic: autograd (train), eager or compiled
 
 
 def _seed_torch(rng: np.random.Generator) -> torch.Generator:
@@ -298,10 +301,9 @@ class FusedStep:
         self.total_steps = total_steps  # gradient steps the whole training takes (the linear LR schedule's end)
         self.theta, self.layers = self._stack(q_networks)
         self.theta_minus, self.target_layers = self._stack(target_networks)
-        self.grad = torch.zeros_like(self.theta)
-        self.grad_layers = self._views(self.grad, self.members, [(w.shape[1:], b.shape[1:]) for w, b in self.layers])
+        self._shapes = tuple((tuple(w.shape[1:]), tuple(b.shape[1:])) for w, b in self.layers)
+        self.grad = torch.zeros_like(self.theta)     # the last step's gradient (after the clip)
         self.square_avg = torch.zeros_like(self.theta)
-        self._denominator = torch.empty_like(self.theta)
         # theta^- changes only at sync_target: with theta^- copied every few episodes, Q(S', .; theta^-) of each
         # stored row is computed once per copy (and once for each row stored since), not once per sampling.
         self.cache_targets = not cfg.target_every_steps
@@ -309,6 +311,14 @@ class FusedStep:
         self._targets_of: tuple[ReplayMemory, int] | None = None   # (the memory, its .added) at the last update
         # Member k's output rows in the flat (K * actions, H) view of the output layer's weights.
         self._first_row = torch.arange(self.members).unsqueeze(1) * self.layers[-1][0].shape[1]
+        # theta_bar, the weight average (cfg.weight_average): its own networks, views of one more flat buffer.
+        self.averaged: list[QNetwork] = []
+        self.theta_bar: torch.Tensor | None = None
+        if cfg.weight_average:
+            self.averaged = [copy.deepcopy(q) for q in q_networks]
+            self.theta_bar, self.averaged_layers = self._stack(self.averaged)
+        self._constants = (cfg.loss, float(cfg.huber_delta), float(cfg.gamma), bool(cfg.double_dqn),
+                           bool(cfg.layer_norm), float(cfg.max_grad_norm), float(cfg.weight_average))
 
     @staticmethod
     def _views(flat: torch.Tensor, k: int, shapes) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -336,34 +346,30 @@ class FusedStep:
                 m.weight.data, m.bias.data = w[k], b[k]    # the module now reads theta from the flat buffer
         return flat, views
 
-    def _hidden(self, layers, x: torch.Tensor, keep: list | None = None, norms: list | None = None) -> torch.Tensor:
-        """The hidden layers of ``layers`` over x (K, rows, inputs): the last hidden activations. ``keep`` gets
-        each layer's input (the output layer's last), ``norms`` each hidden pre-activation, mean and 1 / sigma
-        (layer_norm only), for the backward pass."""
-        for w, b in layers[:-1]:
-            if keep is not None:
-                keep.append(x)
-            x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
-            if self.layer_norm:     # (x - mean) / sqrt(var + eps) over the units: torch's own kernel, one call
-                pre = x
-                x, mean, rstd = torch.native_layer_norm(pre, (pre.shape[2],), None, None, QNetwork.LN_EPS)
-                if norms is not None:
-                    norms.append((pre, mean, rstd))
-            x = torch.relu_(x)
-        if keep is not None:
-            keep.append(x)
-        return x
-
     def _forward(self, layers, x: torch.Tensor) -> torch.Tensor:
         """Q(x) through ``layers``, x of shape (K, batch, inputs) (or (batch, inputs) for one member)."""
         squeeze = x.dim() == 2
         w, b = layers[-1]
-        q = torch.baddbmm(b.unsqueeze(1), self._hidden(layers, x.unsqueeze(0) if squeeze else x), w.transpose(1, 2))
+        q = torch.baddbmm(b.unsqueeze(1), _hidden(layers, x.unsqueeze(0) if squeeze else x, self.layer_norm),
+                          w.transpose(1, 2))
         return q.squeeze(0) if squeeze else q
 
-    def q_values(self, x: torch.Tensor) -> torch.Tensor:
-        """Q(x; theta) of every member, x of shape (K, batch, inputs): (K, batch, actions)."""
-        return self._forward(self.layers, x)
+    def q_values(self, x: torch.Tensor, averaged: bool = False) -> torch.Tensor:
+        """Q(x; theta) of every member (Q(x; theta_bar) if ``averaged``), x of shape (K, batch, inputs):
+        (K, batch, actions)."""
+        return self._forward(self.averaged_layers if averaged else self.layers, x)
+
+    def greedy_actions(self, x: torch.Tensor) -> np.ndarray:
+        """argmax_A Q(x, A; theta) of every member, x (K, batch, inputs): the behaviour policy's greedy actions,
+        on the step's backend (:func:`step_backend`)."""
+        if _compiled(forward_q) is None:
+            return self.q_values(x).argmax(dim=2).numpy()
+        return _on_backend(forward_q, self.theta, x, self._shapes, self.layer_norm, "argmax").numpy()
+
+    def greedy_networks(self, q_networks: Sequence[QNetwork]) -> list[QNetwork]:
+        """The networks whose greedy policies are scored and kept: theta_bar's with a weight average, else
+        ``q_networks`` (theta's)."""
+        return self.averaged or list(q_networks)
 
     def sync_target(self) -> None:
         self.theta_minus.copy_(self.theta)
@@ -376,9 +382,17 @@ class FusedStep:
         needs all of them, else max_a Q(S', a; theta^-): from the cache, brought up to date first."""
         k, n = b_next.shape[:2]
 
-        def values(s_next: torch.Tensor) -> torch.Tensor:
-            q_next = self._forward(self.target_layers, s_next)
-            return q_next if self.cfg.double_dqn else q_next.max(dim=2).values
+        reduce = "none" if self.cfg.double_dqn else "max"
+
+        def values(s_next: torch.Tensor, pad_to: int = 0) -> torch.Tensor:
+            if _compiled(forward_q) is None:
+                q_next = self._forward(self.target_layers, s_next)
+                return q_next if self.cfg.double_dqn else q_next.max(dim=2).values
+            # Compiled: rows padded to a few sizes (each a kernel of its own), the padding's values dropped.
+            rows = s_next.shape[1]
+            if pad_to > rows:
+                s_next = torch.cat((s_next, s_next[:, :1].expand(-1, pad_to - rows, -1)), dim=1)
+            return _on_backend(forward_q, self.theta_minus, s_next, self._shapes, self.layer_norm, reduce)[:, :rows]
 
         if not self.cache_targets:
             return values(b_next)
@@ -387,93 +401,216 @@ class FusedStep:
             self._targets = torch.empty((k, memory.capacity) + ((n_actions,) if self.cfg.double_dqn else ()))
         if self._targets_of is None or self._targets_of[0] is not memory:
             rows = np.arange(memory.size)            # theta^- copied (or another memory): every stored row again
+            pad_to = self.CHUNK
         else:
             rows = memory.last_rows(memory.added - self._targets_of[1])   # the rows stored since
+            pad_to = min(self.CHUNK, 1 << max(len(rows) - 1, 0).bit_length())    # (num_envs rows per TTI)
         self._targets_of = (memory, memory.added)
         for lo in range(0, len(rows), self.CHUNK):
             part = rows[lo:lo + self.CHUNK]
-            self._targets[:, part] = values(memory.next_states(part))
+            self._targets[:, part] = values(memory.next_states(part), pad_to)
         flat_targets = self._targets.view(k * memory.capacity, *self._targets.shape[2:])
         return flat_targets.index_select(0, torch.from_numpy(flat)).view(k, n, *self._targets.shape[2:])
 
     def __call__(self, memory: ReplayMemory, rng: np.random.Generator | Sequence[np.random.Generator]):
         """One gradient step of every member: a batch of ``cfg.batch_size`` from ``memory`` (one member's, or the
         members' stacked memory) drawn with ``rng`` (one generator, or one per member). Returns the TD loss (a
-        list of one per member for several).
-
-        Only the action taken has a loss, so the output layer is worked in that row alone: Q(S, A) is the dot
-        product of the last hidden layer with row A of the output weights, its gradient is added into row A only,
-        and the gradient that flows back is row A times the error: a third of the products of the dense form
-        (which computes all 121 Q-values and multiplies mostly zeros back). With Double DQN, theta's hidden layers
-        run over S and S' in one product each."""
+        list of one per member for several). The arithmetic is :func:`descend`'s, compiled where
+        :func:`step_backend` says so."""
         cfg = self.cfg
         rngs = [rng] if self.single else rng
         flat = memory.sample_rows(cfg.batch_size, rngs)
         b_obs, b_act, b_rew, b_next, b_done = memory.take(flat)
         with torch.no_grad():
-            k, n = b_act.shape
-            inputs: list[torch.Tensor] = []
-            norms: list[tuple[torch.Tensor, ...]] = []
-            hidden = self._hidden(self.layers, torch.cat((b_obs, b_next), dim=1) if cfg.double_dqn else b_obs,
-                                  inputs, norms)
-            w_out, b_out = self.layers[-1]
-            # y = R + gamma Q(S', A*; theta^-) (1 - done), A* theta^-'s argmax (Alg. 2) or theta's (Double DQN).
             v_next = self._target_values(memory, flat, b_next)
-            if cfg.double_dqn:
-                best = torch.baddbmm(b_out.unsqueeze(1), hidden[:, n:], w_out.transpose(1, 2)).argmax(dim=2)
-                v_next = v_next.gather(2, best.unsqueeze(2)).squeeze(2)
-            target = b_rew + cfg.gamma * v_next * (1.0 - b_done)
-            h = hidden[:, :n]
-            slot = (b_act + self._first_row).reshape(-1)                     # row A of member k
-            w_taken = w_out.reshape(-1, h.shape[2]).index_select(0, slot).view(k, n, -1)   # (K, n, H)
-            err = (h * w_taken).sum(dim=2) + b_out.reshape(-1).index_select(0, slot).view(k, n) - target
-            # d loss / d Q(S, A): 2 (Q - y) / n for Eq. 12, (Q - y) clipped to +-delta over n for the Huber loss
-            # (torch's huber_loss, mean reduction). Into row A of the output layer, then back through the layers.
-            if cfg.loss == "huber":
-                d, a = cfg.huber_delta, err.abs()
-                loss = torch.where(a <= d, 0.5 * err * err, d * (a - 0.5 * d)).mean(dim=1)
-                d_taken = err.clamp(-d, d) / n
-            else:
-                loss = (err * err).sum(dim=1) / n
-                d_taken = err * (2.0 / n)
-            gw, gb = self.grad_layers[-1]
-            gw.zero_().view(-1, gw.shape[2]).index_add_(0, slot, (d_taken.unsqueeze(2) * h).reshape(-1, h.shape[2]))
-            gb.zero_().view(-1).index_add_(0, slot, d_taken.reshape(-1))
-            delta = torch.ops.aten.threshold_backward(d_taken.unsqueeze(2) * w_taken, h, 0.0)   # through ReLU
-            for j in range(len(self.layers) - 2, -1, -1):
-                if self.layer_norm:     # back through y = (x - mean) / sigma: (g - mean g - y mean(g y)) / sigma
-                    pre, mean, rstd = norms[j]
-                    delta = torch.ops.aten.native_layer_norm_backward(
-                        delta, pre[:, :n], (pre.shape[2],), mean[:, :n], rstd[:, :n], None, None,
-                        [True, False, False])[0]
-                gw, gb = self.grad_layers[j]
-                torch.bmm(delta.transpose(1, 2), inputs[j][:, :n], out=gw)
-                torch.sum(delta, dim=1, out=gb)
-                if j:
-                    delta = torch.ops.aten.threshold_backward(torch.bmm(delta, self.layers[j][0]),
-                                                              inputs[j][:, :n], 0.0)
-            if cfg.max_grad_norm > 0:   # as torch.nn.utils.clip_grad_norm_, each member on its own norm
-                square = sum(g.reshape(k, -1).square().sum(dim=1) for layer in self.grad_layers for g in layer)
-                scale = cfg.max_grad_norm / (torch.sqrt(square) + 1e-6)
-                if bool((scale < 1.0).any()):
-                    scale = scale.clamp(max=1.0)
-                    for gw, gb in self.grad_layers:
-                        gw.mul_(scale[:, None, None])
-                        gb.mul_(scale[:, None])
-            # RMSprop, Eq. 13, over all of theta (every member's) at once.
-            # Clamped at the smallest normal float: a weight whose gradient stays 0 (an output row no batch took)
-            # decays its average into subnormals, whose square root costs ~30x; sqrt(FLT_MIN) + eps is eps, as
-            # sqrt of any subnormal + eps is, so the update is the same number.
-            self.square_avg.mul_(self.ALPHA).addcmul_(self.grad, self.grad, value=1.0 - self.ALPHA).clamp_min_(
-                self.FLT_MIN)
-            torch.sqrt(self.square_avg, out=self._denominator).add_(self.EPS)
-            self.theta.addcdiv_(self.grad, self._denominator,
-                                value=-learning_rate_at(cfg, self.steps, self.total_steps))
+            loss = _descend(self.theta, self.square_avg, self.grad, self.theta_bar, b_obs, b_act, b_rew, b_next,
+                            b_done, v_next, self._first_row, learning_rate_at(cfg, self.steps, self.total_steps),
+                            self._shapes, self._constants)
         self.steps += 1
         if cfg.target_every_steps and self.steps % cfg.target_every_steps == 0:
             self.sync_target()
         losses = loss.tolist()
         return losses[0] if self.single else losses
+
+
+def descend(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, theta_bar: torch.Tensor | None,
+            b_obs: torch.Tensor, b_act: torch.Tensor, b_rew: torch.Tensor, b_next: torch.Tensor,
+            b_done: torch.Tensor, v_next: torch.Tensor, first_row: torch.Tensor, lr: float | torch.Tensor,
+            shapes: tuple, constants: tuple) -> torch.Tensor:
+    """:class:`FusedStep`'s gradient step on its flat buffers, in place: theta (the K members' layers, as
+    :meth:`FusedStep._views` lays them out), RMSprop's ``square_avg``, ``grad`` (left holding the step's
+    gradient) and the weight average ``theta_bar`` (None: none). The batch is (K, n, ...); ``v_next`` is
+    max_a Q(S', a; theta^-) (all of Q(S', .; theta^-) with Double DQN); ``first_row`` member k's first row in the
+    flat output layer; ``lr`` lambda (a 0-d tensor where compiled). Returns each member's TD loss, (K,). A
+    function of tensors and constants only, so that ``torch.compile`` can fuse it (:func:`step_backend`).
+
+    Only the action taken has a loss, so the output layer is worked in that row alone: Q(S, A) is the dot
+    product of the last hidden layer with row A of the output weights, its gradient is added into row A only,
+    and the gradient that flows back is row A times the error: a third of the products of the dense form
+    (which computes all 121 Q-values and multiplies mostly zeros back). With Double DQN, theta's hidden layers
+    run over S and S' in one product each."""
+    loss_kind, huber_delta, gamma, double_dqn, layer_norm, max_grad_norm, weight_average = constants
+    k, n = b_act.shape
+    layers = FusedStep._views(theta, k, shapes)
+    inputs: list[torch.Tensor] = []
+    norms: list[tuple[torch.Tensor, ...]] = []
+    hidden = _hidden(layers, torch.cat((b_obs, b_next), dim=1) if double_dqn else b_obs, layer_norm, inputs, norms)
+    w_out, b_out = layers[-1]
+    # y = R + gamma Q(S', A*; theta^-) (1 - done), A* theta^-'s argmax (Alg. 2) or theta's (Double DQN).
+    if double_dqn:
+        best = torch.baddbmm(b_out.unsqueeze(1), hidden[:, n:], w_out.transpose(1, 2)).argmax(dim=2)
+        v_next = v_next.gather(2, best.unsqueeze(2)).squeeze(2)
+    target = b_rew + gamma * v_next * (1.0 - b_done)
+    h = hidden[:, :n]
+    slot = (b_act + first_row).reshape(-1)                                       # row A of member k
+    w_taken = w_out.reshape(-1, h.shape[2]).index_select(0, slot).view(k, n, -1)   # (K, n, H)
+    err = (h * w_taken).sum(dim=2) + b_out.reshape(-1).index_select(0, slot).view(k, n) - target
+    # d loss / d Q(S, A): 2 (Q - y) / n for Eq. 12, (Q - y) clipped to +-delta over n for the Huber loss
+    # (torch's huber_loss, mean reduction). Into row A of the output layer, then back through the layers.
+    if loss_kind == "huber":
+        d, a = huber_delta, err.abs()
+        loss = torch.where(a <= d, 0.5 * err * err, d * (a - 0.5 * d)).mean(dim=1)
+        d_taken = err.clamp(-d, d) / n
+    else:
+        loss = (err * err).sum(dim=1) / n
+        d_taken = err * (2.0 / n)
+    grads: list[torch.Tensor] = []      # layer by layer from the last: weight, bias
+    grads += [torch.zeros_like(w_out).view(-1, w_out.shape[2]).index_add_(
+                  0, slot, (d_taken.unsqueeze(2) * h).reshape(-1, h.shape[2])).view(w_out.shape),
+              torch.zeros_like(b_out).view(-1).index_add_(0, slot, d_taken.reshape(-1)).view(b_out.shape)]
+    delta = torch.ops.aten.threshold_backward(d_taken.unsqueeze(2) * w_taken, h, 0.0)   # through ReLU
+    for j in range(len(layers) - 2, -1, -1):
+        if layer_norm:      # back through y = (x - mean) / sigma: (g - mean g - y mean(g y)) / sigma
+            pre, mean, rstd = norms[j]
+            delta = torch.ops.aten.native_layer_norm_backward(
+                delta, pre[:, :n], (pre.shape[2],), mean[:, :n], rstd[:, :n], None, None, [True, False, False])[0]
+        grads += [torch.bmm(delta.transpose(1, 2), inputs[j][:, :n]), torch.sum(delta, dim=1)]
+        if j:
+            delta = torch.ops.aten.threshold_backward(torch.bmm(delta, layers[j][0]), inputs[j][:, :n], 0.0)
+    grads.reverse()     # bias, weight from the first layer: as theta lays them out, weight then bias
+    ordered = [g for j in range(len(layers)) for g in (grads[2 * j + 1], grads[2 * j])]
+    if max_grad_norm > 0:   # as torch.nn.utils.clip_grad_norm_, each member on its own norm
+        square = sum(g.reshape(k, -1).square().sum(dim=1) for g in ordered)
+        scale = (max_grad_norm / (torch.sqrt(square) + 1e-6)).clamp(max=1.0)    # x 1.0 leaves a gradient as it is
+        ordered = [g * scale.view(k, *([1] * (g.dim() - 1))) for g in ordered]
+    grad.copy_(torch.cat([g.reshape(-1) for g in ordered]))
+    # RMSprop, Eq. 13, over all of theta (every member's) at once.
+    # Clamped at the smallest normal float: a weight whose gradient stays 0 (an output row no batch took) decays
+    # its average into subnormals, whose square root costs ~30x; sqrt(FLT_MIN) + eps is eps, as sqrt of any
+    # subnormal + eps is, so the update is the same number.
+    square_avg.mul_(FusedStep.ALPHA).addcmul_(grad, grad, value=1.0 - FusedStep.ALPHA).clamp_min_(FusedStep.FLT_MIN)
+    if isinstance(lr, torch.Tensor):    # compiled: a 0-d tensor, so that a new lambda is not a new kernel
+        theta.sub_(lr * grad / torch.sqrt(square_avg).add_(FusedStep.EPS))
+    else:
+        theta.addcdiv_(grad, torch.sqrt(square_avg).add_(FusedStep.EPS), value=-lr)
+    if theta_bar is not None:       # theta_bar += tau (theta - theta_bar)
+        theta_bar.lerp_(theta, weight_average)
+    return loss
+
+
+# FusedStep's arithmetic, compiled or not. GSRC_MAV_STEP picks it: "compiled" (torch.compile's C++ kernels fuse
+# the step's elementwise work and its layer norms around the batched products: 1.6x less CPU per member-step at
+# K = 5, examples/stacked_step.py; docs/deeppro.md), "eager" (torch's operators one by one), or "auto" (the default: compiled where
+# torch.compile works here, else eager after one warning). The two round differently, so a seed's training is
+# reproducible within one backend; the checkpoint records which.
+STEP_BACKENDS = ("auto", "compiled", "eager")
+DESCEND_LR = 11     # lr's place among descend's arguments
+_compiled_fns: dict[Callable, Callable] = {}
+_compile_failed: str | None = None      # why "auto" fell back to eager in this process
+_backend_used: str | None = None        # the backend of the last step taken in this process
+
+
+def requested_step_backend() -> str:
+    """GSRC_MAV_STEP's value (auto when unset); anything else is a one-line error."""
+    mode = os.environ.get("GSRC_MAV_STEP", "auto") or "auto"
+    if mode not in STEP_BACKENDS:
+        raise ScenarioError("GSRC_MAV_STEP", f"{mode!r} is not one of {', '.join(STEP_BACKENDS)}")
+    return mode
+
+
+def step_backend() -> str | None:
+    """The backend FusedStep's last gradient step in this process ran on (compiled or eager; None before one)."""
+    return _backend_used
+
+
+def _compiled(fn: Callable) -> Callable | None:
+    """``fn`` compiled (once per process), or None where the backend is eager (asked, or "auto" after a failed
+    compilation)."""
+    mode = requested_step_backend()
+    if mode == "eager" or (mode == "auto" and _compile_failed):
+        return None
+    if fn not in _compiled_fns:
+        import torch._dynamo.config as dynamo_config
+        import torch._inductor.config as inductor_config
+
+        # Every shape a process trains gets its own kernels; a silent fall back to eager past dynamo's limit
+        # would change the rounding unannounced, so the limit is raised and hitting it is an error.
+        dynamo_config.recompile_limit = max(dynamo_config.recompile_limit, 64)
+        dynamo_config.fail_on_recompile_limit_hit = True
+        inductor_config.compile_threads = 1     # no compile pool inside reproduce's worker processes
+        _compiled_fns[fn] = torch.compile(fn, dynamic=False)
+    return _compiled_fns[fn]
+
+
+def _on_backend(fn: Callable, *args, compiled_args: Callable[[tuple], tuple] | None = None):
+    """``fn(*args)`` on the backend :func:`requested_step_backend` asks for; ``compiled_args`` adapts the
+    arguments for the compiled function (a float that must not become a constant of the kernel)."""
+    global _compile_failed, _backend_used
+    c = _compiled(fn)
+    if c is not None:
+        try:
+            out = c(*(compiled_args(args) if compiled_args else args))
+            _backend_used = "compiled"
+            return out
+        except Exception as e:     # no C++ compiler, an unsupported platform: the graph fails before it runs
+            if requested_step_backend() == "compiled":
+                raise
+            _compile_failed = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+            import warnings
+
+            warnings.warn(f"torch.compile failed ({_compile_failed}); FusedStep runs eager (GSRC_MAV_STEP=eager "
+                          "silences this)", RuntimeWarning, stacklevel=2)
+    _backend_used = "eager"
+    return fn(*args)
+
+
+def _descend(*args) -> torch.Tensor:
+    """:func:`descend` on the requested backend (compiled, lambda passed as a 0-d tensor)."""
+    def tensor_lr(a: tuple) -> tuple:
+        return (*a[:DESCEND_LR], torch.tensor(a[DESCEND_LR], dtype=torch.float32), *a[DESCEND_LR + 1:])
+
+    return _on_backend(descend, *args, compiled_args=tensor_lr)
+
+
+def forward_q(theta: torch.Tensor, x: torch.Tensor, shapes: tuple, layer_norm: bool, reduce: str) -> torch.Tensor:
+    """Q(x) of the K members whose layers flat buffer ``theta`` holds (:meth:`FusedStep._views`), x (K, rows,
+    inputs): all Q-values (``reduce`` "none"), their max ("max") or argmax ("argmax") over the actions."""
+    layers = FusedStep._views(theta, x.shape[0], shapes)
+    w, b = layers[-1]
+    q = torch.baddbmm(b.unsqueeze(1), _hidden(layers, x, layer_norm), w.transpose(1, 2))
+    if reduce == "max":
+        return q.max(dim=2).values
+    return q.argmax(dim=2) if reduce == "argmax" else q
+
+
+def _hidden(layers, x: torch.Tensor, layer_norm: bool, keep: list | None = None,
+            norms: list | None = None) -> torch.Tensor:
+    """The hidden layers of ``layers`` over x (K, rows, inputs): the last hidden activations. ``keep`` gets each
+    layer's input (the output layer's last), ``norms`` each hidden pre-activation, mean and 1 / sigma (layer_norm
+    only), for the backward pass."""
+    for w, b in layers[:-1]:
+        if keep is not None:
+            keep.append(x)
+        x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+        if layer_norm:      # (x - mean) / sqrt(var + eps) over the units: torch's own kernel, one call
+            pre = x
+            x, mean, rstd = torch.native_layer_norm(pre, (pre.shape[2],), None, None, QNetwork.LN_EPS)
+            if norms is not None:
+                norms.append((pre, mean, rstd))
+        x = torch.relu_(x)
+    if keep is not None:
+        keep.append(x)
+    return x
 
 
 # ---- model selection: the greedy policy scored on validation draws, the best kept ----------------------------
@@ -519,7 +656,9 @@ def score_members(selectors: Sequence[Selector], episodes_done: int, q_networks:
     t0 = time.perf_counter()
     scorer = selectors[0].scorer
     runs = len(scorer.streams)
-    generator = StackedGreedy(step, q_networks, scorer.obs_spec, scorer.actions, scorer.target, runs)
+    q_networks = step.greedy_networks(q_networks)
+    generator = StackedGreedy(step, q_networks, scorer.obs_spec, scorer.actions, scorer.target, runs,
+                              averaged=bool(step.averaged))
     mse = run_array(scorer.sc, scorer.scheme, np.concatenate([s.scorer.streams for s in selectors]), generator,
                     scorer.target).mse
     seconds = (time.perf_counter() - t0) / len(selectors)
@@ -596,8 +735,9 @@ def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
           on_episode: Callable[[EpisodeLog], None] | None = None,
           stop: Callable[[EpisodeLog, QNetwork], bool] | None = None) -> TrainResult:
     """Alg. 2 on the scenario's link and queue of ``scheme``; ``stop(log, q_network)`` may end training early
-    (benchmarks). With ``cfg.num_envs > 1`` this is :func:`train_vectorised`."""
-    if cfg.num_envs > 1:
+    (benchmarks). With ``cfg.num_envs > 1`` (or a weight average, which FusedStep keeps) this is
+    :func:`train_vectorised`."""
+    if cfg.num_envs > 1 or cfg.weight_average:
         return train_vectorised(sc, scheme, cfg, seed, on_episode, stop)
     torch.set_num_threads(1)
     rng = np.random.default_rng(seed)
@@ -722,7 +862,7 @@ def train_stacked(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seeds:
             greedy = None
             if not all(explore.all() for explore, _ in draws):
                 with torch.no_grad():
-                    greedy = step_theta.q_values(torch.from_numpy(np.stack(obs))).argmax(dim=2).numpy()
+                    greedy = step_theta.greedy_actions(torch.from_numpy(np.stack(obs)))
             stepped = []
             for k in members:
                 explore, actions = draws[k]
@@ -761,8 +901,12 @@ def train_stacked(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seeds:
         if stop is not None and stop(last, q_networks):
             break
         obs = [env.step(np.zeros(n_envs, np.int64))[0] for env in envs]
+    if cfg.weight_average:      # the greedy policy is theta_bar's: the networks end on it
+        step_theta.theta.copy_(step_theta.theta_bar)
     seconds = (time.perf_counter() - t0) / len(seeds)
-    return [selectors[k].finish(TrainResult(q_networks[k], cfg, envs[k].obs_spec, histories[k], seconds, step))
+    backend = step_backend() or requested_step_backend()
+    return [selectors[k].finish(TrainResult(q_networks[k], cfg, envs[k].obs_spec, histories[k], seconds, step,
+                                            step_backend=backend))
             for k in members]
 
 
@@ -823,8 +967,8 @@ class StackedGreedy:
     runs (member k's the k-th), with one stacked forward pass per TTI."""
 
     def __init__(self, step: FusedStep, q_networks: Sequence[QNetwork], obs_spec: ObservationSpec,
-                 actions: np.ndarray, target: TargetTrajectory, runs: int):
-        self.step, self.q_networks, self.runs = step, q_networks, runs
+                 actions: np.ndarray, target: TargetTrajectory, runs: int, averaged: bool = False):
+        self.step, self.q_networks, self.runs, self.averaged = step, q_networks, runs, averaged
         self.obs_spec, self.actions, self.target = obs_spec, actions, target
 
     def reset(self) -> None:
@@ -835,7 +979,8 @@ class StackedGreedy:
         obs = self.obs_spec.encode_batch(p_prev, t_gen, g_next)
         k = len(self.q_networks)
         with torch.no_grad():
-            q = self.step.q_values(torch.from_numpy(obs).view(k, self.runs, -1)).reshape(k * self.runs, -1)
+            q = self.step.q_values(torch.from_numpy(obs).view(k, self.runs, -1), self.averaged).reshape(
+                k * self.runs, -1)
         return self.actions[greedy_rows(q.numpy(), obs, lambda r: self.q_networks[r // self.runs])]
 
 
@@ -902,6 +1047,7 @@ def save_checkpoint(path: str | Path, result: TrainResult, sc: Scenario, scheme_
         "command": command,
         "training_seconds": round(result.seconds, 2),
         "training_steps": result.steps,
+        "step_backend": result.step_backend,
         "final_training_mse": float(np.mean([h.mse for h in tail])) if tail else math.nan,
         "history_mse": [round(h.mse, 4) for h in result.history],
     }

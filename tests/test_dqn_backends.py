@@ -1,0 +1,127 @@
+"""FusedStep's two backends (GSRC_MAV_STEP): the compiled step (torch.compile) takes the eager step's gradient
+steps to float rounding, keeps a stacked member's training its lone one bit for bit, and a bad value is a one-line
+error; and the weight average (weight_average): theta_bar is the exponential moving average of theta computed by
+hand, and the greedy policy scored and kept is theta_bar's.
+
+The rest of the suite runs the eager backend (conftest.py): compiling each tiny test network's kernels would cost
+seconds per shape. The compiled tests compile theirs once per shape (a few seconds each, cached on disk after)."""
+
+import numpy as np
+import pytest
+import torch
+
+from gsrc_mav.model.scenario import ScenarioError, load_scenario
+from gsrc_mav.rl import dqn
+from gsrc_mav.rl.dqn import (
+    DqnConfig,
+    FusedStep,
+    GreedyScorer,
+    Selector,
+    StackedMemory,
+    _networks,
+    score_members,
+    train_stacked,
+    train_vectorised,
+)
+from gsrc_mav.rl.env import ObservationSpec, action_table
+
+from .conftest import PERFECT
+
+OBS_DIM, N_ACTIONS, K = 4, 9, 2
+
+
+def _memory(n: int = 1500) -> StackedMemory:
+    memory = StackedMemory(K, 2000, OBS_DIM)
+    g = np.random.default_rng(3)
+    memory.add_batch(g.normal(size=(K, n, OBS_DIM)).astype(np.float32), g.integers(N_ACTIONS, size=(K, n)),
+                     g.normal(scale=2.0, size=(K, n)).astype(np.float32),
+                     g.normal(size=(K, n, OBS_DIM)).astype(np.float32), (g.random((K, n)) < 0.1).astype(np.float32))
+    return memory
+
+
+def _steps(backend: str, monkeypatch, cfg: DqnConfig, steps: int = 25):
+    monkeypatch.setenv("GSRC_MAV_STEP", backend)
+    nets = [_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k)) for k in range(K)]
+    step = FusedStep([q for q, _ in nets], [t for _, t in nets], cfg, total_steps=steps)
+    memory, rngs = _memory(), [np.random.default_rng(5 + k) for k in range(K)]
+    losses = [step(memory, rngs) for _ in range(steps)]
+    assert dqn.step_backend() == backend
+    return step, losses
+
+
+@pytest.mark.parametrize("extra", [
+    dict(loss="huber", layer_norm=True),
+    dict(double_dqn=True, lr_schedule="linear", max_grad_norm=0.05),
+])
+def test_the_compiled_step_takes_the_eager_steps(monkeypatch, extra):
+    cfg = DqnConfig(hidden=(16, 8), batch_size=48, learning_rate=3e-3, gamma=0.5, **extra)
+    eager, want = _steps("eager", monkeypatch, cfg)
+    compiled, got = _steps("compiled", monkeypatch, cfg)
+    for g, w in zip(got, want):
+        assert g == pytest.approx(w, rel=1e-4, abs=1e-6)
+    torch.testing.assert_close(compiled.theta, eager.theta, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(compiled.square_avg, eager.square_avg, rtol=1e-3, atol=1e-9)
+    torch.testing.assert_close(compiled.grad, eager.grad, rtol=1e-3, atol=1e-6)
+    assert not torch.equal(compiled.theta, _steps("eager", monkeypatch, cfg, steps=1)[0].theta)   # it moved
+
+
+def test_a_compiled_stacked_training_gives_each_seed_its_lone_training(monkeypatch):
+    monkeypatch.setenv("GSRC_MAV_STEP", "compiled")
+    sc = load_scenario("paper", PERFECT)
+    cfg = DqnConfig(episodes=8, num_envs=4, gradient_steps=2, hidden=(16,), batch_size=32, learning_starts=100,
+                    learning_rate=1e-3, loss="huber", layer_norm=True, select_every=2, select_runs=5)
+    stacked = train_stacked(sc, "deeppro", cfg, (3, 4))
+    alone = train_vectorised(sc, "deeppro", cfg, seed=4)
+    assert stacked[1].step_backend == alone.step_backend == "compiled"
+    sa, sb = stacked[1].q_network.state_dict(), alone.q_network.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert [h.loss for h in stacked[1].history] == [h.loss for h in alone.history]
+    assert stacked[1].selection == alone.selection
+
+
+def test_an_unknown_backend_is_a_one_line_error(monkeypatch):
+    monkeypatch.setenv("GSRC_MAV_STEP", "fast")
+    with pytest.raises(ScenarioError, match="GSRC_MAV_STEP"):
+        dqn.requested_step_backend()
+    monkeypatch.setenv("GSRC_MAV_STEP", "")
+    assert dqn.requested_step_backend() == "auto"
+
+
+def test_theta_bar_is_the_moving_average_of_theta(monkeypatch):
+    monkeypatch.setenv("GSRC_MAV_STEP", "eager")
+    tau = 0.25
+    cfg = DqnConfig(hidden=(16,), batch_size=32, learning_rate=3e-3, weight_average=tau)
+    nets = [_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k)) for k in range(K)]
+    step = FusedStep([q for q, _ in nets], [t for _, t in nets], cfg)
+    memory, rngs = _memory(), [np.random.default_rng(5 + k) for k in range(K)]
+    want = step.theta.clone().double()
+    for _ in range(6):
+        step(memory, rngs)
+        want = want + tau * (step.theta.double() - want)
+    torch.testing.assert_close(step.theta_bar.double(), want, rtol=1e-5, atol=1e-7)
+    assert not torch.equal(step.theta_bar, step.theta)
+    # The averaged networks read theta_bar; the scored and kept networks are theirs.
+    assert torch.equal(step.averaged[1].network[0].weight, step.averaged_layers[0][0][1])
+    assert step.greedy_networks([q for q, _ in nets]) == step.averaged
+
+
+def test_selection_scores_theta_bar_and_a_training_ends_on_it(monkeypatch):
+    monkeypatch.setenv("GSRC_MAV_STEP", "eager")
+    sc = load_scenario("paper", PERFECT)
+    cfg = DqnConfig(episodes=4, hidden=(16,), layer_norm=True, select_every=1, select_runs=6, weight_average=0.5)
+    obs_spec = ObservationSpec.from_scenario(sc, cfg.observation)
+    nets = [_networks(obs_spec.dim, len(action_table(sc)), cfg, np.random.default_rng(20 + k)) for k in range(K)]
+    step = FusedStep([q for q, _ in nets], [t for _, t in nets], cfg)
+    step.theta_bar.mul_(0.5)            # theta_bar != theta: which one is scored shows
+    selectors = [Selector(sc, "deeppro", cfg, seed, obs_spec) for seed in (3, 4)]
+    score_members(selectors, 4, [q for q, _ in nets], step)
+    want = [GreedyScorer(sc, "deeppro", s.scorer.streams, obs_spec)(a) for s, a in zip(selectors, step.averaged)]
+    assert [s.scores for s in selectors] == [[(4, w)] for w in want]
+    # A training with an average ends on theta_bar: its network is the kept (or last) average.
+    cfg = DqnConfig(episodes=8, num_envs=4, gradient_steps=2, hidden=(16,), batch_size=32, learning_starts=100,
+                    learning_rate=1e-3, weight_average=0.1)
+    result = train_vectorised(sc, "deeppro", cfg, seed=4)
+    plain = train_vectorised(sc, "deeppro", DqnConfig(**{**cfg.to_dict(), "hidden": (16,), "weight_average": 0.0}),
+                             seed=4)
+    assert [h.loss for h in result.history] == [h.loss for h in plain.history]     # the same theta trajectory
+    assert not torch.equal(result.q_network.network[0].weight, plain.q_network.network[0].weight)
