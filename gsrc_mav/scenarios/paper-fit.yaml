@@ -1,8 +1,8 @@
 # The paper scenario with the constants the paper does not state calibrated to its three reductions vs
 # TUCF (VA-QOM -40.61 %, DeepPro -86.92 %, GSRC -91.51 %). Written by
 #   gsrc-mav reproduce --calibrate --out docs/reproduce-calibration --runs 1000 --workers 2 --bandwidths 100,120,150,200,300,500,1000
-# Chosen: B = 120 kHz, TUCF/VA-QOM link single; ours at that point VA-QOM -36.27 %,
-# DeepPro -86.57 %, GSRC -86.51 %: distance (largest |ours - paper|) 5.0 pp.
+# Chosen: B = 100 kHz, TUCF/VA-QOM link single; ours at that point VA-QOM -38.66 %,
+# DeepPro -89.37 %, GSRC -87.55 %: distance (largest |ours - paper|) 4.0 pp.
 # Every other value is paper.yaml's (see it for what is the paper's and what is ours).
 name: paper-fit
 timing:
@@ -16,7 +16,7 @@ channel:
   power_dbm: 18.0
   noise_dbm: -104.0
   gamma_th_db: 5.5
-  bandwidth_hz: 120000.0
+  bandwidth_hz: 100000.0
   n_cc_bytes: 104
   bs_position:
   - 0.0
