@@ -279,8 +279,8 @@ def test_train_cli_writes_a_checkpoint_that_simulate_runs(tmp_path, capsys):
     meta = json.loads(out.with_suffix(".json").read_text())
     assert summary["checkpoint"] == str(out) and meta["eval"]["runs"] == 2
     assert meta["hyperparameters"]["hidden"] == [8] and meta["scheme_spec"]["queue"] == "vaqom"
-    assert meta["command"] == (f"gsrc-mav train --scenario paper --scheme gsrc --preset robust-long --episodes 2 --seed 9 "
-                               f"--set link.k_max=2 --hidden 8 --out {out}")
+    assert meta["command"] == (f"gsrc-mav train --scenario paper --scheme gsrc --preset robust-long --episodes 2 "
+                               f"--seed 9 --set link.k_max=2 --hidden 8 --out {out}")
     assert main(["simulate", "--scheme", "gsrc", "--runs", "2", "--set", "link.k_max=2", "--checkpoint", str(out),
                  "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["results"]["gsrc"]["avg_transmissions"] <= 2.0

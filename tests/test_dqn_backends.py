@@ -101,7 +101,7 @@ def test_theta_bar_is_the_moving_average_of_theta(monkeypatch):
     torch.testing.assert_close(step.theta_bar.double(), want, rtol=1e-5, atol=1e-7)
     assert not torch.equal(step.theta_bar, step.theta)
     # The averaged networks read theta_bar; the scored and kept networks are theirs.
-    assert torch.equal(step.averaged[1].network[0].weight, step.averaged_layers[0][0][1])
+    assert torch.equal(step.averaged[1].network[0].weight, FusedStep._views(step.theta_bar, K, step._shapes)[0][0][1])
     assert step.greedy_networks([q for q, _ in nets]) == step.averaged
 
 

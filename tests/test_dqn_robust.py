@@ -121,7 +121,7 @@ def test_layer_norm_network_is_linear_layer_norm_relu_by_hand():
         torch.testing.assert_close(q(x), expected)
         # FusedStep's own forward (which its gradient step differentiates by hand) is the same function.
         fused = FusedStep(q, _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(2))[1], cfg)
-        torch.testing.assert_close(fused._forward(fused.layers, x), expected, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(fused.q_values(x[None])[0], expected, rtol=1e-5, atol=1e-6)
     # Off by default: the network and its state-dict keys are the ones without normalisation.
     assert not any(isinstance(m, torch.nn.LayerNorm) for m in _networks(OBS_DIM, N_ACTIONS, DqnConfig(),
                                                                          np.random.default_rng(2))[0].network)

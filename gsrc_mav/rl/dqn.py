@@ -300,7 +300,7 @@ class FusedStep:
         self.steps = 0                  # gradient steps taken (the LR schedule's and target_every_steps' clock)
         self.total_steps = total_steps  # gradient steps the whole training takes (the linear LR schedule's end)
         self.theta, self.layers = self._stack(q_networks)
-        self.theta_minus, self.target_layers = self._stack(target_networks)
+        self.theta_minus, _ = self._stack(target_networks)
         self._shapes = tuple((tuple(w.shape[1:]), tuple(b.shape[1:])) for w, b in self.layers)
         self.grad = torch.zeros_like(self.theta)     # the last step's gradient (after the clip)
         self.square_avg = torch.zeros_like(self.theta)
@@ -316,7 +316,7 @@ class FusedStep:
         self.theta_bar: torch.Tensor | None = None
         if cfg.weight_average:
             self.averaged = [copy.deepcopy(q) for q in q_networks]
-            self.theta_bar, self.averaged_layers = self._stack(self.averaged)
+            self.theta_bar, _ = self._stack(self.averaged)
         self._constants = (cfg.loss, float(cfg.huber_delta), float(cfg.gamma), bool(cfg.double_dqn),
                            bool(cfg.layer_norm), float(cfg.max_grad_norm), float(cfg.weight_average))
 
@@ -346,25 +346,26 @@ class FusedStep:
                 m.weight.data, m.bias.data = w[k], b[k]    # the module now reads theta from the flat buffer
         return flat, views
 
-    def _forward(self, layers, x: torch.Tensor) -> torch.Tensor:
-        """Q(x) through ``layers``, x of shape (K, batch, inputs) (or (batch, inputs) for one member)."""
-        squeeze = x.dim() == 2
-        w, b = layers[-1]
-        q = torch.baddbmm(b.unsqueeze(1), _hidden(layers, x.unsqueeze(0) if squeeze else x, self.layer_norm),
-                          w.transpose(1, 2))
-        return q.squeeze(0) if squeeze else q
-
     def q_values(self, x: torch.Tensor, averaged: bool = False) -> torch.Tensor:
         """Q(x; theta) of every member (Q(x; theta_bar) if ``averaged``), x of shape (K, batch, inputs):
-        (K, batch, actions)."""
-        return self._forward(self.averaged_layers if averaged else self.layers, x)
+        (K, batch, actions). Eager always: the scorings' greedy actions are the single network's
+        (:func:`greedy_rows`)."""
+        return forward_q(self.theta_bar if averaged else self.theta, x, self._shapes, self.layer_norm, "none")
+
+    def _q(self, theta: torch.Tensor, x: torch.Tensor, reduce: str, pad_to: int = 0) -> torch.Tensor:
+        """:func:`forward_q` of ``theta`` on the step's backend. Compiled, x's rows are padded to ``pad_to`` (a
+        few sizes, each a kernel of its own) and the padding's values dropped."""
+        if _compiled(forward_q) is None:
+            return forward_q(theta, x, self._shapes, self.layer_norm, reduce)
+        rows = x.shape[1]
+        if pad_to > rows:
+            x = torch.cat((x, x[:, :1].expand(-1, pad_to - rows, -1)), dim=1)
+        return _on_backend(forward_q, theta, x, self._shapes, self.layer_norm, reduce)[:, :rows]
 
     def greedy_actions(self, x: torch.Tensor) -> np.ndarray:
         """argmax_A Q(x, A; theta) of every member, x (K, batch, inputs): the behaviour policy's greedy actions,
         on the step's backend (:func:`step_backend`)."""
-        if _compiled(forward_q) is None:
-            return self.q_values(x).argmax(dim=2).numpy()
-        return _on_backend(forward_q, self.theta, x, self._shapes, self.layer_norm, "argmax").numpy()
+        return self._q(self.theta, x, "argmax").numpy()
 
     def greedy_networks(self, q_networks: Sequence[QNetwork]) -> list[QNetwork]:
         """The networks whose greedy policies are scored and kept: theta_bar's with a weight average, else
@@ -383,20 +384,9 @@ class FusedStep:
         k, n = b_next.shape[:2]
 
         reduce = "none" if self.cfg.double_dqn else "max"
-
-        def values(s_next: torch.Tensor, pad_to: int = 0) -> torch.Tensor:
-            if _compiled(forward_q) is None:
-                q_next = self._forward(self.target_layers, s_next)
-                return q_next if self.cfg.double_dqn else q_next.max(dim=2).values
-            # Compiled: rows padded to a few sizes (each a kernel of its own), the padding's values dropped.
-            rows = s_next.shape[1]
-            if pad_to > rows:
-                s_next = torch.cat((s_next, s_next[:, :1].expand(-1, pad_to - rows, -1)), dim=1)
-            return _on_backend(forward_q, self.theta_minus, s_next, self._shapes, self.layer_norm, reduce)[:, :rows]
-
         if not self.cache_targets:
-            return values(b_next)
-        n_actions = self.target_layers[-1][0].shape[1]
+            return self._q(self.theta_minus, b_next, reduce)
+        n_actions = self.layers[-1][0].shape[1]
         if self._targets is None or self._targets.shape[1] != memory.capacity:
             self._targets = torch.empty((k, memory.capacity) + ((n_actions,) if self.cfg.double_dqn else ()))
         if self._targets_of is None or self._targets_of[0] is not memory:
@@ -408,7 +398,7 @@ class FusedStep:
         self._targets_of = (memory, memory.added)
         for lo in range(0, len(rows), self.CHUNK):
             part = rows[lo:lo + self.CHUNK]
-            self._targets[:, part] = values(memory.next_states(part), pad_to)
+            self._targets[:, part] = self._q(self.theta_minus, memory.next_states(part), reduce, pad_to)
         flat_targets = self._targets.view(k * memory.capacity, *self._targets.shape[2:])
         return flat_targets.index_select(0, torch.from_numpy(flat)).view(k, n, *self._targets.shape[2:])
 
@@ -510,9 +500,9 @@ def descend(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, t
 
 # FusedStep's arithmetic, compiled or not. GSRC_MAV_STEP picks it: "compiled" (torch.compile's C++ kernels fuse
 # the step's elementwise work and its layer norms around the batched products: 1.6x less CPU per member-step at
-# K = 5, examples/stacked_step.py; docs/deeppro.md), "eager" (torch's operators one by one), or "auto" (the default: compiled where
-# torch.compile works here, else eager after one warning). The two round differently, so a seed's training is
-# reproducible within one backend; the checkpoint records which.
+# K = 5, examples/stacked_step.py; docs/deeppro.md), "eager" (torch's operators one by one), or "auto" (the
+# default: compiled where torch.compile works here, else eager after one warning). The two round differently, so
+# a seed's training is reproducible within one backend; the checkpoint records which.
 STEP_BACKENDS = ("auto", "compiled", "eager")
 DESCEND_LR = 11     # lr's place among descend's arguments
 _compiled_fns: dict[Callable, Callable] = {}
