@@ -3,6 +3,7 @@ damaged checkpoint fails on one line (exit 2), training is reproducible, and the
 trajectory."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -247,14 +248,19 @@ def test_bench_train_stacked_trains_its_seeds_in_one_program(capsys):
     # --stack 3: seeds 1..3 in one program, one entry each; the robust preset's 32 envs are cut to the 4-episode
     # budget, so the target (met at the first scoring) is reached after the first round of 4 episodes by all three.
     assert main(["bench", "train", "--episodes", "4", "--seeds", "1", "--env-episodes", "2", "--eval-runs", "2",
-                 "--eval-every", "2", "--num-envs", "2", "--target-mse", "1e9", "--trainers", "robust,stacked",
-                 "--stack", "3", "--json"]) == 0
+                 "--eval-every", "2", "--num-envs", "2", "--target-mse", "1e9", "--trainers",
+                 "robust,stacked,stacked-eager", "--stack", "3", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     st = out["stacked"]
     assert st["reached"] == "3/3" and [r["reached"]["episode"] for r in st["runs"]] == [4, 4, 4]
     assert st["runs"][0]["steps"] == out["robust"]["runs"][0]["steps"] == 4 * 99
     assert out["ratio_stacked"]["robust"]["steps_per_s"] == pytest.approx(st["steps_per_s"] /
                                                                        out["robust"]["steps_per_s"])
+    # stacked-eager: the same trainer on the eager step (the suite runs eager throughout), its ratio beside
+    assert out["stacked-eager"]["reached"] == "3/3" and out["stacked-eager"]["runs"][0]["steps"] == 4 * 99
+    assert out["ratio_stacked"]["stacked-eager"]["steps_per_s"] == pytest.approx(
+        st["steps_per_s"] / out["stacked-eager"]["steps_per_s"])
+    assert os.environ["GSRC_MAV_STEP"] == "eager"       # put back as it was
 
 
 def test_bench_train_measures_sb3_beside_ours(capsys):
