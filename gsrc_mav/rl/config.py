@@ -159,8 +159,9 @@ ROBUST: dict[str, Any] = {
     "layer_norm": True, "select_every": 20, "select_runs": 100,
 }
 ROBUST_EPISODES = 500    # the robust preset's own budget: it trains min(episodes, ROBUST_EPISODES) episodes
-# robust-long: robust with 800 episodes at most. Measured in docs/deeppro.md ("More episodes"): better than 500 at
-# every ablation point, every seed below TUCF there, for 1.5x the compute.
+# robust-long, the default: robust with 800 episodes at most. Measured in docs/deeppro.md ("More episodes"): better
+# than 500 at every ablation point, every seed below TUCF there, for 1.5x the compute on the same gradient step; the
+# compiled step (dqn.descend) brings Section V to 1.34x what robust cost on the eager one (docs/reproduction.md).
 PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800}
 
 PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long")
