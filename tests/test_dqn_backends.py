@@ -6,6 +6,8 @@ hand, and the greedy policy scored and kept is theta_bar's.
 The rest of the suite runs the eager backend (conftest.py): compiling each tiny test network's kernels would cost
 seconds per shape. The compiled tests compile theirs once per shape (a few seconds each, cached on disk after)."""
 
+import shutil
+
 import numpy as np
 import pytest
 import torch
@@ -28,6 +30,9 @@ from gsrc_mav.rl.env import ObservationSpec, action_table
 from .conftest import PERFECT
 
 OBS_DIM, N_ACTIONS, K = 4, 9, 2
+# torch.compile's CPU backend writes C++: without a compiler, "auto" runs eager (tested below) and these cannot run.
+needs_compiler = pytest.mark.skipif(not any(shutil.which(c) for c in ("g++", "c++", "clang++")),
+                                    reason="torch.compile needs a C++ compiler")
 
 
 def _memory(n: int = 1500) -> StackedMemory:
@@ -49,6 +54,7 @@ def _steps(backend: str, monkeypatch, cfg: DqnConfig, steps: int = 25):
     return step, losses
 
 
+@needs_compiler
 @pytest.mark.parametrize("extra", [
     dict(loss="huber", layer_norm=True),
     dict(double_dqn=True, lr_schedule="linear", max_grad_norm=0.05),
@@ -65,6 +71,7 @@ def test_the_compiled_step_takes_the_eager_steps(monkeypatch, extra):
     assert not torch.equal(compiled.theta, _steps("eager", monkeypatch, cfg, steps=1)[0].theta)   # it moved
 
 
+@needs_compiler
 def test_a_compiled_stacked_training_gives_each_seed_its_lone_training(monkeypatch):
     monkeypatch.setenv("GSRC_MAV_STEP", "compiled")
     sc = load_scenario("paper", PERFECT)
@@ -77,6 +84,31 @@ def test_a_compiled_stacked_training_gives_each_seed_its_lone_training(monkeypat
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert [h.loss for h in stacked[1].history] == [h.loss for h in alone.history]
     assert stacked[1].selection == alone.selection
+
+
+def test_auto_runs_eager_where_compilation_fails_and_compiled_says_so(monkeypatch):
+    # A compiler that fails (as where no C++ compiler is installed): "auto" warns once and takes the eager steps,
+    # "compiled" raises. The eager steps are the eager backend's to the bit.
+    def failing(fn, **_):
+        def call(*_a, **_k):
+            raise RuntimeError("no C++ compiler")
+        return call
+
+    cfg = DqnConfig(hidden=(16,), batch_size=32, learning_rate=3e-3, loss="huber")
+    eager, want = _steps("eager", monkeypatch, cfg, steps=3)
+    monkeypatch.setattr(torch, "compile", failing)
+    monkeypatch.setattr(dqn, "_compiled_fns", {})
+    monkeypatch.setattr(dqn, "_compile_failed", None)
+    with pytest.raises(RuntimeError, match="no C\\+\\+ compiler"):
+        _steps("compiled", monkeypatch, cfg, steps=1)
+    monkeypatch.setattr(dqn, "_compiled_fns", {})
+    with pytest.warns(RuntimeWarning, match="torch.compile failed"):
+        monkeypatch.setenv("GSRC_MAV_STEP", "auto")
+        nets = [_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k)) for k in range(K)]
+        step = FusedStep([q for q, _ in nets], [t for _, t in nets], cfg, total_steps=3)
+        memory, rngs = _memory(), [np.random.default_rng(5 + k) for k in range(K)]
+        got = [step(memory, rngs) for _ in range(3)]
+    assert got == want and torch.equal(step.theta, eager.theta) and dqn.step_backend() == "eager"
 
 
 def test_an_unknown_backend_is_a_one_line_error(monkeypatch):
