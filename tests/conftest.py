@@ -35,11 +35,10 @@ def fuzz_n(request) -> int:
     return int(os.environ.get("GSRC_FUZZ_N", "400"))
 
 
-@pytest.fixture(autouse=True)
-def _eager_gradient_steps(monkeypatch):
-    """FusedStep's eager backend for the suite: compiling each tiny test network's kernels would cost seconds per
-    shape. tests/test_dqn_backends.py tests the compiled backend (the default outside tests) against it."""
+def pytest_configure(config):
+    """FusedStep's eager backend for the whole session, module-scoped fixtures and the processes tests start
+    included: compiling each tiny test network's kernels would cost seconds per shape. tests/test_dqn_backends.py
+    tests the compiled backend (the default outside tests) against it. A GSRC_MAV_STEP already set is kept."""
     import os
 
-    if "GSRC_MAV_STEP" not in os.environ:
-        monkeypatch.setenv("GSRC_MAV_STEP", "eager")
+    os.environ.setdefault("GSRC_MAV_STEP", "eager")
