@@ -33,6 +33,8 @@ POINTS = {
     "k4-t5e-05": Point("k4-t5e-05", ("link.k_max=4", "link.t_rep=5e-05"), all_proactive=True),
 }
 
+AVERAGE_TAUS = (0.01, 0.002, 0.0005)    # weight_average's tau per gradient step, the variants robust+avg{tau}
+
 # name -> (preset, overrides on top of it). "robust" is the 500-episode preset the ablation is built on (the
 # shipped default, robust-long, is "robust+e800"); "robust-X" removes or changes one ingredient, "robust+X" adds one;
 # "vectorised" / "vectorised+..." are the trainer before robust at its size.
@@ -55,8 +57,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "robust+e800": ("robust-long", {}),                                    # the preset robust-long itself
     "robust-g4+e800": ("robust-long", {"gradient_steps": 4}),   # 0.8x robust's gradient steps
     # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step
-    **{f"robust+avg{tau:g}": ("robust", {"weight_average": tau}) for tau in (0.01, 0.002, 0.0005)},
-    **{f"robust+e800+avg{tau:g}": ("robust-long", {"weight_average": tau}) for tau in (0.01, 0.002, 0.0005)},
+    **{f"robust+avg{tau:g}": ("robust", {"weight_average": tau}) for tau in AVERAGE_TAUS},
     # cost-neutral or nearly: epsilon over 10 %, 640 episodes at 6 gradient steps per TTI (0.96x robust's gradient
     # steps), 800 at 5 (1.0x)
     "robust-x0.1": ("robust", {"exploration_fraction": 0.1}),
@@ -236,8 +237,9 @@ STACKED_ROWS = [
     ("robust-g6+e640", "robust, 640 episodes at 6 gradient steps per TTI (0.96× robust's gradient steps)", False),
     ("robust-g5+e800", "robust, 800 episodes at 5 gradient steps per TTI (1.0× robust's gradient steps)", False),
     *[(f"robust+avg{tau:g}", f"robust, the greedy policy a moving average of θ (τ = {tau:g})", False)
-      for tau in (0.01, 0.002, 0.0005)],
-    *[(f"robust+avg{tau:g}", f"robust, moving average τ = {tau:g}, last networks", True) for tau in (0.01, 0.0005)],
+      for tau in AVERAGE_TAUS],
+    *[(f"robust+avg{tau:g}", f"robust, moving average τ = {tau:g}, last networks", True)
+      for tau in (AVERAGE_TAUS[0], AVERAGE_TAUS[-1])],
     ("robust-layernorm-g4", "without LayerNorm, half the gradient steps", False),
     ("robust-layernorm-w32", "without LayerNorm, 32-wide", False),
     ("robust-layernorm-e320", "without LayerNorm, 320 episodes", False),

@@ -346,11 +346,15 @@ class FusedStep:
                 m.weight.data, m.bias.data = w[k], b[k]    # the module now reads theta from the flat buffer
         return flat, views
 
-    def q_values(self, x: torch.Tensor, averaged: bool = False) -> torch.Tensor:
-        """Q(x; theta) of every member (Q(x; theta_bar) if ``averaged``), x of shape (K, batch, inputs):
-        (K, batch, actions). Eager always: the scorings' greedy actions are the single network's
-        (:func:`greedy_rows`)."""
-        return forward_q(self.theta_bar if averaged else self.theta, x, self._shapes, self.layer_norm, "none")
+    def q_values(self, x: torch.Tensor) -> torch.Tensor:
+        """Q(x; theta) of every member, x of shape (K, batch, inputs): (K, batch, actions)."""
+        return forward_q(self.theta, x, self._shapes, self.layer_norm, "none")
+
+    def greedy_q_values(self, x: torch.Tensor) -> torch.Tensor:
+        """:meth:`q_values` of the networks :meth:`greedy_networks` names (theta_bar's with a weight average).
+        Eager always: the scorings' greedy actions are the single network's (:func:`greedy_rows`)."""
+        theta = self.theta if self.theta_bar is None else self.theta_bar
+        return forward_q(theta, x, self._shapes, self.layer_norm, "none")
 
     def _q(self, theta: torch.Tensor, x: torch.Tensor, reduce: str, pad_to: int = 0) -> torch.Tensor:
         """:func:`forward_q` of ``theta`` on the step's backend. Compiled, x's rows are padded to ``pad_to`` (a
@@ -413,9 +417,9 @@ class FusedStep:
         b_obs, b_act, b_rew, b_next, b_done = memory.take(flat)
         with torch.no_grad():
             v_next = self._target_values(memory, flat, b_next)
-            loss = _descend(self.theta, self.square_avg, self.grad, self.theta_bar, b_obs, b_act, b_rew, b_next,
-                            b_done, v_next, self._first_row, learning_rate_at(cfg, self.steps, self.total_steps),
-                            self._shapes, self._constants)
+            loss = _on_backend(descend, self.theta, self.square_avg, self.grad, self.theta_bar, b_obs, b_act,
+                               b_rew, b_next, b_done, v_next, self._first_row,
+                               learning_rate_at(cfg, self.steps, self.total_steps), self._shapes, self._constants)
         self.steps += 1
         if cfg.target_every_steps and self.steps % cfg.target_every_steps == 0:
             self.sync_target()
@@ -431,8 +435,9 @@ def descend(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, t
     :meth:`FusedStep._views` lays them out), RMSprop's ``square_avg``, ``grad`` (left holding the step's
     gradient) and the weight average ``theta_bar`` (None: none). The batch is (K, n, ...); ``v_next`` is
     max_a Q(S', a; theta^-) (all of Q(S', .; theta^-) with Double DQN); ``first_row`` member k's first row in the
-    flat output layer; ``lr`` lambda (a 0-d tensor where compiled). Returns each member's TD loss, (K,). A
-    function of tensors and constants only, so that ``torch.compile`` can fuse it (:func:`step_backend`).
+    flat output layer; ``lr`` lambda (a 0-d tensor where compiled: :func:`_on_backend`). Returns each member's
+    TD loss, (K,). A function of tensors and constants only, so that ``torch.compile`` can fuse it
+    (:func:`step_backend`).
 
     Only the action taken has a loss, so the output layer is worked in that row alone: Q(S, A) is the dot
     product of the last hidden layer with row A of the output weights, its gradient is added into row A only,
@@ -464,21 +469,20 @@ def descend(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, t
     else:
         loss = (err * err).sum(dim=1) / n
         d_taken = err * (2.0 / n)
-    grads: list[torch.Tensor] = []      # layer by layer from the last: weight, bias
-    grads += [torch.zeros_like(w_out).view(-1, w_out.shape[2]).index_add_(
-                  0, slot, (d_taken.unsqueeze(2) * h).reshape(-1, h.shape[2])).view(w_out.shape),
-              torch.zeros_like(b_out).view(-1).index_add_(0, slot, d_taken.reshape(-1)).view(b_out.shape)]
+    grads: list[tuple[torch.Tensor, torch.Tensor]] = [()] * len(layers)   # (weight, bias) per layer, as theta
+    grads[-1] = (torch.zeros_like(w_out).view(-1, w_out.shape[2]).index_add_(
+                     0, slot, (d_taken.unsqueeze(2) * h).reshape(-1, h.shape[2])).view(w_out.shape),
+                 torch.zeros_like(b_out).view(-1).index_add_(0, slot, d_taken.reshape(-1)).view(b_out.shape))
     delta = torch.ops.aten.threshold_backward(d_taken.unsqueeze(2) * w_taken, h, 0.0)   # through ReLU
     for j in range(len(layers) - 2, -1, -1):
         if layer_norm:      # back through y = (x - mean) / sigma: (g - mean g - y mean(g y)) / sigma
             pre, mean, rstd = norms[j]
             delta = torch.ops.aten.native_layer_norm_backward(
                 delta, pre[:, :n], (pre.shape[2],), mean[:, :n], rstd[:, :n], None, None, [True, False, False])[0]
-        grads += [torch.bmm(delta.transpose(1, 2), inputs[j][:, :n]), torch.sum(delta, dim=1)]
+        grads[j] = (torch.bmm(delta.transpose(1, 2), inputs[j][:, :n]), torch.sum(delta, dim=1))
         if j:
             delta = torch.ops.aten.threshold_backward(torch.bmm(delta, layers[j][0]), inputs[j][:, :n], 0.0)
-    grads.reverse()     # bias, weight from the first layer: as theta lays them out, weight then bias
-    ordered = [g for j in range(len(layers)) for g in (grads[2 * j + 1], grads[2 * j])]
+    ordered = [g for pair in grads for g in pair]
     if max_grad_norm > 0:   # as torch.nn.utils.clip_grad_norm_, each member on its own norm
         square = sum(g.reshape(k, -1).square().sum(dim=1) for g in ordered)
         scale = (max_grad_norm / (torch.sqrt(square) + 1e-6)).clamp(max=1.0)    # x 1.0 leaves a gradient as it is
@@ -504,7 +508,6 @@ def descend(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, t
 # default: compiled where torch.compile works here, else eager after one warning). The two round differently, so
 # a seed's training is reproducible within one backend; the checkpoint records which.
 STEP_BACKENDS = ("auto", "compiled", "eager")
-DESCEND_LR = 11     # lr's place among descend's arguments
 _compiled_fns: dict[Callable, Callable] = {}
 _compile_failed: str | None = None      # why "auto" fell back to eager in this process
 _backend_used: str | None = None        # the backend of the last step taken in this process
@@ -542,14 +545,14 @@ def _compiled(fn: Callable) -> Callable | None:
     return _compiled_fns[fn]
 
 
-def _on_backend(fn: Callable, *args, compiled_args: Callable[[tuple], tuple] | None = None):
-    """``fn(*args)`` on the backend :func:`requested_step_backend` asks for; ``compiled_args`` adapts the
-    arguments for the compiled function (a float that must not become a constant of the kernel)."""
+def _on_backend(fn: Callable, *args):
+    """``fn(*args)`` on the backend :func:`requested_step_backend` asks for. The compiled function gets each float
+    argument (descend's lambda) as a 0-d tensor: a float would be a constant of the kernel, one kernel per value."""
     global _compile_failed, _backend_used
     c = _compiled(fn)
     if c is not None:
         try:
-            out = c(*(compiled_args(args) if compiled_args else args))
+            out = c(*(torch.tensor(a, dtype=torch.float32) if type(a) is float else a for a in args))
             _backend_used = "compiled"
             return out
         except Exception as e:     # no C++ compiler, an unsupported platform: the graph fails before it runs
@@ -562,14 +565,6 @@ def _on_backend(fn: Callable, *args, compiled_args: Callable[[tuple], tuple] | N
                           "silences this)", RuntimeWarning, stacklevel=2)
     _backend_used = "eager"
     return fn(*args)
-
-
-def _descend(*args) -> torch.Tensor:
-    """:func:`descend` on the requested backend (compiled, lambda passed as a 0-d tensor)."""
-    def tensor_lr(a: tuple) -> tuple:
-        return (*a[:DESCEND_LR], torch.tensor(a[DESCEND_LR], dtype=torch.float32), *a[DESCEND_LR + 1:])
-
-    return _on_backend(descend, *args, compiled_args=tensor_lr)
 
 
 def forward_q(theta: torch.Tensor, x: torch.Tensor, shapes: tuple, layer_norm: bool, reduce: str) -> torch.Tensor:
@@ -647,8 +642,7 @@ def score_members(selectors: Sequence[Selector], episodes_done: int, q_networks:
     scorer = selectors[0].scorer
     runs = len(scorer.streams)
     q_networks = step.greedy_networks(q_networks)
-    generator = StackedGreedy(step, q_networks, scorer.obs_spec, scorer.actions, scorer.target, runs,
-                              averaged=bool(step.averaged))
+    generator = StackedGreedy(step, q_networks, scorer.obs_spec, scorer.actions, scorer.target, runs)
     mse = run_array(scorer.sc, scorer.scheme, np.concatenate([s.scorer.streams for s in selectors]), generator,
                     scorer.target).mse
     seconds = (time.perf_counter() - t0) / len(selectors)
@@ -953,12 +947,12 @@ def greedy_rows(q: np.ndarray, obs: np.ndarray, network_of: Callable[[int], QNet
 
 
 class StackedGreedy:
-    """The greedy policies of the K members of a :class:`FusedStep` as one generator over K blocks of ``runs``
-    runs (member k's the k-th), with one stacked forward pass per TTI."""
+    """The greedy policies of the K members of a :class:`FusedStep` (:meth:`FusedStep.greedy_networks`'s) as one
+    generator over K blocks of ``runs`` runs (member k's the k-th), with one stacked forward pass per TTI."""
 
     def __init__(self, step: FusedStep, q_networks: Sequence[QNetwork], obs_spec: ObservationSpec,
-                 actions: np.ndarray, target: TargetTrajectory, runs: int, averaged: bool = False):
-        self.step, self.q_networks, self.runs, self.averaged = step, q_networks, runs, averaged
+                 actions: np.ndarray, target: TargetTrajectory, runs: int):
+        self.step, self.q_networks, self.runs = step, q_networks, runs
         self.obs_spec, self.actions, self.target = obs_spec, actions, target
 
     def reset(self) -> None:
@@ -969,8 +963,7 @@ class StackedGreedy:
         obs = self.obs_spec.encode_batch(p_prev, t_gen, g_next)
         k = len(self.q_networks)
         with torch.no_grad():
-            q = self.step.q_values(torch.from_numpy(obs).view(k, self.runs, -1), self.averaged).reshape(
-                k * self.runs, -1)
+            q = self.step.greedy_q_values(torch.from_numpy(obs).view(k, self.runs, -1)).reshape(k * self.runs, -1)
         return self.actions[greedy_rows(q.numpy(), obs, lambda r: self.q_networks[r // self.runs])]
 
 
