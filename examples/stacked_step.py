@@ -1,8 +1,10 @@
 """CPU ms per member of one FusedStep gradient step when K trainings step together (train_stacked's members), at
-the robust preset's size (4 -> 64 -> 64 -> 121, LayerNorm, batch 128, Huber), on random transitions.
+the robust preset's size (4 -> 64 -> 64 -> 121, LayerNorm, batch 128, Huber), on random transitions, taken as
+training takes them: a TTI's gradient steps in one call (``FusedStep.take_steps``; ``--together 1``: one a call).
 
     .venv/bin/python examples/stacked_step.py                 # K = 1, 5, 10, 15, twice
     .venv/bin/python examples/stacked_step.py --k 1,5 --set batch_size=256
+    .venv/bin/python examples/stacked_step.py --k 5 --together 1
 """
 import argparse
 import dataclasses
@@ -18,6 +20,7 @@ ap = argparse.ArgumentParser()
 ap.add_argument("--k", default="1,5,10,15", help="comma list of member counts")
 ap.add_argument("--steps", type=int, default=300, help="timed steps per K")
 ap.add_argument("--repeat", type=int, default=2)
+ap.add_argument("--together", type=int, default=0, help="gradient steps per call (default: the preset's per TTI)")
 ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                 help="a DqnConfig field over robust's (int or float values), repeatable")
 opts = ap.parse_args()
@@ -26,6 +29,7 @@ cfg = preset("robust", 500)
 for o in opts.overrides:
     name, value = o.split("=", 1)
     cfg = dataclasses.replace(cfg, **{name: type(getattr(cfg, name))(value)})
+together = opts.together or cfg.gradient_steps
 
 
 def ms_per_member(k: int) -> float:
@@ -36,14 +40,15 @@ def ms_per_member(k: int) -> float:
                      g.normal(size=(k, n)).astype(np.float32), g.normal(size=(k, n, 4)).astype(np.float32),
                      np.zeros((k, n), np.float32))
     rngs = [np.random.default_rng(m) for m in range(k)]
-    for _ in range(20):
-        step(memory, rngs)
+    for _ in range(3):
+        step.take_steps(memory, rngs, together)
+    calls = max(1, opts.steps // together)
     t0 = time.process_time()
-    for _ in range(opts.steps):
-        step(memory, rngs)
-    return (time.process_time() - t0) / opts.steps / k * 1e3
+    for _ in range(calls):
+        step.take_steps(memory, rngs, together)
+    return (time.process_time() - t0) / (calls * together) / k * 1e3
 
 
 for _ in range(opts.repeat):
-    print("  ".join(f"K={k}: {ms_per_member(k):.3f}" for k in map(int, opts.k.split(","))), "ms per member-step",
-          flush=True)
+    print("  ".join(f"K={k}: {ms_per_member(k):.3f}" for k in map(int, opts.k.split(","))),
+          f"ms per member-step ({together} a call)", flush=True)

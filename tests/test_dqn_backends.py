@@ -71,6 +71,33 @@ def test_the_compiled_step_takes_the_eager_steps(monkeypatch, extra):
     assert not torch.equal(compiled.theta, _steps("eager", monkeypatch, cfg, steps=1)[0].theta)   # it moved
 
 
+@pytest.mark.parametrize("backend", ["eager", pytest.param("compiled", marks=needs_compiler)])
+def test_steps_taken_together_are_the_single_steps(monkeypatch, backend):
+    # take_steps(count) draws count batches as count single steps draw them and takes the same steps, in one
+    # call: eager bit for bit (the same operations), compiled to rounding (one graph of count steps).
+    cfg = DqnConfig(hidden=(16, 8), batch_size=48, learning_rate=3e-3, loss="huber", layer_norm=True,
+                    lr_schedule="linear")
+    one, want = _steps(backend, monkeypatch, cfg, steps=6)
+    nets = [_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k)) for k in range(K)]
+    together = FusedStep([q for q, _ in nets], [t for _, t in nets], cfg, total_steps=6)
+    memory, rngs = _memory(), [np.random.default_rng(5 + k) for k in range(K)]
+    got = together.take_steps(memory, rngs, 2) + together.take_steps(memory, rngs, 4)
+    assert together.steps == 6 and len(got) == 6 and all(len(step) == K for step in got)
+    if backend == "eager":
+        assert got == want
+        assert torch.equal(together.theta, one.theta) and torch.equal(together.square_avg, one.square_avg)
+    else:
+        for g, w in zip(got, want):
+            assert g == pytest.approx(w, rel=1e-5, abs=1e-7)
+        torch.testing.assert_close(together.theta, one.theta, rtol=1e-5, atol=1e-7)
+    # The rows drawn next are the ones single steps would draw next: the generators are where theirs are.
+    reference = [np.random.default_rng(5 + k) for k in range(K)]
+    for r in reference:
+        for _ in range(6):
+            r.integers(0, memory.size, size=48)
+    assert [r.integers(1 << 30) for r in rngs] == [r.integers(1 << 30) for r in reference]
+
+
 @needs_compiler
 def test_a_compiled_stacked_training_gives_each_seed_its_lone_training(monkeypatch):
     monkeypatch.setenv("GSRC_MAV_STEP", "compiled")

@@ -158,17 +158,17 @@ def test_linear_learning_rate_reaches_zero_at_the_last_step_of_a_training():
     cfg = DqnConfig(episodes=6, num_envs=3, gradient_steps=2, train_frequency=3, learning_starts=100,
                     hidden=(8,), batch_size=16, learning_rate=1e-3, lr_schedule="linear")
     seen = []
-    orig = FusedStep.__call__
+    orig = FusedStep.take_steps
 
-    def spy(self, memory, rng):
-        seen.append(learning_rate_at(self.cfg, self.steps, self.total_steps))
-        return orig(self, memory, rng)
+    def spy(self, memory, rng, count):
+        seen.extend(learning_rate_at(self.cfg, self.steps + s, self.total_steps) for s in range(count))
+        return orig(self, memory, rng, count)
 
-    FusedStep.__call__ = spy
+    FusedStep.take_steps = spy
     try:
         dqn.train(sc, "deeppro", cfg, seed=1)
     finally:
-        FusedStep.__call__ = orig
+        FusedStep.take_steps = orig
     n_tti = sc.timing.n_tti
     # By hand: 2 rounds of n_tti TTIs of 3 transitions; TTI k trains if 3 k > 100 and k % 3 == 0.
     hand = sum(2 for k in range(1, 2 * n_tti + 1) if 3 * k > 100 and k % 3 == 0)

@@ -114,12 +114,14 @@ class ReplayMemory:
         return rng.integers(0, self.size, size=n)
 
     def take(self, flat: np.ndarray):
-        """(S, A, R, S', done) of rows ``flat``, stacked over the members: (K, n, ...) (FusedStep's shapes)."""
+        """(S, A, R, S', done) of rows ``flat``, stacked over the members: (K, n, ...) (FusedStep's shapes); rows
+        of several batches, ``flat`` (B, K * n), give (B, K, n, ...)."""
         k = self.members
-        n = len(flat) // k
+        lead = (*flat.shape[:-1], k, flat.shape[-1] // k)
 
         def one(a: np.ndarray, tail: tuple) -> torch.Tensor:
-            return torch.from_numpy(a.reshape(k * self.capacity, *tail).take(flat, axis=0).reshape(k, n, *tail))
+            return torch.from_numpy(a.reshape(k * self.capacity, *tail).take(flat.reshape(-1), axis=0)
+                                    .reshape(*lead, *tail))
 
         dim = (self.obs_dim,)
         return (one(self.obs, dim), one(self.actions, ()), one(self.rewards, ()), one(self.next_obs, dim),
@@ -383,13 +385,14 @@ class FusedStep:
     CHUNK = 4096    # rows of S' per product when the cached target values are recomputed
 
     def _target_values(self, memory: ReplayMemory, flat: np.ndarray, b_next: torch.Tensor) -> torch.Tensor:
-        """Q(S', .; theta^-) of the batch's rows (rows ``flat`` of ``memory``, S' = ``b_next``) where Double DQN
-        needs all of them, else max_a Q(S', a; theta^-): from the cache, brought up to date first."""
-        k, n = b_next.shape[:2]
+        """Q(S', .; theta^-) of the batches' rows (rows ``flat`` (B, K * n) of ``memory``, S' = ``b_next``
+        (B, K, n, inputs)) where Double DQN needs all of them, else max_a Q(S', a; theta^-): from the cache,
+        brought up to date first. (B, K, n[, actions])."""
+        k, n = b_next.shape[1:3]
 
         reduce = "none" if self.cfg.double_dqn else "max"
         if not self.cache_targets:
-            return self._q(self.theta_minus, b_next, reduce)
+            return torch.stack([self._q(self.theta_minus, b, reduce) for b in b_next])
         n_actions = self.layers[-1][0].shape[1]
         if self._targets is None or self._targets.shape[1] != memory.capacity:
             self._targets = torch.empty((k, memory.capacity) + ((n_actions,) if self.cfg.double_dqn else ()))
@@ -404,27 +407,42 @@ class FusedStep:
             part = rows[lo:lo + self.CHUNK]
             self._targets[:, part] = self._q(self.theta_minus, memory.next_states(part), reduce, pad_to)
         flat_targets = self._targets.view(k * memory.capacity, *self._targets.shape[2:])
-        return flat_targets.index_select(0, torch.from_numpy(flat)).view(k, n, *self._targets.shape[2:])
+        return flat_targets.index_select(0, torch.from_numpy(flat.reshape(-1))).view(
+            *flat.shape[:-1], k, n, *self._targets.shape[2:])
 
     def __call__(self, memory: ReplayMemory, rng: np.random.Generator | Sequence[np.random.Generator]):
-        """One gradient step of every member: a batch of ``cfg.batch_size`` from ``memory`` (one member's, or the
-        members' stacked memory) drawn with ``rng`` (one generator, or one per member). Returns the TD loss (a
-        list of one per member for several). The arithmetic is :func:`descend`'s, compiled where
-        :func:`step_backend` says so."""
+        """One gradient step of every member: :meth:`take_steps` of one."""
+        return self.take_steps(memory, rng, 1)[0]
+
+    def take_steps(self, memory: ReplayMemory, rng: np.random.Generator | Sequence[np.random.Generator],
+                   count: int) -> list:
+        """``count`` gradient steps of every member, one after the other: each on a batch of ``cfg.batch_size``
+        from ``memory`` (one member's, or the members' stacked memory) drawn with ``rng`` (one generator, or one
+        per member). Returns each step's TD loss (a list of one per member for several). The arithmetic is
+        :func:`descend`'s, compiled where :func:`step_backend` says so.
+
+        The batches are drawn as ``count`` single steps draw them, in order, and the steps are the same steps:
+        theta^- stays the same between them (it is copied at episode ends), so the batches are gathered, and
+        their target values looked up, at once, and the compiled steps run as one call (the dispatch and the
+        guards of one call, not of ``count``). Where theta^- is copied every few gradient steps
+        (``target_every_steps``), they are taken one at a time."""
         cfg = self.cfg
+        if count > 1 and not self.cache_targets:
+            return [loss for _ in range(count) for loss in self.take_steps(memory, rng, 1)]
         rngs = [rng] if self.single else rng
-        flat = memory.sample_rows(cfg.batch_size, rngs)
+        flat = np.stack([memory.sample_rows(cfg.batch_size, rngs) for _ in range(count)])
         b_obs, b_act, b_rew, b_next, b_done = memory.take(flat)
+        lrs = tuple(learning_rate_at(cfg, self.steps + s, self.total_steps) for s in range(count))
         with torch.no_grad():
             v_next = self._target_values(memory, flat, b_next)
-            loss = _on_backend(descend, self.theta, self.square_avg, self.grad, self.theta_bar, b_obs, b_act,
-                               b_rew, b_next, b_done, v_next, self._first_row,
-                               learning_rate_at(cfg, self.steps, self.total_steps), self._shapes, self._constants)
-        self.steps += 1
+            losses = _on_backend(descend_steps, self.theta, self.square_avg, self.grad, self.theta_bar, b_obs,
+                                 b_act, b_rew, b_next, b_done, v_next, self._first_row, lrs, self._shapes,
+                                 self._constants)
+        self.steps += count
         if cfg.target_every_steps and self.steps % cfg.target_every_steps == 0:
             self.sync_target()
-        losses = loss.tolist()
-        return losses[0] if self.single else losses
+        out = losses.tolist()
+        return [step[0] for step in out] if self.single else out
 
 
 def descend(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, theta_bar: torch.Tensor | None,
@@ -502,6 +520,17 @@ def descend(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, t
     return loss
 
 
+def descend_steps(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, theta_bar: torch.Tensor | None,
+                  b_obs: torch.Tensor, b_act: torch.Tensor, b_rew: torch.Tensor, b_next: torch.Tensor,
+                  b_done: torch.Tensor, v_next: torch.Tensor, first_row: torch.Tensor,
+                  lrs: tuple[float, ...] | torch.Tensor, shapes: tuple, constants: tuple) -> torch.Tensor:
+    """:func:`descend` once per batch of (B, K, n, ...), in order, batch b at lambda ``lrs[b]`` (a tensor (B,)
+    where compiled): each member's TD losses, (B, K)."""
+    return torch.stack([descend(theta, square_avg, grad, theta_bar, b_obs[b], b_act[b], b_rew[b], b_next[b],
+                                b_done[b], v_next[b], first_row, lrs[b], shapes, constants)
+                        for b in range(b_act.shape[0])])
+
+
 # FusedStep's arithmetic, compiled or not. GSRC_MAV_STEP picks it: "compiled" (torch.compile's C++ kernels fuse
 # the step's elementwise work and its layer norms around the batched products: 1.6x less CPU per member-step at
 # K = 5, examples/stacked_step.py; docs/deeppro.md), "eager" (torch's operators one by one), or "auto" (the
@@ -547,12 +576,13 @@ def _compiled(fn: Callable) -> Callable | None:
 
 def _on_backend(fn: Callable, *args):
     """``fn(*args)`` on the backend :func:`requested_step_backend` asks for. The compiled function gets each float
-    argument (descend's lambda) as a 0-d tensor: a float would be a constant of the kernel, one kernel per value."""
+    argument as a 0-d tensor and each tuple of floats (descend_steps' lambdas) as a 1-d one: a float would be a
+    constant of the kernel, one kernel per value."""
     global _compile_failed, _backend_used
     c = _compiled(fn)
     if c is not None:
         try:
-            out = c(*(torch.tensor(a, dtype=torch.float32) if type(a) is float else a for a in args))
+            out = c(*(torch.tensor(a, dtype=torch.float32) if _floats(a) else a for a in args))
             _backend_used = "compiled"
             return out
         except Exception as e:     # no C++ compiler, an unsupported platform: the graph fails before it runs
@@ -565,6 +595,10 @@ def _on_backend(fn: Callable, *args):
                           "silences this)", RuntimeWarning, stacklevel=2)
     _backend_used = "eager"
     return fn(*args)
+
+
+def _floats(a) -> bool:
+    return type(a) is float or (type(a) is tuple and bool(a) and all(type(x) is float for x in a))
 
 
 def forward_q(theta: torch.Tensor, x: torch.Tensor, shapes: tuple, layer_norm: bool, reduce: str) -> torch.Tensor:
@@ -863,8 +897,8 @@ def train_stacked(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seeds:
             done = bool(terminated[0].all() or truncated[0].all())  # one episode length: every batch ends together
 
             if step > cfg.learning_starts and tti % cfg.train_frequency == 0:
-                for _ in range(cfg.gradient_steps):
-                    for k, loss in zip(members, step_theta(memory, rngs)):
+                for step_losses in step_theta.take_steps(memory, rngs, cfg.gradient_steps):
+                    for k, loss in zip(members, step_losses):
                         losses[k].append(loss)
             obs = list(next_obs)
 
