@@ -65,3 +65,14 @@ def test_a_count_flag_out_of_range_is_refused_by_its_parser(argv, flag, what, va
 
 def test_zero_is_a_count_only_where_the_flag_says_so(capsys):
     assert _refusal(["proxy", "--scheme", "tucf", "--max-inflight", "0"], capsys).startswith("argument --max-inflight")
+
+
+def test_the_vehicles_queue_choices_are_the_registered_queues(monkeypatch, capsys):
+    # --queue offers every receiver queue a scenario may name, a registered one too; others are refused.
+    from gsrc_mav.cli.main import build_parser
+    from gsrc_mav.model import queues
+
+    monkeypatch.setitem(queues.QUEUES, "test-hold", queues.QUEUES["hold"])
+    assert build_parser("vehicle").parse_args(["vehicle", "--queue", "test-hold"]).queue == "test-hold"
+    assert _refusal(["vehicle", "--queue", "fifo"], capsys).startswith(
+        "argument --queue: invalid choice: 'fifo' (choose from 'latest', 'vaqom', 'hold', 'test-hold')")

@@ -53,7 +53,9 @@ def register(sub) -> None:
     p.add_argument("--home", type=home_triple, default=None, metavar="LAT,LON,ALT",
                    help="geodetic position of the paper frame's origin (the BS) for GLOBAL_POSITION_INT and "
                         "HOME_POSITION (default: PX4 SITL's 47.397742,8.545594,488)")
-    p.add_argument("--queue", choices=("latest", "vaqom", "hold"), default=None,
+    from ...model.queues import QUEUES
+
+    p.add_argument("--queue", choices=tuple(QUEUES), default=None,
                    help="override the scheme's receiver queue; 'hold' is a plain autopilot's: the newest setpoint "
                         "holds until replaced (use it behind 'gsrc-mav proxy --egress-queue')")
     p.add_argument("--params", default=None, metavar="FILE",
