@@ -13,6 +13,7 @@ seed's row gets the program's core-seconds over the seeds (rows written before t
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -56,6 +57,10 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "robust+e640": ("robust-long", {"episodes": 640}),
     "robust+e800": ("robust-long", {}),                                    # the preset robust-long itself
     "robust-g4+e800": ("robust-long", {"gradient_steps": 4}),   # 0.8x robust's gradient steps
+    # on robust-long: 40 validation scorings instead of 20 (the greedy score swings between scorings to the end),
+    # and 1000 episodes
+    "robust+e800+s40": ("robust-long", {"select_every": 40}),
+    "robust+e1000": ("robust-long", {"episodes": 1000}),
     # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step
     **{f"robust+avg{tau:g}": ("robust", {"weight_average": tau}) for tau in AVERAGE_TAUS},
     # cost-neutral or nearly: epsilon over 10 %, 640 episodes at 6 gradient steps per TTI (0.96x robust's gradient
@@ -119,23 +124,25 @@ def run(job: tuple[str, str, str, tuple[int, ...], int]) -> list[dict]:
     # Where the training's CPU time goes: the gradient steps (FusedStep), the rest being the environment, the
     # epsilon-greedy forward passes and the validation scorings (timed by the trainer itself).
     grad_cpu = [0.0]
-    step = dqn.FusedStep.__call__
+    steps = dqn.FusedStep.take_steps
 
-    def timed(self, memory, rng):
+    def timed(self, memory, rng, count):
         c = time.process_time()
         try:
-            return step(self, memory, rng)
+            return steps(self, memory, rng, count)
         finally:
             grad_cpu[0] += time.process_time() - c
 
-    dqn.FusedStep.__call__ = timed
+    dqn.FusedStep.take_steps = timed
     variant, point, scheme, seeds, budget = job
     episodes = budget
     name, overrides = VARIANTS[variant]
     overrides = dict(overrides)
-    episodes = overrides.pop("episodes", episodes)   # a variant with its own budget
+    own = overrides.pop("episodes", None)           # a variant with its own budget, beyond its preset's cap too
     sc = POINTS[point].scenario()
-    cfg = preset(name, episodes, **overrides)
+    cfg = preset(name, own or episodes, **overrides)
+    if own is not None:
+        cfg = dataclasses.replace(cfg, episodes=own)
     cpu0, t0 = time.process_time(), time.perf_counter()
     stacked = cfg.num_envs > 1
     results = train_stacked(sc, scheme, cfg, seeds) if stacked else [train(sc, scheme, cfg, s) for s in seeds]
