@@ -55,15 +55,20 @@ def evaluate(sc, scheme: str, runs: int, seed: int, generator_kwargs: dict | Non
 
 def error_curves(sc, scheme: str, curve_runs: tuple[int, int], seed: int,
                  generator_kwargs: dict | None = None) -> dict[str, Any]:
-    """The error ||p(t) - g(t)|| over time of runs ``first..stop-1``, which the event engine flies with their
-    tracks (the same draws as the summary's runs of those numbers, since draws are addressed by run): its mean and
-    95 % CI, the runs' curves themselves (``error_values``, for pooling; not written out), and where run 0 is
-    among them, run 0's track with its along-track lag behind the target."""
+    """The error ||p(t) - g(t)|| over time of runs ``first..stop-1`` (the same draws as the summary's runs of those
+    numbers, since draws are addressed by run): its mean and 95 % CI, the runs' curves themselves
+    (``error_values``, for pooling; not written out), and where run 0 is among them, run 0's track with its
+    along-track lag behind the target.
+
+    The errors come from the array engine, which records each run's squared error at Eq. 9's samples (the event
+    engine's ``squared_errors`` of its track, run by run) without keeping tracks; only run 0 is flown by the event
+    engine, for its track. A scheme the array engine does not run (e.g. the ``hold`` queue) flies every run there."""
     from ..model.channel import A2GChannel
-    from ..model.draws import stream_key
+    from ..model.draws import stream_key, stream_keys
     from ..model.generators import make_generator
     from ..model.metrics import interpolate_track, sample_times, squared_errors
     from ..model.trajectories import build_trajectory
+    from ..sim.array import DEFAULT_CHUNK, choose_engine, run_array
     from ..sim.simulator import run_episode
 
     first, stop = curve_runs
@@ -71,17 +76,28 @@ def error_curves(sc, scheme: str, curve_runs: tuple[int, int], seed: int,
     target = build_trajectory(sc)
     channel = A2GChannel(sc.channel)
     generator = make_generator(spec.generator, sc, target, scheme=spec, **(generator_kwargs or {}))
-    eps = [run_episode(sc, spec, stream_key(seed, r), generator, target, channel) for r in range(first, stop)]
-    errors = np.array([np.sqrt(squared_errors(r.track_times, r.track_points, target, sc.timing.n_m)) for r in eps])
-    t = sample_times(target.tti, target.n_tti, sc.timing.n_m)
-    out = {"error_runs": len(eps), "error_times": t.tolist(), "error_mean": errors.mean(axis=0).tolist(),
+    n_m = sc.timing.n_m
+    run0 = None
+    if choose_engine("auto", generator, channel, spec.queue)[0] == "array":
+        keys = stream_keys(seed, stop)[first:stop]        # run r on stream_key(seed, r), as run_episode's below
+        squared = np.concatenate([run_array(sc, spec, keys[lo:lo + DEFAULT_CHUNK], generator, target, channel,
+                                            record_errors=True).errors for lo in range(0, len(keys), DEFAULT_CHUNK)])
+        if first == 0:
+            run0 = run_episode(sc, spec, stream_key(seed, 0), generator, target, channel)
+    else:
+        eps = [run_episode(sc, spec, stream_key(seed, r), generator, target, channel) for r in range(first, stop)]
+        squared = np.array([squared_errors(r.track_times, r.track_points, target, n_m) for r in eps])
+        run0 = eps[0] if first == 0 else None
+    errors = np.sqrt(squared)
+    t = sample_times(target.tti, target.n_tti, n_m)
+    out = {"error_runs": len(errors), "error_times": t.tolist(), "error_mean": errors.mean(axis=0).tolist(),
            "error_ci95": [ci95(col) for col in errors.T], "error_values": errors}
-    if first == 0:
+    if run0 is not None:
         # Along-track lag of run 0: what tells the schemes apart on the line, where every track lies on the target.
         heading = target.waypoints[-1] - target.waypoints[0]
         heading = heading / max(float(np.linalg.norm(heading)), 1e-12)
-        lag = (target.at(t) - interpolate_track(eps[0].track_times, eps[0].track_points, t)) @ heading
-        out.update(lag=lag.tolist(), track=eps[0].track_points[:, :2].tolist(),
+        lag = (target.at(t) - interpolate_track(run0.track_times, run0.track_points, t)) @ heading
+        out.update(lag=lag.tolist(), track=run0.track_points[:, :2].tolist(),
                    target=target.waypoints[:, :2].tolist())
     return out
 

@@ -60,6 +60,8 @@ class ArrayResults:
     transmissions: np.ndarray   # (R,) repetitions sent
     lost: np.ndarray            # (R,) commands never decoded
     aoi_at_start: list[np.ndarray] = field(repr=False)  # per run, AoI of each command when it began executing
+    # (R, N_TTI * N_M): ||p(t) - g(t)||^2 at Eq. 9's samples in sample_times' order (record_errors); else None.
+    errors: np.ndarray | None = field(default=None, repr=False)
 
     def runs(self) -> list[RunResult]:
         return [RunResult(float(self.mse[r]), int(self.commands[r]), int(self.transmissions[r]),
@@ -81,7 +83,7 @@ class RunResult:
 class ArrayEpisodes:
     """R runs of one scheme, stepped together one TTI at a time: the batch twin of ``Episode``.
 
-    ``ArrayEpisodes(sc, scheme, streams, targets=None, channel=None)``
+    ``ArrayEpisodes(sc, scheme, streams, targets=None, channel=None, backend="auto", record_errors=False)``
 
     - ``streams``: uint64 array (R,), run r's draw stream (``stream_keys(seed, runs)`` gives the simulator's).
     - ``targets``: ``None`` (the scenario's trajectory), one :class:`TargetTrajectory` shared by all runs, or
@@ -96,10 +98,12 @@ class ArrayEpisodes:
     - ``.finish()``: flies every run to N_TTI T and scores it: :class:`ArrayResults`.
     - ``backend``: ``numba`` (the TTI compiled, :mod:`gsrc_mav.sim.array_numba`), ``numpy`` (lockstep passes over
       the runs), or ``auto`` (numba where it imports). Both hold the same state and give the same numbers.
+    - ``record_errors``: also keep each run's squared error at every Eq. 9 sample (``ArrayResults.errors``), the
+      event engine's ``squared_errors`` of its track; off, nothing is stored.
     """
 
     def __init__(self, sc: Scenario, scheme: SchemeSpec, streams, targets=None, channel: A2GChannel | None = None,
-                 backend: str = "auto"):
+                 backend: str = "auto", record_errors: bool = False):
         self.sc = sc
         self.backend = _backend(backend)
         self.scheme = scheme
@@ -135,6 +139,9 @@ class ArrayEpisodes:
         self._h = self.tti / sc.timing.n_m
         self._sq_sum = np.zeros(R)
         self._n_samples = np.zeros(R)
+        # Each sample's own squared error where recorded (NaN until scored: a sample missed would show); (0, 0)
+        # keeps the compiled TTI's one signature when not.
+        self._errors = np.full((R, self.n_tti * sc.timing.n_m) if record_errors else (0, 0), math.nan)
         self._t0 = 0.0
         self._g0 = self._u = None
 
@@ -243,7 +250,7 @@ class ArrayEpisodes:
         return (self.t, self.p, self.q, self.q_n, self._bp_t, self._pending, self._pend_t, self._pend_p,
                 self.c_i, self.c_gen, self.c_vel, self.c_pgen, self.c_sent, self.c_arrival, self.c_next,
                 self.c_is_send, self.u_los, self.fading, self.transmissions, self.lost,
-                self._h, self._sq_sum, self._n_samples, self._aoi_buf, self._aoi_n,
+                self._h, self._sq_sum, self._n_samples, self._errors, self._aoi_buf, self._aoi_n,
                 self._bs, ch.los_probability.a, ch.los_probability.b, ch.path_loss.carrier_hz, ch.path_loss.alpha,
                 ch._p_over_n, self._excess[0], self._excess[1], ch.decoder.gamma_th,
                 8.0 * ch.transmission_time.n_cc_bytes, ch.transmission_time.bandwidth_hz)
@@ -297,7 +304,7 @@ class ArrayEpisodes:
         else:
             aoi = [np.zeros(0) for _ in range(self.runs)]
         return ArrayResults(self._sq_sum / max(expected, 1), np.full(self.runs, self.i), self.transmissions.copy(),
-                            lost, aoi)
+                            lost, aoi, self._errors if self._errors.shape[1] else None)
 
     # ---- commands and the link (Alg. 3) --------------------------------------------------------------------
     def _new_command(self, i: int, t0: float, vel: np.ndarray) -> None:
@@ -456,6 +463,19 @@ class ArrayEpisodes:
         self._sq_sum[rows] += (n * np.einsum("rj,rj->r", e, e) + 2 * s1 * np.einsum("rj,rj->r", e, w)
                                + s2 * np.einsum("rj,rj->r", w, w))
         self._n_samples[rows] += n
+        if self._errors.shape[1]:
+            self._record(rows, ja, n, c, e, w)
+
+    def _record(self, rows, ja, n, c, e, w) -> None:
+        """Each sample's squared error of the pieces :meth:`_score` summed: sample ja + k of a row (k = 1..n, at
+        t_a + c + k h) is sample_times' index round(t0 / h) + ja + k - 1."""
+        h = self._h
+        n = n.astype(np.int64)
+        piece = np.repeat(np.arange(len(rows)), n)
+        k = np.arange(len(piece)) - np.repeat(np.cumsum(n) - n, n) + 1
+        d = e[piece] + w[piece] * (c[piece] + k * h)[:, None]
+        col = round(self._t0 / h) + ja.astype(np.int64)[piece] + k - 1
+        self._errors[rows[piece], col] = np.einsum("rj,rj->r", d, d)
 
     def _resolve_pgen(self, moved: np.ndarray) -> None:
         rows = moved[self._pending[moved]]
@@ -603,10 +623,10 @@ def array_generator(generator) -> bool:
 
 
 def run_array(sc: Scenario, scheme: SchemeSpec, streams, generator, targets=None,
-              channel: A2GChannel | None = None, backend: str = "auto") -> ArrayResults:
+              channel: A2GChannel | None = None, backend: str = "auto", record_errors: bool = False) -> ArrayResults:
     """One batch: every run of ``streams`` through ``scheme``, ``generator.commands`` producing m_i of all runs
-    at every TTI start."""
-    eps = ArrayEpisodes(sc, scheme, streams, targets, channel, backend)
+    at every TTI start; ``record_errors``: with each run's squared error at Eq. 9's samples (``.errors``)."""
+    eps = ArrayEpisodes(sc, scheme, streams, targets, channel, backend, record_errors)
     wp = None if eps._shared_target is not None else eps.waypoints
     generator.reset()
     if getattr(generator, "uses_position", True) is False:

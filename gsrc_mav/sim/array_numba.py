@@ -39,7 +39,7 @@ def rank_reference(aoi: np.ndarray, p_hat: np.ndarray, g_hat: np.ndarray, tti: f
 
 
 @njit(cache=True, inline="always")
-def _score(r, ta, tb, px, py, pz, vx, vy, vz, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples):
+def _score(r, ta, tb, px, py, pz, vx, vy, vz, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, errs):
     ja = math.floor((ta - t0) / h + 1e-7)
     n = math.floor((tb - t0) / h + 1e-7) - ja
     if n <= 0:
@@ -58,6 +58,16 @@ def _score(r, ta, tb, px, py, pz, vx, vy, vz, t0, h, gx, gy, gz, ux, uy, uz, sq_
     sq_sum[r] += (n * (ex * ex + ey * ey + ez * ez) + 2 * s1 * (ex * wx + ey * wy + ez * wz)
                   + s2 * (wx * wx + wy * wy + wz * wz))
     n_samples[r] += n
+    if errs.shape[1] > 0:
+        # Recording: sample ja + k (time t_a + c + k h) is sample_times' index round(t0 / h) + ja + k - 1. Numba
+        # checks no bounds, so the range keeps every store inside the buffer.
+        base = int(round(t0 / h)) + int(ja) - 1
+        for k in range(max(1, -base), min(int(n) + 1, errs.shape[1] - base)):
+            s = c + k * h
+            dx = ex + wx * s
+            dy = ey + wy * s
+            dz = ez + wz * s
+            errs[r, base + k] = dx * dx + dy * dy + dz * dz
 
 
 @njit(cache=True, inline="always")
@@ -128,11 +138,11 @@ def _rerank(r, tnow, tti, q_max, p, q, q_n):
 
 @njit(cache=True, inline="always")
 def _advance(r, target, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, pend_slot, c_gen, c_pgen,
-             t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, aoi_buf, aoi_n):
+             t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, errs, aoi_buf, aoi_n):
     while t[r] < target - EPS:
         if q_n[r] == 0:
             _score(r, t[r], target, p[r, 0], p[r, 1], p[r, 2], 0.0, 0.0, 0.0, t0, h, gx, gy, gz, ux, uy, uz,
-                   sq_sum, n_samples)
+                   sq_sum, n_samples, errs)
             t_stop = target
             spent = False
         else:
@@ -142,7 +152,7 @@ def _advance(r, target, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, 
             if dt > 0:
                 vx, vy, vz = q[r, 0, _VEL], q[r, 0, _VEL + 1], q[r, 0, _VEL + 2]
                 _score(r, t[r], t_stop, p[r, 0], p[r, 1], p[r, 2], vx, vy, vz, t0, h, gx, gy, gz, ux, uy, uz,
-                       sq_sum, n_samples)
+                       sq_sum, n_samples, errs)
                 p[r, 0] = p[r, 0] + vx * dt
                 p[r, 1] = p[r, 1] + vy * dt
                 p[r, 2] = p[r, 2] + vz * dt
@@ -169,7 +179,7 @@ def _advance(r, target, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, 
             _note_head(r, t, q, q_n, aoi_buf, aoi_n)
     if target > t[r]:
         _score(r, t[r], target, p[r, 0], p[r, 1], p[r, 2], 0.0, 0.0, 0.0, t0, h, gx, gy, gz, ux, uy, uz,
-               sq_sum, n_samples)
+               sq_sum, n_samples, errs)
         t[r] = target
 
 
@@ -178,12 +188,13 @@ def _run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
               t, p, q, q_n, bp_t, pending, pend_t, pend_p,
               c_i, c_gen, c_vel, c_pgen, c_sent, c_arrival, c_next, c_is_send,
               u_los, fading, transmissions, lost,
-              h, sq_sum, n_samples, aoi_buf, aoi_n,
+              h, sq_sum, n_samples, errs, aoi_buf, aoi_n,
               bs, los_a, los_b, carrier, alpha, p_over_n, ex_los, ex_nlos, gamma_th, n_cc8, bandwidth):
     """TTIs i_first .. i_first + len(vel) - 1 of every run, one run after the other (state arrays updated in
     place): vel (TTIs, R or 1, 3) the commands m_i; g0, u (TTIs, R or 1, 3) the target pieces g_{i-1}, (g_i -
     g_{i-1}) / T. One TTI at a time for a closed-loop generator; a whole episode at once for an open-loop one, so
-    a run's state stays in cache for its episode."""
+    a run's state stays in cache for its episode. errs: (R, N_TTI N_M), each Eq. 9 sample's squared error, or
+    (0, 0) when not recorded (one signature either way)."""
     W = c_gen.shape[0]
     n_blk = vel.shape[0]
     for r in range(t.shape[0]):
@@ -201,7 +212,7 @@ def _run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
             ux, uy, uz = u[ii, gr, 0], u[ii, gr, 1], u[ii, gr, 2]
             if t[r] < t0:       # (a call flies nowhere when the run is there: skip its bookkeeping)
                 _advance(r, t0, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new, c_gen,
-                         c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, aoi_buf, aoi_n)
+                         c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, errs, aoi_buf, aoi_n)
             if vaqom:
                 _rerank(r, t[r], tti, q_max, p, q, q_n)
                 _note_head(r, t, q, q_n, aoi_buf, aoi_n)
@@ -230,7 +241,7 @@ def _run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
                     break
                 if t[r] < best:
                     _advance(r, best, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new,
-                             c_gen, c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, aoi_buf, aoi_n)
+                             c_gen, c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, errs, aoi_buf, aoi_n)
                 if c_is_send[r, bslot]:
                     # Alg. 3's next repetition, through the channel of Eqs. 1-5 at the UAV's position now.
                     k = c_sent[r, bslot]
@@ -276,7 +287,7 @@ def _run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
                     _note_head(r, t, q, q_n, aoi_buf, aoi_n)
             if t[r] < t1:
                 _advance(r, t1, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new, c_gen,
-                         c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, aoi_buf, aoi_n)
+                         c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, errs, aoi_buf, aoi_n)
 
 
 # The kernel is compiled on its first call and cached on disk (cache=True: the __pycache__ beside this file, or
