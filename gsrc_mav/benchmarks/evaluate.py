@@ -1,13 +1,15 @@
-"""Where a reproduce job's evaluation time goes: the array engine's summary, the event engine's track runs (Fig.
-Comparison's error-over-time curves and run 0's track) and, for a DQN, its forward passes, per scheme.
+"""Where a reproduce job's evaluation time goes: the array engine's summary, the curves (Fig. Comparison's
+error-over-time curves and run 0's track) and, for a DQN, its forward passes, per scheme.
 
 Each scheme is evaluated as a reproduce job does (:func:`gsrc_mav.experiments.jobs.evaluate`, in its parts) on the
 same scenario and seed, in this one process: ``--runs`` runs through the array engine for the summary, then the
-first ``--track-runs`` of them through the event engine for the curves. A DQN scheme flies the shipped policy of
-the scenario; the time spent in its Q-network (the forward passes, batched over runs in the array engine, one
-state at a time in the event engine) is timed inside each part. The last column is what an evaluation costs with
-the curves against without them, measured in the same run. The first evaluation of each scheme is preceded by a
-short warm-up (imports, the array engine's compiled kernel, the checkpoint's first load).
+first ``--track-runs`` of them for the curves (:func:`~gsrc_mav.experiments.jobs.error_curves`: the array engine
+again, recording each run's error at Eq. 9's samples, and run 0 through the event engine for its track). A DQN
+scheme flies the shipped policy of the scenario; the time spent in its Q-network (the forward passes, batched over
+runs in the array engine, one state at a time in the event engine) is timed inside each part. The last column is
+what an evaluation costs with the curves against without them, measured in the same run. The first evaluation of
+each scheme is preceded by a short warm-up (imports, the array engine's compiled kernel, the checkpoint's first
+load).
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     add_scenario_args(p)
     p.add_argument("--runs", type=positive_int, default=1000, help="runs per scheme for the summary (array engine)")
     p.add_argument("--track-runs", type=positive_int, default=TRACK_RUNS,
-                   help=f"runs flown by the event engine for the curves (default {TRACK_RUNS}, as reproduce)")
+                   help=f"runs of the curves (default {TRACK_RUNS}, as reproduce): the array engine recording "
+                        "errors, run 0 also through the event engine for its track")
     p.add_argument("--scheme", default="tucf,vaqom,gsrc", help="comma list of schemes (default tucf,vaqom,gsrc)")
     p.add_argument("--json", action="store_true")
 
@@ -95,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     t = Table(title=f"bench evaluate: summary over {args.runs} runs (array engine), curves over "
-                    f"{min(args.runs, args.track_runs)} runs (event engine), N_TTI = {sc.timing.n_tti}")
+                    f"{min(args.runs, args.track_runs)} runs (array engine; run 0's track by the event engine), "
+                    f"N_TTI = {sc.timing.n_tti}")
     for col in ("scheme", "summary s", "of it DQN", "curves s", "of it DQN", "summary ms/run", "curves ms/run",
                 "with / without curves"):
         t.add_column(col, justify="left" if col == "scheme" else "right")

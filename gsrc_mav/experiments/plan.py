@@ -118,8 +118,8 @@ class Job:
     base_overrides: tuple[str, ...] = ()
     swap: bool = False   # also fly the trained policy over the other DQN scheme's link and queue
     preset: str = DEFAULT_PRESET
-    # The runs (first, stop) the event engine flies with their tracks for the error-over-time curves and run 0's
-    # track; None: none. Only Fig. Comparison (a, b) draws them: the array engine's summary gives every number.
+    # The runs (first, stop) of the error-over-time curves and, where first is 0, run 0's track (error_curves);
+    # None: none. Only Fig. Comparison (a, b) draws them: the array engine's summary gives every number.
     curve_runs: tuple[int, int] | None = None
 
 
@@ -141,8 +141,8 @@ def experiment_points(plan: Plan) -> dict[str, list[Point]]:
     return {"comparison": comparison, "nobudget": nobudget, "k_sweep": k_sweep, "t_sweep": t_sweep}
 
 
-# Runs flown by the event engine for the error-over-time curves and run 0's track at a point (the array engine
-# keeps no track), shared out between a DQN's training seeds.
+# Runs of the error-over-time curves at a point (run 0's track among them), shared out between a DQN's training
+# seeds.
 TRACK_RUNS = 200
 
 

@@ -143,10 +143,11 @@ ASSUMPTIONS = [
     "CIs: evaluation CI = Student's t over runs (mean over seeds for a DQN); training CI = Student's t over the seeds' "
     "MSEs; the CI shown is sqrt(training^2 + evaluation^2). Reduction CIs: delta method on the two means treated as "
     "independent (the runs share channel draws, so this is conservative).",
-    "Fig. Comparison (a, b): the tracks are flown again by the event engine for the first {track} runs (every number "
-    "of the tables is the array engine's, over all runs); a DQN's training seeds share those runs out (seed k of n "
+    "Fig. Comparison (a, b): the curves are over the first {track} runs, their errors at Eq. 9's samples recorded "
+    "by the array engine, and run 0's track is flown again by the event engine (every number of the tables is the "
+    "array engine's, over all runs); a DQN's training seeds share those runs out (seed k of n "
     "flies the k-th of n shares), so its curve covers the same draws as TUCF's and its band is Student's t over "
-    "them; run 0's track is the first seed's. No other point flies track runs.",
+    "them; run 0's track is the first seed's. No other point has curves.",
     "feedback (beyond the paper): m_i = (g_i - p_{i-1}) / T clipped to the velocity range, a closed-loop baseline.",
 ]
 
