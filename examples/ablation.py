@@ -250,6 +250,9 @@ STACKED_ROWS = [
     ("robust-layernorm-g4", "without LayerNorm, half the gradient steps", False),
     ("robust-layernorm-w32", "without LayerNorm, 32-wide", False),
     ("robust-layernorm-e320", "without LayerNorm, 320 episodes", False),
+    ("robust+e800+s40", "robust, 800 episodes, 40 scorings instead of 20", False),
+    ("robust+e1000", "robust, 1000 episodes", False),
+    ("robust+e1000", "robust, 1000 episodes, last networks", True),
 ]
 
 

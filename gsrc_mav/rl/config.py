@@ -160,8 +160,9 @@ ROBUST: dict[str, Any] = {
 }
 ROBUST_EPISODES = 500    # the robust preset's own budget: it trains min(episodes, ROBUST_EPISODES) episodes
 # robust-long, the default: robust with 800 episodes at most. Measured in docs/deeppro.md ("More episodes"): better
-# than 500 at every ablation point, every seed below TUCF there, for 1.5x the compute on the same gradient step; the
-# compiled step (dqn.descend) brings Section V to 1.34x what robust cost on the eager one (docs/reproduction.md).
+# than 500 at every ablation point, for 1.6x robust's gradient steps, which the compiled steps (dqn.descend_steps)
+# pay for (docs/reproduction.md). 1000 episodes were better still at the ablation points, but Section V then took
+# 11 min, and the calibration moved paper-fit where no DQN seed beats TUCF on the random trajectory ("1000 episodes").
 PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800}
 
 PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long")
