@@ -20,7 +20,7 @@ ap = argparse.ArgumentParser()
 ap.add_argument("--k", default="1,5,10,15", help="comma list of member counts")
 ap.add_argument("--steps", type=int, default=300, help="timed steps per K")
 ap.add_argument("--repeat", type=int, default=2)
-ap.add_argument("--together", type=int, default=0, help="gradient steps per call (default: the preset's per TTI)")
+ap.add_argument("--together", type=int, default=0, help="gradient steps per call, >= 1 (default: the preset's per TTI)")
 ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                 help="a DqnConfig field over robust's (int or float values), repeatable")
 opts = ap.parse_args()
@@ -30,6 +30,8 @@ for o in opts.overrides:
     name, value = o.split("=", 1)
     cfg = dataclasses.replace(cfg, **{name: type(getattr(cfg, name))(value)})
 together = opts.together or cfg.gradient_steps
+if together < 1:
+    ap.error(f"--together must be >= 1, got {together}")
 
 
 def ms_per_member(k: int) -> float:
@@ -40,7 +42,7 @@ def ms_per_member(k: int) -> float:
                      g.normal(size=(k, n)).astype(np.float32), g.normal(size=(k, n, 4)).astype(np.float32),
                      np.zeros((k, n), np.float32))
     rngs = [np.random.default_rng(m) for m in range(k)]
-    for _ in range(3):
+    for _ in range(max(1, 24 // together)):    # the same 24 warm-up steps, however many a call
         step.take_steps(memory, rngs, together)
     calls = max(1, opts.steps // together)
     t0 = time.process_time()

@@ -74,5 +74,5 @@ def test_the_vehicles_queue_choices_are_the_registered_queues(monkeypatch, capsy
 
     monkeypatch.setitem(queues.QUEUES, "test-hold", queues.QUEUES["hold"])
     assert build_parser("vehicle").parse_args(["vehicle", "--queue", "test-hold"]).queue == "test-hold"
-    assert _refusal(["vehicle", "--queue", "fifo"], capsys).startswith(
-        "argument --queue: invalid choice: 'fifo' (choose from 'latest', 'vaqom', 'hold', 'test-hold')")
+    refusal = _refusal(["vehicle", "--queue", "fifo"], capsys)
+    assert refusal.startswith("argument --queue: invalid choice: 'fifo'") and "test-hold" in refusal

@@ -71,12 +71,22 @@ def test_the_compiled_step_takes_the_eager_steps(monkeypatch, extra):
     assert not torch.equal(compiled.theta, _steps("eager", monkeypatch, cfg, steps=1)[0].theta)   # it moved
 
 
-@pytest.mark.parametrize("backend", ["eager", pytest.param("compiled", marks=needs_compiler)])
-def test_steps_taken_together_are_the_single_steps(monkeypatch, backend):
+TOGETHER = {
+    "huber+ln+linear": dict(loss="huber", layer_norm=True, lr_schedule="linear"),
+    "double+clip+average": dict(double_dqn=True, max_grad_norm=0.05, weight_average=0.01),
+    # theta^- copied every 3 gradient steps: take_steps goes one step at a time, syncing after steps 3 and 6
+    "target_every_steps": dict(target_every_steps=3),
+}
+
+
+@pytest.mark.parametrize("backend,extra", [
+    ("eager", "huber+ln+linear"), ("eager", "double+clip+average"), ("eager", "target_every_steps"),
+    pytest.param("compiled", "huber+ln+linear", marks=needs_compiler),
+])
+def test_steps_taken_together_are_the_single_steps(monkeypatch, backend, extra):
     # take_steps(count) draws count batches as count single steps draw them and takes the same steps, in one
     # call: eager bit for bit (the same operations), compiled to rounding (one graph of count steps).
-    cfg = DqnConfig(hidden=(16, 8), batch_size=48, learning_rate=3e-3, loss="huber", layer_norm=True,
-                    lr_schedule="linear")
+    cfg = DqnConfig(hidden=(16, 8), batch_size=48, learning_rate=3e-3, **TOGETHER[extra])
     one, want = _steps(backend, monkeypatch, cfg, steps=6)
     nets = [_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k)) for k in range(K)]
     together = FusedStep([q for q, _ in nets], [t for _, t in nets], cfg, total_steps=6)
@@ -85,7 +95,9 @@ def test_steps_taken_together_are_the_single_steps(monkeypatch, backend):
     assert together.steps == 6 and len(got) == 6 and all(len(step) == K for step in got)
     if backend == "eager":
         assert got == want
-        assert torch.equal(together.theta, one.theta) and torch.equal(together.square_avg, one.square_avg)
+        for name in ("theta", "theta_minus", "square_avg", "grad", "theta_bar"):
+            a, b = getattr(together, name), getattr(one, name)
+            assert (a is None and b is None) or torch.equal(a, b), name
     else:
         for g, w in zip(got, want):
             assert g == pytest.approx(w, rel=1e-5, abs=1e-7)
@@ -96,6 +108,27 @@ def test_steps_taken_together_are_the_single_steps(monkeypatch, backend):
         for _ in range(6):
             r.integers(0, memory.size, size=48)
     assert [r.integers(1 << 30) for r in rngs] == [r.integers(1 << 30) for r in reference]
+    with pytest.raises(ValueError, match="count >= 1"):
+        together.take_steps(memory, rngs, 0)
+
+
+def test_a_single_networks_steps_taken_together_are_its_single_steps(monkeypatch):
+    # One network (not a list): take_steps gives one loss per step, as __call__ gives one float.
+    monkeypatch.setenv("GSRC_MAV_STEP", "eager")
+    cfg = DqnConfig(hidden=(16,), batch_size=32, learning_rate=3e-3, loss="huber")
+    memory = StackedMemory(1, 2000, OBS_DIM)
+    g = np.random.default_rng(3)
+    memory.add_batch(g.normal(size=(1, 900, OBS_DIM)).astype(np.float32), g.integers(N_ACTIONS, size=(1, 900)),
+                     g.normal(size=(1, 900)).astype(np.float32), g.normal(size=(1, 900, OBS_DIM)).astype(np.float32),
+                     np.zeros((1, 900), np.float32))
+    steps = []
+    for together in (False, True):
+        q, t = _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(9))
+        step, rng = FusedStep(q, t, cfg), np.random.default_rng(4)
+        losses = step.take_steps(memory, rng, 5) if together else [step(memory, rng) for _ in range(5)]
+        assert len(losses) == 5 and all(type(x) is float for x in losses)
+        steps.append((losses, step.theta.clone()))
+    assert steps[0][0] == steps[1][0] and torch.equal(steps[0][1], steps[1][1])
 
 
 @needs_compiler

@@ -426,9 +426,14 @@ class FusedStep:
         their target values looked up, at once, and the compiled steps run as one call (the dispatch and the
         guards of one call, not of ``count``). Where theta^- is copied every few gradient steps
         (``target_every_steps``), they are taken one at a time."""
+        if count < 1:
+            raise ValueError(f"take_steps needs count >= 1, got {count}")
+        if count > 1 and self.cfg.target_every_steps:     # theta^- may be copied between two of them
+            return [loss for _ in range(count) for loss in self._steps(memory, rng, 1)]
+        return self._steps(memory, rng, count)
+
+    def _steps(self, memory: ReplayMemory, rng, count: int) -> list:
         cfg = self.cfg
-        if count > 1 and not self.cache_targets:
-            return [loss for _ in range(count) for loss in self.take_steps(memory, rng, 1)]
         rngs = [rng] if self.single else rng
         flat = np.stack([memory.sample_rows(cfg.batch_size, rngs) for _ in range(count)])
         b_obs, b_act, b_rew, b_next, b_done = memory.take(flat)
@@ -532,8 +537,8 @@ def descend_steps(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Ten
 
 
 # FusedStep's arithmetic, compiled or not. GSRC_MAV_STEP picks it: "compiled" (torch.compile's C++ kernels fuse
-# the step's elementwise work and its layer norms around the batched products: 1.6x less CPU per member-step at
-# K = 5, examples/stacked_step.py; docs/deeppro.md), "eager" (torch's operators one by one), or "auto" (the
+# the step's elementwise work and its layer norms around the batched products, and a TTI's steps run as one call:
+# examples/stacked_step.py, docs/deeppro.md), "eager" (torch's operators one by one), or "auto" (the
 # default: compiled where torch.compile works here, else eager after one warning). The two round differently, so
 # a seed's training is reproducible within one backend; the checkpoint records which.
 STEP_BACKENDS = ("auto", "compiled", "eager")
