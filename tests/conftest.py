@@ -1,3 +1,6 @@
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -19,6 +22,15 @@ def rng():
 PERFECT = ["channel.power_dbm=100", "channel.noise_dbm=-200", "channel.bandwidth_hz=1e15"]
 # A channel that never decodes: mean SNR ~ 1e-19 against gamma_th = 3.55.
 DEAD = ["channel.power_dbm=-100", "channel.noise_dbm=50"]
+
+
+def load_example(name: str):
+    """examples/NAME.py as a module (the examples are scripts, not a package)."""
+    path = Path(__file__).parents[1] / "examples" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"{name}_example", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def pytest_addoption(parser):

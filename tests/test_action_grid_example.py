@@ -1,21 +1,12 @@
 """examples/action_grid.py: the commands rounded to the action grid, and what they reach."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 
 from gsrc_mav.model.generators import PlannedGenerator
 from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.model.trajectories import build_trajectory
 
-
-def load_example():
-    path = Path(__file__).parents[1] / "examples" / "action_grid.py"
-    spec = importlib.util.spec_from_file_location("action_grid_example", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from .conftest import load_example
 
 
 class Fixed:
@@ -32,7 +23,7 @@ class Fixed:
 
 
 def test_commands_are_rounded_per_axis_to_the_nearest_velocity_of_the_grid():
-    example = load_example()
+    example = load_example("action_grid")
     sc = load_scenario("paper")     # V^X = V^Y = -5000..5000 in steps of 1000, V^Z = {0}: 121 actions
     on_grid = example.OnTheGrid(Fixed([[2400.0, -2600.0, 700.0], [-9000.0, 4999.0, -499.0]]), sc)
     assert on_grid.uses_position is False
@@ -40,7 +31,7 @@ def test_commands_are_rounded_per_axis_to_the_nearest_velocity_of_the_grid():
 
 
 def test_the_lines_planned_commands_lie_on_the_grid_and_the_closed_loop_beats_them():
-    example = load_example()
+    example = load_example("action_grid")
     sc = load_scenario("paper")
     v = PlannedGenerator(build_trajectory(sc)).command(1, 0.0, None)
     a = sc.actions

@@ -1,23 +1,14 @@
 """examples/sb3_dqn.py: Stable-Baselines3's DQN trains on gym.make("gsrc_mav/Waypoint-v0") unchanged."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+
+from .conftest import load_example
 
 pytest.importorskip("stable_baselines3")
 
 
-def load_example():
-    path = Path(__file__).parents[1] / "examples" / "sb3_dqn.py"
-    spec = importlib.util.spec_from_file_location("sb3_dqn_example", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_sb3_dqn_trains_on_the_registered_env_and_the_same_seed_gives_the_same_scores():
-    example = load_example()
+    example = load_example("sb3_dqn")
     out = example.train_and_evaluate(timesteps=3000, seed=0, eval_episodes=3)
     assert out["timesteps"] == 3000
     assert out["episodes"] == 3000 // 99           # N_TTI = 99 steps per episode, the 31st still running
