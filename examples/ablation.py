@@ -61,6 +61,9 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     # and 1000 episodes
     "robust+e800+s40": ("robust-long", {"select_every": 40}),
     "robust+e1000": ("robust-long", {"episodes": 1000}),
+    # on robust-long: twice the width (the seeds at fit-random reach 2-10x what their actions allow,
+    # examples/action_grid.py)
+    "robust+e800+w128": ("robust-long", {"hidden": (128, 128)}),
     # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step
     **{f"robust+avg{tau:g}": ("robust", {"weight_average": tau}) for tau in AVERAGE_TAUS},
     # cost-neutral or nearly: epsilon over 10 %, 640 episodes at 6 gradient steps per TTI (0.96x robust's gradient
@@ -253,6 +256,7 @@ STACKED_ROWS = [
     ("robust+e800+s40", "robust, 800 episodes, 40 scorings instead of 20", False),
     ("robust+e1000", "robust, 1000 episodes", False),
     ("robust+e1000", "robust, 1000 episodes, last networks", True),
+    ("robust+e800+w128", "robust, 800 episodes, 128-wide", False),
 ]
 
 
