@@ -64,6 +64,8 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     # on robust-long: twice the width (the seeds at fit-random reach 2-10x what their actions allow,
     # examples/action_grid.py)
     "robust+e800+w128": ("robust-long", {"hidden": (128, 128)}),
+    # beyond the paper's state: S_i plus g_i - p_{i-1} (observation "relative"), the same trajectory every episode
+    "robust+e800+relative": ("robust-long", {"observation": "relative"}),
     # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step
     **{f"robust+avg{tau:g}": ("robust", {"weight_average": tau}) for tau in AVERAGE_TAUS},
     # cost-neutral or nearly: epsilon over 10 %, 640 episodes at 6 gradient steps per TTI (0.96x robust's gradient
@@ -257,6 +259,8 @@ STACKED_ROWS = [
     ("robust+e1000", "robust, 1000 episodes", False),
     ("robust+e1000", "robust, 1000 episodes, last networks", True),
     ("robust+e800+w128", "robust, 800 episodes, 128-wide", False),
+    ("robust+e800+relative", "robust, 800 episodes, the relative state (beyond the paper: S_i and g_i − p_{i−1})",
+     False),
 ]
 
 
