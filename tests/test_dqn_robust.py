@@ -259,13 +259,18 @@ def test_presets():
     for name in ("paper", "vectorised", "robust"):
         assert preset_of(preset(name, 64)) == name
     # robust-long is robust with a budget of at most 800 episodes instead of 500: the same trainer below 500.
-    assert PRESETS[-1] == "robust-long" and preset("robust-long", 300) == preset("robust", 300)
+    assert "robust-long" in PRESETS and preset("robust-long", 300) == preset("robust", 300)
     long = preset("robust-long", 1000)
     assert long.episodes == 800 and preset("robust", 1000).episodes == 500 and preset_of(long) == "robust-long"
     assert dataclasses.replace(long, episodes=500) == preset("robust", 1000)
+    # robust-long-relative is robust-long on the relative state, nothing else; overrides still win.
+    relative = preset("robust-long-relative", 1000)
+    assert relative == dataclasses.replace(long, observation="relative")
+    assert preset_of(relative) == "robust-long-relative"
+    assert preset("robust-long-relative", 100, observation="paper") == preset("robust-long", 100)
     assert preset("paper", 10, gamma=0.5).gamma == 0.5
-    with pytest.raises(ScenarioError,
-                       match="unknown trainer preset 'nope'; known: paper, vectorised, robust, robust-long"):
+    with pytest.raises(ScenarioError, match="unknown trainer preset 'nope'; known: paper, vectorised, robust, "
+                                            "robust-long, robust-long-relative"):
         preset("nope", 10)
 
 

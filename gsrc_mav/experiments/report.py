@@ -164,7 +164,9 @@ def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
     from ..rl.config import preset
 
     c = preset(name, 10**6)
-    return (f"DQN sizes the paper omits (ours): Q-network 4 -> {' -> '.join(map(str, c.hidden))} -> one output per "
+    inputs = "4" if c.observation == "paper" else "7 (the relative state S_i, g_i - p_{i-1}: beyond the paper)"
+    return (f"DQN sizes the paper omits (ours): Q-network {inputs} -> {' -> '.join(map(str, c.hidden))} -> one "
+            f"output per "
             f"action (ReLU{', LayerNorm without affine parameters before each hidden ReLU' if c.layer_norm else ''}), "
             f"replay memory {c.memory_size:,}, learning starts after {c.learning_starts:,} "
             f"transitions, N_theta = {c.target_every} episodes, epsilon linear from {c.epsilon_start:g} to "

@@ -165,15 +165,23 @@ ROBUST_EPISODES = 500    # the robust preset's own budget: it trains min(episode
 # 11 min, and the calibration moved paper-fit where no DQN seed beats TUCF on the random trajectory ("1000 episodes").
 PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800}
 
-PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long")
+# robust-long-relative: robust-long on the relative state (S_i and g_i - p_{i-1}, beyond the paper's S_i), the
+# same trajectory every episode. Measured in docs/deeppro.md ("What the actions allow"): every seed below TUCF at
+# the three ablation points, the spread 1.05-3.6x. Not the default: DeepPro's state is the paper's.
+RELATIVE_OF: dict[str, str] = {"robust-long-relative": "robust-long"}
+
+PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long", *RELATIVE_OF)
 DEFAULT_PRESET = "robust-long"
 
 
 def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:
     """The named trainer for a budget of ``episodes``: ``paper`` (Alg. 2 as the paper gives it, one episode at a
     time: :class:`DqnConfig`'s defaults), ``vectorised`` (:func:`vectorised`), ``robust`` (VECTORISED with
-    :data:`ROBUST` on top, at most :data:`ROBUST_EPISODES` episodes) or ``robust-long`` (the same, at most
-    ``PRESET_EPISODES["robust-long"]``). ``overrides`` replace any field."""
+    :data:`ROBUST` on top, at most :data:`ROBUST_EPISODES` episodes), ``robust-long`` (the same, at most
+    ``PRESET_EPISODES["robust-long"]``) or ``robust-long-relative`` (robust-long with ``observation`` relative).
+    ``overrides`` replace any field."""
+    if name in RELATIVE_OF:
+        return preset(RELATIVE_OF[name], episodes, **{"observation": "relative", **overrides})
     if name == "paper":
         return DqnConfig(episodes=episodes, **overrides)
     if name == "vectorised":
