@@ -30,7 +30,7 @@ def measure(sc, name: str, episodes: int, runs: int, repeat: int = 1) -> dict:
     from ..model.draws import stream_key, stream_keys
     from ..model.generators import make_generator
     from ..model.trajectories import build_trajectory
-    from ..sim.array import run_array
+    from ..sim.array import run_array, run_array_batches
     from ..sim.simulator import run_episode
 
     scheme = sc.scheme(name)
@@ -46,8 +46,8 @@ def measure(sc, name: str, episodes: int, runs: int, repeat: int = 1) -> dict:
             run_episode(sc, scheme, stream_key(0, r), generator, target)
         best_event = min(best_event, time.perf_counter() - t0)
         t0 = time.perf_counter()
-        for lo in range(0, runs, 1000):
-            run_array(sc, scheme, keys[lo:lo + 1000], generator, target)
+        for _ in run_array_batches(sc, scheme, keys, generator, target):
+            pass
         best_array = min(best_array, time.perf_counter() - t0)
     event, array = episodes / best_event, runs / best_array
     return {"event_episodes_per_s": event, "array_episodes_per_s": array, "ratio": array / event}

@@ -68,7 +68,7 @@ def error_curves(sc, scheme: str, curve_runs: tuple[int, int], seed: int,
     from ..model.generators import make_generator
     from ..model.metrics import interpolate_track, sample_times, squared_errors
     from ..model.trajectories import build_trajectory
-    from ..sim.array import DEFAULT_CHUNK, choose_engine, run_array
+    from ..sim.array import choose_engine, run_array_batches
     from ..sim.simulator import run_episode
 
     first, stop = curve_runs
@@ -80,8 +80,8 @@ def error_curves(sc, scheme: str, curve_runs: tuple[int, int], seed: int,
     run0 = None
     if choose_engine("auto", generator, channel, spec.queue)[0] == "array":
         keys = stream_keys(seed, stop)[first:stop]        # run r on stream_key(seed, r), as run_episode's below
-        squared = np.concatenate([run_array(sc, spec, keys[lo:lo + DEFAULT_CHUNK], generator, target, channel,
-                                            record_errors=True).errors for lo in range(0, len(keys), DEFAULT_CHUNK)])
+        squared = np.concatenate([b.errors for b in run_array_batches(sc, spec, keys, generator, target, channel,
+                                                                      record_errors=True)])
         if first == 0:
             run0 = run_episode(sc, spec, stream_key(seed, 0), generator, target, channel)
     else:

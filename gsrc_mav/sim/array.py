@@ -29,7 +29,7 @@ from __future__ import annotations
 import functools
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -640,6 +640,14 @@ def run_array(sc: Scenario, scheme: SchemeSpec, streams, generator, targets=None
     return eps.finish()
 
 
+def run_array_batches(sc: Scenario, scheme: SchemeSpec, streams, generator, targets=None,
+                      channel: A2GChannel | None = None, backend: str = "auto", record_errors: bool = False,
+                      chunk: int = DEFAULT_CHUNK) -> Iterator[ArrayResults]:
+    """:func:`run_array` over ``streams`` in batches of ``chunk`` runs (the memory bound of one batch), in order."""
+    for lo in range(0, len(streams), max(1, chunk)):
+        yield run_array(sc, scheme, streams[lo:lo + chunk], generator, targets, channel, backend, record_errors)
+
+
 def choose_engine(engine: str, generator, channel, queue: str | None = None) -> tuple[str, str]:
     """(engine to run, why): ``auto`` takes the array engine where it applies (``queue``: the scheme's)."""
     if engine not in ENGINES:
@@ -677,15 +685,14 @@ def simulate_runs(sc: Scenario, scheme_name: str, runs: int, seed: int, engine: 
             on_fallback(f"{scheme_name}: event engine ({why})")
         return run_scheme(sc, scheme_name, runs, seed, generator_kwargs=generator_kwargs, progress=progress,
                           channel=channel)
-    keys = stream_keys(seed, runs)
     out: list[RunResult] = []
-    for lo in range(0, runs, max(1, chunk)):
-        batch = run_array(sc, scheme, keys[lo:lo + chunk], generator, target, channel, backend)
+    for batch in run_array_batches(sc, scheme, stream_keys(seed, runs), generator, target, channel, backend,
+                                   chunk=chunk):
         out.extend(batch.runs())
         if progress is not None:
             progress(len(out))
     return out
 
 
-__all__ = ["ArrayEpisodes", "ArrayResults", "RunResult", "run_array", "simulate_runs", "choose_engine",
-           "array_generator", "ENGINES", "DEFAULT_CHUNK"]
+__all__ = ["ArrayEpisodes", "ArrayResults", "RunResult", "run_array", "run_array_batches", "simulate_runs",
+           "choose_engine", "array_generator", "ENGINES", "DEFAULT_CHUNK"]
