@@ -162,9 +162,11 @@ def _selection(c) -> str:
 def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
     """The DQN line of the assumptions, from the configuration train_policy uses."""
     from ..rl.config import preset
+    from ..rl.env import OBSERVATIONS
 
     c = preset(name, 10**6)
-    inputs = "4" if c.observation == "paper" else "7 (the relative state S_i, g_i - p_{i-1}: beyond the paper)"
+    inputs = f"{OBSERVATIONS[c.observation]}" + (
+        "" if c.observation == "paper" else " (the relative state S_i, g_i - p_{i-1}: beyond the paper)")
     return (f"DQN sizes the paper omits (ours): Q-network {inputs} -> {' -> '.join(map(str, c.hidden))} -> one "
             f"output per "
             f"action (ReLU{', LayerNorm without affine parameters before each hidden ReLU' if c.layer_norm else ''}), "

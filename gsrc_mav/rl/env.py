@@ -32,7 +32,7 @@ from ..model.scenario import Scenario, SchemeSpec, load_scenario
 from ..model.trajectories import TargetTrajectory, build_trajectory
 from ..sim.simulator import Episode
 
-OBSERVATIONS = ("paper", "relative")
+OBSERVATIONS = {"paper": 4, "relative": 7}     # the state S_i of each kind: its size
 TRAJECTORY_MODES = ("fixed", "random")
 
 
@@ -62,7 +62,7 @@ class ObservationSpec:
 
     @property
     def dim(self) -> int:
-        return 4 if self.kind == "paper" else 7
+        return OBSERVATIONS[self.kind]
 
     def encode(self, p_prev: np.ndarray, t_prev: float, g_next: np.ndarray) -> np.ndarray:
         """S_i from p_{i-1}, t_{i-1} and (relative only) g_i."""
