@@ -249,8 +249,13 @@ def test_bench_train_stacked_trains_its_seeds_in_one_program(capsys):
     # budget, so the target (met at the first scoring) is reached after the first round of 4 episodes by all three.
     assert main(["bench", "train", "--episodes", "4", "--seeds", "1", "--env-episodes", "2", "--eval-runs", "2",
                  "--eval-every", "2", "--num-envs", "2", "--target-mse", "1e9", "--trainers",
-                 "robust,stacked,stacked-eager", "--stack", "3", "--json"]) == 0
+                 "scalar,robust,stacked,stacked-eager", "--stack", "3", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
+    # the default preset learns on the relative state, the scalar trainer on the paper's: each network is scored on
+    # the state it was trained on
+    hp = out["hyperparameters"]
+    assert hp["scalar"]["observation"] == "paper" and hp["robust"]["observation"] == "relative"
+    assert out["scalar"]["reached"] == "1/1" and out["robust"]["reached"] == "1/1"
     st = out["stacked"]
     assert st["reached"] == "3/3" and [r["reached"]["episode"] for r in st["runs"]] == [4, 4, 4]
     assert st["runs"][0]["steps"] == out["robust"]["runs"][0]["steps"] == 4 * 99
@@ -285,8 +290,8 @@ def test_train_cli_writes_a_checkpoint_that_simulate_runs(tmp_path, capsys):
     meta = json.loads(out.with_suffix(".json").read_text())
     assert summary["checkpoint"] == str(out) and meta["eval"]["runs"] == 2
     assert meta["hyperparameters"]["hidden"] == [8] and meta["scheme_spec"]["queue"] == "vaqom"
-    assert meta["command"] == (f"gsrc-mav train --scenario paper --scheme gsrc --preset robust-long --episodes 2 "
-                               f"--seed 9 --set link.k_max=2 --hidden 8 --out {out}")
+    assert meta["command"] == (f"gsrc-mav train --scenario paper --scheme gsrc --preset robust-long-relative "
+                               f"--episodes 2 --seed 9 --set link.k_max=2 --hidden 8 --out {out}")
     assert main(["simulate", "--scheme", "gsrc", "--runs", "2", "--set", "link.k_max=2", "--checkpoint", str(out),
                  "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["results"]["gsrc"]["avg_transmissions"] <= 2.0

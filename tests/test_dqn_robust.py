@@ -245,7 +245,9 @@ def test_selection_inside_a_training_scores_on_the_validation_streams():
 
 
 def test_presets():
-    assert "paper" in PRESETS and "vectorised" in PRESETS and "robust" in PRESETS and DEFAULT_PRESET == "robust-long"
+    assert "paper" in PRESETS and "vectorised" in PRESETS and "robust" in PRESETS
+    # the default: robust-long on the relative state (docs/deeppro.md)
+    assert DEFAULT_PRESET == "robust-long-relative" and preset(DEFAULT_PRESET, 10).observation == "relative"
     paper = preset("paper", 400)
     assert paper == DqnConfig(episodes=400)
     # Alg. 2 as the paper gives it: one episode at a time, one gradient step per TTI, eq. 12's squared error,

@@ -55,8 +55,11 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
     assert figs | {"report.md", "results.csv", "results.json", "error_over_time.csv", "checkpoints"} <= names
     assert all((out / f).stat().st_size > 10_000 for f in figs)
     assert {"plan", "executor", "wall_seconds", "rows", "points", "jobs"} <= set(data) and data["wall_seconds"] > 0
-    assert data["plan"]["preset"] == DEFAULT_PRESET == "robust-long"
-    assert "(DQN preset `robust-long`)" in (out / "report.md").read_text()
+    assert data["plan"]["preset"] == DEFAULT_PRESET == "robust-long-relative"
+    report = (out / "report.md").read_text()
+    assert "(DQN preset `robust-long-relative`)" in report
+    # the default DQNs see the relative state, and the report says so where it names their state
+    assert "the next waypoint relative to the UAV" in report and "it never sees the target" not in report
     assert set(data["points"]) == {"line", "random", "fit-line", "fit-random", "line-nobudget", "random-nobudget",
                                    "k1-t5e-05", "k3-t5e-05"}
     for point in ("line", "fit-random"):   # plus the policy swaps and feedback over the proactive link
@@ -81,7 +84,8 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
         assert text in report, text
     # The DQN line says what train_policy trained with (the robust preset, the default), not a fixed text.
     assert "32 episodes side by side, 8 gradient steps of 128 transitions" in report
-    assert "RMSprop lr 0.001" in report and "Huber TD loss (delta 1)" in report and "4 -> 64 -> 64" in report
+    assert "RMSprop lr 0.001" in report and "Huber TD loss (delta 1)" in report
+    assert "Q-network 7 (the relative state S_i, g_i - p_{i-1}: beyond the paper) -> 64 -> 64" in report
     ckpt_meta = json.loads(next((out / "checkpoints").glob("line-deeppro-s1.json")).read_text())
     assert ckpt_meta["hyperparameters"]["learning_rate"] == 1e-3 and "--preset robust" in ckpt_meta["command"]
     assert summary["report"].endswith("report.md") and len(summary["figures"]) == 6

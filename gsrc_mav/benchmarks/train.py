@@ -77,14 +77,15 @@ class Clock:
 
 class Scorer:
     """Greedy MSE of a Q-network on the array engine, on the same ``runs`` draw streams every time (the trainer's
-    own :class:`~gsrc_mav.rl.dqn.GreedyScorer`, for the paper state)."""
+    own :class:`~gsrc_mav.rl.dqn.GreedyScorer`, for the state ``observation`` its trainer learns on)."""
 
-    def __init__(self, sc, scheme_name: str, runs: int, seed: int = 10_001):
+    def __init__(self, sc, scheme_name: str, runs: int, observation: str = "paper", seed: int = 10_001):
         from ..model.draws import stream_keys
         from ..rl.dqn import GreedyScorer
         from ..rl.env import ObservationSpec
 
-        self.scorer = GreedyScorer(sc, scheme_name, stream_keys(seed, runs), ObservationSpec.from_scenario(sc, "paper"))
+        self.scorer = GreedyScorer(sc, scheme_name, stream_keys(seed, runs),
+                                   ObservationSpec.from_scenario(sc, observation))
 
     def __call__(self, q_network) -> float:
         return self.scorer(q_network)
@@ -262,7 +263,8 @@ def run(args: argparse.Namespace) -> int:
     if "sb3" in names and not sb3_available():
         names.remove("sb3")
         out["sb3"] = "not installed (pip install -e .[bench])"
-    scorer = Scorer(sc, args.scheme, args.eval_runs)
+    # One scorer per state: the same draws, each trainer's networks seeing the state they were trained on.
+    scorers = {o: Scorer(sc, args.scheme, args.eval_runs, o) for o in {configs[n].observation for n in names}}
     out["env_steps_per_s"] = env_steps_per_s(sc, args.scheme, args.env_episodes, configs["vectorised"].num_envs)
     # Warm up first: torch's first optimiser step imports much of torch (seconds), which no trainer should pay.
     per_seed = [n for n in names if not n.startswith("stacked")]
@@ -271,9 +273,9 @@ def run(args: argparse.Namespace) -> int:
         warm = dataclasses.replace(configs[n], episodes=configs[n].num_envs, learning_starts=50)
         if n.startswith("stacked"):
             with step_backend_of(n):
-                run_stacked(sc, args.scheme, warm, args.stack, scorer, -1.0, 10**9)
+                run_stacked(sc, args.scheme, warm, args.stack, scorers[warm.observation], -1.0, 10**9)
         else:
-            fns[n](sc, args.scheme, warm, 0, scorer, -1.0, 10**9)
+            fns[n](sc, args.scheme, warm, 0, scorers[warm.observation], -1.0, 10**9)
     runs: dict[str, list[dict]] = {n: [] for n in names}
     log = stderr_console()
 
@@ -284,11 +286,13 @@ def run(args: argparse.Namespace) -> int:
 
     for seed in range(1, args.seeds + 1):
         for n in per_seed:
-            runs[n].append(fns[n](sc, args.scheme, configs[n], seed, scorer, args.target_mse, args.eval_every))
+            runs[n].append(fns[n](sc, args.scheme, configs[n], seed, scorers[configs[n].observation],
+                                  args.target_mse, args.eval_every))
             logged(n, seed, runs[n][-1])
     for n in (n for n in names if n.startswith("stacked")):
         with step_backend_of(n):
-            runs[n] = run_stacked(sc, args.scheme, configs[n], args.stack, scorer, args.target_mse, args.eval_every)
+            runs[n] = run_stacked(sc, args.scheme, configs[n], args.stack, scorers[configs[n].observation],
+                                  args.target_mse, args.eval_every)
         for seed, r in enumerate(runs[n], 1):
             logged(n, seed, r)
     for n in names:

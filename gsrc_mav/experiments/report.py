@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..rl.config import DEFAULT_PRESET
+from ..rl.config import DEFAULT_PRESET, preset
 from .aggregate import CURVES, _tucf_of, lowest_verdict, reduction, seed_spread, trend_verdict
 from .plan import (
     DQN_SCHEMES,
@@ -135,8 +135,7 @@ ASSUMPTIONS = [
     "Trajectories: line g_i = p_0 + i T (3000, 2000, 0); random = per-step velocity uniform over V^X x V^Y, seed 7, "
     "reflected into the disk R = 500 m. The paper's own trajectories are not published.",
     "The sweeps run on the line trajectory of the `paper` scenario.",
-    "DQN state S_i = (x, y, z, t) normalised: (p - p_0) / (v_max N_TTI T) and t / (N_TTI T); reward Eq. 11 scaled by "
-    "1 / (v_max T) for learning (the greedy policy does not change).",
+    "{state}",  # the state the preset's DQNs see (_dqn_state)
     "{dqn}",    # written from the configuration train_policy uses (_dqn_sizes)
     "Training: DeepPro and GSRC are retrained at every point (comparison and sweeps) with every training seed of the "
     "plan; all seeds are evaluated on the same channel draws as the fixed schemes (eval seed of the plan).",
@@ -159,9 +158,17 @@ def _selection(c) -> str:
             "from the evaluation draws) and the best kept")
 
 
+def _dqn_state(name: str = DEFAULT_PRESET) -> str:
+    """The DQN-state line of the assumptions, for the observation of the preset train_policy uses."""
+    relative = preset(name, 10**6).observation == "relative"
+    return ("DQN state S_i = (x, y, z, t) normalised: (p - p_0) / (v_max N_TTI T) and t / (N_TTI T)"
+            + ("; with it (beyond the paper's S_i) the next waypoint relative to the UAV, (g_i - p_{i-1}) / (v_max T)"
+               " (the relative state; the BS knows g_i)" if relative else "")
+            + "; reward Eq. 11 scaled by 1 / (v_max T) for learning (the greedy policy does not change).")
+
+
 def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
     """The DQN line of the assumptions, from the configuration train_policy uses."""
-    from ..rl.config import preset
     from ..rl.env import OBSERVATIONS
 
     c = preset(name, 10**6)
@@ -295,7 +302,7 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
         verdict = "matches" if order == ["gsrc", "deeppro", "vaqom", "tucf"] else "differs from"
         lines += ["", f"Our order (lowest mean MSE first): {' < '.join(LABELS[s] for s in order)} — {verdict} the "
                       f"paper's GSRC < DeepPro < VA-QOM < TUCF; GSRC among the four: {lowest_verdict(d)}.", ""]
-    lines += why_we_differ(res, exps)
+    lines += why_we_differ(res, exps, preset(plan.preset, 10**6).observation)
     lines += ["## Fig. MSE_K_T (a): MSE against K_max, T_rep = " + f"{plan.t_rep_for_k:g} s", "",
               "| K_max | " + " | ".join(LABELS[s] for s in SCHEMES) + " |", "|---|" + "---|" * len(SCHEMES)]
     for k, p in zip(plan.k_values, exps["k_sweep"]):
@@ -314,7 +321,7 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
     lines += trend_checks(res, plan, exps)
     lines += ["", "## Training seeds that did not learn", ""]
     lines += seed_failures(res, exps)
-    filled = {"{dqn}": _dqn_sizes(plan.preset)}
+    filled = {"{dqn}": _dqn_sizes(plan.preset), "{state}": _dqn_state(plan.preset)}
     lines += ["", "## Every assumption we filled in", ""] + [
         f"- {filled.get(a, a).replace('{track}', str(_track_runs(plan)))}" for a in ASSUMPTIONS]
     lines += ["", "## Files", ""] + [f"- `{p.name}`" for p in figures] + \
@@ -331,7 +338,7 @@ def _overlap(a: dict, b: dict) -> bool:
     return abs(a["mse_mean"] - b["mse_mean"]) <= a["mse_ci95"] + b["mse_ci95"]
 
 
-def why_we_differ(res, exps) -> list[str]:
+def why_we_differ(res, exps, observation: str = "paper") -> list[str]:
     """Our reading of the gaps to the paper, each tied to a number of this run (docs/design.md §3)."""
     out = ["## Where and why our numbers differ from the paper's", ""]
     for p in exps["comparison"]:
@@ -365,7 +372,13 @@ def why_we_differ(res, exps) -> list[str]:
                    f"against DeepPro's {_fmt(d['deeppro'])}"
                    + (f"; over the same proactive link feedback gets {_fmt(d[FEEDBACK_PROACTIVE])} m²."
                       if FEEDBACK_PROACTIVE in d else "."))
-    out += ["- The DQN's state is the paper's (x, y, z, t): it never sees the target, so it must learn the trajectory "
-            "as a function of time. The paper gives its MSEs only as plots (its text states the reductions), and its "
-            "channel constants, trajectories and DQN sizes are not given, so `paper-fit` fits only what it omits.", ""]
+    if observation == "relative":
+        state = ("- The DQNs see the relative state, S_i and g_i - p_{i-1} (beyond the paper's S_i = (x, y, z, t); the "
+                 "BS knows g_i): the good action is nearly a function of their input, so they can beat the paper's "
+                 "reductions. ")
+    else:
+        state = ("- The DQN's state is the paper's (x, y, z, t): it never sees the target, so it must learn the "
+                 "trajectory as a function of time. ")
+    out += [state + "The paper gives its MSEs only as plots (its text states the reductions), and its channel "
+            "constants, trajectories and DQN sizes are not given, so `paper-fit` fits only what it omits.", ""]
     return out

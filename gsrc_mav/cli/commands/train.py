@@ -61,8 +61,9 @@ def register(sub) -> None:
                    help=f"trainer (gsrc_mav.rl.config.preset; docs/deeppro.md): paper = Alg. 2 as the paper gives it, "
                         f"one episode at a time; vectorised = what reproduce trained with before robust; robust = "
                         f"vectorised with the measured remedies, up to 500 episodes; robust-long = robust up to "
-                        f"{PRESET_EPISODES['robust-long']} (default: {DEFAULT_PRESET}); robust-long-relative = it on "
-                        f"the relative state (beyond the paper); flags below override")
+                        f"{PRESET_EPISODES['robust-long']}, on the paper's state; robust-long-relative = it on the "
+                        f"relative state, S_i and g_i - p_{{i-1}} (beyond the paper; default: {DEFAULT_PRESET}); "
+                        f"flags below override")
     budgets = ", ".join(f"{name}: {n}" for name, n in PRESET_EPISODES.items())
     p.add_argument("--episodes", type=positive_int, default=None,
                    help=f"N^I, training episodes (default {DqnConfig().episodes}; {budgets}, and at most that)")
