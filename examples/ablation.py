@@ -26,10 +26,11 @@ from gsrc_mav.experiments.plan import Point
 OUT = Path(__file__).parents[1] / "docs" / "deeppro-ablation.jsonl"
 EVAL_SEED, EVAL_RUNS = 0, 1000
 
-# The hard points of Section V: the calibrated scenario on the random trajectory, the paper's line at the
-# calibration's B = 100 kHz, and a sweep point (all links proactive) where seeds went astray in docs/reproduce-full.
+# The hard points of Section V: the paper's scenario at B = 100 kHz on the random trajectory (paper-fit as the
+# calibration on the paper's state chose it), the same on the line, and a sweep point (all links proactive) where
+# seeds went astray in docs/reproduce-full. Pinned, not the built-in paper-fit, so the rows stay comparable.
 POINTS = {
-    "fit-random": Point("fit-random", ("trajectory.kind=random",), base="paper-fit"),
+    "fit-random": Point("fit-random", ("channel.bandwidth_hz=100000.0", "trajectory.kind=random")),
     "B100k": Point("B100k", ("channel.bandwidth_hz=100000.0", "trajectory.kind=line")),
     "k4-t5e-05": Point("k4-t5e-05", ("link.k_max=4", "link.t_rep=5e-05"), all_proactive=True),
 }

@@ -5,7 +5,8 @@ draws (1000 runs of master seed 0, as Section V). A DQN seed far above the round
 reach what its actions allow.
 
     .venv/bin/python examples/action_grid.py --scenario paper-fit --set trajectory.kind=random
-    .venv/bin/python examples/action_grid.py --scenario docs/reproduce-calibration/paper-fit.yaml --schemes tucf,gsrc
+    .venv/bin/python examples/action_grid.py --scenario paper --set channel.bandwidth_hz=100000.0 \
+        --set trajectory.kind=random --schemes tucf,deeppro,gsrc
 """
 from __future__ import annotations
 
