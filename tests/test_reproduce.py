@@ -30,7 +30,7 @@ from gsrc_mav.experiments import (
     trend_verdict,
 )
 from gsrc_mav.experiments.executors import ExecutorError, LocalExecutor, make_executor
-from gsrc_mav.experiments.report import cost
+from gsrc_mav.experiments.report import _dqn_sizes, _dqn_state, _state_reading, cost
 from gsrc_mav.model.scenario import ScenarioError, load_scenario
 from gsrc_mav.rl.config import DEFAULT_PRESET
 
@@ -82,12 +82,14 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
                  "Swapping policies measures it", "tested on our CIs", "held", "eval ±", "Seed spread",
                  "s per training", "ms per evaluated run", "28 trainings"):
         assert text in report, text
-    # The DQN line says what train_policy trained with (the robust preset, the default), not a fixed text.
+    # The DQN line says what train_policy trained with (the default preset), not a fixed text.
     assert "32 episodes side by side, 8 gradient steps of 128 transitions" in report
     assert "RMSprop lr 0.001" in report and "Huber TD loss (delta 1)" in report
     assert "Q-network 7 (the relative state S_i, g_i - p_{i-1}: beyond the paper) -> 64 -> 64" in report
     ckpt_meta = json.loads(next((out / "checkpoints").glob("line-deeppro-s1.json")).read_text())
-    assert ckpt_meta["hyperparameters"]["learning_rate"] == 1e-3 and "--preset robust" in ckpt_meta["command"]
+    assert ckpt_meta["hyperparameters"]["learning_rate"] == 1e-3
+    assert "--preset robust-long-relative " in ckpt_meta["command"]
+    assert ckpt_meta["hyperparameters"]["observation"] == "relative"
     assert summary["report"].endswith("report.md") and len(summary["figures"]) == 6
 
 
@@ -334,3 +336,14 @@ def test_bench_evaluate_times_the_forward_passes_of_a_dqn_only(capsys):
     for r in (tucf, gsrc):
         assert r["with_curves_over_without"] == pytest.approx((r["summary_s"] + r["curves_s"]) / r["summary_s"])
         assert r["curves_ms_per_run"] == pytest.approx(1e3 * r["curves_s"] / 2)
+
+
+def test_the_report_names_the_state_each_preset_trains_on():
+    # robust-long learns on the paper's S_i (4 inputs), robust-long-relative adds g_i - p_{i-1} (7 inputs): the
+    # assumptions and the reading of why we differ say which, from the preset, not a fixed text.
+    assert "relative" not in _dqn_state("robust-long") and "g_i - p_{i-1}" in _dqn_state("robust-long-relative")
+    assert "Q-network 4 -> 64 -> 64" in _dqn_sizes("robust-long")
+    assert "Q-network 7 (the relative state" in _dqn_sizes("robust-long-relative")
+    assert "it never sees the target" in _state_reading("paper")
+    relative = _state_reading("relative")
+    assert "it never sees the target" not in relative and "g_i - p_{i-1}" in relative

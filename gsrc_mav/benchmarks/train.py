@@ -1,5 +1,6 @@
 """DQN training speed on the paper scenario: wall time to a greedy-MSE target, ours one episode at a time (as the
-shipped checkpoints were trained), ours vectorised, ours robust (the default preset), robust with ``--stack`` seeds
+shipped checkpoints were trained), ours vectorised, ours robust (the default preset, robust-long-relative: it learns
+on the relative state, the others on the paper's, and each is scored on its own), robust with ``--stack`` seeds
 trained in one program (as reproduce trains a point's seeds; ``stacked-eager`` the same with FusedStep's eager
 arithmetic instead of the compiled one), and Stable-Baselines3's DQN, side by side in one run.
 

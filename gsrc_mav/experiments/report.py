@@ -338,7 +338,20 @@ def _overlap(a: dict, b: dict) -> bool:
     return abs(a["mse_mean"] - b["mse_mean"]) <= a["mse_ci95"] + b["mse_ci95"]
 
 
-def why_we_differ(res, exps, observation: str = "paper") -> list[str]:
+def _state_reading(observation: str) -> str:
+    """The last reading of why_we_differ: what the DQNs' state lets them learn."""
+    if observation == "relative":
+        state = ("- The DQNs see the relative state, S_i and g_i - p_{i-1} (beyond the paper's S_i = (x, y, z, t); the "
+                 "BS knows g_i): the good action is nearly a function of their input, so where TUCF leaves much to "
+                 "gain they can beat the paper's reductions. ")
+    else:
+        state = ("- The DQN's state is the paper's (x, y, z, t): it never sees the target, so it must learn the "
+                 "trajectory as a function of time. ")
+    return (state + "The paper gives its MSEs only as plots (its text states the reductions), and its channel "
+            "constants, trajectories and DQN sizes are not given, so `paper-fit` fits only what it omits.")
+
+
+def why_we_differ(res, exps, observation: str) -> list[str]:
     """Our reading of the gaps to the paper, each tied to a number of this run (docs/design.md §3)."""
     out = ["## Where and why our numbers differ from the paper's", ""]
     for p in exps["comparison"]:
@@ -372,13 +385,5 @@ def why_we_differ(res, exps, observation: str = "paper") -> list[str]:
                    f"against DeepPro's {_fmt(d['deeppro'])}"
                    + (f"; over the same proactive link feedback gets {_fmt(d[FEEDBACK_PROACTIVE])} m²."
                       if FEEDBACK_PROACTIVE in d else "."))
-    if observation == "relative":
-        state = ("- The DQNs see the relative state, S_i and g_i - p_{i-1} (beyond the paper's S_i = (x, y, z, t); the "
-                 "BS knows g_i): the good action is nearly a function of their input, so they can beat the paper's "
-                 "reductions. ")
-    else:
-        state = ("- The DQN's state is the paper's (x, y, z, t): it never sees the target, so it must learn the "
-                 "trajectory as a function of time. ")
-    out += [state + "The paper gives its MSEs only as plots (its text states the reductions), and its channel "
-            "constants, trajectories and DQN sizes are not given, so `paper-fit` fits only what it omits.", ""]
+    out += [_state_reading(observation), ""]
     return out

@@ -162,13 +162,14 @@ ROBUST_EPISODES = 500    # the robust preset's own budget: it trains min(episode
 # robust-long: robust with 800 episodes at most. Measured in docs/deeppro.md ("More episodes"): better
 # than 500 at every ablation point, for 1.6x robust's gradient steps, which the compiled steps (dqn.descend_steps)
 # pay for (docs/reproduction.md). 1000 episodes were better still at the ablation points, but Section V then took
-# 11 min, and the calibration moved paper-fit where no DQN seed beats TUCF on the random trajectory ("1000 episodes").
+# 11 min, and the calibration moved paper-fit where no paper-state DQN seed beats TUCF on the random trajectory
+# ("1000 episodes").
 PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800}
 
 # robust-long-relative, the default: robust-long on the relative state (S_i and g_i - p_{i-1}, beyond the paper's
 # S_i), the same trajectory every episode. Measured in docs/deeppro.md ("What the actions allow"): every seed below
 # TUCF at the three ablation points, the spread 1.05-3.6x; on the paper's state (robust-long) seeds at fit-random
-# end 2-10x above what their own action grid reaches, some above TUCF, and the spread is 1.4-8x.
+# end 2-10x above what their own action grid reaches, some above TUCF, and the spread is 1.8-8.1x.
 RELATIVE_OF: dict[str, str] = {"robust-long-relative": "robust-long"}
 
 PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long", *RELATIVE_OF)

@@ -1144,9 +1144,10 @@ def scheme_name_of(sc: Scenario, scheme: SchemeSpec) -> str | None:
 
 
 def shipped_checkpoint(sc: Scenario, scheme: SchemeSpec, allow_scenario_mismatch: bool = False) -> Path:
-    """The shipped policy for ``scheme`` on ``sc``: ``{scheme}-{trajectory.kind}.pt`` (paper state, trained on this
-    very trajectory) where it matches ``sc``, else ``{scheme}-relative.pt`` (relative state, trained on random
-    trajectories, so it serves any trajectory of an otherwise identical scenario). A built-in scenario other than
+    """The shipped policy for ``scheme`` on ``sc``: ``{scheme}-{trajectory.kind}.pt`` (trained on this very
+    trajectory, on the state its JSON records: the paper's for ``paper``, the relative one for ``paper-fit``) where it
+    matches ``sc``, else ``{scheme}-relative.pt`` (relative state, trained on random trajectories, so it serves any
+    trajectory of an otherwise identical scenario). A built-in scenario other than
     ``paper`` ships its own under its name first (``paper-fit-gsrc-line.pt``). The first mismatch is raised."""
     name = scheme_name_of(sc, scheme)
     what = name or f"{scheme.generator} x {scheme.link} x {scheme.queue}"

@@ -48,7 +48,7 @@ def _bool(text: str) -> bool:
 
 
 def register(sub) -> None:
-    from ...rl.config import DEFAULT_PRESET, PRESET_EPISODES, PRESETS, DqnConfig
+    from ...rl.config import DEFAULT_PRESET, PRESET_EPISODES, PRESETS, RELATIVE_OF, DqnConfig
 
     p = sub.add_parser("train", help="train the DQN of a dqn scheme (deeppro, gsrc)",
                        description="Alg. 2: train DeepPro's DQN on the link and queue of a scheme and write a "
@@ -64,7 +64,8 @@ def register(sub) -> None:
                         f"{PRESET_EPISODES['robust-long']}, on the paper's state; robust-long-relative = it on the "
                         f"relative state, S_i and g_i - p_{{i-1}} (beyond the paper; default: {DEFAULT_PRESET}); "
                         f"flags below override")
-    budgets = ", ".join(f"{name}: {n}" for name, n in PRESET_EPISODES.items())
+    budgets = ", ".join([f"{name}: {n}" for name, n in PRESET_EPISODES.items()]
+                        + [f"{name}: {PRESET_EPISODES[of]}" for name, of in RELATIVE_OF.items()])
     p.add_argument("--episodes", type=positive_int, default=None,
                    help=f"N^I, training episodes (default {DqnConfig().episodes}; {budgets}, and at most that)")
     add_seed_arg(p, "seed of training (network, exploration, channel)")
@@ -76,7 +77,9 @@ def register(sub) -> None:
                    help="the same as --preset vectorised: num_envs, gradient_steps, batch_size and learning_rate "
                         "from gsrc_mav.rl.config.VECTORISED unless given below (num_envs at most --episodes; "
                         "gradient_steps scaled with num_envs)")
-    g = p.add_argument_group("DQN hyper-parameters (DqnConfig)")
+    g = p.add_argument_group("DQN hyper-parameters (DqnConfig)",
+                             "each default below is DqnConfig's (Alg. 2's, the paper preset); the chosen preset "
+                             "sets its own values, and a flag given here overrides it")
     for f, tp in _hp_fields():
         flag = "--" + f.name.replace("_", "-")
         default = f.default
