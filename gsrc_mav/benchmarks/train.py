@@ -265,7 +265,8 @@ def run(args: argparse.Namespace) -> int:
         names.remove("sb3")
         out["sb3"] = "not installed (pip install -e .[bench])"
     # One scorer per state: the same draws, each trainer's networks seeing the state they were trained on.
-    scorers = {o: Scorer(sc, args.scheme, args.eval_runs, o) for o in {configs[n].observation for n in names}}
+    by_state = {o: Scorer(sc, args.scheme, args.eval_runs, o) for o in {configs[n].observation for n in names}}
+    scorer = {n: by_state[configs[n].observation] for n in names}
     out["env_steps_per_s"] = env_steps_per_s(sc, args.scheme, args.env_episodes, configs["vectorised"].num_envs)
     # Warm up first: torch's first optimiser step imports much of torch (seconds), which no trainer should pay.
     per_seed = [n for n in names if not n.startswith("stacked")]
@@ -274,9 +275,9 @@ def run(args: argparse.Namespace) -> int:
         warm = dataclasses.replace(configs[n], episodes=configs[n].num_envs, learning_starts=50)
         if n.startswith("stacked"):
             with step_backend_of(n):
-                run_stacked(sc, args.scheme, warm, args.stack, scorers[warm.observation], -1.0, 10**9)
+                run_stacked(sc, args.scheme, warm, args.stack, scorer[n], -1.0, 10**9)
         else:
-            fns[n](sc, args.scheme, warm, 0, scorers[warm.observation], -1.0, 10**9)
+            fns[n](sc, args.scheme, warm, 0, scorer[n], -1.0, 10**9)
     runs: dict[str, list[dict]] = {n: [] for n in names}
     log = stderr_console()
 
@@ -287,13 +288,11 @@ def run(args: argparse.Namespace) -> int:
 
     for seed in range(1, args.seeds + 1):
         for n in per_seed:
-            runs[n].append(fns[n](sc, args.scheme, configs[n], seed, scorers[configs[n].observation],
-                                  args.target_mse, args.eval_every))
+            runs[n].append(fns[n](sc, args.scheme, configs[n], seed, scorer[n], args.target_mse, args.eval_every))
             logged(n, seed, runs[n][-1])
     for n in (n for n in names if n.startswith("stacked")):
         with step_backend_of(n):
-            runs[n] = run_stacked(sc, args.scheme, configs[n], args.stack, scorers[configs[n].observation],
-                                  args.target_mse, args.eval_every)
+            runs[n] = run_stacked(sc, args.scheme, configs[n], args.stack, scorer[n], args.target_mse, args.eval_every)
         for seed, r in enumerate(runs[n], 1):
             logged(n, seed, r)
     for n in names:

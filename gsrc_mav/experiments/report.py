@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..rl.config import DEFAULT_PRESET, preset
+from ..rl.config import DEFAULT_PRESET, OBSERVATIONS, preset
 from .aggregate import CURVES, _tucf_of, lowest_verdict, reduction, seed_spread, trend_verdict
 from .plan import (
     DQN_SCHEMES,
@@ -169,8 +169,6 @@ def _dqn_state(name: str = DEFAULT_PRESET) -> str:
 
 def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
     """The DQN line of the assumptions, from the configuration train_policy uses."""
-    from ..rl.env import OBSERVATIONS
-
     c = preset(name, 10**6)
     inputs = f"{OBSERVATIONS[c.observation]}" + (
         "" if c.observation == "paper" else " (the relative state S_i, g_i - p_{i-1}: beyond the paper)")

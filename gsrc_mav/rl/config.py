@@ -17,6 +17,10 @@ def hp(default: Any, help: str):
 
 LOSSES = ("mse", "huber")
 LR_SCHEDULES = ("constant", "linear")
+# The DQN's state S_i of each kind and its size (gsrc_mav.rl.env.ObservationSpec encodes them), and the trajectory
+# of each training episode.
+OBSERVATIONS = {"paper": 4, "relative": 7}
+TRAJECTORY_MODES = ("fixed", "random")
 # Model selection scores on master seed VALIDATION_SEED_BASE + training seed, runs 0..select_runs-1. Evaluation
 # (Section V, simulate) uses small master seeds (0 by default), so these streams are other SeedSequences: disjoint
 # from every evaluation stream (tests/test_dqn_robust.py checks seed 0's runs 0..999).
@@ -103,10 +107,11 @@ class DqnConfig:
         for name in ("double_dqn", "layer_norm"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"dqn.{name}", f"must be true or false, got {getattr(self, name)!r}")
-        if self.observation not in ("paper", "relative"):
-            raise ScenarioError("dqn.observation", f"{self.observation!r} is not one of paper, relative")
-        if self.trajectories not in ("fixed", "random"):
-            raise ScenarioError("dqn.trajectories", f"{self.trajectories!r} is not one of fixed, random")
+        if self.observation not in OBSERVATIONS:
+            raise ScenarioError("dqn.observation", f"{self.observation!r} is not one of {', '.join(OBSERVATIONS)}")
+        if self.trajectories not in TRAJECTORY_MODES:
+            raise ScenarioError("dqn.trajectories",
+                                f"{self.trajectories!r} is not one of {', '.join(TRAJECTORY_MODES)}")
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)

@@ -31,9 +31,7 @@ from ..model.channel import A2GChannel
 from ..model.scenario import Scenario, SchemeSpec, load_scenario
 from ..model.trajectories import TargetTrajectory, build_trajectory
 from ..sim.simulator import Episode
-
-OBSERVATIONS = {"paper": 4, "relative": 7}     # the state S_i of each kind: its size
-TRAJECTORY_MODES = ("fixed", "random")
+from .config import OBSERVATIONS, TRAJECTORY_MODES
 
 
 def action_table(sc: Scenario) -> np.ndarray:

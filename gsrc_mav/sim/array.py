@@ -473,8 +473,10 @@ class ArrayEpisodes:
         n = n.astype(np.int64)
         piece = np.repeat(np.arange(len(rows)), n)
         k = np.arange(len(piece)) - np.repeat(np.cumsum(n) - n, n) + 1
-        d = e[piece] + w[piece] * (c[piece] + k * h)[:, None]
         col = round(self._t0 / h) + ja.astype(np.int64)[piece] + k - 1
+        inside = (col >= 0) & (col < self._errors.shape[1])    # the samples array_numba._score keeps too
+        piece, k, col = piece[inside], k[inside], col[inside]
+        d = e[piece] + w[piece] * (c[piece] + k * h)[:, None]
         self._errors[rows[piece], col] = np.einsum("rj,rj->r", d, d)
 
     def _resolve_pgen(self, moved: np.ndarray) -> None:
