@@ -250,6 +250,27 @@ def test_a_newer_connection_replaces_the_current_one():
                                           "connected": True}
 
 
+def test_a_replaced_connection_ends_before_the_new_peers_first_bytes():
+    """A wait accepts the newer connection before anything is read, and its first read is a frame's head: the old
+    connection's end must be reported before those bytes, or the head is cut off as truncated and the frame lost
+    (a peer that reconnected and split its first request went unanswered)."""
+    a, b = heartbeats(2)
+    with tcpin_endpoint() as (ep, port), connect(port) as first:
+        first.sendall(a)
+        assert len(drain(ep, lambda g: len(g) >= 1)) == 1
+        with connect(port) as second:
+            end = time.time() + 10
+            while ep.stream_counts()["connections"] < 2 and time.time() < end:
+                ep.wait(time.time() + 0.05)                  # accepts the new peer, reads nothing
+            assert ep.stream_counts()["connections"] == 2
+            second.sendall(b[:7])
+            assert ep.wait(time.time() + 10)
+            assert ep.receive() == []                        # the head alone: no frame yet
+            second.sendall(b[7:])
+            got = drain(ep, lambda g: len(g) >= 1)
+            assert [msg.get_seq() for msg in got] == [1] and "truncated" not in ep.bad_reasons
+
+
 def test_an_outgoing_connection_reconnects_with_a_bounded_back_off(monkeypatch):
     port = free_tcp_port()
     # The endpoint's clock stands still, so each scheduled wait is read exactly: retry_at - NOW.

@@ -246,13 +246,18 @@ class TcpStream:
         out: list = []
         self._read(out, limit)       # the current peer's last bytes before a newer connection replaces it
         self.keep_up()
-        if self._ends:
-            out.extend([None] * self._ends)
-            self._ends = 0
         self._read(out, limit)
         return out
 
+    def _report_ends(self, out: list) -> None:
+        if self._ends:
+            out.extend([None] * self._ends)
+            self._ends = 0
+
     def _read(self, out: list, limit: int) -> None:
+        # An end not yet reported belongs to a connection older than the current one (a wait or a write may have
+        # accepted this one): it goes first, or the new peer's first bytes would be cut off by it.
+        self._report_ends(out)
         for _ in range(limit):
             if not self.up:
                 return
@@ -264,8 +269,7 @@ class TcpStream:
                 data = b""           # reset by the peer: an end, as a close is
             if not data:
                 self._drop()
-                out.extend([None] * self._ends)
-                self._ends = 0
+                self._report_ends(out)
                 return
             out.append(data)
 
