@@ -67,6 +67,11 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "robust+e800+w128": ("robust-long", {"hidden": (128, 128)}),
     # beyond the paper's state: S_i plus g_i - p_{i-1} (observation "relative"), the same trajectory every episode
     "robust+e800+relative": ("robust-long", {"observation": "relative"}),
+    # the relative state with less compute: 500 and 640 episodes (640 is the default, robust-long-relative), and
+    # 800 at three quarters of the gradient steps
+    "robust+relative": ("robust", {"observation": "relative"}),
+    "robust+e640+relative": ("robust-long", {"episodes": 640, "observation": "relative"}),
+    "robust-g6+e800+relative": ("robust-long", {"gradient_steps": 6, "observation": "relative"}),
     # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step
     **{f"robust+avg{tau:g}": ("robust", {"weight_average": tau}) for tau in AVERAGE_TAUS},
     # cost-neutral or nearly: epsilon over 10 %, 640 episodes at 6 gradient steps per TTI (0.96x robust's gradient
@@ -262,6 +267,9 @@ STACKED_ROWS = [
     ("robust+e800+w128", "robust, 800 episodes, 128-wide", False),
     ("robust+e800+relative", "robust, 800 episodes, the relative state (beyond the paper: S_i and g_i − p_{i−1})",
      False),
+    ("robust+e640+relative", "robust, 640 episodes, the relative state (**the default**)", False),
+    ("robust+relative", "robust, 500 episodes, the relative state", False),
+    ("robust-g6+e800+relative", "robust, 800 episodes at 6 gradient steps per TTI, the relative state", False),
 ]
 
 

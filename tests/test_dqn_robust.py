@@ -265,15 +265,29 @@ def test_presets():
     long = preset("robust-long", 1000)
     assert long.episodes == 800 and preset("robust", 1000).episodes == 500 and preset_of(long) == "robust-long"
     assert dataclasses.replace(long, episodes=500) == preset("robust", 1000)
-    # robust-long-relative is robust-long on the relative state, nothing else; overrides still win.
+    # robust-long-relative is robust-long on the relative state with a budget of at most 640 episodes (the relative
+    # state learns in fewer: docs/deeppro.md), nothing else; overrides still win.
     relative = preset("robust-long-relative", 1000)
-    assert relative == dataclasses.replace(long, observation="relative")
+    assert relative == dataclasses.replace(long, observation="relative", episodes=640)
+    assert preset("robust-long-relative", 700) == relative
     assert preset_of(relative) == "robust-long-relative"
     assert preset("robust-long-relative", 100, observation="paper") == preset("robust-long", 100)
     assert preset("paper", 10, gamma=0.5).gamma == 0.5
     with pytest.raises(ScenarioError, match="unknown trainer preset 'nope'; known: paper, vectorised, robust, "
                                             "robust-long, robust-long-relative"):
         preset("nope", 10)
+
+
+def test_train_cli_without_episodes_trains_the_presets_budget():
+    """No --episodes: each capped preset trains its own budget (the default preset too, which is robust-long's
+    trainer on another state with a cap of its own), the others DqnConfig's."""
+    from gsrc_mav.cli.commands.train import config_from_args
+    from gsrc_mav.cli.main import build_parser
+
+    got = {name: config_from_args(build_parser().parse_args(["train", "--out", "x.pt", "--preset", name])).episodes
+           for name in PRESETS}
+    assert got == {"paper": 400, "vectorised": 400, "robust": 500, "robust-long": 800, "robust-long-relative": 640}
+    assert config_from_args(build_parser().parse_args(["train", "--out", "x.pt"])).episodes == 640
 
 
 @pytest.mark.parametrize("bad", [dict(loss="l1"), dict(lr_schedule="cosine"), dict(max_grad_norm=-1),

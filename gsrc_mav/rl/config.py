@@ -169,12 +169,16 @@ ROBUST_EPISODES = 500    # the robust preset's own budget: it trains min(episode
 # pay for (docs/reproduction.md). 1000 episodes were better still at the ablation points, but Section V then took
 # 11 min, and the calibration moved paper-fit where no paper-state DQN seed beats TUCF on the random trajectory
 # ("1000 episodes").
-PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800}
+PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800, "robust-long-relative": 640}
 
 # robust-long-relative, the default: robust-long on the relative state (S_i and g_i - p_{i-1}, beyond the paper's
-# S_i), the same trajectory every episode. Measured in docs/deeppro.md ("What the actions allow"): every seed below
-# TUCF at the three ablation points, the spread 1.05-3.6x; on the paper's state (robust-long) seeds at fit-random
-# end 2-10x above what their own action grid reaches, some above TUCF, and the spread is 1.8-8.1x.
+# S_i), the same trajectory every episode, at most 640 episodes. Measured in docs/deeppro.md ("What the actions
+# allow"): every seed below TUCF at the three ablation points, the spread 1.05-3.6x; on the paper's state
+# (robust-long) seeds at fit-random end 2-10x above what their own action grid reaches, some above TUCF, and the
+# spread is 1.8-8.1x. 640 episodes instead of robust-long's 800 ("Fewer episodes on the relative state"): through
+# Section V 0.72x the core-s per training, the MSEs 1.03x (geometric mean over the 32 DQN points), no seed above
+# TUCF. At the ablation points 500 episodes did worse than 640 in two of six cells (B100k GSRC, k4-t5e-05 DeepPro)
+# and better in one, and 800 episodes at 6 gradient steps per TTI spread 12.5x at B100k.
 RELATIVE_OF: dict[str, str] = {"robust-long-relative": "robust-long"}
 
 PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long", *RELATIVE_OF)
@@ -188,7 +192,8 @@ def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:
     ``PRESET_EPISODES["robust-long"]``) or ``robust-long-relative`` (robust-long with ``observation`` relative).
     ``overrides`` replace any field."""
     if name in RELATIVE_OF:
-        return preset(RELATIVE_OF[name], episodes, **{"observation": "relative", **overrides})
+        return preset(RELATIVE_OF[name], min(episodes, PRESET_EPISODES[name]),
+                      **{"observation": "relative", **overrides})
     if name == "paper":
         return DqnConfig(episodes=episodes, **overrides)
     if name == "vectorised":

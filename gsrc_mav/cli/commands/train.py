@@ -48,7 +48,7 @@ def _bool(text: str) -> bool:
 
 
 def register(sub) -> None:
-    from ...rl.config import DEFAULT_PRESET, PRESET_EPISODES, PRESETS, RELATIVE_OF, DqnConfig
+    from ...rl.config import DEFAULT_PRESET, PRESET_EPISODES, PRESETS, DqnConfig
 
     p = sub.add_parser("train", help="train the DQN of a dqn scheme (deeppro, gsrc)",
                        description="Alg. 2: train DeepPro's DQN on the link and queue of a scheme and write a "
@@ -62,12 +62,12 @@ def register(sub) -> None:
                         f"one episode at a time; vectorised = what reproduce trained with before robust; robust = "
                         f"vectorised with the measured remedies, up to 500 episodes; robust-long = robust up to "
                         f"{PRESET_EPISODES['robust-long']}, on the paper's state; robust-long-relative = it on the "
-                        f"relative state, S_i and g_i - p_{{i-1}} (beyond the paper; default: {DEFAULT_PRESET}); "
-                        f"flags below override")
-    budgets = ", ".join([f"{name}: {n}" for name, n in PRESET_EPISODES.items()]
-                        + [f"{name}: {PRESET_EPISODES[of]}" for name, of in RELATIVE_OF.items()])
+                        f"relative state, S_i and g_i - p_{{i-1}} (beyond the paper), up to "
+                        f"{PRESET_EPISODES['robust-long-relative']} (default: {DEFAULT_PRESET}); flags below override")
+    budgets = ", ".join(f"{name}: {n}" for name, n in PRESET_EPISODES.items())
     p.add_argument("--episodes", type=positive_int, default=None,
-                   help=f"N^I, training episodes (default {DqnConfig().episodes}; {budgets}, and at most that)")
+                   help=f"N^I, training episodes (default: the preset's budget, which it never exceeds: {budgets}; "
+                        f"paper and vectorised: {DqnConfig().episodes}, no cap)")
     add_seed_arg(p, "seed of training (network, exploration, channel)")
     add_out_arg(p, "checkpoint path, e.g. runs/deeppro-line.pt", metavar="FILE", required=True)
     p.add_argument("--eval-runs", type=nonneg_int, default=200, metavar="N",
