@@ -27,8 +27,9 @@ OUT = Path(__file__).parents[1] / "docs" / "deeppro-ablation.jsonl"
 EVAL_SEED, EVAL_RUNS = 0, 1000
 
 # The hard points of Section V: the paper's scenario at B = 100 kHz on the random trajectory (paper-fit as the
-# calibration chose it on the paper's state, and on the relative state at 640 episodes), the same on the line, and a sweep point (all links proactive) where
-# seeds went astray in docs/reproduce-full. Pinned, not the built-in paper-fit, so the rows stay comparable.
+# calibration chose it on the paper's state, and on the relative state at 640 episodes), the same on the line, and
+# a sweep point (all links proactive) where seeds went astray in docs/reproduce-full. Pinned, not the built-in
+# paper-fit, so the rows stay comparable.
 POINTS = {
     "fit-random": Point("fit-random", ("channel.bandwidth_hz=100000.0", "trajectory.kind=random")),
     "B100k": Point("B100k", ("channel.bandwidth_hz=100000.0", "trajectory.kind=line")),
