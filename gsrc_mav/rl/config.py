@@ -177,8 +177,8 @@ PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800
 # (robust-long) seeds at fit-random end 2-10x above what their own action grid reaches, some above TUCF, and the
 # spread is 1.8-8.1x. 640 episodes instead of robust-long's 800 ("Fewer episodes on the relative state"): through
 # Section V 0.72x the core-s per training, the MSEs 1.03x (geometric mean over the 32 DQN points), no seed above
-# TUCF. At the ablation points 500 episodes did worse than 640 in two of six cells (B100k GSRC, k4-t5e-05 DeepPro)
-# and better in one, and 800 episodes at 6 gradient steps per TTI spread 12.5x at B100k.
+# TUCF. At the ablation points five seeds do not order 500, 640 and 800 episodes (the means cross), and 800
+# episodes at 6 gradient steps per TTI spread 12.5x at B100k.
 RELATIVE_OF: dict[str, str] = {"robust-long-relative": "robust-long"}
 
 PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long", *RELATIVE_OF)
@@ -189,7 +189,8 @@ def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:
     """The named trainer for a budget of ``episodes``: ``paper`` (Alg. 2 as the paper gives it, one episode at a
     time: :class:`DqnConfig`'s defaults), ``vectorised`` (:func:`vectorised`), ``robust`` (VECTORISED with
     :data:`ROBUST` on top, at most :data:`ROBUST_EPISODES` episodes), ``robust-long`` (the same, at most
-    ``PRESET_EPISODES["robust-long"]``) or ``robust-long-relative`` (robust-long with ``observation`` relative).
+    ``PRESET_EPISODES["robust-long"]``) or ``robust-long-relative`` (robust-long with ``observation`` relative, at
+    most ``PRESET_EPISODES["robust-long-relative"]``).
     ``overrides`` replace any field."""
     if name in RELATIVE_OF:
         return preset(RELATIVE_OF[name], min(episodes, PRESET_EPISODES[name]),
