@@ -71,7 +71,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     # the relative state with less compute: 500 and 640 episodes (640 is the default, robust-long-relative), and
     # 800 at three quarters of the gradient steps
     "robust+relative": ("robust", {"observation": "relative"}),
-    "robust+e640+relative": ("robust-long", {"episodes": 640, "observation": "relative"}),
+    "robust+e640+relative": ("robust-long", {"episodes": 640, "observation": "relative"}),   # the default itself
     "robust-g6+e800+relative": ("robust-long", {"gradient_steps": 6, "observation": "relative"}),
     # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step
     **{f"robust+avg{tau:g}": ("robust", {"weight_average": tau}) for tau in AVERAGE_TAUS},

@@ -158,9 +158,17 @@ def _selection(c) -> str:
             "from the evaluation draws) and the best kept")
 
 
-def _dqn_state(name: str = DEFAULT_PRESET) -> str:
-    """The DQN-state line of the assumptions, for the observation of the preset train_policy uses."""
-    relative = preset(name, 10**6).observation == "relative"
+UNCAPPED = 10**6    # a budget above every preset's cap: the preset's configuration shows its own
+
+
+def _config(name: str):
+    """The configuration train_policy uses for preset ``name`` (its own cap, if any, as its episodes)."""
+    return preset(name, UNCAPPED)
+
+
+def _dqn_state(observation: str) -> str:
+    """The DQN-state line of the assumptions, for the state (``observation``) the preset's DQNs see."""
+    relative = observation == "relative"
     return ("DQN state S_i = (x, y, z, t) normalised: (p - p_0) / (v_max N_TTI T) and t / (N_TTI T)"
             + ("; with it (beyond the paper's S_i) the next waypoint relative to the UAV, (g_i - p_{i-1}) / (v_max T)"
                " (the relative state; the BS knows g_i)" if relative else "")
@@ -169,18 +177,18 @@ def _dqn_state(name: str = DEFAULT_PRESET) -> str:
 
 def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
     """The DQN line of the assumptions, from the configuration train_policy uses."""
-    c = preset(name, 10**6)
+    c = _config(name)
     inputs = f"{OBSERVATIONS[c.observation]}" + (
         "" if c.observation == "paper" else " (the relative state S_i, g_i - p_{i-1}: beyond the paper)")
+    norm = ", LayerNorm without affine parameters before each hidden ReLU" if c.layer_norm else ""
     return (f"DQN sizes the paper omits (ours): Q-network {inputs} -> {' -> '.join(map(str, c.hidden))} -> one "
-            f"output per "
-            f"action (ReLU{', LayerNorm without affine parameters before each hidden ReLU' if c.layer_norm else ''}), "
+            f"output per action (ReLU{norm}), "
             f"replay memory {c.memory_size:,}, learning starts after {c.learning_starts:,} "
             f"transitions, N_theta = {c.target_every} episodes, epsilon linear from {c.epsilon_start:g} to "
             f"{c.epsilon_end:g} over the first {c.exploration_fraction:.0%} of the transitions, "
             f"{'squared TD loss (Eq. 12)' if c.loss == 'mse' else f'Huber TD loss (delta {c.huber_delta:g})'}"
             f"{', Double DQN target' if c.double_dqn else ''}, gamma {c.gamma:g} (paper)"
-            f"{f', at most {c.episodes:,} episodes' if c.episodes < 10**6 else ''}"
+            f"{f', at most {c.episodes:,} episodes' if c.episodes < UNCAPPED else ''}"
             f"{_selection(c)}"
             f". Preset `{name}`, over vectorised environments (episodes below "
             f"{c.num_envs}: that many): {c.num_envs} episodes side by side, {c.gradient_steps} gradient steps of "
@@ -300,7 +308,8 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
         verdict = "matches" if order == ["gsrc", "deeppro", "vaqom", "tucf"] else "differs from"
         lines += ["", f"Our order (lowest mean MSE first): {' < '.join(LABELS[s] for s in order)} — {verdict} the "
                       f"paper's GSRC < DeepPro < VA-QOM < TUCF; GSRC among the four: {lowest_verdict(d)}.", ""]
-    lines += why_we_differ(res, exps, preset(plan.preset, 10**6).observation)
+    observation = _config(plan.preset).observation
+    lines += why_we_differ(res, exps, observation)
     lines += ["## Fig. MSE_K_T (a): MSE against K_max, T_rep = " + f"{plan.t_rep_for_k:g} s", "",
               "| K_max | " + " | ".join(LABELS[s] for s in SCHEMES) + " |", "|---|" + "---|" * len(SCHEMES)]
     for k, p in zip(plan.k_values, exps["k_sweep"]):
@@ -319,7 +328,7 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
     lines += trend_checks(res, plan, exps)
     lines += ["", "## Training seeds that did not learn", ""]
     lines += seed_failures(res, exps)
-    filled = {"{dqn}": _dqn_sizes(plan.preset), "{state}": _dqn_state(plan.preset)}
+    filled = {"{dqn}": _dqn_sizes(plan.preset), "{state}": _dqn_state(observation)}
     lines += ["", "## Every assumption we filled in", ""] + [
         f"- {filled.get(a, a).replace('{track}', str(_track_runs(plan)))}" for a in ASSUMPTIONS]
     lines += ["", "## Files", ""] + [f"- `{p.name}`" for p in figures] + \

@@ -646,8 +646,9 @@ def run_array_batches(sc: Scenario, scheme: SchemeSpec, streams, generator, targ
                       channel: A2GChannel | None = None, backend: str = "auto", record_errors: bool = False,
                       chunk: int = DEFAULT_CHUNK) -> Iterator[ArrayResults]:
     """:func:`run_array` over ``streams`` in batches of ``chunk`` runs (the memory bound of one batch), in order."""
-    for lo in range(0, len(streams), max(1, chunk)):
-        yield run_array(sc, scheme, streams[lo:lo + chunk], generator, targets, channel, backend, record_errors)
+    step = max(1, chunk)
+    for lo in range(0, len(streams), step):
+        yield run_array(sc, scheme, streams[lo:lo + step], generator, targets, channel, backend, record_errors)
 
 
 def choose_engine(engine: str, generator, channel, queue: str | None = None) -> tuple[str, str]:
