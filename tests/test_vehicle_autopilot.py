@@ -13,6 +13,7 @@ import pytest
 
 from gsrc_mav.mavlink.frames import mavlink2 as m
 from gsrc_mav.model.scenario import load_scenario
+from tests.vehicle_thread import offline, wire
 from vehicle_sim import mission, setpoints, telemetry
 from vehicle_sim.action import Action
 from vehicle_sim.modes import ARDUPILOT, PX4
@@ -143,6 +144,30 @@ def test_params_list_read_set_and_mission_count_zero():
     assert count.count == 0 and count.mission_type == m.MAV_MISSION_TYPE_FENCE and count.target_system == 255
 
 
+def test_streams_go_at_their_rates_on_a_fake_clock_none_faster_none_slower():
+    """Ten fake wall seconds ticked at 1 ms: each stream sends rate x 10 s messages exactly (its first at once);
+    a changed rate counts from the change on; a stopped group is silent."""
+    wall = [1000.0]
+    with offline("realistic", wall_now=lambda: wall[0], failsafe_timeout=None) as v:
+        v.dispatch(wall[0], wire(_command(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_ATTITUDE, 50_000)))
+        v.dispatch(wall[0], wire(m.MAVLink_request_data_stream_message(1, 1, m.MAV_DATA_STREAM_POSITION, 0, 0)))
+        v.sent.clear()
+        for i in range(10_000):
+            wall[0] = 1000.0 + i / 1000
+            if i == 5000:       # ATTITUDE back to its default rate (interval 0), 4 Hz, at 5 s
+                v.dispatch(wall[0], wire(_command(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_ATTITUDE, 0)))
+            v._timers(wall[0])
+    kinds = [s.get_type() for s in v.sent]
+    # 20 Hz x 5 s, then 4 Hz x 5 s; 1 Hz x 10 s; HOME_POSITION 0.2 Hz x 10 s; the POSITION group stopped.
+    assert kinds.count("ATTITUDE") == 100 + 20
+    assert kinds.count("COMMAND_ACK") == 1
+    for one_hz in ("HEARTBEAT", "SYS_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE", "MISSION_CURRENT"):
+        assert kinds.count(one_hz) == 10, one_hz
+    assert kinds.count("HOME_POSITION") == 2
+    assert kinds.count("GLOBAL_POSITION_INT") == kinds.count("LOCAL_POSITION_NED") == 0
+    assert len(kinds) == 120 + 1 + 50 + 2
+
+
 @pytest.mark.timeout(30)
 def test_stub_over_a_socket_answers_requests_and_honours_stream_rates():
     sc = load_scenario("realistic")
@@ -178,9 +203,11 @@ def test_stub_over_a_socket_answers_requests_and_honours_stream_rates():
         send(m.MAVLink_command_int_message(1, 1, 0, m.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0, 0))
         send(m.MAVLink_mission_request_list_message(1, 1, m.MAV_MISSION_TYPE_MISSION))
         send(m.MAVLink_param_request_read_message(1, 1, b"FRAME_CLASS", -1))
+        first = time.time()    # the vehicle sends nothing to us before our first datagram: we are no peer
         send(_command(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_ATTITUDE, 50_000))     # 20 Hz
         send(m.MAVLink_request_data_stream_message(1, 1, m.MAV_DATA_STREAM_POSITION, 0, 0))    # stop
         got = collect(1.6)     # > 1 s: the 1 Hz streams' first sends went out before we were a peer
+        span = time.time() - first
     finally:
         veh.stop_requested = True
         thread.join(5)
@@ -193,9 +220,13 @@ def test_stub_over_a_socket_answers_requests_and_honours_stream_rates():
     acks = {g.command: g.result for g in got if g.get_type() == "COMMAND_ACK"}
     assert acks[m.MAV_CMD_SET_MESSAGE_INTERVAL] == m.MAV_RESULT_ACCEPTED
     assert acks[m.MAV_CMD_GET_HOME_POSITION] == m.MAV_RESULT_ACCEPTED     # asked by COMMAND_INT
-    # 20 Hz for ~1.6 s against the default 4 Hz (loose: a loaded machine); the stopped POSITION group is silent
-    # after the first report (sent to greet the new peer before the request was read).
-    assert kinds.count("ATTITUDE") >= 16
+    # 20 Hz over the ~1.6 s window, against the default 4 Hz. Above: a stream's next send is due 1/rate after its
+    # last slot or later (runtime._timers), so a window of `span` s holds at most 20 span + 2 of them, however the
+    # machine runs, and one more at the old rate before the request was read; a flood would cross it. Below, half
+    # the 32: a loaded machine wakes the vehicle late and late slots are not made up. (The exact counts are the
+    # fake-clock test's above.) The stopped POSITION group is silent after the first report (sent to greet the new
+    # peer before the request was read).
+    assert 16 <= kinds.count("ATTITUDE") <= 20 * span + 3
     assert kinds.count("GLOBAL_POSITION_INT") <= 1
     status = next(g for g in got if g.get_type() == "SYS_STATUS")
     gps = m.MAV_SYS_STATUS_SENSOR_GPS

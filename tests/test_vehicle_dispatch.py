@@ -4,39 +4,17 @@ by the one addressing check, whatever its type."""
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-
 import pytest
 
 from gsrc_mav.mavlink.clock import epoch_announcement, epoch_in_us
 from gsrc_mav.mavlink.frames import cc_message
 from gsrc_mav.mavlink.frames import mavlink2 as m
-from gsrc_mav.model.scenario import load_scenario
+from tests.vehicle_thread import offline as vehicle
+from tests.vehicle_thread import wire
 
 EPOCH = epoch_in_us(1797292812.345678)
 GUIDED = 4                       # ArduCopter's custom_mode
 CUSTOM = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-
-
-def wire(msg, sysid=255, compid=190):
-    """``msg`` as a GCS sends it and the vehicle decodes it (source, sequence number and all)."""
-    return m.MAVLink(None).parse_buffer(msg.pack(m.MAVLink(None, srcSystem=sysid, srcComponent=compid)))[0]
-
-
-@contextmanager
-def vehicle():
-    from gsrc_mav.cli.launcher import free_udp_port
-    from vehicle_sim.runtime import Vehicle, VehicleConfig
-
-    sc = load_scenario("paper")
-    v = Vehicle(sc, sc.scheme("tucf"), VehicleConfig(listen=f"udpin:127.0.0.1:{free_udp_port()}"))
-    sent: list = []
-    v.endpoint.send = sent.append          # what the vehicle answers, as messages
-    v.sent = sent
-    try:
-        yield v
-    finally:
-        v.endpoint.close()
 
 
 def answered(v, stamp: float, msg) -> list[str]:

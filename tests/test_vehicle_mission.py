@@ -18,8 +18,8 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 
 from gsrc_mav.mavlink.frames import mavlink2 as m  # noqa: E402
-from tests.vehicle_thread import running  # noqa: E402
-from vehicle_sim.mission import Missions  # noqa: E402
+from tests.vehicle_thread import offline, running, wire  # noqa: E402
+from vehicle_sim.mission import CHANGED, REACHED, Missions  # noqa: E402
 from vehicle_sim.telemetry import Home  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -157,6 +157,86 @@ def test_fence_and_rally_are_stores_of_their_own_and_clear_all_clears_one_type_o
     assert ms.items == []
     assert kinds(ms.request_list(0.6, from_gcs(m.MAVLink_mission_request_list_message(1, 1, 7)))) == \
         [("MISSION_ACK", m.MAV_MISSION_UNSUPPORTED)]
+
+
+def test_a_second_listener_is_told_beside_the_first_and_advance_moves_the_current_item_on():
+    ms = Missions(first_item=1)
+    first, second = [], []
+
+    def tell_first(change, seq):
+        first.append((change, seq))
+
+    def tell_second(change, seq):
+        second.append((change, seq))
+
+    ms.listeners.subscribe(tell_first)
+    ms.listeners.subscribe(tell_second)
+    ms.count(0.0, from_gcs(m.MAVLink_mission_count_message(1, 1, 3)))
+    for k in range(3):
+        ms.item(0.1 * k, from_gcs(item(k)))
+    # The upload's commit makes the first item flown current (ArduPilot: seq 1, seq 0 being home).
+    assert first == second == [(CHANGED, 1)] and ms.current == 1 and not ms.complete
+    assert ms.advance(1) is True and (ms.current, ms.complete) == (2, False)
+    assert ms.advance(2) is False and (ms.current, ms.complete) == (2, True)     # the last: it stays current
+    assert ms.counts["mission_items_reached"] == 2
+    assert first == second == [(CHANGED, 1), (REACHED, 1), (REACHED, 2)]
+    ms.listeners.unsubscribe(tell_second)
+    assert ms.set_current_message(0.5, from_gcs(m.MAVLink_mission_set_current_message(1, 1, 2)))
+    assert first[-1] == (CHANGED, 2) and len(second) == 3 and not ms.complete
+    with pytest.raises(ValueError):
+        ms.listeners.unsubscribe(tell_second)
+
+
+class FakeWall:
+    """A wall clock the test moves by hand, far from this machine's (1000 s after 1970)."""
+
+    def __init__(self, t: float = 1000.0):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_the_navigator_times_auto_on_the_vehicles_injected_clock_not_the_machines():
+    wall = FakeWall()
+    north = HOME.geodetic((180.0, 80.0, 0.0))[:2]          # 100 m north of p_0 = (80, 80, 20)
+    with offline("realistic", wall_now=wall, failsafe_timeout=None) as v:
+        for msg in (m.MAVLink_mission_count_message(1, 1, 2), item(0, lat=HOME.lat, lon=HOME.lon, alt=0.0),
+                    item(1, lat=north[0], lon=north[1], alt=20.0),
+                    m.MAVLink_command_long_message(1, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0),
+                    m.MAVLink_command_long_message(1, 1, m.MAV_CMD_DO_SET_MODE, 0, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                   ARDU_AUTO, 0, 0, 0, 0, 0)):
+            v.dispatch(wall(), wire(msg))
+        # No epoch yet: AUTO takes t = 0 at the injected clock's now, and starts item 1 then.
+        assert (v.epoch_source, v.clock.epoch) == ("AUTO", 1000.0) and v.navigator.next_deadline() == 0.0
+
+        def run_to(wall_t):
+            wall.t = wall_t
+            v.scheduler.run_until(v.clock.emulated(wall_t), inclusive=True)
+
+        run_to(1001.0)
+        stored = v.missions.items[1]
+        x, y = HOME.local(stored.x / 1e7, stored.y / 1e7)
+        dist, speed = math.hypot(x - 80.0, y - 80.0), math.hypot(10, 10)     # realistic: 20 m, 14.1 m/s
+        t_reach = (dist - 2.0) / speed                         # reached at WPNAV_RADIUS, 2 m
+        assert v.navigator.leg.seq == 1 and v.navigator.leg.t_reach == pytest.approx(t_reach, rel=1e-9)
+        # MISSION_SET_CURRENT 1 at wall 1002: the leg is planned again at emulated 2 s, from where the UAV is; on
+        # the same straight line it ends when it would have.
+        v.sent.clear()
+        wall.t = 1002.0
+        v.dispatch(wall(), wire(m.MAVLink_mission_set_current_message(1, 1, 1)))
+        assert [s.get_type() for s in v.sent] == ["MISSION_CURRENT"]
+        assert v.navigator.next_deadline() == 2.0
+        run_to(1002.0)
+        assert v.navigator.leg.t_reach == pytest.approx(t_reach, rel=1e-9)
+        v.sent.clear()
+        run_to(1000.0 + t_reach - 0.01)
+        assert "MISSION_ITEM_REACHED" not in [s.get_type() for s in v.sent]
+        run_to(1000.0 + t_reach + 0.01)
+        told = [s for s in v.sent if s.get_type() in ("MISSION_ITEM_REACHED", "MISSION_CURRENT")]
+        assert [(s.get_type(), s.seq) for s in told] == [("MISSION_ITEM_REACHED", 1), ("MISSION_CURRENT", 1)]
+        assert told[1].mission_state == m.MISSION_STATE_COMPLETE and v.missions.complete
+        assert v.summary()["mission_items_reached"] == 1
 
 
 # ---- over a socket ----------------------------------------------------------------------------------------

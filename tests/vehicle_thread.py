@@ -1,10 +1,11 @@
 """A vehicle stub on a thread, on a free loopback port, with a pymavlink GCS connected to it (the parameter and
-mission tests' peer)."""
+mission tests' peer); and one not run, fed decoded frames by hand on a clock of the test's (:func:`offline`)."""
 
 from __future__ import annotations
 
 import os
 import threading
+import time
 from contextlib import contextmanager
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -33,3 +34,24 @@ def running(autopilot="ardupilot", overrides=(), **cfg):
         master.close()
         v.stop_requested = True
         thread.join(10)
+
+
+def wire(msg, sysid=255, compid=190):
+    """``msg`` as a GCS sends it and the vehicle decodes it (source, sequence number and all)."""
+    return m.MAVLink(None).parse_buffer(msg.pack(m.MAVLink(None, srcSystem=sysid, srcComponent=compid)))[0]
+
+
+@contextmanager
+def offline(scenario="paper", wall_now=time.time, **cfg):
+    """A vehicle that is not run: frames are handed to ``v.dispatch`` and its wall-clock work ticked by the test
+    (on ``wall_now``, a fake clock if it likes); what it sends is kept, as messages, in ``v.sent``."""
+    sc = load_scenario(scenario)
+    v = Vehicle(sc, sc.scheme("tucf"), VehicleConfig(listen=f"udpin:127.0.0.1:{free_port()}", **cfg),
+                wall_now=wall_now)
+    sent: list = []
+    v.endpoint.send = sent.append
+    v.sent = sent
+    try:
+        yield v
+    finally:
+        v.endpoint.close()

@@ -4,12 +4,12 @@ the way ArduPilot (or PX4) answers its GCS."""
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 from gsrc_mav.mavlink.frames import mavlink2 as m
 
+from .dispatch import Listeners
 from .modes import Flavour
 from .telemetry import DEFAULT_RATES, MAX_STREAM_HZ, REQUESTABLE
 
@@ -44,8 +44,8 @@ class Action:
         self.custom_mode = flavour.modes[flavour.initial_mode]
         self.takeoff_altitude: float | None = None
         self.acks = 0
-        # Told after every accepted arm, disarm or mode change (the mission capability starts AUTO so).
-        self.listeners: list[Callable[[], None]] = []
+        # Told (no arguments) after every accepted arm, disarm or mode change (AUTO starts so, vehicle_sim/auto.py).
+        self.listeners = Listeners()
 
     @property
     def mode_name(self) -> str:
@@ -59,11 +59,7 @@ class Action:
     def landed(self) -> None:
         """A mission's landing touched down: the autopilots disarm then."""
         self.armed = False
-        self._changed()
-
-    def _changed(self) -> None:
-        for listener in self.listeners:
-            listener()
+        self.listeners.notify()
 
     @property
     def offboard(self) -> bool:
@@ -87,7 +83,7 @@ class Action:
             out = Outcome(cmd, DENIED)
         self.acks += 1
         if out.result == ACCEPTED and cmd in (m.MAV_CMD_COMPONENT_ARM_DISARM, m.MAV_CMD_DO_SET_MODE):
-            self._changed()
+            self.listeners.notify()
         return out
 
     def set_mode_message(self, msg) -> Outcome:
@@ -95,7 +91,7 @@ class Action:
         out = self._change_mode(m.MAVLINK_MSG_ID_SET_MODE, msg.base_mode, msg.custom_mode)
         self.acks += 1
         if out.result == ACCEPTED:
-            self._changed()
+            self.listeners.notify()
         return out
 
     # ---- handlers --------------------------------------------------------------------------------------

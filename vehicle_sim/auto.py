@@ -3,8 +3,12 @@ setpoints), one straight leg at a time, each leg a budget-free command of the re
 
 :class:`Navigator` is a process of the vehicle's scheduler (docs/design.md §2): due when the leg under way
 reaches its target, or at the emulated time of an input that changes what to fly (AUTO entered while armed, armed
-in AUTO, a new current item, a new mission). It flies only armed in AUTO (PX4: AUTO.MISSION); leaving that mode
-or disarming stops the leg (the runtime holds the receiver, vehicle_sim/action.py says when).
+in AUTO, a new current item, a new mission), read on the vehicle's injected wall clock (``vehicle.wall_now``)
+through the shared clock. It learns of those inputs as a listener of the action (:attr:`.Action.listeners`) and of
+the mission store (:attr:`.Missions.listeners`), and reports each item it completes with :meth:`.Missions.advance`,
+which moves the current item on; the mission protocol (:mod:`.mission`) knows nothing of it. It flies only armed in
+AUTO (PX4: AUTO.MISSION); leaving that mode or disarming stops the leg (the runtime holds the receiver,
+vehicle_sim/action.py says when).
 
 The items flown (ArduPilot flies from seq 1, seq 0 being home; PX4 from seq 0); lat = lon = 0 means "here":
 
@@ -16,23 +20,24 @@ The items flown (ArduPilot flies from seq 1, seq 0 being home; PX4 from seq 0); 
 - NAV_RETURN_TO_LAUNCH: to home at max(current altitude, RTL_ALT / RTL_RETURN_ALT), then lands there.
 - Any other item (a DO_ command, a loiter) completes at once: the stub does not fly it.
 
-Each completed item is reported with MISSION_ITEM_REACHED. Horizontal speed is the speed limit (WPNAV_SPEED /
-MPC_XY_VEL_MAX), vertical the climb and descent limits, as :mod:`gsrc_mav.model.limits` reads them when the leg
-starts; the envelope (the fence) stops a leg as it stops a setpoint, and the vehicle then hovers on that item.
+Each completed item is reported with MISSION_ITEM_REACHED, and every change of the current item with
+MISSION_CURRENT, which is also the stream this module adds to the vehicle's telemetry. Horizontal speed is the
+speed limit (WPNAV_SPEED / MPC_XY_VEL_MAX), vertical the climb and descent limits, as :mod:`gsrc_mav.model.limits`
+reads them when the leg starts; the envelope (the fence) stops a leg as it stops a setpoint, and the vehicle then
+hovers on that item.
 After the last item the vehicle hovers where it is (ArduCopter's mission-complete loiter; PX4 holds).
 """
 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from gsrc_mav.mavlink.frames import mavlink2 as m
 
-from .mission import GLOBAL_FRAMES, Item, Missions
+from .mission import CHANGED, GLOBAL_FRAMES, REACHED, Item, Missions
 
 TAKEOFF, WAYPOINT, LAND, RTL = (m.MAV_CMD_NAV_TAKEOFF, m.MAV_CMD_NAV_WAYPOINT, m.MAV_CMD_NAV_LAND,
                                 m.MAV_CMD_NAV_RETURN_TO_LAUNCH)
@@ -64,16 +69,14 @@ class Navigator:
         self.home = vehicle.cfg.home
         self.replan_at: float | None = None   # emulated time of an input that changes what to fly
         self.leg: Leg | None = None
-        self.complete = False                 # the last item is done: hover
         self.was_active = False
-        self.reached: list[int] = []          # seqs reported with MISSION_ITEM_REACHED, in order
-        missions.on_change = self.changed
-        self.action.listeners.append(self.action_changed)
+        missions.listeners.subscribe(self.mission_changed)
+        self.action.listeners.subscribe(self.action_changed)
 
     # ---- inputs ----------------------------------------------------------------------------------------
     def _now(self) -> float | None:
         clock = self.vehicle.clock
-        return None if clock is None else max(clock.emulated(time.time()), self.receiver.t)
+        return None if clock is None else max(clock.emulated(self.vehicle.wall_now()), self.receiver.t)
 
     def action_changed(self) -> None:
         """After an arm, disarm or mode change: entering AUTO armed starts the current item now (a vehicle with
@@ -81,19 +84,21 @@ class Navigator:
         active = self.action.auto
         if active and not self.was_active:
             if self.vehicle.clock is None:
-                self.vehicle.latch_epoch(time.time(), "AUTO")
+                self.vehicle.latch_epoch(self.vehicle.wall_now(), "AUTO")
             self.leg = None
             self.replan_at = self._now()
         elif not active:
             self.leg, self.replan_at = None, None
         self.was_active = active
 
-    def changed(self) -> None:
-        """The current item or the mission changed: fly from the current item now (if in AUTO), and say so."""
-        self.complete = False
-        if self.action.auto:
+    def mission_changed(self, change: str, seq: int) -> None:
+        """The mission told of a change: set from outside (CHANGED), fly from the current item now (if in AUTO);
+        item ``seq`` flown (REACHED), MISSION_ITEM_REACHED. Either way, MISSION_CURRENT."""
+        if change == CHANGED and self.action.auto:
             self.leg = None
             self.replan_at = self._now()
+        elif change == REACHED:
+            self.vehicle.send(m.MAVLink_mission_item_reached_message(seq))
         self.vehicle.send(self.mission_current())
 
     # ---- the scheduling contract --------------------------------------------------------------------------
@@ -118,7 +123,7 @@ class Navigator:
             self._fly(t)
             return
         self.leg = None
-        more = self._done(leg.seq)
+        more = self.missions.advance(leg.seq)
         if leg.command in (LAND, RTL):
             self.receiver.hold(t, "landed")
             self.action.landed()              # disarmed: no longer flies (action_changed)
@@ -138,29 +143,16 @@ class Navigator:
         items = self.missions.items
         while True:
             seq = self.missions.current
-            if self.complete or seq >= len(items):
+            if self.missions.complete or seq >= len(items):
                 self._hover(t, "mission_complete")
                 return
             self.leg = self._leg(items[seq])
             if self.leg is not None:
                 self._fly(t)
                 return
-            if not self._done(seq):
+            if not self.missions.advance(seq):
                 self._hover(t, "mission_complete")
                 return
-
-    def _done(self, seq: int) -> bool:
-        """Item ``seq`` is complete: MISSION_ITEM_REACHED, the next item current; False if it was the last."""
-        self.reached.append(seq)
-        self.missions.counts["mission_items_reached"] += 1
-        self.vehicle.send(m.MAVLink_mission_item_reached_message(seq))
-        more = seq + 1 < len(self.missions.items)
-        if more:
-            self.missions.current = seq + 1
-        else:
-            self.complete = True
-        self.vehicle.send(self.mission_current())
-        return more
 
     def _leg(self, item: Item) -> Leg | None:
         here = np.array(self.receiver.position, dtype=float)
@@ -212,7 +204,7 @@ class Navigator:
         total = len(items) - self.missions.first_item
         if not items:
             state = m.MISSION_STATE_NO_MISSION
-        elif self.complete:
+        elif self.missions.complete:
             state = m.MISSION_STATE_COMPLETE
         elif self.action.auto:
             state = m.MISSION_STATE_ACTIVE
@@ -224,9 +216,10 @@ class Navigator:
 
 
 def register(vehicle, missions: Missions) -> Navigator:
-    """The navigator, added to the vehicle's scheduler after the TTI ticker and the receiver (at a tie, a leg
-    starts after the model's own events at that instant)."""
+    """The navigator of ``missions``, added to the vehicle's scheduler after the TTI ticker and the receiver (at a
+    tie, a leg starts after the model's own events at that instant), and the MISSION_CURRENT stream; the runtime
+    keeps it as ``vehicle.navigator``."""
     navigator = Navigator(missions, vehicle)
     vehicle.scheduler.add(navigator)
-    vehicle.navigator = navigator
+    vehicle.stream_messages[m.MAVLINK_MSG_ID_MISSION_CURRENT] = navigator.mission_current
     return navigator

@@ -1,6 +1,8 @@
 """The vehicle's message dispatch: one table, message type -> handler, that the capability modules fill (each
 module's ``register(dispatch, vehicle)``, as MAVSDK's plugins register their message handlers with the system),
-and the one place where a frame's addressing is checked.
+and the one place where a frame's addressing is checked; with the two other pieces of wiring between capabilities:
+a capability's own wall-clock work (:class:`Timer`) and the one way a capability tells others of a change
+(:class:`Listeners`).
 
 A new protocol (parameters, missions) slots in as a module that registers its handlers; nothing here or in the
 runtime's receive path changes.
@@ -23,6 +25,25 @@ class Timer:
     name: str
     next_wall: Callable[[], float | None]
     fire: Callable[[float], None]
+
+
+class Listeners:
+    """Who is told of a capability's changes (the action's arm and mode changes, the mission's current item), told
+    in the order they subscribed: a second subscriber is added beside the first, never in its place."""
+
+    def __init__(self):
+        self._listeners: list[Callable[..., None]] = []
+
+    def subscribe(self, listener: Callable[..., None]) -> None:
+        self._listeners.append(listener)
+
+    def unsubscribe(self, listener: Callable[..., None]) -> None:
+        """ValueError if ``listener`` is not subscribed."""
+        self._listeners.remove(listener)
+
+    def notify(self, *args) -> None:
+        for listener in tuple(self._listeners):    # one that unsubscribes while told does not skip the next
+            listener(*args)
 
 
 class Dispatch:

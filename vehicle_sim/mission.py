@@ -1,6 +1,8 @@
 """The mission capability: the MAVLink mission protocol as an autopilot serves it, for its three mission types
 (mission, fence, rally; each a store of its own with a transfer of its own, as ArduPilot keeps one protocol object
-per type). The mission is flown in AUTO by :mod:`.auto`; fence and rally points are stored and served, not flown.
+per type). The mission is flown in AUTO by :mod:`.auto`, which the runtime registers beside this module: it
+subscribes to the mission's changes (:attr:`Missions.listeners`) and reports each item it completes with
+:meth:`Missions.advance`; this module knows nothing of it. Fence and rally points are stored and served, not flown.
 
 Upload (GCS -> vehicle), per type::
 
@@ -29,7 +31,8 @@ Download: MISSION_REQUEST_LIST -> MISSION_COUNT n; MISSION_REQUEST_INT k -> MISS
 -> MISSION_ITEM), a k beyond the count -> MISSION_ACK INVALID_SEQUENCE; the GCS's closing MISSION_ACK is counted.
 MISSION_CLEAR_ALL (of one type, or MAV_MISSION_TYPE_ALL) -> MISSION_ACK ACCEPTED. MISSION_SET_CURRENT k ->
 MISSION_CURRENT k (in AUTO the vehicle turns to item k at once); MISSION_CURRENT is also a telemetry stream
-(1 Hz, REQUEST_DATA_STREAM's EXTENDED_STATUS group, as ArduPilot) and is sent whenever the current item changes.
+(1 Hz, REQUEST_DATA_STREAM's EXTENDED_STATUS group, as ArduPilot) and is sent whenever the current item changes
+(both by :mod:`.auto`, whose state the message reports).
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ from dataclasses import dataclass, field, replace
 
 from gsrc_mav.mavlink.frames import mavlink2 as m
 
-from .dispatch import Timer
+from .dispatch import Listeners, Timer
 
 TYPES = (m.MAV_MISSION_TYPE_MISSION, m.MAV_MISSION_TYPE_FENCE, m.MAV_MISSION_TYPE_RALLY)
 MAX_ITEMS = 1000             # the stub's store per type: a larger count is refused with NO_SPACE
@@ -51,6 +54,10 @@ GLOBAL_FRAMES = (m.MAV_FRAME_GLOBAL, m.MAV_FRAME_GLOBAL_INT)
 RELATIVE_FRAMES = (m.MAV_FRAME_GLOBAL_RELATIVE_ALT, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                    m.MAV_FRAME_GLOBAL_TERRAIN_ALT, m.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
 FRAMES = GLOBAL_FRAMES + RELATIVE_FRAMES + (m.MAV_FRAME_MISSION,)
+# What a listener of Missions is told, as listener(change, seq): the mission or its current item was set from
+# outside (an upload, a clear, MISSION_SET_CURRENT: what AUTO flies must be planned again; seq: the current item),
+# or item seq was flown to completion (advance).
+CHANGED, REACHED = "changed", "reached"
 
 
 @dataclass(frozen=True)
@@ -139,7 +146,8 @@ class Missions:
         self.uploads: dict[int, Upload] = {}
         self.completed: dict[int, tuple[tuple[int, int], int]] = {}   # type -> (uploader, count) of the last one
         self.current = first_item     # the mission item flown (or to be flown) in AUTO
-        self.on_change = lambda: None    # the current item or the mission changed (auto.Navigator replans)
+        self.complete = False         # the last item was flown to completion (and none set current since)
+        self.listeners = Listeners()  # told listener(CHANGED or REACHED, seq)
         self.counts = {"mission_uploads": 0, "mission_uploads_cancelled": 0, "mission_uploads_refused": 0,
                        "mission_items_received": 0, "mission_items_out_of_sequence": 0, "mission_rerequests": 0,
                        "mission_downloads_acked": 0, "mission_items_sent": 0, "mission_items_reached": 0}
@@ -149,8 +157,22 @@ class Missions:
         return self.stores[m.MAV_MISSION_TYPE_MISSION]
 
     def set_current(self, seq: int) -> None:
+        """Item ``seq`` is flown next, the mission as new (not complete); listeners told CHANGED."""
         self.current = seq
-        self.on_change()
+        self.complete = False
+        self.listeners.notify(CHANGED, seq)
+
+    def advance(self, seq: int) -> bool:
+        """Item ``seq`` was flown to completion: counted, the next item made current, or the mission complete if it
+        was the last; listeners told REACHED. True if an item follows."""
+        self.counts["mission_items_reached"] += 1
+        more = seq + 1 < len(self.items)
+        if more:
+            self.current = seq + 1
+        else:
+            self.complete = True
+        self.listeners.notify(REACHED, seq)
+        return more
 
     # ---- upload ----------------------------------------------------------------------------------------
     def count(self, stamp: float, msg) -> list:
@@ -305,19 +327,12 @@ def _ack(peer: tuple[int, int], result: int, kind: int):
     return m.MAVLink_mission_ack_message(*peer, result, kind)
 
 
-def register(dispatch, vehicle) -> None:
-    """The mission protocol's messages (answered with ``vehicle.send``), its timer (``vehicle.timers``), the
-    MISSION_CURRENT stream, and AUTO (:mod:`.auto`: a process of the vehicle's scheduler)."""
-    from . import auto
-
+def register(dispatch, vehicle) -> Missions:
+    """The mission protocol's messages (answered with ``vehicle.send``) and its timer (``vehicle.timers``); the
+    runtime keeps the returned store as ``vehicle.missions``."""
     flavour = vehicle.action.flavour
     missions = Missions(flavour.first_item, vehicle.cfg.mission_retry, vehicle.cfg.mission_timeout,
                         flavour.mission_in_place)
-    vehicle.missions = missions
-    navigator = auto.register(vehicle, missions)
-
-    def current_message():
-        return navigator.mission_current()
 
     def reply(replies) -> None:
         for r in replies:
@@ -331,7 +346,8 @@ def register(dispatch, vehicle) -> None:
                           ("MISSION_REQUEST_INT", missions.request), ("MISSION_REQUEST", missions.request),
                           ("MISSION_ACK", missions.ack), ("MISSION_CLEAR_ALL", missions.clear_all)):
         dispatch.register(kind, answer(handler))
-    # Answered with MISSION_CURRENT (the navigator sends it on every change); an item that does not exist: ignored.
+    # Answered with MISSION_CURRENT (by the mission's listener, vehicle_sim/auto.py); an item that does not exist:
+    # ignored.
     dispatch.register("MISSION_SET_CURRENT", missions.set_current_message)
     vehicle.timers.append(Timer("mission protocol", missions.next_wall, lambda now: reply(missions.fire(now))))
-    vehicle.stream_messages[m.MAVLINK_MSG_ID_MISSION_CURRENT] = current_message
+    return missions

@@ -220,12 +220,11 @@ class ParamStream:
         return out
 
 
-def register(dispatch, vehicle) -> None:
+def register(dispatch, vehicle) -> ParamStream:
     """PARAM_REQUEST_LIST (streamed: a timer of ``vehicle.timers``), PARAM_REQUEST_READ and PARAM_SET, answered
-    with PARAM_VALUE (``vehicle.send``)."""
+    with PARAM_VALUE (``vehicle.send``); the runtime keeps the returned stream as ``vehicle.param_stream``."""
     params = vehicle.params
     stream = ParamStream(params, PARAM_BURST, PARAM_BURST / vehicle.cfg.param_rate)
-    vehicle.param_stream = stream
 
     def reply(replies) -> None:
         for r in replies:
@@ -246,6 +245,7 @@ def register(dispatch, vehicle) -> None:
     dispatch.register("PARAM_REQUEST_READ", lambda _stamp, msg: reply(params.request_read(msg)))
     dispatch.register("PARAM_SET", set_)
     vehicle.timers.append(Timer("param stream", stream.next_wall, lambda now: reply(stream.fire(now))))
+    return stream
 
 
 def _name(param_id) -> str:

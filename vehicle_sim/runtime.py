@@ -20,6 +20,7 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 from gsrc_mav.mavlink.clock import EpochLatch, SharedClock
 from gsrc_mav.mavlink.endpoint import MavEndpoint
@@ -32,13 +33,18 @@ from gsrc_mav.model.trajectories import build_trajectory
 from gsrc_mav.records import write_json_atomic
 from gsrc_mav.scheduling import Scheduler, Ticker
 
-from . import action, flow, mission, params, setpoints, telemetry
+from . import action, auto, flow, mission, params, setpoints, telemetry
 from .action import Action, Outcome
+from .auto import Navigator
 from .dispatch import Dispatch, Timer
+from .mission import Missions
 from .modes import FLAVOURS
-from .params import Params, default_params, from_file, own_params
+from .params import Params, ParamStream, default_params, from_file, own_params
 from .telemetry import Heading, Home
 from .track import TrackWriter
+
+if TYPE_CHECKING:
+    from gsrc_mav.mavlink.signing import Signing
 
 SYSID, COMPID = 1, 1
 MAX_WAIT = 0.05               # wall seconds between checks of the stop flag
@@ -73,15 +79,71 @@ class VehicleConfig:
 
 
 class Vehicle:
-    def __init__(self, sc: Scenario, scheme: SchemeSpec, cfg: VehicleConfig):
+    """One vehicle: its endpoint, its model, its capabilities, composed here (as MAVSDK's core composes one plugin
+    per capability); every attribute is declared below, none is added by a capability module (each module's
+    ``register`` returns what the runtime keeps). Wall time is read from ``wall_now`` alone (time.time unless a
+    test injects a clock), so nothing here is a module global and one process may host several vehicles."""
+
+    sc: Scenario
+    cfg: VehicleConfig
+    wall_now: Callable[[], float]         # wall seconds now (Unix time)
+    tti: float
+    n_tti: int
+    queue_kind: str
+    endpoint: MavEndpoint
+    signing: Signing | None
+    track: TrackWriter
+    # The model on the shared clock: t = 0 (the epoch), the receiver (queue x kinematics x failsafe x fence), the
+    # TTI ticker and the scheduler of its processes.
+    epoch: EpochLatch
+    offboard: Receiver
+    ttis: Ticker
+    scheduler: Scheduler
+    # The capabilities, and the wiring between them (vehicle_sim/dispatch.py): the receive path (the clock's
+    # announcement, then each capability's messages), a capability's own wall-clock work (dispatch.Timer) and its
+    # streams (message id -> the message now), ticked beside the telemetry streams.
+    dispatch: Dispatch
+    timers: list[Timer]
+    stream_messages: dict[int, Callable[[], object]]
+    action: Action                        # arm, modes, commands
+    params: Params
+    param_stream: ParamStream             # PARAM_REQUEST_LIST's answer, a few PARAM_VALUE a tick
+    missions: Missions                    # the mission protocol's stores and uploads
+    navigator: Navigator                  # AUTO: flies the mission, a process of the scheduler
+    flow: flow.StreamSlowdown             # ArduPilot's flow control on the radio's RADIO_STATUS
+    heading: Heading
+    # The telemetry streams: wall rates (Hz; 0: stopped) and each one's next wall time.
+    default_rates: dict[int, float]
+    rates: dict[int, float]
+    next_wall: dict[int, float]
+    # Setpoints: the last one's wall stamp (PX4's OFFBOARD needs a stream), the newest one held outside OFFBOARD.
+    last_setpoint_wall: float | None
+    _held: tuple | None
+    # What the run did, and what went wrong: nothing a peer sends may stop the vehicle (the module's docstring).
+    counts: dict[str, int]
+    stop_requested: bool
+    stopped_by: str | None                # the signal's name when one stopped the vehicle: the run is partial
+    error: str | None                     # an exception that escaped the loop: the run is partial
+    handler_errors: int                   # frames whose handling raised: counted, the vehicle carries on
+    first_handler_error: str | None
+    timer_errors: int                     # streams (and the greeting) whose sending raised
+    first_timer_error: str | None
+    model_errors: int                     # model events that raised: retried after MAX_WAIT, never spun on
+    first_model_error: str | None
+    _model_retry: float                   # wall time before which a failed model step is not retried
+    first_unpackable: str | None
+
+    def __init__(self, sc: Scenario, scheme: SchemeSpec, cfg: VehicleConfig,
+                 wall_now: Callable[[], float] = time.time):
         self.sc = sc
         self.cfg = cfg
+        self.wall_now = wall_now
         self.tti = sc.timing.tti
         self.n_tti = sc.timing.n_tti
         self.endpoint = MavEndpoint(cfg.listen, SYSID, COMPID, repeat_window=REPEAT_WINDOW)
         self.action = Action(FLAVOURS[cfg.autopilot], self._setpoints_streaming)
         self.heading = Heading()
-        self.last_setpoint_wall: float | None = None
+        self.last_setpoint_wall = None
         speeds = limits.default_speeds(cfg.autopilot, sc.actions.vx, sc.actions.vy, sc.actions.vz)
         own = own_params(cfg.autopilot, SYSID, cfg.failsafe_timeout, *speeds)
         self.params = Params(default_params(cfg.autopilot, SYSID, cfg.failsafe_timeout, *speeds)
@@ -111,35 +173,33 @@ class Vehicle:
                               m.MAVLINK_MSG_ID_SYS_STATUS: cfg.status_hz,
                               m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: cfg.position_hz}
         self.rates = dict(self.default_rates)
-        self.next_wall = {mid: time.time() for mid in self.rates}
+        self.next_wall = {mid: self.wall_now() for mid in self.rates}
         self.counts = {"setpoints_received": 0, "setpoints_ignored_not_offboard": 0, "setpoints_rejected": 0,
                        **{f"setpoints_rejected_{r}": 0 for r in setpoints.REASONS},
                        "setpoints_flown_on_entry": 0, "setpoints_clamped": 0, "commands": 0, "position_reports": 0,
-                       "position_reports_stamped": 0,
-                       "params_sent": 0, "streams_requested": 0, "telemetry_unpackable": 0}
+                       "position_reports_stamped": 0, "params_sent": 0, "param_lists_coalesced": 0,
+                       "streams_requested": 0, "telemetry_unpackable": 0}
         self._held = None
         self.stop_requested = False
-        self.counts["param_lists_coalesced"] = 0
-        self.stopped_by: str | None = None    # the signal's name when one stopped the vehicle: the run is partial
-        self.handler_errors = 0               # frames whose handling raised: counted, the vehicle carries on
-        self.first_handler_error: str | None = None
-        self.timer_errors = 0                 # streams (and the greeting) whose sending raised
-        self.first_timer_error: str | None = None
-        self.model_errors = 0                 # model events that raised: retried after MAX_WAIT, never spun on
-        self.first_model_error: str | None = None
-        self._model_retry = -math.inf         # wall time before which a failed model step is not retried
-        self.first_unpackable: str | None = None
-        self.error: str | None = None         # an exception that escaped the loop: the run is partial
-        # The receive path: the clock's announcement, then each capability's messages (vehicle_sim/dispatch.py);
-        # a capability's own wall-clock work (dispatch.Timer) and streams of its own (message id -> the message
-        # now) are ticked beside the telemetry streams.
+        self.stopped_by = None
+        self.error = None
+        self.handler_errors, self.first_handler_error = 0, None
+        self.timer_errors, self.first_timer_error = 0, None
+        self.model_errors, self.first_model_error = 0, None
+        self._model_retry = -math.inf
+        self.first_unpackable = None
         self.dispatch = Dispatch(SYSID, COMPID)
-        self.timers: list[Timer] = []
-        self.stream_messages: dict[int, Callable[[], object]] = {}
+        self.timers = []
+        self.stream_messages = {}
         self.dispatch.register("SYSTEM_TIME", self._system_time)
-        self.flow = flow.StreamSlowdown()     # ArduPilot's flow control on the radio's RADIO_STATUS
-        for capability in (setpoints, action, params, mission, telemetry, flow):
+        self.flow = flow.StreamSlowdown()
+        for capability in (setpoints, action, telemetry, flow):
             capability.register(self.dispatch, self)
+        self.param_stream = params.register(self.dispatch, self)
+        self.missions = mission.register(self.dispatch, self)
+        # After the TTI ticker, the receiver and the draws in the scheduler: a leg starts after the model's own
+        # events at the same instant.
+        self.navigator = auto.register(self, self.missions)
 
     # ---- the clock -------------------------------------------------------------------------------------
     @property
@@ -203,7 +263,7 @@ class Vehicle:
     def _send_stamped(self, t: float, p, v) -> None:
         # On the shared clock, and only from t = 0 on: a report before the epoch would be stamped in the future
         # (1 ms of slack for the float rounding of wall(emulated(now)), far below the epoch margin).
-        if self.clock is not None and self.clock.wall(t) <= time.time() + 1e-3:
+        if self.clock is not None and self.clock.wall(t) <= self.wall_now() + 1e-3:
             self.send(telemetry.position_report, self.clock, t, p, v)
             self.counts["position_reports_stamped"] += 1
 
@@ -279,7 +339,7 @@ class Vehicle:
         self.send(m.MAVLink_command_ack_message, out.command, out.result, 0, 0, msg.get_srcSystem(),
                   msg.get_srcComponent())
         for mid in out.send:
-            self._send_stream(mid, time.time())
+            self._send_stream(mid, self.wall_now())
         if out.interval is not None:
             mid, hz = out.interval
             self.rates[mid] = self.default_rates[mid] if hz < 0 else hz
@@ -287,17 +347,17 @@ class Vehicle:
                 and self._held is not None:
             stamp, held, sp, key = self._held
             self._held = None
-            if time.time() - stamp <= STREAM_WINDOW:
+            if self.wall_now() - stamp <= STREAM_WINDOW:
                 self.counts["setpoints_flown_on_entry"] += 1
-                self._fly(max(stamp, time.time()), held, sp, key)
+                self._fly(max(stamp, self.wall_now()), held, sp, key)
         if out.hold_reason is not None:
-            t = self.clock.emulated(time.time()) if self.clock is not None else self.offboard.t
+            t = self.clock.emulated(self.wall_now()) if self.clock is not None else self.offboard.t
             self._run_model_until(t)
             self.offboard.hold(t, out.hold_reason)
-            self.heading.stop(time.time())
+            self.heading.stop(self.wall_now())
 
     def _setpoints_streaming(self) -> bool:
-        return self.last_setpoint_wall is not None and time.time() - self.last_setpoint_wall <= STREAM_WINDOW
+        return self.last_setpoint_wall is not None and self.wall_now() - self.last_setpoint_wall <= STREAM_WINDOW
 
     def setpoint(self, stamp: float, msg) -> None:
         self.counts["setpoints_received"] += 1
@@ -338,7 +398,7 @@ class Vehicle:
     def run(self) -> dict:
         try:
             while not self.stop_requested:
-                deadline = min([self._next_model_wall(), time.time() + MAX_WAIT]
+                deadline = min([self._next_model_wall(), self.wall_now() + MAX_WAIT]
                                + [w for mid, w in self.next_wall.items() if self.rates[mid] > 0]
                                + [w for timer in self.timers if (w := timer.next_wall()) is not None])
                 self.endpoint.wait(deadline)
@@ -350,8 +410,8 @@ class Vehicle:
                         self.handler_errors += 1
                         self.first_handler_error = self.first_handler_error or f"{msg.get_type()}: {e!r}"
                 if not had_peer and self.endpoint.peer is not None:   # greet a new GCS at once
-                    self._guarded("timer", "HEARTBEAT", self._send_stream, m.MAVLINK_MSG_ID_HEARTBEAT, time.time())
-                now = time.time()
+                    self._guarded("timer", "HEARTBEAT", self._send_stream, m.MAVLINK_MSG_ID_HEARTBEAT, self.wall_now())
+                now = self.wall_now()
                 if self.clock is not None and now >= self._model_retry:
                     if not self._guarded("model", "model step", self._run_model_until, self.clock.emulated(now)):
                         self._model_retry = now + MAX_WAIT
