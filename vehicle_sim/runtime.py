@@ -82,7 +82,7 @@ class Vehicle:
     """One vehicle: its endpoint, its model, its capabilities, composed here (as MAVSDK's core composes one plugin
     per capability); every attribute is declared below, none is added by a capability module (each module's
     ``register`` returns what the runtime keeps). Wall time is read from ``wall_now`` alone (time.time unless a
-    test injects a clock), so nothing here is a module global and one process may host several vehicles."""
+    test injects a clock), and no state is a module global."""
 
     sc: Scenario
     cfg: VehicleConfig
