@@ -27,12 +27,12 @@ $(RUNTIME): pyproject.toml
 	touch $@
 
 # Every optional extra too, so that the suite runs the tests of what they bring (Stable-Baselines3 on our env, the
-# Ray executor) instead of skipping them. Listed here, so a change of the list installs again. (Numba, whose kernel
+# Ray executor, pyulog's flight logs) instead of skipping them. Listed here, so a change of the list installs again. (Numba, whose kernel
 # the array engine's tests run, is a runtime dependency.)
 $(TESTDEPS): $(RUNTIME) Makefile
-	@echo "== set-up: the test extras: pytest, ruff, MAVSDK, MAVProxy, Stable-Baselines3, Ray (first time"
-	@echo "   only: ~2 min and 1.5 GB more, most of it MAVProxy's opencv and vtk and Ray)"
-	$(PIP) install --quiet -e '.[test,bench,cluster]'
+	@echo "== set-up: the test extras: pytest, ruff, MAVSDK, MAVProxy, Stable-Baselines3, Ray, pyulog (first"
+	@echo "   time only: ~2 min and 1.5 GB more, most of it MAVProxy's opencv and vtk and Ray)"
+	$(PIP) install --quiet -e '.[test,bench,cluster,logs]'
 	touch $@
 
 venv: $(RUNTIME)

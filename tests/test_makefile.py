@@ -39,8 +39,8 @@ def test_demo_installs_the_runtime_only_and_heads_each_part(tmp_path):
 
 def test_test_adds_the_test_extras_and_runs_ruff_then_pytest(tmp_path):
     lines = plan("test", tmp_path)
-    # Every extra, so that no test of an optional part (SB3, Ray) skips in CI; Numba is a runtime dependency.
-    assert index(lines, "install --quiet -e '.[test,bench,cluster]'") < index(lines, "ruff check") \
+    # Every extra, so that no test of an optional part (SB3, Ray, pyulog) skips in CI; Numba is a runtime dependency.
+    assert index(lines, "install --quiet -e '.[test,bench,cluster,logs]'") < index(lines, "ruff check") \
         < index(lines, "-m pytest")
 
 

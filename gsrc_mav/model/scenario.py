@@ -114,8 +114,9 @@ class Actions:
 
 @dataclass(frozen=True)
 class Trajectory:
-    kind: str = spec("line", help="target trajectory: line, random, csv (one waypoint per TTI) or plan (a "
-                     "QGroundControl .plan flown at `speed`)", choices=("line", "random", "csv", "plan"))
+    kind: str = spec("line", help="target trajectory: line, random, csv (one waypoint per TTI), plan (a "
+                     "QGroundControl .plan flown at `speed`), tlog or ulog (a logged flight's track)",
+                     choices=("line", "random", "csv", "plan", "tlog", "ulog"))
     p0: tuple[float, float, float] = spec((80.0, 80.0, 20.0), help="p_0 = g_0, start position in metres "
                                           "(paper: (80, 80, 20))")
     velocity: tuple[float, float, float] = spec((3000.0, 2000.0, 0.0), help="line: target velocity in m/s "
@@ -123,9 +124,28 @@ class Trajectory:
     seed: int = spec(7, help="random: seed of the target trajectory (fixed across Monte Carlo runs)", lo=0)
     radius: float = spec(500.0, help="R, horizontal disk radius around the BS in metres (ours: 500)",
                          lo=0.0, lo_open=True, hi=1e7)
-    file: str | None = spec(None, help="csv/plan: path of the waypoint file (relative to the scenario file)")
+    file: str | None = spec(None, help="csv/plan/tlog/ulog: path of the waypoint file or flight log (relative to "
+                            "the scenario file)")
     speed: float | None = spec(None, help="plan: ground speed along the mission in m/s (default: |velocity|)",
                                lo=0.0, lo_open=True, hi=1e7)
+    # The log fields default to None (unset) so that the digests of scenarios without them, and so the shipped
+    # checkpoints, stay valid (Scenario.digest).
+    position: str | None = spec(None, help="tlog/ulog: local (LOCAL_POSITION_NED, vehicle_local_position) or "
+                                "global (GLOBAL_POSITION_INT, vehicle_global_position); default: local where the "
+                                "log holds it", choices=("local", "global"))
+    system: int | None = spec(None, help="tlog: the MAVLink system id whose positions are read (default: the only "
+                              "one that sends them)", lo=1, hi=255)
+    instance: int | None = spec(None, help="ulog: the topic's instance, its multi_id (default: the only one)",
+                                lo=0, hi=255)
+    start: float | None = spec(None, help="tlog/ulog: g_0 is the track at this many log seconds after its first "
+                               "position (default: 0)", lo=0.0, hi=1e7)
+    end: float | None = spec(None, help="tlog/ulog: g_N_TTI is the track at this log second, the window spread "
+                             "evenly over the episode (default: start + N_TTI T, log time as emulated time)",
+                             lo=0.0, lo_open=True, hi=1e7)
+    max_gap: float | None = spec(None, help="tlog/ulog: the longest time between two positions inside the window, "
+                                 "log seconds, else refused (default: 1)", lo=0.0, lo_open=True, hi=1e7)
+    fit: bool | None = spec(None, help="tlog/ulog: a track that leaves the disk R is scaled into it horizontally "
+                            "about the BS (default: refused)")
 
 
 @dataclass(frozen=True)
@@ -287,8 +307,11 @@ class Scenario:
         if (self.link.k_max - 1) * self.link.t_rep > self.timing.tti * (1 + 1e-9):
             raise ScenarioError("link.k_max", f"(k_max - 1) * t_rep = {(self.link.k_max - 1) * self.link.t_rep:g} s "
                                         f"exceeds T = {self.timing.tti:g} s (Alg. 3)")
-        if self.trajectory.kind in ("csv", "plan") and not self.trajectory.file:
-            raise ScenarioError("trajectory.file", f"required when trajectory.kind is {self.trajectory.kind}")
+        tr = self.trajectory
+        if tr.kind in ("csv", "plan", "tlog", "ulog") and not tr.file:
+            raise ScenarioError("trajectory.file", f"required when trajectory.kind is {tr.kind}")
+        if tr.end is not None and tr.end <= (tr.start or 0.0):
+            raise ScenarioError("trajectory.end", f"{tr.end!r} s is not after trajectory.start ({tr.start or 0.0!r} s)")
         for axis in ("vx", "vy", "vz"):
             values = getattr(self.actions, axis)
             if not values:

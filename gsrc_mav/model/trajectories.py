@@ -1,5 +1,6 @@
-"""Target trajectories g_0 .. g_{N_TTI}: ``line``, seeded ``random`` kept inside the disk R, a CSV of waypoints, or a
-QGroundControl ``.plan`` mission flown at a constant speed."""
+"""Target trajectories g_0 .. g_{N_TTI}: ``line``, seeded ``random`` kept inside the disk R, a CSV of waypoints, a
+QGroundControl ``.plan`` mission flown at a constant speed, or a logged flight's track (``tlog``, ``ulog``:
+flightlogs.py)."""
 
 from __future__ import annotations
 
@@ -97,6 +98,14 @@ EARTH_RADIUS = 6_371_000.0
 NAV_WAYPOINT, NAV_TAKEOFF = 16, 22
 
 
+def tangent_plane(lat, lon, lat0: float, lon0: float) -> tuple[np.ndarray, np.ndarray]:
+    """(north, east) metres of lat, lon (degrees) about lat0, lon0: the flat-earth (equirectangular) local tangent
+    plane on a sphere of EARTH_RADIUS, good to centimetres over the few kilometres a mission or a flight spans."""
+    north = EARTH_RADIUS * np.radians(np.asarray(lat, float) - lat0)
+    east = EARTH_RADIUS * math.cos(math.radians(lat0)) * np.radians(np.asarray(lon, float) - lon0)
+    return north, east
+
+
 @dataclass(frozen=True)
 class PlanItem:
     """One SimpleItem of a QGroundControl .plan: its MAV_CMD, MAV_FRAME and seven params (null -> NaN)."""
@@ -143,7 +152,7 @@ def plan_waypoints(path) -> np.ndarray:
     """A QGroundControl .plan's waypoints in metres, paper frame (x north, y east, z up) about its home position.
 
     Home is ``mission.plannedHomePosition`` (else the first waypoint); altitudes are taken as relative to home.
-    Flat-earth (equirectangular) projection: good to centimetres over the few kilometres a mission spans.
+    The local tangent plane of :func:`tangent_plane`.
     """
     home, items = plan_items(path, complex_ok=True)
     coords = [list(item.params[4:7]) for item in items if item.command in (NAV_WAYPOINT, NAV_TAKEOFF)
@@ -151,10 +160,8 @@ def plan_waypoints(path) -> np.ndarray:
     if len(coords) < 2:
         raise ScenarioError("trajectory.file", f"{path} holds fewer than two waypoints")
     home = home or coords[0]
-    lat0, lon0 = math.radians(float(home[0])), math.radians(float(home[1]))
-    pts = [[EARTH_RADIUS * (math.radians(lat) - lat0),
-            EARTH_RADIUS * math.cos(lat0) * (math.radians(lon) - lon0), alt] for lat, lon, alt in coords]
-    return np.asarray(pts, float)
+    lat, lon, alt = np.asarray(coords, float).T
+    return np.column_stack([*tangent_plane(lat, lon, float(home[0]), float(home[1])), alt])
 
 
 def along_polyline(vertices: np.ndarray, speed: float, tti: float, n_tti: int) -> np.ndarray:
@@ -174,6 +181,10 @@ def build_trajectory(sc: Scenario) -> TargetTrajectory:
                          sc.channel.bs_position, tr.seed)
     elif tr.kind == "csv":
         wp = from_csv(sc.resolve_path(tr.file), tm.n_tti)
+    elif tr.kind in ("tlog", "ulog"):
+        from .flightlogs import log_waypoints  # imports this module
+
+        wp = log_waypoints(sc)
     else:
         speed = tr.speed if tr.speed is not None else float(np.linalg.norm(tr.velocity))
         wp = along_polyline(plan_waypoints(sc.resolve_path(tr.file)), speed, tm.tti, tm.n_tti)
