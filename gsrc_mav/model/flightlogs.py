@@ -4,7 +4,8 @@ tracks") describes the fields, the frame, the resampling and the refusals.
 
 The position samples of one source are cleaned (a sample that is not finite or that the log marks invalid, or whose
 time is not after the last kept one, is dropped and counted), put in the paper's frame about the first kept sample,
-and resampled to the TTIs by linear interpolation in time. Times are the vehicle's own sample times (``time_boot_ms``
+and resampled to the TTIs by linear interpolation in time. A log is a MAVLink boundary (docs/design.md §2): its NED
+positions become the paper's frame here. Times are the vehicle's own sample times (``time_boot_ms``
 of the MAVLink message, a ULog message's ``timestamp``), not the logger's arrival times, which carry the link's delay.
 """
 
@@ -25,6 +26,7 @@ MAX_GAP_S = 1.0          # trajectory.max_gap left unset: a telemetry stream at 
 TLOG_MESSAGES = {"local": "LOCAL_POSITION_NED", "global": "GLOBAL_POSITION_INT"}
 ULOG_TOPICS = {"local": "vehicle_local_position", "global": "vehicle_global_position"}
 FIELD = "trajectory.file"
+CLOCK_S = 1e-6           # a ULog's clock tick: a window end that far past the last sample is at it (float rounding)
 
 
 @dataclass(frozen=True)
@@ -41,13 +43,16 @@ class LoggedTrack:
 def _samples_tlog(path: Path, position: str | None, system: int | None) -> tuple[str, str, np.ndarray, np.ndarray]:
     """(kind, source, t, values) of the chosen system's LOCAL_POSITION_NED (t, n, e, d) or GLOBAL_POSITION_INT
     (t, lat, lon, alt up), in log order."""
+    # As gsrc_mav/mavlink/frames.py does (a layer above this one): MAVLINK20 makes set_dialect load the MAVLink 2
+    # module, which reads MAVLink 1 frames too.
+    os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
-
-    from ..mavlink import frames  # noqa: F401  sets MAVLINK20, so that the dialect below reads MAVLink 2 frames too
 
     rows: dict[tuple[str, int, int], list[tuple[float, ...]]] = {}
     try:
-        log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+        # mavlogfile itself, not mavlink_connection, which would read a file named *.bin as a DataFlash log.
+        mavutil.set_dialect("ardupilotmega")
+        log = mavutil.mavlogfile(str(path))
     except OSError as e:
         raise ScenarioError(FIELD, f"cannot read {path}: {e.strerror}") from None
     try:
@@ -66,15 +71,8 @@ def _samples_tlog(path: Path, position: str | None, system: int | None) -> tuple
         log.close()
     if not rows:
         raise ScenarioError(FIELD, f"{path} holds no LOCAL_POSITION_NED or GLOBAL_POSITION_INT")
-    systems = sorted({s for _, s, _ in rows})
-    if system is None:
-        if len(systems) > 1:
-            raise ScenarioError("trajectory.system", f"{path} holds positions of systems "
-                                f"{', '.join(map(str, systems))}: pick one")
-        system = systems[0]
-    elif system not in systems:
-        raise ScenarioError("trajectory.system", f"{path} holds no position of system {system} (it holds systems "
-                            f"{', '.join(map(str, systems))})")
+    system = _pick_one(system, sorted({s for _, s, _ in rows}), "trajectory.system", path, "positions of", "system",
+                       "systems")
     kind = _pick_kind(position, {k for k, name in TLOG_MESSAGES.items() if any(
         m == name and s == system for m, s, _ in rows)}, path, f"system {system}", TLOG_MESSAGES)
     name = TLOG_MESSAGES[kind]
@@ -104,15 +102,8 @@ def _samples_ulog(path: Path, position: str | None, instance: int | None) -> tup
     kind = _pick_kind(position, {k for k, name in ULOG_TOPICS.items() if any(n == name for n, _ in topics)},
                       path, "the log", ULOG_TOPICS)
     name = ULOG_TOPICS[kind]
-    instances = sorted(i for n, i in topics if n == name)
-    if instance is None:
-        if len(instances) > 1:
-            raise ScenarioError("trajectory.instance", f"{path} holds {name} instances "
-                                f"{', '.join(map(str, instances))}: pick one")
-        instance = instances[0]
-    elif instance not in instances:
-        raise ScenarioError("trajectory.instance", f"{path} holds no {name} instance {instance} (it holds "
-                            f"{', '.join(map(str, instances))})")
+    instance = _pick_one(instance, sorted(i for n, i in topics if n == name), "trajectory.instance", path, name,
+                         "instance", "instances")
     d = topics[(name, instance)]
     fields = ("x", "y", "z") if kind == "local" else ("lat", "lon", "alt")
     missing = [f for f in fields if f not in d]
@@ -126,6 +117,19 @@ def _samples_ulog(path: Path, position: str | None, instance: int | None) -> tup
             valid &= np.asarray(d[flag]) != 0
     values = np.column_stack([np.asarray(d[f], float) for f in fields] + [valid.astype(float)])
     return kind, f"{name} instance {instance}", np.asarray(d["timestamp"], float) * 1e-6, values
+
+
+def _pick_one(chosen: int | None, present: list[int], field: str, path: Path, of: str, one: str, many: str) -> int:
+    """The source asked for, or the only one present; refused where several are and none is asked for, or where
+    the one asked for is absent."""
+    listed = ", ".join(map(str, present))
+    if chosen is None:
+        if len(present) > 1:
+            raise ScenarioError(field, f"{path} holds {of} {many} {listed}: pick one")
+        return present[0]
+    if chosen not in present:
+        raise ScenarioError(field, f"{path} holds no {of} {one} {chosen} (it holds {many} {listed})")
+    return chosen
 
 
 def _pick_kind(position: str | None, present: set[str], path: Path, of: str, names: dict[str, str]) -> str:
@@ -172,7 +176,10 @@ def _read(kind: str, path: str, mtime_ns: int, position: str | None, source_id: 
         # Counted and said once per process (the reading is cached): the track is still flown.
         print(f"gsrc-mav: {path}: {source}: dropped " + ", ".join(f"{v} {k}" for k, v in dropped.items() if v),
               file=sys.stderr)
-    return LoggedTrack(source, t - t[0], paper_frame(pos_kind, values), dropped)
+    track = LoggedTrack(source, t - t[0], paper_frame(pos_kind, values), dropped)
+    track.t.setflags(write=False)       # shared by every caller of the cache
+    track.xyz.setflags(write=False)
+    return track
 
 
 def read_track(sc: Scenario) -> LoggedTrack:
@@ -190,7 +197,7 @@ def resample(track: LoggedTrack, start: float, end: float, n_tti: int, max_gap: 
     """g_i = the track at log time start + i (end - start) / N_TTI, i = 0..N_TTI, linear in time between the two
     samples around it. The window must lie inside the track, without a gap over ``max_gap`` seconds."""
     t = track.t
-    if end > t[-1]:
+    if end > t[-1] + CLOCK_S:
         field = "trajectory.end" if start < t[-1] else "trajectory.start"
         raise ScenarioError(field, f"the window {start:g}..{end:g} s ends after {track.source}'s last position "
                             f"({t[-1]:g} s after its first)")
