@@ -198,6 +198,16 @@ def test_invalid_ulog_estimates_are_dropped_and_counted(tmp_path, capsys):
             (0.3, math.nan, 0.0, 0.0, True), (0.4, *NED[2], True)]
     np.testing.assert_allclose(waypoints("ulog", local_ulog(tmp_path, {0: rows}), *TIMING), BY_HAND, atol=1e-6)
     assert "dropped 2 invalid" in capsys.readouterr().err
+    # vehicle_global_position's flags (PX4 1.14 on): the sample at 0.1 s, 1 km off, is marked invalid.
+    fields = (*fl.GLOBAL_FIELDS, ("bool", "lat_lon_valid"), ("bool", "alt_valid"))
+    rows = [(round((BOOT + t) * 1e6), 47.0 + dlat, 8.5, 500.0, ok, True)
+            for t, dlat, ok in ((0.0, 0.0, True), (0.1, 0.01, False), (0.2, 1e-4, True))]
+    path = tmp_path / "g.ulg"
+    fl.write_ulog(path, [("vehicle_global_position", 0, fields, rows)])
+    wp = waypoints("ulog", path, "timing.tti=0.1", "timing.n_tti=2")
+    north = EARTH_RADIUS * math.radians(1e-4)                                     # 11.1195 m
+    np.testing.assert_allclose(wp[:, 0], [0.0, north / 2, north], rtol=1e-7)
+    assert "dropped 1 invalid" in capsys.readouterr().err
 
 
 # ---- refusals ------------------------------------------------------------------------------------------------

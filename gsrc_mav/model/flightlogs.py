@@ -110,9 +110,10 @@ def _samples_ulog(path: Path, position: str | None, instance: int | None) -> tup
     if missing:
         raise ScenarioError(FIELD, f"{path}: {name} has no field {missing[0]}")
     n = len(d["timestamp"])
-    # vehicle_local_position flags its estimate: a sample whose horizontal or vertical part is invalid is dropped.
+    # The estimator flags its estimate (vehicle_global_position since PX4 1.14): a sample whose horizontal or
+    # vertical part is invalid is dropped.
     valid = np.ones(n, bool)
-    for flag in ("xy_valid", "z_valid") if kind == "local" else ():
+    for flag in ("xy_valid", "z_valid") if kind == "local" else ("lat_lon_valid", "alt_valid"):
         if flag in d:
             valid &= np.asarray(d[flag]) != 0
     values = np.column_stack([np.asarray(d[f], float) for f in fields] + [valid.astype(float)])
