@@ -60,6 +60,7 @@ def write_tlog(path, records: Iterable[tuple[float, int, int, object]]) -> None:
         for wall, system, component, msg in records:
             mav = senders.setdefault((system, component), mavlink2.MAVLink(None, system, component))
             f.write(struct.pack(">Q", round(wall * 1e6)) + msg.pack(mav))
+            mav.seq = (mav.seq + 1) % 256       # as MAVLink.send counts (pack alone does not)
 
 
 def position_messages(t_boot: float, xyz, gxyz) -> list:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import os
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,35 +41,44 @@ class LoggedTrack:
     dropped: dict[str, int]
 
 
-def _samples_tlog(path: Path, position: str | None, system: int | None) -> tuple[str, str, np.ndarray, np.ndarray]:
-    """(kind, source, t, values) of the chosen system's LOCAL_POSITION_NED (t, n, e, d) or GLOBAL_POSITION_INT
-    (t, lat, lon, alt up), in log order."""
+def tlog_messages(path: Path, field: str, types: list[str] | None = None) -> Iterator:
+    """Every message of a tlog, in log order, through pymavlink's mavlogfile (the record's stamp as the message's
+    ``_timestamp``); with ``types`` None, BAD_DATA too (bytes that are no frame, a frame whose CRC fails). A file
+    that cannot be opened or parsed is a one-line ScenarioError naming ``field``."""
     # As gsrc_mav/mavlink/frames.py does (a layer above this one): MAVLINK20 makes set_dialect load the MAVLink 2
     # module, which reads MAVLink 1 frames too.
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
-    rows: dict[tuple[str, int, int], list[tuple[float, ...]]] = {}
     try:
         # mavlogfile itself, not mavlink_connection, which would read a file named *.bin as a DataFlash log.
         mavutil.set_dialect("ardupilotmega")
         log = mavutil.mavlogfile(str(path))
     except OSError as e:
-        raise ScenarioError(FIELD, f"cannot read {path}: {e.strerror}") from None
+        raise ScenarioError(field, f"cannot read {path}: {e.strerror}") from None
     try:
         while True:
-            m = log.recv_match(type=list(TLOG_MESSAGES.values()))
+            try:
+                m = log.recv_match(type=types)
+            except Exception as e:  # noqa: BLE001  a damaged file can make pymavlink's parser raise anything
+                raise ScenarioError(field, f"{path} cannot be read as a tlog ({type(e).__name__}: {e})") from None
             if m is None:
-                break
-            key = (m.get_type(), m.get_srcSystem(), m.get_srcComponent())
-            if key[0] == "LOCAL_POSITION_NED":
-                rows.setdefault(key, []).append((m.time_boot_ms * 1e-3, m.x, m.y, m.z, 1.0))
-            else:
-                rows.setdefault(key, []).append((m.time_boot_ms * 1e-3, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, 1.0))
-    except Exception as e:  # noqa: BLE001  a damaged file can make pymavlink's parser raise anything
-        raise ScenarioError(FIELD, f"{path} cannot be read as a tlog ({type(e).__name__}: {e})") from None
+                return
+            yield m
     finally:
         log.close()
+
+
+def _samples_tlog(path: Path, position: str | None, system: int | None) -> tuple[str, str, np.ndarray, np.ndarray]:
+    """(kind, source, t, values) of the chosen system's LOCAL_POSITION_NED (t, n, e, d) or GLOBAL_POSITION_INT
+    (t, lat, lon, alt up), in log order."""
+    rows: dict[tuple[str, int, int], list[tuple[float, ...]]] = {}
+    for m in tlog_messages(path, FIELD, list(TLOG_MESSAGES.values())):
+        key = (m.get_type(), m.get_srcSystem(), m.get_srcComponent())
+        if key[0] == "LOCAL_POSITION_NED":
+            rows.setdefault(key, []).append((m.time_boot_ms * 1e-3, m.x, m.y, m.z, 1.0))
+        else:
+            rows.setdefault(key, []).append((m.time_boot_ms * 1e-3, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, 1.0))
     if not rows:
         raise ScenarioError(FIELD, f"{path} holds no LOCAL_POSITION_NED or GLOBAL_POSITION_INT")
     system = _pick_one(system, sorted({s for _, s, _ in rows}), "trajectory.system", path, "positions of", "system",

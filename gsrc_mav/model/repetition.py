@@ -48,6 +48,9 @@ class RepetitionState:
     t_rep: float
     sent: list[Repetition] = field(default_factory=list)
     t_arrival: float = math.inf   # t_i^A: earliest arrival among decoded repetitions
+    # A loss process beside the channel (a replayed trace, docs/linktrace.md): loss(t_send) -> lost. Drawn for every
+    # repetition, whatever the channel decides, so its draws do not depend on the channel's.
+    loss: Callable[[float], bool] | None = field(default=None, repr=False, compare=False)
 
     def next_send_time(self) -> float | None:
         """t_{i,k} of the next repetition, or None when K_max are sent or the ACK is already back."""
@@ -60,7 +63,10 @@ class RepetitionState:
     def transmit(self, t: float, position, channel: A2GChannel, draws: RepetitionDraws) -> Repetition:
         """Send the next repetition at ``t`` with the UAV at ``position``; updates t_i^A."""
         k = len(self.sent) + 1
-        rep = Repetition(k, t, channel.transmit(position, *draws.repetition(k)))
+        tx = channel.transmit(position, *draws.repetition(k))
+        if self.loss is not None and self.loss(t) and tx.decoded:
+            tx = Transmission(tx.los, tx.snr, False, math.inf)
+        rep = Repetition(k, t, tx)
         self.sent.append(rep)
         if rep.t_arrival < self.t_arrival:
             self.t_arrival = rep.t_arrival

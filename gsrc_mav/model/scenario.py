@@ -90,6 +90,14 @@ class Link:
                       lo=1, hi=1000)
     t_rep: float = spec(5e-5, help="T_rep, period between repetitions in seconds (paper sweep base: 5e-5)",
                         lo=0.0, hi=10.0)
+    # Unset (None) by default, so the digests of scenarios without a trace stay valid (Scenario.digest).
+    trace: str | None = spec(None, help="a link trace (gsrc-mav linktrace, docs/linktrace.md) replayed on the C&C "
+                             "downlink: a transmission the channel decodes is also lost where the trace's loss "
+                             "process says so (event engine; path relative to the scenario file)")
+    trace_source: str | None = spec(None, help="link.trace: the source SYSTEM:COMPONENT whose loss is replayed "
+                                    "(default: the one with the most frames expected)")
+    trace_end: str | None = spec(None, help="link.trace: past the trace's end, loop (the default), clean (nothing "
+                                 "lost) or lost (everything lost)", choices=("loop", "clean", "lost"))
 
 
 @dataclass(frozen=True)
@@ -307,6 +315,16 @@ class Scenario:
         if (self.link.k_max - 1) * self.link.t_rep > self.timing.tti * (1 + 1e-9):
             raise ScenarioError("link.k_max", f"(k_max - 1) * t_rep = {(self.link.k_max - 1) * self.link.t_rep:g} s "
                                         f"exceeds T = {self.timing.tti:g} s (Alg. 3)")
+        lk = self.link
+        if lk.trace is None:
+            for name in ("trace_source", "trace_end"):
+                if getattr(lk, name) is not None:
+                    raise ScenarioError(f"link.{name}", "needs link.trace")
+        else:
+            # linktrace imports this module, hence here
+            from .linktrace import load_trace
+
+            load_trace(self.resolve_path(lk.trace)).source(lk.trace_source)
         tr = self.trajectory
         if tr.kind in ("csv", "plan", "tlog", "ulog") and not tr.file:
             raise ScenarioError("trajectory.file", f"required when trajectory.kind is {tr.kind}")

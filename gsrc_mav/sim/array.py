@@ -111,6 +111,8 @@ class ArrayEpisodes:
         R = self.runs = len(self.streams)
         if R < 1:
             raise ValueError("ArrayEpisodes needs at least one run")
+        if sc.link.trace is not None:
+            raise ValueError("link.trace is replayed by the event engine only")
         if targets is None:
             targets = build_trajectory(sc)
         if isinstance(targets, TargetTrajectory):
@@ -651,12 +653,16 @@ def run_array_batches(sc: Scenario, scheme: SchemeSpec, streams, generator, targ
         yield run_array(sc, scheme, streams[lo:lo + step], generator, targets, channel, backend, record_errors)
 
 
-def choose_engine(engine: str, generator, channel, queue: str | None = None) -> tuple[str, str]:
-    """(engine to run, why): ``auto`` takes the array engine where it applies (``queue``: the scheme's)."""
+def choose_engine(engine: str, generator, channel, queue: str | None = None,
+                  trace: str | None = None) -> tuple[str, str]:
+    """(engine to run, why): ``auto`` takes the array engine where it applies (``queue``: the scheme's; ``trace``:
+    the scenario's link.trace)."""
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}; known: {', '.join(ENGINES)}")
     if engine == "event":
         return "event", "asked for"
+    if trace is not None:
+        return "event", "link.trace is replayed by the event engine only"
     if queue is not None and queue not in ARRAY_QUEUES:
         return "event", f"the {queue!r} queue is not one the array engine runs ({', '.join(ARRAY_QUEUES)})"
     if not array_generator(generator):
@@ -680,7 +686,7 @@ def simulate_runs(sc: Scenario, scheme_name: str, runs: int, seed: int, engine: 
     scheme = sc.scheme(scheme_name)
     target = build_trajectory(sc)
     generator = make_generator(scheme.generator, sc, target, scheme=scheme, **(generator_kwargs or {}))
-    chosen, why = choose_engine(engine, generator, channel, scheme.queue)
+    chosen, why = choose_engine(engine, generator, channel, scheme.queue, sc.link.trace)
     if chosen == "event":
         if engine == "array":
             raise ValueError(f"the array engine cannot run scheme {scheme_name!r}: {why}")

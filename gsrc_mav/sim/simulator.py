@@ -20,6 +20,7 @@ from ..model.channel import A2GChannel
 from ..model.draws import CommandDraws, StreamDraws, stream_key
 from ..model.generators import CommandGenerator, make_generator
 from ..model.kinematics import Uav
+from ..model.linktrace import scenario_trace_loss, trace_rng
 from ..model.metrics import mse
 from ..model.queues import Command, make_queue
 from ..model.repetition import ProactiveTransmission, RepetitionState
@@ -57,7 +58,7 @@ class Episode:
     """The paper's process for one scheme: BS -> proactive link -> UAV queue, stepped one TTI at a time."""
 
     def __init__(self, sc: Scenario, scheme: SchemeSpec, stream: StreamDraws | int,
-                 target: TargetTrajectory | None = None, channel: A2GChannel | None = None):
+                 target: TargetTrajectory | None = None, channel: A2GChannel | None = None, trace_start: float = 0.0):
         self.sc = sc
         self.scheme = scheme
         self.draws = stream if isinstance(stream, StreamDraws) else StreamDraws(stream)
@@ -71,6 +72,12 @@ class Episode:
         self.scheduler = Scheduler()     # the UAV is not in it: nothing in the simulator acts at a spend
         self.records: list[CommandRecord] = []
         self.i = 0  # TTIs completed
+        # A replayed link (link.trace): t = 0 of the episode is trace time ``trace_start``; its chain and draws are
+        # the episode's own (docs/linktrace.md, "In the simulator").
+        self.trace_loss = None
+        if sc.link.trace is not None:
+            loss, rng = scenario_trace_loss(sc), trace_rng(self.draws.stream)
+            self.trace_loss = lambda t: loss.lost(trace_start + t, rng)
 
     # ---- the paper's loop, one TTI at a time ---------------------------------------------------------
     @property
@@ -89,7 +96,8 @@ class Episode:
         self.scheduler.run_until(t0)
         self.uav.tti_start(t0)
         cmd = Command(i, t0, np.asarray(velocity, dtype=float))
-        rec = CommandRecord(cmd, RepetitionState(t0, self.k_max, self.t_rep), self.draws.command(i))
+        rec = CommandRecord(cmd, RepetitionState(t0, self.k_max, self.t_rep, loss=self.trace_loss),
+                            self.draws.command(i))
         self.records.append(rec)
         # Only the earliest decoded copy enters the queue; later copies of m_i are dropped (Alg. 3).
         self.scheduler.add(ProactiveTransmission(rec.link, self.channel, rec.draws, self._uav_position,
@@ -123,9 +131,10 @@ class Episode:
 
 
 def run_episode(sc: Scenario, scheme: SchemeSpec, stream: StreamDraws | int, generator: CommandGenerator,
-                target: TargetTrajectory | None = None, channel: A2GChannel | None = None) -> EpisodeResult:
+                target: TargetTrajectory | None = None, channel: A2GChannel | None = None,
+                trace_start: float = 0.0) -> EpisodeResult:
     """One episode of ``scheme`` on draw stream ``stream`` with ``generator`` producing m_i at every TTI start."""
-    ep = Episode(sc, scheme, stream, target, channel)
+    ep = Episode(sc, scheme, stream, target, channel, trace_start)
     generator.reset()
     while not ep.done:
         i = ep.i + 1
@@ -138,14 +147,16 @@ def run_scheme(sc: Scenario, scheme_name: str, runs: int, seed: int, *, generato
     """Monte Carlo: ``runs`` episodes of one named scheme. Run r draws from stream ``stream_key(seed, r)``, so every
     scheme sees the same per-run draws, results do not depend on which schemes run beside it, and run 0 is the twin
     of a socket run with the same seed. ``channel`` replaces the scenario's A2G channel (e.g. one wrapped to add
-    delays)."""
+    delays). A replayed link (``link.trace``) lays the runs end to end on the trace: run r starts at trace time
+    r N_TTI T."""
     scheme = sc.scheme(scheme_name)
     target = build_trajectory(sc)
     channel = channel if channel is not None else A2GChannel(sc.channel)
     generator = make_generator(scheme.generator, sc, target, scheme=scheme, **(generator_kwargs or {}))
     results = []
     for r in range(runs):
-        results.append(run_episode(sc, scheme, stream_key(seed, r), generator, target, channel))
+        results.append(run_episode(sc, scheme, stream_key(seed, r), generator, target, channel,
+                                   r * target.n_tti * sc.timing.tti))
         if progress is not None:
             progress(r + 1)
     return results

@@ -50,13 +50,15 @@ class GilbertElliott:
         if self.off:
             return False
         u_move, u_loss = self.rng.random(2)
-        if self.state == self.GOOD:
-            if u_move < self.p:
-                self.state = self.BAD
-            return bool(u_loss < self.loss_good)
-        if u_move < self.r:
-            self.state = self.GOOD
-        return bool(u_loss < self.loss_bad)
+        was, self.state = self.state, self.move(self.state, self.p, self.r, u_move)
+        return bool(u_loss < (self.loss_good if was == self.GOOD else self.loss_bad))
+
+    @classmethod
+    def move(cls, state: int, p: float, r: float, u: float) -> int:
+        """The next state: good -> bad with probability p, bad -> good with r, decided by the uniform ``u``."""
+        if state == cls.GOOD:
+            return cls.BAD if u < p else cls.GOOD
+        return cls.GOOD if u < r else cls.BAD
 
 
 class Outages:
