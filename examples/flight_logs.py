@@ -17,7 +17,7 @@ import math
 import os
 import struct
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Collection, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -52,14 +52,18 @@ def to_global(xyz: np.ndarray, home: Sequence[float] = HOME) -> np.ndarray:
 
 # ---- tlog -------------------------------------------------------------------------------------------------------
 
-def write_tlog(path, records: Iterable[tuple[float, int, int, object]]) -> None:
+def write_tlog(path, records: Iterable[tuple[float, int, int, object]], dropped: Collection[int] = ()) -> None:
     """A .tlog as MAVProxy and QGroundControl write one: per frame, its wall time in µs (big-endian uint64), then
-    the frame. ``records``: (wall seconds, system, component, pymavlink message), each source's sequence counted."""
+    the frame. ``records``: (wall seconds, system, component, pymavlink message), each source's sequence counted;
+    the records at the indices in ``dropped`` are numbered but not written (frames the link lost)."""
     senders: dict[tuple[int, int], mavlink2.MAVLink] = {}
+    dropped = frozenset(dropped)
     with open(path, "wb") as f:
-        for wall, system, component, msg in records:
+        for n, (wall, system, component, msg) in enumerate(records):
             mav = senders.setdefault((system, component), mavlink2.MAVLink(None, system, component))
-            f.write(struct.pack(">Q", round(wall * 1e6)) + msg.pack(mav))
+            frame = msg.pack(mav)
+            if n not in dropped:
+                f.write(struct.pack(">Q", round(wall * 1e6)) + frame)
             mav.seq = (mav.seq + 1) % 256       # as MAVLink.send counts (pack alone does not)
 
 

@@ -14,6 +14,7 @@ from ..model.scenario import ScenarioError
 COMMAND_MODULES = [
     "gsrc_mav.cli.commands.simulate",
     "gsrc_mav.cli.commands.channel",
+    "gsrc_mav.cli.commands.linktrace",
     "gsrc_mav.cli.commands.scenario",
     "gsrc_mav.cli.commands.bench",
     "gsrc_mav.cli.commands.train",

@@ -42,7 +42,8 @@ UNITS = {"t_s": "s, the bin's start after the log's first record", "expected": "
          "duplicates": "frames", "late": "frames", "restarts": "count", "silence_s": "s of the bin inside a silence",
          **{k: "RADIO_STATUS units, the bin's mean" for k in RADIO_MEANS},
          **{k: "the counter's increase in the bin" for k in RADIO_COUNTERS}}
-SEQ_WINDOW = 128        # a forward jump of up to 128 is read as losses; one back, within 128, as a late or a copy
+SEQ_WINDOW = 128        # a forward jump of up to 128 is read as losses; one back, within 128, as a late frame
+COPY_WINDOW = 16        # a copy comes within this many frames of its original (a second route, a resend)
 SILENCE_FRAMES = 100    # default silence: the time in which the source sends this many frames at its mean rate
 ENDS = ("loop", "clean", "lost")
 TRACE_SPAWN = 3         # the trace's draws: SeedSequence(stream key, spawn_key=(3,)); docs/linktrace.md
@@ -72,20 +73,15 @@ class LinkTrace:
     sources: dict[tuple[int, int], list[Bin]]
     meta: dict[str, str] = field(default_factory=dict)
 
-    def source(self, which: str | None, field_path: str = "link.trace_source") -> tuple[int, int]:
-        """The source named ``SYS:COMP``, or, left unset, the one with the most frames expected (the autopilot's,
-        in a ground station's log)."""
+    def source(self, which: tuple[int, int] | None, field_path: str = "link.trace_source") -> tuple[int, int]:
+        """The source [system, component] asked for, or, left unset, the one with the most frames expected (the
+        autopilot's, in a ground station's log)."""
         if which is None:
             return max(self.sources, key=lambda s: (sum(b.expected for b in self.sources[s]), -s[0], -s[1]))
-        try:
-            key = tuple(int(x) for x in which.split(":"))
-        except ValueError:
-            key = ()
-        if len(key) != 2:
-            raise ScenarioError(field_path, f"{which!r} is not SYSTEM:COMPONENT")
+        key = (int(which[0]), int(which[1]))
         if key not in self.sources:
-            raise ScenarioError(field_path, f"the trace holds no source {which} (it holds "
-                                f"{', '.join(f'{s}:{c}' for s, c in self.sources)})")
+            raise ScenarioError(field_path, f"the trace holds no source [{key[0]}, {key[1]}] (it holds "
+                                f"{', '.join(f'[{s}, {c}]' for s, c in self.sources)})")
         return key
 
 
@@ -98,6 +94,7 @@ class _Source:
     times: list[float] = field(default_factory=list)
     lost: list[bool] = field(default_factory=list)
     last: dict[int, int] = field(default_factory=dict)      # seq -> its latest slot
+    frame: dict[int, bytes] = field(default_factory=dict)   # seq -> the bytes last received with it
     events: dict[str, list[float]] = field(default_factory=lambda: {"duplicates": [], "late": [], "restarts": []})
     silences: list[tuple[float, float]] = field(default_factory=list)
     radio: list[tuple[float, dict[str, int]]] = field(default_factory=list)
@@ -118,12 +115,12 @@ def _read_frames(path: Path, field_path: str):
                 # A frame of a dialect pymavlink does not know: its header still numbers it.
                 header = (data[5], data[6], data[4]) if data[0] == 0xFD and len(data) >= 7 else (data[3], data[4],
                                                                                                   data[2])
-                sample = (header, None)
+                sample = (header, None, data)
             else:
                 counts["corrupt" if "CRC" in reason else "junk"] += 1
                 continue
         else:
-            sample = ((m.get_srcSystem(), m.get_srcComponent(), m.get_seq()), m)
+            sample = ((m.get_srcSystem(), m.get_srcComponent(), m.get_seq()), m, bytes(m.get_msgbuf()))
         t = float(m._timestamp)
         if t_first is None:
             t_first = t_max = t
@@ -131,25 +128,27 @@ def _read_frames(path: Path, field_path: str):
             counts["stamps back"] += 1
             t = t_max
         t_max = t
-        (system, component, seq), msg = sample
-        frames.append((t - t_first, system, component, seq, msg))
+        (system, component, seq), msg, data = sample
+        frames.append((t - t_first, system, component, seq, msg, data))
     return frames, counts, t_first
 
 
 def _source_rates(frames) -> dict[tuple[int, int], float]:
     """Each source's mean rate, frames per second of the log it spans."""
     span: dict[tuple[int, int], list[float]] = {}
-    for t, s, c, _, _ in frames:
+    for t, s, c, *_ in frames:
         first, _, n = span.get((s, c), (t, t, 0))
         span[(s, c)] = [first, t, n + 1]
     return {k: (n - 1) / (b - a) if b > a else math.inf for k, (a, b, n) in span.items()}
 
 
-def _sequence(src: _Source, t: float, seq: int, prev: tuple[float, int] | None, silence: float) -> None:
-    """Place one received frame in its source's sequence (docs/linktrace.md, "Sequence gaps")."""
+def _sequence(src: _Source, t: float, seq: int, data: bytes, prev: tuple[float, int] | None,
+              silence: float) -> bool:
+    """Place one received frame in its source's sequence (docs/linktrace.md, "Sequence gaps"); True where it took
+    the sequence's newest place (a late frame and a copy do not)."""
     if prev is None:
-        _append(src, t, seq, False)
-        return
+        _append(src, t, seq, False, data)
+        return True
     t_prev, seq_prev = prev
     d = (seq - seq_prev) % 256
     if d > SEQ_WINDOW:
@@ -158,26 +157,30 @@ def _sequence(src: _Source, t: float, seq: int, prev: tuple[float, int] | None, 
         # Unheard for longer than the 8-bit sequence can count: a restart, its frames not read as losses.
         src.events["restarts"].append(t)
         src.silences.append((t_prev, t))
-        _append(src, t, seq, False)
+        _append(src, t, seq, False, data)
     elif d >= 1:
         for j in range(1, d):                          # the missing frames, spread evenly in time between the two
-            _append(src, t_prev + (t - t_prev) * j / d, (seq_prev + j) % 256, True)
-        _append(src, t, seq, False)
+            _append(src, t_prev + (t - t_prev) * j / d, (seq_prev + j) % 256, True, b"")
+        _append(src, t, seq, False, data)
     else:
         slot = src.last.get(seq)
-        recent = slot is not None and len(src.times) - slot <= SEQ_WINDOW
-        if recent and src.lost[slot]:
+        back = len(src.times) - slot if slot is not None else math.inf
+        if back <= SEQ_WINDOW and src.lost[slot]:
             src.lost[slot] = False                     # a reordered frame: it arrived after all
+            src.frame[seq] = data
             src.events["late"].append(t)
-        elif recent:
-            src.events["duplicates"].append(t)
-        else:
-            src.events["restarts"].append(t)           # the sequence jumped back: the sender began again
-            _append(src, t, seq, False)
+            return False
+        if back <= COPY_WINDOW and src.frame.get(seq) == data:
+            src.events["duplicates"].append(t)         # the same bytes again, soon after
+            return False
+        src.events["restarts"].append(t)               # the sequence jumped back: the sender began again
+        _append(src, t, seq, False, data)
+    return True
 
 
-def _append(src: _Source, t: float, seq: int, lost: bool) -> None:
+def _append(src: _Source, t: float, seq: int, lost: bool, data: bytes) -> None:
     src.last[seq] = len(src.times)
+    src.frame[seq] = data
     src.times.append(t)
     src.lost.append(lost)
 
@@ -250,22 +253,21 @@ def extract(path, bin_s: float = 1.0, silence: float | None = None,
         raise ScenarioError(field_path, f"{path} is empty")
     frames, counts, t_first = _read_frames(path, field_path)
     if not frames:
-        if counts["corrupt"]:
-            raise ScenarioError(field_path, f"{path} holds no intact MAVLink frame ({counts['corrupt']} corrupt)")
-        raise ScenarioError(field_path, f"{path} is not a tlog: no MAVLink frame after an 8-byte time stamp in it")
+        raise ScenarioError(field_path, f"{path} is not a tlog: no intact MAVLink frame after an 8-byte time stamp "
+                            f"in it ({counts['corrupt']} corrupt)")
     rates = _source_rates(frames)
     sources: dict[tuple[int, int], _Source] = {}
     prev: dict[tuple[int, int], tuple[float, int]] = {}
-    for t, s, c, seq, msg in frames:
+    for t, s, c, seq, msg, data in frames:
         key = (s, c)
         src = sources.setdefault(key, _Source())
         wait = silence if silence is not None else SILENCE_FRAMES / rates[key]
-        _sequence(src, t, seq, prev.get(key), wait)
-        prev[key] = (t, seq)
+        if _sequence(src, t, seq, data, prev.get(key), wait):
+            prev[key] = (t, seq)
         if msg is not None and msg.get_type() == "RADIO_STATUS":
             src.radio.append((t, {k: int(getattr(msg, k)) for k in RADIO_MEANS + RADIO_COUNTERS}))
     trace = LinkTrace(bin_s, {k: _bins(v, bin_s) for k, v in sorted(sources.items())},
-                      {"log": path.name, "bin_s": f"{bin_s:g}", "first_record_unix_s": f"{t_first:.6f}",
+                      {"log": path.name, "first_record_unix_s": f"{t_first:.6f}",
                        "corrupt_frames": str(counts["corrupt"]), "junk_records": str(counts["junk"]),
                        "stamps_back": str(counts["stamps back"])})
     return trace, counts
@@ -284,7 +286,8 @@ def _number(x: float) -> str:
 def write_trace(path, trace: LinkTrace) -> None:
     """The trace as CSV: ``#`` lines first (the format, ``key: value`` metadata, the columns' units), then a header
     naming the columns, then one row per source and bin (docs/linktrace.md, "The file")."""
-    lines = [f"# {FORMAT}"] + [f"# {k}: {v}" for k, v in trace.meta.items()]
+    meta = {"bin_s": _number(trace.bin_s), **{k: v for k, v in trace.meta.items() if k != "bin_s"}}
+    lines = [f"# {FORMAT}"] + [f"# {k}: {v}" for k, v in meta.items()]
     lines += [f"#   {k}: {u}" for k, u in UNITS.items()]
     with open(path, "w", newline="") as f:
         f.write("\n".join(lines) + "\n")

@@ -94,8 +94,9 @@ class Link:
     trace: str | None = spec(None, help="a link trace (gsrc-mav linktrace, docs/linktrace.md) replayed on the C&C "
                              "downlink: a transmission the channel decodes is also lost where the trace's loss "
                              "process says so (event engine; path relative to the scenario file)")
-    trace_source: str | None = spec(None, help="link.trace: the source SYSTEM:COMPONENT whose loss is replayed "
-                                    "(default: the one with the most frames expected)")
+    trace_source: tuple[int, int] | None = spec(None, help="link.trace: the source [system, component] whose loss "
+                                                "is replayed (default: the one with the most frames expected)",
+                                                lo=0, hi=255)
     trace_end: str | None = spec(None, help="link.trace: past the trace's end, loop (the default), clean (nothing "
                                  "lost) or lost (everything lost)", choices=("loop", "clean", "lost"))
 
