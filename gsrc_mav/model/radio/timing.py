@@ -69,6 +69,20 @@ class TdmTiming:
         """An idle side's empty packet (the trailer alone), after which it hands the air over."""
         return self.air.airtime(0)
 
+    def window_bytes(self, payload: int) -> int:
+        """Data bytes one transmit window carries while its holder always has more: packets of ``payload`` bytes,
+        the last cut to what is left of the window (as :class:`~.medium.Tdm` fills it)."""
+        left, n_bytes = self.window, 0
+        while (n := min(payload, self.air.fits(left))) > 0:
+            n_bytes += n
+            left -= self.air.airtime(n)
+        return n_bytes
+
+    def one_way_rate(self, payload: int) -> float:
+        """Bytes per second one side carries at best with the other idle: a window's bytes over the round they
+        take (window + silence + the other side's empty packet + silence)."""
+        return self.window_bytes(payload) / (self.window + self.silence + self.yield_time + self.silence)
+
 
 def sik_tdm(air_rate_bps: float, packet_bytes: int, max_window_s: float) -> TdmTiming:
     """tdm_init's numbers (module docstring) for a SiK radio at ``air_rate_bps``."""
