@@ -64,13 +64,14 @@ class ParamDownload(Transfer):
             return []
         self.count = msg.param_count
         self.values[msg.param_index] = msg.param_value
-        self.deadline = now + self.p.read_timeout       # QGC restarts its waiting timer on every value
+        # every value restarts the wait: the stall's before re-requests begin, a round's once they have
+        self.deadline = now + (self.p.read_timeout if self.asked else self.p.stall_timeout)
         if len(self.values) >= self.count:
             self.finish()
             return []
         self.in_flight.discard(msg.param_index)
         if self.asked and not self.in_flight:
-            return self._reread(now)                    # the batch answered: the next one at once (ours)
+            return self._reread(now)                    # the batch answered: the next one at once
         return []
 
     def poll(self, now: float) -> list:
@@ -87,7 +88,7 @@ class ParamDownload(Transfer):
         """PARAM_REQUEST_READ of the first ``read_batch`` indices still missing; give up on one asked too often."""
         missing = [k for k in range(self.count) if k not in self.values][:self.p.read_batch]
         for k in missing:
-            if self.asked.get(k, 0) >= self.p.read_retries:
+            if self.p.read_retries is not None and self.asked.get(k, 0) >= self.p.read_retries:
                 return self.fail(f"index {k} missing after {self.asked[k]} re-requests")
         out = []
         for k in missing:
@@ -124,21 +125,25 @@ class MissionStep(Transfer):
         self.step_retries = 0
         self.last: list = []                # what a retry sends again
 
-    def _wait(self, now: float, out: list) -> list:
-        self.deadline = now + self.p.mission_timeout
+    def _wait(self, now: float, out: list, timeout: float | None = None) -> list:
+        self.deadline = now + (self.p.mission_timeout if timeout is None else timeout)
         self.last = out
         return out
 
-    def _progress(self, now: float, out: list) -> list:
+    def _progress(self, now: float, out: list, timeout: float | None = None) -> list:
         self.step_retries = 0
-        return self._wait(now, out)
+        return self._wait(now, out, timeout)
 
-    def _retry(self, now: float, what: str) -> list:
+    def _retry(self, now: float, what: str, timeout: float | None = None) -> list:
         if self.step_retries >= self.p.mission_retries:
             return self.fail(f"{what}: no answer after {self.step_retries} retries")
         self.step_retries += 1
         self.retries += 1
-        return self._wait(now, self.last)
+        return self._wait(now, self.last, timeout)
+
+    def _ignored(self, msg) -> bool:
+        """ArduPilot answers a request it has already answered with INVALID_SEQUENCE; QGC drops that ACK."""
+        return msg.type == m.MAV_MISSION_INVALID_SEQUENCE and self.p.ignores_invalid_sequence
 
 
 class MissionUpload(MissionStep):
@@ -148,6 +153,7 @@ class MissionUpload(MissionStep):
         super().__init__(profile)
         self.items = items
         self.next_seq = -1                  # the highest item requested so far
+        self.waits = 0                      # timeouts since the vehicle's last new request
 
     def start(self, now: float) -> list:
         return self._wait(now, [m.MAVLink_mission_count_message(*VEHICLE, len(self.items),
@@ -162,11 +168,10 @@ class MissionUpload(MissionStep):
                 return []
             out = [self.items[msg.seq]]
             if msg.seq > self.next_seq:
-                self.next_seq = msg.seq
+                self.next_seq, self.waits = msg.seq, 0
                 return self._progress(now, out)
-            self.last = out                 # a re-request: answered, the step's timer runs on
-            return out
-        if kind == "MISSION_ACK":
+            return self._wait(now, out)     # a re-request: answered, the wait starts again (both GCSs)
+        if kind == "MISSION_ACK" and not self._ignored(msg):
             if msg.type == m.MAV_MISSION_ACCEPTED and self.next_seq == len(self.items) - 1:
                 self.finish()
                 return []
@@ -177,6 +182,11 @@ class MissionUpload(MissionStep):
         if self.finished or now < self.deadline:
             return []
         if self.next_seq >= 0 and not self.p.upload_resends_item:
+            # once items flow the vehicle drives the upload: the station only waits for its next request
+            self.waits += 1
+            if self.waits < self.p.upload_waits:
+                self.deadline = now + self.p.mission_timeout
+                return []
             if self.next_seq == len(self.items) - 1:
                 return self.fail("no MISSION_ACK after the last item")
             return self.fail(f"vehicle did not request all items (stopped after item {self.next_seq})")
@@ -202,8 +212,8 @@ class MissionDownload(MissionStep):
             if self.expect is not None and [item_key(a) for a in self.items] != [item_key(b) for b in self.expect]:
                 self.done, self.failed = False, "downloaded items differ from those uploaded"
             return [m.MAVLink_mission_ack_message(*VEHICLE, m.MAV_MISSION_ACCEPTED, m.MAV_MISSION_TYPE_MISSION)]
-        return self._progress(now, [m.MAVLink_mission_request_int_message(*VEHICLE, k,
-                                                                          m.MAV_MISSION_TYPE_MISSION)])
+        return self._progress(now, [m.MAVLink_mission_request_int_message(*VEHICLE, k, m.MAV_MISSION_TYPE_MISSION)],
+                              self.p.item_timeout)
 
     def handle(self, msg, now: float) -> list:
         kind = msg.get_type()
@@ -215,14 +225,16 @@ class MissionDownload(MissionStep):
         if kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and self.count is not None and msg.seq == len(self.items):
             self.items.append(msg)
             return self._request(now)
-        if kind == "MISSION_ACK" and msg.type != m.MAV_MISSION_ACCEPTED:
+        if kind == "MISSION_ACK" and msg.type != m.MAV_MISSION_ACCEPTED and not self._ignored(msg):
             return self.fail(f"MISSION_ACK {msg.type}")
         return []
 
     def poll(self, now: float) -> list:
         if self.finished or now < self.deadline:
             return []
-        return self._retry(now, "MISSION_REQUEST_LIST" if self.count is None else f"item {len(self.items)}")
+        if self.count is None:
+            return self._retry(now, "MISSION_REQUEST_LIST")
+        return self._retry(now, f"item {len(self.items)}", self.p.item_timeout)
 
 
 class CommandRoundTrip(Transfer):
