@@ -74,8 +74,8 @@ class VehicleConfig:
     signing_key: bytes | None = field(default=None, repr=False)   # never printed, logged or written
     params_file: str | None = None        # a NAME VALUE parameter file served instead of the generated set
     param_rate: float = 200.0             # PARAM_VALUE per wall second while a list streams (params.py)
-    mission_retry: float = 1.0            # wall s: an upload's item re-requested (ArduPilot: 1000 ms)
-    mission_timeout: float = 8.0          # wall s without an item: the upload is cancelled (ArduPilot: 8000 ms)
+    mission_retry: float = mission.RETRY      # wall s: an upload's item re-requested (mission.py cites ArduPilot)
+    mission_timeout: float = mission.TIMEOUT  # wall s without an item: the upload is cancelled
 
 
 class Vehicle:

@@ -21,6 +21,8 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
+from emulator.radio import RADIO_SYSID
+
 from ..model.trajectories import build_trajectory
 from ..records import TraceLine, TrackLine
 from .launcher import RunState, covered_mse
@@ -110,7 +112,7 @@ class RadioFeed:
         for side, tail in self.tails.items():
             for frame in tail.frames():
                 sysid = frame[5] if frame[0] == 0xFD else frame[3]
-                if sysid == 51 and self._single(frame) == self._msgid:
+                if sysid == RADIO_SYSID and self._single(frame) == self._msgid:
                     self.last[side] = self._reader.read(frame)
 
     def close(self) -> None:
