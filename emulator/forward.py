@@ -17,8 +17,6 @@ import math
 from collections import deque
 from collections.abc import Callable
 
-from .frames import StreamJoiner
-
 ORDER_LIMIT = 4096        # frames waiting in one direction; past it a new frame is dropped and counted (tail drop)
 DUPLICATE_WINDOW = 64     # datagrams of one side remembered to recognise a byte-identical copy
 
@@ -148,9 +146,6 @@ class Side:
         self.malformed = 0
         self.reasons: dict[str, int] = {}
         self.channel_lost = 0          # frames: all -- frames of this side the channel lost (C&C aside)
-        # A TCP side's reads joined into whole frames before the datagram path; None for UDP, whose datagrams are
-        # units already.
-        self.joiner = StreamJoiner() if getattr(endpoint, "stream", False) else None
 
     def counted_send(self, dst: Side, data: bytes, spans, wall: float) -> bool:
         """Send this side's ``data`` (one frame, or the frames at ``spans``) out of ``dst``'s endpoint; counted and

@@ -1,4 +1,4 @@
-"""MAVLink framing at wire speed: find frames in a datagram or stream, classify and validate them.
+"""MAVLink frames at wire speed: classify and validate the frames of a datagram (or of a stream's unit).
 
 pymavlink's full parser decodes every payload into a message object, which costs far more than forwarding the
 frame. The proxy only needs each frame's extent, message id and validity, so it reads the header itself and checks
@@ -29,12 +29,19 @@ from pymavlink.dialects.v20 import ardupilotmega as dialect  # noqa: E402  (mavu
 from pymavlink.generator import mavcrc  # noqa: E402
 from pymavlink.generator.mavcrc import x25crc  # noqa: E402
 
-MAGIC_V1 = 0xFE
-MAGIC_V2 = 0xFD
-HEADER_V1 = 6
-HEADER_V2 = 10
-SIGNATURE_LEN = 13
-IFLAG_SIGNED = 0x01
+from gsrc_mav.mavlink.framing import (  # noqa: E402
+    FRAME,
+    HEADER_V1,
+    HEADER_V2,
+    IFLAG_SIGNED,
+    MAGIC_V1,
+    MAGIC_V2,
+    STRAY,
+    STRAY_BYTES,
+    TRUNCATED,
+    frame_size,
+    pieces,
+)
 
 CRC_EXTRA: dict[int, int] = {msgid: cls.crc_extra for msgid, cls in dialect.mavlink_map.items()}
 MSG_ID = {cls.msgname: msgid for msgid, cls in dialect.mavlink_map.items()}
@@ -78,11 +85,10 @@ def _crc_ok(buf, start: int, crc_end: int, extra: int) -> bool:
     return crc16(buf, start + 1, crc_end, extra) == _UINT16.unpack_from(buf, crc_end)[0]
 
 
-# Why a frame (or run of bytes) was rejected; the keys of ``scan``'s ``reasons`` tally.
-STRAY_BYTES = "stray_bytes"      # bytes before the next magic: noise, or the tail of a frame whose start was lost
+# Why a frame (or run of bytes) was rejected; the keys of ``scan``'s ``reasons`` tally (the framer's STRAY_BYTES
+# and TRUNCATED, and these two).
 BAD_FLAGS = "bad_flags"          # a MAVLink 2 incompatibility flag other than SIGNED
 BAD_CRC = "bad_crc"              # a known message id whose CRC (with CRC_EXTRA) does not match: also a wrong length
-TRUNCATED = "truncated"          # a frame cut off by the end of its datagram (or of its TCP connection)
 REASONS = (STRAY_BYTES, BAD_FLAGS, BAD_CRC, TRUNCATED)
 
 
@@ -96,109 +102,41 @@ def scan(buf, stream: bool = False, reasons: dict[str, int] | None = None) -> tu
     """
     frames: list[Frame] = []
     bad = 0
-    n = len(buf)
-    i = 0
-    while i < n:
-        magic = buf[i]
-        if magic != MAGIC_V2 and magic != MAGIC_V1:
-            j = i + 1
-            while j < n and buf[j] != MAGIC_V2 and buf[j] != MAGIC_V1:
-                j += 1
-            bad += 1
-            if reasons is not None:
-                reasons[STRAY_BYTES] = reasons.get(STRAY_BYTES, 0) + 1
-            i = j
-            continue
-        if n - i < 3:
-            break
-        length = buf[i + 1]
-        if magic == MAGIC_V2:
-            flags = buf[i + 2]
-            header = HEADER_V2
-            total = HEADER_V2 + length + 2 + (SIGNATURE_LEN if flags & IFLAG_SIGNED else 0)
-        else:
-            flags = 0
-            header = HEADER_V1
-            total = HEADER_V1 + length + 2
-        end = i + total
-        if end > n:
-            break
-        if flags & ~IFLAG_SIGNED:
-            bad += 1
-            if reasons is not None:
-                reasons[BAD_FLAGS] = reasons.get(BAD_FLAGS, 0) + 1
-            i = end
-            continue
-        if magic == MAGIC_V2:
-            msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
-        else:
-            msgid = buf[i + 5]
-        extra = CRC_EXTRA.get(msgid)
-        if extra is not None and not _crc_ok(buf, i, i + header + length, extra):
-            bad += 1
-            if reasons is not None:
-                reasons[BAD_CRC] = reasons.get(BAD_CRC, 0) + 1
-        else:
-            frames.append(Frame(i, end, msgid, magic == MAGIC_V2, bool(flags & IFLAG_SIGNED)))
-        i = end
-    if i < n and not stream:
-        bad += 1          # a frame cut off at the end of a datagram
-        if reasons is not None:
-            reasons[TRUNCATED] = reasons.get(TRUNCATED, 0) + 1
-        i = n
-    return frames, bad, i
-
-
-def whole(buf) -> int:
-    """How many bytes at the front of a stream buffer are whole frames or runs of stray bytes: what
-    ``scan(buf, stream=True)`` consumes, found from the headers alone (a frame's extent does not depend on its CRC or
-    flags, so scanning those bytes as a datagram finds the same frames and rejections, with nothing truncated)."""
-    n = len(buf)
-    i = 0
-    while i < n:
-        magic = buf[i]
-        if magic != MAGIC_V2 and magic != MAGIC_V1:
-            i += 1
-            continue
-        if n - i < 3:
-            break
-        if magic == MAGIC_V2:
-            end = i + HEADER_V2 + buf[i + 1] + 2 + (SIGNATURE_LEN if buf[i + 2] & IFLAG_SIGNED else 0)
-        else:
-            end = i + HEADER_V1 + buf[i + 1] + 2
-        if end > n:
-            break
-        i = end
-    return i
-
-
-class StreamJoiner:
-    """A TCP side's reads as units of whole frames, for the proxy's datagram path (:func:`scan`, :func:`single`):
-    a frame cut across reads waits for its tail (at most one frame, < 300 bytes, is ever held); a read of many
-    frames is one unit. ``None`` in the reads marks the end of a connection (``Endpoint.recv``): the partial frame
-    held then is handed on alone, so the datagram path counts it as truncated, and is never joined to the next
-    connection's bytes."""
-
-    __slots__ = ("buf",)
-
-    def __init__(self):
-        self.buf = bytearray()
-
-    def units(self, reads) -> list[bytes]:
-        out = []
-        buf = self.buf
-        for data in reads:
-            if data is None:
-                if buf:
-                    out.append(bytes(buf))
-                    buf.clear()
+    consumed = len(buf)
+    for kind, i, end in pieces(buf):
+        if kind == FRAME:
+            magic = buf[i]
+            if magic == MAGIC_V2:
+                flags = buf[i + 2]
+                if flags & ~IFLAG_SIGNED:
+                    reason = BAD_FLAGS
+                else:
+                    msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+                    reason = _crc_reason(buf, i, i + HEADER_V2 + buf[i + 1], msgid)
+            else:
+                flags = 0
+                msgid = buf[i + 5]
+                reason = _crc_reason(buf, i, i + HEADER_V1 + buf[i + 1], msgid)
+            if reason is None:
+                frames.append(Frame(i, end, msgid, magic == MAGIC_V2, bool(flags & IFLAG_SIGNED)))
                 continue
-            buf += data
-            n = whole(buf)
-            if n:
-                out.append(bytes(buf[:n]))
-                del buf[:n]
-        return out
+        elif kind == STRAY:
+            reason = STRAY_BYTES
+        elif stream:
+            consumed = i          # a frame cut off at the end of a stream buffer: its tail is still to come
+            break
+        else:
+            reason = TRUNCATED    # a frame cut off at the end of a datagram
+        bad += 1
+        if reasons is not None:
+            reasons[reason] = reasons.get(reason, 0) + 1
+    return frames, bad, consumed
+
+
+def _crc_reason(buf, start: int, crc_end: int, msgid: int) -> str | None:
+    """BAD_CRC for a known message id whose CRC does not match; None otherwise (an unknown id is not checked)."""
+    extra = CRC_EXTRA.get(msgid)
+    return BAD_CRC if extra is not None and not _crc_ok(buf, start, crc_end, extra) else None
 
 
 def single(buf) -> int | None:
@@ -211,22 +149,16 @@ def single(buf) -> int | None:
     if n < 8:
         return None
     magic = buf[0]
-    length = buf[1]
+    if (magic != MAGIC_V2 and magic != MAGIC_V1) or n != frame_size(buf, 0):
+        return None
     if magic == MAGIC_V2:
-        flags = buf[2]
-        if flags & ~IFLAG_SIGNED:
-            return None
-        if n != HEADER_V2 + length + 2 + (SIGNATURE_LEN if flags & IFLAG_SIGNED else 0):
+        if buf[2] & ~IFLAG_SIGNED:
             return None
         msgid = buf[7] | (buf[8] << 8) | (buf[9] << 16)
-        crc_end = HEADER_V2 + length
-    elif magic == MAGIC_V1:
-        if n != HEADER_V1 + length + 2:
-            return None
-        msgid = buf[5]
-        crc_end = HEADER_V1 + length
+        crc_end = HEADER_V2 + buf[1]
     else:
-        return None
+        msgid = buf[5]
+        crc_end = HEADER_V1 + buf[1]
     extra = CRC_EXTRA.get(msgid)
     if extra is not None and not _crc_ok(buf, 0, crc_end, extra):
         return None

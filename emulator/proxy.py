@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gsrc_mav.mavlink.clock import EpochLatch, SharedClock
-from gsrc_mav.mavlink.endpoint import Endpoint, udp_kernel_drops
+from gsrc_mav.mavlink.endpoint import Endpoint
 from gsrc_mav.mavlink.frames import ned_to_paper
 from gsrc_mav.mavlink.position import STAMP_WINDOW_S, PositionTracker
 from gsrc_mav.model.channel import A2GChannel
@@ -325,7 +325,7 @@ class Proxy:
         end = start + cfg.duration if cfg.duration else math.inf
         linger_until = math.inf
         trace = self.trace
-        streams = [s.ep for s in (gcs, veh) if s.joiner is not None]    # TCP sides: (re)connected between reads
+        streams = [s.ep for s in (gcs, veh) if s.ep.stream]    # TCP sides: (re)connected between reads
         while self.stop_reason is None:
             t = now()
             wake = min(radio.next, next_flush, end, linger_until)
@@ -520,13 +520,9 @@ class Proxy:
         readers = self._readers["gcs" if from_gcs else "vehicle"]
         tlog_in = src.tlog
         gaps = None if from_gcs else self.gaps
-        if src.joiner is not None:
-            # TCP: the stream's reads as units of whole frames (emulator.frames.StreamJoiner). A connection's end
-            # is counted in the endpoint's ``refused``, which opens a gap; the next bytes heard close it.
-            datagrams = src.joiner.units(src.ep.recv())
-            if datagrams and gaps is not None and gaps.open is not None:
-                gaps.heard(now())
-        elif gaps is not None and gaps.open is not None:
+        # A TCP side's units are whole frames (gsrc_mav.mavlink.framing.StreamJoiner); its connection's end is
+        # counted in the endpoint's ``refused``, which opens a gap, and the next bytes read close it.
+        if gaps is not None and gaps.open is not None:
             datagrams = self._heard_in_gap(src.ep.recv_stamped())
         else:
             datagrams = src.ep.recv()
@@ -725,11 +721,10 @@ class Proxy:
             vehicle_refused=ep_count(veh, "refused"),
             gcs_clients_evicted=ep_count(gcs, "clients_evicted"),
             # Datagrams the kernel dropped before the proxy read them (a receive buffer full under a flood).
-            kernel_drops={name: udp_kernel_drops(s.ep.sock) if s is not None and s.ep.sock is not None else None
+            kernel_drops={name: s.ep.kernel_drops() if s is not None else None
                           for name, s in (("gcs", gcs), ("vehicle", veh))},
             send_errors=ep_count(gcs, "send_errors") + ep_count(veh, "send_errors"),
-            streams={s.name: s.ep.stream_counts() if s.joiner is not None else None for s in (gcs, veh)
-                     if s is not None},
+            streams={s.name: s.ep.stream_counts() for s in (gcs, veh) if s is not None},
             position_reports=self.position_reports,
             position_decode_errors=self.position_decode_errors,
             position_reports_stamped=self.positions.stamped,

@@ -65,7 +65,7 @@ def top(snap0, snap1, what):
 # ---- the proxy with its egress queue --------------------------------------------------------------------------
 class FakeEndpoint:
     refused = clients_evicted = send_errors = 0
-    last_error = sock = None
+    last_error = None
 
     def __init__(self):
         self.batch, self.sent = [], 0
@@ -77,6 +77,12 @@ class FakeEndpoint:
     def send(self, data):
         self.sent += 1
         return True
+
+    def kernel_drops(self):
+        return None
+
+    def stream_counts(self):
+        return None
 
 
 epoch = 1e9

@@ -363,7 +363,8 @@ class GroundStation:
                 "send_late_us_p50": float(np.percentile(late, 50)) if late.size else None,
                 "send_late_us_p99": float(np.percentile(late, 99)) if late.size else None,
                 "bad_frames": self.endpoint.bad_frames,
-                "frames_dropped_malformed": dict(sorted(self.endpoint.bad_reasons.items())), "rearms": self.rearms}
+                "frames_dropped_malformed": dict(sorted(self.endpoint.bad_reasons.items())), "rearms": self.rearms,
+                "send_errors": self.endpoint.send_errors, "stream": self.endpoint.stream_counts()}
 
 
 def release_floor(channel: A2GChannel, position) -> float:

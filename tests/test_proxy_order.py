@@ -22,7 +22,6 @@ SET_MODE = 176     # MAV_CMD_DO_SET_MODE, what MAVSDK's offboard.start() sends r
 class FakeEndpoint:
     """What the proxy uses of an endpoint: datagrams to hand out, and every send kept with its wall time."""
 
-    sock = None
     refused = send_errors = clients_evicted = 0
     last_error = None
 
@@ -38,6 +37,12 @@ class FakeEndpoint:
     def send(self, data):
         self.sent.append((self.now(), bytes(data)))
         return data
+
+    def kernel_drops(self):
+        return None
+
+    def stream_counts(self):
+        return None
 
     def close(self):
         pass

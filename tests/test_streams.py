@@ -1,6 +1,6 @@
 """TCP endpoints are byte streams: frames split across reads arrive, many frames in one read all arrive, garbage
 between frames is counted and skipped, a peer that disconnects and comes back is served again, and every process
-on TCP exits cleanly (summary written, 130 on SIGINT). In-process tests drive ``Endpoint`` and the proxy's
+on TCP exits cleanly (summary written, 130 on SIGINT). In-process tests drive ``Endpoint`` and the framer's
 ``StreamJoiner`` directly; the rest start ``gsrc-mav`` processes on free loopback ports, and MAVProxy and MAVSDK
 connect to the vehicle stub over TCP. Every process started is stopped, however a test ends. No wall-clock
 duration is asserted: each wait is a generous bound on something that must happen, never a measurement.
@@ -14,6 +14,7 @@ import random
 import shutil
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import textwrap
@@ -24,9 +25,11 @@ from types import SimpleNamespace
 import pytest
 
 from emulator import frames as fr
-from gsrc_mav.mavlink import endpoint as endpoint_mod
-from gsrc_mav.mavlink.endpoint import RECONNECT_FIRST, RECONNECT_MAX, Endpoint
+from gsrc_mav.mavlink import framing
+from gsrc_mav.mavlink import transport as transport_mod
+from gsrc_mav.mavlink.endpoint import Endpoint
 from gsrc_mav.mavlink.frames import mavlink2 as m
+from gsrc_mav.mavlink.transport import ACCEPT_BACKOFF_FIRST, RECONNECT_FIRST, RECONNECT_MAX
 from vehicle_sim.params import default_params
 
 from .conftest import PERFECT
@@ -78,7 +81,7 @@ def drain(ep: Endpoint, until, timeout: float = 10.0) -> list:
     return got
 
 
-# ---- the proxy's byte path: StreamJoiner ------------------------------------------------------------------
+# ---- the framer: StreamJoiner ----------------------------------------------------------------------------
 
 def test_whole_consumes_what_a_stream_scan_consumes():
     rng = random.Random(5)
@@ -90,7 +93,7 @@ def test_whole_consumes_what_a_stream_scan_consumes():
             buf[at:at] = bytes(rng.choice([0xFD, 0xFE, rng.randrange(256)]) for _ in range(rng.randrange(1, 9)))
         cut = rng.randrange(len(buf) + 1)
         part = bytes(buf[:cut])
-        assert fr.whole(part) == fr.scan(part, stream=True)[2]
+        assert framing.whole(part) == fr.scan(part, stream=True)[2]
 
 
 def test_a_stream_cut_anywhere_gives_the_frames_of_the_stream_scanned_whole():
@@ -107,7 +110,7 @@ def test_a_stream_cut_anywhere_gives_the_frames_of_the_stream_scanned_whole():
     cuts_list.append(list(range(1, len(stream))))                           # one byte per read
     for cuts in cuts_list:
         reads = [stream[a:b] for a, b in zip([0, *cuts], [*cuts, len(stream)])]
-        joiner = fr.StreamJoiner()
+        joiner = framing.StreamJoiner()
         units = joiner.units(reads)
         got, reasons = [], {}
         for u in units:
@@ -138,8 +141,8 @@ def test_joined_reads_of_a_noisy_stream_find_what_one_scan_of_the_whole_stream_f
     for _ in range(100):
         stream = noisy_stream(rng)
         expect = [stream[f.start:f.end] for f in fr.scan(stream)[0]]
-        units = fr.StreamJoiner().units(random_reads(rng, stream))
-        assert b"".join(units) == stream[:fr.whole(stream)]
+        units = framing.StreamJoiner().units(random_reads(rng, stream))
+        assert b"".join(units) == stream[:framing.whole(stream)]
         assert [u[f.start:f.end] for u in units for f in fr.scan(u)[0]] == expect
 
 
@@ -162,7 +165,7 @@ def test_the_endpoint_parses_a_noisy_stream_as_pymavlink_parses_it_whole():
 
 def test_a_frame_cut_off_by_the_connection_end_is_truncated_not_joined_to_the_next_connection():
     a, b = heartbeats(2)
-    joiner = fr.StreamJoiner()
+    joiner = framing.StreamJoiner()
     units = joiner.units([a + b[:7], None, b])
     reasons = {}
     found = [u[f.start:f.end] for u in units for f in fr.scan(u, reasons=reasons)[0]]
@@ -202,8 +205,8 @@ def test_frames_split_across_reads_many_in_one_read_and_garbage_between_all_hand
         got = []
         for k, byte in enumerate(frames[0], 1):
             c.sendall(bytes([byte]))
-            got += drain(ep, lambda g, k=k: ep.mav.total_bytes_received >= k)
-        assert ep.mav.total_bytes_received == len(frames[0])
+            got += drain(ep, lambda g, k=k: ep.transport.bytes_read >= k)
+        assert ep.transport.bytes_read == len(frames[0])
         assert len(got) == 1 and got[0].custom_mode == 0
         # 20 frames in one write, then garbage between frames
         c.sendall(b"".join(frames[1:21]))
@@ -224,8 +227,8 @@ def test_a_peer_that_disconnects_mid_frame_and_reconnects_is_served_again():
             assert ep.peer is not None
             pack = packer(1, 1)
             assert ep.send(pack(m.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3)))
-        drain(ep, lambda g: ep.tcp.ended >= 1)
-        assert ep.tcp.ended == 1 and ep.peer is None
+        drain(ep, lambda g: ep.transport.ended >= 1)
+        assert ep.transport.ended == 1 and ep.peer is None
         assert ep.bad_reasons == {"truncated": 1}          # b's head, never joined to the next connection's bytes
         with connect(port) as c:
             c.sendall(c_)
@@ -233,7 +236,7 @@ def test_a_peer_that_disconnects_mid_frame_and_reconnects_is_served_again():
             assert [msg.get_seq() for msg in got] == [2]
             assert ep.send(pack(m.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3)))
             c.settimeout(5)
-            assert c.recv(100)[0] == fr.MAGIC_V2          # the new peer is answered
+            assert c.recv(100)[0] == framing.MAGIC_V2          # the new peer is answered
         assert ep.stream_counts()["connections"] == 2
 
 
@@ -247,35 +250,158 @@ def test_a_newer_connection_replaces_the_current_one():
             got = drain(ep, lambda g: len(g) >= 1)
             assert [msg.get_seq() for msg in got] == [1]
             assert ep.stream_counts() == {"connections": 2, "connections_ended": 1, "connects_refused": 0,
-                                          "connected": True}
+                                          "accept_errors": 0, "flush_errors": 0, "connected": True}
 
 
 def test_a_replaced_connection_ends_before_the_new_peers_first_bytes():
-    """A wait accepts the newer connection before anything is read, and its first read is a frame's head: the old
-    connection's end must be reported before those bytes, or the head is cut off as truncated and the frame lost
-    (a peer that reconnected and split its first request went unanswered)."""
+    """Waits and keep_up (what the proxy's loop and the runtimes call between reads) replace nothing: the newer
+    connection is taken in a read, after the current one, and the old connection's end comes before the new peer's
+    first bytes. Its first read is a frame's head, which the end must not cut off as truncated (a peer that
+    reconnected and split its first request went unanswered)."""
     a, b = heartbeats(2)
     with tcpin_endpoint() as (ep, port), connect(port) as first:
         first.sendall(a)
         assert len(drain(ep, lambda g: len(g) >= 1)) == 1
         with connect(port) as second:
-            end = time.time() + 10
-            while ep.stream_counts()["connections"] < 2 and time.time() < end:
-                ep.wait(time.time() + 0.05)                  # accepts the new peer, reads nothing
-            assert ep.stream_counts()["connections"] == 2
             second.sendall(b[:7])
-            assert ep.wait(time.time() + 10)
-            assert ep.receive() == []                        # the head alone: no frame yet
+            for _ in range(3):
+                assert ep.wait(time.time() + 5)          # readable: the listener holds the new connection
+                ep.keep_up()
+            assert ep.stream_counts()["connections"] == 1
+            got = drain(ep, lambda g: ep.transport.bytes_read >= len(a) + 7)
+            assert got == [] and ep.stream_counts()["connections"] == 2     # the head alone: no frame yet
             second.sendall(b[7:])
             got = drain(ep, lambda g: len(g) >= 1)
             assert [msg.get_seq() for msg in got] == [1] and "truncated" not in ep.bad_reasons
+
+
+RECONNECT_TRIES = 30
+
+
+def last_words(pack, value: float) -> bytes:
+    """A peer's last write before it closes: HEARTBEAT + PARAM_SET(RTL_ALT = value)."""
+    return (pack(m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+            + pack(m.MAVLink_param_set_message(1, 1, b"RTL_ALT", value, m.MAV_PARAM_TYPE_REAL32)))
+
+
+def test_a_closed_peers_last_frame_comes_before_the_next_peers_whatever_the_call_order():
+    """A peer writes its last frame and closes, a new peer connects and writes at once; the endpoint is then waited
+    on and kept up (the proxy's order: keep_up before the read) before it is read. Every time, both frames come, the
+    old peer's first, on the message layer and on the proxy's byte path."""
+    pack = packer()
+    for k in range(RECONNECT_TRIES):
+        with tcpin_endpoint() as (ep, port):
+            with connect(port) as c:
+                c.sendall(heartbeats(1)[0])
+                drain(ep, lambda g: len(g) >= 1)
+            with connect(port) as old:
+                old.sendall(last_words(pack, 2000.0 + k))
+            with connect(port) as new:
+                new.sendall(param_read(pack, "RTL_ALT"))
+                assert ep.wait(time.time() + 5)
+                ep.keep_up()
+                if k % 2:
+                    got = drain(ep, lambda g: len(g) >= 3)
+                    assert [x.get_type() for x in got] == ["HEARTBEAT", "PARAM_SET", "PARAM_REQUEST_READ"], k
+                    assert got[1].param_value == 2000.0 + k and ep.bad_frames == 0
+                else:
+                    units = []
+                    end = time.time() + 10
+                    while sum(len(fr.scan(u)[0]) for u in units) < 3:
+                        waiting(end, "the three frames on the byte path")
+                        ep.wait(time.time() + 0.05)
+                        units += ep.recv()
+                    ids = [f.msgid for u in units for f in fr.scan(u)[0]]
+                    assert ids == [fr.MSG_ID["HEARTBEAT"], fr.MSG_ID["PARAM_SET"], fr.MSG_ID["PARAM_REQUEST_READ"]]
+
+
+def test_a_write_to_a_reset_peer_is_counted_once_as_a_flush_error():
+    """A peer that reads nothing fills the kernel's buffers (the rest waits in the backlog), then resets: the
+    backlog's write fails, is counted once (not at every pass), and the backlog is dropped; its end is read next."""
+    frame = heartbeats(1)[0]
+    with tcpin_endpoint() as (ep, port), connect(port) as c:
+        c.sendall(frame)
+        drain(ep, lambda g: len(g) >= 1)
+        sent = 0
+        while not ep.transport.backlog:
+            assert ep.send(frame) is not None
+            sent += 1
+            assert sent < 1_000_000, "the kernel took everything"
+        c.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+        c.close()                                  # an RST: the unread bytes are thrown away
+        end = time.time() + 10
+        while ep.transport.flush_errors == 0:
+            waiting(end, "the backlog's write to fail")
+            ep.keep_up()
+        for _ in range(5):
+            ep.keep_up()
+        assert ep.stream_counts()["flush_errors"] == 1 and not ep.transport.backlog
+        drain(ep, lambda g: ep.transport.ended >= 1)
+        assert ep.stream_counts()["connected"] is False and ep.send(frame) is None and ep.send_errors == 0
+
+
+def test_a_failed_accept_is_counted_and_rests_instead_of_spinning(tmp_path):
+    """With no descriptor left (RLIMIT_NOFILE lowered, in a child process so this one keeps its limit) a waiting
+    connection cannot be accepted: each failure is counted, the listener rests (ACCEPT_BACKOFF_FIRST, doubling),
+    so a loop of waits makes a bounded number of attempts and passes per second of wall instead of spinning; once
+    a descriptor is free again, the peer is served."""
+    script = tmp_path / "emfile.py"
+    script.write_text(textwrap.dedent("""
+        import json, os, resource, sys, time
+        from gsrc_mav.mavlink.endpoint import Endpoint
+        ep = Endpoint(sys.argv[1], 1, 1)
+        spare = []
+        soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+        resource.setrlimit(resource.RLIMIT_NOFILE, (len(os.listdir("/proc/self/fd")) + 8, hard))
+        try:
+            while True:
+                spare.append(os.open(os.devnull, os.O_RDONLY))
+        except OSError:
+            pass
+        print("ready", flush=True)
+        sys.stdin.readline()                      # the peer has connected
+        passes, start = 0, time.time()
+        while time.time() - start < 1.5:
+            ep.wait(time.time() + 0.5)
+            ep.receive()
+            passes += 1
+        wall = time.time() - start
+        failed = ep.stream_counts()["accept_errors"]
+        os.close(spare.pop())
+        got, end = [], time.time() + 10
+        while not got and time.time() < end:
+            ep.wait(time.time() + 0.1)
+            got += ep.receive()
+        print(json.dumps({"wall": wall, "passes": passes, "failed": failed, "counts": ep.stream_counts(),
+                          "got": [x.get_type() for _, x in got], "last_error": ep.last_error}), flush=True)
+    """))
+    port = free_tcp_port()
+    child = subprocess.Popen([sys.executable, str(script), f"tcpin:127.0.0.1:{port}"], cwd=ROOT,
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "ready", child.stderr.read()
+        with connect(port) as c:                  # completes in the kernel's backlog: accept() is what fails
+            c.sendall(heartbeats(1)[0])
+            child.stdin.write("go\n")
+            child.stdin.flush()
+            out, err = child.communicate(timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    assert out.strip(), err
+    r = json.loads(out.strip().splitlines()[-1])
+    bound = 1 + r["wall"] / ACCEPT_BACKOFF_FIRST     # attempts ACCEPT_BACKOFF_FIRST apart at the closest
+    assert 1 <= r["failed"] <= bound and r["last_error"] == "EMFILE", r
+    assert r["passes"] <= 2 * bound + r["wall"] / 0.5 + 2, r        # a wait returns on an attempt or its timeout
+    assert r["got"] == ["HEARTBEAT"] and r["counts"]["connections"] == 1, (r, err)
 
 
 def test_an_outgoing_connection_reconnects_with_a_bounded_back_off(monkeypatch):
     port = free_tcp_port()
     # The endpoint's clock stands still, so each scheduled wait is read exactly: retry_at - NOW.
     NOW = 1000.0
-    monkeypatch.setattr(endpoint_mod, "time", SimpleNamespace(time=lambda: NOW))
+    monkeypatch.setattr(transport_mod, "time", SimpleNamespace(time=lambda: NOW))
     ep = Endpoint(f"tcp:127.0.0.1:{port}")          # nobody listens yet: refused, never raised
     try:
         assert ep.stream_counts()["connected"] is False
@@ -283,29 +409,30 @@ def test_an_outgoing_connection_reconnects_with_a_bounded_back_off(monkeypatch):
         waits = []
         for _ in range(7):
             end = time.time() + 5
-            while ep.tcp.sock is not None:             # the attempt in progress: settled as refused
+            while ep.transport.sock is not None:             # the attempt in progress: settled as refused
                 waiting(end, "the connection attempt to be refused")
                 ep.keep_up()
-            waits.append(ep.tcp.retry_at - NOW)
-            ep.tcp.retry_at = 0.0                      # the next attempt due now
+            waits.append(ep.transport.retry_at - NOW)
+            ep.transport.retry_at = 0.0                      # the next attempt due now
             ep.keep_up()
         # Each refusal doubles the wait, up to RECONNECT_MAX.
         expect = [min(RECONNECT_FIRST * 2 ** k, RECONNECT_MAX) for k in range(7)]
         assert waits == pytest.approx(expect) and expect[-1] == RECONNECT_MAX
-        assert ep.tcp.refused >= 7 and ep.refused == ep.tcp.refused
+        assert ep.transport.connects_refused >= 7 and ep.refused == ep.transport.connects_refused
         monkeypatch.undo()
         srv = socket.create_server(("127.0.0.1", port))
         try:
-            ep.tcp.retry_at = 0.0
-            drain(ep, lambda g: ep.tcp.up, timeout=10.0)
+            ep.transport.retry_at = 0.0
+            drain(ep, lambda g: ep.transport.up, timeout=10.0)
             conn, _ = srv.accept()
-            assert ep.tcp.backoff == RECONNECT_FIRST            # reset once connected
+            assert ep.transport.backoff == RECONNECT_FIRST            # reset once connected
             assert ep.send(heartbeats(1)[0])
             conn.settimeout(5)
-            assert conn.recv(100)[0] == fr.MAGIC_V2
+            assert conn.recv(100)[0] == framing.MAGIC_V2
             conn.close()                                          # the peer goes: connect again, unasked,
-            drain(ep, lambda g: ep.tcp.ended >= 1)
-            assert ep.tcp.sock is None and ep.tcp.backoff == 2 * RECONNECT_FIRST   # RECONNECT_FIRST after the loss
+            drain(ep, lambda g: ep.transport.ended >= 1)
+            # RECONNECT_FIRST after the loss
+            assert ep.transport.sock is None and ep.transport.backoff == 2 * RECONNECT_FIRST
             drain(ep, lambda g: ep.stream_counts()["connections"] >= 2, timeout=10.0)
             conn2, _ = srv.accept()
             conn2.sendall(heartbeats(1)[0])
@@ -322,7 +449,7 @@ def test_kernel_drop_counters_only_where_the_socket_kind_has_them():
         assert ep.kernel_drops() is None and ep.stream_counts()["connections"] == 0
     udp = Endpoint(f"udpin:127.0.0.1:{free_tcp_port()}")
     try:
-        assert udp.kernel_drops() == endpoint_mod.udp_kernel_drops(udp.sock) and udp.stream_counts() is None
+        assert udp.kernel_drops() == transport_mod.udp_kernel_drops(udp.transport.sock) and udp.stream_counts() is None
     finally:
         udp.close()
 
@@ -447,6 +574,46 @@ def test_vehicle_on_tcp_answers_split_and_batched_requests_serves_a_reconnect_an
     assert s["kernel_drops"] is None
     assert s["stream"]["connections"] >= 3      # the probe and the two sessions
     assert s["params_sent"] >= 5 + 5 + 20 + 1 and s["bad_frames"] == 0
+
+
+def first_param_value(c: socket.socket, name: str, timeout: float = 5.0) -> float | None:
+    """The value of the first PARAM_VALUE named ``name`` that ``c`` reads (None: none came in ``timeout``)."""
+    parser = m.MAVLink(None)
+    parser.robust_parsing = True
+    c.settimeout(0.1)
+    end = time.time() + timeout
+    while time.time() < end:
+        with contextlib.suppress(TimeoutError):
+            data = c.recv(65536)
+            if not data:
+                return None
+            for x in parser.parse_buffer(data) or []:
+                if x.get_type() == "PARAM_VALUE" and x.param_id == name:
+                    return x.param_value
+    return None
+
+
+@pytest.mark.timeout(180)
+def test_a_peers_last_frame_before_it_closed_is_answered_before_the_next_peer_reads(tmp_path, procs):
+    """The vehicle on tcpin: a peer sends HEARTBEAT + PARAM_SET(RTL_ALT = v) and closes, a new peer connects at
+    once and reads RTL_ALT back, RECONNECT_TRIES times with a new v each: every try reads its own v (the old code
+    dropped the old socket unread when the new peer was accepted first: 3 to 5 tries in 20 read theirs)."""
+    port = free_tcp_port()
+    v = vehicle(procs, port, tmp_path)
+    pack = packer()
+    got = []
+    for k in range(RECONNECT_TRIES):
+        value = 2000.0 + 10 * k
+        with connect(port) as old:
+            old.sendall(last_words(pack, value))
+        with connect(port) as new:
+            new.sendall(param_read(pack, "RTL_ALT"))
+            got.append((value, first_param_value(new, "RTL_ALT")))
+    rc, err = procs.stop(v)
+    s = assert_clean_exit(rc, err, tmp_path / "vehicle.json")
+    assert [read for _, read in got] == [value for value, _ in got]
+    assert s["stream"]["connections"] == 1 + 2 * RECONNECT_TRIES and s["stream"]["accept_errors"] == 0
+    assert s["bad_frames"] == 0 and s["param_sets_unknown"] == 0
 
 
 @pytest.mark.timeout(180)

@@ -21,7 +21,6 @@ EPOCH = 1e9
 
 
 class FakeEndpoint:
-    sock = None
     refused = send_errors = clients_evicted = 0
     last_error = None
 
@@ -36,6 +35,12 @@ class FakeEndpoint:
     def send(self, data):
         self.sent += 1
         return data
+
+    def kernel_drops(self):
+        return None
+
+    def stream_counts(self):
+        return None
 
     def close(self):
         pass

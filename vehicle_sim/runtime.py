@@ -388,7 +388,7 @@ class Vehicle:
                 else None, "epoch_source": self.epoch_source, "t_end": o.t, "ttis_run": min(self.ttis.j, self.n_tti),
                 "position": [float(x) for x in o.position], "track_records": self.track.records,
                 "aoi_at_start": o.uav.aoi_stats.summary(),     # every command of the run, in constant memory
-                "kernel_drops": e.kernel_drops(), "stream": e.stream_counts(),
+                "kernel_drops": e.kernel_drops(), "stream": e.stream_counts(), "send_errors": e.send_errors,
                 "frames_dropped_malformed": dict(sorted(e.bad_reasons.items())), "frames_unknown_msgid":
                 e.unknown_frames, "frames_addressed_elsewhere": self.dispatch.addressed_elsewhere,
                 "handler_errors": self.handler_errors,
