@@ -22,13 +22,15 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from emulator import frames as fr
-from gsrc_mav.mavlink import framing
+from gsrc_mav.mavlink import framing, fuzz
 from gsrc_mav.mavlink import transport as transport_mod
 from gsrc_mav.mavlink.endpoint import Endpoint
 from gsrc_mav.mavlink.frames import mavlink2 as m
+from gsrc_mav.mavlink.fuzz import Corpus, expected
 from gsrc_mav.mavlink.transport import ACCEPT_BACKOFF_FIRST, RECONNECT_FIRST, RECONNECT_MAX
 from vehicle_sim.params import default_params
 
@@ -160,7 +162,35 @@ def test_the_endpoint_parses_a_noisy_stream_as_pymavlink_parses_it_whole():
         got = drain(ep, lambda g: len(g) >= len(expect))
         seen = [(x.get_seq(), x.custom_mode) for x in got]
         assert seen == expect and ep.bad_frames >= 1
-        assert "truncated" not in ep.bad_reasons and "undecodable" not in ep.bad_reasons
+        assert "truncated" not in ep.bad_reasons and "undecodable" not in ep.bad_reasons and ep.mav.buf_len() == 0
+
+
+def test_each_datagram_parsed_frame_by_frame_gives_what_a_fresh_pymavlink_parser_of_it_gives():
+    """The fuzz corpus (garbage, cut-off frames, bad CRC, length and flags, MAVLink 1 and 2 mixed, unknown ids, up
+    to 64 KB): the endpoint parses each whole frame alone, and finds the frames and rejections that a fresh
+    pymavlink parser of the whole datagram finds (gsrc_mav.mavlink.fuzz.expected); its parser holds nothing after
+    any datagram."""
+    corpus = Corpus(np.random.default_rng(17), side="vehicle")
+    ep = Endpoint("udpin:127.0.0.1:0", 255, 190)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    kinds = set()
+    try:
+        for _ in range(300):
+            kind, data = corpus.datagram()
+            kinds.add(kind)
+            want = expected(data)
+            before = (ep.bad_frames, ep.unknown_frames)
+            tx.sendto(data, ep.local_address)
+            assert ep.wait(time.time() + 5)
+            got = [bytes(msg.get_msgbuf()) for _, msg in ep.receive()]
+            assert got == [f for f, mid in want.frames if mid in m.mavlink_map], kind     # the rest: unknown ids
+            assert ep.bad_frames - before[0] == want.bad, kind
+            assert ep.unknown_frames - before[1] == len(want.frames) - len(got), kind
+            assert ep.mav.buf_len() == 0
+        assert kinds == set(fuzz.KINDS)
+    finally:
+        tx.close()
+        ep.close()
 
 
 def test_a_frame_cut_off_by_the_connection_end_is_truncated_not_joined_to_the_next_connection():
@@ -349,6 +379,7 @@ def test_a_failed_accept_is_counted_and_rests_instead_of_spinning(tmp_path):
     script.write_text(textwrap.dedent("""
         import json, os, resource, sys, time
         from gsrc_mav.mavlink.endpoint import Endpoint
+from gsrc_mav.mavlink.fuzz import Corpus, expected
         ep = Endpoint(sys.argv[1], 1, 1)
         spare = []
         soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
@@ -597,7 +628,7 @@ def first_param_value(c: socket.socket, name: str, timeout: float = 5.0) -> floa
 def test_a_peers_last_frame_before_it_closed_is_answered_before_the_next_peer_reads(tmp_path, procs):
     """The vehicle on tcpin: a peer sends HEARTBEAT + PARAM_SET(RTL_ALT = v) and closes, a new peer connects at
     once and reads RTL_ALT back, RECONNECT_TRIES times with a new v each: every try reads its own v (the old code
-    dropped the old socket unread when the new peer was accepted first: 3 to 5 tries in 20 read theirs)."""
+    dropped the old socket unread when a wait accepted the new peer first: 4 and 5 tries in 30 read theirs)."""
     port = free_tcp_port()
     v = vehicle(procs, port, tmp_path)
     pack = packer()

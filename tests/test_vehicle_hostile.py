@@ -247,7 +247,7 @@ def test_endpoint_gives_a_copy_the_originals_frames_and_counts_as_a_fresh_parse(
     try:
         for d in sends:
             for ep in (a, b):
-                tx.sendto(d, ep.sock.getsockname())
+                tx.sendto(d, ep.local_address)
         got = {}
         for ep in (a, b):
             frames = []
