@@ -379,7 +379,6 @@ def test_a_failed_accept_is_counted_and_rests_instead_of_spinning(tmp_path):
     script.write_text(textwrap.dedent("""
         import json, os, resource, sys, time
         from gsrc_mav.mavlink.endpoint import Endpoint
-from gsrc_mav.mavlink.fuzz import Corpus, expected
         ep = Endpoint(sys.argv[1], 1, 1)
         spare = []
         soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)

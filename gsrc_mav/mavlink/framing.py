@@ -89,9 +89,13 @@ class StreamJoiner:
                     out.append(bytes(buf))
                     buf.clear()
                 continue
-            buf += data
-            n = whole(buf)
+            if buf:
+                buf += data
+                data = bytes(buf)
+                buf.clear()
+            n = whole(data)
             if n:
-                out.append(bytes(buf[:n]))
-                del buf[:n]
+                out.append(data if n == len(data) else data[:n])    # a read of whole frames goes on uncopied
+            if n < len(data):
+                buf += data[n:]
         return out
