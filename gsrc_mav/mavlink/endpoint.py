@@ -141,7 +141,7 @@ class Endpoint:
 
     @property
     def clients_evicted(self) -> int:
-        return getattr(self.transport, "clients_evicted", 0)
+        return self.transport.clients_evicted
 
     @property
     def kernel_stamps(self) -> bool:

@@ -11,7 +11,8 @@ both alike. The interface (what :class:`~gsrc_mav.mavlink.endpoint.Endpoint` use
 - ``keep_up()``: the timed work of a loop pass (TCP: connect, re-arm accepting, write the backlog); ``wake_at()``
   when it next falls due; ``fileno()``: one descriptor to wait on;
 - counters: ``refused`` (the peer is gone: ICMP port-unreachable, or a TCP connection refused or ended),
-  ``send_errors``, ``last_error``; ``counts()`` (TCP: its connections and errors; None for UDP), ``kernel_drops()``.
+  ``send_errors``, ``last_error``, ``clients_evicted`` (udpin); ``counts()`` (TCP: its connections and errors; None
+  for UDP), ``kernel_drops()``.
 """
 
 from __future__ import annotations
@@ -237,6 +238,7 @@ class TcpTransport:
 
     stream = True
     kernel_stamps = False
+    clients_evicted = 0      # one peer at a time: a replaced one is counted in ``ended``
 
     def __init__(self, mode: str, host: str, port: int):
         self.mode = mode
