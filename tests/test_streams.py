@@ -668,6 +668,7 @@ def test_bs_proxy_vehicle_all_on_tcp_fly_every_command_and_survive_a_vehicle_res
     assert bs.returncode == 0 and "Traceback" not in bs.stderr, bs.stderr[-2000:]
     r = json.loads((out / "bs.json").read_text())
     assert r["complete"] is True and r["commands_sent"] == n and r["bad_frames"] == 0
+    assert r["stream"]["connections"] == 1 and r["stream"]["accept_errors"] == r["stream"]["flush_errors"] == 0
     end = time.time() + 30
     while len((tmp_path / "trace.jsonl").read_text().splitlines()) < n:   # every command settled
         waiting(end, "every command in the trace")
@@ -690,6 +691,7 @@ def test_bs_proxy_vehicle_all_on_tcp_fly_every_command_and_survive_a_vehicle_res
     assert p["cc_received"] == p["cc_delivered"] == n
     assert p["malformed_dropped_gcs"] == 0 and p["malformed_dropped_vehicle"] == 0
     assert p["streams"]["vehicle"]["connections"] >= 2 and p["streams"]["gcs"]["connections"] >= 3
+    assert all(p["streams"][side][k] == 0 for side in ("gcs", "vehicle") for k in ("accept_errors", "flush_errors"))
     assert p["vehicle_gaps_total"] >= 1 and p["kernel_drops"] == {"gcs": None, "vehicle": None}
 
 
