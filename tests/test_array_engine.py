@@ -64,11 +64,12 @@ def backend(request):
 _EVENT: dict = {}
 
 
-def check(sc, scheme, runs, seed, backend):
-    key = (sc.digest(), scheme, runs, seed)       # the event engine's runs once for both backends
+def check(sc, scheme, runs, seed, backend, vehicle=0):
+    # The event engine's runs once for both backends (the digest leaves the fleet out: its section is in the key).
+    key = (sc.digest(), repr(sc.fleet), scheme, runs, seed, vehicle)
     if key not in _EVENT:
-        _EVENT[key] = run_scheme(sc, scheme, runs, seed)
-    assert_same_runs(simulate_runs(sc, scheme, runs, seed, "array", backend=backend), _EVENT[key])
+        _EVENT[key] = run_scheme(sc, scheme, runs, seed, vehicle=vehicle)
+    assert_same_runs(simulate_runs(sc, scheme, runs, seed, "array", backend=backend, vehicle=vehicle), _EVENT[key])
 
 
 @pytest.mark.parametrize("scheme,runs", [("tucf", 25), ("vaqom", 25), ("feedback", 20), ("deeppro", 10),
@@ -114,6 +115,32 @@ def test_arrivals_spilling_over_several_ttis(bandwidth, backend):
     assert eps._w >= (5 if bandwidth == 1e5 else 3)
     for scheme in ("tucf", "vaqom", "planned_pro_vaqom", "fb_pro_vaqom"):
         check(sc, scheme, 8, seed=5, backend=backend)
+
+
+@pytest.mark.parametrize("sharing", ["parallel", "round-robin"])
+def test_a_fleet_of_three_every_vehicle_run_by_run(sharing, backend):
+    sc = load_scenario("paper", ["fleet.vehicles=3", f"fleet.sharing={sharing}"] + COMPOSED)
+    for scheme, runs in (("tucf", 8), ("vaqom", 8), ("fb_pro_vaqom", 8), ("gsrc", 4)):
+        for v in range(3):
+            check(sc, scheme, runs, seed=6, backend=backend, vehicle=v)
+
+
+@pytest.mark.parametrize("extra", [["queue.budget=false", "trajectory.kind=random"],
+                                   ["channel.bandwidth_hz=1e5", "link.t_rep=3e-4"]])
+def test_a_round_robin_fleet_holding_commands_or_with_arrivals_spilling_over_ttis(extra, backend):
+    # At 100 kHz a command may be in flight over up to five TTIs, so slots of TTIs without a command (two of
+    # every three) are recycled among slots with one.
+    sc = load_scenario("paper", ["fleet.vehicles=3", "fleet.sharing=round-robin"] + extra + COMPOSED)
+    for scheme in ("tucf", "vaqom", "planned_pro_vaqom", "fb_pro_vaqom"):
+        for v in range(3):
+            check(sc, scheme, 6, seed=7, backend=backend, vehicle=v)
+
+
+def test_an_episode_of_one_tti(backend):
+    # The compiled open-loop path once counted the slot no command had used as a lost command.
+    sc = load_scenario("paper", ["timing.n_tti=1"])
+    for scheme in ("tucf", "vaqom"):
+        check(sc, scheme, 20, seed=0, backend=backend)
 
 
 def test_perfect_and_dead_channels_by_hand(backend):

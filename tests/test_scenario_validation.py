@@ -27,6 +27,12 @@ def run_cli(*args):
     ("trajectory.p0=[1, 2]", "trajectory.p0"),             # wrong length
     ("schemes.x.queue=fifo", "schemes.x.queue"),           # a composed scheme with a bad part
     ("nosuch=1", "nosuch"),                                # unknown section
+    ("fleet.vehicles=0", "fleet.vehicles"),                # out of range
+    ("fleet.vehicles=two", "fleet.vehicles"),              # wrong type
+    ("fleet.sharing=tdma", "fleet.sharing"),               # not a choice
+    ("fleet.offsets=[[0, 0, 0], [5, 0, 0]]", "fleet.offsets"),  # a list of the wrong length (N = 1)
+    ("fleet.offsets=[[0, 0]]", "fleet.offsets[0]"),        # an offset of two values
+    ("fleet.spacing=[0, 5]", "fleet.spacing"),             # wrong length
 ])
 def test_invalid_override_names_the_field(override, field):
     with pytest.raises(ScenarioError) as e:
@@ -71,6 +77,9 @@ def test_cli_bad_file_is_one_line_and_exit_2(tmp_path, content, needle):
     (["simulate", "--scheme", "nosuch"], "unknown scheme"),
     (["channel", "--at", "1,2"], "--at"),
     (["simulate", "--bogus"], "unrecognized"),
+    (["simulate", "--vehicles", "0"], "--vehicles"),
+    (["simulate", "--vehicles", "3", "--set", "fleet.offsets=[[0,0,0],[1,0,0]]"],
+     "fleet.offsets: 2 offsets for 3 vehicles; give one per vehicle"),
 ])
 def test_cli_bad_arguments_are_one_line_and_exit_2(args, needle, capsys):
     with pytest.raises(SystemExit) as e:

@@ -34,17 +34,20 @@ def _mix(z: int) -> int:
     return z ^ (z >> 31)
 
 
-def stream_key(seed: int, run: int = 0) -> int:
-    """The 64-bit stream of Monte Carlo run ``run`` under master ``seed``: SeedSequence(seed, spawn_key=(run,)).
+def stream_key(seed: int, run: int = 0, vehicle: int = 0) -> int:
+    """The 64-bit stream of Monte Carlo run ``run`` under master ``seed``: SeedSequence(seed, spawn_key=(run,));
+    a fleet's vehicle v > 0 draws from spawn_key=(run, 0, v), so vehicle 0's draws are the single UAV's and no
+    vehicle's meets the socket proxy's per-side streams, (0, 1 + side) and (0, 3 + side).
 
     ``gsrc-mav up --seed S`` is run 0 of ``gsrc-mav simulate --seed S``.
     """
-    return int(np.random.SeedSequence(seed, spawn_key=(run,)).generate_state(1, np.uint64)[0])
+    key = (run,) if vehicle == 0 else (run, 0, vehicle)
+    return int(np.random.SeedSequence(seed, spawn_key=key).generate_state(1, np.uint64)[0])
 
 
-def stream_keys(seed: int, runs: int) -> np.ndarray:
-    """:func:`stream_key` of runs 0..runs-1, as uint64."""
-    return np.array([stream_key(seed, r) for r in range(runs)], dtype=np.uint64)
+def stream_keys(seed: int, runs: int, vehicle: int = 0) -> np.ndarray:
+    """:func:`stream_key` of runs 0..runs-1 (of one vehicle), as uint64."""
+    return np.array([stream_key(seed, r, vehicle) for r in range(runs)], dtype=np.uint64)
 
 
 def _counter(i: int, k: int, copy: int, which: int) -> int:

@@ -65,7 +65,21 @@ class Summary:
 
 def summarise(results) -> Summary:
     """Mean over runs with a 95 % CI; transmissions, losses and start-of-execution AoI pooled over commands."""
-    mses = [r.mse for r in results]
+    return _summary([r.mse for r in results], results)
+
+
+def summarise_fleet(per_vehicle) -> Summary:
+    """A fleet's figures (docs/design.md §3, "A fleet"): run r's MSE is the mean over vehicles of each vehicle's
+    Eq. 9 MSE in run r, reported as its mean over runs with a 95 % CI over runs; transmissions, losses and AoI are
+    pooled over every vehicle's commands. ``per_vehicle[v][r]``: vehicle v's run r. One vehicle: its summarise."""
+    runs = len(per_vehicle[0])
+    if any(len(v) != runs for v in per_vehicle):
+        raise ValueError("summarise_fleet: every vehicle needs the same runs")
+    mses = [float(np.mean([v[r].mse for v in per_vehicle])) for r in range(runs)]
+    return _summary(mses, [res for v in per_vehicle for res in v])
+
+
+def _summary(mses, results) -> Summary:
     commands = sum(r.commands for r in results)
     aois = np.concatenate([np.asarray(r.aoi_at_start, float) for r in results]) if results else np.zeros(0)
     return Summary(
@@ -75,5 +89,5 @@ def summarise(results) -> Summary:
         loss_rate=sum(r.lost for r in results) / max(commands, 1),
         aoi_mean=float(aois.mean()) if aois.size else math.nan,
         aoi_p95=float(np.percentile(aois, 95)) if aois.size else math.nan,
-        runs=len(results),
+        runs=len(mses),
     )

@@ -128,6 +128,32 @@ class Trajectory:
                                lo=0.0, lo_open=True, hi=1e7)
 
 
+# How the BS shares its TTIs among the fleet's vehicles (docs/design.md §3, "A fleet"): ``parallel``, every vehicle
+# a command every TTI on its own channel; ``round-robin``, one vehicle per TTI, vehicle v in TTIs i with
+# (i - 1) mod N = v.
+SHARING = ("parallel", "round-robin")
+
+
+@dataclass(frozen=True)
+class Fleet:
+    """N vehicles served by one BS, each with its own draws, trajectory, generator, link and queue; N = 1 is the
+    paper's single UAV."""
+
+    vehicles: int = spec(1, help="N, the vehicles the BS serves (paper: 1)", lo=1, hi=4096)
+    sharing: str = spec("parallel", help="how the BS shares its TTIs: parallel (every vehicle a command every TTI, "
+                        "each on its own channel) or round-robin (one vehicle per TTI: vehicle v in TTIs i with "
+                        "(i - 1) mod N = v)", choices=SHARING)
+    spacing: tuple[float, float, float] = spec((0.0, 0.0, 5.0), help="vehicle v flies the scenario's trajectory "
+                                               "moved by v * spacing, metres (ours: 5 m apart in height)")
+    offsets: tuple[tuple[float, float, float], ...] | None = spec(
+        None, help="instead of spacing: each vehicle's move of the trajectory, [[dx, dy, dz], ...], one per vehicle")
+
+    def __post_init__(self):
+        if self.offsets is not None and len(self.offsets) != self.vehicles:
+            raise ScenarioError("offsets", f"{len(self.offsets)} offsets for {self.vehicles} vehicles; give one "
+                                "per vehicle")
+
+
 @dataclass(frozen=True)
 class Emulation:
     time_scale: float = spec(100.0, help="wall seconds per emulated second in the socket system (ours: 100; 1 for "
@@ -276,6 +302,7 @@ class Scenario:
     queue: Queue = spec(help="receiver queues", factory=Queue)
     actions: Actions = spec(help="the velocity sets V^X, V^Y, V^Z", factory=Actions)
     trajectory: Trajectory = spec(help="the target trajectory g", factory=Trajectory)
+    fleet: Fleet = spec(help="the vehicles the BS serves and how it shares its TTIs", factory=Fleet)
     emulation: Emulation = spec(help="socket-mode clock", factory=Emulation)
     radio: Radio = spec(help="a telemetry radio between the proxy's sides (docs/radio.md; socket system only)",
                         factory=Radio)
@@ -327,6 +354,7 @@ class Scenario:
         d.pop("name", None)
         d.pop("emulation", None)
         d.pop("radio", None)        # the socket system's radio changes no simulator number
+        d.pop("fleet", None)        # a fleet's vehicle is the single UAV's model: one checkpoint serves each
         blob = json.dumps(d, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 

@@ -32,5 +32,8 @@ trajectory:
   velocity: [3000.0, 2000.0, 0.0]
   seed: 7
   radius: 500.0       # ours: R
+fleet:
+  vehicles: 1         # the paper's single UAV (beyond the paper: N vehicles sharing the BS, docs/design.md §3)
+  sharing: parallel
 emulation:
   time_scale: 100.0   # wall seconds per emulated second

@@ -36,6 +36,7 @@ import numpy as np
 
 from ..model.channel import SPEED_OF_LIGHT, A2GChannel
 from ..model.draws import stream_keys, transmission_draws
+from ..model.fleet import served, vehicle_target
 from ..model.generators import make_generator
 from ..model.queues import TIME_EPS, semantic_information, voi
 from ..model.scenario import Scenario, SchemeSpec
@@ -83,7 +84,8 @@ class RunResult:
 class ArrayEpisodes:
     """R runs of one scheme, stepped together one TTI at a time: the batch twin of ``Episode``.
 
-    ``ArrayEpisodes(sc, scheme, streams, targets=None, channel=None, backend="auto", record_errors=False)``
+    ``ArrayEpisodes(sc, scheme, streams, targets=None, channel=None, backend="auto", record_errors=False,
+    ttis=None)``
 
     - ``streams``: uint64 array (R,), run r's draw stream (``stream_keys(seed, runs)`` gives the simulator's).
     - ``targets``: ``None`` (the scenario's trajectory), one :class:`TargetTrajectory` shared by all runs, or
@@ -92,7 +94,7 @@ class ArrayEpisodes:
     - ``.positions``: (R, 3), p_i of every run, as the ideal uplink reports it (a copy).
     - ``.waypoints``: (R, N_TTI + 1, 3) view of every run's g_0..g_N (shared rows when the target is shared).
     - ``.run_tti(velocities)``: velocities (R, 3) (or (3,) for all) are m_i, generated at t_{i-1}; runs TTI i and
-      returns p_i, (R, 3).
+      returns p_i, (R, 3). In a TTI that ``ttis`` gives no command, nothing is sent (velocities may be None).
     - ``.run_episodes(velocities)``: every TTI at once for commands known in advance (an open-loop generator),
       velocities (N_TTI, R or 1, 3).
     - ``.finish()``: flies every run to N_TTI T and scores it: :class:`ArrayResults`.
@@ -100,10 +102,12 @@ class ArrayEpisodes:
       the runs), or ``auto`` (numba where it imports). Both hold the same state and give the same numbers.
     - ``record_errors``: also keep each run's squared error at every Eq. 9 sample (``ArrayResults.errors``), the
       event engine's ``squared_errors`` of its track; off, nothing is stored.
+    - ``ttis``: bool (N_TTI + 1,), indexed by i, the TTIs that carry a command (``fleet.served``: a fleet's
+      round-robin); None, every TTI. ``.sends(i)`` reads it.
     """
 
     def __init__(self, sc: Scenario, scheme: SchemeSpec, streams, targets=None, channel: A2GChannel | None = None,
-                 backend: str = "auto", record_errors: bool = False):
+                 backend: str = "auto", record_errors: bool = False, ttis=None):
         self.sc = sc
         self.backend = _backend(backend)
         self.scheme = scheme
@@ -124,6 +128,13 @@ class ArrayEpisodes:
         self.waypoints = wp
         self.tti = sc.timing.tti
         self.n_tti = wp.shape[1] - 1
+        ttis = np.arange(self.n_tti + 1) >= 1 if ttis is None else np.asarray(ttis, bool)
+        if ttis.shape != (self.n_tti + 1,):
+            raise ValueError(f"ttis: expected {self.n_tti + 1} flags (TTIs 0..N_TTI), got shape {ttis.shape}")
+        self._ttis = ttis
+        # The compiled TTI reads the schedule as newest[i], the latest TTI <= i that carries a command (i itself
+        # where TTI i does): which command's p(t_gen) may still wait for a breakpoint, and which slot to recycle.
+        self._newest = np.maximum.accumulate(np.where(ttis, np.arange(self.n_tti + 1), 0))
         self.channel = channel if channel is not None else A2GChannel(sc.channel)
         self.k_max = sc.k_max_of(scheme)
         self.t_rep = sc.link.t_rep
@@ -198,13 +209,18 @@ class ArrayEpisodes:
     def positions(self) -> np.ndarray:
         return self.p.copy()
 
+    def sends(self, i: int) -> bool:
+        """Whether TTI i carries a command (``ttis``)."""
+        return bool(self._ttis[i])
+
     def run_tti(self, velocities) -> np.ndarray:
         """TTI i = self.i + 1 for every run: m_i = ``velocities`` generated at t_{i-1}; returns p_i, (R, 3)."""
         if self.done:
             raise RuntimeError("run_tti() after the last TTI")
         R = self.runs
-        vel = np.broadcast_to(np.asarray(velocities, dtype=float), (R, 3))
         i = self.i + 1
+        sends = self.sends(i)
+        vel = np.broadcast_to(np.asarray(velocities, dtype=float), (R, 3)) if sends else np.zeros((R, 3))
         t0 = (i - 1) * self.tti
         t1 = i * self.tti
         if self.backend == "numba":
@@ -216,7 +232,10 @@ class ArrayEpisodes:
         self._set_target_piece(i, t0)
         if self.vaqom:
             self._note_head(self._rerank(everyone, self.t))
-        self._new_command(i, t0, vel)
+        if sends:
+            self._new_command(i, t0, vel)
+        else:
+            self._no_command(i)
 
         W = self._w
         order = np.array([(i - W + 1 + j) % W for j in range(W)])   # slots oldest first: scheduling order
@@ -243,7 +262,7 @@ class ArrayEpisodes:
         return self.p.copy()
 
     def _kernel_args(self) -> tuple:
-        return (self.vaqom, self.tti, self._q, self._budget, self.k_max, self.t_rep)
+        return (self.vaqom, self.tti, self._q, self._budget, self.k_max, self.t_rep, self._newest)
 
     def _state_args(self) -> tuple:
         ch = self.channel
@@ -258,7 +277,7 @@ class ArrayEpisodes:
     def _run_tti_compiled(self, i: int, t0: float, t1: float, vel: np.ndarray) -> None:
         from . import array_numba
 
-        self.c_live[i % self._w] = True
+        self.c_live[i % self._w] = self.sends(i)
         self._set_target_piece(i, t0)
         array_numba.run_block(i, vel[None], np.ascontiguousarray(self._g0)[None],
                               np.ascontiguousarray(self._u)[None], *self._kernel_args(), *self._state_args())
@@ -281,7 +300,8 @@ class ArrayEpisodes:
         g0 = np.ascontiguousarray(wp[:, :-1].transpose(1, 0, 2))
         u = np.ascontiguousarray(((wp[:, 1:] - wp[:, :-1]) / self.tti).transpose(1, 0, 2))
         array_numba.run_block(1, np.ascontiguousarray(vel), g0, u, *self._kernel_args(), *self._state_args())
-        self.c_live[:] = True
+        for i in range(max(1, self.n_tti - self._w + 1), self.n_tti + 1):    # the commands the slots hold now
+            self.c_live[i % self._w] = self.sends(i)
         self.i = self.n_tti
 
     def finish(self) -> ArrayResults:
@@ -303,7 +323,8 @@ class ArrayEpisodes:
             aoi = np.split(vals[order], np.cumsum(counts)[:-1])
         else:
             aoi = [np.zeros(0) for _ in range(self.runs)]
-        return ArrayResults(self._sq_sum / max(expected, 1), np.full(self.runs, self.i), self.transmissions.copy(),
+        commands = int(self._ttis[1:self.i + 1].sum())
+        return ArrayResults(self._sq_sum / max(expected, 1), np.full(self.runs, commands), self.transmissions.copy(),
                             lost, aoi, self._errors if self._errors.shape[1] else None)
 
     # ---- commands and the link (Alg. 3) --------------------------------------------------------------------
@@ -327,6 +348,15 @@ class ArrayEpisodes:
         self.c_arrival[:, s] = math.inf
         self.c_next[:, s] = t0
         self.c_is_send[:, s] = True
+
+    def _no_command(self, i: int) -> None:
+        """TTI i carries no command: its slot's previous command (i - W, long settled) is scored and freed."""
+        s = i % self._w
+        if self.c_live[s]:
+            self.lost += np.isinf(self.c_arrival[:, s])
+        self.c_live[s] = False
+        self.c_next[:, s] = math.inf
+        self.c_is_send[:, s] = False
 
     def _send(self, rows: np.ndarray, slots: np.ndarray, t: np.ndarray) -> None:
         """The next repetition of each row's command, at ``t`` with the UAV where it is now."""
@@ -625,10 +655,12 @@ def array_generator(generator) -> bool:
 
 
 def run_array(sc: Scenario, scheme: SchemeSpec, streams, generator, targets=None,
-              channel: A2GChannel | None = None, backend: str = "auto", record_errors: bool = False) -> ArrayResults:
+              channel: A2GChannel | None = None, backend: str = "auto", record_errors: bool = False,
+              ttis=None) -> ArrayResults:
     """One batch: every run of ``streams`` through ``scheme``, ``generator.commands`` producing m_i of all runs
-    at every TTI start; ``record_errors``: with each run's squared error at Eq. 9's samples (``.errors``)."""
-    eps = ArrayEpisodes(sc, scheme, streams, targets, channel, backend, record_errors)
+    at every TTI start (``ttis``: only those of the TTIs that carry one); ``record_errors``: with each run's
+    squared error at Eq. 9's samples (``.errors``)."""
+    eps = ArrayEpisodes(sc, scheme, streams, targets, channel, backend, record_errors, ttis)
     wp = None if eps._shared_target is not None else eps.waypoints
     generator.reset()
     if getattr(generator, "uses_position", True) is False:
@@ -638,17 +670,18 @@ def run_array(sc: Scenario, scheme: SchemeSpec, streams, generator, targets=None
                                    for i in range(1, eps.n_tti + 1)]))
     while not eps.done:
         i = eps.i + 1
-        eps.run_tti(generator.commands(i, (i - 1) * eps.tti, eps.p, wp))
+        eps.run_tti(generator.commands(i, (i - 1) * eps.tti, eps.p, wp) if eps.sends(i) else None)
     return eps.finish()
 
 
 def run_array_batches(sc: Scenario, scheme: SchemeSpec, streams, generator, targets=None,
                       channel: A2GChannel | None = None, backend: str = "auto", record_errors: bool = False,
-                      chunk: int = DEFAULT_CHUNK) -> Iterator[ArrayResults]:
+                      chunk: int = DEFAULT_CHUNK, ttis=None) -> Iterator[ArrayResults]:
     """:func:`run_array` over ``streams`` in batches of ``chunk`` runs (the memory bound of one batch), in order."""
     step = max(1, chunk)
     for lo in range(0, len(streams), step):
-        yield run_array(sc, scheme, streams[lo:lo + step], generator, targets, channel, backend, record_errors)
+        yield run_array(sc, scheme, streams[lo:lo + step], generator, targets, channel, backend, record_errors,
+                        ttis)
 
 
 def choose_engine(engine: str, generator, channel, queue: str | None = None) -> tuple[str, str]:
@@ -669,16 +702,17 @@ def choose_engine(engine: str, generator, channel, queue: str | None = None) -> 
 def simulate_runs(sc: Scenario, scheme_name: str, runs: int, seed: int, engine: str = "auto", *,
                   generator_kwargs: dict | None = None, progress: Callable[[int], None] | None = None,
                   channel=None, chunk: int = DEFAULT_CHUNK, backend: str = "auto",
-                  on_fallback: Callable[[str], None] | None = None) -> Sequence:
+                  on_fallback: Callable[[str], None] | None = None, vehicle: int = 0) -> Sequence:
     """Monte Carlo of one named scheme, as :func:`~gsrc_mav.sim.simulator.run_scheme`: run r on stream
     ``stream_key(seed, r)``. ``engine``: ``auto`` (array where it applies, else event; ``on_fallback(reason)``
     hears why), ``array`` or ``event``. Returns per-run results with ``mse``, ``commands``, ``transmissions``,
     ``lost`` and ``aoi_at_start`` (the event engine's also carry the track). ``backend`` picks the array
-    engine's compiled TTI (``numba``) or its numpy passes (``numpy``); ``auto`` the first that imports."""
+    engine's compiled TTI (``numba``) or its numpy passes (``numpy``); ``auto`` the first that imports.
+    ``vehicle``: that vehicle of the scenario's fleet (its draws, trajectory and TTIs; model/fleet.py)."""
     from .simulator import run_scheme
 
     scheme = sc.scheme(scheme_name)
-    target = build_trajectory(sc)
+    target = vehicle_target(sc, build_trajectory(sc), vehicle)
     generator = make_generator(scheme.generator, sc, target, scheme=scheme, **(generator_kwargs or {}))
     chosen, why = choose_engine(engine, generator, channel, scheme.queue)
     if chosen == "event":
@@ -687,15 +721,28 @@ def simulate_runs(sc: Scenario, scheme_name: str, runs: int, seed: int, engine: 
         if engine == "auto" and on_fallback is not None:
             on_fallback(f"{scheme_name}: event engine ({why})")
         return run_scheme(sc, scheme_name, runs, seed, generator_kwargs=generator_kwargs, progress=progress,
-                          channel=channel)
+                          channel=channel, vehicle=vehicle)
     out: list[RunResult] = []
-    for batch in run_array_batches(sc, scheme, stream_keys(seed, runs), generator, target, channel, backend,
-                                   chunk=chunk):
+    for batch in run_array_batches(sc, scheme, stream_keys(seed, runs, vehicle), generator, target, channel,
+                                   backend, chunk=chunk, ttis=served(sc, vehicle, target.n_tti)):
         out.extend(batch.runs())
         if progress is not None:
             progress(len(out))
     return out
 
 
+def simulate_fleet(sc: Scenario, scheme_name: str, runs: int, seed: int, engine: str = "auto", *,
+                   progress: Callable[[int], None] | None = None,
+                   on_fallback: Callable[[str], None] | None = None, **kwargs) -> list[Sequence]:
+    """:func:`simulate_runs` of every vehicle of the scenario's fleet, each its own generator: ``[vehicle][run]``.
+    ``progress`` hears the runs done over all vehicles; ``on_fallback`` once, for vehicle 0."""
+    out = []
+    for v in range(sc.fleet.vehicles):
+        step = None if progress is None else (lambda n, v=v: progress(v * runs + n))
+        out.append(simulate_runs(sc, scheme_name, runs, seed, engine, progress=step,
+                                 on_fallback=on_fallback if v == 0 else None, vehicle=v, **kwargs))
+    return out
+
+
 __all__ = ["ArrayEpisodes", "ArrayResults", "RunResult", "run_array", "run_array_batches", "simulate_runs",
-           "choose_engine", "array_generator", "ENGINES", "DEFAULT_CHUNK"]
+           "simulate_fleet", "choose_engine", "array_generator", "ENGINES", "DEFAULT_CHUNK"]

@@ -184,7 +184,7 @@ def _advance(r, target, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, 
 
 
 @njit(cache=True)
-def _run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
+def _run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep, newest,
               t, p, q, q_n, bp_t, pending, pend_t, pend_p,
               c_i, c_gen, c_vel, c_pgen, c_sent, c_arrival, c_next, c_is_send,
               u_los, fading, transmissions, lost,
@@ -194,7 +194,8 @@ def _run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
     place): vel (TTIs, R or 1, 3) the commands m_i; g0, u (TTIs, R or 1, 3) the target pieces g_{i-1}, (g_i -
     g_{i-1}) / T. One TTI at a time for a closed-loop generator; a whole episode at once for an open-loop one, so
     a run's state stays in cache for its episode. errs: (R, N_TTI N_M), each Eq. 9 sample's squared error, or
-    (0, 0) when not recorded (one signature either way)."""
+    (0, 0) when not recorded (one signature either way). newest (N_TTI + 1,): the latest TTI <= i that carries a
+    command, i itself where TTI i does (a fleet's round-robin leaves TTIs without one; vel is then not read)."""
     W = c_gen.shape[0]
     n_blk = vel.shape[0]
     for r in range(t.shape[0]):
@@ -205,13 +206,16 @@ def _run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
             t0 = (i - 1) * tti
             t1 = i * tti
             s_new = i % W
-            c_i[s_new] = i
-            c_gen[s_new] = t0
-            recycle = i > W
+            sends = newest[i] == i
+            s_pend = newest[i] % W      # the newest command, whose p(t_gen) may wait for the next breakpoint
+            if sends:
+                c_i[s_new] = i
+                c_gen[s_new] = t0
+            recycle = i > W and newest[i - W] == i - W
             gx, gy, gz = g0[ii, gr, 0], g0[ii, gr, 1], g0[ii, gr, 2]
             ux, uy, uz = u[ii, gr, 0], u[ii, gr, 1], u[ii, gr, 2]
             if t[r] < t0:       # (a call flies nowhere when the run is there: skip its bookkeeping)
-                _advance(r, t0, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new, c_gen,
+                _advance(r, t0, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_pend, c_gen,
                          c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, errs, aoi_buf, aoi_n)
             if vaqom:
                 _rerank(r, t[r], tti, q_max, p, q, q_n)
@@ -219,16 +223,20 @@ def _run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
             # Command i: its slot's previous command (i - W) is long settled.
             if recycle and math.isinf(c_arrival[r, s_new]):
                 lost[r] += 1
-            for c in range(3):
-                c_vel[r, s_new, c] = vel[ii, vr, c]
-                c_pgen[r, s_new, c] = p[r, c]
-                pend_p[r, c] = p[r, c]
-            pending[r] = bp_t[r] < t0
-            pend_t[r] = bp_t[r]
-            c_sent[r, s_new] = 0
-            c_arrival[r, s_new] = math.inf
-            c_next[r, s_new] = t0
-            c_is_send[r, s_new] = True
+            if sends:
+                for c in range(3):
+                    c_vel[r, s_new, c] = vel[ii, vr, c]
+                    c_pgen[r, s_new, c] = p[r, c]
+                    pend_p[r, c] = p[r, c]
+                pending[r] = bp_t[r] < t0
+                pend_t[r] = bp_t[r]
+                c_sent[r, s_new] = 0
+                c_arrival[r, s_new] = math.inf
+                c_next[r, s_new] = t0
+                c_is_send[r, s_new] = True
+            else:
+                c_next[r, s_new] = math.inf
+                c_is_send[r, s_new] = False
             while True:
                 best = math.inf
                 bslot = -1
@@ -240,7 +248,7 @@ def _run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
                 if not best < t1:
                     break
                 if t[r] < best:
-                    _advance(r, best, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new,
+                    _advance(r, best, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_pend,
                              c_gen, c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, errs, aoi_buf, aoi_n)
                 if c_is_send[r, bslot]:
                     # Alg. 3's next repetition, through the channel of Eqs. 1-5 at the UAV's position now.
@@ -286,7 +294,7 @@ def _run_block(i_first, vel, g0, u, vaqom, tti, q_max, budget, k_max, t_rep,
                         _rerank(r, best, tti, q_max, p, q, q_n)
                     _note_head(r, t, q, q_n, aoi_buf, aoi_n)
             if t[r] < t1:
-                _advance(r, t1, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_new, c_gen,
+                _advance(r, t1, vaqom, tti, q_max, t, p, q, q_n, bp_t, pending, pend_t, pend_p, s_pend, c_gen,
                          c_pgen, t0, h, gx, gy, gz, ux, uy, uz, sq_sum, n_samples, errs, aoi_buf, aoi_n)
 
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..model.channel import A2GChannel
 from ..model.draws import CommandDraws, StreamDraws, stream_key
+from ..model.fleet import served, vehicle_target
 from ..model.generators import CommandGenerator, make_generator
 from ..model.kinematics import Uav
 from ..model.metrics import mse
@@ -83,22 +84,28 @@ class Episode:
         return self.i >= self.n_tti
 
     def run_tti(self, velocity) -> np.ndarray:
-        """TTI i = self.i + 1: generate m_i with ``velocity`` at t_{i-1}, run to t_i, return p_i."""
+        """TTI i = self.i + 1: generate m_i with ``velocity`` at t_{i-1}, run to t_i, return p_i. ``velocity``
+        None: the BS sends this UAV nothing in TTI i (a fleet's round-robin gave the TTI to another vehicle)."""
         i = self.i + 1
         t0 = (i - 1) * self.tti
         self.scheduler.run_until(t0)
         self.uav.tti_start(t0)
+        if velocity is not None:
+            self._send(i, t0, velocity)
+        t1 = i * self.tti
+        self.scheduler.run_until(t1)
+        self.uav.advance(t1)
+        self.i = i
+        return self.uav.p
+
+    def _send(self, i: int, t0: float, velocity) -> None:
+        """m_i into Alg. 3's proactive transmission."""
         cmd = Command(i, t0, np.asarray(velocity, dtype=float))
         rec = CommandRecord(cmd, RepetitionState(t0, self.k_max, self.t_rep), self.draws.command(i))
         self.records.append(rec)
         # Only the earliest decoded copy enters the queue; later copies of m_i are dropped (Alg. 3).
         self.scheduler.add(ProactiveTransmission(rec.link, self.channel, rec.draws, self._uav_position,
                                                  lambda t: self.uav.receive(cmd, t)), transient=True)
-        t1 = i * self.tti
-        self.scheduler.run_until(t1)
-        self.uav.advance(t1)
-        self.i = i
-        return self.uav.p
 
     def _uav_position(self, t: float) -> np.ndarray:
         """Where the UAV is at a send time ``t``: the channel is drawn there (docs/design.md §3)."""
@@ -123,29 +130,32 @@ class Episode:
 
 
 def run_episode(sc: Scenario, scheme: SchemeSpec, stream: StreamDraws | int, generator: CommandGenerator,
-                target: TargetTrajectory | None = None, channel: A2GChannel | None = None) -> EpisodeResult:
-    """One episode of ``scheme`` on draw stream ``stream`` with ``generator`` producing m_i at every TTI start."""
+                target: TargetTrajectory | None = None, channel: A2GChannel | None = None,
+                ttis: np.ndarray | None = None) -> EpisodeResult:
+    """One episode of ``scheme`` on draw stream ``stream`` with ``generator`` producing m_i at every TTI start;
+    ``ttis`` (bool, indexed by i; ``fleet.served``): only the TTIs the BS gives this UAV (default: every one)."""
     ep = Episode(sc, scheme, stream, target, channel)
     generator.reset()
     while not ep.done:
         i = ep.i + 1
-        ep.run_tti(generator.command(i, (i - 1) * ep.tti, ep.position))
+        ep.run_tti(generator.command(i, (i - 1) * ep.tti, ep.position) if ttis is None or ttis[i] else None)
     return ep.finish()
 
 
 def run_scheme(sc: Scenario, scheme_name: str, runs: int, seed: int, *, generator_kwargs: dict | None = None,
-               progress: Callable[[int], None] | None = None, channel=None) -> list[EpisodeResult]:
+               progress: Callable[[int], None] | None = None, channel=None, vehicle: int = 0) -> list[EpisodeResult]:
     """Monte Carlo: ``runs`` episodes of one named scheme. Run r draws from stream ``stream_key(seed, r)``, so every
     scheme sees the same per-run draws, results do not depend on which schemes run beside it, and run 0 is the twin
     of a socket run with the same seed. ``channel`` replaces the scenario's A2G channel (e.g. one wrapped to add
-    delays)."""
+    delays). ``vehicle``: that vehicle of the scenario's fleet (its draws, trajectory and TTIs; model/fleet.py)."""
     scheme = sc.scheme(scheme_name)
-    target = build_trajectory(sc)
+    target = vehicle_target(sc, build_trajectory(sc), vehicle)
     channel = channel if channel is not None else A2GChannel(sc.channel)
     generator = make_generator(scheme.generator, sc, target, scheme=scheme, **(generator_kwargs or {}))
+    ttis = served(sc, vehicle, target.n_tti)
     results = []
     for r in range(runs):
-        results.append(run_episode(sc, scheme, stream_key(seed, r), generator, target, channel))
+        results.append(run_episode(sc, scheme, stream_key(seed, r, vehicle), generator, target, channel, ttis))
         if progress is not None:
             progress(r + 1)
     return results

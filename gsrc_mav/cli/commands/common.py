@@ -29,10 +29,18 @@ def add_radio_arg(p: argparse.ArgumentParser) -> None:
                         "same as --set radio.preset=NAME (default: the scenario's, clean)")
 
 
+def add_vehicles_arg(p: argparse.ArgumentParser, help: str) -> None:
+    p.add_argument("--vehicles", type=positive_int, default=None, metavar="N",
+                   help=f"{help}; the same as --set fleet.vehicles=N (default: the scenario's, 1)")
+
+
 def scenario_overrides(args: argparse.Namespace) -> list[str]:
-    """--set assignments, with --radio NAME as radio.preset=NAME ahead of them (an explicit --set wins)."""
+    """--set assignments, with --radio NAME as radio.preset=NAME and --vehicles N as fleet.vehicles=N ahead of
+    them (an explicit --set wins)."""
     radio = getattr(args, "radio", None)
-    return ([f"radio.preset={radio}"] if radio else []) + list(args.overrides)
+    vehicles = getattr(args, "vehicles", None)
+    return (([f"radio.preset={radio}"] if radio else []) + ([f"fleet.vehicles={vehicles}"] if vehicles else [])
+            + list(args.overrides))
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:

@@ -6,7 +6,15 @@ import argparse
 import sys
 
 from ...model.scenario import ScenarioError
-from .common import add_scenario_args, add_seed_arg, positive_int, print_json, scenario_from_args, stderr_console
+from .common import (
+    add_scenario_args,
+    add_seed_arg,
+    add_vehicles_arg,
+    positive_int,
+    print_json,
+    scenario_from_args,
+    stderr_console,
+)
 
 
 def register(sub) -> None:
@@ -16,6 +24,8 @@ def register(sub) -> None:
     p.add_argument("--scheme", default="tucf,vaqom", help="comma list of scheme names, or 'all' "
                    "(built in: tucf, vaqom, deeppro, gsrc, feedback; more in the scenario's schemes:)")
     p.add_argument("--runs", type=positive_int, default=1000, help="episodes per scheme (paper: 1000)")
+    add_vehicles_arg(p, "a fleet of N vehicles, each its own draws, trajectory, generator, link and queue, sharing "
+                     "the BS's TTIs as fleet.sharing says; MSE per vehicle and over the fleet")
     add_seed_arg(p, "master seed; run r uses SeedSequence(seed).spawn()[r]")
     p.add_argument("--checkpoint", action="append", default=[], metavar="[SCHEME=]FILE",
                    help="DQN weights for dqn-generator schemes (default: the shipped checkpoint)")
@@ -54,12 +64,14 @@ def parse_checkpoints(items: list[str], schemes: list[str]) -> dict[str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ...sim.array import simulate_runs
+    from ...model.metrics import summarise, summarise_fleet
+    from ...sim.array import simulate_fleet
     from ..main import CliError
 
     sc = scenario_from_args(args)
     names = parse_schemes(args.scheme, sc.schemes)
     checkpoints = parse_checkpoints(args.checkpoint, names)
+    n_vehicles = sc.fleet.vehicles
     results = {}
     show_progress = not args.json and sys.stderr.isatty()
     console = stderr_console()
@@ -67,21 +79,21 @@ def run(args: argparse.Namespace) -> int:
 
     with Progress(console=console, transient=True, disable=not show_progress) as progress:
         for name in names:
-            task = progress.add_task(name, total=args.runs)
+            task = progress.add_task(name, total=args.runs * n_vehicles)
             kwargs = {"checkpoint": checkpoints[name]} if name in checkpoints else {}
             if args.allow_scenario_mismatch and sc.schemes[name].generator == "dqn":
                 kwargs["allow_scenario_mismatch"] = True
             try:
-                eps = simulate_runs(sc, name, args.runs, args.seed, args.engine, generator_kwargs=kwargs,
-                                    progress=lambda n, task=task: progress.update(task, completed=n),
-                                    on_fallback=lambda why: console.print(f"note: {why}"))
+                fleet = simulate_fleet(sc, name, args.runs, args.seed, args.engine, generator_kwargs=kwargs,
+                                       progress=lambda n, task=task: progress.update(task, completed=n),
+                                       on_fallback=lambda why: console.print(f"note: {why}"))
             except ValueError as e:
                 if args.engine != "array" or isinstance(e, ScenarioError):
                     raise
                 raise CliError(f"--engine array: {e}") from None
-            from ...model.metrics import summarise
-
-            results[name] = summarise(eps).as_dict()
+            # The fleet's figures, and each vehicle's (docs/design.md §3, "A fleet"); one vehicle: its own.
+            results[name] = {**summarise_fleet(fleet).as_dict(),
+                             "vehicles": [summarise(eps).as_dict() for eps in fleet]}
     if args.json:
         print_json({"scenario": sc.to_dict(), "results": results})
         return 0
@@ -91,10 +103,11 @@ def run(args: argparse.Namespace) -> int:
 
     from ...experiments.plan import PAPER_REDUCTIONS
 
-    table = Table(title=f"{sc.name}: {args.runs} runs/scheme, seed {args.seed}", box=box.SIMPLE_HEAD, pad_edge=False,
-                  padding=(0, 1), collapse_padding=True)
-    # The paper's Fig. Comparison (c) beside ours where the scenario is a reading of the paper's own.
-    paper = sc.name in ("paper", "paper-fit") and any(n in PAPER_REDUCTIONS for n in results)
+    fleet = f", {n_vehicles} vehicles {sc.fleet.sharing}, MSE the fleet's" if n_vehicles > 1 else ""
+    table = Table(title=f"{sc.name}: {args.runs} runs/scheme, seed {args.seed}{fleet}", box=box.SIMPLE_HEAD,
+                  pad_edge=False, padding=(0, 1), collapse_padding=True)
+    # The paper's Fig. Comparison (c) beside ours where the scenario is a reading of the paper's own (one UAV).
+    paper = sc.name in ("paper", "paper-fit") and n_vehicles == 1 and any(n in PAPER_REDUCTIONS for n in results)
     # AoI statistics are in --json; the table keeps to 80 columns.
     cols = ("scheme", "gen·K·queue", "MSE m²", "±95%", "vs tucf", *(("paper",) if paper else ()), "tx/cmd", "loss")
     for col in cols:
@@ -109,4 +122,25 @@ def run(args: argparse.Namespace) -> int:
         table.add_row(name, f"{s.generator}·{k}·{s.queue}", f"{r['mse_mean']:.2f}", f"{r['mse_ci95']:.2f}", rel,
                       *ref, f"{r['avg_transmissions']:.2f}", f"{r['loss_rate']:.3f}")
     Console().print(table)
+    if n_vehicles > 1:
+        Console().print(vehicle_table(sc, results))
     return 0
+
+
+def vehicle_table(sc, results: dict):
+    """MSE per vehicle (rows) and scheme (columns); their CIs, losses and AoI are in --json."""
+    from rich import box
+    from rich.table import Table
+
+    from ...model.fleet import offsets
+
+    table = Table(title="MSE m² per vehicle", box=box.SIMPLE_HEAD, pad_edge=False, padding=(0, 1),
+                  collapse_padding=True)
+    table.add_column("vehicle", justify="right")
+    table.add_column("offset m", justify="right")
+    for name in results:
+        table.add_column(name, justify="right")
+    for v, off in enumerate(offsets(sc)):
+        table.add_row(str(v), ",".join(f"{x:g}" for x in off),
+                      *(f"{r['vehicles'][v]['mse_mean']:.2f}" for r in results.values()))
+    return table
