@@ -145,8 +145,8 @@ def test_simulate_vehicles_json_and_table(capsys):
     assert out["scenario"]["fleet"]["vehicles"] == 3
     for name in ("tucf", "vaqom"):
         r = out["results"][name]
-        assert len(r["vehicles"]) == 3 and r["vehicles"][0] == alone[name]["vehicles"][0]
-        assert {k: alone[name][k] for k in r["vehicles"][0]} == alone[name]["vehicles"][0]
+        assert "vehicles" not in alone[name]         # one vehicle: the output of the single UAV
+        assert len(r["vehicles"]) == 3 and r["vehicles"][0] == alone[name]
         # The fleet's MSE: the mean over vehicles of each vehicle's (the same runs for all).
         assert r["mse_mean"] == pytest.approx(np.mean([v["mse_mean"] for v in r["vehicles"]]), rel=1e-12)
     assert main(["simulate", "--scheme", "tucf", "--runs", "2", "--vehicles", "2",

@@ -19,6 +19,9 @@ Two backends run these equations on the same state arrays: numpy passes in locks
 available), and the TTI compiled with Numba (:mod:`gsrc_mav.sim.array_numba`, the default where Numba imports), each
 run's events in order; ``gsrc-mav bench sim`` measures them against the event engine.
 
+A fleet's vehicle (docs/design.md §3, "A fleet") is a batch of its own: its streams, its trajectory, and under
+round-robin TTIs that carry no command for it (``ttis``), where it only flies and its queue re-ranks.
+
 A scheme's generator runs as arrays when it offers ``commands(i, t_gen, p_prev, targets)`` (the built-in
 planned, feedback and dqn generators do); any other generator, or a channel that is not the scenario's
 :class:`~gsrc_mav.model.channel.A2GChannel`, runs on the event engine instead (:func:`simulate_runs` says so).
@@ -133,7 +136,7 @@ class ArrayEpisodes:
             raise ValueError(f"ttis: expected {self.n_tti + 1} flags (TTIs 0..N_TTI), got shape {ttis.shape}")
         self._ttis = ttis
         # The compiled TTI reads the schedule as newest[i], the latest TTI <= i that carries a command (i itself
-        # where TTI i does): which command's p(t_gen) may still wait for a breakpoint, and which slot to recycle.
+        # where TTI i does): whether a slot it reuses held a command, and whose p(t_gen) may wait for a breakpoint.
         self._newest = np.maximum.accumulate(np.where(ttis, np.arange(self.n_tti + 1), 0))
         self.channel = channel if channel is not None else A2GChannel(sc.channel)
         self.k_max = sc.k_max_of(scheme)

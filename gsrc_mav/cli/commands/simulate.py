@@ -91,9 +91,10 @@ def run(args: argparse.Namespace) -> int:
                 if args.engine != "array" or isinstance(e, ScenarioError):
                     raise
                 raise CliError(f"--engine array: {e}") from None
-            # The fleet's figures, and each vehicle's (docs/design.md §3, "A fleet"); one vehicle: its own.
-            results[name] = {**summarise_fleet(fleet).as_dict(),
-                             "vehicles": [summarise(eps).as_dict() for eps in fleet]}
+            # The fleet's figures (docs/design.md §3, "A fleet"; one vehicle: its own), and a fleet's per vehicle.
+            results[name] = summarise_fleet(fleet).as_dict()
+            if n_vehicles > 1:
+                results[name]["vehicles"] = [summarise(eps).as_dict() for eps in fleet]
     if args.json:
         print_json({"scenario": sc.to_dict(), "results": results})
         return 0
