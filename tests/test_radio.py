@@ -142,6 +142,24 @@ def test_a_frame_longer_than_a_packet_goes_in_pieces_and_is_lost_with_any_piece(
     pk = Packetiser(250)
     first, second = pk.fill(q, 0.0, 250), pk.fill(q, 0.0, 250)
     assert (first.n_bytes, second.n_bytes) == (250, 30) and not q.q
+    # On the air (no serial limit), the 280 B frame and a 20 B frame behind it: packet 1 is the first piece,
+    # 2.08 ms + 252 * 144 us = 38.368 ms; packet 2 the second, + 2.08 ms + 32 * 144 us = 45.056 ms; packet 3 the
+    # 20 B frame, + 2.08 ms + 22 * 144 us = 50.304 ms. An outage at a packet's start loses that packet.
+    for outage, lost_piece in [("[]", None), ("[[0.0, 0.010]]", 1), ("[[0.038, 0.005]]", 2)]:
+        link, out = make_link("sik", [*QUIET, f"radio.gcs.outages={outage}"])
+        link.offer(0, 280, 0.0, token="long")
+        link.offer(0, 20, 0.0, token="short")
+        run(link, 1.0)
+        t = {tok: when for _, tok, when in out["delivered"]}
+        assert t.pop("short") == pytest.approx(0.050304), lost_piece
+        if lost_piece is None:
+            assert t == {"long": pytest.approx(0.045056)} and not out["lost"]
+        else:         # either piece lost: the frame is lost, when its last piece would have arrived
+            assert t == {} and [(tok, cause) for _, tok, cause, _ in out["lost"]] == [("long", "outage")]
+            assert out["lost"][0][3] == pytest.approx(0.045056)
+        a = link.accounts()["gcs"]
+        assert (a["packets"], a["packets_lost"], a["delivered_bytes"]) == (3, 0 if lost_piece is None else 1,
+                                                                           300 if lost_piece is None else 20)
 
 
 def test_one_lost_air_packet_loses_exactly_the_frames_in_it():
@@ -302,17 +320,42 @@ def test_the_channel_decides_each_packet_at_the_uavs_position():
 # ---- accounting, determinism, RADIO_STATUS ----------------------------------------------------------------
 
 def test_every_frame_offered_is_accounted_for():
-    link, _ = make_link("sik-lossy", ["radio.gcs.byte_loss_pct=0.5", "radio.vehicle.outages=[[2.0, 1.0]]",
-                                      "radio.gcs.buffer_bytes=600"], seed=9)
+    link, out = make_link("sik-lossy", ["radio.gcs.byte_loss_pct=0.5", "radio.vehicle.outages=[[2.0, 1.0]]",
+                                        "radio.gcs.buffer_bytes=600"], seed=9)
     rng = np.random.default_rng(10)
     t = 0.0
-    for _ in range(3000):
+    offered: list[list[int]] = [[], []]
+    refused = [0, 0]                # offer() says False: the buffer was full (dropped_full), no callback
+
+    def held_to_callbacks():
+        """The radio's counters against what offer() and the callbacks said, token by token: each frame offered has
+        at most one outcome, each side's delivered and lost counts are the callbacks', its dropped_full the refused
+        offers, and the frames with no outcome yet are its pending."""
+        outcomes = [(side, tok) for side, tok, _ in out["delivered"]] + [(side, tok) for side, tok, _, _ in out["lost"]]
+        assert len(set(outcomes)) == len(outcomes)
+        for side, name in enumerate(("gcs", "vehicle")):
+            a = link.accounts()[name]
+            causes = {}
+            for s, _, cause, _ in out["lost"]:
+                if s == side:
+                    causes[cause] = causes.get(cause, 0) + 1
+            counted = {"dropped_out": a["dropped_out"], **a["lost"]}
+            assert {c: n for c, n in counted.items() if n} == causes
+            assert a["delivered"] == sum(s == side for s, _, _ in out["delivered"])
+            assert (a["offered"], a["dropped_full"]) == (len(offered[side]), refused[side])
+            assert a["pending"] == len(offered[side]) - refused[side] - sum(s == side for s, _ in outcomes)
+
+    for n in range(3000):
         t += rng.exponential(0.004)
-        link.offer(int(rng.integers(2)), int(rng.integers(12, 281)), t, heartbeat=bool(rng.random() < 0.01))
+        side = int(rng.integers(2))
+        if not link.offer(side, int(rng.integers(12, 281)), t, heartbeat=bool(rng.random() < 0.01), token=n):
+            refused[side] += 1
+        offered[side].append(n)
         run(link, t)
-        for a in link.accounts().values():
-            assert a["offered"] == settled(a) + a["pending"]
+        if n % 50 == 0:
+            held_to_callbacks()
     run(link, t + 60.0)
+    held_to_callbacks()
     acc = link.accounts()
     for a in acc.values():
         assert a["pending"] == 0
