@@ -1,12 +1,16 @@
 """The proxy's trace lines as emulator/trace.py formats them are the reference text, ``dump_json(cmd.record(clock))``,
 character for character and so field for field once read back; and a fixed-seed run through the proxy's per-frame
 path gives the counts and the trace that the proxy gave before that path was trimmed (pinned from b547c12, the
-version just before the trim)."""
+version just before the trim): the counts exactly, the trace field for field with its floats to a stated tolerance
+(docs/design.md §7: the last bits of numpy's exp/log differ between CPU paths)."""
 
 from __future__ import annotations
 
 import hashlib
+import json
+import lzma
 import math
+from pathlib import Path
 
 import pytest
 
@@ -94,28 +98,61 @@ COUNTS = ("cc_received", "cc_delivered", "cc_lost", "cc_pending", "repetitions",
           "frames_gcs_to_vehicle", "frames_vehicle_to_gcs", "bytes_gcs_to_vehicle", "order_held",
           "frames_channel_lost", "duplicates_dropped")
 
-# What b547c12's proxy gives for drive(overrides): its summary's COUNTS (a1d4aa5's too), and the sha1 of the reference
-# trace text (every command's dump_json(cmd.record(clock)), in the order they became final).
+# What b547c12's proxy gives for drive(overrides): its summary's COUNTS (a1d4aa5's too), and the reference trace text
+# (every command's dump_json(cmd.record(clock)), in the order they became final) in tests/data, whose sha1 is the one
+# pinned before: the text written on an AVX2 path; on AVX-512, numpy's exp/log may move a few snr_db and t_cc by ulps.
+DATA = Path(__file__).parent / "data"
 PINNED = {
     (): ({"cc_received": 600, "cc_delivered": 291, "cc_lost": 309, "cc_pending": 0, "repetitions": 1718,
           "repetitions_beyond_first": 1118, "frames_gcs_to_vehicle": 491, "frames_vehicle_to_gcs": 600,
           "bytes_gcs_to_vehicle": 27715, "order_held": {"gcs": 431, "vehicle": 0},
           "frames_channel_lost": {"gcs": 0, "vehicle": 0}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
-         "968103497697664d2c4652b9149e19f1d954c255"),
+         ("trace_b547c12_paper.jsonl.xz", "968103497697664d2c4652b9149e19f1d954c255")),
     ("emulation.frames=all",): (
         {"cc_received": 600, "cc_delivered": 291, "cc_lost": 309, "cc_pending": 0, "repetitions": 1718,
          "repetitions_beyond_first": 1118, "frames_gcs_to_vehicle": 361, "frames_vehicle_to_gcs": 198,
          "bytes_gcs_to_vehicle": 21995, "order_held": {"gcs": 301, "vehicle": 100},
          "frames_channel_lost": {"gcs": 130, "vehicle": 402}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
-        "968103497697664d2c4652b9149e19f1d954c255"),
+        ("trace_b547c12_paper.jsonl.xz", "968103497697664d2c4652b9149e19f1d954c255")),
     # On a real radio's time: at time_scale 100 no SiK air packet would go out within the run.
     ("radio.preset=sik", "emulation.time_scale=1"): (
         {"cc_received": 600, "cc_delivered": 23, "cc_lost": 295, "cc_pending": 5, "repetitions": 1719,
          "repetitions_beyond_first": 1119, "frames_gcs_to_vehicle": 31, "frames_vehicle_to_gcs": 140,
          "bytes_gcs_to_vehicle": 1847, "order_held": {"gcs": 180, "vehicle": 0},
          "frames_channel_lost": {"gcs": 0, "vehicle": 0}, "duplicates_dropped": {"gcs": 0, "vehicle": 0}},
-        "fed9777102351ecddad6e0dfa3c829d9da9bd312"),
+        ("trace_b547c12_sik.jsonl.xz", "fed9777102351ecddad6e0dfa3c829d9da9bd312")),
 }
+# Floats agree to 1e-12 relative (AVX-512 against AVX2 moves them by < 1e-14) or 1e-12 absolute near zero (a dB of a
+# ratio near 1); wall clock readings, ~1e9 s, to 1 µs (8 ulps there). Everything else (ints, flags, ids, null) exactly.
+REL, ABS, WALL_ABS = 1e-12, 1e-12, 1e-6
+
+
+def differences(got, want, path="") -> list[str]:
+    """Where ``got`` and ``want`` (read-back records) differ beyond the tolerances above, as 'path: got != want'."""
+    if isinstance(want, dict) and isinstance(got, dict) and got.keys() == want.keys():
+        return [d for k in want for d in differences(got[k], want[k], f"{path}.{k}")]
+    if isinstance(want, list) and isinstance(got, list) and len(got) == len(want):
+        return [d for k, (g, w) in enumerate(zip(got, want)) for d in differences(g, w, f"{path}[{k}]")]
+    if type(got) is float and type(want) is float:
+        wall = path.rsplit(".", 1)[-1].startswith("wall")
+        if math.isclose(got, want, rel_tol=0.0 if wall else REL, abs_tol=WALL_ABS if wall else ABS):
+            return []
+    elif type(got) is type(want) and got == want:
+        return []
+    return [f"{path}: {got!r} != {want!r}"]
+
+
+def test_differences_tells_ulps_from_a_changed_value():
+    a = {"wall_release": 1e9 + 0.0123718, "repetitions": [{"snr_db": 9.933581308490202, "k": 1}]}
+    ulps = {"wall_release": math.nextafter(a["wall_release"], 2e9), "repetitions": [
+        {"snr_db": math.nextafter(math.nextafter(9.933581308490202, 99), 99), "k": 1}]}
+    assert differences(ulps, a) == []
+    assert differences({**a, "wall_release": a["wall_release"] + 2e-6}, a) == [
+        f".wall_release: {a['wall_release'] + 2e-6!r} != {a['wall_release']!r}"]
+    assert differences({**a, "repetitions": [{"snr_db": 9.93358131, "k": 1}]}, a) == [
+        ".repetitions[0].snr_db: 9.93358131 != 9.933581308490202"]
+    assert differences({**a, "repetitions": [{"snr_db": 9.933581308490202, "k": 1.0}]}, a) != []   # an int stays one
+    assert differences({**a, "repetitions": []}, a) != [] and differences({"wall_release": 1.0}, a) != []
 
 
 @pytest.mark.parametrize("overrides", list(PINNED))
@@ -124,8 +161,15 @@ def test_a_fixed_seed_run_gives_the_counts_and_the_trace_it_gave_before(override
     s = p.summary()
     clock = p.clock
     ref = "".join(dump_json(c.record(clock)) + "\n" for c in cmds)
-    got = {k: s[k] for k in COUNTS}
-    assert (got, hashlib.sha1(ref.encode()).hexdigest()) == PINNED[overrides]
+    counts, (name, sha1) = PINNED[overrides]
+    assert {k: s[k] for k in COUNTS} == counts
+    text = lzma.decompress((DATA / name).read_bytes()).decode()
+    assert hashlib.sha1(text.encode()).hexdigest() == sha1            # the file is the text pinned from b547c12
+    want = [json.loads(line) for line in text.splitlines()]
+    got = [json.loads(line) for line in ref.splitlines()]
+    assert len(got) == len(want)
+    diffs = [f"command {n}{d}" for n, (g, w) in enumerate(zip(got, want)) for d in differences(g, w)]
+    assert not diffs, f"{len(diffs)} fields differ: " + "; ".join(diffs[:5])
 
 
 @pytest.mark.parametrize("overrides", list(PINNED))
