@@ -1,4 +1,5 @@
 import importlib.util
+import os
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +41,6 @@ def pytest_addoption(parser):
 
 @pytest.fixture
 def fuzz_n(request) -> int:
-    import os
-
     if request.config.getoption("--fuzz-long"):
         return 20000
     return int(os.environ.get("GSRC_FUZZ_N", "400"))
@@ -51,6 +50,31 @@ def pytest_configure(config):
     """FusedStep's eager backend for the whole session, module-scoped fixtures and the processes tests start
     included: compiling each tiny test network's kernels would cost seconds per shape. tests/test_dqn_backends.py
     tests the compiled backend (the default outside tests) against it. A GSRC_MAV_STEP already set is kept."""
-    import os
-
     os.environ.setdefault("GSRC_MAV_STEP", "eager")
+
+
+# Under CI a skip is an error: `make test` installs every extra that a test skips without (pyproject's test, bench
+# and cluster extras: pytest, MAVSDK, MAVProxy, Stable-Baselines3, Ray; Numba is a runtime dependency) and CI runs
+# it on Linux with make and a C++ compiler (torch.compile), so no skip condition can hold there, and a green CI means
+# every test ran. Outside CI a skip stays a skip, its reason listed (-ra).
+def under_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+
+
+def _skip_is_an_error(report) -> None:
+    if report.skipped and not hasattr(report, "wasxfail") and under_ci():
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        report.outcome = "failed"
+        report.longrepr = f"skipped under CI (CI={os.environ['CI']}), which installs every extra: {reason}"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    _skip_is_an_error(outcome.get_result())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    outcome = yield
+    _skip_is_an_error(outcome.get_result())     # a module-level importorskip

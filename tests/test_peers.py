@@ -132,14 +132,20 @@ class _Lines:
         return False
 
 
-def _mavproxy_session(tmp_path, out: Path, script, modules="mode,arm,param,cmdlong,signing",
-                      **stack_kwargs) -> list[str]:
-    """MAVProxy on the proxy's GCS side, fed ``script`` on stdin: (command, text to wait for in its output, or
-    None to wait 0.2 s). Returns every line it printed."""
+def mavproxy_script() -> str:
+    """mavproxy.py's path; a skip where MAVProxy is not installed (an error under CI: tests/conftest.py)."""
     pytest.importorskip("MAVProxy", reason="MAVProxy (the test extra: pip install -e .[test]) is not installed")
     # Installed, its script must be there: a missing one is a broken install, not a reason to skip.
     mavproxy = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
     assert mavproxy is not None, "MAVProxy is installed but mavproxy.py is on neither the venv's bin nor PATH"
+    return mavproxy
+
+
+def _mavproxy_session(tmp_path, out: Path, script, modules="mode,arm,param,cmdlong,signing",
+                      **stack_kwargs) -> list[str]:
+    """MAVProxy on the proxy's GCS side, fed ``script`` on stdin: (command, text to wait for in its output, or
+    None to wait 0.2 s). Returns every line it printed."""
+    mavproxy = mavproxy_script()
     state = tmp_path / "mavproxy"
     state.mkdir()
     with stack(out, autopilot="ardupilot", **stack_kwargs) as (gcs, _veh, _proxy):

@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import json
 import random
-import shutil
 import signal
 import socket
 import subprocess
@@ -522,9 +521,9 @@ def test_proxy_on_tcp_joins_frames_split_across_reads_on_its_byte_path(tmp_path,
 
 @pytest.mark.timeout(90)
 def test_mavproxy_over_tcp_sets_guided_arms_and_fetches_the_parameters(tmp_path, procs):
-    mavproxy = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
-    if mavproxy is None:
-        pytest.skip("MAVProxy (pip install MAVProxy) is not installed")
+    from .test_peers import _Lines, mavproxy_script
+
+    mavproxy = mavproxy_script()
     port = free_tcp_port()
     v = vehicle(procs, port, tmp_path, "--autopilot", "ardupilot")
     state = tmp_path / "mavproxy"
@@ -532,7 +531,6 @@ def test_mavproxy_over_tcp_sets_guided_arms_and_fetches_the_parameters(tmp_path,
     mp = procs.start([sys.executable, mavproxy, f"--master=tcp:127.0.0.1:{port}", f"--state-basedir={state}",
                       "--default-modules=mode,arm,param,cmdlong", "--streamrate=4"], stdin=subprocess.PIPE,
                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    from .test_peers import _Lines
     lines = _Lines(mp)
     try:
         assert lines.wait("online system"), "".join(lines.seen)
