@@ -54,9 +54,19 @@ demo: $(RUNTIME)
 lint: $(TESTDEPS)
 	$(VENV)/bin/ruff check .
 
+# The determinism tests once more on the AVX2 paths (docs/design.md §5): numpy with its AVX-512 kernels disabled (a
+# CPU without them only warns) and torch on AVX2, so that a pin or cross-check holding on one SIMD path alone fails.
+NO_AVX512 := NPY_DISABLE_CPU_FEATURES="AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL X86_V4" \
+  ATEN_CPU_CAPABILITY=avx2
+DETERMINISM := tests/test_trace_format.py tests/test_draws.py tests/test_proxy_link.py tests/test_radio.py \
+  tests/test_vector_env.py tests/test_dqn_stacked.py \
+  tests/test_array_engine.py::test_every_builtin_scheme_equals_the_event_engine_run_by_run
+
 # pytest's exit code 5 (no test collected) fails like any other.
 test: lint
 	$(PY) -m pytest -q
+	@echo "== the determinism tests again, numpy's AVX-512 kernels disabled and torch on AVX2"
+	$(NO_AVX512) $(PY) -m pytest -q $(DETERMINISM)
 
 bench: $(RUNTIME)
 	$(VENV)/bin/gsrc-mav bench sim

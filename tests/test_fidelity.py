@@ -59,6 +59,7 @@ def test_socket_runs_match_their_twin_episodes_within_the_release_error(tmp_path
     sc = load_scenario("paper", overrides)
     result = fidelity(sc, "paper", overrides, ["tucf"], runs=2, sim_runs=100, seed=5, lead=0.0, out=tmp_path)
     r = result["tucf"]
+    # Every command of each run met the channel outcome (repetitions, delivered or lost) of its twin's command.
     assert r["paired"]["runs"] == 2 and r["paired"]["same_channel_outcomes"] == 2
     v_max = float(np.hypot(3000.0, 2000.0))
     for seed in (5, 6):
@@ -72,7 +73,9 @@ def test_socket_runs_match_their_twin_episodes_within_the_release_error(tmp_path
     # The unpaired comparison the bench reports, computed again here from the runs' files and fresh simulator
     # episodes: the CI half-widths with Student's t at 1 degree of freedom (12.706) and, beyond ci95's table of 30,
     # the normal 1.96 (Student's 1.984 at 99 is 1.2 % more), the band of step 4 of gsrc_mav/benchmarks/fidelity.py,
-    # and the verdict, which for these runs is "within".
+    # and the verdict. The arithmetic only: over two runs the band is ~6x their difference wide, so its verdict says
+    # nothing of fidelity; the paired bound above is the test of that (`gsrc-mav bench fidelity --runs` gives the
+    # verdict enough runs).
     sock = np.array([json.loads((tmp_path / f"tucf-s{s}" / "summary.json").read_text())["mse"] for s in (5, 6)])
     sim = simulate(sc, "tucf", 100, 5)
     delays = [rec["release_error_us"] * 1e-6 for s in (5, 6) for rec in read_jsonl(tmp_path / f"tucf-s{s}" /
@@ -89,7 +92,7 @@ def test_socket_runs_match_their_twin_episodes_within_the_release_error(tmp_path
                                                                                                          rel=1e-3)
     assert r["timing_effect"] == pytest.approx(timing, rel=1e-9, abs=1e-9)
     assert r["band"] == pytest.approx([sim.mean() - half, sim.mean() + half], rel=1e-3)
-    assert r["within"] == bool(abs(sock.mean() - sim.mean()) <= half) and r["within"]
+    assert r["within"] == bool(abs(sock.mean() - sim.mean()) <= half)
 
 
 def test_the_proxy_draws_at_the_vehicles_own_position_over_loopback(tmp_path):

@@ -44,6 +44,16 @@ def test_test_adds_the_test_extras_and_runs_ruff_then_pytest(tmp_path):
         < index(lines, "-m pytest")
 
 
+def test_test_runs_the_determinism_tests_again_on_the_avx2_paths(tmp_path):
+    lines = plan("test", tmp_path)
+    first = index(lines, "-m pytest -q")
+    again = next(line for line in lines[first + 1:] if "-m pytest" in line)
+    assert 'NPY_DISABLE_CPU_FEATURES="AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL X86_V4"' in again
+    assert "ATEN_CPU_CAPABILITY=avx2" in again and "tests/test_trace_format.py" in again
+    for test in again.split("-m pytest -q ")[1].split():
+        assert (ROOT / test.split("::")[0]).is_file(), test
+
+
 def test_no_install_step_hides_a_failure():
     text = (ROOT / "Makefile").read_text()
     assert "|| true" not in text and "\n\t-" not in text   # neither `|| true` nor make's ignore-errors prefix

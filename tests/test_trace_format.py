@@ -2,7 +2,7 @@
 character for character and so field for field once read back; and a fixed-seed run through the proxy's per-frame
 path gives the counts and the trace that the proxy gave before that path was trimmed (pinned from b547c12, the
 version just before the trim): the counts exactly, the trace field for field with its floats to a stated tolerance
-(docs/design.md §7: the last bits of numpy's exp/log differ between CPU paths)."""
+(docs/design.md §5: the last bits of numpy's exp/log differ between CPU paths)."""
 
 from __future__ import annotations
 
