@@ -8,9 +8,23 @@ refused). ``gsrc-mav bench load`` measures rates, round trips and drops under 1k
 
 from __future__ import annotations
 
-from gsrc_mav.benchmarks.load import run_load
+import gc
+import threading
+import time
+import tracemalloc
+from collections import deque
 
-IDLE_MARGIN_MIB = 100     # under any flood, each process stays within this of its idle (pre-flood) peak RSS
+from gsrc_mav.benchmarks.harness import Gcs, free_port, udp_socket
+from gsrc_mav.benchmarks.load import SYNC_COMMAND, flood_datagrams, run_load
+from gsrc_mav.mavlink.clock import SharedClock
+from gsrc_mav.mavlink.frames import cc_message
+from gsrc_mav.mavlink.frames import mavlink2 as m
+from gsrc_mav.model.scenario import load_scenario
+
+# Python memory a flood may leave behind per datagram once every bounded structure is full. A leak of one object per
+# datagram keeps at least 32 B (the smallest object, 24-28 B, and the 8 B slot that holds it); what the code keeps
+# measures ~0.2 B here (a dict resized, a counter past the small ints).
+RETAINED_PER_DATAGRAM_B = 4.0
 
 
 def test_flood_and_10x_cc_memory_flat_vehicle_answers_trace_adds_up(tmp_path):
@@ -19,8 +33,6 @@ def test_flood_and_10x_cc_memory_flat_vehicle_answers_trace_adds_up(tmp_path):
     assert r["exit_codes"] == {"proxy": 143, "vehicle": 143}
     assert r["flood_sent"] > 0 and r["cc_sent"] > 0
     assert r["ack_rtt_ms"]["missed"] == 0 and r["ack_rtt_ms"]["n"] >= 1     # every probe answered, however late
-    for name in ("proxy", "vehicle"):
-        assert r["peak_rss_mib"][name] < r["rss_before_flood_mib"][name] + IDLE_MARGIN_MIB
     px, kd = r["proxy"], r["kernel_drops"]
     # Every C&C sent reached the proxy or was dropped by the kernel at its port (counted there).
     assert 0 <= r["cc_sent"] - px["cc_received"] <= kd["proxy_gcs_side"]
@@ -79,3 +91,117 @@ def test_a_burst_of_param_list_requests_is_answered_once_not_amplified(tmp_path)
     assert len(values) == values[0].param_count == n_params == s["params_sent"]    # one list
     assert sorted(v.param_index for v in values) == list(range(n_params))
     assert s["param_lists_coalesced"] == 19
+
+
+def retained_per_datagram(feed, warmup: int, measured: int) -> float:
+    """Bytes of Python memory (tracemalloc: every allocation of the process, whichever thread) still held after
+    ``feed(measured)`` datagrams, per datagram, counted from after ``feed(warmup)``, which fills what is bounded."""
+    tracemalloc.start()
+    try:
+        feed(warmup)
+        gc.collect()
+        before = tracemalloc.get_traced_memory()[0]
+        feed(measured)
+        gc.collect()
+        return (tracemalloc.get_traced_memory()[0] - before) / measured
+    finally:
+        tracemalloc.stop()
+
+
+def test_a_flood_leaves_nothing_behind_per_datagram_in_the_proxy(tmp_path):
+    """The proxy's loop in a thread of this process, on real loopback sockets, under the load test's flood (half
+    valid non-C&C frames, half garbage) with a C&C every fifth datagram. Bursts of 100 datagrams, each followed by a
+    STATUSTEXT that the proxy forwards in order: once it reaches the vehicle's socket the burst was handled, so no
+    datagram waits in a socket buffer (or is dropped there) whatever the machine's speed. The warm-up fills the
+    link's 4096 recent SNRs (~2.7 repetitions a C&C) and the duplicate windows."""
+    from emulator.proxy import ProxyConfig, run_proxy
+
+    sc = load_scenario("paper")
+    pport = free_port()
+    vehicle = udp_socket(timeout=10.0)
+    epoch = time.time()
+    cfg = ProxyConfig(scenario=sc, scheme="gsrc", gcs=f"udpin:127.0.0.1:{pport}",
+                      vehicle=f"udpout:127.0.0.1:{vehicle.getsockname()[1]}", epoch=epoch, seed=1,
+                      trace=str(tmp_path / "trace.jsonl"))
+    box, ready = {}, threading.Event()
+
+    def serve():
+        box["summary"] = run_proxy(cfg, ready=lambda p: (box.update(proxy=p), ready.set()), signals=False)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    assert ready.wait(30.0)
+    gcs, flood, clock = Gcs(("127.0.0.1", pport)), flood_datagrams(1), SharedClock(epoch, sc.emulation.time_scale)
+    sent = [0, 0]          # flood datagrams, bursts
+
+    def feed(n):
+        for _ in range(n // 100):
+            for k in range(100):
+                gcs.send(flood[sent[0] % len(flood)] if k % 5 else
+                         gcs.pack(cc_message((1000.0, 500.0, 0.0), clock.boot_ms(clock.emulated(time.time())))))
+                sent[0] += 1
+            sent[1] += 1
+            marker = f"burst {sent[1]}".encode()
+            gcs.send(gcs.pack(m.MAVLink_statustext_message(6, marker)))
+            parser = m.MAVLink(None)
+            while True:       # until the marker: everything the burst forwarded comes first
+                msgs = parser.parse_buffer(bytearray(vehicle.recvfrom(65535)[0])) or []
+                if any(x.get_type() == "STATUSTEXT" and x.text.encode() == marker for x in msgs):
+                    break
+
+    try:
+        per = retained_per_datagram(feed, warmup=15_000, measured=6_000)
+    finally:
+        box["proxy"].request_stop("test", partial=False)
+        thread.join(30.0)
+        gcs.close()
+        vehicle.close()
+    s = box["summary"]
+    assert s["kernel_drops"] == {"gcs": 0, "vehicle": 0} and s["cc_received"] == 21_000 // 5
+    assert per < RETAINED_PER_DATAGRAM_B, f"{per:.1f} B retained per datagram"
+
+
+def test_a_flood_leaves_nothing_behind_per_datagram_in_the_vehicle(tmp_path):
+    """The vehicle's receive path and dispatch in this process (as ``vehicle_copy_rate`` drives them), armed in
+    GUIDED, under what the proxy forwards of the flood (heartbeats, parameter list requests, STATUSTEXT, garbage)
+    and a setpoint every fifth datagram, in bursts of 100 read to the end before the next."""
+    from vehicle_sim.runtime import Vehicle, VehicleConfig
+
+    sc = load_scenario("paper")
+    port = free_port()
+    epoch = time.time()
+    v = Vehicle(sc, sc.scheme("gsrc"), VehicleConfig(listen=f"udpin:127.0.0.1:{port}", epoch=epoch,
+                                                     failsafe_timeout=None, track=str(tmp_path / "track.jsonl")))
+    v.action.armed, v.action.custom_mode = True, 4
+    # The UAV's bounded history (TRACK_KEEP = 4096 breakpoints, cut back in batches of a quarter, and as many AoIs)
+    # held to 64 here: the warm-up fills it, and its saw-tooth of 16 breakpoints stays far below the bound.
+    uav = v.offboard.uav
+    uav.track.keep, uav.aoi_at_start = 64, deque(uav.aoi_at_start, maxlen=64)
+    gcs, flood, clock = Gcs(("127.0.0.1", port)), flood_datagrams(1), SharedClock(epoch, sc.emulation.time_scale)
+    sent = [0, 0]          # datagrams, bursts
+
+    def feed(n):
+        for _ in range(n // 100):
+            for k in range(100):
+                gcs.send(flood[sent[0] % len(flood)] if k % 5 else
+                         gcs.pack(cc_message((1000.0, 500.0, 0.0), clock.boot_ms(clock.emulated(time.time())))))
+                sent[0] += 1
+            sent[1] += 1
+            gcs.send(gcs.command(SYNC_COMMAND, sent[1]))        # the burst's end: read up to it
+            deadline, seen = time.time() + 10.0, False
+            while not seen and time.time() < deadline:
+                v.endpoint.wait(time.time() + 0.05)
+                for stamp, msg in v.endpoint.receive():
+                    v.dispatch(stamp, msg)
+                    seen = seen or (msg.get_type() == "COMMAND_LONG" and msg.param1 == sent[1])
+            assert seen, f"burst {sent[1]} not read within 10 s"
+
+    try:
+        per = retained_per_datagram(feed, warmup=15_000, measured=6_000)
+    finally:
+        v.endpoint.close()
+        v.track.close()
+        gcs.close()
+    assert v.handler_errors == 0 and v.counts["setpoints_received"] == 21_000 // 5
+    assert len(uav.track.times) <= 64 + 16 and uav.track.dropped > 0 and len(uav.aoi_at_start) == 64
+    assert per < RETAINED_PER_DATAGRAM_B, f"{per:.1f} B retained per datagram"
