@@ -4,6 +4,8 @@ disk, or only counted without a file), the egress queue's record of what it sent
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -174,7 +176,20 @@ def test_bench_soak_reads_rss_and_cpu_from_proc_and_fits_the_growth_after_warmup
 
     from gsrc_mav.benchmarks.soak import cpu_s, growth, rss_mb
 
-    assert 1.0 < rss_mb(os.getpid()) < 10_000 and cpu_s(os.getpid()) > 0
+    pid = os.getpid()
+    # VmRSS against statm's resident pages (the same counter through another file), and 64 MiB touched here moving it
+    # by 64 * 2^20 / 1e6 = 67.1 MB (MB: 10^6 bytes), give or take what else this process does meanwhile.
+    page = os.sysconf("SC_PAGE_SIZE")
+    statm = int(Path("/proc/self/statm").read_text().split()[1]) * page / 1e6
+    assert abs(rss_mb(pid) - statm) < 1.0
+    before = rss_mb(pid)
+    buf = bytearray(64 * 2 ** 20)
+    buf[::page] = b"\x01" * len(range(0, len(buf), page))          # every page resident
+    assert 64 * 2 ** 20 / 1e6 - 1.0 < rss_mb(pid) - before < 64 * 2 ** 20 / 1e6 + 4.0
+    del buf
+    # utime + stime against os.times() of this process, to the kernel's 10 ms ticks.
+    t = os.times()
+    assert abs(cpu_s(pid) - (t.user + t.system)) < 0.05
     assert rss_mb(2 ** 22 + 12345) is None and cpu_s(2 ** 22 + 12345) is None   # above pid_max: gone
     # 3 MB an hour after a warm-up jump: the growth counts from the first sample at or after the warm-up.
     samples = [{"t": t, "procs": {"p": {"rss_mb": 50.0 + (5.0 if t >= 60 else 0.0) + 3.0 * t / 3600}}}
