@@ -108,6 +108,25 @@ def retained_per_datagram(feed, warmup: int, measured: int) -> float:
         tracemalloc.stop()
 
 
+class Bursts:
+    """Bursts of 100 datagrams to ``port``: the load test's flood with a C&C (stamped now on the shared clock) every
+    fifth; ``sent`` datagrams and ``bursts`` so far."""
+
+    def __init__(self, port: int, clock: SharedClock):
+        self.gcs, self.flood, self.clock = Gcs(("127.0.0.1", port)), flood_datagrams(1), clock
+        self.sent = self.bursts = 0
+
+    def send(self) -> int:
+        """One burst; returns its number."""
+        gcs, clock = self.gcs, self.clock
+        for k in range(100):
+            gcs.send(self.flood[self.sent % len(self.flood)] if k % 5 else
+                     gcs.pack(cc_message((1000.0, 500.0, 0.0), clock.boot_ms(clock.emulated(time.time())))))
+            self.sent += 1
+        self.bursts += 1
+        return self.bursts
+
+
 def test_a_flood_leaves_nothing_behind_per_datagram_in_the_proxy(tmp_path):
     """The proxy's loop in a thread of this process, on real loopback sockets, under the load test's flood (half
     valid non-C&C frames, half garbage) with a C&C every fifth datagram. Bursts of 100 datagrams, each followed by a
@@ -131,17 +150,12 @@ def test_a_flood_leaves_nothing_behind_per_datagram_in_the_proxy(tmp_path):
     thread = threading.Thread(target=serve, daemon=True)
     thread.start()
     assert ready.wait(30.0)
-    gcs, flood, clock = Gcs(("127.0.0.1", pport)), flood_datagrams(1), SharedClock(epoch, sc.emulation.time_scale)
-    sent = [0, 0]          # flood datagrams, bursts
+    bursts = Bursts(pport, SharedClock(epoch, sc.emulation.time_scale))
+    gcs = bursts.gcs
 
     def feed(n):
         for _ in range(n // 100):
-            for k in range(100):
-                gcs.send(flood[sent[0] % len(flood)] if k % 5 else
-                         gcs.pack(cc_message((1000.0, 500.0, 0.0), clock.boot_ms(clock.emulated(time.time())))))
-                sent[0] += 1
-            sent[1] += 1
-            marker = f"burst {sent[1]}".encode()
+            marker = f"burst {bursts.send()}".encode()
             gcs.send(gcs.pack(m.MAVLink_statustext_message(6, marker)))
             parser = m.MAVLink(None)
             while True:       # until the marker: everything the burst forwarded comes first
@@ -177,24 +191,20 @@ def test_a_flood_leaves_nothing_behind_per_datagram_in_the_vehicle(tmp_path):
     # held to 64 here: the warm-up fills it, and its saw-tooth of 16 breakpoints stays far below the bound.
     uav = v.offboard.uav
     uav.track.keep, uav.aoi_at_start = 64, deque(uav.aoi_at_start, maxlen=64)
-    gcs, flood, clock = Gcs(("127.0.0.1", port)), flood_datagrams(1), SharedClock(epoch, sc.emulation.time_scale)
-    sent = [0, 0]          # datagrams, bursts
+    bursts = Bursts(port, SharedClock(epoch, sc.emulation.time_scale))
+    gcs = bursts.gcs
 
     def feed(n):
         for _ in range(n // 100):
-            for k in range(100):
-                gcs.send(flood[sent[0] % len(flood)] if k % 5 else
-                         gcs.pack(cc_message((1000.0, 500.0, 0.0), clock.boot_ms(clock.emulated(time.time())))))
-                sent[0] += 1
-            sent[1] += 1
-            gcs.send(gcs.command(SYNC_COMMAND, sent[1]))        # the burst's end: read up to it
+            burst = bursts.send()
+            gcs.send(gcs.command(SYNC_COMMAND, burst))        # the burst's end: read up to it
             deadline, seen = time.time() + 10.0, False
             while not seen and time.time() < deadline:
                 v.endpoint.wait(time.time() + 0.05)
                 for stamp, msg in v.endpoint.receive():
                     v.dispatch(stamp, msg)
-                    seen = seen or (msg.get_type() == "COMMAND_LONG" and msg.param1 == sent[1])
-            assert seen, f"burst {sent[1]} not read within 10 s"
+                    seen = seen or (msg.get_type() == "COMMAND_LONG" and msg.param1 == burst)
+            assert seen, f"burst {burst} not read within 10 s"
 
     try:
         per = retained_per_datagram(feed, warmup=15_000, measured=6_000)
