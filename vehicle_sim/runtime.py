@@ -74,8 +74,8 @@ class VehicleConfig:
     signing_key: bytes | None = field(default=None, repr=False)   # never printed, logged or written
     params_file: str | None = None        # a NAME VALUE parameter file served instead of the generated set
     param_rate: float = 200.0             # PARAM_VALUE per wall second while a list streams (params.py)
-    mission_retry: float = 1.0            # wall s: an upload's item re-requested (ArduPilot: 1000 ms)
-    mission_timeout: float = 8.0          # wall s without an item: the upload is cancelled (ArduPilot: 8000 ms)
+    mission_retry: float = mission.RETRY      # wall s: an upload's item re-requested (mission.py cites ArduPilot)
+    mission_timeout: float = mission.TIMEOUT  # wall s without an item: the upload is cancelled
 
 
 class Vehicle:
@@ -448,7 +448,7 @@ class Vehicle:
                 else None, "epoch_source": self.epoch_source, "t_end": o.t, "ttis_run": min(self.ttis.j, self.n_tti),
                 "position": [float(x) for x in o.position], "track_records": self.track.records,
                 "aoi_at_start": o.uav.aoi_stats.summary(),     # every command of the run, in constant memory
-                "kernel_drops": e.kernel_drops(), "stream": e.stream_counts(),
+                "kernel_drops": e.kernel_drops(), "stream": e.stream_counts(), "send_errors": e.send_errors,
                 "frames_dropped_malformed": dict(sorted(e.bad_reasons.items())), "frames_unknown_msgid":
                 e.unknown_frames, "frames_addressed_elsewhere": self.dispatch.addressed_elsewhere,
                 "handler_errors": self.handler_errors,
