@@ -128,15 +128,16 @@ def run(job: tuple[str, str, str, tuple[int, ...], int]) -> list[dict]:
     import torch
 
     from gsrc_mav.model.draws import stream_keys
-    from gsrc_mav.rl import dqn
     from gsrc_mav.rl.config import preset
-    from gsrc_mav.rl.dqn import GreedyScorer, train, train_stacked
+    from gsrc_mav.rl.fused import FusedStep
+    from gsrc_mav.rl.selection import GreedyScorer
+    from gsrc_mav.rl.train import train_policies
 
     torch.set_num_threads(1)
     # Where the training's CPU time goes: the gradient steps (FusedStep), the rest being the environment, the
     # epsilon-greedy forward passes and the validation scorings (timed by the trainer itself).
     grad_cpu = [0.0]
-    steps = dqn.FusedStep.take_steps
+    steps = FusedStep.take_steps
 
     def timed(self, memory, rng, count):
         c = time.process_time()
@@ -145,7 +146,7 @@ def run(job: tuple[str, str, str, tuple[int, ...], int]) -> list[dict]:
         finally:
             grad_cpu[0] += time.process_time() - c
 
-    dqn.FusedStep.take_steps = timed
+    FusedStep.take_steps = timed
     variant, point, scheme, seeds, budget = job
     episodes = budget
     name, overrides = VARIANTS[variant]
@@ -156,8 +157,8 @@ def run(job: tuple[str, str, str, tuple[int, ...], int]) -> list[dict]:
     if own is not None:
         cfg = dataclasses.replace(cfg, episodes=own)
     cpu0, t0 = time.process_time(), time.perf_counter()
-    stacked = cfg.num_envs > 1
-    results = train_stacked(sc, scheme, cfg, seeds) if stacked else [train(sc, scheme, cfg, s) for s in seeds]
+    stacked = cfg.trainer == "vectorised"
+    results = train_policies(sc, scheme, cfg, seeds)
     cpu = (time.process_time() - cpu0) / len(seeds)
     wall = (time.perf_counter() - t0) / len(seeds)
     rows = []
@@ -167,7 +168,7 @@ def run(job: tuple[str, str, str, tuple[int, ...], int]) -> list[dict]:
                "config": cfg.to_dict(), "mse": evaluation(result.q_network), "train_core_seconds": cpu,
                "train_wall_seconds": wall, "grad_core_seconds": grad_cpu[0] / len(seeds),
                "select_seconds": result.select_seconds, "steps": result.steps, "stacked": len(seeds) if stacked else 1,
-               "step_backend": result.step_backend,
+               "step_backends": result.step_backends,
                "selected_episode": result.selected_episode, "selection": result.selection}
         if result.last_weights is not None:     # the last network too: the same run without selection
             result.q_network.load_state_dict(result.last_weights)

@@ -17,7 +17,7 @@ from concurrent.futures import ProcessPoolExecutor
 from gsrc_mav.benchmarks.train import Scorer
 from gsrc_mav.experiments import Plan, experiment_points
 from gsrc_mav.rl.config import vectorised
-from gsrc_mav.rl.dqn import train
+from gsrc_mav.rl.train import train_policy
 
 # Four seeds that did not learn in docs/reproduce-full, and one that did.
 CASES = ["fit-random:gsrc:4", "fit-random:deeppro:3", "k3-t0.0003:gsrc:1", "k4-t5e-05:deeppro:5", "line:deeppro:1"]
@@ -39,7 +39,7 @@ def run(case: str) -> dict:
                 best.update(mse=mse, episode=log.episode, weights=copy.deepcopy(q_network.state_dict()))
         return False
 
-    result = train(sc, scheme, vectorised(EPISODES), int(seed), stop=score)
+    result = train_policy(sc, scheme, vectorised(EPISODES), int(seed), stop=score)
     final = evaluation(result.q_network)
     result.q_network.load_state_dict(best["weights"])
     return {"case": case, "final": final, "best_episode": best["episode"], "best_held_out": best["mse"],

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from gsrc_mav.model.metrics import summarise
 from gsrc_mav.model.scenario import load_scenario
-from gsrc_mav.rl.dqn import CHECKPOINT_DIR, CheckpointError, shipped_checkpoint
+from gsrc_mav.rl.checkpoint import CHECKPOINT_DIR, CheckpointError, shipped_checkpoint
 from gsrc_mav.sim.simulator import run_scheme
 
 HERE = Path(__file__).parent

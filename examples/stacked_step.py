@@ -14,7 +14,8 @@ import numpy as np
 import torch
 
 from gsrc_mav.rl.config import preset
-from gsrc_mav.rl.dqn import FusedStep, StackedMemory, _networks
+from gsrc_mav.rl.dqn import init_networks
+from gsrc_mav.rl.fused import FusedStep, StackedMemory
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--k", default="1,5,10,15", help="comma list of member counts")
@@ -35,7 +36,7 @@ if together < 1:
 
 
 def ms_per_member(k: int) -> float:
-    nets = [_networks(4, 121, cfg, np.random.default_rng(m)) for m in range(k)]
+    nets = [init_networks(4, 121, cfg, np.random.default_rng(m)) for m in range(k)]
     step = FusedStep([q for q, _ in nets], [t for _, t in nets], cfg)
     memory, g, n = StackedMemory(k, cfg.memory_size, 4), np.random.default_rng(0), 16_000
     memory.add_batch(g.normal(size=(k, n, 4)).astype(np.float32), g.integers(121, size=(k, n)),

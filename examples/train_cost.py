@@ -40,7 +40,8 @@ for backend in opts.backends.split(",") if opts.backends else [None]:
     t0 = time.process_time()
     results = train_policies(points[opts.point].scenario(), opts.scheme, seeds, opts.episodes, opts.preset)
     cpu = (time.process_time() - t0) / len(seeds)
-    print(f"{opts.point} {opts.scheme} seeds {opts.seeds} ({opts.preset}, {results[0].step_backend} steps): "
+    backends = "/".join(b["backend"] for b in results[0].step_backends)
+    print(f"{opts.point} {opts.scheme} seeds {opts.seeds} ({opts.preset}, {backends} steps): "
           f"{cpu:.2f} CPU s per training (validation scorings {np.mean([r.select_seconds for r in results]):.2f} s "
           "of it)")
     print("best validation score per seed (m^2):", ", ".join(f"{min(m for _, m in r.selection):.1f}" for r in results),

@@ -15,4 +15,4 @@ Layers, each importing only from those below it:
 from .model.generators import register_generator
 
 # The DQN generator lives in rl/, above the model: registered here by entry point, imported on first use.
-register_generator("dqn", "gsrc_mav.rl.dqn:factory")
+register_generator("dqn", "gsrc_mav.rl.checkpoint:factory")

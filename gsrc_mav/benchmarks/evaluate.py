@@ -37,7 +37,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def _forward_timer():
     """Seconds spent in the DQN generator's ``action`` / ``commands`` (a ``commands`` call that falls back to
     ``action`` for a near-tie is counted once)."""
-    from ..rl.dqn import DqnGenerator
+    from ..rl.policy import DqnGenerator
 
     spent = [0.0]
     depth = [0]

@@ -5,12 +5,12 @@ trained in one program (as reproduce trains a point's seeds; ``stacked-eager`` t
 arithmetic instead of the compiled one), and Stable-Baselines3's DQN, side by side in one run.
 
 The task is the scenario's (default: ``paper``, ``line``, DeepPro) with Alg. 2's hyper-parameters as the shipped
-checkpoints record them (:class:`~gsrc_mav.rl.dqn.DqnConfig` defaults, ``--episodes`` of budget). The vectorised
-trainer adds :data:`~gsrc_mav.rl.dqn.VECTORISED` (num_envs episodes side by side, fewer and larger gradient steps
+checkpoints record them (:class:`~gsrc_mav.rl.config.DqnConfig` defaults, ``--episodes`` of budget). The vectorised
+trainer adds :data:`~gsrc_mav.rl.config.VECTORISED` (num_envs episodes side by side, fewer and larger gradient steps
 per transition); the robust trainer is :func:`~gsrc_mav.rl.config.preset` of the default preset for the same
 budget (its
 model selection's validation scorings are part of its training time); ``stacked`` is the robust trainer of seeds
-1..``--stack`` at once (:func:`~gsrc_mav.rl.dqn.train_stacked`), each seed's time to the target being the program's
+1..``--stack`` at once (:func:`~gsrc_mav.rl.train.train_stacked`), each seed's time to the target being the program's
 time until that seed met it over the number of seeds (its share), and it stops when every seed has; SB3's DQN (``pip
 install -e .[bench]``) trains on the scalar :class:`~gsrc_mav.rl.env.WaypointEnv` with our hyper-parameters, and
 differs where its DQN is fixed: Huber loss instead of the squared TD error of Eq. 12, gradient-norm clipping at 10.
@@ -78,12 +78,12 @@ class Clock:
 
 class Scorer:
     """Greedy MSE of a Q-network on the array engine, on the same ``runs`` draw streams every time (the trainer's
-    own :class:`~gsrc_mav.rl.dqn.GreedyScorer`, for the state ``observation`` its trainer learns on)."""
+    own :class:`~gsrc_mav.rl.selection.GreedyScorer`, for the state ``observation`` its trainer learns on)."""
 
     def __init__(self, sc, scheme_name: str, runs: int, observation: str = "paper", seed: int = 10_001):
         from ..model.draws import stream_keys
-        from ..rl.dqn import GreedyScorer
         from ..rl.env import ObservationSpec
+        from ..rl.selection import GreedyScorer
 
         self.scorer = GreedyScorer(sc, scheme_name, stream_keys(seed, runs),
                                    ObservationSpec.from_scenario(sc, observation))
@@ -113,11 +113,11 @@ def trial(clock: Clock, scorer: Scorer, target: float, every: int):
 
 
 def run_ours(sc, scheme: str, cfg, seed: int, scorer: Scorer, target: float, every: int) -> dict:
-    from ..rl.dqn import train
+    from ..rl.train import train_policy
 
     clock = Clock()
     score, reached = trial(clock, scorer, target, every)
-    result = train(sc, scheme, cfg, seed, stop=lambda log, q: score(log.episode, q))
+    result = train_policy(sc, scheme, cfg, seed, stop=lambda log, q: score(log.episode, q))
     seconds = clock.elapsed()
     return {"episodes": len(result.history), "steps": result.steps, "train_seconds": seconds,
             "steps_per_s": result.steps / seconds, "reached": reached or None}
@@ -125,7 +125,7 @@ def run_ours(sc, scheme: str, cfg, seed: int, scorer: Scorer, target: float, eve
 
 def run_stacked(sc, scheme: str, cfg, seeds: int, scorer: Scorer, target: float, every: int) -> list[dict]:
     """The robust trainer of seeds 1..``seeds`` in one program; one entry per seed, as :func:`run_ours` gives."""
-    from ..rl.dqn import train_stacked
+    from ..rl.train import train_stacked
 
     clock = Clock()
     reached: list[dict] = [{} for _ in range(seeds)]

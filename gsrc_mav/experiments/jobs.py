@@ -21,17 +21,12 @@ from .plan import DQN_SCHEMES, FEEDBACK_PROACTIVE, SWAP_OF, TRACK_RUNS, Job
 
 def train_policies(sc, scheme: str, seeds: Sequence[int], episodes: int, preset: str = DEFAULT_PRESET):
     """Alg. 2 for one scheme at one scenario, one training per seed: the one place the pipeline trains a DQN, with
-    the configuration :func:`gsrc_mav.rl.config.preset` gives ``preset`` for ``episodes`` (docs/deeppro.md). A
-    vectorised preset trains the seeds in one program (:func:`gsrc_mav.rl.dqn.train_stacked`: each seed's
-    training is the one it would be alone, its gradient steps taken beside the others'); the paper's one episode at
-    a time trains them one after another."""
+    the configuration :func:`gsrc_mav.rl.config.preset` gives ``preset`` for ``episodes`` (docs/deeppro.md), by the
+    trainer it names (:func:`gsrc_mav.rl.train.train_policies`: the vectorised trainer's seeds in one program)."""
     from ..rl.config import preset as dqn_preset
-    from ..rl.dqn import train, train_stacked
+    from ..rl.train import train_policies as train_seeds
 
-    cfg = dqn_preset(preset, episodes)
-    if cfg.num_envs > 1:
-        return train_stacked(sc, scheme, cfg, tuple(seeds))
-    return [train(sc, scheme, cfg, seed) for seed in seeds]
+    return train_seeds(sc, scheme, dqn_preset(preset, episodes), seeds)
 
 
 def train_policy(sc, scheme: str, seed: int, episodes: int, preset: str = DEFAULT_PRESET):
@@ -139,7 +134,7 @@ def run_job(job: Job | tuple[Job, ...]) -> list[dict[str, Any]]:
 
 def _evaluations(job: Job, sc, result, out: dict[str, Any]) -> None:
     """The evaluations of one job into ``out``; ``result``: its trained policy (a DQN job)."""
-    from ..rl.dqn import json_path, save_checkpoint
+    from ..rl.checkpoint import json_path, save_checkpoint
 
     def timed(name: str, *args, **kw) -> None:
         t = time.perf_counter()
@@ -150,7 +145,7 @@ def _evaluations(job: Job, sc, result, out: dict[str, Any]) -> None:
         timed(job.scheme, _proactive(sc, "feedback"), "feedback", job.runs, job.eval_seed, curve_runs=job.curve_runs)
     elif job.scheme in DQN_SCHEMES:
         out["train_seconds"] = result.seconds
-        out["step_backend"] = result.step_backend
+        out["step_backends"] = result.step_backends
         name = f"{job.point.key}-{job.scheme}-s{job.train_seed}.pt"
         command = (f"gsrc-mav train --preset {job.preset} --scheme {job.scheme} --episodes {job.episodes} "
                    f"--seed {job.train_seed} "
@@ -188,7 +183,7 @@ def job_timings(jobs: Sequence[Job], results: Sequence[dict[str, Any]]) -> list[
     evaluations' core-seconds and the runs it evaluated."""
     return [{"point": job.point.key, "scheme": job.scheme, "train_seed": job.train_seed,
              "episodes": job.episodes if job.train_seed is not None else 0,
-             "train_seconds": res.get("train_seconds", 0.0), "step_backend": res.get("step_backend"),
+             "train_seconds": res.get("train_seconds", 0.0), "step_backends": res.get("step_backends"),
              "eval_seconds": res["eval_seconds"],
              "evaluations": len(res["evaluations"]),
              "runs_evaluated": sum(ev["runs"] for ev in res["evaluations"].values()), "seconds": res["seconds"]}

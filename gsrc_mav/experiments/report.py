@@ -237,7 +237,9 @@ def _cost_lines(data: dict[str, Any], plan: Plan) -> list[str]:
     cpu = sum(full.episodes * c["per_episode"] * (j.train_seed is not None)
               + j.runs * (c["per_run_dqn"] if j.train_seed is not None else c["per_run_fixed"]) * (1 + j.swap)
               for j in full_jobs)
-    backends = sorted({j["step_backend"] for j in jobs if j.get("step_backend")})
+    # every backend a training's steps ran on (results written before the list name one, "step_backend")
+    backends = sorted({b["backend"] for j in jobs for b in j.get("step_backends") or []}
+                      | {j["step_backend"] for j in jobs if j.get("step_backend")})
     steps = f", gradient steps {' and '.join(backends)}" if backends else ""
     return [f"Measured by the jobs (core-seconds): {c['trainings']} trainings, {c['per_training']:.1f} s per "
             f"training ({c['per_episode'] * 1e3:.1f} ms per episode{steps}); {c['evaluated_runs']} evaluated runs, "

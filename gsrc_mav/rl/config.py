@@ -1,5 +1,6 @@
 """Alg. 2's hyper-parameters, one field per input with a default and a help line; no torch, so that
-``gsrc-mav train --help`` prints them at once. The algorithm that reads them is :mod:`gsrc_mav.rl.dqn`."""
+``gsrc-mav train --help`` prints them at once. The algorithm that reads them is :mod:`gsrc_mav.rl.dqn` (the reference
+trainer) or :mod:`gsrc_mav.rl.train` (the vectorised one)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,9 @@ def hp(default: Any, help: str):
 
 
 LOSSES = ("mse", "huber")
+# The training loops: Alg. 2 one episode at a time (gsrc_mav.rl.dqn.train), or num_envs episodes side by side on the
+# hand-written fused step, several seeds in one program (gsrc_mav.rl.train.train_stacked).
+TRAINERS = ("reference", "vectorised")
 LR_SCHEDULES = ("constant", "linear")
 # The DQN's state S_i of each kind and its size (gsrc_mav.rl.env.ObservationSpec encodes them), and the trajectory
 # of each training episode.
@@ -37,7 +41,9 @@ class DqnConfig:
     batch_size: int = hp(64, "transitions sampled from M per gradient step (ours)")
     learning_starts: int = hp(1_000, "transitions stored before the first gradient step (ours)")
     train_frequency: int = hp(1, "TTIs between gradient steps; Alg. 2 trains every TTI (paper: 1)")
-    num_envs: int = hp(1, "episodes played side by side, one batched forward pass per TTI (train_vectorised; "
+    trainer: str = hp("reference", "training loop: reference (Alg. 2, one episode at a time, autograd) or vectorised "
+                                   "(num_envs episodes side by side, the fused step; ours)")
+    num_envs: int = hp(1, "episodes played side by side, one batched forward pass per TTI (trainer vectorised; "
                           "ours; 1 = Alg. 2's one episode at a time)")
     gradient_steps: int = hp(1, "gradient steps every train_frequency TTIs, whatever num_envs: the ratio of "
                                 "gradient steps to transitions is gradient_steps / (num_envs * train_frequency) "
@@ -107,6 +113,12 @@ class DqnConfig:
         for name in ("double_dqn", "layer_norm"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(f"dqn.{name}", f"must be true or false, got {getattr(self, name)!r}")
+        if self.trainer not in TRAINERS:
+            raise ScenarioError("dqn.trainer", f"{self.trainer!r} is not one of {', '.join(TRAINERS)}")
+        if self.trainer == "reference" and (self.num_envs > 1 or self.weight_average):
+            raise ScenarioError("dqn.trainer", f"reference plays one episode at a time without a weight average "
+                                               f"(num_envs = {self.num_envs}, weight_average = {self.weight_average}):"
+                                               " trainer vectorised runs those")
         if self.observation not in OBSERVATIONS:
             raise ScenarioError("dqn.observation", f"{self.observation!r} is not one of {', '.join(OBSERVATIONS)}")
         if self.trajectories not in TRAJECTORY_MODES:
@@ -136,7 +148,7 @@ class DqnConfig:
 # doubled to 2e-4 for the 4x batch (the square-root scaling rule of adaptive optimisers): at the paper's 1e-4 this
 # ratio learned about half as fast per episode (greedy 197-379 m^2 after 768-896 episodes on paper/line/deeppro
 # against 108 with 2e-4).
-VECTORISED = {"num_envs": 32, "gradient_steps": 8, "batch_size": 256, "learning_rate": 2e-4}
+VECTORISED = {"trainer": "vectorised", "num_envs": 32, "gradient_steps": 8, "batch_size": 256, "learning_rate": 2e-4}
 
 
 def vectorised(episodes: int, num_envs: int | None = None, **overrides: Any) -> DqnConfig:

@@ -131,7 +131,8 @@ def command_line(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from ...model.metrics import summarise
-    from ...rl.dqn import save_checkpoint, train
+    from ...rl.checkpoint import save_checkpoint
+    from ...rl.train import train_policy
     from ...sim.simulator import run_scheme
     from ..main import CliError
 
@@ -148,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
                TextColumn("MSE {task.fields[mse]:>10.1f} m^2  eps {task.fields[eps]:.3f}"), TimeRemainingColumn()]
     with Progress(*columns, console=console, disable=args.json or not sys.stderr.isatty()) as progress:
         task = progress.add_task("train", total=cfg.episodes, mse=float("nan"), eps=cfg.epsilon_start)
-        result = train(sc, scheme, cfg, args.seed,
+        result = train_policy(sc, scheme, cfg, args.seed,
                        on_episode=lambda log: progress.update(task, completed=log.episode, mse=log.mse,
                                                               eps=log.epsilon))
     path, jpath = save_checkpoint(args.out, result, sc, args.scheme, args.seed, command_line(args))
