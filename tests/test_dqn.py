@@ -16,19 +16,18 @@ from gsrc_mav.cli.main import main
 from gsrc_mav.model.draws import stream_key
 from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.model.trajectories import build_trajectory
-from gsrc_mav.rl import dqn as dqn_module
-from gsrc_mav.rl.dqn import (
+from gsrc_mav.rl import checkpoint as checkpoint_module
+from gsrc_mav.rl.checkpoint import (
     CHECKPOINT_DIR,
     CheckpointError,
-    DqnConfig,
-    DqnGenerator,
-    generator_from_result,
     load_checkpoint,
     save_checkpoint,
     shipped_checkpoint,
-    train,
 )
+from gsrc_mav.rl.config import DqnConfig
+from gsrc_mav.rl.dqn import train
 from gsrc_mav.rl.env import ObservationSpec, action_table
+from gsrc_mav.rl.policy import DqnGenerator, generator_from_result
 from gsrc_mav.sim.simulator import run_episode
 
 from .conftest import PERFECT
@@ -198,7 +197,7 @@ def test_shipped_checkpoint_follows_the_trajectory(scheme, tmp_path, monkeypatch
     for kind in ("line", "random"):
         for ext in (".pt", ".json"):
             shutil.copy(CHECKPOINT_DIR / f"{scheme}-{kind}{ext}", only)
-    monkeypatch.setattr(dqn_module, "CHECKPOINT_DIR", only)
+    monkeypatch.setattr(checkpoint_module, "CHECKPOINT_DIR", only)
     assert shipped_checkpoint(rand, rand.scheme(scheme)).name == f"{scheme}-random.pt"
     # (no policy for a plan at all; the random-trajectory policy was trained on another trajectory seed)
     with pytest.raises(CheckpointError, match=f"no shipped checkpoint for {scheme} on trajectory 'plan'"):
@@ -213,6 +212,17 @@ def test_shipped_checkpoint_follows_the_trajectory(scheme, tmp_path, monkeypatch
     ch = load_scenario("paper", ["channel.power_dbm=20"])
     with pytest.raises(CheckpointError, match="another scenario"):
         shipped_checkpoint(ch, ch.scheme(scheme))
+
+
+def test_shipped_checkpoints_load_with_their_trainer_and_backend_record():
+    # Written before the trainer field and the list of backends: the paper-state policies by Alg. 2's reference
+    # loop (num_envs 1, autograd), the paper-fit ones by the vectorised trainer, compiled throughout (the one backend
+    # their JSON names, which "auto" never left once it ran compiled).
+    line = load_checkpoint(CHECKPOINT_DIR / "deeppro-line.pt", load_scenario("paper"))
+    assert line.config.trainer == "reference" and line.step_backends == [{"backend": "autograd", "from_step": 0}]
+    fit = load_checkpoint(CHECKPOINT_DIR / "paper-fit-deeppro-line.pt", load_scenario("paper-fit"))
+    assert (fit.config.trainer, fit.config.num_envs) == ("vectorised", 32)
+    assert fit.step_backends == [{"backend": "compiled", "from_step": 0}]
 
 
 def test_every_shipped_checkpoint_records_the_command_that_made_it_and_is_small():

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from gsrc_mav.rl.dqn import DqnConfig, FusedStep, ReplayMemory, _networks, gradient_step
+from gsrc_mav.rl.config import DqnConfig
+from gsrc_mav.rl.dqn import ReplayMemory, gradient_step, init_networks
+from gsrc_mav.rl.fused import FusedStep, StackedMemory
 
 OBS_DIM, N_ACTIONS = 4, 9
 
@@ -25,15 +27,16 @@ def test_fused_step_takes_the_reference_steps(hidden):
     torch.set_num_threads(1)
     cfg = DqnConfig(hidden=hidden, batch_size=48, learning_rate=3e-3, gamma=0.1)
     memory = _memory()
-    q_ref, t_ref = _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
+    stacked = StackedMemory.of(memory)      # the same rows, as FusedStep reads them
+    q_ref, t_ref = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
     opt = torch.optim.RMSprop(q_ref.parameters(), lr=cfg.learning_rate)
-    q, t = _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
+    q, t = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
     fused = FusedStep(q, t, cfg)
     rng_ref, rng = np.random.default_rng(5), np.random.default_rng(5)
     x = torch.from_numpy(np.random.default_rng(7).normal(size=(64, OBS_DIM)).astype(np.float32))
     start = q(x).detach().clone()
     for k in range(60):
-        loss_ref, loss = gradient_step(q_ref, t_ref, opt, memory, cfg, rng_ref), fused(memory, rng)
+        loss_ref, loss = gradient_step(q_ref, t_ref, opt, memory, cfg, rng_ref), fused(stacked, rng)
         assert loss == pytest.approx(loss_ref, rel=1e-5)
         if k % 20 == 19:    # theta^- = theta
             t_ref.load_state_dict(q_ref.state_dict())
@@ -56,18 +59,19 @@ def test_cached_target_values_follow_the_memory_and_the_copies(double_dqn, layer
     cfg = DqnConfig(hidden=(16, 16), batch_size=32, learning_rate=3e-3, gamma=0.9, double_dqn=double_dqn,
                     layer_norm=layer_norm, loss="huber")
     r = np.random.default_rng(11)
-    memories = [ReplayMemory(300, OBS_DIM) for _ in range(3)]
+    memories = [ReplayMemory(300, OBS_DIM), StackedMemory(1, 300, OBS_DIM), StackedMemory(1, 300, OBS_DIM)]
 
     def add(n):
         rows = (r.normal(size=(n, OBS_DIM)).astype(np.float32), r.integers(N_ACTIONS, size=n),
                 r.normal(size=n).astype(np.float32), r.normal(size=(n, OBS_DIM)).astype(np.float32),
                 (r.random(n) < 0.2).astype(np.float32))
-        for m in memories:
-            m.add_batch(*rows)
+        memories[0].add_batch(*rows)
+        for m in memories[1:]:
+            m.add_batch(*(a[None] for a in rows))
 
-    q_ref, t_ref = _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
+    q_ref, t_ref = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
     opt = torch.optim.RMSprop(q_ref.parameters(), lr=cfg.learning_rate)
-    nets = [_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3)) for _ in range(2)]
+    nets = [init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3)) for _ in range(2)]
     cached, fresh = (FusedStep(q, t, cfg) for q, t in nets)
     fresh.cache_targets = False
     assert cached.cache_targets

@@ -13,20 +13,21 @@ import torch
 
 from gsrc_mav.model.draws import stream_keys
 from gsrc_mav.model.scenario import ScenarioError, load_scenario
-from gsrc_mav.rl import dqn
+from gsrc_mav.rl import dqn, selection
+from gsrc_mav.rl.checkpoint import load_checkpoint, save_checkpoint
 from gsrc_mav.rl.config import DEFAULT_PRESET, PRESETS, VALIDATION_SEED_BASE, DqnConfig, preset, preset_of
 from gsrc_mav.rl.dqn import (
-    FusedStep,
     QNetwork,
     ReplayMemory,
-    Selector,
-    _networks,
     gradient_step,
     gradient_steps_of,
+    init_networks,
     learning_rate_at,
     td_target,
-    validation_seed,
 )
+from gsrc_mav.rl.fused import FusedStep, StackedMemory
+from gsrc_mav.rl.selection import Selector, validation_seed
+from gsrc_mav.rl.train import train_policy, train_vectorised
 
 from .conftest import PERFECT
 
@@ -74,17 +75,18 @@ def test_fused_step_with_the_ingredients_takes_the_autograd_steps(extra):
     cfg = DqnConfig(hidden=(16, 8), batch_size=48, learning_rate=3e-3, gamma=0.5, **extra)
     memory = _memory(reward_sd=3.0)
     total = 40
-    q_ref, t_ref = _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
+    q_ref, t_ref = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
     opt = torch.optim.RMSprop(q_ref.parameters(), lr=cfg.learning_rate)
-    q, t = _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
+    q, t = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
     fused = FusedStep(q, t, cfg, total_steps=total)
+    stacked = StackedMemory.of(memory)
     rng_ref, rng = np.random.default_rng(5), np.random.default_rng(5)
     clipped = 0
     for k in range(total):
         opt.param_groups[0]["lr"] = learning_rate_at(cfg, k, total)
         loss_ref = gradient_step(q_ref, t_ref, opt, memory, cfg, rng_ref)
         norm = float(torch.linalg.vector_norm(torch.cat([p.grad.reshape(-1) for p in q_ref.parameters()])))
-        loss = fused(memory, rng)
+        loss = fused(stacked, rng)
         assert loss == pytest.approx(loss_ref, rel=1e-5)
         if cfg.max_grad_norm:
             assert float(torch.linalg.vector_norm(fused.grad)) <= cfg.max_grad_norm * (1 + 1e-5)
@@ -104,7 +106,7 @@ def test_layer_norm_network_is_linear_layer_norm_relu_by_hand():
     # affine, eps 1e-5), then ReLU; the output layer plain. A second hand check: one row's normalised units have
     # mean 0 and (biased) variance var / (var + eps).
     cfg = DqnConfig(hidden=(16, 8), layer_norm=True)
-    q, _ = _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(2))
+    q, _ = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(2))
     linears = [m for m in q.network if isinstance(m, torch.nn.Linear)]
     assert len(linears) == 3 and sum(isinstance(m, torch.nn.LayerNorm) for m in q.network) == 2
     x = torch.from_numpy(np.random.default_rng(4).normal(size=(32, OBS_DIM)).astype(np.float32))
@@ -120,10 +122,10 @@ def test_layer_norm_network_is_linear_layer_norm_relu_by_hand():
     with torch.no_grad():
         torch.testing.assert_close(q(x), expected)
         # FusedStep's own forward (which its gradient step differentiates by hand) is the same function.
-        fused = FusedStep(q, _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(2))[1], cfg)
+        fused = FusedStep(q, init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(2))[1], cfg)
         torch.testing.assert_close(fused.q_values(x[None])[0], expected, rtol=1e-5, atol=1e-6)
     # Off by default: the network and its state-dict keys are the ones without normalisation.
-    assert not any(isinstance(m, torch.nn.LayerNorm) for m in _networks(OBS_DIM, N_ACTIONS, DqnConfig(),
+    assert not any(isinstance(m, torch.nn.LayerNorm) for m in init_networks(OBS_DIM, N_ACTIONS, DqnConfig(),
                                                                          np.random.default_rng(2))[0].network)
 
 
@@ -134,13 +136,13 @@ def test_huber_loss_of_the_fused_step_is_torchs_and_a_hand_value():
     m = ReplayMemory(2, OBS_DIM)
     m.add_batch(np.ones((2, OBS_DIM), np.float32), np.array([0, 1]), np.array([0.5, 3.0], np.float32),
                 np.ones((2, OBS_DIM), np.float32), np.ones(2, np.float32))
-    q, t = _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(0))
+    q, t = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(0))
     for p in (*q.parameters(), *t.parameters()):
         p.data.zero_()
     fused = FusedStep(q, t, cfg)
     # Both rows sampled once each: pick a generator whose two draws from {0, 1} differ.
     seed = next(s for s in range(100) if len(set(np.random.default_rng(s).integers(0, 2, size=2))) == 2)
-    loss = fused(m, np.random.default_rng(seed))
+    loss = fused(StackedMemory.of(m), np.random.default_rng(seed))
     assert loss == pytest.approx(0.5 * (0.125 + 2.5))
     ref = torch.nn.functional.huber_loss(torch.zeros(2), torch.tensor([0.5, 3.0]), delta=1.0)
     assert loss == pytest.approx(float(ref))
@@ -155,8 +157,8 @@ def test_linear_learning_rate_reaches_zero_at_the_last_step_of_a_training():
     # A real (tiny) vectorised training: its FusedStep runs exactly gradient_steps_of(...) steps, the last at
     # lambda / total, so the schedule ends at zero with the training.
     sc = load_scenario("paper", PERFECT)
-    cfg = DqnConfig(episodes=6, num_envs=3, gradient_steps=2, train_frequency=3, learning_starts=100,
-                    hidden=(8,), batch_size=16, learning_rate=1e-3, lr_schedule="linear")
+    cfg = DqnConfig(episodes=6, trainer="vectorised", num_envs=3, gradient_steps=2, train_frequency=3,
+                    learning_starts=100, hidden=(8,), batch_size=16, learning_rate=1e-3, lr_schedule="linear")
     seen = []
     orig = FusedStep.take_steps
 
@@ -166,7 +168,7 @@ def test_linear_learning_rate_reaches_zero_at_the_last_step_of_a_training():
 
     FusedStep.take_steps = spy
     try:
-        dqn.train(sc, "deeppro", cfg, seed=1)
+        train_vectorised(sc, "deeppro", cfg, seed=1)
     finally:
         FusedStep.take_steps = orig
     n_tti = sc.timing.n_tti
@@ -178,8 +180,8 @@ def test_linear_learning_rate_reaches_zero_at_the_last_step_of_a_training():
 
 def test_target_sync_counts_gradient_steps():
     cfg = DqnConfig(hidden=(8,), batch_size=16, learning_rate=1e-2, target_every_steps=3)
-    q, t = _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(0))
-    fused, memory, rng = FusedStep(q, t, cfg), _memory(), np.random.default_rng(1)
+    q, t = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(0))
+    fused, memory, rng = FusedStep(q, t, cfg), StackedMemory.of(_memory()), np.random.default_rng(1)
     for k in range(1, 8):
         fused(memory, rng)
         assert torch.equal(fused.theta_minus, fused.theta) == (k % 3 == 0), k
@@ -196,7 +198,7 @@ class _FakeScorer:
 def test_model_selection_keeps_the_best_scored_network():
     sc = load_scenario("paper", PERFECT)
     cfg = DqnConfig(episodes=100, select_every=4, hidden=(4,))
-    q, _ = _networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(0))
+    q, _ = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(0))
     sel = Selector(sc, "deeppro", cfg, seed=1, obs_spec=None)
     assert sel.marks == [25, 50, 75, 100]
     sel.scorer = _FakeScorer([30.0, 10.0, 20.0, 40.0])
@@ -226,20 +228,20 @@ def test_validation_draws_are_disjoint_from_the_evaluation_draws():
 
 def test_selection_inside_a_training_scores_on_the_validation_streams():
     sc = load_scenario("paper", PERFECT)
-    cfg = DqnConfig(episodes=4, num_envs=2, gradient_steps=1, learning_starts=50, hidden=(8,), batch_size=16,
-                    select_every=2, select_runs=3)
+    cfg = DqnConfig(episodes=4, trainer="vectorised", num_envs=2, gradient_steps=1, learning_starts=50, hidden=(8,),
+                    batch_size=16, select_every=2, select_runs=3)
     streams = []
-    orig = dqn.GreedyScorer.__init__
+    orig = selection.GreedyScorer.__init__
 
     def spy(self, sc_, scheme, s, obs_spec):
         streams.append(s.tolist())
         orig(self, sc_, scheme, s, obs_spec)
 
-    dqn.GreedyScorer.__init__ = spy
+    selection.GreedyScorer.__init__ = spy
     try:
-        result = dqn.train(sc, "deeppro", cfg, seed=7)
+        result = train_vectorised(sc, "deeppro", cfg, seed=7)
     finally:
-        dqn.GreedyScorer.__init__ = orig
+        selection.GreedyScorer.__init__ = orig
     assert streams == [stream_keys(VALIDATION_SEED_BASE + 7, 3).tolist()]
     assert [e for e, _ in result.selection] == [2, 4] and result.selected_episode in (2, 4)
 
@@ -321,11 +323,11 @@ def test_a_layer_norm_training_saves_and_loads_its_network(tmp_path):
     # rebuilds the LayerNorm, so the loaded network gives the trained one's Q-values exactly.
     sc = load_scenario("paper", PERFECT)
     cfg = preset("robust", 4, num_envs=2, learning_starts=50, select_every=2, select_runs=2, layer_norm=True)
-    result = dqn.train(sc, "deeppro", cfg, seed=3)
+    result = train_policy(sc, "deeppro", cfg, seed=3)
     assert result.steps > 0
     path = tmp_path / "ln.pt"
-    dqn.save_checkpoint(path, result, sc, "deeppro", 3, "test")
-    loaded = dqn.load_checkpoint(path, sc)
+    save_checkpoint(path, result, sc, "deeppro", 3, "test")
+    loaded = load_checkpoint(path, sc)
     assert sum(isinstance(m, torch.nn.LayerNorm) for m in loaded.q_network.network) == 2
     obs = torch.from_numpy(np.random.default_rng(0).normal(size=(200, result.obs_spec.dim)).astype(np.float32))
     with torch.no_grad():

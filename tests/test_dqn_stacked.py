@@ -10,21 +10,12 @@ import torch
 from gsrc_mav.experiments.jobs import training_groups
 from gsrc_mav.experiments.plan import Plan, reproduce_jobs
 from gsrc_mav.model.scenario import load_scenario
-from gsrc_mav.rl.dqn import (
-    DqnConfig,
-    FusedStep,
-    GreedyScorer,
-    ReplayMemory,
-    Selector,
-    StackedMemory,
-    _networks,
-    gradient_step,
-    learning_rate_at,
-    score_members,
-    train_stacked,
-    train_vectorised,
-)
+from gsrc_mav.rl.config import DqnConfig
+from gsrc_mav.rl.dqn import ReplayMemory, gradient_step, init_networks, learning_rate_at
 from gsrc_mav.rl.env import ObservationSpec, action_table
+from gsrc_mav.rl.fused import FusedStep, StackedMemory
+from gsrc_mav.rl.selection import GreedyScorer, Selector, score_members
+from gsrc_mav.rl.train import train_stacked, train_vectorised
 
 from .conftest import PERFECT
 
@@ -47,6 +38,8 @@ def _memories():
         lone.append(m)
     stacked = StackedMemory(K, 2000, OBS_DIM)
     stacked.add_batch(*(np.stack(col) for col in zip(*(_transitions(k) for k in range(K)))))
+    copied = StackedMemory.of(*lone)       # the lone memories side by side: the same arrays
+    assert all(np.array_equal(getattr(copied, f), getattr(stacked, f)) for f in ("obs", "actions", "next_obs"))
     return lone, stacked
 
 
@@ -64,8 +57,6 @@ def test_stacked_memory_samples_what_each_members_lone_memory_samples():
         lone[k].add_batch(*more[k])
         assert np.array_equal(stacked.obs[k], lone[k].obs) and np.array_equal(stacked.actions[k], lone[k].actions)
     assert stacked.size == 2000 and stacked._pos == lone[0]._pos == 100
-    with pytest.raises(TypeError):
-        stacked.sample(4, np.random.default_rng(0))
 
 
 @pytest.mark.parametrize("extra", [
@@ -81,9 +72,9 @@ def test_every_member_of_a_stacked_step_takes_its_own_autograd_steps(extra):
     cfg = DqnConfig(hidden=(16, 8), batch_size=48, learning_rate=3e-3, gamma=0.5, **extra)
     lone, stacked = _memories()
     total = 30
-    refs = [_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k)) for k in range(K)]
+    refs = [init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k)) for k in range(K)]
     opts = [torch.optim.RMSprop(q.parameters(), lr=cfg.learning_rate) for q, _ in refs]
-    nets = [_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k)) for k in range(K)]
+    nets = [init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k)) for k in range(K)]
     fused = FusedStep([q for q, _ in nets], [t for _, t in nets], cfg, total_steps=total)
     rng_refs = [np.random.default_rng(5 + k) for k in range(K)]
     rngs = [np.random.default_rng(5 + k) for k in range(K)]
@@ -107,8 +98,8 @@ def test_every_member_of_a_stacked_step_takes_its_own_autograd_steps(extra):
 
 def test_a_stacked_training_gives_each_seed_its_lone_training():
     sc = load_scenario("paper", PERFECT)
-    cfg = DqnConfig(episodes=8, num_envs=4, gradient_steps=2, hidden=(16,), batch_size=32, learning_starts=100,
-                    learning_rate=1e-3, loss="huber", select_every=2, select_runs=5)
+    cfg = DqnConfig(episodes=8, trainer="vectorised", num_envs=4, gradient_steps=2, hidden=(16,), batch_size=32,
+                    learning_starts=100, learning_rate=1e-3, loss="huber", select_every=2, select_runs=5)
     stacked = train_stacked(sc, "deeppro", cfg, (3, 4, 5))
     alone = train_vectorised(sc, "deeppro", cfg, seed=4)
     a, b = stacked[1], alone
@@ -128,7 +119,7 @@ def test_the_members_scored_together_score_what_each_scores_alone(scenario):
     sc = load_scenario(scenario, ["trajectory.kind=random"] if scenario == "paper-fit" else ())
     cfg = DqnConfig(episodes=4, hidden=(16,), layer_norm=True, select_every=1, select_runs=6)
     obs_spec = ObservationSpec.from_scenario(sc, cfg.observation)
-    nets = [_networks(obs_spec.dim, len(action_table(sc)), cfg, np.random.default_rng(20 + k)) for k in range(K)]
+    nets = [init_networks(obs_spec.dim, len(action_table(sc)), cfg, np.random.default_rng(20 + k)) for k in range(K)]
     step = FusedStep([q for q, _ in nets], [t for _, t in nets], cfg)
     selectors = [Selector(sc, "deeppro", cfg, seed, obs_spec) for seed in (3, 4, 5)]
     score_members(selectors, 4, [q for q, _ in nets], step)

@@ -1,6 +1,7 @@
 """Alg. 2 over vectorised environments (train_vectorised): it learns the trivially learnable case to zero error,
-train() hands it a num_envs > 1 config, the same seed trains the same weights, episodes and epsilon are counted
-over all envs, and the replay memory stores a batch as it would store its rows one by one."""
+the trainer is the one the configuration names (train_policy; a reference config with num_envs > 1 is refused),
+the same seed trains the same weights, episodes and epsilon are counted over all envs, and the replay memory stores
+a batch as it would store its rows one by one."""
 
 import numpy as np
 import pytest
@@ -9,13 +10,17 @@ import torch
 from gsrc_mav.model.draws import stream_key
 from gsrc_mav.model.scenario import ScenarioError, load_scenario
 from gsrc_mav.model.trajectories import build_trajectory
-from gsrc_mav.rl.dqn import DqnConfig, ReplayMemory, generator_from_result, train, train_vectorised
+from gsrc_mav.rl import dqn
+from gsrc_mav.rl.config import DqnConfig
+from gsrc_mav.rl.dqn import ReplayMemory
+from gsrc_mav.rl.policy import generator_from_result
+from gsrc_mav.rl.train import train_policies, train_policy, train_vectorised
 from gsrc_mav.sim.simulator import run_episode
 
 from .conftest import PERFECT
 
-FAST = dict(hidden=(32,), learning_starts=200, exploration_fraction=0.1, learning_rate=1e-3, target_every=1,
-            batch_size=32)
+FAST = dict(trainer="vectorised", hidden=(32,), learning_starts=200, exploration_fraction=0.1, learning_rate=1e-3,
+            target_every=1, batch_size=32)
 LINE4 = PERFECT + ["actions.vx=[0,3000]", "actions.vy=[0,2000]"]
 
 
@@ -37,8 +42,8 @@ def test_vectorised_trainer_learns_a_constant_velocity_target_on_a_perfect_chann
     scores = []
 
     def learned(log, q_network):
-        from gsrc_mav.rl.dqn import DqnGenerator
         from gsrc_mav.rl.env import ObservationSpec, action_table
+        from gsrc_mav.rl.policy import DqnGenerator
 
         gen = DqnGenerator(q_network, ObservationSpec.from_scenario(sc), action_table(sc), target)
         scores.append(run_episode(sc, sc.scheme("deeppro"), stream_key(0), gen, target).mse)
@@ -50,17 +55,25 @@ def test_vectorised_trainer_learns_a_constant_velocity_target_on_a_perfect_chann
     assert len(result.history) % 4 == 0 and greedy_mse(result, sc) < 1e-6
 
 
-def test_train_hands_a_vectorised_config_to_train_vectorised_and_the_same_seed_trains_the_same_weights():
+def test_the_trainer_is_the_one_the_config_names_and_the_same_seed_trains_the_same_weights():
     sc = load_scenario("paper")
     cfg = DqnConfig(episodes=6, num_envs=3, gradient_steps=2, **dict(FAST, learning_starts=100))
-    a, b = train(sc, "gsrc", cfg, seed=3), train_vectorised(sc, "gsrc", cfg, seed=3)
-    c = train_vectorised(sc, "gsrc", cfg, seed=4)
+    a, b = train_policy(sc, "gsrc", cfg, seed=3), train_vectorised(sc, "gsrc", cfg, seed=3)
+    c = train_policies(sc, "gsrc", cfg, (4,))[0]
+    assert a.step_backends == [{"backend": "eager", "from_step": 0}]      # FusedStep's (the suite runs eager)
     sa, sb, sc_ = a.q_network.state_dict(), b.q_network.state_dict(), c.q_network.state_dict()
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert [(h.mse, h.epsilon) for h in a.history] == [(h.mse, h.epsilon) for h in b.history]
     assert not all(torch.equal(sa[k], sc_[k]) for k in sa)
     # 6 episodes = 2 rounds of 3, 99 transitions each: 594 stored, and every episode logged.
     assert a.steps == 6 * 99 and [h.episode for h in a.history] == [1, 2, 3, 4, 5, 6]
+    # The reference trainer (the config's default) runs Alg. 2's loop, autograd; each loop refuses the other's config.
+    ref = train_policy(sc, "gsrc", DqnConfig(episodes=1, **dict(FAST, trainer="reference")), seed=3)
+    assert ref.step_backends == [{"backend": "autograd", "from_step": 0}] and len(ref.history) == 1
+    with pytest.raises(ScenarioError, match="^dqn.trainer: 'vectorised': this is Alg. 2's reference loop"):
+        dqn.train(sc, "gsrc", cfg, seed=3)
+    with pytest.raises(ScenarioError, match="^dqn.trainer: 'reference': this is the vectorised trainer"):
+        train_vectorised(sc, "gsrc", DqnConfig(episodes=1, **dict(FAST, trainer="reference")), seed=3)
 
 
 def test_episodes_round_up_to_whole_rounds_and_epsilon_decays_over_all_transitions():
@@ -94,13 +107,21 @@ def test_vectorised_hyperparameters_are_validated():
     for bad in ({"num_envs": 0}, {"gradient_steps": 0}):
         with pytest.raises(ScenarioError, match=next(iter(bad))):
             DqnConfig(**bad)
+    # The reference loop plays one episode at a time and keeps no weight average: a config asking it for either,
+    # or an unknown trainer, is a one-line error, never a silent change of trainer.
+    for bad in ({"num_envs": 4}, {"weight_average": 0.1}, {"trainer": "fast"}):
+        with pytest.raises(ScenarioError, match="^dqn.trainer: ") as e:
+            DqnConfig(**bad)
+        assert "\n" not in str(e.value)
+    assert DqnConfig(trainer="vectorised", num_envs=4).num_envs == 4
 
 
 def test_train_cli_vectorised_flag_takes_the_preset_and_records_it(tmp_path, capsys):
     import json
 
     from gsrc_mav.cli.main import main
-    from gsrc_mav.rl.dqn import VECTORISED, load_checkpoint
+    from gsrc_mav.rl.checkpoint import load_checkpoint
+    from gsrc_mav.rl.config import VECTORISED
 
     out = tmp_path / "v.pt"
     # An explicit --num-envs wins over the preset's, its gradient steps per TTI scaled to keep the preset's ratio

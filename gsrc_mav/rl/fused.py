@@ -17,7 +17,7 @@ from torch import nn
 
 from .backend import StepBackend
 from .config import DqnConfig
-from .dqn import QNetwork, learning_rate_at
+from .dqn import QNetwork, ReplayMemory, learning_rate_at
 
 # ---- the stacked replay memory -----------------------------------------------------------------------------
 
@@ -37,6 +37,20 @@ class StackedMemory:
         self.size = 0
         self.added = 0      # rows ever stored (FusedStep's cache of target values follows it)
         self._pos = 0
+
+    @classmethod
+    def of(cls, *memories: ReplayMemory) -> StackedMemory:
+        """The lone memories side by side (a copy: the same rows, fill and position), each member sampled as its
+        memory is. They must share capacity, fill and position, as the members of one stacked training do."""
+        first = memories[0]
+        if any((m.capacity, m.obs_dim, m.size, m._pos) != (first.capacity, first.obs_dim, first.size, first._pos)
+               for m in memories):
+            raise ValueError("StackedMemory.of needs memories of the same capacity, fill and position")
+        stacked = cls(len(memories), first.capacity, first.obs_dim)
+        for name in ("obs", "next_obs", "actions", "rewards", "dones"):
+            getattr(stacked, name)[:] = np.stack([getattr(m, name) for m in memories])
+        stacked.size, stacked.added, stacked._pos = first.size, first.size, first._pos
+        return stacked
 
     def add_batch(self, obs, actions, rewards, next_obs, dones) -> None:
         """Each argument stacked over the members: (K, n, ...), stored as ``add`` would store them one by one."""
