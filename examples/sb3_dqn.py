@@ -37,21 +37,30 @@ def train_and_evaluate(timesteps: int, seed: int, eval_episodes: int) -> dict:
     # Alg. 2's gamma (paper: 0.1); every other setting is SB3's default.
     model = DQN("MlpPolicy", env, gamma=0.1, seed=seed, device="cpu", verbose=0)
     model.set_logger(Logger(None, []))  # SB3's default logger makes an empty folder in /tmp per run
+    untrained, _ = evaluate(model, env, seed, eval_episodes)     # the same episodes, before any learning
     model.learn(total_timesteps=timesteps)
+    mses, steps = evaluate(model, env, seed, eval_episodes)
+    env.close()
+    return {"timesteps": model.num_timesteps, "episodes": model._episode_num, "seed": seed,
+            "checker_warnings": [str(w.message) for w in caught], "eval_steps": steps,
+            "eval_mse": mses, "eval_mse_mean": float(np.mean(mses)), "eval_mse_ci95": ci95(mses),
+            "untrained_eval_mse": untrained, "untrained_eval_mse_mean": float(np.mean(untrained))}
+
+
+def evaluate(model, env, seed: int, episodes: int) -> tuple[list[float], list[int]]:
+    """The greedy policy's MSE (Eq. 9) and steps in each of ``episodes`` episodes on channel seeds not seen in
+    training (10 000 + seed + k)."""
     mses, steps = [], []
-    for k in range(eval_episodes):
-        obs, _ = env.reset(seed=10_000 + seed + k)  # channel seeds not seen in training
+    for k in range(episodes):
+        obs, _ = env.reset(seed=10_000 + seed + k)
         done, n, info = False, 0, {}
         while not done:
             action, _ = model.predict(obs, deterministic=True)
             obs, _, terminated, truncated, info = env.step(action)
             done, n = terminated or truncated, n + 1
-        mses.append(info["mse"])
+        mses.append(float(info["mse"]))
         steps.append(n)
-    env.close()
-    return {"timesteps": model.num_timesteps, "episodes": model._episode_num, "seed": seed,
-            "checker_warnings": [str(w.message) for w in caught], "eval_steps": steps,
-            "eval_mse": mses, "eval_mse_mean": float(np.mean(mses)), "eval_mse_ci95": ci95(mses)}
+    return mses, steps
 
 
 def main() -> int:
@@ -68,7 +77,8 @@ def main() -> int:
         print(json.dumps(out))
     else:
         print(f"SB3 DQN on gsrc_mav/Waypoint-v0: {out['timesteps']} steps ({out['episodes']} episodes), greedy MSE "
-              f"{out['eval_mse_mean']:.1f} ± {out['eval_mse_ci95']:.1f} m^2 over {args.eval_episodes} episodes")
+              f"{out['eval_mse_mean']:.1f} ± {out['eval_mse_ci95']:.1f} m^2 over {args.eval_episodes} episodes "
+              f"(untrained: {out['untrained_eval_mse_mean']:.1f} m^2)")
     return 0
 
 

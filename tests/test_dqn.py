@@ -236,60 +236,88 @@ def test_every_shipped_checkpoint_records_the_command_that_made_it_and_is_small(
         assert pt.stat().st_size < 300_000
 
 
+def untrained_mse(sc, cfg: DqnConfig, seed: int, runs: int = 2) -> float:
+    """The greedy MSE, on the bench's scoring draws, of the network a training of ``seed`` starts from: what a trainer
+    whose updates did nothing would score at every scoring."""
+    from gsrc_mav.benchmarks.train import Scorer
+    from gsrc_mav.rl.dqn import init_networks
+
+    obs_spec = ObservationSpec.from_scenario(sc, cfg.observation)
+    q, _ = init_networks(obs_spec.dim, len(action_table(sc)), cfg, np.random.default_rng(seed))
+    return Scorer(sc, "deeppro", runs, cfg.observation)(q)
+
+
 def test_bench_train_reports_rates_and_time_to_target(capsys):
-    # A smoke run of the paper-scenario benchmark's plumbing with tiny budgets (a target of 1e9 m^2 is met at the
-    # first scoring); `gsrc-mav bench train` with its defaults gives the numbers.
-    assert main(["bench", "train", "--episodes", "4", "--seeds", "1", "--env-episodes", "2", "--eval-runs", "2",
-                 "--eval-every", "2", "--num-envs", "2", "--target-mse", "1e9", "--trainers", "scalar,vectorised",
-                 "--json"]) == 0
+    # The task of test_paper_state_learns_a_constant_velocity_target...: V^X = {0, 3000}, V^Y = {0, 2000} on a perfect
+    # channel, where only the line's own velocity at every TTI flies it with MSE 0 exactly; the target is that
+    # zero (1e-6 m^2). The untrained network of seed 1 scores tens of thousands of m^2 (asserted below), so a trainer
+    # that learned nothing misses it; no gradient step is taken before transition 1001 (learning_starts), so the
+    # greedy policy cannot change before episode 11. Measured: both trainers reach it at episode 12-13.
+    from gsrc_mav.rl.config import vectorised
+
+    line4 = PERFECT + ["actions.vx=[0,3000]", "actions.vy=[0,2000]"]
+    sets = [a for o in line4 for a in ("--set", o)]
+    assert main(["bench", "train", *sets, "--episodes", "24", "--seeds", "1", "--env-episodes", "2", "--eval-runs",
+                 "2", "--eval-every", "1", "--num-envs", "2", "--target-mse", "1e-6", "--trainers",
+                 "scalar,vectorised", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
+    sc = load_scenario("paper", line4)
+    assert untrained_mse(sc, DqnConfig(), 1) > 1000 and untrained_mse(sc, vectorised(24, 2), 1) > 1000
+    for name in ("scalar", "vectorised"):
+        assert out[name]["reached"] == "1/1", name
+        run = out[name]["runs"][0]
+        assert run["reached"]["mse"] <= 1e-6 and 11 <= run["reached"]["episode"] < 24, (name, run)
+        assert run["steps"] == run["episodes"] * 99 and run["episodes"] == run["reached"]["episode"]
     assert out["env_steps_per_s"]["scalar"] > 0 and out["env_steps_per_s"]["vectorised"] > 0
-    assert out["scalar"]["reached"] == "1/1" and out["vectorised"]["reached"] == "1/1"
-    assert out["scalar"]["runs"][0]["reached"]["episode"] == 2 and out["vectorised"]["runs"][0]["episodes"] == 2
-    assert out["hyperparameters"]["vectorised"]["num_envs"] == 2
-    r = out["ratio"]["scalar"]
-    assert r["time_to_target"] == pytest.approx(out["scalar"]["median_seconds_to_target"] /
-                                                out["vectorised"]["median_seconds_to_target"])
-    assert r["steps_per_s"] == pytest.approx(out["vectorised"]["steps_per_s"] / out["scalar"]["steps_per_s"])
+    assert out["hyperparameters"]["vectorised"]["num_envs"] == 2 and out["ratio"]["scalar"]["time_to_target"] > 0
     assert "sb3" not in out
 
 
 def test_bench_train_stacked_trains_its_seeds_in_one_program(capsys):
-    # --stack 3: seeds 1..3 in one program, one entry each; the robust preset's 32 envs are cut to the 4-episode
-    # budget, so the target (met at the first scoring) is reached after the first round of 4 episodes by all three.
-    assert main(["bench", "train", "--episodes", "4", "--seeds", "1", "--env-episodes", "2", "--eval-runs", "2",
-                 "--eval-every", "2", "--num-envs", "2", "--target-mse", "1e9", "--trainers",
-                 "scalar,robust,stacked,stacked-eager", "--stack", "3", "--json"]) == 0
+    # --stack 3: seeds 1..3 in one program, one entry each, on the default preset (the relative state) over all 121
+    # actions of a perfect channel. The target, 10 m^2, is below what the untrained networks of seeds 1..3 score
+    # (asserted: the lowest is ~200 m^2), so each seed meets it only by learning; measured here, seed 1 reached
+    # 1.3 m^2 after 96 episodes, seed 2 4.9 after 64 and seed 3 0.0 after 32 (rounds of 32 episodes). The stacked
+    # trainer's seed 1 is the robust trainer's seed 1 trained alone: the same episode and MSE.
+    sets = [a for o in PERFECT for a in ("--set", o)]
+    assert main(["bench", "train", *sets, "--episodes", "128", "--seeds", "1", "--env-episodes", "2", "--eval-runs",
+                 "2", "--eval-every", "32", "--target-mse", "10", "--trainers", "robust,stacked,stacked-eager",
+                 "--stack", "3", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    # the default preset learns on the relative state, the scalar trainer on the paper's: each network is scored on
-    # the state it was trained on
-    hp = out["hyperparameters"]
-    assert hp["scalar"]["observation"] == "paper" and hp["robust"]["observation"] == "relative"
-    assert out["scalar"]["reached"] == "1/1" and out["robust"]["reached"] == "1/1"
-    st = out["stacked"]
-    assert st["reached"] == "3/3" and [r["reached"]["episode"] for r in st["runs"]] == [4, 4, 4]
-    assert st["runs"][0]["steps"] == out["robust"]["runs"][0]["steps"] == 4 * 99
-    assert out["ratio_stacked"]["robust"]["steps_per_s"] == pytest.approx(st["steps_per_s"] /
-                                                                       out["robust"]["steps_per_s"])
-    # stacked-eager: the same trainer on the eager step (the suite runs eager throughout), its ratio beside
-    assert out["stacked-eager"]["reached"] == "3/3" and out["stacked-eager"]["runs"][0]["steps"] == 4 * 99
-    assert out["ratio_stacked"]["stacked-eager"]["steps_per_s"] == pytest.approx(
-        st["steps_per_s"] / out["stacked-eager"]["steps_per_s"])
+    from gsrc_mav.rl.config import DEFAULT_PRESET, preset
+
+    sc = load_scenario("paper", PERFECT)
+    assert min(untrained_mse(sc, preset(DEFAULT_PRESET, 128), seed) for seed in (1, 2, 3)) > 100
+    assert out["hyperparameters"]["robust"]["observation"] == "relative"
+    for name in ("stacked", "stacked-eager"):
+        runs = out[name]["runs"]
+        assert out[name]["reached"] == "3/3" and all(r["reached"]["mse"] <= 10 for r in runs), name
+        assert all(r["reached"]["episode"] % 32 == 0 and r["steps"] == r["episodes"] * 99 for r in runs)
+    robust = out["robust"]["runs"][0]
+    assert out["robust"]["reached"] == "1/1"
+    # (the stacked trainer goes on until every seed has reached it: seed 1's reached entry is its lone training's)
+    assert out["stacked"]["runs"][0]["reached"]["episode"] == robust["reached"]["episode"]
+    assert out["stacked"]["runs"][0]["reached"]["mse"] == robust["reached"]["mse"]
     assert os.environ["GSRC_MAV_STEP"] == "eager"       # put back as it was
 
 
 def test_bench_train_measures_sb3_beside_ours(capsys):
-    # Stable-Baselines3 is the `bench` extra, which `make test` installs: its DQN trains on our env, scored like ours
-    # (the target of 1e9 m^2 met at the first scoring, after episode 2 of 99 TTIs).
+    # Stable-Baselines3 is the `bench` extra, which `make test` installs: its DQN trains on our env, scored like ours,
+    # on the task of test_bench_train_reports_rates_and_time_to_target (the target: MSE 0, 1e-6 m^2). Scored after
+    # every episode, and SB3 takes no gradient step before transition 1001 (learning_starts), so its network of
+    # episodes 1-10 is its untrained one: reaching the target at episode 11 or later means that network missed it
+    # ten times and the learned one met it. Measured: seed 1 at episode 16. (SB3's untrained networks of seeds 2
+    # and 3 already fly this 4-action line exactly: they meet the target at episode 1, so they would test nothing.)
     pytest.importorskip("stable_baselines3", reason="the bench extra (pip install -e .[bench])")
-    assert main(["bench", "train", "--episodes", "4", "--seeds", "1", "--env-episodes", "2", "--eval-runs", "2",
-                 "--eval-every", "2", "--num-envs", "2", "--target-mse", "1e9", "--trainers", "vectorised,sb3",
-                 "--json"]) == 0
+    line4 = PERFECT + ["actions.vx=[0,3000]", "actions.vy=[0,2000]"]
+    assert main(["bench", "train", *[a for o in line4 for a in ("--set", o)], "--episodes", "30", "--seeds", "1",
+                 "--env-episodes", "2", "--eval-runs", "2", "--eval-every", "1", "--num-envs", "2", "--target-mse",
+                 "1e-6", "--trainers", "vectorised,sb3", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    sb3 = out["sb3"]
-    assert sb3["reached"] == "1/1" and sb3["runs"][0]["episodes"] == 2 and sb3["runs"][0]["reached"]["episode"] == 2
-    assert sb3["runs"][0]["steps"] == 2 * 99
-    assert out["ratio"]["sb3"]["steps_per_s"] == pytest.approx(out["vectorised"]["steps_per_s"] / sb3["steps_per_s"])
+    run = out["sb3"]["runs"][0]
+    assert out["sb3"]["reached"] == "1/1" and run["reached"]["mse"] <= 1e-6
+    assert 11 <= run["reached"]["episode"] == run["episodes"] < 30 and run["steps"] == run["episodes"] * 99
+    assert out["ratio"]["sb3"]["steps_per_s"] > 0
 
 
 def test_train_cli_writes_a_checkpoint_that_simulate_runs(tmp_path, capsys):
@@ -302,9 +330,18 @@ def test_train_cli_writes_a_checkpoint_that_simulate_runs(tmp_path, capsys):
     assert meta["hyperparameters"]["hidden"] == [8] and meta["scheme_spec"]["queue"] == "vaqom"
     assert meta["command"] == (f"gsrc-mav train --scenario paper --scheme gsrc --preset robust-long-relative "
                                f"--episodes 2 --seed 9 --set link.k_max=2 --hidden 8 --out {out}")
-    assert main(["simulate", "--scheme", "gsrc", "--runs", "2", "--set", "link.k_max=2", "--checkpoint", str(out),
-                 "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["results"]["gsrc"]["avg_transmissions"] <= 2.0
+    # simulate flies the checkpoint train wrote: on train's evaluation draws (seed 10 000 + 9) it scores what train's
+    # own evaluation scored, and link.k_max=2 reaches it: GSRC sends every command 1 < n <= 2 times, where k_max = 4
+    # sends more than 2 on average (measured: 3.9; a lost override would show).
+    def simulated(*extra):
+        assert main(["simulate", "--scheme", "gsrc", "--runs", "2", "--seed", "10009", "--checkpoint", str(out),
+                     "--json", *extra]) == 0
+        return json.loads(capsys.readouterr().out)["results"]["gsrc"]
+
+    two = simulated("--set", "link.k_max=2")
+    assert two["mse_mean"] == pytest.approx(meta["eval"]["mse_mean"], rel=1e-9)
+    assert 1.0 < two["avg_transmissions"] <= 2.0
+    assert simulated("--set", "link.k_max=4", "--allow-scenario-mismatch")["avg_transmissions"] > 2.0
     err = one_line_error(capsys, "train", "--scheme", "tucf", "--episodes", "1", "--out", str(tmp_path / "t.pt"))
     assert "train needs a dqn scheme" in err
 
