@@ -268,6 +268,7 @@ def test_bench_train_reports_rates_and_time_to_target(capsys):
         run = out[name]["runs"][0]
         assert run["reached"]["mse"] <= 1e-6 and 11 <= run["reached"]["episode"] < 24, (name, run)
         assert run["steps"] == run["episodes"] * 99 and run["episodes"] == run["reached"]["episode"]
+    assert [b["backend"] for b in out["scalar"]["runs"][0]["step_backends"]] == ["autograd"]
     assert out["env_steps_per_s"]["scalar"] > 0 and out["env_steps_per_s"]["vectorised"] > 0
     assert out["hyperparameters"]["vectorised"]["num_envs"] == 2 and out["ratio"]["scalar"]["time_to_target"] > 0
     assert "sb3" not in out
@@ -298,7 +299,9 @@ def test_bench_train_stacked_trains_its_seeds_in_one_program(capsys):
     # (the stacked trainer goes on until every seed has reached it: seed 1's reached entry is its lone training's)
     assert out["stacked"]["runs"][0]["reached"]["episode"] == robust["reached"]["episode"]
     assert out["stacked"]["runs"][0]["reached"]["mse"] == robust["reached"]["mse"]
-    assert os.environ["GSRC_MAV_STEP"] == "eager"       # put back as it was
+    # stacked-eager runs the eager step whatever GSRC_MAV_STEP says (the suite's is eager too: both are here)
+    assert out["stacked-eager"]["runs"][0]["step_backends"] == [{"backend": "eager", "from_step": 0}]
+    assert os.environ["GSRC_MAV_STEP"] == "eager"
 
 
 def test_bench_train_measures_sb3_beside_ours(capsys):

@@ -23,9 +23,7 @@ load on a shared machine falls on all.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
-import os
 import time
 
 import numpy as np
@@ -42,6 +40,8 @@ from ..cli.commands.common import (
 TRAINERS = ("scalar", "vectorised", "robust", "stacked", "stacked-eager", "sb3")
 FAST = ("stacked", "robust", "vectorised")   # the trainers whose speed-ups over the others are printed
 RATIO_KEY = {"vectorised": "ratio", "robust": "ratio_robust", "stacked": "ratio_stacked"}
+# stacked-eager: the stacked trainer on FusedStep's eager arithmetic, beside stacked on GSRC_MAV_STEP's backend
+STEP_BACKEND = {"stacked-eager": "eager"}
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -120,11 +120,13 @@ def run_ours(sc, scheme: str, cfg, seed: int, scorer: Scorer, target: float, eve
     result = train_policy(sc, scheme, cfg, seed, stop=lambda log, q: score(log.episode, q))
     seconds = clock.elapsed()
     return {"episodes": len(result.history), "steps": result.steps, "train_seconds": seconds,
-            "steps_per_s": result.steps / seconds, "reached": reached or None}
+            "steps_per_s": result.steps / seconds, "reached": reached or None, "step_backends": result.step_backends}
 
 
-def run_stacked(sc, scheme: str, cfg, seeds: int, scorer: Scorer, target: float, every: int) -> list[dict]:
-    """The robust trainer of seeds 1..``seeds`` in one program; one entry per seed, as :func:`run_ours` gives."""
+def run_stacked(sc, scheme: str, cfg, seeds: int, scorer: Scorer, target: float, every: int,
+                backend: str | None = None) -> list[dict]:
+    """The robust trainer of seeds 1..``seeds`` in one program; one entry per seed, as :func:`run_ours` gives.
+    ``backend``: its steps' (None: GSRC_MAV_STEP's, compiled where torch.compile works)."""
     from ..rl.train import train_stacked
 
     clock = Clock()
@@ -145,10 +147,11 @@ def run_stacked(sc, scheme: str, cfg, seeds: int, scorer: Scorer, target: float,
                 reached[k].update(episode=log.episode, seconds=clock.elapsed() / seeds, mse=mse)
         return all(reached)
 
-    results = train_stacked(sc, scheme, cfg, tuple(range(1, seeds + 1)), stop=score)
+    results = train_stacked(sc, scheme, cfg, tuple(range(1, seeds + 1)), stop=score, backend=backend)
     seconds = clock.elapsed() / seeds
     return [{"episodes": len(r.history), "steps": r.steps, "train_seconds": seconds,
-             "steps_per_s": r.steps / seconds, "reached": reached[k] or None} for k, r in enumerate(results)]
+             "steps_per_s": r.steps / seconds, "reached": reached[k] or None, "step_backends": r.step_backends}
+            for k, r in enumerate(results)]
 
 
 def sb3_available() -> bool:
@@ -274,8 +277,7 @@ def run(args: argparse.Namespace) -> int:
         # (the compiled step's kernels too: compiled once per process, loaded from torch's cache after)
         warm = dataclasses.replace(configs[n], episodes=configs[n].num_envs, learning_starts=50)
         if n.startswith("stacked"):
-            with step_backend_of(n):
-                run_stacked(sc, args.scheme, warm, args.stack, scorer[n], -1.0, 10**9)
+            run_stacked(sc, args.scheme, warm, args.stack, scorer[n], -1.0, 10**9, STEP_BACKEND.get(n))
         else:
             fns[n](sc, args.scheme, warm, 0, scorer[n], -1.0, 10**9)
     runs: dict[str, list[dict]] = {n: [] for n in names}
@@ -291,8 +293,8 @@ def run(args: argparse.Namespace) -> int:
             runs[n].append(fns[n](sc, args.scheme, configs[n], seed, scorer[n], args.target_mse, args.eval_every))
             logged(n, seed, runs[n][-1])
     for n in (n for n in names if n.startswith("stacked")):
-        with step_backend_of(n):
-            runs[n] = run_stacked(sc, args.scheme, configs[n], args.stack, scorer[n], args.target_mse, args.eval_every)
+        runs[n] = run_stacked(sc, args.scheme, configs[n], args.stack, scorer[n], args.target_mse, args.eval_every,
+                              STEP_BACKEND.get(n))
         for seed, r in enumerate(runs[n], 1):
             logged(n, seed, r)
     for n in names:
@@ -309,22 +311,6 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print_table(out, names, args)
     return 0
-
-
-@contextlib.contextmanager
-def step_backend_of(trainer: str):
-    """``stacked-eager``: the stacked trainer with FusedStep's eager arithmetic (GSRC_MAV_STEP=eager), beside
-    ``stacked`` on the default backend (compiled where torch.compile works)."""
-    old = os.environ.get("GSRC_MAV_STEP")
-    if trainer == "stacked-eager":
-        os.environ["GSRC_MAV_STEP"] = "eager"
-    try:
-        yield
-    finally:
-        if old is None:
-            os.environ.pop("GSRC_MAV_STEP", None)
-        else:
-            os.environ["GSRC_MAV_STEP"] = old
 
 
 def time_ratio(slow: dict, fast: dict) -> float | None:

@@ -1,7 +1,7 @@
 """C&C generators at the BS: at TTI start t_{i-1} they turn what the BS knows into m_i.
 
 The BS knows the target waypoints g (paper §II-A), the UAV's reported position p_{i-1} (ideal uplink) and the time.
-Every generator implements :class:`CommandGenerator`; the DQN generator (``gsrc_mav.rl.dqn``) registers itself here
+Every generator implements :class:`CommandGenerator`; the DQN generator (``gsrc_mav.rl.checkpoint``) is registered here
 under ``dqn``, so a scheme names its generator and nothing else branches on it.
 """
 

@@ -32,7 +32,10 @@ class StepBackendError(ScenarioError):
 
 def requested_step_backend() -> str:
     """GSRC_MAV_STEP's value (auto when unset); anything else is a one-line error."""
-    mode = os.environ.get("GSRC_MAV_STEP", "auto") or "auto"
+    return _checked(os.environ.get("GSRC_MAV_STEP", "auto") or "auto")
+
+
+def _checked(mode: str) -> str:
     if mode not in STEP_BACKENDS:
         raise ScenarioError("GSRC_MAV_STEP", f"{mode!r} is not one of {', '.join(STEP_BACKENDS)}")
     return mode
@@ -72,9 +75,7 @@ class StepBackend:
     :class:`StepBackendError`. A failed compiled call has not run: the same step is then taken eager."""
 
     def __init__(self, mode: str | None = None):
-        self.mode = requested_step_backend() if mode is None else mode
-        if self.mode not in STEP_BACKENDS:
-            raise ScenarioError("GSRC_MAV_STEP", f"{self.mode!r} is not one of {', '.join(STEP_BACKENDS)}")
+        self.mode = requested_step_backend() if mode is None else _checked(mode)
         self.compiled = self.mode != "eager"      # until a failure under "auto"
         self.record: list[dict] = []
 
