@@ -1,5 +1,5 @@
-"""The proxy's radio (docs/radio.md): :class:`~gsrc_mav.model.radio.RadioLink` on the proxy's clock, between the
-frames each side lets go and the other side's socket.
+"""A vehicle's link through a telemetry radio (docs/radio.md): :class:`AirLink`, Alg. 3 then the radio, and
+:class:`ProxyRadio`, :class:`~gsrc_mav.model.radio.RadioLink` on the proxy's wall clock.
 
 With a radio (a preset other than ``clean``) every frame, both ways, goes through it: what a side's FIFO lets go
 (:mod:`emulator.forward`; a C&C frame once Alg. 3 has released it) is offered to that side's radio, frame by frame,
@@ -8,8 +8,8 @@ replaces the per-frame channel of ``emulation.frames: all``. The radio runs on e
 t = (wall - start) / time_scale from the proxy's start (so frames before the shared epoch is known have a time
 too); the UAV's position and the scripted outages are read on the shared clock once it is set.
 
-Its draws come from two numpy Generators, SeedSequence(seed, spawn_key=(0, 3 + side)), apart from the C&C's and
-the frames' streams, so a radio changes no draw of Alg. 3.
+Its draws come from two numpy Generators, SeedSequence(seed, spawn_key=(run, 3 + side)) for the proxy's vehicle
+``run`` (0-based), apart from the C&C's and the frames' streams, so a radio changes no draw of Alg. 3.
 """
 
 from __future__ import annotations
@@ -22,13 +22,14 @@ from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.radio import SIDES, RadioLink
 from gsrc_mav.model.scenario import Radio
 
+from .links import UP, Link
 from .radio import SideStatus
 
 HEARTBEAT = 0
 
 
-def radio_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
-    return tuple(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0, 3 + k))) for k in (0, 1))
+def radio_rngs(seed: int, run: int = 0) -> tuple[np.random.Generator, np.random.Generator]:
+    return tuple(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, 3 + k))) for k in (0, 1))
 
 
 def msgid_of_frame(frame) -> int:
@@ -43,12 +44,12 @@ class ProxyRadio:
     UAV's position)."""
 
     def __init__(self, cfg: Radio, channel: A2GChannel, seed: int, time_scale: float, wall_start: float,
-                 deliver: Callable, lost: Callable, send_status: Callable, where: Callable):
+                 deliver: Callable, lost: Callable, send_status: Callable, where: Callable, run: int = 0):
         self.scale = time_scale
         self.start = wall_start
         self._deliver, self._lost_cc, self._send_status, self._where_wall = deliver, lost, send_status, where
         self.status = (SideStatus(), SideStatus())
-        self.link = RadioLink(cfg, channel, radio_rngs(seed), self._where, self._delivered, self._lost,
+        self.link = RadioLink(cfg, channel, radio_rngs(seed, run), self._where, self._delivered, self._lost,
                               self._status)
 
     def t(self, wall: float) -> float:
@@ -75,9 +76,16 @@ class ProxyRadio:
         d = self.link.next_deadline()
         return None if d is None else self.wall(d)
 
+    def next_delivery_wall(self) -> float | None:
+        """When the far radio next hands a frame to its device: a release, which the proxy's loop spins for."""
+        d = self.link.next_delivery()
+        return None if d is None else self.wall(d)
+
     def run_until_wall(self, wall: float) -> None:
-        """Fire every event due by ``wall``, each at its own time."""
+        """Fire every event due by ``wall``, each at its own time; periodic RADIO_STATUS the loop could not send on
+        time (a stall) is sent once, not once per missed period, as the clean path's."""
         link, t = self.link, self.t(wall)
+        link.skip_missed_status(t)
         d = link.next_deadline()
         while d is not None and d <= t:
             link.fire(d)
@@ -104,4 +112,67 @@ class ProxyRadio:
                 "serial_baud": cfg.serial_baud, "packet_bytes": cfg.packet_bytes, **self.link.accounts()}
 
 
-__all__ = ["ProxyRadio", "SIDES", "msgid_of_frame", "radio_rngs"]
+class AirLink(Link):
+    """Alg. 3, then the radio for every frame: what each direction's FIFO lets go (a C&C frame once Alg. 3 has
+    released it) is offered to that side's radio, and the far radio hands it to the other side's socket (C&C
+    through the proxy's ``release_cc``, its release error measured from the hand-over) or loses it."""
+
+    kind = "radio"
+
+    def __init__(self, cfg, sysid: int, run: int, channel: A2GChannel, epoch, now, release_cc, on_final):
+        super().__init__(cfg, sysid, run, channel, epoch, now, release_cc, on_final)
+        sc = cfg.scenario
+        self.air = ProxyRadio(sc.radio, channel, cfg.seed, sc.emulation.time_scale, now(), self._air_deliver,
+                              self._air_lost, self._air_status, self._air_where, run)
+
+    def _out(self, d: int, data, spans, wall: float) -> None:
+        self.air.offer(d, data, spans, wall)
+
+    def _release(self, cmd, _due: float) -> None:
+        self.air.offer(UP, cmd.data, None, self.now(), cmd)
+
+    def next_deadline(self) -> float | None:
+        a, b = super().next_deadline(), self.air.next_wall()
+        return b if a is None else a if b is None else min(a, b)
+
+    def next_release(self) -> float | None:
+        a, b = super().next_release(), self.air.next_delivery_wall()
+        return b if a is None else a if b is None else min(a, b)
+
+    def fire(self, t: float) -> None:
+        self.air.run_until_wall(t)
+        super().fire(t)
+
+    def _air_deliver(self, side: int, frame: bytes, cmd, wall_due: float) -> None:
+        """Out of the far radio: to the other side's socket (a C&C frame as Alg. 3's release would go)."""
+        if cmd is not None:
+            self.release_cc(self, cmd, wall_due)
+        else:
+            self.send(side, frame, None, self.now())
+
+    def _air_lost(self, _side: int, cmd, cause: str, wall: float) -> None:
+        if not cmd.final:
+            self.cc.lost_on_radio(cmd, cause, wall)
+
+    def _air_status(self, side: int, data: bytes) -> None:
+        """A radio's RADIO_STATUS to its own device: not over the air."""
+        s = self.sides[side]
+        if s.ep.send(data):
+            self.status.sent += 1
+            if s.tlog is not None:
+                s.tlog.write(self.now(), data)
+
+    def _air_where(self, wall: float):
+        clock = self.cc.clock
+        t = clock.emulated(wall) if clock is not None else None
+        return t, self.positions.at(t, clock)
+
+    def accounts(self) -> dict:
+        """The radio's accounts, per direction: every frame offered is delivered, dropped at a full air queue,
+        lost on the air (by cause) or still pending."""
+        out = super().accounts()
+        out["radio"] = {**self.air.summary(), "cc_lost_on_radio": self.cc.radio_lost}
+        return out
+
+
+__all__ = ["AirLink", "ProxyRadio", "SIDES", "msgid_of_frame", "radio_rngs"]

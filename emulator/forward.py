@@ -1,26 +1,49 @@
 """Forwarding, written once for both directions: a side's frames leave towards the other in the order it sent them.
 
 A radio link does not reorder what one sender sends, and neither does the proxy (docs/design.md §4). Each direction
-is a FIFO (:class:`OrderedOut`): a C&C frame waits in it for its channel arrival time, and a frame behind it waits
-for it -- or for its loss to be known -- even where that frame needs no channel, so a COMMAND_LONG sent right after
-a setpoint reaches the vehicle after it. With ``emulation.frames: all`` every other frame crosses the channel too
-(:class:`~emulator.link.FrameChannel`) and is ready at its own arrival time. A frame is never released before the
-frames its side sent earlier; only a lost C&C frame (or one the vehicle side refused) is skipped.
+of each vehicle's link (:mod:`emulator.links`) is a FIFO (:class:`OrderedOut`): a C&C frame waits in it for its
+channel arrival time, and a frame behind it waits for it -- or for its loss to be known -- even where that frame
+needs no channel, so a COMMAND_LONG sent right after a setpoint reaches the vehicle after it. With
+``emulation.frames: all`` every other frame crosses the channel too (:class:`~emulator.link.FrameChannel`) and is
+ready at its own arrival time. A frame is never released before the frames its side sent earlier; only a lost C&C
+frame (or one the vehicle side refused) is skipped.
 
-:class:`Side` holds what belongs to one side: its endpoint, its FIFO towards the other side, its tlog, its tallies
-and the window that recognises byte-identical copies before any parsing (:class:`DuplicateWindow`).
+:class:`Side` holds what belongs to one side (an endpoint): the endpoint, its tlog (:class:`Tlog`), its tallies and
+the window that recognises byte-identical copies before any parsing (:class:`DuplicateWindow`).
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from collections import deque
 from collections.abc import Callable
+from pathlib import Path
 
 from .frames import StreamJoiner
 
 ORDER_LIMIT = 4096        # frames waiting in one direction; past it a new frame is dropped and counted (tail drop)
 DUPLICATE_WINDOW = 64     # datagrams of one side remembered to recognise a byte-identical copy
+_TLOG_STAMP = struct.Struct(">Q")
+
+
+class Tlog:
+    """A pymavlink telemetry log: each frame preceded by its wall time in µs, 8 bytes big-endian."""
+
+    def __init__(self, path: Path):
+        self.f = open(path, "wb")
+
+    def write(self, wall: float, data, spans=None) -> None:
+        """One frame, or the frames at ``spans`` ((start, end) in ``data``), each with its stamp."""
+        stamp = _TLOG_STAMP.pack(int(wall * 1e6))
+        if spans is None:
+            self.f.write(stamp + bytes(data))
+            return
+        for start, end in spans:
+            self.f.write(stamp + bytes(data[start:end]))
+
+    def close(self) -> None:
+        self.f.close()
 
 
 class DuplicateWindow:
@@ -134,20 +157,19 @@ def earliest_ready(dl: float | None, a: OrderedOut, b: OrderedOut) -> float | No
 
 
 class Side:
-    """One side of the proxy (``gcs`` or ``vehicle``): its endpoint, the FIFO of what it sent towards the other
-    side, its tlog, and its tallies."""
+    """One side of the proxy (``gcs``, or a vehicle's): its endpoint, its tlog, its tallies; ``link`` is a vehicle
+    side's link (None for the GCS side)."""
 
     def __init__(self, name: str, endpoint, tlog=None):
         self.name = name
         self.ep = endpoint
-        self.out = OrderedOut()
+        self.link = None
         self.copies = DuplicateWindow()
         self.tlog = tlog
         self.frames_forwarded = 0      # frames of this side that reached the other side
         self.bytes_forwarded = 0
         self.malformed = 0
         self.reasons: dict[str, int] = {}
-        self.channel_lost = 0          # frames: all -- frames of this side the channel lost (C&C aside)
         # A TCP side's reads joined into whole frames before the datagram path; None for UDP, whose datagrams are
         # units already.
         self.joiner = StreamJoiner() if getattr(endpoint, "stream", False) else None

@@ -136,14 +136,15 @@ class CcLink:
 
     def __init__(self, channel: A2GChannel, k_max: int, t_rep: float, tti: float, seed: int,
                  positions: PositionTracker, clock: SharedClock | None = None, max_inflight: int = 1024,
-                 on_final: Callable[[CcCommand], None] | None = None):
+                 on_final: Callable[[CcCommand], None] | None = None, run: int = 0):
         self.channel = channel
         self.k_max = k_max
         self.t_rep = t_rep
         self.tti = tti
         self.seed = seed
-        # Run 0 of the seed, as the simulator numbers runs: `up --seed S` is the twin of `simulate --seed S` run 0.
-        self.draws = StreamDraws(stream_key(seed, 0))
+        # Run ``run`` of the seed, as the simulator numbers runs: `up --seed S` is the twin of `simulate --seed S`
+        # run 0; a proxy's vehicle k (0-based) draws run k.
+        self.draws = StreamDraws(stream_key(seed, run))
         self._last_i, self._copy = None, 0    # frames sharing a command index get their own draws (copy 1, 2, ...)
         self.positions = positions
         self.clock = clock
@@ -307,10 +308,10 @@ class CcLink:
 
 
 
-def frame_stream_key(seed: int, side: int) -> int:
-    """The draws of the non-C&C frames of one side (``emulation.frames: all``), apart from the C&C's stream
-    (run 0 of ``seed``): SeedSequence(seed, spawn_key=(0, 1 + side))."""
-    return int(np.random.SeedSequence(seed, spawn_key=(0, 1 + side)).generate_state(1, np.uint64)[0])
+def frame_stream_key(seed: int, side: int, run: int = 0) -> int:
+    """The draws of the non-C&C frames of one side (``emulation.frames: all``) of vehicle ``run`` (0-based), apart
+    from the C&C's stream (run ``run`` of ``seed``): SeedSequence(seed, spawn_key=(run, 1 + side))."""
+    return int(np.random.SeedSequence(seed, spawn_key=(run, 1 + side)).generate_state(1, np.uint64)[0])
 
 
 class FrameChannel:
@@ -321,9 +322,10 @@ class FrameChannel:
     of its side's stream (:func:`frame_stream_key`), at the UAV's position when the frame reached the proxy.
     """
 
-    def __init__(self, channel: A2GChannel, seed: int, side: int, positions: PositionTracker, time_scale: float):
+    def __init__(self, channel: A2GChannel, seed: int, side: int, positions: PositionTracker, time_scale: float,
+                 run: int = 0):
         self.channel = channel
-        self.draws = StreamDraws(frame_stream_key(seed, side))
+        self.draws = StreamDraws(frame_stream_key(seed, side, run))
         self.positions = positions
         self.time_scale = time_scale
         self.n_cc_bytes = channel.cfg.n_cc_bytes

@@ -83,7 +83,7 @@ epoch = 1e9
 wall = [epoch]
 p = Proxy(ProxyConfig(scenario=sc, scheme="gsrc", epoch=epoch, guard=0.0, egress_queue="vaqom"),
           clock_fn=lambda: wall[0])
-p.side_gcs, p.side_vehicle = Side("gcs", FakeEndpoint()), Side("vehicle", FakeEndpoint())
+p.attach(Side("gcs", FakeEndpoint()), [Side("vehicle", FakeEndpoint())])
 clock = SharedClock(epoch, 1.0)
 run_egress = getattr(p.egress, "run_until_wall", None) or p.egress.run_until   # its name in later checkouts
 tracemalloc.start(1)
@@ -95,12 +95,12 @@ for k in range(n_steps):
     if k % CC_EVERY == 0:
         p.side_gcs.ep.batch = [cc_message(velocity(t), clock.boot_ms(t)).pack(gcs_mav)]
         gcs_mav.seq = (gcs_mav.seq + 1) % 256
-        p._forward(p.side_gcs, p.side_vehicle)
+        p.ingress.forward(p.side_gcs)
     if k % POS_EVERY == 0:
         (x, y, z), v = position(t), velocity(t)
         p.side_vehicle.ep.batch = [mavlink2.MAVLink_local_position_ned_message(
             int(t * 1000), x, y, -z, v[0], v[1], 0.0).pack(veh_mav)]
-        p._forward(p.side_vehicle, p.side_gcs)
+        p.ingress.forward(p.side_vehicle)
     p._release_due()
     if p.egress.clock is not None:
         run_egress(wall[0])
@@ -145,4 +145,4 @@ print(f"vehicle: {o.accepted} setpoints flown, {veh.ttis.j} TTIs, {veh.track.rec
 top(snap0, snap1, "vehicle")
 print("held: vehicle track", len(o.uav.track.times), "breakpoints, aoi_at_start", len(o.uav.aoi_at_start),
       "; egress track", len(p.egress.offboard.uav.track.times), "emitted", len(p.egress.emitted),
-      "release errors", len(p.link.release_errors_wall))
+      "release errors", len(p.link.cc.release_errors_wall))

@@ -1,4 +1,4 @@
-"""CPU µs of the proxy's own work per C&C frame, no sockets: Proxy._forward and _release_due driven with a fake
+"""CPU µs of the proxy's own work per C&C frame, no sockets: Ingress.forward and _release_due driven with a fake
 clock and fake endpoints, 5000 frames/s of emulated arrival, scheme gsrc (K_max 3), trace lines included.
 
 A figure that the machine's load barely moves (CPU time, not wall), beside ``gsrc-mav bench link``'s rates. It also
@@ -48,7 +48,7 @@ class Veh:
         self.sent += 1
         return True
 trace = io.StringIO()
-p.side_gcs, p.side_vehicle = Side("gcs", Gcs()), Side("vehicle", Veh())
+p.attach(Side("gcs", Gcs()), [Side("vehicle", Veh())])
 if not opts.no_trace:
     p.trace = TraceWriter(os.devnull, p._trace_line, p.now)
     p.trace.f = trace
@@ -65,7 +65,7 @@ if profile is not None:
 for k in range(N):
     wall[0] = 1e9 + k * gap
     p.side_gcs.ep.batch = [frames[k]]
-    p._forward(p.side_gcs, p.side_vehicle)
+    p.ingress.forward(p.side_gcs)
     p._release_due()
     if p.trace is not None and p.trace.backlog:
         p.trace.slack(wall[0], p.next_wall())
@@ -80,4 +80,5 @@ if profile is not None:
     pstats.Stats(profile).sort_stats("tottime").print_stats(25)
 lines = trace.getvalue().count("\n")
 print("trace sha1", hashlib.sha1(trace.getvalue().encode()).hexdigest()[:12], end="; ")
-print(f"{cpu / N * 1e6:.1f} CPU us per C&C frame; released {p.vehicle.sent}, lost {p.link.lost}, trace lines {lines}")
+print(f"{cpu / N * 1e6:.1f} CPU us per C&C frame; released {p.vehicle.sent}, lost {p.link.cc.lost}, "
+      f"trace lines {lines}")

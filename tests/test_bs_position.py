@@ -58,10 +58,10 @@ def test_p_prev_is_the_stamped_report_in_force_at_t_prev_carried_to_it(bs_of):
     assert p == pytest.approx((100.9, 80.05, 20.0), abs=1e-9)
     assert stale is False
     # The proxy evaluates the same reports by the same class: one rule, written once.
-    from emulator import link, proxy
+    from emulator import link, links
     from gsrc_mav.mavlink import position
 
-    assert link.PositionTracker is proxy.PositionTracker is position.PositionTracker is type(bs.positions)
+    assert link.PositionTracker is links.PositionTracker is position.PositionTracker is type(bs.positions)
     p2, _ = bs.position_at(1.06e-3)
     assert p2 == pytest.approx((np.float32(101.1), np.float32(79.95), 20.0), abs=1e-12)
 

@@ -54,7 +54,7 @@ class Driven:
         self.p = Proxy(ProxyConfig(scenario=self.sc, scheme=scheme, epoch=EPOCH, seed=seed, guard=0.0,
                                    radio_status_hz=0), clock_fn=now)
         self.gcs_ep, self.veh_ep = FakeEndpoint(now), FakeEndpoint(now)
-        self.p.side_gcs, self.p.side_vehicle = Side("gcs", self.gcs_ep), Side("vehicle", self.veh_ep)
+        self.p.attach(Side("gcs", self.gcs_ep), [Side("vehicle", self.veh_ep)])
         self.mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
 
     def pack(self, msg) -> bytes:
@@ -63,7 +63,7 @@ class Driven:
         return data
 
     def setpoint(self) -> bytes:
-        clock = self.p.link.clock
+        clock = self.p.clock
         return self.pack(cc_message((3000.0, 2000.0, 0.0), clock.boot_ms(clock.emulated(self.wall[0]))))
 
     def command_long(self) -> bytes:
@@ -71,11 +71,11 @@ class Driven:
 
     def gcs(self, data: bytes) -> None:
         self.gcs_ep.batch = [data]
-        self.p._forward(self.p.side_gcs, self.p.side_vehicle)
+        self.p.ingress.forward(self.p.side_gcs)
 
     def vehicle(self, data: bytes) -> None:
         self.veh_ep.batch = [data]
-        self.p._forward(self.p.side_vehicle, self.p.side_gcs)
+        self.p.ingress.forward(self.p.side_vehicle)
 
     def until(self, t_end: float) -> None:
         while (dl := self.p.next_wall()) is not None and dl <= t_end:
@@ -106,11 +106,11 @@ def test_a_command_long_right_after_a_setpoint_reaches_the_vehicle_after_it():
 def test_the_setpoint_leaves_at_its_channel_arrival_and_the_held_frame_is_not_late_by_the_hold():
     d = Driven(["channel.power_dbm=40"])
     d.gcs(d.setpoint())
-    cmd = d.p.link.inflight[0]
+    cmd = d.p.link.cc.inflight[0]
     d.gcs(d.command_long())
     d.until(EPOCH + 1.0)
     rep = cmd.state.sent[0]
-    clock = d.p.link.clock
+    clock = d.p.clock
     assert rep.transmission.decoded
     assert cmd.wall_released == pytest.approx(clock.wall(cmd.t_gen + rep.transmission.t_cc), abs=1e-9)
     assert d.p.summary()["release_error_wall_us"]["max"] == pytest.approx(0.0, abs=1e-3)
@@ -120,9 +120,9 @@ def test_a_frame_behind_a_lost_setpoint_goes_once_the_loss_is_known_and_not_befo
     # K_max = 3 at -100 dBm: every repetition fails; the loss is known at the third draw, t_gen + 2 T_rep.
     d = Driven(["channel.power_dbm=-100"], scheme="gsrc")
     d.gcs(d.setpoint())
-    cmd = d.p.link.inflight[0]
+    cmd = d.p.link.cc.inflight[0]
     d.gcs(d.command_long())
-    clock = d.p.link.clock
+    clock = d.p.clock
     decided = clock.wall(cmd.t_gen + 2 * d.sc.link.t_rep)
     d.until(decided - 1e-7)
     assert d.veh_ep.sent == []
@@ -159,7 +159,7 @@ def test_vehicle_to_gcs_keeps_order_and_updates_the_position_in_cc_mode():
     d.vehicle(lpn)
     d.vehicle(hb)
     assert [data for _, data in d.gcs_ep.sent] == [lpn, hb]      # the ideal uplink: at once, in order
-    assert d.p.positions.reports == 1
+    assert d.p.link.positions.reports == 1
 
 
 def test_byte_identical_datagrams_are_dropped_before_parsing_and_counted():

@@ -213,7 +213,7 @@ def test_other_traffic_passes_both_ways_unchanged(tmp_path):
         # The counters trail the frames they count (a frame is counted once sendto returned).
         wait_until(lambda: h.proxy.summary()["frames_vehicle_to_gcs"] == 2)
         summary = h.proxy.summary()
-        tracked = h.proxy.positions.p.copy()
+        tracked = h.proxy.link.positions.p.copy()
     assert down is not None and down[0] == hb + prl
     assert back == up
     assert summary["frames_gcs_to_vehicle"] == 2 and summary["frames_vehicle_to_gcs"] == 2

@@ -42,7 +42,7 @@ def test_sik_lossy_counts_add_up_through_the_proxy(tmp_path):
             msg = veh_mav.attitude_encode(j, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
             h.vehicle.sendto(msg.pack(veh_mav), veh_addr)
             veh_mav.seq = (veh_mav.seq + 1) % 256
-        air = h.proxy.air.link
+        air = h.proxy.link.air.link
         assert wait_until(lambda: all(a["offered"] for a in air.accounts().values())
                           and air.accounts()["gcs"]["offered"] == N_GCS
                           and air.accounts()["vehicle"]["offered"] == N_VEHICLE
@@ -65,15 +65,20 @@ def test_sik_lossy_counts_add_up_through_the_proxy(tmp_path):
     assert {(d[5], d[6]) for d in status} == {(51, 68)}
 
 
-def test_clean_builds_no_radio_and_keeps_the_class_paths():
+def test_the_link_kind_is_chosen_when_the_proxy_is_built_and_the_clean_one_runs_no_radio_code():
+    from emulator.airlink import AirLink
+    from emulator.links import CleanLink
     from emulator.proxy import Proxy, ProxyConfig
     from gsrc_mav.model.scenario import load_scenario
 
     proxy = Proxy(ProxyConfig(scenario=load_scenario("paper"), scheme="tucf"))
-    assert proxy.air is None
-    # no instance method over the class's: the per-frame path is the one without a radio
-    assert not {"_pass", "_send_from_gcs", "_send_from_vehicle", "_release_cc", "next_wall",
-                "_release_due"} & set(vars(proxy))
-    assert proxy.summary()["radio"] is None
+    assert type(proxy.link) is CleanLink and not hasattr(proxy.link, "air")
+    # no method replaced on an instance: what runs is what the class says
+    for obj in (proxy, proxy.link):
+        assert not {k for k, v in vars(obj).items() if callable(v) and k in dir(type(obj))}
+    summary = proxy.summary()
+    assert summary["radio"] is None and summary["link"] == "clean"
     radio = Proxy(ProxyConfig(scenario=load_scenario("paper", ["radio.preset=sik"]), scheme="tucf"))
-    assert radio.air is not None and "_pass" in vars(radio)
+    assert type(radio.link) is AirLink and radio.summary()["link"] == "radio"
+    for obj in (radio, radio.link):
+        assert not {k for k, v in vars(obj).items() if callable(v) and k in dir(type(obj))}

@@ -49,11 +49,11 @@ def drive(overrides=(), n=600, rate=2000.0, every_other=3, seed=4, trace=None):
     wall = [EPOCH]
     p = Proxy(ProxyConfig(scenario=sc, scheme="gsrc", epoch=EPOCH, seed=seed, guard=0.0, radio_status_hz=0),
               clock_fn=lambda: wall[0])
-    p.side_gcs, p.side_vehicle = Side("gcs", FakeEndpoint()), Side("vehicle", FakeEndpoint())
+    p.attach(Side("gcs", FakeEndpoint()), [Side("vehicle", FakeEndpoint())])
     if trace is not None:
         p.trace = TraceWriter(trace, p._trace_line, p.now)
     cmds = []
-    p.link.on_final = lambda cmd, f=p._on_final: (cmds.append(cmd), f(cmd))
+    p.link.cc.on_final = lambda cmd, f=p._on_final: (cmds.append(cmd), f(cmd))
     mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
     veh = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
 
@@ -75,17 +75,17 @@ def drive(overrides=(), n=600, rate=2000.0, every_other=3, seed=4, trace=None):
     for k in range(n):
         t = EPOCH + k / rate
         until(t)
-        clock = p.link.clock
+        clock = p.clock
         batch = [pack(mav, cc_message((3000.0, 2000.0, 0.0), clock.boot_ms(clock.emulated(t))))]
         if k % every_other == 0:
             batch.append(pack(mav, mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)))
         p.side_gcs.ep.batch = batch
-        p._forward(p.side_gcs, p.side_vehicle)
+        p.ingress.forward(p.side_gcs)
         # The vehicle's telemetry; every fifth a position report, so the UAV moves under the draws.
         report = (mavlink2.MAVLink_local_position_ned_message(k, 0.37 * k, -0.11 * k, -20.0 - 0.01 * k, 1.5, 0.25, 0.0)
                   if k % 5 == 0 else mavlink2.MAVLink_attitude_message(k, 0, 0, 0, 0, 0, 0))
         p.side_vehicle.ep.batch = [pack(veh, report)]
-        p._forward(p.side_vehicle, p.side_gcs)
+        p.ingress.forward(p.side_vehicle)
     until(wall[0] + 1.0)
     return p, cmds
 
@@ -132,7 +132,7 @@ def test_a_fixed_seed_run_gives_the_counts_and_the_trace_it_gave_before(override
 def test_each_line_is_the_reference_text_and_reads_back_the_same(overrides, tmp_path):
     p, cmds = drive(overrides, trace=tmp_path / "trace.jsonl")
     clock = p.clock
-    pending = p.link.pending()
+    pending = p.link.cc.pending()
     p.trace.close(pending)
     # What the proxy's writer wrote: every final command's line, then those still in flight.
     assert read_jsonl(tmp_path / "trace.jsonl") == [c.record(clock) for c in cmds + pending]

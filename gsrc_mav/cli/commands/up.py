@@ -45,12 +45,30 @@ def register(sub) -> None:
     p.set_defaults(run=run)
 
 
+def radio_refusal(sc) -> str | None:
+    """Why the scenario's radio cannot carry this run at its time scale (docs/radio.md, "Time"), or None: the run's
+    C&C frame and HEARTBEAT as the BS packs them, the BS's wait for the vehicle's HEARTBEAT."""
+    if not sc.radio.enabled:
+        return None
+    from ...mavlink.frames import cc_message, mavlink2
+    from ...model.radio.timing import carry_error
+    from ...station import BsConfig
+
+    mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    cc = len(cc_message((0.0, 0.0, 0.0), 0).pack(mav))
+    hb = len(mav.heartbeat_encode(6, 8, 0, 0, 4).pack(mav))
+    return carry_error(sc.radio, sc.emulation.time_scale, sc.timing.tti, cc, hb, BsConfig.handshake_timeout)
+
+
 def run(args: argparse.Namespace) -> int:
     from ..launcher import Launcher, LaunchError, UpConfig
     from ..main import CliError
 
     sc = scenario_from_args(args)
     sc.scheme(args.scheme)      # an unknown scheme: one line, before anything starts
+    refusal = radio_refusal(sc)
+    if refusal is not None:
+        raise CliError(refusal)
     cfg = UpConfig(scenario_arg=args.scenario, overrides=tuple(scenario_overrides(args)), scheme=args.scheme,
                    seed=args.seed, out=args.out, checkpoint=args.checkpoint, lead=args.lead,
                    failsafe_timeout=args.failsafe_timeout)

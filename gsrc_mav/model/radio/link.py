@@ -135,13 +135,31 @@ class RadioLink:
 
     def next_deadline(self) -> float | None:
         best = self.medium.next_deadline(self)
-        for s in self.sides:
-            if s.deliveries and (best is None or s.deliveries[0][0] < best):
-                best = s.deliveries[0][0]
+        d = self.next_delivery()
+        if d is not None and (best is None or d < best):
+            best = d
         for t in self.status_next:
             if t < math.inf and (best is None or t < best):
                 best = t
         return best
+
+    def next_delivery(self) -> float | None:
+        """The time the far radio next hands a frame to its device (the earliest of both directions)."""
+        best = None
+        for s in self.sides:
+            if s.deliveries and (best is None or s.deliveries[0][0] < best):
+                best = s.deliveries[0][0]
+        return best
+
+    def skip_missed_status(self, t: float) -> None:
+        """The runner is at ``t`` and could not run the link for a while (a stall): of the periodic RADIO_STATUS
+        reports due by then, only the latest is still sent (at its time), as a radio that was busy reports once."""
+        period = self.status_period
+        if period is None:
+            return
+        for k, due in enumerate(self.status_next):
+            if due + period <= t:
+                self.status_next[k] = due + period * math.floor((t - due) / period)
 
     def fire(self, t: float) -> None:
         """Deliveries due at ``t`` first, then the air, then RADIO_STATUS."""

@@ -10,11 +10,17 @@ SiK counts time in 16 µs ticks. At air rate R kbps:
 - silence between windows = 2 packet latencies (4.16 ms); a round = 2 (window + silence) (236.8 ms).
 
 Without TDM the air is ideal: 8 / rate seconds a byte, no per-packet cost.
+
+What a radio carries (:func:`carried_bytes_per_s`) and whether it can carry a run at a time scale
+(:func:`carry_error`, docs/radio.md "Time").
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+
+from .air import BITS_PER_SERIAL_BYTE
 
 TICK_S = 16e-6
 SIK_AIR_RATES_KBPS = (2, 4, 8, 16, 19, 24, 32, 48, 64, 96, 128, 192, 250)   # radio_443x.c
@@ -80,3 +86,48 @@ def sik_tdm(air_rate_bps: float, packet_bytes: int, max_window_s: float) -> TdmT
     window = min(window, int(round(max_window_s * 1000)) * (1000 // 16))
     air = AirTiming(byte_time=tpb * TICK_S, overhead=latency * TICK_S, trailer_bytes=SIK_TRAILER_BYTES)
     return TdmTiming(air=air, window=window * TICK_S, silence=2 * latency * TICK_S)
+
+
+def window_bytes(tdm: TdmTiming, payload: int) -> int:
+    """The data bytes one TDM window carries with frames always ready: full packets, the last cut to fit
+    (250 + 250 + 244 B at 64 kbps)."""
+    left, n = tdm.window, 0
+    while (k := min(payload, tdm.air.fits(left))) > 0:
+        n += k
+        left -= tdm.air.airtime(k)
+    return n
+
+
+def carried_bytes_per_s(radio) -> float:
+    """Data bytes per (emulated) second one direction carries with both sides busy: TDM, a window's bytes per
+    round; full duplex, the air rate; never more than the serial line (SiK at 64 kbps: 744 B / 236.8 ms =
+    3142 B/s, below 57 600 baud's 5760 B/s)."""
+    serial = radio.serial_baud / BITS_PER_SERIAL_BYTE if radio.serial_baud else math.inf
+    if radio.tdm:
+        tdm = sik_tdm(radio.air_rate_bps, radio.packet_bytes, radio.max_window_s)
+        air = window_bytes(tdm, radio.packet_bytes - tdm.air.trailer_bytes) / tdm.round
+    else:
+        air = radio.air_rate_bps / 8.0
+    return min(serial, air)
+
+
+def carry_error(radio, time_scale: float, tti: float, cc_bytes: int, heartbeat_bytes: int,
+                wait_s: float) -> str | None:
+    """Why ``radio`` cannot carry a run at ``time_scale``, or None. The run sends the vehicle one C&C frame of
+    ``cc_bytes`` every ``tti`` (emulated) and a HEARTBEAT a wall second; the radio runs on emulated seconds, so it
+    carries ``carried_bytes_per_s / time_scale`` bytes a wall second. It cannot carry the run when that load is
+    more (its air queue stays full) and a frame entering the full queue waits longer than ``wait_s`` wall seconds
+    (the BS's wait for the vehicle's HEARTBEAT): the run could not even start."""
+    rate = carried_bytes_per_s(radio)
+    per_s = cc_bytes / tti                               # emulated bytes a second, at any time scale
+    load = per_s / time_scale + heartbeat_bytes          # wall bytes a second
+    queue_wait = radio.gcs.buffer_bytes * time_scale / rate
+    if load <= rate / time_scale or queue_wait <= wait_s:
+        return None
+    fits = max(wait_s * rate / radio.gcs.buffer_bytes, (rate - per_s) / heartbeat_bytes)
+    fix = f"--set emulation.time_scale={math.floor(fits * 10) / 10:g} or less" if fits >= 0.1 else "a longer timing.tti"
+    return (f"radio {radio.preset} carries {rate / time_scale:.3g} B/s of wall time at time_scale {time_scale:g} "
+            f"({rate:.0f} B/s emulated), less than the {load:.0f} B/s the run sends (a {cc_bytes} B C&C frame per "
+            f"{tti * 1e3:g} ms TTI, a HEARTBEAT a second): its {radio.gcs.buffer_bytes} B air queue would hold a "
+            f"frame {queue_wait:.0f} s, past the BS's {wait_s:g} s wait for the vehicle's HEARTBEAT; use "
+            f"--scenario realistic, or {fix}")
