@@ -4,6 +4,8 @@ so every count asserted is a computed one."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from emulator.forward import Side
@@ -54,10 +56,16 @@ class Fleet:
         return self.pack(self.gcs_mav, cc_message((3000.0, 2000.0, 0.0), clock.boot_ms(clock.emulated(self.wall[0])),
                                                   target_system=target_system))
 
+    def step(self) -> None:
+        """To the next deadline and what is due then (a radio's deadline, wall(t) on the float grid, may fall an
+        ulp short of t: then the next float)."""
+        dl = self.p.next_wall()
+        self.wall[0] = max(self.wall[0], dl if dl > self.wall[0] else math.nextafter(self.wall[0], math.inf))
+        self.p._release_due()
+
     def until(self, t_end: float) -> None:
         while (dl := self.p.next_wall()) is not None and dl <= t_end:
-            self.wall[0] = max(self.wall[0], dl)
-            self.p._release_due()
+            self.step()
         self.wall[0] = max(self.wall[0], t_end)
         self.p._release_due()
 
@@ -149,3 +157,19 @@ def test_vehicle_ids_must_be_distinct_system_ids():
     for bad in ((), (1, 1), (0,), (256,)):
         with pytest.raises(ValueError, match="vehicles"):
             Proxy(ProxyConfig(scenario=sc, scheme="tucf", vehicles=bad))
+
+
+def test_a_radio_s_hand_over_of_a_setpoint_is_a_release_the_loop_spins_for():
+    # With a radio the far radio hands a C&C frame over at its own time: that moment is in next_release (the loop
+    # polls up to it, as for a clean link's release), and the release error is measured from it.
+    f = Fleet(n=1, overrides=("channel.power_dbm=40", "radio.preset=sik", "emulation.time_scale=1"))
+    sp = f.setpoint(1)
+    f.from_gcs(sp)
+    air = f.p.link.air
+    while air.link.next_delivery() is None:
+        f.step()
+    hand_over = air.wall(air.link.next_delivery())
+    assert f.p.next_release() == hand_over
+    f.until(hand_over + 1.0)
+    assert f.received(1) == [sp]
+    assert f.p.summary()["release_error_wall_us"]["max"] <= 0.2      # µs: a float step of the wall clock at 1e9 s

@@ -421,3 +421,51 @@ def test_the_vehicle_slows_its_streams_on_its_radios_status():
     msg = mav.radio_status_encode(100, 100, 15, 44, 44, 0, 0)
     d(1.0, msg)
     assert vehicle.flow.at(1.0) == pytest.approx(0.06)
+
+
+def test_after_a_stall_the_periodic_radio_status_is_sent_once_not_once_per_missed_period():
+    # elrs reports every 10 ms. A runner that could not run the link for 0.5 s catches up: of the 50 periods due
+    # by then one report goes (the latest, at 0.49 s), then the next at 0.50 s, as the clean path skips its own.
+    link, out = make_link("elrs")
+    run(link, 0.005)
+    assert [t for side, _, t in out["status"] if side == 0] == [0.0]
+    link.skip_missed_status(0.495)
+    while (d := link.next_deadline()) is not None and d <= 0.5:
+        link.fire(d)
+    times = [t for side, _, t in out["status"] if side == 0]
+    assert times == pytest.approx([0.0, 0.49, 0.5])
+
+
+def test_the_next_delivery_is_the_far_serial_line_s_hand_over():
+    # A 21 B frame offered to an idle full-duplex elrs radio (no serial line): on air at once for 21 * 8 / 4000 s,
+    # then handed to the far device; next_delivery says when, and is part of next_deadline.
+    link, out = make_link("elrs", ["radio.status_hz=0"])
+    assert link.next_delivery() is None
+    link.offer(0, 21, 0.0, "hb")
+    while link.next_delivery() is None:
+        link.fire(link.next_deadline())
+    assert link.next_delivery() == pytest.approx(21 * 8 / 4000)
+    link.fire(link.next_deadline())
+    assert out["delivered"] == [(0, "hb", pytest.approx(21 * 8 / 4000))]
+
+
+def test_what_a_radio_carries_each_way_and_the_time_scale_that_carries_a_run():
+    from gsrc_mav.model.radio.timing import carried_bytes_per_s, carry_error
+
+    sik = load_scenario("paper", ["radio.preset=sik"]).radio
+    # 250 + 250 + 244 B a 114.24 ms window, a round 2 (114.24 + 4.16) ms: docs/radio.md's table
+    assert carried_bytes_per_s(sik) == pytest.approx(744 / 0.2368)
+    assert carried_bytes_per_s(load_scenario("paper", ["radio.preset=elrs"]).radio) == 500.0
+    # The paper's 1 ms TTI at time_scale 100: 65 B every 10 ms of wall time and a 21 B HEARTBEAT a second against
+    # 31.4 B/s; a full 1850 B queue holds a frame 1850 * 100 / 3142 = 58.9 s > 15 s. The queue's wait is 15 s at
+    # time_scale 15 * 3142 / 1850 = 25.47.
+    msg = carry_error(sik, 100.0, 1e-3, 65, 21, 15.0)
+    assert msg.startswith("radio sik carries 31.4 B/s of wall time at time_scale 100") and " 671 B/s " in msg
+    assert msg.endswith("use --scenario realistic, or --set emulation.time_scale=25.4 or less")
+    assert carry_error(sik, 25.4, 1e-3, 65, 21, 15.0) is None
+    assert carry_error(sik, 1.0, 0.1, 65, 21, 15.0) is None        # realistic: 671 B/s against 3142 B/s
+
+
+def test_every_frame_through_the_channel_and_a_radio_together_is_refused():
+    with pytest.raises(ScenarioError, match="emulation.frames.*radio carries every frame"):
+        load_scenario("paper", ["radio.preset=sik", "emulation.frames=all"])
