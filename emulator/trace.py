@@ -1,9 +1,11 @@
 """The per-command trace: one JSONL line per C&C frame once its fate is known, written in the loop's slack.
 
-Releases come first: a line is serialised only while no deadline is near (``TRACE_MARGIN_S``), for at most
-``TRACE_SLICE_S`` a loop turn; when the loop is busy without a break the file still advances, ``TRACE_FORCED``
-lines a turn, once the backlog is past ``TRACE_FORCE_AT`` or the flush is overdue (``TRACE_FLUSH_S``). On close
-every waiting line is written (the signal handlers stop the loop, so a SIGINT/SIGTERM loses nothing).
+The trace is off the forwarding path: the proxy's loop offers the writer its slack only on a turn whose ``select``
+found nothing to read (emulator/proxy.py), so no line is formatted while frames wait. There, releases still come
+first: a line is serialised only while no deadline is near (``TRACE_MARGIN_S``), for at most ``TRACE_SLICE_S`` a
+turn, and ``TRACE_FORCED`` lines a turn once the backlog is past ``TRACE_FORCE_AT`` or the flush is overdue
+(``TRACE_FLUSH_S``). On close every waiting line is written (the signal handlers stop the loop, so a SIGINT/SIGTERM
+loses nothing).
 
 The backlog is bounded (``TRACE_BACKLOG_MAX``): under a flood the commands become final faster than their lines can
 be written, and an unbounded backlog held every command's state (issue: 61 -> 552 MB). Past the bound, the newest

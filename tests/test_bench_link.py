@@ -46,9 +46,14 @@ def _args(*argv):
 def test_frames_and_radio_are_scenario_settings_an_explicit_set_wins():
     a = _args("--frames", "all", "--radio", "sik", "--set", "emulation.frames=cc")
     assert link._overrides(a) == ["emulation.frames=all", "emulation.frames=cc"]
-    a.overrides = link._overrides(_args("--frames", "all", "--radio", "sik"))
+    a.overrides = link._overrides(a)
     sc = link.scenario_from_args(a)
-    assert (sc.emulation.frames, sc.radio.preset) == ("all", "sik")
+    assert (sc.emulation.frames, sc.radio.preset) == ("cc", "sik")
+    # the radio carries every frame: frames all beside it is a scenario error (docs/radio.md)
+    a = _args("--frames", "all", "--radio", "sik")
+    a.overrides = link._overrides(a)
+    with pytest.raises(ValueError, match="emulation.frames"):
+        link.scenario_from_args(a)
     assert link._overrides(_args()) == []
 
 

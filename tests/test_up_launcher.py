@@ -230,6 +230,15 @@ def test_up_rejects_an_unknown_scheme_on_one_line(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+def test_up_refuses_a_radio_its_time_scale_cannot_carry_at_once_with_the_fix(tmp_path):
+    # SiK at the paper's time_scale 100 carries 31.4 B/s of wall time; the run would wait out the BS's handshake.
+    rc, s, err = up(tmp_path, "--scheme", "tucf", "--radio", "sik")
+    assert rc == 2 and err.count("\n") == 1
+    assert "radio sik" in err and "time_scale 100" in err and "--scenario realistic" in err
+    assert "emulation.time_scale=25.4 or less" in err
+    assert not (tmp_path / "run").exists()
+
+
 # ---- the vehicle answers the handshake with COMMAND_ACK ---------------------------------------------------------
 
 def _free_port() -> int:
