@@ -81,6 +81,10 @@ class ProxyConfig:
     signing_key: bytes | None = field(default=None, repr=False)   # signs the egress queue's frames only
 
 
+def _earliest(times) -> float | None:
+    return min((t for t in times if t is not None), default=None)
+
+
 class Proxy:
     def __init__(self, cfg: ProxyConfig, clock_fn=time.time):
         sc = cfg.scenario
@@ -102,6 +106,7 @@ class Proxy:
         channel = A2GChannel(sc.channel)
         self.links = [kind(cfg, sysid, run, channel, self.epoch, clock_fn, self._release_cc, self._on_final)
                       for run, sysid in enumerate(cfg.vehicles)]
+        self._one = self.links[0] if len(self.links) == 1 else None
         self.router = Router({link.sysid: link for link in self.links})
         self.stop_reason: str | None = None
         self.partial = False
@@ -215,21 +220,15 @@ class Proxy:
     # ---- time -------------------------------------------------------------------------------------
     def next_wall(self) -> float | None:
         """Wall time of the links' earliest event (a draw, an arrival, a frame's turn, a radio event)."""
-        best = None
-        for link in self.links:
-            d = link.next_deadline()
-            if d is not None and (best is None or d < best):
-                best = d
-        return best
+        if self._one is not None:            # asked on every datagram: one vehicle, one call
+            return self._one.next_deadline()
+        return _earliest(link.next_deadline() for link in self.links)
 
     def next_release(self) -> float | None:
         """The earliest moment a frame leaves a link, not a draw: only these need the loop awake and polling."""
-        best = None
-        for link in self.links:
-            d = link.next_release()
-            if d is not None and (best is None or d < best):
-                best = d
-        return best
+        if self._one is not None:
+            return self._one.next_release()
+        return _earliest(link.next_release() for link in self.links)
 
     # ---- the loop ---------------------------------------------------------------------------------
     def run(self) -> None:
