@@ -150,6 +150,7 @@ class CcLink:
         self.clock = clock
         self.max_inflight = max_inflight
         self.on_final = on_final
+        self.loss = None      # a loss process beside the channel, loss(t_send) -> lost (emulator/tracelink.py)
         self._heap: list[tuple[float, int, CcCommand]] = []    # (emulated deadline, tie, command), one per command
         # The releases alone (wall, tie, cmd), stale ones dropped when seen: only a release needs the proxy to be
         # awake and polling at its time; a repetition drawn some µs late changes nothing that is measured.
@@ -186,7 +187,7 @@ class CcLink:
         i = int(round(t_gen / self.tti)) + 1
         self._copy = self._copy + 1 if i == self._last_i else 0
         self._last_i = i
-        state = RepetitionState(t_gen, self.k_max, self.t_rep)
+        state = RepetitionState(t_gen, self.k_max, self.t_rep, loss=self.loss)
         draws = self.draws.command(i, self._copy)
         cmd = CcCommand(n=n, i=i, msgid=msgid, data=bytes(data), wall_received=wall_now, state=state, draws=draws)
         cmd.process = ProactiveTransmission(state, self.channel, draws, self._position, self._arrive,

@@ -161,10 +161,10 @@ class Link:
     # ---- reporting --------------------------------------------------------------------------------
     def accounts(self) -> dict:
         """Per direction (by the side that sent): frames that waited behind an earlier one, and refused with the
-        FIFO full; the kind's own (``channel_lost``; ``radio``)."""
+        FIFO full; the kind's own (``channel_lost``; ``trace_lost``; ``radio``)."""
         return {"order_held": {n: q.held for n, q in zip(DIRECTIONS, self.fifo)},
                 "order_drops": {n: q.dropped for n, q in zip(DIRECTIONS, self.fifo)},
-                "channel_lost": {n: 0 for n in DIRECTIONS}, "radio": None}
+                "channel_lost": {n: 0 for n in DIRECTIONS}, "trace_lost": {n: 0 for n in DIRECTIONS}, "radio": None}
 
 
 class CleanLink(Link):

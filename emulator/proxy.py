@@ -48,6 +48,7 @@ from .reports import Reports
 from .router import Router
 from .summary import proxy_summary
 from .trace import TraceWriter, trace_line
+from .tracelink import TraceLink
 
 DEFAULT_CC_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")
 TLOG_FLUSH_S = 1.0
@@ -102,7 +103,7 @@ class Proxy:
         if cfg.egress_queue is not None and len(cfg.vehicles) > 1:
             raise ValueError("--egress-queue serves one vehicle")
         # The link kind is chosen here, once: the clean path builds and runs no radio code (docs/radio.md).
-        kind = AirLink if sc.radio.enabled else CleanLink
+        kind = AirLink if sc.radio.enabled else TraceLink if sc.link.trace is not None else CleanLink
         channel = A2GChannel(sc.channel)
         self.links = [kind(cfg, sysid, run, channel, self.epoch, clock_fn, self._release_cc, self._on_final)
                       for run, sysid in enumerate(cfg.vehicles)]

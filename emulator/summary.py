@@ -97,6 +97,7 @@ def proxy_summary(proxy) -> ProxySummary:
         order_drops=_added(a["order_drops"] for a in accounts),
         cc_order_drops=sum(link.cc_order_drops for link in links),
         frames_channel_lost=_added(a["channel_lost"] for a in accounts),
+        frames_trace_lost=_added(a["trace_lost"] for a in accounts),
         cc_decode_errors=proxy.ingress.cc_decode_errors,
         queue_drops=sum(c.queue_drops for c in ccs),
         cc_send_failed=sum(c.send_failed for c in ccs),

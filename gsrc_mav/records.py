@@ -124,6 +124,7 @@ class ProxySummary(TypedDict):
     order_drops: dict                      # side -> frames refused with that direction's FIFO full
     cc_order_drops: int
     frames_channel_lost: dict              # side -> non-C&C frames the channel lost (frames: all)
+    frames_trace_lost: dict                # side -> non-C&C frames a replayed trace lost (link.trace)
     cc_decode_errors: int
     queue_drops: int
     cc_send_failed: int
