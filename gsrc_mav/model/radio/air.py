@@ -62,6 +62,7 @@ class RadioFrame:
     remaining: int = -1     # bytes not yet on air
     cause: str | None = None   # why it is lost, once a packet carrying it is lost
     heartbeat: bool = False
+    vehicle: int = 0        # on a radio network (:mod:`.network`): the vehicle it is from or for, 0-based
 
     def __post_init__(self):
         if self.remaining < 0:

@@ -26,7 +26,7 @@ import numpy as np
 from ..channel import A2GChannel
 from ..scenario import Radio, RadioSide
 from .air import AirPacket, AirQueue, Packetiser, RadioFrame, SerialLine
-from .loss import LOSS_CAUSES, ByteLoss, ChannelLoss, GilbertElliott, Outages, PacketLoss
+from .loss import LOSS_CAUSES, PacketLoss
 from .medium import FullDuplex, Tdm
 from .stats import RadioStats
 from .timing import ideal_timing, sik_tdm
@@ -68,8 +68,7 @@ class RadioSideState:
         self.serial_out = SerialLine(radio.serial_baud)     # the far radio writes what this side sent
         self.out_bytes = far.serial_out_bytes                # from its serial-out buffer
         self.queue = AirQueue(cfg.buffer_bytes)
-        self.loss = PacketLoss(ChannelLoss(channel, rng, cfg.channel), GilbertElliott(*cfg.gemodel, rng),
-                               Outages(cfg.outages), ByteLoss(cfg.byte_loss_pct, rng))
+        self.loss = PacketLoss.of(cfg, channel, rng)
         self.stats = RadioStats(channel.cfg.noise_dbm)      # what this radio received (from the other side)
         self.counts = RadioCounts()
         self.on_air: tuple[AirPacket, str | None, float] | None = None   # packet, cause, SNR dB
@@ -238,20 +237,26 @@ class RadioLink:
             return
         me, other = self.sides[side], self.sides[1 - side]
         self.status_sent[side] += 1
-        self.on_status(side, RadioStatusFields(
-            rssi=me.stats.rssi, remrssi=other.stats.rssi, txbuf=me.queue.txbuf(), noise=me.stats.noise,
-            remnoise=other.stats.noise, rxerrors=min(me.stats.rxerrors, 65535), fixed=me.stats.fixed), t)
+        self.on_status(side, status_fields(me.queue, me.stats, other.stats), t)
 
     def accounts(self) -> dict[str, dict]:
         """Per direction (by the side that sent): every frame offered, and where it went."""
-        out = {}
-        for name, s in zip(SIDES, self.sides):
-            c = s.counts
-            out[name] = {"offered": c.offered, "delivered": c.delivered, "dropped_full": c.dropped_full,
-                         "dropped_out": c.dropped_out, "lost": dict(c.lost), "pending": s.pending,
-                         "offered_bytes": c.offered_bytes, "delivered_bytes": c.delivered_bytes, "packets": c.packets,
-                         "packets_lost": c.packets_lost, "queue_bytes": s.queue.used,
-                         "max_queue_bytes": c.max_queue_bytes, "txbuf": s.queue.txbuf(),
-                         "rssi": s.stats.rssi, "rxerrors": s.stats.rxerrors,
-                         "radio_status_sent": self.status_sent[SIDES.index(name)]}
-        return out
+        return {name: direction_accounts(s.counts, s.pending, s.queue, s.stats, self.status_sent[k])
+                for k, (name, s) in enumerate(zip(SIDES, self.sides))}
+
+
+def status_fields(queue: AirQueue, stats: RadioStats, remote: RadioStats) -> RadioStatusFields:
+    """What a radio with air queue ``queue`` and receive statistics ``stats`` reports; ``remote``: the far radio's."""
+    return RadioStatusFields(rssi=stats.rssi, remrssi=remote.rssi, txbuf=queue.txbuf(), noise=stats.noise,
+                             remnoise=remote.noise, rxerrors=min(stats.rxerrors, 65535), fixed=stats.fixed)
+
+
+def direction_accounts(c: RadioCounts, pending: int, queue: AirQueue, stats: RadioStats, status_sent: int) -> dict:
+    """One direction's accounts: ``offered == delivered + dropped_full + dropped_out + sum(lost) + pending``; beside
+    them the sending radio's air queue, its received signal and the RADIO_STATUS it sent."""
+    return {"offered": c.offered, "delivered": c.delivered, "dropped_full": c.dropped_full,
+            "dropped_out": c.dropped_out, "lost": dict(c.lost), "pending": pending,
+            "offered_bytes": c.offered_bytes, "delivered_bytes": c.delivered_bytes, "packets": c.packets,
+            "packets_lost": c.packets_lost, "queue_bytes": queue.used,
+            "max_queue_bytes": c.max_queue_bytes, "txbuf": queue.txbuf(),
+            "rssi": stats.rssi, "rxerrors": stats.rxerrors, "radio_status_sent": status_sent}

@@ -91,6 +91,13 @@ class PacketLoss:
     def __init__(self, channel: ChannelLoss, bursts: GilbertElliott, outages: Outages, bytes_: ByteLoss):
         self.channel, self.bursts, self.outages, self.bytes = channel, bursts, outages, bytes_
 
+    @classmethod
+    def of(cls, side, channel: A2GChannel, rng: np.random.Generator) -> PacketLoss:
+        """The causes a radio's settings (a :class:`~gsrc_mav.model.scenario.RadioSide`) name, all drawing from
+        ``rng``."""
+        return cls(ChannelLoss(channel, rng, side.channel), GilbertElliott(*side.gemodel, rng), Outages(side.outages),
+                   ByteLoss(side.byte_loss_pct, rng))
+
     def packet(self, t_scenario: float | None, position) -> tuple[str | None, float]:
         """(cause or None, SNR in dB) of one packet sent at scenario time ``t_scenario`` from ``position``."""
         tr = self.channel.draw(position)

@@ -90,11 +90,16 @@ class TdmTiming:
         return self.window_bytes(payload) / (self.window + self.silence + self.yield_time + self.silence)
 
 
-def sik_tdm(air_rate_bps: float, packet_bytes: int, max_window_s: float) -> TdmTiming:
-    """tdm_init's numbers (module docstring) for a SiK radio at ``air_rate_bps``."""
+def sik_ticks(air_rate_bps: float) -> tuple[int, int]:
+    """(ticks per byte, packet latency in ticks) of a SiK radio at ``air_rate_bps`` (tdm_init)."""
     rate = sik_air_rate_kbps(air_rate_bps)
     tpb = (8 + 8_000_000 // (rate * 1000)) // 16 + 1
-    latency = (8 + 10 // 2) * tpb + 13
+    return tpb, (8 + 10 // 2) * tpb + 13
+
+
+def sik_tdm(air_rate_bps: float, packet_bytes: int, max_window_s: float) -> TdmTiming:
+    """tdm_init's numbers (module docstring) for a SiK radio at ``air_rate_bps``."""
+    tpb, latency = sik_ticks(air_rate_bps)
     data = packet_bytes - SIK_TRAILER_BYTES
     window = SIK_PACKETS_PER_WINDOW * (latency + data * tpb)
     window = min(window, int(round(max_window_s * 1000)) * (1000 // 16))
@@ -145,3 +150,84 @@ def carry_error(radio, time_scale: float, tti: float, cc_bytes: int, heartbeat_b
             f"{tti * 1e3:g} ms TTI, a HEARTBEAT a second): its {radio.gcs.buffer_bytes} B air queue would hold a "
             f"frame {queue_wait:.0f} s, past the BS's {wait_s:g} s wait for the vehicle's HEARTBEAT; use "
             f"--scenario realistic, or {fix}")
+
+
+MULTIPOINT_TRAILER_BYTES = 4             # struct tdm_trailer with its uint16 nodeid
+REGULATORY_MAX_WINDOW_TICKS = 25_000     # 0.4 s (US regulations), tdm_init
+TRAILER_WINDOW_MAX_TICKS = 0x1FFF        # the trailer's 13-bit window field
+
+
+@dataclass(frozen=True)
+class MultipointTiming:
+    """SiK multipoint's TDM (RFDesign SiK multipoint, ``Firmware/radio/tdm.c``): ``nodes`` radios (NODECOUNT: the
+    base, node 0, and the others) each transmit in its own slot of ``window`` seconds, in node order, and a round
+    ends with the base's sync slot (``sync`` seconds, no data). In a slot its node is silent for ``silence`` (the
+    radios change channel), then sends packets while what is left of the slot holds one: ``n_max``."""
+
+    air: AirTiming
+    window: float
+    sync: float
+    silence: float
+    nodes: int
+    tpb: int          # ticks per byte
+    latency: int      # packet latency, ticks
+    payload: int      # data bytes a packet carries at most (the packet less the trailer)
+
+    @property
+    def round(self) -> float:
+        return self.nodes * self.window + self.sync
+
+    def slot_start(self, node: int, r: int) -> float:
+        return r * self.round + node * self.window
+
+    def n_max(self, left: float) -> int:
+        """Data bytes one packet may carry with ``left`` seconds of the slot to go: (left - 2 latencies) / ticks per
+        byte, less the trailer and a byte to spare, at most the payload (tdm_serial_loop's ``max_xmit``)."""
+        ticks = left / TICK_S - 2 * self.latency
+        if ticks < 0:
+            return 0
+        n = int(ticks / self.tpb + 1e-6) - (self.air.trailer_bytes + 1)
+        return max(0, min(n, self.payload))
+
+    def whole(self) -> int:
+        """The longest frame that goes whole: what the first packet of a slot may carry."""
+        return self.n_max(self.window - self.silence)
+
+    def earliest(self, node: int, t: float, need: int) -> float:
+        """The first time at or after ``t`` that ``node`` may start a packet of ``need`` bytes (at most
+        :meth:`whole`): in its slot of this round if that much of it is left, else at its next slot's end of
+        silence."""
+        r = math.floor(t / self.round)
+        for k in (r, r + 1):
+            start = self.slot_start(node, k) + self.silence
+            at = t if t > start else start
+            if self.n_max(self.slot_start(node, k) + self.window - at) >= need:
+                return at
+        raise ValueError(f"a packet of {need} B never fits a slot")      # need > whole(): a caller's error
+
+    def window_bytes(self) -> int:
+        """Data bytes one slot carries with frames always ready: full packets, the last cut to fit."""
+        left, n = self.window - self.silence, 0
+        while (k := self.n_max(left)) > 0:
+            n += k
+            left -= self.air.airtime(k)
+        return n
+
+
+def multipoint_tdm(air_rate_bps: float, packet_bytes: int, nodes: int) -> MultipointTiming:
+    """tdm_init's numbers in SiK multipoint at ``air_rate_bps`` for ``nodes`` radios. At 64 kbps, 252 B packets:
+    9 ticks a byte (rounded up), latency 130 ticks, silence 2 latencies (4.16 ms), a slot 2 (248 B 9 + 130) + 260
+    + 130 = 5114 ticks (81.824 ms), the sync slot 4 (4 B 9 + 130) + 390 = 1054 ticks (16.864 ms)."""
+    if nodes < 2:
+        raise ValueError(f"a multipoint network has a base and at least one node, got {nodes} radios")
+    rate = sik_air_rate_kbps(air_rate_bps)
+    tpb = -(-(8 + 8_000_000 // (rate * 1000)) // 16)      # rounded up, as multipoint's tdm_init
+    latency = (8 + 10 // 2) * tpb + 13
+    data = packet_bytes - MULTIPOINT_TRAILER_BYTES
+    silence = 2 * latency
+    window = 2 * (data * tpb + latency) + silence + latency
+    window = min(window, TRAILER_WINDOW_MAX_TICKS, REGULATORY_MAX_WINDOW_TICKS)
+    sync = 4 * (MULTIPOINT_TRAILER_BYTES * tpb + latency) + silence + latency
+    air = AirTiming(byte_time=tpb * TICK_S, overhead=latency * TICK_S, trailer_bytes=MULTIPOINT_TRAILER_BYTES)
+    return MultipointTiming(air=air, window=window * TICK_S, sync=sync * TICK_S, silence=silence * TICK_S,
+                            nodes=nodes, tpb=tpb, latency=latency, payload=data)
