@@ -20,6 +20,7 @@ import numpy as np
 
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.radio import SIDES, RadioLink
+from gsrc_mav.model.radio.network import NetworkPort, RadioNetwork
 from gsrc_mav.model.scenario import Radio
 
 from .links import UP, Link
@@ -44,13 +45,17 @@ class ProxyRadio:
     UAV's position)."""
 
     def __init__(self, cfg: Radio, channel: A2GChannel, seed: int, time_scale: float, wall_start: float,
-                 deliver: Callable, lost: Callable, send_status: Callable, where: Callable, run: int = 0):
+                 deliver: Callable, lost: Callable, send_status: Callable, where: Callable, run: int = 0,
+                 network: RadioNetwork | None = None):
         self.scale = time_scale
         self.start = wall_start
         self._deliver, self._lost_cc, self._send_status, self._where_wall = deliver, lost, send_status, where
         self.status = (SideStatus(), SideStatus())
-        self.link = RadioLink(cfg, channel, radio_rngs(seed, run), self._where, self._delivered, self._lost,
-                              self._status)
+        if network is None:
+            self.link = RadioLink(cfg, channel, radio_rngs(seed, run), self._where, self._delivered, self._lost,
+                                  self._status)
+        else:       # vehicle ``run``'s port of a shared network (its draws: radio_rngs(seed, run), given to it)
+            self.link = network.port(run, self._where, self._delivered, self._lost, self._status)
 
     def t(self, wall: float) -> float:
         return (wall - self.start) / self.scale
@@ -108,8 +113,10 @@ class ProxyRadio:
 
     def summary(self) -> dict:
         cfg = self.link.cfg
+        network = "multipoint" if isinstance(self.link, NetworkPort) else "pair"
         return {"preset": cfg.preset, "tdm": cfg.tdm, "air_rate_bps": cfg.air_rate_bps,
-                "serial_baud": cfg.serial_baud, "packet_bytes": cfg.packet_bytes, **self.link.accounts()}
+                "serial_baud": cfg.serial_baud, "packet_bytes": cfg.packet_bytes, "network": network,
+                **self.link.accounts()}
 
 
 class AirLink(Link):
@@ -119,11 +126,13 @@ class AirLink(Link):
 
     kind = "radio"
 
-    def __init__(self, cfg, sysid: int, run: int, channel: A2GChannel, epoch, now, release_cc, on_final):
+    def __init__(self, cfg, sysid: int, run: int, channel: A2GChannel, epoch, now, release_cc, on_final,
+                 network: RadioNetwork | None = None, wall_start: float | None = None):
         super().__init__(cfg, sysid, run, channel, epoch, now, release_cc, on_final)
         sc = cfg.scenario
-        self.air = ProxyRadio(sc.radio, channel, cfg.seed, sc.emulation.time_scale, now(), self._air_deliver,
-                              self._air_lost, self._air_status, self._air_where, run)
+        self.air = ProxyRadio(sc.radio, channel, cfg.seed, sc.emulation.time_scale,
+                              now() if wall_start is None else wall_start, self._air_deliver, self._air_lost,
+                              self._air_status, self._air_where, run, network)
 
     def _out(self, d: int, data, spans, wall: float) -> None:
         self.air.offer(d, data, spans, wall)
@@ -175,4 +184,18 @@ class AirLink(Link):
         return out
 
 
-__all__ = ["AirLink", "ProxyRadio", "SIDES", "msgid_of_frame", "radio_rngs"]
+def air_links(cfg, channel: A2GChannel, epoch, now, release_cc, on_final) -> list[AirLink]:
+    """One :class:`AirLink` per vehicle of ``cfg.vehicles`` (system ids, in order: vehicle ``run`` is the run-th).
+    One vehicle: its own radio pair, exactly as ever. Several: one radio network, the GCS radio and a radio per
+    vehicle on SiK multipoint's slots (:mod:`gsrc_mav.model.radio.network`), shared by the links, on one radio
+    clock from now. A full-duplex radio (no TDM) with several vehicles is refused (ValueError, one line)."""
+    vehicles = tuple(cfg.vehicles)
+    if len(vehicles) == 1:
+        return [AirLink(cfg, vehicles[0], 0, channel, epoch, now, release_cc, on_final)]
+    network = RadioNetwork(cfg.scenario.radio, channel, [radio_rngs(cfg.seed, run) for run in range(len(vehicles))])
+    start = now()
+    return [AirLink(cfg, sysid, run, channel, epoch, now, release_cc, on_final, network, start)
+            for run, sysid in enumerate(vehicles)]
+
+
+__all__ = ["AirLink", "ProxyRadio", "SIDES", "air_links", "msgid_of_frame", "radio_rngs"]
