@@ -38,7 +38,7 @@ from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.scenario import Scenario
 from gsrc_mav.records import ProxySummary, write_json_atomic
 
-from .airlink import AirLink
+from .airlink import air_links
 from .forward import Side, Tlog
 from .gaps import GapTracker
 from .ingress import Ingress
@@ -103,10 +103,13 @@ class Proxy:
         if cfg.egress_queue is not None and len(cfg.vehicles) > 1:
             raise ValueError("--egress-queue serves one vehicle")
         # The link kind is chosen here, once: the clean path builds and runs no radio code (docs/radio.md).
-        kind = AirLink if sc.radio.enabled else TraceLink if sc.link.trace is not None else CleanLink
         channel = A2GChannel(sc.channel)
-        self.links = [kind(cfg, sysid, run, channel, self.epoch, clock_fn, self._release_cc, self._on_final)
-                      for run, sysid in enumerate(cfg.vehicles)]
+        if sc.radio.enabled:     # several vehicles share one radio network (docs/radio.md, "A fleet")
+            self.links = air_links(cfg, channel, self.epoch, clock_fn, self._release_cc, self._on_final)
+        else:
+            kind = TraceLink if sc.link.trace is not None else CleanLink
+            self.links = [kind(cfg, sysid, run, channel, self.epoch, clock_fn, self._release_cc, self._on_final)
+                          for run, sysid in enumerate(cfg.vehicles)]
         self._one = self.links[0] if len(self.links) == 1 else None
         self.router = Router({link.sysid: link for link in self.links})
         self.stop_reason: str | None = None

@@ -173,3 +173,14 @@ def test_a_radio_s_hand_over_of_a_setpoint_is_a_release_the_loop_spins_for():
     f.until(hand_over + 1.0)
     assert f.received(1) == [sp]
     assert f.p.summary()["release_error_wall_us"]["max"] <= 0.2      # µs: a float step of the wall clock at 1e9 s
+
+
+def test_several_vehicles_with_a_radio_share_one_radio_network():
+    # The proxy builds its links through air_links: one vehicle a radio pair of its own, several one multipoint
+    # network (docs/radio.md, "A fleet on one radio network"), whose ports are the links' radios.
+    one = Fleet(n=1, overrides=("radio.preset=sik", "emulation.time_scale=1"))
+    three = Fleet(n=3, overrides=("radio.preset=sik", "emulation.time_scale=1"))
+    assert one.p.link.air.summary()["network"] == "pair"
+    assert [link.air.summary()["network"] for link in three.p.links] == ["multipoint"] * 3
+    networks = {id(link.air.link.net) for link in three.p.links}
+    assert len(networks) == 1
