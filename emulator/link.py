@@ -35,7 +35,9 @@ class FloatRing:
     hours (a deque of Python floats costs 32 B a value and grows until full, ~44 min at 50 commands/s)."""
 
     def __init__(self, size: int):
-        self._a = np.zeros(size)
+        # Written now, so that its pages are resident from the start: np.zeros' pages, untouched, would come in
+        # one per 512 values, an RSS that grows until the ring is full (1 MiB: 44 min at 50 releases/s).
+        self._a = np.full(size, 0.0)
         self.size = size
         self.n = 0                    # values ever appended
 
@@ -298,6 +300,12 @@ class CcLink:
             self.on_final(cmd)
 
     # ---- reporting --------------------------------------------------------------------------------
+    def held(self) -> dict[str, dict[str, int]]:
+        """The size and bound of each structure that grows with the traffic (the summary's ``held``)."""
+        return {"inflight": {"size": len(self.inflight), "bound": self.max_inflight},
+                "recent_snr": {"size": len(self.recent_snr), "bound": self.recent_snr.maxlen},
+                "release_errors": {"size": len(self.release_errors_wall), "bound": self.release_errors_wall.size}}
+
     def pending(self) -> list[CcCommand]:
         return sorted(self.inflight.values(), key=lambda c: c.n)
 

@@ -119,6 +119,11 @@ class UdpTransport:
                 pass
         self.sock = sock
         self.server = mode == "udpin"
+        # Each datagram is read into this one buffer and copied out at its own size. recvfrom(UDP_MAX) mallocs
+        # 64 KiB per datagram and shrinks it in place: a small datagram kept a while (a copy window, a frame in
+        # flight) then pins a piece of the heap that the next 64 KiB cannot use, and the heap grows (the proxy
+        # with its egress queue: +2.4 MB in its first 3 minutes at 500 datagrams/s, docs/robustness.md).
+        self._buf = memoryview(bytearray(UDP_MAX))
         # Kernel arrival stamps, asked for at once: a datagram queued before the option was set carries none
         # (the stamp would be the time it is read, which is what the proxy's gap tracker must tell apart).
         self.kernel_stamps = _ask_kernel_stamps(sock)
@@ -149,11 +154,11 @@ class UdpTransport:
 
     def recv(self, limit: int = 64) -> list[bytes]:
         out = []
-        sock = self.sock
+        sock, buf = self.sock, self._buf
         server = self.server
         for _ in range(limit):
             try:
-                data, addr = sock.recvfrom(UDP_MAX)
+                n, addr = sock.recvfrom_into(buf)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as e:
@@ -163,7 +168,7 @@ class UdpTransport:
                 break
             if server:
                 self._heard_client(addr)
-            out.append(data)
+            out.append(bytes(buf[:n]))
         return out
 
     def read(self, limit: int = 64) -> list[tuple[float, bytes, tuple]]:
@@ -171,10 +176,10 @@ class UdpTransport:
         read where the platform has none) and its sender: what tells a datagram queued before an event from one
         after it."""
         out = []
-        sock = self.sock
+        sock, buf = self.sock, self._buf
         for _ in range(limit):
             try:
-                data, anc, _, addr = sock.recvmsg(UDP_MAX, 64)
+                n, anc, _, addr = sock.recvmsg_into((buf,), 64)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as e:
@@ -184,7 +189,7 @@ class UdpTransport:
                 break
             if self.server:
                 self._heard_client(addr)
-            out.append((_kernel_stamp(anc), data, addr))
+            out.append((_kernel_stamp(anc), bytes(buf[:n]), addr))
         return out
 
     def _heard_client(self, addr) -> None:
