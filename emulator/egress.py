@@ -27,7 +27,7 @@ import numpy as np
 
 from gsrc_mav.mavlink.clock import EpochLatch, SharedClock
 from gsrc_mav.mavlink.frames import VELOCITY_TYPE_MASK, paper_to_ned
-from gsrc_mav.model.receiver import Receiver
+from gsrc_mav.model.receiver import SEEN_WINDOW, Receiver
 from gsrc_mav.model.scenario import Scenario
 from gsrc_mav.scheduling import Scheduler, Ticker
 
@@ -166,3 +166,15 @@ class EgressQueue:
 
     def summary(self) -> dict:
         return {"kind": self.kind, **self.counts, "queue_dropped": self.offboard.uav.queue.dropped}
+
+    def held(self) -> dict[str, dict[str, int]]:
+        """The size and bound of each structure that grows with the arrivals (the proxy summary's ``held``): the
+        setpoints sent, the receiver's path (kept between ``keep`` and ``keep`` + a quarter, kinematics.Track), the
+        AoIs at start, the copy window and the queue."""
+        uav, rx = self.offboard.uav, self.offboard
+        keep = uav.track.keep
+        return {"egress_emitted": {"size": len(self.emitted), "bound": self.emitted.maxlen},
+                "egress_track": {"size": len(uav.track.times), "bound": keep + keep // 4},
+                "egress_aoi_at_start": {"size": len(uav.aoi_at_start), "bound": uav.aoi_at_start.maxlen},
+                "egress_seen": {"size": len(rx._seen), "bound": SEEN_WINDOW},
+                "egress_queue": {"size": len(uav.queue.entries), "bound": uav.queue.q_max}}

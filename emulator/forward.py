@@ -147,6 +147,11 @@ class Side:
         self.reasons: dict[str, int] = {}
         self.channel_lost = 0          # frames: all -- frames of this side the channel lost (C&C aside)
 
+    def held(self) -> dict[str, dict[str, int]]:
+        """The size and bound of this side's FIFO and copy window (the summary's ``held``)."""
+        return {f"order_{self.name}": {"size": len(self.out.q), "bound": self.out.limit},
+                f"duplicates_{self.name}": {"size": len(self.copies.recent), "bound": self.copies.size}}
+
     def counted_send(self, dst: Side, data: bytes, spans, wall: float) -> bool:
         """Send this side's ``data`` (one frame, or the frames at ``spans``) out of ``dst``'s endpoint; counted and
         logged on ``dst``'s wire if it went."""

@@ -737,7 +737,20 @@ class Proxy:
             trace=self.trace.summary() if self.trace is not None else None,
             egress=self.egress.summary() if self.egress is not None else None,
             radio=self._radio_summary() if self.air is not None else None,
+            held=self._held(),
         )
+
+    def _held(self) -> dict:
+        """Every structure that grows with the traffic, its size now and its bound (tests/test_soak.py)."""
+        out = self.link.held()
+        for side in (self.side_gcs, self.side_vehicle):
+            if side is not None:
+                out.update(side.held())
+        if self.trace is not None:
+            out["trace_backlog"] = {"size": len(self.trace.backlog), "bound": self.trace.backlog_max}
+        if self.egress is not None:
+            out.update(self.egress.held())
+        return out
 
     def _radio_summary(self) -> dict:
         """The radio's accounts, per direction: every frame offered is delivered, dropped at a full air queue,

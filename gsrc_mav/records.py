@@ -146,6 +146,7 @@ class ProxySummary(TypedDict):
     trace: dict | None                  # lines written / dropped past the backlog bound
     egress: dict | None
     radio: dict | None                  # the radio's accounts per direction (docs/radio.md); None: clean
+    held: dict                          # structure -> {"size", "bound"}: what grows with the traffic, at the end
 
 
 def _finite(obj: Any) -> Any:

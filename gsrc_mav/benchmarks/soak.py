@@ -13,7 +13,9 @@ Both chains are armed in GUIDED through their proxy first; the setpoints trace a
 vehicle stays inside its envelope for the whole run. Every ``--interval`` wall seconds (default: 30 s, or a
 twentieth of the run if shorter) each process's RSS (VmRSS of /proc/PID/status) and CPU time (utime + stime of
 /proc/PID/stat) are sampled; the growth after ``--warmup`` is the last sample's RSS minus the first sample's at or
-after the warm-up, with the least-squares slope of the samples after it in MB per hour. ``--out FILE`` is
+after the warm-up, with the least-squares slopes of the samples after it: MB per hour, and bytes per setpoint
+sent (against each sample's ``cc_sent``: a leak per datagram shows in it whatever the machine's speed).
+``--setpoints N`` ends the run after N setpoints instead of ``--minutes``. ``--out FILE`` is
 rewritten after every sample (a reader of a long run sees its samples so far). ``--code DIR`` puts DIR first on
 the started processes' PYTHONPATH (another checkout's code under the same load). Every process started here is
 stopped at the end, on an error, on Ctrl-C and on SIGTERM.
@@ -69,16 +71,19 @@ def cpu_s(pid: int) -> float | None:
 
 
 def growth(samples: list[dict], name: str, warmup: float) -> dict:
-    """RSS after the warm-up: first and last, their difference, and the least-squares slope (MB per hour)."""
-    pts = [(s["t"], s["procs"][name]["rss_mb"]) for s in samples
+    """RSS after the warm-up: first and last, their difference, and the least-squares slopes (MB per hour, and
+    bytes per setpoint sent)."""
+    pts = [(s["t"], s.get("cc_sent", 0), s["procs"][name]["rss_mb"]) for s in samples
            if s["t"] >= warmup and s["procs"][name]["rss_mb"] is not None]
     if not pts:
         return {"samples": 0, "from_t": None, "to_t": None, "rss_from_mb": None, "rss_to_mb": None,
-                "growth_mb": None, "slope_mb_per_h": None}
-    t, r = np.array(pts).T
+                "growth_mb": None, "slope_mb_per_h": None, "slope_b_per_setpoint": None, "setpoints": 0}
+    t, n, r = np.array(pts).T
     slope = float(np.polyfit(t, r, 1)[0] * 3600.0) if len(pts) >= 2 and t[-1] > t[0] else None
+    per_setpoint = float(np.polyfit(n, r, 1)[0] * 1e6) if len(pts) >= 2 and n[-1] > n[0] else None
     return {"samples": len(pts), "from_t": float(t[0]), "to_t": float(t[-1]), "rss_from_mb": float(r[0]),
-            "rss_to_mb": float(r[-1]), "growth_mb": float(r[-1] - r[0]), "slope_mb_per_h": slope}
+            "rss_to_mb": float(r[-1]), "growth_mb": float(r[-1] - r[0]), "slope_mb_per_h": slope,
+            "slope_b_per_setpoint": per_setpoint, "setpoints": int(n[-1] - n[0])}
 
 
 class _Stop(Exception):
@@ -89,15 +94,17 @@ def _start(out: Path, name: str, args: list[str], ready: str, env: dict) -> Proc
     return Proc(name, args, out, ready=ready, env=env)
 
 
-def run_soak(out: Path, minutes: float, interval: float, warmup: float, rate: float, scenario: str, scheme: str,
+def run_soak(out: Path, minutes: float | None, interval: float, warmup: float, rate: float, scenario: str, scheme: str,
              overrides: tuple[str, ...] = (), code: str | None = None, json_out: str | None = None,
-             log=print) -> dict:
+             log=print, setpoints: int | None = None) -> dict:
     from ..model.scenario import load_scenario
 
-    duration = minutes * 60.0
+    # With a count (``minutes`` None) the run lasts as long as the setpoints take: a loaded machine sends them late.
+    duration = minutes * 60.0 if setpoints is None else math.inf
+    nominal = duration if setpoints is None else 2.0 * setpoints / rate
     sc = load_scenario(scenario, list(overrides))
     # The vehicle's TTIs cover the whole run (its boundaries are breakpoints too), with a minute to spare.
-    n_tti = max(sc.timing.n_tti, int(math.ceil((duration + 60.0) / (sc.timing.tti * sc.emulation.time_scale))))
+    n_tti = max(sc.timing.n_tti, int(math.ceil((nominal + 60.0) / (sc.timing.tti * sc.emulation.time_scale))))
     sets = [x for o in (*overrides, f"timing.n_tti={n_tti}") for x in ("--set", o)]
     env = dict(ENV)
     if code:
@@ -107,9 +114,9 @@ def run_soak(out: Path, minutes: float, interval: float, warmup: float, rate: fl
     epoch = time.time() + 3.0
     clock = SharedClock(epoch, sc.emulation.time_scale)
     common = ["--scenario", scenario, "--scheme", scheme, "--epoch", f"{epoch:.6f}", *sets]
-    result: dict = {"minutes": minutes, "interval_s": interval, "warmup_s": warmup, "rate_hz": rate,
-                    "scenario": scenario, "scheme": scheme, "overrides": list(overrides), "n_tti": n_tti,
-                    "code": str(Path(code).resolve()) if code else None, "pids": {}, "samples": [],
+    result: dict = {"minutes": minutes, "setpoints": setpoints, "interval_s": interval, "warmup_s": warmup,
+                    "rate_hz": rate, "scenario": scenario, "scheme": scheme, "overrides": list(overrides),
+                    "n_tti": n_tti, "code": str(Path(code).resolve()) if code else None, "pids": {}, "samples": [],
                     "stopped_by": None}
     gcss: dict[str, Gcs] = {}
 
@@ -170,14 +177,14 @@ def run_soak(out: Path, minutes: float, interval: float, warmup: float, rate: fl
                         log(f"  t {sample['t']:7.0f} s  " + "  ".join(cols))
                         if json_out:
                             write_json_atomic(json_out, result)
-                        if now - t0 >= duration - 1e-6:
+                        if now - t0 >= duration - 1e-6 or setpoints is not None and sent >= setpoints:
                             break
                         # The next on the grid of samples from t0 (a stalled loop skips the ones it missed).
                         next_sample = min(t0 + interval * (math.floor((now - t0) / interval + 1e-9) + 1), t0 + duration)
                         if not all(p.alive() for p in named.values()):
                             result["stopped_by"] = "a process exited"
                             break
-                    if now >= next_cc:
+                    if now >= next_cc and (setpoints is None or sent < setpoints):
                         # Stamped with its scheduled generation time; a late loop makes the next one late, never two
                         # of one millisecond.
                         w = 2 * math.pi * (next_cc - t0) / TURN_S
@@ -190,6 +197,8 @@ def run_soak(out: Path, minutes: float, interval: float, warmup: float, rate: fl
                                                                               0, 0, 4, 3)))
                         sent += 1
                         next_cc += period
+                        if setpoints is not None and sent >= setpoints:
+                            next_sample = now          # the last one sent: the closing sample at once
                     for chain, gcs in gcss.items():
                         _drain(gcs, heard[chain])
                     time.sleep(max(0.0, min(next_cc, next_sample) - time.time()))
@@ -206,7 +215,8 @@ def run_soak(out: Path, minutes: float, interval: float, warmup: float, rate: fl
     for chain in CHAINS:
         px = read_json(out / f"proxy-{chain}.json") or {}
         result["summaries"][f"proxy-{chain}"] = {
-            k: px.get(k) for k in ("partial", "cc_received", "cc_delivered", "cc_lost", "cc_pending", "egress")}
+            k: px.get(k) for k in ("partial", "cc_received", "cc_delivered", "cc_lost", "cc_pending", "egress",
+                                   "held")}
     if json_out:
         write_json_atomic(json_out, result)
     return result
@@ -243,6 +253,8 @@ def _pct(x):
 
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--minutes", type=float, default=60.0, help="wall minutes of streaming (default 60)")
+    p.add_argument("--setpoints", type=int, default=None, metavar="N",
+                   help="stream N setpoints instead (the run's length is then N / --rate, or longer when late)")
     p.add_argument("--interval", type=float, default=None, metavar="S",
                    help="wall seconds between samples (default: 30, or a twentieth of the run if shorter)")
     p.add_argument("--warmup", type=float, default=None, metavar="S",
@@ -268,7 +280,9 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0 < args.minutes <= 24 * 60 or not 0 < args.rate <= 1000:
         raise CliError("--minutes in (0, 1440], --rate in (0, 1000]")
-    duration = args.minutes * 60.0
+    if args.setpoints is not None and not 0 < args.setpoints <= 24 * 3600 * args.rate:
+        raise CliError("--setpoints in [1, a day at --rate]")
+    duration = args.minutes * 60.0 if args.setpoints is None else args.setpoints / args.rate
     interval = args.interval if args.interval is not None else min(30.0, duration / 20.0)
     warmup = args.warmup if args.warmup is not None else min(120.0, duration / 5.0)
     if not 0 < interval <= duration or not 0 <= warmup < duration:
@@ -280,14 +294,15 @@ def run(args: argparse.Namespace) -> int:
     except Exception as e:
         raise CliError(f"--scenario/--set: {e}") from None
     log = (lambda *a: None) if args.json else print
-    log(f"bench soak: {args.minutes:g} min at time_scale 1, {args.rate:g} setpoints/s to two chains "
+    length = f"{args.minutes:g} min" if args.setpoints is None else f"{args.setpoints} setpoints"
+    log(f"bench soak: {length} at time_scale 1, {args.rate:g} setpoints/s to two chains "
         f"(plain: proxy -> vehicle; egress: proxy --egress-queue vaqom -> vehicle --queue hold), scenario "
         f"{args.scenario}, scheme {args.scheme}{', code ' + args.code if args.code else ''}")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.dir) if args.dir else Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
-        r = run_soak(out, args.minutes, interval, warmup, args.rate, args.scenario, args.scheme,
-                     tuple(args.overrides), args.code, args.out, log)
+        r = run_soak(out, args.minutes if args.setpoints is None else None, interval, warmup, args.rate,
+                     args.scenario, args.scheme, tuple(args.overrides), args.code, args.out, log, args.setpoints)
     if args.json:
         print_json(r)
         return 0 if r["stopped_by"] is None else 1
@@ -297,6 +312,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {name:16s} no samples after the warm-up")
             continue
         slope = "-" if g["slope_mb_per_h"] is None else f"{g['slope_mb_per_h']:+.1f} MB/h"
+        if g["slope_b_per_setpoint"] is not None:
+            slope += f", {g['slope_b_per_setpoint']:+.1f} B per setpoint"
         print(f"  {name:16s} {g['rss_from_mb']:6.1f} -> {g['rss_to_mb']:6.1f} MB ({g['growth_mb']:+.1f} MB over "
               f"{(g['to_t'] - g['from_t']) / 60:.1f} min; slope {slope})")
     for name, s in r["summaries"].items():
