@@ -159,6 +159,14 @@ class Link:
         return self._hold[1]
 
     # ---- reporting --------------------------------------------------------------------------------
+    def held(self) -> dict[str, dict[str, int]]:
+        """The size and bound of each structure of this link that grows with the traffic (the summary's ``held``):
+        Alg. 3's, and each direction's FIFO."""
+        out = self.cc.held()
+        for name, q in zip(DIRECTIONS, self.fifo):
+            out[f"order_{name}"] = {"size": len(q.q), "bound": q.limit}
+        return out
+
     def accounts(self) -> dict:
         """Per direction (by the side that sent): frames that waited behind an earlier one, and refused with the
         FIFO full; the kind's own (``channel_lost``; ``trace_lost``; ``radio``)."""

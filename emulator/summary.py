@@ -122,4 +122,22 @@ def proxy_summary(proxy) -> ProxySummary:
         trace=proxy.trace.summary() if proxy.trace is not None else None,
         egress=proxy.egress.summary() if proxy.egress is not None else None,
         radio=_radio(proxy, accounts),
+        held=_held(proxy),
     )
+
+
+def _held(proxy) -> dict:
+    """Every structure that grows with the traffic, its size now and its bound (tests/test_soak.py); a fleet's
+    links' under ``v<sysid>_``."""
+    links = proxy.links
+    out = {}
+    for link in links:
+        prefix = f"v{link.sysid}_" if len(links) > 1 else ""
+        out.update({prefix + k: v for k, v in link.held().items()})
+    for side in proxy.sides:
+        out.update(side.held())
+    if proxy.trace is not None:
+        out["trace_backlog"] = {"size": len(proxy.trace.backlog), "bound": proxy.trace.backlog_max}
+    if proxy.egress is not None:
+        out.update(proxy.egress.held())
+    return out
