@@ -169,14 +169,19 @@ class Side:
         self.malformed = 0
         self.reasons: dict[str, int] = {}
         self.channel_lost = 0          # frames: all -- frames of this side the channel lost (C&C aside)
+        self.frames_sent = 0           # frames the other side's sent out of this side's endpoint
+        self.bytes_sent = 0
 
     def counted_send(self, dst: Side, data: bytes, spans, wall: float) -> bool:
         """Send this side's ``data`` (one frame, or the frames at ``spans``) out of ``dst``'s endpoint; counted and
         logged on ``dst``'s wire if it went."""
         if not dst.ep.send(data):
             return False
-        self.frames_forwarded += 1 if spans is None else len(spans)
+        n = 1 if spans is None else len(spans)
+        self.frames_forwarded += n
         self.bytes_forwarded += len(data)
+        dst.frames_sent += n
+        dst.bytes_sent += len(data)
         if dst.tlog is not None:
             dst.tlog.write(wall, data, spans)
         return True

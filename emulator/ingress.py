@@ -19,11 +19,11 @@ from .links import DOWN, UP
 class Ingress:
     """``forward(side)`` takes in every datagram waiting at ``side``. ``release_first()`` / ``release_if_due()``
     are the proxy's: releases go before (and between) the datagrams; ``latched()`` hears the first C&C set the
-    shared clock; ``gaps`` is the vehicle side's gap tracker."""
+    shared clock."""
 
-    def __init__(self, cc_types, router, reports, epoch, latched, gaps, now, release_first, release_if_due):
+    def __init__(self, cc_types, router, reports, epoch, latched, now, release_first, release_if_due):
         self.cc_ids = frozenset(fr.msgid_of(name) for name in cc_types)
-        self.router, self.reports, self.epoch, self.latched, self.gaps = router, reports, epoch, latched, gaps
+        self.router, self.reports, self.epoch, self.latched = router, reports, epoch, latched
         self.now, self.release_first, self.release_if_due = now, release_first, release_if_due
         self.cc_decode_errors = 0
         # The fields read of a C&C frame. A C&C type without time_boot_ms (or with arrays) is decoded by pymavlink
@@ -36,10 +36,11 @@ class Ingress:
                 self._cc_readers[msgid] = None
 
     def read(self, src: Side) -> list[bytes]:
-        """A side's datagrams (a TCP side's reads come as units of whole frames, gsrc_mav.mavlink.framing). On the
-        vehicle side a gap closes with the first datagram the kernel took in after it opened (those before are the
-        dead vehicle's last words); a connection's end is counted in the endpoint's ``refused``, which opens one."""
-        gaps = self.gaps if src.link is not None else None
+        """A side's datagrams (a TCP side's reads come as units of whole frames, gsrc_mav.mavlink.framing). On a
+        vehicle side its link's gap closes with the first datagram the kernel took in after it opened (those before
+        are the dead vehicle's last words); a connection's end is counted in the endpoint's ``refused``, which opens
+        one."""
+        gaps = src.link.gaps if src.link is not None else None
         if gaps is None or gaps.open is None:
             return src.ep.recv()
         stamped = src.ep.recv_stamped()

@@ -79,6 +79,7 @@ class CcCommand:
     final: bool = False
     send_error: str | None = None          # the vehicle side refused the release (the command never left)
     vehicle_unreachable: bool = False      # released while the vehicle side reported port-unreachable (a gap)
+    sysid: int | None = None               # its vehicle's system id, in a fleet (N > 1) only
 
     @property
     def t_gen(self) -> float:
@@ -117,6 +118,7 @@ class CcCommand:
             "release_error_us": err_wall / clock.time_scale * 1e6 if err_wall is not None else None,
             "send_error": self.send_error,
             "vehicle_unreachable": self.vehicle_unreachable,
+            **({} if self.sysid is None else {"sysid": self.sysid}),
         }
 
 
@@ -136,15 +138,16 @@ class CcLink:
 
     def __init__(self, channel: A2GChannel, k_max: int, t_rep: float, tti: float, seed: int,
                  positions: PositionTracker, clock: SharedClock | None = None, max_inflight: int = 1024,
-                 on_final: Callable[[CcCommand], None] | None = None, run: int = 0):
+                 on_final: Callable[[CcCommand], None] | None = None, run: int = 0, sysid: int | None = None):
         self.channel = channel
         self.k_max = k_max
         self.t_rep = t_rep
         self.tti = tti
         self.seed = seed
-        # Run ``run`` of the seed, as the simulator numbers runs: `up --seed S` is the twin of `simulate --seed S`
-        # run 0; a proxy's vehicle k (0-based) draws run k.
-        self.draws = StreamDraws(stream_key(seed, run))
+        # Run 0 of the seed's fleet vehicle ``run`` (0-based), as the simulator numbers them: `up --seed S` is the
+        # twin of `simulate --seed S` run 0, a fleet's vehicle v of that run's vehicle v (model/draws.py).
+        self.draws = StreamDraws(stream_key(seed, 0, run))
+        self.sysid = sysid                    # the vehicle's system id in a fleet's trace lines (None: one vehicle)
         self._last_i, self._copy = None, 0    # frames sharing a command index get their own draws (copy 1, 2, ...)
         self.positions = positions
         self.clock = clock
@@ -188,7 +191,8 @@ class CcLink:
         self._last_i = i
         state = RepetitionState(t_gen, self.k_max, self.t_rep)
         draws = self.draws.command(i, self._copy)
-        cmd = CcCommand(n=n, i=i, msgid=msgid, data=bytes(data), wall_received=wall_now, state=state, draws=draws)
+        cmd = CcCommand(n=n, i=i, msgid=msgid, data=bytes(data), wall_received=wall_now, state=state, draws=draws,
+                        sysid=self.sysid)
         cmd.process = ProactiveTransmission(state, self.channel, draws, self._position, self._arrive,
                                             self._transmitted, self._lost)
         self.inflight[n] = cmd

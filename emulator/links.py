@@ -19,9 +19,11 @@ from __future__ import annotations
 import math
 
 from gsrc_mav.mavlink.position import PositionTracker
+from gsrc_mav.model import fleet
 from gsrc_mav.model.channel import A2GChannel
 
 from .forward import OrderedOut, earliest_ready
+from .gaps import GapTracker
 from .link import CcLink, FrameChannel
 from .radio import RadioStatus
 
@@ -41,10 +43,14 @@ class Link:
         self.run = run
         self.now = now
         self.release_cc = release_cc           # (link, cmd, due): a C&C frame out of the link, to the vehicle
-        self.positions = PositionTracker(sc.trajectory.p0)
+        # Until its first report, the vehicle is where its trajectory starts (the fleet's offset for it).
+        p0 = sc.trajectory.p0 if run >= sc.fleet.vehicles else sc.trajectory.p0 + fleet.offsets(sc)[run]
+        self.positions = PositionTracker(p0)
         scheme = sc.scheme(cfg.scheme)
+        many = len(cfg.vehicles) > 1
         self.cc = CcLink(channel, sc.k_max_of(scheme), sc.link.t_rep, sc.timing.tti, cfg.seed, self.positions,
-                         epoch.clock, cfg.max_inflight, on_final=on_final, run=run)
+                         epoch.clock, cfg.max_inflight, on_final=on_final, run=run, sysid=sysid if many else None)
+        self.gaps = GapTracker()               # the vehicle side's gaps (emulator/gaps.py)
         self.fifo = (OrderedOut(), OrderedOut())
         self.sides = (None, None)              # (the GCS side, this vehicle's side), from attach()
         self.status = RadioStatus(0.0, sc.channel.noise_dbm)

@@ -40,7 +40,6 @@ from gsrc_mav.records import ProxySummary, write_json_atomic
 
 from .airlink import AirLink
 from .forward import Side, Tlog
-from .gaps import GapTracker
 from .ingress import Ingress
 from .link import CcCommand
 from .links import CleanLink
@@ -58,8 +57,8 @@ class ProxyConfig:
     scenario: Scenario
     scheme: str
     gcs: str = "udpin:127.0.0.1:14550"
-    vehicle: str = "udpout:127.0.0.1:14560"
-    vehicles: tuple[int, ...] = (1,)  # the vehicles' system ids, a link each (one vehicle side today)
+    vehicle: str | tuple[str, ...] = "udpout:127.0.0.1:14560"   # one endpoint per vehicle, in ``vehicles``' order
+    vehicles: tuple[int, ...] = (1,)  # the vehicles' system ids, a link and a vehicle side each
     seed: int = 0
     epoch: float | None = None
     trace: str | None = None
@@ -114,7 +113,6 @@ class Proxy:
         self.vehicle_sides: list[Side] = []
         self.sides: list[Side] = []
         self.trace: TraceWriter | None = None
-        self.gaps = GapTracker()            # the first vehicle side's
         self._final_count = 0
         self._wall_start = None
         self.egress = None
@@ -129,13 +127,25 @@ class Proxy:
             self.egress = EgressQueue(sc, cfg.egress_queue, self._egress_send, self.epoch, cfg.egress_refresh_hz,
                                       signing)
         self.reports = Reports(self.epoch, self._latched, self.egress.anchor if self.egress is not None else None)
-        self.ingress = Ingress(cfg.cc_types, self.router, self.reports, self.epoch, self._latched, self.gaps,
-                               clock_fn, self._release_first, self._release_if_due)
+        self.ingress = Ingress(cfg.cc_types, self.router, self.reports, self.epoch, self._latched, clock_fn,
+                               self._release_first, self._release_if_due)
 
     @property
     def link(self):
-        """The first vehicle's link (the only one today)."""
+        """The first vehicle's link."""
         return self.links[0]
+
+    @property
+    def gaps(self):
+        """The first vehicle side's gaps."""
+        return self.links[0].gaps
+
+    def vehicle_urls(self) -> tuple[str, ...]:
+        """The vehicle endpoints, one per system id of ``vehicles``."""
+        urls = (self.cfg.vehicle,) if isinstance(self.cfg.vehicle, str) else tuple(self.cfg.vehicle)
+        if len(urls) != len(self.links):
+            raise ValueError(f"{len(self.links)} vehicles need as many vehicle endpoints, got {len(urls)}")
+        return urls
 
     @property
     def side_vehicle(self) -> Side | None:
@@ -174,21 +184,24 @@ class Proxy:
             link.attach(gcs, side)
 
     def open(self) -> None:
-        """Open the sides and the output files (separate from ``run`` so a caller can report readiness)."""
-        if len(self.links) > 1:
-            raise ValueError("one vehicle endpoint carries one vehicle (several: attach() their sides)")
-        tlogs = {}
-        if self.cfg.tlog_dir:
-            d = Path(self.cfg.tlog_dir)
+        """Open the sides and the output files (separate from ``run`` so a caller can report readiness). One
+        vehicle's side is named ``vehicle`` (its tlog proxy-vehicle.tlog); a fleet's ``vehicle-<sysid>``."""
+        urls = self.vehicle_urls()
+        names = ["vehicle"] if len(urls) == 1 else [f"vehicle-{sysid}" for sysid in self.cfg.vehicles]
+        d = Path(self.cfg.tlog_dir) if self.cfg.tlog_dir else None
+        if d is not None:
             d.mkdir(parents=True, exist_ok=True)
-            tlogs = {"gcs": Tlog(d / "proxy-gcs.tlog"), "vehicle": Tlog(d / "proxy-vehicle.tlog")}
-        gcs_ep = Endpoint(self.cfg.gcs)
+        eps: list[Endpoint] = []
         try:
-            veh_ep = Endpoint(self.cfg.vehicle)
+            for url in (self.cfg.gcs, *urls):
+                eps.append(Endpoint(url))
         except Exception:
-            gcs_ep.close()
+            for ep in eps:
+                ep.close()
             raise
-        self.attach(Side("gcs", gcs_ep, tlogs.get("gcs")), [Side("vehicle", veh_ep, tlogs.get("vehicle"))])
+        sides = [Side(name, ep, Tlog(d / f"proxy-{name}.tlog") if d is not None else None)
+                 for name, ep in zip(["gcs", *names], eps)]
+        self.attach(sides[0], sides[1:])
         if self.cfg.trace:
             self.trace = TraceWriter(self.cfg.trace, self._trace_line, self.now)
 
@@ -235,6 +248,7 @@ class Proxy:
         now = self.now
         sides, links, cfg = self.sides, self.links, self.cfg
         fds = [s.ep.fileno() for s in sides]
+        by_fd = dict(zip(fds, sides))
         spin = cfg.spin
         self._wall_start = start = now()
         for link in links:
@@ -268,13 +282,12 @@ class Proxy:
             readable, _, _ = select.select(fds, [], [], timeout if timeout > 0 else 0)
             for ep in streams:
                 ep.keep_up()
-            if readable:
-                for side, fd in zip(sides, fds):
-                    if fd in readable:
-                        forward(side)
-                veh = self.side_vehicle
-                if veh.ep.refused != self.gaps.refused_seen:
-                    self.gaps.refused(now(), veh.ep.refused)
+            for fd in readable:         # by descriptor: a fleet's loop costs the sides that have data, not N
+                side = by_fd[fd]
+                forward(side)
+                link = side.link
+                if link is not None and side.ep.refused != link.gaps.refused_seen:
+                    link.gaps.refused(now(), side.ep.refused)
             if deadline is not None:
                 self._release_due()
             t = now()
@@ -335,7 +348,7 @@ class Proxy:
             self.egress.arrival(cmd.data, cmd.state.t_arrival, t)
             return
         gcs, veh = link.sides
-        gaps = self.gaps
+        gaps = link.gaps
         ok = veh.ep.send(cmd.data)
         t = self.now()
         if ok:
@@ -345,6 +358,8 @@ class Proxy:
             link.cc.released(cmd, t, due)
             gcs.frames_forwarded += 1
             gcs.bytes_forwarded += len(cmd.data)
+            veh.frames_sent += 1
+            veh.bytes_sent += len(cmd.data)
             if veh.tlog is not None:
                 veh.tlog.write(t, cmd.data)
         else:

@@ -1,6 +1,7 @@
 """The proxy's summary (``proxy.json``, :class:`gsrc_mav.records.ProxySummary`): its sides' tallies, its links'
-accounts added over the vehicles (with one vehicle, that vehicle's), the router's counts, and what ran (``link``:
-the links' kind; ``frames``: which frames crossed the link's channel besides the C&C)."""
+accounts added over the vehicles (with one vehicle, that vehicle's) and each vehicle's own (``vehicles``), the
+router's counts, and what ran (``link``: the links' kind; ``frames``: which frames crossed the link's channel besides
+the C&C)."""
 
 from __future__ import annotations
 
@@ -39,6 +40,32 @@ def _radio(proxy, accounts) -> dict | None:
     return radio
 
 
+def vehicle_summary(link) -> dict:
+    """One vehicle's part of the run, its link's and its side's (``vehicles`` in proxy.json): the run's counts are
+    these added over the vehicles."""
+    cc, side = link.cc, link.sides[1]
+    final = cc.delivered + cc.lost
+    return {"sysid": link.sysid, "side": side.name if side is not None else None,
+            "cc_received": cc.received, "cc_delivered": cc.delivered, "cc_lost": cc.lost,
+            "cc_pending": len(cc.inflight), "repetitions": cc.transmissions,
+            "loss_rate": cc.lost / final if final else None, "queue_drops": cc.queue_drops,
+            "cc_send_failed": cc.send_failed, "cc_order_drops": link.cc_order_drops,
+            "frames_gcs_to_vehicle": side.frames_sent if side is not None else 0,
+            "frames_vehicle_to_gcs": side.frames_forwarded if side is not None else 0,
+            "malformed_dropped": side.malformed if side is not None else 0,
+            "position_reports_stamped": link.positions.stamped, "draws_waited_for_position": link.draws_waited,
+            "radio_status_sent": link.status.sent, "vehicle_gaps_total": link.gaps.total,
+            "release_error_wall_us": percentiles(cc.release_errors_wall, 1e6)}
+
+
+def _gaps(links) -> dict:
+    """The vehicle sides' gaps (emulator/gaps.py), in the order they opened."""
+    if len(links) == 1:
+        return links[0].gaps.summary()
+    gaps = sorted((g for link in links for g in link.gaps.gaps), key=lambda g: g["wall_from"])
+    return {"vehicle_gaps": gaps, "vehicle_gaps_total": sum(link.gaps.total for link in links)}
+
+
 def proxy_summary(proxy) -> ProxySummary:
     cfg, links, reports = proxy.cfg, proxy.links, proxy.reports
     ccs = [link.cc for link in links]
@@ -71,8 +98,8 @@ def proxy_summary(proxy) -> ProxySummary:
         epoch_source=proxy.epoch_source,
         seed=cfg.seed,
         gcs=cfg.gcs,
-        vehicle=cfg.vehicle,
-        vehicles=list(cfg.vehicles),
+        vehicle=cfg.vehicle if isinstance(cfg.vehicle, str) else list(cfg.vehicle),
+        vehicles=[vehicle_summary(link) for link in links],
         cc_types=list(cfg.cc_types),
         wall_duration_s=(proxy.now() - proxy._wall_start) if proxy._wall_start else 0.0,
         frames_gcs_to_vehicle=side_count(gcs, "frames_forwarded"),
@@ -100,8 +127,8 @@ def proxy_summary(proxy) -> ProxySummary:
         cc_decode_errors=proxy.ingress.cc_decode_errors,
         queue_drops=sum(c.queue_drops for c in ccs),
         cc_send_failed=sum(c.send_failed for c in ccs),
-        **proxy.gaps.summary(),
-        vehicle_refused=ep_count(veh, "refused"),
+        **_gaps(links),
+        vehicle_refused=sum(s.ep.refused for s in proxy.vehicle_sides),
         gcs_clients_evicted=ep_count(gcs, "clients_evicted"),
         # Datagrams the kernel dropped before the proxy read them (a receive buffer full under a flood).
         kernel_drops={name: s.ep.kernel_drops() if s is not None else None

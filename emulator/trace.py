@@ -45,7 +45,7 @@ _HEAD = ('{"n": %d, "i": %d, "msgid": %d, "t_gen": %s, "wall_received": %s, "tra
          '"repetitions": [')
 _TAIL = ('], "t_arrival": %s, "delivered": %s, "final": %s, "wall_scheduled": %s, "wall_release": %s, '
          '"held_for_order_us": %s, "release_error_wall_us": %s, "release_error_us": %s, "send_error": %s, '
-         '"vehicle_unreachable": %s}')
+         '"vehicle_unreachable": %s')
 _BOOL = ("false", "true")
 _FLOAT = float.__repr__
 
@@ -97,7 +97,8 @@ def _fast_line(cmd, clock) -> str:
             + ", ".join(reps)
             + _TAIL % (f(t_arrival) if st.delivered else "null", b[released is not None], b[cmd.final],
                        _opt(scheduled), _opt(released), held, err, err_em,
-                       "null" if error is None else encode_basestring_ascii(error), b[cmd.vehicle_unreachable]))
+                       "null" if error is None else encode_basestring_ascii(error), b[cmd.vehicle_unreachable])
+            + ("}" if cmd.sysid is None else f', "sysid": {cmd.sysid:d}}}'))
 
 
 class TraceWriter:

@@ -101,7 +101,8 @@ class ProxySummary(TypedDict):
     epoch_source: str | None            # command line, SYSTEM_TIME or first C&C
     seed: int
     gcs: str
-    vehicle: str
+    vehicle: str | list[str]               # the vehicle endpoint (a fleet: one per vehicle)
+    vehicles: list[dict]                   # per vehicle: its system id, its link's and its side's counts
     cc_types: list[str]
     wall_duration_s: float
     frames_gcs_to_vehicle: int
@@ -146,6 +147,15 @@ class ProxySummary(TypedDict):
     trace: dict | None                  # lines written / dropped past the backlog bound
     egress: dict | None
     radio: dict | None                  # the radio's accounts per direction (docs/radio.md); None: clean
+
+
+def vehicle_file(name: str, sysid: int, vehicles: int) -> str:
+    """A vehicle's file in a run directory: ``name`` itself for one vehicle (track.jsonl), ``stem-<sysid>.ext``
+    for each of a fleet's (track-3.jsonl)."""
+    if vehicles == 1:
+        return name
+    stem, dot, ext = name.partition(".")
+    return f"{stem}-{sysid}{dot}{ext}"
 
 
 def _finite(obj: Any) -> Any:

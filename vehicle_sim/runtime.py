@@ -23,10 +23,10 @@ from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING
 
 from gsrc_mav.mavlink.clock import EpochLatch, SharedClock
-from gsrc_mav.mavlink.endpoint import MavEndpoint
+from gsrc_mav.mavlink.endpoint import MavEndpoint, wait_many
 from gsrc_mav.mavlink.frames import mavlink2 as m
 from gsrc_mav.mavlink.frames import ned_to_paper
-from gsrc_mav.model import limits
+from gsrc_mav.model import fleet, limits
 from gsrc_mav.model.receiver import Receiver
 from gsrc_mav.model.scenario import Scenario, SchemeSpec
 from gsrc_mav.model.trajectories import build_trajectory
@@ -46,8 +46,9 @@ from .track import TrackWriter
 if TYPE_CHECKING:
     from gsrc_mav.mavlink.signing import Signing
 
-SYSID, COMPID = 1, 1
+COMPID = 1                    # the autopilot's component; the system id is the config's (1..N in a fleet)
 MAX_WAIT = 0.05               # wall seconds between checks of the stop flag
+STEP_SLACK = 1e-3             # wall seconds: a vehicle whose work is due this soon steps (its own checks time it)
 STREAM_WINDOW = 0.5           # PX4 enters OFFBOARD only with a setpoint in the last 0.5 wall s (>= 2 Hz)
 # A byte-identical copy of one of the last this many datagrams is not parsed again: its frames are the original's
 # (handled again, as a copy of a command must be answered again: pymavlink's pack() leaves the sequence number
@@ -61,6 +62,7 @@ FIXED_PARAMS = ("SYSID_THISMAV", "GUID_TIMEOUT", "MAV_SYS_ID", "COM_OF_LOSS_T")
 @dataclass(frozen=True)
 class VehicleConfig:
     listen: str = "udpin:127.0.0.1:14560"
+    sysid: int = 1                        # vehicle sysid - 1 of the scenario's fleet: its trajectory's offset
     epoch: float | None = None            # None: the BS's SYSTEM_TIME announcement, else the first C&C (assumed
                                           # to have arrived without delay)
     track: str | None = None
@@ -86,6 +88,7 @@ class Vehicle:
 
     sc: Scenario
     cfg: VehicleConfig
+    sysid: int
     wall_now: Callable[[], float]         # wall seconds now (Unix time)
     tti: float
     n_tti: int
@@ -140,13 +143,17 @@ class Vehicle:
         self.wall_now = wall_now
         self.tti = sc.timing.tti
         self.n_tti = sc.timing.n_tti
-        self.endpoint = MavEndpoint(cfg.listen, SYSID, COMPID, repeat_window=REPEAT_WINDOW)
+        if not 1 <= cfg.sysid <= sc.fleet.vehicles:
+            raise ValueError(f"system id {cfg.sysid} outside the scenario's fleet 1..{sc.fleet.vehicles} "
+                             "(give --vehicles N)")
+        self.sysid = cfg.sysid
+        self.endpoint = MavEndpoint(cfg.listen, cfg.sysid, COMPID, repeat_window=REPEAT_WINDOW)
         self.action = Action(FLAVOURS[cfg.autopilot], self._setpoints_streaming)
         self.heading = Heading()
         self.last_setpoint_wall = None
         speeds = limits.default_speeds(cfg.autopilot, sc.actions.vx, sc.actions.vy, sc.actions.vz)
-        own = own_params(cfg.autopilot, SYSID, cfg.failsafe_timeout, *speeds)
-        self.params = Params(default_params(cfg.autopilot, SYSID, cfg.failsafe_timeout, *speeds)
+        own = own_params(cfg.autopilot, cfg.sysid, cfg.failsafe_timeout, *speeds)
+        self.params = Params(default_params(cfg.autopilot, cfg.sysid, cfg.failsafe_timeout, *speeds)
                              if cfg.params_file is None else from_file(cfg.params_file, own, FIXED_PARAMS))
         self.signing = None
         if cfg.signing_key is not None:
@@ -156,7 +163,8 @@ class Vehicle:
             self.signing.attach(self.endpoint)
         self.track = TrackWriter(cfg.track)
         failsafe = None if cfg.failsafe_timeout is None else cfg.failsafe_timeout / sc.emulation.time_scale
-        self.offboard = Receiver(sc, scheme, build_trajectory(sc).g(0), self.track, failsafe,
+        start = fleet.vehicle_target(sc, build_trajectory(sc), cfg.sysid - 1).g(0)   # p_0 of its trajectory
+        self.offboard = Receiver(sc, scheme, start, self.track, failsafe,
                                  limits.from_params(cfg.autopilot, self.params.values), listener=self._model_event)
         self.queue_kind = scheme.queue
         self.epoch = EpochLatch(sc.emulation.time_scale, cfg.epoch)
@@ -188,7 +196,7 @@ class Vehicle:
         self.model_errors, self.first_model_error = 0, None
         self._model_retry = -math.inf
         self.first_unpackable = None
-        self.dispatch = Dispatch(SYSID, COMPID)
+        self.dispatch = Dispatch(cfg.sysid, COMPID)
         self.timers = []
         self.stream_messages = {}
         self.dispatch.register("SYSTEM_TIME", self._system_time)
@@ -277,7 +285,7 @@ class Vehicle:
                 self.offboard.mark(self.clock.emulated(now), "report")
             self._send_position(self.offboard.t)
         elif mid == m.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self.send(telemetry.autopilot_version)
+            self.send(telemetry.autopilot_version, self.sysid)
         elif mid == m.MAVLINK_MSG_ID_HOME_POSITION:
             self.send(telemetry.home_position, self.cfg.home, int(now * 1e6))
         elif mid == m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
@@ -396,36 +404,38 @@ class Vehicle:
 
     # ---- the loop --------------------------------------------------------------------------------------
     def run(self) -> dict:
-        try:
-            while not self.stop_requested:
-                deadline = min([self._next_model_wall(), self.wall_now() + MAX_WAIT]
-                               + [w for mid, w in self.next_wall.items() if self.rates[mid] > 0]
-                               + [w for timer in self.timers if (w := timer.next_wall()) is not None])
-                self.endpoint.wait(deadline)
-                had_peer = self.endpoint.peer is not None
-                for stamp, msg in self.endpoint.receive():
-                    try:
-                        self.dispatch(stamp, msg)
-                    except Exception as e:   # one bad frame must not take the vehicle down; the count shows it
-                        self.handler_errors += 1
-                        self.first_handler_error = self.first_handler_error or f"{msg.get_type()}: {e!r}"
-                if not had_peer and self.endpoint.peer is not None:   # greet a new GCS at once
-                    self._guarded("timer", "HEARTBEAT", self._send_stream, m.MAVLINK_MSG_ID_HEARTBEAT, self.wall_now())
-                now = self.wall_now()
-                if self.clock is not None and now >= self._model_retry:
-                    if not self._guarded("model", "model step", self._run_model_until, self.clock.emulated(now)):
-                        self._model_retry = now + MAX_WAIT
-                self._timers(now)
-        except BaseException as e:
-            # Whatever escaped (a bug, MemoryError, KeyboardInterrupt): the summary below says the run is partial.
-            self.error = f"{type(e).__name__}: {e}"
-            raise
-        finally:
-            summary = self.summary()
-            self.track.close()
-            if self.cfg.summary:
-                write_json_atomic(self.cfg.summary, summary)
-            self.endpoint.close()
+        return run_vehicles([self])[0]
+
+    def next_wake(self) -> float:
+        """The wall time of this vehicle's next own work (a model event, a stream, a timer), MAX_WAIT at most."""
+        return min([self._next_model_wall(), self.wall_now() + MAX_WAIT]
+                   + [w for mid, w in self.next_wall.items() if self.rates[mid] > 0]
+                   + [w for timer in self.timers if (w := timer.next_wall()) is not None])
+
+    def step(self) -> None:
+        """What has come in, then the model's events and the streams due by now."""
+        had_peer = self.endpoint.peer is not None
+        for stamp, msg in self.endpoint.receive():
+            try:
+                self.dispatch(stamp, msg)
+            except Exception as e:   # one bad frame must not take the vehicle down; the count shows it
+                self.handler_errors += 1
+                self.first_handler_error = self.first_handler_error or f"{msg.get_type()}: {e!r}"
+        if not had_peer and self.endpoint.peer is not None:   # greet a new GCS at once
+            self._guarded("timer", "HEARTBEAT", self._send_stream, m.MAVLINK_MSG_ID_HEARTBEAT, self.wall_now())
+        now = self.wall_now()
+        if self.clock is not None and now >= self._model_retry:
+            if not self._guarded("model", "model step", self._run_model_until, self.clock.emulated(now)):
+                self._model_retry = now + MAX_WAIT
+        self._timers(now)
+
+    def finish(self) -> dict:
+        """The summary (written to ``summary``), the track and the endpoint closed."""
+        summary = self.summary()
+        self.track.close()
+        if self.cfg.summary:
+            write_json_atomic(self.cfg.summary, summary)
+        self.endpoint.close()
         return summary
 
     def summary(self) -> dict:
@@ -453,3 +463,26 @@ class Vehicle:
                 e.unknown_frames, "frames_addressed_elsewhere": self.dispatch.addressed_elsewhere,
                 "handler_errors": self.handler_errors,
                 "first_handler_error": self.first_handler_error}
+
+
+def run_vehicles(vehicles: list[Vehicle]) -> list[dict]:
+    """Run vehicles in one loop until every one is asked to stop, as ArduPilot's SITL runs instances: one wait on
+    every endpoint, then each vehicle whose endpoint has data or whose own work is due steps; returns their
+    summaries. An exception that escapes marks every vehicle's summary partial with the error."""
+    endpoints = [v.endpoint for v in vehicles]
+    wake = [v.next_wake() for v in vehicles]
+    try:
+        while not all(v.stop_requested for v in vehicles):
+            readable = wait_many(endpoints, min(wake))
+            for k, v in enumerate(vehicles):
+                # STEP_SLACK: a select that wakes a hair early still steps the vehicle it woke for.
+                if k in readable or v.wall_now() + STEP_SLACK >= wake[k]:
+                    v.step()
+                    wake[k] = v.next_wake()
+    except BaseException as e:
+        for v in vehicles:
+            v.error = f"{type(e).__name__}: {e}"
+        raise
+    finally:
+        summaries = [v.finish() for v in vehicles]
+    return summaries

@@ -17,7 +17,7 @@ SOFTWARE_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | m.FIRMWARE_VERSION_TYPE_DE
 CAPABILITIES = (m.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | m.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | m.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT | m.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | m.MAV_PROTOCOL_CAPABILITY_MISSION_INT | m.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
-UID = 0x67737263_00000001   # "gsrc", vehicle 1
+UID_BASE = 0x67737263_00000000   # "gsrc", then the vehicle's system id
 GEOFENCE = 1 << 20          # MAV_SYS_STATUS_GEOFENCE (ardupilotmega dialect)
 EARTH_RADIUS = 6378137.0    # WGS-84 equatorial radius, m
 
@@ -221,9 +221,9 @@ def home_position(home: Home, time_usec: int = 0):
                                            0.0, 0.0, 0.0, time_usec)
 
 
-def autopilot_version():
+def autopilot_version(sysid: int):
     return m.MAVLink_autopilot_version_message(CAPABILITIES, SOFTWARE_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                               0, 0, UID)
+                                               0, 0, UID_BASE | sysid)
 
 
 def register(dispatch, vehicle) -> None:

@@ -88,6 +88,25 @@ class RecentParses:
             del self._parses[self._order.popleft()]
 
 
+def wait_many(endpoints, wall_deadline: float) -> set[int]:
+    """Block until one of ``endpoints`` has a unit readable or the wall clock reaches ``wall_deadline`` (sooner if
+    a connection attempt or an accept falls due); the indices of the readable ones."""
+    fds = []
+    for ep in endpoints:
+        t = ep.transport
+        t.keep_up()
+        due = t.wake_at()
+        if due is not None:
+            wall_deadline = min(wall_deadline, due)
+        fds.append(t.fileno())
+    timeout = max(0.0, wall_deadline - time.time())
+    r, _, _ = select.select(fds, [], [], timeout)
+    if not r:
+        return set()
+    ready = set(r)
+    return {k for k, fd in enumerate(fds) if fd in ready}
+
+
 class Endpoint:
     """One MAVLink endpoint: a transport (UDP or TCP) and a message layer speaking as (source_system,
     source_component)."""
@@ -164,14 +183,7 @@ class Endpoint:
 
     def wait(self, wall_deadline: float) -> bool:
         """Block until a unit is readable or the wall clock reaches ``wall_deadline``; True if readable."""
-        t = self.transport
-        t.keep_up()
-        due = t.wake_at()
-        if due is not None:
-            wall_deadline = min(wall_deadline, due)     # a connection attempt or an accept falls due before
-        timeout = max(0.0, wall_deadline - time.time())
-        r, _, _ = select.select([t.fileno()], [], [], timeout)
-        return bool(r)
+        return bool(wait_many([self], wall_deadline))
 
     def close(self) -> None:
         try:

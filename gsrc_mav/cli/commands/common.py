@@ -47,6 +47,14 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
     return load_scenario(args.scenario, scenario_overrides(args))
 
 
+def fleet_refusal(sc: Scenario) -> str | None:
+    """Why the socket system cannot run this scenario's fleet, or None. Several vehicles behind one radio share its
+    air (one NETID), which the per-vehicle links do not model."""
+    if sc.fleet.vehicles > 1 and sc.radio.enabled:
+        return "radio with several vehicles: shared air not built yet (use --radio clean, or one vehicle)"
+    return None
+
+
 # The flags below mean the same in every process that takes them (bs, vehicle, proxy, up, train, ...); one
 # declaration each keeps their parsing and validation alike, and the caller says what the flag does there.
 

@@ -12,6 +12,8 @@ from .common import (
     add_scheme_arg,
     add_seed_arg,
     add_signing_key_arg,
+    add_vehicles_arg,
+    fleet_refusal,
     nonneg_float,
     positive_float,
     positive_int,
@@ -31,8 +33,10 @@ def register(sub) -> None:
     add_scheme_arg(p, "scheme whose link (k_max) applies, e.g. tucf, gsrc", default=None)
     p.add_argument("--gcs", default="udpin:127.0.0.1:14550", metavar="CONN",
                    help="GCS side, a pymavlink connection string (default udpin:127.0.0.1:14550)")
-    p.add_argument("--vehicle", default="udpout:127.0.0.1:14560", metavar="CONN",
-                   help="vehicle side, a pymavlink connection string (default udpout:127.0.0.1:14560)")
+    p.add_argument("--vehicle", action="append", default=None, metavar="CONN",
+                   help="vehicle side, a pymavlink connection string (default udpout:127.0.0.1:14560); a fleet "
+                        "(--vehicles N): one per vehicle, system ids 1..N in order")
+    add_vehicles_arg(p, "the vehicles (system ids 1..N), a vehicle side and a link each")
     add_seed_arg(p, "seed of the channel draws")
     add_epoch_arg(p, "the BS's SYSTEM_TIME announcement, else the first C&C, wall_now - time_boot_ms/1000")
     p.add_argument("--trace", metavar="FILE.jsonl", help="per-command link trace")
@@ -88,8 +92,19 @@ def run(args: argparse.Namespace) -> int:
                        "(signed GCS frames cross the proxy unchanged without a key)")
     if sc.radio.enabled and args.egress_queue is not None:
         raise CliError("--egress-queue: not with a radio (the egress queue would sit behind it); use one of them")
+    refusal = fleet_refusal(sc)
+    if refusal is not None:
+        raise CliError(refusal)
+    n = sc.fleet.vehicles
+    urls = tuple(args.vehicle or ["udpout:127.0.0.1:14560"])
+    if len(urls) != n:
+        raise CliError(f"--vehicle: {n} vehicles need {n} --vehicle endpoints (system ids 1..{n} in order), "
+                       f"got {len(urls)}")
+    if n > 1 and args.egress_queue is not None:
+        raise CliError("--egress-queue: it serves one vehicle; not with --vehicles > 1")
     key = signing_key(args)
-    cfg = ProxyConfig(scenario=sc, scheme=args.scheme, gcs=args.gcs, vehicle=args.vehicle, seed=args.seed,
+    cfg = ProxyConfig(scenario=sc, scheme=args.scheme, gcs=args.gcs, vehicle=urls[0] if n == 1 else urls,
+                      vehicles=tuple(range(1, n + 1)), seed=args.seed,
                       epoch=args.epoch, trace=args.trace, summary=args.summary, tlog_dir=args.tlog_dir,
                       cc_types=cc_types, radio_status_hz=args.radio_status_hz, max_inflight=args.max_inflight,
                       spin=args.spin_us * 1e-6, duration=args.duration, stop_after=args.stop_after,
@@ -101,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
             addr = ep.local_address
             return f"{ep.device}" + (f" (bound {addr[0]}:{addr[1]})" if addr and ep.server else "")
 
-        print(f"gsrc-mav proxy: ready gcs={where(proxy.gcs)} vehicle={where(proxy.vehicle)} "
+        vehicles = where(proxy.vehicle) if n == 1 else f"{n} sides ({where(proxy.vehicle)}, ...)"
+        print(f"gsrc-mav proxy: ready gcs={where(proxy.gcs)} vehicle={vehicles} "
               f"scheme={args.scheme} k_max={proxy.k_max} t_rep={proxy.t_rep:g} "
               f"time_scale={sc.emulation.time_scale:g}"
               + (f" egress_queue={args.egress_queue}" if args.egress_queue else ""), file=sys.stderr, flush=True)

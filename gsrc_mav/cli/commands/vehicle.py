@@ -1,4 +1,5 @@
-"""``gsrc-mav vehicle``: the MAVLink vehicle stub (sysid 1, compid 1) running the scheme's receiver queue."""
+"""``gsrc-mav vehicle``: the MAVLink vehicle stub (sysid 1, compid 1; a fleet's: --sysid S, --count K in one
+process) running the scheme's receiver queue."""
 
 from __future__ import annotations
 
@@ -11,10 +12,12 @@ from .common import (
     add_scenario_args,
     add_scheme_arg,
     add_signing_key_arg,
+    add_vehicles_arg,
     nonneg_float,
     on_stop_signals,
     out_dir,
     positive_float,
+    positive_int,
     scenario_from_args,
     signal_exit_code,
     signing_key,
@@ -39,11 +42,19 @@ def register(sub) -> None:
                                    "the shared clock.")
     add_scenario_args(p)
     add_scheme_arg(p, "scheme whose receiver queue runs here")
-    p.add_argument("--listen", default="udpin:127.0.0.1:14560", metavar="udpin:HOST:PORT",
-                   help="where the vehicle listens; it replies to whichever peer sent to it last")
+    p.add_argument("--listen", action="append", default=None, metavar="udpin:HOST:PORT",
+                   help="where the vehicle listens (default udpin:127.0.0.1:14560); it replies to whichever peer "
+                        "sent to it last. With --count K: once (the K vehicles on PORT..PORT+K-1) or K times")
+    p.add_argument("--sysid", type=positive_int, default=1, metavar="S",
+                   help="system id of the (first) vehicle; vehicle S of the scenario's fleet (default 1)")
+    p.add_argument("--count", type=positive_int, default=None, metavar="K",
+                   help="host K vehicles in this process, system ids S..S+K-1, each its own endpoint, one loop "
+                        "(as ArduPilot's SITL runs instances; default: one per --listen)")
+    add_vehicles_arg(p, "the fleet the vehicles belong to")
     add_epoch_arg(p, "the BS's SYSTEM_TIME announcement, else the first C&C, assuming it arrived without delay")
-    add_out_arg(p, "write track.jsonl and vehicle.json here")
-    p.add_argument("--track", default=None, metavar="FILE", help="the track file (default: DIR/track.jsonl)")
+    add_out_arg(p, "write track.jsonl and vehicle.json here (a fleet: track-S.jsonl and vehicle-S.json each)")
+    p.add_argument("--track", default=None, metavar="FILE", help="the track file of one vehicle (default: "
+                   "DIR/track.jsonl)")
     p.add_argument("--failsafe-timeout", type=nonneg_float, default=3.0, metavar="S",
                    help="hold position after S wall seconds without a setpoint (ArduPilot GUID_TIMEOUT; 0 = off)")
     p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
@@ -77,10 +88,11 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     from vehicle_sim.params import ParamFileError
-    from vehicle_sim.runtime import Vehicle, VehicleConfig
+    from vehicle_sim.runtime import Vehicle, VehicleConfig, run_vehicles
     from vehicle_sim.telemetry import Home
 
-    from ...mavlink.endpoint import EndpointError
+    from ...mavlink.endpoint import EndpointError, parse_device
+    from ...records import vehicle_file
     from ..main import CliError
 
     sc = scenario_from_args(args)
@@ -89,28 +101,59 @@ def run(args: argparse.Namespace) -> int:
         scheme = dataclasses.replace(scheme, queue=args.queue)
     key = signing_key(args)
     out = out_dir(args)
-    track = args.track or (str(out / "track.jsonl") if out else None)
-    cfg = VehicleConfig(listen=args.listen, epoch=args.epoch, track=track,
-                        summary=str(out / "vehicle.json") if out else None,
-                        failsafe_timeout=args.failsafe_timeout or None, autopilot=args.autopilot,
-                        position_hz=args.position_hz, home=Home(*args.home) if args.home else Home(),
-                        signing_key=key, params_file=args.params, param_rate=args.param_rate,
-                        mission_retry=args.mission_timeout / 8, mission_timeout=args.mission_timeout)
+    listens = args.listen or ["udpin:127.0.0.1:14560"]
+    count = args.count or len(listens)
+    if len(listens) not in (1, count):
+        raise CliError(f"--listen: give it once or --count ({count}) times, not {len(listens)}")
+    if len(listens) == 1 and count > 1:
+        try:
+            kind, host, port = parse_device(listens[0])
+        except EndpointError as e:
+            raise CliError(f"--listen: {e}") from None
+        listens = [f"{kind}:{host}:{port + k}" for k in range(count)]
+    if args.track is not None and count > 1:
+        raise CliError("--track: one vehicle's; with --count the tracks go to --out DIR")
+    n = sc.fleet.vehicles
+    sysids = range(args.sysid, args.sysid + count)
+    if sysids[-1] > n:
+        raise CliError(f"--sysid/--count: system ids {sysids[0]}..{sysids[-1]} outside the scenario's fleet "
+                       f"1..{n} (give --vehicles N)")
+    vehicles = []
+
+    def config(sysid, listen):
+        track = args.track or (str(out / vehicle_file("track.jsonl", sysid, n)) if out else None)
+        return VehicleConfig(listen=listen, sysid=sysid, epoch=args.epoch, track=track,
+                             summary=str(out / vehicle_file("vehicle.json", sysid, n)) if out else None,
+                             failsafe_timeout=args.failsafe_timeout or None, autopilot=args.autopilot,
+                             position_hz=args.position_hz, home=Home(*args.home) if args.home else Home(),
+                             signing_key=key, params_file=args.params, param_rate=args.param_rate,
+                             mission_retry=args.mission_timeout / 8, mission_timeout=args.mission_timeout)
     try:
-        vehicle = Vehicle(sc, scheme, cfg)
-    except EndpointError as e:
-        raise CliError(f"--listen: {e}") from None
-    except ParamFileError as e:
-        raise CliError(f"--params: {e}") from None
-    except OSError as e:
-        raise CliError(f"--track: cannot write {track}: {e.strerror}") from None
+        for sysid, listen in zip(sysids, listens):
+            cfg = config(sysid, listen)
+            try:
+                vehicles.append(Vehicle(sc, scheme, cfg))
+            except EndpointError as e:
+                raise CliError(f"--listen: {e}") from None
+            except ParamFileError as e:
+                raise CliError(f"--params: {e}") from None
+            except OSError as e:
+                raise CliError(f"--track: cannot write {cfg.track}: {e.strerror}") from None
+    except CliError:
+        for v in vehicles:
+            v.endpoint.close()
+        raise
 
     def stop(name):
-        vehicle.stopped_by = vehicle.stopped_by or name
-        vehicle.stop_requested = True
+        for v in vehicles:
+            v.stopped_by = v.stopped_by or name
+            v.stop_requested = True
 
     on_stop_signals(stop)
-    print(f"gsrc-mav vehicle: {args.autopilot} stub sysid 1 on {args.listen}, scheme {args.scheme} "
-          f"({scheme.queue} queue){', signed commands only' if key else ''}", file=sys.stderr, flush=True)
-    vehicle.run()
-    return signal_exit_code(vehicle.stopped_by)
+    where = listens[0] if count == 1 else f"{listens[0]} .. {listens[-1]}"
+    ids = f"sysid {sysids[0]}" if count == 1 else f"{count} stubs sysid {sysids[0]}..{sysids[-1]}"
+    print(f"gsrc-mav vehicle: {args.autopilot} {'stub ' if count == 1 else ''}{ids} on {where}, scheme "
+          f"{args.scheme} ({scheme.queue} queue){', signed commands only' if key else ''}", file=sys.stderr,
+          flush=True)
+    run_vehicles(vehicles)
+    return signal_exit_code(vehicles[0].stopped_by)
