@@ -35,13 +35,17 @@ from pathlib import Path
 
 import numpy as np
 
+from ..model.fleet import served, vehicle_target
 from ..model.metrics import sample_times, squared_errors
 from ..model.scenario import Scenario
 from ..model.trajectories import build_trajectory
-from ..records import TraceLine, percentiles, read_json, read_jsonl, write_json_atomic
+from ..records import TraceLine, percentiles, read_json, read_jsonl, vehicle_file, write_json_atomic
 
 RUN_FILES = ("scenario.yaml", "trace.jsonl", "track.jsonl", "summary.json", "proxy-gcs.tlog", "proxy-vehicle.tlog",
              "bs.jsonl", "bs.json", "proxy.json", "vehicle.json", "bs.log", "proxy.log", "vehicle.log")
+# A fleet's per-vehicle files (docs/design.md §5): track-<sysid>.jsonl, vehicle-<sysid>.json, proxy-vehicle-<sysid>.tlog
+# and one log per vehicle process, vehicle-<first sysid>.log.
+FLEET_FILES = ("track-*.jsonl", "vehicle-*.json", "proxy-vehicle-*.tlog", "vehicle-*.log")
 POLL = 0.05                 # wall seconds between looks at the children
 STOP_GRACE = 5.0            # wall seconds a child gets to exit after SIGTERM before it is killed
 END_MARGIN = 0.3            # wall seconds past t = N_TTI T before the vehicle is stopped (its last report goes out)
@@ -68,6 +72,7 @@ class UpConfig:
     failsafe_timeout: float = 3.0              # the vehicle's, wall seconds (0: off)
     extra_timeout: float = 30.0                # wall seconds past the expected end before the run is abandoned
     bs_args: tuple[str, ...] = ()              # more arguments for the BS (tests: --handshake-delay)
+    per_process: int = 1                       # a fleet's vehicles hosted per vehicle process (vehicle --count)
 
 
 @dataclass
@@ -158,10 +163,23 @@ def default_run_dir(scheme: str, seed: int) -> Path:
     return Path("runs") / f"{stamp}-{scheme}-s{seed}"
 
 
-def child_argv(cfg: UpConfig, sc: Scenario, run_dir: Path, gcs_port: int, vehicle_port: int,
+def vehicle_groups(n: int, per_process: int) -> list[tuple[str, range]]:
+    """The vehicle processes of a fleet of ``n``: (child name, system ids), ``per_process`` vehicles each. One
+    vehicle's process is ``vehicle``; a fleet's ``vehicle-<first sysid>``."""
+    if n == 1:
+        return [("vehicle", range(1, 2))]
+    return [(f"vehicle-{a}", range(a, min(a + per_process, n + 1))) for a in range(1, n + 1, per_process)]
+
+
+def commands_due(sc: Scenario) -> int:
+    """The C&C frames the BS sends in a run: each vehicle's served TTIs (model/fleet.py), added over the fleet."""
+    return int(sum(served(sc, v, sc.timing.n_tti).sum() for v in range(sc.fleet.vehicles)))
+
+
+def child_argv(cfg: UpConfig, sc: Scenario, run_dir: Path, gcs_port: int, vehicle_ports: list[int],
                not_before: float | None = None) -> dict[str, list[str]]:
-    """The three command lines; every one carries the same scenario and scheme, none an epoch (the BS fixes it, no
-    earlier than ``not_before``)."""
+    """The command lines, vehicles first; every one carries the same scenario and scheme, none an epoch (the BS
+    fixes it, no earlier than ``not_before``). ``vehicle_ports``: one per vehicle, system ids 1..N in order."""
     common = ["--scenario", cfg.scenario_arg]
     for o in cfg.overrides:
         common += ["--set", o]
@@ -175,15 +193,18 @@ def child_argv(cfg: UpConfig, sc: Scenario, run_dir: Path, gcs_port: int, vehicl
     if cfg.checkpoint:
         bs += ["--checkpoint", cfg.checkpoint]
     bs += list(cfg.bs_args)
-    return {
-        "vehicle": py + ["vehicle", *common, "--listen", f"udpin:127.0.0.1:{vehicle_port}", "--out", d,
-                         "--failsafe-timeout", str(cfg.failsafe_timeout)],
-        "proxy": py + ["proxy", *common, "--seed", str(cfg.seed), "--gcs", f"udpin:127.0.0.1:{gcs_port}",
-                       "--vehicle", f"udpout:127.0.0.1:{vehicle_port}", "--trace", f"{d}/trace.jsonl",
-                       "--summary", f"{d}/proxy.json", "--tlog-dir", d,
-                       "--stop-after", str(sc.timing.n_tti), "--linger", "0.2"],
-        "bs": bs,
-    }
+    out = {}
+    for name, sysids in vehicle_groups(len(vehicle_ports), cfg.per_process):
+        listens = [a for s in sysids for a in ("--listen", f"udpin:127.0.0.1:{vehicle_ports[s - 1]}")]
+        ids = [] if name == "vehicle" else ["--sysid", str(sysids[0]), "--count", str(len(sysids))]
+        out[name] = py + ["vehicle", *common, *listens, *ids, "--out", d, "--failsafe-timeout",
+                          str(cfg.failsafe_timeout)]
+    to_vehicles = [a for port in vehicle_ports for a in ("--vehicle", f"udpout:127.0.0.1:{port}")]
+    out["proxy"] = py + ["proxy", *common, "--seed", str(cfg.seed), "--gcs", f"udpin:127.0.0.1:{gcs_port}",
+                         *to_vehicles, "--trace", f"{d}/trace.jsonl", "--summary", f"{d}/proxy.json",
+                         "--tlog-dir", d, "--stop-after", str(commands_due(sc)), "--linger", "0.2"]
+    out["bs"] = bs
+    return out
 
 
 class Launcher:
@@ -202,18 +223,20 @@ class Launcher:
 
         try:
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            for name in RUN_FILES:   # a reused directory: no file of an earlier run may pass for this one's
-                (self.run_dir / name).unlink(missing_ok=True)
+            # A reused directory: no file of an earlier run may pass for this one's.
+            for path in [self.run_dir / n for n in RUN_FILES] + [p for g in FLEET_FILES for p in self.run_dir.glob(g)]:
+                path.unlink(missing_ok=True)
             (self.run_dir / "scenario.yaml").write_text(yaml.safe_dump(self.sc.to_dict(), sort_keys=False))
         except OSError as e:
             raise LaunchError(f"--out: cannot write {self.run_dir}: {e.strerror}") from None
-        gcs_port = free_udp_port()
-        vehicle_port = free_udp_port()
-        while vehicle_port == gcs_port:
-            vehicle_port = free_udp_port()
+        ports: list[int] = []
+        while len(ports) < 1 + self.sc.fleet.vehicles:    # the GCS side's, then one per vehicle, all distinct
+            port = free_udp_port()
+            if port not in ports:
+                ports.append(port)
         not_before = time.time() + self.cfg.lead if self.cfg.lead > 0 else None
         state = RunState(self.run_dir, self.sc, self.cfg.scheme, self.cfg.seed)
-        for name, argv in child_argv(self.cfg, self.sc, self.run_dir, gcs_port, vehicle_port, not_before).items():
+        for name, argv in child_argv(self.cfg, self.sc, self.run_dir, ports[0], ports[1:], not_before).items():
             state.children[name] = Child(name, argv, self.run_dir / f"{name}.log")
         return state
 
@@ -276,6 +299,7 @@ class Launcher:
         # Until t = 0 is known, the BS's handshake timeout bounds the wait (it exits when that passes).
         t_end_wall = time.time() + self.cfg.lead + self.cfg.handshake_timeout + duration
         kids = state.children
+        vehicles = [c for name, c in kids.items() if name.startswith("vehicle")]
         try:
             self._start(state)
             while True:
@@ -295,8 +319,9 @@ class Launcher:
                     why = c.last_line()
                     self.error = f"{c.name} {c.death()}" + (f": {why}" if why else "")
                     break
-                if kids["vehicle"].returncode is not None and not kids["vehicle"].stopped:
-                    self.error = "vehicle exited before the end of the run"
+                gone = [c for c in vehicles if c.returncode is not None and not c.stopped]
+                if gone:
+                    self.error = f"{gone[0].name} exited before the end of the run"
                     break
                 now = time.time()
                 settled = kids["proxy"].returncode is not None or now >= t_end_wall + END_MARGIN + PROXY_GRACE
@@ -308,8 +333,8 @@ class Launcher:
                     break
                 time.sleep(POLL)
         finally:
-            for name in ("bs", "proxy", "vehicle"):   # upstream first, so nothing sends into a closed socket
-                self._stop(kids[name])
+            for child in (kids["bs"], kids["proxy"], *vehicles):   # upstream first: nothing sends into a closed socket
+                self._stop(child)
             self._reap(state)
         if on_tick is not None:
             on_tick(state)
@@ -321,67 +346,113 @@ class Launcher:
     def summary(self, state: RunState) -> dict:
         d = state.run_dir
         sc = self.sc
+        n = sc.fleet.vehicles
         bs = read_json(d / "bs.json") or {}
         proxy = read_json(d / "proxy.json") or {}
-        vehicle = read_json(d / "vehicle.json") or {}
         trace: list[TraceLine] = read_jsonl(d / "trace.jsonl")
-        score = score_track(sc, d / "track.jsonl")
+        base = build_trajectory(sc)
+        per, vehicles = [], []
+        for sysid in range(1, n + 1):
+            lines = trace if n == 1 else [r for r in trace if r.get("sysid") == sysid]
+            score = score_track(sc, d / vehicle_file("track.jsonl", sysid, n), vehicle_target(sc, base, sysid - 1))
+            vehicles.append(read_json(d / vehicle_file("vehicle.json", sysid, n)) or {})
+            per.append({"sysid": sysid, **_trace_counts(lines), **score,
+                        "commands_accepted_by_vehicle": vehicles[-1].get("setpoints_accepted")})
+        counts = _trace_counts(trace)
         sent = bs.get("commands_sent", 0)
-        delivered = sum(1 for r in trace if r.get("delivered"))
-        lost = sum(1 for r in trace if r.get("final") and not r.get("delivered"))
-        transmissions = sum(r.get("transmissions", 0) for r in trace)
-        released = [r["release_error_us"] for r in trace if r.get("release_error_us") is not None]
-        released_wall = [r["release_error_wall_us"] for r in trace if r.get("release_error_wall_us") is not None]
-        # The proxy's own share: a frame that reached it after its arrival time was due cannot go out on time.
-        # (a frame held behind an earlier one of its side was due once that one left: wall_scheduled + the hold)
-        own_wall = [1e6 * (r["wall_release"] - max(r["wall_scheduled"] + 1e-6 * (r.get("held_for_order_us") or 0.0),
-                                                   r["wall_received"])) for r in trace
-                    if r.get("wall_release") is not None]
-        late_in = sum(1 for r in trace
-                      if r.get("wall_release") is not None and r["wall_received"] > r["wall_scheduled"])
         # A failed run (a child died, the run timed out) or one that sent no command has no score: the track
         # then shows where the vehicle hovered, not what the scheme did. A run stopped by a signal is scored on
-        # what it flew.
+        # what it flew. A fleet's MSE is the mean of its vehicles' (docs/design.md §3, "A fleet").
         valid = self.error is None and sent > 0
+        mses = [v["mse"] for v in per]
+        t_covered = min(v["t_covered"] for v in per)
         partial = (self.stop_signal is not None or self.error is not None or not bs.get("complete", False)
-                   or score["t_covered"] + 1e-12 < sc.timing.n_tti * sc.timing.tti)
-        return {
+                   or t_covered + 1e-12 < sc.timing.n_tti * sc.timing.tti)
+        accepted = [v["commands_accepted_by_vehicle"] for v in per]
+        out = {
             "scheme": self.cfg.scheme,
             "seed": self.cfg.seed,
             "partial": bool(partial),
             "error": self.error,
             "stopped_by": signal.Signals(self.stop_signal).name if self.stop_signal else None,
             "valid": valid,
-            "mse": score["mse"] if valid else None,
-            "mse_samples": score["mse_samples"] if valid else 0,     # N_TTI * N_M for a whole run
-            "avg_transmissions": transmissions / len(trace) if trace else None,
-            "loss_rate": lost / (delivered + lost) if delivered + lost else None,
+            "mse": float(np.mean(mses)) if valid and None not in mses else None,
+            "mse_samples": sum(v["mse_samples"] for v in per) if valid else 0,     # N_TTI * N_M a vehicle
+            **{k: counts[k] for k in ("avg_transmissions", "loss_rate")},
             "commands_sent": sent,
-            "commands_delivered": delivered,
-            "commands_lost": lost,
-            "commands_accepted_by_vehicle": vehicle.get("setpoints_accepted"),
-            "release_error_us": percentiles(released),
-            "release_error_wall_us": percentiles(released_wall),
-            "release_error_proxy_wall_us": percentiles(own_wall),
-            "commands_reaching_proxy_after_arrival_time": late_in,
+            **{k: counts[k] for k in ("commands_delivered", "commands_lost")},
+            "commands_accepted_by_vehicle": None if None in accepted else sum(accepted),
+            **{k: counts[k] for k in ("release_error_us", "release_error_wall_us", "release_error_proxy_wall_us",
+                                      "commands_reaching_proxy_after_arrival_time")},
             "bs_send_late_wall_us": {"p50": bs.get("send_late_us_p50"), "p99": bs.get("send_late_us_p99")},
             "link": {k: proxy.get(k) for k in ("cc_received", "cc_delivered", "cc_lost", "cc_pending", "repetitions",
                                                "repetitions_beyond_first", "queue_drops", "malformed_dropped_gcs",
                                                "malformed_dropped_vehicle", "frames_gcs_to_vehicle",
                                                "frames_vehicle_to_gcs", "radio_status_sent", "send_errors",
                                                "radio")},     # the radio's accounts (docs/radio.md); None: clean
-            "vehicle": {k: vehicle.get(k) for k in ("ttis_run", "duplicates_dropped", "queue_dropped", "failsafes",
-                                                    "setpoints_rejected", "setpoints_ignored_not_offboard",
-                                                    "bad_frames", "armed", "mode")},
-            "t_covered": score["t_covered"],
+            "vehicle": _vehicle_counts(vehicles),
+            "t_covered": t_covered,
             "n_tti": sc.timing.n_tti,
             "time_scale": sc.emulation.time_scale,
             "epoch": state.epoch,
             "epoch_source": {"bs": bs.get("epoch_source"), "proxy": proxy.get("epoch_source"),
-                             "vehicle": vehicle.get("epoch_source")},
+                             "vehicle": vehicles[0].get("epoch_source")},
             "exit_codes": {n: c.returncode for n, c in state.children.items()},
             "run_dir": str(d),
         }
+        if n > 1:
+            out["sharing"] = sc.fleet.sharing
+            for v in per:     # a vehicle's score is the run's when the run has one
+                if not valid:
+                    v["mse"], v["mse_samples"] = None, 0
+            out["vehicles"] = per
+        return out
+
+
+VEHICLE_KEYS = ("ttis_run", "duplicates_dropped", "queue_dropped", "failsafes", "setpoints_rejected",
+                "setpoints_ignored_not_offboard", "bad_frames", "armed", "mode")
+
+
+def _vehicle_counts(vehicles: list[dict]) -> dict:
+    """The vehicles' own counts (vehicle.json): one vehicle's as they are; a fleet's added (``armed``: all armed;
+    ``ttis_run``: the fewest; ``mode``: the one mode, or the list of them)."""
+    if len(vehicles) == 1:
+        return {k: vehicles[0].get(k) for k in VEHICLE_KEYS}
+    out = {}
+    for k in VEHICLE_KEYS:
+        values = [v.get(k) for v in vehicles]
+        if None in values:
+            out[k] = None
+        elif k == "armed":
+            out[k] = all(values)
+        elif k == "ttis_run":
+            out[k] = min(values)
+        elif k == "mode":
+            out[k] = values[0] if len(set(values)) == 1 else values
+        else:
+            out[k] = sum(values)
+    return out
+
+
+def _trace_counts(trace: list[TraceLine]) -> dict:
+    """What the proxy's trace says of the commands in ``trace`` (a run's, or one vehicle's lines)."""
+    delivered = sum(1 for r in trace if r.get("delivered"))
+    lost = sum(1 for r in trace if r.get("final") and not r.get("delivered"))
+    transmissions = sum(r.get("transmissions", 0) for r in trace)
+    released = [r["release_error_us"] for r in trace if r.get("release_error_us") is not None]
+    released_wall = [r["release_error_wall_us"] for r in trace if r.get("release_error_wall_us") is not None]
+    # The proxy's own share: a frame that reached it after its arrival time was due cannot go out on time.
+    # (a frame held behind an earlier one of its side was due once that one left: wall_scheduled + the hold)
+    own_wall = [1e6 * (r["wall_release"] - max(r["wall_scheduled"] + 1e-6 * (r.get("held_for_order_us") or 0.0),
+                                               r["wall_received"])) for r in trace
+                if r.get("wall_release") is not None]
+    late_in = sum(1 for r in trace if r.get("wall_release") is not None and r["wall_received"] > r["wall_scheduled"])
+    return {"avg_transmissions": transmissions / len(trace) if trace else None,
+            "loss_rate": lost / (delivered + lost) if delivered + lost else None,
+            "commands_delivered": delivered, "commands_lost": lost,
+            "release_error_us": percentiles(released), "release_error_wall_us": percentiles(released_wall),
+            "release_error_proxy_wall_us": percentiles(own_wall),
+            "commands_reaching_proxy_after_arrival_time": late_in}
 
 
 def covered_mse(times, points, target, n_m: int) -> tuple[float | None, int]:
@@ -397,10 +468,11 @@ def covered_mse(times, points, target, n_m: int) -> tuple[float | None, int]:
     return float(se[covered].mean()), int(covered.sum())
 
 
-def score_track(sc: Scenario, path: Path) -> dict:
-    """Eq. 9 on the vehicle's track file; ``t_covered`` is how far (emulated s) the track reaches."""
+def score_track(sc: Scenario, path: Path, target=None) -> dict:
+    """Eq. 9 on a vehicle's track file against ``target`` (default: the scenario's trajectory); ``t_covered`` is how
+    far (emulated s) the track reaches."""
     from vehicle_sim.track import read_track, track_arrays
 
     times, points = track_arrays(read_track(path)) if path.exists() else (np.zeros(0), np.zeros((0, 3)))
-    value, n = covered_mse(times, points, build_trajectory(sc), sc.timing.n_m)
+    value, n = covered_mse(times, points, target if target is not None else build_trajectory(sc), sc.timing.n_m)
     return {"mse": value, "mse_samples": n, "t_covered": float(times[-1]) if times.size else 0.0}

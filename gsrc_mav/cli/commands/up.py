@@ -12,7 +12,10 @@ from .common import (
     add_scenario_args,
     add_scheme_arg,
     add_seed_arg,
+    add_vehicles_arg,
+    fleet_refusal,
     nonneg_float,
+    positive_int,
     print_json,
     scenario_from_args,
     scenario_overrides,
@@ -30,6 +33,10 @@ def register(sub) -> None:
                                    "Ctrl-C stops all three and writes the summary marked partial.")
     add_scenario_args(p)
     add_radio_arg(p)
+    add_vehicles_arg(p, "N vehicle stubs, system ids 1..N, each its own port, trajectory, link and C&C stream")
+    p.add_argument("--per-process", type=positive_int, default=1, metavar="K",
+                   help="with --vehicles: host K vehicles in each vehicle process (gsrc-mav vehicle --count; "
+                        "default 1, a process each)")
     add_scheme_arg(p, "tucf, vaqom, deeppro, gsrc, or one of the scenario's schemes")
     add_seed_arg(p, "seed of the proxy's channel draws")
     add_out_arg(p, "run directory (default runs/<UTC>-<scheme>-s<seed>)")
@@ -66,12 +73,12 @@ def run(args: argparse.Namespace) -> int:
 
     sc = scenario_from_args(args)
     sc.scheme(args.scheme)      # an unknown scheme: one line, before anything starts
-    refusal = radio_refusal(sc)
+    refusal = fleet_refusal(sc) or radio_refusal(sc)
     if refusal is not None:
         raise CliError(refusal)
     cfg = UpConfig(scenario_arg=args.scenario, overrides=tuple(scenario_overrides(args)), scheme=args.scheme,
                    seed=args.seed, out=args.out, checkpoint=args.checkpoint, lead=args.lead,
-                   failsafe_timeout=args.failsafe_timeout)
+                   failsafe_timeout=args.failsafe_timeout, per_process=args.per_process)
     launcher = Launcher(sc, cfg)
 
     def stop(signum, _frame):
