@@ -73,23 +73,27 @@ def _wait_for_line(proc: subprocess.Popen, needle: str, timeout: float) -> str:
 
 @contextlib.contextmanager
 def stack(out: Path, autopilot: str = "px4", scheme: str = "tucf", scenario: str = "realistic",
-          vehicle_args: tuple = (), proxy_args: tuple = (), seed: int = 1):
+          vehicle_args: tuple = (), proxy_args: tuple = (), seed: int = 1, vehicles: int = 1):
     """Vehicle stub + proxy on free ports; yields the URL a GCS connects to (``udpout:127.0.0.1:PORT``) and the
     two processes. On exit both are stopped and their summaries are in ``out`` (vehicle.json, proxy.json), beside the
-    proxy's trace and tlogs."""
+    proxy's trace and tlogs. ``vehicles`` > 1: that many stubs (system ids 1..N) in the one vehicle process, a
+    vehicle side each in the proxy."""
     out.mkdir(parents=True, exist_ok=True)
-    gcs_port, veh_port = free_udp_port(), free_udp_port()
+    gcs_port = free_udp_port()
+    ports = [free_udp_port() for _ in range(vehicles)]
+    fleet = ["--vehicles", str(vehicles)] if vehicles > 1 else []
     py = [sys.executable, "-m", "gsrc_mav"]
     procs = []
     try:
         veh = subprocess.Popen(py + ["vehicle", "--scenario", scenario, "--scheme", scheme, "--autopilot", autopilot,
-                                     "--listen", f"udpin:127.0.0.1:{veh_port}", "--out", str(out), *vehicle_args],
+                                     *[a for p in ports for a in ("--listen", f"udpin:127.0.0.1:{p}")], *fleet,
+                                     "--out", str(out), *vehicle_args],
                                cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
         procs.append(veh)
-        _wait_for_line(veh, "stub sysid", 30)
+        _wait_for_line(veh, "sysid", 30)
         proxy = subprocess.Popen(py + ["proxy", "--scenario", scenario, "--scheme", scheme, "--seed", str(seed),
-                                       "--gcs", f"udpin:127.0.0.1:{gcs_port}",
-                                       "--vehicle", f"udpout:127.0.0.1:{veh_port}",
+                                       "--gcs", f"udpin:127.0.0.1:{gcs_port}", *fleet,
+                                       *[a for p in ports for a in ("--vehicle", f"udpout:127.0.0.1:{p}")],
                                        "--trace", str(out / "trace.jsonl"), "--summary", str(out / "proxy.json"),
                                        "--tlog-dir", str(out), *proxy_args],
                                  cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
