@@ -133,3 +133,44 @@ def test_with_a_radio_its_state_shows_on_one_line_and_still_fits_80_by_24(tmp_pa
     radio = next(line for line in lines if "radio sik-lossy" in line)
     # air queue fill = 100 - txbuf of each radio's latest RADIO_STATUS
     assert "GCS buf 2% rssi 67/66 err 21" in radio and "UAV buf 60% rssi 66/67 err 2" in radio
+
+
+def test_a_fleet_of_16_shows_the_worst_rows_that_fit_at_80_by_24_and_the_totals(tmp_path):
+    n, n_tti = 16, 20
+    sc = load_scenario("paper", [f"fleet.vehicles={n}"])
+    with open(tmp_path / "trace.jsonl", "w") as f:
+        for sysid in range(1, n + 1):            # vehicle s loses its first s - 1 commands of 20
+            for i in range(1, n_tti + 1):
+                lost = i < sysid
+                f.write(json.dumps({"n": i - 1, "i": i, "t_gen": (i - 1) * 1e-3, "transmissions": 2,
+                                    "repetitions": [], "delivered": not lost, "final": True, "sysid": sysid}) + "\n")
+    from gsrc_mav.model.fleet import offsets
+
+    for sysid in range(1, n + 1):               # vehicle s flies its trajectory s metres off in x, every TTI end
+        off = offsets(sc)[sysid - 1]
+        with open(tmp_path / f"track-{sysid}.jsonl", "w") as f:
+            for i in range(n_tti + 1):
+                p = [80.0 + 3000.0 * i * 1e-3 + sysid + off[0], 80.0 + 2000.0 * i * 1e-3 + off[1], 20.0 + off[2]]
+                f.write(json.dumps({"t": i * 1e-3, "event": "tti_end", "p": p, "tti": i}) + "\n")
+    state = RunState(tmp_path, sc, "tucf", 0, time.time() - 20.0)
+    feed = RunFeed(state)
+    feed.update()
+    try:
+        lines = render(feed, 80, 24)
+    finally:
+        feed.close()
+    assert len(lines) <= 24 and all(len(line) <= 80 for line in lines)
+    assert lines[0].startswith("╭") and lines[-1].startswith("╰")
+    k = next(j for j, line in enumerate(lines) if "fleet: 16 vehicles" in line)
+    rows = [line.strip("│ ").split() for line in lines[k + 3:-1]]
+    # 24 lines: the panel 2, progress 2, counters 2, the table's title, header and rule 3: 15 rows, so the worst 13
+    # by MSE (an offset of s metres: MSE s^2, vehicles 4..16), a line for the 3 others, and the totals.
+    assert len(rows) == 15
+    assert [r[0] for r in rows[:13]] == [str(s) for s in range(4, 17)]
+    assert rows[13][:2] == ["+3", "more"]
+    # By hand: vehicle s delivered 21 - s of 20; all: 20 * 16 - (0 + 1 + ... + 15) = 200 delivered, 120 lost.
+    assert rows[0][:3] == ["4", "17", "3"] and rows[12][:3] == ["16", "5", "15"]
+    assert rows[14][:4] == ["all", "200", "120", f"{120 / 320:.3f}"]
+    assert float(rows[12][5]) == pytest.approx(16.0 ** 2, abs=0.05)
+    mean = sum(s * s for s in range(1, n + 1)) / n
+    assert float(rows[14][5]) == pytest.approx(mean, abs=0.05)

@@ -62,7 +62,8 @@ def test_mavproxy_picks_each_vehicle_by_system_id_and_arms_it_through_the_proxy(
     assert [vehicles[s]["armed"] for s in (1, 2, 3)] == [False, True, True]
     assert [vehicles[s]["mode"] for s in (1, 2, 3)] == ["STABILIZE", "GUIDED", "GUIDED"]
     # Independently of the stubs' summaries: the HEARTBEATs that crossed the proxy to the GCS say the same.
-    beats = [f for f in _tlog_frames(out / "proxy-gcs.tlog") if f.get_type() == "HEARTBEAT" and f.get_srcComponent() == 1]
+    beats = [f for f in _tlog_frames(out / "proxy-gcs.tlog")
+             if f.get_type() == "HEARTBEAT" and f.get_srcComponent() == 1]
     last = {b.get_srcSystem(): b for b in beats}
     assert sorted(last) == [1, 2, 3]
     assert [bool(last[s].base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED) for s in (1, 2, 3)] == \

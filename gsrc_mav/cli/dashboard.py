@@ -23,8 +23,9 @@ from rich.text import Text
 
 from emulator.radio import RADIO_SYSID
 
+from ..model.fleet import vehicle_target
 from ..model.trajectories import build_trajectory
-from ..records import TraceLine, TrackLine
+from ..records import TraceLine, TrackLine, vehicle_file
 from .launcher import RunState, covered_mse
 
 SPARK = "▁▂▃▄▅▆▇█"
@@ -120,32 +121,29 @@ class RadioFeed:
             tail.close()
 
 
-class RunFeed:
-    """The state the dashboard shows, updated from the run directory at every tick."""
+class TrackFeed:
+    """One vehicle as the dashboard holds it: its commands' outcomes, its track (points, ||p - g|| at each TTI end,
+    the latest record and its queue) against its own trajectory."""
 
-    def __init__(self, state: RunState):
-        self.state = state
-        sc = state.sc
-        self.target = build_trajectory(sc)
-        self.n_m = sc.timing.n_m
-        self.trace = Tail(state.run_dir / "trace.jsonl")
-        self.track = Tail(state.run_dir / "track.jsonl")
-        self.recent: deque[TraceLine] = deque(maxlen=RECENT)
+    def __init__(self, sysid: int, path: Path, target, n_m: int):
+        self.sysid = sysid
+        self.target = target
+        self.n_m = n_m
+        self.track = Tail(path)
         self.delivered = self.lost = self.transmissions = 0
         self.times: list[float] = []
         self.points: list[list[float]] = []
         self.errors: list[float] = []            # ||p - g|| at each TTI end
         self.last: TrackLine | None = None       # the latest track record (its queue)
-        self.radio = RadioFeed(state.run_dir, sc.radio.preset) if sc.radio.enabled else None
+
+    def count(self, r: TraceLine) -> None:
+        self.transmissions += r.get("transmissions", 0)
+        if r.get("delivered"):
+            self.delivered += 1
+        elif r.get("final"):
+            self.lost += 1
 
     def update(self) -> None:
-        for r in self.trace.lines():
-            self.recent.append(r)
-            self.transmissions += r.get("transmissions", 0)
-            if r.get("delivered"):
-                self.delivered += 1
-            elif r.get("final"):
-                self.lost += 1
         for r in self.track.lines():
             if "t" not in r or "p" not in r:
                 continue
@@ -159,16 +157,60 @@ class RunFeed:
                 self.points.append(r["p"])
             if r.get("event") == "tti_end":
                 self.errors.append(float(np.linalg.norm(np.asarray(r["p"]) - self.target.at(np.array([r["t"]]))[0])))
-        if self.radio is not None:
-            self.radio.update()
 
     def running_mse(self) -> float | None:
         """Eq. 9 over the sample points the track already covers (the whole episode's MSE once it ends)."""
         return covered_mse(self.times, self.points, self.target, self.n_m)[0]
 
+
+class RunFeed:
+    """The state the dashboard shows, updated from the run directory at every tick: the run's counts and each
+    vehicle's (``vehicles``, a :class:`TrackFeed` per system id; one vehicle's fields are the run's)."""
+
+    def __init__(self, state: RunState):
+        self.state = state
+        sc = state.sc
+        n = sc.fleet.vehicles
+        base = build_trajectory(sc)
+        self.vehicles = [TrackFeed(s, state.run_dir / vehicle_file("track.jsonl", s, n),
+                                   vehicle_target(sc, base, s - 1), sc.timing.n_m) for s in range(1, n + 1)]
+        self.trace = Tail(state.run_dir / "trace.jsonl")
+        self.recent: deque[TraceLine] = deque(maxlen=RECENT)
+        self.delivered = self.lost = self.transmissions = 0
+        self.radio = RadioFeed(state.run_dir, sc.radio.preset) if sc.radio.enabled else None
+
+    def __getattr__(self, name):
+        # The first vehicle's track (the only one's, the paper's case): times, points, errors, last.
+        if name in ("times", "points", "errors", "last"):
+            return getattr(self.__dict__["vehicles"][0], name)
+        raise AttributeError(name)
+
+    def update(self) -> None:
+        one = len(self.vehicles) == 1
+        for r in self.trace.lines():
+            self.recent.append(r)
+            self.transmissions += r.get("transmissions", 0)
+            if r.get("delivered"):
+                self.delivered += 1
+            elif r.get("final"):
+                self.lost += 1
+            sysid = 1 if one else r.get("sysid")
+            if isinstance(sysid, int) and 1 <= sysid <= len(self.vehicles):
+                self.vehicles[sysid - 1].count(r)
+        for v in self.vehicles:
+            v.update()
+        if self.radio is not None:
+            self.radio.update()
+
+    def running_mse(self) -> float | None:
+        """Eq. 9 so far: one vehicle's, or the mean of a fleet's once each has a score."""
+        scores = [v.running_mse() for v in self.vehicles]
+        return None if None in scores else float(np.mean(scores))
+
     def close(self) -> None:
         self.trace.close()
-        self.track.close()
+        for v in self.vehicles:
+            v.track.close()
         if self.radio is not None:
             self.radio.close()
 
@@ -309,6 +351,45 @@ def render_radio(feed: RunFeed, width: int = 76) -> Text:
     return Text("  ".join(parts), no_wrap=True)
 
 
+FLEET_COLUMNS = ("sys", "delivered", "lost", "loss", "tx/cmd", "MSE m²", "‖p−g‖ m")
+
+
+def _fleet_cells(label: str, delivered: int, lost: int, tx: int, mse, err) -> tuple[str, ...]:
+    final = delivered + lost
+    return (label, str(delivered), str(lost), f"{lost / final:.3f}" if final else "—",
+            f"{tx / final:.2f}" if final else "—", "—" if mse is None else f"{mse:.1f}",
+            "—" if err is None else f"{err:.1f}")
+
+
+def render_fleet(feed: RunFeed, rows: int) -> Table:
+    """A row per vehicle while they fit in ``rows`` with the totals; else the worst (by running MSE, then loss)
+    in the room left, a line counting the others, and the totals."""
+    vehicles = feed.vehicles
+    n = len(vehicles)
+    scored = [(v, v.running_mse()) for v in vehicles]
+    if n + 1 <= rows:
+        shown, title = scored, f"fleet: {n} vehicles"
+    else:
+        k = max(rows - 2, 0)
+        worst = sorted(scored, key=lambda vm: (-1 if vm[1] is None else vm[1],
+                                               vm[0].lost / max(vm[0].delivered + vm[0].lost, 1)), reverse=True)[:k]
+        shown, title = sorted(worst, key=lambda vm: vm[0].sysid), f"fleet: {n} vehicles, the worst {k} by MSE"
+    tab = _table(title)
+    for col in FLEET_COLUMNS:
+        tab.add_column(col, justify="right", no_wrap=True)
+    for v, mse in shown:
+        tab.add_row(*_fleet_cells(str(v.sysid), v.delivered, v.lost, v.transmissions, mse,
+                                  v.errors[-1] if v.errors else None))
+    if len(shown) < n and rows >= 2:
+        tab.add_row(f"+{n - len(shown)}", "more", "", "", "", "", "", style="dim")
+    if rows >= 1:
+        errs = [v.errors[-1] for v in vehicles if v.errors]
+        tab.add_row(*_fleet_cells("all", feed.delivered, feed.lost, feed.transmissions, feed.running_mse(),
+                                  max(errs) if errs else None), style="bold")
+    tab.expand = True
+    return tab
+
+
 FIXED_LINES = 2 + 2 + 2    # the panel's border, the progress lines, the counters
 TABLE_LINES = 3            # a table's title, header and rule
 
@@ -330,6 +411,11 @@ class Dashboard:
             parts.append(render_radio(feed, width))
             one -= 1
         two = one - TABLE_LINES                            # rows for both
+        if len(feed.vehicles) > 1:                         # a fleet: a row per vehicle instead of its details
+            if one >= 1:
+                parts.append(render_fleet(feed, one))
+            yield Panel(Group(*parts), title="gsrc-mav up", border_style="blue")
+            return
         queue_len = len((feed.last or {}).get("queue") or [])
         cmd_rows = min(len(feed.recent), RECENT)
         if two >= 2:
