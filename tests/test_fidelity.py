@@ -116,3 +116,28 @@ def test_the_proxy_draws_at_the_vehicles_own_position_over_loopback(tmp_path):
     proxy = json.loads((run_dir / "proxy.json").read_text())
     assert proxy["position_reports_stamped"] > 0 and proxy["position_stamps_refused"] == 0
     assert proxy["draws_before_position_report"] == len(reps) - len(reported)
+
+
+def test_a_fleet_s_socket_run_pairs_vehicle_by_vehicle_with_its_simulator_twins(tmp_path):
+    # A fleet of 3, round-robin: vehicle v's link draws the simulator's vehicle v stream (run 0 of the seed), its
+    # commands come every third TTI; each vehicle meets its twin's channel outcomes, and its MSE is bounded by its
+    # lag as the single UAV's is.
+    n, vehicles = 24, 3
+    overrides = [f"timing.n_tti={n}", f"fleet.vehicles={vehicles}", "fleet.sharing=round-robin"]
+    sc = load_scenario("paper", overrides)
+    result = fidelity(sc, "paper", overrides, ["tucf"], runs=1, sim_runs=50, seed=7, lead=0.0, out=tmp_path)
+    p = result["tucf"]["paired"]
+    assert p["runs"] == vehicles and p["same_channel_outcomes"] == vehicles
+    assert [v["sysid"] for v in p["vehicles"]] == [1, 2, 3]
+    d = tmp_path / "tucf-s7"
+    s = json.loads((d / "summary.json").read_text())
+    v_max = float(np.hypot(3000.0, 2000.0))
+    for sysid in range(1, vehicles + 1):
+        trace = {x["i"]: x for x in read_jsonl(d / "trace.jsonl") if x["sysid"] == sysid}
+        assert sorted(trace) == list(range(sysid, n + 1, vehicles))      # TTI i is vehicle (i - 1) mod 3's
+        lag = sum(max(0.0, rec["t"] - trace[rec["i"]]["t_arrival"])
+                  for rec in read_jsonl(d / f"track-{sysid}.jsonl") if rec.get("event") == "arrival")
+        tw = twin(sc, "tucf", 7, vehicle=sysid - 1)
+        assert abs(np.sqrt(s["vehicles"][sysid - 1]["mse"]) - np.sqrt(tw.mse)) <= v_max * lag + 1e-6
+    # The fleet's MSE is the mean of its vehicles', the simulator's likewise (docs/design.md §3).
+    assert s["mse"] == pytest.approx(np.mean([v["mse"] for v in s["vehicles"]]), rel=1e-12)

@@ -33,7 +33,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli.commands.common import add_scenario_args, positive_int, print_json, scenario_from_args, seed_int
+from ..cli.commands.common import (
+    add_scenario_args,
+    add_vehicles_arg,
+    positive_int,
+    print_json,
+    scenario_from_args,
+    scenario_overrides,
+    seed_int,
+)
 
 
 class LateReleaseChannel:
@@ -71,19 +79,20 @@ class RecordingChannel:
         return getattr(self.channel, name)
 
 
-def twin(sc, scheme_name: str, seed: int, channel=None):
-    """The simulator episode with the channel draws of the socket run with proxy seed ``seed``."""
+def twin(sc, scheme_name: str, seed: int, channel=None, vehicle: int = 0):
+    """The simulator episode with the channel draws of the socket run with proxy seed ``seed``: run 0 of the seed,
+    of the fleet's vehicle ``vehicle`` (0-based; system id vehicle + 1)."""
     from ..sim.simulator import run_scheme
 
-    return run_scheme(sc, scheme_name, 1, seed, channel=channel)[0]
+    return run_scheme(sc, scheme_name, 1, seed, channel=channel, vehicle=vehicle)[0]
 
 
-def twin_positions(sc, scheme_name: str, seed: int):
+def twin_positions(sc, scheme_name: str, seed: int, vehicle: int = 0):
     """The twin episode and the UAV's position at each of its repetitions, by (command i, repetition k)."""
     from ..model.channel import A2GChannel
 
     rec = RecordingChannel(A2GChannel(sc.channel))
-    tw = twin(sc, scheme_name, seed, channel=rec)
+    tw = twin(sc, scheme_name, seed, channel=rec, vehicle=vehicle)
     keys = [(r.command.i, rep.k) for r in tw.records for rep in r.link.sent]
     return tw, dict(zip(keys, rec.positions))
 
@@ -95,11 +104,13 @@ def float32_bound(p) -> float:
     return float(np.linalg.norm(np.spacing(np.abs(p).astype(np.float32)).astype(float))) + 2e-6
 
 
-def vehicle_path(run_dir: Path):
+def vehicle_path(run_dir: Path, sysid: int = 1, vehicles: int = 1):
     """The vehicle's own position at emulated t, from the breakpoints of its track (the path is linear between)."""
     from vehicle_sim.track import read_track, track_arrays
 
-    times, points = track_arrays(read_track(run_dir / "track.jsonl"))
+    from ..records import vehicle_file
+
+    times, points = track_arrays(read_track(run_dir / vehicle_file("track.jsonl", sysid, vehicles)))
     return lambda t: np.array([np.interp(t, times, points[:, c]) for c in range(3)])
 
 
@@ -130,7 +141,12 @@ def command_flip_kind(p_prev, p_vehicle, p_twin) -> str:
     return "rounding" if np.linalg.norm(p_prev - p_twin) <= float32_bound(p_twin) else "lag"
 
 
-def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
+def _of_vehicle(lines: list[dict], sysid: int, vehicles: int) -> list[dict]:
+    """A fleet's trace or bs.jsonl lines of one vehicle (they carry its ``sysid``); one vehicle's are all."""
+    return lines if vehicles == 1 else [r for r in lines if r.get("sysid") == sysid]
+
+
+def position_check(sc, scheme: str, run_dir: Path, seed: int, sysid: int = 1) -> dict:
     """Each repetition the proxy drew (its trace) against the vehicle's own position at t_send (its track) and the
     twin's; the first repetition whose decoding differs from the twin's, classified by what moved the position:
 
@@ -153,11 +169,12 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
     from ..model.draws import StreamDraws, stream_key
     from ..records import read_jsonl
 
-    tw, at_twin = twin_positions(sc, scheme, seed)
-    own = vehicle_path(run_dir)
-    trace = sorted(read_jsonl(run_dir / "trace.jsonl"), key=lambda r: r["n"])
+    n_veh = sc.fleet.vehicles
+    tw, at_twin = twin_positions(sc, scheme, seed, sysid - 1)
+    own = vehicle_path(run_dir, sysid, n_veh)
+    trace = sorted(_of_vehicle(read_jsonl(run_dir / "trace.jsonl"), sysid, n_veh), key=lambda r: r["n"])
     channel = A2GChannel(sc.channel)
-    draws = StreamDraws(stream_key(seed, 0))
+    draws = StreamDraws(stream_key(seed, 0, sysid - 1))
     twin_decoded = {(r.command.i, rep.k): rep.transmission.decoded for r in tw.records for rep in r.link.sent}
     n = off = 0
     worst_own = worst_twin = 0.0
@@ -178,7 +195,7 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
                 kind = flip_kind(p, mine, p_tw, channel, draws.command(key[0]).repetition(key[1]))
                 flip = {"kind": kind, "i": key[0], "k": key[1], "decoded": r["decoded"],
                         "from_vehicle_m": d_own, "from_twin_m": float(np.linalg.norm(p - p_tw))}
-    bs = read_jsonl(run_dir / "bs.jsonl")
+    bs = _of_vehicle(read_jsonl(run_dir / "bs.jsonl"), sysid, n_veh)
     bs_off = 0
     bs_worst = 0.0
     for r in bs:
@@ -207,6 +224,7 @@ def position_check(sc, scheme: str, run_dir: Path, seed: int) -> dict:
 
 def add_args(p: argparse.ArgumentParser) -> None:
     add_scenario_args(p)
+    add_vehicles_arg(p, "a fleet's socket runs, each vehicle paired with its own simulator twin")
     p.add_argument("--scheme", default="tucf,vaqom", help="comma list of schemes (default tucf,vaqom)")
     p.add_argument("--runs", type=positive_int, default=20, help="socket runs per scheme (default 20)")
     p.add_argument("--sim-runs", type=positive_int, default=1000, help="simulator episodes per scheme")
@@ -250,7 +268,9 @@ def simulate(sc, scheme_name: str, runs: int, seed: int, delays_s=None) -> np.nd
     if delays_s is not None:
         late_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
         channel = LateReleaseChannel(A2GChannel(sc.channel), delays_s, late_rng)
-    return np.array([r.mse for r in run_scheme(sc, scheme_name, runs, seed, channel=channel)])
+    # A fleet's MSE, run by run: the mean of its vehicles' (docs/design.md §3, "A fleet"); one vehicle: its own.
+    return np.mean([[r.mse for r in run_scheme(sc, scheme_name, runs, seed, channel=channel, vehicle=v)]
+                    for v in range(sc.fleet.vehicles)], axis=0)
 
 
 def compare(sc, scheme: str, socket_mse, delays_s, sim_runs: int, seed: int) -> dict:
@@ -282,31 +302,41 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
 
     from ..records import read_jsonl
 
-    diffs, same, unpaired = [], 0, []
+    n_veh = sc.fleet.vehicles
+    diffs, same, unpaired, per_vehicle = [], 0, [], {}
     flips = {"position": 0, "rounding": 0, "timing": 0, "stale": 0, "lag": 0, "t_cc": 0}
     commands_parted = {"stale": 0, "rounding": 0, "lag": 0}
     same_commands, parted_runs = 0, []
     reps = off = waited = before = stale = bs_n = bs_off = 0
     worst_own = worst_twin = bs_worst = 0.0
-    for s in summaries:
+    # A fleet's run is N pairings, vehicle v against its own twin (simulator vehicle v, run 0 of the seed).
+    pairs = [(s, sysid) for s in summaries for sysid in range(1, n_veh + 1)]
+    for s, sysid in pairs:
         run_dir = Path(s["run_dir"])
-        check = position_check(sc, scheme, run_dir, s["seed"])
+        check = position_check(sc, scheme, run_dir, s["seed"], sysid)
         tw = check["twin"]
-        diffs.append(s["mse"] - tw.mse)
+        mse = s["mse"] if n_veh == 1 else s["vehicles"][sysid - 1]["mse"]
+        diffs.append(mse - tw.mse)
         # Same outcome: every command delivered or lost alike, after as many repetitions.
         ours = sorted((r["i"], bool(r.get("delivered")), r["transmissions"])
-                      for r in read_jsonl(run_dir / "trace.jsonl"))
+                      for r in _of_vehicle(read_jsonl(run_dir / "trace.jsonl"), sysid, n_veh))
         alike = ours == sorted((rec.command.i, rec.delivered, rec.link.transmissions) for rec in tw.records)
         same += alike
+        mine = per_vehicle.setdefault(sysid, {"sysid": sysid, "runs": 0, "same_channel_outcomes": 0,
+                                              "mse_minus_twin_max_abs": 0.0})
+        mine["runs"] += 1
+        mine["same_channel_outcomes"] += alike
+        mine["mse_minus_twin_max_abs"] = max(mine["mse_minus_twin_max_abs"], abs(mse - tw.mse))
+        who = {"seed": s["seed"]} if n_veh == 1 else {"seed": s["seed"], "sysid": sysid}
         if not alike:
             flip = check["flip"] or {"kind": "t_cc"}
             flips[flip["kind"]] += 1
-            unpaired.append({"seed": s["seed"], "mse_minus_twin": s["mse"] - tw.mse, **flip})
+            unpaired.append({**who, "mse_minus_twin": mse - tw.mse, **flip})
         if check["parted"] is None:
             same_commands += 1
         else:
             commands_parted[check["parted"]["kind"]] += 1
-            parted_runs.append({"seed": s["seed"], "paired": alike, **check["parted"]})
+            parted_runs.append({**who, "paired": alike, **check["parted"]})
         reps += check["repetitions"]
         stale += check["stale_p_prev"]
         bs_n += check["bs_commands"]
@@ -315,19 +345,22 @@ def paired(sc, scheme: str, summaries: list[dict]) -> dict:
         off += check["off_vehicle"]
         worst_own = max(worst_own, check["from_vehicle_max_m"])
         worst_twin = max(worst_twin, check["from_twin_max_m"])
-        proxy = json.loads((run_dir / "proxy.json").read_text())
-        waited += proxy.get("draws_waited_for_position", 0)
-        before += proxy.get("draws_before_position_report", 0)
+        if sysid == 1:     # the proxy's counts are the run's
+            proxy = json.loads((run_dir / "proxy.json").read_text())
+            waited += proxy.get("draws_waited_for_position", 0)
+            before += proxy.get("draws_before_position_report", 0)
     d = np.asarray(diffs)
+    mses = [s["mse"] if n_veh == 1 else s["vehicles"][sysid - 1]["mse"] for s, sysid in pairs]
     return {"runs": int(d.size), "same_channel_outcomes": same, "mse_minus_twin_mean": float(d.mean()),
             "mse_minus_twin_max_abs": float(np.abs(d).max()),
-            "mse_minus_twin_relative_max": float(np.max(np.abs(d) / np.maximum([s["mse"] for s in summaries], 1e-12))),
+            "mse_minus_twin_relative_max": float(np.max(np.abs(d) / np.maximum(mses, 1e-12))),
             "flips": flips, "unpaired": unpaired, "same_commands": same_commands,
             "commands_parted": commands_parted, "parted": parted_runs,
             "repetitions": reps, "repetitions_off_vehicle": off, "position_from_vehicle_max_m": worst_own,
             "position_from_twin_max_m": worst_twin, "draws_waited_for_position": waited,
             "draws_before_position_report": before, "bs_stale_p_prev": stale, "bs_commands": bs_n,
-            "bs_p_prev_off_vehicle": bs_off, "bs_p_prev_from_vehicle_max_m": bs_worst}
+            "bs_p_prev_off_vehicle": bs_off, "bs_p_prev_from_vehicle_max_m": bs_worst,
+            **({"vehicles": list(per_vehicle.values())} if n_veh > 1 else {})}
 
 
 def fidelity(sc, scenario_arg: str, overrides, schemes, runs: int, sim_runs: int, seed: int, lead: float,
@@ -357,8 +390,8 @@ def run(args: argparse.Namespace) -> int:
         err.print(f"fidelity: {scheme} socket run {r}/{args.runs}", highlight=False)
 
     def go(out: Path) -> dict:
-        return fidelity(sc, args.scenario, args.overrides, schemes, args.runs, args.sim_runs, args.seed, args.lead,
-                        out, progress)
+        return fidelity(sc, args.scenario, scenario_overrides(args), schemes, args.runs, args.sim_runs, args.seed,
+                        args.lead, out, progress)
 
     load_before = os.getloadavg()
     if args.out:
@@ -416,4 +449,8 @@ def run(args: argparse.Namespace) -> int:
                             highlight=False)
             Console().print(f"{name}: rounding flips (float32 alone, in the channel or the BS's command): "
                             f"{f['rounding']}", highlight=False)
+            for v in p.get("vehicles", []):
+                Console().print(f"{name}: vehicle {v['sysid']}: {v['same_channel_outcomes']}/{v['runs']} runs with "
+                                f"its twin's losses; socket - twin MSE max |.| {v['mse_minus_twin_max_abs']:.2f}",
+                                highlight=False)
     return 0
