@@ -115,6 +115,7 @@ class Proxy:
         self.trace: TraceWriter | None = None
         self._final_count = 0
         self._wall_start = None
+        self._cpu_start = None
         self.egress = None
         if cfg.egress_queue is not None:
             from .egress import EGRESS_LINK_ID, EgressQueue
@@ -251,6 +252,7 @@ class Proxy:
         by_fd = dict(zip(fds, sides))
         spin = cfg.spin
         self._wall_start = start = now()
+        self._cpu_start = time.process_time()     # the loop's own CPU time, for the summary (bench fleet)
         for link in links:
             link.status.start(start)
         next_flush = start + TLOG_FLUSH_S

@@ -5,6 +5,9 @@ the C&C)."""
 
 from __future__ import annotations
 
+import resource
+import time
+
 import numpy as np
 
 from gsrc_mav.records import ProxySummary, percentiles
@@ -102,6 +105,9 @@ def proxy_summary(proxy) -> ProxySummary:
         vehicles=[vehicle_summary(link) for link in links],
         cc_types=list(cfg.cc_types),
         wall_duration_s=(proxy.now() - proxy._wall_start) if proxy._wall_start else 0.0,
+        # The process's CPU seconds in its loop and its peak resident memory (bench fleet divides them).
+        cpu_s=(time.process_time() - proxy._cpu_start) if proxy._cpu_start is not None else 0.0,
+        max_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         frames_gcs_to_vehicle=side_count(gcs, "frames_forwarded"),
         frames_vehicle_to_gcs=sum(s.frames_forwarded for s in proxy.vehicle_sides),
         bytes_gcs_to_vehicle=side_count(gcs, "bytes_forwarded"),

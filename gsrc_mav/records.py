@@ -105,6 +105,8 @@ class ProxySummary(TypedDict):
     vehicles: list[dict]                   # per vehicle: its system id, its link's and its side's counts
     cc_types: list[str]
     wall_duration_s: float
+    cpu_s: float                           # the proxy's CPU seconds from its loop's start
+    max_rss_mb: float                      # its peak resident memory (Linux ru_maxrss)
     frames_gcs_to_vehicle: int
     frames_vehicle_to_gcs: int
     bytes_gcs_to_vehicle: int

@@ -11,6 +11,7 @@ BENCHMARKS = {
     "train": "gsrc_mav.benchmarks.train",
     "link": "gsrc_mav.benchmarks.link",
     "fidelity": "gsrc_mav.benchmarks.fidelity",
+    "fleet": "gsrc_mav.benchmarks.fleet",
     "fuzz": "gsrc_mav.benchmarks.fuzz",
     "load": "gsrc_mav.benchmarks.load",
     "soak": "gsrc_mav.benchmarks.soak",
