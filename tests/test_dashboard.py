@@ -54,6 +54,18 @@ def render(feed: RunFeed, width: int, height: int) -> list[str]:
     return console.export_text().rstrip("\n").split("\n")
 
 
+def render_run(run_dir: Path, sc) -> list[str]:
+    """The dashboard of the run in ``run_dir`` at 80 x 24, checked to fit."""
+    feed = RunFeed(RunState(run_dir, sc, "tucf", 0, time.time() - 20.0))
+    feed.update()
+    try:
+        lines = render(feed, 80, 24)
+    finally:
+        feed.close()
+    assert len(lines) <= 24 and all(len(line) <= 80 for line in lines)
+    return lines
+
+
 def header(lines: list[str], title: str) -> list[str]:
     """The column titles of the table whose title line starts with ``title``."""
     k = next(n for n, line in enumerate(lines) if line.strip("│ ").startswith(title))
@@ -121,14 +133,7 @@ def test_with_a_radio_its_state_shows_on_one_line_and_still_fits_80_by_24(tmp_pa
                 f.write((1_000_000 * k).to_bytes(8, "big") + frame)
             f.write(b"\x00" * 8 + frame[:5])      # a record still being written
     sc = load_scenario("paper", [f"link.k_max={K_MAX}", "link.t_rep=1e-5", "radio.preset=sik-lossy"])
-    state = RunState(tmp_path, sc, "gsrc", 0, time.time() - 20.0)
-    feed = RunFeed(state)
-    feed.update()
-    try:
-        lines = render(feed, 80, 24)
-    finally:
-        feed.close()
-    assert len(lines) <= 24 and all(len(line) <= 80 for line in lines)
+    lines = render_run(tmp_path, sc)
     assert lines[-1].startswith("╰")
     radio = next(line for line in lines if "radio sik-lossy" in line)
     # air queue fill = 100 - txbuf of each radio's latest RADIO_STATUS
@@ -152,14 +157,7 @@ def test_a_fleet_of_16_shows_the_worst_rows_that_fit_at_80_by_24_and_the_totals(
             for i in range(n_tti + 1):
                 p = [80.0 + 3000.0 * i * 1e-3 + sysid + off[0], 80.0 + 2000.0 * i * 1e-3 + off[1], 20.0 + off[2]]
                 f.write(json.dumps({"t": i * 1e-3, "event": "tti_end", "p": p, "tti": i}) + "\n")
-    state = RunState(tmp_path, sc, "tucf", 0, time.time() - 20.0)
-    feed = RunFeed(state)
-    feed.update()
-    try:
-        lines = render(feed, 80, 24)
-    finally:
-        feed.close()
-    assert len(lines) <= 24 and all(len(line) <= 80 for line in lines)
+    lines = render_run(tmp_path, sc)
     assert lines[0].startswith("╭") and lines[-1].startswith("╰")
     k = next(j for j, line in enumerate(lines) if "fleet: 16 vehicles" in line)
     rows = [line.strip("│ ").split() for line in lines[k + 3:-1]]

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -42,6 +41,7 @@ from ..cli.commands.common import (
     scenario_overrides,
     seed_int,
 )
+from .harness import in_run_dir
 
 
 class LateReleaseChannel:
@@ -394,12 +394,7 @@ def run(args: argparse.Namespace) -> int:
                         args.lead, out, progress)
 
     load_before = os.getloadavg()
-    if args.out:
-        Path(args.out).mkdir(parents=True, exist_ok=True)
-        result = go(Path(args.out))
-    else:
-        with tempfile.TemporaryDirectory(prefix="gsrc-fidelity-") as d:
-            result = go(Path(d))
+    result = in_run_dir(args.out, "gsrc-fidelity-", go)
     doc = {"scenario": sc.name, "runs": args.runs, "sim_runs": args.sim_runs, "seed": args.seed,
            "time_scale": sc.emulation.time_scale, "load_average_before": load_before,
            "load_average_after": os.getloadavg(), "schemes": result}

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 from pathlib import Path
 
 from ..cli.commands.common import add_scenario_args, positive_int, print_json, scenario_from_args, scenario_overrides
+from .harness import in_run_dir
 
 FLEETS = (1, 2, 4, 8, 16, 32, 64)
 
@@ -102,12 +102,7 @@ def run(args: argparse.Namespace) -> int:
         return bench(args.scenario, scenario_overrides(args), args.fleets, args.scheme, args.n_tti,
                      args.per_process, args.seed, out, progress)
 
-    if args.out:
-        Path(args.out).mkdir(parents=True, exist_ok=True)
-        rows = go(Path(args.out))
-    else:
-        with tempfile.TemporaryDirectory(prefix="gsrc-fleet-") as d:
-            rows = go(Path(d))
+    rows = in_run_dir(args.out, "gsrc-fleet-", go)
     base = rows[0]
     for r in rows:
         for k in ("cpu_us_per_frame", "frames_per_s", "release_error_wall_us_p99", "rss_mb_per_vehicle"):

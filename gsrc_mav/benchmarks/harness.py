@@ -209,3 +209,14 @@ def lines(path: Path) -> int:
         return Path(path).read_text().count("\n")
     except FileNotFoundError:
         return 0
+
+
+def in_run_dir(out: str | None, prefix: str, fn):
+    """``fn(directory)``: in ``out`` (created) when given, the runs kept there, else in a temporary directory."""
+    import tempfile
+
+    if out:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        return fn(Path(out))
+    with tempfile.TemporaryDirectory(prefix=prefix) as d:
+        return fn(Path(d))
