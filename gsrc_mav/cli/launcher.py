@@ -400,12 +400,11 @@ class Launcher:
             "exit_codes": {n: c.returncode for n, c in state.children.items()},
             "run_dir": str(d),
         }
-        if n > 1:
-            out["sharing"] = sc.fleet.sharing
-            for v in per:     # a vehicle's score is the run's when the run has one
-                if not valid:
-                    v["mse"], v["mse_samples"] = None, 0
-            out["vehicles"] = per
+        for v in per:     # a vehicle's score is the run's when the run has one
+            if not valid:
+                v["mse"], v["mse_samples"] = None, 0
+        out["sharing"] = sc.fleet.sharing
+        out["vehicles"] = per
         return out
 
 
