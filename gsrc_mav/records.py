@@ -101,9 +101,12 @@ class ProxySummary(TypedDict):
     epoch_source: str | None            # command line, SYSTEM_TIME or first C&C
     seed: int
     gcs: str
-    vehicle: str
+    vehicle: str | list[str]               # the vehicle endpoint (a fleet: one per vehicle)
+    vehicles: list[dict]                   # per vehicle: its system id, its link's and its side's counts
     cc_types: list[str]
     wall_duration_s: float
+    cpu_s: float                           # the proxy's CPU seconds from its loop's start
+    max_rss_mb: float                      # its peak resident memory (Linux ru_maxrss)
     frames_gcs_to_vehicle: int
     frames_vehicle_to_gcs: int
     bytes_gcs_to_vehicle: int
@@ -148,6 +151,15 @@ class ProxySummary(TypedDict):
     egress: dict | None
     radio: dict | None                  # the radio's accounts per direction (docs/radio.md); None: clean
     held: dict                          # structure -> {"size", "bound"}: what grows with the traffic, at the end
+
+
+def vehicle_file(name: str, sysid: int, vehicles: int) -> str:
+    """A vehicle's file in a run directory: ``name`` itself for one vehicle (track.jsonl), ``stem-<sysid>.ext``
+    for each of a fleet's (track-3.jsonl)."""
+    if vehicles == 1:
+        return name
+    stem, dot, ext = name.partition(".")
+    return f"{stem}-{sysid}{dot}{ext}"
 
 
 def _finite(obj: Any) -> Any:
