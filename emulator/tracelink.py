@@ -6,13 +6,12 @@ emulated time on the shared clock, and is lost while the chain is bad — Alg. 3
 channel decodes is still lost where the chain is bad, as the simulator replays it) and every other frame alike, so
 the vehicle side's tlog, put through ``gsrc-mav linktrace``, gives the trace back. The vehicle -> GCS direction
 stays as the clean link leaves it (the paper's ideal uplink). Frames before the shared epoch is known have no
-emulated time and pass. The chain's draws come from ``trace_rng`` of the vehicle's draw stream, apart from the
-channel's, so a trace changes no draw of Alg. 3.
+emulated time and pass. The chain's draws come from ``trace_rng`` of the vehicle's draw stream (the simulator's
+for that vehicle and run 0), apart from the channel's, so a trace changes no draw of Alg. 3.
 """
 
 from __future__ import annotations
 
-from gsrc_mav.model.draws import stream_key
 from gsrc_mav.model.linktrace import scenario_trace_loss, trace_rng
 
 from .links import DIRECTIONS, UP, CleanLink
@@ -24,7 +23,7 @@ class TraceLink(CleanLink):
     def __init__(self, cfg, sysid: int, run: int, channel, epoch, now, release_cc, on_final):
         super().__init__(cfg, sysid, run, channel, epoch, now, release_cc, on_final)
         self.trace = scenario_trace_loss(cfg.scenario)
-        self._rng = trace_rng(stream_key(cfg.seed, run))
+        self._rng = trace_rng(self.cc.draws.stream)     # the vehicle's draw stream, as the simulator's
         self.trace_lost = [0, 0]           # non-C&C frames the trace lost, per direction
         self.cc.loss = self._lost_at       # Alg. 3's repetitions: RepetitionState.loss
 

@@ -48,13 +48,36 @@ def test_mavproxy_picks_each_vehicle_by_system_id_and_arms_it_through_the_proxy(
         lines = _Lines(mp)
         try:
             assert lines.wait("online system"), "".join(lines.seen)
+            # `vehicle N` before MAVProxy has heard N picks a system it has no mode table for (DO_SET_MODE DENIED).
+            for sysid in range(1, N + 1):
+                detected = f"Detected vehicle {sysid}:1"
+                assert any(detected in line for line in lines.seen) or lines.wait(detected), "".join(lines.seen)
+            # Each command waits for its own COMMAND_ACK. Not for MAVProxy's "ARMED": that line marks a change of
+            # its one motors_armed flag, which vehicle 2's armed HEARTBEATs leave set unless a disarmed one of
+            # vehicle 3 comes between `vehicle 3` and its arm (a race, not a property of the proxy). Who armed is
+            # read below from the stubs and, independently, from the HEARTBEATs that crossed the proxy.
             for sysid in (2, 3):
                 for command, expect in ((f"vehicle {sysid}", f"Set vehicle {sysid}"),
-                                        ("mode GUIDED", "ACCEPTED"), ("arm throttle", "ARMED")):
+                                        ("mode GUIDED", "DO_SET_MODE: ACCEPTED"),
+                                        ("arm throttle", "COMPONENT_ARM_DISARM: ACCEPTED")):
                     mp.stdin.write(command + "\n")
                     mp.stdin.flush()
                     assert lines.wait(expect), f"{command!r}: no {expect!r} in " + "".join(lines.seen)
-            time.sleep(0.5)
+            # The stubs send a HEARTBEAT a second: wait (bounded) until an armed one of each has crossed the proxy,
+            # so its GCS-side log below holds it.
+            armed = set()
+            conn = mavutil.mavlink_connection(f"udpout:{gcs}", source_system=255, source_component=191)
+            try:
+                end = time.time() + 20
+                while armed != {2, 3} and time.time() < end:
+                    conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+                    msg = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+                    if (msg is not None and msg.get_srcComponent() == 1
+                            and msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED):
+                        armed.add(msg.get_srcSystem())
+            finally:
+                conn.close()
+            assert armed == {2, 3}
         finally:
             fly_with_mavsdk.stop(mp)
     print("".join(lines.seen))

@@ -344,8 +344,8 @@ class Scenario:
             raise ScenarioError("link.k_max", f"(k_max - 1) * t_rep = {(self.link.k_max - 1) * self.link.t_rep:g} s "
                                         f"exceeds T = {self.timing.tti:g} s (Alg. 3)")
         if self.radio.enabled and self.link.trace is not None:
-            raise ScenarioError("link.trace", f"with radio.preset {self.radio.preset}: a replayed trace is a link of its "
-                                "own (emulator/tracelink.py), not yet one side of a radio; use one of them")
+            raise ScenarioError("link.trace", f"with radio.preset {self.radio.preset}: a replayed trace is a link of "
+                                "its own (emulator/tracelink.py), not yet one side of a radio; use one of them")
         if self.radio.enabled and self.emulation.frames == "all":
             raise ScenarioError("emulation.frames", f"all with radio.preset {self.radio.preset}: the radio carries "
                                 "every frame already; its A2G channel is radio.gcs.channel / radio.vehicle.channel")

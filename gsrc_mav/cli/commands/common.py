@@ -48,10 +48,12 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
 
 
 def fleet_refusal(sc: Scenario) -> str | None:
-    """Why the socket system cannot run this scenario's fleet, or None. Several vehicles behind one radio share its
-    air (one NETID), which the per-vehicle links do not model."""
-    if sc.fleet.vehicles > 1 and sc.radio.enabled:
-        return "radio with several vehicles: shared air not built yet (use --radio clean, or one vehicle)"
+    """Why the socket system cannot run this scenario's fleet, or None: several vehicles share one radio network
+    only on TDM slots (SiK multipoint, docs/radio.md "A fleet on one radio network"), not behind a full-duplex
+    radio pair."""
+    if sc.fleet.vehicles > 1 and sc.radio.enabled and not sc.radio.tdm:
+        return (f"radio {sc.radio.preset} with {sc.fleet.vehicles} vehicles: a full-duplex radio is one pair, not a "
+                "network; use a TDM radio (sik) or one vehicle")
     return None
 
 

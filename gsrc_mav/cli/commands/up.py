@@ -64,7 +64,8 @@ def radio_refusal(sc) -> str | None:
     mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
     cc = len(cc_message((0.0, 0.0, 0.0), 0).pack(mav))
     hb = len(mav.heartbeat_encode(6, 8, 0, 0, 4).pack(mav))
-    return carry_error(sc.radio, sc.emulation.time_scale, sc.timing.tti, cc, hb, BsConfig.handshake_timeout)
+    return carry_error(sc.radio, sc.emulation.time_scale, sc.timing.tti, cc, hb, BsConfig.handshake_timeout,
+                       sc.fleet.vehicles)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -117,11 +117,15 @@ def window_bytes(tdm: TdmTiming, payload: int) -> int:
     return n
 
 
-def carried_bytes_per_s(radio) -> float:
-    """Data bytes per (emulated) second one direction carries with both sides busy: TDM, a window's bytes per
-    round; full duplex, the air rate; never more than the serial line (SiK at 64 kbps: 744 B / 236.8 ms =
-    3142 B/s, below 57 600 baud's 5760 B/s)."""
+def carried_bytes_per_s(radio, vehicles: int = 1) -> float:
+    """Data bytes per (emulated) second the GCS radio sends with every radio busy: TDM, a window's bytes per round
+    (``vehicles`` > 1: SiK multipoint's, the GCS's one slot of a round of vehicles + 1 slots and the sync);
+    full duplex, the air rate; never more than the serial line (SiK at 64 kbps: 744 B / 236.8 ms = 3142 B/s, below
+    57 600 baud's 5760 B/s)."""
     serial = radio.serial_baud / BITS_PER_SERIAL_BYTE if radio.serial_baud else math.inf
+    if vehicles > 1:
+        mp = multipoint_tdm(radio.air_rate_bps, radio.packet_bytes, vehicles + 1)
+        return min(serial, mp.window_bytes() / mp.round)
     if radio.tdm:
         tdm = sik_tdm(radio.air_rate_bps, radio.packet_bytes, radio.max_window_s)
         air = window_bytes(tdm, radio.packet_bytes - tdm.air.trailer_bytes) / tdm.round
@@ -131,23 +135,27 @@ def carried_bytes_per_s(radio) -> float:
 
 
 def carry_error(radio, time_scale: float, tti: float, cc_bytes: int, heartbeat_bytes: int,
-                wait_s: float) -> str | None:
-    """Why ``radio`` cannot carry a run at ``time_scale``, or None. The run sends the vehicle one C&C frame of
-    ``cc_bytes`` every ``tti`` (emulated) and a HEARTBEAT a wall second; the radio runs on emulated seconds, so it
+                wait_s: float, vehicles: int = 1) -> str | None:
+    """Why ``radio`` cannot carry a run at ``time_scale``, or None. The run sends each of ``vehicles`` one C&C frame
+    of ``cc_bytes`` every ``tti`` (emulated) and a HEARTBEAT a wall second; the radio runs on emulated seconds, so it
     carries ``carried_bytes_per_s / time_scale`` bytes a wall second. It cannot carry the run when that load is
     more (its air queue stays full) and a frame entering the full queue waits longer than ``wait_s`` wall seconds
     (the BS's wait for the vehicle's HEARTBEAT): the run could not even start."""
-    rate = carried_bytes_per_s(radio)
-    per_s = cc_bytes / tti                               # emulated bytes a second, at any time scale
+    if vehicles > 1 and not radio.tdm:
+        return (f"radio {radio.preset} with {vehicles} vehicles: a full-duplex radio is one pair, not a network "
+                "(docs/radio.md, \"A fleet on one radio network\"); use a TDM radio (sik) or one vehicle")
+    rate = carried_bytes_per_s(radio, vehicles)
+    per_s = vehicles * cc_bytes / tti                    # emulated bytes a second, at any time scale
     load = per_s / time_scale + heartbeat_bytes          # wall bytes a second
     queue_wait = radio.gcs.buffer_bytes * time_scale / rate
     if load <= rate / time_scale or queue_wait <= wait_s:
         return None
+    each = f" to each of {vehicles} vehicles" if vehicles > 1 else ""
     fits = max(wait_s * rate / radio.gcs.buffer_bytes, (rate - per_s) / heartbeat_bytes)
     fix = f"--set emulation.time_scale={math.floor(fits * 10) / 10:g} or less" if fits >= 0.1 else "a longer timing.tti"
     return (f"radio {radio.preset} carries {rate / time_scale:.3g} B/s of wall time at time_scale {time_scale:g} "
             f"({rate:.0f} B/s emulated), less than the {load:.0f} B/s the run sends (a {cc_bytes} B C&C frame per "
-            f"{tti * 1e3:g} ms TTI, a HEARTBEAT a second): its {radio.gcs.buffer_bytes} B air queue would hold a "
+            f"{tti * 1e3:g} ms TTI{each}, a HEARTBEAT a second): its {radio.gcs.buffer_bytes} B air queue would hold a "
             f"frame {queue_wait:.0f} s, past the BS's {wait_s:g} s wait for the vehicle's HEARTBEAT; use "
             f"--scenario realistic, or {fix}")
 
