@@ -392,13 +392,18 @@ class Scenario:
 
         Unset optional fields (None) are left out, so adding an optional field later keeps old digests valid.
         """
-        d = _drop_none(self.to_dict())
-        d.pop("name", None)
-        d.pop("emulation", None)
-        d.pop("radio", None)        # the socket system's radio changes no simulator number
-        d.pop("fleet", None)        # a fleet's vehicle is the single UAV's model: one checkpoint serves each
-        blob = json.dumps(d, sort_keys=True, separators=(",", ":")).encode()
+        blob = json.dumps(digested(self.to_dict()), sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+
+# The sections of a scenario that change no simulator number, so no digest: the name, the socket clock, the socket
+# system's radio, and the fleet (a fleet's vehicle is the single UAV's model: one checkpoint serves each).
+UNDIGESTED = ("name", "emulation", "radio", "fleet")
+
+
+def digested(d: dict[str, Any]) -> dict[str, Any]:
+    """What :meth:`Scenario.digest` hashes of a scenario's ``to_dict()`` (also one stored in a checkpoint's JSON)."""
+    return {k: v for k, v in _drop_none(d).items() if k not in UNDIGESTED}
 
 
 def _drop_none(obj: Any) -> Any:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..model.scenario import BUILTIN_SCHEMES, PAPER_SCHEMES, Scenario, ScenarioError, SchemeSpec, Trajectory
+from ..model.scenario import BUILTIN_SCHEMES, PAPER_SCHEMES, Scenario, ScenarioError, SchemeSpec, Trajectory, digested
 from ..model.trajectories import TargetTrajectory
 from .config import DqnConfig, preset_of
 from .dqn import QNetwork, TrainResult
@@ -32,14 +32,19 @@ class CheckpointError(ScenarioError):
         super().__init__("checkpoint", message)
 
 
-def policy_digest(sc: Scenario, cfg_or_observation: DqnConfig | str) -> str:
-    """sc.digest() of what a policy depends on: not the table of other schemes (the policy's own scheme is checked
-    on its own, :func:`load_checkpoint`), and not the trajectory for a relative-state policy trained on random ones
-    (it serves any)."""
+def policy_free(cfg_or_observation: DqnConfig | str) -> tuple[str, ...]:
+    """The scenario sections a policy does not depend on: the table of other schemes (the policy's own scheme is
+    checked on its own, :func:`load_checkpoint`), and the trajectory for a relative-state policy trained on random
+    ones (it serves any)."""
     cfg = cfg_or_observation
-    trajectory_free = isinstance(cfg, DqnConfig) and cfg.trajectories == "random"
+    return ("schemes", "trajectory") if isinstance(cfg, DqnConfig) and cfg.trajectories == "random" else ("schemes",)
+
+
+def policy_digest(sc: Scenario, cfg_or_observation: DqnConfig | str) -> str:
+    """sc.digest() of what a policy depends on (:func:`policy_free` set to their defaults)."""
+    free = policy_free(cfg_or_observation)
     sc = dataclasses.replace(sc, schemes=dict(BUILTIN_SCHEMES))
-    return (dataclasses.replace(sc, trajectory=Trajectory()) if trajectory_free else sc).digest()
+    return (dataclasses.replace(sc, trajectory=Trajectory()) if "trajectory" in free else sc).digest()
 
 
 def json_path(weights: str | Path) -> Path:
@@ -56,9 +61,13 @@ def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix[:-1]: d}
 
 
-def scenario_differences(a: dict[str, Any], b: dict[str, Any], limit: int = 3) -> str:
-    fa, fb = _flatten(a), _flatten(b)
-    keys = [k for k in sorted(set(fa) | set(fb)) if fa.get(k) != fb.get(k) and not k.startswith(("name", "emulation"))]
+def scenario_differences(a: dict[str, Any], b: dict[str, Any], limit: int = 3, free: tuple[str, ...] = ()) -> str:
+    """The fields in which two scenarios' ``to_dict()`` differ where a digest sees them: not the sections no digest
+    holds (name, clock, radio, fleet) nor the ``free`` ones, so that the difference that made the digests differ is
+    shown first."""
+    fa, fb = (_flatten({k: v for k, v in digested(d if isinstance(d, dict) else {}).items() if k not in free})
+              for d in (a, b))
+    keys = [k for k in sorted(set(fa) | set(fb)) if fa.get(k) != fb.get(k)]
     shown = ", ".join(f"{k}: {fa.get(k)!r} -> {fb.get(k)!r}" for k in keys[:limit])
     return shown + (f" and {len(keys) - limit} more" if len(keys) > limit else "")
 
@@ -155,7 +164,7 @@ def load_checkpoint(path: str | Path, sc: Scenario, allow_scenario_mismatch: boo
                               f"{here['vx']}); retrain with gsrc-mav train")
     digest = policy_digest(sc, cfg)
     if meta.get("scenario_digest") != digest and not allow_scenario_mismatch:
-        diff = scenario_differences(meta.get("scenario", {}), sc.to_dict())
+        diff = scenario_differences(meta.get("scenario", {}), sc.to_dict(), free=policy_free(cfg))
         raise CheckpointError(f"{path} was trained on another scenario (digest {meta.get('scenario_digest')} != "
                               f"{digest}; {diff or 'differs'}): train one for it with gsrc-mav train and pass "
                               f"--checkpoint FILE, or pass --allow-scenario-mismatch to use it anyway")
