@@ -81,6 +81,9 @@ def test_fuzzed_process_counts_every_rejection_and_handles_every_valid_frame(tar
         assert r["valid_cc_flown"] == r["valid_cc_sent"] == fuzz_n // 5
     else:
         assert r["frames_out_equal_frames_in"] and r["valid_frames_out"] > 0
+        # What MAVLink's routing drops (frames to a system the far side does not have), by pymavlink's reading of
+        # each frame's target, is what the proxy's router counted.
+        assert r["routed_away"] == r["expected_routed_away"]
     if target == "proxy-gcs":
         assert r["cc_received"] == r["cc_delivered"] == r["trace_delivered"] == r["expected_cc"] >= fuzz_n // 5
     if target == "proxy-vehicle":

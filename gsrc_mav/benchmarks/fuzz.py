@@ -58,6 +58,19 @@ def _frames_of(datagrams: list[bytes], dialect) -> collections.Counter:
     return out
 
 
+def _passes(frame: bytes, dialect, side: str, gcs_source: tuple[int, int], vehicle: int = 1) -> bool:
+    """Whether MAVLink's routing lets a valid frame through the proxy from ``side`` (mavlink.io's rules, read here
+    on pymavlink's decode of the frame, apart from the proxy's own reading of the target): one without a target or
+    to system 0 goes through; from the GCS, one to the vehicle's system; from the vehicle, one to the GCS's source
+    (its component, or component 0)."""
+    msg = dialect.MAVLink(None).decode(bytearray(frame))
+    system = getattr(msg, "target_system", 0)
+    comp = getattr(msg, "target_component", 0)
+    if side == "gcs":
+        return system in (0, vehicle)
+    return system == 0 or (system == gcs_source[0] and comp in (0, gcs_source[1]))
+
+
 def _drain(sock: socket.socket, into: list[bytes], until: bytes | None = None, timeout: float = 2.0) -> bool:
     """Read datagrams into ``into``; with ``until``, stop once a datagram holding those bytes came (True)."""
     deadline = time.time() + timeout
@@ -212,7 +225,12 @@ def fuzz_proxy(out: Path, n: int, seed: int, side: str, sync: int = 50, sync_tim
     summary = read_json(out / "proxy.json")
     trace = read_jsonl(out / "proxy-trace.jsonl")
     exp = [expected(d, dialect) for d in sent]
-    want = _frames_of(sent, dialect)           # the greeting went before the fuzz: in neither
+    # The greeting went before the fuzz: in neither. A valid frame addressed to a system the other side does not
+    # have is the router's to drop (docs/design.md §4, "The proxy as a composition"): not expected out.
+    frames_in = _frames_of(sent, dialect)
+    passes = {f: _passes(f, dialect, side, (gcs.mav.srcSystem, gcs.mav.srcComponent)) for f in frames_in}
+    want = collections.Counter({f: k for f, k in frames_in.items() if passes[f]})
+    routed_away = sum(k for f, k in frames_in.items() if not passes[f])
     have = _frames_of(got, dialect)
     cc_id = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
     lpn_id = m.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -229,10 +247,13 @@ def fuzz_proxy(out: Path, n: int, seed: int, side: str, sync: int = 50, sync_tim
         "counted_by_reason": summary["frames_dropped_malformed"][side],
         "valid_frames_in": sum(want.values()), "valid_frames_out": sum(have.values()),
         "frames_out_equal_frames_in": have == want,
+        "expected_routed_away": routed_away,
+        "routed_away": sum(summary["router"][k] for k in ("to_unknown", "to_own_side", "vehicle_to_vehicle")),
         "partial": summary["partial"],
     }
     if side == "gcs":
-        report.update(expected_cc=sum(e.count(cc_id) for e in exp), cc_received=summary["cc_received"],
+        report.update(expected_cc=sum(1 for e in exp for f, mid in e.frames if mid == cc_id and passes[f]),
+                      cc_received=summary["cc_received"],
                       cc_delivered=summary["cc_delivered"], trace_delivered=sum(1 for t in trace if t["delivered"]),
                       cc_decode_errors=summary["cc_decode_errors"])
     else:
@@ -269,8 +290,10 @@ def check(report: dict) -> list[str]:
     pairs = {"vehicle": [("expected_unknown", "counted_unknown"), ("expected_setpoints", "counted_setpoints"),
                          ("valid_cc_sent", "valid_cc_flown")],
              "proxy-gcs": [("expected_cc", "cc_received"), ("expected_cc", "cc_delivered"),
-                           ("expected_cc", "trace_delivered"), ("valid_frames_in", "valid_frames_out")],
-             "proxy-vehicle": [("expected_positions", "position_reports"), ("valid_frames_in", "valid_frames_out")]}
+                           ("expected_cc", "trace_delivered"), ("valid_frames_in", "valid_frames_out"),
+                           ("expected_routed_away", "routed_away")],
+             "proxy-vehicle": [("expected_positions", "position_reports"), ("valid_frames_in", "valid_frames_out"),
+                               ("expected_routed_away", "routed_away")]}
     for a, b in pairs[report["target"]]:
         if report[a] != report[b]:
             bad.append(f"{report['target']}: {b} = {report[b]}, expected {report[a]}")
