@@ -160,3 +160,32 @@ def test_the_checker_sees_an_upward_import_a_runtime_importing_another_and_an_un
         f"gsrc_mav/model/channel.py:{n_channel + 4}: model imports gsrc_mav.sim.simulator (sim)",
         "gsrc_mav/stray.py: placed in no layer (the layer table must place every module once)",
         f"vehicle_sim/track.py:{n_track + 2}: vehicle_sim imports emulator.proxy (emulator)"]
+
+
+def design_holds() -> dict[str, str]:
+    """layer -> its row's "holds" cell in docs/design.md §1."""
+    text = (ROOT / "docs" / "design.md").read_text()
+    section = text.split("\n## 1.", 1)[1].split("\n## 2.", 1)[0]
+    rows = re.findall(r"^\|(.*)\|$", section[section.index("| layer |"):].split("\n\n", 1)[0], re.M)[2:]
+    out = {}
+    for row in rows:
+        cells = [c.strip() for c in row.split("|")]
+        for name in re.findall(r"`([^`]+)`", cells[0]):
+            out[name.rstrip("/")] = cells[1]
+    return out
+
+
+def test_every_module_of_a_folder_layer_is_named_in_its_row_of_the_design():
+    """The layer table says what each module is for: every module directly in a layer's folder stands in its row
+    (in backticks), so a module split off or added is named where a reader looks first."""
+    holds = design_holds()
+    missing = []
+    for layer, entries in PLACES.items():
+        for e in entries:
+            if not e.endswith("/"):
+                continue
+            named = set(re.findall(r"`([^`]+)`", holds[layer]))
+            for f in sorted((ROOT / e).glob("*.py")):
+                if f.stem != "__init__" and f.stem not in named:
+                    missing.append(f"{e}{f.name}")
+    assert missing == [], f"docs/design.md §1 names no row entry for: {', '.join(missing)}"
