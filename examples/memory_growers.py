@@ -64,6 +64,9 @@ def top(snap0, snap1, what):
 
 # ---- the proxy with its egress queue --------------------------------------------------------------------------
 class FakeEndpoint:
+    """Counts its sends and keeps none (gsrc_mav.mavlink.endpoint.MemoryEndpoint keeps every send: a growth this
+    script would measure as the proxy's)."""
+
     refused = clients_evicted = send_errors = 0
     last_error = None
 

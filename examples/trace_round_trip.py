@@ -13,6 +13,7 @@ from pathlib import Path
 
 from emulator.forward import Side, Tlog
 from emulator.proxy import Proxy, ProxyConfig
+from gsrc_mav.mavlink.endpoint import MemoryEndpoint
 from gsrc_mav.mavlink.frames import cc_message, mavlink2
 from gsrc_mav.model.linktrace import extract, fit, read_trace
 from gsrc_mav.model.scenario import load_scenario
@@ -22,38 +23,6 @@ RATE = 500.0          # GCS frames per emulated second
 # Per 1 s bin: (lost of 1000, run length): rates 0.05, 0.3, 0, 0.1 with mean bursts 1, 3, -, 2.
 BINS = ((50, 1), (300, 3), (0, 1), (100, 2))
 
-
-class Collecting:
-    """A fake endpoint that keeps what the proxy sends it, stamped with the fake wall clock."""
-
-    refused = send_errors = clients_evicted = 0
-    last_error = None
-    stream = False
-
-    def __init__(self, wall):
-        self.wall = wall
-        self.batch: list[bytes] = []
-        self.got: list[tuple[float, bytes]] = []
-
-    def recv(self):
-        b, self.batch = self.batch, []
-        return b
-
-    def recv_stamped(self):
-        return [(self.wall[0], d) for d in self.recv()]
-
-    def send(self, data):
-        self.got.append((self.wall[0], bytes(data)))
-        return data
-
-    def kernel_drops(self):
-        return None
-
-    def stream_counts(self):
-        return None
-
-    def close(self):
-        pass
 
 
 def write_trace_file(path, bins=BINS):
@@ -71,7 +40,8 @@ def drive(overrides, seconds: float, cc_every: int = 0, seed: int = 3):
     wall = [EPOCH]
     p = Proxy(ProxyConfig(scenario=sc, scheme="tucf", epoch=EPOCH, seed=seed, guard=0.0, radio_status_hz=0),
               clock_fn=lambda: wall[0])
-    gcs, veh = Collecting(wall), Collecting(wall)
+    now = lambda: wall[0]
+    gcs, veh = MemoryEndpoint(now), MemoryEndpoint(now)
     p.attach(Side("gcs", gcs), [Side("vehicle", veh)])
     mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
 
@@ -106,11 +76,11 @@ def round_trip(folder: Path, seed: int = 3):
     trace = write_trace_file(folder / "in.trace")
     p, veh = drive([f"link.trace={trace}"], seconds=len(BINS), seed=seed)
     log = Tlog(folder / "vehicle.tlog")
-    for wall, data in veh.got:
+    for wall, data in veh.sent:
         log.write(wall, data)
     log.close()
     out, _ = extract(folder / "vehicle.tlog", bin_s=1.0)
-    return fit(read_trace(trace).sources[(255, 190)], 1.0), out.sources[(255, 190)], p.summary(), len(veh.got)
+    return fit(read_trace(trace).sources[(255, 190)], 1.0), out.sources[(255, 190)], p.summary(), len(veh.sent)
 
 
 def main() -> None:

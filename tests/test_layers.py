@@ -37,14 +37,18 @@ PLACES = {
 }
 
 
-def design_table() -> dict[str, tuple[set[str] | str, set[str] | str]]:
-    """layer -> (layers it may import or ALL, packages it may import or ANY), from docs/design.md §1."""
+def _rows() -> list[list[str]]:
+    """The cells of each row of docs/design.md §1's layer table."""
     text = (ROOT / "docs" / "design.md").read_text()
     section = text.split("\n## 1.", 1)[1].split("\n## 2.", 1)[0]
     rows = re.findall(r"^\|(.*)\|$", section[section.index("| layer |"):].split("\n\n", 1)[0], re.M)[2:]
+    return [[c.strip() for c in row.split("|")] for row in rows]
+
+
+def design_table() -> dict[str, tuple[set[str] | str, set[str] | str]]:
+    """layer -> (layers it may import or ALL, packages it may import or ANY), from docs/design.md §1."""
     table = {}
-    for row in rows:
-        cells = [c.strip() for c in row.split("|")]
+    for cells in _rows():
         layers_cell, imports_cell = cells[0], cells[-1]
         layers: set[str] | str = set()
         packages: set[str] | str = set()
@@ -164,12 +168,8 @@ def test_the_checker_sees_an_upward_import_a_runtime_importing_another_and_an_un
 
 def design_holds() -> dict[str, str]:
     """layer -> its row's "holds" cell in docs/design.md §1."""
-    text = (ROOT / "docs" / "design.md").read_text()
-    section = text.split("\n## 1.", 1)[1].split("\n## 2.", 1)[0]
-    rows = re.findall(r"^\|(.*)\|$", section[section.index("| layer |"):].split("\n\n", 1)[0], re.M)[2:]
     out = {}
-    for row in rows:
-        cells = [c.strip() for c in row.split("|")]
+    for cells in _rows():
         for name in re.findall(r"`([^`]+)`", cells[0]):
             out[name.rstrip("/")] = cells[1]
     return out

@@ -10,6 +10,7 @@ import pytest
 from emulator.forward import OrderedOut, Side
 from emulator.link import FrameChannel, PositionTracker, frame_stream_key
 from emulator.proxy import Proxy, ProxyConfig
+from gsrc_mav.mavlink.endpoint import MemoryEndpoint
 from gsrc_mav.mavlink.frames import cc_message, mavlink2
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.draws import StreamDraws
@@ -19,33 +20,6 @@ EPOCH = 1e9
 SET_MODE = 176     # MAV_CMD_DO_SET_MODE, what MAVSDK's offboard.start() sends right after a setpoint
 
 
-class FakeEndpoint:
-    """What the proxy uses of an endpoint: datagrams to hand out, and every send kept with its wall time."""
-
-    refused = send_errors = clients_evicted = 0
-    last_error = None
-
-    def __init__(self, now):
-        self.now = now
-        self.batch: list[bytes] = []
-        self.sent: list[tuple[float, bytes]] = []
-
-    def recv(self):
-        b, self.batch = self.batch, []
-        return b
-
-    def send(self, data):
-        self.sent.append((self.now(), bytes(data)))
-        return data
-
-    def kernel_drops(self):
-        return None
-
-    def stream_counts(self):
-        return None
-
-    def close(self):
-        pass
 
 
 class Driven:
@@ -58,7 +32,7 @@ class Driven:
         now = lambda: self.wall[0]     # noqa: E731
         self.p = Proxy(ProxyConfig(scenario=self.sc, scheme=scheme, epoch=EPOCH, seed=seed, guard=0.0,
                                    radio_status_hz=0), clock_fn=now)
-        self.gcs_ep, self.veh_ep = FakeEndpoint(now), FakeEndpoint(now)
+        self.gcs_ep, self.veh_ep = MemoryEndpoint(now), MemoryEndpoint(now)
         self.p.attach(Side("gcs", self.gcs_ep), [Side("vehicle", self.veh_ep)])
         self.mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
 

@@ -11,9 +11,10 @@ import pytest
 from emulator.forward import Side
 from emulator.proxy import Proxy, ProxyConfig
 from emulator.router import TARGETS, target
+from gsrc_mav.mavlink.endpoint import MemoryEndpoint
 from gsrc_mav.mavlink.frames import cc_message, mavlink2
 from gsrc_mav.model.scenario import load_scenario
-from tests.test_proxy_order import EPOCH, FakeEndpoint
+from tests.test_proxy_order import EPOCH
 
 SET_MODE = 176
 
@@ -27,8 +28,8 @@ class Fleet:
         now = lambda: self.wall[0]     # noqa: E731
         self.p = Proxy(ProxyConfig(scenario=self.sc, scheme="tucf", epoch=EPOCH, seed=3, guard=0.0,
                                    radio_status_hz=0, vehicles=tuple(range(1, n + 1))), clock_fn=now)
-        self.gcs_ep = FakeEndpoint(now)
-        self.veh_eps = [FakeEndpoint(now) for _ in range(n)]
+        self.gcs_ep = MemoryEndpoint(now)
+        self.veh_eps = [MemoryEndpoint(now) for _ in range(n)]
         self.p.attach(Side("gcs", self.gcs_ep), [Side(f"vehicle{k + 1}", ep) for k, ep in enumerate(self.veh_eps)])
         self.gcs_mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
         self.veh_mavs = [mavlink2.MAVLink(None, srcSystem=k + 1, srcComponent=1) for k in range(n)]

@@ -33,7 +33,7 @@ def test_a_trace_that_loses_everything_loses_every_command(tmp_path):
     p, veh = ex.drive([f"link.trace={trace}", "link.trace_end=lost"], seconds=0.2, cc_every=2)
     s = p.summary()
     assert s["cc_received"] == 50 and s["cc_lost"] == 50 and s["cc_delivered"] == 0
-    assert veh.got == []
+    assert veh.sent == []
 
 
 def test_a_lossless_trace_changes_no_count_of_the_clean_link(tmp_path):
@@ -45,5 +45,5 @@ def test_a_lossless_trace_changes_no_count_of_the_clean_link(tmp_path):
     for key in ("cc_received", "cc_delivered", "cc_lost", "repetitions"):
         assert a[key] == b[key], key
     assert 0 < a["cc_lost"] < a["cc_received"]
-    assert [d for _, d in veh_t.got] == [d for _, d in veh_c.got]
+    assert [d for _, d in veh_t.sent] == [d for _, d in veh_c.sent]
     assert np.isclose(a["avg_transmissions"], b["avg_transmissions"])

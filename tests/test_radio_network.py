@@ -14,13 +14,14 @@ from emulator.forward import Side
 from emulator.links import DOWN, UP
 from emulator.proxy import ProxyConfig
 from gsrc_mav.mavlink.clock import EpochLatch
+from gsrc_mav.mavlink.endpoint import MemoryEndpoint
 from gsrc_mav.model.channel import A2GChannel
 from gsrc_mav.model.radio import RadioLink
 from gsrc_mav.model.radio.network import RadioNetwork
 from gsrc_mav.model.radio.timing import multipoint_tdm
 from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.scheduling import Scheduler
-from tests.test_proxy_order import EPOCH, FakeEndpoint
+from tests.test_proxy_order import EPOCH
 from tests.test_radio import P0, QUIET, make_link, settled
 
 TICK = 16e-6
@@ -257,8 +258,8 @@ def test_the_proxy_s_links_share_one_network_and_each_vehicle_s_frames_come_out_
     links, wall, now = fleet_links(3)
     nets = {id(link.air.link.net) for link in links}
     assert len(nets) == 1 and [link.sysid for link in links] == [1, 2, 3]
-    gcs = Side("gcs", FakeEndpoint(now))
-    vehicles = [Side(f"vehicle{k + 1}", FakeEndpoint(now)) for k in range(3)]
+    gcs = Side("gcs", MemoryEndpoint(now))
+    vehicles = [Side(f"vehicle{k + 1}", MemoryEndpoint(now)) for k in range(3)]
     for link, side in zip(links, vehicles):
         link.attach(gcs, side)
     # each vehicle a 50 B frame down, the GCS one up to each; time_scale 100: the radio's seconds are 100 wall s

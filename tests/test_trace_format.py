@@ -17,37 +17,13 @@ import pytest
 from emulator.forward import Side
 from emulator.proxy import Proxy, ProxyConfig
 from emulator.trace import TraceWriter, trace_line
+from gsrc_mav.mavlink.endpoint import MemoryEndpoint
 from gsrc_mav.mavlink.frames import cc_message, mavlink2
 from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.records import dump_json, read_jsonl
 
 EPOCH = 1e9
 
-
-class FakeEndpoint:
-    refused = send_errors = clients_evicted = 0
-    last_error = None
-
-    def __init__(self):
-        self.batch: list[bytes] = []
-        self.sent = 0
-
-    def recv(self):
-        b, self.batch = self.batch, []
-        return b
-
-    def send(self, data):
-        self.sent += 1
-        return data
-
-    def kernel_drops(self):
-        return None
-
-    def stream_counts(self):
-        return None
-
-    def close(self):
-        pass
 
 
 def drive(overrides=(), n=600, rate=2000.0, every_other=3, seed=4, trace=None):
@@ -58,7 +34,7 @@ def drive(overrides=(), n=600, rate=2000.0, every_other=3, seed=4, trace=None):
     wall = [EPOCH]
     p = Proxy(ProxyConfig(scenario=sc, scheme="gsrc", epoch=EPOCH, seed=seed, guard=0.0, radio_status_hz=0),
               clock_fn=lambda: wall[0])
-    p.attach(Side("gcs", FakeEndpoint()), [Side("vehicle", FakeEndpoint())])
+    p.attach(Side("gcs", MemoryEndpoint(p.now)), [Side("vehicle", MemoryEndpoint(p.now))])
     if trace is not None:
         p.trace = TraceWriter(trace, p._trace_line, p.now)
     cmds = []

@@ -291,3 +291,40 @@ class Endpoint:
 
 # The name the BS and the vehicle stub use; the same class.
 MavEndpoint = Endpoint
+
+
+class MemoryEndpoint:
+    """What the proxy uses of an endpoint, in memory: the datagrams ``batch`` holds are handed out by the next read,
+    and every send is kept as (``now()``, bytes). A proxy driven in one process on a fake clock (tests,
+    examples/trace_round_trip.py, the benchmarks' per-frame work) reads and writes through these instead of
+    sockets."""
+
+    stream = False
+    refused = send_errors = clients_evicted = 0
+    last_error = None
+
+    def __init__(self, now=lambda: 0.0):
+        self.now = now
+        self.batch: list[bytes] = []
+        self.sent: list[tuple[float, bytes]] = []
+
+    def recv(self) -> list[bytes]:
+        b, self.batch = self.batch, []
+        return b
+
+    def recv_stamped(self) -> list[tuple[float, bytes]]:
+        t = self.now()
+        return [(t, d) for d in self.recv()]
+
+    def send(self, data):
+        self.sent.append((self.now(), bytes(data)))
+        return data
+
+    def kernel_drops(self) -> None:
+        return None
+
+    def stream_counts(self) -> None:
+        return None
+
+    def close(self) -> None:
+        pass
