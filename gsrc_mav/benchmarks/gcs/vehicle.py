@@ -5,9 +5,10 @@ from __future__ import annotations
 
 from vehicle_sim.mission import TIMEOUT as UPLOAD_ABORT_S  # noqa: F401  (ArduPilot: an upload without an item ends)
 from vehicle_sim.params import Params, default_params
-from vehicle_sim.runtime import COMPID, SYSID
+from vehicle_sim.runtime import COMPID, VehicleConfig
 from vehicle_sim.telemetry import Home
 
+SYSID = VehicleConfig.sysid        # the one vehicle the bench starts: the config's default, system 1
 VEHICLE = (SYSID, COMPID)
 HOME = Home()                       # the stub's default home
 
