@@ -34,6 +34,8 @@ POINTS = {
     "fit-random": Point("fit-random", ("channel.bandwidth_hz=100000.0", "trajectory.kind=random")),
     "B100k": Point("B100k", ("channel.bandwidth_hz=100000.0", "trajectory.kind=line")),
     "k4-t5e-05": Point("k4-t5e-05", ("link.k_max=4", "link.t_rep=5e-05"), all_proactive=True),
+    # Section V's line-nobudget (VA-QOM's queue without the budget): the MSE below 1 m^2, the widest seed spread
+    "line-nobudget": Point("line-nobudget", ("trajectory.kind=line", "queue.budget=false")),
 }
 
 AVERAGE_TAUS = (0.01, 0.002, 0.0005)    # weight_average's tau per gradient step, the variants robust+avg{tau}
@@ -73,6 +75,9 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "robust+relative": ("robust", {"observation": "relative"}),
     "robust+e640+relative": ("robust-long", {"episodes": 640, "observation": "relative"}),   # the default itself
     "robust-g6+e800+relative": ("robust-long", {"gradient_steps": 6, "observation": "relative"}),
+    # the default with M candidate trainings per seed, the best on held-out draws kept (members; M x the training)
+    "robust+e640+relative+m2": ("robust-long", {"episodes": 640, "observation": "relative", "members": 2}),
+    "robust+e640+relative+m3": ("robust-long", {"episodes": 640, "observation": "relative", "members": 3}),
     # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step
     **{f"robust+avg{tau:g}": ("robust", {"weight_average": tau}) for tau in AVERAGE_TAUS},
     # cost-neutral or nearly: epsilon over 10 %, 640 episodes at 6 gradient steps per TTI (0.96x robust's gradient
@@ -121,6 +126,17 @@ def tucf_mse(point: str) -> float:
     return summarise(simulate_runs(POINTS[point].scenario(), "tucf", EVAL_RUNS, EVAL_SEED)).mse_mean
 
 
+def _config(name: str, overrides: dict, budget: int):
+    """A variant's configuration for Section V's budget: its preset's, with ``overrides`` (whose own episodes go
+    beyond the preset's cap too)."""
+    from gsrc_mav.rl.config import preset
+
+    overrides = dict(overrides)
+    own = overrides.pop("episodes", None)
+    cfg = preset(name, own or budget, **overrides)
+    return cfg if own is None else dataclasses.replace(cfg, episodes=own)
+
+
 def run(job: tuple[str, str, str, tuple[int, ...], int]) -> list[dict]:
     """Train a variant at a point for every seed of ``job``, the seeds in one program where the variant is
     vectorised (train_stacked: each seed's training is its lone one; core-seconds are the program's over the seeds),
@@ -128,9 +144,9 @@ def run(job: tuple[str, str, str, tuple[int, ...], int]) -> list[dict]:
     import torch
 
     from gsrc_mav.model.draws import stream_keys
-    from gsrc_mav.rl.config import preset
+    from gsrc_mav.rl.backend import cpu_path
     from gsrc_mav.rl.fused import FusedStep
-    from gsrc_mav.rl.selection import GreedyScorer
+    from gsrc_mav.rl.selection import GreedyScorer, best_members, member_seeds
     from gsrc_mav.rl.train import train_policies
 
     torch.set_num_threads(1)
@@ -148,40 +164,73 @@ def run(job: tuple[str, str, str, tuple[int, ...], int]) -> list[dict]:
 
     FusedStep.take_steps = timed
     variant, point, scheme, seeds, budget = job
-    episodes = budget
-    name, overrides = VARIANTS[variant]
-    overrides = dict(overrides)
-    own = overrides.pop("episodes", None)           # a variant with its own budget, beyond its preset's cap too
     sc = POINTS[point].scenario()
-    cfg = preset(name, own or episodes, **overrides)
-    if own is not None:
-        cfg = dataclasses.replace(cfg, episodes=own)
+    cfg = _config(*VARIANTS[variant], budget)
     cpu0, t0 = time.process_time(), time.perf_counter()
     stacked = cfg.trainer == "vectorised"
-    results = train_policies(sc, scheme, cfg, seeds)
+    if cfg.members > 1:
+        # The seeds' members trained as train_stacked trains them (one program, each its member seed's lone
+        # training), kept here so that each is scored too: a member is the training of its seed by the variant's
+        # configuration with one member, and is written as such a row.
+        one = dataclasses.replace(cfg, members=1)
+        members = [ms for seed in seeds for ms in member_seeds(seed, cfg.members)]
+        trained = train_policies(sc, scheme, one, members)
+        member_rows = [(ms, r, one) for ms, r in zip(members, trained)]
+        results = best_members(sc, scheme, cfg, seeds, trained)
+    else:
+        results = train_policies(sc, scheme, cfg, seeds)
+        member_rows = []
     cpu = (time.process_time() - cpu0) / len(seeds)
     wall = (time.perf_counter() - t0) / len(seeds)
+    evaluation = None
     rows = []
-    for seed, result in zip(seeds, results):
-        evaluation = GreedyScorer(sc, scheme, stream_keys(EVAL_SEED, EVAL_RUNS), result.obs_spec)
-        out = {"variant": variant, "point": point, "scheme": scheme, "seed": seed, "episodes_budget": budget,
-               "config": cfg.to_dict(), "mse": evaluation(result.q_network), "train_core_seconds": cpu,
-               "train_wall_seconds": wall, "grad_core_seconds": grad_cpu[0] / len(seeds),
+
+    def row(name, seed, result, config, share):
+        nonlocal evaluation
+        evaluation = evaluation or GreedyScorer(sc, scheme, stream_keys(EVAL_SEED, EVAL_RUNS), result.obs_spec)
+        out = {"variant": name, "point": point, "scheme": scheme, "seed": seed, "episodes_budget": budget,
+               "config": config.to_dict(), "mse": evaluation(result.q_network), "train_core_seconds": cpu * share,
+               "train_wall_seconds": wall * share, "grad_core_seconds": grad_cpu[0] / len(seeds) * share,
                "select_seconds": result.select_seconds, "steps": result.steps, "stacked": len(seeds) if stacked else 1,
-               "step_backends": result.step_backends,
+               "step_backends": result.step_backends, "cpu": path_name(cpu_path()),
                "selected_episode": result.selected_episode, "selection": result.selection}
         if result.last_weights is not None:     # the last network too: the same run without selection
+            kept = {k: v.clone() for k, v in result.q_network.state_dict().items()}
             result.q_network.load_state_dict(result.last_weights)
             out["mse_last"] = evaluation(result.q_network)
+            result.q_network.load_state_dict(kept)
+        return out
+
+    # Members first (their networks are the kept ones' too); a member's row is its seed's training by the variant
+    # with one member, named by that configuration's variant where one has it.
+    same = next((v for v, (n, o) in VARIANTS.items() if member_rows and _config(n, o, budget) == member_rows[0][2]),
+                None)
+    member_mse = {}
+    for ms, result, config in member_rows:
+        r = row(same or f"{variant}/member", ms, result, config, 1 / cfg.members)
+        member_mse[ms] = r["mse"]
+        rows.append(r)
+    for seed, result in zip(seeds, results):
+        out = row(variant, seed, result, cfg, 1.0)
+        if result.members:
+            out["members"] = [{**m, "mse": member_mse[m["seed"]]} for m in result.members]
         rows.append(out)
     return rows
 
 
+def path_name(path: dict[str, str]) -> str:
+    """A CPU path as one word, numpy's and torch's: "AVX512_ICL/AVX512", "X86_V3/AVX2"."""
+    return f"{path['numpy']}/{path['torch']}"
+
+
 def done_keys(path: Path) -> set:
+    """(variant, point, scheme, seed, budget, CPU path) of every run in ``path`` (rows before the path was recorded:
+    None, the machine's default path)."""
     if not path.is_file():
         return set()
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    return {(r["variant"], r["point"], r["scheme"], r["seed"], r["episodes_budget"]) for r in rows if "variant" in r}
+    return {(r["variant"], r["point"], r["scheme"], r["seed"], r["episodes_budget"], r.get("cpu")) for r in rows
+            if "variant" in r}
 
 
 def table(path: Path) -> str:
@@ -329,7 +378,9 @@ def main() -> None:
     unknown = [v for v in variants if v not in VARIANTS] + [p for p in points if p not in POINTS]
     if unknown:
         raise SystemExit(f"unknown variant(s) or point(s): {', '.join(unknown)}")
-    done = done_keys(args.out)
+    from gsrc_mav.rl.backend import cpu_path
+
+    done, here = done_keys(args.out), path_name(cpu_path())
     have_tucf = {json.loads(x)["point"] for x in args.out.read_text().splitlines() if '"tucf"' in x} \
         if args.out.is_file() else set()
     with args.out.open("a") as f:
@@ -340,7 +391,7 @@ def main() -> None:
         # One job per (variant, point, scheme): its seeds not yet in --out, trained in one program.
         jobs = [(v, p, s, seeds, args.episodes) for v in variants for p in points for s in args.schemes.split(",")
                 if (seeds := tuple(seed for seed in parse_seeds(args.seeds)
-                                   if (v, p, s, seed, args.episodes) not in done))]
+                                   if (v, p, s, seed, args.episodes, here) not in done))]
         with ProcessPoolExecutor(max_workers=args.workers) as pool:
             for rows in pool.map(run, jobs):
                 for r in rows:

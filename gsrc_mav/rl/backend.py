@@ -110,3 +110,18 @@ class StepBackend:
                 return fn(*args)
         self._ran(at_step)
         return fn(*args)
+
+
+def cpu_path() -> dict[str, str]:
+    """The SIMD paths this process's arithmetic takes: the widest of numpy's dispatch targets that is enabled
+    (X86_V4, AVX512_ICL, ...; NPY_DISABLE_CPU_FEATURES turns targets off, X86_V3 being AVX2) and torch's ATen
+    capability (ATEN_CPU_CAPABILITY caps it; the compiled step's kernels follow it). The same seed trains the same
+    network bit for bit on one path, another on another (docs/deeppro.md, "Seeds on two CPU paths"), so a
+    training's record names its path."""
+    try:
+        from numpy._core import _multiarray_umath as umath
+    except ImportError:      # numpy < 2
+        from numpy.core import _multiarray_umath as umath
+    enabled = [t for t in umath.__cpu_dispatch__ if umath.__cpu_features__.get(t)]
+    numpy_path = (enabled or umath.__cpu_baseline__ or ["none"])[-1]
+    return {"numpy": numpy_path, "torch": str(torch.backends.cpu.get_cpu_capability())}

@@ -20,7 +20,7 @@ from .config import DqnConfig, preset_of
 from .dqn import QNetwork, TrainResult
 from .env import ObservationSpec, action_table
 from .policy import DqnGenerator
-from .selection import validation_seed
+from .selection import held_out_seed, validation_seed
 
 CHECKPOINT_DIR = Path(__file__).parents[1] / "checkpoints"
 FORMAT = "gsrc-mav-dqn/1"
@@ -91,9 +91,13 @@ def save_checkpoint(path: str | Path, result: TrainResult, sc: Scenario, scheme_
         "history_mse": [round(h.mse, 4) for h in result.history],
     }
     if result.config.select_every:
-        meta["selection"] = {"validation_seed": validation_seed(seed), "runs": result.config.select_runs,
+        own = seed if result.member_seed is None else result.member_seed
+        meta["selection"] = {"validation_seed": validation_seed(own), "runs": result.config.select_runs,
                              "selected_episode": result.selected_episode,
                              "scores": [[e, round(m, 4)] for e, m in result.selection]}
+    if result.members:
+        meta["members"] = {"held_out_seed": held_out_seed(seed), "kept_seed": result.member_seed,
+                           "members": result.members}
     jpath = json_path(path)
     jpath.write_text(json.dumps(meta, indent=1) + "\n")
     return path, jpath

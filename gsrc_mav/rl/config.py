@@ -29,6 +29,12 @@ TRAJECTORY_MODES = ("fixed", "random")
 # (Section V, simulate) uses small master seeds (0 by default), so these streams are other SeedSequences: disjoint
 # from every evaluation stream (tests/test_dqn_robust.py checks seed 0's runs 0..999).
 VALIDATION_SEED_BASE = 2**32
+# Candidate trainings of one seed (members M > 1): member j of seed s trains on seed M s + j (M = 1: s itself; the
+# members of seeds 1-5 at M = 2 are the trainings of seeds 2-11), each kept network is scored again on held-out
+# draws, master seed HELD_OUT_SEED_BASE + s (disjoint from every evaluation seed and from every member's validation
+# seed VALIDATION_SEED_BASE + member seed), and the best is the seed's policy.
+MAX_MEMBERS = 64
+HELD_OUT_SEED_BASE = 2**33
 
 
 @dataclass(frozen=True)
@@ -79,6 +85,10 @@ class DqnConfig:
                                     "theta_bar += tau (theta - theta_bar); the greedy policy (scored, kept, "
                                     "shipped) is theta_bar's, the behaviour policy theta's (Polyak averaging; "
                                     "trained by the vectorised trainer; ours; 0: off, Alg. 2)")
+    members: int = hp(1, "candidate trainings per seed (trainer vectorised): member j of seed s on seed "
+                         "members * s + j, each with its own selection; their kept networks scored again on "
+                         "held-out draws (master seed 2^33 + s, select_runs runs) and the best kept (ours; 1: the "
+                         "seed's own training, Alg. 2)")
 
     def __post_init__(self):
         positive = ("episodes", "memory_size", "batch_size", "train_frequency", "target_every", "num_envs",
@@ -108,6 +118,11 @@ class DqnConfig:
                 raise ScenarioError(f"dqn.{name}", f"must be >= 0 (0: off), got {getattr(self, name)!r}")
         if not 0.0 <= self.weight_average < 1.0:
             raise ScenarioError("dqn.weight_average", f"must lie in [0, 1) (0: off), got {self.weight_average!r}")
+        if not 1 <= self.members <= MAX_MEMBERS:
+            raise ScenarioError("dqn.members", f"must lie in [1, {MAX_MEMBERS}], got {self.members!r}")
+        if self.members > 1 and (self.trainer != "vectorised" or not self.select_every):
+            raise ScenarioError("dqn.members", "members > 1 needs trainer vectorised and select_every > 0 (each "
+                                               "member's kept network is the one its selection scored)")
         if self.select_runs < 1:
             raise ScenarioError("dqn.select_runs", f"must be >= 1, got {self.select_runs!r}")
         for name in ("double_dqn", "layer_norm"):

@@ -124,6 +124,10 @@ class TrainResult:
     # The gradient steps' arithmetic, each from the step it ran from: autograd (the reference trainer), or the
     # vectorised trainer's compiled or eager (backend.StepBackend.record).
     step_backends: list[dict] = dataclasses.field(default_factory=lambda: [{"backend": "autograd", "from_step": 0}])
+    # With members > 1: the seed the kept member trained on, and every member's seed, held-out score, best validation
+    # score and kept episode (gsrc_mav.rl.selection.best_members).
+    member_seed: int | None = None
+    members: list[dict] = dataclasses.field(default_factory=list)
 
 
 def _seed_torch(rng: np.random.Generator) -> torch.Generator:

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..model.scenario import Scenario, SchemeSpec
-from .config import VALIDATION_SEED_BASE, DqnConfig
+from .config import HELD_OUT_SEED_BASE, VALIDATION_SEED_BASE, DqnConfig
 from .env import ObservationSpec, action_table
 from .policy import DqnGenerator, StackedGreedy
 
@@ -23,6 +23,48 @@ if TYPE_CHECKING:
 def validation_seed(train_seed: int) -> int:
     """The master seed of a training's validation draws: VALIDATION_SEED_BASE + seed, never an evaluation seed."""
     return VALIDATION_SEED_BASE + int(train_seed)
+
+
+def member_seeds(train_seed: int, members: int) -> list[int]:
+    """The seeds of a training seed's ``members`` candidate trainings, members * seed + j: disjoint between seeds,
+    the seed itself for one member."""
+    return [members * int(train_seed) + j for j in range(members)]
+
+
+def held_out_seed(train_seed: int) -> int:
+    """The master seed on which a seed's members' kept networks are compared: HELD_OUT_SEED_BASE + seed, neither an
+    evaluation seed nor any member's validation seed."""
+    return HELD_OUT_SEED_BASE + int(train_seed)
+
+
+def best_members(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seeds: Sequence[int],
+                 trained: Sequence[TrainResult]) -> list[TrainResult]:
+    """Of each seed's ``cfg.members`` trainings (``trained``: seed by seed, member by member, as
+    :func:`member_seeds` orders them), the one whose kept network scores best on the seed's held-out draws (ties:
+    the first). A kept network's own validation score is the best of its scorings, biased low; the held-out score
+    of each is not, so the members compete on equal terms. The result carries every member's scores and, as its
+    ``seconds``, all its members' training and the held-out scorings."""
+    from ..model.draws import stream_keys
+
+    m = cfg.members
+    out = []
+    for k, seed in enumerate(seeds):
+        group = trained[k * m:(k + 1) * m]
+        t0 = time.perf_counter()
+        scorer = GreedyScorer(sc, scheme, stream_keys(held_out_seed(seed), cfg.select_runs), group[0].obs_spec)
+        scores = [scorer(r.q_network) for r in group]
+        scoring = time.perf_counter() - t0
+        best = group[int(np.argmin(scores))]
+        best.members = [{"seed": s, "held_out_mse": round(score, 4),
+                         "validation_mse": round(min(v for _, v in r.selection), 4),
+                         "selected_episode": r.selected_episode}
+                        for s, score, r in zip(member_seeds(seed, m), scores, group)]
+        best.member_seed = member_seeds(seed, m)[int(np.argmin(scores))]
+        best.config = cfg
+        best.seconds = sum(r.seconds for r in group) + scoring
+        best.select_seconds = sum(r.select_seconds for r in group) + scoring
+        out.append(best)
+    return out
 
 class GreedyScorer:
     """Mean MSE (Eq. 9) of a Q-network's greedy policy over fixed draw streams on the array engine: one batched

@@ -10,6 +10,7 @@ with batches where that one has single transitions.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -24,7 +25,7 @@ from .config import DqnConfig
 from .dqn import EpisodeLog, QNetwork, TrainResult, gradient_steps_of, init_networks, linear_schedule
 from .dqn import train as train_reference
 from .fused import FusedStep, StackedMemory
-from .selection import Selector, score_members
+from .selection import Selector, best_members, member_seeds, score_members
 
 
 class Learner(Protocol):
@@ -78,6 +79,17 @@ def train_stacked(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seeds:
     from .vector_env import WaypointVectorEnv
 
     torch.set_num_threads(1)
+    if cfg.members > 1:
+        # Every seed's members in one program, each the lone training of its member seed; then the best of each
+        # seed's members on held-out draws. The callbacks see member 0 of each seed.
+        m = cfg.members
+        member_log = None if on_episode is None else (
+            lambda k, log: on_episode(k // m, log) if k % m == 0 else None)
+        member_stop = None if stop is None else (lambda logs, nets: stop(logs[::m], nets[::m]))
+        expanded = [s for seed in seeds for s in member_seeds(seed, m)]
+        trained = train_stacked(sc, scheme, dataclasses.replace(cfg, members=1), expanded, member_log, member_stop,
+                                engine, backend)
+        return best_members(sc, scheme, cfg, seeds, trained)
     if cfg.trainer != "vectorised":
         raise ScenarioError("dqn.trainer", f"{cfg.trainer!r}: this is the vectorised trainer; train_policy runs the "
                                            "trainer the configuration names")
