@@ -134,6 +134,7 @@ def run_job(job: Job | tuple[Job, ...]) -> list[dict[str, Any]]:
 
 def _evaluations(job: Job, sc, result, out: dict[str, Any]) -> None:
     """The evaluations of one job into ``out``; ``result``: its trained policy (a DQN job)."""
+    from ..rl.backend import cpu_path
     from ..rl.checkpoint import json_path, save_checkpoint
 
     def timed(name: str, *args, **kw) -> None:
@@ -146,6 +147,7 @@ def _evaluations(job: Job, sc, result, out: dict[str, Any]) -> None:
     elif job.scheme in DQN_SCHEMES:
         out["train_seconds"] = result.seconds
         out["step_backends"] = result.step_backends
+        out["cpu_path"] = cpu_path()
         name = f"{job.point.key}-{job.scheme}-s{job.train_seed}.pt"
         command = (f"gsrc-mav train --preset {job.preset} --scheme {job.scheme} --episodes {job.episodes} "
                    f"--seed {job.train_seed} "
@@ -184,7 +186,7 @@ def job_timings(jobs: Sequence[Job], results: Sequence[dict[str, Any]]) -> list[
     return [{"point": job.point.key, "scheme": job.scheme, "train_seed": job.train_seed,
              "episodes": job.episodes if job.train_seed is not None else 0,
              "train_seconds": res.get("train_seconds", 0.0), "step_backends": res.get("step_backends"),
-             "eval_seconds": res["eval_seconds"],
+             "cpu_path": res.get("cpu_path"), "eval_seconds": res["eval_seconds"],
              "evaluations": len(res["evaluations"]),
              "runs_evaluated": sum(ev["runs"] for ev in res["evaluations"].values()), "seconds": res["seconds"]}
             for job, res in zip(jobs, results)]

@@ -241,6 +241,9 @@ def _cost_lines(data: dict[str, Any], plan: Plan) -> list[str]:
     backends = sorted({b["backend"] for j in jobs for b in j.get("step_backends") or []}
                       | {j["step_backend"] for j in jobs if j.get("step_backend")})
     steps = f", gradient steps {' and '.join(backends)}" if backends else ""
+    # The SIMD paths the trainings ran on: the same seed trains to another network on another path.
+    paths = sorted({f"numpy {p['numpy']} / torch {p['torch']}" for j in jobs if (p := j.get("cpu_path"))})
+    steps += f", CPU path {' and '.join(paths)}" if paths else ""
     return [f"Measured by the jobs (core-seconds): {c['trainings']} trainings, {c['per_training']:.1f} s per "
             f"training ({c['per_episode'] * 1e3:.1f} ms per episode{steps}); {c['evaluated_runs']} evaluated runs, "
             f"{c['per_run'] * 1e3:.2f} ms per evaluated run ({c['per_run_fixed'] * 1e3:.2f} ms for the fixed "

@@ -16,6 +16,7 @@ import torch
 
 from ..model.scenario import BUILTIN_SCHEMES, PAPER_SCHEMES, Scenario, ScenarioError, SchemeSpec, Trajectory
 from ..model.trajectories import TargetTrajectory
+from .backend import cpu_path
 from .config import DqnConfig, preset_of
 from .dqn import QNetwork, TrainResult
 from .env import ObservationSpec, action_table
@@ -87,6 +88,7 @@ def save_checkpoint(path: str | Path, result: TrainResult, sc: Scenario, scheme_
         "training_seconds": round(result.seconds, 2),
         "training_steps": result.steps,
         "step_backends": result.step_backends,
+        "cpu_path": cpu_path(),     # numpy's and torch's SIMD paths: another path trains the seed to another network
         "final_training_mse": float(np.mean([h.mse for h in tail])) if tail else math.nan,
         "history_mse": [round(h.mse, 4) for h in result.history],
     }
