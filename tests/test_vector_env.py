@@ -49,6 +49,7 @@ def play(envs, seed, steps, actions_seed=0):
     ("deeppro", "paper", "fixed", "array"),
     ("gsrc", "paper", "fixed", "array"),
     ("gsrc", "relative", "random", "array"),
+    ("gsrc", "relative-plan", "random", "array"),
     ("deeppro", "relative", "random", "event"),
 ])
 def test_vector_env_equals_sync_vector_env_of_scalar_envs_on_the_same_seeds(scheme, observation, trajectories,

@@ -168,10 +168,11 @@ def _config(name: str):
 
 def _dqn_state(observation: str) -> str:
     """The DQN-state line of the assumptions, for the state (``observation``) the preset's DQNs see."""
-    relative = observation == "relative"
+    relative = observation != "paper"
     return ("DQN state S_i = (x, y, z, t) normalised: (p - p_0) / (v_max N_TTI T) and t / (N_TTI T)"
             + ("; with it (beyond the paper's S_i) the next waypoint relative to the UAV, (g_i - p_{i-1}) / (v_max T)"
                " (the relative state; the BS knows g_i)" if relative else "")
+            + ("; and the planned command g_i - g_{i-1} over v_max T" if observation == "relative-plan" else "")
             + "; reward Eq. 11 scaled by 1 / (v_max T) for learning (the greedy policy does not change).")
 
 
@@ -352,7 +353,7 @@ def _overlap(a: dict, b: dict) -> bool:
 
 def _state_reading(observation: str) -> str:
     """The last reading of why_we_differ: what the DQNs' state lets them learn."""
-    if observation == "relative":
+    if observation != "paper":
         state = ("- The DQNs see the relative state, S_i and g_i - p_{i-1} (beyond the paper's S_i = (x, y, z, t); the "
                  "BS knows g_i): the good action is nearly a function of their input, so where TUCF leaves much to "
                  "gain they can beat the paper's reductions. ")

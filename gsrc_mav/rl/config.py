@@ -23,7 +23,7 @@ TRAINERS = ("reference", "vectorised")
 LR_SCHEDULES = ("constant", "linear")
 # The DQN's state S_i of each kind and its size (gsrc_mav.rl.env.ObservationSpec encodes them), and the trajectory
 # of each training episode.
-OBSERVATIONS = {"paper": 4, "relative": 7}
+OBSERVATIONS = {"paper": 4, "relative": 7, "relative-plan": 10}
 TRAJECTORY_MODES = ("fixed", "random")
 # Model selection scores on master seed VALIDATION_SEED_BASE + training seed, runs 0..select_runs-1. Evaluation
 # (Section V, simulate) uses small master seeds (0 by default), so these streams are other SeedSequences: disjoint
@@ -62,7 +62,8 @@ class DqnConfig:
     exploration_fraction: float = hp(0.5, "fraction of the episodes over which epsilon decays linearly (ours)")
     reward_scale: float = hp(0.2, "Q is learned on R_i times this (per metre; ours: 1 / (v_max T)); the greedy "
                                   "policy does not depend on it")
-    observation: str = hp("paper", "state S_i: paper (x, y, z, t) or relative (adds g_i - p_{i-1}, beyond the paper)")
+    observation: str = hp("paper", "state S_i: paper (x, y, z, t), relative (adds g_i - p_{i-1}, beyond the paper) or "
+                                   "relative-plan (adds g_i - g_{i-1} too, TUCF's planned command times T)")
     trajectories: str = hp("fixed", "fixed: the scenario's trajectory every episode; random: a fresh random one "
                                     "every episode (for the relative state)")
     # Deviations from Alg. 2 (each off by default; docs/deeppro.md measures them).
@@ -196,7 +197,8 @@ ROBUST_EPISODES = 500    # the robust preset's own budget: it trains min(episode
 # pay for (docs/reproduction.md). 1000 episodes were better still at the ablation points, but Section V then took
 # 11 min, and the calibration moved paper-fit where no paper-state DQN seed beats TUCF on the random trajectory
 # ("1000 episodes").
-PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800, "robust-long-relative": 640}
+PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800, "robust-long-relative": 640,
+                                   "robust-long-relative-plan": 640}
 
 # robust-long-relative, the default: robust-long on the relative state (S_i and g_i - p_{i-1}, beyond the paper's
 # S_i), the same trajectory every episode, at most 640 episodes. Measured in docs/deeppro.md ("What the actions
@@ -206,7 +208,11 @@ PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800
 # Section V 0.72x the core-s per training, the MSEs 1.03x (geometric mean over the 32 DQN points), no seed above
 # TUCF. At the ablation points five seeds do not order 500, 640 and 800 episodes (the means cross), and 800
 # episodes at 6 gradient steps per TTI spread 12.5x at B100k.
-RELATIVE_OF: dict[str, str] = {"robust-long-relative": "robust-long"}
+# robust-long-relative-plan: the same with the planned command g_i - g_{i-1} in the state too (the BS knows the
+# waypoints): over GSRC's queue the planned commands reach less than the closed loop where the trajectory turns
+# (examples/action_grid.py at paper-fit random: 33.17 against 65.74 m^2), and the state lets a policy pick either.
+RELATIVE_OF: dict[str, tuple[str, str]] = {"robust-long-relative": ("robust-long", "relative"),
+                                           "robust-long-relative-plan": ("robust-long", "relative-plan")}
 
 PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long", *RELATIVE_OF)
 DEFAULT_PRESET = "robust-long-relative"
@@ -220,8 +226,8 @@ def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:
     most ``PRESET_EPISODES["robust-long-relative"]``).
     ``overrides`` replace any field."""
     if name in RELATIVE_OF:
-        return preset(RELATIVE_OF[name], min(episodes, PRESET_EPISODES[name]),
-                      **{"observation": "relative", **overrides})
+        base, observation = RELATIVE_OF[name]
+        return preset(base, min(episodes, PRESET_EPISODES[name]), **{"observation": observation, **overrides})
     if name == "paper":
         return DqnConfig(episodes=episodes, **overrides)
     if name == "vectorised":

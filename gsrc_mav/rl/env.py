@@ -44,7 +44,7 @@ def action_table(sc: Scenario) -> np.ndarray:
 class ObservationSpec:
     """How S_i is encoded; stored in every checkpoint so a policy sees the same numbers it was trained on."""
 
-    kind: str                       # "paper" or "relative"
+    kind: str                       # "paper", "relative" or "relative-plan"
     center: tuple[float, float, float]
     pos_scale: float                # metres per unit of x, y, z
     t_scale: float                  # seconds per unit of t
@@ -62,20 +62,28 @@ class ObservationSpec:
     def dim(self) -> int:
         return OBSERVATIONS[self.kind]
 
-    def encode(self, p_prev: np.ndarray, t_prev: float, g_next: np.ndarray) -> np.ndarray:
-        """S_i from p_{i-1}, t_{i-1} and (relative only) g_i."""
+    def encode(self, p_prev: np.ndarray, t_prev: float, g_next: np.ndarray,
+               g_prev: np.ndarray | None = None) -> np.ndarray:
+        """S_i from p_{i-1}, t_{i-1}, g_i (relative kinds) and g_{i-1} (relative-plan)."""
         pos = (np.asarray(p_prev, float) - self.center) / self.pos_scale
         parts = [pos, [t_prev / self.t_scale]]
-        if self.kind == "relative":
+        if self.kind != "paper":
             parts.append((np.asarray(g_next, float) - p_prev) / self.rel_scale)
+        if self.kind == "relative-plan":
+            parts.append((np.asarray(g_next, float) - g_prev) / self.rel_scale)
         return np.concatenate(parts).astype(np.float32)
 
-    def encode_batch(self, p_prev: np.ndarray, t_prev: float, g_next: np.ndarray) -> np.ndarray:
-        """:meth:`encode` of many runs at one time: p_prev (R, 3), g_next (R, 3) or (3,); rows equal encode's."""
+    def encode_batch(self, p_prev: np.ndarray, t_prev: float, g_next: np.ndarray,
+                     g_prev: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`encode` of many runs at one time: p_prev (R, 3), g_next and g_prev (R, 3) or (3,); rows equal
+        encode's."""
         p = np.asarray(p_prev, float)
         parts = [(p - self.center) / self.pos_scale, np.full((len(p), 1), t_prev / self.t_scale)]
-        if self.kind == "relative":
-            parts.append((np.broadcast_to(np.asarray(g_next, float), p.shape) - p) / self.rel_scale)
+        g = np.broadcast_to(np.asarray(g_next, float), p.shape)
+        if self.kind != "paper":
+            parts.append((g - p) / self.rel_scale)
+        if self.kind == "relative-plan":
+            parts.append((g - np.broadcast_to(np.asarray(g_prev, float), p.shape)) / self.rel_scale)
         return np.concatenate(parts, axis=1).astype(np.float32)
 
     def to_dict(self) -> dict[str, Any]:
@@ -107,8 +115,10 @@ def observation_bound(sc: Scenario, spec: ObservationSpec, target: TargetTraject
         g_off = np.abs(target.waypoints - centre).max(axis=0)
     uav_off = np.abs(start - centre) + v_max * n * tti   # |p_i - centre| for every i
     parts = [uav_off / spec.pos_scale, [1.0]]           # t_{i-1} / (N_TTI T) lies in [0, 1]
-    if spec.kind == "relative":
+    if spec.kind != "paper":
         parts.append((g_off + uav_off) / spec.rel_scale)
+    if spec.kind == "relative-plan":     # g_i - g_{i-1}: one step of the trajectory, at most max|V^a| T per axis
+        parts.append(v_max * tti / spec.rel_scale)
     # Headroom for the rounding of the float kinematics; the bound is otherwise exact at the far corner.
     return (np.concatenate(parts) * (1 + 1e-6) + 1e-6).astype(np.float32)
 
@@ -141,7 +151,7 @@ class WaypointEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         ep = self.episode
         i = min(ep.i + 1, ep.n_tti)  # after the last TTI the next waypoint is g_N itself
-        return self.obs_spec.encode(ep.position, ep.i * ep.tti, self.target.g(i))
+        return self.obs_spec.encode(ep.position, ep.i * ep.tti, self.target.g(i), self.target.g(max(i - 1, 0)))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

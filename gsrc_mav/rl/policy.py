@@ -31,7 +31,8 @@ class DqnGenerator:
         pass
 
     def action(self, i: int, t_gen: float, p_prev: np.ndarray) -> int:
-        return single_action(self.q_network, self.obs_spec.encode(p_prev, t_gen, self.target.g(i)))
+        return single_action(self.q_network, self.obs_spec.encode(p_prev, t_gen, self.target.g(i),
+                                                                  self.target.g(i - 1)))
 
     def command(self, i, t_gen, p_prev):
         return self.actions[self.action(i, t_gen, p_prev)]
@@ -39,11 +40,19 @@ class DqnGenerator:
     def commands(self, i, t_gen, p_prev, targets=None):
         """m_i of every run (the array engine): one batched forward pass, every row equal to :meth:`command`
         (:func:`greedy_rows`)."""
-        g_next = self.target.g(i) if targets is None else targets[:, i]
-        obs = self.obs_spec.encode_batch(p_prev, t_gen, g_next)
+        obs = encode_targets(self.obs_spec, self.target, i, t_gen, p_prev, targets)
         with torch.no_grad():
             q = self.q_network(torch.from_numpy(obs))
         return self.actions[greedy_rows(q.numpy(), obs, lambda r: self.q_network)]
+
+
+def encode_targets(obs_spec: ObservationSpec, target: TargetTrajectory, i: int, t_gen: float, p_prev: np.ndarray,
+                   targets: np.ndarray | None) -> np.ndarray:
+    """S_i of every run of the array engine at TTI i: g_i and g_{i-1} from the shared target, or from ``targets``
+    (R, N_TTI + 1, 3), each run's own."""
+    if targets is None:
+        return obs_spec.encode_batch(p_prev, t_gen, target.g(i), target.g(i - 1))
+    return obs_spec.encode_batch(p_prev, t_gen, targets[:, i], targets[:, i - 1])
 
 
 def single_action(q_network: QNetwork, obs: np.ndarray) -> int:
@@ -80,8 +89,7 @@ class StackedGreedy:
         pass
 
     def commands(self, i, t_gen, p_prev, targets=None):
-        g_next = self.target.g(i) if targets is None else targets[:, i]
-        obs = self.obs_spec.encode_batch(p_prev, t_gen, g_next)
+        obs = encode_targets(self.obs_spec, self.target, i, t_gen, p_prev, targets)
         k = len(self.q_networks)
         with torch.no_grad():
             q = self.step.greedy_q_values(torch.from_numpy(obs).view(k, self.runs, -1)).reshape(k * self.runs, -1)

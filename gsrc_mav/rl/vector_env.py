@@ -123,8 +123,9 @@ class WaypointVectorEnv(gym.vector.VectorEnv):
         return self._obs()
 
     def _obs(self) -> np.ndarray:
-        g_next = self.waypoints[:, min(self.i + 1, self.n_tti)]  # after the last TTI, g_N itself
-        return self.obs_spec.encode_batch(self.positions, self.i * self.tti, g_next)
+        i = min(self.i + 1, self.n_tti)  # after the last TTI, g_N itself
+        return self.obs_spec.encode_batch(self.positions, self.i * self.tti, self.waypoints[:, i],
+                                          self.waypoints[:, i - 1])
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         if seed is None or isinstance(seed, (int, np.integer)):
