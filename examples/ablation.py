@@ -78,6 +78,12 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     # the default with M candidate trainings per seed, the best on held-out draws kept (members; M x the training)
     "robust+e640+relative+m2": ("robust-long", {"episodes": 640, "observation": "relative", "members": 2}),
     "robust+e640+relative+m3": ("robust-long", {"episodes": 640, "observation": "relative", "members": 3}),
+    # the default scored twice as often: rounds of 16 episodes side by side (4 gradient steps per TTI: the same ratio
+    # to transitions), 40 scorings, one after every round (the validation score swings by 10x between rounds)
+    "robust+e640+relative+n16+s40": ("robust-long", {"episodes": 640, "observation": "relative", "num_envs": 16,
+                                                     "select_every": 40}),
+    # the default with TUCF's planned command g_i - g_{i-1} in the state too (the preset robust-long-relative-plan)
+    "robust+e640+relative-plan": ("robust-long", {"episodes": 640, "observation": "relative-plan"}),
     # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step
     **{f"robust+avg{tau:g}": ("robust", {"weight_average": tau}) for tau in AVERAGE_TAUS},
     # cost-neutral or nearly: epsilon over 10 %, 640 episodes at 6 gradient steps per TTI (0.96x robust's gradient
@@ -359,6 +365,39 @@ def doc_table(path: Path) -> str:
     return points_table(rows, DOC_ROWS, scheme_column=False)
 
 
+def within_floor(mses) -> bool:
+    """The spread's aim: the worst seed within max(2 x best, best + 1 m^2), the absolute floor for points whose MSE
+    is below about 1 m^2."""
+    return max(mses) <= max(2 * min(mses), min(mses) + 1.0)
+
+
+def paths_table(path: Path) -> str:
+    """Per point, scheme and variant, the seeds on each CPU path: their range, worst/best against the floor, the
+    mean and its training CI (Student's t over the seeds), and whether the other path's mean lies inside it."""
+    from gsrc_mav.model.metrics import ci95
+
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    tucf = {r["point"]: r["tucf"] for r in rows if "tucf" in r}
+    groups: dict[tuple, dict[str, list[dict]]] = {}
+    for r in rows:
+        if "variant" in r:
+            groups.setdefault((r["point"], r["scheme"], r["variant"]), {}).setdefault(r.get("cpu"), []).append(r)
+    lines = ["| point | scheme | trainer | CPU path (numpy/torch) | seeds | MSE best–worst (m²) | worst/best | "
+             "within floor | mean ± training CI | other path's mean inside |", "|---" * 10 + "|"]
+    for (point, scheme, variant), by_path in sorted(groups.items()):
+        stats = {}
+        for cpu, rs in by_path.items():
+            m = np.array([r["mse"] for r in sorted(rs, key=lambda r: r["seed"])])
+            stats[cpu] = (m, m.mean(), ci95(m))
+        for cpu, (m, mean, ci) in stats.items():
+            others = [o for c, o in stats.items() if c != cpu]
+            inside = ", ".join("yes" if abs(o[1] - mean) <= ci else f"no ({o[1]:.2f})" for o in others) or "—"
+            lines.append(f"| {point} (TUCF {tucf.get(point, float('nan')):.0f}) | {scheme} | {variant} | {cpu} | "
+                         f"{len(m)} | {m.min():.2f}–{m.max():.2f} | {m.max() / m.min():.2f} | "
+                         f"{'yes' if within_floor(m) else 'no'} | {mean:.2f} ± {ci:.2f} | {inside} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variants", default="robust", help=f"comma list of {', '.join(VARIANTS)}")
@@ -370,9 +409,10 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--table", action="store_true", help="print the table of every run in --out and exit")
     ap.add_argument("--docs", action="store_true", help="print docs/deeppro.md's table from --out and exit")
+    ap.add_argument("--paths", action="store_true", help="print the seed spread per CPU path from --out and exit")
     args = ap.parse_args()
-    if args.table or args.docs:
-        print(table(args.out) if args.table else doc_table(args.out))
+    if args.table or args.docs or args.paths:
+        print(table(args.out) if args.table else doc_table(args.out) if args.docs else paths_table(args.out))
         return
     variants, points = args.variants.split(","), args.points.split(",")
     unknown = [v for v in variants if v not in VARIANTS] + [p for p in points if p not in POINTS]
