@@ -53,8 +53,20 @@ def compile_once(fn: Callable) -> Callable:
         dynamo_config.recompile_limit = max(dynamo_config.recompile_limit, 64)
         dynamo_config.fail_on_recompile_limit_hit = True
         inductor_config.compile_threads = 1     # no compile pool inside reproduce's worker processes
+        _cache_per_capability()
         _compiled_fns[fn] = torch.compile(fn, dynamic=False)
     return _compiled_fns[fn]
+
+
+def _cache_per_capability() -> None:
+    """TorchInductor's on-disk cache in a folder of torch's CPU capability, unless the user named one: a kernel
+    cached by an AVX-512 process and loaded by one under ATEN_CPU_CAPABILITY=avx2 crashed it here (a general
+    protection fault in the stacked step of 10 members; a fresh cache ran), so each path compiles its own."""
+    from torch._inductor.runtime.cache_dir_utils import default_cache_dir
+
+    default = os.path.abspath(default_cache_dir())
+    if os.environ.get("TORCHINDUCTOR_CACHE_DIR", default) == default:
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = os.path.join(default, torch.backends.cpu.get_cpu_capability().lower())
 
 
 def _floats(a) -> bool:
