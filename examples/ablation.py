@@ -82,6 +82,9 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     # to transitions), 40 scorings, one after every round (the validation score swings by 10x between rounds)
     "robust+e640+relative+n16+s40": ("robust-long", {"episodes": 640, "observation": "relative", "num_envs": 16,
                                                      "select_every": 40}),
+    # the default with lambda decayed linearly to 0 (smaller steps late, where fit-line's scorings swing by 10x)
+    "robust+e640+relative+lr-linear": ("robust-long", {"episodes": 640, "observation": "relative",
+                                                       "lr_schedule": "linear"}),
     # the default with TUCF's planned command g_i - g_{i-1} in the state too (the preset robust-long-relative-plan)
     "robust+e640+relative-plan": ("robust-long", {"episodes": 640, "observation": "relative-plan"}),
     # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step
@@ -379,8 +382,12 @@ def paths_table(path: Path) -> str:
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
     tucf = {r["point"]: r["tucf"] for r in rows if "tucf" in r}
     groups: dict[tuple, dict[str, list[dict]]] = {}
+    seen = set()
     for r in rows:
-        if "variant" in r:
+        # A member of an M-member run is also its seed's run with one member: one row per training.
+        key = (r.get("variant"), r.get("point"), r.get("scheme"), r.get("seed"), r.get("episodes_budget"), r.get("cpu"))
+        if "variant" in r and key not in seen:
+            seen.add(key)
             groups.setdefault((r["point"], r["scheme"], r["variant"]), {}).setdefault(r.get("cpu"), []).append(r)
     lines = ["| point | scheme | trainer | CPU path (numpy/torch) | seeds | MSE best–worst (m²) | worst/best | "
              "within floor | mean ± training CI | other path's mean inside |", "|---" * 10 + "|"]
