@@ -9,6 +9,11 @@ seed's row gets the program's core-seconds over the seeds (rows written before t
     .venv/bin/python examples/ablation.py --variants robust,robust-double --seeds 1-5      # 2 processes
     .venv/bin/python examples/ablation.py --table                                           # docs/deeppro.md
     .venv/bin/python examples/ablation.py --variants robust --points fit-random --seeds 1 --out /tmp/a.jsonl
+    .venv/bin/python examples/ablation.py --paths --out docs/deeppro-ablation-paths.jsonl    # per CPU path
+
+Each row names the CPU path it trained on (numpy's and torch's SIMD paths, gsrc_mav.rl.backend.cpu_path), and a run
+skips only the rows of its own path, so the same command under NPY_DISABLE_CPU_FEATURES / ATEN_CPU_CAPABILITY adds
+the other path's. A variant with members > 1 also writes each member as its seed's row of the one-member variant.
 """
 from __future__ import annotations
 

@@ -31,3 +31,17 @@ def test_avx512_off_is_named_as_such():
     numpy_path, torch_path = _path_of(AVX2)
     assert torch_path in ("AVX2", "DEFAULT")        # capped at AVX2 (DEFAULT on a CPU without it)
     assert not numpy_path.startswith("AVX512") and numpy_path != "X86_V4"
+
+
+def test_the_compiled_steps_cache_is_kept_per_capability_unless_named(monkeypatch, tmp_path):
+    from torch._inductor.runtime.cache_dir_utils import default_cache_dir
+
+    from gsrc_mav.rl.backend import _cache_per_capability
+
+    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+    _cache_per_capability()
+    want = os.path.join(os.path.abspath(default_cache_dir()), torch.backends.cpu.get_cpu_capability().lower())
+    assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == want
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path))
+    _cache_per_capability()
+    assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == str(tmp_path)     # the user's folder stays
