@@ -168,10 +168,11 @@ def _config(name: str):
 
 def _dqn_state(observation: str) -> str:
     """The DQN-state line of the assumptions, for the state (``observation``) the preset's DQNs see."""
-    relative = observation == "relative"
+    relative = observation != "paper"
     return ("DQN state S_i = (x, y, z, t) normalised: (p - p_0) / (v_max N_TTI T) and t / (N_TTI T)"
             + ("; with it (beyond the paper's S_i) the next waypoint relative to the UAV, (g_i - p_{i-1}) / (v_max T)"
                " (the relative state; the BS knows g_i)" if relative else "")
+            + ("; and the planned command g_i - g_{i-1} over v_max T" if observation == "relative-plan" else "")
             + "; reward Eq. 11 scaled by 1 / (v_max T) for learning (the greedy policy does not change).")
 
 
@@ -241,6 +242,9 @@ def _cost_lines(data: dict[str, Any], plan: Plan) -> list[str]:
     backends = sorted({b["backend"] for j in jobs for b in j.get("step_backends") or []}
                       | {j["step_backend"] for j in jobs if j.get("step_backend")})
     steps = f", gradient steps {' and '.join(backends)}" if backends else ""
+    # The SIMD paths the trainings ran on: the same seed trains to another network on another path.
+    paths = sorted({f"numpy {p['numpy']} / torch {p['torch']}" for j in jobs if (p := j.get("cpu_path"))})
+    steps += f", CPU path {' and '.join(paths)}" if paths else ""
     return [f"Measured by the jobs (core-seconds): {c['trainings']} trainings, {c['per_training']:.1f} s per "
             f"training ({c['per_episode'] * 1e3:.1f} ms per episode{steps}); {c['evaluated_runs']} evaluated runs, "
             f"{c['per_run'] * 1e3:.2f} ms per evaluated run ({c['per_run_fixed'] * 1e3:.2f} ms for the fixed "
@@ -349,7 +353,7 @@ def _overlap(a: dict, b: dict) -> bool:
 
 def _state_reading(observation: str) -> str:
     """The last reading of why_we_differ: what the DQNs' state lets them learn."""
-    if observation == "relative":
+    if observation != "paper":
         state = ("- The DQNs see the relative state, S_i and g_i - p_{i-1} (beyond the paper's S_i = (x, y, z, t); the "
                  "BS knows g_i): the good action is nearly a function of their input, so where TUCF leaves much to "
                  "gain they can beat the paper's reductions. ")

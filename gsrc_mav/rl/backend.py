@@ -53,8 +53,20 @@ def compile_once(fn: Callable) -> Callable:
         dynamo_config.recompile_limit = max(dynamo_config.recompile_limit, 64)
         dynamo_config.fail_on_recompile_limit_hit = True
         inductor_config.compile_threads = 1     # no compile pool inside reproduce's worker processes
+        _cache_per_capability()
         _compiled_fns[fn] = torch.compile(fn, dynamic=False)
     return _compiled_fns[fn]
+
+
+def _cache_per_capability() -> None:
+    """TorchInductor's on-disk cache in a folder of torch's CPU capability, unless the user named one: a kernel
+    cached by an AVX-512 process and loaded by one under ATEN_CPU_CAPABILITY=avx2 crashed it here (a general
+    protection fault in the stacked step of 10 members; a fresh cache ran), so each path compiles its own."""
+    from torch._inductor.runtime.cache_dir_utils import default_cache_dir
+
+    default = os.path.abspath(default_cache_dir())
+    if os.environ.get("TORCHINDUCTOR_CACHE_DIR", default) == default:
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = os.path.join(default, torch.backends.cpu.get_cpu_capability().lower())
 
 
 def _floats(a) -> bool:
@@ -110,3 +122,18 @@ class StepBackend:
                 return fn(*args)
         self._ran(at_step)
         return fn(*args)
+
+
+def cpu_path() -> dict[str, str]:
+    """The SIMD paths this process's arithmetic takes: the widest of numpy's dispatch targets that is enabled
+    (X86_V4, AVX512_ICL, ...; NPY_DISABLE_CPU_FEATURES turns targets off, X86_V3 being AVX2) and torch's ATen
+    capability (ATEN_CPU_CAPABILITY caps it; the compiled step's kernels follow it). The same seed trains the same
+    network bit for bit on one path, another on another (docs/deeppro.md, "Seeds on two CPU paths"), so a
+    training's record names its path."""
+    try:
+        from numpy._core import _multiarray_umath as umath
+    except ImportError:      # numpy < 2
+        from numpy.core import _multiarray_umath as umath
+    enabled = [t for t in umath.__cpu_dispatch__ if umath.__cpu_features__.get(t)]
+    numpy_path = (enabled or umath.__cpu_baseline__ or ["none"])[-1]
+    return {"numpy": numpy_path, "torch": str(torch.backends.cpu.get_cpu_capability())}
