@@ -1,17 +1,13 @@
 """The proxy replaying a logged link (``link.trace``, emulator/tracelink.py): the GCS -> vehicle frames are lost as
 the trace's chain says, C&C repetitions included, and the vehicle side's own log put through ``linktrace`` gives the
-trace back (examples/trace_round_trip.py): the frames lost exactly as the link counted them, each bin's loss rate
+trace back (gsrc-mav bench linktrace): the frames lost exactly as the link counted them, each bin's loss rate
 within its sampling error."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from .conftest import load_example
-
-ex = load_example("trace_round_trip")
+from gsrc_mav.benchmarks import linktrace as ex
 
 
 def test_the_vehicle_sides_log_gives_the_trace_back(tmp_path):
@@ -21,11 +17,7 @@ def test_the_vehicle_sides_log_gives_the_trace_back(tmp_path):
     # Exact: every frame the link lost is a gap in the BS's sequence (the first frame is the log's first record).
     assert sum(b.lost for b in bins) == s["frames_trace_lost"]["gcs"] == sent - received > 0
     for j, b in enumerate(bins[:len(ex.BINS)]):
-        pi, lam = want.pi[j], 1.0 - want.p[j] - want.r[j]
-        n = b.expected
-        # A Gilbert chain's loss fraction over n frames: variance pi (1 - pi) / n (1 + lam) / (1 - lam).
-        sigma = math.sqrt(pi * (1 - pi) / n * (1 + lam) / (1 - lam)) if pi > 0 else 0.0
-        assert abs(b.lost / n - pi) <= 4 * sigma + 1e-12, (j, b.lost, n, pi)
+        assert ex.within(want, j, b)[1], (j, b.lost, b.expected, want.pi[j])
     # Past the trace's end (trace_end: clean) nothing is lost.
     assert all(b.lost == 0 for b in bins[len(ex.BINS):])
 def test_a_trace_that_loses_everything_loses_every_command(tmp_path):

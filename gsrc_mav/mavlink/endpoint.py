@@ -296,7 +296,7 @@ MavEndpoint = Endpoint
 class MemoryEndpoint:
     """What the proxy uses of an endpoint, in memory: the datagrams ``batch`` holds are handed out by the next read,
     and every send is kept as (``now()``, bytes). A proxy driven in one process on a fake clock (tests,
-    examples/trace_round_trip.py, the benchmarks' per-frame work) reads and writes through these instead of
+    gsrc-mav bench linktrace, the benchmarks' per-frame work) reads and writes through these instead of
     sockets."""
 
     stream = False

@@ -12,6 +12,7 @@ BENCHMARKS = {
     "link": "gsrc_mav.benchmarks.link",
     "fidelity": "gsrc_mav.benchmarks.fidelity",
     "fleet": "gsrc_mav.benchmarks.fleet",
+    "linktrace": "gsrc_mav.benchmarks.linktrace",
     "fuzz": "gsrc_mav.benchmarks.fuzz",
     "load": "gsrc_mav.benchmarks.load",
     "soak": "gsrc_mav.benchmarks.soak",
