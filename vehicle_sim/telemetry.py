@@ -142,13 +142,17 @@ def position_report(clock, t: float, position_paper, velocity_paper):
     stamped ``time_usec`` = wall µs since the epoch (the shared clock, as time_boot_ms is in ms), the first µs at or
     after ``t``, with the position carried on to that stamp along the velocity (constant until the next breakpoint,
     which has its own report), so stamp, position and velocity give the UAV's path p + v (t' - stamp) exactly to
-    float32. Acceleration 0 (the kinematics is piecewise-constant velocity), covariance unknown (NaN first)."""
+    float32. Acceleration 0 (the kinematics is piecewise-constant velocity), covariance unknown (NaN first).
+
+    The estimator type is UNKNOWN (0), the last byte on the wire: MAVLink 2 then trims the zero covariance after its
+    NaN, a 60 B frame instead of NAIVE's 237 B. The vehicle sends one at every breakpoint and draw instant (tens a
+    second), which at 237 B fills a telemetry radio (docs/radio.md, "The stamped reports over a radio")."""
     us = clock.boot_us(t)
     ahead = clock.from_boot_us(us) - t
     p = [float(c) + float(v) * ahead for c, v in zip(position_paper, velocity_paper)]
     x, y, z = paper_to_ned(p)
     vx, vy, vz = paper_to_ned(velocity_paper)
-    return m.MAVLink_local_position_ned_cov_message(us, m.MAV_ESTIMATOR_TYPE_NAIVE, x, y, z, vx, vy, vz,
+    return m.MAVLink_local_position_ned_cov_message(us, m.MAV_ESTIMATOR_TYPE_UNKNOWN, x, y, z, vx, vy, vz,
                                                     0.0, 0.0, 0.0, [math.nan] + [0.0] * 44)
 
 
