@@ -42,11 +42,11 @@ def wire(msg, sysid=255, compid=190):
 
 
 @contextmanager
-def offline(scenario="paper", wall_now=time.time, **cfg):
+def offline(scenario="paper", wall_now=time.time, scheme="tucf", **cfg):
     """A vehicle that is not run: frames are handed to ``v.dispatch`` and its wall-clock work ticked by the test
     (on ``wall_now``, a fake clock if it likes); what it sends is kept, as messages, in ``v.sent``."""
     sc = load_scenario(scenario)
-    v = Vehicle(sc, sc.scheme("tucf"), VehicleConfig(listen=f"udpin:127.0.0.1:{free_port()}", **cfg),
+    v = Vehicle(sc, sc.scheme(scheme), VehicleConfig(listen=f"udpin:127.0.0.1:{free_port()}", **cfg),
                 wall_now=wall_now)
     sent: list = []
     v.endpoint.send = sent.append
