@@ -133,6 +133,7 @@ class AirLink(Link):
         self.air = ProxyRadio(sc.radio, channel, cfg.seed, sc.emulation.time_scale,
                               now() if wall_start is None else wall_start, self._air_deliver, self._air_lost,
                               self._air_status, self._air_where, run, network)
+        self.medium = network          # a fleet's links on one network: one process (emulator/deadlines.py)
 
     def _out(self, d: int, data, spans, wall: float) -> None:
         self.air.offer(d, data, spans, wall)
@@ -142,6 +143,10 @@ class AirLink(Link):
 
     def next_deadline(self) -> float | None:
         a, b = super().next_deadline(), self.air.next_wall()
+        return b if a is None else a if b is None else min(a, b)
+
+    def next_action(self) -> float | None:
+        a, b = super().next_action(), self.air.next_wall()
         return b if a is None else a if b is None else min(a, b)
 
     def next_release(self) -> float | None:

@@ -19,12 +19,14 @@ from .links import DOWN, UP
 class Ingress:
     """``forward(side)`` takes in every datagram waiting at ``side``. ``release_first()`` / ``release_if_due()``
     are the proxy's: releases go before (and between) the datagrams; ``latched()`` hears the first C&C set the
-    shared clock."""
+    shared clock; ``touch(link)`` (a fleet's, emulator/deadlines.py; None with one link) hears of every link a
+    datagram changed, before the next release is asked for."""
 
-    def __init__(self, cc_types, router, reports, epoch, latched, now, release_first, release_if_due):
+    def __init__(self, cc_types, router, reports, epoch, latched, now, release_first, release_if_due, touch=None):
         self.cc_ids = frozenset(fr.msgid_of(name) for name in cc_types)
         self.router, self.reports, self.epoch, self.latched = router, reports, epoch, latched
         self.now, self.release_first, self.release_if_due = now, release_first, release_if_due
+        self.touch = touch
         self.cc_decode_errors = 0
         # The fields read of a C&C frame. A C&C type without time_boot_ms (or with arrays) is decoded by pymavlink
         # and fails there the same way: counted in cc_decode_errors.
@@ -62,6 +64,7 @@ class Ingress:
         readers = self.reports.gcs if from_gcs else self.reports.vehicle
         router = self.router
         tlog_in = src.tlog
+        touch = self.touch
         for data in self.read(src):
             self.release_first()
             if is_copy(data):
@@ -81,6 +84,8 @@ class Ingress:
                         readers[msgid](data, t, link)
                     for dest in dests:
                         dest.offer(d, data, None, t)
+                    if touch is not None:
+                        self._touch(link, dests)
                 self.release_if_due()
                 continue
             found, bad, _ = fr.scan(data, reasons=src.reasons)
@@ -112,8 +117,18 @@ class Ingress:
                         spans.append((at, at + f.end - f.start))
                         at += f.end - f.start
                 dest.offer(d, out, spans, t)
+            if touch is not None:
+                self._touch(link, passing)
             # A burst must not hold back a release that has come due.
             self.release_if_due()
+
+    def _touch(self, link, dests) -> None:
+        """The links a datagram's frames went into, and a vehicle side's own (its position reports)."""
+        touch = self.touch
+        if link is not None:
+            touch(link)
+        for dest in dests:
+            touch(dest)
 
     def submit_cc(self, links, frame: bytes, msgid: int, wall: float) -> None:
         try:
@@ -126,4 +141,6 @@ class Ingress:
             self.latched()      # no --epoch and no announcement: the first C&C fixes it (design.md §2)
         for link in links:
             link.submit_cc(frame, msgid, time_boot_ms, wall)
+            if self.touch is not None:
+                self.touch(link)
         self.release_if_due()     # repetition 1 is due at t_gen, which has passed: draw it now

@@ -9,9 +9,10 @@ its order) and the draw's wait for a position report. Its kind is chosen when th
   the per-frame channel (``emulation.frames: all``); the proxy's own RADIO_STATUS;
 - :class:`~emulator.airlink.AirLink`: the same Alg. 3, then a telemetry radio for every frame (docs/radio.md).
 
-The interface: ``submit_cc`` and ``offer`` take frames in, ``next_deadline()`` / ``next_release()`` / ``fire(wall)``
-move them on the wall clock, ``accounts()`` reports. What leaves goes out of its sides (``attach``) or, for C&C,
-through ``release_cc(link, cmd, due)``, the proxy's (vehicle gaps, the egress queue).
+The interface: ``submit_cc`` and ``offer`` take frames in, ``next_deadline()`` / ``next_action()`` /
+``next_release()`` / ``fire(wall)`` move them on the wall clock, ``accounts()`` reports. What leaves goes out of its
+sides (``attach``) or, for C&C, through ``release_cc(link, cmd, due)``, the proxy's (vehicle gaps, the egress
+queue).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ class Link:
     """What both kinds share: Alg. 3, the FIFOs, the draw's wait for a position report, the way out."""
 
     kind = ""
+    medium = None       # what this link's events share with other links' (a radio network), None: its own alone
 
     def __init__(self, cfg, sysid: int, run: int, channel: A2GChannel, epoch, now, release_cc, on_final):
         sc = cfg.scenario
@@ -102,6 +104,17 @@ class Link:
         if dl is not None:
             hold = self._draw_hold(dl)
             dl = cc.clock.wall(dl) if hold is None else max(hold, cc.clock.wall(dl))
+        up, down = self.fifo
+        return earliest_ready(dl, up, down) if up.q or down.q else dl
+
+    def next_action(self) -> float | None:
+        """The earliest wall time ``fire`` does anything: ``next_deadline()`` but for a draw's wait for its position
+        report, so a waiting draw is fired (and counted as waiting) from its own time on, as when every link was
+        fired on every pass of the loop (emulator/deadlines.py)."""
+        cc = self.cc
+        dl = cc.next_deadline()
+        if dl is not None:
+            dl = cc.clock.wall(dl)
         up, down = self.fifo
         return earliest_ready(dl, up, down) if up.q or down.q else dl
 

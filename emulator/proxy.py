@@ -39,6 +39,7 @@ from gsrc_mav.model.scenario import Scenario
 from gsrc_mav.records import ProxySummary, write_json_atomic
 
 from .airlink import air_links
+from .deadlines import Deadlines
 from .forward import Side, Tlog
 from .ingress import Ingress
 from .link import CcCommand
@@ -81,10 +82,6 @@ class ProxyConfig:
     signing_key: bytes | None = field(default=None, repr=False)   # signs the egress queue's frames only
 
 
-def _earliest(times) -> float | None:
-    return min((t for t in times if t is not None), default=None)
-
-
 class Proxy:
     def __init__(self, cfg: ProxyConfig, clock_fn=time.time):
         sc = cfg.scenario
@@ -109,7 +106,7 @@ class Proxy:
             kind = TraceLink if sc.link.trace is not None else CleanLink
             self.links = [kind(cfg, sysid, run, channel, self.epoch, clock_fn, self._release_cc, self._on_final)
                           for run, sysid in enumerate(cfg.vehicles)]
-        self._one = self.links[0] if len(self.links) == 1 else None
+        self.deadlines = Deadlines(self.links)    # the links' times, read again only where a link was touched
         self.router = Router({link.sysid: link for link in self.links})
         self.stop_reason: str | None = None
         self.partial = False
@@ -133,7 +130,8 @@ class Proxy:
                                       signing)
         self.reports = Reports(self.epoch, self._latched, self.egress.anchor if self.egress is not None else None)
         self.ingress = Ingress(cfg.cc_types, self.router, self.reports, self.epoch, self._latched, clock_fn,
-                               self._release_first, self._release_if_due)
+                               self._release_first, self._release_if_due,
+                               self.deadlines.touch if len(self.links) > 1 else None)
 
     @property
     def link(self):
@@ -176,6 +174,7 @@ class Proxy:
         """The shared clock is set (an announcement, the first C&C): every link's Alg. 3 runs on it."""
         for link in self.links:
             link.cc.clock = self.epoch.clock
+        self.deadlines.touch_all()
 
     # ---- set-up and tear-down ---------------------------------------------------------------------
     def attach(self, gcs: Side, vehicles: list[Side]) -> None:
@@ -238,15 +237,11 @@ class Proxy:
     # ---- time -------------------------------------------------------------------------------------
     def next_wall(self) -> float | None:
         """Wall time of the links' earliest event (a draw, an arrival, a frame's turn, a radio event)."""
-        if self._one is not None:            # asked on every datagram: one vehicle, one call
-            return self._one.next_deadline()
-        return _earliest(link.next_deadline() for link in self.links)
+        return self.deadlines.next_deadline()
 
     def next_release(self) -> float | None:
         """The earliest moment a frame leaves a link, not a draw: only these need the loop awake and polling."""
-        if self._one is not None:
-            return self._one.next_release()
-        return _earliest(link.next_release() for link in self.links)
+        return self.deadlines.next_release()
 
     # ---- the loop ---------------------------------------------------------------------------------
     def run(self) -> None:
@@ -257,8 +252,10 @@ class Proxy:
         spin = cfg.spin
         self._wall_start = start = now()
         self._cpu_start = time.process_time()     # the loop's own CPU time, for the summary (bench fleet)
+        deadlines = self.deadlines
         for link in links:
             link.status.start(start)
+            deadlines.set_status(link)
         next_flush = start + TLOG_FLUSH_S
         end = start + cfg.duration if cfg.duration else math.inf
         linger_until = math.inf
@@ -267,8 +264,8 @@ class Proxy:
         forward = self.ingress.forward
         while self.stop_reason is None:
             t = now()
-            wake = min(next_flush, end, linger_until, *(link.status.next for link in links))
-            deadline = self.next_wall()
+            wake = min(next_flush, end, linger_until, deadlines.next_status())
+            deadline = deadlines.next_deadline()
             if deadline is not None and deadline < wake:
                 wake = deadline
             egress = self.egress
@@ -279,7 +276,7 @@ class Proxy:
             # Sleep in select until ``spin`` before the next release (or egress send), then poll (timeout 0) until it
             # comes; other deadlines (draws, RADIO_STATUS, flushes) are slept to, not spun for, which keeps the CPU
             # time, and with it the scheduler's view of this process, low. Trace lines waiting: poll.
-            precise = self.next_release()
+            precise = deadlines.next_release()
             timeout = min(wake - t, 0.1)
             if precise is not None and precise - t - spin < timeout:
                 timeout = precise - t - spin
@@ -300,10 +297,10 @@ class Proxy:
             if egress is not None and egress.clock is not None:
                 egress.run_until_wall(t)
             # Releases first: RADIO_STATUS waits while one is near, but not past RADIO_DEFER_S (a busy link).
-            for link in links:
-                status = link.status
-                if t >= status.next and status.due(t, link.next_release(), spin):
+            for link in deadlines.status_due(t):
+                if link.status.due(t, link.next_release(), spin):
                     self._radio_status(link, t)
+                deadlines.set_status(link)
             if t >= next_flush:
                 for side in sides:
                     if side.tlog is not None:
@@ -317,7 +314,7 @@ class Proxy:
                 self.request_stop("stop_after", partial=False)
             # The trace is off the forwarding path: lines are formatted only when select found nothing to read.
             if trace is not None and trace.backlog and not readable:
-                trace.slack(t, self.next_wall())
+                trace.slack(t, deadlines.next_deadline())
 
     def _release_first(self) -> None:
         """Releases before other work: a release due within ``guard`` is waited for and sent before the caller
@@ -340,10 +337,8 @@ class Proxy:
             self._release_due()
 
     def _release_due(self) -> None:
-        """Every link fires what it owes by now, each event at its own time."""
-        t = self.now()
-        for link in self.links:
-            link.fire(t)
+        """Every link fires what it owes by now, each event at its own time (those owing nothing are not asked)."""
+        self.deadlines.fire(self.now())
 
     def _release_cc(self, link, cmd: CcCommand, due: float) -> None:
         """A C&C frame whose arrival time and turn have come: to its vehicle (or the egress queue)."""
