@@ -66,30 +66,36 @@ class ProxyRadio:
     # ---- in -------------------------------------------------------------------------------------------
     def offer(self, side: int, data, spans, wall: float, cmd=None) -> None:
         """One frame (``spans`` None) or the frames at ``spans`` of ``data``, from side ``side``'s device."""
-        link, t = self.link, self.t(wall)
-        if spans is None:
-            frames = (bytes(data),)
-        else:
-            frames = tuple(bytes(data[a:b]) for a, b in spans)
-        for frame in frames:
-            ok = link.offer(side, len(frame), t, (frame, cmd), msgid_of_frame(frame) == HEARTBEAT)
-            if not ok and cmd is not None:
+        link, t = self.link, (wall - self.start) / self.scale
+        if spans is None:         # the common case, on every frame: no list, no copy of bytes
+            if type(data) is not bytes:
+                data = bytes(data)    # held until delivered: never a view of a buffer read into again
+            if not link.offer(side, len(data), t, (data, cmd), msgid_of_frame(data) == HEARTBEAT) and cmd is not None:
+                self._lost_cc(side, cmd, "dropped_full", wall)
+            return
+        for a, b in spans:
+            frame = bytes(data[a:b])
+            if not link.offer(side, len(frame), t, (frame, cmd), msgid_of_frame(frame) == HEARTBEAT) \
+                    and cmd is not None:
                 self._lost_cc(side, cmd, "dropped_full", wall)
 
     # ---- the scheduling contract on the wall clock -------------------------------------------------------
     def next_wall(self) -> float | None:
         d = self.link.next_deadline()
-        return None if d is None else self.wall(d)
+        return None if d is None else self.start + d * self.scale
 
     def next_delivery_wall(self) -> float | None:
         """When the far radio next hands a frame to its device: a release, which the proxy's loop spins for."""
         d = self.link.next_delivery()
-        return None if d is None else self.wall(d)
+        return None if d is None else self.start + d * self.scale
 
     def run_until_wall(self, wall: float) -> None:
         """Fire every event due by ``wall``, each at its own time; periodic RADIO_STATUS the loop could not send on
         time (a stall) is sent once, not once per missed period, as the clean path's."""
-        link, t = self.link, self.t(wall)
+        link, t = self.link, (wall - self.start) / self.scale
+        d = link.next_deadline()
+        if d is None or d > t:
+            return          # nothing due (a missed RADIO_STATUS is due too): the common case, asked per datagram
         link.skip_missed_status(t)
         d = link.next_deadline()
         while d is not None and d <= t:

@@ -40,6 +40,8 @@ class Gcs:
     def recv(self):
         b, self.batch = self.batch, []
         return b
+    def send(self, d):       # a radio's RADIO_STATUS to the GCS (a preset with status_hz: elrs)
+        return True
 class Veh:
     refused = 0
     last_error = None

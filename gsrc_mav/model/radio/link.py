@@ -106,6 +106,8 @@ class RadioLink:
         self.status_period = 1.0 / radio.status_hz if radio.status_hz else None
         self.status_next = [0.0, 0.0] if self.status_period else [math.inf, math.inf]
         self.status_sent = [0, 0]
+        self._next: float | None = None     # next_deadline(), kept until offer, fire or a skip changes the link
+        self._next_known = False
 
     # ---- input ------------------------------------------------------------------------------------
     def offer(self, side: int, n_bytes: int, t: float, token: object = None, heartbeat: bool = False) -> bool:
@@ -119,6 +121,7 @@ class RadioLink:
             self._status(side, t)
         self.medium.wake(t, self)          # the idle turns up to now, before this frame can be seen
         frame = RadioFrame(side, n_bytes, t, s.serial_in.send(t, n_bytes), token)
+        self._next_known = False          # after the medium's catching up too (its callbacks may have asked)
         if not s.queue.offer(frame):
             c.dropped_full += 1
             return False
@@ -133,6 +136,10 @@ class RadioLink:
         return bool(a.queue.q or b.queue.q or a.on_air or b.on_air)
 
     def next_deadline(self) -> float | None:
+        """The earliest event: a delivery, the air's next, a RADIO_STATUS. Asked on every datagram; computed once
+        per change of the link."""
+        if self._next_known:
+            return self._next
         best = self.medium.next_deadline(self)
         d = self.next_delivery()
         if d is not None and (best is None or d < best):
@@ -140,6 +147,7 @@ class RadioLink:
         for t in self.status_next:
             if t < math.inf and (best is None or t < best):
                 best = t
+        self._next, self._next_known = best, True
         return best
 
     def next_delivery(self) -> float | None:
@@ -159,9 +167,14 @@ class RadioLink:
         for k, due in enumerate(self.status_next):
             if due + period <= t:
                 self.status_next[k] = due + period * math.floor((t - due) / period)
+                self._next_known = False
 
     def fire(self, t: float) -> None:
         """Deliveries due at ``t`` first, then the air, then RADIO_STATUS."""
+        self._fire(t)
+        self._next_known = False          # after the event, whatever its callbacks asked meanwhile
+
+    def _fire(self, t: float) -> None:
         for k, s in enumerate(self.sides):
             if s.deliveries and s.deliveries[0][0] <= t:
                 t_del, frame = s.deliveries.popleft()
