@@ -11,11 +11,8 @@ import random
 import pytest
 
 from emulator.deadlines import Deadlines, Earliest
-from emulator.forward import Side
-from emulator.proxy import Proxy, ProxyConfig
 from gsrc_mav.mavlink.frames import cc_message, mavlink2
-from gsrc_mav.model.scenario import load_scenario
-from tests.test_proxy_order import EPOCH, FakeEndpoint
+from tests.test_proxy_router import Fleet
 from vehicle_sim.telemetry import position_report
 
 SET_MODE = 176
@@ -48,28 +45,13 @@ class Scan:
             link.fire(t)
 
 
-class Run:
+class Run(Fleet):
     """A proxy of ``n`` vehicles on a fake clock, its times from the structure or (``scan``) from :class:`Scan`."""
 
     def __init__(self, n, overrides, scan=False):
-        sc = load_scenario("paper", list(overrides))
-        self.wall = [EPOCH]
-        now = lambda: self.wall[0]     # noqa: E731
-        self.p = Proxy(ProxyConfig(scenario=sc, scheme="gsrc", epoch=EPOCH, seed=5, guard=0.0, radio_status_hz=0,
-                                   vehicles=tuple(range(1, n + 1))), clock_fn=now)
+        super().__init__(n, overrides, scheme="gsrc", seed=5)
         if scan:
             self.p.deadlines = Scan(self.p.links)
-        self.gcs_ep = FakeEndpoint(now)
-        self.veh_eps = [FakeEndpoint(now) for _ in range(n)]
-        self.p.attach(Side("gcs", self.gcs_ep), [Side(f"vehicle{k + 1}", ep) for k, ep in enumerate(self.veh_eps)])
-        self.gcs_mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
-        self.veh_mavs = [mavlink2.MAVLink(None, srcSystem=k + 1, srcComponent=1) for k in range(n)]
-
-    @staticmethod
-    def pack(mav, msg) -> bytes:
-        data = bytes(msg.pack(mav))
-        mav.seq = (mav.seq + 1) % 256
-        return data
 
     def event(self, rng: random.Random) -> None:
         """One random thing happens now: a datagram from the GCS or a vehicle, the clock moving on, a step to the

@@ -21,11 +21,11 @@ SET_MODE = 176
 class Fleet:
     """A proxy of ``n`` vehicles (system ids 1..n), each its own fake side, on a fake clock."""
 
-    def __init__(self, n=3, overrides=("channel.power_dbm=40",)):
+    def __init__(self, n=3, overrides=("channel.power_dbm=40",), scheme="tucf", seed=3):
         self.sc = load_scenario("paper", list(overrides))
         self.wall = [EPOCH]
         now = lambda: self.wall[0]     # noqa: E731
-        self.p = Proxy(ProxyConfig(scenario=self.sc, scheme="tucf", epoch=EPOCH, seed=3, guard=0.0,
+        self.p = Proxy(ProxyConfig(scenario=self.sc, scheme=scheme, epoch=EPOCH, seed=seed, guard=0.0,
                                    radio_status_hz=0, vehicles=tuple(range(1, n + 1))), clock_fn=now)
         self.gcs_ep = FakeEndpoint(now)
         self.veh_eps = [FakeEndpoint(now) for _ in range(n)]
