@@ -33,11 +33,21 @@ def _release_errors(links) -> list | np.ndarray:
 
 def _radio(proxy, accounts) -> dict | None:
     """The radio's accounts, per direction: every frame offered is delivered, dropped at a full air queue, lost on
-    the air (by cause) or still pending; malformed frames never reach it (counted beside). One vehicle's radio
-    (the N-vehicle shared air adds them up)."""
+    the air (by cause) or still pending; malformed frames never reach it (counted beside). One vehicle's radio;
+    a fleet's network: its totals, with each vehicle's accounts in ``vehicles``."""
     radio = accounts[0]["radio"]
     if radio is None:
         return None
+    if len(accounts) > 1:
+        # One network shared by the vehicles (docs/radio.md, "A fleet on one radio network"): its totals per
+        # direction, each vehicle's accounts beside them (``vehicles``), the slots.
+        net = proxy.links[0].air.link.net.accounts()
+        radio = {k: radio[k] for k in ("preset", "tdm", "air_rate_bps", "serial_baud", "packet_bytes", "network")}
+        radio.update({k: v for k, v in net.items() if k != "total"}, **net["total"])
+        radio["cc_lost_on_radio"] = sum(a["radio"]["cc_lost_on_radio"] for a in accounts)
+        radio["gcs"]["malformed"] = proxy.side_gcs.malformed if proxy.side_gcs is not None else 0
+        radio["vehicle"]["malformed"] = sum(s.malformed for s in proxy.vehicle_sides)
+        return radio
     for name, side in (("gcs", proxy.side_gcs), ("vehicle", proxy.side_vehicle)):
         radio[name]["malformed"] = side.malformed if side is not None else 0
     return radio

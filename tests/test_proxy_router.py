@@ -185,3 +185,22 @@ def test_several_vehicles_with_a_radio_share_one_radio_network():
     assert [link.air.summary()["network"] for link in three.p.links] == ["multipoint"] * 3
     networks = {id(link.air.link.net) for link in three.p.links}
     assert len(networks) == 1
+
+
+def test_a_fleet_s_radio_accounts_in_the_summary_are_the_network_s_totals_and_each_vehicle_s():
+    # Three vehicles on one multipoint network, some traffic each way: the summary's radio holds each vehicle's
+    # accounts and their totals, and the identity offered = delivered + dropped + lost + pending holds in both.
+    f = Fleet(n=3, overrides=("radio.preset=sik", "emulation.time_scale=1", "channel.power_dbm=40"))
+    for k in (1, 2, 3):
+        f.from_gcs(f.setpoint(k))
+        f.from_vehicle(k, f.pack(mavlink2.MAVLink(None, srcSystem=k, srcComponent=1),
+                                 mavlink2.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3)))
+    f.until(f.wall[0] + 2.0)
+    radio = f.p.summary()["radio"]
+    assert radio["network"] == "multipoint" and len(radio["vehicles"]) == 3
+    for name in ("gcs", "vehicle"):
+        rows = [v[name] for v in radio["vehicles"]]
+        assert radio[name]["offered"] == sum(r["offered"] for r in rows) > 0
+        for acc in (radio[name], *rows):
+            lost = sum(acc["lost"].values())
+            assert acc["offered"] == acc["delivered"] + acc["dropped_full"] + acc["dropped_out"] + lost + acc["pending"]
