@@ -59,6 +59,23 @@ class RadioCounts:
         self.lost = {c: 0 for c in LOSS_CAUSES}
         self.packets = self.packets_lost = self.max_queue_bytes = 0
 
+    def not_delivered(self, cause: str) -> None:
+        """A frame that went through its radio but not out of the far one: dropped at the full serial-out, or lost."""
+        if cause == "dropped_out":
+            self.dropped_out += 1
+        else:
+            self.lost[cause] += 1
+
+
+def settle(frame: RadioFrame, bytes_loss, serial_out: SerialLine, out_bytes: int, t: float) -> str | None:
+    """A frame's fate once its last piece is through at ``t``: its packets' cause, else lost to byte errors
+    (``bytes_loss``, a draw per frame), else dropped at the far radio's full serial-out buffer; None: delivered."""
+    if frame.cause is None and bytes_loss.frame_lost(frame.n):
+        frame.cause = "bytes"
+    if frame.cause is None and serial_out.backlog(t) + frame.n > out_bytes:
+        frame.cause = "dropped_out"     # the far radio's serial-out buffer is full
+    return frame.cause
+
 
 class RadioSideState:
     """One radio: its serial line in, its air queue, the loss of what it sends, its serial line out, its stats."""
@@ -229,16 +246,9 @@ class RadioLink:
                 frame.cause = cause
             if frame.remaining:
                 continue                 # more pieces to come
-            if frame.cause is None and s.loss.bytes.frame_lost(frame.n):
-                frame.cause = "bytes"
-            if frame.cause is None and s.serial_out.backlog(t) + frame.n > s.out_bytes:
-                frame.cause = "dropped_out"     # the far radio's serial-out buffer is full
-            if frame.cause is not None:
+            if settle(frame, s.loss.bytes, s.serial_out, s.out_bytes, t) is not None:
                 s.pending -= 1
-                if frame.cause == "dropped_out":
-                    s.counts.dropped_out += 1
-                else:
-                    s.counts.lost[frame.cause] += 1
+                s.counts.not_delivered(frame.cause)
                 if self.on_lost is not None:
                     self.on_lost(side, frame.token, frame.cause, t)
             else:

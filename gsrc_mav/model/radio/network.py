@@ -36,7 +36,7 @@ import numpy as np
 from ..channel import A2GChannel
 from ..scenario import Radio
 from .air import AirPacket, AirQueue, Packetiser, RadioFrame, SerialLine
-from .link import RadioCounts, direction_accounts, status_fields
+from .link import RadioCounts, direction_accounts, settle, status_fields
 from .loss import LOSS_CAUSES, PacketLoss
 from .stats import RadioStats
 from .timing import multipoint_tdm
@@ -237,20 +237,11 @@ class RadioNetwork:
             if frame.remaining:
                 continue                 # more pieces to come
             far = self.nodes[k + 1 if side == UP else GCS_NODE]
-            loss = self.loss[k][side]
-            if frame.cause is None and loss.bytes.frame_lost(frame.n):
-                frame.cause = "bytes"
-            if frame.cause is None and far.serial_out.backlog(t) + frame.n > far.out_bytes:
-                frame.cause = "dropped_out"     # the far radio's serial-out buffer is full
-            if frame.cause is None:
+            if settle(frame, self.loss[k][side].bytes, far.serial_out, far.out_bytes, t) is None:
                 heapq.heappush(self.deliveries, (far.serial_out.send(t, frame.n), next(self._tie), frame))
                 continue
             self.pending[k][side] -= 1
-            c = self.counts[k][side]
-            if frame.cause == "dropped_out":
-                c.dropped_out += 1
-            else:
-                c.lost[frame.cause] += 1
+            self.counts[k][side].not_delivered(frame.cause)
             port = self.ports[k]
             if port.on_lost is not None:
                 port.on_lost(side, frame.token, frame.cause, t)
