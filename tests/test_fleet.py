@@ -108,7 +108,7 @@ def test_offsets_and_schedules():
     np.testing.assert_array_equal(fleet.vehicle_target(sc, target, 1).waypoints, target.waypoints + [10, 0, -5])
     rr = load_scenario("paper", ["fleet.vehicles=3", "fleet.sharing=round-robin"])
     assert np.flatnonzero(fleet.served(rr, 1, 9)).tolist() == [2, 5, 8]
-    assert [fleet.serves(rr, 2, i) for i in range(1, 7)] == [False, False, True, False, False, True]
+    assert [bool(fleet.served(rr, 2, 6)[i]) for i in range(1, 7)] == [False, False, True, False, False, True]
     assert fleet.served(sc, 1, 4).tolist() == [False, True, True, True, True]
     with pytest.raises(ValueError, match="vehicle 3 outside"):
         fleet.served(rr, 3, 9)

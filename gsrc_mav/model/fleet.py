@@ -37,14 +37,9 @@ def vehicle_target(sc: Scenario, target: TargetTrajectory, vehicle: int) -> Targ
     return TargetTrajectory(target.waypoints + off, target.tti)
 
 
-def serves(sc: Scenario, vehicle: int, i: int) -> bool:
-    """Whether TTI i (1-based) carries a command for ``vehicle``."""
-    _check(sc, vehicle)
-    return sc.fleet.sharing == "parallel" or (i - 1) % sc.fleet.vehicles == vehicle
-
-
 def served(sc: Scenario, vehicle: int, n_tti: int) -> np.ndarray:
-    """:func:`serves` of TTIs 0..n_tti as a bool array indexed by i (index 0, before the first TTI, False)."""
+    """Whether TTI i carries a command for ``vehicle``, for TTIs 0..n_tti: a bool array indexed by i (index 0,
+    before the first TTI, False)."""
     _check(sc, vehicle)
     i = np.arange(n_tti + 1)
     if sc.fleet.sharing == "parallel":
@@ -52,4 +47,4 @@ def served(sc: Scenario, vehicle: int, n_tti: int) -> np.ndarray:
     return (i >= 1) & ((i - 1) % sc.fleet.vehicles == vehicle)
 
 
-__all__ = ["offsets", "vehicle_target", "serves", "served"]
+__all__ = ["offsets", "vehicle_target", "served"]
