@@ -406,13 +406,16 @@ def _cached(path: str, mtime_ns: int, field_path: str) -> LinkTrace:
     return read_trace(path, field_path)
 
 
-def load_trace(path, field_path: str = "link.trace") -> LinkTrace:
-    """:func:`read_trace`, read once per file version (a scenario checks it, every episode replays it)."""
+def _version(path, field_path: str) -> tuple[str, int]:
     try:
-        mtime = os.stat(path).st_mtime_ns
+        return str(path), os.stat(path).st_mtime_ns
     except OSError as e:
         raise ScenarioError(field_path, f"cannot read {path}: {e.strerror}") from None
-    return _cached(str(path), mtime, field_path)
+
+
+def load_trace(path, field_path: str = "link.trace") -> LinkTrace:
+    """:func:`read_trace`, read once per file version (a scenario checks it, every episode replays it)."""
+    return _cached(*_version(path, field_path), field_path)
 
 
 # ---- the loss process -------------------------------------------------------------------------------------------
@@ -495,12 +498,18 @@ def trace_rng(stream: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(int(stream), spawn_key=(TRACE_SPAWN,)))
 
 
+@functools.lru_cache(maxsize=8)
+def _fitted(path: str, mtime_ns: int, source: tuple[int, int] | None) -> GeFit:
+    trace = _cached(path, mtime_ns, "link.trace")
+    return fit(trace.sources[trace.source(source)], trace.bin_s)
+
+
 def scenario_trace_loss(sc) -> TraceLoss:
-    """The scenario's ``link.trace`` as a fresh loss process (its chain at its start)."""
+    """The scenario's ``link.trace`` as a fresh loss process (its chain at its start); the trace is read and
+    fitted once per file version, not per episode."""
     lk = sc.link
-    trace = load_trace(sc.resolve_path(lk.trace))
-    bins = trace.sources[trace.source(lk.trace_source)]
-    return TraceLoss(fit(bins, trace.bin_s), lk.trace_end or "loop")
+    source = tuple(lk.trace_source) if lk.trace_source is not None else None
+    return TraceLoss(_fitted(*_version(sc.resolve_path(lk.trace), "link.trace"), source), lk.trace_end or "loop")
 
 
 __all__ = ["Bin", "LinkTrace", "GeFit", "TraceLoss", "extract", "fit", "load_trace", "read_trace", "write_trace",
