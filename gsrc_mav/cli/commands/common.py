@@ -49,12 +49,12 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
 
 def fleet_refusal(sc: Scenario) -> str | None:
     """Why the socket system cannot run this scenario's fleet, or None: several vehicles share one radio network
-    only on TDM slots (SiK multipoint, docs/radio.md "A fleet on one radio network"), not behind a full-duplex
-    radio pair."""
-    if sc.fleet.vehicles > 1 and sc.radio.enabled and not sc.radio.tdm:
-        return (f"radio {sc.radio.preset} with {sc.fleet.vehicles} vehicles: a full-duplex radio is one pair, not a "
-                "network; use a TDM radio (sik) or one vehicle")
-    return None
+    only on TDM slots (docs/radio.md, "A fleet on one radio network")."""
+    if not sc.radio.enabled:
+        return None
+    from ...model.radio.network import network_error
+
+    return network_error(sc.radio, sc.fleet.vehicles)
 
 
 # The flags below mean the same in every process that takes them (bs, vehicle, proxy, up, train, ...); one

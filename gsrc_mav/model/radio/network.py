@@ -60,6 +60,14 @@ class Node:
         self.status_next = math.inf
 
 
+def network_error(radio: Radio, vehicles: int) -> str | None:
+    """Why ``vehicles`` cannot share ``radio``'s network, or None: several vehicles share one only on TDM slots."""
+    if vehicles > 1 and not radio.tdm:
+        return (f"radio {radio.preset}: {vehicles} vehicles on one radio network need TDM (SiK multipoint's "
+                "slots); a full-duplex radio is one pair, set radio.tdm=true or run one vehicle")
+    return None
+
+
 class RadioNetwork:
     """The GCS radio and ``len(rngs)`` vehicle radios on one multipoint network, one process of the scheduling
     contract on the radio's emulated seconds. ``rngs[k]``: vehicle k's (uplink, downlink) Generators."""
@@ -68,9 +76,9 @@ class RadioNetwork:
         if not radio.enabled:
             raise ValueError("the clean preset has no radio")
         n = len(rngs)
-        if not radio.tdm:
-            raise ValueError(f"radio {radio.preset}: {n} vehicles on one radio network need TDM (SiK multipoint's "
-                             "slots); a full-duplex radio is one pair, set radio.tdm=true or run one vehicle")
+        why = network_error(radio, n)
+        if why is not None:
+            raise ValueError(why)
         self.cfg = radio
         self.n = n
         self.timing = multipoint_tdm(radio.air_rate_bps, radio.packet_bytes, n + 1)
@@ -315,4 +323,4 @@ class NetworkPort:
         return self.net.vehicle_accounts(self.k)
 
 
-__all__ = ["NetworkPort", "RadioNetwork"]
+__all__ = ["NetworkPort", "RadioNetwork", "network_error"]

@@ -123,7 +123,7 @@ def carried_bytes_per_s(radio, vehicles: int = 1) -> float:
     full duplex, the air rate; never more than the serial line (SiK at 64 kbps: 744 B / 236.8 ms = 3142 B/s, below
     57 600 baud's 5760 B/s)."""
     serial = radio.serial_baud / BITS_PER_SERIAL_BYTE if radio.serial_baud else math.inf
-    if vehicles > 1:
+    if vehicles > 1 and radio.tdm:
         mp = multipoint_tdm(radio.air_rate_bps, radio.packet_bytes, vehicles + 1)
         return min(serial, mp.window_bytes() / mp.round)
     if radio.tdm:
@@ -141,9 +141,6 @@ def carry_error(radio, time_scale: float, tti: float, cc_bytes: int, heartbeat_b
     carries ``carried_bytes_per_s / time_scale`` bytes a wall second. It cannot carry the run when that load is
     more (its air queue stays full) and a frame entering the full queue waits longer than ``wait_s`` wall seconds
     (the BS's wait for the vehicle's HEARTBEAT): the run could not even start."""
-    if vehicles > 1 and not radio.tdm:
-        return (f"radio {radio.preset} with {vehicles} vehicles: a full-duplex radio is one pair, not a network "
-                "(docs/radio.md, \"A fleet on one radio network\"); use a TDM radio (sik) or one vehicle")
     rate = carried_bytes_per_s(radio, vehicles)
     per_s = vehicles * cc_bytes / tti                    # emulated bytes a second, at any time scale
     load = per_s / time_scale + heartbeat_bytes          # wall bytes a second
