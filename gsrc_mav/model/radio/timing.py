@@ -77,7 +77,8 @@ class TdmTiming:
 
     def window_bytes(self, payload: int) -> int:
         """Data bytes one transmit window carries while its holder always has more: packets of ``payload`` bytes,
-        the last cut to what is left of the window (as :class:`~.medium.Tdm` fills it)."""
+        the last cut to what is left of the window, as :class:`~.medium.Tdm` fills it (250 + 250 + 244 B at
+        64 kbps)."""
         left, n_bytes = self.window, 0
         while (n := min(payload, self.air.fits(left))) > 0:
             n_bytes += n
@@ -107,16 +108,6 @@ def sik_tdm(air_rate_bps: float, packet_bytes: int, max_window_s: float) -> TdmT
     return TdmTiming(air=air, window=window * TICK_S, silence=2 * latency * TICK_S)
 
 
-def window_bytes(tdm: TdmTiming, payload: int) -> int:
-    """The data bytes one TDM window carries with frames always ready: full packets, the last cut to fit
-    (250 + 250 + 244 B at 64 kbps)."""
-    left, n = tdm.window, 0
-    while (k := min(payload, tdm.air.fits(left))) > 0:
-        n += k
-        left -= tdm.air.airtime(k)
-    return n
-
-
 def carried_bytes_per_s(radio, vehicles: int = 1) -> float:
     """Data bytes per (emulated) second the GCS radio sends with every radio busy: TDM, a window's bytes per round
     (``vehicles`` > 1: SiK multipoint's, the GCS's one slot of a round of vehicles + 1 slots and the sync);
@@ -128,7 +119,7 @@ def carried_bytes_per_s(radio, vehicles: int = 1) -> float:
         return min(serial, mp.window_bytes() / mp.round)
     if radio.tdm:
         tdm = sik_tdm(radio.air_rate_bps, radio.packet_bytes, radio.max_window_s)
-        air = window_bytes(tdm, radio.packet_bytes - tdm.air.trailer_bytes) / tdm.round
+        air = tdm.window_bytes(radio.packet_bytes - tdm.air.trailer_bytes) / tdm.round
     else:
         air = radio.air_rate_bps / 8.0
     return min(serial, air)
