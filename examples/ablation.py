@@ -90,6 +90,12 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     # the default with lambda decayed linearly to 0 (smaller steps late, where fit-line's scorings swing by 10x)
     "robust+e640+relative+lr-linear": ("robust-long", {"episodes": 640, "observation": "relative",
                                                        "lr_schedule": "linear"}),
+    # the default with the branched head (V plus one advantage per value of each action axis: each output learns
+    # from every sample whose action has that axis value, 11 of the 121 actions, not from its one action's)
+    "robust+e640+relative+branched": ("robust-long", {"episodes": 640, "observation": "relative",
+                                                      "head": "branched"}),
+    "robust+e640+relative+branched+m2": ("robust-long", {"episodes": 640, "observation": "relative",
+                                                         "head": "branched", "members": 2}),
     # the default with TUCF's planned command g_i - g_{i-1} in the state too (the preset robust-long-relative-plan)
     "robust+e640+relative-plan": ("robust-long", {"episodes": 640, "observation": "relative-plan"}),
     # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step

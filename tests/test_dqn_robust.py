@@ -32,6 +32,7 @@ from gsrc_mav.rl.train import train_policy, train_vectorised
 from .conftest import PERFECT
 
 OBS_DIM, N_ACTIONS = 4, 9
+BRANCHES = (3, 3, 1)     # the 9 actions as a grid of 3 x 3 x 1, for the branched head
 
 
 def _memory(n: int = 2000, reward_sd: float = 1.0) -> ReplayMemory:
@@ -66,6 +67,8 @@ def test_double_dqn_target_equals_a_hand_built_one():
     dict(double_dqn=True, max_grad_norm=0.02, target_every_steps=7),
     dict(layer_norm=True),
     dict(layer_norm=True, loss="huber", double_dqn=True, max_grad_norm=0.02),
+    dict(head="branched", layer_norm=True, loss="huber"),
+    dict(head="branched", double_dqn=True, max_grad_norm=0.02),
 ])
 def test_fused_step_with_the_ingredients_takes_the_autograd_steps(extra):
     # The reference: autograd through torch.nn.functional.huber_loss, torch.nn.utils.clip_grad_norm_ and
@@ -75,9 +78,9 @@ def test_fused_step_with_the_ingredients_takes_the_autograd_steps(extra):
     cfg = DqnConfig(hidden=(16, 8), batch_size=48, learning_rate=3e-3, gamma=0.5, **extra)
     memory = _memory(reward_sd=3.0)
     total = 40
-    q_ref, t_ref = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
+    q_ref, t_ref = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3), BRANCHES)
     opt = torch.optim.RMSprop(q_ref.parameters(), lr=cfg.learning_rate)
-    q, t = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3))
+    q, t = init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(3), BRANCHES)
     fused = FusedStep(q, t, cfg, total_steps=total)
     stacked = StackedMemory.of(memory)
     rng_ref, rng = np.random.default_rng(5), np.random.default_rng(5)
@@ -296,7 +299,7 @@ def test_train_cli_without_episodes_trains_the_presets_budget():
 @pytest.mark.parametrize("bad", [dict(loss="l1"), dict(lr_schedule="cosine"), dict(max_grad_norm=-1),
                                  dict(huber_delta=0), dict(target_every_steps=-1), dict(select_every=-2),
                                  dict(select_runs=0), dict(double_dqn="yes"),
-                                 dict(layer_norm=1)])
+                                 dict(layer_norm=1), dict(head="dueling")])
 def test_bad_ingredients_are_refused_on_one_line(bad):
     with pytest.raises(ScenarioError) as e:
         DqnConfig(**bad)
@@ -332,4 +335,37 @@ def test_a_layer_norm_training_saves_and_loads_its_network(tmp_path):
     assert sum(isinstance(m, torch.nn.LayerNorm) for m in loaded.q_network.network) == 2
     obs = torch.from_numpy(np.random.default_rng(0).normal(size=(200, result.obs_spec.dim)).astype(np.float32))
     with torch.no_grad():
+        assert torch.equal(result.q_network(obs), loaded.q_network(obs))
+
+
+def test_branched_head_is_v_plus_each_axis_advantage_less_its_mean_by_hand():
+    # Axes of 2 and 3 values (6 actions, the last axis fastest): u = (V, A_1(0), A_1(1), A_2(0), A_2(1), A_2(2)) =
+    # (10, 1, 3, 0, 6, 3): mean A_1 = 2, mean A_2 = 3, so Q(a_1, a_2) = 10 + (A_1 - 2) + (A_2 - 3):
+    # Q(0, .) = 10 - 1 + (-3, 3, 0) = 6, 12, 9 and Q(1, .) = 10 + 1 + (-3, 3, 0) = 8, 14, 11.
+    m = dqn.branched_head(6, (2, 3))
+    u = torch.tensor([10.0, 1.0, 3.0, 0.0, 6.0, 3.0])
+    torch.testing.assert_close(m @ u, torch.tensor([6.0, 12.0, 9.0, 8.0, 14.0, 11.0]))
+    net = QNetwork(1, 6, (), branches=(2, 3))
+    assert net.network[-1].out_features == 6 and "head" not in net.state_dict()   # 1 + 2 + 3 units, M not saved
+    with torch.no_grad():
+        net.network[0].weight.zero_()
+        net.network[0].bias.copy_(u)
+    torch.testing.assert_close(net(torch.zeros(1, 1))[0], m @ u)
+    with pytest.raises(ValueError):
+        dqn.branched_head(6, (2, 2))
+
+
+def test_a_branched_training_saves_and_loads_its_network(tmp_path):
+    # The vectorised trainer on the branched head (23 units for paper's 11 x 11 x 1 actions), saved and loaded:
+    # the checkpoint's config rebuilds the head, so the loaded network gives the trained one's Q-values exactly.
+    sc = load_scenario("paper", PERFECT)
+    cfg = preset("robust", 4, num_envs=2, learning_starts=50, select_every=2, select_runs=2, head="branched")
+    result = train_policy(sc, "deeppro", cfg, seed=3)
+    assert result.steps > 0 and result.q_network.network[-1].out_features == 1 + 11 + 11 + 1
+    path = tmp_path / "branched.pt"
+    save_checkpoint(path, result, sc, "deeppro", 3, "test")
+    loaded = load_checkpoint(path, sc)
+    obs = torch.from_numpy(np.random.default_rng(0).normal(size=(200, result.obs_spec.dim)).astype(np.float32))
+    with torch.no_grad():
+        assert loaded.q_network(obs).shape == (200, 121)
         assert torch.equal(result.q_network(obs), loaded.q_network(obs))

@@ -63,6 +63,7 @@ def test_stacked_memory_samples_what_each_members_lone_memory_samples():
     dict(),
     dict(loss="huber", double_dqn=True, lr_schedule="linear"),
     dict(layer_norm=True, loss="huber", max_grad_norm=0.05, target_every_steps=7),
+    dict(head="branched", layer_norm=True, loss="huber", max_grad_norm=0.05),
 ])
 def test_every_member_of_a_stacked_step_takes_its_own_autograd_steps(extra):
     # K members of different initial weights, each on its own memory and generator, against K autograd references
@@ -72,9 +73,10 @@ def test_every_member_of_a_stacked_step_takes_its_own_autograd_steps(extra):
     cfg = DqnConfig(hidden=(16, 8), batch_size=48, learning_rate=3e-3, gamma=0.5, **extra)
     lone, stacked = _memories()
     total = 30
-    refs = [init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k)) for k in range(K)]
+    branches = (3, 3) if cfg.head == "branched" else None     # the 9 actions as a 3 x 3 grid
+    refs = [init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k), branches) for k in range(K)]
     opts = [torch.optim.RMSprop(q.parameters(), lr=cfg.learning_rate) for q, _ in refs]
-    nets = [init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k)) for k in range(K)]
+    nets = [init_networks(OBS_DIM, N_ACTIONS, cfg, np.random.default_rng(20 + k), branches) for k in range(K)]
     fused = FusedStep([q for q, _ in nets], [t for _, t in nets], cfg, total_steps=total)
     rng_refs = [np.random.default_rng(5 + k) for k in range(K)]
     rngs = [np.random.default_rng(5 + k) for k in range(K)]
@@ -96,10 +98,11 @@ def test_every_member_of_a_stacked_step_takes_its_own_autograd_steps(extra):
     assert not torch.equal(nets[0][0].network[0].weight, nets[1][0].network[0].weight)
 
 
-def test_a_stacked_training_gives_each_seed_its_lone_training():
+@pytest.mark.parametrize("head", ["joint", "branched"])
+def test_a_stacked_training_gives_each_seed_its_lone_training(head):
     sc = load_scenario("paper", PERFECT)
     cfg = DqnConfig(episodes=8, trainer="vectorised", num_envs=4, gradient_steps=2, hidden=(16,), batch_size=32,
-                    learning_starts=100, learning_rate=1e-3, loss="huber", select_every=2, select_runs=5)
+                    learning_starts=100, learning_rate=1e-3, loss="huber", select_every=2, select_runs=5, head=head)
     stacked = train_stacked(sc, "deeppro", cfg, (3, 4, 5))
     alone = train_vectorised(sc, "deeppro", cfg, seed=4)
     a, b = stacked[1], alone

@@ -18,8 +18,8 @@ from ..model.scenario import BUILTIN_SCHEMES, PAPER_SCHEMES, Scenario, ScenarioE
 from ..model.trajectories import TargetTrajectory
 from .backend import cpu_path
 from .config import DqnConfig, preset_of
-from .dqn import QNetwork, TrainResult
-from .env import ObservationSpec, action_table
+from .dqn import QNetwork, TrainResult, new_network
+from .env import ObservationSpec, action_branches, action_table
 from .policy import DqnGenerator
 from .selection import held_out_seed, validation_seed
 
@@ -178,7 +178,7 @@ def load_checkpoint(path: str | Path, sc: Scenario, allow_scenario_mismatch: boo
     if scheme is not None and trained_on != dataclasses.asdict(scheme) and not allow_scenario_mismatch:
         raise CheckpointError(f"{path} was trained for {trained_on} but runs on {dataclasses.asdict(scheme)}: train "
                               f"one for it, or pass --allow-scenario-mismatch to use it anyway")
-    net = QNetwork(obs_spec.dim, len(action_table(sc)), cfg.hidden, cfg.layer_norm)
+    net = new_network(obs_spec.dim, len(action_table(sc)), cfg, action_branches(sc))
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
         net.load_state_dict(state)

@@ -21,6 +21,9 @@ LOSSES = ("mse", "huber")
 # hand-written fused step, several seeds in one program (gsrc_mav.rl.train.train_stacked).
 TRAINERS = ("reference", "vectorised")
 LR_SCHEDULES = ("constant", "linear")
+# The Q-network's output layer: one output per action (the paper's), or V plus one advantage per value of each
+# action axis (gsrc_mav.rl.dqn.branched_head).
+HEADS = ("joint", "branched")
 # The DQN's state S_i of each kind and its size (gsrc_mav.rl.env.ObservationSpec encodes them), and the trajectory
 # of each training episode.
 OBSERVATIONS = {"paper": 4, "relative": 7, "relative-plan": 10}
@@ -86,6 +89,9 @@ class DqnConfig:
                                     "theta_bar += tau (theta - theta_bar); the greedy policy (scored, kept, "
                                     "shipped) is theta_bar's, the behaviour policy theta's (Polyak averaging; "
                                     "trained by the vectorised trainer; ours; 0: off, Alg. 2)")
+    head: str = hp("joint", "output layer: joint (one Q-value per action of V^X x V^Y x V^Z, Alg. 2) or branched "
+                            "(Q(S, A) = V(S) + sum over the axes of A_d(S, a_d) - mean A_d: one advantage per "
+                            "value of each axis, 23 outputs where joint has 121; ours)")
     members: int = hp(1, "candidate trainings per seed (trainer vectorised): member j of seed s on seed "
                          "members * s + j, each with its own selection; their kept networks scored again on "
                          "held-out draws (master seed 2^33 + s, select_runs runs) and the best kept (ours; 1: the "
@@ -108,6 +114,8 @@ class DqnConfig:
             raise ScenarioError("dqn.learning_starts", "must be >= 0")
         if self.loss not in LOSSES:
             raise ScenarioError("dqn.loss", f"{self.loss!r} is not one of {', '.join(LOSSES)}")
+        if self.head not in HEADS:
+            raise ScenarioError("dqn.head", f"{self.head!r} is not one of {', '.join(HEADS)}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ScenarioError("dqn.lr_schedule", f"{self.lr_schedule!r} is not one of {', '.join(LR_SCHEDULES)}")
         if not self.huber_delta > 0:

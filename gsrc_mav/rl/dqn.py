@@ -15,6 +15,7 @@ selection on validation draws), ``policy.py`` (the greedy generators) and ``chec
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import time
 from collections.abc import Callable
@@ -26,7 +27,7 @@ from torch import nn
 
 from ..model.scenario import Scenario, ScenarioError, SchemeSpec
 from .config import DqnConfig
-from .env import ObservationSpec, WaypointEnv
+from .env import ObservationSpec, WaypointEnv, action_branches
 from .selection import Selector
 
 # ---- the Q-network ---------------------------------------------------------------------------------------
@@ -39,7 +40,8 @@ class QNetwork(nn.Module):
 
     LN_EPS = 1e-5   # torch.nn.LayerNorm's default, which FusedStep uses too
 
-    def __init__(self, obs_dim: int, n_actions: int, hidden: tuple[int, ...], layer_norm: bool = False):
+    def __init__(self, obs_dim: int, n_actions: int, hidden: tuple[int, ...], layer_norm: bool = False,
+                 branches: tuple[int, ...] | None = None):
         super().__init__()
         layers: list[nn.Module] = []
         width = obs_dim
@@ -47,11 +49,36 @@ class QNetwork(nn.Module):
             norm = [nn.LayerNorm(h, eps=self.LN_EPS, elementwise_affine=False)] if layer_norm else []
             layers += [nn.Linear(width, h), *norm, nn.ReLU()]
             width = h
-        layers.append(nn.Linear(width, n_actions))
+        # The branched head (DqnConfig.head): the last Linear emits V and each axis's advantages, and the fixed
+        # matrix `head` maps them to the 121 Q-values; not a parameter, not in the state dict.
+        head = None if branches is None else branched_head(n_actions, branches)
+        layers.append(nn.Linear(width, n_actions if head is None else head.shape[1]))
         self.network = nn.Sequential(*layers)
+        self.register_buffer("head", head, persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.network(x)
+        u = self.network(x)
+        return u if self.head is None else u @ self.head.T
+
+
+def branched_head(n_actions: int, branches: tuple[int, ...]) -> torch.Tensor:
+    """The matrix M (actions x units) of the branched head, Q(S, .) = M u(S): u = (V, A_1(1..n_1), ..., A_D(..)),
+    one advantage per value of each action axis (V^X, V^Y, V^Z), and row A = (a_1, ..., a_D) of M sums V and
+    each axis's advantage of a_d less that axis's mean advantage (Q(S, A) = V(S) + sum_d (A_d(S, a_d) -
+    mean_a A_d(S, a)); the means make V identifiable). Actions are numbered as action_table lists them, the last
+    axis fastest."""
+    if math.prod(branches) != n_actions or any(b < 1 for b in branches):
+        raise ValueError(f"a branched head needs axes whose values multiply to the {n_actions} actions, "
+                         f"got {list(branches)}")
+    m = torch.zeros(n_actions, 1 + sum(branches))
+    m[:, 0] = 1.0
+    for a, index in enumerate(itertools.product(*(range(b) for b in branches))):
+        at = 1
+        for b, i in zip(branches, index):
+            m[a, at:at + b] -= 1.0 / b
+            m[a, at + i] += 1.0
+            at += b
+    return m
 
 
 def linear_schedule(start: float, end: float, duration: int, t: int) -> float:
@@ -186,11 +213,20 @@ def gradient_step(q_network: QNetwork, target_network: QNetwork, optimizer: torc
     return loss.item()
 
 
-def init_networks(obs_dim: int, n_actions: int, cfg: DqnConfig, rng: np.random.Generator):
+def new_network(obs_dim: int, n_actions: int, cfg: DqnConfig, branches: tuple[int, ...] | None = None) -> QNetwork:
+    """Q(S, .; theta) as ``cfg`` shapes it; a branched head needs the action grid's values per axis
+    (``branches``, action_branches)."""
+    if cfg.head == "branched" and branches is None:
+        raise ValueError("a branched head needs the action grid's values per axis")
+    return QNetwork(obs_dim, n_actions, cfg.hidden, cfg.layer_norm, branches if cfg.head == "branched" else None)
+
+
+def init_networks(obs_dim: int, n_actions: int, cfg: DqnConfig, rng: np.random.Generator,
+                  branches: tuple[int, ...] | None = None):
     """Initialisation of theta and theta^- = theta."""
-    q_network = QNetwork(obs_dim, n_actions, cfg.hidden, cfg.layer_norm)
+    q_network = new_network(obs_dim, n_actions, cfg, branches)
     _init_network(q_network, _seed_torch(rng))
-    target_network = QNetwork(obs_dim, n_actions, cfg.hidden, cfg.layer_norm)
+    target_network = new_network(obs_dim, n_actions, cfg, branches)
     target_network.load_state_dict(q_network.state_dict())
     return q_network, target_network
 
@@ -219,7 +255,7 @@ def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
     obs_dim = env.obs_spec.dim
 
     # Initialisation of replay memory M, theta and theta^-.
-    q_network, target_network = init_networks(obs_dim, n_actions, cfg, rng)
+    q_network, target_network = init_networks(obs_dim, n_actions, cfg, rng, action_branches(env.sc))
     optimizer = torch.optim.RMSprop(q_network.parameters(), lr=cfg.learning_rate)
     memory = ReplayMemory(cfg.memory_size, obs_dim)
     decay_steps = int(cfg.exploration_fraction * cfg.episodes * env.sc.timing.n_tti)

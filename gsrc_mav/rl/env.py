@@ -40,6 +40,12 @@ def action_table(sc: Scenario) -> np.ndarray:
     return np.array(list(itertools.product(a.vx, a.vy, a.vz)), dtype=float)
 
 
+def action_branches(sc: Scenario) -> tuple[int, int, int]:
+    """Values per axis of V^X x V^Y x V^Z, in action_table's order (the branched head's axes)."""
+    a = sc.actions
+    return len(a.vx), len(a.vy), len(a.vz)
+
+
 @dataclass(frozen=True)
 class ObservationSpec:
     """How S_i is encoded; stored in every checkpoint so a policy sees the same numbers it was trained on."""

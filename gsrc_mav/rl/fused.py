@@ -150,8 +150,12 @@ class FusedStep:
         self.cache_targets = not cfg.target_every_steps
         self._targets: torch.Tensor | None = None     # (K, capacity) max Q(S'; theta^-), (K, capacity, A) Double
         self._targets_of: tuple[StackedMemory, int] | None = None   # (the memory, its .added) at the last update
+        # The branched head's fixed matrix (QNetwork.head; None: one output per action): the output layer holds
+        # its units, and the Q-values are that matrix times them.
+        self.head = q_networks[0].head
+        self.n_actions = self.layers[-1][0].shape[1] if self.head is None else self.head.shape[0]
         # Member k's output rows in the flat (K * actions, H) view of the output layer's weights.
-        self._first_row = torch.arange(self.members).unsqueeze(1) * self.layers[-1][0].shape[1]
+        self._first_row = torch.arange(self.members).unsqueeze(1) * self.n_actions
         # theta_bar, the weight average (cfg.weight_average): its own networks, views of one more flat buffer.
         self.averaged: list[QNetwork] = []
         self.theta_bar: torch.Tensor | None = None
@@ -189,23 +193,25 @@ class FusedStep:
 
     def q_values(self, x: torch.Tensor) -> torch.Tensor:
         """Q(x; theta) of every member, x of shape (K, batch, inputs): (K, batch, actions)."""
-        return forward_q(self.theta, x, self._shapes, self.layer_norm, "none")
+        return forward_q(self.theta, x, self._shapes, self.layer_norm, "none", self.head)
 
     def greedy_q_values(self, x: torch.Tensor) -> torch.Tensor:
         """:meth:`q_values` of the networks :meth:`greedy_networks` names (theta_bar's with a weight average).
         Eager always: the scorings' greedy actions are the single network's (:func:`greedy_rows`)."""
         theta = self.theta if self.theta_bar is None else self.theta_bar
-        return forward_q(theta, x, self._shapes, self.layer_norm, "none")
+        return forward_q(theta, x, self._shapes, self.layer_norm, "none", self.head)
 
     def _q(self, theta: torch.Tensor, x: torch.Tensor, reduce: str, pad_to: int = 0) -> torch.Tensor:
         """:func:`forward_q` of ``theta`` on the step's backend. Compiled, x's rows are padded to ``pad_to`` (a
         few sizes, each a kernel of its own) and the padding's values dropped."""
         if not self.backend.compiled:
-            return self.backend.run(forward_q, theta, x, self._shapes, self.layer_norm, reduce, at_step=self.steps)
+            return self.backend.run(forward_q, theta, x, self._shapes, self.layer_norm, reduce, self.head,
+                                    at_step=self.steps)
         rows = x.shape[1]
         if pad_to > rows:
             x = torch.cat((x, x[:, :1].expand(-1, pad_to - rows, -1)), dim=1)
-        q = self.backend.run(forward_q, theta, x, self._shapes, self.layer_norm, reduce, at_step=self.steps)
+        q = self.backend.run(forward_q, theta, x, self._shapes, self.layer_norm, reduce, self.head,
+                             at_step=self.steps)
         return q[:, :rows]
 
     def greedy_actions(self, x: torch.Tensor) -> np.ndarray:
@@ -238,7 +244,7 @@ class FusedStep:
         reduce = "none" if self.cfg.double_dqn else "max"
         if not self.cache_targets:
             return torch.stack([self._q(self.theta_minus, b, reduce) for b in b_next])
-        n_actions = self.layers[-1][0].shape[1]
+        n_actions = self.n_actions
         if self._targets is None or self._targets.shape[1] != memory.capacity:
             self._targets = torch.empty((k, memory.capacity) + ((n_actions,) if self.cfg.double_dqn else ()))
         if self._targets_of is None or self._targets_of[0] is not memory:
@@ -287,7 +293,7 @@ class FusedStep:
             v_next = self._target_values(memory, flat, b_next)
             losses = self.backend.run(descend_steps, self.theta, self.square_avg, self.grad, self.theta_bar, b_obs,
                                       b_act, b_rew, b_next, b_done, v_next, self._first_row, lrs, self._shapes,
-                                      self._constants, at_step=self.steps)
+                                      self._constants, self.head, at_step=self.steps)
         self.steps += count
         if cfg.target_every_steps and self.steps % cfg.target_every_steps == 0:
             self.sync_target()
@@ -298,7 +304,7 @@ class FusedStep:
 def descend(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, theta_bar: torch.Tensor | None,
             b_obs: torch.Tensor, b_act: torch.Tensor, b_rew: torch.Tensor, b_next: torch.Tensor,
             b_done: torch.Tensor, v_next: torch.Tensor, first_row: torch.Tensor, lr: float | torch.Tensor,
-            shapes: tuple, constants: tuple) -> torch.Tensor:
+            shapes: tuple, constants: tuple, head: torch.Tensor | None = None) -> torch.Tensor:
     """:class:`FusedStep`'s gradient step on its flat buffers, in place: theta (the K members' layers, as
     :meth:`FusedStep._views` lays them out), RMSprop's ``square_avg``, ``grad`` (left holding the step's
     gradient) and the weight average ``theta_bar`` (None: none). The batch is (K, n, ...); ``v_next`` is
@@ -311,14 +317,16 @@ def descend(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, t
     product of the last hidden layer with row A of the output weights, its gradient is added into row A only,
     and the gradient that flows back is row A times the error: a third of the products of the dense form
     (which computes all 121 Q-values and multiplies mostly zeros back). With Double DQN, theta's hidden layers
-    run over S and S' in one product each."""
+    run over S and S' in one product each. With a branched head (``head``, QNetwork.head's matrix M) the output
+    layer's units u give Q = M u: the step works on the output weights M W_u, M b_u as above, and their gradient
+    reaches W_u, b_u as M^T times it."""
     loss_kind, huber_delta, gamma, double_dqn, layer_norm, max_grad_norm, weight_average = constants
     k, n = b_act.shape
     layers = FusedStep._views(theta, k, shapes)
     inputs: list[torch.Tensor] = []
     norms: list[tuple[torch.Tensor, ...]] = []
     hidden = _hidden(layers, torch.cat((b_obs, b_next), dim=1) if double_dqn else b_obs, layer_norm, inputs, norms)
-    w_out, b_out = layers[-1]
+    w_out, b_out = layers[-1] if head is None else _joint(layers[-1], head)
     # y = R + gamma Q(S', A*; theta^-) (1 - done), A* theta^-'s argmax (Alg. 2) or theta's (Double DQN).
     if double_dqn:
         best = torch.baddbmm(b_out.unsqueeze(1), hidden[:, n:], w_out.transpose(1, 2)).argmax(dim=2)
@@ -341,6 +349,8 @@ def descend(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, t
     grads[-1] = (torch.zeros_like(w_out).view(-1, w_out.shape[2]).index_add_(
                      0, slot, (d_taken.unsqueeze(2) * h).reshape(-1, h.shape[2])).view(w_out.shape),
                  torch.zeros_like(b_out).view(-1).index_add_(0, slot, d_taken.reshape(-1)).view(b_out.shape))
+    if head is not None:    # d loss / d u = M^T d loss / d Q
+        grads[-1] = (_per_member(head.T, grads[-1][0]), _per_member(grads[-1][1].unsqueeze(1), head).squeeze(1))
     delta = torch.ops.aten.threshold_backward(d_taken.unsqueeze(2) * w_taken, h, 0.0)   # through ReLU
     for j in range(len(layers) - 2, -1, -1):
         if layer_norm:      # back through y = (x - mean) / sigma: (g - mean g - y mean(g y)) / sigma
@@ -373,23 +383,39 @@ def descend(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, t
 def descend_steps(theta: torch.Tensor, square_avg: torch.Tensor, grad: torch.Tensor, theta_bar: torch.Tensor | None,
                   b_obs: torch.Tensor, b_act: torch.Tensor, b_rew: torch.Tensor, b_next: torch.Tensor,
                   b_done: torch.Tensor, v_next: torch.Tensor, first_row: torch.Tensor,
-                  lrs: tuple[float, ...] | torch.Tensor, shapes: tuple, constants: tuple) -> torch.Tensor:
+                  lrs: tuple[float, ...] | torch.Tensor, shapes: tuple, constants: tuple,
+                  head: torch.Tensor | None = None) -> torch.Tensor:
     """:func:`descend` once per batch of (B, K, n, ...), in order, batch b at lambda ``lrs[b]`` (a tensor (B,)
     where compiled): each member's TD losses, (B, K)."""
     return torch.stack([descend(theta, square_avg, grad, theta_bar, b_obs[b], b_act[b], b_rew[b], b_next[b],
-                                b_done[b], v_next[b], first_row, lrs[b], shapes, constants)
+                                b_done[b], v_next[b], first_row, lrs[b], shapes, constants, head)
                         for b in range(b_act.shape[0])])
 
 
-def forward_q(theta: torch.Tensor, x: torch.Tensor, shapes: tuple, layer_norm: bool, reduce: str) -> torch.Tensor:
+def forward_q(theta: torch.Tensor, x: torch.Tensor, shapes: tuple, layer_norm: bool, reduce: str,
+              head: torch.Tensor | None = None) -> torch.Tensor:
     """Q(x) of the K members whose layers flat buffer ``theta`` holds (:meth:`FusedStep._views`), x (K, rows,
-    inputs): all Q-values (``reduce`` "none"), their max ("max") or argmax ("argmax") over the actions."""
+    inputs): all Q-values (``reduce`` "none"), their max ("max") or argmax ("argmax") over the actions; ``head``
+    the branched head's matrix (None: one output per action)."""
     layers = FusedStep._views(theta, x.shape[0], shapes)
-    w, b = layers[-1]
+    w, b = layers[-1] if head is None else _joint(layers[-1], head)
     q = torch.baddbmm(b.unsqueeze(1), _hidden(layers, x, layer_norm), w.transpose(1, 2))
     if reduce == "max":
         return q.max(dim=2).values
     return q.argmax(dim=2) if reduce == "argmax" else q
+
+
+def _joint(layer: tuple[torch.Tensor, torch.Tensor], head: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The branched output layer (W_u (K, units, H), b_u (K, units)) as one output per action: M W_u, M b_u."""
+    w_u, b_u = layer
+    return _per_member(head, w_u), _per_member(b_u.unsqueeze(1), head.T).squeeze(1)
+
+
+def _per_member(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """a @ b with the members' products taken one by one (torch.bmm on CPU), as a lone member's are: a broadcast
+    matmul over K members would be one product whose rounding depends on K. a or b may be one matrix for all."""
+    k = max(a.shape[0] if a.dim() == 3 else 1, b.shape[0] if b.dim() == 3 else 1)
+    return torch.bmm(a.expand(k, *a.shape[-2:]), b.expand(k, *b.shape[-2:]))
 
 
 def _hidden(layers, x: torch.Tensor, layer_norm: bool, keep: list | None = None,

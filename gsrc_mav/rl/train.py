@@ -24,6 +24,7 @@ from .backend import StepBackend
 from .config import DqnConfig
 from .dqn import EpisodeLog, QNetwork, TrainResult, gradient_steps_of, init_networks, linear_schedule
 from .dqn import train as train_reference
+from .env import action_branches
 from .fused import FusedStep, StackedMemory
 from .selection import Selector, best_members, member_seeds, score_members
 
@@ -103,7 +104,7 @@ def train_stacked(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seeds:
     members = range(len(seeds))
 
     # Initialisation of replay memory M, theta and theta^- of every member.
-    networks = [init_networks(obs_dim, n_actions, cfg, rng) for rng in rngs]
+    networks = [init_networks(obs_dim, n_actions, cfg, rng, action_branches(sc)) for rng in rngs]
     q_networks = [q for q, _ in networks]
     total_steps = gradient_steps_of(cfg, rounds * n_tti, n_envs)
     learner: Learner = FusedStep(q_networks, [t for _, t in networks], cfg, total_steps, StepBackend(backend))
