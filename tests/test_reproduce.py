@@ -36,7 +36,8 @@ from gsrc_mav.rl.config import DEFAULT_PRESET
 
 # 3 runs per point, 2 training episodes (no gradient step: learning starts at 1 000 transitions), two training
 # seeds, K_max in {1, 3} at T_rep = 5e-5 s: the pipeline, not the numbers.
-TINY = Plan(runs=3, episodes=2, train_seeds=(1, 2), k_values=(1, 3), t_rep_values=(5e-5,), quick=True)
+TINY = Plan(runs=3, episodes=2, train_seeds=(1, 2), k_values=(1, 3), t_rep_values=(5e-5,), quick=True,
+            hard_points=())
 T975_1 = 12.706   # Student's t, 97.5 %, one degree of freedom
 
 
@@ -302,6 +303,13 @@ def test_builtin_paper_fit_differs_from_paper_only_where_the_paper_is_silent():
     (["--fixed-only"], "--fixed-only needs --calibrate"),
     (["--executor", "slurm"], "--executor"),
     (["--preset", "nonesuch"], "--preset"),
+    (["--hard-points", "fit-line"], "--hard-points"),
+    (["--hard-points", "fit-line=8"], "--hard-points"),
+    (["--hard-points", "fit-line=0x2"], "--hard-points"),
+    (["--hard-points", "fit-line=8x2,fit-line=9x1"], "--hard-points"),
+    (["--hard-points", "nowhere=8x1"], "hard_points names no point of this plan: nowhere"),
+    (["--hard-points", "fit-line=3x2"], "point 'fit-line': 3 seeds is fewer than the 5 training seeds"),
+    (["--calibrate", "--hard-points", "fit-line=8x2"], "--hard-points is Section V's"),
 ])
 def test_reproduce_rejects_bad_arguments_with_one_line(args, needle, tmp_path, capsys):
     try:
@@ -347,3 +355,39 @@ def test_the_report_names_the_state_each_preset_trains_on():
     assert "it never sees the target" in _state_reading("paper")
     relative = _state_reading("relative")
     assert "it never sees the target" not in relative and "g_i - p_{i-1}" in relative
+
+
+def test_a_hard_point_trains_more_seeds_counting_on_from_every_points_and_members():
+    plan = Plan(train_seeds=(3, 4, 5), hard_points=(("fit-line", 6, 2), ("line-nobudget", 3, 1)))
+    assert plan.seeds_at("fit-line") == (3, 4, 5, 6, 7, 8) and plan.seeds_at("line") == (3, 4, 5)
+    assert plan.seeds_at("line-nobudget") == (3, 4, 5)
+    jobs = reproduce_jobs(plan)
+    seeds = {(j.point.key, j.scheme): [] for j in jobs if j.train_seed is not None}
+    for j in jobs:
+        if j.train_seed is not None:
+            seeds[(j.point.key, j.scheme)].append(j.train_seed)
+    assert seeds[("fit-line", "deeppro")] == seeds[("fit-line", "gsrc")] == [3, 4, 5, 6, 7, 8]
+    assert all(v == [3, 4, 5] for k, v in seeds.items() if k[0] != "fit-line")
+    # The six seeds share out fit-line's 200 curve runs: 34, 34, 33, 33, 33, 33.
+    shares = [j.curve_runs for j in jobs if j.point.key == "fit-line" and j.scheme == "gsrc"]
+    assert shares == [(0, 34), (34, 68), (68, 101), (101, 134), (134, 167), (167, 200)]
+    assert {j.members for j in jobs if j.point.key == "fit-line" and j.train_seed} == {2}
+    assert {j.members for j in jobs if j.point.key != "fit-line"} == {1}
+    assert plan.seeds_note() == "seeds 3, 4, 5 (fit-line: seeds 3-8, each the best of 2 members)"
+    assert Plan().seeds_note() == "seeds 1-5 (fit-line, line-nobudget: seeds 1-10, each the best of 2 members)"
+    assert Plan.quick_plan().hard_points == ()
+
+
+def test_a_hard_points_job_trains_each_seed_as_the_best_of_its_members():
+    # One seed at a hard point with 2 members, 2 episodes each (no gradient step): the checkpoint is member 2 s or
+    # 2 s + 1's network (the better on held-out draws), its configuration records members = 2, and the command that
+    # remakes it says so.
+    from gsrc_mav.experiments.jobs import run_job
+    from gsrc_mav.experiments.plan import Job, Point
+
+    point = Point("line-nobudget", ("trajectory.kind=line", "queue.budget=false"))
+    job = Job(point, "gsrc", 3, runs=3, eval_seed=0, episodes=2, members=2)
+    [out] = run_job(job)
+    meta = json.loads(out["files"]["line-nobudget-gsrc-s3.json"])
+    assert meta["hyperparameters"]["members"] == 2 and "--members 2" in meta["command"]
+    assert [m["seed"] for m in meta["members"]["members"]] == [6, 7] and meta["members"]["kept_seed"] in (6, 7)

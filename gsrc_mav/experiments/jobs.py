@@ -19,14 +19,17 @@ from .aggregate import collect
 from .plan import DQN_SCHEMES, FEEDBACK_PROACTIVE, SWAP_OF, TRACK_RUNS, Job
 
 
-def train_policies(sc, scheme: str, seeds: Sequence[int], episodes: int, preset: str = DEFAULT_PRESET):
+def train_policies(sc, scheme: str, seeds: Sequence[int], episodes: int, preset: str = DEFAULT_PRESET,
+                   members: int = 1):
     """Alg. 2 for one scheme at one scenario, one training per seed: the one place the pipeline trains a DQN, with
-    the configuration :func:`gsrc_mav.rl.config.preset` gives ``preset`` for ``episodes`` (docs/deeppro.md), by the
-    trainer it names (:func:`gsrc_mav.rl.train.train_policies`: the vectorised trainer's seeds in one program)."""
+    the configuration :func:`gsrc_mav.rl.config.preset` gives ``preset`` for ``episodes`` (docs/deeppro.md), each
+    seed the best of ``members`` candidate trainings (a hard point's, Plan.members_at), by the trainer it names
+    (:func:`gsrc_mav.rl.train.train_policies`: the vectorised trainer's seeds in one program)."""
     from ..rl.config import preset as dqn_preset
     from ..rl.train import train_policies as train_seeds
 
-    return train_seeds(sc, scheme, dqn_preset(preset, episodes), seeds)
+    cfg = dqn_preset(preset, episodes)
+    return train_seeds(sc, scheme, dataclasses.replace(cfg, members=members) if members > 1 else cfg, seeds)
 
 
 def train_policy(sc, scheme: str, seed: int, episodes: int, preset: str = DEFAULT_PRESET):
@@ -119,7 +122,8 @@ def run_job(job: Job | tuple[Job, ...]) -> list[dict[str, Any]]:
     outs = [{"point": j.point.key, "scheme": j.scheme, "train_seed": j.train_seed, "evaluations": {},
              "evaluation_seconds": {}, "files": {}} for j in group]
     if first.scheme in DQN_SCHEMES:
-        trained = train_policies(sc, first.scheme, [j.train_seed for j in group], first.episodes, first.preset)
+        trained = train_policies(sc, first.scheme, [j.train_seed for j in group], first.episodes, first.preset,
+                                 first.members)
     else:
         trained = [None]
     train_share = sum(r.seconds for r in trained if r is not None) / len(group)
@@ -150,7 +154,7 @@ def _evaluations(job: Job, sc, result, out: dict[str, Any]) -> None:
         out["cpu_path"] = cpu_path()
         name = f"{job.point.key}-{job.scheme}-s{job.train_seed}.pt"
         command = (f"gsrc-mav train --preset {job.preset} --scheme {job.scheme} --episodes {job.episodes} "
-                   f"--seed {job.train_seed} "
+                   f"--seed {job.train_seed} " + (f"--members {job.members} " if job.members > 1 else "")
                    + (f"--scenario {job.point.base} " if job.point.base != "paper" else "")
                    + " ".join(f"--set {o}" for o in (*job.base_overrides, *job.point.overrides)) + f" --out {name}")
         with tempfile.TemporaryDirectory() as d:

@@ -59,6 +59,19 @@ def trained_episodes(name: str, episodes: int) -> int:
     return dqn_preset(name, episodes).episodes
 
 
+def _seed_list(seeds: tuple[int, ...]) -> str:
+    """1, 2, 3 as such; a longer run of consecutive seeds as 1-16."""
+    if len(seeds) > 3 and seeds == tuple(range(seeds[0], seeds[0] + len(seeds))):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ", ".join(map(str, seeds))
+
+
+# The hard points (docs/deeppro.md, "Seeds on two CPU paths"): where five seeds of one training each spread beyond
+# 2x and their CI did not cover a rerun on another CPU path. (point key, seeds, members): Section V trains more
+# seeds there, each the best of `members` candidate trainings on held-out draws (DqnConfig.members).
+HARD_POINTS: tuple[tuple[str, int, int], ...] = (("fit-line", 10, 2), ("line-nobudget", 10, 2))
+
+
 @dataclass(frozen=True)
 class Plan:
     """What one reproduce run does; ``quick`` shrinks every size so the whole run takes minutes."""
@@ -75,13 +88,46 @@ class Plan:
     fit: str | None = FIT   # the calibrated scenario whose Fig. Comparison is shown beside paper's; None: none
     quick: bool = False
     preset: str = DEFAULT_PRESET   # the DQN configuration every training uses (gsrc_mav.rl.config.preset)
+    # (point key, seeds, members) where a point trains otherwise than every point: that many seeds (train_seeds
+    # and the next integers after their largest: seeds_at), each the best of that many members (members_at).
+    hard_points: tuple[tuple[str, int, int], ...] = HARD_POINTS
 
     def __post_init__(self):
         check_preset(self.preset)
+        for key, n, m in self.hard_points:
+            if n < len(self.train_seeds):
+                raise ValueError(f"point {key!r}: {n} seeds is fewer than the {len(self.train_seeds)} training "
+                                 f"seeds of every point")
+            if m < 1:
+                raise ValueError(f"point {key!r}: members must be >= 1, got {m}")
+
+    def seeds_note(self) -> str:
+        """The training seeds in words: "seeds 1-5 (fit-line, line-nobudget: seeds 1-10, each the best of 2
+        members)"."""
+        groups: dict[tuple[tuple[int, ...], int], list[str]] = {}
+        for key, _, members in self.hard_points:
+            if (seeds := self.seeds_at(key)) != self.train_seeds or members != 1:
+                groups.setdefault((seeds, members), []).append(key)
+        more = "; ".join(f"{', '.join(keys)}: seeds {_seed_list(seeds)}"
+                         + (f", each the best of {m} members" if m > 1 else "")
+                         for (seeds, m), keys in groups.items())
+        return f"seeds {_seed_list(self.train_seeds)}" + (f" ({more})" if more else "")
+
+    def seeds_at(self, key: str) -> tuple[int, ...]:
+        """The training seeds of point ``key``: train_seeds, and at a hard point as many more, counting
+        on from the largest, as it asks for (so its first seeds are every point's)."""
+        n = {k: n for k, n, _ in self.hard_points}.get(key, len(self.train_seeds))
+        start = max(self.train_seeds, default=0) + 1
+        return self.train_seeds + tuple(range(start, start + n - len(self.train_seeds)))
+
+    def members_at(self, key: str) -> int:
+        """Candidate trainings per seed at point ``key`` (1 but at a hard point that asks for more)."""
+        return {k: m for k, _, m in self.hard_points}.get(key, 1)
 
     @classmethod
     def quick_plan(cls, **kw) -> Plan:
-        base = dict(runs=50, episodes=60, k_values=(1, 3, 5), t_rep_values=(1e-5, 5e-5, 2.5e-4, 5e-4), quick=True)
+        base = dict(runs=50, episodes=60, k_values=(1, 3, 5), t_rep_values=(1e-5, 5e-5, 2.5e-4, 5e-4), quick=True,
+                    hard_points=())
         base.update({k: v for k, v in kw.items() if v is not None})
         return cls(**base)
 
@@ -118,6 +164,7 @@ class Job:
     base_overrides: tuple[str, ...] = ()
     swap: bool = False   # also fly the trained policy over the other DQN scheme's link and queue
     preset: str = DEFAULT_PRESET
+    members: int = 1     # candidate trainings per seed (DqnConfig.members; Plan.members_at)
     # The runs (first, stop) of the error-over-time curves and, where first is 0, run 0's track (error_curves);
     # None: none. Only Fig. Comparison (a, b) draws them: the array engine's summary gives every number.
     curve_runs: tuple[int, int] | None = None
@@ -163,8 +210,9 @@ def _scheme_jobs(point: Point, schemes: Sequence[str], plan, base_overrides: tup
         dqn = s in DQN_SCHEMES
         # Run r of every scheme draws from the same stream, so a DQN's fewer runs are the first of TUCF's.
         runs = (plan.dqn_runs or plan.runs) if dqn else plan.runs
-        seeds = plan.train_seeds if dqn else (None,)
+        seeds = plan.seeds_at(point.key) if dqn else (None,)
         jobs += [Job(point, s, seed, runs, plan.eval_seed, plan.episodes, base_overrides, swap and dqn, plan.preset,
+                     plan.members_at(point.key) if dqn else 1,
                      _curve_share(min(runs, TRACK_RUNS), k, len(seeds)) if curves else None)
                  for k, seed in enumerate(seeds)]
     return jobs
@@ -172,6 +220,11 @@ def _scheme_jobs(point: Point, schemes: Sequence[str], plan, base_overrides: tup
 
 def reproduce_jobs(plan: Plan, base_overrides: tuple[str, ...] = ()) -> list[Job]:
     exps = experiment_points(plan)
+    keys = {p.key for ps in exps.values() for p in ps}
+    unknown = sorted(k for k, _, _ in plan.hard_points if k not in keys)
+    if unknown:
+        raise ValueError(f"hard_points names no point of this plan: {', '.join(unknown)} (points: "
+                         f"{', '.join(sorted(keys))})")
     jobs = []
     for p in exps["comparison"]:
         jobs += _scheme_jobs(p, SCHEMES, plan, base_overrides, swap=True, curves=True)

@@ -263,8 +263,8 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
     quick_note = (" — QUICK: smoke-test sizes; the DQNs are undertrained and their numbers are not meaningful"
                   if plan.quick else "")
     lines += [f"Command: `{command}`", "",
-              f"Plan: {plan.runs} runs per point; DeepPro and GSRC trained at every point with seeds "
-              f"{', '.join(map(str, plan.train_seeds))}, {trained_episodes(plan.preset, plan.episodes)} episodes each "
+              f"Plan: {plan.runs} runs per point; DeepPro and GSRC trained at every point with "
+              f"{plan.seeds_note()}, {trained_episodes(plan.preset, plan.episodes)} episodes each "
               f"(DQN preset `{plan.preset}`); "
               f"executor: {data['executor']}"
               f"{quick_note}.", f"Wall time: {data['wall_seconds']:.0f} s.", ""]

@@ -206,7 +206,7 @@ ROBUST_EPISODES = 500    # the robust preset's own budget: it trains min(episode
 # 11 min, and the calibration moved paper-fit where no paper-state DQN seed beats TUCF on the random trajectory
 # ("1000 episodes").
 PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800, "robust-long-relative": 640,
-                                   "robust-long-relative-plan": 640}
+                                   "robust-long-relative-plan": 640, "robust-long-relative-branched": 640}
 
 # robust-long-relative, the default: robust-long on the relative state (S_i and g_i - p_{i-1}, beyond the paper's
 # S_i), the same trajectory every episode, at most 640 episodes. Measured in docs/deeppro.md ("What the actions
@@ -219,8 +219,15 @@ PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800
 # robust-long-relative-plan: the same with the planned command g_i - g_{i-1} in the state too (the BS knows the
 # waypoints): over GSRC's queue the planned commands reach less than the closed loop where the trajectory turns
 # (examples/action_grid.py at paper-fit random: 33.17 against 65.74 m^2), and the state lets a policy pick either.
-RELATIVE_OF: dict[str, tuple[str, str]] = {"robust-long-relative": ("robust-long", "relative"),
-                                           "robust-long-relative-plan": ("robust-long", "relative-plan")}
+# robust-long-relative-branched: robust-long-relative with the branched head (Q = V + one advantage per value of
+# each action axis, less its mean; DqnConfig.head): each of the 23 outputs learns from every transition whose
+# action has its axis value, where each of the 121 joint outputs learns from its one action's. Measured in
+# docs/deeppro.md ("The branched head"): at the hard points the seeds' mean MSE about halves, on both CPU paths.
+RELATIVE_OF: dict[str, tuple[str, dict[str, Any]]] = {
+    "robust-long-relative": ("robust-long", {"observation": "relative"}),
+    "robust-long-relative-plan": ("robust-long", {"observation": "relative-plan"}),
+    "robust-long-relative-branched": ("robust-long", {"observation": "relative", "head": "branched"}),
+}
 
 PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long", *RELATIVE_OF)
 DEFAULT_PRESET = "robust-long-relative"
@@ -234,8 +241,8 @@ def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:
     most ``PRESET_EPISODES["robust-long-relative"]``).
     ``overrides`` replace any field."""
     if name in RELATIVE_OF:
-        base, observation = RELATIVE_OF[name]
-        return preset(base, min(episodes, PRESET_EPISODES[name]), **{"observation": observation, **overrides})
+        base, fields_ = RELATIVE_OF[name]
+        return preset(base, min(episodes, PRESET_EPISODES[name]), **{**fields_, **overrides})
     if name == "paper":
         return DqnConfig(episodes=episodes, **overrides)
     if name == "vectorised":

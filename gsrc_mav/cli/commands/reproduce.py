@@ -7,6 +7,7 @@ import argparse
 import shlex
 import sys
 
+from ...experiments.plan import HARD_POINTS
 from ...rl.config import DEFAULT_PRESET, PRESETS
 from .common import add_seed_arg, positive_int, print_json, stderr_console
 
@@ -19,6 +20,21 @@ def _seeds(text: str) -> tuple[int, ...]:
     if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
         raise argparse.ArgumentTypeError(f"expected distinct non-negative integers separated by commas, got {text!r}")
     return seeds
+
+
+def _hard_points(text: str) -> tuple[tuple[str, int, int], ...]:
+    """KEY=NxM,...: N training seeds at point KEY, each the best of M members (--hard-points); "" for none."""
+    out = []
+    for part in filter(None, text.split(",")):
+        key, _, spec = part.partition("=")
+        n, _, m = spec.partition("x")
+        if not key or not n.isdigit() or not m.isdigit() or int(n) < 1 or int(m) < 1:
+            raise argparse.ArgumentTypeError(f"expected KEY=NxM[,KEY=NxM...] (N seeds, each the best of M members; "
+                                             f"positive counts), got {text!r}")
+        out.append((key, int(n), int(m)))
+    if len({k for k, _, _ in out}) != len(out):
+        raise argparse.ArgumentTypeError(f"a point named twice in {text!r}")
+    return tuple(out)
 
 
 def _bandwidths(text: str) -> tuple[float, ...]:
@@ -49,6 +65,11 @@ def register(sub) -> None:
                    "(default: --runs)")
     p.add_argument("--train-seeds", type=_seeds, default=None, metavar="S,S,...",
                    help="training seeds of every DQN point (default 1,2,3,4,5)")
+    p.add_argument("--hard-points", type=_hard_points, default=None, metavar="KEY=NxM,...",
+                   help="N training seeds at point KEY (the --train-seeds and the next integers after the largest), "
+                        "each the best of M candidate trainings on held-out draws (default "
+                        f"{','.join(f'{k}={n}x{m}' for k, n, m in HARD_POINTS)}: where five seeds spread beyond 2x "
+                        "and their CI did not cover a rerun on another CPU path; \"\" for none)")
     p.add_argument("--preset", choices=PRESETS, default=DEFAULT_PRESET,
                    help=f"the DQN configuration every training uses (gsrc_mav.rl.config.preset; default "
                         f"{DEFAULT_PRESET})")
@@ -75,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ...experiments import CalibrationPlan, Plan, calibrate, reproduce
     from ...experiments.executors import ExecutorError, make_executor
+    from ...experiments.plan import reproduce_jobs
     from ...model.scenario import load_scenario
     from ..main import CliError
 
@@ -88,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(e)) from None
     kw = dict(runs=args.runs, episodes=args.episodes, train_seeds=args.train_seeds, dqn_runs=args.dqn_runs,
               eval_seed=args.seed, preset=args.preset)
+    if args.hard_points is not None and args.calibrate:
+        raise CliError("--hard-points is Section V's; the calibration trains --train-seeds at every B")
     if args.calibrate:
         quick = dict(runs=50, episodes=60, bandwidths_hz=(150e3, 1e6)) if args.quick else {}
         quick.update({k: v for k, v in {**kw, "bandwidths_hz": args.bandwidths_khz}.items() if v is not None})
@@ -95,7 +119,12 @@ def run(args: argparse.Namespace) -> int:
             quick["train_seeds"] = ()
         plan = CalibrationPlan(**quick)
     else:
-        plan = Plan.quick_plan(**kw) if args.quick else Plan(**{k: v for k, v in kw.items() if v is not None})
+        kw["hard_points"] = args.hard_points
+        try:
+            plan = Plan.quick_plan(**kw) if args.quick else Plan(**{k: v for k, v in kw.items() if v is not None})
+            reproduce_jobs(plan, tuple(args.overrides))   # a hard point that names no point: one line, now
+        except ValueError as e:
+            raise CliError(str(e)) from None
     command = "gsrc-mav reproduce " + shlex.join(sys.argv[2:] if sys.argv[1:2] == ["reproduce"] else
                                                   [f"--out={args.out}"] + (["--quick"] if args.quick else []))
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
