@@ -252,7 +252,8 @@ def test_selection_inside_a_training_scores_on_the_validation_streams():
 def test_presets():
     assert "paper" in PRESETS and "vectorised" in PRESETS and "robust" in PRESETS
     # the default: robust-long on the relative state (docs/deeppro.md)
-    assert DEFAULT_PRESET == "robust-long-relative" and preset(DEFAULT_PRESET, 10).observation == "relative"
+    assert DEFAULT_PRESET == "robust-long-relative-branched" and preset(DEFAULT_PRESET, 10).observation == "relative"
+    assert preset(DEFAULT_PRESET, 10).head == "branched" and preset("robust-long-relative", 10).head == "joint"
     paper = preset("paper", 400)
     assert paper == DqnConfig(episodes=400)
     # Alg. 2 as the paper gives it: one episode at a time, one gradient step per TTI, eq. 12's squared error,
@@ -292,7 +293,7 @@ def test_train_cli_without_episodes_trains_the_presets_budget():
     got = {name: config_from_args(build_parser().parse_args(["train", "--out", "x.pt", "--preset", name])).episodes
            for name in PRESETS}
     assert got == {"paper": 400, "vectorised": 400, "robust": 500, "robust-long": 800, "robust-long-relative": 640,
-                   "robust-long-relative-plan": 640}
+                   "robust-long-relative-plan": 640, "robust-long-relative-branched": 640}
     assert config_from_args(build_parser().parse_args(["train", "--out", "x.pt"])).episodes == 640
 
 

@@ -56,9 +56,9 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
     assert figs | {"report.md", "results.csv", "results.json", "error_over_time.csv", "checkpoints"} <= names
     assert all((out / f).stat().st_size > 10_000 for f in figs)
     assert {"plan", "executor", "wall_seconds", "rows", "points", "jobs"} <= set(data) and data["wall_seconds"] > 0
-    assert data["plan"]["preset"] == DEFAULT_PRESET == "robust-long-relative"
+    assert data["plan"]["preset"] == DEFAULT_PRESET == "robust-long-relative-branched"
     report = (out / "report.md").read_text()
-    assert "(DQN preset `robust-long-relative`)" in report
+    assert "(DQN preset `robust-long-relative-branched`)" in report and "(the branched head" in report
     # the default DQNs see the relative state, and the report says so where it names their state
     assert "the next waypoint relative to the UAV" in report and "it never sees the target" not in report
     assert set(data["points"]) == {"line", "random", "fit-line", "fit-random", "line-nobudget", "random-nobudget",
@@ -89,7 +89,7 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
     assert "Q-network 7 (the relative state S_i, g_i - p_{i-1}: beyond the paper) -> 64 -> 64" in report
     ckpt_meta = json.loads(next((out / "checkpoints").glob("line-deeppro-s1.json")).read_text())
     assert ckpt_meta["hyperparameters"]["learning_rate"] == 1e-3
-    assert "--preset robust-long-relative " in ckpt_meta["command"]
+    assert "--preset robust-long-relative-branched " in ckpt_meta["command"]
     assert ckpt_meta["hyperparameters"]["observation"] == "relative"
     assert summary["report"].endswith("report.md") and len(summary["figures"]) == 6
 
@@ -374,7 +374,7 @@ def test_a_hard_point_trains_more_seeds_counting_on_from_every_points_and_member
     assert {j.members for j in jobs if j.point.key == "fit-line" and j.train_seed} == {2}
     assert {j.members for j in jobs if j.point.key != "fit-line"} == {1}
     assert plan.seeds_note() == "seeds 3, 4, 5 (fit-line: seeds 3-8, each the best of 2 members)"
-    assert Plan().seeds_note() == "seeds 1-5 (fit-line, line-nobudget: seeds 1-10, each the best of 2 members)"
+    assert Plan().seeds_note() == "seeds 1-5 (fit-line, line-nobudget: seeds 1-10)"
     assert Plan.quick_plan().hard_points == ()
 
 

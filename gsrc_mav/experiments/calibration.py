@@ -52,6 +52,13 @@ class CalibrationPlan:
     def __post_init__(self):
         check_preset(self.preset)
 
+    def seeds_at(self, key: str) -> tuple[int, ...]:
+        """Every B trains the same seeds (Section V's hard points are none of the calibration's)."""
+        return self.train_seeds
+
+    def members_at(self, key: str) -> int:
+        return 1
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 

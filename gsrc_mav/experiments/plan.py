@@ -66,10 +66,11 @@ def _seed_list(seeds: tuple[int, ...]) -> str:
     return ", ".join(map(str, seeds))
 
 
-# The hard points (docs/deeppro.md, "Seeds on two CPU paths"): where five seeds of one training each spread beyond
-# 2x and their CI did not cover a rerun on another CPU path. (point key, seeds, members): Section V trains more
-# seeds there, each the best of `members` candidate trainings on held-out draws (DqnConfig.members).
-HARD_POINTS: tuple[tuple[str, int, int], ...] = (("fit-line", 10, 2), ("line-nobudget", 10, 2))
+# The hard points (docs/deeppro.md, "Seeds on two CPU paths"): where five seeds spread beyond 2x and their CI did
+# not cover a rerun on another CPU path. (point key, seeds, members): Section V trains more seeds there (ten: each
+# path's mean then lies inside the other's CI at both), each the best of `members` candidate trainings on held-out
+# draws (DqnConfig.members; two narrow the spread on one path, not on the other, for twice the training).
+HARD_POINTS: tuple[tuple[str, int, int], ...] = (("fit-line", 10, 1), ("line-nobudget", 10, 1))
 
 
 @dataclass(frozen=True)

@@ -182,8 +182,11 @@ def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
     inputs = f"{OBSERVATIONS[c.observation]}" + (
         "" if c.observation == "paper" else " (the relative state S_i, g_i - p_{i-1}: beyond the paper)")
     norm = ", LayerNorm without affine parameters before each hidden ReLU" if c.layer_norm else ""
-    return (f"DQN sizes the paper omits (ours): Q-network {inputs} -> {' -> '.join(map(str, c.hidden))} -> one "
-            f"output per action (ReLU{norm}), "
+    head = ("one output per action" if c.head == "joint" else
+            "V and one advantage per value of each action axis, Q = V + the axes' advantages less their means "
+            "(the branched head, beyond the paper)")
+    return (f"DQN sizes the paper omits (ours): Q-network {inputs} -> {' -> '.join(map(str, c.hidden))} -> {head} "
+            f"(ReLU{norm}), "
             f"replay memory {c.memory_size:,}, learning starts after {c.learning_starts:,} "
             f"transitions, N_theta = {c.target_every} episodes, epsilon linear from {c.epsilon_start:g} to "
             f"{c.epsilon_end:g} over the first {c.exploration_fraction:.0%} of the transitions, "

@@ -230,7 +230,7 @@ RELATIVE_OF: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long", *RELATIVE_OF)
-DEFAULT_PRESET = "robust-long-relative"
+DEFAULT_PRESET = "robust-long-relative-branched"
 
 
 def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:
