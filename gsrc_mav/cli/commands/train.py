@@ -63,9 +63,11 @@ def register(sub) -> None:
                         f"vectorised with the measured remedies, up to 500 episodes; robust-long = robust up to "
                         f"{PRESET_EPISODES['robust-long']}, on the paper's state; robust-long-relative = it on the "
                         f"relative state, S_i and g_i - p_{{i-1}} (beyond the paper), up to "
-                        f"{PRESET_EPISODES['robust-long-relative']} (default: {DEFAULT_PRESET}); "
+                        f"{PRESET_EPISODES['robust-long-relative']}; "
                         f"robust-long-relative-plan = it with the planned command g_i - g_{{i-1}} in the state too; "
-                        f"flags below override")
+                        f"robust-long-relative-branched = robust-long-relative with the branched head (V and one "
+                        f"advantage per value of each action axis); "
+                        f"default: {DEFAULT_PRESET}; flags below override")
     budgets = ", ".join(f"{name}: {n}" for name, n in PRESET_EPISODES.items())
     p.add_argument("--episodes", type=positive_int, default=None,
                    help=f"N^I, training episodes (default: the preset's budget, which it never exceeds: {budgets}; "
