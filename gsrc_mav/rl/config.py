@@ -91,7 +91,7 @@ class DqnConfig:
                                     "trained by the vectorised trainer; ours; 0: off, Alg. 2)")
     head: str = hp("joint", "output layer: joint (one Q-value per action of V^X x V^Y x V^Z, Alg. 2) or branched "
                             "(Q(S, A) = V(S) + sum over the axes of A_d(S, a_d) - mean A_d: one advantage per "
-                            "value of each axis, 23 outputs where joint has 121; ours)")
+                            "value of each axis, 1 + 11 + 11 + 1 outputs where joint has 121; ours)")
     members: int = hp(1, "candidate trainings per seed (trainer vectorised): member j of seed s on seed "
                          "members * s + j, each with its own selection; their kept networks scored again on "
                          "held-out draws (master seed 2^33 + s, select_runs runs) and the best kept (ours; 1: the "
