@@ -1,8 +1,8 @@
 # The paper scenario with the constants the paper does not state calibrated to its three reductions vs
 # TUCF (VA-QOM -40.61 %, DeepPro -86.92 %, GSRC -91.51 %). Written by
-#   gsrc-mav reproduce --calibrate --out docs/reproduce-calibration --runs 1000 --workers 2 --bandwidths 100,120,150,200,300,500,1000
+#   gsrc-mav reproduce --calibrate --out /tmp/runs/cal --runs 1000 --workers 2 --bandwidths-khz 100,120,150,200,300,500,1000
 # Chosen: B = 100 kHz, TUCF/VA-QOM link single; ours at that point VA-QOM -38.66 %,
-# DeepPro -91.13 %, GSRC -97.02 %: distance (largest |ours - paper|) 5.5 pp.
+# DeepPro -94.35 %, GSRC -97.01 %: distance (largest |ours - paper|) 7.4 pp.
 # Every other value is paper.yaml's (see it for what is the paper's and what is ours).
 name: paper-fit
 timing:
@@ -67,6 +67,9 @@ trajectory:
   - 0.0
   seed: 7
   radius: 500.0
+fleet:
+  vehicles: 1
+  sharing: parallel
 emulation:
   time_scale: 100.0
 schemes:
