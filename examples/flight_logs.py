@@ -12,11 +12,11 @@ component 1) HEARTBEAT at 1 Hz, GLOBAL_POSITION_INT and LOCAL_POSITION_NED at 10
 
 from __future__ import annotations
 
+import argparse
 import heapq
 import math
 import os
 import struct
-import sys
 from collections.abc import Collection, Iterable, Sequence
 from pathlib import Path
 
@@ -150,4 +150,7 @@ def main(out_dir: Path = HERE) -> None:
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1]) if len(sys.argv) > 1 else HERE)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("out_dir", nargs="?", type=Path, default=HERE,
+                    help="directory to write flight.tlog and flight.ulg into (default: examples/)")
+    main(ap.parse_args().out_dir)

@@ -13,6 +13,7 @@ HEARTBEAT (system 255) at 1 Hz from t = 0 is logged as it is sent, so it shows n
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -66,4 +67,7 @@ def lossy_log(path, rate_hz: float = RATE_HZ, duration_s: float = DURATION_S, ph
 
 
 if __name__ == "__main__":
-    lossy_log(Path(sys.argv[1] if len(sys.argv) > 1 else ".") / "lossy.tlog")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("out_dir", nargs="?", type=Path, default=Path("."),
+                    help="directory to write lossy.tlog into (default: the working directory)")
+    lossy_log(ap.parse_args().out_dir / "lossy.tlog")

@@ -138,7 +138,7 @@ try:
         if k % CC_EVERY == 0:
             data = cc_message(velocity(t), clock.boot_ms(t)).pack(gcs_mav)
             gcs_mav.seq = (gcs_mav.seq + 1) % 256
-            veh._handle(now, parser.decode(bytearray(data)))
+            veh.dispatch(now, parser.decode(bytearray(data)))
         veh._run_model_until(clock.emulated(now))
         veh._timers(now)
         if snap0 is None and k >= n_steps // 5:
