@@ -1,0 +1,91 @@
+"""GSRC against DeepPro and the closed-loop ``feedback`` baseline at every Section V point of a reproduce run, as a
+markdown table (docs/deeppro.md, "GSRC against what the BS knows").
+
+Every point where TUCF, both DQNs and feedback over the DQNs' proactive link are in the run: the comparison points
+(their ``feedback@proactive``; their ``feedback`` is single transmission) and the K_max / T_rep sweeps (every scheme
+proactive there, so their ``feedback``), in the plan's order. Values are the report's: mean ± 95 % CI including
+training variance (``mse_ci95``). GSRC is "lower" or "higher" than another scheme where the two differ by more than
+the sum of their CIs (the report's test), else "within".
+
+    .venv/bin/python examples/ordering_table.py --results docs/reproduce-full/results.json
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from gsrc_mav.experiments import Plan, experiment_points
+from gsrc_mav.experiments.plan import FEEDBACK_PROACTIVE
+
+HEADER = ("| point | TUCF | feedback (proactive) | DeepPro | GSRC | GSRC vs DeepPro | GSRC vs feedback |\n"
+          "|---|---|---|---|---|---|---|")
+
+
+def compare(a: dict, b: dict) -> str:
+    """'lower', 'higher' (a's mean below or above b's by more than both CIs) or 'within'."""
+    if a["mse_mean"] + a["mse_ci95"] < b["mse_mean"] - b["mse_ci95"]:
+        return "lower"
+    if a["mse_mean"] - a["mse_ci95"] > b["mse_mean"] + b["mse_ci95"]:
+        return "higher"
+    return "within"
+
+
+def _fmt(r: dict) -> str:
+    return f"{r['mse_mean']:.2f} ± {r['mse_ci95']:.2f}"
+
+
+def feedback_name(point, schemes: dict) -> str | None:
+    """The entry of feedback over the DQNs' proactive link at ``point``, None where the run has none."""
+    if FEEDBACK_PROACTIVE in schemes:
+        return FEEDBACK_PROACTIVE
+    return "feedback" if point.all_proactive and "feedback" in schemes else None
+
+
+def plan_of(data: dict) -> Plan:
+    fields = {f.name for f in dataclasses.fields(Plan)}
+    given = data["plan"]
+    return Plan(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items() if k in fields})
+
+
+def rows(data: dict) -> list[tuple[str, dict, dict, dict, dict]]:
+    """(point, TUCF, feedback, DeepPro, GSRC) at every point of the run's plan that has all four."""
+    points = data["points"]
+    seen, out = set(), []
+    for p in (p for ps in experiment_points(plan_of(data)).values() for p in ps):
+        schemes = points.get(p.key, {})
+        fb = feedback_name(p, schemes)
+        if p.key in seen or fb is None or not all(s in schemes for s in ("tucf", "deeppro", "gsrc")):
+            continue
+        seen.add(p.key)
+        out.append((p.key, schemes["tucf"], schemes[fb], schemes["deeppro"], schemes["gsrc"]))
+    return out
+
+
+def table(data: dict) -> str:
+    lines = [HEADER]
+    for key, tucf, fb, deeppro, gsrc in rows(data):
+        lines.append(f"| {key} | {_fmt(tucf)} | {_fmt(fb)} | {_fmt(deeppro)} | {_fmt(gsrc)} | "
+                     f"{compare(gsrc, deeppro)} | {compare(gsrc, fb)} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--results", type=Path, required=True, help="a reproduce run's results.json")
+    args = ap.parse_args(argv)
+    try:
+        data = json.loads(args.results.read_text())
+        text = table(data)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+        print(f"ordering_table: {args.results}: not a reproduce results.json ({type(e).__name__}: {e})",
+              file=sys.stderr)
+        return 2
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
