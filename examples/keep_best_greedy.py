@@ -11,14 +11,16 @@ draws from no training stream).
 
     .venv/bin/python examples/keep_best_greedy.py                     # the cases below, 2 processes
     .venv/bin/python examples/keep_best_greedy.py fit-random:gsrc:3   # POINT:SCHEME:SEED of reproduce's plan
+    .venv/bin/python examples/keep_best_greedy.py --preset vectorised fit-random:gsrc:4   # another trainer preset
 """
 import argparse
 import copy
 from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 
 from gsrc_mav.benchmarks.train import Scorer
 from gsrc_mav.experiments import DQN_SCHEMES, Plan, experiment_points
-from gsrc_mav.rl.config import preset
+from gsrc_mav.rl.config import PRESETS, preset
 from gsrc_mav.rl.train import train_policy
 
 # The worst seeds of docs/reproduce-full's hard points (none scores above TUCF there), and one good seed.
@@ -37,10 +39,10 @@ def case(text: str) -> str:
     return text
 
 
-def run(case: str) -> dict:
+def run(case: str, preset_name: str = PLAN.preset) -> dict:
     key, scheme, seed = case.split(":")
     sc = POINTS[key].scenario()
-    cfg = preset(PLAN.preset, PLAN.episodes)
+    cfg = preset(preset_name, PLAN.episodes)
     held_out = Scorer(sc, scheme, HELD_OUT, cfg.observation, seed=10_001)
     evaluation = Scorer(sc, scheme, EVAL_RUNS, cfg.observation, seed=0)
     best, scores = {"mse": float("inf")}, []
@@ -73,10 +75,13 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("cases", nargs="*", type=case, default=CASES, metavar="POINT:SCHEME:SEED",
                     help=f"seeds of reproduce's plan to train again (default: {' '.join(CASES)})")
-    cases = ap.parse_args().cases
+    ap.add_argument("--preset", choices=PRESETS, default=PLAN.preset,
+                    help=f"the DQN trainer preset, for reproduce's budget of {PLAN.episodes} episodes (default: "
+                         "reproduce's)")
+    args = ap.parse_args()
     print(f"{'point:scheme:seed':24} {'TUCF':>9} {'final':>10} {'kept (episode)':>16} {'kept, held-out':>15}")
     with ProcessPoolExecutor(max_workers=2) as pool:
-        for r in pool.map(run, cases):
+        for r in pool.map(partial(run, preset_name=args.preset), args.cases):
             print(f"{r['case']:24} {r['tucf']:9.1f} {r['final']:10.1f} {r['best']:10.1f} ({r['best_episode']:4d})"
                   f" {r['best_held_out']:15.1f}", flush=True)
             print("    held-out greedy MSE by episode: " + ", ".join(f"{e}: {m:.0f}" for e, m in r["scores"]))
