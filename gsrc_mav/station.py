@@ -47,6 +47,7 @@ from .model.generators import make_generator
 from .model.scenario import Scenario, SchemeSpec
 from .model.trajectories import build_trajectory
 from .records import write_json_atomic
+from .rl.config import SOCKET_QUEUE_REFUSAL
 from .scheduling import Scheduler, Ticker
 
 GCS_SYSID, GCS_COMPID = 255, m.MAV_COMP_ID_MISSIONPLANNER
@@ -87,6 +88,8 @@ class ServedVehicle:
         self.sysid = sysid
         self.target = vehicle_target(sc, target, sysid - 1)
         self.generator = make_generator(scheme.generator, sc, self.target, scheme=scheme, **generator_kwargs)
+        if getattr(self.generator, "uses_queue", False):
+            raise ValueError(SOCKET_QUEUE_REFUSAL)
         self.ttis = served(sc, sysid - 1, sc.timing.n_tti)       # indexed by i: TTI i carries its command
         self.position = np.array(self.target.g(0), float)   # p_0 until the vehicle reports
         self.position_boot_ms = -1

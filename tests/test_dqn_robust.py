@@ -289,7 +289,7 @@ def test_train_cli_without_episodes_trains_the_presets_budget():
     got = {name: config_from_args(build_parser().parse_args(["train", "--out", "x.pt", "--preset", name])).episodes
            for name in PRESETS}
     assert got == {"paper": 400, "vectorised": 400, "robust": 500, "robust-long": 800, "robust-long-relative": 640,
-                   "robust-long-relative-plan": 640}
+                   "robust-long-relative-plan": 640, "robust-long-relative-queue": 640}
     assert config_from_args(build_parser().parse_args(["train", "--out", "x.pt"])).episodes == 640
 
 

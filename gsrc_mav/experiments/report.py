@@ -173,6 +173,8 @@ def _dqn_state(observation: str) -> str:
             + ("; with it (beyond the paper's S_i) the next waypoint relative to the UAV, (g_i - p_{i-1}) / (v_max T)"
                " (the relative state; the BS knows g_i)" if relative else "")
             + ("; and the planned command g_i - g_{i-1} over v_max T" if observation == "relative-plan" else "")
+            + ("; and the displacement the UAV's queue still holds at t_{i-1} (velocity x remaining budget, summed) "
+               "over v_max T" if observation == "relative-queue" else "")
             + "; reward Eq. 11 scaled by 1 / (v_max T) for learning (the greedy policy does not change).")
 
 

@@ -151,6 +151,18 @@ class VaqomQueue(ReceiverQueue):
             del self.entries[self.q_max:]
 
 
+def queued_displacement(velocities: np.ndarray, remaining: np.ndarray, queued: np.ndarray) -> np.ndarray:
+    """The displacement a queue will still produce from the commands in it, had it no other arrival: the sum of
+    velocity x remaining budget over its entries, in queue order (head first). velocities (..., Q, 3), remaining
+    (..., Q), queued (...,) the entries held. The event engine (a queue's entries) and the array engine (its packed
+    queue) both sum through here, so the two give the same floats (the relative-queue state, rl/env.py)."""
+    total = np.zeros(velocities.shape[:-2] + (3,))
+    for c in range(velocities.shape[-2]):
+        held = (c < np.asarray(queued))[..., None]
+        total = total + np.where(held, velocities[..., c, :] * remaining[..., c, None], 0.0)
+    return total
+
+
 QueueFactory = Callable[[float, int, bool], ReceiverQueue]
 
 # The receiver queues a scheme may name (``SchemeSpec.queue``): a factory ``(tti, q_max, budget) -> ReceiverQueue``.

@@ -17,9 +17,9 @@ import torch
 from ..model.scenario import BUILTIN_SCHEMES, PAPER_SCHEMES, Scenario, ScenarioError, SchemeSpec, Trajectory, digested
 from ..model.trajectories import TargetTrajectory
 from .backend import cpu_path
-from .config import DqnConfig, preset_of
+from .config import QUEUE_OBSERVATIONS, SOCKET_QUEUE_REFUSAL, DqnConfig, preset_of
 from .dqn import QNetwork, TrainResult
-from .env import ObservationSpec, action_table
+from .env import ObservationSpec, action_table, queue_state_error
 from .policy import DqnGenerator
 from .selection import held_out_seed, validation_seed
 
@@ -231,6 +231,18 @@ def factory(sc: Scenario, target: TargetTrajectory, scheme: SchemeSpec | None = 
             raise CheckpointError("a dqn generator needs a scheme or a checkpoint")
         checkpoint = str(shipped_checkpoint(sc, scheme, allow_scenario_mismatch))
     policy = load_checkpoint(checkpoint, sc, allow_scenario_mismatch, scheme)
+    if policy.obs_spec.uses_queue and scheme is not None and (why := queue_state_error(sc, scheme)):
+        raise CheckpointError(f"{checkpoint}: {why}")
     return DqnGenerator(policy.q_network, policy.obs_spec, action_table(sc), target)
+
+
+def socket_refusal(checkpoint: str | Path) -> str | None:
+    """Why the socket BS cannot run ``checkpoint``'s policy, or None (a damaged file is load_checkpoint's to
+    report)."""
+    try:
+        kind = json.loads(json_path(checkpoint).read_text())["observation"]["kind"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return f"--checkpoint {checkpoint}: {SOCKET_QUEUE_REFUSAL}" if kind in QUEUE_OBSERVATIONS else None
 
 

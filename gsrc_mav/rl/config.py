@@ -23,7 +23,14 @@ TRAINERS = ("reference", "vectorised")
 LR_SCHEDULES = ("constant", "linear")
 # The DQN's state S_i of each kind and its size (gsrc_mav.rl.env.ObservationSpec encodes them), and the trajectory
 # of each training episode.
-OBSERVATIONS = {"paper": 4, "relative": 7, "relative-plan": 10}
+OBSERVATIONS = {"paper": 4, "relative": 7, "relative-plan": 10, "relative-queue": 10}
+# The states that hold what the UAV's receiver queue still holds (the engines pass it to the generators that ask).
+QUEUE_OBSERVATIONS = ("relative-queue",)
+# The socket BS generates from p_{i-1} alone: the proxy repeats the frames (Alg. 3) and the BS never hears when a
+# copy was decoded, so it cannot follow the UAV's queue (station.py refuses such a policy, `up` before it starts).
+SOCKET_QUEUE_REFUSAL = ("observation relative-queue reads the UAV's receiver queue from Alg. 3's ACK timing, which "
+                        "the socket BS does not receive (the proxy repeats the frames): run it with simulate or "
+                        "reproduce")
 TRAJECTORY_MODES = ("fixed", "random")
 # Model selection scores on master seed VALIDATION_SEED_BASE + training seed, runs 0..select_runs-1. Evaluation
 # (Section V, simulate) uses small master seeds (0 by default), so these streams are other SeedSequences: disjoint
@@ -62,8 +69,10 @@ class DqnConfig:
     exploration_fraction: float = hp(0.5, "fraction of the episodes over which epsilon decays linearly (ours)")
     reward_scale: float = hp(0.2, "Q is learned on R_i times this (per metre; ours: 1 / (v_max T)); the greedy "
                                   "policy does not depend on it")
-    observation: str = hp("paper", "state S_i: paper (x, y, z, t), relative (adds g_i - p_{i-1}, beyond the paper) or "
-                                   "relative-plan (adds g_i - g_{i-1} too, TUCF's planned command times T)")
+    observation: str = hp("paper", "state S_i: paper (x, y, z, t), relative (adds g_i - p_{i-1}, beyond the paper), "
+                                   "relative-plan (adds g_i - g_{i-1} too, TUCF's planned command times T) or "
+                                   "relative-queue (adds the displacement the UAV's queue still holds at t_{i-1}, "
+                                   "from Alg. 3's ACKs)")
     trajectories: str = hp("fixed", "fixed: the scenario's trajectory every episode; random: a fresh random one "
                                     "every episode (for the relative state)")
     # Deviations from Alg. 2 (each off by default; docs/deeppro.md measures them).
@@ -198,7 +207,7 @@ ROBUST_EPISODES = 500    # the robust preset's own budget: it trains min(episode
 # 11 min, and the calibration moved paper-fit where no paper-state DQN seed beats TUCF on the random trajectory
 # ("1000 episodes").
 PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800, "robust-long-relative": 640,
-                                   "robust-long-relative-plan": 640}
+                                   "robust-long-relative-plan": 640, "robust-long-relative-queue": 640}
 
 # robust-long-relative, the default: robust-long on the relative state (S_i and g_i - p_{i-1}, beyond the paper's
 # S_i), the same trajectory every episode, at most 640 episodes. Measured in docs/deeppro.md ("What the actions
@@ -211,8 +220,13 @@ PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800
 # robust-long-relative-plan: the same with the planned command g_i - g_{i-1} in the state too (the BS knows the
 # waypoints): over GSRC's queue the planned commands reach less than the closed loop where the trajectory turns
 # (examples/action_grid.py at paper-fit random: 33.17 against 65.74 m^2), and the state lets a policy pick either.
+# robust-long-relative-queue: the relative state with the displacement the UAV's receiver queue will still produce
+# at t_{i-1}, sum of velocity x remaining budget over the queued commands (Alg. 3's ACKs tell the BS which commands
+# reached the queue and when): at paper-fit t_CC is 0.75-5.9 T, so the UAV is still executing m_{i-1} when m_i is
+# generated (docs/deeppro.md, "GSRC against what the BS knows").
 RELATIVE_OF: dict[str, tuple[str, str]] = {"robust-long-relative": ("robust-long", "relative"),
-                                           "robust-long-relative-plan": ("robust-long", "relative-plan")}
+                                           "robust-long-relative-plan": ("robust-long", "relative-plan"),
+                                           "robust-long-relative-queue": ("robust-long", "relative-queue")}
 
 PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long", *RELATIVE_OF)
 DEFAULT_PRESET = "robust-long-relative"

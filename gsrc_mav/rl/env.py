@@ -12,6 +12,12 @@ Observations (:class:`ObservationSpec`):
 - ``relative`` (beyond the paper): S_i plus the next target waypoint relative to the UAV, (g_i - p_{i-1}) over
   v_max T. The BS knows g_i (paper §II-A), so this is no extra information, but it lets one policy serve any
   trajectory; trained on a fresh random trajectory every episode (``trajectories="random"``).
+- ``relative-plan``: ``relative`` plus TUCF's planned command g_i - g_{i-1} over v_max T.
+- ``relative-queue``: ``relative`` plus the displacement the UAV's receiver queue will still produce from t_{i-1}
+  on with the commands already in it, sum over the queued commands of velocity x remaining budget, over v_max T
+  (:func:`~gsrc_mav.model.queues.queued_displacement`). Alg. 3's ACKs tell the BS which commands reached the queue and when; with the
+  ideal uplink's positions it can follow the queue. The engines hand it to the generators that ask
+  (``uses_queue``): the socket BS does not receive the ACKs' timing (the proxy repeats), so it refuses them.
 
 Randomness comes only from the env's own ``np_random`` (seeded by ``reset(seed=...)``), as in Gymnasium: each
 episode takes one draw-stream key from it.
@@ -28,10 +34,11 @@ import gymnasium as gym
 import numpy as np
 
 from ..model.channel import A2GChannel
+from ..model.queues import make_queue
 from ..model.scenario import Scenario, SchemeSpec, load_scenario
 from ..model.trajectories import TargetTrajectory, build_trajectory
 from ..sim.simulator import Episode
-from .config import OBSERVATIONS, TRAJECTORY_MODES
+from .config import OBSERVATIONS, QUEUE_OBSERVATIONS, TRAJECTORY_MODES
 
 
 def action_table(sc: Scenario) -> np.ndarray:
@@ -44,7 +51,7 @@ def action_table(sc: Scenario) -> np.ndarray:
 class ObservationSpec:
     """How S_i is encoded; stored in every checkpoint so a policy sees the same numbers it was trained on."""
 
-    kind: str                       # "paper", "relative" or "relative-plan"
+    kind: str                       # one of OBSERVATIONS: "paper", "relative", "relative-plan", "relative-queue"
     center: tuple[float, float, float]
     pos_scale: float                # metres per unit of x, y, z
     t_scale: float                  # seconds per unit of t
@@ -62,21 +69,34 @@ class ObservationSpec:
     def dim(self) -> int:
         return OBSERVATIONS[self.kind]
 
+    @property
+    def uses_queue(self) -> bool:
+        """Whether S_i holds the queued displacement (the engines then pass it: ``queued``)."""
+        return self.kind in QUEUE_OBSERVATIONS
+
+    def _queued(self, queued: np.ndarray | None) -> np.ndarray:
+        if queued is None:
+            raise ValueError(f"observation {self.kind}: S_i needs the queued displacement (queued=...)")
+        return np.asarray(queued, float) / self.rel_scale
+
     def encode(self, p_prev: np.ndarray, t_prev: float, g_next: np.ndarray,
-               g_prev: np.ndarray | None = None) -> np.ndarray:
-        """S_i from p_{i-1}, t_{i-1}, g_i (relative kinds) and g_{i-1} (relative-plan)."""
+               g_prev: np.ndarray | None = None, queued: np.ndarray | None = None) -> np.ndarray:
+        """S_i from p_{i-1}, t_{i-1}, g_i (relative kinds), g_{i-1} (relative-plan) and the displacement the
+        queue still holds at t_{i-1} (relative-queue: :func:`~gsrc_mav.model.queues.queued_displacement`)."""
         pos = (np.asarray(p_prev, float) - self.center) / self.pos_scale
         parts = [pos, [t_prev / self.t_scale]]
         if self.kind != "paper":
             parts.append((np.asarray(g_next, float) - p_prev) / self.rel_scale)
         if self.kind == "relative-plan":
             parts.append((np.asarray(g_next, float) - g_prev) / self.rel_scale)
+        if self.uses_queue:
+            parts.append(self._queued(queued))
         return np.concatenate(parts).astype(np.float32)
 
     def encode_batch(self, p_prev: np.ndarray, t_prev: float, g_next: np.ndarray,
-                     g_prev: np.ndarray | None = None) -> np.ndarray:
-        """:meth:`encode` of many runs at one time: p_prev (R, 3), g_next and g_prev (R, 3) or (3,); rows equal
-        encode's."""
+                     g_prev: np.ndarray | None = None, queued: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`encode` of many runs at one time: p_prev (R, 3), g_next and g_prev (R, 3) or (3,), queued
+        (R, 3); rows equal encode's."""
         p = np.asarray(p_prev, float)
         parts = [(p - self.center) / self.pos_scale, np.full((len(p), 1), t_prev / self.t_scale)]
         g = np.broadcast_to(np.asarray(g_next, float), p.shape)
@@ -84,6 +104,8 @@ class ObservationSpec:
             parts.append((g - p) / self.rel_scale)
         if self.kind == "relative-plan":
             parts.append((g - np.broadcast_to(np.asarray(g_prev, float), p.shape)) / self.rel_scale)
+        if self.uses_queue:
+            parts.append(self._queued(queued))
         return np.concatenate(parts, axis=1).astype(np.float32)
 
     def to_dict(self) -> dict[str, Any]:
@@ -93,6 +115,15 @@ class ObservationSpec:
     def from_dict(cls, d: dict[str, Any]) -> ObservationSpec:
         return cls(str(d["kind"]), tuple(float(c) for c in d["center"]), float(d["pos_scale"]),
                    float(d["t_scale"]), float(d["rel_scale"]))
+
+
+def queue_state_error(sc: Scenario, scheme: SchemeSpec) -> str | None:
+    """Why a relative-queue state cannot be built for ``scheme`` on ``sc``, or None: a budget-free queue's
+    command holds no bounded displacement (velocity x an infinite budget)."""
+    if make_queue(scheme.queue, sc.timing.tti, sc.queue.q_max, sc.queue.budget).budget:
+        return None
+    return (f"observation relative-queue needs a queue with an execution budget; the {scheme.queue!r} queue here "
+            f"has none (queue.budget false), so a queued command's remaining displacement is unbounded")
 
 
 def random_target(sc: Scenario, rng: np.random.Generator) -> TargetTrajectory:
@@ -119,6 +150,8 @@ def observation_bound(sc: Scenario, spec: ObservationSpec, target: TargetTraject
         parts.append((g_off + uav_off) / spec.rel_scale)
     if spec.kind == "relative-plan":     # g_i - g_{i-1}: one step of the trajectory, at most max|V^a| T per axis
         parts.append(v_max * tti / spec.rel_scale)
+    if spec.uses_queue:     # at most Q_max commands queued (TUCF's 1), each with at most T of its budget left
+        parts.append(max(sc.queue.q_max, 1) * v_max * tti / spec.rel_scale)
     # Headroom for the rounding of the float kinematics; the bound is otherwise exact at the far corner.
     return (np.concatenate(parts) * (1 + 1e-6) + 1e-6).astype(np.float32)
 
@@ -136,6 +169,8 @@ class WaypointEnv(gym.Env):
         self.sc = sc
         self.scheme = sc.scheme(scheme) if isinstance(scheme, str) else scheme
         self.obs_spec = ObservationSpec.from_scenario(sc, observation)
+        if self.obs_spec.uses_queue and (why := queue_state_error(sc, self.scheme)):
+            raise ValueError(why)
         self.trajectories = trajectories
         self.actions = action_table(sc)
         self.channel = A2GChannel(sc.channel)
@@ -151,7 +186,8 @@ class WaypointEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         ep = self.episode
         i = min(ep.i + 1, ep.n_tti)  # after the last TTI the next waypoint is g_N itself
-        return self.obs_spec.encode(ep.position, ep.i * ep.tti, self.target.g(i), self.target.g(max(i - 1, 0)))
+        return self.obs_spec.encode(ep.position, ep.i * ep.tti, self.target.g(i), self.target.g(max(i - 1, 0)),
+                                    ep.queued_displacement() if self.obs_spec.uses_queue else None)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

@@ -9,7 +9,7 @@ actions (a test). All sub-envs share the episode length N_TTI, so they end, and 
 
 The N episodes of one round are one batch: the array engine's ``ArrayEpisodes`` where it runs the scheme's link and
 queue, else :class:`EventBatch`, N event-engine :class:`~gsrc_mav.sim.simulator.Episode` objects behind the same
-``run_tti(velocities (N, 3)) -> positions (N, 3)`` / ``finish()`` API.
+``run_tti(velocities (N, 3)) -> positions (N, 3)`` / ``queued_displacement()`` / ``finish()`` API.
 """
 
 from __future__ import annotations
@@ -45,6 +45,9 @@ class EventBatch:
 
     def run_tti(self, velocities: np.ndarray) -> np.ndarray:
         return np.stack([ep.run_tti(v) for ep, v in zip(self.episodes, velocities)])
+
+    def queued_displacement(self) -> np.ndarray:
+        return np.stack([ep.queued_displacement() for ep in self.episodes])
 
     def finish(self) -> ArrayResults:
         results = [ep.finish() for ep in self.episodes]
@@ -125,7 +128,8 @@ class WaypointVectorEnv(gym.vector.VectorEnv):
     def _obs(self) -> np.ndarray:
         i = min(self.i + 1, self.n_tti)  # after the last TTI, g_N itself
         return self.obs_spec.encode_batch(self.positions, self.i * self.tti, self.waypoints[:, i],
-                                          self.waypoints[:, i - 1])
+                                          self.waypoints[:, i - 1],
+                                          self.batch.queued_displacement() if self.obs_spec.uses_queue else None)
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         if seed is None or isinstance(seed, (int, np.integer)):

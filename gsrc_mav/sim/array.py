@@ -41,9 +41,10 @@ from ..model.channel import SPEED_OF_LIGHT, A2GChannel
 from ..model.draws import stream_keys, transmission_draws
 from ..model.fleet import served, vehicle_target
 from ..model.generators import make_generator
-from ..model.queues import TIME_EPS, semantic_information, voi
+from ..model.queues import TIME_EPS, queued_displacement, semantic_information, voi
 from ..model.scenario import Scenario, SchemeSpec
 from ..model.trajectories import TargetTrajectory, build_trajectory
+from .simulator import queue_argument
 
 ENGINES = ("auto", "array", "event")
 # The receiver queues the array engine runs; a scheme with another (e.g. "hold") runs in the event engine.
@@ -213,6 +214,12 @@ class ArrayEpisodes:
     @property
     def positions(self) -> np.ndarray:
         return self.p.copy()
+
+    def queued_displacement(self) -> np.ndarray:
+        """Episode.queued_displacement of every run, (R, 3), from the packed queue (either backend's: both hold
+        the same state between TTIs)."""
+        width = int(self.q_n.max())
+        return queued_displacement(self.q[:, :width, _VEL], self.q[:, :width, _REM], self.q_n)
 
     def sends(self, i: int) -> bool:
         """Whether TTI i carries a command (``ttis``)."""
@@ -675,7 +682,8 @@ def run_array(sc: Scenario, scheme: SchemeSpec, streams, generator, targets=None
                                    for i in range(1, eps.n_tti + 1)]))
     while not eps.done:
         i = eps.i + 1
-        eps.run_tti(generator.commands(i, (i - 1) * eps.tti, eps.p, wp) if eps.sends(i) else None)
+        eps.run_tti(generator.commands(i, (i - 1) * eps.tti, eps.p, wp, **queue_argument(generator, eps))
+                    if eps.sends(i) else None)
     return eps.finish()
 
 

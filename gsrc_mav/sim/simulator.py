@@ -23,7 +23,7 @@ from ..model.generators import CommandGenerator, make_generator
 from ..model.kinematics import Uav
 from ..model.linktrace import scenario_trace_loss, trace_rng
 from ..model.metrics import mse
-from ..model.queues import Command, make_queue
+from ..model.queues import Command, make_queue, queued_displacement
 from ..model.repetition import ProactiveTransmission, RepetitionState
 from ..model.scenario import Scenario, SchemeSpec
 from ..model.trajectories import TargetTrajectory, build_trajectory
@@ -90,6 +90,13 @@ class Episode:
     def done(self) -> bool:
         return self.i >= self.n_tti
 
+    def queued_displacement(self) -> np.ndarray:
+        """What the UAV's receiver queue will still fly from now on with the commands in it (velocity x remaining
+        budget, summed; queues.queued_displacement): what Alg. 3's ACKs let the BS follow, read between TTIs."""
+        entries = self.uav.queue.entries
+        return queued_displacement(np.array([e.command.velocity for e in entries]).reshape(-1, 3),
+                                   np.array([e.remaining for e in entries], float), len(entries))
+
     def run_tti(self, velocity) -> np.ndarray:
         """TTI i = self.i + 1: generate m_i with ``velocity`` at t_{i-1}, run to t_i, return p_i. ``velocity``
         None: the BS sends this UAV nothing in TTI i (a fleet's round-robin gave the TTI to another vehicle)."""
@@ -147,8 +154,15 @@ def run_episode(sc: Scenario, scheme: SchemeSpec, stream: StreamDraws | int, gen
     generator.reset()
     while not ep.done:
         i = ep.i + 1
-        ep.run_tti(generator.command(i, (i - 1) * ep.tti, ep.position) if ttis is None or ttis[i] else None)
+        ep.run_tti(generator.command(i, (i - 1) * ep.tti, ep.position, **queue_argument(generator, ep))
+                   if ttis is None or ttis[i] else None)
     return ep.finish()
+
+
+def queue_argument(generator: CommandGenerator, episodes) -> dict:
+    """``{"queue": the queued displacement}`` for a generator whose state holds it (``uses_queue``: the
+    relative-queue DQN), else nothing: the argument only such generators take (either engine's ``episodes``)."""
+    return {"queue": episodes.queued_displacement()} if getattr(generator, "uses_queue", False) else {}
 
 
 def run_scheme(sc: Scenario, scheme_name: str, runs: int, seed: int, *, generator_kwargs: dict | None = None,

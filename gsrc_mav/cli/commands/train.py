@@ -65,6 +65,8 @@ def register(sub) -> None:
                         f"relative state, S_i and g_i - p_{{i-1}} (beyond the paper), up to "
                         f"{PRESET_EPISODES['robust-long-relative']} (default: {DEFAULT_PRESET}); "
                         f"robust-long-relative-plan = it with the planned command g_i - g_{{i-1}} in the state too; "
+                        f"robust-long-relative-queue = it with the displacement the UAV's queue still holds at "
+                        f"t_{{i-1}} (from Alg. 3's ACKs) instead; "
                         f"flags below override")
     budgets = ", ".join(f"{name}: {n}" for name, n in PRESET_EPISODES.items())
     p.add_argument("--episodes", type=positive_int, default=None,

@@ -75,6 +75,10 @@ def run(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     sc.scheme(args.scheme)      # an unknown scheme: one line, before anything starts
     refusal = fleet_refusal(sc) or radio_refusal(sc)
+    if refusal is None and args.checkpoint:
+        from ...rl.checkpoint import socket_refusal
+
+        refusal = socket_refusal(args.checkpoint)
     if refusal is not None:
         raise CliError(refusal)
     cfg = UpConfig(scenario_arg=args.scenario, overrides=tuple(scenario_overrides(args)), scheme=args.scheme,
