@@ -1,8 +1,9 @@
-"""What a policy over the DQNs' action grid can reach at a point: TUCF's planned commands and the closed-loop
-command (g_i - p_{i-1}) / T, each exact and rounded per axis to the nearest velocity of the scenario's action grid
-(V^X x V^Y x V^Z, the 121 actions), flown over a scheme's link and queue by the array engine on the evaluation
-draws (1000 runs of master seed 0, as Section V). A DQN seed far above the rounded closed-loop command did not
-reach what its actions allow.
+"""What a policy over the DQNs' action grid can reach at a point: TUCF's planned commands, the closed-loop
+command (g_i - p_{i-1}) / T and the closed loop less what the UAV's queue still flies, (g_i - p_{i-1} - D_i) / T
+(D_i the relative-queue state's displacement, what Alg. 3's ACKs let the BS follow), each exact and rounded per axis
+to the nearest velocity of the scenario's action grid (V^X x V^Y x V^Z, the 121 actions), flown over a scheme's
+link and queue by the array engine on the evaluation draws (1000 runs of master seed 0, as Section V). A DQN seed
+far above the rounded closed-loop command did not reach what its actions allow.
 
     .venv/bin/python examples/action_grid.py --scenario paper-fit --set trajectory.kind=random
     .venv/bin/python examples/action_grid.py --scenario paper --set channel.bandwidth_hz=100000.0 \
@@ -28,14 +29,25 @@ class OnTheGrid:
         a = sc.actions
         self.inner, self.grids = inner, [np.sort(np.asarray(g, float)) for g in (a.vx, a.vy, a.vz)]
         self.uses_position = getattr(inner, "uses_position", True)
+        self.uses_queue = getattr(inner, "uses_queue", False)
 
     def reset(self) -> None:
         self.inner.reset()
 
-    def commands(self, i, t_gen, p_prev, targets=None):
-        v = np.atleast_2d(self.inner.commands(i, t_gen, p_prev, targets)).astype(float)
+    def commands(self, i, t_gen, p_prev, targets=None, **queue):
+        v = np.atleast_2d(self.inner.commands(i, t_gen, p_prev, targets, **queue)).astype(float)
         return np.column_stack([g[np.abs(v[:, ax, None] - g[None, :]).argmin(axis=1)]
                                 for ax, g in enumerate(self.grids)])
+
+
+class QueueClosedLoop(FeedbackGenerator):
+    """(g_i - p_{i-1} - D_i) / T clipped to the grid's range: the closed loop less the displacement D_i the UAV's
+    queue will still fly from t_{i-1} with the commands in it (the engines pass it: ``uses_queue``)."""
+
+    uses_queue = True
+
+    def commands(self, i, t_gen, p_prev, targets=None, queue=None):
+        return super().commands(i, t_gen, np.asarray(p_prev) + queue, targets)
 
 
 def reach(sc, schemes, runs: int = 1000) -> dict[tuple[str, str], float]:
@@ -49,7 +61,11 @@ def reach(sc, schemes, runs: int = 1000) -> dict[tuple[str, str], float]:
                   "TUCF's planned commands on the grid": OnTheGrid(PlannedGenerator(target), sc),
                   "closed loop (g_i - p_{i-1}) / T, clipped to the grid's range": FeedbackGenerator(
                       target, *velocity_bounds(sc)),
-                  "closed loop on the grid": OnTheGrid(closed_loop, sc)}
+                  "closed loop on the grid": OnTheGrid(closed_loop, sc),
+                  "closed loop less the queue's displacement, clipped to the grid's range": QueueClosedLoop(
+                      target, *velocity_bounds(sc)),
+                  "closed loop less the queue's displacement on the grid": OnTheGrid(QueueClosedLoop(
+                      target, np.full(3, -np.inf), np.full(3, np.inf)), sc)}
     return {(scheme, name): float(run_array(sc, sc.scheme(scheme), keys, gen, target).mse.mean())
             for scheme in schemes for name, gen in generators.items()}
 

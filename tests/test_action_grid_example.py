@@ -39,3 +39,16 @@ def test_the_lines_planned_commands_lie_on_the_grid_and_the_closed_loop_beats_th
     got = example.reach(sc, ["tucf"], runs=30)
     assert got[("tucf", "TUCF's planned commands on the grid")] == got[("tucf", "TUCF's planned commands")]
     assert got[("tucf", "closed loop on the grid")] < got[("tucf", "TUCF's planned commands")]
+
+
+def test_the_queue_closed_loop_subtracts_what_the_queue_still_flies():
+    # The line's g_1 - g_0 = (3, 2, 0) m; with D = (1, -1, 0.5) m still queued the command is (2, 3, -0.5) m over
+    # T = 1 ms, on the grid (2000, 3000, 0) m/s (V^Z = {0}).
+    example = load_example("action_grid")
+    sc = load_scenario("paper")
+    target = build_trajectory(sc)
+    p0, d = target.g(0)[None], np.array([[1.0, -1.0, 0.5]])
+    exact = example.QueueClosedLoop(target, np.full(3, -np.inf), np.full(3, np.inf))
+    assert np.allclose(exact.commands(1, 0.0, p0, queue=d), [[2000.0, 3000.0, -500.0]], rtol=1e-9)
+    on_grid = example.OnTheGrid(exact, sc)
+    assert on_grid.uses_queue and on_grid.commands(1, 0.0, p0, queue=d).tolist() == [[2000.0, 3000.0, 0.0]]

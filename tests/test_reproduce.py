@@ -342,6 +342,7 @@ def test_the_report_names_the_state_each_preset_trains_on():
     # robust-long learns on the paper's S_i (4 inputs), robust-long-relative adds g_i - p_{i-1} (7 inputs): the
     # assumptions and the reading of why we differ say which, from the preset, not a fixed text.
     assert "relative" not in _dqn_state("paper") and "g_i - p_{i-1}" in _dqn_state("relative")
+    assert "queue still holds" in _dqn_state("relative-queue") and "queue" not in _dqn_state("relative")
     assert "Q-network 4 -> 64 -> 64" in _dqn_sizes("robust-long")
     assert "Q-network 7 (the relative state" in _dqn_sizes("robust-long-relative")
     assert "it never sees the target" in _state_reading("paper")

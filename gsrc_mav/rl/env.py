@@ -15,9 +15,9 @@ Observations (:class:`ObservationSpec`):
 - ``relative-plan``: ``relative`` plus TUCF's planned command g_i - g_{i-1} over v_max T.
 - ``relative-queue``: ``relative`` plus the displacement the UAV's receiver queue will still produce from t_{i-1}
   on with the commands already in it, sum over the queued commands of velocity x remaining budget, over v_max T
-  (:func:`~gsrc_mav.model.queues.queued_displacement`). Alg. 3's ACKs tell the BS which commands reached the queue and when; with the
-  ideal uplink's positions it can follow the queue. The engines hand it to the generators that ask
-  (``uses_queue``): the socket BS does not receive the ACKs' timing (the proxy repeats), so it refuses them.
+  (:func:`~gsrc_mav.model.queues.queued_displacement`). Alg. 3's ACKs tell the BS which commands reached the queue
+  and when; with the ideal uplink's positions it can follow the queue. The engines hand it to the generators that
+  ask (``uses_queue``): the socket BS does not receive the ACKs' timing (the proxy repeats), so it refuses them.
 
 Randomness comes only from the env's own ``np_random`` (seeded by ``reset(seed=...)``), as in Gymnasium: each
 episode takes one draw-stream key from it.
