@@ -43,11 +43,10 @@ from .mavlink.frames import mavlink2 as m
 from .mavlink.position import STAMP_WINDOW_S, PositionTracker
 from .model.channel import A2GChannel
 from .model.fleet import served, vehicle_target
-from .model.generators import make_generator
+from .model.generators import SOCKET_QUEUE_REFUSAL, make_generator
 from .model.scenario import Scenario, SchemeSpec
 from .model.trajectories import build_trajectory
 from .records import write_json_atomic
-from .rl.config import SOCKET_QUEUE_REFUSAL
 from .scheduling import Scheduler, Ticker
 
 GCS_SYSID, GCS_COMPID = 255, m.MAV_COMP_ID_MISSIONPLANNER

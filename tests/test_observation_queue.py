@@ -12,9 +12,10 @@ import pytest
 from gsrc_mav.cli.main import main
 from gsrc_mav.model.channel import A2GChannel, Transmission
 from gsrc_mav.model.draws import stream_keys
+from gsrc_mav.model.generators import SOCKET_QUEUE_REFUSAL
 from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.model.trajectories import build_trajectory
-from gsrc_mav.rl.config import SOCKET_QUEUE_REFUSAL, preset
+from gsrc_mav.rl.config import preset
 from gsrc_mav.rl.dqn import init_networks
 from gsrc_mav.rl.env import ObservationSpec, WaypointEnv, action_table, observation_bound
 from gsrc_mav.rl.policy import DqnGenerator

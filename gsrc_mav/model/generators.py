@@ -33,6 +33,15 @@ class BatchCommandGenerator(CommandGenerator, Protocol):
         (R, N_TTI + 1, 3), or None for the generator's target. Row r equals ``command(i, t_gen, p_prev[r])``."""
 
 
+# A generator that sets ``uses_queue`` reads the displacement the UAV's receiver queue still holds (the engines pass
+# ``queue=`` to command / commands: the relative-queue DQN). The socket BS generates from p_{i-1} alone: the proxy
+# repeats the frames (Alg. 3) and the BS never hears when a copy was decoded, so it cannot follow the queue
+# (station.py refuses such a generator, `up` before anything starts).
+SOCKET_QUEUE_REFUSAL = ("observation relative-queue reads the UAV's receiver queue from Alg. 3's ACK timing, which "
+                        "the socket BS does not receive (the proxy repeats the frames): run it with simulate or "
+                        "reproduce")
+
+
 def target_rows(target: TargetTrajectory, targets: np.ndarray | None, i: int) -> np.ndarray:
     """g_i of every run: (R, 3) from per-run ``targets``, else the shared target's (3,)."""
     return target.g(i) if targets is None else targets[:, i]

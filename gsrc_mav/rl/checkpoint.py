@@ -14,10 +14,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..model.generators import SOCKET_QUEUE_REFUSAL
 from ..model.scenario import BUILTIN_SCHEMES, PAPER_SCHEMES, Scenario, ScenarioError, SchemeSpec, Trajectory, digested
 from ..model.trajectories import TargetTrajectory
 from .backend import cpu_path
-from .config import QUEUE_OBSERVATIONS, SOCKET_QUEUE_REFUSAL, DqnConfig, preset_of
+from .config import QUEUE_OBSERVATIONS, DqnConfig, preset_of
 from .dqn import QNetwork, TrainResult
 from .env import ObservationSpec, action_table, queue_state_error
 from .policy import DqnGenerator

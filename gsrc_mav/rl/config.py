@@ -26,11 +26,6 @@ LR_SCHEDULES = ("constant", "linear")
 OBSERVATIONS = {"paper": 4, "relative": 7, "relative-plan": 10, "relative-queue": 10}
 # The states that hold what the UAV's receiver queue still holds (the engines pass it to the generators that ask).
 QUEUE_OBSERVATIONS = ("relative-queue",)
-# The socket BS generates from p_{i-1} alone: the proxy repeats the frames (Alg. 3) and the BS never hears when a
-# copy was decoded, so it cannot follow the UAV's queue (station.py refuses such a policy, `up` before it starts).
-SOCKET_QUEUE_REFUSAL = ("observation relative-queue reads the UAV's receiver queue from Alg. 3's ACK timing, which "
-                        "the socket BS does not receive (the proxy repeats the frames): run it with simulate or "
-                        "reproduce")
 TRAJECTORY_MODES = ("fixed", "random")
 # Model selection scores on master seed VALIDATION_SEED_BASE + training seed, runs 0..select_runs-1. Evaluation
 # (Section V, simulate) uses small master seeds (0 by default), so these streams are other SeedSequences: disjoint

@@ -23,8 +23,10 @@ A fleet's vehicle (docs/design.md §3, "A fleet") is a batch of its own: its str
 round-robin TTIs that carry no command for it (``ttis``), where it only flies and its queue re-ranks.
 
 A scheme's generator runs as arrays when it offers ``commands(i, t_gen, p_prev, targets)`` (the built-in
-planned, feedback and dqn generators do); any other generator, or a channel that is not the scenario's
-:class:`~gsrc_mav.model.channel.A2GChannel`, runs on the event engine instead (:func:`simulate_runs` says so).
+planned, feedback and dqn generators do; one that sets ``uses_queue`` also gets ``queue``, the displacement each
+run's receiver queue still holds, as the event engine passes it to ``command``); any other generator, or a channel
+that is not the scenario's :class:`~gsrc_mav.model.channel.A2GChannel`, runs on the event engine instead
+(:func:`simulate_runs` says so).
 """
 
 from __future__ import annotations
