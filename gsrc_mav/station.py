@@ -43,7 +43,7 @@ from .mavlink.frames import mavlink2 as m
 from .mavlink.position import STAMP_WINDOW_S, PositionTracker
 from .model.channel import A2GChannel
 from .model.fleet import served, vehicle_target
-from .model.generators import make_generator
+from .model.generators import SOCKET_QUEUE_REFUSAL, make_generator
 from .model.scenario import Scenario, SchemeSpec
 from .model.trajectories import build_trajectory
 from .records import write_json_atomic
@@ -87,6 +87,8 @@ class ServedVehicle:
         self.sysid = sysid
         self.target = vehicle_target(sc, target, sysid - 1)
         self.generator = make_generator(scheme.generator, sc, self.target, scheme=scheme, **generator_kwargs)
+        if getattr(self.generator, "uses_queue", False):
+            raise ValueError(SOCKET_QUEUE_REFUSAL)
         self.ttis = served(sc, sysid - 1, sc.timing.n_tti)       # indexed by i: TTI i carries its command
         self.position = np.array(self.target.g(0), float)   # p_0 until the vehicle reports
         self.position_boot_ms = -1

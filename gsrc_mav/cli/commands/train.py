@@ -65,6 +65,8 @@ def register(sub) -> None:
                         f"relative state, S_i and g_i - p_{{i-1}} (beyond the paper), up to "
                         f"{PRESET_EPISODES['robust-long-relative']}; "
                         f"robust-long-relative-plan = it with the planned command g_i - g_{{i-1}} in the state too; "
+                        f"robust-long-relative-queue = it with the displacement the UAV's queue still holds at "
+                        f"t_{{i-1}} (from Alg. 3's ACKs) instead; "
                         f"robust-long-relative-branched = robust-long-relative with the branched head (V and one "
                         f"advantage per value of each action axis); "
                         f"default: {DEFAULT_PRESET}; flags below override")
