@@ -101,6 +101,9 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     # the default with the displacement the UAV's queue still holds at t_{i-1} in the state too, what Alg. 3's ACKs
     # tell the BS (the preset robust-long-relative-queue)
     "robust+e640+relative-queue": ("robust-long", {"episodes": 640, "observation": "relative-queue"}),
+    # the relative-queue state with the branched head (the default's head)
+    "robust+e640+relative-queue+branched": ("robust-long", {"episodes": 640, "observation": "relative-queue",
+                                                            "head": "branched"}),
     # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step
     **{f"robust+avg{tau:g}": ("robust", {"weight_average": tau}) for tau in AVERAGE_TAUS},
     # cost-neutral or nearly: epsilon over 10 %, 640 episodes at 6 gradient steps per TTI (0.96x robust's gradient
