@@ -26,7 +26,7 @@ from gsrc_mav.rl.checkpoint import (
 )
 from gsrc_mav.rl.config import DqnConfig
 from gsrc_mav.rl.dqn import train
-from gsrc_mav.rl.env import ObservationSpec, action_table
+from gsrc_mav.rl.env import ObservationSpec, action_branches, action_table
 from gsrc_mav.rl.policy import DqnGenerator, generator_from_result
 from gsrc_mav.sim.simulator import run_episode
 
@@ -243,7 +243,7 @@ def untrained_mse(sc, cfg: DqnConfig, seed: int, runs: int = 2) -> float:
     from gsrc_mav.rl.dqn import init_networks
 
     obs_spec = ObservationSpec.from_scenario(sc, cfg.observation)
-    q, _ = init_networks(obs_spec.dim, len(action_table(sc)), cfg, np.random.default_rng(seed))
+    q, _ = init_networks(obs_spec.dim, len(action_table(sc)), cfg, np.random.default_rng(seed), action_branches(sc))
     return Scorer(sc, "deeppro", runs, cfg.observation)(q)
 
 
@@ -331,7 +331,7 @@ def test_train_cli_writes_a_checkpoint_that_simulate_runs(tmp_path, capsys):
     meta = json.loads(out.with_suffix(".json").read_text())
     assert summary["checkpoint"] == str(out) and meta["eval"]["runs"] == 2
     assert meta["hyperparameters"]["hidden"] == [8] and meta["scheme_spec"]["queue"] == "vaqom"
-    assert meta["command"] == (f"gsrc-mav train --scenario paper --scheme gsrc --preset robust-long-relative "
+    assert meta["command"] == (f"gsrc-mav train --scenario paper --scheme gsrc --preset robust-long-relative-branched "
                                f"--episodes 2 --seed 9 --set link.k_max=2 --hidden 8 --out {out}")
     # simulate flies the checkpoint train wrote: on train's evaluation draws (seed 10 000 + 9) it scores what train's
     # own evaluation scored, and link.k_max=2 reaches it: GSRC sends every command 1 < n <= 2 times, where k_max = 4
