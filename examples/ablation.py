@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gsrc_mav.experiments.aggregate import within_floor
 from gsrc_mav.experiments.plan import Point
 
 OUT = Path(__file__).parents[1] / "docs" / "deeppro-ablation.jsonl"
@@ -383,12 +384,6 @@ def doc_table(path: Path) -> str:
         entries = [(v, scheme, label, last) for scheme in ("deeppro", "gsrc") for v, label, last in STACKED_ROWS]
         return points_table(rows, entries, scheme_column=True)
     return points_table(rows, DOC_ROWS, scheme_column=False)
-
-
-def within_floor(mses) -> bool:
-    """The spread's aim: the worst seed within max(2 x best, best + 1 m^2), the absolute floor for points whose MSE
-    is below about 1 m^2."""
-    return max(mses) <= max(2 * min(mses), min(mses) + 1.0)
 
 
 def paths_table(path: Path) -> str:

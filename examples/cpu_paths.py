@@ -14,12 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-FLOOR_M2 = 1.0     # the absolute part of the floor, for points whose MSE is below ~1 m²
-
-
-def within_floor(per_seed: list[float]) -> bool:
-    best, worst = min(per_seed), max(per_seed)
-    return worst <= max(2 * best, best + FLOOR_M2)
+from gsrc_mav.experiments.aggregate import SPREAD_FLOOR_M2, within_floor
 
 
 def inside(mean: float, entry: dict) -> bool:
@@ -64,7 +59,7 @@ def table(a: dict, b: dict) -> str:
     n = len(keys)
     lines += ["", f"Entries: {n}. B's mean inside A's CI: {counts['a_covers']} of {n}; A's inside B's: "
                   f"{counts['b_covers']} of {n}. Seeds within the floor (worst <= max(2 x best, best + "
-                  f"{FLOOR_M2:g} m²)): A {counts['a_floor']} of {n}, B {counts['b_floor']} of {n}."]
+                  f"{SPREAD_FLOOR_M2:g} m²)): A {counts['a_floor']} of {n}, B {counts['b_floor']} of {n}."]
     return "\n".join(lines)
 
 

@@ -210,20 +210,33 @@ def test_seeds_above_tucf_are_named_with_the_median_beside_the_mean_and_the_spre
     res = {k: {"tucf": {"mse_mean": 100.0}, "deeppro": seeds(10, 20, 30), "gsrc": seeds(12, 20, 30)} for k in keys}
     lines = seed_failures(res, exps)
     assert lines[0] == "Seeds scoring above TUCF at their point: none."
-    # Worst over best by hand: DeepPro 30 / 10 = 3, GSRC 30 / 12 = 2.5, at every point.
+    # Worst over best by hand: DeepPro 30 / 10 = 3, GSRC 30 / 12 = 2.5, at every point: both beyond the floor
+    # (30 > max(2 x 10, 10 + 1) and > max(24, 13)).
     key = exps["comparison"][0].key
-    assert f"| {key} | 30.00 (seed 3) / 10.00 (seed 1) = 3.00 | 30.00 (seed 3) / 12.00 (seed 1) = 2.50 |" in lines
+    beyond = " (beyond the floor)"
+    assert (f"| {key} | 30.00 (seed 3) / 10.00 (seed 1) = 3.00{beyond} | 30.00 (seed 3) / 12.00 (seed 1) = "
+            f"2.50{beyond} |") in lines
     assert len([r for r in lines if r.startswith("| ") and "= 3.00" in r]) == len(keys)
+    n = 2 * len(keys)
+    assert lines[-2].startswith(f"The aim (docs/deeppro.md): every seed within max(2 x best, best + 1 m²); met at 0 of "
+                                f"{n} DQN entries; beyond it: ")
+    # Below 1 m² the absolute floor holds: 0.2, 1.1, 0.5 is 5.5x but 1.1 <= 0.2 + 1.
+    res[key]["deeppro"] = seeds(0.2, 1.1, 0.5)
+    lines = seed_failures(res, exps)
+    assert f"| {key} | 1.10 (seed 2) / 0.20 (seed 1) = 5.50 | 30.00" in "\n".join(lines)
+    assert f"met at 1 of {n} DQN entries" in lines[-2]
+    res[key]["deeppro"] = seeds(10, 20, 30)
     res[key]["gsrc"] = seeds(10, 500, 30)          # seed 2 flies worse than TUCF: mean 180, median 30
     lines = seed_failures(res, exps)
     rows = [r for r in lines if r.startswith(f"| {key} | GSRC")]
     assert rows == [f"| {key} | GSRC | 180.00 | 30.00 | 2 (500) of 3 (TUCF 100.00) |"]
     assert "none" not in lines[0]
-    assert f"| {key} | 30.00 (seed 3) / 10.00 (seed 1) = 3.00 | 500.00 (seed 2) / 10.00 (seed 1) = 50.00 |" in lines
+    assert (f"| {key} | 30.00 (seed 3) / 10.00 (seed 1) = 3.00{beyond} | 500.00 (seed 2) / 10.00 (seed 1) = "
+            f"50.00{beyond} |") in lines
     # A point trained for GSRC only (budget: false) shows a dash for DeepPro.
     nb = exps["nobudget"][0].key
     del res[nb]["deeppro"]
-    assert f"| {nb} | — | 30.00 (seed 3) / 12.00 (seed 1) = 2.50 |" in seed_failures(res, exps)
+    assert f"| {nb} | — | 30.00 (seed 3) / 12.00 (seed 1) = 2.50{beyond} |" in seed_failures(res, exps)
 
 
 def test_seed_spread_and_costs_by_hand():

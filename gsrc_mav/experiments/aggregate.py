@@ -56,6 +56,16 @@ def aggregate(per_seed: list[dict[str, Any]], seeds: list[int | None]) -> dict[s
 SEED_KEYS = ("mse_mean", "mse_ci95", "avg_transmissions", "loss_rate", "aoi_mean", "aoi_p95", "runs")
 
 
+# The seed spread's aim (issue 28; docs/deeppro.md, "Seeds on two CPU paths"): the worst seed within max(2 x best,
+# best + SPREAD_FLOOR_M2), the absolute floor for points whose MSE is below about 1 m^2.
+SPREAD_FLOOR_M2 = 1.0
+
+
+def within_floor(mses) -> bool:
+    """Whether the seeds' MSEs ``mses`` lie within the spread's aim: worst <= max(2 x best, best + 1 m^2)."""
+    return max(mses) <= max(2 * min(mses), min(mses) + SPREAD_FLOOR_M2)
+
+
 def seed_spread(r: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any], float]:
     """(worst seed, best seed, worst / best MSE) of a DQN point: how far one training seed's policy lies from
     another's on the same draws (1 when they fly alike)."""

@@ -11,7 +11,16 @@ from typing import Any
 import numpy as np
 
 from ..rl.config import DEFAULT_PRESET, OBSERVATIONS, preset
-from .aggregate import CURVES, _tucf_of, lowest_verdict, reduction, seed_spread, trend_verdict
+from .aggregate import (
+    CURVES,
+    SPREAD_FLOOR_M2,
+    _tucf_of,
+    lowest_verdict,
+    reduction,
+    seed_spread,
+    trend_verdict,
+    within_floor,
+)
 from .plan import (
     DQN_SCHEMES,
     EXTRA_LABELS,
@@ -56,7 +65,8 @@ def seed_failures(res, exps) -> list[str]:
     A seed's MSE above TUCF's (the paper's baseline, same draws) is a policy that did not learn within the
     budget; the median over seeds, beside the mean, shows how much the mean rests on such seeds. The spread is the
     worst seed's MSE over the best's (1: every seed flies alike)."""
-    rows, spread = [], []
+    rows, spread, beyond = [], [], []
+    entries = 0
     for p in _all_points(exps):
         tucf = _tucf_of(res, p.key)["mse_mean"]
         cells = []
@@ -66,8 +76,12 @@ def seed_failures(res, exps) -> list[str]:
                 cells.append("—")
                 continue
             worst, best, ratio = seed_spread(r)
+            entries += 1
+            within = within_floor([x["mse_mean"] for x in r["per_seed"]])
+            if not within:
+                beyond.append(f"{p.key} {LABELS[s]} ({ratio:.2f}, {len(r['per_seed'])} seeds)")
             cells.append(f"{worst['mse_mean']:.2f} (seed {worst['seed']}) / {best['mse_mean']:.2f} "
-                         f"(seed {best['seed']}) = {ratio:.2f}")
+                         f"(seed {best['seed']}) = {ratio:.2f}" + ("" if within else " (beyond the floor)"))
             bad = [f"{x['seed']} ({x['mse_mean']:.0f})" for x in r["per_seed"] if x["mse_mean"] > tucf]
             if bad:
                 median = float(np.median([x["mse_mean"] for x in r["per_seed"]]))
@@ -82,9 +96,12 @@ def seed_failures(res, exps) -> list[str]:
             "training budget; the median over seeds is beside the mean.", "",
             "| point | scheme | mean | median | seeds above TUCF (their MSE, m²) |", "|---|---|---|---|---|",
             *rows, ""])
+    floor = (f"The aim (docs/deeppro.md): every seed within max(2 x best, best + {SPREAD_FLOOR_M2:g} m²); met at "
+             f"{entries - len(beyond)} of {entries} DQN entries" + (f"; beyond it: {', '.join(beyond)}." if beyond
+                                                                   else "."))
     return out + ["Seed spread: the worst training seed's MSE over the best's at each DQN point (m², same draws).",
                   "", "| point | " + " | ".join(f"{LABELS[s]} worst / best" for s in DQN_SCHEMES) + " |",
-                  "|---|" + "---|" * len(DQN_SCHEMES), *spread, ""]
+                  "|---|" + "---|" * len(DQN_SCHEMES), *spread, "", floor, ""]
 
 
 def write_numbers(res, plan: Plan, out_dir: Path, wall_seconds: float, executor: str,
