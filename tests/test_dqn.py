@@ -277,8 +277,8 @@ def test_bench_train_reports_rates_and_time_to_target(capsys):
 def test_bench_train_stacked_trains_its_seeds_in_one_program(capsys):
     # --stack 3: seeds 1..3 in one program, one entry each, on the default preset (the relative state) over all 121
     # actions of a perfect channel. The target, 10 m^2, is below what the untrained networks of seeds 1..3 score
-    # (asserted: the lowest is ~200 m^2), so each seed meets it only by learning; measured here, seed 1 reached
-    # 1.3 m^2 after 96 episodes, seed 2 4.9 after 64 and seed 3 0.0 after 32 (rounds of 32 episodes). The stacked
+    # (asserted: the lowest is ~200 m^2), so each seed meets it only by learning; measured with the joint head, seed
+    # 1 reached 1.3 m^2 after 96 episodes, seed 2 4.9 after 64 and seed 3 0.0 after 32 (rounds of 32). The stacked
     # trainer's seed 1 is the robust trainer's seed 1 trained alone: the same episode and MSE.
     sets = [a for o in PERFECT for a in ("--set", o)]
     assert main(["bench", "train", *sets, "--episodes", "128", "--seeds", "1", "--env-episodes", "2", "--eval-runs",
