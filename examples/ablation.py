@@ -102,6 +102,12 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     # the default with the displacement the UAV's queue still holds at t_{i-1} in the state too, what Alg. 3's ACKs
     # tell the BS (the preset robust-long-relative-queue)
     "robust+e640+relative-queue": ("robust-long", {"episodes": 640, "observation": "relative-queue"}),
+    # the branched default with one ingredient changed, where fit-line's seeds spread: 4x the batch, lambda 3e-4,
+    # the Huber loss's delta 5 (25 m)
+    **{f"robust+e640+relative+branched+{tag}": ("robust-long", {"episodes": 640, "observation": "relative",
+                                                               "head": "branched", **ovr})
+       for tag, ovr in (("b512", {"batch_size": 512}), ("lr3e-4", {"learning_rate": 3e-4}),
+                        ("huber5", {"huber_delta": 5.0}))},
     # the relative-queue state with the branched head (the default's head)
     "robust+e640+relative-queue+branched": ("robust-long", {"episodes": 640, "observation": "relative-queue",
                                                             "head": "branched"}),
