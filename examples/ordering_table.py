@@ -18,23 +18,17 @@ import sys
 from pathlib import Path
 
 from gsrc_mav.experiments import Plan, experiment_points
+from gsrc_mav.experiments.aggregate import below
 from gsrc_mav.experiments.plan import FEEDBACK_PROACTIVE
+from gsrc_mav.experiments.report import fmt_mse
 
 HEADER = ("| point | TUCF | feedback (proactive) | DeepPro | GSRC | GSRC vs DeepPro | GSRC vs feedback |\n"
           "|---|---|---|---|---|---|---|")
 
 
 def compare(a: dict, b: dict) -> str:
-    """'lower', 'higher' (a's mean below or above b's by more than both CIs) or 'within'."""
-    if a["mse_mean"] + a["mse_ci95"] < b["mse_mean"] - b["mse_ci95"]:
-        return "lower"
-    if a["mse_mean"] - a["mse_ci95"] > b["mse_mean"] + b["mse_ci95"]:
-        return "higher"
-    return "within"
-
-
-def _fmt(r: dict) -> str:
-    return f"{r['mse_mean']:.2f} ± {r['mse_ci95']:.2f}"
+    """'lower', 'higher' (a's mean below or above b's by more than both CIs: aggregate.below) or 'within'."""
+    return "lower" if below(a, b) else "higher" if below(b, a) else "within"
 
 
 def feedback_name(point, schemes: dict) -> str | None:
@@ -67,7 +61,7 @@ def rows(data: dict) -> list[tuple[str, dict, dict, dict, dict]]:
 def table(data: dict) -> str:
     lines = [HEADER]
     for key, tucf, fb, deeppro, gsrc in rows(data):
-        lines.append(f"| {key} | {_fmt(tucf)} | {_fmt(fb)} | {_fmt(deeppro)} | {_fmt(gsrc)} | "
+        lines.append(f"| {key} | {fmt_mse(tucf)} | {fmt_mse(fb)} | {fmt_mse(deeppro)} | {fmt_mse(gsrc)} | "
                      f"{compare(gsrc, deeppro)} | {compare(gsrc, fb)} |")
     return "\n".join(lines)
 

@@ -126,14 +126,20 @@ def trend_verdict(means: Sequence[float], cis: Sequence[float], direction: int) 
                            if within else "")
 
 
+def below(a: dict, b: dict) -> bool:
+    """Whether ``a``'s MSE lies below ``b``'s beyond their 95 % CIs (``mse_ci95``): the report's test of an
+    ordering (within the CIs otherwise)."""
+    return a["mse_mean"] + a["mse_ci95"] < b["mse_mean"] - b["mse_ci95"]
+
+
 def lowest_verdict(point: dict[str, dict], best: str = "gsrc", others: Sequence[str] = PAPER_FOUR) -> str:
     """'lowest' (below every other beyond the CIs), 'lowest within CIs', or 'not lowest' (some scheme below it
     beyond the CIs, or a lower mean)."""
     g = point[best]
     rest = [point[s] for s in others if s != best]
-    if any(r["mse_mean"] + r["mse_ci95"] < g["mse_mean"] - g["mse_ci95"] for r in rest):
+    if any(below(r, g) for r in rest):
         return "not lowest"
-    if all(g["mse_mean"] + g["mse_ci95"] < r["mse_mean"] - r["mse_ci95"] for r in rest):
+    if all(below(g, r) for r in rest):
         return "lowest"
     if all(g["mse_mean"] <= r["mse_mean"] for r in rest):
         return "lowest within CIs"

@@ -15,6 +15,7 @@ from .aggregate import (
     CURVES,
     SPREAD_FLOOR_M2,
     _tucf_of,
+    below,
     lowest_verdict,
     reduction,
     seed_spread,
@@ -48,8 +49,8 @@ def trend_checks(res, plan: Plan, exps) -> list[str]:
         ts = [res[p.key][s] for p in exps["t_sweep"]]
         k_ok, k_txt = trend_verdict([r["mse_mean"] for r in ks], [r["mse_ci95"] for r in ks], -1)
         t_ok, t_txt = trend_verdict([r["mse_mean"] for r in ts], [r["mse_ci95"] for r in ts], +1)
-        out.append(f"- {LABELS[s]}: MSE falls with K_max — {k_txt} ({', '.join(_fmt(r) for r in ks)}); rises with "
-                   f"T_rep — {t_txt} ({', '.join(_fmt(r) for r in ts)}).")
+        out.append(f"- {LABELS[s]}: MSE falls with K_max — {k_txt} ({', '.join(fmt_mse(r) for r in ks)}); rises with "
+                   f"T_rep — {t_txt} ({', '.join(fmt_mse(r) for r in ts)}).")
     sweep = list({p.key: p for p in [*exps["k_sweep"], *exps["t_sweep"]]}.values())
     verdicts = {p.key: lowest_verdict(res[p.key]) for p in sweep}
     held = all(v in ("lowest", "lowest within CIs") for v in verdicts.values())
@@ -226,13 +227,14 @@ def _track_runs(plan: Plan) -> int:
     return min(plan.runs, TRACK_RUNS)   # a DQN's seeds: min(dqn_runs, TRACK_RUNS) in all
 
 
-def _fmt(r: dict) -> str:
+def fmt_mse(r: dict) -> str:
+    """An entry's MSE as the report prints it: mean ± 95 % CI (training variance included)."""
     return f"{r['mse_mean']:.2f} ± {r['mse_ci95']:.2f}"
 
 
 def _fmt2(r: dict) -> str:
     return (f"{r['mse_mean']:.2f} ± {r['mse_ci95']:.2f} (eval ± {r['mse_ci95_eval']:.2f})" if r["seeds_trained"]
-            else _fmt(r))
+            else fmt_mse(r))
 
 
 def cost(jobs: list[dict[str, Any]]) -> dict[str, float]:
@@ -350,7 +352,7 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
               "| K_max | " + " | ".join(f"{LABELS[s]} tx, MSE" for s in SCHEMES) + " |",
               "|---|" + "---|" * len(SCHEMES)]
     for k, p in zip(plan.k_values, exps["k_sweep"]):
-        lines.append(f"| {k} | " + " | ".join(f"{res[p.key][s]['avg_transmissions']:.2f}, {_fmt(res[p.key][s])}"
+        lines.append(f"| {k} | " + " | ".join(f"{res[p.key][s]['avg_transmissions']:.2f}, {fmt_mse(res[p.key][s])}"
                                              for s in SCHEMES) + " |")
     lines += ["", "## Trends the paper states, tested on our CIs", ""]
     lines += trend_checks(res, plan, exps)
@@ -370,7 +372,7 @@ def write_report(data: dict[str, Any], res, plan: Plan, out_dir: Path, figures: 
 
 
 def _overlap(a: dict, b: dict) -> bool:
-    return abs(a["mse_mean"] - b["mse_mean"]) <= a["mse_ci95"] + b["mse_ci95"]
+    return not below(a, b) and not below(b, a)
 
 
 def _state_reading(observation: str) -> str:
@@ -398,11 +400,11 @@ def why_we_differ(res, exps, observation: str) -> list[str]:
                 f"reading gives every command an execution budget of T (docs/design.md §3), so the queue rarely holds "
                 f"a real choice; the calibration measures how this changes with B (docs/reproduce-calibration).")
         if "vaqom" in nb:
-            line += (f" Under the other budget reading (`queue.budget: false`) VA-QOM gets {_fmt(nb['vaqom'])} m² "
+            line += (f" Under the other budget reading (`queue.budget: false`) VA-QOM gets {fmt_mse(nb['vaqom'])} m² "
                      f"here, {reduction(nb['vaqom'], d['tucf'])[0]:+.1f} % vs TUCF.")
         out.append(line)
         tie = _overlap(d["gsrc"], d["deeppro"])
-        line = (f"- {p.key}: GSRC {_fmt(d['gsrc'])} vs DeepPro {_fmt(d['deeppro'])} m²"
+        line = (f"- {p.key}: GSRC {fmt_mse(d['gsrc'])} vs DeepPro {fmt_mse(d['deeppro'])} m²"
                 + (" (equal within the CIs)" if tie else "") + ". A command younger than T has SI = 1 (Eq. 22) and "
                 "outranks every older one, so VA-QOM mostly acts as the latest-wins queue.")
         if all(k in d for k in SWAPS):
@@ -410,15 +412,15 @@ def why_we_differ(res, exps, observation: str) -> list[str]:
             policy_part = abs(d["gsrc"]["mse_mean"] - d["gsrc@deeppro"]["mse_mean"])
             big, small = ("the policies", "the queues") if policy_part > queue_part else ("the queues", "the policies")
             line += (f" Swapping policies measures it: GSRC's policies on the latest queue get "
-                     f"{_fmt(d['deeppro@gsrc'])} m², DeepPro's on VA-QOM's queue {_fmt(d['gsrc@deeppro'])} m²"
+                     f"{fmt_mse(d['deeppro@gsrc'])} m², DeepPro's on VA-QOM's queue {fmt_mse(d['gsrc@deeppro'])} m²"
                      + (", all within the CIs of each other: no part can be told apart at these runs." if tie and
                         _overlap(d["gsrc"], d["deeppro@gsrc"]) and _overlap(d["gsrc"], d["gsrc@deeppro"]) else
                         f", so the gap is mostly {big}, not {small}."))
         out.append(line)
         fb = d["feedback"]
-        out.append(f"- {p.key}: the feedback baseline (single transmission, beyond the paper) gets {_fmt(fb)} m² "
-                   f"against DeepPro's {_fmt(d['deeppro'])}"
-                   + (f"; over the same proactive link feedback gets {_fmt(d[FEEDBACK_PROACTIVE])} m²."
+        out.append(f"- {p.key}: the feedback baseline (single transmission, beyond the paper) gets {fmt_mse(fb)} m² "
+                   f"against DeepPro's {fmt_mse(d['deeppro'])}"
+                   + (f"; over the same proactive link feedback gets {fmt_mse(d[FEEDBACK_PROACTIVE])} m²."
                       if FEEDBACK_PROACTIVE in d else "."))
     out += [_state_reading(observation), ""]
     return out
