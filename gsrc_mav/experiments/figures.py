@@ -26,9 +26,7 @@ def _plt():
 
 
 def _seeds_note(plan: Plan) -> str:
-    more = "".join(f", {n} at {key}" + (f" (best of {m} members each)" if m > 1 else "")
-                   for key, n, m in plan.hard_points if (n, m) != (len(plan.train_seeds), 1))
-    return (f"DQNs: mean of {len(plan.train_seeds)} training seeds{more}, {plan.episodes} episodes and "
+    return (f"DQNs: mean over training {plan.seeds_note()}, {plan.episodes} episodes and "
             f"{plan.dqn_runs or plan.runs} runs each; {plan.runs} runs otherwise; "
             f"bars and bands: 95 % CI incl. training variance" + (" (QUICK sizes)" if plan.quick else ""))
 

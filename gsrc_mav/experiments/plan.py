@@ -107,23 +107,26 @@ class Plan:
         members)"."""
         groups: dict[tuple[tuple[int, ...], int], list[str]] = {}
         for key, _, members in self.hard_points:
-            if (seeds := self.seeds_at(key)) != self.train_seeds or members != 1:
+            if (seeds := self.seeds_at(key)) != self.train_seeds or members > 1:
                 groups.setdefault((seeds, members), []).append(key)
         more = "; ".join(f"{', '.join(keys)}: seeds {_seed_list(seeds)}"
                          + (f", each the best of {m} members" if m > 1 else "")
                          for (seeds, m), keys in groups.items())
         return f"seeds {_seed_list(self.train_seeds)}" + (f" ({more})" if more else "")
 
+    def _hard(self, key: str) -> tuple[int, int]:
+        """(seeds, members) of point ``key``: a hard point's, else every point's (len(train_seeds), 1)."""
+        return next(((n, m) for k, n, m in self.hard_points if k == key), (len(self.train_seeds), 1))
+
     def seeds_at(self, key: str) -> tuple[int, ...]:
         """The training seeds of point ``key``: train_seeds, and at a hard point as many more, counting
         on from the largest, as it asks for (so its first seeds are every point's)."""
-        n = {k: n for k, n, _ in self.hard_points}.get(key, len(self.train_seeds))
         start = max(self.train_seeds, default=0) + 1
-        return self.train_seeds + tuple(range(start, start + n - len(self.train_seeds)))
+        return self.train_seeds + tuple(range(start, start + self._hard(key)[0] - len(self.train_seeds)))
 
     def members_at(self, key: str) -> int:
         """Candidate trainings per seed at point ``key`` (1 but at a hard point that asks for more)."""
-        return {k: m for k, _, m in self.hard_points}.get(key, 1)
+        return self._hard(key)[1]
 
     @classmethod
     def quick_plan(cls, **kw) -> Plan:
