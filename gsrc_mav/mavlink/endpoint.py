@@ -107,6 +107,11 @@ def wait_many(endpoints, wall_deadline: float) -> set[int]:
     return {k for k, fd in enumerate(fds) if fd in ready}
 
 
+def _of_transport(name: str, doc: str | None = None) -> property:
+    """A read-only attribute of an Endpoint that is its transport's attribute ``name``."""
+    return property(lambda self: getattr(self.transport, name), doc=doc or f"The transport's ``{name}``.")
+
+
 class Endpoint:
     """One MAVLink endpoint: a transport (UDP or TCP) and a message layer speaking as (source_system,
     source_component)."""
@@ -141,30 +146,14 @@ class Endpoint:
     def fileno(self) -> int:
         return self.transport.fileno()
 
-    @property
-    def local_address(self):
-        return self.transport.local_address
-
-    @property
-    def refused(self) -> int:
-        """The peer is gone: ICMP port-unreachable reports (UDP), refused or ended connections (TCP)."""
-        return self.transport.refused
-
-    @property
-    def send_errors(self) -> int:
-        return self.transport.send_errors
-
-    @property
-    def last_error(self) -> str | None:
-        return self.transport.last_error
-
-    @property
-    def clients_evicted(self) -> int:
-        return self.transport.clients_evicted
-
-    @property
-    def kernel_stamps(self) -> bool:
-        return self.transport.kernel_stamps
+    # The transport's counters and state, read through (the transport owns them; transport.py's classes).
+    local_address = _of_transport("local_address")
+    refused = _of_transport("refused", "The peer is gone: ICMP port-unreachable reports (UDP), refused or ended "
+                                       "connections (TCP).")
+    send_errors = _of_transport("send_errors")
+    last_error = _of_transport("last_error")
+    clients_evicted = _of_transport("clients_evicted")
+    kernel_stamps = _of_transport("kernel_stamps")
 
     def kernel_drops(self) -> int | None:
         """Datagrams the kernel dropped at this socket (UDP); None for TCP, which drops none (a full receive buffer
