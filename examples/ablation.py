@@ -108,6 +108,26 @@ VARIANTS: dict[str, tuple[str, dict]] = {
                                                                "head": "branched", **ovr})
        for tag, ovr in (("b512", {"batch_size": 512}), ("lr3e-4", {"learning_rate": 3e-4}),
                         ("huber5", {"huber_delta": 5.0}))},
+    # the branched default with a longer horizon than the paper's gamma = 0.1: at paper-fit a command reaches the
+    # UAV 0.75-5.9 T after it is generated, so its effect on R_i is small and its later effect is discounted by
+    # gamma^k
+    **{f"robust+e640+relative+branched+g{g:g}": ("robust-long", {"episodes": 640, "observation": "relative",
+                                                               "head": "branched", "gamma": g})
+       for g in (0.3, 0.5, 0.7, 0.9)},
+    # the branched default learning from the squared distance, each TTI's term of the scored MSE (Eq. 11's
+    # distance weighs a large lag, which dominates the MSE, only linearly)
+    "robust+e640+relative+branched+sq": ("robust-long", {"episodes": 640, "observation": "relative",
+                                                         "head": "branched", "reward": "squared"}),
+    # the branched default exploring partly along the closed loop: a share of the exploratory actions is the
+    # feedback generator's command on the grid (what the BS would send in closed loop) instead of a uniform draw
+    **{f"robust+e640+relative+branched+guide{g:g}": ("robust-long", {"episodes": 640, "observation": "relative",
+                                                                   "head": "branched", "guide": g})
+       for g in (0.25, 0.5, 0.9)},
+    # the branched default with m_{i-1} T in the state (the command the BS sent last, still in flight or in the
+    # UAV's queue when m_i is generated: at paper-fit t_CC is 0.75-5.9 T), at the paper's gamma and at 0.5
+    **{f"robust+e640+relative-last+branched{tag}": ("robust-long", {"episodes": 640, "observation": "relative-last",
+                                                                   "head": "branched", **ovr})
+       for tag, ovr in (("", {}), *((f"+g{g:g}", {"gamma": g}) for g in (0.3, 0.5, 0.7, 0.9)))},
     # the relative-queue state with the branched head (the default's head)
     "robust+e640+relative-queue+branched": ("robust-long", {"episodes": 640, "observation": "relative-queue",
                                                             "head": "branched"}),

@@ -331,7 +331,7 @@ def test_train_cli_writes_a_checkpoint_that_simulate_runs(tmp_path, capsys):
     meta = json.loads(out.with_suffix(".json").read_text())
     assert summary["checkpoint"] == str(out) and meta["eval"]["runs"] == 2
     assert meta["hyperparameters"]["hidden"] == [8] and meta["scheme_spec"]["queue"] == "vaqom"
-    assert meta["command"] == (f"gsrc-mav train --scenario paper --scheme gsrc --preset robust-long-relative-branched "
+    assert meta["command"] == (f"gsrc-mav train --scenario paper --scheme gsrc --preset robust-long-relative-last "
                                f"--episodes 2 --seed 9 --set link.k_max=2 --hidden 8 --out {out}")
     # simulate flies the checkpoint train wrote: on train's evaluation draws (seed 10 000 + 9) it scores what train's
     # own evaluation scored, and link.k_max=2 reaches it: GSRC sends every command 1 < n <= 2 times, where k_max = 4

@@ -252,8 +252,9 @@ def test_selection_inside_a_training_scores_on_the_validation_streams():
 def test_presets():
     assert "paper" in PRESETS and "vectorised" in PRESETS and "robust" in PRESETS
     # the default: robust-long on the relative state (docs/deeppro.md)
-    assert DEFAULT_PRESET == "robust-long-relative-branched" and preset(DEFAULT_PRESET, 10).observation == "relative"
+    assert DEFAULT_PRESET == "robust-long-relative-last" and preset(DEFAULT_PRESET, 10).observation == "relative-last"
     assert preset(DEFAULT_PRESET, 10).head == "branched" and preset("robust-long-relative", 10).head == "joint"
+    assert preset(DEFAULT_PRESET, 10).gamma == 0.9 and preset("robust-long-relative-branched", 10).gamma == 0.1
     paper = preset("paper", 400)
     assert paper == DqnConfig(episodes=400)
     # Alg. 2 as the paper gives it: one episode at a time, one gradient step per TTI, eq. 12's squared error,
@@ -294,7 +295,7 @@ def test_train_cli_without_episodes_trains_the_presets_budget():
            for name in PRESETS}
     assert got == {"paper": 400, "vectorised": 400, "robust": 500, "robust-long": 800, "robust-long-relative": 640,
                    "robust-long-relative-plan": 640, "robust-long-relative-queue": 640,
-                   "robust-long-relative-branched": 640}
+                   "robust-long-relative-branched": 640, "robust-long-relative-last": 640}
     assert config_from_args(build_parser().parse_args(["train", "--out", "x.pt"])).episodes == 640
 
 

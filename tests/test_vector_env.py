@@ -52,6 +52,8 @@ def play(envs, seed, steps, actions_seed=0):
     ("gsrc", "relative-plan", "random", "array"),
     ("gsrc", "relative-queue", "random", "array"),
     ("gsrc", "relative-queue", "fixed", "event"),
+    ("gsrc", "relative-last", "random", "array"),
+    ("deeppro", "relative-last", "fixed", "event"),
     ("deeppro", "relative", "random", "event"),
 ])
 def test_vector_env_equals_sync_vector_env_of_scalar_envs_on_the_same_seeds(scheme, observation, trajectories,

@@ -24,9 +24,10 @@ LR_SCHEDULES = ("constant", "linear")
 # The Q-network's output layer: one output per action (the paper's), or V plus one advantage per value of each
 # action axis (gsrc_mav.rl.dqn.branched_head).
 HEADS = ("joint", "branched")
+REWARDS = ("distance", "squared")
 # The DQN's state S_i of each kind and its size (gsrc_mav.rl.env.ObservationSpec encodes them), and the trajectory
 # of each training episode.
-OBSERVATIONS = {"paper": 4, "relative": 7, "relative-plan": 10, "relative-queue": 10}
+OBSERVATIONS = {"paper": 4, "relative": 7, "relative-plan": 10, "relative-queue": 10, "relative-last": 10}
 # The states that hold what the UAV's receiver queue still holds (the engines pass it to the generators that ask).
 QUEUE_OBSERVATIONS = ("relative-queue",)
 TRAJECTORY_MODES = ("fixed", "random")
@@ -65,12 +66,18 @@ class DqnConfig:
     epsilon_start: float = hp(1.0, "epsilon at the first TTI (paper: 1)")
     epsilon_end: float = hp(0.02, "epsilon after the decay (ours)")
     exploration_fraction: float = hp(0.5, "fraction of the episodes over which epsilon decays linearly (ours)")
+    guide: float = hp(0.0, "share of the epsilon-greedy exploratory actions that are the closed-loop command "
+                           "(the feedback generator's, on the grid) instead of a uniform draw (trainer vectorised; "
+                           "ours; 0: uniform, Alg. 2)")
+    reward: str = hp("distance", "what the DQN learns from: distance (R_i = -||p_i - g_i||, Eq. 11) or squared "
+                                 "(-||p_i - g_i||^2, each TTI's term of the MSE that is scored; ours)")
     reward_scale: float = hp(0.2, "Q is learned on R_i times this (per metre; ours: 1 / (v_max T)); the greedy "
                                   "policy does not depend on it")
     observation: str = hp("paper", "state S_i: paper (x, y, z, t), relative (adds g_i - p_{i-1}, beyond the paper), "
                                    "relative-plan (adds g_i - g_{i-1} too, TUCF's planned command times T) or "
                                    "relative-queue (adds the displacement the UAV's queue still holds at t_{i-1}, "
-                                   "from Alg. 3's ACKs)")
+                                   "from Alg. 3's ACKs) or relative-last (adds m_{i-1} T, the command the BS sent "
+                                   "last)")
     trajectories: str = hp("fixed", "fixed: the scenario's trajectory every episode; random: a fresh random one "
                                     "every episode (for the relative state)")
     # Deviations from Alg. 2 (each off by default; docs/deeppro.md measures them).
@@ -101,6 +108,12 @@ class DqnConfig:
                          "held-out draws (master seed 2^33 + s, select_runs runs) and the best kept (ours; 1: the "
                          "seed's own training, Alg. 2)")
 
+    def learned_rewards(self, rewards):
+        """Eq. 11's R_i (an array or a float) as the Q-network learns it: scaled, and squared where ``reward`` is
+        squared (the sign kept: a penalty)."""
+        r = rewards * self.reward_scale
+        return r if self.reward == "distance" else -(r * r)
+
     def __post_init__(self):
         positive = ("episodes", "memory_size", "batch_size", "train_frequency", "target_every", "num_envs",
                     "gradient_steps")
@@ -118,6 +131,10 @@ class DqnConfig:
             raise ScenarioError("dqn.learning_starts", "must be >= 0")
         if self.loss not in LOSSES:
             raise ScenarioError("dqn.loss", f"{self.loss!r} is not one of {', '.join(LOSSES)}")
+        if not 0.0 <= self.guide <= 1.0:
+            raise ScenarioError("dqn.guide", f"must lie in [0, 1] (0: off), got {self.guide!r}")
+        if self.reward not in REWARDS:
+            raise ScenarioError("dqn.reward", f"{self.reward!r} is not one of {', '.join(REWARDS)}")
         if self.head not in HEADS:
             raise ScenarioError("dqn.head", f"{self.head!r} is not one of {', '.join(HEADS)}")
         if self.lr_schedule not in LR_SCHEDULES:
@@ -211,7 +228,7 @@ ROBUST_EPISODES = 500    # the robust preset's own budget: it trains min(episode
 # ("1000 episodes").
 PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800, "robust-long-relative": 640,
                                    "robust-long-relative-plan": 640, "robust-long-relative-queue": 640,
-                                   "robust-long-relative-branched": 640}
+                                   "robust-long-relative-branched": 640, "robust-long-relative-last": 640}
 
 # robust-long-relative, the default: robust-long on the relative state (S_i and g_i - p_{i-1}, beyond the paper's
 # S_i), the same trajectory every episode, at most 640 episodes. Measured in docs/deeppro.md ("What the actions
@@ -233,15 +250,23 @@ PRESET_EPISODES: dict[str, int] = {"robust": ROBUST_EPISODES, "robust-long": 800
 # transition whose action has its axis value, where each of the 121 joint outputs learns from its one action's.
 # Measured in docs/deeppro.md ("The branched head"): at the hard points the seeds' mean MSE about halves, on both
 # CPU paths.
+# robust-long-relative-last: the branched preset with m_{i-1} T in the state (the command the BS sent last; the
+# observation relative-last) and gamma LAST_GAMMA instead of the paper's 0.1. At paper-fit a command reaches the UAV
+# 0.75-5.9 T after it is generated, so R_i and S_{i+1} of the relative state hardly depend on A_i: the effect of A_i
+# shows in S_{i+1} only through m_i, and in the rewards only k TTIs on, weighed gamma^k. Measured in docs/deeppro.md
+# ("The command in flight").
+LAST_GAMMA = 0.9
 RELATIVE_OF: dict[str, tuple[str, dict[str, Any]]] = {
     "robust-long-relative": ("robust-long", {"observation": "relative"}),
     "robust-long-relative-plan": ("robust-long", {"observation": "relative-plan"}),
     "robust-long-relative-queue": ("robust-long", {"observation": "relative-queue"}),
     "robust-long-relative-branched": ("robust-long", {"observation": "relative", "head": "branched"}),
+    "robust-long-relative-last": ("robust-long", {"observation": "relative-last", "head": "branched",
+                                                  "gamma": LAST_GAMMA}),
 }
 
 PRESETS: tuple[str, ...] = ("paper", "vectorised", "robust", "robust-long", *RELATIVE_OF)
-DEFAULT_PRESET = "robust-long-relative-branched"
+DEFAULT_PRESET = "robust-long-relative-last"
 
 
 def preset(name: str, episodes: int, **overrides: Any) -> DqnConfig:

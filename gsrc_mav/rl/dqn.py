@@ -281,7 +281,7 @@ def train(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seed: int,
                     action = int(q_network(torch.from_numpy(obs)).argmax())
             # The BS observes S_{i+1} and R_i (the channel stays hidden inside the env); store the transition.
             next_obs, reward, done, _, info = env.step(action)
-            memory.add(obs, action, reward * cfg.reward_scale, next_obs, done)
+            memory.add(obs, action, cfg.learned_rewards(reward), next_obs, done)
             obs = next_obs
             step += 1
 

@@ -76,6 +76,12 @@ class ObservationSpec:
         return OBSERVATIONS[self.kind]
 
     @property
+    def uses_last(self) -> bool:
+        """Whether S_i holds m_{i-1} T, the displacement of the command the BS sent last (the caller passes it:
+        ``last``)."""
+        return self.kind == "relative-last"
+
+    @property
     def uses_queue(self) -> bool:
         """Whether S_i holds the queued displacement (the engines then pass it: ``queued``)."""
         return self.kind in QUEUE_OBSERVATIONS
@@ -86,7 +92,8 @@ class ObservationSpec:
         return np.asarray(queued, float) / self.rel_scale
 
     def encode(self, p_prev: np.ndarray, t_prev: float, g_next: np.ndarray,
-               g_prev: np.ndarray | None = None, queued: np.ndarray | None = None) -> np.ndarray:
+               g_prev: np.ndarray | None = None, queued: np.ndarray | None = None,
+               last: np.ndarray | None = None) -> np.ndarray:
         """S_i from p_{i-1}, t_{i-1}, g_i (relative kinds), g_{i-1} (relative-plan) and the displacement the
         queue still holds at t_{i-1} (relative-queue: :func:`~gsrc_mav.model.queues.queued_displacement`)."""
         pos = (np.asarray(p_prev, float) - self.center) / self.pos_scale
@@ -97,10 +104,13 @@ class ObservationSpec:
             parts.append((np.asarray(g_next, float) - g_prev) / self.rel_scale)
         if self.uses_queue:
             parts.append(self._queued(queued))
+        if self.uses_last:
+            parts.append(np.zeros(3) if last is None else np.asarray(last, float) / self.rel_scale)
         return np.concatenate(parts).astype(np.float32)
 
     def encode_batch(self, p_prev: np.ndarray, t_prev: float, g_next: np.ndarray,
-                     g_prev: np.ndarray | None = None, queued: np.ndarray | None = None) -> np.ndarray:
+                     g_prev: np.ndarray | None = None, queued: np.ndarray | None = None,
+                     last: np.ndarray | None = None) -> np.ndarray:
         """:meth:`encode` of many runs at one time: p_prev (R, 3), g_next and g_prev (R, 3) or (3,), queued
         (R, 3); rows equal encode's."""
         p = np.asarray(p_prev, float)
@@ -112,6 +122,9 @@ class ObservationSpec:
             parts.append((g - np.broadcast_to(np.asarray(g_prev, float), p.shape)) / self.rel_scale)
         if self.uses_queue:
             parts.append(self._queued(queued))
+        if self.uses_last:
+            parts.append(np.zeros(p.shape) if last is None
+                         else np.broadcast_to(np.asarray(last, float), p.shape) / self.rel_scale)
         return np.concatenate(parts, axis=1).astype(np.float32)
 
     def to_dict(self) -> dict[str, Any]:
@@ -156,6 +169,8 @@ def observation_bound(sc: Scenario, spec: ObservationSpec, target: TargetTraject
         parts.append((g_off + uav_off) / spec.rel_scale)
     if spec.kind == "relative-plan":     # g_i - g_{i-1}: one step of the trajectory, at most max|V^a| T per axis
         parts.append(v_max * tti / spec.rel_scale)
+    if spec.uses_last:      # m_{i-1} T: at most max|V^a| T per axis
+        parts.append(v_max * tti / spec.rel_scale)
     if spec.uses_queue:     # at most Q_max commands queued (TUCF's 1), each with at most T of its budget left
         parts.append(max(sc.queue.q_max, 1) * v_max * tti / spec.rel_scale)
     # Headroom for the rounding of the float kinematics; the bound is otherwise exact at the far corner.
@@ -188,12 +203,13 @@ class WaypointEnv(gym.Env):
         low[3] = 0.0  # t_{i-1} >= 0
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         self.episode: Episode | None = None
+        self.last = np.zeros(3)
 
     def _obs(self) -> np.ndarray:
         ep = self.episode
         i = min(ep.i + 1, ep.n_tti)  # after the last TTI the next waypoint is g_N itself
         return self.obs_spec.encode(ep.position, ep.i * ep.tti, self.target.g(i), self.target.g(max(i - 1, 0)),
-                                    ep.queued_displacement() if self.obs_spec.uses_queue else None)
+                                    ep.queued_displacement() if self.obs_spec.uses_queue else None, self.last)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -201,6 +217,7 @@ class WaypointEnv(gym.Env):
         # The episode's channel draws: one stream key from the env's own generator (docs/design.md §3, draws).
         stream = int(self.np_random.integers(0, 2**64, dtype=np.uint64))
         self.episode = Episode(self.sc, self.scheme, stream, self.target, self.channel)
+        self.last = np.zeros(3)     # m_0 T: nothing sent yet
         return self._obs(), {}
 
     def step(self, action):
@@ -208,6 +225,7 @@ class WaypointEnv(gym.Env):
         if ep is None or ep.done:
             raise RuntimeError("step() called before reset() or after the episode ended")
         p = ep.run_tti(self.actions[int(action)])
+        self.last = self.actions[int(action)] * ep.tti
         reward = -float(np.linalg.norm(p - self.target.g(ep.i)))  # Eq. 11
         terminated = ep.done
         info: dict[str, Any] = {}

@@ -28,33 +28,39 @@ class DqnGenerator:
         self.target = target
         # The relative-queue state: the engines pass ``queue``, the displacement the UAV's queue still holds.
         self.uses_queue = obs_spec.uses_queue
+        self.last: np.ndarray | None = None     # m_{i-1} T, the relative-last state's (None: nothing sent yet)
 
     def reset(self) -> None:
-        pass
+        self.last = None
 
     def action(self, i: int, t_gen: float, p_prev: np.ndarray, queue: np.ndarray | None = None) -> int:
         return single_action(self.q_network, self.obs_spec.encode(p_prev, t_gen, self.target.g(i),
-                                                                  self.target.g(i - 1), queue))
+                                                                  self.target.g(i - 1), queue, self.last))
 
     def command(self, i, t_gen, p_prev, queue=None):
-        return self.actions[self.action(i, t_gen, p_prev, queue)]
+        m = self.actions[self.action(i, t_gen, p_prev, queue)]
+        self.last = m * self.target.tti
+        return m
 
     def commands(self, i, t_gen, p_prev, targets=None, queue=None):
         """m_i of every run (the array engine): one batched forward pass, every row equal to :meth:`command`
         (:func:`greedy_rows`)."""
-        obs = encode_targets(self.obs_spec, self.target, i, t_gen, p_prev, targets, queue)
+        obs = encode_targets(self.obs_spec, self.target, i, t_gen, p_prev, targets, queue, self.last)
         with torch.no_grad():
             q = self.q_network(torch.from_numpy(obs))
-        return self.actions[greedy_rows(q.numpy(), obs, lambda r: self.q_network)]
+        m = self.actions[greedy_rows(q.numpy(), obs, lambda r: self.q_network)]
+        self.last = m * self.target.tti
+        return m
 
 
 def encode_targets(obs_spec: ObservationSpec, target: TargetTrajectory, i: int, t_gen: float, p_prev: np.ndarray,
-                   targets: np.ndarray | None, queue: np.ndarray | None = None) -> np.ndarray:
+                   targets: np.ndarray | None, queue: np.ndarray | None = None,
+                   last: np.ndarray | None = None) -> np.ndarray:
     """S_i of every run of the array engine at TTI i: g_i and g_{i-1} from the shared target, or from ``targets``
     (R, N_TTI + 1, 3), each run's own; ``queue`` (R, 3) the queued displacement (relative-queue)."""
     if targets is None:
-        return obs_spec.encode_batch(p_prev, t_gen, target.g(i), target.g(i - 1), queue)
-    return obs_spec.encode_batch(p_prev, t_gen, targets[:, i], targets[:, i - 1], queue)
+        return obs_spec.encode_batch(p_prev, t_gen, target.g(i), target.g(i - 1), queue, last)
+    return obs_spec.encode_batch(p_prev, t_gen, targets[:, i], targets[:, i - 1], queue, last)
 
 
 def single_action(q_network: QNetwork, obs: np.ndarray) -> int:
@@ -87,16 +93,19 @@ class StackedGreedy:
         self.step, self.q_networks, self.runs = step, q_networks, runs
         self.obs_spec, self.actions, self.target = obs_spec, actions, target
         self.uses_queue = obs_spec.uses_queue
+        self.last: np.ndarray | None = None
 
     def reset(self) -> None:
-        pass
+        self.last = None
 
     def commands(self, i, t_gen, p_prev, targets=None, queue=None):
-        obs = encode_targets(self.obs_spec, self.target, i, t_gen, p_prev, targets, queue)
+        obs = encode_targets(self.obs_spec, self.target, i, t_gen, p_prev, targets, queue, self.last)
         k = len(self.q_networks)
         with torch.no_grad():
             q = self.step.greedy_q_values(torch.from_numpy(obs).view(k, self.runs, -1)).reshape(k * self.runs, -1)
-        return self.actions[greedy_rows(q.numpy(), obs, lambda r: self.q_networks[r // self.runs])]
+        m = self.actions[greedy_rows(q.numpy(), obs, lambda r: self.q_networks[r // self.runs])]
+        self.last = m * self.target.tti
+        return m
 
 
 

@@ -132,13 +132,15 @@ def train_stacked(sc: Scenario, scheme: SchemeSpec | str, cfg: DqnConfig, seeds:
             stepped = []
             for k in members:
                 explore, actions = draws[k]
+                if cfg.guide:   # a share of the exploratory actions is the closed loop's (drawn only where on)
+                    actions = np.where(rngs[k].random(n_envs) < cfg.guide, envs[k].closed_loop_actions(), actions)
                 if greedy is not None:
                     actions = np.where(explore, actions, greedy[k])
                 # The BS observes S_{i+1} and R_i of every episode.
                 stepped.append((actions, *envs[k].step(actions)))
             actions, next_obs, rewards, terminated, truncated, info = zip(*stepped)
             memory.add_batch(np.stack(obs), np.stack(actions),
-                             (np.stack(rewards) * cfg.reward_scale).astype(np.float32), np.stack(next_obs),
+                             cfg.learned_rewards(np.stack(rewards)).astype(np.float32), np.stack(next_obs),
                              np.stack(terminated).astype(np.float32))
             step += n_envs
             tti += 1

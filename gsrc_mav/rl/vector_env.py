@@ -95,6 +95,7 @@ class WaypointVectorEnv(gym.vector.VectorEnv):
         single = WaypointEnv(sc, scheme, observation, trajectories)
         self.sc, self.scheme, self.obs_spec = sc, single.scheme, single.obs_spec
         self.trajectories, self.actions = trajectories, single.actions
+        self.axis_values = [np.asarray(v, float) for v in (sc.actions.vx, sc.actions.vy, sc.actions.vz)]
         self.fixed_target, self.channel = single.fixed_target, single.channel
         self.batch_type = batch_class(sc, self.scheme, engine)
         self.num_envs = int(num_envs)
@@ -122,6 +123,7 @@ class WaypointVectorEnv(gym.vector.VectorEnv):
         self.batch = self.batch_type(self.sc, self.scheme, streams, targets, self.channel)
         self.waypoints = np.broadcast_to(waypoints, (self.num_envs, self.n_tti + 1, 3))
         self.positions = self.waypoints[:, 0].copy()
+        self.last = np.zeros((self.num_envs, 3))    # m_0 T of every row: nothing sent yet
         self.i = 0
         return self._obs()
 
@@ -129,7 +131,17 @@ class WaypointVectorEnv(gym.vector.VectorEnv):
         i = min(self.i + 1, self.n_tti)  # after the last TTI, g_N itself
         return self.obs_spec.encode_batch(self.positions, self.i * self.tti, self.waypoints[:, i],
                                           self.waypoints[:, i - 1],
-                                          self.batch.queued_displacement() if self.obs_spec.uses_queue else None)
+                                          self.batch.queued_displacement() if self.obs_spec.uses_queue else None,
+                                          self.last)
+
+    def closed_loop_actions(self) -> np.ndarray:
+        """The ``feedback`` generator's command m_i = (g_i - p_{i-1}) / T of every row, as the action of the grid
+        nearest to it on each axis (ties to the lower value): what the BS's closed loop would send now."""
+        want = (self.waypoints[:, min(self.i + 1, self.n_tti)] - self.positions) / self.tti
+        index = np.zeros(self.num_envs, np.int64)
+        for axis, values in enumerate(self.axis_values):
+            index = index * len(values) + np.abs(want[:, axis, None] - values[None, :]).argmin(axis=1)
+        return index
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         if seed is None or isinstance(seed, (int, np.integer)):
@@ -160,6 +172,7 @@ class WaypointVectorEnv(gym.vector.VectorEnv):
             self._autoreset = False
             return self._new_round(), np.zeros(self.num_envs), zeros, zeros.copy(), {}
         self.positions = self.batch.run_tti(self.actions[actions])
+        self.last = self.actions[actions] * self.tti
         self.i += 1
         reward = -distance(self.positions, self.waypoints[:, self.i])  # Eq. 11
         obs, info = self._obs(), {}

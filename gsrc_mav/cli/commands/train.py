@@ -69,6 +69,8 @@ def register(sub) -> None:
                         f"t_{{i-1}} (from Alg. 3's ACKs) instead; "
                         f"robust-long-relative-branched = robust-long-relative with the branched head (V and one "
                         f"advantage per value of each action axis); "
+                        f"robust-long-relative-last = it with m_{{i-1}} T, the command the BS sent last, in the "
+                        f"state and gamma 0.9; "
                         f"default: {DEFAULT_PRESET}; flags below override")
     budgets = ", ".join(f"{name}: {n}" for name, n in PRESET_EPISODES.items())
     p.add_argument("--episodes", type=positive_int, default=None,
