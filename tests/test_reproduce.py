@@ -30,6 +30,7 @@ from gsrc_mav.experiments import (
     trend_verdict,
 )
 from gsrc_mav.experiments.executors import ExecutorError, LocalExecutor, make_executor
+from gsrc_mav.experiments.jobs import same_trainings, training_groups
 from gsrc_mav.experiments.report import _dqn_sizes, _dqn_state, _state_reading, cost
 from gsrc_mav.model.scenario import ScenarioError, load_scenario
 from gsrc_mav.rl.config import DEFAULT_PRESET
@@ -56,9 +57,9 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
     assert figs | {"report.md", "results.csv", "results.json", "error_over_time.csv", "checkpoints"} <= names
     assert all((out / f).stat().st_size > 10_000 for f in figs)
     assert {"plan", "executor", "wall_seconds", "rows", "points", "jobs"} <= set(data) and data["wall_seconds"] > 0
-    assert data["plan"]["preset"] == DEFAULT_PRESET == "robust-long-relative-branched"
+    assert data["plan"]["preset"] == DEFAULT_PRESET == "robust-long-relative-last"
     report = (out / "report.md").read_text()
-    assert "(DQN preset `robust-long-relative-branched`)" in report and "(the branched head" in report
+    assert "(DQN preset `robust-long-relative-last`)" in report and "(the branched head" in report
     # the default DQNs see the relative state, and the report says so where it names their state
     assert "the next waypoint relative to the UAV" in report and "it never sees the target" not in report
     assert set(data["points"]) == {"line", "random", "fit-line", "fit-random", "line-nobudget", "random-nobudget",
@@ -72,25 +73,25 @@ def test_tiny_reproduce_writes_figures_numbers_and_report(tiny):
             assert math.isfinite(row[k]), (row["point"], row["scheme"], k)
     with open(out / "results.csv") as f:
         assert len(list(csv.DictReader(f))) == len(data["rows"])
-    # One checkpoint per point, DQN scheme and training seed: 6 points train DeepPro and GSRC (not the
-    # budget: false ones, which train GSRC only).
-    assert len(list((out / "checkpoints").glob("*.pt"))) == 2 * (6 * 2 + 2 * 1)
+    # One checkpoint per point, DQN scheme and training seed: 5 points train DeepPro and GSRC (not the
+    # budget: false ones, which train GSRC only; not k3-t5e-05, whose DQNs are the line's).
+    assert len(list((out / "checkpoints").glob("*.pt"))) == 2 * (5 * 2 + 2 * 1)
     # K_max = 1 sends once; the sweeps give TUCF the proactive link as well.
     assert data["points"]["k1-t5e-05"]["tucf"]["avg_transmissions"] == 1.0
     assert data["points"]["k3-t5e-05"]["tucf"]["avg_transmissions"] > 1.0
     report = (out / "report.md").read_text()
     for text in ("-86.92 %", "-40.61 %", "-91.51 %", "`paper-fit`", "Every assumption", "budget: false",
                  "Swapping policies measures it", "tested on our CIs", "held", "eval ±", "Seed spread",
-                 "s per training", "ms per evaluated run", "28 trainings"):
+                 "s per training", "ms per evaluated run", "24 trainings (k3-t5e-05's DQNs are line's"):
         assert text in report, text
     # The DQN line says what train_policy trained with (the default preset), not a fixed text.
     assert "32 episodes side by side, 8 gradient steps of 128 transitions" in report
     assert "RMSprop lr 0.001" in report and "Huber TD loss (delta 1)" in report
-    assert "Q-network 7 (the relative state S_i, g_i - p_{i-1}: beyond the paper) -> 64 -> 64" in report
+    assert "Q-network 10 (the relative state S_i, g_i - p_{i-1}, m_{i-1} T: beyond the paper) -> 64 -> 64" in report
     ckpt_meta = json.loads(next((out / "checkpoints").glob("line-deeppro-s1.json")).read_text())
     assert ckpt_meta["hyperparameters"]["learning_rate"] == 1e-3
-    assert "--preset robust-long-relative-branched " in ckpt_meta["command"]
-    assert ckpt_meta["hyperparameters"]["observation"] == "relative"
+    assert "--preset robust-long-relative-last " in ckpt_meta["command"]
+    assert ckpt_meta["hyperparameters"]["observation"] == "relative-last"
     assert summary["report"].endswith("report.md") and len(summary["figures"]) == 6
 
 
@@ -359,6 +360,27 @@ def test_bench_evaluate_times_the_forward_passes_of_a_dqn_only(capsys):
         assert r["curves_ms_per_run"] == pytest.approx(1e3 * r["curves_s"] / 2)
 
 
+def test_a_dqn_job_that_repeats_anothers_training_is_not_run_and_takes_its_numbers(tiny):
+    # The sweeps' K_max = 3, T_rep = 5e-5 is the comparison's line for the DQNs (the same link and queue; only
+    # TUCF's and VA-QOM's links differ, which no DQN reads): those jobs, and only those, repeat the line's.
+    for plan in (Plan(), TINY):
+        jobs = reproduce_jobs(plan)
+        repeats = same_trainings(jobs, training_groups(jobs))
+        assert {(jobs[i].point.key, jobs[i].scheme, jobs[i].train_seed, jobs[o].point.key, jobs[o].train_seed)
+                for i, o in repeats.items()} == {("k3-t5e-05", s, seed, "line", seed)
+                                                 for s in ("deeppro", "gsrc") for seed in plan.train_seeds}
+    out, _, data = tiny
+    for scheme in ("deeppro", "gsrc"):
+        k3, line = data["points"]["k3-t5e-05"][scheme], data["points"]["line"][scheme]
+        assert k3["mse_mean"] == line["mse_mean"] and k3["mse_ci95"] == line["mse_ci95"]
+        assert k3["digest"] != line["digest"]        # each point names its own scenario
+        timings = [j for j in data["jobs"] if j["point"] == "k3-t5e-05" and j["scheme"] == scheme]
+        assert [j["same_as"] for j in timings] == ["line", "line"] and all(j["train_seconds"] == 0 for j in timings)
+    # TUCF is not repeated: the sweep gives it the proactive link
+    assert data["points"]["k3-t5e-05"]["tucf"]["mse_mean"] != data["points"]["line"]["tucf"]["mse_mean"]
+    assert not (out / "checkpoints" / "k3-t5e-05-gsrc-s1.pt").exists()
+
+
 def test_the_report_names_the_state_each_preset_trains_on():
     # robust-long learns on the paper's S_i (4 inputs), robust-long-relative adds g_i - p_{i-1} (7 inputs): the
     # assumptions and the reading of why we differ say which, from the preset, not a fixed text.
@@ -366,6 +388,11 @@ def test_the_report_names_the_state_each_preset_trains_on():
     assert "queue still holds" in _dqn_state("relative-queue") and "queue" not in _dqn_state("relative")
     assert "Q-network 4 -> 64 -> 64" in _dqn_sizes("robust-long")
     assert "Q-network 7 (the relative state" in _dqn_sizes("robust-long-relative")
+    # the default: m_{i-1} T too, and its gamma named as ours
+    assert "the command the BS sent last" in _dqn_state("relative-last") and "sent last" not in _dqn_state("relative")
+    assert "Q-network 10 (the relative state S_i, g_i - p_{i-1}, m_{i-1} T" in _dqn_sizes("robust-long-relative-last")
+    assert "gamma 0.9 (paper: 0.1; ours" in _dqn_sizes("robust-long-relative-last")
+    assert "gamma 0.1 (paper)" in _dqn_sizes("robust-long-relative")
     assert "it never sees the target" in _state_reading("paper")
     relative = _state_reading("relative")
     assert "it never sees the target" not in relative and "g_i - p_{i-1}" in relative
@@ -388,7 +415,7 @@ def test_a_hard_point_trains_more_seeds_counting_on_from_every_points_and_member
     assert {j.members for j in jobs if j.point.key == "fit-line" and j.train_seed} == {2}
     assert {j.members for j in jobs if j.point.key != "fit-line"} == {1}
     assert plan.seeds_note() == "seeds 3, 4, 5 (fit-line: seeds 3-8, each the best of 2 members)"
-    assert Plan().seeds_note() == "seeds 1-5 (fit-line, line-nobudget: seeds 1-10)"
+    assert Plan().seeds_note() == "seeds 1-5 (line-nobudget: seeds 1-10, each the best of 3 members)"
     assert Plan.quick_plan().hard_points == ()
 
 

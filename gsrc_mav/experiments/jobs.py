@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ..model.metrics import ci95
+from ..model.metrics import Summary, ci95
 from ..rl.config import DEFAULT_PRESET
 from .aggregate import collect
 from .plan import DQN_SCHEMES, FEEDBACK_PROACTIVE, SWAP_OF, TRACK_RUNS, Job
@@ -192,15 +192,59 @@ def job_timings(jobs: Sequence[Job], results: Sequence[dict[str, Any]]) -> list[
              "train_seconds": res.get("train_seconds", 0.0), "step_backends": res.get("step_backends"),
              "cpu_path": res.get("cpu_path"), "eval_seconds": res["eval_seconds"],
              "evaluations": len(res["evaluations"]),
-             "runs_evaluated": sum(ev["runs"] for ev in res["evaluations"].values()), "seconds": res["seconds"]}
+             "runs_evaluated": sum(ev["runs"] for ev in res["evaluations"].values()), "seconds": res["seconds"],
+             **({"same_as": res["same_as"]} if "same_as" in res else {})}
             for job, res in zip(jobs, results)]
+
+
+def training_key(job: Job) -> tuple | None:
+    """What a DQN job's training and its own evaluation depend on (None for a fixed scheme): its scheme's spec and
+    the rest of its point's scenario (not the other schemes': the sweeps give TUCF the proactive link, which no DQN
+    reads), its seed, budget, preset, members and evaluation draws. Two jobs with one key train the same networks
+    and score them on the same draws: the line and the sweeps' K_max = 3, T_rep = 5e-5."""
+    if job.train_seed is None:
+        return None
+    sc = job.point.scenario(job.base_overrides)
+    own = dataclasses.replace(sc, name="", schemes={job.scheme: sc.scheme(job.scheme)})
+    return (own.digest(), job.scheme, job.train_seed, job.episodes, job.preset, job.members, job.runs, job.eval_seed)
+
+
+def same_trainings(jobs: Sequence[Job], tasks: Sequence[Sequence[int]]) -> dict[int, int]:
+    """Job index -> the index of the earlier job it repeats (:func:`training_key`), for the tasks every one of whose
+    jobs repeats one: such a task is not run."""
+    first: dict[tuple, int] = {}
+    repeats: dict[int, int] = {}
+    for task in tasks:
+        keys = [training_key(jobs[i]) for i in task]
+        if all(k is not None and k in first for k in keys):
+            repeats.update({i: first[k] for i, k in zip(task, keys)})
+        else:
+            for i, k in zip(task, keys):
+                if k is not None:
+                    first.setdefault(k, i)
+    return repeats
+
+
+def repeated_result(job: Job, original: Job, result: dict[str, Any]) -> dict[str, Any]:
+    """A repeating job's result from its original's: the scheme's own summary on the same draws, no training or
+    evaluation time of its own, the original's checkpoint, and ``same_as`` naming the original's point."""
+    ev = result["evaluations"][job.scheme]
+    own = {f.name: ev[f.name] for f in dataclasses.fields(Summary)}
+    own["digest"] = job.point.scenario(job.base_overrides).digest()
+    out = {"point": job.point.key, "scheme": job.scheme, "train_seed": job.train_seed,
+           "evaluations": {job.scheme: own}, "evaluation_seconds": {job.scheme: 0.0}, "eval_seconds": 0.0,
+           "seconds": 0.0, "train_seconds": 0.0, "same_as": original.point.key}
+    return {**out, **{k: result[k] for k in ("checkpoint", "step_backends", "cpu_path") if k in result}}
 
 
 def run_jobs(jobs: Sequence[Job], executor, out_dir: Path,
              progress: Callable[[int, int, str], None] | None = None) -> tuple[list[dict[str, Any]], float]:
-    """Every job on the executor, a DQN point's training seeds as one task (:func:`training_groups`); results in
-    job order, checkpoints written under ``out_dir/checkpoints``."""
-    tasks = training_groups(jobs)
+    """Every job on the executor, a DQN point's training seeds as one task (:func:`training_groups`), but a task
+    whose jobs repeat earlier ones (:func:`same_trainings`) is not run: its results are the originals'
+    (:func:`repeated_result`). Results in job order, checkpoints written under ``out_dir/checkpoints``."""
+    every = training_groups(jobs)
+    repeats = same_trainings(jobs, every)
+    tasks = [task for task in every if task[0] not in repeats]
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     t0 = time.perf_counter()
     done = 0
@@ -219,6 +263,8 @@ def run_jobs(jobs: Sequence[Job], executor, out_dir: Path,
             if progress is not None:
                 progress(done, len(jobs),
                          f"{job.point.key} {job.scheme}" + (f" s{job.train_seed}" if job.train_seed else ""))
+    for i, o in repeats.items():
+        results[i] = repeated_result(jobs[i], jobs[o], results[o])  # type: ignore[arg-type]
     return results, time.perf_counter() - t0  # type: ignore[return-value]
 
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..rl.config import DEFAULT_PRESET, OBSERVATIONS, preset
+from ..rl.config import DEFAULT_PRESET, OBSERVATIONS, DqnConfig, preset
 from .aggregate import (
     CURVES,
     SPREAD_FLOOR_M2,
@@ -22,6 +22,7 @@ from .aggregate import (
     trend_verdict,
     within_floor,
 )
+from .jobs import same_trainings, training_groups
 from .plan import (
     DQN_SCHEMES,
     EXTRA_LABELS,
@@ -193,6 +194,8 @@ def _dqn_state(observation: str) -> str:
             + ("; and the planned command g_i - g_{i-1} over v_max T" if observation == "relative-plan" else "")
             + ("; and the displacement the UAV's queue still holds at t_{i-1} (velocity x remaining budget, summed) "
                "over v_max T" if observation == "relative-queue" else "")
+            + ("; and m_{i-1} T, the command the BS sent last, over v_max T" if observation == "relative-last"
+               else "")
             + "; reward Eq. 11 scaled by 1 / (v_max T) for learning (the greedy policy does not change).")
 
 
@@ -200,18 +203,20 @@ def _dqn_sizes(name: str = DEFAULT_PRESET) -> str:
     """The DQN line of the assumptions, from the configuration train_policy uses."""
     c = _config(name)
     inputs = f"{OBSERVATIONS[c.observation]}" + (
-        "" if c.observation == "paper" else " (the relative state S_i, g_i - p_{i-1}: beyond the paper)")
+        "" if c.observation == "paper" else " (the relative state S_i, g_i - p_{i-1}"
+        + (", m_{i-1} T" if c.observation == "relative-last" else "") + ": beyond the paper)")
     norm = ", LayerNorm without affine parameters before each hidden ReLU" if c.layer_norm else ""
     head = ("one output per action" if c.head == "joint" else
             "V and one advantage per value of each action axis, Q = V + the axes' advantages less their means "
             "(the branched head, beyond the paper)")
+    gamma_note = "paper" if c.gamma == DqnConfig().gamma else "paper: 0.1; ours, docs/deeppro.md"
     return (f"DQN sizes the paper omits (ours): Q-network {inputs} -> {' -> '.join(map(str, c.hidden))} -> {head} "
             f"(ReLU{norm}), "
             f"replay memory {c.memory_size:,}, learning starts after {c.learning_starts:,} "
             f"transitions, N_theta = {c.target_every} episodes, epsilon linear from {c.epsilon_start:g} to "
             f"{c.epsilon_end:g} over the first {c.exploration_fraction:.0%} of the transitions, "
             f"{'squared TD loss (Eq. 12)' if c.loss == 'mse' else f'Huber TD loss (delta {c.huber_delta:g})'}"
-            f"{', Double DQN target' if c.double_dqn else ''}, gamma {c.gamma:g} (paper)"
+            f"{', Double DQN target' if c.double_dqn else ''}, gamma {c.gamma:g} ({gamma_note})"
             f"{f', at most {c.episodes:,} episodes' if c.episodes < UNCAPPED else ''}"
             f"{_selection(c)}"
             f". Preset `{name}`, over vectorised environments (episodes below "
@@ -240,6 +245,8 @@ def _fmt2(r: dict) -> str:
 def cost(jobs: list[dict[str, Any]]) -> dict[str, float]:
     """What the jobs measured of themselves, in core-seconds: per training (and per training episode), per
     evaluated run (of the fixed schemes and of the DQNs apart)."""
+    # A job that repeats another's training (same_as) ran nothing: it is neither a training nor evaluated runs.
+    jobs = [j for j in jobs if "same_as" not in j]
     trained = [j for j in jobs if j["train_seed"] is not None]
     fixed = [j for j in jobs if j["train_seed"] is None]
     per_run = lambda js: (sum(j["eval_seconds"] for j in js) / max(sum(j["runs_evaluated"] for j in js), 1))
@@ -259,9 +266,10 @@ def _cost_lines(data: dict[str, Any], plan: Plan) -> list[str]:
     full = Plan()
     full_jobs = reproduce_jobs(full)
     # The full run at these costs: every training scaled by its episodes, every evaluation by its runs.
+    repeated = same_trainings(full_jobs, training_groups(full_jobs))
     cpu = sum(full.episodes * c["per_episode"] * (j.train_seed is not None)
               + j.runs * (c["per_run_dqn"] if j.train_seed is not None else c["per_run_fixed"]) * (1 + j.swap)
-              for j in full_jobs)
+              for i, j in enumerate(full_jobs) if i not in repeated)
     # every backend a training's steps ran on (results written before the list name one, "step_backend")
     backends = sorted({b["backend"] for j in jobs for b in j.get("step_backends") or []}
                       | {j["step_backend"] for j in jobs if j.get("step_backend")})
@@ -269,7 +277,9 @@ def _cost_lines(data: dict[str, Any], plan: Plan) -> list[str]:
     # The SIMD paths the trainings ran on: the same seed trains to another network on another path.
     paths = sorted({f"numpy {p['numpy']} / torch {p['torch']}" for j in jobs if (p := j.get("cpu_path"))})
     steps += f", CPU path {' and '.join(paths)}" if paths else ""
-    return [f"Measured by the jobs (core-seconds): {c['trainings']} trainings, {c['per_training']:.1f} s per "
+    same = sorted({(j["point"], j["same_as"]) for j in jobs if "same_as" in j})
+    repeats = "".join(f" ({p}'s DQNs are {o}'s: the same trainings on the same draws, run once)" for p, o in same)
+    return [f"Measured by the jobs (core-seconds): {c['trainings']} trainings{repeats}, {c['per_training']:.1f} s per "
             f"training ({c['per_episode'] * 1e3:.1f} ms per episode{steps}); {c['evaluated_runs']} evaluated runs, "
             f"{c['per_run'] * 1e3:.2f} ms per evaluated run ({c['per_run_fixed'] * 1e3:.2f} ms for the fixed "
             f"schemes, {c['per_run_dqn'] * 1e3:.2f} ms for the DQNs); {c['train_seconds']:.0f} s training and "
@@ -380,7 +390,10 @@ def _state_reading(observation: str) -> str:
     if observation != "paper":
         state = ("- The DQNs see the relative state, S_i and g_i - p_{i-1} (beyond the paper's S_i = (x, y, z, t); the "
                  "BS knows g_i): the good action is nearly a function of their input, so where TUCF leaves much to "
-                 "gain they can beat the paper's reductions. ")
+                 "gain they can beat the paper's reductions. "
+                 + ("They see m_{i-1} T too, the command the BS sent last: a command reaches the UAV up to "
+                    "several TTIs after it is sent, and the one in flight decides where the UAV goes next. "
+                    if observation == "relative-last" else ""))
     else:
         state = ("- The DQN's state is the paper's (x, y, z, t): it never sees the target, so it must learn the "
                  "trajectory as a function of time. ")
