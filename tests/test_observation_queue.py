@@ -107,8 +107,8 @@ class Recording(DqnGenerator):
 
 @pytest.mark.parametrize("scheme", ["deeppro", "gsrc"])
 def test_event_and_array_engines_feed_the_same_queue_feature_run_by_run(scheme):
-    # paper-fit: t_CC is 0.75-5.9 T, so at t_{i-1} the queue holds what is left of earlier commands.
-    sc = load_scenario("paper-fit")
+    # At 100 kHz t_CC is 0.75-5.9 T, so at t_{i-1} the queue holds what is left of earlier commands.
+    sc = load_scenario("paper", ["channel.bandwidth_hz=100000.0"])
     spec = ObservationSpec.from_scenario(sc, "relative-queue")
     q, _ = init_networks(spec.dim, len(action_table(sc)), preset("robust-long-relative-queue", 4),
                          np.random.default_rng(11))

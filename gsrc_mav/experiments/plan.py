@@ -66,11 +66,13 @@ def _seed_list(seeds: tuple[int, ...]) -> str:
     return ", ".join(map(str, seeds))
 
 
-# The hard points (docs/deeppro.md, "Seeds on two CPU paths"): where five seeds spread beyond 2x and their CI did
-# not cover a rerun on another CPU path. (point key, seeds, members): Section V trains more seeds there (ten: each
-# path's mean then lies inside the other's CI at both), each the best of `members` candidate trainings on held-out
-# draws (DqnConfig.members; two narrow the spread on one path, not on the other, for twice the training).
-HARD_POINTS: tuple[tuple[str, int, int], ...] = (("fit-line", 10, 1), ("line-nobudget", 10, 1))
+# The hard points (docs/deeppro.md, "Seeds on two CPU paths", "The command in flight"): (point key, seeds,
+# members), where five seeds spread beyond the aim. Section V trains more seeds there, each the best of `members`
+# candidate trainings on held-out draws (DqnConfig.members). At line-nobudget (MSE below 1 m^2) one training in five
+# ends at 1.7-2.3 m^2 where the rest reach 0.2-1.0: three members keep such a training only where all three are.
+# fit-line was one while paper-fit lay at 100 kHz (seeds 2.3-5.7x apart); at the 500 kHz it has moved to its seeds
+# lie within 1.15x, and five suffice.
+HARD_POINTS: tuple[tuple[str, int, int], ...] = (("line-nobudget", 10, 3),)
 
 
 @dataclass(frozen=True)

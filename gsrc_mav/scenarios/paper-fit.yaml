@@ -1,8 +1,8 @@
 # The paper scenario with the constants the paper does not state calibrated to its three reductions vs
 # TUCF (VA-QOM -40.61 %, DeepPro -86.92 %, GSRC -91.51 %). Written by
 #   gsrc-mav reproduce --calibrate --out /tmp/runs/cal --runs 1000 --workers 2 --bandwidths-khz 100,120,150,200,300,500,1000
-# Chosen: B = 100 kHz, TUCF/VA-QOM link single; ours at that point VA-QOM -38.66 %,
-# DeepPro -94.35 %, GSRC -97.01 %: distance (largest |ours - paper|) 7.4 pp.
+# Chosen: B = 500 kHz, TUCF/VA-QOM link proactive; ours at that point VA-QOM -42.39 %,
+# DeepPro -95.90 %, GSRC -96.57 %: distance (largest |ours - paper|) 9.0 pp.
 # Every other value is paper.yaml's (see it for what is the paper's and what is ours).
 name: paper-fit
 timing:
@@ -16,7 +16,7 @@ channel:
   power_dbm: 18.0
   noise_dbm: -104.0
   gamma_th_db: 5.5
-  bandwidth_hz: 100000.0
+  bandwidth_hz: 500000.0
   n_cc_bytes: 104
   bs_position:
   - 0.0
@@ -74,6 +74,6 @@ emulation:
   time_scale: 100.0
 schemes:
   tucf:
-    link: single
+    link: proactive
   vaqom:
-    link: single
+    link: proactive
