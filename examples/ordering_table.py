@@ -7,6 +7,11 @@ proactive there, so their ``feedback``), in the plan's order. Values are the rep
 training variance (``mse_ci95``). GSRC is "lower" or "higher" than another scheme where the two differ by more than
 the sum of their CIs (the report's test), else "within".
 
+Beside it, where the run flew each DQN policy over the other scheme's link and queue (the comparison points'
+swaps), the queue's own share with the policy held fixed: per training seed, the policy's MSE over GSRC's link and
+queue (VA-QOM) less its MSE over DeepPro's (the latest queue), on the same draws, as the mean ± 95 % CI (Student's t)
+of the seeds' differences. Paired, it is free of the training variance that the table's CIs carry.
+
     .venv/bin/python examples/ordering_table.py --results docs/reproduce-full/results.json
 """
 from __future__ import annotations
@@ -17,10 +22,13 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from gsrc_mav.experiments import Plan, experiment_points
 from gsrc_mav.experiments.aggregate import below
 from gsrc_mav.experiments.plan import FEEDBACK_PROACTIVE
 from gsrc_mav.experiments.report import fmt_mse
+from gsrc_mav.model.metrics import ci95
 
 HEADER = ("| point | TUCF | feedback (proactive) | DeepPro | GSRC | GSRC vs DeepPro | GSRC vs feedback |\n"
           "|---|---|---|---|---|---|---|")
@@ -66,6 +74,34 @@ def table(data: dict) -> str:
     return "\n".join(lines)
 
 
+QUEUE_HEADER = ("| point | GSRC's policy: VA-QOM less latest (m²) | DeepPro's policy: VA-QOM less latest (m²) |\n"
+                "|---|---|---|")
+
+
+def queue_share(policy_on_vaqom: dict, policy_on_latest: dict) -> tuple[float, float]:
+    """Mean and 95 % CI (Student's t) over the training seeds of one policy's MSE over VA-QOM less its MSE over the
+    latest queue, seed by seed."""
+    seeds = [e["seed"] for e in policy_on_vaqom["per_seed"]]
+    latest = {e["seed"]: e["mse_mean"] for e in policy_on_latest["per_seed"]}
+    d = np.array([e["mse_mean"] - latest[e["seed"]] for e in policy_on_vaqom["per_seed"]])
+    if sorted(latest) != sorted(seeds):
+        raise ValueError("the two entries have different training seeds")
+    return float(d.mean()), ci95(d)
+
+
+def queue_table(data: dict) -> str:
+    """The queue's share at every point with both swaps (GSRC's policy over DeepPro's link and queue is
+    ``deeppro@gsrc``, DeepPro's over GSRC's ``gsrc@deeppro``)."""
+    lines = [QUEUE_HEADER]
+    for p in (p for ps in experiment_points(plan_of(data)).values() for p in ps):
+        e = data["points"].get(p.key, {})
+        if not all(k in e for k in ("gsrc", "deeppro", "deeppro@gsrc", "gsrc@deeppro")):
+            continue
+        cells = [queue_share(e["gsrc"], e["deeppro@gsrc"]), queue_share(e["gsrc@deeppro"], e["deeppro"])]
+        lines.append(f"| {p.key} | " + " | ".join(f"{m:+.2f} ± {c:.2f}" for m, c in cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--results", type=Path, required=True, help="a reproduce run's results.json")
@@ -73,6 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         data = json.loads(args.results.read_text())
         text = table(data)
+        queue = queue_table(data)
+        if queue.count("\n") > 1:
+            text += "\n\n" + queue
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         print(f"ordering_table: {args.results}: not a reproduce results.json ({type(e).__name__}: {e})",
               file=sys.stderr)

@@ -275,7 +275,7 @@ def test_bench_train_reports_rates_and_time_to_target(capsys):
 
 
 def test_bench_train_stacked_trains_its_seeds_in_one_program(capsys):
-    # --stack 3: seeds 1..3 in one program, one entry each, on the default preset (the relative state) over all 121
+    # --stack 3: seeds 1..3 in one program, one entry each, on the default preset (relative-last) over all 121
     # actions of a perfect channel. The target, 10 m^2, is below what the untrained networks of seeds 1..3 score
     # (asserted: the lowest is ~200 m^2), so each seed meets it only by learning; measured with the joint head, seed
     # 1 reached 1.3 m^2 after 96 episodes, seed 2 4.9 after 64 and seed 3 0.0 after 32 (rounds of 32). The stacked
@@ -289,7 +289,7 @@ def test_bench_train_stacked_trains_its_seeds_in_one_program(capsys):
 
     sc = load_scenario("paper", PERFECT)
     assert min(untrained_mse(sc, preset(DEFAULT_PRESET, 128), seed) for seed in (1, 2, 3)) > 100
-    assert out["hyperparameters"]["robust"]["observation"] == "relative"
+    assert out["hyperparameters"]["robust"]["observation"] == "relative-last"
     for name in ("stacked", "stacked-eager"):
         runs = out[name]["runs"]
         assert out[name]["reached"] == "3/3" and all(r["reached"]["mse"] <= 10 for r in runs), name

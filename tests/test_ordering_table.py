@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from gsrc_mav.experiments import Plan
 
 from .conftest import load_example
@@ -86,3 +88,21 @@ def test_a_file_that_is_not_a_results_json_gets_one_line(tmp_path):
                              text=True, timeout=120)
         assert res.returncode == 2 and res.stdout == ""
         assert len(res.stderr.strip().splitlines()) == 1 and "not a reproduce results.json" in res.stderr
+
+
+def _seeds(*mses):
+    return {"mse_mean": sum(mses) / len(mses), "mse_ci95": 1.0,
+            "per_seed": [{"seed": k + 1, "mse_mean": m} for k, m in enumerate(mses)]}
+
+
+def test_the_queues_share_is_paired_seed_by_seed():
+    example = load_example("ordering_table")
+    # GSRC's policy: over VA-QOM 40, 42; over the latest queue 45, 46: differences -5, -4, mean -4.5, CI
+    # t(0.975, 1) x s / sqrt(2) = 12.706 x 0.7071 / 1.4142 = 6.353. DeepPro's: 38 - 44 = -6, 40 - 46 = -6: CI 0.
+    points = {"line": {"tucf": _m(100.0, 2.0), "feedback@proactive": _m(47.0, 3.5),
+                       "gsrc": _seeds(40.0, 42.0), "deeppro@gsrc": _seeds(45.0, 46.0),
+                       "deeppro": _seeds(44.0, 46.0), "gsrc@deeppro": _seeds(38.0, 40.0)}}
+    data = {"plan": Plan().to_dict(), "points": points}
+    assert example.queue_table(data).splitlines()[2:] == ["| line | -4.50 ± 6.35 | -6.00 ± 0.00 |"]
+    assert example.queue_share(points["line"]["gsrc"], points["line"]["deeppro@gsrc"])[1] == \
+        pytest.approx(12.706 * 0.5, rel=1e-3)

@@ -39,14 +39,19 @@ _T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 
          2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
 
 
+def t975(df: float) -> float:
+    """Student's t 97.5 % quantile for ``df`` degrees of freedom, a fractional df rounded down (conservative)."""
+    k = max(1, math.floor(df))
+    return _T975[k - 1] if k <= len(_T975) else 1.96
+
+
 def ci95(values) -> float:
     """Half-width of the 95 % confidence interval of the mean (Student's t; 0 for fewer than two values)."""
     x = np.asarray(values, float)
     n = len(x)
     if n < 2:
         return 0.0
-    q = _T975[n - 2] if n - 1 <= len(_T975) else 1.96
-    return float(q * x.std(ddof=1) / math.sqrt(n))
+    return float(t975(n - 1) * x.std(ddof=1) / math.sqrt(n))
 
 
 @dataclass(frozen=True)
