@@ -7,11 +7,11 @@ spread (worst seed over best) against the floor worst <= max(2 x best, best + 1 
 
 The last lines count the entries where each CI covers the other run's mean and where the spread is within the floor.
 
-A 95 % CI of one run's mean covers an independent rerun's mean less often than 95 % of the time (two five-seed means
-differ by sqrt(2) times one's standard error: P(|T_4| <= t_{0.975,4} / sqrt(2)) = 0.88 for five seeds), so beside it the table tests
-the two runs against each other: their means' difference within the 95 % interval of a difference of means
-(Welch: t at the Welch-Satterthwaite degrees of freedom times sqrt(s_A^2 / n_A + s_B^2 / n_B), over the seeds'
-MSEs; both runs score on the same evaluation draws, so only training variance separates them).
+A 95 % CI of one run's mean covers an independent rerun's mean less often than 95 % of the time (two five-seed
+means differ by sqrt(2) times one's standard error: P(|T_4| <= t_{0.975,4} / sqrt(2)) = 0.88 for five seeds), so
+beside it the table tests the two runs against each other: their means' difference within the 95 % interval of a
+difference of means (Welch: t at the Welch-Satterthwaite degrees of freedom times sqrt(s_A^2 / n_A + s_B^2 / n_B),
+over the seeds' MSEs; both runs score on the same evaluation draws, so only training variance separates them).
 """
 from __future__ import annotations
 
