@@ -337,7 +337,8 @@ def test_the_dqn_trains_on_the_shipped_flight(tmp_path, capsys):
                  "8", "--eval-runs", "2", "--out", str(out), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["checkpoint"] == str(out)
     meta = json.loads(out.with_suffix(".json").read_text())
-    assert meta["hyperparameters"]["observation"] == "relative" and meta["eval"]["runs"] == 2
+    # the default preset trains on the relative state with the command in flight (relative-last)
+    assert meta["hyperparameters"]["observation"] == "relative-last" and meta["eval"]["runs"] == 2
     assert main(["simulate", "--scenario", flight, "--scheme", "gsrc", "--runs", "2", "--checkpoint", str(out),
                  "--json"]) == 0
     assert math.isfinite(json.loads(capsys.readouterr().out)["results"]["gsrc"]["mse_mean"])
