@@ -46,6 +46,12 @@ POINTS = {
 
 AVERAGE_TAUS = (0.01, 0.002, 0.0005)    # weight_average's tau per gradient step, the variants robust+avg{tau}
 
+def _branched(**overrides) -> tuple[str, dict]:
+    """robust-long at 640 episodes on the relative state with the branched head (robust-long-relative-branched),
+    ``overrides`` on top: the variants built on that preset."""
+    return "robust-long", {"episodes": 640, "observation": "relative", "head": "branched", **overrides}
+
+
 # name -> (preset, overrides on top of it). "robust" is the 500-episode preset the ablation is built on (the
 # shipped default, robust-long, is "robust+e800"); "robust-X" removes or changes one ingredient, "robust+X" adds one;
 # "vectorised" / "vectorised+..." are the trainer before robust at its size.
@@ -93,10 +99,8 @@ VARIANTS: dict[str, tuple[str, dict]] = {
                                                        "lr_schedule": "linear"}),
     # the default with the branched head (V plus one advantage per value of each action axis: each output learns
     # from every sample whose action has that axis value, 11 of the 121 actions, not from its one action's)
-    "robust+e640+relative+branched": ("robust-long", {"episodes": 640, "observation": "relative",
-                                                      "head": "branched"}),
-    "robust+e640+relative+branched+m2": ("robust-long", {"episodes": 640, "observation": "relative",
-                                                         "head": "branched", "members": 2}),
+    "robust+e640+relative+branched": _branched(),
+    "robust+e640+relative+branched+m2": _branched(members=2),
     # the default with TUCF's planned command g_i - g_{i-1} in the state too (the preset robust-long-relative-plan)
     "robust+e640+relative-plan": ("robust-long", {"episodes": 640, "observation": "relative-plan"}),
     # the default with the displacement the UAV's queue still holds at t_{i-1} in the state too, what Alg. 3's ACKs
@@ -104,33 +108,25 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "robust+e640+relative-queue": ("robust-long", {"episodes": 640, "observation": "relative-queue"}),
     # the branched default with one ingredient changed, where fit-line's seeds spread: 4x the batch, lambda 3e-4,
     # the Huber loss's delta 5 (25 m)
-    **{f"robust+e640+relative+branched+{tag}": ("robust-long", {"episodes": 640, "observation": "relative",
-                                                               "head": "branched", **ovr})
+    **{f"robust+e640+relative+branched+{tag}": _branched(**ovr)
        for tag, ovr in (("b512", {"batch_size": 512}), ("lr3e-4", {"learning_rate": 3e-4}),
                         ("huber5", {"huber_delta": 5.0}))},
     # the branched default with a longer horizon than the paper's gamma = 0.1: at paper-fit a command reaches the
     # UAV 0.75-5.9 T after it is generated, so its effect on R_i is small and its later effect is discounted by
     # gamma^k
-    **{f"robust+e640+relative+branched+g{g:g}": ("robust-long", {"episodes": 640, "observation": "relative",
-                                                               "head": "branched", "gamma": g})
-       for g in (0.3, 0.5, 0.7, 0.9)},
+    **{f"robust+e640+relative+branched+g{g:g}": _branched(gamma=g) for g in (0.3, 0.5, 0.7, 0.9)},
     # the branched default learning from the squared distance, each TTI's term of the scored MSE (Eq. 11's
     # distance weighs a large lag, which dominates the MSE, only linearly)
-    "robust+e640+relative+branched+sq": ("robust-long", {"episodes": 640, "observation": "relative",
-                                                         "head": "branched", "reward": "squared"}),
+    "robust+e640+relative+branched+sq": _branched(reward="squared"),
     # the branched default exploring partly along the closed loop: a share of the exploratory actions is the
     # feedback generator's command on the grid (what the BS would send in closed loop) instead of a uniform draw
-    **{f"robust+e640+relative+branched+guide{g:g}": ("robust-long", {"episodes": 640, "observation": "relative",
-                                                                   "head": "branched", "guide": g})
-       for g in (0.25, 0.5, 0.9)},
+    **{f"robust+e640+relative+branched+guide{g:g}": _branched(guide=g) for g in (0.25, 0.5, 0.9)},
     # the branched default with m_{i-1} T in the state (the command the BS sent last, still in flight or in the
     # UAV's queue when m_i is generated: at paper-fit t_CC is 0.75-5.9 T), at the paper's gamma and at 0.5
-    **{f"robust+e640+relative-last+branched{tag}": ("robust-long", {"episodes": 640, "observation": "relative-last",
-                                                                   "head": "branched", **ovr})
+    **{f"robust+e640+relative-last+branched{tag}": _branched(observation="relative-last", **ovr)
        for tag, ovr in (("", {}), *((f"+g{g:g}", {"gamma": g}) for g in (0.3, 0.5, 0.7, 0.9)))},
     # the relative-queue state with the branched head (the default's head)
-    "robust+e640+relative-queue+branched": ("robust-long", {"episodes": 640, "observation": "relative-queue",
-                                                            "head": "branched"}),
+    "robust+e640+relative-queue+branched": _branched(observation="relative-queue"),
     # the greedy policy an exponential moving average of theta (Polyak averaging), tau per gradient step
     **{f"robust+avg{tau:g}": ("robust", {"weight_average": tau}) for tau in AVERAGE_TAUS},
     # cost-neutral or nearly: epsilon over 10 %, 640 episodes at 6 gradient steps per TTI (0.96x robust's gradient

@@ -19,6 +19,7 @@ from gsrc_mav.model.draws import stream_keys
 from gsrc_mav.model.generators import FeedbackGenerator, PlannedGenerator, velocity_bounds
 from gsrc_mav.model.scenario import load_scenario
 from gsrc_mav.model.trajectories import build_trajectory
+from gsrc_mav.rl.env import action_table, nearest_actions
 from gsrc_mav.sim.array import run_array
 
 
@@ -26,8 +27,7 @@ class OnTheGrid:
     """``inner``'s commands rounded per axis to the nearest velocity of the action grid."""
 
     def __init__(self, inner, sc):
-        a = sc.actions
-        self.inner, self.grids = inner, [np.sort(np.asarray(g, float)) for g in (a.vx, a.vy, a.vz)]
+        self.inner, self.sc, self.actions = inner, sc, action_table(sc)
         self.uses_position = getattr(inner, "uses_position", True)
         self.uses_queue = getattr(inner, "uses_queue", False)
 
@@ -35,9 +35,7 @@ class OnTheGrid:
         self.inner.reset()
 
     def commands(self, i, t_gen, p_prev, targets=None, **queue):
-        v = np.atleast_2d(self.inner.commands(i, t_gen, p_prev, targets, **queue)).astype(float)
-        return np.column_stack([g[np.abs(v[:, ax, None] - g[None, :]).argmin(axis=1)]
-                                for ax, g in enumerate(self.grids)])
+        return self.actions[nearest_actions(self.sc, self.inner.commands(i, t_gen, p_prev, targets, **queue))]
 
 
 class QueueClosedLoop(FeedbackGenerator):

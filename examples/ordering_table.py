@@ -81,11 +81,10 @@ QUEUE_HEADER = ("| point | GSRC's policy: VA-QOM less latest (m²) | DeepPro's p
 def queue_share(policy_on_vaqom: dict, policy_on_latest: dict) -> tuple[float, float]:
     """Mean and 95 % CI (Student's t) over the training seeds of one policy's MSE over VA-QOM less its MSE over the
     latest queue, seed by seed."""
-    seeds = [e["seed"] for e in policy_on_vaqom["per_seed"]]
     latest = {e["seed"]: e["mse_mean"] for e in policy_on_latest["per_seed"]}
-    d = np.array([e["mse_mean"] - latest[e["seed"]] for e in policy_on_vaqom["per_seed"]])
-    if sorted(latest) != sorted(seeds):
+    if sorted(latest) != sorted(e["seed"] for e in policy_on_vaqom["per_seed"]):
         raise ValueError("the two entries have different training seeds")
+    d = np.array([e["mse_mean"] - latest[e["seed"]] for e in policy_on_vaqom["per_seed"]])
     return float(d.mean()), ci95(d)
 
 

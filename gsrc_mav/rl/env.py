@@ -47,6 +47,17 @@ def action_table(sc: Scenario) -> np.ndarray:
     return np.array(list(itertools.product(a.vx, a.vy, a.vz)), dtype=float)
 
 
+def nearest_actions(sc: Scenario, velocities: np.ndarray) -> np.ndarray:
+    """The action (row of :func:`action_table`) nearest to each velocity (R, 3) on every axis on its own: V^a's
+    value nearest to the velocity's, ties to the first in V^a's order (the lower, for the ascending sets)."""
+    v = np.atleast_2d(np.asarray(velocities, float))
+    index = np.zeros(len(v), np.int64)
+    for axis, values in enumerate((sc.actions.vx, sc.actions.vy, sc.actions.vz)):
+        values = np.asarray(values, float)
+        index = index * len(values) + np.abs(v[:, axis, None] - values[None, :]).argmin(axis=1)
+    return index
+
+
 def action_branches(sc: Scenario) -> tuple[int, int, int]:
     """Values per axis of V^X x V^Y x V^Z, in action_table's order (the branched head's axes)."""
     a = sc.actions

@@ -17,7 +17,25 @@ if TYPE_CHECKING:
     from .dqn import QNetwork, TrainResult
     from .fused import FusedStep
 
-class DqnGenerator:
+class _Sends:
+    """What a greedy generator sent last, m_{i-1} T (the relative-last state's; None until it sends): the BS knows
+    its own commands, so the generator keeps them, in every engine and in the socket BS alike."""
+
+    actions: np.ndarray
+    target: TargetTrajectory
+    last: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.last = None
+
+    def _send(self, action):
+        """The command(s) of ``action`` (an index, or one per run), remembered as m_{i-1} T for the next TTI."""
+        m = self.actions[action]
+        self.last = m * self.target.tti
+        return m
+
+
+class DqnGenerator(_Sends):
     """A_i = argmax_A Q(S_i, A; theta): the trained policy as a :class:`~gsrc_mav.model.generators.CommandGenerator`."""
 
     def __init__(self, q_network: QNetwork, obs_spec: ObservationSpec, actions: np.ndarray,
@@ -28,19 +46,13 @@ class DqnGenerator:
         self.target = target
         # The relative-queue state: the engines pass ``queue``, the displacement the UAV's queue still holds.
         self.uses_queue = obs_spec.uses_queue
-        self.last: np.ndarray | None = None     # m_{i-1} T, the relative-last state's (None: nothing sent yet)
-
-    def reset(self) -> None:
-        self.last = None
 
     def action(self, i: int, t_gen: float, p_prev: np.ndarray, queue: np.ndarray | None = None) -> int:
         return single_action(self.q_network, self.obs_spec.encode(p_prev, t_gen, self.target.g(i),
                                                                   self.target.g(i - 1), queue, self.last))
 
     def command(self, i, t_gen, p_prev, queue=None):
-        m = self.actions[self.action(i, t_gen, p_prev, queue)]
-        self.last = m * self.target.tti
-        return m
+        return self._send(self.action(i, t_gen, p_prev, queue))
 
     def commands(self, i, t_gen, p_prev, targets=None, queue=None):
         """m_i of every run (the array engine): one batched forward pass, every row equal to :meth:`command`
@@ -48,9 +60,7 @@ class DqnGenerator:
         obs = encode_targets(self.obs_spec, self.target, i, t_gen, p_prev, targets, queue, self.last)
         with torch.no_grad():
             q = self.q_network(torch.from_numpy(obs))
-        m = self.actions[greedy_rows(q.numpy(), obs, lambda r: self.q_network)]
-        self.last = m * self.target.tti
-        return m
+        return self._send(greedy_rows(q.numpy(), obs, lambda r: self.q_network))
 
 
 def encode_targets(obs_spec: ObservationSpec, target: TargetTrajectory, i: int, t_gen: float, p_prev: np.ndarray,
@@ -84,7 +94,7 @@ def greedy_rows(q: np.ndarray, obs: np.ndarray, network_of: Callable[[int], QNet
     return best
 
 
-class StackedGreedy:
+class StackedGreedy(_Sends):
     """The greedy policies of the K members of a :class:`FusedStep` (:meth:`FusedStep.greedy_networks`'s) as one
     generator over K blocks of ``runs`` runs (member k's the k-th), with one stacked forward pass per TTI."""
 
@@ -93,19 +103,13 @@ class StackedGreedy:
         self.step, self.q_networks, self.runs = step, q_networks, runs
         self.obs_spec, self.actions, self.target = obs_spec, actions, target
         self.uses_queue = obs_spec.uses_queue
-        self.last: np.ndarray | None = None
-
-    def reset(self) -> None:
-        self.last = None
 
     def commands(self, i, t_gen, p_prev, targets=None, queue=None):
         obs = encode_targets(self.obs_spec, self.target, i, t_gen, p_prev, targets, queue, self.last)
         k = len(self.q_networks)
         with torch.no_grad():
             q = self.step.greedy_q_values(torch.from_numpy(obs).view(k, self.runs, -1)).reshape(k * self.runs, -1)
-        m = self.actions[greedy_rows(q.numpy(), obs, lambda r: self.q_networks[r // self.runs])]
-        self.last = m * self.target.tti
-        return m
+        return self._send(greedy_rows(q.numpy(), obs, lambda r: self.q_networks[r // self.runs]))
 
 
 

@@ -21,11 +21,12 @@ from gymnasium.vector.utils import batch_space
 from gymnasium.vector.vector_env import AutoresetMode
 
 from ..model.channel import A2GChannel
+from ..model.generators import make_generator
 from ..model.scenario import Scenario, SchemeSpec, load_scenario
 from ..model.trajectories import TargetTrajectory
 from ..sim.array import ARRAY_QUEUES, ENGINES, ArrayEpisodes, ArrayResults
 from ..sim.simulator import Episode
-from .env import WaypointEnv, random_target
+from .env import WaypointEnv, nearest_actions, random_target
 
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
 
@@ -95,7 +96,7 @@ class WaypointVectorEnv(gym.vector.VectorEnv):
         single = WaypointEnv(sc, scheme, observation, trajectories)
         self.sc, self.scheme, self.obs_spec = sc, single.scheme, single.obs_spec
         self.trajectories, self.actions = trajectories, single.actions
-        self.axis_values = [np.asarray(v, float) for v in (sc.actions.vx, sc.actions.vy, sc.actions.vz)]
+        self.feedback = make_generator("feedback", sc, single.fixed_target)
         self.fixed_target, self.channel = single.fixed_target, single.channel
         self.batch_type = batch_class(sc, self.scheme, engine)
         self.num_envs = int(num_envs)
@@ -137,11 +138,8 @@ class WaypointVectorEnv(gym.vector.VectorEnv):
     def closed_loop_actions(self) -> np.ndarray:
         """The ``feedback`` generator's command m_i = (g_i - p_{i-1}) / T of every row, as the action of the grid
         nearest to it on each axis (ties to the lower value): what the BS's closed loop would send now."""
-        want = (self.waypoints[:, min(self.i + 1, self.n_tti)] - self.positions) / self.tti
-        index = np.zeros(self.num_envs, np.int64)
-        for axis, values in enumerate(self.axis_values):
-            index = index * len(values) + np.abs(want[:, axis, None] - values[None, :]).argmin(axis=1)
-        return index
+        i = min(self.i + 1, self.n_tti)
+        return nearest_actions(self.sc, self.feedback.commands(i, self.i * self.tti, self.positions, self.waypoints))
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         if seed is None or isinstance(seed, (int, np.integer)):
